@@ -1,0 +1,229 @@
+// The only translation unit of ct4d that includes ITK's image I/O headers.
+#include <itkImage.h>
+#include <itkImageFileReader.h>
+#include <itkImageFileWriter.h>
+#include <itkImageIOFactory.h>
+#include <itkMetaImageIOFactory.h>
+#include <itkNrrdImageIOFactory.h>
+#include <itkVector.h>
+
+#include <cstdint>
+#include <cstdio>
+#include <filesystem>
+#include <mutex>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/image_io.hpp"
+
+namespace ct4d {
+
+namespace {
+
+using Image3 = itk::Image<float, 3>;
+namespace fs = std::filesystem;
+
+void register_factories() {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    itk::MetaImageIOFactory::RegisterOneFactory();
+    itk::NrrdImageIOFactory::RegisterOneFactory();
+  });
+}
+
+std::string lower_ext(const std::string& path) {
+  std::string e = fs::path(path).extension().string();
+  for (auto& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return e;
+}
+
+/// Writes are single-file only (.mha, .nrrd), so one rename publishes the whole image.
+void check_ext(const std::string& path) {
+  const std::string e = lower_ext(path);
+  if (e != ".mha" && e != ".nrrd")
+    throw InvalidArgument("image_io: cannot write extension '" + e + "' for " + path + " (use .mha or .nrrd)");
+}
+
+/// Temporary sibling with the same extension (ITK picks the format by extension).
+std::string temp_name(const std::string& path) {
+  fs::path p(path);
+  return (p.parent_path() / (".part-" + p.stem().string() + p.extension().string())).string();
+}
+
+void commit(const std::string& tmp, const std::string& path) {
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) throw Error("cannot rename " + tmp + " to " + path + ": " + ec.message());
+}
+
+template <typename ImageT>
+void write_image(typename ImageT::Pointer img, const std::string& path) {
+  register_factories();
+  check_ext(path);
+  const std::string target = temp_name(path);
+  auto w = itk::ImageFileWriter<ImageT>::New();
+  w->SetFileName(target);
+  w->SetInput(img);
+  w->SetUseCompression(false);
+  try {
+    w->Update();
+  } catch (const itk::ExceptionObject& ex) {
+    std::error_code ec;
+    fs::remove(target, ec);
+    throw Error("cannot write " + path + ": " + ex.GetDescription());
+  }
+  commit(target, path);
+}
+
+Image3::Pointer make_image(const std::array<std::int64_t, 3>& size, const Vec3& spacing, const Vec3& origin,
+                           const Mat3& dir, const float* data) {
+  auto img = Image3::New();
+  Image3::RegionType region;
+  Image3::SizeType sz;
+  for (int a = 0; a < 3; ++a) sz[a] = static_cast<itk::SizeValueType>(size[a]);
+  region.SetSize(sz);
+  img->SetRegions(region);
+  Image3::SpacingType sp;
+  Image3::PointType org;
+  Image3::DirectionType d;
+  for (int a = 0; a < 3; ++a) {
+    sp[a] = spacing[a];
+    org[a] = origin[a];
+    for (int b = 0; b < 3; ++b) d[a][b] = dir[3 * a + b];
+  }
+  img->SetSpacing(sp);
+  img->SetOrigin(org);
+  img->SetDirection(d);
+  img->Allocate();
+  const std::size_t n = static_cast<std::size_t>(size[0] * size[1] * size[2]);
+  std::copy(data, data + n, img->GetBufferPointer());
+  return img;
+}
+
+Image3::Pointer read_image(const std::string& path) {
+  register_factories();
+  if (!fs::exists(path)) throw InputError(path, "file", path, "does not exist");
+  auto io = itk::ImageIOFactory::CreateImageIO(path.c_str(), itk::IOFileModeEnum::ReadMode);
+  if (!io) throw InputError(path, "format", lower_ext(path), "no reader for this file");
+  try {
+    io->SetFileName(path);
+    io->ReadImageInformation();
+  } catch (const itk::ExceptionObject& ex) {
+    throw InputError(path, "header", "", ex.GetDescription());
+  }
+  if (io->GetNumberOfDimensions() != 3 && io->GetNumberOfDimensions() != 2)
+    throw InputError(path, "NDims", std::to_string(io->GetNumberOfDimensions()), "expected a 3D image");
+  if (io->GetNumberOfComponents() != 1)
+    throw InputError(path, "ElementNumberOfChannels", std::to_string(io->GetNumberOfComponents()),
+                     "expected a scalar image");
+  // A header that claims more data than the file holds fails before any allocation.
+  const auto claimed = static_cast<std::uint64_t>(io->GetImageSizeInBytes());
+  std::uint64_t elements = 1;
+  for (unsigned a = 0; a < io->GetNumberOfDimensions(); ++a) elements *= io->GetDimensions(a);
+  constexpr std::uint64_t kMaxVoxels = 1ull << 33;  // 8 Gi voxels, 32 GiB as float
+  if (elements > kMaxVoxels)
+    throw InputError(path, "DimSize", std::to_string(elements) + " voxels", "larger than 2^33 voxels");
+  {
+    std::error_code ec;
+    const std::string data_file = [&] {
+      // MetaImage and NRRD with detached data name another file; check that one.
+      const std::string e = lower_ext(path);
+      if (e == ".mhd" || e == ".nhdr") {
+        for (const char* x : {".raw", ".zraw", ".img"}) {
+          fs::path p = fs::path(path).replace_extension(x);
+          if (fs::exists(p)) return p.string();
+        }
+      }
+      return path;
+    }();
+    const auto file_bytes = static_cast<std::uint64_t>(fs::file_size(data_file, ec));
+    const bool compressed = io->GetUseCompression();
+    if (!ec && !compressed && claimed > file_bytes)
+      throw InputError(path, "DimSize", std::to_string(elements) + " voxels (" + std::to_string(claimed) + " bytes)",
+                       "header claims more data than the file's " + std::to_string(file_bytes) + " bytes");
+  }
+  auto r = itk::ImageFileReader<Image3>::New();
+  r->SetFileName(path);
+  try {
+    r->Update();
+  } catch (const itk::ExceptionObject& ex) {
+    throw InputError(path, "data", "", ex.GetDescription());
+  } catch (const std::bad_alloc&) {
+    throw InputError(path, "DimSize", std::to_string(elements) + " voxels", "cannot allocate");
+  }
+  return r->GetOutput();
+}
+
+}  // namespace
+
+void write_volume(const std::string& path, const Volume& v) {
+  v.validate(path.c_str());
+  write_image<Image3>(make_image(v.size, v.spacing_mm, v.origin_mm, v.direction, v.data.data()), path);
+}
+
+Volume read_volume(const std::string& path) {
+  auto img = read_image(path);
+  Volume v;
+  const auto sz = img->GetLargestPossibleRegion().GetSize();
+  for (int a = 0; a < 3; ++a) {
+    v.size[a] = static_cast<std::int64_t>(sz[a]);
+    v.spacing_mm[a] = img->GetSpacing()[a];
+    v.origin_mm[a] = img->GetOrigin()[a];
+    for (int b = 0; b < 3; ++b) v.direction[3 * a + b] = img->GetDirection()[a][b];
+  }
+  v.data.assign(img->GetBufferPointer(), img->GetBufferPointer() + v.voxel_count());
+  return v;
+}
+
+void write_projections(const std::string& path, const ProjectionStack& s) {
+  s.validate(path.c_str());
+  const auto& d = s.geometry.detector;
+  write_image<Image3>(make_image({d.nu, d.nv, s.count()}, {d.spacing_u_mm, d.spacing_v_mm, 1.0},
+                                 {d.origin_u_mm, d.origin_v_mm, 0.0}, kIdentity3, s.data.data()),
+                      path);
+}
+
+ProjectionStack read_projections(const std::string& path) {
+  const Volume v = read_volume(path);
+  ProjectionStack s;
+  auto& d = s.geometry.detector;
+  d.nu = v.size[0];
+  d.nv = v.size[1];
+  d.spacing_u_mm = v.spacing_mm[0];
+  d.spacing_v_mm = v.spacing_mm[1];
+  d.origin_u_mm = v.origin_mm[0];
+  d.origin_v_mm = v.origin_mm[1];
+  s.geometry.views.resize(static_cast<std::size_t>(v.size[2]));
+  s.data = v.data;
+  return s;
+}
+
+void write_vector_field(const std::string& path, const Volume& grid, const std::vector<float>& xyz) {
+  using VImage = itk::Image<itk::Vector<float, 3>, 3>;
+  if (xyz.size() != 3 * grid.voxel_count())
+    throw InvalidArgument("write_vector_field: " + std::to_string(xyz.size()) + " values for " +
+                          std::to_string(grid.voxel_count()) + " voxels");
+  auto img = VImage::New();
+  VImage::RegionType region;
+  VImage::SizeType sz;
+  for (int a = 0; a < 3; ++a) sz[a] = static_cast<itk::SizeValueType>(grid.size[a]);
+  region.SetSize(sz);
+  img->SetRegions(region);
+  VImage::SpacingType sp;
+  VImage::PointType org;
+  VImage::DirectionType dd;
+  for (int a = 0; a < 3; ++a) {
+    sp[a] = grid.spacing_mm[a];
+    org[a] = grid.origin_mm[a];
+    for (int b = 0; b < 3; ++b) dd[a][b] = grid.direction[3 * a + b];
+  }
+  img->SetSpacing(sp);
+  img->SetOrigin(org);
+  img->SetDirection(dd);
+  img->Allocate();
+  auto* buf = img->GetBufferPointer();
+  for (std::size_t i = 0; i < grid.voxel_count(); ++i)
+    for (int c = 0; c < 3; ++c) buf[i][c] = xyz[3 * i + c];
+  write_image<VImage>(img, path);
+}
+
+}  // namespace ct4d

@@ -1,0 +1,31 @@
+#pragma once
+/// @file image_io.hpp
+/// Volumes and projection stacks to and from MetaImage (.mha/.mhd) and NRRD (.nrrd,
+/// .nhdr) through ITK, at the pipeline's boundary. Writes go to a temporary name in the
+/// same folder and are renamed into place, so no reader sees half a file.
+
+#include <string>
+
+#include "ct4d/core/projections.hpp"
+#include "ct4d/core/volume.hpp"
+
+namespace ct4d {
+
+/// Writes a float32 volume; the format follows the extension (.mha, .mhd, .nrrd, .nhdr).
+void write_volume(const std::string& path, const Volume& v);
+/// Reads a scalar 3D image (any pixel type ITK reads) as float32 in patient LPS mm.
+/// Throws InputError naming the file when it is missing, not 3D or not scalar.
+Volume read_volume(const std::string& path);
+
+/// Writes the projection data as a 3D image nu x nv x P (spacing su, sv, 1; origin
+/// origin_u, origin_v, 0). The geometry goes separately (write_rtk_geometry).
+void write_projections(const std::string& path, const ProjectionStack& s);
+/// Reads projection data written by write_projections; fills data and the detector
+/// grid, and leaves `views` with P default records for the caller to replace from the
+/// geometry file.
+ProjectionStack read_projections(const std::string& path);
+
+/// Writes a 3-component float32 vector field (dx, dy, dz per voxel, mm) on v's grid.
+void write_vector_field(const std::string& path, const Volume& grid, const std::vector<float>& xyz);
+
+}  // namespace ct4d

@@ -1,0 +1,85 @@
+// The ct4d command line: the only translation unit that includes CLI11. Each
+// subcommand block declares its options into a plain struct and registers a runner;
+// the work lives in cmd_*.cpp (declared in commands.hpp).
+#include "cli.hpp"
+
+#include <CLI/CLI.hpp>
+
+#include <functional>
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "commands.hpp"
+#include "ct4d/core/errors.hpp"
+#include "log.hpp"
+
+namespace ct4d::pipeline {
+
+namespace {
+
+struct GlobalOptions {
+  std::string config;
+  std::vector<std::string> sets;
+  std::string device;
+  int threads = -1;
+  bool log_json = false;
+};
+
+using Runner = std::function<int(const Context&)>;
+
+Context make_context(const GlobalOptions& g) {
+  Context ctx;
+  init_logging(g.log_json, "info");  // so that settings errors already log in the asked format
+  if (!g.config.empty()) ctx.settings.load_yaml_file(g.config);
+  for (const auto& a : g.sets) ctx.settings.set_assignment(a, "--set");
+  if (!g.device.empty()) ctx.settings.set("device", g.device, "--device");
+  if (g.threads >= 0) ctx.settings.set("threads", std::to_string(g.threads), "--threads");
+  if (g.log_json) ctx.settings.set("log.json", "true", "--log-json");
+  init_logging(ctx.settings.get_bool("log.json"), ctx.settings.get_string("log.level"));
+  set_cpu_threads(static_cast<int>(ctx.settings.get_int("threads")));
+  ctx.device = resolve_device(parse_device(ctx.settings.get_string("device")));
+  return ctx;
+}
+
+}  // namespace
+
+int run_cli(int argc, char** argv) {
+  CLI::App app{"ct4d: 4D cone-beam CT for image-guided radiotherapy.\n"
+               "Ingests an on-board-imager acquisition, sorts it by breathing phase and reconstructs\n"
+               "one CT volume per phase."};
+  app.set_version_flag("--version", std::string("ct4d ") + CT4D_VERSION);
+  app.require_subcommand(1);
+  app.fallthrough();
+  GlobalOptions g;
+  app.add_option("--config", g.config, "YAML settings file (config/default.yaml documents every setting)");
+  app.add_option("--set", g.sets, "override one setting: key=value (repeatable)");
+  app.add_option("--device", g.device, "compute backend: auto|cpu|cuda (auto uses CUDA when a device answers)");
+  app.add_option("--threads", g.threads, "CPU threads (0 = all)");
+  app.add_flag("--log-json", g.log_json, "log JSON lines instead of text (for the service)");
+
+  std::map<CLI::App*, Runner> runners;
+
+  // --- config --------------------------------------------------------------------
+  {
+    auto* c = app.add_subcommand("config", "print the effective settings (defaults, --config, --set) and their origin");
+    runners[c] = [](const Context& ctx) { return run_config_show(ctx); };
+  }
+  // --- devices -------------------------------------------------------------------
+  {
+    auto* c = app.add_subcommand("devices", "print the CUDA devices the runtime reports, as JSON");
+    runners[c] = [](const Context& ctx) { return run_devices(ctx); };
+  }
+
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  for (auto& [sub, run] : runners)
+    if (sub->parsed()) return run(make_context(g));
+  return 2;
+}
+
+}  // namespace ct4d::pipeline

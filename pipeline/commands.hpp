@@ -1,0 +1,26 @@
+#pragma once
+/// @file commands.hpp
+/// The ct4d subcommands as plain functions: the CLI (cli.cpp, the only user of CLI11)
+/// parses options into these structs and calls them. Each returns the process exit code.
+
+#include <string>
+#include <vector>
+
+#include "ct4d/core/backend.hpp"
+#include "settings.hpp"
+
+namespace ct4d::pipeline {
+
+/// What every subcommand gets: the effective settings and the resolved device.
+struct Context {
+  Settings settings;
+  Device device = Device::Cpu;  ///< resolved (never Auto)
+};
+
+// --- foundation ----------------------------------------------------------------------
+/// `ct4d config`: prints the effective settings with their origin.
+int run_config_show(const Context& ctx);
+/// `ct4d devices`: prints what the CUDA runtime reports, as JSON.
+int run_devices(const Context& ctx);
+
+}  // namespace ct4d::pipeline
