@@ -1,0 +1,332 @@
+#pragma once
+/// @file ingest.hpp
+/// The ingest stage: reads what the clinic's machines write (Varian HND/HNC/XIM, DICOM
+/// RT Image and XA/DX-style projections, OBI/TrueBeam acquisition XML, RPM VXP/DAT
+/// breathing traces, DICOM CT series) and turns it into the project's types. Every
+/// reader checks each length against the file before it reads and refuses broken input
+/// with an InputError naming the file, the field and the value.
+///
+/// Conventions produced here (proved by tests/ingest):
+/// - angles: ViewGeometry::gantry_angle_rad = HND dCTProjectionAngle (= dGantryRtn - 90
+///   degrees), XIM KVSourceRtn; the RTK/IEC gantry angle of the
+///   kV source, the same as RTK's and plastimatch's Varian readers.
+/// - rows: ProjectionStack row j increases toward patient superior (+Yf). Varian files
+///   store row 0 at the top (superior), so rows are flipped at ingest.
+/// - columns: kept in file order (column i at u = origin_u + i*spacing_u), as RTK's HND
+///   reader does.
+/// - half fan: projection_offset_x_mm = CalibratedDetectorOffsetX + DetectorPosLat (mm,
+///   acquisition XML) or 10 * dIDUPosLat (cm in the HND header) when no XML is given.
+
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "ct4d/core.hpp"
+
+namespace ct4d::ingest {
+
+/// Varian's "not available" marker in HND/HNC headers.
+constexpr double kVarianNotAvailable = 99999999.0;
+
+// ---------------------------------------------------------------------------------
+// RPM breathing traces
+// ---------------------------------------------------------------------------------
+
+/// One phase mark of an RPM trace (`Z` near phase 0, `P` near phase pi).
+struct RpmMark {
+  std::size_t sample = 0;  ///< index into the trace samples
+  double time_s = 0;       ///< RPM clock (s)
+  char kind = 'Z';         ///< 'Z' or 'P'
+};
+
+/// A run of samples with ttlin low: the imager's x-ray window.
+struct XrayWindow {
+  std::size_t first_sample = 0, last_sample = 0;  ///< inclusive
+  double start_s = 0, end_s = 0;                  ///< RPM clock (s): first and last low sample
+};
+
+/// A Varian RPM trace (VXP 1.5/1.6 or DAT 1.4) as read, every sample kept.
+struct RpmTrace {
+  std::string file;
+  std::string format;        ///< "VXP" or "DAT"
+  std::string version;       ///< "1.5", "1.6", "1.4"
+  std::string patient_id;
+  std::string date;          ///< as written (VXP: MM-DD-YYYY)
+  double samples_per_second = 0;
+  double scale_factor = 1;   ///< VXP Scale_factor (amplitude cm * scale = mm); 10 if absent
+  double total_study_time_s = 0;
+  std::vector<std::string> columns;  ///< the data layout, in file order
+
+  /// signal.time_s: RPM clock in s (timestamp ms / 1000, no clock time);
+  /// signal.value: amplitude in mm (cm * scale_factor); signal.device_phase: radians;
+  /// signal.flags: kSignalTrackingLost (validflag -1), kSignalIrregular (-2 or other < 0).
+  BreathingSignal signal;
+  std::vector<double> amplitude_cm;   ///< as written
+  std::vector<int> validflag;         ///< as written
+  std::vector<int> ttlin;             ///< empty when the format has none
+  std::vector<int> ttlout;            ///< empty when absent (VXP 1.5)
+  std::vector<RpmMark> marks;
+  std::vector<XrayWindow> xray_windows;  ///< every ttlin-low run, in time order
+  std::size_t invalid_samples = 0;       ///< samples with validflag < 0
+  // DAT 1.4 header
+  bool phase_gating = false;          ///< DAT `#TRUE#`
+  std::string reference_position;     ///< DAT line 3, as written
+  std::string gate_window;            ///< DAT gate window line, as written
+
+  /// The longest x-ray window, or nullopt.
+  std::optional<XrayWindow> main_xray_window() const;
+};
+
+/// Parses VXP text (1.5 or 1.6; CRLF or LF). `source` names the file in errors.
+RpmTrace parse_vxp(const std::string& text, const std::string& source);
+/// Parses DAT 1.4 text.
+RpmTrace parse_dat(const std::string& text, const std::string& source);
+/// Reads a VXP or DAT file (chosen by content, not by name).
+RpmTrace read_rpm(const std::string& path);
+
+/// How the trace clock was aligned with the projections' scan clock.
+struct TraceSync {
+  std::string method;            ///< "xray-window" or "offset"
+  double offset_s = 0;           ///< trace_time = view_time + offset_s
+  std::vector<double> view_trace_time_s;  ///< per view, on the trace clock
+};
+
+/// Aligns the trace with views whose times are scan-relative (first exposure near 0):
+/// through the configured offset when given, else the trace's main x-ray window (view
+/// time 0 = window start). Throws InputError (file = trace file, field "coverage")
+/// when a view falls outside the trace, or when no window exists and no offset is given.
+TraceSync sync_trace(const RpmTrace& trace, const std::vector<double>& view_time_s,
+                     std::optional<double> offset_s = std::nullopt);
+
+/// Writes the trace as CSV (time_s,amplitude_mm,phase_rad,validflag,ttlin,mark), to a
+/// temporary name, then renamed.
+void write_trace_csv(const std::string& path, const RpmTrace& trace);
+
+// ---------------------------------------------------------------------------------
+// Projection files
+// ---------------------------------------------------------------------------------
+
+/// Varian HND/HNC header (1024 / 512 bytes, little-endian). Strings may hold junk.
+struct HndHeader {
+  std::string file_type, checksum_spec, creation_date, creation_time, patient_id, series_id,
+      slice_id, modality, image_type;
+  std::uint32_t file_length = 0, checksum = 0, patient_ser = 0, series_ser = 0, slice_ser = 0;
+  std::uint32_t size_x = 0, size_y = 0, window = 0, level = 0, pixel_offset = 0;
+  double slice_z_pos = 0, gantry_rtn = 0, sad = 0, sfd = 0, coll_x1 = 0, coll_x2 = 0,
+         coll_y1 = 0, coll_y2 = 0, coll_rtn = 0, field_x = 0, field_y = 0, blade_x1 = 0,
+         blade_x2 = 0, blade_y1 = 0, blade_y2 = 0, idu_pos_lng = 0, idu_pos_lat = 0,
+         idu_pos_vrt = 0, idu_pos_rtn = 0, patient_support_angle = 0,
+         table_top_eccentric_angle = 0, couch_vrt = 0, couch_lng = 0, couch_lat = 0,
+         idu_resolution_x = 0, idu_resolution_y = 0, image_resolution_x = 0,
+         image_resolution_y = 0, energy = 0, dose_rate = 0, xray_kv = 0, xray_ma = 0,
+         meterset_exposure = 0, acq_adjustment = 0, ct_projection_angle = 0,
+         ct_norm_chamber = 0, gating_time_tag = 0, gating_4d_info_x = 0, gating_4d_info_y = 0,
+         gating_4d_info_z = 0, gating_4d_info_time = 0;
+};
+
+/// One XIM property.
+struct XimProperty {
+  std::string name;
+  int type = 0;                  ///< 0 int32, 1 double, 2 string, 4 double array, 5 int32 array
+  double number = 0;             ///< types 0 and 1
+  std::string text;              ///< type 2
+  std::vector<double> numbers;   ///< types 4 and 5
+};
+
+/// A projection image as read, before any correction. Pixels are row-major in FILE
+/// order (row 0 first as stored). Metadata in mm / degrees as the file gives them
+/// converted to mm; NaN where the file has no value.
+struct RawProjection {
+  std::string file;
+  std::string format;            ///< "HND", "HNC", "XIM", "DICOM"
+  std::int64_t width = 0, height = 0;
+  std::vector<float> pixels;     ///< intensity, width*height
+  double gantry_deg = NAN;       ///< vendor gantry angle (IEC, degrees)
+  double rtk_angle_deg = NAN;    ///< RTK/IEC gantry angle of the kV source (degrees)
+  double sad_mm = NAN;           ///< source to isocentre
+  double sdd_mm = NAN;           ///< source to detector
+  double pixel_u_mm = NAN, pixel_v_mm = NAN;  ///< at the detector
+  double detector_lat_mm = NAN;  ///< lateral detector shift (half fan)
+  double detector_lng_mm = NAN;
+  double norm_chamber = NAN;
+  double kv = NAN, ma = NAN;
+  double time_s = NAN;           ///< exposure time (HND gating tag, DICOM acquisition time; s)
+  bool empty_frame = false;      ///< XIM frame with width or height 0
+  /// Every header field as text, in file order (for `ct4d info`).
+  std::vector<std::pair<std::string, std::string>> header;
+};
+
+/// Parses the HND/HNC header of `bytes`.
+HndHeader parse_hnd_header(const std::uint8_t* bytes, std::size_t size, const std::string& source);
+/// Decodes Varian's compressed stream (HND pixels after the 1024-byte header, XIM with
+/// its table/stream sizes) into width*height uint32 values, bit-exact. Every read is
+/// checked against `size`; `consumed` receives the bytes used.
+std::vector<std::uint32_t> decode_hnd_pixels(const std::uint8_t* bytes, std::size_t size,
+                                             std::uint32_t width, std::uint32_t height,
+                                             const std::string& source, std::size_t* consumed = nullptr);
+RawProjection parse_hnd(const std::uint8_t* bytes, std::size_t size, const std::string& source);
+RawProjection parse_hnc(const std::uint8_t* bytes, std::size_t size, const std::string& source);
+RawProjection parse_xim(const std::uint8_t* bytes, std::size_t size, const std::string& source,
+                        std::vector<XimProperty>* properties = nullptr);
+/// DICOM RT Image or XA/DX-style projection (DCMTK).
+RawProjection parse_dicom_projection(const std::uint8_t* bytes, std::size_t size, const std::string& source);
+/// Reads a projection file of any supported format (by content).
+RawProjection read_projection(const std::string& path);
+
+// ---------------------------------------------------------------------------------
+// Acquisition XML
+// ---------------------------------------------------------------------------------
+
+/// Geometry from OBI ProjectionInfo.xml / acqui.xml or TrueBeam Scan.xml (mm).
+struct AcquisitionInfo {
+  std::string file;
+  std::string kind;                 ///< "OBI" or "TrueBeam"
+  double sad_mm = NAN, sdd_mm = NAN;
+  double offset_x_mm = 0, offset_y_mm = 0;  ///< projection offsets, half fan included
+  std::string fan_type;             ///< as written ("HalfFan", "FullFan", ...)
+  bool half_fan = false;
+  double start_angle_deg = NAN, stop_angle_deg = NAN;
+  double imager_res_x_mm = NAN, imager_res_y_mm = NAN;
+  std::int64_t imager_size_x = 0, imager_size_y = 0;
+};
+AcquisitionInfo parse_acquisition_xml(const std::string& text, const std::string& source);
+AcquisitionInfo read_acquisition_xml(const std::string& path);
+
+// ---------------------------------------------------------------------------------
+// Intensity to line integrals
+// ---------------------------------------------------------------------------------
+
+/// How raw intensities become line integrals ln((I0 - dark) / (I - dark)).
+struct IntensityOptions {
+  double dark = 0;                  ///< dark level (counts)
+  std::vector<float> flood;         ///< air/flood image (file order, same size), empty = none
+  double flood_norm_chamber = NAN;  ///< norm chamber of the flood image
+  double i0 = NAN;                  ///< configured I0 (counts); NaN = estimate per view
+  double i0_percentile = 99.5;      ///< percentile of a view taken as its unattenuated level
+  bool use_norm_chamber = true;     ///< scale I0 by the view's norm chamber value
+  double saturation = NAN;          ///< counts at or above are saturated; NaN = none
+  int binning = 1;                  ///< 1 or 2 (2x2 average of intensities before the log)
+};
+
+/// What happened to one view.
+struct ViewCorrection {
+  double i0 = 0;                    ///< I0 used (counts, before subtracting dark)
+  double norm_factor = 1;           ///< norm chamber scale applied to I0
+  std::int64_t dead = 0;            ///< pixels exactly 0 (with dark > 0: <= dark counted below)
+  std::int64_t saturated = 0;
+  std::int64_t non_finite = 0;
+  std::int64_t below_dark = 0;      ///< I <= dark
+  std::int64_t repaired = 0;        ///< total replaced from neighbours
+};
+
+/// Converts one view (width x height, file order) into line integrals, rows flipped
+/// (output row j = file row height-1-j) and optionally binned. `norm_chamber` NaN = none,
+/// `norm_reference` the value I0 refers to. out has (width/b)*(height/b) floats. Never
+/// writes NaN or Inf.
+ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::int64_t height,
+                                 const IntensityOptions& opt, double norm_chamber,
+                                 double norm_reference, float* out);
+
+// ---------------------------------------------------------------------------------
+// Acquisition folders and the whole ingest
+// ---------------------------------------------------------------------------------
+
+/// One file of an acquisition folder.
+struct ManifestEntry {
+  std::string path;        ///< relative to the folder
+  std::uint64_t size = 0;  ///< bytes
+  std::string sha256;      ///< lowercase hex
+  std::string role;        ///< projection, acquisition-xml, trace, planning-ct, air-scan, other
+  std::string format;      ///< HND, HNC, XIM, DICOM, VXP, DAT, XML, ...
+};
+
+/// What an acquisition folder holds and lacks.
+struct Manifest {
+  std::string root;
+  std::vector<ManifestEntry> files;
+  std::vector<std::string> found;     ///< short statements ("680 HND projections")
+  std::vector<std::string> missing;   ///< what an ingest would want and did not find
+  std::vector<std::string> warnings;
+  std::string to_json() const;
+};
+
+/// Lists and classifies a folder (recursively), with SHA-256 of every file.
+Manifest discover_acquisition(const std::string& dir);
+
+/// SHA-256 of bytes / of a file, lowercase hex.
+std::string sha256_hex(const std::uint8_t* data, std::size_t size);
+std::string sha256_file(const std::string& path);
+
+/// Options of a full ingest.
+struct IngestOptions {
+  IntensityOptions intensity;
+  PatientOrientation orientation = PatientOrientation::HFS;
+  std::optional<double> trace_offset_s;  ///< trace_time = view_time + offset
+  bool require_trace = false;
+  ProgressFn progress;
+};
+
+/// Result of ingesting an acquisition.
+struct IngestResult {
+  ProjectionStack stack;                   ///< line integrals, geometry, scan-relative time
+  std::vector<ViewCorrection> corrections; ///< per view
+  std::vector<std::string> view_files;     ///< per view
+  std::vector<double> gating_time_tag_s;   ///< per view, as in the headers (NaN if none)
+  std::optional<AcquisitionInfo> acquisition;
+  std::optional<RpmTrace> trace;
+  std::optional<TraceSync> sync;
+  Manifest manifest;
+  std::int64_t skipped_empty_frames = 0;
+};
+
+/// Builds the stack from projection files (sorted by angle order of acquisition:
+/// the order given). Geometry from `acq` when given, else from the headers.
+IngestResult ingest_projections(const std::vector<std::string>& files, const IngestOptions& opt,
+                                const AcquisitionInfo* acq = nullptr);
+/// Discovers the folder, reads projections, XML, trace; checks sizes, angles, times.
+IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt);
+
+/// JSON header of any supported file (HND, HNC, XIM, VXP, DAT, DICOM, acquisition XML).
+std::string describe_file_json(const std::string& path);
+
+// ---------------------------------------------------------------------------------
+// Planning CT
+// ---------------------------------------------------------------------------------
+
+struct CtOptions {
+  double mu_water_per_mm = 0.0195;  ///< attenuation of water at the effective energy (1/mm)
+  bool keep_hu = false;             ///< true: volume in HU instead of 1/mm
+  double spacing_tolerance_mm = 0.01;
+  bool allow_tilt = false;          ///< a gantry-tilted series is an error unless allowed
+  bool allow_missing = false;       ///< gaps (missing slices) are an error unless allowed
+};
+
+/// What was found in a CT series.
+struct CtSeriesReport {
+  std::string series_uid;
+  std::string frame_of_reference_uid;
+  std::size_t slices = 0;
+  double slice_spacing_mm = 0;        ///< median
+  bool uneven_spacing = false;
+  double tilt_rad = 0;                ///< angle between slice normal and stacking direction
+  std::vector<std::size_t> gaps;      ///< slice index after which a slice is missing
+  std::vector<std::string> warnings;
+};
+
+struct PlanningCt {
+  Volume volume;                      ///< 1/mm (or HU with keep_hu), LPS
+  std::string unit;                   ///< "1/mm" or "HU"
+  CtSeriesReport report;
+};
+
+/// Reads a CT series from files (any order). Mixed series (several Series Instance
+/// UIDs or sizes) are an error naming both.
+PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptions& opt = {});
+/// All *.dcm (or DICOM-magic) files of a folder.
+PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt = {});
+
+}  // namespace ct4d::ingest

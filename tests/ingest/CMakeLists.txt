@@ -1,0 +1,1 @@
+ct4d_add_test(ct4d_ingest_tests SOURCES rpm_test.cpp LIBS ct4d_ingest TIMEOUT 120)
