@@ -38,5 +38,10 @@ if command -v "$PY" >/dev/null 2>&1; then
     echo "setup: installing pydicom and numpy for the tests"
     "$PY" -m pip install -q pydicom numpy || echo "setup: warning: pip install failed; python checks will skip"
   fi
+  # RTK as an independent reference for the geometry and FDK tests.
+  if ! "$PY" -c "from itk import RTK" >/dev/null 2>&1; then
+    echo "setup: installing itk-rtk (reference for the tests)"
+    "$PY" -m pip install -q itk-rtk || echo "setup: warning: itk-rtk not installed; RTK reference checks will skip"
+  fi
 fi
 echo "setup: done"

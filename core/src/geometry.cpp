@@ -80,6 +80,9 @@ std::array<double, 12> rtk_matrix(const ViewGeometry& g) {
     m[j] += tu * m[8 + j];
     m[4 + j] += tv * m[8 + j];
   }
+  // RTK's magnification matrix has w = z - sid (negative in front of the source);
+  // the same projective map, scaled by -1, as RTK's reader compares entries exactly.
+  for (auto& e : m) e = -e;
   return m;
 }
 
