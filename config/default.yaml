@@ -17,4 +17,4 @@ log:
 physics:
   # [1/mm] Linear attenuation of water at the effective beam energy;
   # HU = 1000 (mu - mu_water) / mu_water. Range 1e-4..1.
-  mu_water_per_mm: 0.02
+  mu_water_per_mm: 0.0195
