@@ -15,6 +15,7 @@ enum SignalFlag : std::uint32_t {
   kSignalIrregular = 1u << 1,       ///< RPM validflag -2 or detected outlier cycle
   kSignalGap = 1u << 2,             ///< no data near this time
   kSignalExcluded = 1u << 3,        ///< excluded by policy
+  kSignalExtrapolated = 1u << 4,    ///< phase extrapolated before the first / after the last end inhale
 };
 
 /// A sampled breathing signal. Time in seconds on the signal's own clock (`clock`

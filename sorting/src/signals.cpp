@@ -1,0 +1,386 @@
+// Breathing signals: the RPM trace and its sync, the body-area surrogate from the
+// projections, the Amsterdam shroud.
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <string>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
+#include "ct4d/sorting.hpp"
+#include "util.hpp"
+
+namespace ct4d::sorting {
+
+using detail::kNaN;
+
+bool ttlin_window(const std::vector<double>& time_s, const std::vector<int>& ttlin, int active_level,
+                  double* start_s, double* end_s) {
+  std::size_t best_a = 0, best_n = 0;
+  for (std::size_t i = 0; i < ttlin.size() && i < time_s.size();) {
+    if (ttlin[i] != active_level) {
+      ++i;
+      continue;
+    }
+    std::size_t j = i;
+    while (j < ttlin.size() && j < time_s.size() && ttlin[j] == active_level) ++j;
+    if (j - i > best_n) {
+      best_n = j - i;
+      best_a = i;
+    }
+    i = j;
+  }
+  if (best_n < 2) return false;
+  *start_s = time_s[best_a];
+  *end_s = time_s[best_a + best_n - 1];
+  return true;
+}
+
+SyncReport sync_rpm(const std::vector<double>& rpm_time_s, const std::vector<int>& ttlin,
+                    const std::vector<double>& projection_time_s, const std::vector<double>& tags_rpm_s,
+                    double fixed_offset_s, double tolerance_s) {
+  if (projection_time_s.empty()) throw InvalidArgument("sync_rpm: no projection times");
+  SyncReport r;
+  const double p0 = *std::min_element(projection_time_s.begin(), projection_time_s.end());
+  const double p1 = *std::max_element(projection_time_s.begin(), projection_time_s.end());
+  r.projection_span_s = p1 - p0;
+  r.window_start_s = r.window_end_s = kNaN;
+  double ws, we;
+  const bool have_window = ttlin_window(rpm_time_s, ttlin, 0, &ws, &we);
+  if (have_window) {
+    r.window_start_s = ws;
+    r.window_end_s = we;
+  }
+  char buf[300];
+  if (std::isfinite(fixed_offset_s)) {
+    r.method = "offset";
+    r.offset_s = fixed_offset_s;
+    if (have_window) {
+      r.disagreement_s = std::abs((p0 + r.offset_s) - ws);
+      std::snprintf(buf, sizeof buf, "configured offset; first projection %.3f s from the ttlin window start",
+                    r.disagreement_s);
+      r.note = buf;
+    }
+  } else if (!tags_rpm_s.empty()) {
+    if (tags_rpm_s.size() != projection_time_s.size())
+      throw InvalidArgument("sync_rpm: " + std::to_string(tags_rpm_s.size()) + " time tags for " +
+                            std::to_string(projection_time_s.size()) + " projections");
+    std::vector<double> off;
+    for (std::size_t i = 0; i < tags_rpm_s.size(); ++i) off.push_back(tags_rpm_s[i] - projection_time_s[i]);
+    r.method = "time-tags";
+    r.offset_s = detail::median(off);
+    double spread = 0;
+    for (double o : off)
+      if (std::isfinite(o)) spread = std::max(spread, std::abs(o - r.offset_s));
+    r.disagreement_s = spread;
+    if (have_window) {
+      std::snprintf(buf, sizeof buf, "time tags; their first projection lies %.3f s from the ttlin window start",
+                    (p0 + r.offset_s) - ws);
+      r.note = buf;
+    }
+  } else if (have_window) {
+    r.method = "ttlin";
+    r.offset_s = ws - p0;
+    r.disagreement_s = std::abs((we - ws) - r.projection_span_s);
+    std::snprintf(buf, sizeof buf, "x-ray window %.3f s long, projections span %.3f s", we - ws, r.projection_span_s);
+    r.note = buf;
+  } else {
+    throw InputError("rpm trace", "ttlin", "no x-ray window",
+                     "cannot sync the trace with the projections; give time tags or an offset");
+  }
+  r.ok = r.disagreement_s <= tolerance_s;
+  return r;
+}
+
+int rpm_inhale_sign(const BreathingSignal& rpm, double* agreement) {
+  if (agreement) *agreement = kNaN;
+  if (rpm.device_phase.size() != rpm.size() || rpm.size() < 3) return 0;
+  std::vector<double> a, c;
+  for (std::size_t i = 0; i < rpm.size(); ++i) {
+    if (!rpm.flags.empty() && rpm.flags[i]) continue;
+    if (!std::isfinite(rpm.value[i]) || !std::isfinite(rpm.device_phase[i])) continue;
+    a.push_back(rpm.value[i]);
+    c.push_back(std::cos(rpm.device_phase[i]));
+  }
+  const double r = detail::pearson(a, c);
+  if (!std::isfinite(r)) return 0;
+  if (agreement) *agreement = std::abs(r);
+  return r < 0 ? -1 : 1;
+}
+
+BreathingSignal rpm_signal(const BreathingSignal& rpm, int sign) {
+  rpm.validate("rpm_signal");
+  if (sign == 0) sign = rpm_inhale_sign(rpm);
+  if (sign == 0) sign = 1;
+  BreathingSignal s = rpm;
+  if (s.source.empty()) s.source = "rpm";
+  for (auto& v : s.value) v *= sign;
+  return s;
+}
+
+std::vector<double> remove_angle_trend(const std::vector<double>& value, const std::vector<double>& angle_rad,
+                                       int harmonics) {
+  if (value.size() != angle_rad.size()) throw InvalidArgument("remove_angle_trend: lengths differ");
+  const int k = std::max(0, harmonics);
+  const int m = 1 + 2 * k;
+  std::vector<double> ata(m * m, 0.0), atb(m, 0.0), row(m);
+  std::size_t used = 0;
+  for (std::size_t i = 0; i < value.size(); ++i) {
+    if (!std::isfinite(value[i]) || !std::isfinite(angle_rad[i])) continue;
+    row[0] = 1;
+    for (int h = 1; h <= k; ++h) {
+      row[2 * h - 1] = std::cos(h * angle_rad[i]);
+      row[2 * h] = std::sin(h * angle_rad[i]);
+    }
+    for (int a = 0; a < m; ++a) {
+      atb[a] += row[a] * value[i];
+      for (int b = 0; b < m; ++b) ata[a * m + b] += row[a] * row[b];
+    }
+    ++used;
+  }
+  if (used < static_cast<std::size_t>(2 * m)) throw InvalidArgument("remove_angle_trend: too few samples");
+  for (int a = 0; a < m; ++a) ata[a * m + a] += 1e-9 * (ata[0] + 1.0);
+  // Gaussian elimination with partial pivoting.
+  std::vector<double> A = ata, x = atb;
+  for (int c = 0; c < m; ++c) {
+    int p = c;
+    for (int r = c + 1; r < m; ++r)
+      if (std::abs(A[r * m + c]) > std::abs(A[p * m + c])) p = r;
+    for (int j = 0; j < m; ++j) std::swap(A[c * m + j], A[p * m + j]);
+    std::swap(x[c], x[p]);
+    for (int r = c + 1; r < m; ++r) {
+      const double f = A[r * m + c] / A[c * m + c];
+      for (int j = c; j < m; ++j) A[r * m + j] -= f * A[c * m + j];
+      x[r] -= f * x[c];
+    }
+  }
+  for (int c = m - 1; c >= 0; --c) {
+    for (int j = c + 1; j < m; ++j) x[c] -= A[c * m + j] * x[j];
+    x[c] /= A[c * m + c];
+  }
+  std::vector<double> out(value.size(), kNaN);
+  for (std::size_t i = 0; i < value.size(); ++i) {
+    if (!std::isfinite(value[i]) || !std::isfinite(angle_rad[i])) continue;
+    double f = x[0];
+    for (int h = 1; h <= k; ++h) f += x[2 * h - 1] * std::cos(h * angle_rad[i]) + x[2 * h] * std::sin(h * angle_rad[i]);
+    out[i] = value[i] - f;
+  }
+  return out;
+}
+
+namespace {
+
+// Otsu's threshold over a sample of the stack's finite pixels.
+double otsu_threshold(const ProjectionStack& st, std::int64_t r0, std::int64_t r1) {
+  std::vector<double> v;
+  const std::size_t step = std::max<std::size_t>(1, st.data.size() / 2000000);
+  const std::size_t npix = st.pixels_per_view();
+  for (std::size_t i = 0; i < st.data.size(); i += step) {
+    const std::int64_t j = static_cast<std::int64_t>((i % npix) / st.nu());
+    if (j < r0 || j >= r1) continue;
+    if (std::isfinite(st.data[i])) v.push_back(st.data[i]);
+  }
+  if (v.empty()) return kNaN;
+  const double lo = detail::percentile(v, 0.0), hi = detail::percentile(v, 0.999);
+  if (!(hi > lo)) return kNaN;
+  const int nb = 256;
+  std::vector<double> hist(nb, 0.0);
+  for (double x : v) hist[std::clamp(static_cast<int>((x - lo) / (hi - lo) * nb), 0, nb - 1)] += 1;
+  double total = static_cast<double>(v.size()), sum = 0;
+  for (int i = 0; i < nb; ++i) sum += i * hist[i];
+  double wb = 0, sb = 0, best = -1;
+  int best_i = nb / 2;
+  for (int i = 0; i < nb; ++i) {
+    wb += hist[i];
+    if (wb <= 0) continue;
+    const double wf = total - wb;
+    if (wf <= 0) break;
+    sb += i * hist[i];
+    const double mb = sb / wb, mf = (sum - sb) / wf;
+    const double between = wb * wf * (mb - mf) * (mb - mf);
+    if (between > best) {
+      best = between;
+      best_i = i;
+    }
+  }
+  return lo + (best_i + 1.0) / nb * (hi - lo);
+}
+
+cv::Mat disk(int r) { return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)); }
+
+}  // namespace
+
+BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt,
+                                 std::vector<double>* raw_area) {
+  stack.validate("body_area_signal");
+  const std::int64_t P = stack.count(), nu = stack.nu(), nv = stack.nv();
+  if (static_cast<std::int64_t>(stack.time_s.size()) != P)
+    throw InvalidArgument("body_area_signal: the stack has no acquisition time per view");
+  const std::int64_t r0 = std::clamp<std::int64_t>(opt.row_begin, 0, nv);
+  const std::int64_t r1 = opt.row_end < 0 ? nv : std::clamp<std::int64_t>(opt.row_end, r0, nv);
+  if (r1 - r0 < 1) throw InvalidArgument("body_area_signal: empty row range");
+  double thr = opt.threshold;
+  if (!(thr >= 0)) thr = otsu_threshold(stack, r0, r1);
+  if (!std::isfinite(thr)) throw InvalidArgument("body_area_signal: projections hold no finite contrast");
+  std::vector<double> area(P, kNaN);
+  std::vector<std::int64_t> bad(P, 0);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p) {
+      const float* v = stack.view(p) + r0 * nu;
+      cv::Mat mask(static_cast<int>(r1 - r0), static_cast<int>(nu), CV_8U);
+      std::int64_t nbad = 0;
+      for (std::int64_t j = 0; j < r1 - r0; ++j) {
+        auto* m = mask.ptr<unsigned char>(static_cast<int>(j));
+        for (std::int64_t i = 0; i < nu; ++i) {
+          const float x = v[j * nu + i];
+          if (!std::isfinite(x)) ++nbad;
+          m[i] = (std::isfinite(x) && x > thr) ? 255 : 0;
+        }
+      }
+      if (opt.open_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_OPEN, disk(opt.open_radius_px));
+      if (opt.close_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_CLOSE, disk(opt.close_radius_px));
+      area[p] = static_cast<double>(cv::countNonZero(mask));
+      bad[p] = nbad;
+    }
+  });
+  if (raw_area) *raw_area = area;
+  std::vector<double> ang(P);
+  for (std::int64_t p = 0; p < P; ++p) ang[p] = stack.geometry.views[p].gantry_angle_rad;
+  BreathingSignal s;
+  s.source = "body-area";
+  s.unit = "pixels";
+  s.clock = "scan";
+  s.time_s = stack.time_s;
+  s.value = remove_angle_trend(area, ang, opt.angle_harmonics);
+  s.flags.assign(P, 0);
+  for (std::int64_t p = 0; p < P; ++p)
+    if (bad[p] > (r1 - r0) * nu / 10) s.flags[p] |= kSignalGap;
+  return s;
+}
+
+BreathingSignal amsterdam_shroud_signal(const ProjectionStack& stack, const ShroudOptions& opt,
+                                        std::vector<float>* shroud) {
+  stack.validate("amsterdam_shroud_signal");
+  const std::int64_t P = stack.count(), nu = stack.nu(), nv = stack.nv();
+  if (static_cast<std::int64_t>(stack.time_s.size()) != P)
+    throw InvalidArgument("amsterdam_shroud_signal: the stack has no acquisition time per view");
+  if (nv < 8) throw InvalidArgument("amsterdam_shroud_signal: too few detector rows");
+  std::vector<double> prof(static_cast<std::size_t>(P * nv), 0.0);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p) {
+      const float* v = stack.view(p);
+      double* out = prof.data() + p * nv;
+      for (std::int64_t j = 1; j + 1 < nv; ++j) {
+        double s = 0;
+        for (std::int64_t i = 0; i < nu; ++i) {
+          const float a = v[(j + 1) * nu + i], c = v[(j - 1) * nu + i];
+          if (!std::isfinite(a) || !std::isfinite(c)) continue;
+          s += std::max(0.0, -0.5 * (static_cast<double>(a) - c));
+        }
+        out[j] = s;
+      }
+      double mean = 0;
+      for (std::int64_t j = 0; j < nv; ++j) mean += out[j];
+      mean /= nv;
+      for (std::int64_t j = 0; j < nv; ++j) out[j] -= mean;
+    }
+  });
+  if (shroud) {
+    shroud->resize(prof.size());
+    for (std::size_t i = 0; i < prof.size(); ++i) (*shroud)[i] = static_cast<float>(prof[i]);
+  }
+  const int S = std::max(1, opt.max_shift_rows);
+  BreathingSignal s;
+  s.source = "shroud";
+  s.unit = "mm";
+  s.clock = "scan";
+  s.time_s = stack.time_s;
+  s.value.assign(P, kNaN);
+  s.flags.assign(P, 0);
+  const double sv = stack.geometry.detector.spacing_v_mm;
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    std::vector<double> ref(nv);
+    for (std::int64_t p = b; p < e; ++p) {
+      std::fill(ref.begin(), ref.end(), 0.0);
+      int cnt = 0;
+      for (std::int64_t q = 0; q < P; ++q)
+        if (std::abs(stack.time_s[q] - stack.time_s[p]) <= 0.5 * opt.reference_window_s) {
+          const double* pr = prof.data() + q * nv;
+          for (std::int64_t j = 0; j < nv; ++j) ref[j] += pr[j];
+          ++cnt;
+        }
+      const double* cur = prof.data() + p * nv;
+      std::vector<double> cc(2 * S + 1, -1e300);
+      for (int sh = -S; sh <= S; ++sh) {
+        double num = 0, n1 = 0, n2 = 0;
+        for (std::int64_t j = 0; j < nv; ++j) {
+          const std::int64_t k = j + sh;
+          if (k < 0 || k >= nv) continue;
+          num += ref[j] * cur[k];
+          n1 += ref[j] * ref[j];
+          n2 += cur[k] * cur[k];
+        }
+        if (n1 > 0 && n2 > 0) cc[sh + S] = num / std::sqrt(n1 * n2);
+      }
+      int best = 0;
+      for (int i = 1; i < 2 * S + 1; ++i)
+        if (cc[i] > cc[best]) best = i;
+      double frac = 0;
+      if (best > 0 && best < 2 * S) {
+        const double ym = cc[best - 1], y0 = cc[best], yp = cc[best + 1];
+        const double den = ym - 2 * y0 + yp;
+        if (den < 0) frac = std::clamp(0.5 * (ym - yp) / den, -0.5, 0.5);
+      }
+      if (cc[best] <= -1e299 || cnt == 0) {
+        s.flags[p] |= kSignalGap;
+        continue;
+      }
+      if (best == 0 || best == 2 * S) s.flags[p] |= kSignalTrackingLost;
+      s.value[p] = -(best - S + frac) * sv;
+    }
+  });
+  for (std::int64_t p = 0; p < P; ++p)
+    if (!std::isfinite(s.value[p])) s.value[p] = 0.0;
+  return s;
+}
+
+std::vector<double> interpolate(const BreathingSignal& s, const std::vector<double>& t) {
+  std::vector<double> tt, vv;
+  for (std::size_t i = 0; i < s.size(); ++i)
+    if (std::isfinite(s.value[i]) && std::isfinite(s.time_s[i])) {
+      tt.push_back(s.time_s[i]);
+      vv.push_back(s.value[i]);
+    }
+  std::vector<double> out(t.size());
+  for (std::size_t i = 0; i < t.size(); ++i) out[i] = detail::interp(tt, vv, t[i]);
+  return out;
+}
+
+double signal_correlation(const BreathingSignal& a, const BreathingSignal& b, double highpass_s) {
+  auto hp = [highpass_s](const BreathingSignal& s) {
+    std::vector<double> v = s.value;
+    if (highpass_s <= 0) return v;
+    std::vector<double> out(v.size(), kNaN);
+    for (std::size_t i = 0; i < v.size(); ++i) {
+      double sum = 0;
+      int n = 0;
+      for (std::size_t j = 0; j < v.size(); ++j)
+        if (std::abs(s.time_s[j] - s.time_s[i]) <= 0.5 * highpass_s && std::isfinite(v[j])) {
+          sum += v[j];
+          ++n;
+        }
+      if (n > 0 && std::isfinite(v[i])) out[i] = v[i] - sum / n;
+    }
+    return out;
+  };
+  BreathingSignal bb = b;
+  bb.value = hp(b);
+  const auto bi = interpolate(bb, a.time_s);
+  return detail::pearson(hp(a), bi);
+}
+
+}  // namespace ct4d::sorting

@@ -1,0 +1,356 @@
+// Sorting on synthetic traces with a known phase: peaks, phase, bins, coverage, outputs.
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/sorting.hpp"
+#include "synthetic.hpp"
+
+namespace ct4d::sorting {
+namespace {
+
+using testing::make_synth;
+using testing::phase_distance;
+using testing::quantile;
+using testing::SynthOptions;
+
+constexpr double kPi = 3.14159265358979323846;
+
+struct Err {
+  double median, p95;
+};
+
+// Phase error over samples in regular cycles, away from the trace ends.
+Err phase_error(const testing::Synth& s, const BreathingModel& m, PhaseMethod method) {
+  std::vector<double> e;
+  const double t_end = s.signal.time_s.back();
+  for (std::size_t i = 0; i < s.signal.size(); i += 3) {
+    const double t = s.signal.time_s[i];
+    if (s.irregular[i] || t < 5 || t > t_end - 5) continue;
+    const double p = phase_at(m, t, method);
+    if (!std::isfinite(p)) {
+      e.push_back(0.5);
+      continue;
+    }
+    e.push_back(phase_distance(p, s.phase[i]));
+  }
+  return {quantile(e, 0.5), quantile(e, 0.95)};
+}
+
+TEST(SortingExtrema, CleanCos4PeaksMatchTruth) {
+  SynthOptions o;
+  const auto s = make_synth(o);
+  const auto m = find_extrema(s.signal);
+  // Every true peak inside (2 s, end - 2 s) is found within 0.1 s.
+  int matched = 0, expected = 0;
+  for (double c : s.cycle_start) {
+    if (c < 2 || c > o.duration_s - 2) continue;
+    ++expected;
+    for (const auto& e : m.extrema)
+      if (e.peak && std::abs(e.time_s - c) < 0.1) {
+        ++matched;
+        break;
+      }
+  }
+  EXPECT_EQ(matched, expected);
+  EXPECT_NEAR(m.median_period_s, 4.0, 0.25);
+  EXPECT_GT(m.quality, 0.9);
+  const auto err = phase_error(s, m, PhaseMethod::kLinear);
+  EXPECT_LT(err.median, 0.01);
+  EXPECT_LT(err.p95, 0.02);
+}
+
+TEST(SortingExtrema, NoiseDriftAndIrregularCycles) {
+  SynthOptions o;
+  o.noise_sd = 0.05;
+  o.drift_per_s = 0.01;  // 1.2 amplitudes over the trace
+  o.deep_breath_at_s = 40;
+  o.pause_at_s = 80;
+  o.n = 3;
+  const auto s = make_synth(o);
+  const auto m = find_extrema(s.signal);
+  const auto err = phase_error(s, m, PhaseMethod::kLinear);
+  EXPECT_LT(err.median, 0.02);
+  EXPECT_LT(err.p95, 0.05);
+  // The local phase pins end exhale, which a flat cos^6 valley under noise places
+  // less well; the truth here is linear between peaks, so it is looser by design.
+  const auto err_local = phase_error(s, m, PhaseMethod::kLocal);
+  EXPECT_LT(err_local.median, 0.04);
+  EXPECT_LT(err_local.p95, 0.12);
+  // The deep breath and the pause are flagged; most others are not.
+  bool deep = false, pause = false;
+  int flagged = 0;
+  for (const auto& c : m.cycles) {
+    if (c.flags) ++flagged;
+    if (c.flags && c.start_s <= 40.5 && c.end_s >= 39.5) deep = true;
+    if (c.flags && c.start_s <= 80.5 && c.end_s >= 79.5) pause = true;
+  }
+  EXPECT_TRUE(deep);
+  EXPECT_TRUE(pause);
+  EXPECT_LE(flagged, 5);
+  EXPECT_LT(m.quality, 0.95);
+  EXPECT_GT(m.quality, 0.5);
+}
+
+TEST(SortingExtrema, HeavyNoiseStillWithinContract) {
+  SynthOptions o;
+  o.noise_sd = 0.15;
+  o.n = 1;
+  o.seed = 11;
+  const auto s = make_synth(o);
+  const auto m = find_extrema(s.signal);
+  const auto err = phase_error(s, m, PhaseMethod::kLinear);
+  EXPECT_LT(err.median, 0.02);
+  EXPECT_LT(err.p95, 0.05);
+}
+
+TEST(SortingExtrema, GapsSplitSegmentsAndPhaseNeverCrossesThem) {
+  SynthOptions o;
+  o.dt_s = 0.2;
+  const auto full = make_synth(o);
+  BreathingSignal cut;
+  std::vector<double> truth;
+  for (std::size_t i = 0; i < full.signal.size(); ++i) {
+    const double t = full.signal.time_s[i];
+    if (std::fmod(t, 20.0) < 12.0) {  // 12 s on, 8 s gap: cine-like couch positions
+      cut.time_s.push_back(t);
+      cut.value.push_back(full.signal.value[i]);
+      truth.push_back(full.phase[i]);
+    }
+  }
+  const auto m = find_extrema(cut);
+  EXPECT_EQ(m.segment_start_s.size(), 6u);
+  EXPECT_TRUE(std::isnan(phase_at(m, 15.0, PhaseMethod::kLinear)));
+  std::vector<double> e;
+  for (std::size_t i = 0; i < cut.size(); ++i) e.push_back(phase_distance(phase_at(m, cut.time_s[i], PhaseMethod::kLinear), truth[i]));
+  EXPECT_LT(quantile(e, 0.5), 0.02);
+  EXPECT_LT(quantile(e, 0.95), 0.06);  // extrapolated ends included
+}
+
+TEST(SortingExtrema, RejectsBadInput) {
+  BreathingSignal s;
+  s.time_s = {0, 1, 2};
+  s.value = {0, 1, 0};
+  EXPECT_THROW(find_extrema(s), InvalidArgument);
+  s.value = {0, 1};
+  EXPECT_THROW(find_extrema(s), InvalidArgument);
+}
+
+TEST(SortingExtrema, NonFiniteSamplesAreSkipped) {
+  SynthOptions o;
+  auto s = make_synth(o);
+  for (std::size_t i = 100; i < s.signal.size(); i += 97) s.signal.value[i] = NAN;
+  const auto m = find_extrema(s.signal);
+  const auto err = phase_error(s, m, PhaseMethod::kLinear);
+  EXPECT_LT(err.median, 0.01);
+  for (double d : m.detrended) EXPECT_FALSE(std::isinf(d));
+}
+
+TEST(SortingBins, PhaseAndAmplitudeBins) {
+  EXPECT_EQ(phase_bin(0.0, 10), 0);
+  EXPECT_EQ(phase_bin(0.999, 10), 9);
+  EXPECT_EQ(phase_bin(0.25, 4), 1);
+  EXPECT_EQ(phase_bin(NAN, 10), -1);
+  // Amplitude: exhale bins 0..4 from high to low, inhale 5..9 from low to high.
+  EXPECT_EQ(amplitude_bin(1.0, false, 10), 0);
+  EXPECT_EQ(amplitude_bin(0.05, false, 10), 4);
+  EXPECT_EQ(amplitude_bin(0.05, true, 10), 5);
+  EXPECT_EQ(amplitude_bin(0.95, true, 10), 9);
+}
+
+TEST(SortingBins, CoverageFullAndShortScans) {
+  std::vector<double> all;
+  for (int i = 0; i < 360; ++i) all.push_back(i * kPi / 180);
+  const auto full = scan_arc(all);
+  EXPECT_TRUE(full.full);
+  double cov, gap;
+  angular_coverage({0.0, kPi / 2, kPi, 1.5 * kPi}, full, &cov, &gap);
+  EXPECT_NEAR(gap, kPi / 2, 1e-9);
+  EXPECT_NEAR(cov, 1.5 * kPi, 1e-9);
+  // A 200 degree scan from 100 to 300 degrees: the scan's own ends count.
+  std::vector<double> part;
+  for (int i = 100; i <= 300; ++i) part.push_back(i * kPi / 180);
+  const auto arc = scan_arc(part);
+  EXPECT_FALSE(arc.full);
+  EXPECT_NEAR(arc.arc_rad, 200 * kPi / 180, 1e-9);
+  angular_coverage({150 * kPi / 180, 200 * kPi / 180}, arc, &cov, &gap);
+  EXPECT_NEAR(cov, 50 * kPi / 180, 1e-9);
+  EXPECT_NEAR(gap, 100 * kPi / 180, 1e-9);  // 200..300
+}
+
+// A 60 s, 360 degree scan at 10 views/s on a synthetic trace.
+struct Scan {
+  std::vector<double> t, a;
+};
+Scan make_scan(double duration = 60, double rate = 10) {
+  Scan s;
+  for (int i = 0; i < duration * rate; ++i) {
+    s.t.push_back(5 + i / rate);
+    s.a.push_back(2 * kPi * i / (duration * rate));
+  }
+  return s;
+}
+
+TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
+  SynthOptions o;
+  o.noise_sd = 0.03;
+  o.deep_breath_at_s = 30;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  BinOptions bo;
+  bo.max_gap_rad = 80 * kPi / 180;  // the deep breath removes two cycles: about 72 degrees
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
+  ASSERT_EQ(r.table.rows.size(), scan.t.size());
+  ASSERT_EQ(r.bin_reports.size(), 10u);
+  EXPECT_GT(r.excluded_views, 20);   // the deep-breath cycle
+  EXPECT_LT(r.excluded_views, 120);
+  // Views of the deep breath are excluded and flagged.
+  for (const auto& row : r.table.rows)
+    if (std::abs(row.time_s - 30) < 0.3) {
+      EXPECT_EQ(row.bin, -1);
+      EXPECT_TRUE(row.flags & kSignalExcluded);
+      EXPECT_TRUE(row.flags & kSignalIrregular);
+    }
+  // Mean true state per bin: decreasing from bin 0 to mid, then increasing.
+  std::vector<double> sum(10, 0), cnt(10, 0);
+  for (const auto& row : r.table.rows) {
+    if (row.bin < 0) continue;
+    const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+    sum[row.bin] += std::pow(std::cos(kPi * syn.phase[i]), 4);
+    cnt[row.bin] += 1;
+  }
+  for (int b = 0; b < 10; ++b) sum[b] /= std::max(1.0, cnt[b]);
+  for (int b = 0; b < 4; ++b) EXPECT_GT(sum[b], sum[b + 1]) << b;
+  for (int b = 5; b < 9; ++b) EXPECT_LT(sum[b], sum[b + 1]) << b;
+  for (const auto& br : r.bin_reports) {
+    EXPECT_GT(br.views, 35);
+    EXPECT_LT(br.largest_gap_rad, 80 * kPi / 180);
+    EXPECT_GT(br.coverage_rad, 270 * kPi / 180);
+    EXPECT_TRUE(br.usable) << br.problem;
+    EXPECT_NEAR(br.mean_phase, (br.bin + 0.5) / 10, 0.03);
+  }
+}
+
+TEST(SortingBins, AmplitudeModeKeepsInhaleAndExhaleApart) {
+  SynthOptions o;
+  o.n = 1;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  BinOptions bo;
+  bo.mode = BinMode::kAmplitude;
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
+  for (const auto& row : r.table.rows) {
+    if (row.bin < 0) continue;
+    const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+    const bool exhaling = std::fmod(syn.phase[i], 1.0) < 0.5;
+    const double ph = std::fmod(syn.phase[i], 1.0);
+    if (std::abs(ph - 0.5) > 0.04 && ph > 0.04 && ph < 0.96) EXPECT_EQ(row.bin < 5, exhaling) << row.time_s;
+  }
+  EXPECT_THROW({ bo.bins = 9; sort_views(m, scan.t, scan.a, {}, {}, bo); }, ConfigError);
+}
+
+TEST(SortingBins, PolicyTurnsPoorBinsIntoErrors) {
+  SynthOptions o;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan(20, 3);  // 60 views over 20 s: too few per bin
+  BinOptions bo;
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
+  EXPECT_FALSE(r.warnings.empty());
+  EXPECT_FALSE(r.bin_reports[0].usable);
+  bo.bin_policy = Policy::kError;
+  EXPECT_THROW(sort_views(m, scan.t, scan.a, {}, {}, bo), InputError);
+}
+
+TEST(SortingSignals, RpmSignFromDevicePhase) {
+  BreathingSignal s;
+  for (int i = 0; i < 400; ++i) {
+    const double ph = std::fmod(i * 0.05, 2 * kPi);
+    s.time_s.push_back(i * 0.04);
+    s.device_phase.push_back(ph);
+    s.value.push_back(-std::cos(ph));  // end inhale (phase 0) at low amplitude
+  }
+  double agree = 0;
+  EXPECT_EQ(rpm_inhale_sign(s, &agree), -1);
+  EXPECT_GT(agree, 0.99);
+  const auto up = rpm_signal(s);
+  EXPECT_NEAR(up.value[0], 1.0, 1e-12);
+}
+
+TEST(SortingSignals, TtlinSyncAndDisagreement) {
+  std::vector<double> t;
+  std::vector<int> ttl;
+  for (int i = 0; i < 1000; ++i) {
+    t.push_back(100 + i * 0.04);
+    ttl.push_back(i >= 200 && i <= 700 ? 0 : 1);
+  }
+  std::vector<double> proj;
+  for (int i = 0; i <= 200; ++i) proj.push_back(i * 0.1);  // 20 s
+  const auto r = sync_rpm(t, ttl, proj, {}, NAN, 0.5);
+  EXPECT_EQ(r.method, "ttlin");
+  EXPECT_NEAR(r.offset_s, 108.0, 1e-9);
+  EXPECT_NEAR(r.disagreement_s, 0.0, 1e-9);
+  EXPECT_TRUE(r.ok);
+  std::vector<double> proj2 = proj;
+  for (auto& x : proj2) x *= 1.1;  // 22 s of projections in a 20 s window
+  EXPECT_FALSE(sync_rpm(t, ttl, proj2, {}, NAN, 0.5).ok);
+  std::vector<double> tags;
+  for (double p : proj) tags.push_back(p + 108.2);
+  const auto rt = sync_rpm(t, ttl, proj, tags, NAN, 0.5);
+  EXPECT_EQ(rt.method, "time-tags");
+  EXPECT_NEAR(rt.offset_s, 108.2, 1e-9);
+  std::vector<int> none(t.size(), 1);
+  EXPECT_THROW(sync_rpm(t, none, proj, {}, NAN), InputError);
+}
+
+TEST(SortingSignals, AngleTrendRemoval) {
+  std::vector<double> v, a, breath;
+  for (int i = 0; i < 600; ++i) {
+    const double ang = 2 * kPi * i / 600.0, t = i * 0.1;
+    a.push_back(ang);
+    breath.push_back(std::sin(2 * kPi * t / 4.0));
+    v.push_back(1000 + 300 * std::cos(2 * ang) + 80 * std::sin(ang) + 50 * breath.back());
+  }
+  const auto r = remove_angle_trend(v, a, 4);
+  double err = 0;
+  for (std::size_t i = 0; i < r.size(); ++i) err = std::max(err, std::abs(r[i] - 50 * breath[i]));
+  EXPECT_LT(err, 2.0);  // of a 50-unit breathing swing beside a 300-unit angle trend
+}
+
+TEST(SortingOutput, CsvRoundTripAndPng) {
+  SynthOptions o;
+  o.deep_breath_at_s = 30;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, BinOptions{});
+  const std::string dir = ::testing::TempDir();
+  write_phase_csv(dir + "/phases.csv", r.table);
+  const auto back = read_phase_csv(dir + "/phases.csv");
+  ASSERT_EQ(back.rows.size(), r.table.rows.size());
+  for (std::size_t i = 0; i < back.rows.size(); i += 37) {
+    EXPECT_EQ(back.rows[i].bin, r.table.rows[i].bin);
+    EXPECT_NEAR(back.rows[i].phase, r.table.rows[i].phase, 1e-5);
+    EXPECT_NEAR(back.rows[i].angle_rad, r.table.rows[i].angle_rad, 1e-6);
+    EXPECT_EQ(back.rows[i].flags, r.table.rows[i].flags);
+  }
+  write_sort_png(dir + "/sort.png", syn.signal, m, r);
+  std::ifstream f(dir + "/sort.png", std::ios::binary);
+  char sig[8] = {};
+  f.read(sig, 8);
+  EXPECT_EQ(std::string(sig + 1, 3), "PNG");
+  const auto js = summary_json(m, r, nullptr, {{"rpm/body-area", 0.97}});
+  EXPECT_NE(js.find("\"bin_reports\""), std::string::npos);
+  EXPECT_NE(js.find("\"rpm/body-area\": 0.9700"), std::string::npos);
+  EXPECT_THROW(write_phase_csv("/nonexistent-dir/x.csv", r.table), InputError);
+}
+
+}  // namespace
+}  // namespace ct4d::sorting
