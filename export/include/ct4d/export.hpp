@@ -1,0 +1,85 @@
+#pragma once
+/// @file export.hpp
+/// The export stage: DICOM CT series (CT Image Storage) from volumes in HU, through
+/// DCMTK. A series is written into a temporary folder beside the target and renamed
+/// into place when complete, so no reader ever sees half a series.
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "ct4d/core/volume.hpp"
+
+namespace ct4d::exporter {
+
+/// A new globally unique DICOM UID (DCMTK's generator under its site root).
+std::string new_uid();
+
+/// Converts attenuation (1/mm) to HU: HU = 1000 (mu - mu_water) / mu_water.
+Volume hu_from_mu(const Volume& mu, double mu_water_per_mm);
+
+/// What goes into every image of a CT series besides the pixels and the geometry.
+struct CtSeriesOptions {
+  std::string study_instance_uid;        ///< required: the caller's study
+  std::string frame_of_reference_uid;    ///< required: the caller's frame of reference
+  std::string series_instance_uid;       ///< empty: a new UID
+  std::string patient_name = "PHANTOM^CT4D";
+  std::string patient_id = "CT4D-PHANTOM";
+  std::string study_id = "1";
+  std::string study_date = "20260101";   ///< YYYYMMDD
+  std::string study_time = "100000";     ///< HHMMSS
+  std::string series_description;        ///< e.g. "CT 30%"; empty: none
+  int series_number = 1;
+  std::string patient_position = "HFS";
+  std::string body_part_examined = "CHEST";
+  std::string manufacturer = "ct4d";
+  std::string image_type = "DERIVED\\SECONDARY\\AXIAL";
+  double kvp = 120;
+  /// Stored value = round((HU - intercept) / slope), clamped to uint16.
+  double rescale_slope = 1.0, rescale_intercept = -1024.0;
+  double slice_thickness_mm = 0;         ///< 0: the slice spacing
+  /// Acquisition Time per slice (s since midnight of study_date); empty: not written.
+  std::vector<double> acquisition_time_s;
+  int instance_number_start = 1;
+  int acquisition_number = 1;
+  std::string file_prefix = "CT";        ///< files PREFIX_NNNNN.dcm
+};
+
+/// What was written.
+struct CtSeriesResult {
+  std::string dir;
+  std::string series_instance_uid;
+  std::vector<std::string> files;  ///< full paths, in slice order
+  std::int64_t clamped_voxels = 0; ///< HU outside the storable range
+};
+
+/// Writes several volumes (slabs) as one series: each slice of each volume one CT
+/// image; instance numbers run on across slabs. Used for cine CT where every couch
+/// position and time is one slab. Call add() any number of times, then commit().
+/// Nothing is visible at `out_dir` until commit() renames the staging folder.
+class CtSeriesWriter {
+ public:
+  /// `out_dir` must not exist (or be an empty folder). Throws InvalidArgument on bad
+  /// options (missing UIDs) and Error on I/O failure.
+  CtSeriesWriter(std::string out_dir, CtSeriesOptions opt);
+  ~CtSeriesWriter();  ///< removes the staging folder when commit() was not reached
+  CtSeriesWriter(const CtSeriesWriter&) = delete;
+  CtSeriesWriter& operator=(const CtSeriesWriter&) = delete;
+  /// Adds every slice (index k) of `hu` (values in HU). `acquisition_time_s` per slice
+  /// overrides the options' list when not empty.
+  void add(const Volume& hu, const std::vector<double>& acquisition_time_s = {});
+  /// Renames the staging folder to out_dir and returns what was written.
+  CtSeriesResult commit();
+
+ private:
+  std::string out_dir_, staging_;
+  CtSeriesOptions opt_;
+  CtSeriesResult result_;
+  int next_instance_ = 1;
+  bool committed_ = false;
+};
+
+/// One volume in HU as one CT series in `out_dir` (see CtSeriesWriter).
+CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, const CtSeriesOptions& opt);
+
+}  // namespace ct4d::exporter

@@ -1,0 +1,212 @@
+#include "ct4d/export.hpp"
+
+#include <dcmtk/dcmdata/dcdeftag.h>
+#include <dcmtk/dcmdata/dcfilefo.h>
+#include <dcmtk/dcmdata/dcuid.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <system_error>
+#include <unistd.h>
+
+#include "ct4d/core/errors.hpp"
+
+namespace fs = std::filesystem;
+
+namespace ct4d::exporter {
+
+namespace {
+
+/// A DS value of at most 16 characters.
+std::string ds(double v) {
+  char b[32];
+  for (int prec = 10; prec >= 1; --prec) {
+    std::snprintf(b, sizeof b, "%.*g", prec, v);
+    if (std::strlen(b) <= 16) break;
+  }
+  return b;
+}
+
+std::string tm_string(double seconds_since_midnight) {
+  double s = std::fmod(std::max(0.0, seconds_since_midnight), 86400.0);
+  const int h = static_cast<int>(s / 3600);
+  s -= h * 3600;
+  const int m = static_cast<int>(s / 60);
+  s -= m * 60;
+  char b[32];
+  std::snprintf(b, sizeof b, "%02d%02d%09.6f", h, m, s);
+  return b;
+}
+
+void put(DcmDataset* d, const DcmTagKey& tag, const std::string& v, const std::string& file) {
+  const OFCondition c = d->putAndInsertString(tag, v.c_str());
+  if (c.bad()) throw InputError(file, DcmTag(tag).getTagName(), v, std::string("DCMTK refused the value: ") + c.text());
+}
+
+bool valid_uid(const std::string& u) {
+  if (u.empty() || u.size() > 64) return false;
+  for (char c : u)
+    if (!(c == '.' || (c >= '0' && c <= '9'))) return false;
+  return true;
+}
+
+}  // namespace
+
+std::string new_uid() {
+  char b[100];
+  dcmGenerateUniqueIdentifier(b, SITE_INSTANCE_UID_ROOT);
+  return b;
+}
+
+Volume hu_from_mu(const Volume& mu, double mu_water) {
+  if (!(mu_water > 0)) throw InvalidArgument("hu_from_mu: mu_water = " + std::to_string(mu_water) + " must be > 0");
+  Volume out = mu;
+  for (float& v : out.data) v = static_cast<float>(1000.0 * (v - mu_water) / mu_water);
+  return out;
+}
+
+CtSeriesWriter::CtSeriesWriter(std::string out_dir, CtSeriesOptions opt) : out_dir_(std::move(out_dir)), opt_(std::move(opt)) {
+  if (!valid_uid(opt_.study_instance_uid))
+    throw InvalidArgument("CT series: study_instance_uid '" + opt_.study_instance_uid + "' is not a DICOM UID");
+  if (!valid_uid(opt_.frame_of_reference_uid))
+    throw InvalidArgument("CT series: frame_of_reference_uid '" + opt_.frame_of_reference_uid + "' is not a DICOM UID");
+  if (opt_.series_instance_uid.empty()) opt_.series_instance_uid = new_uid();
+  if (!valid_uid(opt_.series_instance_uid))
+    throw InvalidArgument("CT series: series_instance_uid '" + opt_.series_instance_uid + "' is not a DICOM UID");
+  if (!(opt_.rescale_slope > 0)) throw InvalidArgument("CT series: rescale_slope must be > 0");
+  std::error_code ec;
+  if (fs::exists(out_dir_) && !(fs::is_directory(out_dir_) && fs::is_empty(out_dir_)))
+    throw InvalidArgument("CT series: output folder '" + out_dir_ + "' exists and is not empty");
+  const fs::path target(out_dir_);
+  staging_ = (target.parent_path() / ("." + target.filename().string() + ".partial-" + std::to_string(::getpid()))).string();
+  fs::remove_all(staging_, ec);
+  fs::create_directories(staging_, ec);
+  if (ec) throw InputError(staging_, "folder", "", "cannot create: " + ec.message());
+  next_instance_ = opt_.instance_number_start;
+  result_.series_instance_uid = opt_.series_instance_uid;
+}
+
+CtSeriesWriter::~CtSeriesWriter() {
+  if (!committed_) {
+    std::error_code ec;
+    fs::remove_all(staging_, ec);
+  }
+}
+
+void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) {
+  if (committed_) throw InvalidArgument("CT series: add() after commit()");
+  hu.validate("CT series volume");
+  if (hu.size[0] > 65535 || hu.size[1] > 65535) throw InvalidArgument("CT series: slice larger than 65535 pixels");
+  const std::vector<double>& times = times_in.empty() ? opt_.acquisition_time_s : times_in;
+  if (!times.empty() && static_cast<std::int64_t>(times.size()) != hu.size[2])
+    throw InvalidArgument("CT series: " + std::to_string(times.size()) + " acquisition times for " +
+                          std::to_string(hu.size[2]) + " slices");
+  const std::int64_t nx = hu.size[0], ny = hu.size[1];
+  const Mat3& d = hu.direction;
+  // Row direction = index x axis, column direction = index y axis (direction columns).
+  const std::string iop = ds(d[0]) + "\\" + ds(d[3]) + "\\" + ds(d[6]) + "\\" + ds(d[1]) + "\\" + ds(d[4]) + "\\" + ds(d[7]);
+  const double thickness = opt_.slice_thickness_mm > 0 ? opt_.slice_thickness_mm : hu.spacing_mm[2];
+  std::vector<Uint16> pix(static_cast<std::size_t>(nx * ny));
+  for (std::int64_t k = 0; k < hu.size[2]; ++k) {
+    const int inst = next_instance_++;
+    char name[64];
+    std::snprintf(name, sizeof name, "%s_%05d.dcm", opt_.file_prefix.c_str(), inst);
+    const std::string path = (fs::path(staging_) / name).string();
+    const std::string final_path = (fs::path(out_dir_) / name).string();
+    DcmFileFormat ff;
+    DcmDataset* ds_ = ff.getDataset();
+    const std::string sop_uid = new_uid();
+    put(ds_, DCM_SOPClassUID, UID_CTImageStorage, path);
+    put(ds_, DCM_SOPInstanceUID, sop_uid, path);
+    put(ds_, DCM_SpecificCharacterSet, "ISO_IR 100", path);
+    put(ds_, DCM_ImageType, opt_.image_type, path);
+    put(ds_, DCM_StudyDate, opt_.study_date, path);
+    put(ds_, DCM_SeriesDate, opt_.study_date, path);
+    put(ds_, DCM_ContentDate, opt_.study_date, path);
+    put(ds_, DCM_StudyTime, opt_.study_time, path);
+    put(ds_, DCM_SeriesTime, opt_.study_time, path);
+    put(ds_, DCM_ContentTime, opt_.study_time, path);
+    if (!times.empty()) {
+      put(ds_, DCM_AcquisitionDate, opt_.study_date, path);
+      put(ds_, DCM_AcquisitionTime, tm_string(times[static_cast<std::size_t>(k)]), path);
+    }
+    put(ds_, DCM_AccessionNumber, "", path);
+    put(ds_, DCM_Modality, "CT", path);
+    put(ds_, DCM_Manufacturer, opt_.manufacturer, path);
+    put(ds_, DCM_ReferringPhysicianName, "", path);
+    if (!opt_.series_description.empty()) put(ds_, DCM_SeriesDescription, opt_.series_description, path);
+    put(ds_, DCM_PatientName, opt_.patient_name, path);
+    put(ds_, DCM_PatientID, opt_.patient_id, path);
+    put(ds_, DCM_PatientBirthDate, "", path);
+    put(ds_, DCM_PatientSex, "O", path);
+    put(ds_, DCM_BodyPartExamined, opt_.body_part_examined, path);
+    put(ds_, DCM_SliceThickness, ds(thickness), path);
+    put(ds_, DCM_KVP, ds(opt_.kvp), path);
+    put(ds_, DCM_PatientPosition, opt_.patient_position, path);
+    put(ds_, DCM_StudyInstanceUID, opt_.study_instance_uid, path);
+    put(ds_, DCM_SeriesInstanceUID, opt_.series_instance_uid, path);
+    put(ds_, DCM_StudyID, opt_.study_id, path);
+    put(ds_, DCM_SeriesNumber, std::to_string(opt_.series_number), path);
+    put(ds_, DCM_AcquisitionNumber, std::to_string(opt_.acquisition_number), path);
+    put(ds_, DCM_InstanceNumber, std::to_string(inst), path);
+    const Vec3 p = hu.world(0, 0, static_cast<double>(k));
+    put(ds_, DCM_ImagePositionPatient, ds(p[0]) + "\\" + ds(p[1]) + "\\" + ds(p[2]), path);
+    put(ds_, DCM_ImageOrientationPatient, iop, path);
+    put(ds_, DCM_FrameOfReferenceUID, opt_.frame_of_reference_uid, path);
+    put(ds_, DCM_PositionReferenceIndicator, "", path);
+    // Slice location: position along the slice normal (row x column).
+    const Vec3 n{d[3] * d[7] - d[6] * d[4], d[6] * d[1] - d[0] * d[7], d[0] * d[4] - d[3] * d[1]};
+    put(ds_, DCM_SliceLocation, ds(p[0] * n[0] + p[1] * n[1] + p[2] * n[2]), path);
+    put(ds_, DCM_SamplesPerPixel, "1", path);
+    put(ds_, DCM_PhotometricInterpretation, "MONOCHROME2", path);
+    ds_->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(ny));
+    ds_->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(nx));
+    put(ds_, DCM_PixelSpacing, ds(hu.spacing_mm[1]) + "\\" + ds(hu.spacing_mm[0]), path);  // row spacing \ column spacing
+    ds_->putAndInsertUint16(DCM_BitsAllocated, 16);
+    ds_->putAndInsertUint16(DCM_BitsStored, 16);
+    ds_->putAndInsertUint16(DCM_HighBit, 15);
+    ds_->putAndInsertUint16(DCM_PixelRepresentation, 0);
+    put(ds_, DCM_RescaleIntercept, ds(opt_.rescale_intercept), path);
+    put(ds_, DCM_RescaleSlope, ds(opt_.rescale_slope), path);
+    put(ds_, DCM_RescaleType, "HU", path);
+    put(ds_, DCM_WindowCenter, "40", path);
+    put(ds_, DCM_WindowWidth, "400", path);
+    for (std::int64_t j = 0; j < ny; ++j)
+      for (std::int64_t i = 0; i < nx; ++i) {
+        const double v = hu.at(i, j, k);
+        double s = std::isfinite(v) ? std::round((v - opt_.rescale_intercept) / opt_.rescale_slope) : 0.0;
+        if (s < 0 || s > 65535 || !std::isfinite(v)) {
+          ++result_.clamped_voxels;
+          s = std::clamp(std::isfinite(s) ? s : 0.0, 0.0, 65535.0);
+        }
+        pix[static_cast<std::size_t>(i + nx * j)] = static_cast<Uint16>(s);
+      }
+    OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, pix.data(), static_cast<unsigned long>(pix.size()));
+    if (c.bad()) throw InputError(path, "PixelData", "", c.text());
+    c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
+    if (c.bad()) throw InputError(path, "file", "", std::string("cannot write DICOM: ") + c.text());
+    result_.files.push_back(final_path);
+  }
+}
+
+CtSeriesResult CtSeriesWriter::commit() {
+  if (committed_) return result_;
+  std::error_code ec;
+  if (fs::exists(out_dir_)) fs::remove(out_dir_, ec);  // an empty folder (checked in the constructor)
+  fs::create_directories(fs::path(out_dir_).parent_path(), ec);
+  fs::rename(staging_, out_dir_, ec);
+  if (ec) throw InputError(out_dir_, "folder", staging_, "cannot rename the finished series into place: " + ec.message());
+  committed_ = true;
+  result_.dir = out_dir_;
+  return result_;
+}
+
+CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, const CtSeriesOptions& opt) {
+  CtSeriesWriter w(out_dir, opt);
+  w.add(hu);
+  return w.commit();
+}
+
+}  // namespace ct4d::exporter

@@ -1,0 +1,135 @@
+#include <gtest/gtest.h>
+
+#include <dcmtk/dcmdata/dcdeftag.h>
+#include <dcmtk/dcmdata/dcfilefo.h>
+
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <string>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/export.hpp"
+
+namespace fs = std::filesystem;
+using namespace ct4d;
+
+namespace {
+
+fs::path temp_dir(const std::string& name) {
+  fs::path p = fs::temp_directory_path() / ("ct4d_export_test_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(p);
+  return p;
+}
+
+std::string run(const std::string& cmd) {
+  std::string out;
+  std::unique_ptr<FILE, int (*)(FILE*)> f(popen(cmd.c_str(), "r"), pclose);
+  if (!f) return out;
+  std::array<char, 4096> b;
+  while (fgets(b.data(), b.size(), f.get())) out += b.data();
+  return out;
+}
+
+Volume test_volume() {
+  Volume v(20, 16, 6, {0.8, 0.9, 2.5}, {-10.5, 20.25, -30});
+  for (std::int64_t k = 0; k < 6; ++k)
+    for (std::int64_t j = 0; j < 16; ++j)
+      for (std::int64_t i = 0; i < 20; ++i) v.at(i, j, k) = static_cast<float>(-1000 + 37 * i + 11 * j + 300 * k);
+  return v;
+}
+
+}  // namespace
+
+TEST(ExportCtSeries, WritesSlicesWithGeometryAndHu) {
+  const fs::path dir = temp_dir("series");
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  o.series_description = "CT 30%";
+  for (int k = 0; k < 6; ++k) o.acquisition_time_s.push_back(36000.0 + 0.5 * k);
+  const Volume v = test_volume();
+  const auto r = exporter::write_ct_series(v, dir.string(), o);
+  ASSERT_EQ(r.files.size(), 6u);
+  EXPECT_EQ(r.clamped_voxels, 0);
+  // No staging folder left behind.
+  for (const auto& e : fs::directory_iterator(dir.parent_path()))
+    EXPECT_EQ(e.path().filename().string().find("." + dir.filename().string() + ".partial"), std::string::npos);
+  for (int k = 0; k < 6; ++k) {
+    DcmFileFormat ff;
+    ASSERT_TRUE(ff.loadFile(r.files[static_cast<std::size_t>(k)].c_str()).good());
+    DcmDataset* d = ff.getDataset();
+    Float64 x = 0, y = 0, z = 0, ps0 = 0, ps1 = 0, slope = 0, icpt = 0;
+    d->findAndGetFloat64(DCM_ImagePositionPatient, x, 0);
+    d->findAndGetFloat64(DCM_ImagePositionPatient, y, 1);
+    d->findAndGetFloat64(DCM_ImagePositionPatient, z, 2);
+    EXPECT_NEAR(x, -10.5, 1e-6);
+    EXPECT_NEAR(y, 20.25, 1e-6);
+    EXPECT_NEAR(z, -30 + 2.5 * k, 1e-6);
+    d->findAndGetFloat64(DCM_PixelSpacing, ps0, 0);
+    d->findAndGetFloat64(DCM_PixelSpacing, ps1, 1);
+    EXPECT_NEAR(ps0, 0.9, 1e-9);  // row spacing (between rows = y)
+    EXPECT_NEAR(ps1, 0.8, 1e-9);
+    d->findAndGetFloat64(DCM_RescaleSlope, slope);
+    d->findAndGetFloat64(DCM_RescaleIntercept, icpt);
+    const Uint16* px = nullptr;
+    ASSERT_TRUE(d->findAndGetUint16Array(DCM_PixelData, px).good());
+    for (int j = 0; j < 16; j += 5)
+      for (int i = 0; i < 20; i += 3) EXPECT_NEAR(px[i + 20 * j] * slope + icpt, v.at(i, j, k), 0.5);
+    OFString s;
+    d->findAndGetOFString(DCM_BodyPartExamined, s);
+    EXPECT_EQ(s, "CHEST");
+    d->findAndGetOFString(DCM_FrameOfReferenceUID, s);
+    EXPECT_EQ(std::string(s.c_str()), o.frame_of_reference_uid);
+    d->findAndGetOFString(DCM_AcquisitionTime, s);
+    EXPECT_NEAR(std::stod(std::string(s.c_str()).substr(4)), 0.5 * k, 1e-6);  // 10:00:SS.ffffff
+  }
+  // dciodvfy: no errors (warnings allowed). pydicom: rescaled HU and positions.
+  if (!run("command -v dciodvfy").empty()) {
+    const std::string out = run("dciodvfy " + r.files[0] + " 2>&1");
+    EXPECT_EQ(out.find("Error"), std::string::npos) << out;
+  }
+  if (run("python3 -c 'import pydicom' 2>&1").empty()) {
+    const std::string py =
+        "import pydicom,glob,sys\n"
+        "fs=sorted(glob.glob('" + dir.string() + "/*.dcm'))\n"
+        "ds=[pydicom.dcmread(f) for f in fs]\n"
+        "ds.sort(key=lambda d: float(d.ImagePositionPatient[2]))\n"
+        "a=ds[2].pixel_array*float(ds[2].RescaleSlope)+float(ds[2].RescaleIntercept)\n"
+        "print(len(ds), a.shape[0], a.shape[1], a[3,4], ds[0].SeriesDescription, ds[5].AcquisitionTime)\n";
+    std::ofstream(dir / "check.py") << py;
+    const std::string out = run("python3 " + (dir / "check.py").string() + " 2>&1");
+    // Row 3, column 4 of slice 2: -1000 + 37*4 + 11*3 + 600 = -219.
+    EXPECT_EQ(out, "6 16 20 -219.0 CT 30% 100002.500000\n") << out;
+  }
+  fs::remove_all(dir);
+}
+
+TEST(ExportCtSeries, RefusesBadUidsAndNonEmptyTarget) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = "1.2.3";
+  o.frame_of_reference_uid = "not-a-uid";
+  const fs::path dir = temp_dir("bad");
+  EXPECT_THROW(exporter::write_ct_series(test_volume(), dir.string(), o), InvalidArgument);
+  o.frame_of_reference_uid = "1.2.4";
+  fs::create_directories(dir);
+  std::ofstream(dir / "other.txt") << "x";
+  EXPECT_THROW(exporter::write_ct_series(test_volume(), dir.string(), o), InvalidArgument);
+  fs::remove_all(dir);
+}
+
+TEST(ExportCtSeries, ClampsAndCountsOutOfRange) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  Volume v = test_volume();
+  v.at(0, 0, 0) = -3000;
+  v.at(1, 0, 0) = std::nanf("");
+  const fs::path dir = temp_dir("clamp");
+  const auto r = exporter::write_ct_series(v, dir.string(), o);
+  EXPECT_EQ(r.clamped_voxels, 2);
+  fs::remove_all(dir);
+}
