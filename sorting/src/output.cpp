@@ -125,7 +125,7 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   const int N = r.table.bins;
   const int W = 1600, L = 90, R = 30;
   const int trace_top = 50, trace_h = 380, strip_h = 40;
-  const int cov_top = trace_top + trace_h + strip_h + 70, row_h = 26;
+  const int cov_top = trace_top + trace_h + strip_h + 100, row_h = 26;
   const int H = cov_top + N * row_h + 40;
   cv::Mat img(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
   // Time range: the views' times, widened to the signal's when it is shorter.
@@ -206,6 +206,7 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
     cv::line(img, cv::Point(x, trace_top + trace_h + 6), cv::Point(x, trace_top + trace_h + strip_h - 6),
              bin_colour(row.bin, N), 1);
   }
+  text(img, "view ticks: colour = bin, grey = excluded", cv::Point(W - 420, trace_top + trace_h + strip_h + 45), 0.45);
   text(img, "views", cv::Point(20, trace_top + trace_h + strip_h / 2 + 5), 0.45);
   char title[400];
   std::snprintf(title, sizeof title,

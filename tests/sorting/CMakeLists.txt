@@ -2,3 +2,9 @@ ct4d_add_test(ct4d_sorting_tests
   SOURCES synthetic_test.cpp
   LIBS ct4d_sorting
   TIMEOUT 120)
+if(TARGET ct4d_ingest)
+  ct4d_add_test(ct4d_sorting_real_tests
+    SOURCES rpm_real_test.cpp
+    LIBS ct4d_sorting ct4d_ingest
+    TIMEOUT 120)
+endif()
