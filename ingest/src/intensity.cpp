@@ -1,0 +1,159 @@
+// Raw intensities to line integrals: bad-pixel repair, I0, norm chamber, 2x2 binning.
+
+#include <algorithm>
+#include <cmath>
+#include <vector>
+
+#include "ct4d/ingest.hpp"
+
+namespace ct4d::ingest {
+
+namespace {
+
+/// Replaces flagged pixels by the mean of their good 8-neighbours, growing inwards
+/// over clusters; pixels never reached get `fallback`.
+void repair(std::vector<float>& img, std::vector<std::uint8_t>& bad, std::int64_t w, std::int64_t h, float fallback) {
+  std::vector<std::int64_t> todo;
+  for (std::int64_t i = 0; i < w * h; ++i)
+    if (bad[static_cast<std::size_t>(i)]) todo.push_back(i);
+  std::vector<std::pair<std::int64_t, float>> done;
+  for (int pass = 0; pass < 64 && !todo.empty(); ++pass) {
+    done.clear();
+    std::vector<std::int64_t> left;
+    for (std::int64_t i : todo) {
+      const std::int64_t x = i % w, y = i / w;
+      double s = 0;
+      int c = 0;
+      for (std::int64_t dy = -1; dy <= 1; ++dy)
+        for (std::int64_t dx = -1; dx <= 1; ++dx) {
+          const std::int64_t xx = x + dx, yy = y + dy;
+          if ((dx == 0 && dy == 0) || xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
+          const std::size_t j = static_cast<std::size_t>(xx + w * yy);
+          if (!bad[j]) {
+            s += img[j];
+            ++c;
+          }
+        }
+      if (c > 0)
+        done.emplace_back(i, static_cast<float>(s / c));
+      else
+        left.push_back(i);
+    }
+    if (done.empty()) break;
+    for (const auto& [i, v] : done) {
+      img[static_cast<std::size_t>(i)] = v;
+      bad[static_cast<std::size_t>(i)] = 0;
+    }
+    todo.swap(left);
+  }
+  for (std::int64_t i : todo) {
+    img[static_cast<std::size_t>(i)] = fallback;
+    bad[static_cast<std::size_t>(i)] = 0;
+  }
+}
+
+double percentile(const std::vector<float>& v, double pct) {
+  std::vector<float> s;
+  const std::size_t step = std::max<std::size_t>(1, v.size() / 65536);
+  s.reserve(v.size() / step + 1);
+  for (std::size_t i = 0; i < v.size(); i += step) s.push_back(v[i]);
+  const double q = std::clamp(pct, 0.0, 100.0) / 100.0;
+  const std::size_t k = std::min(s.size() - 1, static_cast<std::size_t>(q * static_cast<double>(s.size() - 1) + 0.5));
+  std::nth_element(s.begin(), s.begin() + static_cast<std::ptrdiff_t>(k), s.end());
+  return s[k];
+}
+
+std::vector<float> bin2(const std::vector<float>& in, std::int64_t w, std::int64_t h) {
+  const std::int64_t wb = w / 2, hb = h / 2;
+  std::vector<float> out(static_cast<std::size_t>(wb * hb));
+  for (std::int64_t y = 0; y < hb; ++y) {
+    const float* r0 = in.data() + (2 * y) * w;
+    const float* r1 = r0 + w;
+    float* o = out.data() + y * wb;
+    for (std::int64_t x = 0; x < wb; ++x) o[x] = 0.25f * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
+  }
+  return out;
+}
+
+}  // namespace
+
+ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::int64_t height,
+                                 const IntensityOptions& opt, double norm_chamber, double norm_reference,
+                                 float* out) {
+  if (width <= 0 || height <= 0) throw InvalidArgument("to_line_integrals: empty image");
+  if (opt.binning != 1 && opt.binning != 2)
+    throw ConfigError("ingest.binning", std::to_string(opt.binning), "must be 1 or 2");
+  if (opt.binning == 2 && (width < 2 || height < 2)) throw InvalidArgument("to_line_integrals: image too small to bin");
+  const std::size_t n = static_cast<std::size_t>(width * height);
+  if (!opt.flood.empty() && opt.flood.size() != n)
+    throw InvalidArgument("to_line_integrals: flood image size differs from the projection");
+  ViewCorrection c;
+  const float dark = static_cast<float>(opt.dark);
+  const bool sat = std::isfinite(opt.saturation);
+  std::vector<float> img(pixels, pixels + n);
+  std::vector<std::uint8_t> bad(n, 0);
+  std::int64_t nbad = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const float v = img[i];
+    if (!std::isfinite(v)) {
+      ++c.non_finite;
+    } else if (v == 0.f) {
+      ++c.dead;
+    } else if (v <= dark) {
+      ++c.below_dark;
+    } else if (sat && v >= opt.saturation) {
+      ++c.saturated;
+    } else {
+      continue;
+    }
+    bad[i] = 1;
+    ++nbad;
+  }
+  c.repaired = nbad;
+  double i0 = opt.i0;
+  const bool estimate = opt.flood.empty() && !std::isfinite(opt.i0);
+  if (nbad > 0) {
+    float fallback = dark + 1.f;
+    if (std::isfinite(i0)) fallback = static_cast<float>(i0);
+    if (nbad == static_cast<std::int64_t>(n)) {
+      std::fill(img.begin(), img.end(), fallback);
+      std::fill(bad.begin(), bad.end(), 0);
+    } else {
+      repair(img, bad, width, height, fallback);
+    }
+  }
+  std::int64_t w = width, h = height;
+  std::vector<float> flood;
+  if (!opt.flood.empty()) flood = opt.flood;
+  if (opt.binning == 2) {
+    img = bin2(img, w, h);
+    if (!flood.empty()) flood = bin2(flood, w, h);
+    w /= 2;
+    h /= 2;
+  }
+  if (opt.use_norm_chamber && !estimate && std::isfinite(norm_chamber) && norm_chamber > 0 &&
+      std::isfinite(norm_reference) && norm_reference > 0)
+    c.norm_factor = norm_chamber / norm_reference;
+  if (estimate) {
+    i0 = percentile(img, opt.i0_percentile);
+    if (!(i0 > dark)) i0 = dark + 1.0;
+  }
+  c.i0 = flood.empty() ? i0 : percentile(flood, 50.0);
+  const float minv = 1e-3f;
+  const float nf = static_cast<float>(c.norm_factor);
+  for (std::int64_t y = 0; y < h; ++y) {
+    const float* src = img.data() + (h - 1 - y) * w;
+    const float* fl = flood.empty() ? nullptr : flood.data() + (h - 1 - y) * w;
+    float* dst = out + y * w;
+    const float a0 = static_cast<float>(i0) * nf - dark;
+    for (std::int64_t x = 0; x < w; ++x) {
+      const float a = fl ? std::max(minv, fl[x] * nf - dark) : std::max(minv, a0);
+      const float b = std::max(minv, src[x] - dark);
+      const float li = std::log(a / b);
+      dst[x] = std::isfinite(li) ? li : 0.f;
+    }
+  }
+  return c;
+}
+
+}  // namespace ct4d::ingest

@@ -1,0 +1,200 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <random>
+
+#include "ct4d/ingest.hpp"
+#include "test_encode.hpp"
+
+using namespace ct4d;
+using namespace ct4d::ingest;
+
+namespace {
+const std::string kShared = CT4D_SHARED_DIR;
+const std::string kHnd = kShared + "/data/real/hnd/winkpoke_test_data_1.hnd";
+const std::string kRaw = kShared + "/data/real/hnd/winkpoke_test_data_1.decoded_u32le_1024x768.raw";
+
+std::vector<std::uint8_t> slurp(const std::string& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::vector<std::uint8_t>((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+}
+
+std::vector<std::uint32_t> random_image(std::uint32_t w, std::uint32_t h, unsigned seed) {
+  std::mt19937 rng(seed);
+  std::vector<std::uint32_t> p(static_cast<std::size_t>(w) * h);
+  std::uniform_int_distribution<int> small(-50, 50);
+  std::uniform_int_distribution<std::uint32_t> any;
+  for (std::size_t i = 0; i < p.size(); ++i) {
+    const int r = static_cast<int>(rng() % 100);
+    if (r < 2) p[i] = any(rng);                          // 4-byte differences
+    else if (r < 10) p[i] = 20000 + small(rng) * 300;    // 2-byte differences
+    else p[i] = 20000 + static_cast<std::uint32_t>(small(rng));
+  }
+  return p;
+}
+}  // namespace
+
+TEST(Hnd, RealFileDecodesBitExactAndConsumesEveryByte) {
+  const auto b = slurp(kHnd);
+  ASSERT_EQ(b.size(), 1225359u);
+  const HndHeader h = parse_hnd_header(b.data(), b.size(), kHnd);
+  ASSERT_EQ(h.size_x, 1024u);
+  ASSERT_EQ(h.size_y, 768u);
+  std::size_t used = 0;
+  const auto px = decode_hnd_pixels(b.data(), b.size(), h.size_x, h.size_y, kHnd, &used);
+  EXPECT_EQ(used, b.size());
+  const auto raw = slurp(kRaw);
+  ASSERT_EQ(raw.size(), px.size() * 4);
+  std::size_t diff = 0;
+  for (std::size_t i = 0; i < px.size(); ++i) {
+    std::uint32_t v;
+    std::memcpy(&v, raw.data() + 4 * i, 4);
+    diff += v != px[i];
+  }
+  EXPECT_EQ(diff, 0u);
+  EXPECT_EQ(px[0], 4877u);
+  EXPECT_EQ(px[5], 5079u);
+}
+
+TEST(Hnd, RealHeaderAndGeometryFields) {
+  const RawProjection r = read_projection(kHnd);
+  EXPECT_EQ(r.format, "HND");
+  EXPECT_NEAR(r.gantry_deg, 18.989, 1e-3);
+  EXPECT_NEAR(r.rtk_angle_deg, -71.011, 1e-3);
+  EXPECT_NEAR(r.rtk_angle_deg, r.gantry_deg - 90.0, 1e-9);
+  EXPECT_NEAR(r.sad_mm, 1000.0, 1e-9);
+  EXPECT_NEAR(r.sdd_mm, 1500.0, 1e-9);  // dSFD n/a: SAD - IDUPosVrt = 100 + 50 cm
+  EXPECT_NEAR(r.pixel_u_mm, 0.388, 1e-12);
+  EXPECT_NEAR(r.detector_lat_mm, 0.0, 1e-12);
+  EXPECT_NEAR(r.norm_chamber, 1164.0, 0);
+  EXPECT_GT(r.time_s, 1.5e9);  // dGatingTimeTag: epoch seconds
+  float lo = 1e30f, hi = -1e30f;
+  for (float v : r.pixels) {
+    lo = std::min(lo, v);
+    hi = std::max(hi, v);
+  }
+  EXPECT_EQ(lo, 0.f);
+  EXPECT_EQ(hi, 88230.f);
+}
+
+TEST(Hnd, RoundTripOfAllCodeWidths) {
+  for (auto [w, h] : {std::pair<std::uint32_t, std::uint32_t>{16, 9}, {1, 5}, {7, 1}, {64, 33}}) {
+    const auto p = random_image(w, h, w * 31 + h);
+    std::vector<std::uint8_t> b;
+    if ((static_cast<std::size_t>(h - 1) * w) % 4 >= 2) continue;  // table one byte short: not produced by the scanner
+    b = test::encode_hnd(p, w, h);
+    std::size_t used = 0;
+    const auto q = decode_hnd_pixels(b.data(), b.size(), w, h, "rt.hnd", &used);
+    EXPECT_EQ(q, p) << w << "x" << h;
+    EXPECT_EQ(used, b.size());
+  }
+}
+
+TEST(Hnd, RefusesLiesAndTruncation) {
+  auto b = test::encode_hnd(random_image(32, 16, 1), 32, 16);
+  // A claimed 100000 x 100000 image fails before any allocation.
+  auto big = b;
+  test::put_u32(big, 120, 100000);
+  test::put_u32(big, 124, 100000);
+  try {
+    parse_hnd(big.data(), big.size(), "big.hnd");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), "big.hnd");
+    EXPECT_NE(e.field().find("SizeX"), std::string::npos);
+    EXPECT_NE(e.value().find("100000"), std::string::npos);
+  }
+  auto huge = b;  // fits the 16384 limit but not the file
+  test::put_u32(huge, 120, 16000);
+  test::put_u32(huge, 124, 16000);
+  EXPECT_THROW(parse_hnd(huge.data(), huge.size(), "h.hnd"), InputError);
+  for (std::size_t cut : {std::size_t(10), std::size_t(1023), std::size_t(1100), b.size() - 1}) {
+    EXPECT_THROW(parse_hnd(b.data(), cut, "cut.hnd"), InputError) << cut;
+  }
+  auto code3 = b;
+  code3[1024] = 0xFF;  // every code 3
+  try {
+    parse_hnd(code3.data(), code3.size(), "c3.hnd");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(e.field().find("lookup table"), std::string::npos) << e.what();
+  }
+  auto wide = b;  // all 4-byte codes: the stream runs past the end
+  for (std::size_t k = 1024; k < 1024 + (15 * 32) / 4; ++k) wide[k] = 0xAA;
+  try {
+    parse_hnd(wide.data(), wide.size(), "w.hnd");
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("past the end"), std::string::npos) << e.what();
+  }
+  auto zero = b;
+  test::put_u32(zero, 120, 0);
+  EXPECT_THROW(parse_hnd(zero.data(), zero.size(), "z.hnd"), InputError);
+}
+
+TEST(Hnc, ReadsUint16) {
+  std::vector<std::uint16_t> p(12 * 5);
+  for (std::size_t i = 0; i < p.size(); ++i) p[i] = static_cast<std::uint16_t>(i * 1000 + 7);
+  test::HndFields f;
+  f.gantry = 45;
+  const auto b = test::encode_hnc(p, 12, 5, f);
+  const RawProjection r = parse_hnc(b.data(), b.size(), "a.hnc");
+  ASSERT_EQ(r.pixels.size(), p.size());
+  for (std::size_t i = 0; i < p.size(); ++i) EXPECT_EQ(r.pixels[i], p[i]);
+  EXPECT_NEAR(r.rtk_angle_deg, -45.0, 1e-12);
+  EXPECT_THROW(parse_hnc(b.data(), b.size() - 1, "short.hnc"), InputError);
+}
+
+TEST(Xim, CompressedAndUncompressedWithProperties) {
+  const auto p = random_image(20, 11, 5);
+  std::vector<std::uint32_t> q = p;
+  for (auto& v : q) v &= 0x7FFFFF;  // exact in float
+  test::XimFields f;
+  f.kv_source_rtn = 123.5;
+  f.det_lat_cm = 16.0;
+  for (bool comp : {true, false}) {
+    const auto b = test::encode_xim(q, 20, 11, comp, f);
+    std::vector<XimProperty> props;
+    const RawProjection r = parse_xim(b.data(), b.size(), "a.xim", &props);
+    ASSERT_EQ(r.pixels.size(), q.size());
+    for (std::size_t i = 0; i < q.size(); ++i) ASSERT_EQ(r.pixels[i], static_cast<float>(q[i])) << i;
+    EXPECT_NEAR(r.rtk_angle_deg, 123.5, 0);
+    EXPECT_NEAR(r.pixel_u_mm, 0.388, 1e-12);
+    EXPECT_NEAR(r.detector_lat_mm, 160.0, 1e-12);
+    ASSERT_EQ(props.size(), 8u);
+    EXPECT_EQ(props[6].text, "abc");
+    ASSERT_EQ(props[7].numbers.size(), 2u);
+    EXPECT_EQ(props[7].numbers[1], 2.5);
+    for (std::size_t cut = 0; cut < b.size(); cut += 7) EXPECT_THROW(parse_xim(b.data(), cut, "cut.xim"), InputError);
+  }
+  const auto e = test::encode_xim({}, 0, 0, false, f);
+  const RawProjection r = parse_xim(e.data(), e.size(), "empty.xim");
+  EXPECT_TRUE(r.empty_frame);
+}
+
+TEST(Sha256, KnownVectors) {
+  const std::string a = "abc";
+  EXPECT_EQ(sha256_hex(reinterpret_cast<const std::uint8_t*>(a.data()), a.size()),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
+  EXPECT_EQ(sha256_hex(nullptr, 0), "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
+  const std::string l = "abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq";
+  EXPECT_EQ(sha256_hex(reinterpret_cast<const std::uint8_t*>(l.data()), l.size()),
+            "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1");
+  const std::string m(1000000, 'a');
+  EXPECT_EQ(sha256_hex(reinterpret_cast<const std::uint8_t*>(m.data()), m.size()),
+            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+}
+
+TEST(Sha256, RealFilesMatchShippedChecksums) {
+  std::ifstream f(kShared + "/data/real/SHA256SUMS");
+  std::string sum, name;
+  int checked = 0;
+  while (f >> sum >> name) {
+    if (name.rfind("./", 0) == 0) name = name.substr(2);
+    if (name.rfind("hnd/", 0) != 0 && name.rfind("vxp/", 0) != 0) continue;
+    EXPECT_EQ(sha256_file(kShared + "/data/real/" + name), sum) << name;
+    ++checked;
+  }
+  EXPECT_GE(checked, 3);
+}
