@@ -18,3 +18,25 @@ physics:
   # [1/mm] Linear attenuation of water at the effective beam energy;
   # HU = 1000 (mu - mu_water) / mu_water. Range 1e-4..1.
   mu_water_per_mm: 0.0195
+
+ingest:
+  # Detector binning at ingest: 1 (none) or 2 (2x2 average of intensities). Range 1..2.
+  binning: 1
+  # [counts] Dark level subtracted from I and I0. Range 0..1e9.
+  dark: 0
+  # [counts] Unattenuated intensity I0; 0 = estimate per view from its unattenuated pixels.
+  i0: 0
+  # [%] Percentile of a view's pixels taken as its I0 when I0 is estimated. Range 50..100.
+  i0_percentile: 99.5
+  # [counts] Pixels at or above are saturated and repaired; 0 = no saturation check.
+  saturation: 0
+  # Scale a configured or flood I0 by each view's norm chamber reading.
+  use_norm_chamber: true
+  # Patient orientation on the couch: HFS | FFS | HFP | FFP.
+  orientation: HFS
+  # How the RPM clock is aligned with the projections: xray-window (ttlin) | offset.
+  trace_sync: xray-window
+  # [s] Trace time of the first projection minus its scan time (trace_sync: offset).
+  trace_offset_s: 0
+  # Refuse an acquisition without an RPM trace.
+  require_trace: false

@@ -72,6 +72,25 @@ int run_cli(int argc, char** argv) {
     runners[c] = [](const Context& ctx) { return run_devices(ctx); };
   }
 
+  // --- ingest --------------------------------------------------------------------
+  auto ingest_args = std::make_shared<IngestArgs>();
+  {
+    auto* c = app.add_subcommand("ingest", "read an acquisition folder (HND/HNC/XIM/DICOM projections, acquisition XML, "
+                                           "RPM trace, planning CT) into projections.mha, geometry.xml, trace.csv, "
+                                           "views.csv and manifest.json");
+    c->add_option("acquisition", ingest_args->acquisition, "acquisition folder")->required()->check(CLI::ExistingDirectory);
+    c->add_option("--out", ingest_args->out, "output folder")->required();
+    c->add_flag("--force", ingest_args->force, "replace the output folder if it exists");
+    runners[c] = [ingest_args](const Context& ctx) { return run_ingest(ctx, *ingest_args); };
+  }
+  // --- info ----------------------------------------------------------------------
+  auto info_args = std::make_shared<InfoArgs>();
+  {
+    auto* c = app.add_subcommand("info", "print the header of an HND, HNC, XIM, VXP, DAT, DICOM or acquisition XML file as JSON");
+    c->add_option("file", info_args->file, "the file")->required()->check(CLI::ExistingFile);
+    runners[c] = [info_args](const Context& ctx) { return run_info(ctx, *info_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

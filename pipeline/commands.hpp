@@ -23,4 +23,18 @@ int run_config_show(const Context& ctx);
 /// `ct4d devices`: prints what the CUDA runtime reports, as JSON.
 int run_devices(const Context& ctx);
 
+// --- ingest (ingest/) ------------------------------------------------------------------
+/// `ct4d ingest ACQ --out DIR`.
+struct IngestArgs {
+  std::string acquisition;  ///< acquisition folder
+  std::string out;          ///< output folder (written to DIR.partial, then renamed)
+  bool force = false;       ///< replace an existing DIR
+};
+int run_ingest(const Context& ctx, const IngestArgs& args);
+/// `ct4d info FILE`: the header of any supported file as JSON.
+struct InfoArgs {
+  std::string file;
+};
+int run_info(const Context& ctx, const InfoArgs& args);
+
 }  // namespace ct4d::pipeline

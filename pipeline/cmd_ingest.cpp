@@ -1,0 +1,147 @@
+// `ct4d ingest ACQ --out DIR`: projections (MHA), geometry (RTK XML), trace (CSV), the
+// per-view table (CSV) and the manifest (JSON), written to a temporary folder that is
+// renamed into place.
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "ct4d/image_io.hpp"
+#include "ct4d/ingest.hpp"
+#include "log.hpp"
+
+namespace fs = std::filesystem;
+
+namespace ct4d::pipeline {
+
+namespace {
+
+void write_text(const fs::path& p, const std::string& s) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f << s;
+  if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
+}
+
+nlohmann::ordered_json num_or_null(double v) {
+  return std::isfinite(v) ? nlohmann::ordered_json(v) : nlohmann::ordered_json(nullptr);
+}
+
+}  // namespace
+
+static ingest::IngestOptions ingest_options_from(const Settings& s) {
+  ingest::IngestOptions o;
+  o.intensity.binning = static_cast<int>(s.get_int("ingest.binning"));
+  o.intensity.dark = s.get_double("ingest.dark");
+  const double i0 = s.get_double("ingest.i0");
+  o.intensity.i0 = i0 > 0 ? i0 : NAN;
+  o.intensity.i0_percentile = s.get_double("ingest.i0_percentile");
+  const double sat = s.get_double("ingest.saturation");
+  o.intensity.saturation = sat > 0 ? sat : NAN;
+  o.intensity.use_norm_chamber = s.get_bool("ingest.use_norm_chamber");
+  o.orientation = parse_orientation(s.get_string("ingest.orientation"));
+  if (s.get_string("ingest.trace_sync") == "offset") o.trace_offset_s = s.get_double("ingest.trace_offset_s");
+  o.require_trace = s.get_bool("ingest.require_trace");
+  return o;
+}
+
+int run_ingest(const Context& ctx, const IngestArgs& args) {
+  const auto t0 = std::chrono::steady_clock::now();
+  ingest::IngestOptions opt = ingest_options_from(ctx.settings);
+  opt.progress = make_progress("ingest");
+  const fs::path out = args.out;
+  std::error_code ec;
+  if (fs::exists(out, ec) && !args.force)
+    throw InputError(out.string(), "--out", out.string(), "exists: give --force to replace it");
+  const ingest::IngestResult r = ingest::ingest_acquisition(args.acquisition, opt);
+  std::optional<ingest::PlanningCt> ct;
+  std::vector<std::string> ct_files;
+  for (const auto& e : r.manifest.files)
+    if (e.role == "planning-ct") ct_files.push_back((fs::path(args.acquisition) / e.path).string());
+  if (!ct_files.empty()) {
+    ingest::CtOptions co;
+    co.mu_water_per_mm = ctx.settings.get_double("physics.mu_water_per_mm");
+    ct = ingest::read_planning_ct(ct_files, co);
+  }
+
+  fs::path parent = out.has_parent_path() ? out.parent_path() : fs::path(".");
+  fs::create_directories(parent, ec);
+  const fs::path tmp = parent / (out.filename().string() + ".partial");
+  fs::remove_all(tmp, ec);
+  fs::create_directories(tmp);
+  try {
+    write_projections((tmp / "projections.mha").string(), r.stack);
+    write_rtk_geometry((tmp / "geometry.xml").string(), r.stack.geometry.views);
+    if (r.trace) ingest::write_trace_csv((tmp / "trace.csv").string(), *r.trace);
+    if (ct) write_volume((tmp / "planning_ct.mha").string(), ct->volume);
+    std::ostringstream v;
+    v.precision(12);
+    v << "index,file,gantry_angle_deg,time_s,gating_time_tag_s,trace_time_s,i0,norm_factor,repaired,dead,"
+         "saturated,non_finite,below_dark\n";
+    for (std::int64_t k = 0; k < r.stack.count(); ++k) {
+      const auto& c = r.corrections[static_cast<std::size_t>(k)];
+      v << k << ',' << fs::path(r.view_files[static_cast<std::size_t>(k)]).filename().string() << ','
+        << r.stack.geometry.views[static_cast<std::size_t>(k)].gantry_angle_rad * 180.0 / M_PI << ','
+        << (r.stack.time_s.empty() ? NAN : r.stack.time_s[static_cast<std::size_t>(k)]) << ','
+        << r.gating_time_tag_s[static_cast<std::size_t>(k)] << ','
+        << (r.sync ? r.sync->view_trace_time_s[static_cast<std::size_t>(k)] : NAN) << ',' << c.i0 << ','
+        << c.norm_factor << ',' << c.repaired << ',' << c.dead << ',' << c.saturated << ',' << c.non_finite << ','
+        << c.below_dark << '\n';
+    }
+    write_text(tmp / "views.csv", v.str());
+    nlohmann::ordered_json m = nlohmann::ordered_json::parse(r.manifest.to_json());
+    nlohmann::ordered_json s;
+    s["views"] = r.stack.count();
+    s["detector"] = {{"nu", r.stack.nu()},
+                     {"nv", r.stack.nv()},
+                     {"spacing_u_mm", r.stack.geometry.detector.spacing_u_mm},
+                     {"spacing_v_mm", r.stack.geometry.detector.spacing_v_mm}};
+    s["binning"] = opt.intensity.binning;
+    s["orientation"] = to_string(opt.orientation);
+    s["skipped_empty_frames"] = r.skipped_empty_frames;
+    std::int64_t repaired = 0;
+    for (const auto& c : r.corrections) repaired += c.repaired;
+    s["repaired_pixels"] = repaired;
+    if (r.acquisition)
+      s["acquisition_xml"] = {{"file", r.acquisition->file},     {"kind", r.acquisition->kind},
+                              {"sad_mm", r.acquisition->sad_mm}, {"sdd_mm", r.acquisition->sdd_mm},
+                              {"half_fan", r.acquisition->half_fan}, {"offset_x_mm", r.acquisition->offset_x_mm}};
+    if (r.sync) s["trace_sync"] = {{"method", r.sync->method}, {"offset_s", r.sync->offset_s}, {"trace", r.trace->file}};
+    if (ct)
+      s["planning_ct"] = {{"slices", ct->report.slices},
+                          {"slice_spacing_mm", ct->report.slice_spacing_mm},
+                          {"uneven_spacing", ct->report.uneven_spacing},
+                          {"tilt_rad", ct->report.tilt_rad},
+                          {"warnings", ct->report.warnings},
+                          {"unit", ct->unit}};
+    s["outputs"] = {"projections.mha", "geometry.xml", "views.csv"};
+    if (r.trace) s["outputs"].push_back("trace.csv");
+    if (ct) s["outputs"].push_back("planning_ct.mha");
+    m["ingest"] = s;
+    write_text(tmp / "manifest.json", m.dump(2) + "\n");
+    if (fs::exists(out, ec)) {
+      const fs::path old = parent / (out.filename().string() + ".old");
+      fs::remove_all(old, ec);
+      fs::rename(out, old);
+      fs::rename(tmp, out);
+      fs::remove_all(old, ec);
+    } else {
+      fs::rename(tmp, out);
+    }
+  } catch (...) {
+    fs::remove_all(tmp, ec);
+    throw;
+  }
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  log_info("ingest: " + std::to_string(r.stack.count()) + " views " + std::to_string(r.stack.nu()) + "x" +
+           std::to_string(r.stack.nv()) + " written to " + out.string() + " in " + std::to_string(secs) + " s");
+  for (const auto& w : r.manifest.warnings) log_warn("ingest: " + w);
+  for (const auto& w : r.manifest.missing) log_info("ingest: not found: " + w);
+  return 0;
+}
+
+}  // namespace ct4d::pipeline
