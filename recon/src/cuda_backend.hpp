@@ -1,0 +1,33 @@
+#pragma once
+/// @file cuda_backend.hpp
+/// Launch functions of the CUDA backend, declared free of CUDA types. Without CUDA in
+/// the build they throw DeviceError. Device memory lives in RAII buffers inside; every
+/// CUDA error becomes DeviceError, every failed allocation DeviceOutOfMemory.
+
+#include "recon_internal.hpp"
+
+namespace ct4d::recon::cuda {
+
+/// Full FDK (weights, ramp filter, backprojection) into vol (data sized by the caller).
+/// `prep` null: `p` is already weighted and filtered (fdk_backproject).
+void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, const FdkOptions& opt, ReconSummary& s);
+
+/// Ray-driven projector pair (see Projector). `texture`: hardware trilinear fetches.
+void forward(const Volume& x, ProjectionStack& y, double step_mm, bool texture, std::uint64_t mem_limit,
+             ReconSummary& s);
+void back(const ProjectionStack& y, Volume& x, double step_mm, std::uint64_t mem_limit, ReconSummary& s);
+
+/// Timings of the device-resident parts of FDK for the benchmarks (no host transfers):
+/// projections and volume stay on the GPU. Returns milliseconds per stage, medians over
+/// `repeats` runs, measured with CUDA events.
+struct DeviceTimings {
+  double weight_filter_ms = 0;   ///< weights + cuFFT ramp filter + copy into the texture array, all views
+  double backproject_ms = 0;     ///< backprojection kernel, all views
+  double fdk_ms = 0;             ///< the two together as one run
+  double forward_ms = 0;         ///< forward projection of all views (forward_bench only)
+  int views_per_batch = 0;
+};
+DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats);
+DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step_mm, bool texture, int repeats);
+
+}  // namespace ct4d::recon::cuda

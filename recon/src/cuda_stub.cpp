@@ -1,0 +1,17 @@
+// The CUDA backend's entry points in a build without CUDA.
+#include "ct4d/core/errors.hpp"
+#include "cuda_backend.hpp"
+
+namespace ct4d::recon::cuda {
+
+namespace {
+[[noreturn]] void none() { throw DeviceError("recon: this build has no CUDA backend"); }
+}  // namespace
+
+void fdk(const ProjectionStack&, const detail::FdkPrep*, Volume&, const FdkOptions&, ReconSummary&) { none(); }
+void forward(const Volume&, ProjectionStack&, double, bool, std::uint64_t, ReconSummary&) { none(); }
+void back(const ProjectionStack&, Volume&, double, std::uint64_t, ReconSummary&) { none(); }
+DeviceTimings fdk_bench(const ProjectionStack&, const detail::FdkPrep&, Volume&, int) { none(); }
+DeviceTimings forward_bench(const Volume&, ProjectionStack&, double, bool, int) { none(); }
+
+}  // namespace ct4d::recon::cuda

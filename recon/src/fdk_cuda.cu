@@ -1,0 +1,371 @@
+// FDK on the GPU: weights, cuFFT ramp filter, voxel-driven texture backprojection.
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+#include <vector>
+
+#include "cuda_backend.hpp"
+#include "cuda_common.cuh"
+
+namespace ct4d::recon::cuda {
+
+namespace {
+
+constexpr int kZ = 16;       // voxels per thread along the third index axis
+constexpr int kChunk = 64;   // views per backprojection launch (constant memory)
+constexpr int kFilterBatch = 64;  // views per filtering pass
+__constant__ float c_mat[kChunk * 12];
+
+__global__ void weight_pack(const float* __restrict__ raw, float2* __restrict__ z, int nu, int nv, int n, int pairs, int pad_lo,
+                            const float* __restrict__ colw, const float* __restrict__ u0, const float* __restrict__ v0,
+                            const float* __restrict__ sdd, float su, float sv, unsigned long long* bad) {
+  const int io = blockIdx.x * blockDim.x + threadIdx.x;
+  const int pr = blockIdx.y, b = blockIdx.z;
+  if (io >= n) return;
+  const int i = io - pad_lo;  // measured pixel
+  float2 out = make_float2(0.f, 0.f);
+  if (i >= 0 && i < nu) {
+    const int j0 = 2 * pr;
+    const float s = sdd[b], u = u0[b] + i * su, cw = colw[static_cast<size_t>(b) * nu + i];
+    const float uu = s * s + u * u;
+    float v = v0[b] + j0 * sv;
+    float a = raw[(static_cast<size_t>(b) * nv + j0) * nu + i];
+    if (!isfinite(a)) {
+      a = 0.f;
+      atomicAdd(bad, 1ull);
+    }
+    out.x = a * cw * (s / sqrtf(uu + v * v));
+    if (j0 + 1 < nv) {
+      v += sv;
+      float c = raw[(static_cast<size_t>(b) * nv + j0 + 1) * nu + i];
+      if (!isfinite(c)) {
+        c = 0.f;
+        atomicAdd(bad, 1ull);
+      }
+      out.y = c * cw * (s / sqrtf(uu + v * v));
+    }
+  }
+  z[(static_cast<size_t>(b) * pairs + pr) * n + io] = out;
+}
+
+__global__ void mul_ramp(float2* __restrict__ z, const float* __restrict__ ramp, int n, size_t total) {
+  const size_t idx = static_cast<size_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (idx >= total) return;
+  const float h = ramp[idx & static_cast<size_t>(n - 1)];
+  float2 v = z[idx];
+  v.x *= h;
+  v.y *= h;
+  z[idx] = v;
+}
+
+__global__ void unpack(const float2* __restrict__ z, float* __restrict__ lin, int nu, int nv, int n, int pairs) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y, b = blockIdx.z;
+  if (i >= nu) return;
+  const float2 v = z[(static_cast<size_t>(b) * pairs + j / 2) * n + i];
+  lin[(static_cast<size_t>(b) * nv + j) * nu + i] = (j & 1) ? v.y : v.x;
+}
+
+/// Axial: the third index axis is the rotation axis, so along it only v changes (u and
+/// the depth w are constant): one reciprocal per view and thread, one fetch per update.
+template <bool Axial>
+__global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
+                                                   int nz, int layer0, int nviews, int accumulate) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y * blockDim.y + threadIdx.y;
+  const int k0 = blockIdx.z * kZ;
+  if (i >= nx || j >= ny) return;
+  float acc[kZ];
+#pragma unroll
+  for (int z = 0; z < kZ; ++z) acc[z] = 0.f;
+  const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
+  for (int p = 0; p < nviews; ++p) {
+    const float* m = c_mat + 12 * p;
+    const float x = fmaf(m[0], fi, fmaf(m[1], fj, fmaf(m[2], fk, m[3])));
+    const float y = fmaf(m[4], fi, fmaf(m[5], fj, fmaf(m[6], fk, m[7])));
+    const float w = fmaf(m[8], fi, fmaf(m[9], fj, fmaf(m[10], fk, m[11])));
+    const float layer = static_cast<float>(layer0 + p);
+    if (Axial) {
+      if (w <= 0.f) continue;
+      const float iw = 1.0f / w;
+      const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
+#pragma unroll
+      for (int z = 0; z < kZ; ++z) acc[z] = fmaf(wt, tex2DLayered<float>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p), acc[z]);
+    } else {
+#pragma unroll
+      for (int z = 0; z < kZ; ++z) {
+        const float fz = static_cast<float>(z);
+        const float ww = fmaf(m[10], fz, w);
+        const float iw = ww > 0.f ? 1.0f / ww : 0.f;
+        const float u = fmaf(fmaf(m[2], fz, x), iw, 0.5f), v = fmaf(fmaf(m[6], fz, y), iw, 0.5f);
+        acc[z] = fmaf(iw * iw, tex2DLayered<float>(tex, u, v, layer0 + p), acc[z]);
+      }
+    }
+    (void)layer;
+  }
+#pragma unroll
+  for (int z = 0; z < kZ; ++z) {
+    const int k = k0 + z;
+    if (k < nz) {
+      const size_t idx = static_cast<size_t>(i) + static_cast<size_t>(nx) * (static_cast<size_t>(j) + static_cast<size_t>(ny) * k);
+      vol[idx] = accumulate ? vol[idx] + acc[z] : acc[z];
+    }
+  }
+}
+
+/// The slab [k0, k0 + nk) of `vol` as its own grid.
+Volume slab_grid(const Volume& vol, std::int64_t k0, std::int64_t nk) {
+  Volume s;
+  s.size = {vol.size[0], vol.size[1], nk};
+  s.spacing_mm = vol.spacing_mm;
+  s.direction = vol.direction;
+  s.origin_mm = vol.world(0, 0, static_cast<double>(k0));
+  return s;
+}
+
+/// Holds the filtered views of a scan on the GPU (all, or a batch) and backprojects them.
+class FdkGpu {
+ public:
+  FdkGpu(const ProjectionStack& p, const detail::FdkPrep* prep, int batch_views, cudaStream_t st)
+      : p_(p), prep_(prep), st_(st), nu_(p.nu()), nuo_(prep ? prep->nu_out : p.nu()), nv_(p.nv()), batch_(batch_views),
+        arr_(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(batch_views), true, "fdk filtered views") {
+    geo_ = p.geometry;
+    if (prep_) geo_.detector = prep_->out_grid;
+    if (prep_) {
+      const int fb = std::min(batch_, kFilterBatch);
+      n_ = static_cast<int>(prep_->n_fft);
+      pairs_ = static_cast<int>((nv_ + 1) / 2);
+      raw_ = DeviceBuffer<float>(static_cast<size_t>(fb) * nuo_ * nv_, "fdk raw views");
+      z_ = DeviceBuffer<float2>(static_cast<size_t>(fb) * pairs_ * n_, "fdk fft buffer");
+      ramp_ = upload(prep_->ramp, "fdk ramp");
+      colw_ = upload(prep_->col_weight, "fdk weights");
+      u0_ = upload(prep_->cos_u0, "fdk u0");
+      v0_ = upload(prep_->cos_v0, "fdk v0");
+      sdd_ = upload(prep_->cos_sdd, "fdk sdd");
+      bad_ = DeviceBuffer<unsigned long long>(1, "fdk counter");
+      check(cudaMemsetAsync(bad_.get(), 0, sizeof(unsigned long long), st_), "memset");
+      plan_ = std::make_unique<FftPlan>(n_, fb * pairs_, st_);
+      fb_ = fb;
+    }
+  }
+
+  /// Bytes the GPU needs for a batch of `b` views (filtering buffers included).
+  static std::uint64_t batch_bytes(const ProjectionStack& p, const detail::FdkPrep* prep, int b) {
+    const std::uint64_t view = static_cast<std::uint64_t>(prep ? prep->nu_out : p.nu()) * p.nv() * 4;
+    std::uint64_t bytes = view * b;
+    if (prep) {
+      const int fb = std::min(b, kFilterBatch);
+      const std::uint64_t pairs = (p.nv() + 1) / 2;
+      bytes += view * fb + pairs * prep->n_fft * 8 * fb + FftPlan::estimate_bytes(static_cast<int>(prep->n_fft), static_cast<int>(fb * pairs));
+      bytes += static_cast<std::uint64_t>(p.count()) * (p.nu() + 3) * 4 + prep->n_fft * 4;
+    }
+    return bytes + (64u << 20);  // context, constant banks, allocation rounding
+  }
+
+  /// Loads views [first, first + count) into the array's layers [0, count): filtered
+  /// from the raw data with prep, or uploaded as they are. `host` true: from p_.data.
+  void load(std::int64_t first, int count, const float* dev_raw = nullptr) {
+    const size_t view = static_cast<size_t>(nu_) * nv_;
+    if (!prep_) {
+      arr_.copy_in(p_.view(first), 0, count, cudaMemcpyHostToDevice, st_);
+      return;
+    }
+    for (int b0 = 0; b0 < count; b0 += fb_) {
+      const int nb = std::min(fb_, count - b0);
+      const std::int64_t v0 = first + b0;
+      const float* src = raw_.get();
+      if (dev_raw) src = dev_raw + v0 * view;
+      else check(cudaMemcpyAsync(raw_.get(), p_.view(v0), nb * view * 4, cudaMemcpyHostToDevice, st_), "upload views");
+      dim3 g((n_ + 255) / 256, pairs_, nb);
+      weight_pack<<<g, 256, 0, st_>>>(src, z_.get(), static_cast<int>(nu_), static_cast<int>(nv_), n_, pairs_, static_cast<int>(prep_->pad_lo),
+                                      colw_.get() + v0 * nu_, u0_.get() + v0, v0_.get() + v0, sdd_.get() + v0, prep_->su,
+                                      prep_->sv, bad_.get());
+      check_launch("weight_pack");
+      if (nb < fb_)  // the plan transforms a full batch: clear the unused tail
+        check(cudaMemsetAsync(z_.get() + static_cast<size_t>(nb) * pairs_ * n_, 0,
+                              static_cast<size_t>(fb_ - nb) * pairs_ * n_ * sizeof(float2), st_), "memset");
+      check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_FORWARD), "forward");
+      const size_t total = static_cast<size_t>(fb_) * pairs_ * n_;
+      mul_ramp<<<static_cast<unsigned>((total + 255) / 256), 256, 0, st_>>>(z_.get(), ramp_.get(), n_, total);
+      check_launch("mul_ramp");
+      check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_INVERSE), "inverse");
+      dim3 gu((static_cast<unsigned>(nuo_) + 255) / 256, static_cast<unsigned>(nv_), nb);
+      float* lin = raw_.get();
+      unpack<<<gu, 256, 0, st_>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
+      check_launch("unpack");
+      arr_.copy_in(lin, b0, nb, cudaMemcpyDeviceToDevice, st_);
+    }
+  }
+
+  /// Backprojects the `count` loaded views (first scan view `first`) into the slab.
+  void backproject_into(float* dvol, const Volume& slab, std::int64_t first, int count, bool accumulate) {
+    const auto mats = detail::index_matrices(geo_, slab);
+    const int nx = static_cast<int>(slab.size[0]), ny = static_cast<int>(slab.size[1]), nz = static_cast<int>(slab.size[2]);
+    for (int c0 = 0; c0 < count; c0 += kChunk) {
+      const int nc = std::min(kChunk, count - c0);
+      std::vector<float> m(static_cast<size_t>(nc) * 12);
+      bool axial = true;
+      for (int q = 0; q < nc; ++q) {
+        const auto& d = mats[first + c0 + q];
+        const double wc = d[8] * 0.5 * nx + d[9] * 0.5 * ny + d[10] * 0.5 * nz + d[11];
+        if (std::abs(d[2]) * nz > 1e-4 * std::abs(wc) || std::abs(d[10]) * nz > 1e-7 * std::abs(wc)) axial = false;
+        for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(d[e]);
+      }
+      check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
+      dim3 blk(32, 8);
+      dim3 g((nx + 31) / 32, (ny + 7) / 8, (nz + kZ - 1) / kZ);
+      const int acc = (accumulate || c0 > 0) ? 1 : 0;
+      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, c0, nc, acc);
+      else backproject<false><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, c0, nc, acc);
+      check_launch("backproject");
+    }
+  }
+
+  std::uint64_t bad_pixels() {
+    if (!prep_) return 0;
+    unsigned long long h = 0;
+    check(cudaMemcpyAsync(&h, bad_.get(), sizeof h, cudaMemcpyDeviceToHost, st_), "counter");
+    check(cudaStreamSynchronize(st_), "sync");
+    return h;
+  }
+
+ private:
+  template <typename T>
+  DeviceBuffer<T> upload(const std::vector<T>& v, const char* what) {
+    DeviceBuffer<T> b(v.size(), what);
+    check(cudaMemcpyAsync(b.get(), v.data(), v.size() * sizeof(T), cudaMemcpyHostToDevice, st_), what);
+    return b;
+  }
+
+  const ProjectionStack& p_;
+  const detail::FdkPrep* prep_;
+  cudaStream_t st_;
+  std::int64_t nu_, nuo_, nv_;
+  int batch_;
+  ScanGeometry geo_;
+  TextureArray arr_;
+  int n_ = 0, pairs_ = 0, fb_ = 0;
+  DeviceBuffer<float> raw_, ramp_, colw_, u0_, v0_, sdd_;
+  DeviceBuffer<float2> z_;
+  DeviceBuffer<unsigned long long> bad_;
+  std::unique_ptr<FftPlan> plan_;
+};
+
+}  // namespace
+
+void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, const FdkOptions& opt, ReconSummary& s) {
+  const double t0 = detail::now_s();
+  check(cudaSetDevice(0), "set device");
+  const std::int64_t P = p.count(), nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
+  std::uint64_t limit = static_cast<std::uint64_t>(0.9 * static_cast<double>(free_device_bytes()));
+  if (opt.device_memory_limit_bytes) limit = std::min(limit, opt.device_memory_limit_bytes);
+  const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
+
+  // Plan: one slab if any batch size allows it; else all views resident and slabs; else
+  // the largest batch leaving room for 16 planes.
+  int batch = static_cast<int>(opt.views_per_batch > 0 ? std::min<std::int64_t>(opt.views_per_batch, P) : P);
+  batch = std::min(batch, 2048);  // layered texture depth limit
+  std::int64_t planes = 0;
+  {
+    auto fit = [&](int b) -> std::int64_t {
+      const std::uint64_t need = FdkGpu::batch_bytes(p, prep, b);
+      return need < limit ? static_cast<std::int64_t>((limit - need) / plane) : 0;
+    };
+    int chosen = 0;
+    for (int b = batch;; b = std::max(1, b / 2)) {
+      if (fit(b) >= nz) {
+        chosen = b;
+        planes = nz;
+        break;
+      }
+      if (b == 1) break;
+    }
+    if (!chosen)
+      for (int b = batch;; b = std::max(1, b / 2)) {
+        if (fit(b) >= kZ) {
+          chosen = b;
+          planes = fit(b) / kZ * kZ;
+          break;
+        }
+        if (b == 1) break;
+      }
+    if (!chosen)
+      throw DeviceOutOfMemory("fdk: 16 planes of the volume plus one view", FdkGpu::batch_bytes(p, prep, 1) + plane * kZ, limit);
+    batch = chosen;
+  }
+  const int nslabs = static_cast<int>((nz + planes - 1) / planes);
+  const int nbatches = static_cast<int>((P + batch - 1) / batch);
+  s.slabs = nslabs;
+  s.view_batches = nbatches;
+  s.device = Device::Cuda;
+  if (nslabs > 1 || nbatches > 1) {
+    std::ostringstream os;
+    os << "GPU memory (" << (limit >> 20) << " MiB usable): volume in " << nslabs << " slab(s) of up to " << planes
+       << " planes, views in " << nbatches << " batch(es) of up to " << batch << "; ";
+    s.notes += os.str();
+  }
+
+  Stream st;
+  FdkGpu gpu(p, prep, batch, st.get());
+  DeviceBuffer<float> dvol(static_cast<size_t>(planes) * nx * ny, "fdk volume slab");
+  double tf = 0;
+  for (int sl = 0; sl < nslabs; ++sl) {
+    const std::int64_t k0 = sl * planes, nk = std::min<std::int64_t>(planes, nz - k0);
+    const Volume slab = slab_grid(vol, k0, nk);
+    for (int b = 0; b < nbatches; ++b) {
+      const std::int64_t first = static_cast<std::int64_t>(b) * batch;
+      const int count = static_cast<int>(std::min<std::int64_t>(batch, P - first));
+      if (nbatches > 1 || sl == 0) {
+        const double a = detail::now_s();
+        gpu.load(first, count);
+        tf += detail::now_s() - a;
+      }
+      gpu.backproject_into(dvol.get(), slab, first, count, b > 0);
+      if (opt.progress) opt.progress(0.05 + 0.95 * (sl * nbatches + b + 1) / double(nslabs * nbatches), "fdk: backprojection");
+    }
+    check(cudaMemcpyAsync(vol.data.data() + static_cast<size_t>(k0) * nx * ny, dvol.get(), static_cast<size_t>(nk) * nx * ny * 4,
+                          cudaMemcpyDeviceToHost, st.get()), "download volume");
+  }
+  st.sync("fdk");
+  const std::uint64_t bad = gpu.bad_pixels();
+  if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
+  s.seconds_weight_filter = tf;
+  s.seconds_backproject = detail::now_s() - t0 - tf;
+}
+
+DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats) {
+  check(cudaSetDevice(0), "set device");
+  const std::int64_t P = p.count(), nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
+  Stream st;
+  DeviceBuffer<float> raw(p.data.size(), "bench views");
+  check(cudaMemcpy(raw.get(), p.data.data(), p.data.size() * 4, cudaMemcpyHostToDevice), "upload");
+  FdkGpu gpu(p, &prep, static_cast<int>(P), st.get());
+  DeviceBuffer<float> dvol(static_cast<size_t>(nx) * ny * nz, "bench volume");
+  Event e0, e1, e2;
+  std::vector<double> tf, tb, tt;
+  for (int r = 0; r < repeats + 1; ++r) {
+    e0.record(st.get());
+    gpu.load(0, static_cast<int>(P), raw.get());
+    e1.record(st.get());
+    gpu.backproject_into(dvol.get(), vol, 0, static_cast<int>(P), false);
+    e2.record(st.get());
+    const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
+    if (r == 0) continue;  // warm-up
+    tf.push_back(a);
+    tb.push_back(b);
+    tt.push_back(a + b);
+  }
+  check(cudaMemcpy(vol.data.data(), dvol.get(), vol.data.size() * 4, cudaMemcpyDeviceToHost), "download");
+  auto med = [](std::vector<double> v) {
+    std::sort(v.begin(), v.end());
+    return v[v.size() / 2];
+  };
+  DeviceTimings t;
+  t.weight_filter_ms = med(tf);
+  t.backproject_ms = med(tb);
+  t.fdk_ms = med(tt);
+  t.views_per_batch = static_cast<int>(P);
+  return t;
+}
+
+}  // namespace ct4d::recon::cuda

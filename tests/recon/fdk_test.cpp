@@ -1,0 +1,219 @@
+// FDK against the analytic phantom: full fan, half fan, short scan; CPU/CUDA agreement;
+// splitting on the GPU; options and bad input.
+#include <gtest/gtest.h>
+
+#include <cstdio>
+
+#include "ct4d/core/errors.hpp"
+#include "recon_test_util.hpp"
+
+namespace ct4d::recon::test {
+namespace {
+
+constexpr double kMuWater = 0.0195;
+
+struct Scores {
+  double rmse_rel;  // RMSE / mu_water in the ROI
+  double ncc;
+};
+
+Scores score(const Volume& rec, const Volume& ref) {
+  const auto idx = roi(ref, 26.0, 16.0);
+  return {rmse(rec.data, ref.data, idx) / kMuWater, ncc(rec.data, ref.data, idx)};
+}
+
+class FdkBackend : public ::testing::TestWithParam<Device> {
+ protected:
+  void SetUp() override { CT4D_SKIP_WITHOUT(GetParam()); }
+  static const phantom::AnalyticPhantom& ph() {
+    static const auto p = make_phantom();
+    return p;
+  }
+  static const Volume& ref() {
+    static const Volume t = truth(ph(), make_grid());
+    return t;
+  }
+  Volume recon(ProjectionStack p, FdkOptions o, ReconSummary* s = nullptr) {
+    phantom::project(ph(), p);
+    o.device = GetParam();
+    Volume v = make_grid();
+    const ReconSummary r = fdk(p, v, o);
+    if (s) *s = r;
+    return v;
+  }
+  static const Volume& full_fan_cpu() {
+    static const Volume v = [] {
+      ProjectionStack p = make_scan(120, 360, 112, 96, 1.0);
+      phantom::project(ph(), p);
+      Volume out = make_grid();
+      FdkOptions o;
+      o.device = Device::Cpu;
+      fdk(p, out, o);
+      return out;
+    }();
+    return v;
+  }
+};
+
+// Full fan, 120 views, Ram-Lak: RMSE below 4% of water and NCC above 0.995 inside the
+// central cylinder (edges of the sharp ellipsoids dominate the residual; measured 2.3%
+// and 0.9987 on the CPU).
+TEST_P(FdkBackend, FullFanMatchesTruth) {
+  ReconSummary s;
+  const Volume v = recon(make_scan(120, 360, 112, 96, 1.0), {}, &s);
+  const Scores sc = score(v, ref());
+  std::printf("full fan %s: rmse %.4f of water, ncc %.5f\n", to_string(GetParam()).c_str(), sc.rmse_rel, sc.ncc);
+  EXPECT_FALSE(s.short_scan);
+  EXPECT_FALSE(s.displaced_detector);
+  EXPECT_LT(sc.rmse_rel, 0.04);
+  EXPECT_GT(sc.ncc, 0.995);
+  // Quantitative: the mean inside the body's water region matches within 1%.
+  double m = 0, t = 0;
+  for (auto i : roi(ref(), 5.0, 5.0)) m += v.data[i], t += ref().data[i];
+  EXPECT_NEAR(m / t, 1.0, 0.01);
+}
+
+// Half fan: detector shifted 24 mm along u (overlap 15 mm), full turn. Same bounds
+// against the truth; the seam (overlap weights) leaves at most 2% of water RMSE against
+// the full-fan image (measured 0.9%).
+TEST_P(FdkBackend, HalfFanMatchesTruthWithoutSeam) {
+  ReconSummary s;
+  const Volume v = recon(make_scan(120, 360, 64, 96, 1.0, 24.0), {}, &s);
+  const Scores sc = score(v, ref());
+  const Scores seam = score(v, full_fan_cpu());
+  std::printf("half fan %s: rmse %.4f, ncc %.5f; against full fan %.4f (%s)\n", to_string(GetParam()).c_str(), sc.rmse_rel,
+              sc.ncc, seam.rmse_rel, s.notes.c_str());
+  EXPECT_TRUE(s.displaced_detector);
+  EXPECT_NEAR(s.overlap_half_width_mm, 7.5, 1e-6);
+  EXPECT_LT(sc.rmse_rel, 0.04);
+  EXPECT_GT(sc.ncc, 0.995);
+  EXPECT_LT(seam.rmse_rel, 0.02);
+}
+
+// Short scan of 200 degrees (180 + 2 x 2.1 fan + overscan), Parker weights: within 4%
+// RMSE of the truth and 3% of the full-scan image (measured 2.3% and 1.4%), starting
+// anywhere on the circle.
+TEST_P(FdkBackend, ShortScanParker) {
+  for (double start : {0.0, 250.0}) {
+    ReconSummary s;
+    const Volume v = recon(make_scan(81, 200, 112, 96, 1.0, 0.0, start, false), {}, &s);
+    const Scores sc = score(v, ref());
+    const Scores art = score(v, full_fan_cpu());
+    std::printf("short scan from %g %s: rmse %.4f, ncc %.5f; against full %.4f (%s)\n", start, to_string(GetParam()).c_str(),
+                sc.rmse_rel, sc.ncc, art.rmse_rel, s.notes.c_str());
+    EXPECT_TRUE(s.short_scan);
+    EXPECT_NEAR(s.arc_rad * 180 / kPi, 200.0, 1e-6);
+    EXPECT_LT(sc.rmse_rel, 0.04);
+    EXPECT_GT(sc.ncc, 0.995);
+    EXPECT_LT(art.rmse_rel, 0.03);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Both, FdkBackend, ::testing::Values(Device::Cpu, Device::Cuda), device_name);
+
+// Limited arc (60 degrees, tomosynthesis): weighted, finite, and said so.
+TEST(Fdk, LimitedArcIsFlagged) {
+  ProjectionStack p = make_scan(31, 60, 112, 96, 1.0, 0.0, 0.0, false);
+  phantom::project(make_phantom(), p);
+  Volume v = make_grid(32, 2.0);
+  FdkOptions o;
+  o.device = Device::Cpu;
+  const ReconSummary s = fdk(p, v, o);
+  EXPECT_TRUE(s.short_scan);
+  EXPECT_NE(s.notes.find("limited arc"), std::string::npos) << s.notes;
+  for (float x : v.data) ASSERT_TRUE(std::isfinite(x));
+}
+
+// CPU and CUDA agree within 2e-3 relative L2 (texture bilinear weights have 8 bits).
+TEST(FdkCpuCuda, Agree) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
+  phantom::project(make_phantom(), p);
+  FdkOptions o;
+  o.window = RampWindow::SheppLogan;
+  Volume a = make_grid(), b = make_grid();
+  o.device = Device::Cpu;
+  fdk(p, a, o);
+  o.device = Device::Cuda;
+  fdk(p, b, o);
+  const double e = rel_l2(b.data, a.data);
+  std::printf("fdk cpu/cuda relative L2 %.2e\n", e);
+  EXPECT_LT(e, 2e-3);
+}
+
+// Splitting on the GPU (slabs along z, view batches) gives the unsplit result.
+TEST(FdkCuda, SplitMatchesWhole) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
+  phantom::project(make_phantom(), p);
+  FdkOptions o;
+  o.device = Device::Cuda;
+  Volume a = make_grid(), b = make_grid();
+  const ReconSummary sa = fdk(p, a, o);
+  EXPECT_EQ(sa.slabs, 1);
+  o.views_per_batch = 16;
+  o.device_memory_limit_bytes = (64u << 20) + 3u * 1024 * 1024;
+  const ReconSummary sb = fdk(p, b, o);
+  std::printf("split: %d slabs, %d batches: %s\n", sb.slabs, sb.view_batches, sb.notes.c_str());
+  EXPECT_GT(sb.slabs, 1);
+  EXPECT_GT(sb.view_batches, 1);
+  EXPECT_LT(rel_l2(b.data, a.data), 1e-5);
+  o.device_memory_limit_bytes = 1024;
+  EXPECT_THROW(fdk(p, b, o), DeviceOutOfMemory);
+}
+
+// Windows trade resolution for noise: FDK of pure noise has a lower standard
+// deviation with Hann than with Ram-Lak (by more than 1.5x).
+TEST(Fdk, WindowsReduceNoise) {
+  ProjectionStack p = make_scan(40, 360, 64, 48, 1.0);
+  fill_random(p.data, 9);
+  auto sd = [&](RampWindow w) {
+    FdkOptions o;
+    o.device = Device::Cpu;
+    o.window = w;
+    Volume v = make_grid(32, 1.0);
+    fdk(p, v, o);
+    double m = 0, s = 0;
+    for (float x : v.data) m += x;
+    m /= double(v.data.size());
+    for (float x : v.data) s += (x - m) * (x - m);
+    return std::sqrt(s / double(v.data.size()));
+  };
+  const double rl = sd(RampWindow::RamLak), hn = sd(RampWindow::Hann), sl = sd(RampWindow::SheppLogan);
+  EXPECT_GT(rl / hn, 1.5);
+  EXPECT_GT(rl, sl);
+  EXPECT_GT(sl, hn);
+}
+
+TEST(Fdk, RejectsBadOptionsAndGeometry) {
+  ProjectionStack p = make_scan(40, 200, 64, 48, 1.0, 20.0, 0.0, false);
+  Volume v = make_grid(16, 2.0);
+  FdkOptions o;
+  o.device = Device::Cpu;
+  EXPECT_THROW(fdk(p, v, o), InvalidArgument);  // short scan with a displaced detector
+  o.cutoff = 0;
+  EXPECT_THROW(fdk(p, v, o), ConfigError);
+  o.cutoff = 1;
+  o.pad_factor = 9;
+  EXPECT_THROW(fdk(p, v, o), ConfigError);
+  ProjectionStack bad = make_scan(40, 360, 64, 48, 1.0);
+  bad.data.resize(10);
+  EXPECT_THROW(fdk(bad, v, FdkOptions{}), InvalidArgument);
+}
+
+// Non-finite pixels are counted and replaced, never propagated.
+TEST(Fdk, NonFinitePixelsAreCounted) {
+  ProjectionStack p = make_scan(40, 360, 64, 48, 1.0);
+  phantom::project(make_phantom(), p);
+  p.data[100] = std::nanf("");
+  p.data[5000] = INFINITY;
+  Volume v = make_grid(32, 2.0);
+  FdkOptions o;
+  o.device = Device::Cpu;
+  const ReconSummary s = fdk(p, v, o);
+  EXPECT_NE(s.notes.find("2 non-finite"), std::string::npos) << s.notes;
+  for (float x : v.data) ASSERT_TRUE(std::isfinite(x));
+}
+
+}  // namespace
+}  // namespace ct4d::recon::test
