@@ -91,6 +91,23 @@ int run_cli(int argc, char** argv) {
     runners[c] = [info_args](const Context& ctx) { return run_info(ctx, *info_args); };
   }
 
+  // --- phantom -------------------------------------------------------------------
+  auto phantom_args = std::make_shared<PhantomArgs>();
+  {
+    auto* c = app.add_subcommand("phantom", "write the synthetic 4D breathing thorax as an OBI acquisition folder (HND, "
+                                            "acquisition XML, RPM VXP, planning CT, optional cine 4D-CT) with ground truth");
+    c->add_option("--preset", phantom_args->preset, "tiny|small|clinical|few-views|short-arc|large-motion|low-dose|"
+                                                    "truncation|bad-pixels|irregular|half-fan")
+        ->capture_default_str();
+    c->add_option("--out", phantom_args->out, "output folder (must not exist)");
+    c->add_option("--seed", phantom_args->seed, "random seed (same seed, same acquisition)");
+    c->add_option("--set", phantom_args->sets, "phantom setting key=value (repeatable; --list shows the keys); "
+                                               "global --set goes before the subcommand");
+    c->add_flag("--force", phantom_args->force, "replace the output folder if it exists");
+    c->add_flag("--list", phantom_args->list, "list presets and setting keys");
+    runners[c] = [phantom_args](const Context& ctx) { return run_phantom(ctx, *phantom_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -37,4 +37,16 @@ struct InfoArgs {
 };
 int run_info(const Context& ctx, const InfoArgs& args);
 
+// --- phantom (tests/phantom/) ---------------------------------------------------------
+/// `ct4d phantom --preset NAME --out DIR [--seed N] [--set key=value ...]`.
+struct PhantomArgs {
+  std::string preset = "tiny";
+  std::string out;                ///< acquisition folder (written to DIR.partial, then renamed)
+  long long seed = -1;            ///< -1: the preset's seed
+  std::vector<std::string> sets;  ///< phantom settings key=value (see --list)
+  bool force = false;             ///< replace an existing DIR
+  bool list = false;              ///< print presets and setting keys, then exit
+};
+int run_phantom(const Context& ctx, const PhantomArgs& args);
+
 }  // namespace ct4d::pipeline
