@@ -151,8 +151,8 @@ TEST(FdkCuda, SplitMatchesWhole) {
   Volume a = make_grid(), b = make_grid();
   const ReconSummary sa = fdk(p, a, o);
   EXPECT_EQ(sa.slabs, 1);
-  o.views_per_batch = 16;
-  o.device_memory_limit_bytes = (64u << 20) + 3u * 1024 * 1024;
+  o.views_per_batch = 4;
+  o.device_memory_limit_bytes = (64u << 20) + 1536u * 1024;
   const ReconSummary sb = fdk(p, b, o);
   std::printf("split: %d slabs, %d batches: %s\n", sb.slabs, sb.view_batches, sb.notes.c_str());
   EXPECT_GT(sb.slabs, 1);

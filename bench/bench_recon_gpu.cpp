@@ -1,0 +1,137 @@
+// GPU benchmark of recon: FDK (weights + cuFFT filter + backprojection) at 512^3 x 680
+// views of 512 x 384, one phase (68 views), forward projection of 68 views through
+// 256^3. Prints time, giga voxel-updates per second (GUPS) and the fraction of the
+// texel-rate limit (texture units x clock, one bilinear fetch per update) beside each.
+#include <cuda_runtime.h>
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <random>
+
+#include "ct4d/phantom/model.hpp"
+#include "ct4d/recon.hpp"
+#include "cuda_backend.hpp"
+
+using namespace ct4d;
+using namespace ct4d::recon;
+
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+ProjectionStack scan(int views, int nu, int nv, double pixel) {
+  ProjectionStack s;
+  s.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
+  for (int k = 0; k < views; ++k) {
+    ViewGeometry g;
+    g.gantry_angle_rad = 2 * kPi * k / views;
+    s.geometry.views.push_back(g);
+  }
+  return s;
+}
+
+phantom::AnalyticPhantom body() {
+  phantom::AnalyticPhantom p;
+  auto add = [&](Vec3 c, Vec3 a, double mu) {
+    phantom::Shape s;
+    s.centre_mm = c;
+    s.semi_axes_mm = a;
+    s.mu_per_mm = mu;
+    p.add(s);
+  };
+  add({0, 0, 0}, {120, 90, 200}, 0.0195);
+  add({-55, 0, 20}, {40, 50, 90}, -0.015);
+  add({55, 0, 20}, {40, 50, 90}, -0.015);
+  add({-50, 10, 10}, {10, 10, 12}, 0.016);
+  return p;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  int reps = argc > 1 ? std::atoi(argv[1]) : 5;
+  cudaDeviceProp prop{};
+  if (cudaGetDeviceProperties(&prop, 0) != cudaSuccess) {
+    std::printf("no CUDA device\n");
+    return 1;
+  }
+  int clock_khz = 0;
+  cudaDeviceGetAttribute(&clock_khz, cudaDevAttrClockRate, 0);
+  const double texel_rate = prop.multiProcessorCount * 4.0 * clock_khz * 1e3;  // 4 texture units per SM (Hopper)
+  std::printf("device: %s, %d SMs, %.2f GHz, texel-rate limit %.0f G/s (SMs x 4 x clock)\n", prop.name,
+              prop.multiProcessorCount, clock_khz * 1e-6, texel_rate * 1e-9);
+
+  const auto ph = body();
+  // Full scan: 680 views of 512 x 384 (0.776 mm, Varian binned 2x2), SID 1000, SDD 1500.
+  ProjectionStack full = scan(680, 512, 384, 0.776);
+  phantom::project(ph, full);
+  Volume vol = Volume::centred(512, 512, 512, {0.5, 0.5, 0.5});
+  vol.data.assign(vol.voxel_count(), 0.f);
+  FdkOptions o;
+  o.device = Device::Cuda;
+  const auto prep = detail::prepare_fdk(full, o);
+  const double updates = 512.0 * 512 * 512 * 680;
+  const auto t = cuda::fdk_bench(full, prep, vol, reps);
+  std::printf("FDK 512^3 x 680 views 512x384 (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS "
+              "(%.0f%% of texel rate), total %.2f ms\n",
+              t.weight_filter_ms, t.backproject_ms, updates / (t.backproject_ms * 1e-3) * 1e-9,
+              100.0 * updates / (t.backproject_ms * 1e-3) / texel_rate, t.fdk_ms);
+  std::printf("  full FDK including weights and filter: %.0f GUPS (%.0f%% of texel rate)\n", updates / (t.fdk_ms * 1e-3) * 1e-9,
+              100.0 * updates / (t.fdk_ms * 1e-3) / texel_rate);
+  // Accuracy of that reconstruction against the phantom at a few central voxels.
+  {
+    double se = 0, n = 0;
+    for (int k = 200; k < 312; k += 8)
+      for (int j = 100; j < 412; j += 8)
+        for (int i = 100; i < 412; i += 8) {
+          const Vec3 p = vol.world(i, j, k);
+          const double d = vol.at(i, j, k) - ph.mu_at(p);
+          se += d * d;
+          n += 1;
+        }
+    std::printf("  RMSE against the phantom (central samples, sharp edges included): %.4f of water\n", std::sqrt(se / n) / 0.0195);
+  }
+  // End to end through the public API (host data in, host volume out).
+  {
+    Volume v2 = Volume::centred(512, 512, 512, {0.5, 0.5, 0.5});
+    fdk(full, v2, o);  // warm-up
+    const ReconSummary s = fdk(full, v2, o);
+    std::printf("FDK 512^3 x 680 end to end (host to host, pageable transfers): %.1f ms (%s)\n", s.seconds_total * 1e3,
+                s.notes.c_str());
+  }
+  // One phase: 68 views.
+  {
+    std::vector<std::int64_t> idx;
+    for (int k = 0; k < 680; k += 10) idx.push_back(k);
+    ProjectionStack phase = full.subset(idx);
+    const auto pp = detail::prepare_fdk(phase, o);
+    const auto tp = cuda::fdk_bench(phase, pp, vol, reps);
+    const double up = 512.0 * 512 * 512 * 68;
+    std::printf("FDK one phase 512^3 x 68 views (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS "
+                "(%.0f%% of texel rate), total %.2f ms\n",
+                tp.weight_filter_ms, tp.backproject_ms, up / (tp.backproject_ms * 1e-3) * 1e-9,
+                100.0 * up / (tp.backproject_ms * 1e-3) / texel_rate, tp.fdk_ms);
+  }
+  // Forward projection: 68 views of 512 x 384 through 256^3 (1 mm), step 1 voxel.
+  {
+    Volume x = Volume::centred(256, 256, 256, {1, 1, 1});
+    phantom::voxelise(ph, x, 1);
+    ProjectionStack y = scan(68, 512, 384, 0.776);
+    y.allocate();
+    // Samples taken: the exact projection of ones is (samples inside) x step.
+    Volume ones = x;
+    std::fill(ones.data.begin(), ones.data.end(), 1.f);
+    cuda::forward_bench(ones, y, 1.0, false, 1);
+    double samples = 0;
+    for (float v : y.data) samples += v;
+    for (int texture = 1; texture >= 0; --texture) {
+      const auto tf = cuda::forward_bench(x, y, 1.0, texture != 0, reps);
+      std::printf("forward 68 views 512x384 through 256^3 (%s): %.2f ms, %.1f G samples, %.0f G samples/s (%.0f%% of one fetch "
+                  "per texture unit and clock)\n",
+                  texture ? "texture trilinear" : "exact trilinear", tf.forward_ms, samples * 1e-9,
+                  samples / (tf.forward_ms * 1e-3) * 1e-9, 100.0 * samples / (tf.forward_ms * 1e-3) / texel_rate);
+    }
+  }
+  return 0;
+}
