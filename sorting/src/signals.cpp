@@ -214,52 +214,195 @@ cv::Mat disk(int r) { return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Si
 
 }  // namespace
 
+namespace {
+
+// Otsu threshold of a list of values (256 bins between their extremes).
+double otsu_of(const std::vector<float>& v) {
+  if (v.size() < 2) return kNaN;
+  const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
+  const double lo = *mn, hi = *mx;
+  if (!(hi > lo)) return kNaN;
+  const int nb = 256;
+  std::vector<double> hist(nb, 0.0);
+  for (float x : v) hist[std::clamp(static_cast<int>((x - lo) / (hi - lo) * nb), 0, nb - 1)] += 1;
+  double total = static_cast<double>(v.size()), sum = 0;
+  for (int i = 0; i < nb; ++i) sum += i * hist[i];
+  double wb = 0, sb = 0, best = -1;
+  int best_i = nb / 2;
+  for (int i = 0; i < nb; ++i) {
+    wb += hist[i];
+    if (wb <= 0) continue;
+    const double wf = total - wb;
+    if (wf <= 0) break;
+    sb += i * hist[i];
+    const double mb = sb / wb, mf = (sum - sb) / wf;
+    const double between = wb * wf * (mb - mf) * (mb - mf);
+    if (between > best) {
+      best = between;
+      best_i = i;
+    }
+  }
+  return lo + (best_i + 1.0) / nb * (hi - lo);
+}
+
+}  // namespace
+
 BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt,
                                  std::vector<double>* raw_area) {
   stack.validate("body_area_signal");
   const std::int64_t P = stack.count(), nu = stack.nu(), nv = stack.nv();
   if (static_cast<std::int64_t>(stack.time_s.size()) != P)
     throw InvalidArgument("body_area_signal: the stack has no acquisition time per view");
+  if (P < 8) throw InvalidArgument("body_area_signal: " + std::to_string(P) + " views, at least 8 needed");
   const std::int64_t r0 = std::clamp<std::int64_t>(opt.row_begin, 0, nv);
   const std::int64_t r1 = opt.row_end < 0 ? nv : std::clamp<std::int64_t>(opt.row_end, r0, nv);
   if (r1 - r0 < 1) throw InvalidArgument("body_area_signal: empty row range");
   double thr = opt.threshold;
-  if (!(thr >= 0)) thr = otsu_threshold(stack, r0, r1);
+  if (!(thr >= 0)) thr = 0.25 * otsu_threshold(stack, r0, r1);
   if (!std::isfinite(thr)) throw InvalidArgument("body_area_signal: projections hold no finite contrast");
-  std::vector<double> area(P, kNaN);
+  const int rows = static_cast<int>(r1 - r0), cols = static_cast<int>(nu);
+  std::vector<double> outline(P, kNaN), lung(P, kNaN), tin(P, kNaN);
   std::vector<std::int64_t> bad(P, 0);
+  // The filled body outline of view p (the largest outer contour after morphology).
+  auto body_mask = [&](std::int64_t p, std::int64_t* nbad) {
+    const float* v = stack.view(p) + r0 * nu;
+    cv::Mat mask(rows, cols, CV_8U);
+    for (int j = 0; j < rows; ++j) {
+      auto* m = mask.ptr<unsigned char>(j);
+      for (int i = 0; i < cols; ++i) {
+        const float x = v[j * nu + i];
+        if (!std::isfinite(x)) ++*nbad;
+        m[i] = (std::isfinite(x) && x > thr) ? 255 : 0;
+      }
+    }
+    if (opt.open_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_OPEN, disk(opt.open_radius_px));
+    if (opt.close_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_CLOSE, disk(opt.close_radius_px));
+    std::vector<std::vector<cv::Point>> contours;
+    cv::findContours(mask, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_NONE);
+    cv::Mat body = cv::Mat::zeros(mask.size(), CV_8U);
+    if (!contours.empty()) {
+      std::size_t best = 0;
+      double ba = -1;
+      for (std::size_t c = 0; c < contours.size(); ++c) {
+        const double ar = std::abs(cv::contourArea(contours[c]));
+        if (ar > ba) {
+          ba = ar;
+          best = c;
+        }
+      }
+      cv::drawContours(body, contours, static_cast<int>(best), cv::Scalar(255), cv::FILLED);
+    }
+    return body;
+  };
   parallel_for(P, [&](std::int64_t b, std::int64_t e) {
     for (std::int64_t p = b; p < e; ++p) {
       const float* v = stack.view(p) + r0 * nu;
-      cv::Mat mask(static_cast<int>(r1 - r0), static_cast<int>(nu), CV_8U);
       std::int64_t nbad = 0;
-      for (std::int64_t j = 0; j < r1 - r0; ++j) {
-        auto* m = mask.ptr<unsigned char>(static_cast<int>(j));
-        for (std::int64_t i = 0; i < nu; ++i) {
-          const float x = v[j * nu + i];
-          if (!std::isfinite(x)) ++nbad;
-          m[i] = (std::isfinite(x) && x > thr) ? 255 : 0;
+      const cv::Mat body = body_mask(p, &nbad);
+      // Outline count with its row ends interpolated to sub-pixel.
+      double area = cv::countNonZero(body);
+      std::vector<float> inside;
+      for (int j = 0; j < rows; ++j) {
+        const auto* m = body.ptr<unsigned char>(j);
+        const float* row = v + j * nu;
+        for (int i = 0; i < cols; ++i) {
+          if (m[i]) inside.push_back(std::isfinite(row[i]) ? row[i] : 0.f);
+          if (i > 0 && !m[i - 1] && m[i] && row[i - 1] < thr && row[i] >= thr)
+            area += (i - 0.5) - ((i - 1) + (thr - row[i - 1]) / (row[i] - row[i - 1]));
+          if (i + 1 < cols && m[i] && !m[i + 1] && row[i + 1] < thr && row[i] >= thr)
+            area += (i + (row[i] - thr) / (row[i] - row[i + 1])) - (i + 0.5);
         }
       }
-      if (opt.open_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_OPEN, disk(opt.open_radius_px));
-      if (opt.close_radius_px > 0) cv::morphologyEx(mask, mask, cv::MORPH_CLOSE, disk(opt.close_radius_px));
-      area[p] = static_cast<double>(cv::countNonZero(mask));
+      outline[p] = area;
+      tin[p] = otsu_of(inside);
       bad[p] = nbad;
     }
   });
-  if (raw_area) *raw_area = area;
   std::vector<double> ang(P);
   for (std::int64_t p = 0; p < P; ++p) ang[p] = stack.geometry.views[p].gantry_angle_rad;
-  BreathingSignal s;
-  s.source = "body-area";
-  s.unit = "pixels";
-  s.clock = "scan";
-  s.time_s = stack.time_s;
-  s.value = remove_angle_trend(area, ang, opt.angle_harmonics);
-  s.flags.assign(P, 0);
-  for (std::int64_t p = 0; p < P; ++p)
-    if (bad[p] > (r1 - r0) * nu / 10) s.flags[p] |= kSignalGap;
-  return s;
+  if (opt.region != BodyRegion::kOutline) {
+    // Lungs: inside the outline, below an inner threshold that follows the angle
+    // smoothly (each view's Otsu threshold, fitted on harmonics of the angle, so that
+    // the threshold does not jump from view to view).
+    const auto res = remove_angle_trend(tin, ang, opt.angle_harmonics);
+    std::vector<double> tin_s(P, kNaN);
+    for (std::int64_t p = 0; p < P; ++p) tin_s[p] = tin[p] - res[p];
+    parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t p = b; p < e; ++p) {
+        if (!std::isfinite(tin_s[p])) continue;
+        const float* v = stack.view(p) + r0 * nu;
+        std::int64_t nbad = 0;
+        const cv::Mat body = body_mask(p, &nbad);
+        cv::Mat lm = cv::Mat::zeros(body.size(), CV_8U);
+        for (int j = 0; j < rows; ++j) {
+          const auto* m = body.ptr<unsigned char>(j);
+          auto* l = lm.ptr<unsigned char>(j);
+          for (int i = 0; i < cols; ++i) {
+            const float x = v[j * nu + i];
+            l[i] = (m[i] && std::isfinite(x) && x < tin_s[p]) ? 255 : 0;
+          }
+        }
+        if (opt.open_radius_px > 0) cv::morphologyEx(lm, lm, cv::MORPH_OPEN, disk(opt.open_radius_px));
+        lung[p] = cv::countNonZero(lm);
+      }
+    });
+  }
+  auto make = [&](const std::vector<double>& a, const char* unit) {
+    BreathingSignal s;
+    s.source = "body-area";
+    s.unit = unit;
+    s.clock = "scan";
+    s.time_s = stack.time_s;
+    s.value = remove_angle_trend(a, ang, opt.angle_harmonics);
+    if (opt.equalise_angle_gain) {
+      // The breathing swing of a count depends on the angle too (an AP chest-wall motion
+      // barely changes an AP view's outline): divide by the swing's smooth angular
+      // envelope, sqrt of the mean square fitted on harmonics 0..2 of the angle.
+      std::vector<double> sq(P);
+      for (std::int64_t p = 0; p < P; ++p) sq[p] = std::isfinite(s.value[p]) ? s.value[p] * s.value[p] : kNaN;
+      const auto res = remove_angle_trend(sq, ang, 2);
+      double emax = 0;
+      std::vector<double> env(P, kNaN);
+      for (std::int64_t p = 0; p < P; ++p)
+        if (std::isfinite(sq[p]) && std::isfinite(res[p])) {
+          env[p] = sq[p] - res[p];
+          emax = std::max(emax, env[p]);
+        }
+      for (std::int64_t p = 0; p < P; ++p)
+        if (std::isfinite(s.value[p]) && std::isfinite(env[p]) && emax > 0)
+          s.value[p] /= std::sqrt(std::max(env[p], 0.05 * emax) / emax);
+    }
+    s.flags.assign(P, 0);
+    for (std::int64_t p = 0; p < P; ++p) {
+      if (bad[p] > (r1 - r0) * nu / 10 || !std::isfinite(a[p])) s.flags[p] |= kSignalGap;
+      if (!std::isfinite(s.value[p])) s.value[p] = 0.0;
+    }
+    try {
+      s.quality = find_extrema(s).quality;
+    } catch (const Error&) {
+      s.quality = 0;
+    }
+    return s;
+  };
+  BreathingSignal chosen;
+  const std::vector<double>* raw = &outline;
+  if (opt.region == BodyRegion::kOutline) {
+    chosen = make(outline, "pixels (outline)");
+  } else if (opt.region == BodyRegion::kLung) {
+    chosen = make(lung, "pixels (lung)");
+    raw = &lung;
+  } else {
+    auto a = make(outline, "pixels (outline)");
+    auto b = make(lung, "pixels (lung)");
+    if (b.quality > a.quality) {
+      chosen = std::move(b);
+      raw = &lung;
+    } else {
+      chosen = std::move(a);
+    }
+  }
+  if (raw_area) *raw_area = *raw;
+  return chosen;
 }
 
 BreathingSignal amsterdam_shroud_signal(const ProjectionStack& stack, const ShroudOptions& opt,

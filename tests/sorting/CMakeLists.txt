@@ -8,3 +8,9 @@ if(TARGET ct4d_ingest)
     LIBS ct4d_sorting ct4d_ingest
     TIMEOUT 120)
 endif()
+if(TARGET ct4d_phantom_model)
+  ct4d_add_test(ct4d_sorting_phantom_tests
+    SOURCES phantom_test.cpp
+    LIBS ct4d_sorting ct4d_phantom_model
+    TIMEOUT 300)
+endif()

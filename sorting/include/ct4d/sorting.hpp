@@ -212,19 +212,33 @@ int rpm_inhale_sign(const BreathingSignal& rpm, double* agreement = nullptr);
 /// The RPM trace with inhale pointing up: `sign` +1/-1, or 0 to take rpm_inhale_sign.
 BreathingSignal rpm_signal(const BreathingSignal& rpm, int sign = 0);
 
+/// Which pixels the body-area surrogate counts.
+enum class BodyRegion {
+  kOutline,  ///< every pixel inside the body outline (the seed's count; follows the chest wall)
+  kLung,     ///< pixels inside the outline below the view's inner (Otsu) threshold: the
+             ///< projected lungs, which grow as the diaphragm descends
+  kAuto,     ///< both; keep the one with the higher quality figure
+};
+
 /// Options of the body-area surrogate from projections.
 struct BodyAreaOptions {
-  double threshold = -1;        ///< line integral above which a pixel is body; < 0: Otsu per scan
+  BodyRegion region = BodyRegion::kOutline;
+  double threshold = -1;        ///< line integral above which a pixel is body; < 0: 0.25 x Otsu over the scan
   int open_radius_px = 1;       ///< morphological opening (remove specks)
   int close_radius_px = 2;      ///< morphological closing (fill the outline)
   int angle_harmonics = 4;      ///< Fourier harmonics of the gantry angle removed
+  bool equalise_angle_gain = true;  ///< divide by the breathing swing's angular envelope
   int row_begin = 0, row_end = -1;  ///< detector rows used (end -1: all)
 };
 
-/// The body-area surrogate (the seed's): per view, pixels of the body outline after
-/// threshold and morphology; the gantry-angle dependence (a body is not round) is
-/// removed by least squares on harmonics of the angle. value = area in pixels, mean
-/// zero, larger when inhaled. Times from stack.time_s (required).
+/// The body-area surrogate (the seed's): per view, threshold the body outline, clean it
+/// with morphology, fill it, count the pixels inside (the outline's ends along each row
+/// interpolated to sub-pixel); or count the lung pixels inside it (see BodyRegion). The
+/// gantry-angle dependence (a body is not round) is removed by least squares on
+/// harmonics of the angle. value in pixels, mean zero, larger when inhaled; source
+/// "body-area" and `unit` "pixels (outline)" or "pixels (lung)"; quality from
+/// find_extrema. Times from stack.time_s (required). `raw_area` receives the counts
+/// of the chosen region before the angle trend is removed.
 BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt = {},
                                  std::vector<double>* raw_area = nullptr);
 
