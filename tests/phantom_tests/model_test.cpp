@@ -222,7 +222,9 @@ TEST(PhantomBreathing, IrregularEpisodes) {
 }
 
 TEST(PhantomThorax, OrgansDoNotOverlapAndTumourStaysInLung) {
-  Thorax th;
+  ThoraxParams tp;
+  tp.orientation_markers = true;
+  Thorax th(tp);
   std::mt19937_64 g(5);
   std::uniform_real_distribution<double> ux(-130, 130), uy(-100, 100), uz(-185, 185);
   for (double s : {0.0, 1.0, 1.8}) {
@@ -241,7 +243,8 @@ TEST(PhantomThorax, OrgansDoNotOverlapAndTumourStaysInLung) {
         const std::string& nm = sh.name;
         // A rib is the ring between rib_outerN and rib_innerN.
         const bool rib_ring = nm.rfind("rib_outer", 0) == 0 && !p.shapes()[&sh - &p.shapes()[0] + 1].contains(x);
-        if (nm.rfind("lung", 0) == 0 || nm.rfind("dome", 0) == 0 || nm == "heart" || nm == "spine" || rib_ring)
+        if (nm.rfind("lung", 0) == 0 || nm.rfind("dome", 0) == 0 || nm == "heart" || nm == "spine" || rib_ring ||
+            nm.rfind("marker", 0) == 0)
           { ++organs; which += nm + " "; }
         if (nm.rfind("lung", 0) == 0) lung = true;
         if (nm.rfind("tumour", 0) == 0) tumour = true;

@@ -487,6 +487,11 @@ Thorax::Thorax(const ThoraxParams& p) : params_(p) {
       }
     }
   }
+  if (p.orientation_markers) {
+    const double mu_bone = mu_from_hu(p.bone_hu, mw) - mu_body;
+    add(ShapeKind::Ellipsoid, "marker_las", {45.0 * ls, -65.0, 65.0}, {10, 10, 10}, mu_bone, 5).fixed = true;
+    add(ShapeKind::Ellipsoid, "marker_rpi", {-30.0 * ls, 35.0, -50.0}, {8, 8, 8}, mu_bone, 5).fixed = true;
+  }
   int t_no = 0;
   for (const TumourParams& t : p.tumours) {
     Moving& m = add(ShapeKind::Ellipsoid, "tumour", {t.centre_mm[0] * ls, t.centre_mm[1], t.centre_mm[2]},

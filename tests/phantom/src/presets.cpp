@@ -116,6 +116,10 @@ const std::map<std::string, Setter>& setters() {
     CT4D_D("thorax.body_half_length_mm", thorax.body_half_length_mm);
     CT4D_D("thorax.lateral_scale", thorax.lateral_scale);
     CT4D_B("thorax.ribs", thorax.ribs);
+    CT4D_B("thorax.orientation_markers", thorax.orientation_markers);
+    s["static"] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) {
+      if (to_bool(k, v)) a.thorax.motion = MotionParams{0, 0, 0, 0, 0, 0, 0};
+    };
     CT4D_D("thorax.lung_hu", thorax.lung_hu);
     CT4D_D("motion.diaphragm_si_mm", thorax.motion.diaphragm_si_mm);
     CT4D_D("motion.tumour_si_mm", thorax.motion.tumour_si_mm);

@@ -194,6 +194,10 @@ struct ThoraxParams {
   double bone_hu = 700.0;
   double liver_hu = 60.0;
   bool ribs = true;
+  /// Two bone spheres that make left/right, anterior/posterior and superior/inferior
+  /// differ clearly: "marker_las" (r 10 mm at x +45, y -65, z +65: patient left, anterior,
+  /// superior) and "marker_rpi" (r 8 mm at x -30, y +35, z -50). Static.
+  bool orientation_markers = false;
   std::vector<TumourParams> tumours{TumourParams{}};
   MotionParams motion;
   /// Scales every lateral (x) size and position: > 1 makes a wider patient (truncation).
