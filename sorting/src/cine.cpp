@@ -5,6 +5,7 @@
 #include <cmath>
 #include <map>
 #include <string>
+#include <tuple>
 
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
@@ -28,26 +29,24 @@ std::int64_t cine_body_pixels(const CineImage& img, const CineOptions& opt) {
       m[i] = (std::isfinite(v) && v > opt.threshold_hu) ? 255 : 0;
     }
   }
-  if (opt.open_radius_px > 0) {
-    const int r = opt.open_radius_px;
-    cv::morphologyEx(mask, mask, cv::MORPH_OPEN,
-                     cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)));
-  }
-  // The body outline: the largest outer contour, filled (lungs inside count).
+  const double px = std::max(1e-6, std::min(img.pixel_spacing_mm[0], img.pixel_spacing_mm[1]));
+  const int r = static_cast<int>(std::lround(opt.open_radius_mm / px));
+  if (r > 0)
+    cv::morphologyEx(mask, mask, cv::MORPH_OPEN, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)));
+  // The body outline: the outer contours (the largest and any at least 5% of it), filled,
+  // so the lungs inside count.
   std::vector<std::vector<cv::Point>> contours;
   cv::findContours(mask, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_NONE);
   if (contours.empty()) return 0;
-  std::size_t best = 0;
-  double best_area = -1;
-  for (std::size_t i = 0; i < contours.size(); ++i) {
-    const double a = std::abs(cv::contourArea(contours[i]));
-    if (a > best_area) {
-      best_area = a;
-      best = i;
-    }
+  std::vector<double> areas;
+  double amax = 0;
+  for (const auto& c : contours) {
+    areas.push_back(std::abs(cv::contourArea(c)));
+    amax = std::max(amax, areas.back());
   }
   cv::Mat body = cv::Mat::zeros(mask.size(), CV_8U);
-  cv::drawContours(body, contours, static_cast<int>(best), cv::Scalar(255), cv::FILLED);
+  for (std::size_t i = 0; i < contours.size(); ++i)
+    if (areas[i] >= 0.05 * amax) cv::drawContours(body, contours, static_cast<int>(i), cv::Scalar(255), cv::FILLED);
   return cv::countNonZero(body);
 }
 
@@ -90,9 +89,15 @@ BreathingSignal cine_body_area_signal(std::vector<CineImage>& images, const Cine
     a.first += zero_mean[i];
     a.second += 1;
   }
+  std::vector<std::tuple<double, double, int>> tp;
+  for (const auto& [key, a] : at_time) tp.emplace_back(key.second / 1000.0, a.first / a.second, key.first);
+  std::sort(tp.begin(), tp.end());
   std::vector<std::pair<double, double>> pts;
-  for (const auto& [key, a] : at_time) pts.push_back({key.second / 1000.0, a.first / a.second});
-  std::sort(pts.begin(), pts.end());
+  std::vector<int> pt_couch;
+  for (const auto& [tt, vv, cp] : tp) {
+    pts.push_back({tt, vv});
+    pt_couch.push_back(cp);
+  }
   BreathingSignal s;
   s.source = "cine-body-area";
   s.unit = "pixels";
@@ -102,6 +107,9 @@ BreathingSignal cine_body_area_signal(std::vector<CineImage>& images, const Cine
     s.value.push_back(p.second);
   }
   s.flags.assign(s.size(), 0);
+  // Each couch position is its own segment: its first sample carries kSignalGap.
+  for (std::size_t i = 1; i < pts.size(); ++i)
+    if (pt_couch[i] != pt_couch[i - 1]) s.flags[i] |= kSignalGap;
   return s;
 }
 

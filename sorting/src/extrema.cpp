@@ -131,14 +131,20 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
     throw InvalidArgument("find_extrema: bad options (periods or hysteresis)");
   // Working copy: non-finite samples replaced by their neighbours' interpolation.
   std::vector<double> t, x;
+  std::vector<char> brk;  // a sample flagged kSignalGap starts a new segment
   t.reserve(s.size());
   x.reserve(s.size());
-  for (std::size_t i = 0; i < s.size(); ++i)
+  bool pending_break = false;
+  for (std::size_t i = 0; i < s.size(); ++i) {
+    if (!s.flags.empty() && (s.flags[i] & kSignalGap)) pending_break = true;
     if (std::isfinite(s.value[i]) && std::isfinite(s.time_s[i])) {
       if (!t.empty() && s.time_s[i] <= t.back()) continue;  // repeated time stamp
       t.push_back(s.time_s[i]);
       x.push_back(s.value[i]);
+      brk.push_back(pending_break ? 1 : 0);
+      pending_break = false;
     }
+  }
   if (t.size() < 8) throw InvalidArgument("find_extrema: signal '" + s.source + "' has fewer than 8 finite samples");
   std::vector<double> dts;
   for (std::size_t i = 1; i < t.size(); ++i) dts.push_back(t[i] - t[i - 1]);
@@ -149,7 +155,7 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
     std::vector<std::pair<std::size_t, std::size_t>> segs;
     std::size_t a = 0;
     for (std::size_t i = 1; i < t.size(); ++i)
-      if (t[i] - t[i - 1] > gap) {
+      if (t[i] - t[i - 1] > gap || brk[i]) {
         segs.push_back({a, i});
         a = i;
       }
@@ -372,7 +378,8 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
   m.level_valley = vv.empty() ? detail::percentile(all_smooth, 0.05) : detail::median(vv);
   if (!(m.level_peak > m.level_valley)) m.level_peak = m.level_valley + 1e-12;
   const double r = r_cnt > 0 ? r_num / r_cnt : 0.0;
-  const double reg = m.cycles.empty() ? 0.0 : static_cast<double>(regular) / m.cycles.size();
+  // Without a single full cycle (short cine segments) regularity is unknown: count it half.
+  const double reg = m.cycles.empty() ? 0.5 : static_cast<double>(regular) / m.cycles.size();
   m.quality = std::clamp(r * r * reg, 0.0, 1.0);
   return m;
 }

@@ -374,7 +374,7 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
     }
     s.flags.assign(P, 0);
     for (std::int64_t p = 0; p < P; ++p) {
-      if (bad[p] > (r1 - r0) * nu / 10 || !std::isfinite(a[p])) s.flags[p] |= kSignalGap;
+      if (bad[p] > (r1 - r0) * nu / 10 || !std::isfinite(a[p])) s.flags[p] |= kSignalTrackingLost;
       if (!std::isfinite(s.value[p])) s.value[p] = 0.0;
     }
     try {
@@ -479,7 +479,7 @@ BreathingSignal amsterdam_shroud_signal(const ProjectionStack& stack, const Shro
         if (den < 0) frac = std::clamp(0.5 * (ym - yp) / den, -0.5, 0.5);
       }
       if (cc[best] <= -1e299 || cnt == 0) {
-        s.flags[p] |= kSignalGap;
+        s.flags[p] |= kSignalTrackingLost;
         continue;
       }
       if (best == 0 || best == 2 * S) s.flags[p] |= kSignalTrackingLost;

@@ -14,3 +14,9 @@ if(TARGET ct4d_phantom_model)
     LIBS ct4d_sorting ct4d_phantom_model
     TIMEOUT 300)
 endif()
+if(TARGET ct4d_phantom_writer)
+  ct4d_add_test(ct4d_sorting_cine_tests
+    SOURCES cine_test.cpp
+    LIBS ct4d_sorting ct4d_phantom_writer
+    TIMEOUT 300)
+endif()

@@ -166,6 +166,11 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
     for (int b = 5; b < 9; ++b) EXPECT_LT(sum[b], sum[b + 1]) << c.name << " bin " << b;
     if (GetParam() == 1) write_sort_png(::testing::TempDir() + "/phantom_irregular.png", up, *m, r);
   }
+  if (const char* d = std::getenv("CT4D_SORT_DUMP")) {
+    BinOptions bo;
+    bo.bin_policy = Policy::kIgnore;
+    write_sort_png(std::string(d) + "/body_" + c.name + ".png", body, m_body, sort_views(m_body, st.time_s, angles, body.value, body.flags, bo));
+  }
   if (std::getenv("CT4D_SORT_CONTRACT")) {
     // The contract for the body-area signal; not met yet (known gap).
     EXPECT_LE(e_body.median, 0.02);

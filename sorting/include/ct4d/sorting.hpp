@@ -33,6 +33,7 @@ struct ExtremaOptions {
   double hysteresis_fraction = 0.3;
   /// A time step longer than this many median periods splits the signal into
   /// segments (cine couch positions, tracking gaps); phase never runs across a gap.
+  /// A sample flagged kSignalGap also starts a new segment.
   double gap_periods = 0.75;
 };
 
@@ -85,8 +86,8 @@ struct BreathingModel {
 /// mean over one period, smoothing, then a hysteresis (zig-zag) search, refined on the
 /// lightly smoothed signal. Cycles are flagged by `copt`; device flags in the signal
 /// (tracking lost, irregular) count against their cycle.
-/// quality = r^2 * (regular cycle fraction), r the correlation of the detrended signal
-/// with its smoothed copy (a noise figure).
+/// quality = r^2 * (regular cycle fraction, 0.5 when no full cycle exists), r the
+/// correlation of the detrended signal with its smoothed copy (a noise figure).
 /// Throws InvalidArgument when the signal is too short or holds non-finite values.
 BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt = {},
                             const CycleOptions& copt = {});
@@ -288,7 +289,7 @@ struct CineImage {
 /// Options of the cine body-area signal.
 struct CineOptions {
   double threshold_hu = -350;
-  int open_radius_px = 2;         ///< opening removes extraneous pixels (couch, noise)
+  double open_radius_mm = 3;      ///< opening removes extraneous pixels (noise, thin lines)
   double couch_gap_s = 1.0;       ///< time gap that starts a new couch position when couch_position < 0
 };
 
