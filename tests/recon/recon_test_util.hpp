@@ -6,6 +6,8 @@
 #include <random>
 #include <vector>
 
+#include <gtest/gtest.h>
+
 #include "ct4d/core/backend.hpp"
 #include "ct4d/phantom/model.hpp"
 #include "ct4d/recon.hpp"
