@@ -222,12 +222,14 @@ TEST(PhantomBreathing, IrregularEpisodes) {
 }
 
 TEST(PhantomThorax, OrgansDoNotOverlapAndTumourStaysInLung) {
-  ThoraxParams tp;
-  tp.orientation_markers = true;
-  Thorax th(tp);
-  std::mt19937_64 g(5);
-  std::uniform_real_distribution<double> ux(-130, 130), uy(-100, 100), uz(-185, 185);
+  for (double ls : {1.0, 1.4})
   for (double s : {0.0, 1.0, 1.8}) {
+    ThoraxParams tp;
+    tp.orientation_markers = true;
+    tp.lateral_scale = ls;
+    Thorax th(tp);
+    std::mt19937_64 g(5);
+    std::uniform_real_distribution<double> ux(-130 * ls, 130 * ls), uy(-100, 100), uz(-185, 185);
     BreathingState st;
     st.s = s;
     st.h = 0.5;
@@ -252,9 +254,10 @@ TEST(PhantomThorax, OrgansDoNotOverlapAndTumourStaysInLung) {
       if (organs > 1 && ++organ_pairs < 4) ADD_FAILURE() << "overlap at s=" << s << ": " << which;
       if (tumour) EXPECT_TRUE(lung) << "tumour outside the lung at s=" << s;
     }
-    EXPECT_EQ(organ_pairs, 0) << "s=" << s;
+    EXPECT_EQ(organ_pairs, 0) << "s=" << s << " lateral scale " << ls;
   }
   // Contrast: HU of lung and tumour where expected.
+  const Thorax th;
   const AnalyticPhantom p0 = th.at({});
   EXPECT_NEAR(hu_from_mu(p0.mu_at({-70, -3, 60})), -800, 1e-6);
   EXPECT_NEAR(hu_from_mu(p0.mu_at({-68, 0, 20})), 30, 1e-6);
