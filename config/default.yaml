@@ -40,3 +40,44 @@ ingest:
   trace_offset_s: 0
   # Refuse an acquisition without an RPM trace.
   require_trace: false
+
+sorting:
+  # Breathing signal that sorts: auto | rpm | body-area | shroud. auto takes the RPM
+  # trace when there is one, else the better image signal.
+  signal: auto
+  # Also compute the image signals (body area, shroud) and report their correlation.
+  cross_check: true
+  # Number of breathing bins (amplitude mode: even). Range 1..100.
+  bins: 10
+  # Bin by phase, or by amplitude with inhale and exhale kept apart: phase | amplitude.
+  mode: phase
+  # Phase linear between end inhales, or piecewise linear through end exhale: linear | local.
+  phase_method: linear
+  # Which way the RPM amplitude goes on inhale: auto | up | down (auto: from the RPM phase).
+  rpm_inhale: auto
+  # [s] Largest accepted difference between the x-ray window and the projections' span.
+  sync_tolerance_s: 1
+  # [s] Shortest breathing period searched. Range 0.1..60.
+  min_period_s: 1.5
+  # [s] Longest breathing period searched. Range 0.2..120.
+  max_period_s: 12
+  # Peak search hysteresis, fraction of the signal's 5-95 percentile range. Range 0.01..0.9.
+  hysteresis: 0.3
+  # A cycle whose period differs from the median by more than this fraction is irregular.
+  max_period_deviation: 0.35
+  # A cycle whose amplitude is below this fraction of the median is irregular. Range 0..1.
+  min_amplitude_ratio: 0.5
+  # A cycle whose higher peak exceeds the median amplitude by this factor is irregular.
+  max_amplitude_ratio: 1.4
+  # Views in irregular cycles (and RPM-flagged samples) get no bin.
+  exclude_irregular: true
+  # [views] A bin with fewer views cannot support a reconstruction.
+  min_views_per_bin: 10
+  # [deg] A bin whose largest angular gap exceeds this cannot support a reconstruction.
+  max_gap_deg: 40
+  # What a bin that cannot support a reconstruction is: warn | error | ignore.
+  bin_policy: warn
+  # Body-area signal: outline (pixels inside the body outline) | lung | auto.
+  body_region: outline
+  # Harmonics of the gantry angle removed from the body-area signal. Range 0..20.
+  angle_harmonics: 4

@@ -108,6 +108,20 @@ int run_cli(int argc, char** argv) {
     runners[c] = [phantom_args](const Context& ctx) { return run_phantom(ctx, *phantom_args); };
   }
 
+  // --- sort ----------------------------------------------------------------------
+  auto sort_args = std::make_shared<SortArgs>();
+  {
+    auto* c = app.add_subcommand("sort", "breathing phase, amplitude and bin per projection of an ingested folder "
+                                         "(phases.csv, sort.png, sort.json; sorting.* settings)");
+    c->add_option("input", sort_args->input, "ingested folder (views.csv, projections.mha, geometry.xml, trace.csv)")
+        ->required()
+        ->check(CLI::ExistingDirectory);
+    c->add_option("--out", sort_args->out, "output folder (default: the input folder)");
+    c->add_option("--signal", sort_args->signal, "auto|rpm|body-area|shroud (overrides sorting.signal)")
+        ->check(CLI::IsMember({"auto", "rpm", "body-area", "shroud"}));
+    runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -49,4 +49,14 @@ struct PhantomArgs {
 };
 int run_phantom(const Context& ctx, const PhantomArgs& args);
 
+// --- sort (sorting/) ------------------------------------------------------------------
+/// `ct4d sort DIR [--out DIR] [--signal auto|rpm|body-area|shroud]`: phase, amplitude and
+/// bin per projection of an ingested folder; writes phases.csv, sort.png, sort.json.
+struct SortArgs {
+  std::string input;   ///< ingested folder (views.csv, projections.mha, geometry.xml, trace.csv)
+  std::string out;     ///< output folder; empty: the input folder
+  std::string signal;  ///< overrides sorting.signal when not empty
+};
+int run_sort(const Context& ctx, const SortArgs& args);
+
 }  // namespace ct4d::pipeline

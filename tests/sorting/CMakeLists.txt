@@ -20,3 +20,11 @@ if(TARGET ct4d_phantom_writer)
     LIBS ct4d_sorting ct4d_phantom_writer
     TIMEOUT 300)
 endif()
+# `ct4d sort` on an acquisition written by the phantom and read by `ct4d ingest`.
+if(TARGET ct4d_pipeline_base AND TARGET ct4d_phantom_writer AND TARGET ct4d_ingest AND TARGET ct4d_imageio)
+  ct4d_add_test(ct4d_sorting_cli_tests
+    SOURCES cli_sort_test.cpp ${PROJECT_SOURCE_DIR}/pipeline/cmd_sort.cpp ${PROJECT_SOURCE_DIR}/pipeline/cmd_ingest.cpp
+    LIBS ct4d_sorting ct4d_ingest ct4d_phantom_writer ct4d_pipeline_base ct4d_imageio
+    TIMEOUT 300)
+  target_include_directories(ct4d_sorting_cli_tests PRIVATE ${PROJECT_SOURCE_DIR}/pipeline)
+endif()
