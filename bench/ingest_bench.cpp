@@ -12,6 +12,8 @@
 #include <thread>
 #include <vector>
 
+#include <unistd.h>
+
 #include "ct4d/ingest.hpp"
 
 namespace fs = std::filesystem;

@@ -27,10 +27,6 @@ void write_text(const fs::path& p, const std::string& s) {
   if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
 }
 
-nlohmann::ordered_json num_or_null(double v) {
-  return std::isfinite(v) ? nlohmann::ordered_json(v) : nlohmann::ordered_json(nullptr);
-}
-
 }  // namespace
 
 static ingest::IngestOptions ingest_options_from(const Settings& s) {
@@ -60,8 +56,17 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
   const ingest::IngestResult r = ingest::ingest_acquisition(args.acquisition, opt);
   std::optional<ingest::PlanningCt> ct;
   std::vector<std::string> ct_files;
-  for (const auto& e : r.manifest.files)
-    if (e.role == "planning-ct") ct_files.push_back((fs::path(args.acquisition) / e.path).string());
+  std::string ct_dir;
+  for (const auto& e : r.manifest.files) {
+    if (e.role != "planning-ct") continue;
+    const std::string dir = fs::path(e.path).parent_path().generic_string();
+    if (ct_files.empty()) ct_dir = dir;
+    if (dir != ct_dir) {
+      log_warn("ingest: CT images in several folders; the planning CT is taken from '" + ct_dir + "'");
+      continue;
+    }
+    ct_files.push_back((fs::path(args.acquisition) / e.path).string());
+  }
   if (!ct_files.empty()) {
     ingest::CtOptions co;
     co.mu_water_per_mm = ctx.settings.get_double("physics.mu_water_per_mm");

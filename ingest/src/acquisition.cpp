@@ -359,7 +359,7 @@ Manifest discover_acquisition(const std::string& dir) {
         const bool ct = s.find("1.2.840.10008.5.1.4.1.1.2") != std::string::npos &&
                         s.find("1.2.840.10008.5.1.4.1.1.2.") == std::string::npos;
         const bool rt = s.find("1.2.840.10008.5.1.4.1.1.481.1") != std::string::npos;
-        e.role = ct ? "planning-ct" : rt ? "projection" : "other";
+        e.role = ct ? (rel.find("cine") != std::string::npos ? "cine-ct" : "planning-ct") : rt ? "projection" : "other";
         break;
       }
       default: e.role = "other";

@@ -1,1 +1,22 @@
 ct4d_add_test(ct4d_ingest_tests SOURCES rpm_test.cpp varian_test.cpp ingest_test.cpp LIBS ct4d_ingest TIMEOUT 120)
+
+# Mutation fuzzing of every parser (100000 inputs per parser).
+ct4d_add_test(ct4d_ingest_fuzz SOURCES fuzz_test.cpp LIBS ct4d_ingest DCMTK::dcmdata LABELS fuzz TIMEOUT 300)
+target_include_directories(ct4d_ingest_fuzz SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
+
+# The same fuzz test with the ingest sources rebuilt under AddressSanitizer and
+# UndefinedBehaviorSanitizer, 100000 inputs per parser (label fuzz;sanitize).
+# Off by default in the plain build (it doubles the ingest compile time); CI turns it on.
+option(CT4D_INGEST_FUZZ_SANITIZE "Build ct4d_ingest_fuzz_asan (ASan+UBSan fuzz of the ingest parsers)" OFF)
+if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
+  get_target_property(_ingest_sources ct4d_ingest SOURCES)
+  list(TRANSFORM _ingest_sources PREPEND ${PROJECT_SOURCE_DIR}/ingest/)
+  ct4d_add_test(ct4d_ingest_fuzz_asan SOURCES fuzz_test.cpp ${_ingest_sources}
+                LIBS ct4d_core DCMTK::dcmdata nlohmann_json::nlohmann_json LABELS "fuzz;sanitize" TIMEOUT 900)
+  target_include_directories(ct4d_ingest_fuzz_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src)
+  target_include_directories(ct4d_ingest_fuzz_asan SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
+  target_compile_definitions(ct4d_ingest_fuzz_asan PRIVATE CT4D_FUZZ_DEFAULT_ITERATIONS=100000)
+  target_compile_options(ct4d_ingest_fuzz_asan PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
+                                                       -fno-sanitize-recover=undefined -O1 -g)
+  target_link_options(ct4d_ingest_fuzz_asan PRIVATE -fsanitize=address,undefined)
+endif()

@@ -4,6 +4,8 @@
 #include <filesystem>
 #include <fstream>
 
+#include <unistd.h>
+
 #include "ct4d/ingest.hpp"
 #include "test_encode.hpp"
 
