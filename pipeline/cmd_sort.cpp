@@ -219,8 +219,9 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   std::vector<double> t_view(P);
   for (std::size_t i = 0; i < P; ++i) t_view[i] = t_scan[i] + off;
   const auto view_signal = sorting::interpolate(*chosen, t_view);
-  std::vector<std::uint32_t> view_flags(P, 0);
-  if (chosen == &body_rpm || chosen == &shroud_rpm) view_flags = chosen->flags;
+  // Device flags at each view (RPM tracking lost / irregular; image-signal failures).
+  std::vector<std::uint32_t> view_flags =
+      (chosen == &body_rpm || chosen == &shroud_rpm) ? chosen->flags : sorting::flags_at(*chosen, t_view);
   const auto result = sorting::sort_views(model, t_view, angle, view_signal, view_flags, bo);
 
   std::vector<std::pair<std::string, double>> corr;

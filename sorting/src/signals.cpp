@@ -491,6 +491,21 @@ BreathingSignal amsterdam_shroud_signal(const ProjectionStack& stack, const Shro
   return s;
 }
 
+std::vector<std::uint32_t> flags_at(const BreathingSignal& s, const std::vector<double>& t) {
+  std::vector<std::uint32_t> out(t.size(), 0);
+  for (std::size_t i = 0; i < t.size(); ++i) {
+    if (s.size() == 0 || !(t[i] >= s.time_s.front() && t[i] <= s.time_s.back())) {
+      out[i] = kSignalGap;
+      continue;
+    }
+    if (s.flags.empty()) continue;
+    const auto it = std::lower_bound(s.time_s.begin(), s.time_s.end(), t[i]);
+    const std::size_t j = static_cast<std::size_t>(it - s.time_s.begin());
+    out[i] = s.flags[std::min(j, s.size() - 1)] | (j > 0 ? s.flags[j - 1] : 0u);
+  }
+  return out;
+}
+
 std::vector<double> interpolate(const BreathingSignal& s, const std::vector<double>& t) {
   std::vector<double> tt, vv;
   for (std::size_t i = 0; i < s.size(); ++i)

@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <sstream>
@@ -79,7 +80,7 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   EXPECT_LE(testing::quantile(e, 0.5), 0.02);
   EXPECT_LE(testing::quantile(e, 0.95), 0.05);
   EXPECT_NE(buf.str().find("\"method\": \"ttlin\""), std::string::npos);
-  fs::remove_all(dir);
+  if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
 }
 
 INSTANTIATE_TEST_SUITE_P(Presets, SortingCli, ::testing::Values("tiny", "irregular", "few-views", "short-arc"));

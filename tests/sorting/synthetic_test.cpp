@@ -310,6 +310,18 @@ TEST(SortingSignals, TtlinSyncAndDisagreement) {
   EXPECT_THROW(sync_rpm(t, none, proj, {}, NAN), InputError);
 }
 
+TEST(SortingSignals, FlagsAtViewTimes) {
+  BreathingSignal s;
+  s.time_s = {0, 1, 2, 3};
+  s.value = {0, 0, 0, 0};
+  s.flags = {0, kSignalTrackingLost, 0, 0};
+  const auto f = flags_at(s, {0.5, 1.5, 2.5, 5.0});
+  EXPECT_EQ(f[0], kSignalTrackingLost);
+  EXPECT_EQ(f[1], kSignalTrackingLost);
+  EXPECT_EQ(f[2], 0u);
+  EXPECT_EQ(f[3], kSignalGap);
+}
+
 TEST(SortingSignals, AngleTrendRemoval) {
   std::vector<double> v, a, breath;
   for (int i = 0; i < 600; ++i) {

@@ -267,6 +267,10 @@ BreathingSignal amsterdam_shroud_signal(const ProjectionStack& stack, const Shro
 /// NaN when fewer than 3 common samples.
 double signal_correlation(const BreathingSignal& a, const BreathingSignal& b, double highpass_s = 0);
 
+/// The signal's flags at times t: the OR of the two samples around each time;
+/// kSignalGap outside the signal's time range.
+std::vector<std::uint32_t> flags_at(const BreathingSignal& s, const std::vector<double>& t);
+
 /// Linear interpolation of a signal at times t (NaN outside its time range).
 std::vector<double> interpolate(const BreathingSignal& s, const std::vector<double>& t);
 
