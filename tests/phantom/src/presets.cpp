@@ -75,6 +75,8 @@ const std::map<std::string, Setter>& setters() {
     CT4D_D("rpm_tail_s", rpm_tail_s);
     CT4D_D("rpm_marker_mm", rpm_marker_mm);
     CT4D_D("rpm_noise_mm", rpm_noise_mm);
+    CT4D_L("rpm_dropout_at_s", rpm_dropout_at_s);
+    CT4D_D("rpm_dropout_s", rpm_dropout_s);
     CT4D_B("planning_ct", planning_ct);
     CT4D_D("planning_state_s", planning_state_s);
     CT4D_I("ct_nx", ct_nx);
@@ -288,6 +290,7 @@ AcquisitionSpec preset(const std::string& name) {
     a.breathing.drift_per_s = 0.003;
     a.breathing.deep_breath_at_s = {35};
     a.breathing.pause_at_s = {55};
+    a.rpm_dropout_at_s = {70};
     return a;
   }
   if (name == "half-fan") {

@@ -332,6 +332,11 @@ AcquisitionReport write_acquisition(const AcquisitionSpec& spec, const std::stri
       s.phase_rad = 2.0 * kPi * st.phase;
       s.timestamp_ms = static_cast<std::int64_t>(std::llround(spec.rpm_clock_at_trace_start_ms + 1000.0 * t));
       s.validflag = st.irregular ? -2 : 0;
+      for (double d0 : spec.rpm_dropout_at_s)
+        if (t >= d0 && t < d0 + spec.rpm_dropout_s) {
+          s.validflag = -1;
+          if (!samples.empty()) s.amplitude_cm = samples.back().amplitude_cm;
+        }
       const double ts = t - spec.rpm_lead_s;
       s.ttlin = (ts >= -0.5 / spec.rpm_rate_hz && ts <= spec.scan_time_s - frame + 0.5 / spec.rpm_rate_hz) ? 0 : 1;
       if (st.cycle != prev_cycle) {

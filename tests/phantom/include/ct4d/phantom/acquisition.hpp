@@ -123,6 +123,8 @@ struct AcquisitionSpec {
   double rpm_clock_at_trace_start_ms = 185666;
   double rpm_marker_mm = 8;                   ///< block motion at s = 1
   double rpm_noise_mm = 0.05;
+  std::vector<double> rpm_dropout_at_s;       ///< trace times (s) where tracking is lost (validflag -1)
+  double rpm_dropout_s = 1.5;                 ///< length of each loss; the amplitude holds its last value
 
   // Planning CT (DICOM series) at one breathing state.
   bool planning_ct = true;
