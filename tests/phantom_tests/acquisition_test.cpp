@@ -381,3 +381,37 @@ TEST(PhantomPresets, AllValidateWithRealisticCounts) {
   EXPECT_GE(wraps, 60 / 6 - 1);
   EXPECT_LE(wraps, 60 / 3 + 1);
 }
+
+TEST(PhantomAcquisition, IrregularBreathingIsFlaggedInTruthAndTrace) {
+  const fs::path d = temp("irregular");
+  AcquisitionSpec s = preset("irregular");
+  s.planning_ct = false;
+  s.truth_dvf = false;
+  s.setup_shift_mm = {5, 0, 0};
+  write_acquisition(s, d.string());
+  const auto t = ingest::read_rpm((d / "rpm/trace.vxp").string());
+  int lost = 0, irregular = 0;
+  for (int v : t.validflag) {
+    lost += v == -1;
+    irregular += v == -2;
+  }
+  EXPECT_NEAR(lost, 1.5 * 30, 2);  // one 1.5 s tracking loss at 30 Hz
+  EXPECT_GT(irregular, 30 * 4);    // the deep breath and the 4 s pause
+  std::ifstream f(d / "truth/views.csv");
+  std::string line;
+  std::getline(f, line);
+  int flagged = 0, rows = 0;
+  while (std::getline(f, line)) {
+    ++rows;
+    std::stringstream ss(line);
+    std::string cell;
+    for (int c = 0; c <= 11; ++c) std::getline(ss, cell, ',');
+    flagged += cell == "1";
+  }
+  EXPECT_EQ(rows, s.views);
+  EXPECT_GT(flagged, 10);
+  EXPECT_LT(flagged, rows / 2);
+  const std::string truth(std::istreambuf_iterator<char>(std::ifstream(d / "truth/truth.json").rdbuf()), {});
+  EXPECT_NE(truth.find("\"setup_shift_mm\": [5, 0, 0]"), std::string::npos);
+  fs::remove_all(d);
+}
