@@ -119,6 +119,8 @@ int run_cli(int argc, char** argv) {
     c->add_option("--out", sort_args->out, "output folder (default: the input folder)");
     c->add_option("--signal", sort_args->signal, "auto|rpm|body-area|shroud (overrides sorting.signal)")
         ->check(CLI::IsMember({"auto", "rpm", "body-area", "shroud"}));
+    c->add_option("--cine", sort_args->cine, "cine 4D-CT folder (DICOM CT images): also sort it into phase volumes")
+        ->check(CLI::ExistingDirectory);
     runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };
   }
 

@@ -2,6 +2,7 @@
 // folder (projections.mha, geometry.xml, views.csv, trace.csv when there was a trace):
 // phases.csv, sort.png and sort.json.
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <optional>
@@ -250,6 +251,38 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   write_text_atomic(out / "sort.json", json);
   for (const auto& w : result.warnings) log_warn("sort: " + w);
   for (const auto& [k, v] : corr) log_info("sort: correlation " + k + " = " + std::to_string(v));
+  if (!args.cine.empty()) {
+    // Cine 4D-CT: its own body-area curve, one HU volume per phase bin (per-phase priors).
+    auto images = sorting::read_cine_folder(args.cine);
+    const auto cine_sig = sorting::cine_body_area_signal(images);
+    const auto cine_model = sorting::find_extrema(cine_sig, eo, co);
+    std::vector<std::vector<std::int64_t>> chosen_images;
+    const auto vols = sorting::cine_phase_volumes(images, cine_model, bo.bins, bo.phase_method, &chosen_images);
+    std::ostringstream cs;
+    cs << "bin,slice,z_mm,file,acquisition_time_s,phase\n";
+    for (std::size_t b = 0; b < vols.size(); ++b) {
+      char name[64];
+      std::snprintf(name, sizeof name, "cine_phase_%02zu.mha", b);
+      write_volume((out / name).string(), vols[b]);
+      for (std::size_t k = 0; k < chosen_images[b].size(); ++k) {
+        const auto& im = images[static_cast<std::size_t>(chosen_images[b][k])];
+        cs << b << ',' << k << ',' << im.slice_location_mm << ',' << fs::path(im.file).filename().string() << ','
+           << im.acquisition_time_s << ',' << sorting::phase_at(cine_model, im.acquisition_time_s, bo.phase_method)
+           << '\n';
+      }
+    }
+    write_text_atomic(out / "cine_phases.csv", cs.str());
+    // The curve's samples as rows, so the plot shows their bins.
+    sorting::BinOptions cbo = bo;
+    cbo.bin_policy = sorting::Policy::kIgnore;
+    cbo.exclude_irregular = false;
+    const auto cine_r = sorting::sort_views(cine_model, cine_sig.time_s, std::vector<double>(cine_sig.size(), 0.0),
+                                            cine_sig.value, {}, cbo);
+    sorting::write_sort_png((out / "cine_sort.png").string(), cine_sig, cine_model, cine_r);
+    log_info("sort: cine 4D-CT: " + std::to_string(images.size()) + " images, body-area quality " +
+             std::to_string(cine_model.quality) + ", " + std::to_string(vols.size()) +
+             " phase volumes written (cine_phase_NN.mha, cine_phases.csv, cine_sort.png)");
+  }
   log_info("sort: " + std::to_string(P) + " views, signal " + model.source + " (quality " +
            std::to_string(model.quality) + ", median period " + std::to_string(model.median_period_s) + " s), " +
            std::to_string(result.excluded_views) + " excluded; wrote phases.csv, sort.png, sort.json to " +

@@ -56,6 +56,7 @@ struct SortArgs {
   std::string input;   ///< ingested folder (views.csv, projections.mha, geometry.xml, trace.csv)
   std::string out;     ///< output folder; empty: the input folder
   std::string signal;  ///< overrides sorting.signal when not empty
+  std::string cine;    ///< cine 4D-CT folder (DICOM CT images): also write its phase volumes
 };
 int run_sort(const Context& ctx, const SortArgs& args);
 

@@ -126,7 +126,14 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   const int W = 1600, L = 90, R = 30;
   const int trace_top = 50, trace_h = 380, strip_h = 40;
   const int cov_top = trace_top + trace_h + strip_h + 100, row_h = 26;
-  const int H = cov_top + N * row_h + 40;
+  // No angular panel when the views carry no angles (a cine curve, a bare trace).
+  double a_lo = 1e300, a_hi = -1e300;
+  for (const auto& row : r.table.rows) {
+    a_lo = std::min(a_lo, row.angle_rad);
+    a_hi = std::max(a_hi, row.angle_rad);
+  }
+  const bool angles = a_hi > a_lo;
+  const int H = angles ? cov_top + N * row_h + 40 : cov_top - 40;
   cv::Mat img(H, W, CV_8UC3, cv::Scalar(255, 255, 255));
   // Time range: the views' times, widened to the signal's when it is shorter.
   double t0 = 1e300, t1 = -1e300;
@@ -181,7 +188,8 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   for (std::size_t i = 0; i < signal.size(); ++i) {
     const double t = signal.time_s[i], v = signal.value[i];
     if (t < t0 || t > t1 || !std::isfinite(v)) continue;
-    if (t - prev_t > 0.75 * std::max(m.median_period_s, 1e-3)) flush();
+    if (t - prev_t > 0.75 * std::max(m.median_period_s, 1e-3) || (!signal.flags.empty() && (signal.flags[i] & kSignalGap)))
+      flush();
     pts.emplace_back(X(t), Y(v));
     prev_t = t;
   }
@@ -219,6 +227,7 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   text(img, "red: end inhale (phase 0)   blue: end exhale", cv::Point(W - 470, trace_top + 20), 0.5,
        cv::Scalar(0, 0, 160));
   // Angular coverage per bin.
+  if (angles) {
   text(img, "angular coverage per bin (gantry angle, deg)", cv::Point(L, cov_top - 30), 0.55);
   const int cx0 = L + 60, cx1 = W - 420;
   auto A = [&](double deg) { return cx0 + static_cast<int>(deg / 360.0 * (cx1 - cx0)); };
@@ -244,6 +253,7 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
       text(img, s, cv::Point(cx1 + 15, y + 5), 0.45, br.usable ? cv::Scalar(0, 0, 0) : cv::Scalar(0, 0, 220),
            br.usable ? 1 : 2);
     }
+  }
   }
   const std::string tmp = path + ".tmp.png";
   bool ok = false;

@@ -49,6 +49,7 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_" + preset);
   fs::remove_all(dir);
   auto spec = phantom::preset(preset);
+  spec.cine = preset == "tiny";
   spec.planning_ct = false;
   spec.truth_dvf = false;
   spec.truth_nx = spec.truth_ny = 16;
@@ -64,8 +65,12 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   pipeline::SortArgs sa;
   sa.input = ia.out;
   sa.out = (dir / "sorted").string();
+  if (spec.cine) sa.cine = (dir / "acq" / "cine_4dct").string();
   ASSERT_EQ(pipeline::run_sort(ctx, sa), 0);
   for (const char* f : {"phases.csv", "sort.png", "sort.json"}) EXPECT_TRUE(fs::exists(dir / "sorted" / f)) << f;
+  if (spec.cine)
+    for (const char* f : {"cine_phase_00.mha", "cine_phase_09.mha", "cine_phases.csv", "cine_sort.png"})
+      EXPECT_TRUE(fs::exists(dir / "sorted" / f)) << f;
   const auto table = read_phase_csv((dir / "sorted" / "phases.csv").string());
   const auto truth = truth_phase(dir / "acq" / "truth" / "views.csv");
   ASSERT_EQ(truth.size(), table.rows.size());
