@@ -23,6 +23,67 @@ using detail::num;
 
 namespace detail {
 
+namespace {
+
+/// Walks the Part 10 byte stream (meta group, then the dataset in its transfer syntax)
+/// and refuses any element whose length runs past the end, before DCMTK allocates it.
+void check_element_lengths(const std::uint8_t* b, std::size_t n, const std::string& source) {
+  std::size_t pos = 132;
+  bool explicit_vr = true, meta = true;
+  auto u16 = [&](std::size_t at) { return static_cast<unsigned>(b[at] | (b[at + 1] << 8)); };
+  auto u32 = [&](std::size_t at) {
+    return static_cast<std::uint32_t>(b[at]) | (static_cast<std::uint32_t>(b[at + 1]) << 8) |
+           (static_cast<std::uint32_t>(b[at + 2]) << 16) | (static_cast<std::uint32_t>(b[at + 3]) << 24);
+  };
+  std::string xfer;
+  while (pos < n) {
+    if (n - pos < 8) throw InputError(source, "DICOM element", "offset " + std::to_string(pos), "truncated element header");
+    const unsigned group = u16(pos), elem = u16(pos + 2);
+    if (meta && group != 0x0002) {
+      meta = false;
+      explicit_vr = xfer != "1.2.840.10008.1.2";
+      if (xfer == "1.2.840.10008.1.2.2" || xfer == "1.2.840.10008.1.2.1.99") return;  // big endian / deflated: DCMTK alone
+    }
+    char tag[16];
+    std::snprintf(tag, sizeof tag, "(%04X,%04X)", group, elem);
+    std::uint64_t len;
+    std::size_t head;
+    bool sq = false;
+    if (group == 0xFFFE) {
+      len = u32(pos + 4);
+      head = 8;
+    } else if (explicit_vr) {
+      const char vr[3] = {static_cast<char>(b[pos + 4]), static_cast<char>(b[pos + 5]), 0};
+      const std::string v(vr);
+      if (v == "OB" || v == "OW" || v == "OF" || v == "SQ" || v == "UT" || v == "UN" || v == "UC" || v == "UR" ||
+          v == "OD" || v == "OL" || v == "OV" || v == "SV" || v == "UV") {
+        if (n - pos < 12) throw InputError(source, std::string("element ") + tag, "offset " + std::to_string(pos), "truncated element header");
+        len = u32(pos + 8);
+        head = 12;
+        sq = v == "SQ";
+      } else {
+        len = u16(pos + 6);
+        head = 8;
+      }
+    } else {
+      len = u32(pos + 4);
+      head = 8;
+    }
+    pos += head;
+    if (len == 0xFFFFFFFFu) continue;  // undefined length: its contents follow as elements
+    if (len > n - pos)
+      throw InputError(source, std::string("element ") + tag + " length", std::to_string(len) + " bytes",
+                       "runs past the end of the file (" + std::to_string(n - pos) + " bytes left)");
+    if (group == 0x0002 && elem == 0x0010) xfer = detail::trim(std::string(reinterpret_cast<const char*>(b + pos), static_cast<std::size_t>(len)));
+    if (xfer.size() && xfer.back() == '\0') xfer.pop_back();
+    if (group == 0xFFFE && elem == 0xE000) continue;  // item: descend
+    if (sq) continue;                                 // sequence: descend
+    pos += static_cast<std::size_t>(len);
+  }
+}
+
+}  // namespace
+
 DicomFile::DicomFile() = default;
 DicomFile::~DicomFile() { delete static_cast<DcmFileFormat*>(ff_); }
 
@@ -30,6 +91,7 @@ void DicomFile::load(const std::uint8_t* bytes, std::size_t size, const std::str
   source_ = source;
   if (size < 132 || std::memcmp(bytes + 128, "DICM", 4) != 0)
     throw InputError(source, "preamble", std::to_string(size) + " bytes", "not a DICOM Part 10 file (no DICM at 128)");
+  check_element_lengths(bytes, size, source);
   auto* ff = new DcmFileFormat();
   ff_ = ff;
   DcmInputBufferStream is;
