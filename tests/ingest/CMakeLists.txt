@@ -20,3 +20,14 @@ if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
                                                        -fno-sanitize-recover=undefined -O1 -g)
   target_link_options(ct4d_ingest_fuzz_asan PRIVATE -fsanitize=address,undefined)
 endif()
+
+# The ingest against RTK's own Varian readers (geometry, half-fan side, row and column
+# order); skipped (exit 77) where itk-rtk is not importable.
+add_executable(ct4d_ingest_rtk_dump rtk_dump.cpp)
+target_link_libraries(ct4d_ingest_rtk_dump PRIVATE ct4d_ingest)
+find_package(Python3 COMPONENTS Interpreter)
+if(Python3_Interpreter_FOUND)
+  add_test(NAME ingest_against_rtk COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/rtk_ingest_compare.py
+                                           $<TARGET_FILE:ct4d_ingest_rtk_dump>)
+  set_tests_properties(ingest_against_rtk PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS rtk)
+endif()

@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""The ingest against RTK's own Varian OBI readers on the same half-fan folder.
+
+rtk_dump writes HND files and a ProjectionInfo.xml and dumps what our ingest made.
+RTK (itk-rtk from PyPI) reads the same folder with VarianObiGeometryReader and
+ProjectionsReader (HND IO + VarianObiRawImageFilter, I0 = 139000). Checked:
+- per view: gantry angle (RTK takes dCTProjectionAngle), SID, SDD, the half-fan offset
+  (side and size) and offset y (negated: our rows are flipped);
+- the line integrals: ours[v][u] == RTK's[nv-1-v][u] (columns as RTK reads them, rows
+  flipped so that row index increases toward superior).
+Exit 77 (skip) without itk-rtk.
+"""
+import glob
+import math
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+try:
+    import itk
+    from itk import RTK as rtk
+except Exception as e:  # noqa: BLE001
+    print("skip: itk-rtk not importable:", e)
+    sys.exit(77)
+
+
+def main():
+    dump = sys.argv[1]
+    with tempfile.TemporaryDirectory() as d:
+        subprocess.run([dump, d], check=True)
+        acq = os.path.join(d, "acquisition")
+        files = sorted(glob.glob(os.path.join(acq, "*.hnd")))
+        g = rtk.VarianObiGeometryReader.New()
+        g.SetXMLFileName(os.path.join(acq, "ProjectionInfo.xml"))
+        g.SetProjectionsFileNames(files)
+        g.UpdateOutputData()
+        theirs = g.GetGeometry()
+        rd = rtk.ThreeDCircularProjectionGeometryXMLFileReader.New()
+        rd.SetFilename(os.path.join(d, "geometry.xml"))
+        rd.GenerateOutputInformation()
+        ours = rd.GetOutputObject()
+        n = len(files)
+        assert len(ours.GetGantryAngles()) == n, "view count"
+        worst = 0.0
+        for k in range(n):
+            da = math.remainder(ours.GetGantryAngles()[k] - theirs.GetGantryAngles()[k], 2 * math.pi)
+            checks = [
+                ("gantry angle (rad)", da, 1e-9),
+                ("SID", ours.GetSourceToIsocenterDistances()[k] - theirs.GetSourceToIsocenterDistances()[k], 1e-9),
+                ("SDD", ours.GetSourceToDetectorDistances()[k] - theirs.GetSourceToDetectorDistances()[k], 1e-9),
+                ("offset x (half fan)", ours.GetProjectionOffsetsX()[k] - theirs.GetProjectionOffsetsX()[k], 1e-9),
+                ("offset y (rows flipped)", ours.GetProjectionOffsetsY()[k] + theirs.GetProjectionOffsetsY()[k], 1e-9),
+            ]
+            for name, err, tol in checks:
+                if abs(err) > tol:
+                    print(f"FAIL view {k}: {name} differs by {err}")
+                    return 1
+        print("geometry: %d views agree (angle, SID, SDD, half-fan offset %.3f mm, offset y)"
+              % (n, theirs.GetProjectionOffsetsX()[0]))
+        ImageType = itk.Image[itk.F, 3]
+        pr = rtk.ProjectionsReader[ImageType].New()
+        pr.SetFileNames(files)
+        pr.Update()
+        rt = itk.array_from_image(pr.GetOutput())  # P x nv x nu, RTK's row order
+        nu, nv, P = [int(x) for x in open(os.path.join(d, "info.txt")).read().split()[:3]]
+        mine = np.fromfile(os.path.join(d, "proj.raw"), dtype=np.float32).reshape(P, nv, nu)
+        if rt.shape != mine.shape:
+            print("FAIL: shapes", rt.shape, mine.shape)
+            return 1
+        err = np.abs(mine - rt[:, ::-1, :]).max()
+        mirror_u = np.abs(mine - rt[:, ::-1, ::-1]).max()
+        same_rows = np.abs(mine - rt).max()
+        print("line integrals: max |ours - RTK rows flipped| = %.2e (columns also flipped: %.2e, rows not flipped: %.2e)"
+              % (err, mirror_u, same_rows))
+        if not (err < 1e-4 and mirror_u > 0.1 and same_rows > 0.1):
+            print("FAIL: line integrals")
+            return 1
+        worst = max(worst, err)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
