@@ -33,6 +33,60 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
       for (std::int64_t j = 0; j < nv; ++j)
         std::copy_n(q.view(p) + j * nu, nu, pad.data() + (p * pv + j + 1) * pu + 1);
   });
+  // Axial geometry (the third index axis is the rotation axis): along k only v moves, so
+  // u, w and the horizontal interpolation weight are set once per column and view. A
+  // row of columns (fixed j) is accumulated together so each view is read while cached.
+  bool axial = true;
+  for (const auto& m : mats) {
+    const double wc = std::abs(m[8] * 0.5 * nx + m[9] * 0.5 * ny + m[10] * 0.5 * nz + m[11]);
+    if (std::abs(m[2]) * nz > 1e-4 * wc || std::abs(m[10]) * nz > 1e-7 * wc) axial = false;
+  }
+  if (axial) {
+    parallel_for(ny, [&](std::int64_t b, std::int64_t e) {
+      std::vector<float> acc(static_cast<std::size_t>(nx * nz));
+      for (std::int64_t j = b; j < e; ++j) {
+        std::fill(acc.begin(), acc.end(), 0.f);
+        const double dj = static_cast<double>(j);
+        for (std::int64_t p = 0; p < P; ++p) {
+          const auto& m = mats[p];
+          const float* img = pad.data() + p * pu * pv;
+          for (std::int64_t i = 0; i < nx; ++i) {
+            const double di = static_cast<double>(i);
+            const double w = m[8] * di + m[9] * dj + m[11];
+            if (w <= 0) continue;
+            const double iw = 1.0 / w;
+            const double u = (m[0] * di + m[1] * dj + m[3]) * iw;
+            if (!(u >= -1.0 && u < static_cast<double>(nu))) continue;
+            const double vb = (m[4] * di + m[5] * dj + m[7]) * iw, dv = m[6] * iw;
+            double lo = 0, hi = static_cast<double>(nz - 1);
+            keep_nonneg(vb + 1.0, dv, lo, hi);
+            keep_nonneg(static_cast<double>(nv) - vb, -dv, lo, hi);
+            const std::int64_t k0 = static_cast<std::int64_t>(std::ceil(lo)), k1 = static_cast<std::int64_t>(std::floor(hi));
+            if (k1 < k0) continue;
+            const float cu = std::min(static_cast<float>(u + 1.0), static_cast<float>(nu) + 0.999f);
+            const std::int64_t iu = static_cast<std::int64_t>(cu);
+            const float a = cu - static_cast<float>(iu), wt = static_cast<float>(iw * iw);
+            const float* col = img + iu;
+            const float fvb = static_cast<float>(vb + 1.0), fdv = static_cast<float>(dv);
+            const float vmax = static_cast<float>(nv) + 0.999f;
+            float* out = acc.data() + i * nz;
+            for (std::int64_t k = k0; k <= k1; ++k) {
+              const float v = std::min(std::max(fvb + fdv * static_cast<float>(k), 0.0f), vmax);
+              const std::int64_t iv = static_cast<std::int64_t>(v);
+              const float bb = v - static_cast<float>(iv);
+              const float* r0 = col + iv * pu;
+              const float t0 = r0[0] + a * (r0[1] - r0[0]);
+              const float t1 = r0[pu] + a * (r0[pu + 1] - r0[pu]);
+              out[k] += wt * (t0 + bb * (t1 - t0));
+            }
+          }
+        }
+        for (std::int64_t i = 0; i < nx; ++i)
+          for (std::int64_t k = 0; k < nz; ++k) vol.data[static_cast<std::size_t>(i + nx * (j + ny * k))] += acc[i * nz + k];
+      }
+    });
+    return;
+  }
   parallel_for(
       ny * nz,
       [&](std::int64_t b, std::int64_t e) {

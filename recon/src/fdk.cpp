@@ -8,12 +8,13 @@ namespace ct4d::recon {
 
 namespace {
 
-void prepare_volume(Volume& v, const char* what) {
+void prepare_volume(Volume& v, const char* what, bool zero = true) {
   for (int a = 0; a < 3; ++a) {
     if (v.size[a] <= 0) throw InvalidArgument(std::string(what) + ": volume size must be positive on every axis");
     if (!(v.spacing_mm[a] > 0)) throw InvalidArgument(std::string(what) + ": volume spacing must be positive");
   }
-  v.data.assign(v.voxel_count(), 0.f);
+  if (zero) v.data.assign(v.voxel_count(), 0.f);
+  else v.data.resize(v.voxel_count());  // every voxel is written by the GPU path
 }
 
 void report(const ProgressFn& f, double x, const char* what) {
@@ -57,7 +58,7 @@ ReconSummary fdk(const ProjectionStack& proj, Volume& volume, const FdkOptions& 
   const Device dev = resolve_device(opt.device);
   report(opt.progress, 0.0, "fdk: weights");
   detail::FdkPrep prep = detail::prepare_fdk(proj, opt);
-  prepare_volume(volume, "fdk");
+  prepare_volume(volume, "fdk", dev != Device::Cuda);
   ReconSummary s = prep.summary;
   s.device = dev;
   if (dev == Device::Cuda) {

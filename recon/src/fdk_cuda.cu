@@ -136,6 +136,8 @@ class FdkGpu {
       n_ = static_cast<int>(prep_->n_fft);
       pairs_ = static_cast<int>((nv_ + 1) / 2);
       raw_ = DeviceBuffer<float>(static_cast<size_t>(fb) * nuo_ * nv_, "fdk raw views");
+      raw2_ = DeviceBuffer<float>(static_cast<size_t>(fb) * nu_ * nv_, "fdk raw views (second buffer)");
+      lin_ = DeviceBuffer<float>(static_cast<size_t>(fb) * nuo_ * nv_, "fdk filtered chunk");
       z_ = DeviceBuffer<float2>(static_cast<size_t>(fb) * pairs_ * n_, "fdk fft buffer");
       ramp_ = upload(prep_->ramp, "fdk ramp");
       colw_ = upload(prep_->col_weight, "fdk weights");
@@ -156,14 +158,15 @@ class FdkGpu {
     if (prep) {
       const int fb = std::min(b, kFilterBatch);
       const std::uint64_t pairs = (p.nv() + 1) / 2;
-      bytes += view * fb + pairs * prep->n_fft * 8 * fb + FftPlan::estimate_bytes(static_cast<int>(prep->n_fft), static_cast<int>(fb * pairs));
+      bytes += 3 * view * fb + pairs * prep->n_fft * 8 * fb + FftPlan::estimate_bytes(static_cast<int>(prep->n_fft), static_cast<int>(fb * pairs));
       bytes += static_cast<std::uint64_t>(p.count()) * (p.nu() + 3) * 4 + prep->n_fft * 4;
     }
     return bytes + (64u << 20);  // context, constant banks, allocation rounding
   }
 
   /// Loads views [first, first + count) into the array's layers [0, count): filtered
-  /// from the raw data with prep, or uploaded as they are. `host` true: from p_.data.
+  /// from the raw data with prep, or uploaded as they are. dev_raw: the raw views are
+  /// already on the GPU (benchmarks).
   void load(std::int64_t first, int count, const float* dev_raw = nullptr) {
     const size_t view = static_cast<size_t>(nu_) * nv_;
     if (!prep_) {
@@ -173,32 +176,57 @@ class FdkGpu {
     for (int b0 = 0; b0 < count; b0 += fb_) {
       const int nb = std::min(fb_, count - b0);
       const std::int64_t v0 = first + b0;
-      const float* src = raw_.get();
+      const float* src = raw2_.get();
       if (dev_raw) src = dev_raw + v0 * view;
-      else check(cudaMemcpyAsync(raw_.get(), p_.view(v0), nb * view * 4, cudaMemcpyHostToDevice, st_), "upload views");
-      dim3 g((n_ + 255) / 256, pairs_, nb);
-      weight_pack<<<g, 256, 0, st_>>>(src, z_.get(), static_cast<int>(nu_), static_cast<int>(nv_), n_, pairs_, static_cast<int>(prep_->pad_lo),
-                                      colw_.get() + v0 * nu_, u0_.get() + v0, v0_.get() + v0, sdd_.get() + v0, prep_->su,
-                                      prep_->sv, bad_.get());
-      check_launch("weight_pack");
-      if (nb < fb_)  // the plan transforms a full batch: clear the unused tail
-        check(cudaMemsetAsync(z_.get() + static_cast<size_t>(nb) * pairs_ * n_, 0,
-                              static_cast<size_t>(fb_ - nb) * pairs_ * n_ * sizeof(float2), st_), "memset");
-      check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_FORWARD), "forward");
-      const size_t total = static_cast<size_t>(fb_) * pairs_ * n_;
-      mul_ramp<<<static_cast<unsigned>((total + 255) / 256), 256, 0, st_>>>(z_.get(), ramp_.get(), n_, total);
-      check_launch("mul_ramp");
-      check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_INVERSE), "inverse");
-      dim3 gu((static_cast<unsigned>(nuo_) + 255) / 256, static_cast<unsigned>(nv_), nb);
-      float* lin = raw_.get();
-      unpack<<<gu, 256, 0, st_>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
-      check_launch("unpack");
-      arr_.copy_in(lin, b0, nb, cudaMemcpyDeviceToDevice, st_);
+      else check(cudaMemcpyAsync(raw2_.get(), p_.view(v0), nb * view * 4, cudaMemcpyHostToDevice, st_), "upload views");
+      filter_chunk(src, v0, nb, b0);
     }
   }
 
+  /// Uploads, filters and backprojects views [first, first + count) chunk by chunk:
+  /// the upload of a chunk (copy stream, two buffers) overlaps the filtering and
+  /// backprojection of the previous one.
+  void stream_views(std::int64_t first, int count, float* dvol, const Volume& slab, bool accumulate) {
+    const size_t view = static_cast<size_t>(nu_) * nv_;
+    float* bufs[2] = {raw2_.get(), raw_.get()};
+    for (int b0 = 0, c = 0; b0 < count; b0 += fb_, ++c) {
+      const int nb = std::min(fb_, count - b0);
+      const std::int64_t v0 = first + b0;
+      float* buf = bufs[c & 1];
+      check(cudaStreamWaitEvent(copy_.get(), done_[c & 1].get(), 0), "wait");
+      check(cudaMemcpyAsync(buf, p_.view(v0), nb * view * 4, cudaMemcpyHostToDevice, copy_.get()), "upload views");
+      up_[c & 1].record(copy_.get());
+      check(cudaStreamWaitEvent(st_, up_[c & 1].get(), 0), "wait");
+      filter_chunk(buf, v0, nb, b0, /*lin=*/lin_.get());
+      done_[c & 1].record(st_);
+      backproject_into(dvol, slab, v0, nb, accumulate || b0 > 0, b0);
+    }
+  }
+
+  /// Weights and filters nb raw views (first scan view v0) into array layers [layer, layer + nb).
+  void filter_chunk(const float* src, std::int64_t v0, int nb, int layer, float* lin = nullptr) {
+    dim3 g((n_ + 255) / 256, pairs_, nb);
+    weight_pack<<<g, 256, 0, st_>>>(src, z_.get(), static_cast<int>(nu_), static_cast<int>(nv_), n_, pairs_,
+                                    static_cast<int>(prep_->pad_lo), colw_.get() + v0 * nu_, u0_.get() + v0, v0_.get() + v0,
+                                    sdd_.get() + v0, prep_->su, prep_->sv, bad_.get());
+    check_launch("weight_pack");
+    if (nb < fb_)  // the plan transforms a full batch: clear the unused tail
+      check(cudaMemsetAsync(z_.get() + static_cast<size_t>(nb) * pairs_ * n_, 0,
+                            static_cast<size_t>(fb_ - nb) * pairs_ * n_ * sizeof(float2), st_), "memset");
+    check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_FORWARD), "forward");
+    const size_t total = static_cast<size_t>(fb_) * pairs_ * n_;
+    mul_ramp<<<static_cast<unsigned>((total + 255) / 256), 256, 0, st_>>>(z_.get(), ramp_.get(), n_, total);
+    check_launch("mul_ramp");
+    check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_INVERSE), "inverse");
+    dim3 gu((static_cast<unsigned>(nuo_) + 255) / 256, static_cast<unsigned>(nv_), nb);
+    if (!lin) lin = raw_.get();
+    unpack<<<gu, 256, 0, st_>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
+    check_launch("unpack");
+    arr_.copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, st_);
+  }
+
   /// Backprojects the `count` loaded views (first scan view `first`) into the slab.
-  void backproject_into(float* dvol, const Volume& slab, std::int64_t first, int count, bool accumulate) {
+  void backproject_into(float* dvol, const Volume& slab, std::int64_t first, int count, bool accumulate, int layer_base = 0) {
     const auto mats = detail::index_matrices(geo_, slab);
     const int nx = static_cast<int>(slab.size[0]), ny = static_cast<int>(slab.size[1]), nz = static_cast<int>(slab.size[2]);
     for (int c0 = 0; c0 < count; c0 += kChunk) {
@@ -215,8 +243,8 @@ class FdkGpu {
       dim3 blk(32, 8);
       dim3 g((nx + 31) / 32, (ny + 7) / 8, (nz + kZ - 1) / kZ);
       const int acc = (accumulate || c0 > 0) ? 1 : 0;
-      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, c0, nc, acc);
-      else backproject<false><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, c0, nc, acc);
+      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
+      else backproject<false><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
       check_launch("backproject");
     }
   }
@@ -245,7 +273,9 @@ class FdkGpu {
   ScanGeometry geo_;
   TextureArray arr_;
   int n_ = 0, pairs_ = 0, fb_ = 0;
-  DeviceBuffer<float> raw_, ramp_, colw_, u0_, v0_, sdd_;
+  DeviceBuffer<float> raw_, raw2_, lin_, ramp_, colw_, u0_, v0_, sdd_;
+  Stream copy_;
+  Event up_[2], done_[2];
   DeviceBuffer<float2> z_;
   DeviceBuffer<unsigned long long> bad_;
   std::unique_ptr<FftPlan> plan_;
@@ -315,12 +345,16 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
     for (int b = 0; b < nbatches; ++b) {
       const std::int64_t first = static_cast<std::int64_t>(b) * batch;
       const int count = static_cast<int>(std::min<std::int64_t>(batch, P - first));
-      if (nbatches > 1 || sl == 0) {
-        const double a = detail::now_s();
-        gpu.load(first, count);
-        tf += detail::now_s() - a;
+      if (prep && nslabs == 1) {
+        gpu.stream_views(first, count, dvol.get(), slab, b > 0);  // upload, filter, backproject, overlapped
+      } else {
+        if (nbatches > 1 || sl == 0) {
+          const double a = detail::now_s();
+          gpu.load(first, count);
+          tf += detail::now_s() - a;
+        }
+        gpu.backproject_into(dvol.get(), slab, first, count, b > 0);
       }
-      gpu.backproject_into(dvol.get(), slab, first, count, b > 0);
       if (opt.progress) opt.progress(0.05 + 0.95 * (sl * nbatches + b + 1) / double(nslabs * nbatches), "fdk: backprojection");
     }
     check(cudaMemcpyAsync(vol.data.data() + static_cast<size_t>(k0) * nx * ny, dvol.get(), static_cast<size_t>(nk) * nx * ny * 4,

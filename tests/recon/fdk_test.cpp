@@ -109,6 +109,25 @@ TEST_P(FdkBackend, ShortScanParker) {
   }
 }
 
+// A grid whose first index axis is the rotation axis (no axial fast path) gives the
+// same values at the same points as the usual grid: 1e-5 relative.
+TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
+  ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
+  phantom::project(ph(), p);
+  FdkOptions o;
+  o.device = GetParam();
+  Volume a = make_grid(32, 2.0);
+  Volume b = a;
+  b.direction = {0, 0, 1, 0, 1, 0, 1, 0, 0};  // i along z, j along y, k along x
+  fdk(p, a, o);
+  fdk(p, b, o);
+  std::vector<float> bt(a.data.size());
+  for (std::int64_t k = 0; k < 32; ++k)
+    for (std::int64_t j = 0; j < 32; ++j)
+      for (std::int64_t i = 0; i < 32; ++i) bt[a.index(i, j, k)] = b.at(k, j, i);
+  EXPECT_LT(rel_l2(bt, a.data), 1e-5);
+}
+
 INSTANTIATE_TEST_SUITE_P(Both, FdkBackend, ::testing::Values(Device::Cpu, Device::Cuda), device_name);
 
 // Limited arc (60 degrees, tomosynthesis): weighted, finite, and said so.
@@ -151,8 +170,8 @@ TEST(FdkCuda, SplitMatchesWhole) {
   Volume a = make_grid(), b = make_grid();
   const ReconSummary sa = fdk(p, a, o);
   EXPECT_EQ(sa.slabs, 1);
-  o.views_per_batch = 4;
-  o.device_memory_limit_bytes = (64u << 20) + 1536u * 1024;
+  o.views_per_batch = 1;
+  o.device_memory_limit_bytes = (64u << 20) + 1024u * 1024;  // 1 MiB past the reserve: the 1 MiB volume cannot fit whole
   const ReconSummary sb = fdk(p, b, o);
   std::printf("split: %d slabs, %d batches: %s\n", sb.slabs, sb.view_batches, sb.notes.c_str());
   EXPECT_GT(sb.slabs, 1);

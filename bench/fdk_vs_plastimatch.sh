@@ -1,0 +1,29 @@
+#!/bin/bash
+# CPU FDK, ct4d against plastimatch fdk, side by side on the same HND views and grid
+# (static phantom, full fan, 400 x 300 mm imager as plastimatch assumes).
+# Usage: bench/fdk_vs_plastimatch.sh [CT4D_BINARY] [WORKDIR]
+set -euo pipefail
+HERE=$(cd "$(dirname "$0")" && pwd)
+CT4D=$(readlink -f "${1:-build/bin/ct4d}")
+W=${2:-$(mktemp -d)}
+VIEWS=${VIEWS:-360}
+mkdir -p "$W"
+cd "$W"
+rm -rf acq ing
+"$CT4D" phantom --preset small --out acq --set static=true --set views=$VIEWS --set detector_nu=256 \
+  --set detector_nv=192 --set pixel_mm=1.552 --set truth_nx=128 --set truth_ny=128 --set truth_nz=80 \
+  --set truth_spacing_mm=2 --set photons_per_pixel=1000000 > phantom.log 2>&1
+"$CT4D" ingest acq --out ing > ingest.log 2>&1
+echo "cpu: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
+for w in ram-lak hann; do
+  s=$(date +%s.%N)
+  "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 --set fdk.spacing_z_mm=2 \
+    --set fdk.window=$w fdk ing --out ct4d_$w.mha > fdk_$w.log 2>&1
+  e=$(date +%s.%N)
+  echo "ct4d fdk ($w): $(echo "$e - $s" | bc) s wall"
+done
+s=$(date +%s.%N)
+plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160" > plastimatch.log 2>&1
+e=$(date +%s.%N)
+echo "plastimatch fdk: $(echo "$e - $s" | bc) s wall"
+python3 "$HERE/compare_volumes.py" acq/truth/mean_all_views.mha ct4d_ram-lak.mha ct4d_hann.mha plastimatch.mha
