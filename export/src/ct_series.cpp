@@ -209,4 +209,21 @@ CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, con
   return w.commit();
 }
 
+std::vector<CtSeriesResult> write_phase_series(const std::vector<Volume>& hu, const std::string& out_root,
+                                               const CtSeriesOptions& base) {
+  if (hu.empty()) throw InvalidArgument("write_phase_series: no phases");
+  std::vector<CtSeriesResult> out;
+  const int n = static_cast<int>(hu.size());
+  for (int k = 0; k < n; ++k) {
+    CtSeriesOptions o = base;
+    o.series_instance_uid.clear();
+    o.series_number = base.series_number + k;
+    o.series_description = "CT " + std::to_string(100 * k / n) + "%";
+    char name[32];
+    std::snprintf(name, sizeof name, "phase_%02d", k);
+    out.push_back(write_ct_series(hu[static_cast<std::size_t>(k)], (fs::path(out_root) / name).string(), o));
+  }
+  return out;
+}
+
 }  // namespace ct4d::exporter

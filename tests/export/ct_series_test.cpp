@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <memory>
+#include <set>
 #include <string>
 
 #include "ct4d/core/errors.hpp"
@@ -131,5 +132,34 @@ TEST(ExportCtSeries, ClampsAndCountsOutOfRange) {
   const fs::path dir = temp_dir("clamp");
   const auto r = exporter::write_ct_series(v, dir.string(), o);
   EXPECT_EQ(r.clamped_voxels, 2);
+  fs::remove_all(dir);
+}
+
+TEST(ExportCtSeries, PhaseSeriesShareStudyAndFrameOfReference) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  o.series_number = 100;
+  const fs::path dir = temp_dir("phases");
+  const std::vector<Volume> phases(4, test_volume());
+  const auto r = exporter::write_phase_series(phases, dir.string(), o);
+  ASSERT_EQ(r.size(), 4u);
+  std::set<std::string> series;
+  for (int k = 0; k < 4; ++k) {
+    series.insert(r[static_cast<std::size_t>(k)].series_instance_uid);
+    DcmFileFormat ff;
+    ASSERT_TRUE(ff.loadFile(r[static_cast<std::size_t>(k)].files[0].c_str()).good());
+    OFString desc, study, fr, num;
+    ff.getDataset()->findAndGetOFString(DCM_SeriesDescription, desc);
+    ff.getDataset()->findAndGetOFString(DCM_StudyInstanceUID, study);
+    ff.getDataset()->findAndGetOFString(DCM_FrameOfReferenceUID, fr);
+    ff.getDataset()->findAndGetOFString(DCM_SeriesNumber, num);
+    EXPECT_EQ(std::string(desc.c_str()), "CT " + std::to_string(25 * k) + "%");
+    EXPECT_EQ(std::string(study.c_str()), o.study_instance_uid);
+    EXPECT_EQ(std::string(fr.c_str()), o.frame_of_reference_uid);
+    EXPECT_EQ(std::string(num.c_str()), std::to_string(100 + k));
+    EXPECT_TRUE(fs::exists(dir / ("phase_0" + std::to_string(k))));
+  }
+  EXPECT_EQ(series.size(), 4u);
   fs::remove_all(dir);
 }

@@ -82,4 +82,11 @@ class CtSeriesWriter {
 /// One volume in HU as one CT series in `out_dir` (see CtSeriesWriter).
 CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, const CtSeriesOptions& opt);
 
+/// A 4D CT: one series per breathing phase (hu[k] is phase k of N), all in the study
+/// and frame of reference of `base`, each in out_root/phase_NN with SeriesDescription
+/// "CT P%" (P = 100 k / N, rounded down), a new Series Instance UID and series number
+/// base.series_number + k. Each series appears complete or not at all.
+std::vector<CtSeriesResult> write_phase_series(const std::vector<Volume>& hu, const std::string& out_root,
+                                               const CtSeriesOptions& base);
+
 }  // namespace ct4d::exporter

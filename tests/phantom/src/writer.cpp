@@ -162,7 +162,27 @@ ScanPlan plan_scan(const AcquisitionSpec& spec) {
   return plan;
 }
 
+namespace {
+
+AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& out_dir, const ProgressFn& progress);
+
+}  // namespace
+
 AcquisitionReport write_acquisition(const AcquisitionSpec& spec, const std::string& out_dir, const ProgressFn& progress) {
+  try {
+    return write_staged(spec, out_dir, progress);
+  } catch (...) {
+    // Leave nothing half-written behind.
+    const fs::path out(out_dir);
+    std::error_code ec;
+    fs::remove_all(out.parent_path() / (out.filename().string() + ".partial"), ec);
+    throw;
+  }
+}
+
+namespace {
+
+AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& out_dir, const ProgressFn& progress) {
   Timer total;
   spec.validate();
   const fs::path out(out_dir);
@@ -535,5 +555,7 @@ AcquisitionReport write_acquisition(const AcquisitionSpec& spec, const std::stri
   report_progress(1.0, "done");
   return rep;
 }
+
+}  // namespace
 
 }  // namespace ct4d::phantom
