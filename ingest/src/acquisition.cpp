@@ -193,6 +193,16 @@ RawProjection read_projection_meta(const std::string& path) {
   return r;
 }
 
+/// An air (flood) scan: a path component named air*, *flood* or calibration*.
+bool is_air_scan(const std::string& rel_lower) {
+  for (const auto& c : detail::split(rel_lower, '/')) {
+    if (c == "air" || c.rfind("air_", 0) == 0 || c.rfind("air-", 0) == 0 || c.rfind("air.", 0) == 0 ||
+        c.rfind("airscan", 0) == 0 || c.find("flood") != std::string::npos || c.rfind("calibration", 0) == 0)
+      return true;
+  }
+  return false;
+}
+
 double median_of(std::vector<double> v) {
   v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x) || x <= 0; }), v.end());
   if (v.empty()) return NAN;
@@ -282,6 +292,9 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
   if (all_times)
     for (const auto& m : meta) st.time_s.push_back(m.time_s - m0.time_s);
   if (acq) res.acquisition = *acq;
+  if (!opt.intensity.flood.empty() && opt.intensity.flood.size() != static_cast<std::size_t>(m0.width * m0.height))
+    throw InputError(m0.file, "image size", std::to_string(m0.width) + " x " + std::to_string(m0.height),
+                     "differs from the flood image (" + std::to_string(opt.intensity.flood.size()) + " pixels)");
   // Pass 2: pixels, in parallel, into the preallocated stack.
   std::vector<double> nc;
   for (const auto& m : meta) nc.push_back(m.norm_chamber);
@@ -343,10 +356,7 @@ Manifest discover_acquisition(const std::string& dir) {
       case Kind::HND:
       case Kind::HNC:
       case Kind::XIM:
-        e.role = (rel.find("air") != std::string::npos || rel.find("flood") != std::string::npos ||
-                  rel.find("calibration") != std::string::npos)
-                     ? "air-scan"
-                     : "projection";
+        e.role = is_air_scan(rel) ? "air-scan" : "projection";
         break;
       case Kind::VXP:
       case Kind::DAT: e.role = "trace"; break;
@@ -416,7 +426,38 @@ IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt
     if (!files || v.size() > files->size()) files = &v;
   std::optional<AcquisitionInfo> acq;
   if (!xmls.empty()) acq = read_acquisition_xml(xmls.front());
-  IngestResult res = ingest_projections(*files, opt, acq ? &*acq : nullptr);
+  IngestOptions o = opt;
+  std::vector<std::string> air;
+  for (const auto& e : man.files)
+    if (e.role == "air-scan") air.push_back((fs::path(dir) / e.path).string());
+  if (!air.empty() && o.intensity.flood.empty()) {
+    // The flood image: the mean of the air scans, with their mean norm chamber reading.
+    std::vector<double> sum;
+    double nc = 0;
+    int nnc = 0;
+    std::int64_t w0 = 0, h0 = 0;
+    for (const auto& f : air) {
+      const RawProjection a = read_projection(f);
+      if (sum.empty()) {
+        sum.assign(a.pixels.size(), 0.0);
+        w0 = a.width;
+        h0 = a.height;
+      }
+      if (a.width != w0 || a.height != h0)
+        throw InputError(f, "image size", std::to_string(a.width) + " x " + std::to_string(a.height),
+                         "differs from the first air scan " + air.front());
+      for (std::size_t i = 0; i < sum.size(); ++i) sum[i] += std::isfinite(a.pixels[i]) ? a.pixels[i] : 0.0;
+      if (std::isfinite(a.norm_chamber) && a.norm_chamber > 0) {
+        nc += a.norm_chamber;
+        ++nnc;
+      }
+    }
+    o.intensity.flood.resize(sum.size());
+    for (std::size_t i = 0; i < sum.size(); ++i) o.intensity.flood[i] = static_cast<float>(sum[i] / air.size());
+    o.intensity.flood_norm_chamber = nnc ? nc / nnc : NAN;
+    man.found.push_back("flood image from " + std::to_string(air.size()) + " air scan(s)");
+  }
+  IngestResult res = ingest_projections(*files, o, acq ? &*acq : nullptr);
   if (!traces.empty()) {
     res.trace = read_rpm(traces.front());
     if (!res.stack.time_s.empty() || opt.trace_offset_s) {

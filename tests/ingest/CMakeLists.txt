@@ -1,4 +1,6 @@
-ct4d_add_test(ct4d_ingest_tests SOURCES rpm_test.cpp varian_test.cpp ingest_test.cpp LIBS ct4d_ingest TIMEOUT 120)
+ct4d_add_test(ct4d_ingest_tests SOURCES rpm_test.cpp varian_test.cpp ingest_test.cpp ct_series_test.cpp
+              LIBS ct4d_ingest DCMTK::dcmdata TIMEOUT 120)
+target_include_directories(ct4d_ingest_tests SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
 
 # Mutation fuzzing of every parser (100000 inputs per parser).
 ct4d_add_test(ct4d_ingest_fuzz SOURCES fuzz_test.cpp LIBS ct4d_ingest DCMTK::dcmdata LABELS fuzz TIMEOUT 300)

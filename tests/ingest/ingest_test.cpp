@@ -273,3 +273,27 @@ TEST(Describe, JsonForEveryFormat) {
   EXPECT_NE(vxp.find("\"samples\": 3823"), std::string::npos);
   EXPECT_THROW(describe_file_json(kShared + "/data/real/README.md"), InputError);
 }
+
+TEST(Ingest, AirScanIsTheFloodImageAndNothingIsMistakenForOne) {
+  TempDir d("air");
+  fs::create_directories(d.p / "air");
+  fs::create_directories(d.p / "repair_log");
+  const std::uint32_t w = 8, h = 6;
+  std::vector<std::uint32_t> flood(w * h), proj(w * h);
+  for (std::uint32_t i = 0; i < w * h; ++i) {
+    flood[i] = 60000 + 1000 * (i % w);  // a non-flat flood: per-pixel I0
+    proj[i] = flood[i] / 2;
+  }
+  test::HndFields f;
+  test::write_bytes(d / "air/Air_0.hnd", test::encode_hnd(flood, w, h, f));
+  for (int k = 0; k < 3; ++k) {
+    f.gantry = 10.0 * k;
+    f.gating = 100 + k;
+    test::write_bytes(d / ("repair_log/Proj_" + std::to_string(k) + ".hnd"), test::encode_hnd(proj, w, h, f));
+  }
+  IngestOptions o;
+  o.intensity.use_norm_chamber = false;
+  const IngestResult r = ingest_acquisition(d.p.string(), o);
+  ASSERT_EQ(r.stack.count(), 3);  // "repair_log" holds projections, not air scans
+  for (float v : r.stack.data) EXPECT_NEAR(v, std::log(2.0), 1e-4);
+}

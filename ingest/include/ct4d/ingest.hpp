@@ -209,7 +209,8 @@ struct IntensityOptions {
   double i0_percentile = 99.5;      ///< percentile of a view taken as its unattenuated level
   bool use_norm_chamber = true;     ///< scale I0 by the view's norm chamber value
   double saturation = NAN;          ///< counts at or above are saturated; NaN = none
-  int binning = 1;                  ///< 1 or 2 (2x2 average of intensities before the log)
+  int binning = 1;                  ///< 1 or 2 (2x2 average of intensities before the log;
+                                    ///< an odd last row or column is dropped)
 };
 
 /// What happened to one view.
@@ -287,7 +288,9 @@ struct IngestResult {
 /// the order given). Geometry from `acq` when given, else from the headers.
 IngestResult ingest_projections(const std::vector<std::string>& files, const IngestOptions& opt,
                                 const AcquisitionInfo* acq = nullptr);
-/// Discovers the folder, reads projections, XML, trace; checks sizes, angles, times.
+/// Discovers the folder, reads projections, XML, trace and air scans (files whose path
+/// holds "air", "flood" or "calibration": their mean is the flood image); checks
+/// sizes, angles, times and the trace's coverage of the scan.
 IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt);
 
 /// JSON header of any supported file (HND, HNC, XIM, VXP, DAT, DICOM, acquisition XML).

@@ -1,0 +1,177 @@
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include <dcmtk/config/osconfig.h>
+#include <dcmtk/dcmdata/dcdeftag.h>
+#include <dcmtk/dcmdata/dcfilefo.h>
+#include <dcmtk/dcmdata/dcuid.h>
+
+#include "ct4d/ingest.hpp"
+
+using namespace ct4d;
+using namespace ct4d::ingest;
+namespace fs = std::filesystem;
+
+namespace {
+
+struct SliceSpec {
+  double x = -10, y = -20, z = 0;
+  std::string series = "1.2.3.9";
+  int rows = 6, cols = 5;
+  double hu_offset = 0;  ///< added to every pixel (after the rescale)
+};
+
+/// A CT slice whose stored value at (r, c) gives HU = 10*c + 100*r + z + hu_offset.
+std::string write_slice(const fs::path& dir, const std::string& name, const SliceSpec& s) {
+  DcmFileFormat ff;
+  DcmDataset* d = ff.getDataset();
+  d->putAndInsertString(DCM_SOPClassUID, UID_CTImageStorage);
+  d->putAndInsertString(DCM_SOPInstanceUID, ("1.2.3.4." + std::to_string(std::lround(s.z * 10 + 5000))).c_str());
+  d->putAndInsertString(DCM_Modality, "CT");
+  d->putAndInsertString(DCM_SeriesInstanceUID, s.series.c_str());
+  d->putAndInsertString(DCM_FrameOfReferenceUID, "1.2.3.7");
+  char ipp[96];
+  std::snprintf(ipp, sizeof ipp, "%g\\%g\\%g", s.x, s.y, s.z);
+  d->putAndInsertString(DCM_ImagePositionPatient, ipp);
+  d->putAndInsertString(DCM_ImageOrientationPatient, "1\\0\\0\\0\\1\\0");
+  d->putAndInsertString(DCM_PixelSpacing, "2\\1.5");  // row spacing 2 (y), column spacing 1.5 (x)
+  d->putAndInsertString(DCM_SliceThickness, "2.5");
+  d->putAndInsertString(DCM_RescaleSlope, "2");
+  d->putAndInsertString(DCM_RescaleIntercept, "-1024");
+  d->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(s.rows));
+  d->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(s.cols));
+  d->putAndInsertUint16(DCM_BitsAllocated, 16);
+  d->putAndInsertUint16(DCM_BitsStored, 16);
+  d->putAndInsertUint16(DCM_HighBit, 15);
+  d->putAndInsertUint16(DCM_PixelRepresentation, 0);
+  d->putAndInsertUint16(DCM_SamplesPerPixel, 1);
+  d->putAndInsertString(DCM_PhotometricInterpretation, "MONOCHROME2");
+  std::vector<Uint16> px(static_cast<std::size_t>(s.rows * s.cols));
+  for (int r = 0; r < s.rows; ++r)
+    for (int c = 0; c < s.cols; ++c)
+      px[static_cast<std::size_t>(r * s.cols + c)] =
+          static_cast<Uint16>(std::lround((10.0 * c + 100.0 * r + s.z + s.hu_offset + 1024.0) / 2.0));
+  d->putAndInsertUint16Array(DCM_PixelData, px.data(), static_cast<unsigned long>(px.size()));
+  const std::string p = (dir / name).string();
+  EXPECT_TRUE(ff.saveFile(p.c_str(), EXS_LittleEndianExplicit).good());
+  return p;
+}
+
+struct TempDir {
+  fs::path p;
+  explicit TempDir(const std::string& n) : p(fs::temp_directory_path() / ("ct4d_ct_" + n + std::to_string(::rand()))) {
+    fs::create_directories(p);
+  }
+  ~TempDir() {
+    std::error_code ec;
+    fs::remove_all(p, ec);
+  }
+};
+
+CtOptions hu() {
+  CtOptions o;
+  o.keep_hu = true;
+  return o;
+}
+
+}  // namespace
+
+TEST(CtSeries, SortedByPositionNotNameWithRescaleAndLpsGrid) {
+  TempDir t("sort");
+  std::vector<std::string> f;
+  // File names run against the positions.
+  for (int k = 0; k < 4; ++k) {
+    SliceSpec s;
+    s.z = 30.0 - 2.5 * k;
+    f.push_back(write_slice(t.p, "IMG" + std::to_string(k) + ".dcm", s));
+  }
+  const PlanningCt ct = read_planning_ct_dir(t.p.string(), hu());
+  const Volume& v = ct.volume;
+  ASSERT_EQ(v.size[0], 5);
+  ASSERT_EQ(v.size[1], 6);
+  ASSERT_EQ(v.size[2], 4);
+  EXPECT_NEAR(v.spacing_mm[0], 1.5, 1e-12);
+  EXPECT_NEAR(v.spacing_mm[1], 2.0, 1e-12);
+  EXPECT_NEAR(v.spacing_mm[2], 2.5, 1e-12);
+  EXPECT_NEAR(v.origin_mm[2], 22.5, 1e-9);  // the most inferior slice first
+  EXPECT_FALSE(ct.report.uneven_spacing);
+  EXPECT_EQ(ct.report.frame_of_reference_uid, "1.2.3.7");
+  for (int k = 0; k < 4; ++k)
+    for (int r = 0; r < 6; ++r)
+      for (int c = 0; c < 5; ++c) ASSERT_NEAR(v.at(c, r, k), 10.0 * c + 100.0 * r + 22.5 + 2.5 * k, 1.0);
+  const Vec3 p = v.world(4, 5, 3);
+  EXPECT_NEAR(p[0], -10 + 4 * 1.5, 1e-9);
+  EXPECT_NEAR(p[1], -20 + 5 * 2.0, 1e-9);
+  EXPECT_NEAR(p[2], 30.0, 1e-9);
+  // Attenuation at the configured water value.
+  CtOptions mu;
+  mu.mu_water_per_mm = 0.02;
+  const PlanningCt m = read_planning_ct(f, mu);
+  EXPECT_NEAR(m.volume.at(2, 3, 1), 0.02 * (1 + v.at(2, 3, 1) / 1000.0), 1e-6);
+}
+
+TEST(CtSeries, GapsUnevenTiltAndMixedSeriesAreReported) {
+  TempDir t("bad");
+  std::vector<std::string> f;
+  for (double z : {0.0, 2.5, 5.0, 10.0, 12.5}) {  // the slice at 7.5 is missing
+    SliceSpec s;
+    s.z = z;
+    f.push_back(write_slice(t.p, "s" + std::to_string(static_cast<int>(z * 10)) + ".dcm", s));
+  }
+  try {
+    read_planning_ct(f, hu());
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(e.reason().find("missing slice"), std::string::npos) << e.what();
+  }
+  CtOptions allow = hu();
+  allow.allow_missing = true;
+  const PlanningCt g = read_planning_ct(f, allow);
+  ASSERT_EQ(g.volume.size[2], 6);  // 0..12.5 at 2.5 mm
+  ASSERT_EQ(g.report.gaps.size(), 1u);
+  EXPECT_NEAR(g.volume.at(0, 0, 3), 7.5, 1.0);  // interpolated
+
+  std::vector<std::string> uneven;
+  for (double z : {0.0, 2.5, 5.4, 7.5, 10.0}) {
+    SliceSpec s;
+    s.z = z;
+    uneven.push_back(write_slice(t.p, "u" + std::to_string(static_cast<int>(z * 10)) + ".dcm", s));
+  }
+  const PlanningCt u = read_planning_ct(uneven, hu());
+  EXPECT_TRUE(u.report.uneven_spacing);
+  EXPECT_EQ(u.volume.size[2], 5);
+  EXPECT_NEAR(u.volume.at(0, 0, 2), 5.0, 1.0);  // resampled onto the 2.5 mm grid
+
+  std::vector<std::string> tilt;
+  for (int k = 0; k < 3; ++k) {
+    SliceSpec s;
+    s.z = 2.5 * k;
+    s.y = -20 + 0.5 * k;  // stacked off the normal: gantry tilt
+    tilt.push_back(write_slice(t.p, "t" + std::to_string(k) + ".dcm", s));
+  }
+  EXPECT_THROW(read_planning_ct(tilt, hu()), InputError);
+  CtOptions at = hu();
+  at.allow_tilt = true;
+  const PlanningCt tt = read_planning_ct(tilt, at);
+  EXPECT_GT(tt.report.tilt_rad, 0.1);
+
+  SliceSpec other;
+  other.z = 20;
+  other.series = "1.2.3.10";
+  std::vector<std::string> mixed = f;
+  mixed.push_back(write_slice(t.p, "other.dcm", other));
+  try {
+    read_planning_ct(mixed, allow);
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(e.field().find("Series Instance UID"), std::string::npos);
+  }
+  SliceSpec small;
+  small.z = 20;
+  small.rows = 4;
+  std::vector<std::string> sizes = f;
+  sizes.push_back(write_slice(t.p, "small.dcm", small));
+  EXPECT_THROW(read_planning_ct(sizes, allow), InputError);
+}
