@@ -79,6 +79,12 @@ int main(int argc, char** argv) {
               100.0 * updates / (t.backproject_ms * 1e-3) / texel_rate, t.fdk_ms);
   std::printf("  full FDK including weights and filter: %.0f GUPS (%.0f%% of texel rate)\n", updates / (t.fdk_ms * 1e-3) * 1e-9,
               100.0 * updates / (t.fdk_ms * 1e-3) / texel_rate);
+  if (t.packed)
+    std::printf("  packed views (float2 texels, views k and k+340): weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS "
+                "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
+                t.packed_filter_ms, t.packed_backproject_ms, updates / (t.packed_backproject_ms * 1e-3) * 1e-9,
+                100.0 * updates / (t.packed_backproject_ms * 1e-3) / texel_rate, t.packed_filter_ms + t.packed_backproject_ms,
+                t.packed_rel_diff);
   // Accuracy of that reconstruction against the phantom at a few central voxels.
   {
     double se = 0, n = 0;
@@ -97,8 +103,14 @@ int main(int argc, char** argv) {
     Volume v2 = Volume::centred(512, 512, 512, {0.5, 0.5, 0.5});
     fdk(full, v2, o);  // warm-up
     const ReconSummary s = fdk(full, v2, o);
-    std::printf("FDK 512^3 x 680 end to end (host to host, pageable transfers): %.1f ms (%s)\n", s.seconds_total * 1e3,
-                s.notes.c_str());
+    std::printf("FDK 512^3 x 680 end to end (host to host, pageable transfers): %.1f ms (filter %.1f, backprojection+download %.1f; %s)\n",
+                s.seconds_total * 1e3, s.seconds_weight_filter * 1e3, s.seconds_backproject * 1e3, s.notes.c_str());
+    FdkOptions o2 = o;
+    o2.views_per_batch = 680;  // the plain path: uploads overlapped with filtering and backprojection
+    fdk(full, v2, o2);
+    const ReconSummary s2 = fdk(full, v2, o2);
+    std::printf("FDK 512^3 x 680 end to end, plain kernel with overlapped uploads: %.1f ms (%s)\n", s2.seconds_total * 1e3,
+                s2.notes.c_str());
   }
   // One phase: 68 views.
   {
@@ -112,6 +124,12 @@ int main(int argc, char** argv) {
                 "(%.0f%% of texel rate), total %.2f ms\n",
                 tp.weight_filter_ms, tp.backproject_ms, up / (tp.backproject_ms * 1e-3) * 1e-9,
                 100.0 * up / (tp.backproject_ms * 1e-3) / texel_rate, tp.fdk_ms);
+    if (tp.packed)
+      std::printf("  packed: weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), total %.2f ms; "
+                  "difference %.2e\n",
+                  tp.packed_filter_ms, tp.packed_backproject_ms, up / (tp.packed_backproject_ms * 1e-3) * 1e-9,
+                  100.0 * up / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_filter_ms + tp.packed_backproject_ms,
+                  tp.packed_rel_diff);
   }
   // Forward projection: 68 views of 512 x 384 through 256^3 (1 mm), step 1 voxel.
   {

@@ -25,6 +25,10 @@ struct DeviceTimings {
   double backproject_ms = 0;     ///< backprojection kernel, all views
   double fdk_ms = 0;             ///< the two together as one run
   double forward_ms = 0;         ///< forward projection of all views (forward_bench only)
+  bool packed = false;           ///< the packed-view path applies (views k, k + P/2; symmetric grid)
+  double packed_filter_ms = 0;   ///< weights + filter + pairing into the float2 texture
+  double packed_backproject_ms = 0;
+  double packed_rel_diff = 0;    ///< ||packed - plain|| / ||plain|| over the volume
   int views_per_batch = 0;
 };
 DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats);

@@ -71,13 +71,15 @@ class DeviceBuffer {
 class TextureArray {
  public:
   /// layered: w x h x layers as a 2D layered texture; else a 3D texture w x h x d.
-  TextureArray(std::size_t w, std::size_t h, std::size_t d, bool layered, const char* what) : w_(w), h_(h), d_(d) {
-    cudaChannelFormatDesc ch = cudaCreateChannelDesc<float>();
+  /// channels: 1 (float texels) or 2 (float2 texels: two values per filtered fetch).
+  TextureArray(std::size_t w, std::size_t h, std::size_t d, bool layered, const char* what, int channels = 1)
+      : w_(w), h_(h), d_(d), elem_(channels == 2 ? 8 : 4) {
+    cudaChannelFormatDesc ch = channels == 2 ? cudaCreateChannelDesc<float2>() : cudaCreateChannelDesc<float>();
     const cudaError_t e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
     if (e != cudaSuccess) {
       cudaGetLastError();
       a_ = nullptr;
-      if (e == cudaErrorMemoryAllocation) throw DeviceOutOfMemory(what, w * h * d * 4, free_device_bytes());
+      if (e == cudaErrorMemoryAllocation) throw DeviceOutOfMemory(what, w * h * d * elem_, free_device_bytes());
       check(e, what);
     }
     cudaResourceDesc res{};
@@ -98,9 +100,9 @@ class TextureArray {
   TextureArray& operator=(const TextureArray&) = delete;
   cudaTextureObject_t tex() const { return tex_; }
   /// Copies `layers` planes of w x h floats from src (device or host) into planes [z0, z0+layers).
-  void copy_in(const float* src, std::size_t z0, std::size_t layers, cudaMemcpyKind kind, cudaStream_t st) {
+  void copy_in(const void* src, std::size_t z0, std::size_t layers, cudaMemcpyKind kind, cudaStream_t st) {
     cudaMemcpy3DParms p{};
-    p.srcPtr = make_cudaPitchedPtr(const_cast<float*>(src), w_ * sizeof(float), w_, h_);
+    p.srcPtr = make_cudaPitchedPtr(const_cast<void*>(src), w_ * elem_, w_, h_);
     p.dstArray = a_;
     p.dstPos = make_cudaPos(0, 0, z0);
     p.extent = make_cudaExtent(w_, h_, layers);
@@ -111,7 +113,7 @@ class TextureArray {
  private:
   cudaArray_t a_ = nullptr;
   cudaTextureObject_t tex_ = 0;
-  std::size_t w_, h_, d_;
+  std::size_t w_, h_, d_, elem_;
 };
 
 class Stream {

@@ -1,5 +1,6 @@
 // FDK on the GPU: weights, cuFFT ramp filter, voxel-driven texture backprojection.
 #include <algorithm>
+#include <memory>
 #include <cmath>
 #include <sstream>
 #include <vector>
@@ -113,6 +114,79 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
   }
 }
 
+/// Packed views: view p and view p + P/2 are a half turn apart and the grid maps onto
+/// itself under the half turn about the axis, so voxel (i, j, k) in view p sees the same
+/// detector point as voxel (nx-1-i, ny-1-j, k) in view p + P/2. One float2 fetch
+/// serves both: two updates per filtered fetch. Threads cover j < ny/2.
+__global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
+                                                        int nz, int layer0, int npairs, int accumulate) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y * blockDim.y + threadIdx.y;
+  const int k0 = blockIdx.z * kZ;
+  if (i >= nx || 2 * j >= ny) return;
+  float acc[kZ], acc2[kZ];
+#pragma unroll
+  for (int z = 0; z < kZ; ++z) acc[z] = acc2[z] = 0.f;
+  const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
+  for (int p = 0; p < npairs; ++p) {
+    const float* m = c_mat + 12 * p;
+    const float x = fmaf(m[0], fi, fmaf(m[1], fj, fmaf(m[2], fk, m[3])));
+    const float y = fmaf(m[4], fi, fmaf(m[5], fj, fmaf(m[6], fk, m[7])));
+    const float w = fmaf(m[8], fi, fmaf(m[9], fj, fmaf(m[10], fk, m[11])));
+    if (w <= 0.f) continue;
+    const float iw = 1.0f / w;
+    const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
+#pragma unroll
+    for (int z = 0; z < kZ; ++z) {
+      const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
+      acc[z] = fmaf(wt, t.x, acc[z]);
+      acc2[z] = fmaf(wt, t.y, acc2[z]);
+    }
+  }
+  const size_t plane = static_cast<size_t>(nx) * ny;
+  const size_t a = static_cast<size_t>(i) + static_cast<size_t>(nx) * j;
+  const size_t b = static_cast<size_t>(nx - 1 - i) + static_cast<size_t>(nx) * (ny - 1 - j);
+#pragma unroll
+  for (int z = 0; z < kZ; ++z) {
+    const int k = k0 + z;
+    if (k < nz) {
+      const size_t o = plane * k;
+      vol[o + a] = accumulate ? vol[o + a] + acc[z] : acc[z];
+      vol[o + b] = accumulate ? vol[o + b] + acc2[z] : acc2[z];
+    }
+  }
+}
+
+__global__ void interleave(const float* __restrict__ lin, float2* __restrict__ out, size_t half_count) {
+  const size_t idx = static_cast<size_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  if (idx >= half_count) return;
+  out[idx] = make_float2(lin[idx], lin[idx + half_count]);
+}
+
+/// True when the packed-view kernel applies: axial geometry, views k and k + P/2 a half
+/// turn apart with equal parameters, a grid symmetric under that half turn.
+bool packable(const std::vector<std::array<double, 12>>& m, const Volume& vol) {
+  const std::size_t P = m.size();
+  if (P < 2 || P % 2 || vol.size[1] % 2) return false;
+  const double nx1 = static_cast<double>(vol.size[0] - 1), ny1 = static_cast<double>(vol.size[1] - 1);
+  const double nz = static_cast<double>(vol.size[2]);
+  for (std::size_t k = 0; k < P / 2; ++k) {
+    const auto& a = m[k];
+    const auto& b = m[k + P / 2];
+    for (int r = 0; r < 3; ++r) {
+      const double sc = std::abs(a[4 * r]) + std::abs(a[4 * r + 1]) + std::abs(a[4 * r + 2]) + 1e-300;
+      const double tol = 1e-7 * sc * (nx1 + ny1 + nz + 1);
+      if (std::abs(b[4 * r] + a[4 * r]) > tol || std::abs(b[4 * r + 1] + a[4 * r + 1]) > tol ||
+          std::abs(b[4 * r + 2] - a[4 * r + 2]) > tol ||
+          std::abs(b[4 * r] * nx1 + b[4 * r + 1] * ny1 + b[4 * r + 3] - a[4 * r + 3]) > tol)
+        return false;
+    }
+    const double wc = std::abs(a[8] * 0.5 * nx1 + a[9] * 0.5 * ny1 + a[10] * 0.5 * nz + a[11]);
+    if (std::abs(a[2]) * nz > 1e-4 * wc || std::abs(a[10]) * nz > 1e-7 * wc) return false;
+  }
+  return true;
+}
+
 /// The slab [k0, k0 + nk) of `vol` as its own grid.
 Volume slab_grid(const Volume& vol, std::int64_t k0, std::int64_t nk) {
   Volume s;
@@ -128,7 +202,9 @@ class FdkGpu {
  public:
   FdkGpu(const ProjectionStack& p, const detail::FdkPrep* prep, int batch_views, cudaStream_t st)
       : p_(p), prep_(prep), st_(st), nu_(p.nu()), nuo_(prep ? prep->nu_out : p.nu()), nv_(p.nv()), batch_(batch_views),
-        arr_(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(batch_views), true, "fdk filtered views") {
+        arr_(batch_views > 0 ? std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_),
+                                                             static_cast<size_t>(batch_views), true, "fdk filtered views")
+                             : nullptr) {
     geo_ = p.geometry;
     if (prep_) geo_.detector = prep_->out_grid;
     if (prep_) {
@@ -170,7 +246,7 @@ class FdkGpu {
   void load(std::int64_t first, int count, const float* dev_raw = nullptr) {
     const size_t view = static_cast<size_t>(nu_) * nv_;
     if (!prep_) {
-      arr_.copy_in(p_.view(first), 0, count, cudaMemcpyHostToDevice, st_);
+      arr_->copy_in(p_.view(first), 0, count, cudaMemcpyHostToDevice, st_);
       return;
     }
     for (int b0 = 0; b0 < count; b0 += fb_) {
@@ -222,7 +298,7 @@ class FdkGpu {
     if (!lin) lin = raw_.get();
     unpack<<<gu, 256, 0, st_>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
     check_launch("unpack");
-    arr_.copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, st_);
+    if (arr_) arr_->copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, st_);
   }
 
   /// Backprojects the `count` loaded views (first scan view `first`) into the slab.
@@ -243,10 +319,56 @@ class FdkGpu {
       dim3 blk(32, 8);
       dim3 g((nx + 31) / 32, (ny + 7) / 8, (nz + kZ - 1) / kZ);
       const int acc = (accumulate || c0 > 0) ? 1 : 0;
-      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
-      else backproject<false><<<g, blk, 0, st_>>>(arr_.tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
+      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
+      else backproject<false><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
       check_launch("backproject");
     }
+  }
+
+  /// Packed path, step 1: filters every view into linear memory and pairs views p and
+  /// p + P/2 into a float2 layered texture. dev_raw: raw views already on the GPU.
+  void prepare_packed(const float* dev_raw = nullptr) {
+    const std::int64_t P = p_.count(), P2 = P / 2;
+    const size_t view = static_cast<size_t>(nu_) * nv_, vo = static_cast<size_t>(nuo_) * nv_;
+    if (!all_.get()) all_ = DeviceBuffer<float>(static_cast<size_t>(P) * vo, "fdk filtered views (linear)");
+    if (!pairs2_.get()) pairs2_ = DeviceBuffer<float2>(static_cast<size_t>(P2) * vo, "fdk paired views");
+    if (!arr2_) arr2_ = std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(P2), true,
+                                                       "fdk paired views texture", 2);
+    for (std::int64_t b0 = 0; b0 < P; b0 += fb_) {
+      const int nb = static_cast<int>(std::min<std::int64_t>(fb_, P - b0));
+      const float* src = raw2_.get();
+      if (dev_raw) src = dev_raw + b0 * view;
+      else check(cudaMemcpyAsync(raw2_.get(), p_.view(b0), nb * view * 4, cudaMemcpyHostToDevice, st_), "upload views");
+      filter_chunk(src, b0, nb, 0, all_.get() + b0 * vo);
+    }
+    const size_t half = static_cast<size_t>(P2) * vo;
+    interleave<<<static_cast<unsigned>((half + 255) / 256), 256, 0, st_>>>(all_.get(), pairs2_.get(), half);
+    check_launch("interleave");
+    arr2_->copy_in(pairs2_.get(), 0, static_cast<size_t>(P2), cudaMemcpyDeviceToDevice, st_);
+  }
+
+  /// Packed path, step 2: two views per fetch into the whole volume (overwrites).
+  void backproject_packed(float* dvol, const Volume& vol) {
+    const auto mats = detail::index_matrices(geo_, vol);
+    const int P2 = static_cast<int>(p_.count() / 2);
+    const int nx = static_cast<int>(vol.size[0]), ny = static_cast<int>(vol.size[1]), nz = static_cast<int>(vol.size[2]);
+    for (int c0 = 0; c0 < P2; c0 += kChunk) {
+      const int nc = std::min(kChunk, P2 - c0);
+      std::vector<float> m(static_cast<size_t>(nc) * 12);
+      for (int q = 0; q < nc; ++q)
+        for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(mats[c0 + q][e]);
+      check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
+      dim3 blk(32, 8);
+      dim3 g((nx + 31) / 32, (ny / 2 + 7) / 8, (nz + kZ - 1) / kZ);
+      backproject_pair<<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, c0 > 0 ? 1 : 0);
+      check_launch("backproject_pair");
+    }
+  }
+
+  /// Bytes the packed path needs beyond the volume.
+  static std::uint64_t packed_bytes(const ProjectionStack& p, const detail::FdkPrep& prep) {
+    const std::uint64_t vo = static_cast<std::uint64_t>(prep.nu_out) * p.nv() * 4;
+    return 3 * vo * static_cast<std::uint64_t>(p.count()) + batch_bytes(p, &prep, std::min<int>(kFilterBatch, static_cast<int>(p.count())));
   }
 
   std::uint64_t bad_pixels() {
@@ -271,12 +393,14 @@ class FdkGpu {
   std::int64_t nu_, nuo_, nv_;
   int batch_;
   ScanGeometry geo_;
-  TextureArray arr_;
+  std::unique_ptr<TextureArray> arr_;
   int n_ = 0, pairs_ = 0, fb_ = 0;
   DeviceBuffer<float> raw_, raw2_, lin_, ramp_, colw_, u0_, v0_, sdd_;
   Stream copy_;
   Event up_[2], done_[2];
-  DeviceBuffer<float2> z_;
+  DeviceBuffer<float2> z_, pairs2_;
+  DeviceBuffer<float> all_;
+  std::unique_ptr<TextureArray> arr2_;
   DeviceBuffer<unsigned long long> bad_;
   std::unique_ptr<FftPlan> plan_;
 };
@@ -290,6 +414,34 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   std::uint64_t limit = static_cast<std::uint64_t>(0.9 * static_cast<double>(free_device_bytes()));
   if (opt.device_memory_limit_bytes) limit = std::min(limit, opt.device_memory_limit_bytes);
   const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
+
+  // Packed views when the geometry and the memory allow: one slab, two views per fetch.
+  if (prep && opt.views_per_batch == 0) {
+    ScanGeometry geo = p.geometry;
+    geo.detector = prep->out_grid;
+    if (packable(detail::index_matrices(geo, vol), vol) &&
+        FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit) {
+      s.device = Device::Cuda;
+      s.slabs = 1;
+      s.view_batches = 1;
+      s.notes += "packed views (view k and k + P/2 in one float2 texel); ";
+      Stream st;
+      FdkGpu gpu(p, prep, 0, st.get());
+      DeviceBuffer<float> dvol(vol.voxel_count(), "fdk volume");
+      const double a = detail::now_s();
+      gpu.prepare_packed();
+      st.sync("fdk filter");
+      s.seconds_weight_filter = detail::now_s() - a;
+      gpu.backproject_packed(dvol.get(), vol);
+      check(cudaMemcpyAsync(vol.data.data(), dvol.get(), vol.voxel_count() * 4, cudaMemcpyDeviceToHost, st.get()), "download volume");
+      st.sync("fdk");
+      const std::uint64_t bad = gpu.bad_pixels();
+      if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
+      s.seconds_backproject = detail::now_s() - a - s.seconds_weight_filter;
+      if (opt.progress) opt.progress(1.0, "fdk: backprojection");
+      return;
+    }
+  }
 
   // Plan: one slab if any batch size allows it; else all views resident and slabs; else
   // the largest batch leaving room for 16 planes.
@@ -399,6 +551,38 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
   t.backproject_ms = med(tb);
   t.fdk_ms = med(tt);
   t.views_per_batch = static_cast<int>(P);
+  // Packed views, when the geometry allows: same data, two views per fetch.
+  {
+    ScanGeometry geo = p.geometry;
+    geo.detector = prep.out_grid;
+    t.packed = packable(detail::index_matrices(geo, vol), vol);
+    if (t.packed) {
+      FdkGpu g2(p, &prep, 0, st.get());
+      DeviceBuffer<float> dv2(static_cast<size_t>(nx) * ny * nz, "bench packed volume");
+      std::vector<double> pf, pb;
+      for (int r = 0; r < repeats + 1; ++r) {
+        e0.record(st.get());
+        g2.prepare_packed(raw.get());
+        e1.record(st.get());
+        g2.backproject_packed(dv2.get(), vol);
+        e2.record(st.get());
+        const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
+        if (r == 0) continue;
+        pf.push_back(a);
+        pb.push_back(b);
+      }
+      t.packed_filter_ms = med(pf);
+      t.packed_backproject_ms = med(pb);
+      std::vector<float> h(vol.data.size());
+      check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
+      double d = 0, n = 0;
+      for (size_t q = 0; q < h.size(); ++q) {
+        d += (double(h[q]) - vol.data[q]) * (double(h[q]) - vol.data[q]);
+        n += double(vol.data[q]) * vol.data[q];
+      }
+      t.packed_rel_diff = std::sqrt(d / n);
+    }
+  }
   return t;
 }
 
