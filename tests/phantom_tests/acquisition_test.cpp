@@ -149,9 +149,11 @@ TEST(PhantomAcquisition, IngestReadsBackTheTruthLineIntegralsAndGeometry) {
   s.planning_ct = false;
   s.truth_dvf = false;
   write_acquisition(s, d.string());
+  // The tube output varies by 1 % per view; the norm chamber in each header follows it.
   ingest::IngestOptions o;
   o.intensity.i0 = s.i0_counts;
-  o.intensity.use_norm_chamber = false;
+  o.intensity.use_norm_chamber = true;
+  o.intensity.flood_norm_chamber = s.norm_chamber;
   const auto r = ingest::ingest_acquisition((d / "acquisition").string(), o);
   const ProjectionStack truth = read_projections((d / "truth/line_integrals_noiseless.mha").string());
   const ScanPlan plan = plan_scan(s);
@@ -172,6 +174,18 @@ TEST(PhantomAcquisition, IngestReadsBackTheTruthLineIntegralsAndGeometry) {
     EXPECT_NEAR(r.stack.time_s[static_cast<std::size_t>(p)], plan.time_s[static_cast<std::size_t>(p)], 1e-5);
   }
   EXPECT_NEAR(r.stack.geometry.detector.spacing_u_mm, 3.104, 1e-12);
+  double nf_min = 10, nf_max = 0;
+  for (const auto& c : r.corrections) {
+    nf_min = std::min(nf_min, c.norm_factor);
+    nf_max = std::max(nf_max, c.norm_factor);
+  }
+  EXPECT_GT(nf_max - nf_min, 0.01);  // the fluctuation is there and was corrected
+  // Without the correction the error is the fluctuation itself.
+  o.intensity.use_norm_chamber = false;
+  const auto r2 = ingest::ingest_acquisition((d / "acquisition").string(), o);
+  double max_err2 = 0;
+  for (std::size_t k = 0; k < truth.data.size(); ++k) max_err2 = std::max(max_err2, std::abs(double(r2.stack.data[k]) - truth.data[k]));
+  EXPECT_GT(max_err2, 5e-3);
   fs::remove_all(d);
 }
 

@@ -66,6 +66,8 @@ const std::map<std::string, Setter>& setters() {
     CT4D_D("i0_counts", i0_counts);
     CT4D_D("photons_per_pixel", photons_per_pixel);
     CT4D_D("scatter_fraction", scatter_fraction);
+    CT4D_D("norm_chamber_variation", norm_chamber_variation);
+    CT4D_D("norm_chamber", norm_chamber);
     CT4D_I("dead_pixels", dead_pixels);
     CT4D_I("dead_rows", dead_rows);
     CT4D_D("epoch_start_s", epoch_start_s);
@@ -168,6 +170,9 @@ void AcquisitionSpec::validate() const {
   cfg(supersample >= 1 && supersample <= 8, "supersample", supersample, "expected 1..8");
   cfg(i0_counts > 1 && i0_counts < 4e9, "i0_counts", i0_counts, "expected 1 < I0 < 4e9 (counts)");
   cfg(photons_per_pixel >= 0, "photons_per_pixel", photons_per_pixel, "expected >= 0 (0 = no noise)");
+  cfg(norm_chamber_variation >= 0 && norm_chamber_variation < 0.2, "norm_chamber_variation", norm_chamber_variation,
+      "expected 0..0.2 (relative)");
+  cfg(norm_chamber > 0, "norm_chamber", norm_chamber, "expected > 0");
   cfg(scatter_fraction >= 0 && scatter_fraction < 5, "scatter_fraction", scatter_fraction, "expected 0..5");
   cfg(dead_pixels >= 0 && dead_rows >= 0 && dead_rows < detector_nv / binning, "dead_rows", dead_rows, "expected 0..rows-1");
   cfg(rpm_rate_hz >= 1 && rpm_rate_hz <= 100, "rpm_rate_hz", rpm_rate_hz, "expected 1..100 (Hz)");

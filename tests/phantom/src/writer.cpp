@@ -246,7 +246,10 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
       po.supersample = spec.supersample;
       project(thorax.at(plan.states[static_cast<std::size_t>(p)]), one, po);
       if (keep_truth_projections) std::copy(one.data.begin(), one.data.end(), truth_stack.view(p));
-      for (std::int64_t k = 0; k < npx; ++k) inten[static_cast<std::size_t>(k)] = spec.i0_counts * std::exp(-static_cast<double>(one.data[static_cast<std::size_t>(k)]));
+      Rng rng(spec.seed, kNoise, static_cast<std::uint64_t>(p));
+      const double tube = std::max(0.5, 1.0 + spec.norm_chamber_variation * rng.normal());
+      const double i0 = spec.i0_counts * tube;
+      for (std::int64_t k = 0; k < npx; ++k) inten[static_cast<std::size_t>(k)] = i0 * std::exp(-static_cast<double>(one.data[static_cast<std::size_t>(k)]));
       if (spec.scatter_fraction > 0) {
         scatter = inten;
         for (int pass = 0; pass < 2; ++pass) {
@@ -255,7 +258,6 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
         }
         for (std::int64_t k = 0; k < npx; ++k) inten[static_cast<std::size_t>(k)] += spec.scatter_fraction * scatter[static_cast<std::size_t>(k)];
       }
-      Rng rng(spec.seed, kNoise, static_cast<std::uint64_t>(p));
       const double n0 = spec.photons_per_pixel;
       for (std::int64_t r = 0; r < nv; ++r) {
         const std::int64_t j = nv - 1 - r;  // file row r holds stack row nv-1-r (row 0 superior)
@@ -286,6 +288,7 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
       h.blade_x_mm = 0.5 * nu * det.spacing_u_mm * spec.sid_mm / spec.sdd_mm;
       h.blade_y_mm = 0.5 * nv * det.spacing_v_mm * spec.sid_mm / spec.sdd_mm;
       h.gating_time_tag_s = t_epoch;
+      h.norm_chamber = spec.norm_chamber * tube;
       const auto file = encode_hnd(h, counts.data(), static_cast<std::uint32_t>(nu), static_cast<std::uint32_t>(nv));
       char name[32];
       std::snprintf(name, sizeof name, "Proj_%05lld.hnd", static_cast<long long>(p));

@@ -111,6 +111,10 @@ struct AcquisitionSpec {
   double i0_counts = 139000;                  ///< unattenuated counts
   double photons_per_pixel = 20000;           ///< quanta at I0 for Poisson noise; 0 = no noise
   double scatter_fraction = 0;                ///< low-frequency scatter / mean primary
+  /// Tube output fluctuation: each view's I0 is i0_counts * c, c ~ 1 + N(0, sigma),
+  /// and its dCTNormChamber is norm_chamber * c (as the OBI's chamber sees it).
+  double norm_chamber_variation = 0.01;
+  double norm_chamber = 1164;                 ///< chamber reading at i0_counts
   int dead_pixels = 0;                        ///< isolated pixels stuck at 0
   int dead_rows = 0;                          ///< whole rows stuck at 0
   double epoch_start_s = 1767261600;          ///< UNIX time of the first exposure (2026-01-01 10:00 UTC)
