@@ -131,6 +131,12 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
 
   // Shroud as cross-check.
   const auto shroud = amsterdam_shroud_signal(st);
+  const auto m_shroud = find_extrema(shroud);
+  std::vector<double> ph_shroud;
+  for (double t : st.time_s) ph_shroud.push_back(phase_at(m_shroud, t, PhaseMethod::kLinear));
+  const auto e_shroud = errors(ph_shroud, states);
+  std::printf("%s: shroud phase error median %.4f p95 %.4f (q %.2f)\n", c.name.c_str(), e_shroud.median, e_shroud.p95,
+              m_shroud.quality);
   const double r_body_rpm = signal_correlation(body, up, 8.0);
   const double r_shroud_rpm = signal_correlation(shroud, up, 8.0);
   std::printf("%s: rpm phase error median %.4f p95 %.4f (q %.2f); body-area median %.4f p95 %.4f (q %.2f); "
@@ -165,6 +171,16 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
     for (int b = 0; b < 4; ++b) EXPECT_GT(sum[b], sum[b + 1]) << c.name << " bin " << b;
     for (int b = 5; b < 9; ++b) EXPECT_LT(sum[b], sum[b + 1]) << c.name << " bin " << b;
     if (GetParam() == 1) write_sort_png(::testing::TempDir() + "/phantom_irregular.png", up, *m, r);
+  }
+  {
+    BinOptions bo;
+    bo.bin_policy = Policy::kIgnore;
+    const auto rb = sort_views(m_body, st.time_s, angles, body.value, body.flags, bo);
+    std::vector<double> eb;
+    for (std::size_t i = 0; i < rb.table.rows.size(); ++i)
+      if (rb.table.rows[i].bin >= 0 && !states[i].irregular) eb.push_back(testing::phase_distance(rb.table.rows[i].phase, states[i].phase));
+    std::printf("%s: body-area over binned views: %zu of %zu binned, median %.4f p95 %.4f\n", c.name.c_str(), eb.size(),
+                rb.table.rows.size(), testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
   }
   if (const char* d = std::getenv("CT4D_SORT_DUMP")) {
     BinOptions bo;
