@@ -33,3 +33,9 @@ if(Python3_Interpreter_FOUND)
                                            $<TARGET_FILE:ct4d_ingest_rtk_dump>)
   set_tests_properties(ingest_against_rtk PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS rtk)
 endif()
+
+# `ct4d ingest` / `ct4d info` end to end on the tiny phantom.
+if(TARGET ct4d AND TARGET ct4d_phantom_writer)
+  add_test(NAME ingest_cli COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/cli_ingest_test.sh $<TARGET_FILE:ct4d>)
+  set_tests_properties(ingest_cli PROPERTIES TIMEOUT 120 LABELS cli)
+endif()
