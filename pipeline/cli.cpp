@@ -124,6 +124,34 @@ int run_cli(int argc, char** argv) {
     runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };
   }
 
+  // --- fdk -----------------------------------------------------------------------
+  auto fdk_args = std::make_shared<FdkArgs>();
+  {
+    auto* c = app.add_subcommand("fdk", "FDK reconstruction of an ingested folder: the full scan, or one phase bin "
+                                        "(grid and filter: fdk.* settings)");
+    c->add_option("input", fdk_args->input, "ingested folder (projections.mha, geometry.xml)")->required()->check(CLI::ExistingDirectory);
+    c->add_option("--out", fdk_args->out, "output volume (.mha or .nrrd)")->required();
+    c->add_option("--phases", fdk_args->phases, "phase table CSV (index and bin columns), for --phase")->check(CLI::ExistingFile);
+    c->add_option("--phase", fdk_args->phase, "phase bin to reconstruct (needs --phases); default: every view");
+    runners[c] = [fdk_args](const Context& ctx) { return run_fdk(ctx, *fdk_args); };
+  }
+
+  // --- export --------------------------------------------------------------------
+  auto export_args = std::make_shared<ExportArgs>();
+  {
+    auto* c = app.add_subcommand("export", "write phase volumes (and the prior) as DICOM CT series: one study, one frame "
+                                           "of reference, one series per phase");
+    c->add_option("phases", export_args->phases, "phase volumes (.mha/.nrrd, 1/mm) in bin order")->required();
+    c->add_option("--prior", export_args->prior, "full-scan prior volume, exported as series \"CT prior\"");
+    c->add_option("--out", export_args->out, "output folder (must not exist)")->required();
+    c->add_option("--patient-id", export_args->patient_id, "Patient ID");
+    c->add_option("--patient-name", export_args->patient_name, "Patient's Name (DICOM PN, e.g. LAST^FIRST)");
+    c->add_option("--study-uid", export_args->study_uid, "Study Instance UID (default: a new one)");
+    c->add_option("--frame-of-reference-uid", export_args->frame_of_reference_uid,
+                  "Frame of Reference UID shared by every series (default: a new one)");
+    runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

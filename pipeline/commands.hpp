@@ -60,4 +60,32 @@ struct SortArgs {
 };
 int run_sort(const Context& ctx, const SortArgs& args);
 
+// --- fdk (recon/) -----------------------------------------------------------------------
+/// `ct4d fdk DIR --out FILE [--phases CSV --phase K]`: FDK of an ingested folder
+/// (projections.mha + geometry.xml), the full scan or the views of one phase bin. The
+/// grid and filter come from the fdk.* settings.
+struct FdkArgs {
+  std::string input;   ///< ingested folder
+  std::string out;     ///< output volume (.mha, .nrrd), written to a temporary name and renamed
+  std::string phases;  ///< per-projection phase table (CSV with index and bin columns)
+  int phase = -1;      ///< bin to reconstruct; -1: every view (full scan)
+};
+int run_fdk(const Context& ctx, const FdkArgs& args);
+
+// --- export (export/) -------------------------------------------------------------------
+/// `ct4d export --out DIR PHASE.mha ...`: one DICOM CT series per phase volume (1/mm,
+/// converted to HU at physics.mu_water_per_mm), all in one study and one frame of
+/// reference; phase k of N is described as "CT <100k/N>%". The whole export is staged
+/// and renamed into place, so a planning system never sees half of it.
+struct ExportArgs {
+  std::vector<std::string> phases;  ///< phase volumes in bin order
+  std::string prior;                ///< optional full-scan prior, exported as its own series
+  std::string out;                  ///< output folder (must not exist)
+  std::string patient_id = "CT4D-PHANTOM";
+  std::string patient_name = "PHANTOM^CT4D";
+  std::string study_uid;            ///< empty: a new UID
+  std::string frame_of_reference_uid;  ///< empty: a new UID
+};
+int run_export(const Context& ctx, const ExportArgs& args);
+
 }  // namespace ct4d::pipeline

@@ -1,0 +1,101 @@
+// `ct4d export`: phase volumes as DICOM CT series, staged then renamed into place.
+#include <cmath>
+#include <cstdio>
+#include <ctime>
+#include <filesystem>
+#include <nlohmann/json.hpp>
+#include <fstream>
+
+#include "commands.hpp"
+#include "ct4d/core/errors.hpp"
+#include "ct4d/export.hpp"
+#include "ct4d/image_io.hpp"
+#include "log.hpp"
+
+namespace ct4d::pipeline {
+
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string percent_label(std::size_t k, std::size_t n) {
+  const double pct = 100.0 * static_cast<double>(k) / static_cast<double>(n);
+  char b[32];
+  if (std::abs(pct - std::round(pct)) < 1e-9) std::snprintf(b, sizeof b, "CT %d%%", static_cast<int>(std::round(pct)));
+  else std::snprintf(b, sizeof b, "CT %.1f%%", pct);
+  return b;
+}
+
+}  // namespace
+
+int run_export(const Context& ctx, const ExportArgs& a) {
+  if (fs::exists(a.out)) throw ConfigError("--out", a.out, "exists already; export never overwrites a series");
+  const double mu_water = ctx.settings.get_double("physics.mu_water_per_mm");
+  // Read and check every input before anything is written.
+  std::vector<Volume> vols;
+  for (const auto& p : a.phases) vols.push_back(read_volume(p));
+  for (std::size_t k = 1; k < vols.size(); ++k)
+    if (!vols[k].same_grid(vols[0]))
+      throw InputError(a.phases[k], "grid", "size/spacing/origin", "differs from " + a.phases[0] + "'s: phases must share one grid");
+  Volume prior;
+  if (!a.prior.empty()) prior = read_volume(a.prior);
+
+  exporter::CtSeriesOptions base;
+  base.study_instance_uid = a.study_uid.empty() ? exporter::new_uid() : a.study_uid;
+  base.frame_of_reference_uid = a.frame_of_reference_uid.empty() ? exporter::new_uid() : a.frame_of_reference_uid;
+  base.patient_id = a.patient_id;
+  base.patient_name = a.patient_name;
+  {
+    const std::time_t t = std::time(nullptr);
+    std::tm tm{};
+    gmtime_r(&t, &tm);
+    char d[16], h[16];
+    std::strftime(d, sizeof d, "%Y%m%d", &tm);
+    std::strftime(h, sizeof h, "%H%M%S", &tm);
+    base.study_date = d;
+    base.study_time = h;
+  }
+
+  const fs::path out(a.out);
+  const fs::path staging = out.parent_path() / (".part-" + out.filename().string());
+  std::error_code ec;
+  fs::remove_all(staging, ec);
+  fs::create_directories(staging);
+  nlohmann::json summary;
+  summary["study_instance_uid"] = base.study_instance_uid;
+  summary["frame_of_reference_uid"] = base.frame_of_reference_uid;
+  try {
+    std::int64_t clamped = 0;
+    auto write_one = [&](const Volume& mu, const std::string& folder, const std::string& desc, int number) {
+      exporter::CtSeriesOptions o = base;
+      o.series_description = desc;
+      o.series_number = number;
+      const auto r = exporter::write_ct_series(exporter::hu_from_mu(mu, mu_water), (staging / folder).string(), o);
+      clamped += r.clamped_voxels;
+      summary["series"].push_back({{"folder", folder},
+                                   {"description", desc},
+                                   {"series_instance_uid", r.series_instance_uid},
+                                   {"images", r.files.size()},
+                                   {"clamped_voxels", r.clamped_voxels}});
+    };
+    for (std::size_t k = 0; k < vols.size(); ++k) {
+      char folder[32];
+      std::snprintf(folder, sizeof folder, "phase_%02zu", k);
+      write_one(vols[k], folder, percent_label(k, vols.size()), static_cast<int>(k + 1));
+    }
+    if (!a.prior.empty()) write_one(prior, "prior", "CT prior (full scan)", 100);
+    if (clamped > 0)
+      log_info("export: " + std::to_string(clamped) +
+               " voxels outside the stored HU range [-1024, 64511] were clamped (air reconstructs slightly below -1024)");
+    std::ofstream(staging / "export.json") << summary.dump(2) << "\n";
+    fs::rename(staging, out);
+  } catch (...) {
+    fs::remove_all(staging, ec);
+    throw;
+  }
+  log_info("export: " + std::to_string(vols.size()) + " phase series" + (a.prior.empty() ? "" : " and the prior") +
+           " -> " + a.out + " (study " + base.study_instance_uid + ")");
+  return 0;
+}
+
+}  // namespace ct4d::pipeline

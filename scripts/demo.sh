@@ -1,0 +1,80 @@
+#!/usr/bin/env bash
+# The main job on the built-in synthetic breathing acquisition: installs what is
+# missing, builds ct4d, then runs every stage that exists today:
+#   phantom (writes a real OBI acquisition folder) -> ingest -> sort -> FDK of the
+#   full scan (the prior) and of each phase -> DICOM CT series per phase -> report.
+# The restore (deforming the prior onto each phase) is not built yet: the phase
+# volumes exported here are the conventional per-phase FDKs.
+#   scripts/demo.sh [OUT_DIR] [PRESET]      (defaults: out/demo, small)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$(pwd)
+OUT=${1:-out/demo}
+PRESET=${2:-small}
+BUILD_DIR=${BUILD_DIR:-build}
+
+bash scripts/setup.sh
+cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
+cmake --build "$BUILD_DIR" -j "$(nproc)" --target ct4d
+CT4D="$ROOT/$BUILD_DIR/bin/ct4d"
+
+echo "demo: the restore stage is not implemented yet; this run stops after the per-phase FDK and exports those."
+rm -rf "$OUT"
+mkdir -p "$OUT"
+OUT=$(cd "$OUT" && pwd)
+LOG="$OUT/demo.log"
+step() { echo "demo: $*"; }
+ms() { echo $(( $(date +%s%N) / 1000000 )); }
+t0=$(ms)
+timed() {  # name, command...
+  local name=$1; shift
+  local a
+  a=$(ms)
+  "$@" >> "$LOG" 2>&1 || { echo "demo: $name failed; see $LOG" >&2; tail -5 "$LOG" >&2; exit 1; }
+  echo "$name $(( $(ms) - a ))" >> "$OUT/timings.txt"
+}
+
+step "1/6 phantom ($PRESET) -> $OUT/acquisition"
+timed phantom "$CT4D" phantom --preset "$PRESET" --out "$OUT/acquisition"
+
+step "2/6 ingest"
+timed ingest "$CT4D" ingest "$OUT/acquisition" --out "$OUT/ingested"
+
+step "3/6 sort"
+timed sort "$CT4D" sort "$OUT/ingested" --out "$OUT/sorted"
+
+# Reconstruct on the truth grid so the report compares voxel for voxel.
+GRID=$(python3 - "$OUT/acquisition/truth/phase_00.mha" <<'PY'
+import sys
+h = {}
+with open(sys.argv[1], "rb") as f:
+    for line in f:
+        k, _, v = line.decode("latin-1").partition("=")
+        h[k.strip()] = v.strip()
+        if k.strip() == "ElementDataFile":
+            break
+n = h["DimSize"].split(); s = h["ElementSpacing"].split()
+print(f"--set fdk.size_xy={n[0]} --set fdk.size_z={n[2]} --set fdk.spacing_xy_mm={s[0]} --set fdk.spacing_z_mm={s[2]}")
+PY
+)
+BINS=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['bins'])" "$OUT/sorted/sort.json")
+
+step "4/6 FDK of the full scan (the prior)"
+mkdir -p "$OUT/recon"
+# shellcheck disable=SC2086
+timed fdk_prior "$CT4D" $GRID fdk "$OUT/ingested" --out "$OUT/recon/prior.mha"
+
+step "5/6 FDK of each of the $BINS phases"
+PHASES=()
+for ((k = 0; k < BINS; k++)); do
+  f=$(printf '%s/recon/phase_%02d.mha' "$OUT" "$k")
+  # shellcheck disable=SC2086
+  timed "fdk_phase_$k" "$CT4D" $GRID fdk "$OUT/ingested" --phases "$OUT/sorted/phases.csv" --phase "$k" --out "$f"
+  PHASES+=("$f")
+done
+
+step "6/6 DICOM export and report"
+timed export "$CT4D" export --out "$OUT/dicom" --prior "$OUT/recon/prior.mha" "${PHASES[@]}"
+python3 scripts/report.py "$OUT"
+echo "total $(( $(ms) - t0 ))" >> "$OUT/timings.txt"
+echo "demo: done in $(( ($(ms) - t0) / 1000 )) s. Report: $OUT/REPORT.md; DICOM: $OUT/dicom; log: $LOG"

@@ -1,0 +1,126 @@
+#!/usr/bin/env python3
+"""Report of a demo run (scripts/demo.sh): sorting against the phantom's true phases,
+each phase FDK and the prior against the phantom's truth volumes (time beside error),
+and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs numpy and itk (both
+installed by scripts/setup.sh)."""
+import csv
+import json
+import os
+import sys
+
+import numpy as np
+import itk
+
+
+def load(p):
+    im = itk.imread(p, itk.F)
+    return itk.array_from_image(im).astype(np.float64), np.array(itk.origin(im)), np.array(itk.spacing(im))
+
+
+def circ(a, b):
+    d = np.abs(np.asarray(a) - np.asarray(b)) % 1.0
+    return np.minimum(d, 1.0 - d)
+
+
+def to_png(arr, lo, hi, path):
+    a = np.clip((arr - lo) / (hi - lo), 0, 1)
+    scale = max(1, 512 // max(1, arr.shape[0]))
+    a = np.repeat(np.repeat(a, scale, axis=0), scale, axis=1)
+    itk.imwrite(itk.image_from_array((a * 255).astype(np.uint8)), path)
+
+
+def main(out):
+    truth_dir = os.path.join(out, "acquisition", "truth")
+    tj = json.load(open(os.path.join(truth_dir, "truth.json")))
+    mu_w = tj.get("mu_water_per_mm", 0.0195)
+    sort = json.load(open(os.path.join(out, "sorted", "sort.json")))
+    timings = {}
+    for line in open(os.path.join(out, "timings.txt")):
+        k, v = line.split()
+        timings[k] = int(v) / 1000.0
+
+    # Sorting against the true phase of every view.
+    true_phase = {}
+    with open(os.path.join(truth_dir, "views.csv")) as f:
+        for r in csv.DictReader(f):
+            true_phase[int(r["index"])] = float(r["phase"])
+    err = []
+    with open(os.path.join(out, "sorted", "phases.csv")) as f:
+        for r in csv.DictReader(f):
+            if int(r["bin"]) >= 0:
+                err.append(circ(float(r["phase"]), true_phase[int(r["index"])]))
+    err = np.array(err)
+
+    # Volumes against the truth (same grid), inside the body.
+    rows = []
+    bins = sort["bins"]
+    truth0, org, sp = load(os.path.join(truth_dir, "phase_00.mha"))
+    body = truth0 > 0.5 * mu_w
+
+    def metrics(v, t):
+        a, b = v[body], t[body]
+        ncc = float(np.corrcoef(a, b)[0, 1])
+        rmse_hu = float(np.sqrt(np.mean((a - b) ** 2)) / mu_w * 1000)
+        return ncc, rmse_hu
+
+    vols = {}
+    for k in range(bins):
+        t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
+        v, _, _ = load(os.path.join(out, "recon", f"phase_{k:02d}.mha"))
+        vols[k] = (v, t)
+        ncc, rmse = metrics(v, t)
+        rep = sort["bin_reports"][k]
+        rows.append((k, rep["views"], rep["largest_gap_deg"], ncc, rmse, timings.get(f"fdk_phase_{k}", float("nan"))))
+    prior, _, _ = load(os.path.join(out, "recon", "prior.mha"))
+    mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
+    p_ncc, p_rmse = metrics(prior, mean_truth)
+
+    # Pictures: coronal slices through the first tumour at end inhale and end exhale.
+    tumour = tj["phases"][0].get("tumour0_centre_mm", [0, 0, 0])
+    j = int(round((tumour[1] - org[1]) / sp[1]))
+    j = min(max(j, 0), truth0.shape[1] - 1)
+    lo, hi = 0.0, 1.6 * mu_w
+    ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
+    panels = [vols[0][1][:, j, :], vols[0][0][:, j, :], vols[ex][1][:, j, :], vols[ex][0][:, j, :], prior[:, j, :]]
+    gap = np.full((panels[0].shape[0], 4), hi)
+    montage = np.concatenate(sum(([np.flipud(p), gap] for p in panels), [])[:-1], axis=1)
+    to_png(montage, lo, hi, os.path.join(out, "report_coronal.png"))
+
+    total = timings.get("total", float("nan"))
+    md = []
+    md.append("# ct4d demo report\n")
+    md.append(f"Synthetic acquisition: preset `{tj.get('preset')}`, seed {tj.get('seed')}; "
+              f"{sort['views']} views. Stages run: phantom, ingest, sort, FDK (prior and per phase), DICOM export. "
+              "**The restore stage is not implemented yet**: the phase volumes are the conventional per-phase FDKs.\n")
+    md.append("## Time per stage (this machine, CPU)\n")
+    md.append("| stage | s |\n|---|---|")
+    for k in ("phantom", "ingest", "sort", "fdk_prior", "export"):
+        if k in timings:
+            md.append(f"| {k} | {timings[k]:.2f} |")
+    md.append(f"| fdk, all {bins} phases | {sum(r[5] for r in rows):.2f} |")
+    md.append(f"| total | {total:.2f} |\n")
+    md.append("## Sorting\n")
+    md.append(f"Signal `{sort['signal']}` (quality {sort['quality']:.3f}), median period {sort['median_period_s']:.2f} s, "
+              f"{sort['irregular_cycles']} irregular cycles, {sort['excluded_views']} views excluded. "
+              f"Phase error against the truth: median {100 * np.median(err):.2f}% of a cycle, "
+              f"95th percentile {100 * np.percentile(err, 95):.2f}%.\n")
+    md.append("![sorting](sorted/sort.png)\n")
+    md.append("## Volumes against the truth (inside the body)\n")
+    md.append("| volume | views | largest gap (deg) | NCC | RMSE (HU) | FDK time (s) |\n|---|---|---|---|---|---|")
+    md.append(f"| prior (full scan) vs mean state | {sort['views']} | - | {p_ncc:.3f} | {p_rmse:.0f} | "
+              f"{timings.get('fdk_prior', float('nan')):.2f} |")
+    for k, n, g, ncc, rmse, t in rows:
+        md.append(f"| phase {k} | {n} | {g:.0f} | {ncc:.3f} | {rmse:.0f} | {t:.2f} |")
+    md.append("\nCoronal slices through the tumour, left to right: truth at end inhale (phase 0), FDK phase 0, "
+              f"truth at end exhale (phase {ex}), FDK phase {ex}, full-scan prior (motion blurred).\n")
+    md.append("![coronal](report_coronal.png)\n")
+    md.append(f"DICOM: `dicom/` holds one CT series per phase and the prior, one study and frame of reference "
+              "(`dicom/export.json`).\n")
+    open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
+    print(f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
+          f"{100 * np.percentile(err, 95):.2f}%; phase NCC {min(r[3] for r in rows):.3f}..{max(r[3] for r in rows):.3f}; "
+          f"prior NCC {p_ncc:.3f}")
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
