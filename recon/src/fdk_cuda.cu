@@ -208,7 +208,7 @@ class FdkGpu {
     geo_ = p.geometry;
     if (prep_) geo_.detector = prep_->out_grid;
     if (prep_) {
-      const int fb = std::min(batch_, kFilterBatch);
+      const int fb = std::min<int>(batch_ > 0 ? batch_ : static_cast<int>(p.count()), kFilterBatch);
       n_ = static_cast<int>(prep_->n_fft);
       pairs_ = static_cast<int>((nv_ + 1) / 2);
       raw_ = DeviceBuffer<float>(static_cast<size_t>(fb) * nuo_ * nv_, "fdk raw views");
