@@ -11,6 +11,7 @@
 #include <fstream>
 #include <memory>
 #include <random>
+#include <set>
 #include <sstream>
 
 #include "ct4d/core/errors.hpp"
@@ -427,5 +428,55 @@ TEST(PhantomAcquisition, IrregularBreathingIsFlaggedInTruthAndTrace) {
   EXPECT_LT(flagged, rows / 2);
   const std::string truth(std::istreambuf_iterator<char>(std::ifstream(d / "truth/truth.json").rdbuf()), {});
   EXPECT_NE(truth.find("\"setup_shift_mm\": [5, 0, 0]"), std::string::npos);
+  fs::remove_all(d);
+}
+
+TEST(PhantomAcquisition, ScatterOnlyLowersLineIntegralsAndDefectsAreCounted) {
+  const fs::path d = temp("scatter");
+  AcquisitionSpec s = preset("bad-pixels");
+  s.views = 8;
+  s.photons_per_pixel = 0;
+  s.norm_chamber_variation = 0;
+  s.scatter_fraction = 0.2;
+  s.planning_ct = false;
+  s.truth_dvf = false;
+  s.write_vxp = false;
+  write_acquisition(s, d.string());
+  ingest::IngestOptions o;
+  o.intensity.i0 = s.i0_counts;
+  o.intensity.use_norm_chamber = false;
+  const auto r = ingest::ingest_acquisition((d / "acquisition").string(), o);
+  const ProjectionStack truth = read_projections((d / "truth/line_integrals_noiseless.mha").string());
+  // Distinct dead positions from defects.csv (file coordinates).
+  std::set<std::pair<int, int>> dead;
+  std::ifstream f(d / "truth/defects.csv");
+  std::string line;
+  std::getline(f, line);
+  while (std::getline(f, line)) {
+    std::stringstream ss(line);
+    std::string kind, col, row, srow;
+    std::getline(ss, kind, ',');
+    std::getline(ss, col, ',');
+    std::getline(ss, row, ',');
+    std::getline(ss, srow, ',');
+    if (kind == "row")
+      for (int i = 0; i < 128; ++i) dead.insert({i, std::stoi(srow)});
+    else
+      dead.insert({std::stoi(col), std::stoi(srow)});
+  }
+  ASSERT_GT(dead.size(), 300u);
+  double max_drop = 0, max_rise = 0;
+  for (int p = 0; p < 8; ++p) {
+    EXPECT_EQ(r.corrections[static_cast<std::size_t>(p)].dead, static_cast<std::int64_t>(dead.size())) << p;
+    for (int j = 0; j < 96; ++j)
+      for (int i = 0; i < 128; ++i) {
+        if (dead.count({i, j})) continue;
+        const double diff = truth.view(p)[i + 128 * j] - r.stack.view(p)[i + 128 * j];
+        max_drop = std::max(max_drop, diff);
+        max_rise = std::max(max_rise, -diff);
+      }
+  }
+  EXPECT_GT(max_drop, 0.1);   // scatter adds counts behind the body: lower line integrals
+  EXPECT_LT(max_rise, 2e-3);  // never higher (rounding only)
   fs::remove_all(d);
 }
