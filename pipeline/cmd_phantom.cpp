@@ -13,8 +13,8 @@ int run_phantom(const Context& ctx, const PhantomArgs& args) {
   if (args.list) {
     std::printf("presets:");
     for (const auto& n : phantom::preset_names()) std::printf(" %s", n.c_str());
-    std::printf("\nsettings (--set key=value):\n");
-    for (const auto& k : phantom::setting_keys()) std::printf("  %s\n", k.c_str());
+    std::printf("\nsettings (--set key=value; values of preset %s):\n", args.preset.c_str());
+    for (const auto& [k, v] : phantom::settings_of(phantom::preset(args.preset))) std::printf("  %s = %s\n", k.c_str(), v.c_str());
     return 0;
   }
   if (args.out.empty()) throw ConfigError("--out", "", "an output folder is required");

@@ -389,6 +389,12 @@ TEST(PhantomPresets, AllValidateWithRealisticCounts) {
   EXPECT_THROW(apply_setting(s, "no_such_key", "1"), ConfigError);
   apply_setting(s, "binning", "3");
   EXPECT_THROW(s.validate(), ConfigError);
+  // Every setting reads back as it is written: a preset rebuilt from its listing is itself.
+  for (const auto& n : preset_names()) {
+    AcquisitionSpec rebuilt = preset("tiny");
+    for (const auto& [k, v] : settings_of(preset(n))) apply_setting(rebuilt, k, v);
+    EXPECT_EQ(settings_of(rebuilt), settings_of(preset(n))) << n;
+  }
   // Per-view truth: breathing periods within 3-6 s show up as phase wraps.
   const ScanPlan plan = plan_scan(preset("small"));
   int wraps = 0;

@@ -39,15 +39,40 @@ std::vector<double> to_list(const std::string& key, const std::string& v) {
   return out;
 }
 
-using Setter = std::function<void(AcquisitionSpec&, const std::string&, const std::string&)>;
+std::string text(double v) {
+  std::ostringstream o;
+  o.precision(10);
+  o << v;
+  return o.str();
+}
+std::string text(const std::vector<double>& v) {
+  std::string s;
+  for (double d : v) s += (s.empty() ? "" : ",") + text(d);
+  return s;
+}
 
-const std::map<std::string, Setter>& setters() {
-  static const std::map<std::string, Setter> m = [] {
-    std::map<std::string, Setter> s;
-#define CT4D_D(key, field) s[key] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_double(k, v); }
-#define CT4D_I(key, field) s[key] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = static_cast<decltype(a.field)>(to_int(k, v)); }
-#define CT4D_B(key, field) s[key] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_bool(k, v); }
-#define CT4D_L(key, field) s[key] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_list(k, v); }
+struct Entry {
+  std::function<void(AcquisitionSpec&, const std::string&, const std::string&)> set;
+  std::function<std::string(const AcquisitionSpec&)> get;
+};
+
+const std::map<std::string, Entry>& setters() {
+  static const std::map<std::string, Entry> m = [] {
+    std::map<std::string, Entry> s;
+#define CT4D_D(key, field)                                                                                     \
+  s[key] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_double(k, v); }, \
+            [](const AcquisitionSpec& a) { return text(static_cast<double>(a.field)); }}
+#define CT4D_I(key, field)                                                                                     \
+  s[key] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) {                               \
+              a.field = static_cast<decltype(a.field)>(to_int(k, v));                                          \
+            },                                                                                                 \
+            [](const AcquisitionSpec& a) { return text(static_cast<double>(a.field)); }}
+#define CT4D_B(key, field)                                                                                     \
+  s[key] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_bool(k, v); },   \
+            [](const AcquisitionSpec& a) { return std::string(a.field ? "true" : "false"); }}
+#define CT4D_L(key, field)                                                                                     \
+  s[key] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_list(k, v); },   \
+            [](const AcquisitionSpec& a) { return text(a.field); }}
     CT4D_I("seed", seed);
     CT4D_D("mu_water_per_mm", mu_water_per_mm);
     CT4D_D("sid_mm", sid_mm);
@@ -121,9 +146,16 @@ const std::map<std::string, Setter>& setters() {
     CT4D_D("thorax.lateral_scale", thorax.lateral_scale);
     CT4D_B("thorax.ribs", thorax.ribs);
     CT4D_B("thorax.orientation_markers", thorax.orientation_markers);
-    s["static"] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) {
-      if (to_bool(k, v)) a.thorax.motion = MotionParams{0, 0, 0, 0, 0, 0, 0};
-    };
+    s["static"] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) {
+                     if (to_bool(k, v)) a.thorax.motion = MotionParams{0, 0, 0, 0, 0, 0, 0};
+                   },
+                   [](const AcquisitionSpec& a) {
+                     const MotionParams& m = a.thorax.motion;
+                     const bool still = m.diaphragm_si_mm == 0 && m.tumour_si_mm == 0 && m.tumour_ap_mm == 0 &&
+                                        m.tumour_hysteresis_mm == 0 && m.tumour_lr_mm == 0 && m.chest_wall_ap_mm == 0 &&
+                                        m.heart_si_mm == 0;
+                     return std::string(still ? "true" : "false");
+                   }};
     CT4D_D("thorax.lung_hu", thorax.lung_hu);
     CT4D_D("motion.diaphragm_si_mm", thorax.motion.diaphragm_si_mm);
     CT4D_D("motion.tumour_si_mm", thorax.motion.tumour_si_mm);
@@ -132,10 +164,13 @@ const std::map<std::string, Setter>& setters() {
     CT4D_D("motion.tumour_lr_mm", thorax.motion.tumour_lr_mm);
     CT4D_D("motion.chest_wall_ap_mm", thorax.motion.chest_wall_ap_mm);
     CT4D_D("motion.heart_si_mm", thorax.motion.heart_si_mm);
-    s["tumour.diameter_mm"] = [](AcquisitionSpec& a, const std::string& k, const std::string& v) {
-      const double d = to_double(k, v);
-      for (auto& t : a.thorax.tumours) t.semi_axes_mm = {0.5 * d, 0.45 * d, 0.55 * d};
-    };
+    s["tumour.diameter_mm"] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) {
+                                 const double d = to_double(k, v);
+                                 for (auto& t : a.thorax.tumours) t.semi_axes_mm = {0.5 * d, 0.45 * d, 0.55 * d};
+                               },
+                               [](const AcquisitionSpec& a) {
+                                 return a.thorax.tumours.empty() ? std::string("0") : text(2.0 * a.thorax.tumours[0].semi_axes_mm[0]);
+                               }};
 #undef CT4D_D
 #undef CT4D_I
 #undef CT4D_B
@@ -311,7 +346,7 @@ void apply_setting(AcquisitionSpec& spec, const std::string& key, const std::str
   const auto& m = setters();
   const auto it = m.find(key);
   if (it == m.end()) throw ConfigError("phantom." + key, value, "unknown phantom setting (see `ct4d phantom --list`)");
-  it->second(spec, key, value);
+  it->second.set(spec, key, value);
   spec.overrides.emplace_back(key, value);
 }
 
@@ -319,6 +354,12 @@ std::vector<std::string> setting_keys() {
   std::vector<std::string> k;
   for (const auto& [name, f] : setters()) k.push_back(name);
   return k;
+}
+
+std::vector<std::pair<std::string, std::string>> settings_of(const AcquisitionSpec& spec) {
+  std::vector<std::pair<std::string, std::string>> out;
+  for (const auto& [name, e] : setters()) out.emplace_back(name, e.get(spec));
+  return out;
 }
 
 }  // namespace ct4d::phantom

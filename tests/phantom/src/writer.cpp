@@ -544,7 +544,11 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
       << num(det.spacing_u_mm) << ",\n  \"half_fan\": " << (spec.half_fan ? "true" : "false") << ",\n  \"scan_time_s\": "
       << num(spec.scan_time_s) << ",\n  \"arc_deg\": " << num(spec.arc_deg) << ",\n  \"start_angle_deg\": "
       << num(spec.start_angle_deg) << ",\n  \"rpm_lead_s\": " << num(spec.rpm_lead_s) << ",\n  \"i0_counts\": "
-      << num(spec.i0_counts) << ",\n  \"photons_per_pixel\": " << num(spec.photons_per_pixel) << "\n}\n";
+      << num(spec.i0_counts) << ",\n  \"photons_per_pixel\": " << num(spec.photons_per_pixel) << ",\n  \"settings\": {";
+    const auto all = settings_of(spec);
+    for (std::size_t k = 0; k < all.size(); ++k)
+      j << (k ? "," : "") << "\n    \"" << all[k].first << "\": \"" << all[k].second << "\"";
+    j << "\n  }\n}\n";
     write_text(stage / "phantom.json", j.str());
   }
 

@@ -168,6 +168,8 @@ std::vector<std::string> preset_names();
 void apply_setting(AcquisitionSpec& spec, const std::string& key, const std::string& value);
 /// The keys apply_setting accepts.
 std::vector<std::string> setting_keys();
+/// Every key with its value in `spec`, as apply_setting would take it (units in the names).
+std::vector<std::pair<std::string, std::string>> settings_of(const AcquisitionSpec& spec);
 
 /// The per-view truth and geometry of a spec, without writing anything.
 struct ScanPlan {
