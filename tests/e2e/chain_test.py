@@ -1,0 +1,135 @@
+"""The whole chain on the tiny phantom: phantom -> ingest -> sort -> FDK (prior and
+one phase) -> export, as a user runs it; every output read back by an independent tool.
+Skips (77) when pydicom, numpy or itk is missing."""
+import csv
+import glob
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+try:
+    import numpy as np
+    import pydicom
+    import itk
+except Exception as e:  # noqa: BLE001
+    print("skip:", e)
+    sys.exit(77)
+
+CT4D = sys.argv[1]
+failures = []
+
+
+def check(cond, what):
+    print(("ok   " if cond else "FAIL ") + what)
+    if not cond:
+        failures.append(what)
+
+
+def run(*args):
+    r = subprocess.run([CT4D, *args], capture_output=True, text=True)
+    if r.returncode != 0:
+        print(r.stdout, r.stderr)
+        raise SystemExit(f"ct4d {' '.join(args)} exited {r.returncode}")
+    return r
+
+
+def load(p):
+    return itk.array_from_image(itk.imread(p, itk.F)).astype(np.float64)
+
+
+with tempfile.TemporaryDirectory() as d:
+    acq, ing, srt = (os.path.join(d, x) for x in ("acq", "ing", "sorted"))
+    run("phantom", "--preset", "tiny", "--out", acq)
+    run("ingest", acq, "--out", ing)
+    run("sort", ing, "--out", srt)
+    grid = ["--set", "fdk.size_xy=64", "--set", "fdk.size_z=48", "--set", "fdk.spacing_xy_mm=4",
+            "--set", "fdk.spacing_z_mm=4"]
+    prior = os.path.join(d, "prior.mha")
+    run(*grid, "fdk", ing, "--out", prior)
+    summary = json.load(open(os.path.join(srt, "sort.json")))
+    best = max(summary["bin_reports"], key=lambda b: (b["usable"], -b["largest_gap_deg"]))
+    k = best["bin"]
+    phase = os.path.join(d, "phase.mha")
+    run(*grid, "fdk", ing, "--phases", os.path.join(srt, "phases.csv"), "--phase", str(k), "--out", phase)
+
+    truth = os.path.join(acq, "truth")
+    mu_w = json.load(open(os.path.join(truth, "truth.json")))["mu_water_per_mm"]
+    t_mean = load(os.path.join(truth, "mean_all_views.mha"))
+    t_phase = load(os.path.join(truth, f"phase_{k:02d}.mha"))
+    body = t_mean > 0.5 * mu_w
+    v_prior, v_phase = load(prior), load(phase)
+    ncc_prior = np.corrcoef(v_prior[body], t_mean[body])[0, 1]
+    ncc_phase = np.corrcoef(v_phase[body], t_phase[body])[0, 1]
+    # Quantitative: the prior's mean attenuation inside the body matches the truth's.
+    rel_mean = abs(v_prior[body].mean() - t_mean[body].mean()) / t_mean[body].mean()
+    ncc_all = np.corrcoef(v_prior.ravel(), t_mean.ravel())[0, 1]
+    check(ncc_all > 0.95, f"prior FDK vs truth NCC over the volume {ncc_all:.3f} > 0.95")
+    check(ncc_prior > 0.75, f"prior FDK vs truth NCC inside the body {ncc_prior:.3f} > 0.75")
+    check(rel_mean < 0.05, f"prior mean attenuation within 5% of truth ({100 * rel_mean:.2f}%)")
+    check(ncc_phase > 0.4, f"phase {k} FDK ({best['views']} views) vs truth NCC {ncc_phase:.3f} > 0.4")
+
+    # Left and right: the tumour sits in one lung; at its true centre the phase FDK
+    # shows soft tissue, at the point mirrored left-right, lung.
+    c = json.load(open(os.path.join(truth, "truth.json")))["phases"][k]["tumour0_centre_mm"]
+    origin = np.array([-126.0, -126.0, -94.0])
+    def at(p):
+        i, j, kk = np.round((np.array(p) - origin) / 4.0).astype(int)
+        return v_phase[kk - 1:kk + 2, j - 1:j + 2, i - 1:i + 2].mean() / mu_w
+    here, mirror_x = at(c), at([-c[0], c[1], c[2]])
+    check(here > 0.6 and mirror_x < 0.5, f"tumour at its true side: {here:.2f} vs mirrored left-right {mirror_x:.2f} (mu/mu_water)")
+
+    # Sorting against the truth.
+    tp = {}
+    with open(os.path.join(truth, "views.csv")) as f:
+        for r in csv.DictReader(f):
+            tp[int(r["index"])] = float(r["phase"])
+    err = []
+    with open(os.path.join(srt, "phases.csv")) as f:
+        for r in csv.DictReader(f):
+            e = abs(float(r["phase"]) - tp[int(r["index"])]) % 1.0
+            err.append(min(e, 1 - e))
+    check(np.median(err) < 0.02, f"median phase error {100 * np.median(err):.2f}% < 2%")
+
+    # Export, then read back with pydicom and dciodvfy.
+    out = os.path.join(d, "dicom")
+    run("export", "--out", out, "--prior", prior, phase, phase)
+    check(not glob.glob(os.path.join(d, ".part*")), "no staging folder left behind")
+    series = sorted(glob.glob(os.path.join(out, "*", "")))
+    check(len(series) == 3, f"3 series written ({len(series)})")
+    files = sorted(glob.glob(os.path.join(out, "phase_00", "*.dcm")))
+    check(len(files) == 48, f"48 slices in phase_00 ({len(files)})")
+    ds = [pydicom.dcmread(f) for f in files]
+    for x in ds[:1]:
+        check(x.SOPClassUID == "1.2.840.10008.5.1.4.1.1.2", "CT Image Storage")
+        check(x.SeriesDescription == "CT 0%", f"phase 0 described as 'CT 0%' ({x.SeriesDescription})")
+    prior_ds = pydicom.dcmread(sorted(glob.glob(os.path.join(out, "prior", "*.dcm")))[0])
+    check(prior_ds.FrameOfReferenceUID == ds[0].FrameOfReferenceUID, "one frame of reference")
+    check(prior_ds.StudyInstanceUID == ds[0].StudyInstanceUID, "one study")
+    z = sorted(float(x.ImagePositionPatient[2]) for x in ds)
+    check(np.allclose(np.diff(z), 4.0, atol=1e-3), "slices 4 mm apart")
+    hu = np.stack([x.pixel_array * float(x.RescaleSlope) + float(x.RescaleIntercept) for x in
+                   sorted(ds, key=lambda x: float(x.ImagePositionPatient[2]))])
+    hu_ref = 1000 * (v_phase - mu_w) / mu_w
+    inside = (hu_ref > -1000) & (hu_ref < 3000)
+    check(np.abs(hu[inside] - hu_ref[inside]).max() <= 1.0, "DICOM pixels equal the volume in HU to 1 HU")
+    if shutil.which("dciodvfy"):
+        r = subprocess.run(["dciodvfy", files[0]], capture_output=True, text=True)
+        errors = [l for l in (r.stdout + r.stderr).splitlines() if l.startswith("Error")]
+        check(not errors, f"dciodvfy: no errors ({errors[:3]})")
+
+    # Bad input: a truncated HND makes ingest fail, naming the file, and writes nothing.
+    bad = os.path.join(d, "bad")
+    shutil.copytree(acq, bad)
+    victim = sorted(glob.glob(os.path.join(bad, "acquisition", "*.hnd")))[5]
+    with open(victim, "r+b") as f:
+        f.truncate(2000)
+    r = subprocess.run([CT4D, "ingest", bad, "--out", os.path.join(d, "bad_ing")], capture_output=True, text=True)
+    check(r.returncode == 3, f"truncated HND: exit code 3 ({r.returncode})")
+    check(os.path.basename(victim) in r.stderr, "the error names the file")
+    check(not os.path.exists(os.path.join(d, "bad_ing")), "nothing written for a broken acquisition")
+
+print(f"{len(failures)} failed" if failures else "all checks passed")
+sys.exit(1 if failures else 0)
