@@ -81,3 +81,25 @@ sorting:
   body_region: outline
   # Harmonics of the gantry angle removed from the body-area signal. Range 0..20.
   angle_harmonics: 4
+
+fdk:
+  # [voxels] FDK grid along x and y, centred on the isocentre. Range 8..4096.
+  size_xy: 256
+  # [voxels] FDK grid along z (the rotation axis). Range 1..4096.
+  size_z: 160
+  # [mm] Voxel spacing along x and y. Range 0.05..20.
+  spacing_xy_mm: 1
+  # [mm] Voxel spacing along z. Range 0.05..20.
+  spacing_z_mm: 1
+  # Ramp filter window: ram-lak | shepp-logan | cosine | hann.
+  window: hann
+  # Window cutoff as a fraction of the Nyquist frequency. Range 0.05..1.
+  cutoff: 1
+  # Rows zero padded to the power of two >= pad_factor x width. Range 1..4.
+  pad_factor: 2
+  # Parker short-scan weights: auto | on | off (auto: views cover less than a full turn).
+  short_scan: auto
+  # Half-fan weights: auto | on | off (auto: detector off-centre by more than a pixel).
+  displaced_detector: auto
+  # [MiB] GPU memory FDK may use; 0 = what the card has free. Range 0..1e7.
+  gpu_memory_limit_mb: 0

@@ -68,6 +68,19 @@ const std::vector<SettingSpec>& setting_specs() {
        "body-area signal: pixels inside the body outline, the lung pixels inside it, or the better of both"},
       {"sorting.angle_harmonics", T::Int, "4", 0, 20, "", "",
        "harmonics of the gantry angle removed from the body-area signal"},
+      {"fdk.size_xy", T::Int, "256", 8, 4096, "voxels", "", "FDK grid: voxels along x and y (centred on the isocentre)"},
+      {"fdk.size_z", T::Int, "160", 1, 4096, "voxels", "", "FDK grid: voxels along z (the rotation axis)"},
+      {"fdk.spacing_xy_mm", T::Double, "1", 0.05, 20, "mm", "", "FDK grid: voxel spacing along x and y"},
+      {"fdk.spacing_z_mm", T::Double, "1", 0.05, 20, "mm", "", "FDK grid: voxel spacing along z"},
+      {"fdk.window", T::String, "hann", 1, kNoRange, "", "ram-lak|shepp-logan|cosine|hann", "ramp filter window"},
+      {"fdk.cutoff", T::Double, "1", 0.05, 1, "", "", "ramp window cutoff as a fraction of the Nyquist frequency"},
+      {"fdk.pad_factor", T::Int, "2", 1, 4, "", "", "rows zero padded to the power of two >= pad_factor x width"},
+      {"fdk.short_scan", T::String, "auto", 1, kNoRange, "", "auto|on|off",
+       "Parker short-scan weights: auto applies them when the views cover less than a full turn"},
+      {"fdk.displaced_detector", T::String, "auto", 1, kNoRange, "", "auto|on|off",
+       "half-fan weights: auto applies them when the detector is off-centre by more than a pixel"},
+      {"fdk.gpu_memory_limit_mb", T::Double, "0", 0, 1e7, "MiB", "",
+       "GPU memory FDK may use; 0 = what the card has free (past it the volume is split into slabs)"},
   };
   return specs;
 }
