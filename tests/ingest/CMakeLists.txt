@@ -7,14 +7,18 @@ ct4d_add_test(ct4d_ingest_fuzz SOURCES fuzz_test.cpp LIBS ct4d_ingest DCMTK::dcm
 target_include_directories(ct4d_ingest_fuzz SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
 
 # The same fuzz test with the ingest sources rebuilt under AddressSanitizer and
-# UndefinedBehaviorSanitizer, 100000 inputs per parser (label fuzz;sanitize).
+# UndefinedBehaviorSanitizer, 100000 inputs per parser (label sanitize).
 # Off by default in the plain build (it doubles the ingest compile time); CI turns it on.
 option(CT4D_INGEST_FUZZ_SANITIZE "Build ct4d_ingest_fuzz_asan (ASan+UBSan fuzz of the ingest parsers)" OFF)
 if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
   get_target_property(_ingest_sources ct4d_ingest SOURCES)
   list(TRANSFORM _ingest_sources PREPEND ${PROJECT_SOURCE_DIR}/ingest/)
-  ct4d_add_test(ct4d_ingest_fuzz_asan SOURCES fuzz_test.cpp ${_ingest_sources}
-                LIBS ct4d_core DCMTK::dcmdata nlohmann_json::nlohmann_json LABELS "fuzz;sanitize" TIMEOUT 900)
+  add_executable(ct4d_ingest_fuzz_asan fuzz_test.cpp ${_ingest_sources})
+  target_link_libraries(ct4d_ingest_fuzz_asan PRIVATE ct4d_core DCMTK::dcmdata nlohmann_json::nlohmann_json
+                                                      GTest::gtest_main Threads::Threads)
+  target_compile_definitions(ct4d_ingest_fuzz_asan PRIVATE CT4D_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
+  gtest_discover_tests(ct4d_ingest_fuzz_asan TEST_PREFIX "asan." DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
+                       PROPERTIES TIMEOUT 900 LABELS sanitize)
   target_include_directories(ct4d_ingest_fuzz_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src)
   target_include_directories(ct4d_ingest_fuzz_asan SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
   target_compile_definitions(ct4d_ingest_fuzz_asan PRIVATE CT4D_FUZZ_DEFAULT_ITERATIONS=100000)
