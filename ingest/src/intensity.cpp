@@ -52,22 +52,22 @@ void repair(std::vector<float>& img, std::vector<std::uint8_t>& bad, std::int64_
   }
 }
 
-double percentile(const std::vector<float>& v, double pct) {
+double percentile(const float* v, std::size_t n, double pct) {
   std::vector<float> s;
-  const std::size_t step = std::max<std::size_t>(1, v.size() / 65536);
-  s.reserve(v.size() / step + 1);
-  for (std::size_t i = 0; i < v.size(); i += step) s.push_back(v[i]);
+  const std::size_t step = std::max<std::size_t>(1, n / 65536);
+  s.reserve(n / step + 1);
+  for (std::size_t i = 0; i < n; i += step) s.push_back(v[i]);
   const double q = std::clamp(pct, 0.0, 100.0) / 100.0;
   const std::size_t k = std::min(s.size() - 1, static_cast<std::size_t>(q * static_cast<double>(s.size() - 1) + 0.5));
   std::nth_element(s.begin(), s.begin() + static_cast<std::ptrdiff_t>(k), s.end());
   return s[k];
 }
 
-std::vector<float> bin2(const std::vector<float>& in, std::int64_t w, std::int64_t h) {
+std::vector<float> bin2(const float* in, std::int64_t w, std::int64_t h) {
   const std::int64_t wb = w / 2, hb = h / 2;
   std::vector<float> out(static_cast<std::size_t>(wb * hb));
   for (std::int64_t y = 0; y < hb; ++y) {
-    const float* r0 = in.data() + (2 * y) * w;
+    const float* r0 = in + (2 * y) * w;
     const float* r1 = r0 + w;
     float* o = out.data() + y * wb;
     for (std::int64_t x = 0; x < wb; ++x) o[x] = 0.25f * (r0[2 * x] + r0[2 * x + 1] + r1[2 * x] + r1[2 * x + 1]);
@@ -90,44 +90,51 @@ ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::i
   ViewCorrection c;
   const float dark = static_cast<float>(opt.dark);
   const bool sat = std::isfinite(opt.saturation);
-  std::vector<float> img(pixels, pixels + n);
-  std::vector<std::uint8_t> bad(n, 0);
+  const float satv = sat ? static_cast<float>(opt.saturation) : 0.f;
   std::int64_t nbad = 0;
   for (std::size_t i = 0; i < n; ++i) {
-    const float v = img[i];
-    if (!std::isfinite(v)) {
-      ++c.non_finite;
-    } else if (v == 0.f) {
-      ++c.dead;
-    } else if (v <= dark) {
-      ++c.below_dark;
-    } else if (sat && v >= opt.saturation) {
-      ++c.saturated;
-    } else {
-      continue;
-    }
-    bad[i] = 1;
-    ++nbad;
+    const float v = pixels[i];
+    nbad += !(std::isfinite(v) && v > dark && v != 0.f && !(sat && v >= satv));
   }
-  c.repaired = nbad;
   double i0 = opt.i0;
   const bool estimate = opt.flood.empty() && !std::isfinite(opt.i0);
+  std::vector<float> img;
+  const float* src_img = pixels;
   if (nbad > 0) {
+    img.assign(pixels, pixels + n);
+    std::vector<std::uint8_t> bad(n, 0);
+    for (std::size_t i = 0; i < n; ++i) {
+      const float v = img[i];
+      if (!std::isfinite(v)) {
+        ++c.non_finite;
+      } else if (v == 0.f) {
+        ++c.dead;
+      } else if (v <= dark) {
+        ++c.below_dark;
+      } else if (sat && v >= satv) {
+        ++c.saturated;
+      } else {
+        continue;
+      }
+      bad[i] = 1;
+    }
     float fallback = dark + 1.f;
     if (std::isfinite(i0)) fallback = static_cast<float>(i0);
     if (nbad == static_cast<std::int64_t>(n)) {
       std::fill(img.begin(), img.end(), fallback);
-      std::fill(bad.begin(), bad.end(), 0);
     } else {
       repair(img, bad, width, height, fallback);
     }
+    src_img = img.data();
   }
+  c.repaired = nbad;
   std::int64_t w = width, h = height;
-  std::vector<float> flood;
+  std::vector<float> binned, flood;
   if (!opt.flood.empty()) flood = opt.flood;
   if (opt.binning == 2) {
-    img = bin2(img, w, h);
-    if (!flood.empty()) flood = bin2(flood, w, h);
+    binned = bin2(src_img, w, h);
+    src_img = binned.data();
+    if (!flood.empty()) flood = bin2(flood.data(), w, h);
     w /= 2;
     h /= 2;
   }
@@ -135,14 +142,14 @@ ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::i
       std::isfinite(norm_reference) && norm_reference > 0)
     c.norm_factor = norm_chamber / norm_reference;
   if (estimate) {
-    i0 = percentile(img, opt.i0_percentile);
+    i0 = percentile(src_img, static_cast<std::size_t>(w * h), opt.i0_percentile);
     if (!(i0 > dark)) i0 = dark + 1.0;
   }
-  c.i0 = flood.empty() ? i0 : percentile(flood, 50.0);
+  c.i0 = flood.empty() ? i0 : percentile(flood.data(), flood.size(), 50.0);
   const float minv = 1e-3f;
   const float nf = static_cast<float>(c.norm_factor);
   for (std::int64_t y = 0; y < h; ++y) {
-    const float* src = img.data() + (h - 1 - y) * w;
+    const float* src = src_img + (h - 1 - y) * w;
     const float* fl = flood.empty() ? nullptr : flood.data() + (h - 1 - y) * w;
     float* dst = out + y * w;
     const float a0 = static_cast<float>(i0) * nf - dark;
