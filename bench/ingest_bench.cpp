@@ -3,6 +3,7 @@
 // integrals. Prints decode MB/s and the whole ingest time. Usage:
 //   ingest_bench [--views 680] [--binning 2] [--hnd FILE] [--keep DIR]
 #include <chrono>
+#include <ctime>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -81,14 +82,18 @@ int main(int argc, char** argv) {
     ct4d::ingest::IngestOptions opt;
     opt.intensity.binning = binning;
     t0 = Clock::now();
+    const std::clock_t c0 = std::clock();
     const auto res = ct4d::ingest::ingest_projections(files, opt);
     const double total = secs(t0);
+    const double cpu = static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC;
     std::printf("ingest_bench: %s, %u hardware threads\n", cpu_name().c_str(), std::thread::hardware_concurrency());
     std::printf("  decode (1 thread, in memory): %.2f ms per view, %.0f MB/s compressed, %.0f MB/s decoded\n", dec * 1e3,
                 mem.size() / dec / 1e6, 1024.0 * 768 * 4 / dec / 1e6);
     std::printf("  ingest %d views 1024x768 -> %lldx%lld (binning %d): %.2f s, %.1f views/s, %.0f MB/s of HND read\n", views,
                 static_cast<long long>(res.stack.nu()), static_cast<long long>(res.stack.nv()), binning, total,
                 views / total, bytes / total / 1e6);
+    std::printf("  CPU time of the ingest (all threads): %.2f s (%.2f s of wall time on 2 otherwise idle cores)\n", cpu,
+                cpu / 2);
     std::printf("  goal: 680 views binned to 512x384 in < 5 s on 2 cores: %s\n",
                 (views == 680 && binning == 2) ? (total < 5 ? "met" : "NOT met") : "n/a (other settings)");
     if (keep.empty()) fs::remove_all(dir);
