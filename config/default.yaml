@@ -71,6 +71,10 @@ sorting:
   max_amplitude_ratio: 1.4
   # Views in irregular cycles (and RPM-flagged samples) get no bin.
   exclude_irregular: true
+  # Views before the first or after the last end inhale (extrapolated phase) get no bin.
+  exclude_extrapolated: true
+  # A cycle whose swing is below this many times its noise is irregular; 0 = off.
+  min_snr: 0
   # [views] A bin with fewer views cannot support a reconstruction.
   min_views_per_bin: 10
   # [deg] A bin whose largest angular gap exceeds this cannot support a reconstruction.

@@ -207,6 +207,7 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   co.max_period_deviation = st.get_double("sorting.max_period_deviation");
   co.min_amplitude_ratio = st.get_double("sorting.min_amplitude_ratio");
   co.max_amplitude_ratio = st.get_double("sorting.max_amplitude_ratio");
+  co.min_snr = st.get_double("sorting.min_snr");
   const auto model = sorting::find_extrema(*chosen, eo, co);
   sorting::BinOptions bo;
   bo.bins = static_cast<int>(st.get_int("sorting.bins"));
@@ -214,6 +215,7 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   bo.phase_method = st.get_string("sorting.phase_method") == "local" ? sorting::PhaseMethod::kLocal
                                                                       : sorting::PhaseMethod::kLinear;
   bo.exclude_irregular = st.get_bool("sorting.exclude_irregular");
+  bo.exclude_extrapolated = st.get_bool("sorting.exclude_extrapolated");
   bo.min_views_per_bin = static_cast<int>(st.get_int("sorting.min_views_per_bin"));
   bo.max_gap_rad = st.get_double("sorting.max_gap_deg") * kDeg;
   bo.bin_policy = policy_of(st.get_string("sorting.bin_policy"));
@@ -229,7 +231,14 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   if (rpm && body) corr.push_back({"rpm/body-area", sorting::signal_correlation(body_rpm, *rpm, 8.0)});
   if (rpm && shroud) corr.push_back({"rpm/shroud", sorting::signal_correlation(shroud_rpm, *rpm, 8.0)});
   if (body && shroud) corr.push_back({"body-area/shroud", sorting::signal_correlation(*body, *shroud, 8.0)});
-  std::string json = sorting::summary_json(model, result, sync ? &*sync : nullptr, corr);
+  // Image signals carry no device phase: a negative correlation with the other signal
+  // means one of them has inhale upside down (phase 0 would sit at end exhale).
+  auto result_w = result;
+  for (const auto& [k, v] : corr)
+    if (v < 0 && k.find(model.source) != std::string::npos)
+      result_w.warnings.push_back("signals " + k + " correlate negatively (" + std::to_string(v) +
+                                  "): one has inhale upside down; check the sorting signal");
+  std::string json = sorting::summary_json(model, result_w, sync ? &*sync : nullptr, corr);
   {
     // Per-signal quality figures beside the summary.
     std::ostringstream q;
@@ -249,7 +258,7 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   sorting::write_phase_csv((out / "phases.csv").string(), result.table);
   sorting::write_sort_png((out / "sort.png").string(), *chosen, model, result);
   write_text_atomic(out / "sort.json", json);
-  for (const auto& w : result.warnings) log_warn("sort: " + w);
+  for (const auto& w : result_w.warnings) log_warn("sort: " + w);
   for (const auto& [k, v] : corr) log_info("sort: correlation " + k + " = " + std::to_string(v));
   if (!args.cine.empty()) {
     // Cine 4D-CT: its own body-area curve, one HU volume per phase bin (per-phase priors).

@@ -366,6 +366,26 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
       }
     }
   }
+  // Weak cycles: a swing that noise of the cycle's own samples (signal minus its
+  // smoothed copy) could fake cannot time its end inhales.
+  if (copt.min_snr > 0)
+    for (auto& c : m.cycles) {
+      const Work& w = work[static_cast<std::size_t>(c.segment)];
+      double ss = 0;
+      std::size_t n = 0;
+      for (std::size_t i = 0; i < w.det.size(); ++i) {
+        const double t = w.u.time(static_cast<double>(i));
+        if (t < c.start_s || t >= c.end_s) continue;
+        const double d = w.det[i] - w.det_smooth[i];
+        ss += d * d;
+        ++n;
+      }
+      const double noise = n > 1 ? std::sqrt(ss / n) : 0.0;
+      if (noise > 0 && c.amplitude / noise < copt.min_snr) {
+        c.flags |= kSignalIrregular;
+        c.reason += (c.reason.empty() ? "" : "; ") + std::string("swing/noise ") + std::to_string(c.amplitude / noise);
+      }
+    }
   std::size_t regular = 0;
   for (const auto& c : m.cycles)
     if (!c.flags) {

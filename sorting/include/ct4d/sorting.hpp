@@ -63,6 +63,9 @@ struct CycleOptions {
   double min_amplitude_ratio = 0.5;    ///< amplitude / median below this: irregular
   double max_amplitude_ratio = 1.4;    ///< (higher peak - valley) / median amplitude above this: irregular
   double max_invalid_fraction = 0.2;   ///< fraction of samples with device flags above this: irregular
+  /// Cycle swing over the RMS of its samples about their smoothed copy below this:
+  /// irregular (too weak to time); 0 turns the check off.
+  double min_snr = 0.0;
 };
 
 /// The breathing model of a signal: its extrema, cycles and the figures derived from
@@ -121,7 +124,7 @@ struct BinOptions {
   BinMode mode = BinMode::kPhase;
   PhaseMethod phase_method = PhaseMethod::kLinear;
   bool exclude_irregular = true;          ///< views in irregular cycles get no bin
-  bool exclude_extrapolated = false;      ///< views beyond the first/last end inhale get no bin
+  bool exclude_extrapolated = true;       ///< views beyond the first/last end inhale of their segment get no bin
   int min_views_per_bin = 10;             ///< fewer: bin cannot support a reconstruction
   double max_gap_rad = 0.7;               ///< largest angular gap allowed inside a bin (40 deg)
   Policy bin_policy = Policy::kWarn;      ///< what a bin below the limits is
