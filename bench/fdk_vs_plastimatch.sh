@@ -15,15 +15,20 @@ rm -rf acq ing
   --set truth_spacing_mm=2 --set photons_per_pixel=1000000 > phantom.log 2>&1
 "$CT4D" ingest acq --out ing > ingest.log 2>&1
 echo "cpu: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
-for w in ram-lak hann; do
-  s=$(date +%s.%N)
-  "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 --set fdk.spacing_z_mm=2 \
-    --set fdk.window=$w fdk ing --out ct4d_$w.mha > fdk_$w.log 2>&1
-  e=$(date +%s.%N)
-  echo "ct4d fdk ($w): $(echo "$e - $s" | bc) s wall"
+# Alternating runs (the machine may be shared): minimum and all wall times of each.
+REPS=${REPS:-3}
+t_ours=(); t_hann=(); t_pl=()
+wall() { local s e; s=$(date +%s.%N); "$@" > /dev/null 2>&1; e=$(date +%s.%N); echo "$e - $s" | bc; }
+for r in $(seq $REPS); do
+  t_ours+=($(wall "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
+    --set fdk.spacing_z_mm=2 --set fdk.window=ram-lak fdk ing --out ct4d_ram-lak.mha))
+  t_pl+=($(wall plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160"))
+  t_hann+=($(wall "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
+    --set fdk.spacing_z_mm=2 --set fdk.window=hann fdk ing --out ct4d_hann.mha))
 done
-s=$(date +%s.%N)
-plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160" > plastimatch.log 2>&1
-e=$(date +%s.%N)
-echo "plastimatch fdk: $(echo "$e - $s" | bc) s wall"
+min() { printf '%s\n' "$@" | sort -g | head -1; }
+echo "ct4d fdk ram-lak: min $(min "${t_ours[@]}") s (all: ${t_ours[*]})"
+echo "ct4d fdk hann:    min $(min "${t_hann[@]}") s (all: ${t_hann[*]})"
+echo "plastimatch fdk:  min $(min "${t_pl[@]}") s (all: ${t_pl[*]})"
+echo "speed-up (min/min, ram-lak): $(echo "$(min "${t_pl[@]}") / $(min "${t_ours[@]}")" | bc -l | cut -c1-5)"
 python3 "$HERE/compare_volumes.py" acq/truth/mean_all_views.mha ct4d_ram-lak.mha ct4d_hann.mha plastimatch.mha

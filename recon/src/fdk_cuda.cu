@@ -85,7 +85,6 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
     const float x = fmaf(m[0], fi, fmaf(m[1], fj, fmaf(m[2], fk, m[3])));
     const float y = fmaf(m[4], fi, fmaf(m[5], fj, fmaf(m[6], fk, m[7])));
     const float w = fmaf(m[8], fi, fmaf(m[9], fj, fmaf(m[10], fk, m[11])));
-    const float layer = static_cast<float>(layer0 + p);
     if (Axial) {
       if (w <= 0.f) continue;
       const float iw = 1.0f / w;
@@ -102,7 +101,6 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
         acc[z] = fmaf(iw * iw, tex2DLayered<float>(tex, u, v, layer0 + p), acc[z]);
       }
     }
-    (void)layer;
   }
 #pragma unroll
   for (int z = 0; z < kZ; ++z) {
