@@ -362,7 +362,8 @@ RawProjection parse_xim(const std::uint8_t* bytes, std::size_t size, const std::
     return NAN;
   };
   r.gantry_deg = get("GantryRtn");
-  r.rtk_angle_deg = get("KVSourceRtn");
+  // TrueBeam's KVSourceRtn runs against RTK's gantry angle (as RTK's ProBeam reader takes it).
+  r.rtk_angle_deg = 180.0 - get("KVSourceRtn");
   const double pw = get("PixelWidth"), ph = get("PixelHeight");
   r.pixel_u_mm = 10.0 * pw;
   r.pixel_v_mm = 10.0 * ph;

@@ -159,7 +159,7 @@ TEST(Xim, CompressedAndUncompressedWithProperties) {
     const RawProjection r = parse_xim(b.data(), b.size(), "a.xim", &props);
     ASSERT_EQ(r.pixels.size(), q.size());
     for (std::size_t i = 0; i < q.size(); ++i) ASSERT_EQ(r.pixels[i], static_cast<float>(q[i])) << i;
-    EXPECT_NEAR(r.rtk_angle_deg, 123.5, 0);
+    EXPECT_NEAR(r.rtk_angle_deg, 180.0 - 123.5, 1e-12);  // RTK's ProBeam convention
     EXPECT_NEAR(r.pixel_u_mm, 0.388, 1e-12);
     EXPECT_NEAR(r.detector_lat_mm, 160.0, 1e-12);
     ASSERT_EQ(props.size(), 8u);

@@ -8,14 +8,15 @@
 ///
 /// Conventions produced here (proved by tests/ingest):
 /// - angles: ViewGeometry::gantry_angle_rad = HND dCTProjectionAngle (= dGantryRtn - 90
-///   degrees), XIM KVSourceRtn; the RTK/IEC gantry angle of the
-///   kV source, the same as RTK's and plastimatch's Varian readers.
+///   degrees), XIM 180 - KVSourceRtn (degrees); the RTK/IEC gantry angle of the kV
+///   source, the same as RTK's Varian OBI and ProBeam readers.
 /// - rows: ProjectionStack row j increases toward patient superior (+Yf). Varian files
 ///   store row 0 at the top (superior), so rows are flipped at ingest.
 /// - columns: kept in file order (column i at u = origin_u + i*spacing_u), as RTK's HND
 ///   reader does.
 /// - half fan: projection_offset_x_mm = CalibratedDetectorOffsetX + DetectorPosLat (mm,
-///   acquisition XML) or 10 * dIDUPosLat (cm in the HND header) when no XML is given.
+///   acquisition XML) or 10 * dIDUPosLat (cm in the HND header) when no XML is given;
+///   XIM: 10 * KVDetectorLat (x) and -10 * KVDetectorLng (y, rows flipped) per view.
 
 #include <array>
 #include <cmath>
