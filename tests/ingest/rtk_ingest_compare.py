@@ -79,6 +79,41 @@ def main():
             print("FAIL: line integrals")
             return 1
         worst = max(worst, err)
+
+        # TrueBeam XIM with VarianProBeamGeometryReader.
+        tb = os.path.join(d, "truebeam")
+        xf = sorted(glob.glob(os.path.join(tb, "*.xim")))
+        g = rtk.VarianProBeamGeometryReader.New()
+        g.SetXMLFileName(os.path.join(tb, "Scan.xml"))
+        g.SetProjectionsFileNames(xf)
+        g.UpdateOutputData()
+        theirs = g.GetGeometry()
+        rd = rtk.ThreeDCircularProjectionGeometryXMLFileReader.New()
+        rd.SetFilename(os.path.join(d, "geometry_xim.xml"))
+        rd.GenerateOutputInformation()
+        ours = rd.GetOutputObject()
+        for k in range(len(xf)):
+            da = math.remainder(ours.GetGantryAngles()[k] - theirs.GetGantryAngles()[k], 2 * math.pi)
+            for name, err in [("XIM gantry angle", da),
+                              ("XIM SID", ours.GetSourceToIsocenterDistances()[k] - theirs.GetSourceToIsocenterDistances()[k]),
+                              ("XIM SDD", ours.GetSourceToDetectorDistances()[k] - theirs.GetSourceToDetectorDistances()[k]),
+                              ("XIM offset x", ours.GetProjectionOffsetsX()[k] - theirs.GetProjectionOffsetsX()[k]),
+                              ("XIM offset y", ours.GetProjectionOffsetsY()[k] + theirs.GetProjectionOffsetsY()[k])]:
+                if abs(err) > 1e-9:
+                    print(f"FAIL XIM view {k}: {name} differs by {err}")
+                    return 1
+        print("XIM geometry: %d views agree (angle 180 - KVSourceRtn, offsets %.3f, %.3f mm)"
+              % (len(xf), theirs.GetProjectionOffsetsX()[0], theirs.GetProjectionOffsetsY()[0]))
+        pr = rtk.ProjectionsReader[ImageType].New()
+        pr.SetFileNames(xf)
+        pr.Update()
+        rt = itk.array_from_image(pr.GetOutput())
+        mine = np.fromfile(os.path.join(d, "proj_xim.raw"), dtype=np.float32).reshape(rt.shape)
+        err = np.abs(mine - rt[:, ::-1, :]).max()
+        print("XIM line integrals: max |ours - RTK rows flipped| = %.2e" % err)
+        if not err < 1e-4:
+            print("FAIL: XIM line integrals")
+            return 1
     return 0
 
 

@@ -95,14 +95,13 @@ inline std::vector<std::uint8_t> encode_hnc(const std::vector<std::uint16_t>& p,
 }
 
 struct XimFields {
-  double kv_source_rtn = 0, gantry = 90, pixel_cm = 0.0388, det_lat_cm = 0, norm = 1000;
+  double kv_source_rtn = 0, gantry = 90, pixel_cm = 0.0388, det_lat_cm = 0, det_lng_cm = 0, norm = 1000;
 };
 
 inline std::vector<std::uint8_t> encode_xim(const std::vector<std::uint32_t>& p, std::int32_t w, std::int32_t h,
                                             bool compressed, const XimFields& f = {}) {
-  std::vector<std::uint8_t> b;
-  const char id[8] = {'V', 'M', 'S', '.', 'X', 'I', 0, 0};
-  b.insert(b.end(), id, id + 8);
+  const std::uint8_t id[8] = {'V', 'M', 'S', '.', 'X', 'I', 0, 0};
+  std::vector<std::uint8_t> b(id, id + 8);
   append_i32(b, 2);
   append_i32(b, w);
   append_i32(b, h);
@@ -131,8 +130,9 @@ inline std::vector<std::uint8_t> encode_xim(const std::vector<std::uint32_t>& p,
     double v;
   };
   const P props[] = {{"KVSourceRtn", f.kv_source_rtn}, {"GantryRtn", f.gantry}, {"PixelWidth", f.pixel_cm},
-                     {"PixelHeight", f.pixel_cm},      {"KVDetectorLat", f.det_lat_cm}, {"KVNormChamber", f.norm}};
-  append_i32(b, 8);
+                     {"PixelHeight", f.pixel_cm},      {"KVDetectorLat", f.det_lat_cm}, {"KVNormChamber", f.norm},
+                     {"KVDetectorLng", f.det_lng_cm}};
+  append_i32(b, 9);
   for (const auto& pr : props) {
     append_i32(b, static_cast<std::int32_t>(std::strlen(pr.name)));
     b.insert(b.end(), pr.name, pr.name + std::strlen(pr.name));

@@ -162,10 +162,10 @@ TEST(Xim, CompressedAndUncompressedWithProperties) {
     EXPECT_NEAR(r.rtk_angle_deg, 180.0 - 123.5, 1e-12);  // RTK's ProBeam convention
     EXPECT_NEAR(r.pixel_u_mm, 0.388, 1e-12);
     EXPECT_NEAR(r.detector_lat_mm, 160.0, 1e-12);
-    ASSERT_EQ(props.size(), 8u);
-    EXPECT_EQ(props[6].text, "abc");
-    ASSERT_EQ(props[7].numbers.size(), 2u);
-    EXPECT_EQ(props[7].numbers[1], 2.5);
+    ASSERT_EQ(props.size(), 9u);
+    EXPECT_EQ(props[7].text, "abc");
+    ASSERT_EQ(props[8].numbers.size(), 2u);
+    EXPECT_EQ(props[8].numbers[1], 2.5);
     for (std::size_t cut = 0; cut < b.size(); cut += 7) EXPECT_THROW(parse_xim(b.data(), cut, "cut.xim"), InputError);
   }
   const auto e = test::encode_xim({}, 0, 0, false, f);
