@@ -368,9 +368,71 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
           env[p] = sq[p] - res[p];
           emax = std::max(emax, env[p]);
         }
+      std::vector<double> first = s.value;
       for (std::int64_t p = 0; p < P; ++p)
-        if (std::isfinite(s.value[p]) && std::isfinite(env[p]) && emax > 0)
-          s.value[p] /= std::sqrt(std::max(env[p], 0.05 * emax) / emax);
+        if (std::isfinite(first[p]) && std::isfinite(env[p]) && emax > 0)
+          first[p] /= std::sqrt(std::max(env[p], 0.05 * emax) / emax);
+      // Signed gain: with a first phase from the equalised signal, fit value ~ g(angle) *
+      // cos(2 pi phase) on harmonics 0..2 of the angle (the gain may change sign: a body
+      // moving toward the source magnifies, away from it shrinks); then weight by
+      // g / (g^2 + lambda), so views that see no breathing add no noise.
+      try {
+        BreathingSignal tmp = s;
+        tmp.value = first;
+        tmp.flags.assign(P, 0);
+        const BreathingModel m0 = find_extrema(tmp);
+        const int K = 2, nb = 1 + 2 * K;
+        std::vector<double> ata(nb * nb, 0.0), atb(nb, 0.0), row(nb);
+        std::vector<double> c(P, 0.0);
+        for (std::int64_t p = 0; p < P; ++p) {
+          const double ph = phase_at(m0, s.time_s[p], PhaseMethod::kLinear);
+          if (!std::isfinite(ph) || !std::isfinite(s.value[p])) continue;
+          c[p] = std::cos(detail::kTwoPi * ph);
+          row[0] = c[p];
+          for (int h = 1; h <= K; ++h) {
+            row[2 * h - 1] = std::cos(h * ang[p]) * c[p];
+            row[2 * h] = std::sin(h * ang[p]) * c[p];
+          }
+          for (int i = 0; i < nb; ++i) {
+            atb[i] += row[i] * s.value[p];
+            for (int j = 0; j < nb; ++j) ata[i * nb + j] += row[i] * row[j];
+          }
+        }
+        for (int i = 0; i < nb; ++i) ata[i * nb + i] += 1e-9 * (ata[0] + 1.0);
+        // Solve (small, symmetric positive): Gaussian elimination.
+        for (int col = 0; col < nb; ++col) {
+          int piv = col;
+          for (int r = col + 1; r < nb; ++r)
+            if (std::abs(ata[r * nb + col]) > std::abs(ata[piv * nb + col])) piv = r;
+          for (int j = 0; j < nb; ++j) std::swap(ata[col * nb + j], ata[piv * nb + j]);
+          std::swap(atb[col], atb[piv]);
+          for (int r = col + 1; r < nb; ++r) {
+            const double f = ata[r * nb + col] / ata[col * nb + col];
+            for (int j = col; j < nb; ++j) ata[r * nb + j] -= f * ata[col * nb + j];
+            atb[r] -= f * atb[col];
+          }
+        }
+        for (int col = nb - 1; col >= 0; --col) {
+          for (int j = col + 1; j < nb; ++j) atb[col] -= ata[col * nb + j] * atb[j];
+          atb[col] /= ata[col * nb + col];
+        }
+        std::vector<double> g(P, 0.0);
+        double gmax = 0;
+        for (std::int64_t p = 0; p < P; ++p) {
+          g[p] = atb[0];
+          for (int h = 1; h <= K; ++h) g[p] += atb[2 * h - 1] * std::cos(h * ang[p]) + atb[2 * h] * std::sin(h * ang[p]);
+          gmax = std::max(gmax, std::abs(g[p]));
+        }
+        if (gmax > 0) {
+          const double lambda = 0.04 * gmax * gmax;
+          for (std::int64_t p = 0; p < P; ++p)
+            if (std::isfinite(s.value[p])) s.value[p] = s.value[p] * g[p] / (g[p] * g[p] + lambda) * gmax;
+        } else {
+          s.value = first;
+        }
+      } catch (const Error&) {
+        s.value = first;
+      }
     }
     s.flags.assign(P, 0);
     for (std::int64_t p = 0; p < P; ++p) {
