@@ -85,6 +85,25 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   EXPECT_LE(testing::quantile(e, 0.5), 0.02);
   EXPECT_LE(testing::quantile(e, 0.95), 0.05);
   EXPECT_NE(buf.str().find("\"method\": \"ttlin\""), std::string::npos);
+  if (preset == "tiny") {
+    // The body-area signal through the same files, judged over the views it bins. (The
+    // irregular preset at this preset's 2 views/s and 3.1 mm pixels bins 35 views at a
+    // p95 of 0.051; phantom_test holds the irregular case at 6 views/s, 2 mm pixels.)
+    pipeline::SortArgs sb = sa;
+    sb.out = (dir / "sorted_body").string();
+    sb.signal = "body-area";
+    sb.cine.clear();
+    ASSERT_EQ(pipeline::run_sort(ctx, sb), 0);
+    const auto tb = read_phase_csv((dir / "sorted_body" / "phases.csv").string());
+    std::vector<double> eb;
+    for (std::size_t i = 0; i < truth.size(); ++i)
+      if (tb.rows[i].bin >= 0) eb.push_back(testing::phase_distance(tb.rows[i].phase, truth[i]));
+    std::printf("%s: body-area over %zu binned views: median %.4f p95 %.4f\n", preset.c_str(), eb.size(),
+                testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
+    EXPECT_LE(testing::quantile(eb, 0.5), 0.02);
+    EXPECT_LE(testing::quantile(eb, 0.95), 0.05);
+    EXPECT_GE(eb.size(), truth.size() / 3);
+  }
   if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
 }
 
