@@ -231,7 +231,11 @@ struct BodyAreaOptions {
   int open_radius_px = 1;       ///< morphological opening (remove specks)
   int close_radius_px = 2;      ///< morphological closing (fill the outline)
   int angle_harmonics = 4;      ///< Fourier harmonics of the gantry angle removed
-  bool equalise_angle_gain = true;  ///< divide by the breathing swing's angular envelope
+  /// The breathing swing of the count depends on the angle (an AP chest-wall motion
+  /// barely changes an AP view's outline, and may change sign with magnification): with
+  /// a first phase, fit the signed gain g(angle) on harmonics 0..2 and weight each view
+  /// by g / (g^2 + lambda), so views that see no breathing add no noise.
+  bool equalise_angle_gain = true;
   int row_begin = 0, row_end = -1;  ///< detector rows used (end -1: all)
 };
 
@@ -239,7 +243,11 @@ struct BodyAreaOptions {
 /// with morphology, fill it, count the pixels inside (the outline's ends along each row
 /// interpolated to sub-pixel); or count the lung pixels inside it (see BodyRegion). The
 /// gantry-angle dependence (a body is not round) is removed by least squares on
-/// harmonics of the angle. value in pixels, mean zero, larger when inhaled; source
+/// harmonics of the angle, then each view is weighted by its breathing gain (see
+/// equalise_angle_gain). value in pixels as the views of strongest gain see them, mean
+/// zero, larger when inhaled where the outline grows on inhale (a global inversion is
+/// not detected here: `ct4d sort` warns when it correlates negatively with another
+/// signal); source
 /// "body-area" and `unit` "pixels (outline)" or "pixels (lung)"; quality from
 /// find_extrema. Times from stack.time_s (required). `raw_area` receives the counts
 /// of the chosen region before the angle trend is removed.
