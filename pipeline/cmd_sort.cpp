@@ -66,8 +66,7 @@ Table read_csv(const std::string& path) {
     ++ln;
     if (line.empty() || line == "\r") continue;
     t.rows.push_back(split_csv(line));
-    if (t.rows.back().size() < t.header.size())
-      t.rows.back().resize(t.header.size());
+    if (t.rows.back().size() < t.header.size()) t.rows.back().resize(t.header.size());
   }
   return t;
 }
@@ -104,7 +103,8 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   std::vector<double> t_scan, angle;
   for (std::size_t i = 0; i < views.rows.size(); ++i) {
     t_scan.push_back(to_num(views.rows[i][c_time], views_csv, "time_s (row " + std::to_string(i + 1) + ")"));
-    angle.push_back(to_num(views.rows[i][c_ang], views_csv, "gantry_angle_deg (row " + std::to_string(i + 1) + ")") * kDeg);
+    angle.push_back(to_num(views.rows[i][c_ang], views_csv, "gantry_angle_deg (row " + std::to_string(i + 1) + ")") *
+                    kDeg);
   }
   for (std::size_t i = 0; i < t_scan.size(); ++i)
     if (!std::isfinite(t_scan[i]) || !std::isfinite(angle[i]))
@@ -142,8 +142,8 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     rpm = sorting::rpm_signal(s, sign == "up" ? 1 : sign == "down" ? -1 : 0);
     const double fixed = st.get_string("ingest.trace_sync") == "offset" ? st.get_double("ingest.trace_offset_s") : NAN;
     sync = sorting::sync_rpm(s.time_s, ttlin, t_scan, {}, fixed, st.get_double("sorting.sync_tolerance_s"));
-    log_info("sort: RPM trace synced by " + sync->method + ", offset " + std::to_string(sync->offset_s) +
-             " s; " + sync->note);
+    log_info("sort: RPM trace synced by " + sync->method + ", offset " + std::to_string(sync->offset_s) + " s; " +
+             sync->note);
     if (!sync->ok)
       log_warn("sort: the RPM x-ray window and the projections disagree by " + std::to_string(sync->disagreement_s) +
                " s (tolerance " + std::to_string(st.get_double("sorting.sync_tolerance_s")) + " s)");
@@ -157,12 +157,11 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     ProjectionStack stack = read_projections(proj.string());
     stack.geometry.views = read_rtk_geometry((in / "geometry.xml").string());
     if (static_cast<std::size_t>(stack.count()) != P)
-      throw InputError(proj.string(), "views", std::to_string(stack.count()),
-                       "views.csv lists " + std::to_string(P));
+      throw InputError(proj.string(), "views", std::to_string(stack.count()), "views.csv lists " + std::to_string(P));
     stack.time_s = t_scan;
     sorting::BodyAreaOptions bo;
     const std::string region = st.get_string("sorting.body_region");
-    bo.region = region == "lung" ? sorting::BodyRegion::kLung
+    bo.region = region == "lung"   ? sorting::BodyRegion::kLung
                 : region == "auto" ? sorting::BodyRegion::kAuto
                                    : sorting::BodyRegion::kOutline;
     bo.angle_harmonics = static_cast<int>(st.get_int("sorting.angle_harmonics"));
@@ -212,8 +211,8 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   sorting::BinOptions bo;
   bo.bins = static_cast<int>(st.get_int("sorting.bins"));
   bo.mode = st.get_string("sorting.mode") == "amplitude" ? sorting::BinMode::kAmplitude : sorting::BinMode::kPhase;
-  bo.phase_method = st.get_string("sorting.phase_method") == "local" ? sorting::PhaseMethod::kLocal
-                                                                      : sorting::PhaseMethod::kLinear;
+  bo.phase_method =
+      st.get_string("sorting.phase_method") == "local" ? sorting::PhaseMethod::kLocal : sorting::PhaseMethod::kLinear;
   bo.exclude_irregular = st.get_bool("sorting.exclude_irregular");
   bo.exclude_extrapolated = st.get_bool("sorting.exclude_extrapolated");
   bo.min_views_per_bin = static_cast<int>(st.get_int("sorting.min_views_per_bin"));

@@ -113,8 +113,8 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
     bool extra = false;
     row.phase = phase_at(m, row.time_s, opt.phase_method, &extra);
     const double dv = detail::interp(tt, vv, row.time_s);
-    row.amplitude = std::isfinite(dv) ? std::clamp((dv - m.level_valley) / (m.level_peak - m.level_valley), 0.0, 1.0)
-                                      : kNaN;
+    row.amplitude =
+        std::isfinite(dv) ? std::clamp((dv - m.level_valley) / (m.level_peak - m.level_valley), 0.0, 1.0) : kNaN;
     row.flags = view_flags.empty() ? 0u : view_flags[i];
     const int c = cycle_at(m, row.time_s);
     if (c >= 0) row.flags |= m.cycles[c].flags;

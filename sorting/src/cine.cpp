@@ -4,11 +4,10 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
-#include <string>
-#include <tuple>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
+#include <tuple>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/parallel.hpp"
@@ -32,7 +31,8 @@ std::int64_t cine_body_pixels(const CineImage& img, const CineOptions& opt) {
   const double px = std::max(1e-6, std::min(img.pixel_spacing_mm[0], img.pixel_spacing_mm[1]));
   const int r = static_cast<int>(std::lround(opt.open_radius_mm / px));
   if (r > 0)
-    cv::morphologyEx(mask, mask, cv::MORPH_OPEN, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)));
+    cv::morphologyEx(mask, mask, cv::MORPH_OPEN,
+                     cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)));
   // The body outline: the outer contours (the largest and any at least 5% of it), filled,
   // so the lungs inside count.
   std::vector<std::vector<cv::Point>> contours;
@@ -55,15 +55,15 @@ BreathingSignal cine_body_area_signal(std::vector<CineImage>& images, const Cine
   // Couch positions from time gaps when not given.
   std::vector<std::size_t> order(images.size());
   for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
-  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) {
-    return images[a].acquisition_time_s < images[b].acquisition_time_s;
-  });
+  std::sort(order.begin(), order.end(),
+            [&](std::size_t a, std::size_t b) { return images[a].acquisition_time_s < images[b].acquisition_time_s; });
   bool need = false;
   for (const auto& im : images) need |= im.couch_position < 0;
   if (need) {
     int cp = 0;
     for (std::size_t k = 0; k < order.size(); ++k) {
-      if (k > 0 && images[order[k]].acquisition_time_s - images[order[k - 1]].acquisition_time_s > opt.couch_gap_s) ++cp;
+      if (k > 0 && images[order[k]].acquisition_time_s - images[order[k - 1]].acquisition_time_s > opt.couch_gap_s)
+        ++cp;
       images[order[k]].couch_position = cp;
     }
   }
@@ -133,7 +133,8 @@ std::vector<Volume> cine_phase_volumes(const std::vector<CineImage>& images, con
   const double dz = locs.size() > 1 ? (locs[1] - locs[0]) / 100.0 : 1.0;
   for (int b = 0; b < bins; ++b) {
     const double centre = (b + 0.5) / bins;
-    Volume v(ref.nx, ref.ny, static_cast<std::int64_t>(locs.size()), {ref.pixel_spacing_mm[0], ref.pixel_spacing_mm[1], dz},
+    Volume v(ref.nx, ref.ny, static_cast<std::int64_t>(locs.size()),
+             {ref.pixel_spacing_mm[0], ref.pixel_spacing_mm[1], dz},
              {ref.origin_mm[0], ref.origin_mm[1], locs.front() / 100.0}, 0.f);
     for (std::size_t k = 0; k < locs.size(); ++k) {
       std::int64_t best = -1;

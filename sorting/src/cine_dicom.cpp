@@ -1,12 +1,12 @@
 // Reading cine CT images (one DICOM CT image per file) for the cine body-area signal.
 
+#include <dcmtk/config/osconfig.h>
+#include <dcmtk/dcmdata/dctk.h>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <string>
-
-#include <dcmtk/config/osconfig.h>
-#include <dcmtk/dcmdata/dctk.h>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/sorting.hpp"
@@ -58,7 +58,8 @@ std::vector<CineImage> read_cine_folder(const std::string& folder) {
     ds->findAndGetUint16(DCM_Columns, cols);
     ds->findAndGetUint16(DCM_BitsAllocated, bits);
     ds->findAndGetUint16(DCM_PixelRepresentation, rep);
-    if (rows == 0 || cols == 0) throw InputError(f, "Rows/Columns", std::to_string(rows) + "x" + std::to_string(cols), "empty image");
+    if (rows == 0 || cols == 0)
+      throw InputError(f, "Rows/Columns", std::to_string(rows) + "x" + std::to_string(cols), "empty image");
     if (bits != 16) throw InputError(f, "BitsAllocated", std::to_string(bits), "only 16-bit CT images are read");
     im.nx = cols;
     im.ny = rows;
@@ -78,8 +79,10 @@ std::vector<CineImage> read_cine_folder(const std::string& folder) {
       im.hu[i] = static_cast<float>(raw * slope + intercept);
     }
     Float64 ps0 = 1, ps1 = 1;
-    if (ds->findAndGetFloat64(DCM_PixelSpacing, ps0, 0).good()) ds->findAndGetFloat64(DCM_PixelSpacing, ps1, 1);
-    else ps1 = ps0;
+    if (ds->findAndGetFloat64(DCM_PixelSpacing, ps0, 0).good())
+      ds->findAndGetFloat64(DCM_PixelSpacing, ps1, 1);
+    else
+      ps1 = ps0;
     im.pixel_spacing_mm[0] = ps1;  // column spacing (x)
     im.pixel_spacing_mm[1] = ps0;  // row spacing (y)
     Float64 ipp[3] = {0, 0, 0};
@@ -87,15 +90,19 @@ std::vector<CineImage> read_cine_folder(const std::string& folder) {
     for (int k = 0; k < 3; ++k) have_ipp &= ds->findAndGetFloat64(DCM_ImagePositionPatient, ipp[k], k).good();
     im.origin_mm = {ipp[0], ipp[1], ipp[2]};
     Float64 sl = 0;
-    if (have_ipp) im.slice_location_mm = ipp[2];
-    else if (ds->findAndGetFloat64(DCM_SliceLocation, sl).good()) im.slice_location_mm = sl;
-    else throw InputError(f, "ImagePositionPatient", "", "no slice position");
+    if (have_ipp)
+      im.slice_location_mm = ipp[2];
+    else if (ds->findAndGetFloat64(DCM_SliceLocation, sl).good())
+      im.slice_location_mm = sl;
+    else
+      throw InputError(f, "ImagePositionPatient", "", "no slice position");
     double t = NAN;
     const std::string adt = get_string(ds, DCM_AcquisitionDateTime);
     if (adt.size() >= 14) t = parse_tm(adt.substr(8));
     if (!std::isfinite(t)) t = parse_tm(get_string(ds, DCM_AcquisitionTime));
     if (!std::isfinite(t)) t = parse_tm(get_string(ds, DCM_ContentTime));
-    if (!std::isfinite(t)) throw InputError(f, "AcquisitionTime", get_string(ds, DCM_AcquisitionTime), "no acquisition time");
+    if (!std::isfinite(t))
+      throw InputError(f, "AcquisitionTime", get_string(ds, DCM_AcquisitionTime), "no acquisition time");
     im.acquisition_time_s = t;
     out.push_back(std::move(im));
   }

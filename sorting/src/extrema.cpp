@@ -19,8 +19,7 @@ struct Uniform {
   double time(double i) const { return t0 + dt * i; }
 };
 
-Uniform resample(const std::vector<double>& t, const std::vector<double>& x, std::size_t a, std::size_t b,
-                 double dt) {
+Uniform resample(const std::vector<double>& t, const std::vector<double>& x, std::size_t a, std::size_t b, double dt) {
   Uniform u;
   u.t0 = t[a];
   u.dt = dt;
@@ -125,8 +124,9 @@ std::vector<Found> zigzag(const std::vector<double>& x, double h) {
 
 BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt, const CycleOptions& copt) {
   s.validate("find_extrema");
-  if (s.size() < 8) throw InvalidArgument("find_extrema: signal '" + s.source + "' has " + std::to_string(s.size()) +
-                                          " samples, at least 8 needed");
+  if (s.size() < 8)
+    throw InvalidArgument("find_extrema: signal '" + s.source + "' has " + std::to_string(s.size()) +
+                          " samples, at least 8 needed");
   if (!(opt.min_period_s > 0) || !(opt.max_period_s > opt.min_period_s) || !(opt.hysteresis_fraction > 0))
     throw InvalidArgument("find_extrema: bad options (periods or hysteresis)");
   // Working copy: non-finite samples replaced by their neighbours' interpolation.
@@ -272,7 +272,8 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
           std::copy(M, M + 9, A);
           for (int r = 0; r < 3; ++r) A[r * 3 + col] = Sy[r];
           return (A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6]) +
-                  A[2] * (A[3] * A[7] - A[4] * A[6])) / det;
+                  A[2] * (A[3] * A[7] - A[4] * A[6])) /
+                 det;
         };
         const double c1 = solve(1), c2 = solve(2);
         if ((f.peak && !(c2 < 0)) || (!f.peak && !(c2 > 0))) break;
@@ -299,8 +300,7 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
         if ((e.peak && e.value > prev.value) || (!e.peak && e.value < prev.value)) prev = e;
         continue;
       }
-      if (!m.extrema.empty() && m.extrema.back().segment == e.segment && e.time_s <= m.extrema.back().time_s)
-        continue;
+      if (!m.extrema.empty() && m.extrema.back().segment == e.segment && e.time_s <= m.extrema.back().time_s) continue;
       m.extrema.push_back(e);
     }
   }

@@ -4,12 +4,11 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
-#include <sstream>
-#include <string>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <sstream>
+#include <string>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/sorting.hpp"
@@ -150,7 +149,8 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   t1 += pad;
   std::vector<double> vals;
   for (std::size_t i = 0; i < signal.size(); ++i)
-    if (signal.time_s[i] >= t0 && signal.time_s[i] <= t1 && std::isfinite(signal.value[i])) vals.push_back(signal.value[i]);
+    if (signal.time_s[i] >= t0 && signal.time_s[i] <= t1 && std::isfinite(signal.value[i]))
+      vals.push_back(signal.value[i]);
   double y0 = vals.empty() ? 0 : *std::min_element(vals.begin(), vals.end());
   double y1 = vals.empty() ? 1 : *std::max_element(vals.begin(), vals.end());
   if (!(y1 > y0)) y1 = y0 + 1;
@@ -188,7 +188,8 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   for (std::size_t i = 0; i < signal.size(); ++i) {
     const double t = signal.time_s[i], v = signal.value[i];
     if (t < t0 || t > t1 || !std::isfinite(v)) continue;
-    if (t - prev_t > 0.75 * std::max(m.median_period_s, 1e-3) || (!signal.flags.empty() && (signal.flags[i] & kSignalGap)))
+    if (t - prev_t > 0.75 * std::max(m.median_period_s, 1e-3) ||
+        (!signal.flags.empty() && (signal.flags[i] & kSignalGap)))
       flush();
     pts.emplace_back(X(t), Y(v));
     prev_t = t;
@@ -204,8 +205,9 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
     const double v = sig_at(e.time_s);
     if (!std::isfinite(v)) continue;
     const cv::Point c(X(e.time_s), Y(v));
-    std::vector<cv::Point> tri = e.peak ? std::vector<cv::Point>{c + cv::Point(0, -9), c + cv::Point(-6, 1), c + cv::Point(6, 1)}
-                                        : std::vector<cv::Point>{c + cv::Point(0, 9), c + cv::Point(-6, -1), c + cv::Point(6, -1)};
+    std::vector<cv::Point> tri =
+        e.peak ? std::vector<cv::Point>{c + cv::Point(0, -9), c + cv::Point(-6, 1), c + cv::Point(6, 1)}
+               : std::vector<cv::Point>{c + cv::Point(0, 9), c + cv::Point(-6, -1), c + cv::Point(6, -1)};
     cv::fillConvexPoly(img, tri, e.peak ? cv::Scalar(0, 0, 220) : cv::Scalar(220, 80, 0), cv::LINE_AA);
   }
   // Views: one tick per projection in its bin's colour in the strip under the trace.
@@ -221,39 +223,41 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
                 "signal %s (quality %.2f, median period %.2f s, %zu cycles, %zu irregular shaded) | %d bins, %lld of "
                 "%zu views excluded (grey)",
                 m.source.c_str(), m.quality, m.median_period_s, m.cycles.size(),
-                static_cast<std::size_t>(std::count_if(m.cycles.begin(), m.cycles.end(), [](const Cycle& c) { return c.flags != 0; })),
+                static_cast<std::size_t>(
+                    std::count_if(m.cycles.begin(), m.cycles.end(), [](const Cycle& c) { return c.flags != 0; })),
                 N, static_cast<long long>(r.excluded_views), r.table.rows.size());
   text(img, title, cv::Point(L, 25), 0.55, cv::Scalar(0, 0, 0), 1);
   text(img, "red: end inhale (phase 0)   blue: end exhale", cv::Point(W - 470, trace_top + 20), 0.5,
        cv::Scalar(0, 0, 160));
   // Angular coverage per bin.
   if (angles) {
-  text(img, "angular coverage per bin (gantry angle, deg)", cv::Point(L, cov_top - 30), 0.55);
-  const int cx0 = L + 60, cx1 = W - 420;
-  auto A = [&](double deg) { return cx0 + static_cast<int>(deg / 360.0 * (cx1 - cx0)); };
-  for (int d = 0; d <= 360; d += 45) {
-    cv::line(img, cv::Point(A(d), cov_top - 12), cv::Point(A(d), cov_top + N * row_h), cv::Scalar(225, 225, 225), 1);
-    text(img, std::to_string(d), cv::Point(A(d) - 10, cov_top - 14), 0.4);
-  }
-  for (int b = 0; b < N; ++b) {
-    const int y = cov_top + b * row_h + row_h / 2;
-    text(img, "bin " + std::to_string(b), cv::Point(L - 20, y + 5), 0.45);
-    cv::line(img, cv::Point(cx0, y), cv::Point(cx1, y), cv::Scalar(200, 200, 200), 1);
-    for (const auto& row : r.table.rows)
-      if (row.bin == b) {
-        double deg = std::fmod(row.angle_rad * 360.0 / kTwoPi, 360.0);
-        if (deg < 0) deg += 360;
-        cv::line(img, cv::Point(A(deg), y - 9), cv::Point(A(deg), y + 9), bin_colour(b, N), 2);
-      }
-    if (b < static_cast<int>(r.bin_reports.size())) {
-      const auto& br = r.bin_reports[b];
-      char s[200];
-      std::snprintf(s, sizeof s, "%4lld views, cover %5.1f, gap %5.1f deg%s", static_cast<long long>(br.views),
-                    br.coverage_rad * 360 / kTwoPi, br.largest_gap_rad * 360 / kTwoPi, br.usable ? "" : "  NOT USABLE");
-      text(img, s, cv::Point(cx1 + 15, y + 5), 0.45, br.usable ? cv::Scalar(0, 0, 0) : cv::Scalar(0, 0, 220),
-           br.usable ? 1 : 2);
+    text(img, "angular coverage per bin (gantry angle, deg)", cv::Point(L, cov_top - 30), 0.55);
+    const int cx0 = L + 60, cx1 = W - 420;
+    auto A = [&](double deg) { return cx0 + static_cast<int>(deg / 360.0 * (cx1 - cx0)); };
+    for (int d = 0; d <= 360; d += 45) {
+      cv::line(img, cv::Point(A(d), cov_top - 12), cv::Point(A(d), cov_top + N * row_h), cv::Scalar(225, 225, 225), 1);
+      text(img, std::to_string(d), cv::Point(A(d) - 10, cov_top - 14), 0.4);
     }
-  }
+    for (int b = 0; b < N; ++b) {
+      const int y = cov_top + b * row_h + row_h / 2;
+      text(img, "bin " + std::to_string(b), cv::Point(L - 20, y + 5), 0.45);
+      cv::line(img, cv::Point(cx0, y), cv::Point(cx1, y), cv::Scalar(200, 200, 200), 1);
+      for (const auto& row : r.table.rows)
+        if (row.bin == b) {
+          double deg = std::fmod(row.angle_rad * 360.0 / kTwoPi, 360.0);
+          if (deg < 0) deg += 360;
+          cv::line(img, cv::Point(A(deg), y - 9), cv::Point(A(deg), y + 9), bin_colour(b, N), 2);
+        }
+      if (b < static_cast<int>(r.bin_reports.size())) {
+        const auto& br = r.bin_reports[b];
+        char s[200];
+        std::snprintf(s, sizeof s, "%4lld views, cover %5.1f, gap %5.1f deg%s", static_cast<long long>(br.views),
+                      br.coverage_rad * 360 / kTwoPi, br.largest_gap_rad * 360 / kTwoPi,
+                      br.usable ? "" : "  NOT USABLE");
+        text(img, s, cv::Point(cx1 + 15, y + 5), 0.45, br.usable ? cv::Scalar(0, 0, 0) : cv::Scalar(0, 0, 220),
+             br.usable ? 1 : 2);
+      }
+    }
   }
   const std::string tmp = path + ".tmp.png";
   bool ok = false;
@@ -281,8 +285,9 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
     << ",\n  \"scan_arc_deg\": " << num(r.scan_arc_rad * 360 / kTwoPi);
   if (sync) {
     o << ",\n  \"sync\": {\"method\": " << jstr(sync->method) << ", \"offset_s\": " << num(sync->offset_s, "%.4f")
-      << ", \"window_start_s\": " << num(sync->window_start_s, "%.4f") << ", \"window_end_s\": "
-      << num(sync->window_end_s, "%.4f") << ", \"projection_span_s\": " << num(sync->projection_span_s, "%.4f")
+      << ", \"window_start_s\": " << num(sync->window_start_s, "%.4f")
+      << ", \"window_end_s\": " << num(sync->window_end_s, "%.4f")
+      << ", \"projection_span_s\": " << num(sync->projection_span_s, "%.4f")
       << ", \"disagreement_s\": " << num(sync->disagreement_s, "%.4f") << ", \"ok\": " << (sync->ok ? "true" : "false")
       << ", \"note\": " << jstr(sync->note) << "}";
   }

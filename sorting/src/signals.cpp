@@ -4,10 +4,9 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <string>
-
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/parallel.hpp"
@@ -18,8 +17,8 @@ namespace ct4d::sorting {
 
 using detail::kNaN;
 
-bool ttlin_window(const std::vector<double>& time_s, const std::vector<int>& ttlin, int active_level,
-                  double* start_s, double* end_s) {
+bool ttlin_window(const std::vector<double>& time_s, const std::vector<int>& ttlin, int active_level, double* start_s,
+                  double* end_s) {
   std::size_t best_a = 0, best_n = 0;
   for (std::size_t i = 0; i < ttlin.size() && i < time_s.size();) {
     if (ttlin[i] != active_level) {
@@ -210,7 +209,9 @@ double otsu_threshold(const ProjectionStack& st, std::int64_t r0, std::int64_t r
   return lo + (best_i + 1.0) / nb * (hi - lo);
 }
 
-cv::Mat disk(int r) { return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1)); }
+cv::Mat disk(int r) {
+  return cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * r + 1, 2 * r + 1));
+}
 
 }  // namespace
 
@@ -420,7 +421,8 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
         double gmax = 0;
         for (std::int64_t p = 0; p < P; ++p) {
           g[p] = atb[0];
-          for (int h = 1; h <= K; ++h) g[p] += atb[2 * h - 1] * std::cos(h * ang[p]) + atb[2 * h] * std::sin(h * ang[p]);
+          for (int h = 1; h <= K; ++h)
+            g[p] += atb[2 * h - 1] * std::cos(h * ang[p]) + atb[2 * h] * std::sin(h * ang[p]);
           gmax = std::max(gmax, std::abs(g[p]));
         }
         if (gmax > 0) {

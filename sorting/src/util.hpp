@@ -21,7 +21,9 @@ inline double percentile(std::vector<double> v, double q) {
   const std::size_t j = std::min(i + 1, v.size() - 1);
   return v[i] + (pos - static_cast<double>(i)) * (v[j] - v[i]);
 }
-inline double median(const std::vector<double>& v) { return percentile(v, 0.5); }
+inline double median(const std::vector<double>& v) {
+  return percentile(v, 0.5);
+}
 
 /// Gaussian smoothing of a uniformly sampled sequence, sigma in samples, edges
 /// renormalised.

@@ -103,12 +103,14 @@ TEST(SortingCine, BodyAreaFollowsBreathingAndPhaseVolumesMatchTruth) {
   // Phases and volumes.
   const auto m = find_extrema(sig);
   if (std::getenv("CT4D_SORT_DEBUG")) {
-    for (std::size_t i = 0; i < sig.size(); ++i) std::printf("sig %.2f %.2f %.3f fl %u\n", sig.time_s[i], sig.value[i], b[i], sig.flags[i]);
+    for (std::size_t i = 0; i < sig.size(); ++i)
+      std::printf("sig %.2f %.2f %.3f fl %u\n", sig.time_s[i], sig.value[i], b[i], sig.flags[i]);
     for (const auto& e : m.extrema) std::printf("ext %.2f %d seg %d\n", e.time_s, e.peak, e.segment);
   }
   std::vector<double> pe;
   for (std::size_t i = 0; i < images.size(); ++i)
-    pe.push_back(testing::phase_distance(phase_at(m, images[i].acquisition_time_s, PhaseMethod::kLinear), tr[i]->phase));
+    pe.push_back(
+        testing::phase_distance(phase_at(m, images[i].acquisition_time_s, PhaseMethod::kLinear), tr[i]->phase));
   std::vector<std::vector<std::int64_t>> chosen;
   const auto vols = cine_phase_volumes(images, m, 10, PhaseMethod::kLinear, &chosen);
   ASSERT_EQ(vols.size(), 10u);
@@ -139,12 +141,13 @@ TEST(SortingCine, BodyAreaFollowsBreathingAndPhaseVolumesMatchTruth) {
     }
     worst_mean_abs = std::max(worst_mean_abs, sum_abs / n);
   }
-  std::printf("cine: %zu images, %d couch positions, %zu curve samples; r(body area, true state) %.4f; phase error "
-              "median %.4f p95 %.4f; chosen-vs-ideal phase excess median %.4f p95 %.4f; worst bin mean |HU diff| "
-              "%.2f; quality %.2f, period %.2f s\n",
-              images.size(), positions, sig.size(), r, testing::quantile(pe, 0.5), testing::quantile(pe, 0.95),
-              testing::quantile(chosen_err, 0.5), testing::quantile(chosen_err, 0.95), worst_mean_abs, m.quality,
-              m.median_period_s);
+  std::printf(
+      "cine: %zu images, %d couch positions, %zu curve samples; r(body area, true state) %.4f; phase error "
+      "median %.4f p95 %.4f; chosen-vs-ideal phase excess median %.4f p95 %.4f; worst bin mean |HU diff| "
+      "%.2f; quality %.2f, period %.2f s\n",
+      images.size(), positions, sig.size(), r, testing::quantile(pe, 0.5), testing::quantile(pe, 0.95),
+      testing::quantile(chosen_err, 0.5), testing::quantile(chosen_err, 0.95), worst_mean_abs, m.quality,
+      m.median_period_s);
   EXPECT_GE(r, 0.95);
   EXPECT_LE(testing::quantile(pe, 0.5), 0.03);
   EXPECT_LE(testing::quantile(chosen_err, 0.95), 0.06);

@@ -122,7 +122,8 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
     ol.region = BodyRegion::kLung;
     const auto so = body_area_signal(st, oo, &ro), sl = body_area_signal(st, ol, &rl);
     for (std::size_t i = 0; i < raw.size(); ++i)
-      std::fprintf(f, "%g,%g,%g,%g,%g,%g,%g\n", st.time_s[i], angles[i], ro[i], so.value[i], rl[i], sl.value[i], states[i].s);
+      std::fprintf(f, "%g,%g,%g,%g,%g,%g,%g\n", st.time_s[i], angles[i], ro[i], so.value[i], rl[i], sl.value[i],
+                   states[i].s);
     std::fclose(f);
   }
   std::vector<double> ph_body;
@@ -139,10 +140,11 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
               m_shroud.quality);
   const double r_body_rpm = signal_correlation(body, up, 8.0);
   const double r_shroud_rpm = signal_correlation(shroud, up, 8.0);
-  std::printf("%s: rpm phase error median %.4f p95 %.4f (q %.2f); body-area median %.4f p95 %.4f (q %.2f); "
-              "r(body,rpm) %.3f r(shroud,rpm) %.3f, %zu views\n",
-              c.name.c_str(), e_rpm.median, e_rpm.p95, m_rpm.quality, e_body.median, e_body.p95, m_body.quality,
-              r_body_rpm, r_shroud_rpm, e_rpm.n);
+  std::printf(
+      "%s: rpm phase error median %.4f p95 %.4f (q %.2f); body-area median %.4f p95 %.4f (q %.2f); "
+      "r(body,rpm) %.3f r(shroud,rpm) %.3f, %zu views\n",
+      c.name.c_str(), e_rpm.median, e_rpm.p95, m_rpm.quality, e_body.median, e_body.p95, m_body.quality, r_body_rpm,
+      r_shroud_rpm, e_rpm.n);
   // The RPM trace meets the contract on every case, over every view.
   EXPECT_LE(e_rpm.median, 0.02);
   EXPECT_LE(e_rpm.p95, 0.05);

@@ -19,8 +19,8 @@ constexpr double kPi = 3.14159265358979323846;
 struct Agreement {
   int sign = 0;
   std::size_t marks = 0, matched = 0;
-  double median_dt = NAN, max_dt = NAN;        // our end inhale vs Z mark (s)
-  double phase_median = NAN, phase_p95 = NAN;  // |our phase - RPM phase| (cycles), valid samples
+  double median_dt = NAN, max_dt = NAN;            // our end inhale vs Z mark (s)
+  double phase_median = NAN, phase_p95 = NAN;      // |our phase - RPM phase| (cycles), valid samples
   double regular_median = NAN, regular_p95 = NAN;  // the same in cycles both call regular
   std::size_t regular_samples = 0;
 };
@@ -52,7 +52,9 @@ Agreement compare(const std::string& file, double match_window_s) {
   for (const auto& mk : trace.marks)
     if (mk.kind == 'Z') z.push_back(mk.time_s);
   std::vector<bool> rpm_bad(z.size() + 1, false);
-  auto interval = [&z](double t) { return static_cast<std::size_t>(std::upper_bound(z.begin(), z.end(), t) - z.begin()); };
+  auto interval = [&z](double t) {
+    return static_cast<std::size_t>(std::upper_bound(z.begin(), z.end(), t) - z.begin());
+  };
   for (std::size_t i = 0; i < sig.size(); ++i)
     if (sig.flags[i]) rpm_bad[interval(sig.time_s[i])] = true;
   std::vector<double> pe, pe_reg;
@@ -72,11 +74,12 @@ Agreement compare(const std::string& file, double match_window_s) {
   a.regular_median = testing::quantile(pe_reg, 0.5);
   a.regular_p95 = testing::quantile(pe_reg, 0.95);
   a.regular_samples = pe_reg.size();
-  std::printf("%s: sign %d, %zu/%zu Z marks matched, |dt| median %.3f s max %.3f s, phase error (valid samples) "
-              "median %.4f p95 %.4f, (regular cycles, %zu samples) median %.4f p95 %.4f, quality %.2f, "
-              "period %.2f s, %zu cycles\n",
-              file.c_str(), a.sign, a.matched, a.marks, a.median_dt, a.max_dt, a.phase_median, a.phase_p95,
-              a.regular_samples, a.regular_median, a.regular_p95, m.quality, m.median_period_s, m.cycles.size());
+  std::printf(
+      "%s: sign %d, %zu/%zu Z marks matched, |dt| median %.3f s max %.3f s, phase error (valid samples) "
+      "median %.4f p95 %.4f, (regular cycles, %zu samples) median %.4f p95 %.4f, quality %.2f, "
+      "period %.2f s, %zu cycles\n",
+      file.c_str(), a.sign, a.matched, a.marks, a.median_dt, a.max_dt, a.phase_median, a.phase_p95, a.regular_samples,
+      a.regular_median, a.regular_p95, m.quality, m.median_period_s, m.cycles.size());
   return a;
 }
 

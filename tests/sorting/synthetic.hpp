@@ -13,25 +13,26 @@ struct SynthOptions {
   double duration_s = 120;
   double dt_s = 0.04;
   double period_min_s = 3.5, period_max_s = 4.5;
-  double amp_variation = 0.15;  ///< relative +-
-  int n = 2;                    ///< cos^(2n)
-  double drift_per_s = 0;       ///< in amplitude units
-  double noise_sd = 0;          ///< in amplitude units
-  double deep_breath_at_s = -1; ///< cycle containing it doubles its amplitude
-  double pause_at_s = -1;       ///< cycle containing it gets a 5 s end-exhale pause
+  double amp_variation = 0.15;   ///< relative +-
+  int n = 2;                     ///< cos^(2n)
+  double drift_per_s = 0;        ///< in amplitude units
+  double noise_sd = 0;           ///< in amplitude units
+  double deep_breath_at_s = -1;  ///< cycle containing it doubles its amplitude
+  double pause_at_s = -1;        ///< cycle containing it gets a 5 s end-exhale pause
   unsigned seed = 7;
 };
 
 struct Synth {
   BreathingSignal signal;
-  std::vector<double> phase;      ///< true phase per sample, 0 = end inhale
-  std::vector<bool> irregular;    ///< sample inside an irregular cycle
+  std::vector<double> phase;    ///< true phase per sample, 0 = end inhale
+  std::vector<bool> irregular;  ///< sample inside an irregular cycle
   std::vector<double> cycle_start;
 };
 
 inline Synth make_synth(const SynthOptions& o) {
   std::mt19937 rng(o.seed);
-  std::uniform_real_distribution<double> up(o.period_min_s, o.period_max_s), ua(1 - o.amp_variation, 1 + o.amp_variation);
+  std::uniform_real_distribution<double> up(o.period_min_s, o.period_max_s),
+      ua(1 - o.amp_variation, 1 + o.amp_variation);
   std::normal_distribution<double> nz(0, 1);
   struct C {
     double t0, T, pause, A;

@@ -1,5 +1,7 @@
 // Sorting on synthetic traces with a known phase: peaks, phase, bins, coverage, outputs.
 
+#include "synthetic.hpp"
+
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -9,7 +11,6 @@
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/sorting.hpp"
-#include "synthetic.hpp"
 
 namespace ct4d::sorting {
 namespace {
@@ -127,7 +128,8 @@ TEST(SortingExtrema, GapsSplitSegmentsAndPhaseNeverCrossesThem) {
   EXPECT_EQ(m.segment_start_s.size(), 6u);
   EXPECT_TRUE(std::isnan(phase_at(m, 15.0, PhaseMethod::kLinear)));
   std::vector<double> e;
-  for (std::size_t i = 0; i < cut.size(); ++i) e.push_back(phase_distance(phase_at(m, cut.time_s[i], PhaseMethod::kLinear), truth[i]));
+  for (std::size_t i = 0; i < cut.size(); ++i)
+    e.push_back(phase_distance(phase_at(m, cut.time_s[i], PhaseMethod::kLinear), truth[i]));
   EXPECT_LT(quantile(e, 0.5), 0.02);
   EXPECT_LT(quantile(e, 0.95), 0.06);  // extrapolated ends included
 }
@@ -208,7 +210,7 @@ TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
   const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
   ASSERT_EQ(r.table.rows.size(), scan.t.size());
   ASSERT_EQ(r.bin_reports.size(), 10u);
-  EXPECT_GT(r.excluded_views, 20);   // the deep-breath cycle
+  EXPECT_GT(r.excluded_views, 20);  // the deep-breath cycle
   EXPECT_LT(r.excluded_views, 120);
   // Views of the deep breath are excluded and flagged.
   for (const auto& row : r.table.rows)
@@ -253,7 +255,12 @@ TEST(SortingBins, AmplitudeModeKeepsInhaleAndExhaleApart) {
     const double ph = std::fmod(syn.phase[i], 1.0);
     if (std::abs(ph - 0.5) > 0.04 && ph > 0.04 && ph < 0.96) EXPECT_EQ(row.bin < 5, exhaling) << row.time_s;
   }
-  EXPECT_THROW({ bo.bins = 9; sort_views(m, scan.t, scan.a, {}, {}, bo); }, ConfigError);
+  EXPECT_THROW(
+      {
+        bo.bins = 9;
+        sort_views(m, scan.t, scan.a, {}, {}, bo);
+      },
+      ConfigError);
 }
 
 TEST(SortingBins, PolicyTurnsPoorBinsIntoErrors) {

@@ -25,8 +25,8 @@ namespace ct4d::sorting {
 
 /// Options of the end-inhale/end-exhale search (find_extrema).
 struct ExtremaOptions {
-  double min_period_s = 1.5;     ///< shortest breathing period searched (s)
-  double max_period_s = 12.0;    ///< longest breathing period searched (s)
+  double min_period_s = 1.5;   ///< shortest breathing period searched (s)
+  double max_period_s = 12.0;  ///< longest breathing period searched (s)
   /// Hysteresis of the peak/valley search as a fraction of the signal's robust
   /// peak-to-peak range (5th to 95th percentile of the detrended signal). A swing
   /// smaller than this is noise, not a breath.
@@ -39,10 +39,10 @@ struct ExtremaOptions {
 
 /// One end inhale (peak) or end exhale (valley).
 struct Extremum {
-  double time_s = 0;     ///< sub-sample time of the extremum (s)
-  double value = 0;      ///< detrended signal value there
-  bool peak = true;      ///< true: end inhale; false: end exhale
-  int segment = 0;       ///< contiguous segment of the signal it lies in
+  double time_s = 0;  ///< sub-sample time of the extremum (s)
+  double value = 0;   ///< detrended signal value there
+  bool peak = true;   ///< true: end inhale; false: end exhale
+  int segment = 0;    ///< contiguous segment of the signal it lies in
 };
 
 /// One breathing cycle, from one end inhale to the next, and why it is irregular.
@@ -52,8 +52,8 @@ struct Cycle {
   double amplitude = 0;           ///< mean peak height minus valley (signal unit)
   double peak_difference = 0;     ///< |first peak - second peak| (signal unit)
   int segment = 0;
-  std::uint32_t flags = 0;        ///< kSignalIrregular / kSignalTrackingLost
-  std::string reason;             ///< why it was flagged, empty when regular
+  std::uint32_t flags = 0;  ///< kSignalIrregular / kSignalTrackingLost
+  std::string reason;       ///< why it was flagged, empty when regular
   double period_s() const { return end_s - start_s; }
 };
 
@@ -71,17 +71,17 @@ struct CycleOptions {
 /// The breathing model of a signal: its extrema, cycles and the figures derived from
 /// them. Evaluate phase and amplitude at any time with phase_at / amplitude_at.
 struct BreathingModel {
-  std::string source;                 ///< signal source
-  std::vector<Extremum> extrema;      ///< alternating peaks and valleys per segment, time order
-  std::vector<Cycle> cycles;          ///< peak-to-peak cycles, time order
-  std::vector<double> detrended;      ///< the signal with its slow trend removed, per sample
-  std::vector<double> time_s;         ///< sample times (copy of the signal's)
+  std::string source;                                  ///< signal source
+  std::vector<Extremum> extrema;                       ///< alternating peaks and valleys per segment, time order
+  std::vector<Cycle> cycles;                           ///< peak-to-peak cycles, time order
+  std::vector<double> detrended;                       ///< the signal with its slow trend removed, per sample
+  std::vector<double> time_s;                          ///< sample times (copy of the signal's)
   std::vector<double> segment_start_s, segment_end_s;  ///< per segment
   double median_period_s = 0;
-  double median_amplitude = 0;        ///< median peak-to-valley swing (signal unit)
-  double exhale_fraction = 0.5;       ///< median (valley - peak) / period
+  double median_amplitude = 0;              ///< median peak-to-valley swing (signal unit)
+  double exhale_fraction = 0.5;             ///< median (valley - peak) / period
   double level_valley = 0, level_peak = 1;  ///< amplitude normalisation (detrended values)
-  double quality = 0;                 ///< 0..1, see find_extrema
+  double quality = 0;                       ///< 0..1, see find_extrema
 };
 
 /// Finds end-inhale peaks and end-exhale valleys, robust to noise, drift and irregular
@@ -92,8 +92,7 @@ struct BreathingModel {
 /// quality = r^2 * (regular cycle fraction, 0.5 when no full cycle exists), r the
 /// correlation of the detrended signal with its smoothed copy (a noise figure).
 /// Throws InvalidArgument when the signal is too short or holds non-finite values.
-BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt = {},
-                            const CycleOptions& copt = {});
+BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt = {}, const CycleOptions& copt = {});
 
 /// How phase is interpolated.
 enum class PhaseMethod {
@@ -120,14 +119,14 @@ enum class Policy { kIgnore, kWarn, kError };
 
 /// Options of the binning.
 struct BinOptions {
-  int bins = 10;                          ///< N (amplitude mode: even, half exhale, half inhale)
+  int bins = 10;  ///< N (amplitude mode: even, half exhale, half inhale)
   BinMode mode = BinMode::kPhase;
   PhaseMethod phase_method = PhaseMethod::kLinear;
-  bool exclude_irregular = true;          ///< views in irregular cycles get no bin
-  bool exclude_extrapolated = true;       ///< views beyond the first/last end inhale of their segment get no bin
-  int min_views_per_bin = 10;             ///< fewer: bin cannot support a reconstruction
-  double max_gap_rad = 0.7;               ///< largest angular gap allowed inside a bin (40 deg)
-  Policy bin_policy = Policy::kWarn;      ///< what a bin below the limits is
+  bool exclude_irregular = true;      ///< views in irregular cycles get no bin
+  bool exclude_extrapolated = true;   ///< views beyond the first/last end inhale of their segment get no bin
+  int min_views_per_bin = 10;         ///< fewer: bin cannot support a reconstruction
+  double max_gap_rad = 0.7;           ///< largest angular gap allowed inside a bin (40 deg)
+  Policy bin_policy = Policy::kWarn;  ///< what a bin below the limits is
 };
 
 /// Per-bin figures.
@@ -139,7 +138,7 @@ struct BinReport {
   double mean_phase = 0;       ///< circular mean phase of the bin's views
   double mean_amplitude = 0;
   bool usable = true;
-  std::string problem;         ///< why it is not usable
+  std::string problem;  ///< why it is not usable
 };
 
 /// The result of sorting: the per-projection table, the per-bin report, warnings.
@@ -148,7 +147,7 @@ struct SortResult {
   std::vector<BinReport> bin_reports;
   std::vector<std::string> warnings;
   std::int64_t excluded_views = 0;
-  double scan_arc_rad = 0;     ///< arc covered by all views
+  double scan_arc_rad = 0;  ///< arc covered by all views
 };
 
 /// Phases, amplitudes and bins of the views at `view_time_s` (on the model's clock)
@@ -185,9 +184,9 @@ void angular_coverage(std::vector<double> angles_rad, const ScanArc& scan, doubl
 
 /// How the RPM trace and the projections were put on one clock.
 struct SyncReport {
-  std::string method;            ///< "ttlin", "time-tags", "offset"
-  double offset_s = 0;           ///< rpm_time = scan_time + offset_s
-  double window_start_s = 0;     ///< x-ray window on the RPM clock (s); NaN when absent
+  std::string method;         ///< "ttlin", "time-tags", "offset"
+  double offset_s = 0;        ///< rpm_time = scan_time + offset_s
+  double window_start_s = 0;  ///< x-ray window on the RPM clock (s); NaN when absent
   double window_end_s = 0;
   double projection_span_s = 0;  ///< last minus first projection time (s)
   double disagreement_s = 0;     ///< |window length - projection span| (ttlin), or the spread of tag offsets
@@ -197,8 +196,8 @@ struct SyncReport {
 
 /// The x-ray window in a ttlin column (1 = idle, 0 = x-ray on, as Varian writes it):
 /// the longest run of `active_level`. Returns false when there is none.
-bool ttlin_window(const std::vector<double>& time_s, const std::vector<int>& ttlin, int active_level,
-                  double* start_s, double* end_s);
+bool ttlin_window(const std::vector<double>& time_s, const std::vector<int>& ttlin, int active_level, double* start_s,
+                  double* end_s);
 
 /// Puts projection times on the RPM clock. With `tags_rpm_s` (projection time tags
 /// on the RPM clock, one per view, may be empty) the offset is their median offset;
@@ -227,10 +226,10 @@ enum class BodyRegion {
 /// Options of the body-area surrogate from projections.
 struct BodyAreaOptions {
   BodyRegion region = BodyRegion::kOutline;
-  double threshold = -1;        ///< line integral above which a pixel is body; < 0: 0.25 x Otsu over the scan
-  int open_radius_px = 1;       ///< morphological opening (remove specks)
-  int close_radius_px = 2;      ///< morphological closing (fill the outline)
-  int angle_harmonics = 4;      ///< Fourier harmonics of the gantry angle removed
+  double threshold = -1;    ///< line integral above which a pixel is body; < 0: 0.25 x Otsu over the scan
+  int open_radius_px = 1;   ///< morphological opening (remove specks)
+  int close_radius_px = 2;  ///< morphological closing (fill the outline)
+  int angle_harmonics = 4;  ///< Fourier harmonics of the gantry angle removed
   /// The breathing swing of the count depends on the angle (an AP chest-wall motion
   /// barely changes an AP view's outline, and may change sign with magnification): with
   /// a first phase, fit the signed gain g(angle) on harmonics 0..2 and weight each view
@@ -261,7 +260,7 @@ std::vector<double> remove_angle_trend(const std::vector<double>& value, const s
 
 /// Options of the Amsterdam shroud.
 struct ShroudOptions {
-  int max_shift_rows = 12;      ///< search range of the row shift per view
+  int max_shift_rows = 12;          ///< search range of the row shift per view
   double reference_window_s = 6.0;  ///< moving reference: mean profile over this window
 };
 
@@ -297,15 +296,15 @@ struct CineImage {
   double slice_location_mm = 0;   ///< along the patient axis
   int couch_position = -1;        ///< index of the couch position, -1: derive from time gaps
   double pixel_spacing_mm[2] = {1, 1};
-  Vec3 origin_mm{0, 0, 0};        ///< Image Position (Patient) of the first pixel
-  std::string file;               ///< where it came from, for errors
+  Vec3 origin_mm{0, 0, 0};  ///< Image Position (Patient) of the first pixel
+  std::string file;         ///< where it came from, for errors
 };
 
 /// Options of the cine body-area signal.
 struct CineOptions {
   double threshold_hu = -350;
-  double open_radius_mm = 3;      ///< opening removes extraneous pixels (noise, thin lines)
-  double couch_gap_s = 1.0;       ///< time gap that starts a new couch position when couch_position < 0
+  double open_radius_mm = 3;  ///< opening removes extraneous pixels (noise, thin lines)
+  double couch_gap_s = 1.0;   ///< time gap that starts a new couch position when couch_position < 0
 };
 
 /// Cine body area (the seed's section 6.4.1): per image, threshold, morphology, fill
@@ -325,9 +324,8 @@ std::vector<CineImage> read_cine_folder(const std::string& folder);
 /// Sorts cine images into phase volumes: for each bin and slice location, the image
 /// whose phase is nearest the bin centre. Volumes in HU, z along slice location
 /// (increasing). `chosen` receives, per bin, the image index per slice.
-std::vector<Volume> cine_phase_volumes(const std::vector<CineImage>& images, const BreathingModel& m,
-                                       int bins, PhaseMethod method,
-                                       std::vector<std::vector<std::int64_t>>* chosen = nullptr);
+std::vector<Volume> cine_phase_volumes(const std::vector<CineImage>& images, const BreathingModel& m, int bins,
+                                       PhaseMethod method, std::vector<std::vector<std::int64_t>>* chosen = nullptr);
 
 // ---------------------------------------------------------------------------------
 // Output
