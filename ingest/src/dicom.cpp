@@ -309,10 +309,9 @@ Vec3 cross(const Vec3& a, const Vec3& b) {
 }
 double dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
-Slice read_slice(const std::string& path) {
-  const auto bytes = detail::read_file_bytes(path);
+Slice read_slice(const std::uint8_t* data, std::size_t size, const std::string& path) {
   detail::DicomFile f;
-  f.load(bytes.data(), bytes.size(), path);
+  f.load(data, size, path);
   Slice s;
   s.file = path;
   const std::string sop = f.str(DCM_SOPClassUID), mod = f.str(DCM_Modality);
@@ -345,11 +344,32 @@ Slice read_slice(const std::string& path) {
 
 }  // namespace
 
+namespace {
+PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt);
+}
+
 PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptions& opt) {
   if (files.empty()) throw InputError("(planning CT)", "files", "0", "no CT files given");
-  if (!(opt.mu_water_per_mm > 0)) throw ConfigError("ct.mu_water_per_mm", num(opt.mu_water_per_mm), "must be positive");
+  if (!(opt.mu_water_per_mm > 0)) throw ConfigError("physics.mu_water_per_mm", num(opt.mu_water_per_mm), "must be positive");
   std::vector<Slice> sl;
-  for (const auto& f : files) sl.push_back(read_slice(f));
+  for (const auto& f : files) {
+    const auto bytes = detail::read_file_bytes(f);
+    sl.push_back(read_slice(bytes.data(), bytes.size(), f));
+  }
+  return assemble(std::move(sl), opt);
+}
+
+PlanningCt read_planning_ct_memory(const std::vector<std::pair<std::string, std::vector<std::uint8_t>>>& files,
+                                   const CtOptions& opt) {
+  if (files.empty()) throw InputError("(planning CT)", "files", "0", "no CT files given");
+  if (!(opt.mu_water_per_mm > 0)) throw ConfigError("physics.mu_water_per_mm", num(opt.mu_water_per_mm), "must be positive");
+  std::vector<Slice> sl;
+  for (const auto& [name, bytes] : files) sl.push_back(read_slice(bytes.data(), bytes.size(), name));
+  return assemble(std::move(sl), opt);
+}
+
+namespace {
+PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt) {
   const Slice& a = sl.front();
   for (const auto& s : sl) {
     if (s.series != a.series)
@@ -468,6 +488,7 @@ PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptio
   v.validate("planning CT");
   return ct;
 }
+}  // namespace
 
 PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt) {
   std::vector<std::string> files;

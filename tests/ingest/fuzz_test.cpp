@@ -227,6 +227,23 @@ TEST(Fuzz, DicomProjection) {
   fuzz("DICOM RT Image", seeds, [](const Bytes& b) { parse_dicom_projection(b.data(), b.size(), "fuzz.dcm"); }, 17);
 }
 
+TEST(Fuzz, DicomCtSlice) {
+  // Alone and beside a good slice (the series checks run on the pair).
+  const Bytes good = small_dicom(true);
+  fuzz("DICOM CT slice", {good},
+       [&](const Bytes& b) {
+         CtOptions o;
+         o.allow_missing = true;
+         o.allow_tilt = true;
+         read_planning_ct_memory({{"fuzz.dcm", b}}, o);
+         try {
+           read_planning_ct_memory({{"good.dcm", good}, {"fuzz.dcm", b}}, o);
+         } catch (const ct4d::Error&) {
+         }
+       },
+       19);
+}
+
 TEST(Fuzz, RtkGeometryAndTraceSync) {
   // The whole-view path: line integrals of mutated-but-valid HND never hold NaN/Inf.
   std::mt19937_64 rng(18);

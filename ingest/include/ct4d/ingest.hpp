@@ -330,6 +330,9 @@ struct PlanningCt {
 /// Reads a CT series from files (any order). Mixed series (several Series Instance
 /// UIDs or sizes) are an error naming both.
 PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptions& opt = {});
+/// The same from files already in memory (name, bytes).
+PlanningCt read_planning_ct_memory(const std::vector<std::pair<std::string, std::vector<std::uint8_t>>>& files,
+                                   const CtOptions& opt = {});
 /// All *.dcm (or DICOM-magic) files of a folder.
 PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt = {});
 
