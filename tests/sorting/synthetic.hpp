@@ -1,6 +1,7 @@
 #pragma once
 // Synthetic breathing traces with a known phase, for the sorting tests.
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
