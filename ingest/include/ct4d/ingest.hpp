@@ -208,7 +208,8 @@ struct IntensityOptions {
   double flood_norm_chamber = NAN;  ///< norm chamber of the flood image
   double i0 = NAN;                  ///< configured I0 (counts); NaN = estimate per view
   double i0_percentile = 99.5;      ///< percentile of a view taken as its unattenuated level
-  bool use_norm_chamber = true;     ///< scale I0 by the view's norm chamber value
+  bool use_norm_chamber = true;     ///< scale a configured or flood I0 by norm_chamber / reference
+                                    ///< (an I0 estimated from the view already follows the tube)
   double saturation = NAN;          ///< counts at or above are saturated; NaN = none
   int binning = 1;                  ///< 1 or 2 (2x2 average of intensities before the log;
                                     ///< an odd last row or column is dropped)
