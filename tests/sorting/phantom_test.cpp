@@ -184,6 +184,26 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
     }
     if (GetParam() == 1 && !is_body) write_sort_png(::testing::TempDir() + "/phantom_irregular.png", up, *m, r);
   }
+  {
+    // Amplitude binning by the RPM: exhale bins 0..4 from high to low state, inhale bins
+    // 5..9 from low to high; the mean true state follows.
+    BinOptions bo;
+    bo.bin_policy = Policy::kIgnore;
+    bo.mode = BinMode::kAmplitude;
+    const auto r = sort_views(m_rpm, st.time_s, angles, {}, {}, bo);
+    std::vector<double> sum(10, 0), cnt(10, 0);
+    for (std::size_t i = 0; i < r.table.rows.size(); ++i)
+      if (r.table.rows[i].bin >= 0) {
+        sum[r.table.rows[i].bin] += states[i].s;
+        cnt[r.table.rows[i].bin] += 1;
+      }
+    for (int b = 0; b < 10; ++b) sum[b] = cnt[b] > 0 ? sum[b] / cnt[b] : NAN;
+    for (int b = 0; b < 4; ++b)
+      if (cnt[b] > 0 && cnt[b + 1] > 0) EXPECT_GT(sum[b], sum[b + 1]) << c.name << " amplitude bin " << b;
+    for (int b = 5; b < 9; ++b)
+      if (cnt[b] > 0 && cnt[b + 1] > 0) EXPECT_LT(sum[b], sum[b + 1]) << c.name << " amplitude bin " << b;
+    EXPECT_GT(cnt[0] + cnt[4] + cnt[5] + cnt[9], 0);
+  }
   if (const char* d = std::getenv("CT4D_SORT_DUMP")) {
     BinOptions bo;
     bo.bin_policy = Policy::kIgnore;
