@@ -25,14 +25,7 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
   const auto mats = index_matrices(q.geometry, vol);
   const std::int64_t nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
   const std::int64_t nu = q.nu(), nv = q.nv(), P = q.count();
-  // Views with a one-pixel zero border: bilinear reads need no bounds test.
   const std::int64_t pu = nu + 2, pv = nv + 2;
-  std::vector<float> pad(static_cast<std::size_t>(P * pu * pv), 0.f);
-  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t p = b; p < e; ++p)
-      for (std::int64_t j = 0; j < nv; ++j)
-        std::copy_n(q.view(p) + j * nu, nu, pad.data() + (p * pv + j + 1) * pu + 1);
-  });
   // Axial geometry (the third index axis is the rotation axis): along k only v moves, so
   // u, w and the horizontal interpolation weight are set once per column and view. A
   // row of columns (fixed j) is accumulated together so each view is read while cached.
@@ -42,6 +35,17 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
     if (std::abs(m[2]) * nz > 1e-4 * wc || std::abs(m[10]) * nz > 1e-7 * wc) axial = false;
   }
   if (axial) {
+    // Views transposed (v fastest, zero border): the walk along k reads two columns
+    // sequentially.
+    std::vector<float> tr(static_cast<std::size_t>(P * pu * pv), 0.f);
+    parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t p = b; p < e; ++p) {
+        const float* src = q.view(p);
+        float* dst = tr.data() + p * pu * pv;
+        for (std::int64_t j = 0; j < nv; ++j)
+          for (std::int64_t i = 0; i < nu; ++i) dst[(i + 1) * pv + j + 1] = src[j * nu + i];
+      }
+    });
     parallel_for(ny, [&](std::int64_t b, std::int64_t e) {
       std::vector<float> acc(static_cast<std::size_t>(nx * nz));
       for (std::int64_t j = b; j < e; ++j) {
@@ -49,7 +53,7 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
         const double dj = static_cast<double>(j);
         for (std::int64_t p = 0; p < P; ++p) {
           const auto& m = mats[p];
-          const float* img = pad.data() + p * pu * pv;
+          const float* img = tr.data() + p * pu * pv;
           for (std::int64_t i = 0; i < nx; ++i) {
             const double di = static_cast<double>(i);
             const double w = m[8] * di + m[9] * dj + m[11];
@@ -66,17 +70,18 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
             const float cu = std::min(static_cast<float>(u + 1.0), static_cast<float>(nu) + 0.999f);
             const std::int64_t iu = static_cast<std::int64_t>(cu);
             const float a = cu - static_cast<float>(iu), wt = static_cast<float>(iw * iw);
-            const float* col = img + iu;
+            const float* c0 = img + iu * pv;
+            const float* c1 = c0 + pv;
             const float fvb = static_cast<float>(vb + 1.0), fdv = static_cast<float>(dv);
             const float vmax = static_cast<float>(nv) + 0.999f;
             float* out = acc.data() + i * nz;
             for (std::int64_t k = k0; k <= k1; ++k) {
+              // Clamped so that float rounding at the interval ends cannot leave the border.
               const float v = std::min(std::max(fvb + fdv * static_cast<float>(k), 0.0f), vmax);
               const std::int64_t iv = static_cast<std::int64_t>(v);
               const float bb = v - static_cast<float>(iv);
-              const float* r0 = col + iv * pu;
-              const float t0 = r0[0] + a * (r0[1] - r0[0]);
-              const float t1 = r0[pu] + a * (r0[pu + 1] - r0[pu]);
+              const float t0 = c0[iv] + a * (c1[iv] - c0[iv]);
+              const float t1 = c0[iv + 1] + a * (c1[iv + 1] - c0[iv + 1]);
               out[k] += wt * (t0 + bb * (t1 - t0));
             }
           }
@@ -87,6 +92,13 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
     });
     return;
   }
+  // Views with a one-pixel zero border: bilinear reads need no bounds test.
+  std::vector<float> pad(static_cast<std::size_t>(P * pu * pv), 0.f);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p)
+      for (std::int64_t j = 0; j < nv; ++j)
+        std::copy_n(q.view(p) + j * nu, nu, pad.data() + (p * pv + j + 1) * pu + 1);
+  });
   parallel_for(
       ny * nz,
       [&](std::int64_t b, std::int64_t e) {
