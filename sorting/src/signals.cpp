@@ -314,7 +314,14 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
             area += (i + (row[i] - thr) / (row[i] - row[i + 1])) - (i + 0.5);
         }
       }
-      outline[p] = area;
+      // A body wider than the detector touches both side edges on most rows: its
+      // outline count says nothing about breathing there (the view is truncated).
+      int both = 0;
+      for (int j = 0; j < rows; ++j) {
+        const auto* m = body.ptr<unsigned char>(j);
+        if (m[0] && m[cols - 1]) ++both;
+      }
+      outline[p] = 2 * both > rows ? kNaN : area;
       tin[p] = otsu_of(inside);
       bad[p] = nbad;
     }
@@ -438,8 +445,8 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
     }
     s.flags.assign(P, 0);
     for (std::int64_t p = 0; p < P; ++p) {
-      if (bad[p] > (r1 - r0) * nu / 10 || !std::isfinite(a[p])) s.flags[p] |= kSignalTrackingLost;
-      if (!std::isfinite(s.value[p])) s.value[p] = 0.0;
+      if (bad[p] > (r1 - r0) * nu / 10 || !std::isfinite(a[p]) || !std::isfinite(s.value[p]))
+        s.flags[p] |= kSignalTrackingLost;
     }
     try {
       s.quality = find_extrema(s).quality;

@@ -155,7 +155,8 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
   // contract over the views that get a bin (irregular cycles and the extrapolated ends
   // get none). The body outline of this phantom moves only anteriorly, so views near
   // AP/PA see little breathing: the all-view figures (printed) have a longer tail. A
-  // truncated body fills the detector laterally and loses the signal: not asserted.
+  // truncated body fills the detector laterally: those views are flagged (tracking
+  // lost) and the rest give median 0.07, p95 0.19 over 90 binned views: not asserted.
   const bool body_ok = c.name != "truncation";
   for (const BreathingModel* m : {&m_rpm, &m_body}) {
     const bool is_body = m == &m_body;

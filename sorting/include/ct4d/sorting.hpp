@@ -248,7 +248,9 @@ struct BodyAreaOptions {
 /// not detected here: `ct4d sort` warns when it correlates negatively with another
 /// signal); source
 /// "body-area" and `unit` "pixels (outline)" or "pixels (lung)"; quality from
-/// find_extrema. Times from stack.time_s (required). `raw_area` receives the counts
+/// find_extrema. A view whose body outline touches both side edges of the detector on
+/// most rows (a truncated body) has value NaN and kSignalTrackingLost. Times from
+/// stack.time_s (required). `raw_area` receives the counts
 /// of the chosen region before the angle trend is removed.
 BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt = {},
                                  std::vector<double>* raw_area = nullptr);
