@@ -55,3 +55,10 @@ if(TARGET ct4d AND TARGET ct4d_phantom_writer)
   add_test(NAME ingest_cli COMMAND sh ${CMAKE_CURRENT_SOURCE_DIR}/cli_ingest_test.sh $<TARGET_FILE:ct4d>)
   set_tests_properties(ingest_cli PROPERTIES TIMEOUT 120 LABELS cli)
 endif()
+
+# Half-fan side and angle direction proved by reconstructing the phantom (needs the
+# phantom writer and the recon stage).
+if(TARGET ct4d_phantom_writer AND TARGET ct4d_recon)
+  ct4d_add_test(ct4d_ingest_phantom_tests SOURCES halffan_phantom_test.cpp
+                LIBS ct4d_ingest ct4d_phantom_writer ct4d_recon ct4d_imageio TIMEOUT 300)
+endif()
