@@ -312,11 +312,12 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
       P,
       [&](std::int64_t lo, std::int64_t hi) {
         for (std::int64_t p = lo; p < hi; ++p) {
-          const RawProjection r = read_projection(meta[static_cast<std::size_t>(p)].file);
+          RawProjection r = read_projection(meta[static_cast<std::size_t>(p)].file);
           if (r.width != m0.width || r.height != m0.height)
             throw InputError(r.file, "image size", std::to_string(r.width) + " x " + std::to_string(r.height), "changed between reads");
           res.corrections[static_cast<std::size_t>(p)] =
-              to_line_integrals(r.pixels.data(), r.width, r.height, opt.intensity, r.norm_chamber, norm_ref, st.view(p));
+              detail::to_line_integrals_in_place(r.pixels.data(), r.width, r.height, opt.intensity, r.norm_chamber,
+                                                 norm_ref, st.view(p));
           const std::int64_t d = ++done;
           if (opt.progress) {
             std::lock_guard<std::mutex> lock(progress_mutex);

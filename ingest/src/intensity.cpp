@@ -5,17 +5,16 @@
 #include <vector>
 
 #include "ct4d/ingest.hpp"
+#include "util.hpp"
 
 namespace ct4d::ingest {
 
 namespace {
 
-/// Replaces flagged pixels by the mean of their good 8-neighbours, growing inwards
-/// over clusters; pixels never reached get `fallback`.
-void repair(std::vector<float>& img, std::vector<std::uint8_t>& bad, std::int64_t w, std::int64_t h, float fallback) {
-  std::vector<std::int64_t> todo;
-  for (std::int64_t i = 0; i < w * h; ++i)
-    if (bad[static_cast<std::size_t>(i)]) todo.push_back(i);
+/// Replaces the listed bad pixels by the mean of their good 8-neighbours (`good` tells
+/// a good value), growing inwards over clusters; pixels never reached get `fallback`.
+template <class Good>
+void repair(float* img, std::vector<std::int64_t> todo, std::int64_t w, std::int64_t h, float fallback, Good good) {
   std::vector<std::pair<std::int64_t, float>> done;
   for (int pass = 0; pass < 64 && !todo.empty(); ++pass) {
     done.clear();
@@ -28,9 +27,9 @@ void repair(std::vector<float>& img, std::vector<std::uint8_t>& bad, std::int64_
         for (std::int64_t dx = -1; dx <= 1; ++dx) {
           const std::int64_t xx = x + dx, yy = y + dy;
           if ((dx == 0 && dy == 0) || xx < 0 || yy < 0 || xx >= w || yy >= h) continue;
-          const std::size_t j = static_cast<std::size_t>(xx + w * yy);
-          if (!bad[j]) {
-            s += img[j];
+          const float v = img[xx + w * yy];
+          if (good(v)) {
+            s += v;
             ++c;
           }
         }
@@ -40,21 +39,15 @@ void repair(std::vector<float>& img, std::vector<std::uint8_t>& bad, std::int64_
         left.push_back(i);
     }
     if (done.empty()) break;
-    for (const auto& [i, v] : done) {
-      img[static_cast<std::size_t>(i)] = v;
-      bad[static_cast<std::size_t>(i)] = 0;
-    }
+    for (const auto& [i, v] : done) img[i] = v;
     todo.swap(left);
   }
-  for (std::int64_t i : todo) {
-    img[static_cast<std::size_t>(i)] = fallback;
-    bad[static_cast<std::size_t>(i)] = 0;
-  }
+  for (std::int64_t i : todo) img[i] = fallback;
 }
 
 double percentile(const float* v, std::size_t n, double pct) {
   std::vector<float> s;
-  const std::size_t step = std::max<std::size_t>(1, n / 65536);
+  const std::size_t step = std::max<std::size_t>(1, n / 16384);
   s.reserve(n / step + 1);
   for (std::size_t i = 0; i < n; i += step) s.push_back(v[i]);
   const double q = std::clamp(pct, 0.0, 100.0) / 100.0;
@@ -77,9 +70,12 @@ std::vector<float> bin2(const float* in, std::int64_t w, std::int64_t h) {
 
 }  // namespace
 
-ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::int64_t height,
-                                 const IntensityOptions& opt, double norm_chamber, double norm_reference,
-                                 float* out) {
+namespace {
+
+/// The conversion; `scratch` (may be null) is the pixels themselves, writable, so that
+/// a repair needs no copy.
+ViewCorrection convert(const float* pixels, float* scratch, std::int64_t width, std::int64_t height,
+                       const IntensityOptions& opt, double norm_chamber, double norm_reference, float* out) {
   if (width <= 0 || height <= 0) throw InvalidArgument("to_line_integrals: empty image");
   if (opt.binning != 1 && opt.binning != 2)
     throw ConfigError("ingest.binning", std::to_string(opt.binning), "must be 1 or 2");
@@ -91,50 +87,48 @@ ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::i
   const float dark = static_cast<float>(opt.dark);
   const bool sat = std::isfinite(opt.saturation);
   const float satv = sat ? static_cast<float>(opt.saturation) : 0.f;
-  std::int64_t nbad = 0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const float v = pixels[i];
-    nbad += !(std::isfinite(v) && v > dark && v != 0.f && !(sat && v >= satv));
-  }
+  auto good = [&](float v) { return std::isfinite(v) && v > dark && v != 0.f && !(sat && v >= satv); };
+  std::vector<std::int64_t> bad;
+  for (std::size_t i = 0; i < n; ++i)
+    if (!good(pixels[i])) bad.push_back(static_cast<std::int64_t>(i));
+  const std::int64_t nbad = static_cast<std::int64_t>(bad.size());
   double i0 = opt.i0;
   const bool estimate = opt.flood.empty() && !std::isfinite(opt.i0);
   std::vector<float> img;
   const float* src_img = pixels;
   if (nbad > 0) {
-    img.assign(pixels, pixels + n);
-    std::vector<std::uint8_t> bad(n, 0);
-    for (std::size_t i = 0; i < n; ++i) {
-      const float v = img[i];
-      if (!std::isfinite(v)) {
-        ++c.non_finite;
-      } else if (v == 0.f) {
-        ++c.dead;
-      } else if (v <= dark) {
-        ++c.below_dark;
-      } else if (sat && v >= satv) {
-        ++c.saturated;
-      } else {
-        continue;
-      }
-      bad[i] = 1;
+    float* work = scratch;
+    if (!work) {
+      img.assign(pixels, pixels + n);
+      work = img.data();
+    }
+    for (std::int64_t i : bad) {
+      const float v = work[i];
+      if (!std::isfinite(v)) ++c.non_finite;
+      else if (v == 0.f) ++c.dead;
+      else if (v <= dark) ++c.below_dark;
+      else ++c.saturated;
     }
     float fallback = dark + 1.f;
     if (std::isfinite(i0)) fallback = static_cast<float>(i0);
     if (nbad == static_cast<std::int64_t>(n)) {
-      std::fill(img.begin(), img.end(), fallback);
+      std::fill(work, work + n, fallback);
     } else {
-      repair(img, bad, width, height, fallback);
+      repair(work, std::move(bad), width, height, fallback, good);
     }
-    src_img = img.data();
+    src_img = work;
   }
   c.repaired = nbad;
   std::int64_t w = width, h = height;
-  std::vector<float> binned, flood;
-  if (!opt.flood.empty()) flood = opt.flood;
+  std::vector<float> binned, binned_flood;
+  const float* flood = opt.flood.empty() ? nullptr : opt.flood.data();
   if (opt.binning == 2) {
     binned = bin2(src_img, w, h);
     src_img = binned.data();
-    if (!flood.empty()) flood = bin2(flood.data(), w, h);
+    if (flood) {
+      binned_flood = bin2(flood, w, h);
+      flood = binned_flood.data();
+    }
     w /= 2;
     h /= 2;
   }
@@ -145,12 +139,12 @@ ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::i
     i0 = percentile(src_img, static_cast<std::size_t>(w * h), opt.i0_percentile);
     if (!(i0 > dark)) i0 = dark + 1.0;
   }
-  c.i0 = flood.empty() ? i0 : percentile(flood.data(), flood.size(), 50.0);
+  c.i0 = !flood ? i0 : percentile(flood, static_cast<std::size_t>(w * h), 50.0);
   const float minv = 1e-3f;
   const float nf = static_cast<float>(c.norm_factor);
   for (std::int64_t y = 0; y < h; ++y) {
     const float* src = src_img + (h - 1 - y) * w;
-    const float* fl = flood.empty() ? nullptr : flood.data() + (h - 1 - y) * w;
+    const float* fl = flood ? flood + (h - 1 - y) * w : nullptr;
     float* dst = out + y * w;
     const float a0 = static_cast<float>(i0) * nf - dark;
     for (std::int64_t x = 0; x < w; ++x) {
@@ -162,5 +156,21 @@ ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::i
   }
   return c;
 }
+
+}  // namespace
+
+ViewCorrection to_line_integrals(const float* pixels, std::int64_t width, std::int64_t height,
+                                 const IntensityOptions& opt, double norm_chamber, double norm_reference,
+                                 float* out) {
+  return convert(pixels, nullptr, width, height, opt, norm_chamber, norm_reference, out);
+}
+
+namespace detail {
+ViewCorrection to_line_integrals_in_place(float* pixels, std::int64_t width, std::int64_t height,
+                                          const IntensityOptions& opt, double norm_chamber, double norm_reference,
+                                          float* out) {
+  return convert(pixels, pixels, width, height, opt, norm_chamber, norm_reference, out);
+}
+}  // namespace detail
 
 }  // namespace ct4d::ingest

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/ingest.hpp"
 
 namespace ct4d::ingest::detail {
 
@@ -79,5 +80,10 @@ class ByteReader {
   std::size_t pos_ = 0;
   std::string source_;
 };
+
+/// to_line_integrals that repairs bad pixels in `pixels` itself (no copy).
+ViewCorrection to_line_integrals_in_place(float* pixels, std::int64_t width, std::int64_t height,
+                                          const IntensityOptions& opt, double norm_chamber, double norm_reference,
+                                          float* out);
 
 }  // namespace ct4d::ingest::detail

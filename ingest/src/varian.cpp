@@ -63,9 +63,9 @@ std::vector<std::uint32_t> decode_stream(const std::uint8_t* table, std::size_t 
   const std::size_t nraw = static_cast<std::size_t>(raw / 4);
   std::memcpy(p.data(), stream, raw);
   const std::uint8_t* s = stream + raw;
+  std::uint32_t* q = p.data();
   std::size_t i = nraw;
-  for (std::uint64_t k = 0; k < ndiff; ++k, ++i) {
-    const unsigned c = (table[k >> 2] >> (2 * (k & 3))) & 3;
+  auto step = [&](unsigned c) {
     std::uint32_t d;
     if (c == 0) {
       d = static_cast<std::uint32_t>(static_cast<std::int32_t>(static_cast<std::int8_t>(*s)));
@@ -79,8 +79,17 @@ std::vector<std::uint32_t> decode_stream(const std::uint8_t* table, std::size_t 
       std::memcpy(&d, s, 4);
       s += 4;
     }
-    p[i] = p[i - 1] + p[i - w] - p[i - w - 1] + d;
+    q[i] = q[i - 1] + q[i - w] - q[i - w - 1] + d;
+    ++i;
+  };
+  for (std::uint64_t k = 0; k < full; ++k) {  // four pixels per table byte
+    const unsigned c = table[k];
+    step(c & 3);
+    step((c >> 2) & 3);
+    step((c >> 4) & 3);
+    step(c >> 6);
   }
+  for (std::uint64_t k = full * 4; k < ndiff; ++k) step((table[k >> 2] >> (2 * (k & 3))) & 3);
   stream_used = static_cast<std::size_t>(need);
   return p;
 }
