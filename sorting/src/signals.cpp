@@ -248,6 +248,124 @@ double otsu_of(const std::vector<float>& v) {
 
 }  // namespace
 
+namespace {
+
+// The row-attenuation surrogate (BodyRegion::kRows) over rows [r0, r1).
+BreathingSignal rows_signal(const ProjectionStack& stack, const BodyAreaOptions& opt, std::int64_t r0,
+                            std::int64_t r1, const std::vector<double>& ang, std::vector<double>* raw_total) {
+  const std::int64_t P = stack.count(), nu = stack.nu();
+  const std::int64_t rows = r1 - r0;
+  // Row sums per view (P x rows, row fastest); a row with fewer than half its pixels
+  // finite is NaN (its finite mean scaled to the row otherwise, so that a dead pixel
+  // does not make a step).
+  std::vector<double> rs(static_cast<std::size_t>(P * rows), kNaN);
+  std::vector<std::int64_t> bad(P, 0);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p) {
+      const float* v = stack.view(p);
+      for (std::int64_t j = 0; j < rows; ++j) {
+        const float* row = v + (r0 + j) * nu;
+        double sum = 0;
+        std::int64_t n = 0;
+        for (std::int64_t i = 0; i < nu; ++i)
+          if (std::isfinite(row[i])) {
+            sum += row[i];
+            ++n;
+          }
+        bad[p] += nu - n;
+        if (2 * n >= nu) rs[p * rows + j] = sum * static_cast<double>(nu) / static_cast<double>(n);
+      }
+    }
+  });
+  // A row missing in more than a tenth of the views (a dead row) is left out; a view
+  // missing a kept row is left out.
+  std::vector<std::int64_t> keep;
+  for (std::int64_t j = 0; j < rows; ++j) {
+    std::int64_t miss = 0;
+    for (std::int64_t p = 0; p < P; ++p) miss += std::isfinite(rs[p * rows + j]) ? 0 : 1;
+    if (10 * miss <= P) keep.push_back(j);
+  }
+  if (keep.size() < 3)
+    throw InvalidArgument("body_area_signal: " + std::to_string(keep.size()) +
+                          " detector rows hold finite values in most views, at least 3 needed");
+  const std::size_t n = keep.size();
+  std::vector<double> x(static_cast<std::size_t>(P) * n, kNaN);  // angle-detrended rows, view-major
+  std::vector<char> view_ok(P, 1);
+  parallel_for(static_cast<std::int64_t>(n), [&](std::int64_t b, std::int64_t e) {
+    std::vector<double> col(P);
+    for (std::int64_t k = b; k < e; ++k) {
+      for (std::int64_t p = 0; p < P; ++p) col[p] = rs[p * rows + keep[k]];
+      const auto d = remove_angle_trend(col, ang, opt.angle_harmonics);
+      for (std::int64_t p = 0; p < P; ++p) x[p * n + k] = d[p];
+    }
+  });
+  for (std::int64_t p = 0; p < P; ++p)
+    for (std::size_t k = 0; k < n; ++k)
+      if (!std::isfinite(x[p * n + k])) view_ok[p] = 0;
+  // First principal component of the rows by power iteration on X^T X.
+  std::vector<double> w(n, 1.0 / std::sqrt(static_cast<double>(n))), xw(P, 0.0), w2(n);
+  for (int it = 0; it < 300; ++it) {
+    for (std::int64_t p = 0; p < P; ++p) {
+      double acc = 0;
+      if (view_ok[p])
+        for (std::size_t k = 0; k < n; ++k) acc += x[p * n + k] * w[k];
+      xw[p] = acc;
+    }
+    std::fill(w2.begin(), w2.end(), 0.0);
+    for (std::int64_t p = 0; p < P; ++p)
+      if (view_ok[p])
+        for (std::size_t k = 0; k < n; ++k) w2[k] += x[p * n + k] * xw[p];
+    double norm = 0, change = 0;
+    for (double q : w2) norm += q * q;
+    norm = std::sqrt(norm);
+    if (!(norm > 0)) throw InvalidArgument("body_area_signal: the detector rows do not change from view to view");
+    for (std::size_t k = 0; k < n; ++k) {
+      w2[k] /= norm;
+      change = std::max(change, std::abs(w2[k] - w[k]));
+    }
+    w.swap(w2);
+    if (change < 1e-10) break;
+  }
+  // Sign: the row of largest weight is the diaphragm's, whose attenuation falls on
+  // inhale (lung replaces liver), so value = -(X w) with that weight positive.
+  std::size_t kmax = 0;
+  for (std::size_t k = 1; k < n; ++k)
+    if (std::abs(w[k]) > std::abs(w[kmax])) kmax = k;
+  const double sign = w[kmax] < 0 ? 1.0 : -1.0;
+  BreathingSignal s;
+  s.source = "body-area";
+  s.unit = "line integral x pixels (rows)";
+  s.clock = "scan";
+  s.time_s = stack.time_s;
+  s.value.assign(P, kNaN);
+  s.flags.assign(P, 0);
+  if (raw_total) raw_total->assign(P, kNaN);
+  for (std::int64_t p = 0; p < P; ++p) {
+    if (raw_total) {
+      double tot = 0;
+      for (std::int64_t j = 0; j < rows; ++j)
+        if (std::isfinite(rs[p * rows + j])) tot += rs[p * rows + j];
+      (*raw_total)[p] = tot;
+    }
+    if (!view_ok[p]) {
+      s.flags[p] |= kSignalTrackingLost;
+      continue;
+    }
+    double acc = 0;
+    for (std::size_t k = 0; k < n; ++k) acc += x[p * n + k] * w[k];
+    s.value[p] = sign * acc;
+    if (bad[p] > rows * nu / 10) s.flags[p] |= kSignalTrackingLost;
+  }
+  try {
+    s.quality = find_extrema(s).quality;
+  } catch (const Error&) {
+    s.quality = 0;
+  }
+  return s;
+}
+
+}  // namespace
+
 BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt,
                                  std::vector<double>* raw_area) {
   stack.validate("body_area_signal");
@@ -258,6 +376,9 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
   const std::int64_t r0 = std::clamp<std::int64_t>(opt.row_begin, 0, nv);
   const std::int64_t r1 = opt.row_end < 0 ? nv : std::clamp<std::int64_t>(opt.row_end, r0, nv);
   if (r1 - r0 < 1) throw InvalidArgument("body_area_signal: empty row range");
+  std::vector<double> ang(P);
+  for (std::int64_t p = 0; p < P; ++p) ang[p] = stack.geometry.views[p].gantry_angle_rad;
+  if (opt.region == BodyRegion::kRows) return rows_signal(stack, opt, r0, r1, ang, raw_area);
   double thr = opt.threshold;
   if (!(thr >= 0)) thr = 0.25 * otsu_threshold(stack, r0, r1);
   if (!std::isfinite(thr)) throw InvalidArgument("body_area_signal: projections hold no finite contrast");
@@ -326,8 +447,6 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
       bad[p] = nbad;
     }
   });
-  std::vector<double> ang(P);
-  for (std::int64_t p = 0; p < P; ++p) ang[p] = stack.geometry.views[p].gantry_angle_rad;
   if (opt.region != BodyRegion::kOutline) {
     // Lungs: inside the outline, below an inner threshold that follows the angle
     // smoothly (each view's Otsu threshold, fitted on harmonics of the angle, so that
@@ -470,6 +589,16 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
       raw = &lung;
     } else {
       chosen = std::move(a);
+    }
+    std::vector<double> raw_rows;
+    try {
+      auto c = rows_signal(stack, opt, r0, r1, ang, &raw_rows);
+      if (c.quality >= chosen.quality) {
+        if (raw_area) *raw_area = raw_rows;
+        return c;
+      }
+    } catch (const Error&) {
+      // No row signal: keep the better region count.
     }
   }
   if (raw_area) *raw_area = *raw;

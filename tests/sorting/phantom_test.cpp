@@ -128,6 +128,16 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
   }
   std::vector<double> ph_body;
   for (double t : st.time_s) ph_body.push_back(phase_at(m_body, t, PhaseMethod::kLinear));
+  if (const char* d = std::getenv("CT4D_SORT_DUMP")) {
+    FILE* f = std::fopen((std::string(d) + "/" + c.name + ".raw").c_str(), "wb");
+    std::fwrite(st.data.data(), sizeof(float), st.data.size(), f);
+    std::fclose(f);
+    f = std::fopen((std::string(d) + "/" + c.name + "_truth.csv").c_str(), "w");
+    for (std::size_t i = 0; i < states.size(); ++i)
+      std::fprintf(f, "%g,%g,%g,%g,%d,%g\n", st.time_s[i], angles[i], states[i].s, states[i].phase,
+                   states[i].irregular ? 1 : 0, ph_body[i]);
+    std::fclose(f);
+  }
   const auto e_body = errors(ph_body, states);
 
   // Shroud as cross-check.

@@ -220,12 +220,19 @@ enum class BodyRegion {
   kOutline,  ///< every pixel inside the body outline (the seed's count; follows the chest wall)
   kLung,     ///< pixels inside the outline below the view's inner (Otsu) threshold: the
              ///< projected lungs, which grow as the diaphragm descends
-  kAuto,     ///< both; keep the one with the higher quality figure
+  /// The attenuation per detector row: each row's sum of line integrals (for a near-
+  /// parallel beam the integral of mu over that axial slab, nearly independent of the
+  /// gantry angle), the angle trend removed per row, the rows combined with the weights
+  /// of their first principal component. The rows the diaphragm crosses dominate: the
+  /// lungs' region grows over the liver on inhale at EVERY angle, and a body wider than
+  /// the field (truncation) still keeps its lungs on the detector.
+  kRows,
+  kAuto,  ///< outline, lung and rows; keep the one with the highest quality figure
 };
 
 /// Options of the body-area surrogate from projections.
 struct BodyAreaOptions {
-  BodyRegion region = BodyRegion::kOutline;
+  BodyRegion region = BodyRegion::kRows;
   double threshold = -1;    ///< line integral above which a pixel is body; < 0: 0.25 x Otsu over the scan
   int open_radius_px = 1;   ///< morphological opening (remove specks)
   int close_radius_px = 2;  ///< morphological closing (fill the outline)
@@ -252,6 +259,11 @@ struct BodyAreaOptions {
 /// most rows (a truncated body) has value NaN and kSignalTrackingLost. Times from
 /// stack.time_s (required). `raw_area` receives the counts
 /// of the chosen region before the angle trend is removed.
+/// With BodyRegion::kRows (the default) value is minus the principal-component
+/// combination of the row sums (unit "line integral x pixels (rows)"), mean zero, its
+/// sign set so that the row of largest weight (the diaphragm's) loses attenuation on
+/// inhale; a view with more than a tenth of its pixels non-finite is kSignalTrackingLost;
+/// `raw_area` receives the view's total line integral over the rows used.
 BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOptions& opt = {},
                                  std::vector<double>* raw_area = nullptr);
 
