@@ -159,18 +159,22 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
   EXPECT_LE(e_rpm.median, 0.02);
   EXPECT_LE(e_rpm.p95, 0.05);
   EXPECT_GT(r_shroud_rpm, 0.4);  // the shroud is a cross-check (measured 0.46-0.85)
+  // The body-area signal (attenuation per detector row, the default region) meets the
+  // contract over EVERY view too, the first and last part cycles (phase extrapolated
+  // through their end exhale) included, on every case: the rows the diaphragm crosses
+  // change at every angle, and the lungs stay on the detector when the body is wider
+  // than the field. Measured all-view median 0.004-0.012, p95 0.017-0.038.
+  EXPECT_LE(e_body.median, 0.02) << c.name;
+  EXPECT_LE(e_body.p95, 0.05) << c.name;
+  EXPECT_GT(r_body_rpm, 0.95) << c.name;
+  EXPECT_GT(m_body.quality, 0.7) << c.name;
 
   // Bins' mean true states are ordered (falling from end inhale to end exhale, then
   // rising), for the RPM and for the body-area sorting; the body-area phase meets the
-  // contract over the views that get a bin (irregular cycles and the extrapolated ends
-  // get none). The body outline of this phantom moves only anteriorly, so views near
-  // AP/PA see little breathing: the all-view figures (printed) have a longer tail. A
-  // truncated body fills the detector laterally: those views are flagged (tracking
-  // lost) and the rest give median 0.07, p95 0.19 over 90 binned views: not asserted.
-  const bool body_ok = c.name != "truncation";
+  // contract over the views that get a bin as well (irregular cycles and the
+  // extrapolated ends get none).
   for (const BreathingModel* m : {&m_rpm, &m_body}) {
     const bool is_body = m == &m_body;
-    if (is_body && !body_ok) continue;
     BinOptions bo;
     bo.bin_policy = Policy::kIgnore;
     const auto r = is_body ? sort_views(*m, st.time_s, angles, body.value, body.flags, bo)
@@ -190,10 +194,40 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
                   r.table.rows.size(), testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
       EXPECT_LE(testing::quantile(eb, 0.5), 0.02) << c.name;
       EXPECT_LE(testing::quantile(eb, 0.95), 0.05) << c.name;
-      EXPECT_GE(eb.size(), r.table.rows.size() / 3) << c.name;
-      EXPECT_GT(r_body_rpm, 0.8) << c.name;
+      EXPECT_GE(eb.size(), r.table.rows.size() / 2) << c.name;
     }
     if (GetParam() == 1 && !is_body) write_sort_png(::testing::TempDir() + "/phantom_irregular.png", up, *m, r);
+  }
+  if (c.name == "regular" || c.name == "truncation") {
+    // The seed's outline count stays available: over the views it bins it meets the
+    // contract on the regular case (measured median 0.006, p95 0.025); it loses the
+    // truncated views (flagged tracking lost). Auto keeps the best quality, here the rows.
+    BodyAreaOptions oo;
+    oo.region = BodyRegion::kOutline;
+    const auto so = body_area_signal(st, oo);
+    std::size_t lost = 0;
+    for (auto f : so.flags) lost += (f & kSignalTrackingLost) ? 1 : 0;
+    if (c.name == "truncation") {
+      EXPECT_GT(lost, so.size() / 4) << "truncated views must be flagged";
+    } else {
+      EXPECT_EQ(so.unit, "pixels (outline)");
+      EXPECT_EQ(lost, 0u);
+      const auto mo = find_extrema(so);
+      BinOptions bo;
+      bo.bin_policy = Policy::kIgnore;
+      const auto r = sort_views(mo, st.time_s, angles, so.value, so.flags, bo);
+      std::vector<double> eo;
+      for (std::size_t i = 0; i < r.table.rows.size(); ++i)
+        if (r.table.rows[i].bin >= 0 && !states[i].irregular)
+          eo.push_back(testing::phase_distance(r.table.rows[i].phase, states[i].phase));
+      std::printf("%s: outline over %zu binned views: median %.4f p95 %.4f\n", c.name.c_str(), eo.size(),
+                  testing::quantile(eo, 0.5), testing::quantile(eo, 0.95));
+      EXPECT_LE(testing::quantile(eo, 0.5), 0.02);
+      EXPECT_LE(testing::quantile(eo, 0.95), 0.05);
+      BodyAreaOptions ao;
+      ao.region = BodyRegion::kAuto;
+      EXPECT_EQ(body_area_signal(st, ao).unit, body.unit);
+    }
   }
   {
     // Amplitude binning by the RPM: exhale bins 0..4 from high to low state, inhale bins
