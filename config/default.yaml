@@ -81,8 +81,9 @@ sorting:
   max_gap_deg: 40
   # What a bin that cannot support a reconstruction is: warn | error | ignore.
   bin_policy: warn
-  # Body-area signal: outline (pixels inside the body outline) | lung | auto.
-  body_region: outline
+  # Body-area signal: rows (attenuation per detector row, sees the diaphragm at every
+  # angle) | outline (pixels inside the body outline) | lung | auto (best quality).
+  body_region: rows
   # Harmonics of the gantry angle removed from the body-area signal. Range 0..20.
   angle_harmonics: 4
 

@@ -161,9 +161,10 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     stack.time_s = t_scan;
     sorting::BodyAreaOptions bo;
     const std::string region = st.get_string("sorting.body_region");
-    bo.region = region == "lung"   ? sorting::BodyRegion::kLung
-                : region == "auto" ? sorting::BodyRegion::kAuto
-                                   : sorting::BodyRegion::kOutline;
+    bo.region = region == "lung"      ? sorting::BodyRegion::kLung
+                : region == "auto"    ? sorting::BodyRegion::kAuto
+                : region == "outline" ? sorting::BodyRegion::kOutline
+                                      : sorting::BodyRegion::kRows;
     bo.angle_harmonics = static_cast<int>(st.get_int("sorting.angle_harmonics"));
     try {
       body = sorting::body_area_signal(stack, bo);

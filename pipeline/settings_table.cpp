@@ -68,8 +68,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "a bin whose largest angular gap exceeds this cannot support a reconstruction"},
       {"sorting.bin_policy", T::String, "warn", 1, kNoRange, "", "warn|error|ignore",
        "what a bin that cannot support a reconstruction is"},
-      {"sorting.body_region", T::String, "outline", 1, kNoRange, "", "outline|lung|auto",
-       "body-area signal: pixels inside the body outline, the lung pixels inside it, or the better of both"},
+      {"sorting.body_region", T::String, "rows", 1, kNoRange, "", "rows|outline|lung|auto",
+       "body-area signal: attenuation per detector row (sees the diaphragm at every angle), pixels inside "
+       "the body outline, the lung pixels inside it, or the best of the three"},
       {"sorting.angle_harmonics", T::Int, "4", 0, 20, "", "",
        "harmonics of the gantry angle removed from the body-area signal"},
       {"fdk.size_xy", T::Int, "256", 8, 4096, "voxels", "", "FDK grid: voxels along x and y (centred on the isocentre)"},

@@ -378,7 +378,16 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
   if (r1 - r0 < 1) throw InvalidArgument("body_area_signal: empty row range");
   std::vector<double> ang(P);
   for (std::int64_t p = 0; p < P; ++p) ang[p] = stack.geometry.views[p].gantry_angle_rad;
-  if (opt.region == BodyRegion::kRows) return rows_signal(stack, opt, r0, r1, ang, raw_area);
+  // Over a part arc the harmonics of the angle are nearly polynomials in time and would
+  // follow the breathing itself: their number scales with the arc (a 40 degree arc keeps
+  // the constant only, a full turn all of them).
+  BodyAreaOptions o = opt;
+  {
+    const ScanArc arc = scan_arc(ang);
+    const double f = arc.full ? 1.0 : std::clamp(arc.arc_rad / detail::kTwoPi, 0.0, 1.0);
+    o.angle_harmonics = std::max(0, static_cast<int>(std::floor(std::max(0, opt.angle_harmonics) * f + 1e-9)));
+  }
+  if (o.region == BodyRegion::kRows) return rows_signal(stack, o, r0, r1, ang, raw_area);
   double thr = opt.threshold;
   if (!(thr >= 0)) thr = 0.25 * otsu_threshold(stack, r0, r1);
   if (!std::isfinite(thr)) throw InvalidArgument("body_area_signal: projections hold no finite contrast");
@@ -451,7 +460,7 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
     // Lungs: inside the outline, below an inner threshold that follows the angle
     // smoothly (each view's Otsu threshold, fitted on harmonics of the angle, so that
     // the threshold does not jump from view to view).
-    const auto res = remove_angle_trend(tin, ang, opt.angle_harmonics);
+    const auto res = remove_angle_trend(tin, ang, o.angle_harmonics);
     std::vector<double> tin_s(P, kNaN);
     for (std::int64_t p = 0; p < P; ++p) tin_s[p] = tin[p] - res[p];
     parallel_for(P, [&](std::int64_t b, std::int64_t e) {
@@ -480,7 +489,7 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
     s.unit = unit;
     s.clock = "scan";
     s.time_s = stack.time_s;
-    s.value = remove_angle_trend(a, ang, opt.angle_harmonics);
+    s.value = remove_angle_trend(a, ang, o.angle_harmonics);
     if (opt.equalise_angle_gain) {
       // The breathing swing of a count depends on the angle too (an AP chest-wall motion
       // barely changes an AP view's outline): divide by the swing's smooth angular
@@ -592,7 +601,7 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
     }
     std::vector<double> raw_rows;
     try {
-      auto c = rows_signal(stack, opt, r0, r1, ang, &raw_rows);
+      auto c = rows_signal(stack, o, r0, r1, ang, &raw_rows);
       if (c.quality >= chosen.quality) {
         if (raw_area) *raw_area = raw_rows;
         return c;

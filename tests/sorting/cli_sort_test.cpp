@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -20,7 +21,7 @@ namespace {
 
 namespace fs = std::filesystem;
 
-std::vector<double> truth_phase(const fs::path& views_csv) {
+std::vector<double> truth_column(const fs::path& views_csv, const std::string& name) {
   std::ifstream f(views_csv);
   std::string line;
   std::getline(f, line);
@@ -30,8 +31,8 @@ std::vector<double> truth_phase(const fs::path& views_csv) {
     std::string c;
     while (std::getline(ss, c, ',')) head.push_back(c);
   }
-  const int col = static_cast<int>(std::find(head.begin(), head.end(), "phase") - head.begin());
-  EXPECT_LT(col, static_cast<int>(head.size())) << "truth/views.csv has no phase column: " << line;
+  const int col = static_cast<int>(std::find(head.begin(), head.end(), name) - head.begin());
+  EXPECT_LT(col, static_cast<int>(head.size())) << "truth/views.csv has no " << name << " column: " << line;
   std::vector<double> out;
   while (std::getline(f, line)) {
     std::stringstream ss(line);
@@ -39,6 +40,13 @@ std::vector<double> truth_phase(const fs::path& views_csv) {
     for (int i = 0; std::getline(ss, c, ','); ++i)
       if (i == col) out.push_back(std::stod(c));
   }
+  return out;
+}
+
+std::vector<double> truth_phase(const fs::path& views_csv) { return truth_column(views_csv, "phase"); }
+std::vector<bool> truth_irregular(const fs::path& views_csv) {
+  std::vector<bool> out;
+  for (double v : truth_column(views_csv, "irregular")) out.push_back(v != 0);
   return out;
 }
 
@@ -85,24 +93,41 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   EXPECT_LE(testing::quantile(e, 0.5), 0.02);
   EXPECT_LE(testing::quantile(e, 0.95), 0.05);
   EXPECT_NE(buf.str().find("\"method\": \"ttlin\""), std::string::npos);
-  if (preset == "tiny") {
-    // The body-area signal through the same files, judged over the views it bins. (The
-    // irregular preset at this preset's 2 views/s and 3.1 mm pixels bins 35 views at a
-    // p95 of 0.051; phantom_test holds the irregular case at 6 views/s, 2 mm pixels.)
+  {
+    // The body-area signal agrees with the RPM on every preset (measured 0.995-0.998;
+    // the short arc's was 0.34 while all angle harmonics were removed over its 40 deg).
+    const std::string key = "\"rpm/body-area\": ";
+    const auto at = buf.str().find(key);
+    ASSERT_NE(at, std::string::npos) << "sort.json has no rpm/body-area correlation";
+    EXPECT_GT(std::stod(buf.str().substr(at + key.size(), 12)), 0.95) << preset;
+  }
+  if (preset == "tiny" || preset == "irregular") {
+    // The body-area signal (the default region: attenuation per detector row) through
+    // the same files, judged over every view outside the truth's irregular cycles and
+    // over the views it bins.
     pipeline::SortArgs sb = sa;
     sb.out = (dir / "sorted_body").string();
     sb.signal = "body-area";
     sb.cine.clear();
     ASSERT_EQ(pipeline::run_sort(ctx, sb), 0);
     const auto tb = read_phase_csv((dir / "sorted_body" / "phases.csv").string());
-    std::vector<double> eb;
-    for (std::size_t i = 0; i < truth.size(); ++i)
-      if (tb.rows[i].bin >= 0) eb.push_back(testing::phase_distance(tb.rows[i].phase, truth[i]));
-    std::printf("%s: body-area over %zu binned views: median %.4f p95 %.4f\n", preset.c_str(), eb.size(),
+    const auto irregular = truth_irregular(dir / "acq" / "truth" / "views.csv");
+    ASSERT_EQ(irregular.size(), truth.size());
+    std::vector<double> eb, ea;
+    for (std::size_t i = 0; i < truth.size(); ++i) {
+      const double d =
+          std::isfinite(tb.rows[i].phase) ? testing::phase_distance(tb.rows[i].phase, truth[i]) : 0.5;
+      if (!irregular[i]) ea.push_back(d);
+      if (tb.rows[i].bin >= 0) eb.push_back(d);
+    }
+    std::printf("%s: body-area over %zu regular views: median %.4f p95 %.4f; over %zu binned views: median %.4f p95 %.4f\n",
+                preset.c_str(), ea.size(), testing::quantile(ea, 0.5), testing::quantile(ea, 0.95), eb.size(),
                 testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
+    EXPECT_LE(testing::quantile(ea, 0.5), 0.02);
+    EXPECT_LE(testing::quantile(ea, 0.95), 0.05);
     EXPECT_LE(testing::quantile(eb, 0.5), 0.02);
     EXPECT_LE(testing::quantile(eb, 0.95), 0.05);
-    EXPECT_GE(eb.size(), truth.size() / 3);
+    EXPECT_GE(eb.size(), truth.size() / 2);
   }
   if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
 }
