@@ -1,5 +1,9 @@
 #include <algorithm>
 #include <cmath>
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#define CT4D_RECON_X86 1
+#endif
 
 #include "ct4d/core/errors.hpp"
 #include "recon_internal.hpp"
@@ -18,6 +22,51 @@ void keep_nonneg(double a, double b, double& lo, double& hi) {
   if (b > 0) lo = std::max(lo, r);
   else hi = std::min(hi, r);
 }
+
+
+/// One column of the axial backprojection: out[k] += wt * bilinear(v = vb + k*dv) over
+/// the transposed, zero-bordered view (columns c0 and c1 = c0 + pv, weight a between).
+inline void column_scalar(const float* c0, const float* c1, float a, float wt, float fvb, float fdv, float vmax, float* out,
+                          std::int64_t k0, std::int64_t k1) {
+  for (std::int64_t k = k0; k <= k1; ++k) {
+    // Clamped so that float rounding at the interval ends cannot leave the border.
+    const float v = std::min(std::max(fvb + fdv * static_cast<float>(k), 0.0f), vmax);
+    const std::int64_t iv = static_cast<std::int64_t>(v);
+    const float bb = v - static_cast<float>(iv);
+    const float t0 = c0[iv] + a * (c1[iv] - c0[iv]);
+    const float t1 = c0[iv + 1] + a * (c1[iv + 1] - c0[iv + 1]);
+    out[k] += wt * (t0 + bb * (t1 - t0));
+  }
+}
+
+#ifdef CT4D_RECON_X86
+/// The same with AVX2 gathers, 8 voxels at a time (chosen at run time by cpu support).
+__attribute__((target("avx2,fma"))) void column_avx2(const float* c0, const float* c1, float a, float wt, float fvb, float fdv,
+                                                       float vmax, float* out, std::int64_t k0, std::int64_t k1) {
+  const __m256 va = _mm256_set1_ps(a), vw = _mm256_set1_ps(wt), vb = _mm256_set1_ps(fvb), vd = _mm256_set1_ps(fdv);
+  const __m256 vmx = _mm256_set1_ps(vmax), zero = _mm256_setzero_ps(), eight = _mm256_set1_ps(8.f);
+  __m256 kf = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(k0)), _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7));
+  std::int64_t k = k0;
+  for (; k + 7 <= k1; k += 8) {
+    __m256 v = _mm256_min_ps(_mm256_max_ps(_mm256_fmadd_ps(vd, kf, vb), zero), vmx);
+    const __m256i iv = _mm256_cvttps_epi32(v);
+    const __m256 bb = _mm256_sub_ps(v, _mm256_cvtepi32_ps(iv));
+    const __m256 g00 = _mm256_i32gather_ps(c0, iv, 4), g10 = _mm256_i32gather_ps(c1, iv, 4);
+    const __m256 g01 = _mm256_i32gather_ps(c0 + 1, iv, 4), g11 = _mm256_i32gather_ps(c1 + 1, iv, 4);
+    const __m256 t0 = _mm256_fmadd_ps(va, _mm256_sub_ps(g10, g00), g00);
+    const __m256 t1 = _mm256_fmadd_ps(va, _mm256_sub_ps(g11, g01), g01);
+    const __m256 val = _mm256_fmadd_ps(bb, _mm256_sub_ps(t1, t0), t0);
+    _mm256_storeu_ps(out + k, _mm256_fmadd_ps(vw, val, _mm256_loadu_ps(out + k)));
+    kf = _mm256_add_ps(kf, eight);
+  }
+  column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k, k1);
+}
+
+bool have_avx2() {
+  static const bool ok = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma");
+  return ok;
+}
+#endif
 
 }  // namespace
 
@@ -46,6 +95,9 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
           for (std::int64_t i = 0; i < nu; ++i) dst[(i + 1) * pv + j + 1] = src[j * nu + i];
       }
     });
+#ifdef CT4D_RECON_X86
+    const bool avx2 = have_avx2();
+#endif
     parallel_for(ny, [&](std::int64_t b, std::int64_t e) {
       std::vector<float> acc(static_cast<std::size_t>(nx * nz));
       for (std::int64_t j = b; j < e; ++j) {
@@ -75,15 +127,12 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
             const float fvb = static_cast<float>(vb + 1.0), fdv = static_cast<float>(dv);
             const float vmax = static_cast<float>(nv) + 0.999f;
             float* out = acc.data() + i * nz;
-            for (std::int64_t k = k0; k <= k1; ++k) {
-              // Clamped so that float rounding at the interval ends cannot leave the border.
-              const float v = std::min(std::max(fvb + fdv * static_cast<float>(k), 0.0f), vmax);
-              const std::int64_t iv = static_cast<std::int64_t>(v);
-              const float bb = v - static_cast<float>(iv);
-              const float t0 = c0[iv] + a * (c1[iv] - c0[iv]);
-              const float t1 = c0[iv + 1] + a * (c1[iv + 1] - c0[iv + 1]);
-              out[k] += wt * (t0 + bb * (t1 - t0));
-            }
+#ifdef CT4D_RECON_X86
+            if (avx2) column_avx2(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
+            else column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
+#else
+            column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
+#endif
           }
         }
         for (std::int64_t i = 0; i < nx; ++i)
