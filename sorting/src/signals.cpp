@@ -299,9 +299,20 @@ BreathingSignal rows_signal(const ProjectionStack& stack, const BodyAreaOptions&
       for (std::int64_t p = 0; p < P; ++p) x[p * n + k] = d[p];
     }
   });
-  for (std::int64_t p = 0; p < P; ++p)
-    for (std::size_t k = 0; k < n; ++k)
+  // The common mode (the same change on every row) is not breathing, which moves
+  // attenuation between rows at the diaphragm: it is the body's width as the angle
+  // turns, sharp where a body wider than the field starts to be cut by the detector
+  // edge, and the exposure of the view. Each view loses its mean over the rows.
+  for (std::int64_t p = 0; p < P; ++p) {
+    double mean = 0;
+    for (std::size_t k = 0; k < n; ++k) {
       if (!std::isfinite(x[p * n + k])) view_ok[p] = 0;
+      mean += x[p * n + k];
+    }
+    if (!view_ok[p]) continue;
+    mean /= static_cast<double>(n);
+    for (std::size_t k = 0; k < n; ++k) x[p * n + k] -= mean;
+  }
   // First principal component of the rows by power iteration on X^T X.
   std::vector<double> w(n, 1.0 / std::sqrt(static_cast<double>(n))), xw(P, 0.0), w2(n);
   for (int it = 0; it < 300; ++it) {

@@ -101,10 +101,13 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
     ASSERT_NE(at, std::string::npos) << "sort.json has no rpm/body-area correlation";
     EXPECT_GT(std::stod(buf.str().substr(at + key.size(), 12)), 0.95) << preset;
   }
-  if (preset == "tiny" || preset == "irregular") {
+  if (preset != "few-views" && preset != "short-arc") {
     // The body-area signal (the default region: attenuation per detector row) through
     // the same files, judged over every view outside the truth's irregular cycles and
-    // over the views it bins.
+    // over the views it bins. Measured (all views / binned): tiny 0.005, 0.026 / 0.004,
+    // 0.014; irregular 0.012, 0.033 / 0.012, 0.028; truncation 0.005, 0.034 / 0.004,
+    // 0.013; half-fan p95 0.030 / 0.016; low-dose 0.024 / 0.018. (The short arc's 1.7
+    // cycles and the few-views preset's 40 views are mostly extrapolated: not judged.)
     pipeline::SortArgs sb = sa;
     sb.out = (dir / "sorted_body").string();
     sb.signal = "body-area";
@@ -132,7 +135,7 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
 }
 
-INSTANTIATE_TEST_SUITE_P(Presets, SortingCli, ::testing::Values("tiny", "irregular", "few-views", "short-arc"));
+INSTANTIATE_TEST_SUITE_P(Presets, SortingCli, ::testing::Values("tiny", "irregular", "few-views", "short-arc", "large-motion", "truncation", "bad-pixels", "half-fan", "low-dose"));
 
 }  // namespace
 }  // namespace ct4d::sorting

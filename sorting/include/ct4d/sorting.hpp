@@ -222,7 +222,9 @@ enum class BodyRegion {
              ///< projected lungs, which grow as the diaphragm descends
   /// The attenuation per detector row: each row's sum of line integrals (for a near-
   /// parallel beam the integral of mu over that axial slab, nearly independent of the
-  /// gantry angle), the angle trend removed per row, the rows combined with the weights
+  /// gantry angle), the angle trend removed per row and the common mode of the rows per
+  /// view (the body's width, cut where the field truncates it, and the view's exposure:
+  /// not breathing, which moves attenuation between rows), the rows combined with the weights
   /// of their first principal component. The rows the diaphragm crosses dominate: the
   /// lungs' region grows over the liver on inhale at EVERY angle, and a body wider than
   /// the field (truncation) still keeps its lungs on the detector.
