@@ -40,26 +40,34 @@ inline void column_scalar(const float* c0, const float* c1, float a, float wt, f
 }
 
 #ifdef CT4D_RECON_X86
-/// The same with AVX2 gathers, 8 voxels at a time (chosen at run time by cpu support).
+/// The same with AVX2: the column pair is first blended along u into h (contiguous,
+/// vectorised), then each voxel needs two gathers from h. `h` holds pv floats.
 __attribute__((target("avx2,fma"))) void column_avx2(const float* c0, const float* c1, float a, float wt, float fvb, float fdv,
-                                                       float vmax, float* out, std::int64_t k0, std::int64_t k1) {
-  const __m256 va = _mm256_set1_ps(a), vw = _mm256_set1_ps(wt), vb = _mm256_set1_ps(fvb), vd = _mm256_set1_ps(fdv);
+                                                       float vmax, float* out, std::int64_t k0, std::int64_t k1, float* h) {
+  const float va_ = std::min(std::max(fvb + fdv * static_cast<float>(k0), 0.0f), vmax);
+  const float vb_ = std::min(std::max(fvb + fdv * static_cast<float>(k1), 0.0f), vmax);
+  const std::int64_t r0 = static_cast<std::int64_t>(std::min(va_, vb_));
+  const std::int64_t r1 = static_cast<std::int64_t>(std::max(va_, vb_)) + 1;
+  for (std::int64_t r = r0; r <= r1; ++r) h[r] = c0[r] + a * (c1[r] - c0[r]);
+  const __m256 vw = _mm256_set1_ps(wt), vb = _mm256_set1_ps(fvb), vd = _mm256_set1_ps(fdv);
   const __m256 vmx = _mm256_set1_ps(vmax), zero = _mm256_setzero_ps(), eight = _mm256_set1_ps(8.f);
   __m256 kf = _mm256_add_ps(_mm256_set1_ps(static_cast<float>(k0)), _mm256_setr_ps(0, 1, 2, 3, 4, 5, 6, 7));
   std::int64_t k = k0;
   for (; k + 7 <= k1; k += 8) {
-    __m256 v = _mm256_min_ps(_mm256_max_ps(_mm256_fmadd_ps(vd, kf, vb), zero), vmx);
+    const __m256 v = _mm256_min_ps(_mm256_max_ps(_mm256_fmadd_ps(vd, kf, vb), zero), vmx);
     const __m256i iv = _mm256_cvttps_epi32(v);
     const __m256 bb = _mm256_sub_ps(v, _mm256_cvtepi32_ps(iv));
-    const __m256 g00 = _mm256_i32gather_ps(c0, iv, 4), g10 = _mm256_i32gather_ps(c1, iv, 4);
-    const __m256 g01 = _mm256_i32gather_ps(c0 + 1, iv, 4), g11 = _mm256_i32gather_ps(c1 + 1, iv, 4);
-    const __m256 t0 = _mm256_fmadd_ps(va, _mm256_sub_ps(g10, g00), g00);
-    const __m256 t1 = _mm256_fmadd_ps(va, _mm256_sub_ps(g11, g01), g01);
-    const __m256 val = _mm256_fmadd_ps(bb, _mm256_sub_ps(t1, t0), t0);
+    const __m256 g0 = _mm256_i32gather_ps(h, iv, 4), g1 = _mm256_i32gather_ps(h + 1, iv, 4);
+    const __m256 val = _mm256_fmadd_ps(bb, _mm256_sub_ps(g1, g0), g0);
     _mm256_storeu_ps(out + k, _mm256_fmadd_ps(vw, val, _mm256_loadu_ps(out + k)));
     kf = _mm256_add_ps(kf, eight);
   }
-  column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k, k1);
+  for (; k <= k1; ++k) {
+    const float v = std::min(std::max(fvb + fdv * static_cast<float>(k), 0.0f), vmax);
+    const std::int64_t iv = static_cast<std::int64_t>(v);
+    const float bb = v - static_cast<float>(iv);
+    out[k] += wt * (h[iv] + bb * (h[iv + 1] - h[iv]));
+  }
 }
 
 bool have_avx2() {
@@ -99,7 +107,7 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
     const bool avx2 = have_avx2();
 #endif
     parallel_for(ny, [&](std::int64_t b, std::int64_t e) {
-      std::vector<float> acc(static_cast<std::size_t>(nx * nz));
+      std::vector<float> acc(static_cast<std::size_t>(nx * nz)), hbuf(static_cast<std::size_t>(pv));
       for (std::int64_t j = b; j < e; ++j) {
         std::fill(acc.begin(), acc.end(), 0.f);
         const double dj = static_cast<double>(j);
@@ -128,7 +136,7 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
             const float vmax = static_cast<float>(nv) + 0.999f;
             float* out = acc.data() + i * nz;
 #ifdef CT4D_RECON_X86
-            if (avx2) column_avx2(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
+            if (avx2) column_avx2(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1, hbuf.data());
             else column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
 #else
             column_scalar(c0, c1, a, wt, fvb, fdv, vmax, out, k0, k1);
