@@ -371,5 +371,105 @@ TEST(SortingOutput, CsvRoundTripAndPng) {
   EXPECT_THROW(write_phase_csv("/nonexistent-dir/x.csv", r.table), InputError);
 }
 
+// A stack whose rows carry a diaphragm edge that moves with breathing, under an angle
+// dependence of the body's width and a per-view common offset that jumps where a wide
+// body starts to be cut by the detector edge (truncation), plus noise.
+ProjectionStack diaphragm_stack(int views, double period_s, std::vector<double>* truth_s) {
+  const int nu = 64, nv = 48;
+  ProjectionStack st;
+  st.geometry.detector = DetectorGrid::centred(nu, nv, 4.0, 4.0);
+  std::uint32_t seed = 7;
+  auto noise = [&seed]() {
+    seed = seed * 1664525u + 1013904223u;
+    return (static_cast<double>(seed >> 8) / 16777216.0 - 0.5) * 0.02;
+  };
+  for (int p = 0; p < views; ++p) {
+    ViewGeometry g;
+    g.gantry_angle_rad = -kPi + 2 * kPi * p / views;
+    st.geometry.views.push_back(g);
+    st.time_s.push_back(60.0 * p / views);
+  }
+  st.allocate(0.f);
+  for (int p = 0; p < views; ++p) {
+    const double a = st.geometry.views[p].gantry_angle_rad, t = st.time_s[p];
+    const double c = std::cos(kPi * t / period_s);
+    const double s = c * c;  // 1 at end inhale (t = 0, T, ...)
+    truth_s->push_back(s);
+    const double d = 20.0 - 6.0 * s;  // the diaphragm row: inferior (lower row) on inhale
+    const double half = 18 + 8 * std::abs(std::cos(a));  // body half width (columns)
+    const double common = (std::abs(a) < 1.0 ? 0.4 : 0.0) + 0.1 * std::sin(a);
+    float* v = st.view(p);
+    for (int j = 0; j < nv; ++j)
+      for (int i = 0; i < nu; ++i) {
+        double x = 0;
+        if (std::abs(i - 31.5) < half) {
+          const double liver = std::clamp(d - j, 0.0, 1.0);  // partial volume at the edge
+          x = 1.0 + 2.0 * liver;
+        }
+        v[j * nu + i] = static_cast<float>(x + common + noise());
+      }
+  }
+  return st;
+}
+
+TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
+  std::vector<double> truth;
+  ProjectionStack st = diaphragm_stack(240, 4.0, &truth);
+  // A dead row and a dead view.
+  for (int p = 0; p < st.count(); ++p)
+    for (int i = 0; i < st.nu(); ++i) st.view(p)[30 * st.nu() + i] = NAN;
+  for (std::int64_t k = 0; k < st.nu() * st.nv(); ++k) st.view(100)[k] = NAN;
+  std::vector<double> raw;
+  const auto sig = body_area_signal(st, BodyAreaOptions{}, &raw);
+  ASSERT_EQ(sig.size(), truth.size());
+  ASSERT_EQ(raw.size(), truth.size());
+  EXPECT_EQ(sig.unit, "line integral x pixels (rows)");
+  EXPECT_TRUE(sig.flags[100] & kSignalTrackingLost);
+  EXPECT_FALSE(std::isfinite(sig.value[100]));
+  std::size_t lost = 0;
+  for (auto f : sig.flags) lost += (f & kSignalTrackingLost) ? 1 : 0;
+  EXPECT_EQ(lost, 1u);  // the dead row is left out, not counted against every view
+  // Larger when inhaled, at every angle: correlation with the truth per quarter turn.
+  for (int q = 0; q < 4; ++q) {
+    std::vector<double> a, b;
+    for (int p = q * 60; p < (q + 1) * 60; ++p)
+      if (std::isfinite(sig.value[p])) {
+        a.push_back(sig.value[p]);
+        b.push_back(truth[p]);
+      }
+    double ma = 0, mb = 0, sab = 0, saa = 0, sbb = 0;
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      ma += a[i] / a.size();
+      mb += b[i] / b.size();
+    }
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      sab += (a[i] - ma) * (b[i] - mb);
+      saa += (a[i] - ma) * (a[i] - ma);
+      sbb += (b[i] - mb) * (b[i] - mb);
+    }
+    EXPECT_GT(sab / std::sqrt(saa * sbb), 0.99) << "quarter " << q;
+  }
+  // Phase over every view against the truth (end inhale at t = 0, 4, 8 ... s).
+  const auto m = find_extrema(sig);
+  std::vector<double> e;
+  for (std::size_t p = 0; p < truth.size(); ++p) {
+    if (p == 100) continue;
+    const double ph = phase_at(m, st.time_s[p], PhaseMethod::kLinear);
+    const double tp = st.time_s[p] / 4.0 - std::floor(st.time_s[p] / 4.0);
+    e.push_back(std::isfinite(ph) ? phase_distance(ph, tp) : 0.5);
+  }
+  EXPECT_LE(quantile(e, 0.5), 0.02);
+  EXPECT_LE(quantile(e, 0.95), 0.05);
+  // The seed's outline count cannot see this motion (the outline does not move): the
+  // rows region is what sees it; auto keeps the rows here.
+  BodyAreaOptions ao;
+  ao.region = BodyRegion::kAuto;
+  EXPECT_EQ(body_area_signal(st, ao).unit, sig.unit);
+  // Every row dead: a typed error, not a silent zero.
+  ProjectionStack dead = st;
+  std::fill(dead.data.begin(), dead.data.end(), NAN);
+  EXPECT_THROW(body_area_signal(dead), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace ct4d::sorting
