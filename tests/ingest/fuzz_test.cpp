@@ -4,7 +4,8 @@
 // error; any other exception (bad_alloc, out_of_range, ...) fails the test, and crashes,
 // hangs and leaks are caught by the sanitizer build and ctest's timeout.
 //
-// Iterations per parser: CT4D_FUZZ_ITERATIONS (environment), else the compiled default.
+// Iterations per parser: CT4D_FUZZ_ITERATIONS (environment), else the compiled default;
+// CT4D_FUZZ_SEED picks another random stream.
 
 #include <gtest/gtest.h>
 
@@ -96,9 +97,15 @@ Bytes mutate(const Bytes& seed, const std::vector<Bytes>& pool, std::mt19937_64&
   return b;
 }
 
+/// CT4D_FUZZ_SEED (environment) shifts every parser's random stream (other mutants).
+unsigned seed_offset() {
+  const char* e = std::getenv("CT4D_FUZZ_SEED");
+  return e ? static_cast<unsigned>(std::strtoul(e, nullptr, 10)) : 0u;
+}
+
 template <class Parse>
 void fuzz(const char* what, const std::vector<Bytes>& seeds, Parse parse, unsigned seed) {
-  std::mt19937_64 rng(seed);
+  std::mt19937_64 rng(seed + 1000003ull * seed_offset());
   const long n = iterations();
   long refused = 0, accepted = 0;
   for (const auto& s : seeds) {
