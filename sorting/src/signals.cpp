@@ -251,8 +251,8 @@ double otsu_of(const std::vector<float>& v) {
 namespace {
 
 // The row-attenuation surrogate (BodyRegion::kRows) over rows [r0, r1).
-BreathingSignal rows_signal(const ProjectionStack& stack, const BodyAreaOptions& opt, std::int64_t r0,
-                            std::int64_t r1, const std::vector<double>& ang, std::vector<double>* raw_total) {
+BreathingSignal rows_signal(const ProjectionStack& stack, const BodyAreaOptions& opt, std::int64_t r0, std::int64_t r1,
+                            const std::vector<double>& ang, std::vector<double>* raw_total) {
   const std::int64_t P = stack.count(), nu = stack.nu();
   const std::int64_t rows = r1 - r0;
   // Row sums per view (P x rows, row fastest); a row with fewer than half its pixels

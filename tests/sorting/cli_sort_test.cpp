@@ -43,7 +43,9 @@ std::vector<double> truth_column(const fs::path& views_csv, const std::string& n
   return out;
 }
 
-std::vector<double> truth_phase(const fs::path& views_csv) { return truth_column(views_csv, "phase"); }
+std::vector<double> truth_phase(const fs::path& views_csv) {
+  return truth_column(views_csv, "phase");
+}
 std::vector<bool> truth_irregular(const fs::path& views_csv) {
   std::vector<bool> out;
   for (double v : truth_column(views_csv, "irregular")) out.push_back(v != 0);
@@ -118,14 +120,14 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
     ASSERT_EQ(irregular.size(), truth.size());
     std::vector<double> eb, ea;
     for (std::size_t i = 0; i < truth.size(); ++i) {
-      const double d =
-          std::isfinite(tb.rows[i].phase) ? testing::phase_distance(tb.rows[i].phase, truth[i]) : 0.5;
+      const double d = std::isfinite(tb.rows[i].phase) ? testing::phase_distance(tb.rows[i].phase, truth[i]) : 0.5;
       if (!irregular[i]) ea.push_back(d);
       if (tb.rows[i].bin >= 0) eb.push_back(d);
     }
-    std::printf("%s: body-area over %zu regular views: median %.4f p95 %.4f; over %zu binned views: median %.4f p95 %.4f\n",
-                preset.c_str(), ea.size(), testing::quantile(ea, 0.5), testing::quantile(ea, 0.95), eb.size(),
-                testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
+    std::printf(
+        "%s: body-area over %zu regular views: median %.4f p95 %.4f; over %zu binned views: median %.4f p95 %.4f\n",
+        preset.c_str(), ea.size(), testing::quantile(ea, 0.5), testing::quantile(ea, 0.95), eb.size(),
+        testing::quantile(eb, 0.5), testing::quantile(eb, 0.95));
     EXPECT_LE(testing::quantile(ea, 0.5), 0.02);
     EXPECT_LE(testing::quantile(ea, 0.95), 0.05);
     EXPECT_LE(testing::quantile(eb, 0.5), 0.02);
@@ -135,7 +137,9 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
 }
 
-INSTANTIATE_TEST_SUITE_P(Presets, SortingCli, ::testing::Values("tiny", "irregular", "few-views", "short-arc", "large-motion", "truncation", "bad-pixels", "half-fan", "low-dose"));
+INSTANTIATE_TEST_SUITE_P(Presets, SortingCli,
+                         ::testing::Values("tiny", "irregular", "few-views", "short-arc", "large-motion", "truncation",
+                                           "bad-pixels", "half-fan", "low-dose"));
 
 }  // namespace
 }  // namespace ct4d::sorting

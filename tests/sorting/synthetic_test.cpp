@@ -395,7 +395,7 @@ ProjectionStack diaphragm_stack(int views, double period_s, std::vector<double>*
     const double c = std::cos(kPi * t / period_s);
     const double s = c * c;  // 1 at end inhale (t = 0, T, ...)
     truth_s->push_back(s);
-    const double d = 20.0 - 6.0 * s;  // the diaphragm row: inferior (lower row) on inhale
+    const double d = 20.0 - 6.0 * s;                     // the diaphragm row: inferior (lower row) on inhale
     const double half = 18 + 8 * std::abs(std::cos(a));  // body half width (columns)
     const double common = (std::abs(a) < 1.0 ? 0.4 : 0.0) + 0.1 * std::sin(a);
     float* v = st.view(p);
