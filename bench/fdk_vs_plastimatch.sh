@@ -17,12 +17,14 @@ rm -rf acq ing
 echo "cpu: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
 # Alternating runs (the machine may be shared): minimum and all wall times of each.
 REPS=${REPS:-3}
-t_ours=(); t_hann=(); t_pl=()
-wall() { local log=$1 s e; shift; s=$(date +%s.%N); "$@" > "$log" 2>&1; e=$(date +%s.%N); echo "$e - $s" | bc; }
+t_ours=(); t_hann=(); t_pl=(); c_ours=(); c_pl=()
+# wall seconds; CPU seconds (user + system) of the run go to $log.cpu
+wall() { local log=$1 s e; shift; s=$(date +%s.%N); /usr/bin/time -f "%U %S" -o "$log.cpu" "$@" > "$log" 2>&1; e=$(date +%s.%N); echo "$e - $s" | bc; }
+cpu_of() { awk '{print $1 + $2}' "$1.cpu"; }
 for r in $(seq $REPS); do
   t_ours+=($(wall fdk_ram-lak.log "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
-    --set fdk.spacing_z_mm=2 --set fdk.window=ram-lak fdk ing --out ct4d_ram-lak.mha))
-  t_pl+=($(wall plastimatch.log plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160"))
+    --set fdk.spacing_z_mm=2 --set fdk.window=ram-lak fdk ing --out ct4d_ram-lak.mha)); c_ours+=($(cpu_of fdk_ram-lak.log))
+  t_pl+=($(wall plastimatch.log plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160")); c_pl+=($(cpu_of plastimatch.log))
   t_hann+=($(wall fdk_hann.log "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
     --set fdk.spacing_z_mm=2 --set fdk.window=hann fdk ing --out ct4d_hann.mha))
 done
@@ -30,6 +32,7 @@ min() { printf '%s\n' "$@" | sort -g | head -1; }
 echo "ct4d fdk ram-lak: min $(min "${t_ours[@]}") s (all: ${t_ours[*]})"
 echo "ct4d fdk hann:    min $(min "${t_hann[@]}") s (all: ${t_hann[*]})"
 echo "plastimatch fdk:  min $(min "${t_pl[@]}") s (all: ${t_pl[*]})"
+echo "CPU time (user+sys): ct4d ram-lak min $(min "${c_ours[@]}") s (all: ${c_ours[*]}); plastimatch min $(min "${c_pl[@]}") s (all: ${c_pl[*]})"
 echo "last runs: ct4d $(grep -o 'filter [0-9.]* s, backprojection [0-9.]* s' fdk_ram-lak.log); plastimatch $(grep -m1 -o 'Backprojection time = [0-9.]*' plastimatch.log) s"
 echo "speed-up (min/min, ram-lak): $(echo "$(min "${t_pl[@]}") / $(min "${t_ours[@]}")" | bc -l | cut -c1-5)"
 python3 "$HERE/compare_volumes.py" acq/truth/mean_all_views.mha ct4d_ram-lak.mha ct4d_hann.mha plastimatch.mha
