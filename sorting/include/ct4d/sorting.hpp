@@ -238,11 +238,14 @@ struct BodyAreaOptions {
   double threshold = -1;    ///< line integral above which a pixel is body; < 0: 0.25 x Otsu over the scan
   int open_radius_px = 1;   ///< morphological opening (remove specks)
   int close_radius_px = 2;  ///< morphological closing (fill the outline)
-  int angle_harmonics = 4;  ///< Fourier harmonics of the gantry angle removed
+  /// Fourier harmonics of the gantry angle removed (per row for kRows); over a part arc
+  /// only floor(angle_harmonics x arc / 360 deg) of them, so the trend cannot follow breathing.
+  int angle_harmonics = 4;
   /// The breathing swing of the count depends on the angle (an AP chest-wall motion
   /// barely changes an AP view's outline, and may change sign with magnification): with
   /// a first phase, fit the signed gain g(angle) on harmonics 0..2 and weight each view
-  /// by g / (g^2 + lambda), so views that see no breathing add no noise.
+  /// by g / (g^2 + lambda), so views that see no breathing add no noise. Outline and
+  /// lung regions only (the rows' breathing gain barely depends on the angle).
   bool equalise_angle_gain = true;
   int row_begin = 0, row_end = -1;  ///< detector rows used (end -1: all)
 };
