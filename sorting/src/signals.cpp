@@ -396,7 +396,7 @@ BreathingSignal body_area_signal(const ProjectionStack& stack, const BodyAreaOpt
   {
     const ScanArc arc = scan_arc(ang);
     const double f = arc.full ? 1.0 : std::clamp(arc.arc_rad / detail::kTwoPi, 0.0, 1.0);
-    o.angle_harmonics = std::max(0, static_cast<int>(std::floor(std::max(0, opt.angle_harmonics) * f + 1e-9)));
+    o.angle_harmonics = std::max(0, static_cast<int>(std::lround(std::max(0, opt.angle_harmonics) * f)));
   }
   if (o.region == BodyRegion::kRows) return rows_signal(stack, o, r0, r1, ang, raw_area);
   double thr = opt.threshold;

@@ -239,7 +239,7 @@ struct BodyAreaOptions {
   int open_radius_px = 1;   ///< morphological opening (remove specks)
   int close_radius_px = 2;  ///< morphological closing (fill the outline)
   /// Fourier harmonics of the gantry angle removed (per row for kRows); over a part arc
-  /// only floor(angle_harmonics x arc / 360 deg) of them, so the trend cannot follow breathing.
+  /// only angle_harmonics x arc / 360 deg of them (rounded), so the trend cannot follow breathing.
   int angle_harmonics = 4;
   /// The breathing swing of the count depends on the angle (an AP chest-wall motion
   /// barely changes an AP view's outline, and may change sign with magnification): with
