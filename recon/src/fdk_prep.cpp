@@ -166,7 +166,12 @@ FdkPrep prepare_fdk(const ProjectionStack& p, const FdkOptions& opt) {
   std::nth_element(sorted_gaps.begin(), sorted_gaps.begin() + P / 2, sorted_gaps.end());
   const double median_gap = sorted_gaps[P / 2];
   const double big = gap[smax];
-  const bool full = big <= std::max(4.0 * median_gap, 5.0 * kPi / 180.0);
+  // A full turn: every gap small against the rest, or no gap wider than 45 degrees.
+  // The views of one breathing-phase bin of a full scan come in clusters with gaps of
+  // 20-40 degrees between them; they are a sparse full scan, weighted by their angular
+  // spacing (dbeta), not a short scan: Parker weights there discard data (measured on
+  // the small phantom, phase 0: NCC 0.57 with them, 0.66 without).
+  const bool full = big <= std::max(4.0 * median_gap, 5.0 * kPi / 180.0) || big <= kPi / 4;
   const bool short_scan = opt.short_scan == Toggle::On || (opt.short_scan == Toggle::Auto && !full);
   std::ostringstream notes;
 

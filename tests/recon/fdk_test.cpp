@@ -128,6 +128,29 @@ TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
   EXPECT_LT(rel_l2(bt, a.data), 1e-5);
 }
 
+// The views of one breathing-phase bin of a full scan: clusters of 4 views (1.5 degrees
+// apart) every 30 degrees, so 25.5-degree gaps all round. That is a sparse full scan:
+// auto must weight it as one (no Parker weights), and doing so is closer to the truth
+// than forcing Parker weights over the 334.5 degrees the views span.
+TEST_P(FdkBackend, PhaseBinOfAFullScanIsNotAShortScan) {
+  ProjectionStack all = make_scan(240, 360, 112, 96, 1.0);
+  std::vector<std::int64_t> bin;
+  for (std::int64_t k = 0; k < 240; ++k)
+    if (k % 20 < 4) bin.push_back(k);
+  ProjectionStack p = all.subset(bin);
+  ReconSummary s_auto, s_on;
+  const Volume v_auto = recon(p, {}, &s_auto);
+  FdkOptions on;
+  on.short_scan = Toggle::On;
+  const Volume v_on = recon(p, on, &s_on);
+  const Scores a = score(v_auto, ref()), b = score(v_on, ref());
+  std::printf("phase bin %s: auto rmse %.4f ncc %.4f; Parker forced rmse %.4f ncc %.4f\n", to_string(GetParam()).c_str(),
+              a.rmse_rel, a.ncc, b.rmse_rel, b.ncc);
+  EXPECT_FALSE(s_auto.short_scan) << s_auto.notes;
+  EXPECT_TRUE(s_on.short_scan);
+  EXPECT_LT(a.rmse_rel, b.rmse_rel);
+}
+
 INSTANTIATE_TEST_SUITE_P(Both, FdkBackend, ::testing::Values(Device::Cpu, Device::Cuda), device_name);
 
 // Limited arc (60 degrees, tomosynthesis): weighted, finite, and said so.
