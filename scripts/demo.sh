@@ -75,6 +75,6 @@ done
 
 step "6/6 DICOM export and report"
 timed export "$CT4D" export --out "$OUT/dicom" --prior "$OUT/recon/prior.mha" "${PHASES[@]}"
-python3 scripts/report.py "$OUT"
 echo "total $(( $(ms) - t0 ))" >> "$OUT/timings.txt"
+python3 scripts/report.py "$OUT"
 echo "demo: done in $(( ($(ms) - t0) / 1000 )) s. Report: $OUT/REPORT.md; DICOM: $OUT/dicom; log: $LOG"

@@ -13,6 +13,10 @@ option(CT4D_INGEST_FUZZ_SANITIZE "Build ct4d_ingest_fuzz_asan (ASan+UBSan fuzz o
 if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
   get_target_property(_ingest_sources ct4d_ingest SOURCES)
   list(TRANSFORM _ingest_sources PREPEND ${PROJECT_SOURCE_DIR}/ingest/)
+  # core's sources too (the XML reader the acquisition XML goes through), instrumented.
+  get_target_property(_core_sources ct4d_core SOURCES)
+  list(TRANSFORM _core_sources PREPEND ${PROJECT_SOURCE_DIR}/core/)
+  list(APPEND _ingest_sources ${_core_sources})
   add_executable(ct4d_ingest_fuzz_asan fuzz_test.cpp ${_ingest_sources})
   target_link_libraries(ct4d_ingest_fuzz_asan PRIVATE ct4d_core DCMTK::dcmdata nlohmann_json::nlohmann_json
                                                       GTest::gtest_main Threads::Threads)
