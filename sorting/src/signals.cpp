@@ -173,22 +173,14 @@ std::vector<double> remove_angle_trend(const std::vector<double>& value, const s
 
 namespace {
 
-// Otsu's threshold over a sample of the stack's finite pixels.
-double otsu_threshold(const ProjectionStack& st, std::int64_t r0, std::int64_t r1) {
-  std::vector<double> v;
-  const std::size_t step = std::max<std::size_t>(1, st.data.size() / 2000000);
-  const std::size_t npix = st.pixels_per_view();
-  for (std::size_t i = 0; i < st.data.size(); i += step) {
-    const std::int64_t j = static_cast<std::int64_t>((i % npix) / st.nu());
-    if (j < r0 || j >= r1) continue;
-    if (std::isfinite(st.data[i])) v.push_back(st.data[i]);
-  }
-  if (v.empty()) return kNaN;
-  const double lo = detail::percentile(v, 0.0), hi = detail::percentile(v, 0.999);
+// Otsu's threshold of values histogrammed in 256 bins over [lo, hi] (values outside
+// fall in the end bins); NaN when the range is empty.
+template <typename T>
+double otsu_in_range(const std::vector<T>& v, double lo, double hi) {
   if (!(hi > lo)) return kNaN;
   const int nb = 256;
   std::vector<double> hist(nb, 0.0);
-  for (double x : v) hist[std::clamp(static_cast<int>((x - lo) / (hi - lo) * nb), 0, nb - 1)] += 1;
+  for (T x : v) hist[std::clamp(static_cast<int>((x - lo) / (hi - lo) * nb), 0, nb - 1)] += 1;
   double total = static_cast<double>(v.size()), sum = 0;
   for (int i = 0; i < nb; ++i) sum += i * hist[i];
   double wb = 0, sb = 0, best = -1;
@@ -207,6 +199,20 @@ double otsu_threshold(const ProjectionStack& st, std::int64_t r0, std::int64_t r
     }
   }
   return lo + (best_i + 1.0) / nb * (hi - lo);
+}
+
+// Otsu's threshold over a sample of the stack's finite pixels.
+double otsu_threshold(const ProjectionStack& st, std::int64_t r0, std::int64_t r1) {
+  std::vector<double> v;
+  const std::size_t step = std::max<std::size_t>(1, st.data.size() / 2000000);
+  const std::size_t npix = st.pixels_per_view();
+  for (std::size_t i = 0; i < st.data.size(); i += step) {
+    const std::int64_t j = static_cast<std::int64_t>((i % npix) / st.nu());
+    if (j < r0 || j >= r1) continue;
+    if (std::isfinite(st.data[i])) v.push_back(st.data[i]);
+  }
+  if (v.empty()) return kNaN;
+  return otsu_in_range(v, detail::percentile(v, 0.0), detail::percentile(v, 0.999));
 }
 
 cv::Mat disk(int r) {
@@ -221,29 +227,7 @@ namespace {
 double otsu_of(const std::vector<float>& v) {
   if (v.size() < 2) return kNaN;
   const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
-  const double lo = *mn, hi = *mx;
-  if (!(hi > lo)) return kNaN;
-  const int nb = 256;
-  std::vector<double> hist(nb, 0.0);
-  for (float x : v) hist[std::clamp(static_cast<int>((x - lo) / (hi - lo) * nb), 0, nb - 1)] += 1;
-  double total = static_cast<double>(v.size()), sum = 0;
-  for (int i = 0; i < nb; ++i) sum += i * hist[i];
-  double wb = 0, sb = 0, best = -1;
-  int best_i = nb / 2;
-  for (int i = 0; i < nb; ++i) {
-    wb += hist[i];
-    if (wb <= 0) continue;
-    const double wf = total - wb;
-    if (wf <= 0) break;
-    sb += i * hist[i];
-    const double mb = sb / wb, mf = (sum - sb) / wf;
-    const double between = wb * wf * (mb - mf) * (mb - mf);
-    if (between > best) {
-      best = between;
-      best_i = i;
-    }
-  }
-  return lo + (best_i + 1.0) / nb * (hi - lo);
+  return otsu_in_range(v, *mn, *mx);
 }
 
 }  // namespace
