@@ -30,6 +30,7 @@ function(ct4d_add_test name)
   cmake_parse_arguments(T "" "TIMEOUT" "SOURCES;LIBS;LABELS" ${ARGN})
   add_executable(${name} ${T_SOURCES})
   target_link_libraries(${name} PRIVATE ${T_LIBS} GTest::gtest_main Threads::Threads)
+  target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/tests/common)
   target_compile_definitions(${name} PRIVATE CT4D_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
                                              CT4D_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
   if(NOT T_TIMEOUT)

@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include "test_util.hpp"
+
 #include <dcmtk/dcmdata/dcdeftag.h>
 #include <dcmtk/dcmdata/dcfilefo.h>
 
@@ -20,21 +22,6 @@ using namespace ct4d;
 
 namespace {
 
-fs::path temp_dir(const std::string& name) {
-  fs::path p = fs::temp_directory_path() / ("ct4d_export_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  return p;
-}
-
-std::string run(const std::string& cmd) {
-  std::string out;
-  std::unique_ptr<FILE, int (*)(FILE*)> f(popen(cmd.c_str(), "r"), pclose);
-  if (!f) return out;
-  std::array<char, 4096> b;
-  while (fgets(b.data(), b.size(), f.get())) out += b.data();
-  return out;
-}
-
 Volume test_volume() {
   Volume v(20, 16, 6, {0.8, 0.9, 2.5}, {-10.5, 20.25, -30});
   for (std::int64_t k = 0; k < 6; ++k)
@@ -46,7 +33,7 @@ Volume test_volume() {
 }  // namespace
 
 TEST(ExportCtSeries, WritesSlicesWithGeometryAndHu) {
-  const fs::path dir = temp_dir("series");
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "series");
   exporter::CtSeriesOptions o;
   o.study_instance_uid = exporter::new_uid();
   o.frame_of_reference_uid = exporter::new_uid();
@@ -89,11 +76,11 @@ TEST(ExportCtSeries, WritesSlicesWithGeometryAndHu) {
     EXPECT_NEAR(std::stod(std::string(s.c_str()).substr(4)), 0.5 * k, 1e-6);  // 10:00:SS.ffffff
   }
   // dciodvfy: no errors (warnings allowed). pydicom: rescaled HU and positions.
-  if (!run("command -v dciodvfy").empty()) {
-    const std::string out = run("dciodvfy " + r.files[0] + " 2>&1");
+  if (!test::shell("command -v dciodvfy").empty()) {
+    const std::string out = test::shell("dciodvfy " + r.files[0] + " 2>&1");
     EXPECT_EQ(out.find("Error"), std::string::npos) << out;
   }
-  if (run("python3 -c 'import pydicom' 2>&1").empty()) {
+  if (test::shell("python3 -c 'import pydicom' 2>&1").empty()) {
     const std::string py =
         "import pydicom,glob,sys\n"
         "fs=sorted(glob.glob('" + dir.string() + "/*.dcm'))\n"
@@ -102,7 +89,7 @@ TEST(ExportCtSeries, WritesSlicesWithGeometryAndHu) {
         "a=ds[2].pixel_array*float(ds[2].RescaleSlope)+float(ds[2].RescaleIntercept)\n"
         "print(len(ds), a.shape[0], a.shape[1], a[3,4], ds[0].SeriesDescription, ds[5].AcquisitionTime)\n";
     std::ofstream(dir / "check.py") << py;
-    const std::string out = run("python3 " + (dir / "check.py").string() + " 2>&1");
+    const std::string out = test::shell("python3 " + (dir / "check.py").string() + " 2>&1");
     // Row 3, column 4 of slice 2: -1000 + 37*4 + 11*3 + 600 = -219.
     EXPECT_EQ(out, "6 16 20 -219.0 CT 30% 100002.500000\n") << out;
   }
@@ -113,7 +100,7 @@ TEST(ExportCtSeries, RefusesBadUidsAndNonEmptyTarget) {
   exporter::CtSeriesOptions o;
   o.study_instance_uid = "1.2.3";
   o.frame_of_reference_uid = "not-a-uid";
-  const fs::path dir = temp_dir("bad");
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "bad");
   EXPECT_THROW(exporter::write_ct_series(test_volume(), dir.string(), o), InvalidArgument);
   o.frame_of_reference_uid = "1.2.4";
   fs::create_directories(dir);
@@ -129,7 +116,7 @@ TEST(ExportCtSeries, ClampsAndCountsOutOfRange) {
   Volume v = test_volume();
   v.at(0, 0, 0) = -3000;
   v.at(1, 0, 0) = std::nanf("");
-  const fs::path dir = temp_dir("clamp");
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "clamp");
   const auto r = exporter::write_ct_series(v, dir.string(), o);
   EXPECT_EQ(r.clamped_voxels, 2);
   fs::remove_all(dir);
@@ -140,7 +127,7 @@ TEST(ExportCtSeries, PhaseSeriesShareStudyAndFrameOfReference) {
   o.study_instance_uid = exporter::new_uid();
   o.frame_of_reference_uid = exporter::new_uid();
   o.series_number = 100;
-  const fs::path dir = temp_dir("phases");
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "phases");
   const std::vector<Volume> phases(4, test_volume());
   const auto r = exporter::write_phase_series(phases, dir.string(), o);
   ASSERT_EQ(r.size(), 4u);

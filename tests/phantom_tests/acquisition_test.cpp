@@ -1,7 +1,8 @@
-#include <gtest/gtest.h>
+#include "ct4d/phantom/acquisition.hpp"
 
 #include <dcmtk/dcmdata/dcdeftag.h>
 #include <dcmtk/dcmdata/dcfilefo.h>
+#include <gtest/gtest.h>
 
 #include <array>
 #include <chrono>
@@ -17,7 +18,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/ingest.hpp"
-#include "ct4d/phantom/acquisition.hpp"
+#include "test_util.hpp"
 
 namespace fs = std::filesystem;
 using namespace ct4d;
@@ -32,25 +33,10 @@ std::vector<std::uint8_t> read_all(const fs::path& p) {
   return std::vector<std::uint8_t>((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
 }
 
-std::string run(const std::string& cmd) {
-  std::string out;
-  std::unique_ptr<FILE, int (*)(FILE*)> f(popen(cmd.c_str(), "r"), pclose);
-  if (!f) return out;
-  std::array<char, 4096> b;
-  while (fgets(b.data(), b.size(), f.get())) out += b.data();
-  return out;
-}
-
-fs::path temp(const std::string& name) {
-  fs::path p = fs::temp_directory_path() / ("ct4d_phantom_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  return p;
-}
-
 /// The tiny acquisition, written once for the tests that only read it.
 const fs::path& tiny_dir() {
   static const fs::path dir = [] {
-    const fs::path d = temp("tiny");
+    const fs::path d = test::fresh_temp("ct4d_phantom_test", "tiny");
     AcquisitionSpec s = preset("tiny");
     s.cine = true;
     write_acquisition(s, d.string());
@@ -98,7 +84,7 @@ TEST(PhantomHnd, RoundTripThroughTheIngestReaderIsBitExact) {
   std::vector<std::uint32_t> px(w * h);
   for (auto& v : px) {
     const int kind = static_cast<int>(g() % 4);
-    v = kind == 0 ? 1000 + static_cast<std::uint32_t>(g() % 50)       // int8 differences
+    v = kind == 0   ? 1000 + static_cast<std::uint32_t>(g() % 50)      // int8 differences
         : kind == 1 ? 20000 + static_cast<std::uint32_t>(g() % 20000)  // int16
         : kind == 2 ? static_cast<std::uint32_t>(g())                  // int32, wrapping
                     : 0u;
@@ -123,17 +109,17 @@ TEST(PhantomHnd, RoundTripThroughTheIngestReaderIsBitExact) {
 }
 
 TEST(PhantomAcquisition, TinyIsFastAndComplete) {
-  const fs::path d = temp("tiny_timed");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "tiny_timed");
   const auto t0 = std::chrono::steady_clock::now();
   const auto rep = write_acquisition(preset("tiny"), d.string());
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_LT(s, 30.0);  // about 1 s on 2 cores; generous for sanitizer builds
   EXPECT_EQ(rep.views, 120);
   EXPECT_FALSE(fs::exists(d.string() + ".partial"));
-  for (const char* f : {"acquisition/Proj_00000.hnd", "acquisition/Proj_00119.hnd", "acquisition/ProjectionInfo.xml",
-                        "rpm/trace.vxp", "truth/views.csv", "truth/geometry.xml", "truth/phase_00.mha",
-                        "truth/phase_09.mha", "truth/dvf_phase_05.mha", "truth/planning_state.mha",
-                        "truth/mean_all_views.mha", "truth/truth.json", "phantom.json"})
+  for (const char* f :
+       {"acquisition/Proj_00000.hnd", "acquisition/Proj_00119.hnd", "acquisition/ProjectionInfo.xml", "rpm/trace.vxp",
+        "truth/views.csv", "truth/geometry.xml", "truth/phase_00.mha", "truth/phase_09.mha", "truth/dvf_phase_05.mha",
+        "truth/planning_state.mha", "truth/mean_all_views.mha", "truth/truth.json", "phantom.json"})
     EXPECT_TRUE(fs::exists(d / f)) << f;
   std::size_t ct = 0;
   for (const auto& e : fs::directory_iterator(d / "planning_ct")) ct += e.path().extension() == ".dcm";
@@ -143,7 +129,7 @@ TEST(PhantomAcquisition, TinyIsFastAndComplete) {
 }
 
 TEST(PhantomAcquisition, IngestReadsBackTheTruthLineIntegralsAndGeometry) {
-  const fs::path d = temp("noiseless");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "noiseless");
   AcquisitionSpec s = preset("tiny");
   s.photons_per_pixel = 0;
   s.views = 60;
@@ -163,7 +149,8 @@ TEST(PhantomAcquisition, IngestReadsBackTheTruthLineIntegralsAndGeometry) {
   ASSERT_EQ(r.stack.nv(), 96);
   // Counts are integers: the error of the log is at most 0.5 / I, about 6e-4 at I = 850.
   double max_err = 0;
-  for (std::size_t k = 0; k < truth.data.size(); ++k) max_err = std::max(max_err, std::abs(double(r.stack.data[k]) - truth.data[k]));
+  for (std::size_t k = 0; k < truth.data.size(); ++k)
+    max_err = std::max(max_err, std::abs(double(r.stack.data[k]) - truth.data[k]));
   EXPECT_LT(max_err, 2e-3);
   for (int p = 0; p < 60; ++p) {
     const auto& a = r.stack.geometry.views[static_cast<std::size_t>(p)];
@@ -185,13 +172,14 @@ TEST(PhantomAcquisition, IngestReadsBackTheTruthLineIntegralsAndGeometry) {
   o.intensity.use_norm_chamber = false;
   const auto r2 = ingest::ingest_acquisition((d / "acquisition").string(), o);
   double max_err2 = 0;
-  for (std::size_t k = 0; k < truth.data.size(); ++k) max_err2 = std::max(max_err2, std::abs(double(r2.stack.data[k]) - truth.data[k]));
+  for (std::size_t k = 0; k < truth.data.size(); ++k)
+    max_err2 = std::max(max_err2, std::abs(double(r2.stack.data[k]) - truth.data[k]));
   EXPECT_GT(max_err2, 5e-3);
   fs::remove_all(d);
 }
 
 TEST(PhantomAcquisition, HalfFanOffsetReachesTheIngest) {
-  const fs::path d = temp("halffan");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "halffan");
   AcquisitionSpec s = preset("half-fan");
   s.views = 16;
   s.planning_ct = false;
@@ -211,7 +199,9 @@ TEST(PhantomAcquisition, SameSeedSameFilesOtherSeedOtherNoise) {
   s.views = 12;
   s.planning_ct = false;
   s.truth_dvf = false;
-  const fs::path a = temp("seed_a"), b = temp("seed_b"), c = temp("seed_c");
+  const fs::path a = test::fresh_temp("ct4d_phantom_test", "seed_a"),
+                 b = test::fresh_temp("ct4d_phantom_test", "seed_b"),
+                 c = test::fresh_temp("ct4d_phantom_test", "seed_c");
   write_acquisition(s, a.string());
   write_acquisition(s, b.string());
   s.seed = 2;
@@ -280,11 +270,12 @@ TEST(PhantomAcquisition, PlanningCtReadsBackInHu) {
   const float lung = ct.volume.at(std::lround(c[0]), std::lround(c[1]), std::lround(c[2]));
   EXPECT_NEAR(lung, -800, 5);
   const Vec3 o = ct.volume.continuous_index({0, 0, 0});
-  EXPECT_NEAR(ct.volume.at(std::lround(o[0]), std::lround(o[1]), std::lround(o[2])), 20, 30);  // soft tissue (heart edge)
-  if (!run("command -v dciodvfy").empty()) {
+  EXPECT_NEAR(ct.volume.at(std::lround(o[0]), std::lround(o[1]), std::lround(o[2])), 20,
+              30);  // soft tissue (heart edge)
+  if (!test::shell("command -v dciodvfy").empty()) {
     fs::path first;
     for (const auto& e : fs::directory_iterator(tiny_dir() / "planning_ct")) first = e.path();
-    const std::string out = run("dciodvfy " + first.string() + " 2>&1");
+    const std::string out = test::shell("dciodvfy " + first.string() + " 2>&1");
     EXPECT_EQ(out.find("Error"), std::string::npos) << out;
   }
 }
@@ -303,7 +294,8 @@ TEST(PhantomAcquisition, CineFourDctHasTimedImagesAndCouchGaps) {
     zt.emplace_back(z, std::stod(ts.substr(0, 2)) * 3600 + std::stod(ts.substr(2, 2)) * 60 + std::stod(ts.substr(4)));
   }
   // tiny: z from -40 to 40 mm, 8 slices of 2.5 mm per couch position = 4 positions.
-  std::sort(zt.begin(), zt.end(), [](auto& a, auto& b) { return a.second < b.second || (a.second == b.second && a.first < b.first); });
+  std::sort(zt.begin(), zt.end(),
+            [](auto& a, auto& b) { return a.second < b.second || (a.second == b.second && a.first < b.first); });
   ASSERT_GT(zt.size(), 100u);
   double max_gap = 0;
   int positions = 1;
@@ -320,8 +312,8 @@ TEST(PhantomAcquisition, CineFourDctHasTimedImagesAndCouchGaps) {
 }
 
 TEST(PhantomAcquisition, PlastimatchReconstructionCorrelatesWithTruth) {
-  if (run("command -v plastimatch").empty()) GTEST_SKIP() << "plastimatch not installed";
-  const fs::path d = temp("plastimatch");
+  if (test::shell("command -v plastimatch").empty()) GTEST_SKIP() << "plastimatch not installed";
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "plastimatch");
   AcquisitionSpec s = preset("tiny");
   apply_setting(s, "static", "true");
   s.thorax.orientation_markers = true;
@@ -330,8 +322,8 @@ TEST(PhantomAcquisition, PlastimatchReconstructionCorrelatesWithTruth) {
   s.truth_dvf = false;
   write_acquisition(s, d.string());
   const fs::path out = d / "plastimatch_fdk.mha";
-  run("plastimatch fdk -I " + (d / "acquisition").string() + " -O " + out.string() +
-      " -r \"64 64 48\" -z \"256 256 192\" > /dev/null 2>&1");
+  test::shell("plastimatch fdk -I " + (d / "acquisition").string() + " -O " + out.string() +
+              " -r \"64 64 48\" -z \"256 256 192\" > /dev/null 2>&1");
   ASSERT_TRUE(fs::exists(out)) << "plastimatch fdk wrote nothing";
   const Volume rec = read_volume(out.string());
   const Volume truth = read_volume((d / "truth/planning_state.mha").string());
@@ -404,7 +396,7 @@ TEST(PhantomPresets, AllValidateWithRealisticCounts) {
 }
 
 TEST(PhantomAcquisition, IrregularBreathingIsFlaggedInTruthAndTrace) {
-  const fs::path d = temp("irregular");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "irregular");
   AcquisitionSpec s = preset("irregular");
   s.planning_ct = false;
   s.truth_dvf = false;
@@ -438,7 +430,7 @@ TEST(PhantomAcquisition, IrregularBreathingIsFlaggedInTruthAndTrace) {
 }
 
 TEST(PhantomAcquisition, ScatterOnlyLowersLineIntegralsAndDefectsAreCounted) {
-  const fs::path d = temp("scatter");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "scatter");
   AcquisitionSpec s = preset("bad-pixels");
   s.views = 8;
   s.photons_per_pixel = 0;

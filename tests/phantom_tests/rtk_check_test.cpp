@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include "test_util.hpp"
+
 #include <array>
 #include <cmath>
 #include <cstdio>
@@ -17,26 +19,12 @@ using namespace ct4d::phantom;
 
 namespace {
 
-std::string run(const std::string& cmd) {
-  std::string out;
-  std::unique_ptr<FILE, int (*)(FILE*)> f(popen(cmd.c_str(), "r"), pclose);
-  if (!f) return out;
-  std::array<char, 4096> b;
-  while (fgets(b.data(), b.size(), f.get())) out += b.data();
-  return out;
-}
-
-fs::path temp(const std::string& name) {
-  fs::path p = fs::temp_directory_path() / ("ct4d_phantom_test_" + name + "_" + std::to_string(::getpid()));
-  fs::remove_all(p);
-  return p;
-}
 
 }  // namespace
 
 TEST(PhantomAcquisition, RtkVarianReadersAgreeUpToTheRowOrder) {
   if (std::system("python3 -c 'from itk import RTK' > /dev/null 2>&1") != 0) GTEST_SKIP() << "itk-rtk not installed";
-  const fs::path d = temp("rtk");
+  const fs::path d = test::fresh_temp("ct4d_phantom_test", "rtk");
   AcquisitionSpec s = preset("half-fan");
   apply_setting(s, "static", "true");
   s.thorax.orientation_markers = true;
@@ -45,7 +33,7 @@ TEST(PhantomAcquisition, RtkVarianReadersAgreeUpToTheRowOrder) {
   s.planning_ct = false;
   s.truth_dvf = false;
   write_acquisition(s, d.string());
-  const std::string out = run("python3 " + std::string(CT4D_SOURCE_DIR) + "/tests/phantom_tests/rtk_varian_check.py " +
+  const std::string out = test::shell("python3 " + std::string(CT4D_SOURCE_DIR) + "/tests/phantom_tests/rtk_varian_check.py " +
                               d.string() + " " + (d / "truth/planning_state.mha").string() + " 64 64 48 4 2>&1");
   double offset = NAN, as_written = NAN, flipped = NAN;
   std::stringstream ss(out);

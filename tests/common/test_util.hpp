@@ -1,0 +1,34 @@
+#pragma once
+/// @file test_util.hpp
+/// Small helpers the test binaries share: run a shell command, make a fresh folder.
+
+#include <unistd.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <string>
+
+namespace ct4d::test {
+
+/// Standard output of a shell command (append "2>&1" for its errors too).
+inline std::string shell(const std::string& cmd) {
+  std::string out;
+  std::unique_ptr<FILE, int (*)(FILE*)> f(popen(cmd.c_str(), "r"), pclose);
+  if (!f) return out;
+  std::array<char, 4096> b;
+  while (fgets(b.data(), b.size(), f.get())) out += b.data();
+  return out;
+}
+
+/// An empty folder path under the system temporary folder, unique to this process;
+/// anything left there by an earlier run is removed. The folder itself is not created.
+inline std::filesystem::path fresh_temp(const std::string& prefix, const std::string& name) {
+  std::filesystem::path p =
+      std::filesystem::temp_directory_path() / (prefix + "_" + name + "_" + std::to_string(::getpid()));
+  std::filesystem::remove_all(p);
+  return p;
+}
+
+}  // namespace ct4d::test
