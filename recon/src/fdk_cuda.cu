@@ -414,7 +414,7 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
 
   // Packed views when the geometry and the memory allow: one slab, two views per fetch.
-  if (prep && opt.views_per_batch == 0) {
+  if (prep && opt.pack_views && opt.views_per_batch == 0) {
     ScanGeometry geo = p.geometry;
     geo.detector = prep->out_grid;
     if (packable(detail::index_matrices(geo, vol), vol) &&

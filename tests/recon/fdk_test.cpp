@@ -204,6 +204,25 @@ TEST(FdkCuda, SplitMatchesWhole) {
   EXPECT_THROW(fdk(p, b, o), DeviceOutOfMemory);
 }
 
+// The packed-view kernel (views k and k + P/2 in one float2 texel) gives the plain
+// kernel's image: 1e-5 relative L2; both the full and the half fan.
+TEST(FdkCuda, PackedViewsMatchPlain) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  for (double offset : {0.0, 24.0}) {
+    ProjectionStack p = make_scan(60, 360, offset > 0 ? 64 : 112, 96, 1.0, offset);
+    phantom::project(make_phantom(), p);
+    FdkOptions o;
+    o.device = Device::Cuda;
+    Volume a = make_grid(), b = make_grid();
+    const ReconSummary sa = fdk(p, a, o);
+    o.pack_views = true;
+    const ReconSummary sb = fdk(p, b, o);
+    EXPECT_EQ(sa.notes.find("packed"), std::string::npos) << sa.notes;
+    EXPECT_NE(sb.notes.find("packed"), std::string::npos) << sb.notes;
+    EXPECT_LT(rel_l2(b.data, a.data), 1e-5) << "offset " << offset;
+  }
+}
+
 // Windows trade resolution for noise: FDK of pure noise has a lower standard
 // deviation with Hann than with Ram-Lak (by more than 1.5x).
 TEST(Fdk, WindowsReduceNoise) {

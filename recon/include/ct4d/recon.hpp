@@ -46,6 +46,11 @@ struct FdkOptions {
   /// split into slabs along its third index axis and views are streamed in batches.
   std::uint64_t device_memory_limit_bytes = 0;
   int views_per_batch = 0;       ///< views uploaded and backprojected together on the GPU; 0: automatic
+  /// GPU: pack views k and k + P/2 into one float2 texel (two updates per filtered
+  /// fetch) when the scan is an equally spaced full turn with an even view count and the
+  /// grid maps onto itself under the half turn. Off by default until the packed kernel
+  /// has been verified on a GPU (test FdkCuda.PackedViewsMatchPlain).
+  bool pack_views = false;
   ProgressFn progress;           ///< may be empty
   void validate() const;
 };
