@@ -101,7 +101,11 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   recon::ReconSummary r;
   try {
     r = recon::fdk(p, vol, o);
-  } catch (const DeviceOutOfMemory& e) {
+  } catch (const DeviceError& e) {
+    // Out of memory always falls back; any other GPU failure falls back only when the
+    // backend was chosen automatically (an explicit --device cuda reports it).
+    const bool oom = dynamic_cast<const DeviceOutOfMemory*>(&e) != nullptr;
+    if (o.device != Device::Cuda || (!oom && s.get_string("device") != "auto")) throw;
     log_warn(std::string("fdk: ") + e.what() + "; running on the CPU");
     o.device = Device::Cpu;
     r = recon::fdk(p, vol, o);
