@@ -1,5 +1,4 @@
 // `ct4d export`: phase volumes as DICOM CT series, staged then renamed into place.
-#include <cmath>
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
@@ -15,18 +14,6 @@
 namespace ct4d::pipeline {
 
 namespace fs = std::filesystem;
-
-namespace {
-
-std::string percent_label(std::size_t k, std::size_t n) {
-  const double pct = 100.0 * static_cast<double>(k) / static_cast<double>(n);
-  char b[32];
-  if (std::abs(pct - std::round(pct)) < 1e-9) std::snprintf(b, sizeof b, "CT %d%%", static_cast<int>(std::round(pct)));
-  else std::snprintf(b, sizeof b, "CT %.1f%%", pct);
-  return b;
-}
-
-}  // namespace
 
 int run_export(const Context& ctx, const ExportArgs& a) {
   if (fs::exists(a.out)) throw ConfigError("--out", a.out, "exists already; export never overwrites a series");
@@ -66,24 +53,25 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;
   try {
     std::int64_t clamped = 0;
-    auto write_one = [&](const Volume& mu, const std::string& folder, const std::string& desc, int number) {
-      exporter::CtSeriesOptions o = base;
-      o.series_description = desc;
-      o.series_number = number;
-      const auto r = exporter::write_ct_series(exporter::hu_from_mu(mu, mu_water), (staging / folder).string(), o);
+    auto record = [&](const exporter::CtSeriesResult& r, const std::string& what) {
       clamped += r.clamped_voxels;
-      summary["series"].push_back({{"folder", folder},
-                                   {"description", desc},
+      summary["series"].push_back({{"folder", fs::path(r.dir).filename().string()},
+                                   {"volume", what},
                                    {"series_instance_uid", r.series_instance_uid},
                                    {"images", r.files.size()},
                                    {"clamped_voxels", r.clamped_voxels}});
     };
-    for (std::size_t k = 0; k < vols.size(); ++k) {
-      char folder[32];
-      std::snprintf(folder, sizeof folder, "phase_%02zu", k);
-      write_one(vols[k], folder, percent_label(k, vols.size()), static_cast<int>(k + 1));
+    std::vector<Volume> hu;
+    for (const auto& v : vols) hu.push_back(exporter::hu_from_mu(v, mu_water));
+    const auto phases = exporter::write_phase_series(hu, staging.string(), base);
+    for (std::size_t k = 0; k < phases.size(); ++k)
+      record(phases[k], a.phases[k]);
+    if (!a.prior.empty()) {
+      exporter::CtSeriesOptions o = base;
+      o.series_description = "CT prior (full scan)";
+      o.series_number = 100;
+      record(exporter::write_ct_series(exporter::hu_from_mu(prior, mu_water), (staging / "prior").string(), o), a.prior);
     }
-    if (!a.prior.empty()) write_one(prior, "prior", "CT prior (full scan)", 100);
     if (clamped > 0)
       log_info("export: " + std::to_string(clamped) +
                " voxels outside the stored HU range [-1024, 64511] were clamped (air reconstructs slightly below -1024)");
