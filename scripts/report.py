@@ -1,20 +1,51 @@
 #!/usr/bin/env python3
 """Report of a demo run (scripts/demo.sh): sorting against the phantom's true phases,
 each phase FDK and the prior against the phantom's truth volumes (time beside error),
-and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs numpy and itk (both
-installed by scripts/setup.sh)."""
+and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs only numpy (installed by
+scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
 import csv
 import json
 import os
+import struct
 import sys
+import zlib
 
 import numpy as np
-import itk
+
+_MET_TYPES = {"MET_FLOAT": "<f4", "MET_DOUBLE": "<f8", "MET_SHORT": "<i2", "MET_USHORT": "<u2",
+              "MET_UCHAR": "u1", "MET_CHAR": "i1", "MET_INT": "<i4", "MET_UINT": "<u4"}
 
 
 def load(p):
-    im = itk.imread(p, itk.F)
-    return itk.array_from_image(im).astype(np.float64), np.array(itk.origin(im)), np.array(itk.spacing(im))
+    """A single-file, uncompressed MetaImage (.mha) as (array z,y,x; origin; spacing)."""
+    with open(p, "rb") as f:
+        data = f.read()
+    h, pos = {}, 0
+    while True:
+        end = data.index(b"\n", pos)
+        k, _, v = data[pos:end].decode("latin-1").partition("=")
+        h[k.strip()] = v.strip()
+        pos = end + 1
+        if k.strip() == "ElementDataFile":
+            break
+    if h.get("ElementDataFile") != "LOCAL" or h.get("CompressedData", "False") == "True":
+        raise SystemExit(f"{p}: only single-file uncompressed MetaImage is read here")
+    dims = [int(x) for x in h["DimSize"].split()]
+    arr = np.frombuffer(data, dtype=_MET_TYPES[h["ElementType"]], count=int(np.prod(dims)), offset=pos)
+    arr = arr.reshape(dims[::-1]).astype(np.float64)
+    return arr, np.array([float(x) for x in h["Offset"].split()]), np.array([float(x) for x in h["ElementSpacing"].split()])
+
+
+def write_png(gray, path):
+    """8-bit greyscale PNG."""
+    h, w = gray.shape
+    raw = b"".join(b"\x00" + gray[r].tobytes() for r in range(h))
+    def chunk(t, d):
+        return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
+    png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
+    png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
+    with open(path, "wb") as f:
+        f.write(png)
 
 
 def circ(a, b):
@@ -26,7 +57,7 @@ def to_png(arr, lo, hi, path):
     a = np.clip((arr - lo) / (hi - lo), 0, 1)
     scale = max(1, 512 // max(1, arr.shape[0]))
     a = np.repeat(np.repeat(a, scale, axis=0), scale, axis=1)
-    itk.imwrite(itk.image_from_array((a * 255).astype(np.uint8)), path)
+    write_png(np.ascontiguousarray((a * 255).astype(np.uint8)), path)
 
 
 def main(out):

@@ -31,17 +31,23 @@ else
   echo "setup: all Debian packages present"
 fi
 
-# Test tooling only (never linked into the product).
+# Test and report tooling only (never linked into the product): numpy for the demo
+# report; pydicom and itk-rtk as independent readers and references in the tests.
 PY=${PYTHON:-python3}
 if command -v "$PY" >/dev/null 2>&1; then
-  if ! "$PY" -c "import pydicom, numpy" >/dev/null 2>&1; then
-    echo "setup: installing pydicom and numpy for the tests"
-    "$PY" -m pip install -q pydicom numpy || echo "setup: warning: pip install failed; python checks will skip"
+  if ! "$PY" -m pip --version >/dev/null 2>&1; then
+    echo "setup: installing pip"
+    $SUDO apt-get install -y -qq --no-install-recommends python3-pip >/dev/null || true
   fi
-  # RTK as an independent reference for the geometry and FDK tests.
+  # A system Python that refuses pip (PEP 668) gets the packages in the user's site.
+  pip_install() { "$PY" -m pip install -q "$@" 2>/dev/null || "$PY" -m pip install -q --user --break-system-packages "$@"; }
+  if ! "$PY" -c "import pydicom, numpy" >/dev/null 2>&1; then
+    echo "setup: installing pydicom and numpy"
+    pip_install pydicom numpy || echo "setup: warning: pydicom/numpy not installed; python checks will skip"
+  fi
   if ! "$PY" -c "from itk import RTK" >/dev/null 2>&1; then
     echo "setup: installing itk-rtk (reference for the tests)"
-    "$PY" -m pip install -q itk-rtk || echo "setup: warning: itk-rtk not installed; RTK reference checks will skip"
+    pip_install itk-rtk || echo "setup: warning: itk-rtk not installed; RTK reference checks will skip"
   fi
 fi
 echo "setup: done"
