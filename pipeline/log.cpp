@@ -37,12 +37,15 @@ class JsonSink : public spdlog::sinks::base_sink<std::mutex> {
   void flush_() override { std::fflush(stderr); }
 };
 
+/// Human-readable text on stderr, coloured on a terminal.
+std::shared_ptr<spdlog::logger> text_logger() {
+  auto l = std::make_shared<spdlog::logger>("ct4d", std::make_shared<spdlog::sinks::stderr_color_sink_mt>());
+  l->set_pattern("%H:%M:%S %^%l%$ %v");
+  return l;
+}
+
 std::shared_ptr<spdlog::logger>& logger() {
-  static std::shared_ptr<spdlog::logger> l;
-  if (!l) {
-    l = std::make_shared<spdlog::logger>("ct4d", std::make_shared<spdlog::sinks::stderr_color_sink_mt>());
-    l->set_pattern("%H:%M:%S %^%l%$ %v");
-  }
+  static std::shared_ptr<spdlog::logger> l = text_logger();
   return l;
 }
 
@@ -52,12 +55,7 @@ bool g_json = false;
 
 void init_logging(bool json, const std::string& level) {
   g_json = json;
-  if (json) {
-    logger() = std::make_shared<spdlog::logger>("ct4d", std::make_shared<JsonSink>());
-  } else {
-    logger() = std::make_shared<spdlog::logger>("ct4d", std::make_shared<spdlog::sinks::stderr_color_sink_mt>());
-    logger()->set_pattern("%H:%M:%S %^%l%$ %v");
-  }
+  logger() = json ? std::make_shared<spdlog::logger>("ct4d", std::make_shared<JsonSink>()) : text_logger();
   logger()->set_level(spdlog::level::from_str(level));
   logger()->flush_on(spdlog::level::info);
 }

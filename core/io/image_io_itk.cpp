@@ -74,17 +74,19 @@ void write_image(typename ImageT::Pointer img, const std::string& path) {
   commit(target, path);
 }
 
-Image3::Pointer make_image(const std::array<std::int64_t, 3>& size, const Vec3& spacing, const Vec3& origin,
-                           const Mat3& dir, const float* data) {
-  auto img = Image3::New();
-  Image3::RegionType region;
-  Image3::SizeType sz;
+/// An allocated image of type ImageT on the given grid (patient mm, LPS).
+template <typename ImageT>
+typename ImageT::Pointer make_grid_image(const std::array<std::int64_t, 3>& size, const Vec3& spacing, const Vec3& origin,
+                                         const Mat3& dir) {
+  auto img = ImageT::New();
+  typename ImageT::RegionType region;
+  typename ImageT::SizeType sz;
   for (int a = 0; a < 3; ++a) sz[a] = static_cast<itk::SizeValueType>(size[a]);
   region.SetSize(sz);
   img->SetRegions(region);
-  Image3::SpacingType sp;
-  Image3::PointType org;
-  Image3::DirectionType d;
+  typename ImageT::SpacingType sp;
+  typename ImageT::PointType org;
+  typename ImageT::DirectionType d;
   for (int a = 0; a < 3; ++a) {
     sp[a] = spacing[a];
     org[a] = origin[a];
@@ -94,6 +96,12 @@ Image3::Pointer make_image(const std::array<std::int64_t, 3>& size, const Vec3& 
   img->SetOrigin(org);
   img->SetDirection(d);
   img->Allocate();
+  return img;
+}
+
+Image3::Pointer make_image(const std::array<std::int64_t, 3>& size, const Vec3& spacing, const Vec3& origin,
+                           const Mat3& dir, const float* data) {
+  auto img = make_grid_image<Image3>(size, spacing, origin, dir);
   const std::size_t n = static_cast<std::size_t>(size[0] * size[1] * size[2]);
   std::copy(data, data + n, img->GetBufferPointer());
   return img;
@@ -202,24 +210,7 @@ void write_vector_field(const std::string& path, const Volume& grid, const std::
   if (xyz.size() != 3 * grid.voxel_count())
     throw InvalidArgument("write_vector_field: " + std::to_string(xyz.size()) + " values for " +
                           std::to_string(grid.voxel_count()) + " voxels");
-  auto img = VImage::New();
-  VImage::RegionType region;
-  VImage::SizeType sz;
-  for (int a = 0; a < 3; ++a) sz[a] = static_cast<itk::SizeValueType>(grid.size[a]);
-  region.SetSize(sz);
-  img->SetRegions(region);
-  VImage::SpacingType sp;
-  VImage::PointType org;
-  VImage::DirectionType dd;
-  for (int a = 0; a < 3; ++a) {
-    sp[a] = grid.spacing_mm[a];
-    org[a] = grid.origin_mm[a];
-    for (int b = 0; b < 3; ++b) dd[a][b] = grid.direction[3 * a + b];
-  }
-  img->SetSpacing(sp);
-  img->SetOrigin(org);
-  img->SetDirection(dd);
-  img->Allocate();
+  auto img = make_grid_image<VImage>(grid.size, grid.spacing_mm, grid.origin_mm, grid.direction);
   auto* buf = img->GetBufferPointer();
   for (std::size_t i = 0; i < grid.voxel_count(); ++i)
     for (int c = 0; c < 3; ++c) buf[i][c] = xyz[3 * i + c];
