@@ -44,19 +44,7 @@ step "3/6 sort"
 timed sort "$CT4D" sort "$OUT/ingested" --out "$OUT/sorted"
 
 # Reconstruct on the truth grid so the report compares voxel for voxel.
-GRID=$(python3 - "$OUT/acquisition/truth/phase_00.mha" <<'PY'
-import sys
-h = {}
-with open(sys.argv[1], "rb") as f:
-    for line in f:
-        k, _, v = line.decode("latin-1").partition("=")
-        h[k.strip()] = v.strip()
-        if k.strip() == "ElementDataFile":
-            break
-n = h["DimSize"].split(); s = h["ElementSpacing"].split()
-print(f"--set fdk.size_xy={n[0]} --set fdk.size_z={n[2]} --set fdk.spacing_xy_mm={s[0]} --set fdk.spacing_z_mm={s[2]}")
-PY
-)
+GRID=$(python3 scripts/report.py --fdk-grid "$OUT/acquisition/truth/phase_00.mha")
 BINS=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['bins'])" "$OUT/sorted/sort.json")
 
 step "4/6 FDK of the full scan (the prior)"

@@ -153,5 +153,16 @@ def main(out):
           f"prior NCC {p_ncc:.3f}")
 
 
+def fdk_grid(path):
+    """The `ct4d --set fdk.*` options that reconstruct on the grid of a (centred) volume."""
+    arr, _, sp = load(path)
+    nz, _, nx = arr.shape
+    return (f"--set fdk.size_xy={nx} --set fdk.size_z={nz} --set fdk.spacing_xy_mm={sp[0]:g} "
+            f"--set fdk.spacing_z_mm={sp[2]:g}")
+
+
 if __name__ == "__main__":
-    main(sys.argv[1])
+    if len(sys.argv) == 3 and sys.argv[1] == "--fdk-grid":
+        print(fdk_grid(sys.argv[2]))
+    else:
+        main(sys.argv[1])
