@@ -74,7 +74,7 @@ with tempfile.TemporaryDirectory() as d:
     # Left and right: the tumour sits in one lung; at its true centre the phase FDK
     # shows soft tissue, at the point mirrored left-right, lung.
     c = json.load(open(os.path.join(truth, "truth.json")))["phases"][k]["tumour0_centre_mm"]
-    origin = np.array([-126.0, -126.0, -94.0])
+    origin = np.array(itk.origin(itk.imread(phase, itk.F)))
     def at(p):
         i, j, kk = np.round((np.array(p) - origin) / 4.0).astype(int)
         return v_phase[kk - 1:kk + 2, j - 1:j + 2, i - 1:i + 2].mean() / mu_w
