@@ -74,9 +74,10 @@ with tempfile.TemporaryDirectory() as d:
     # Left and right: the tumour sits in one lung; at its true centre the phase FDK
     # shows soft tissue, at the point mirrored left-right, lung.
     c = json.load(open(os.path.join(truth, "truth.json")))["phases"][k]["tumour0_centre_mm"]
-    origin = np.array(itk.origin(itk.imread(phase, itk.F)))
+    img = itk.imread(phase, itk.F)
+    origin, spacing = np.array(itk.origin(img)), np.array(itk.spacing(img))
     def at(p):
-        i, j, kk = np.round((np.array(p) - origin) / 4.0).astype(int)
+        i, j, kk = np.round((np.array(p) - origin) / spacing).astype(int)
         return v_phase[kk - 1:kk + 2, j - 1:j + 2, i - 1:i + 2].mean() / mu_w
     here, mirror_x = at(c), at([-c[0], c[1], c[2]])
     check(here > 0.6 and mirror_x < 0.5, f"tumour at its true side: {here:.2f} vs mirrored left-right {mirror_x:.2f} (mu/mu_water)")
