@@ -4,8 +4,10 @@
 // texel-rate limit (texture units x clock, one bilinear fetch per update) beside each.
 #include <cuda_runtime.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <vector>
 #include <cstring>
 #include <random>
 
@@ -98,19 +100,44 @@ int main(int argc, char** argv) {
         }
     std::printf("  RMSE against the phantom (central samples, sharp edges included): %.4f of water\n", std::sqrt(se / n) / 0.0195);
   }
-  // End to end through the public API (host data in, host volume out).
-  {
+  // End to end through the public API (host data in, host volume out): the caller's
+  // volume is allocated once; "cold" empties the backend's cache first (allocations and
+  // FFT plans included), "warm" is the median of `reps` calls after it.
+  auto host_to_host = [&](const ProjectionStack& views, const char* what) {
     Volume v2 = Volume::centred(512, 512, 512, {0.5, 0.5, 0.5});
-    fdk(full, v2, o);  // warm-up
-    const ReconSummary s = fdk(full, v2, o);
-    std::printf("FDK 512^3 x 680 end to end (host to host, pageable transfers): %.1f ms (filter %.1f, backprojection+download %.1f; %s)\n",
-                s.seconds_total * 1e3, s.seconds_weight_filter * 1e3, s.seconds_backproject * 1e3, s.notes.c_str());
-    FdkOptions o2 = o;
-    o2.views_per_batch = 680;  // the plain path: uploads overlapped with filtering and backprojection
-    fdk(full, v2, o2);
-    const ReconSummary s2 = fdk(full, v2, o2);
-    std::printf("FDK 512^3 x 680 end to end, plain kernel with overlapped uploads: %.1f ms (%s)\n", s2.seconds_total * 1e3,
-                s2.notes.c_str());
+    v2.data.assign(v2.voxel_count(), 0.f);
+    Volume ref = v2;
+    for (int packed = 0; packed < 2; ++packed) {
+      FdkOptions oo = o;
+      oo.pack_views = packed != 0;
+      release_gpu_cache();
+      const ReconSummary cold = fdk(views, packed ? v2 : ref, oo);
+      std::vector<double> tt, tu;
+      ReconSummary s;
+      for (int r = 0; r < reps; ++r) {
+        s = fdk(views, packed ? v2 : ref, oo);
+        tt.push_back(s.seconds_total * 1e3);
+        tu.push_back(s.seconds_weight_filter * 1e3);
+      }
+      std::sort(tt.begin(), tt.end());
+      std::sort(tu.begin(), tu.end());
+      std::printf("%s host to host through fdk(), %s: %.1f ms median of %d (min %.1f; host upload loop %.1f ms), cold %.1f ms; %s\n",
+                  what, packed ? "packed views requested" : "plain kernel", tt[tt.size() / 2], reps, tt.front(), tu[tu.size() / 2],
+                  cold.seconds_total * 1e3, s.notes.c_str());
+    }
+    double d = 0, nn = 0;
+    for (size_t q = 0; q < ref.data.size(); ++q) {
+      d += (double(v2.data[q]) - ref.data[q]) * (double(v2.data[q]) - ref.data[q]);
+      nn += double(ref.data[q]) * ref.data[q];
+    }
+    std::printf("  %s: packed against plain through fdk(): %.2e relative L2\n", what, std::sqrt(d / nn));
+  };
+  host_to_host(full, "FDK 512^3 x 680");
+  {
+    const auto r = cuda::transfer_bench(std::size_t(512) << 20);
+    std::printf("copies of 512 MiB (best of 4): host to device %.1f GB/s pageable, %.1f page-locked; device to host %.1f pageable, "
+                "%.1f page-locked; host memcpy on %d threads %.1f GB/s\n",
+                r.h2d_pageable, r.h2d_pinned, r.d2h_pageable, r.d2h_pinned, cpu_threads(), r.host_memcpy);
   }
   // One phase: 68 views.
   {
@@ -130,6 +157,7 @@ int main(int argc, char** argv) {
                   tp.packed_filter_ms, tp.packed_backproject_ms, up / (tp.packed_backproject_ms * 1e-3) * 1e-9,
                   100.0 * up / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_filter_ms + tp.packed_backproject_ms,
                   tp.packed_rel_diff);
+    host_to_host(phase, "FDK one phase 512^3 x 68");
   }
   // Forward projection: 68 views of 512 x 384 through 256^3 (1 mm), step 1 voxel.
   {

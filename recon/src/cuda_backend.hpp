@@ -12,6 +12,9 @@ namespace ct4d::recon::cuda {
 /// `prep` null: `p` is already weighted and filtered (fdk_backproject).
 void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, const FdkOptions& opt, ReconSummary& s);
 
+/// Frees what the backend caches between calls (see release_gpu_cache).
+void release_cache();
+
 /// Ray-driven projector pair (see Projector). `texture`: hardware trilinear fetches.
 void forward(const Volume& x, ProjectionStack& y, double step_mm, bool texture, std::uint64_t mem_limit,
              ReconSummary& s);
@@ -32,6 +35,12 @@ struct DeviceTimings {
   int views_per_batch = 0;
 };
 DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats);
+/// Copy rates of this machine in GB/s (benchmarks): host<->device from pageable and
+/// from page-locked memory, and a host memcpy on cpu_threads() threads.
+struct TransferRates {
+  double h2d_pageable = 0, d2h_pageable = 0, h2d_pinned = 0, d2h_pinned = 0, host_memcpy = 0;
+};
+TransferRates transfer_bench(std::size_t bytes);
 DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step_mm, bool texture, int repeats);
 
 }  // namespace ct4d::recon::cuda

@@ -6,20 +6,109 @@
 #include <cufft.h>
 
 #include <cstdint>
+#include <map>
+#include <mutex>
 #include <string>
+#include <tuple>
 #include <utility>
 
 #include "ct4d/core/errors.hpp"
 
 namespace ct4d::recon::cuda {
 
+/// Process-wide cache of device blocks, cudaArrays, pinned host blocks and cuFFT plans.
+/// Reconstructions of one size repeat (the prior, then every phase; the benchmark's
+/// repeats): allocating 1 GB and planning the FFT again each time costs tens of
+/// milliseconds. A block is reused only at its exact size and on its own device. When an
+/// allocation fails, everything cached is freed and the allocation tried once more, so the
+/// cache never turns a fit into an out-of-memory. release_cached_gpu_memory() empties it.
+/// Never destroyed (freed by the driver at exit: a static destructor may run after the
+/// CUDA runtime has gone).
+class DeviceCache {
+ public:
+  static DeviceCache& get() {
+    static DeviceCache* c = new DeviceCache;
+    return *c;
+  }
+  enum Kind { DeviceMem = 0, PinnedMem = 1, ArrayMem = 2, PlanMem = 3 };
+  struct Key {
+    int kind, device;
+    std::size_t a, b, c, d;
+    bool operator<(const Key& o) const {
+      return std::tie(kind, device, a, b, c, d) < std::tie(o.kind, o.device, o.a, o.b, o.c, o.d);
+    }
+  };
+  /// A cached object of this key, or null.
+  void* take(Key k) {
+    std::lock_guard<std::mutex> lock(m_);
+    auto it = free_.find(k);
+    if (it == free_.end()) return nullptr;
+    void* p = it->second.ptr;
+    bytes_[k.kind == PinnedMem ? 1 : 0] -= it->second.bytes;
+    free_.erase(it);
+    return p;
+  }
+  /// Keeps an object for reuse; `bytes` is what it holds on the device (or pinned host).
+  void give(Key k, void* p, std::size_t bytes) {
+    std::lock_guard<std::mutex> lock(m_);
+    free_.emplace(k, Entry{p, bytes});
+    bytes_[k.kind == PinnedMem ? 1 : 0] += bytes;
+  }
+  /// Device bytes held by cached objects (counted as free by the planners).
+  std::size_t cached_device_bytes() {
+    std::lock_guard<std::mutex> lock(m_);
+    return bytes_[0];
+  }
+  /// Plans are kept as handle + 1 (a handle may be 0, a null pointer means "none").
+  static void* pointer_of(cufftHandle h) { return reinterpret_cast<void*>(static_cast<std::uintptr_t>(h) + 1); }
+  static cufftHandle plan_of(void* p) { return static_cast<cufftHandle>(reinterpret_cast<std::uintptr_t>(p) - 1); }
+  /// Frees everything cached.
+  void release() {
+    std::multimap<Key, Entry> f;
+    {
+      std::lock_guard<std::mutex> lock(m_);
+      f.swap(free_);
+      bytes_[0] = bytes_[1] = 0;
+    }
+    int cur = 0;
+    cudaGetDevice(&cur);
+    for (auto& [k, e] : f) {
+      cudaSetDevice(k.device);
+      switch (k.kind) {
+        case DeviceMem: cudaFree(e.ptr); break;
+        case PinnedMem: cudaFreeHost(e.ptr); break;
+        case ArrayMem: cudaFreeArray(static_cast<cudaArray_t>(e.ptr)); break;
+        case PlanMem: cufftDestroy(plan_of(e.ptr)); break;
+      }
+    }
+    cudaSetDevice(cur);
+    cudaGetLastError();
+  }
+
+ private:
+  struct Entry {
+    void* ptr;
+    std::size_t bytes;
+  };
+  std::mutex m_;
+  std::multimap<Key, Entry> free_;
+  std::size_t bytes_[2] = {0, 0};
+};
+
+inline int current_device() {
+  int d = 0;
+  cudaGetDevice(&d);
+  return d;
+}
+
+/// Free device memory, cached blocks included.
 inline std::uint64_t free_device_bytes() {
   std::size_t f = 0, t = 0;
   if (cudaMemGetInfo(&f, &t) != cudaSuccess) {
     cudaGetLastError();
     return 0;
   }
-  return f;
+  return f + DeviceCache::get().cached_device_bytes();
 }
 
 /// Maps a CUDA status to ct4d errors (never aborts).
@@ -40,21 +129,28 @@ template <typename T>
 class DeviceBuffer {
  public:
   DeviceBuffer() = default;
-  DeviceBuffer(std::size_t n, const char* what) : n_(n) {
+  DeviceBuffer(std::size_t n, const char* what) : n_(n), dev_(current_device()) {
     if (n == 0) return;
+    const DeviceCache::Key k = key();
+    if ((p_ = static_cast<T*>(DeviceCache::get().take(k)))) return;
     if (cudaMalloc(reinterpret_cast<void**>(&p_), n * sizeof(T)) != cudaSuccess) {
       cudaGetLastError();
-      p_ = nullptr;
-      throw DeviceOutOfMemory(what, n * sizeof(T), free_device_bytes());
+      DeviceCache::get().release();
+      if (cudaMalloc(reinterpret_cast<void**>(&p_), n * sizeof(T)) != cudaSuccess) {
+        cudaGetLastError();
+        p_ = nullptr;
+        throw DeviceOutOfMemory(what, n * sizeof(T), free_device_bytes());
+      }
     }
   }
   ~DeviceBuffer() {
-    if (p_) cudaFree(p_);
+    if (p_) DeviceCache::get().give(key(), p_, n_ * sizeof(T));
   }
-  DeviceBuffer(DeviceBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_) {}
+  DeviceBuffer(DeviceBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_), dev_(o.dev_) {}
   DeviceBuffer& operator=(DeviceBuffer&& o) noexcept {
     std::swap(p_, o.p_);
     std::swap(n_, o.n_);
+    std::swap(dev_, o.dev_);
     return *this;
   }
   DeviceBuffer(const DeviceBuffer&) = delete;
@@ -63,6 +159,43 @@ class DeviceBuffer {
   std::size_t size() const { return n_; }
 
  private:
+  DeviceCache::Key key() const { return {DeviceCache::DeviceMem, dev_, n_ * sizeof(T), 0, 0, 0}; }
+  T* p_ = nullptr;
+  std::size_t n_ = 0;
+  int dev_ = 0;
+};
+
+/// Page-locked host memory (cached like device blocks): the copy engines read and write
+/// it at full speed and asynchronously, which pageable memory does not allow.
+template <typename T>
+class PinnedBuffer {
+ public:
+  PinnedBuffer() = default;
+  PinnedBuffer(std::size_t n, const char* what) : n_(n) {
+    if (n == 0) return;
+    if ((p_ = static_cast<T*>(DeviceCache::get().take(key())))) return;
+    if (cudaHostAlloc(reinterpret_cast<void**>(&p_), n * sizeof(T), cudaHostAllocPortable) != cudaSuccess) {
+      cudaGetLastError();
+      p_ = nullptr;
+      throw DeviceOutOfMemory(std::string(what) + " (page-locked host memory)", n * sizeof(T), 0);
+    }
+  }
+  ~PinnedBuffer() {
+    if (p_) DeviceCache::get().give(key(), p_, n_ * sizeof(T));
+  }
+  PinnedBuffer(PinnedBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_) {}
+  PinnedBuffer& operator=(PinnedBuffer&& o) noexcept {
+    std::swap(p_, o.p_);
+    std::swap(n_, o.n_);
+    return *this;
+  }
+  PinnedBuffer(const PinnedBuffer&) = delete;
+  PinnedBuffer& operator=(const PinnedBuffer&) = delete;
+  T* get() const { return p_; }
+  std::size_t size() const { return n_; }
+
+ private:
+  DeviceCache::Key key() const { return {DeviceCache::PinnedMem, -1, n_ * sizeof(T), 0, 0, 0}; }
   T* p_ = nullptr;
   std::size_t n_ = 0;
 };
@@ -73,14 +206,23 @@ class TextureArray {
   /// layered: w x h x layers as a 2D layered texture; else a 3D texture w x h x d.
   /// channels: 1 (float texels) or 2 (float2 texels: two values per filtered fetch).
   TextureArray(std::size_t w, std::size_t h, std::size_t d, bool layered, const char* what, int channels = 1)
-      : w_(w), h_(h), d_(d), elem_(channels == 2 ? 8 : 4) {
+      : w_(w), h_(h), d_(d), elem_(channels == 2 ? 8 : 4),
+        key_{DeviceCache::ArrayMem, current_device(), w, h, d, static_cast<std::size_t>(channels * 2 + (layered ? 1 : 0))} {
     cudaChannelFormatDesc ch = channels == 2 ? cudaCreateChannelDesc<float2>() : cudaCreateChannelDesc<float>();
-    const cudaError_t e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
-    if (e != cudaSuccess) {
-      cudaGetLastError();
-      a_ = nullptr;
-      if (e == cudaErrorMemoryAllocation) throw DeviceOutOfMemory(what, w * h * d * elem_, free_device_bytes());
-      check(e, what);
+    a_ = static_cast<cudaArray_t>(DeviceCache::get().take(key_));
+    if (!a_) {
+      cudaError_t e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
+      if (e == cudaErrorMemoryAllocation) {
+        cudaGetLastError();
+        DeviceCache::get().release();
+        e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
+      }
+      if (e != cudaSuccess) {
+        cudaGetLastError();
+        a_ = nullptr;
+        if (e == cudaErrorMemoryAllocation) throw DeviceOutOfMemory(what, w * h * d * elem_, free_device_bytes());
+        check(e, what);
+      }
     }
     cudaResourceDesc res{};
     res.resType = cudaResourceTypeArray;
@@ -94,7 +236,7 @@ class TextureArray {
   }
   ~TextureArray() {
     if (tex_) cudaDestroyTextureObject(tex_);
-    if (a_) cudaFreeArray(a_);
+    if (a_) DeviceCache::get().give(key_, a_, w_ * h_ * d_ * elem_);
   }
   TextureArray(const TextureArray&) = delete;
   TextureArray& operator=(const TextureArray&) = delete;
@@ -114,6 +256,7 @@ class TextureArray {
   cudaArray_t a_ = nullptr;
   cudaTextureObject_t tex_ = 0;
   std::size_t w_, h_, d_, elem_;
+  DeviceCache::Key key_;
 };
 
 class Stream {
@@ -133,13 +276,14 @@ class Stream {
 
 class Event {
  public:
-  Event() { check(cudaEventCreate(&e_), "event"); }
+  Event() { check(cudaEventCreateWithFlags(&e_, cudaEventDefault), "event"); }
   ~Event() {
     if (e_) cudaEventDestroy(e_);
   }
   Event(const Event&) = delete;
   Event& operator=(const Event&) = delete;
   void record(cudaStream_t s) { check(cudaEventRecord(e_, s), "event record"); }
+  void sync(const char* what) const { check(cudaEventSynchronize(e_), what); }
   cudaEvent_t get() const { return e_; }
   /// Milliseconds from a to b (b synchronised).
   static double ms(const Event& a, const Event& b) {
@@ -155,13 +299,23 @@ class Event {
 
 class FftPlan {
  public:
-  FftPlan(int n, int batch, cudaStream_t s) {
-    check_fft(cufftPlan1d(&h_, n, CUFFT_C2C, batch), "plan");
+  FftPlan(int n, int batch, cudaStream_t s)
+      : key_{DeviceCache::PlanMem, current_device(), static_cast<std::size_t>(n), static_cast<std::size_t>(batch), 0, 0} {
+    if (void* c = DeviceCache::get().take(key_)) {
+      h_ = DeviceCache::plan_of(c);
+    } else {
+      cufftResult r = cufftPlan1d(&h_, n, CUFFT_C2C, batch);
+      if (r == CUFFT_ALLOC_FAILED) {
+        DeviceCache::get().release();
+        r = cufftPlan1d(&h_, n, CUFFT_C2C, batch);
+      }
+      check_fft(r, "plan");
+    }
     ok_ = true;
     check_fft(cufftSetStream(h_, s), "set stream");
   }
   ~FftPlan() {
-    if (ok_) cufftDestroy(h_);
+    if (ok_) DeviceCache::get().give(key_, DeviceCache::pointer_of(h_), estimate_bytes(static_cast<int>(key_.a), static_cast<int>(key_.b)));
   }
   FftPlan(const FftPlan&) = delete;
   FftPlan& operator=(const FftPlan&) = delete;
@@ -173,6 +327,7 @@ class FftPlan {
   }
 
  private:
+  DeviceCache::Key key_;
   cufftHandle h_ = 0;
   bool ok_ = false;
 };

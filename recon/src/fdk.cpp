@@ -141,6 +141,8 @@ class CudaProjector final : public Projector {
 
 }  // namespace
 
+void release_gpu_cache() { cuda::release_cache(); }
+
 std::unique_ptr<Projector> make_projector(const ProjectorOptions& opt) {
   opt.validate();
   if (resolve_device(opt.device) == Device::Cuda) return std::make_unique<CudaProjector>(opt);

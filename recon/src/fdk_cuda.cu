@@ -1,7 +1,8 @@
 // FDK on the GPU: weights, cuFFT ramp filter, voxel-driven texture backprojection.
 #include <algorithm>
-#include <memory>
 #include <cmath>
+#include <cstring>
+#include <memory>
 #include <sstream>
 #include <vector>
 
@@ -15,6 +16,7 @@ namespace {
 constexpr int kZ = 16;       // voxels per thread along the third index axis
 constexpr int kChunk = 64;   // views per backprojection launch (constant memory)
 constexpr int kFilterBatch = 64;  // views per filtering pass
+constexpr int kSlabPlanes = 32;   // planes per slab of the overlapped download
 __constant__ float c_mat[kChunk * 12];
 
 __global__ void weight_pack(const float* __restrict__ raw, float2* __restrict__ z, int nu, int nv, int n, int pairs, int pad_lo,
@@ -113,32 +115,49 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
 }
 
 /// Packed views: view p and view p + P/2 are a half turn apart and the grid maps onto
-/// itself under the half turn about the axis, so voxel (i, j, k) in view p sees the same
-/// detector point as voxel (nx-1-i, ny-1-j, k) in view p + P/2. One float2 fetch
-/// serves both: two updates per filtered fetch. Threads cover j < ny/2.
+/// itself under the half turn about the axis, so voxel b = (nx-1-i, ny-1-j, k) seen from
+/// view p + P/2 lands where voxel a = (i, j, k) lands in view p, at the same depth. One
+/// float2 texel holds both views: the fetch at a's point in view p gives a's value of
+/// view p and b's value of view p + P/2; the fetch at b's point gives b's value of view p
+/// and a's of view p + P/2. Two fetches, four updates: each thread owns the pair (a, b),
+/// and threads cover j < ny/2.
 __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
                                                         int nz, int layer0, int npairs, int accumulate) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int k0 = blockIdx.z * kZ;
   if (i >= nx || 2 * j >= ny) return;
-  float acc[kZ], acc2[kZ];
+  float acc_a[kZ], acc_b[kZ];
 #pragma unroll
-  for (int z = 0; z < kZ; ++z) acc[z] = acc2[z] = 0.f;
+  for (int z = 0; z < kZ; ++z) acc_a[z] = acc_b[z] = 0.f;
   const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
+  const float gi = static_cast<float>(nx - 1 - i), gj = static_cast<float>(ny - 1 - j);
   for (int p = 0; p < npairs; ++p) {
     const float* m = c_mat + 12 * p;
-    const float x = fmaf(m[0], fi, fmaf(m[1], fj, fmaf(m[2], fk, m[3])));
-    const float y = fmaf(m[4], fi, fmaf(m[5], fj, fmaf(m[6], fk, m[7])));
-    const float w = fmaf(m[8], fi, fmaf(m[9], fj, fmaf(m[10], fk, m[11])));
-    if (w <= 0.f) continue;
-    const float iw = 1.0f / w;
-    const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
+    const float xk = fmaf(m[2], fk, m[3]), yk = fmaf(m[6], fk, m[7]), wk = fmaf(m[10], fk, m[11]);
+    const float xa = fmaf(m[0], fi, fmaf(m[1], fj, xk)), ya = fmaf(m[4], fi, fmaf(m[5], fj, yk));
+    const float wa = fmaf(m[8], fi, fmaf(m[9], fj, wk));
+    const float xb = fmaf(m[0], gi, fmaf(m[1], gj, xk)), yb = fmaf(m[4], gi, fmaf(m[5], gj, yk));
+    const float wb = fmaf(m[8], gi, fmaf(m[9], gj, wk));
+    if (wa > 0.f) {
+      const float iw = 1.0f / wa;
+      const float u = fmaf(xa, iw, 0.5f), v = fmaf(ya, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
 #pragma unroll
-    for (int z = 0; z < kZ; ++z) {
-      const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
-      acc[z] = fmaf(wt, t.x, acc[z]);
-      acc2[z] = fmaf(wt, t.y, acc2[z]);
+      for (int z = 0; z < kZ; ++z) {
+        const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
+        acc_a[z] = fmaf(wt, t.x, acc_a[z]);
+        acc_b[z] = fmaf(wt, t.y, acc_b[z]);
+      }
+    }
+    if (wb > 0.f) {
+      const float iw = 1.0f / wb;
+      const float u = fmaf(xb, iw, 0.5f), v = fmaf(yb, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
+#pragma unroll
+      for (int z = 0; z < kZ; ++z) {
+        const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
+        acc_b[z] = fmaf(wt, t.x, acc_b[z]);
+        acc_a[z] = fmaf(wt, t.y, acc_a[z]);
+      }
     }
   }
   const size_t plane = static_cast<size_t>(nx) * ny;
@@ -149,8 +168,8 @@ __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex,
     const int k = k0 + z;
     if (k < nz) {
       const size_t o = plane * k;
-      vol[o + a] = accumulate ? vol[o + a] + acc[z] : acc[z];
-      vol[o + b] = accumulate ? vol[o + b] + acc2[z] : acc2[z];
+      vol[o + a] = accumulate ? vol[o + a] + acc_a[z] : acc_a[z];
+      vol[o + b] = accumulate ? vol[o + b] + acc_b[z] : acc_b[z];
     }
   }
 }
@@ -193,6 +212,13 @@ Volume slab_grid(const Volume& vol, std::int64_t k0, std::int64_t nk) {
   s.direction = vol.direction;
   s.origin_mm = vol.world(0, 0, static_cast<double>(k0));
   return s;
+}
+
+/// memcpy on several host threads: one thread does not keep up with the copy engine.
+void host_copy(float* dst, const float* src, size_t n) {
+  parallel_for(static_cast<std::int64_t>(n), [&](std::int64_t a, std::int64_t b) {
+    std::memcpy(dst + a, src + a, static_cast<size_t>(b - a) * sizeof(float));
+  }, std::int64_t{1} << 20);
 }
 
 /// Holds the filtered views of a scan on the GPU (all, or a batch) and backprojects them.
@@ -278,25 +304,29 @@ class FdkGpu {
   }
 
   /// Weights and filters nb raw views (first scan view v0) into array layers [layer, layer + nb).
-  void filter_chunk(const float* src, std::int64_t v0, int nb, int layer, float* lin = nullptr) {
+  /// fst: the stream to filter on (default: the backprojection stream).
+  void filter_chunk(const float* src, std::int64_t v0, int nb, int layer, float* lin = nullptr, cudaStream_t fst = nullptr) {
+    const cudaStream_t fs = fst ? fst : st_;
+    check_fft(cufftSetStream(plan_->get(), fs), "set stream");
     dim3 g((n_ + 255) / 256, pairs_, nb);
-    weight_pack<<<g, 256, 0, st_>>>(src, z_.get(), static_cast<int>(nu_), static_cast<int>(nv_), n_, pairs_,
+    weight_pack<<<g, 256, 0, fs>>>(src, z_.get(), static_cast<int>(nu_), static_cast<int>(nv_), n_, pairs_,
                                     static_cast<int>(prep_->pad_lo), colw_.get() + v0 * nu_, u0_.get() + v0, v0_.get() + v0,
                                     sdd_.get() + v0, prep_->su, prep_->sv, bad_.get());
     check_launch("weight_pack");
     if (nb < fb_)  // the plan transforms a full batch: clear the unused tail
       check(cudaMemsetAsync(z_.get() + static_cast<size_t>(nb) * pairs_ * n_, 0,
-                            static_cast<size_t>(fb_ - nb) * pairs_ * n_ * sizeof(float2), st_), "memset");
+                            static_cast<size_t>(fb_ - nb) * pairs_ * n_ * sizeof(float2), fs), "memset");
     check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_FORWARD), "forward");
     const size_t total = static_cast<size_t>(fb_) * pairs_ * n_;
-    mul_ramp<<<static_cast<unsigned>((total + 255) / 256), 256, 0, st_>>>(z_.get(), ramp_.get(), n_, total);
+    mul_ramp<<<static_cast<unsigned>((total + 255) / 256), 256, 0, fs>>>(z_.get(), ramp_.get(), n_, total);
     check_launch("mul_ramp");
     check_fft(cufftExecC2C(plan_->get(), reinterpret_cast<cufftComplex*>(z_.get()), reinterpret_cast<cufftComplex*>(z_.get()), CUFFT_INVERSE), "inverse");
     dim3 gu((static_cast<unsigned>(nuo_) + 255) / 256, static_cast<unsigned>(nv_), nb);
     if (!lin) lin = raw_.get();
-    unpack<<<gu, 256, 0, st_>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
+    unpack<<<gu, 256, 0, fs>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
     check_launch("unpack");
-    if (arr_) arr_->copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, st_);
+    if (arr_) arr_->copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, fs);
+    if (fst) check_fft(cufftSetStream(plan_->get(), st_), "set stream");
   }
 
   /// Backprojects the `count` loaded views (first scan view `first`) into the slab.
@@ -326,12 +356,9 @@ class FdkGpu {
   /// Packed path, step 1: filters every view into linear memory and pairs views p and
   /// p + P/2 into a float2 layered texture. dev_raw: raw views already on the GPU.
   void prepare_packed(const float* dev_raw = nullptr) {
-    const std::int64_t P = p_.count(), P2 = P / 2;
+    const std::int64_t P = p_.count();
     const size_t view = static_cast<size_t>(nu_) * nv_, vo = static_cast<size_t>(nuo_) * nv_;
-    if (!all_.get()) all_ = DeviceBuffer<float>(static_cast<size_t>(P) * vo, "fdk filtered views (linear)");
-    if (!pairs2_.get()) pairs2_ = DeviceBuffer<float2>(static_cast<size_t>(P2) * vo, "fdk paired views");
-    if (!arr2_) arr2_ = std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(P2), true,
-                                                       "fdk paired views texture", 2);
+    ensure_packed();
     for (std::int64_t b0 = 0; b0 < P; b0 += fb_) {
       const int nb = static_cast<int>(std::min<std::int64_t>(fb_, P - b0));
       const float* src = raw2_.get();
@@ -339,10 +366,100 @@ class FdkGpu {
       else check(cudaMemcpyAsync(raw2_.get(), p_.view(b0), nb * view * 4, cudaMemcpyHostToDevice, st_), "upload views");
       filter_chunk(src, b0, nb, 0, all_.get() + b0 * vo);
     }
-    const size_t half = static_cast<size_t>(P2) * vo;
+    pair_views();
+  }
+
+  /// Allocates what the packed path needs (once).
+  void ensure_packed() {
+    const std::int64_t P = p_.count(), P2 = P / 2;
+    const size_t vo = static_cast<size_t>(nuo_) * nv_;
+    if (!all_.get()) all_ = DeviceBuffer<float>(static_cast<size_t>(P) * vo, "fdk filtered views (linear)");
+    if (!pairs2_.get()) pairs2_ = DeviceBuffer<float2>(static_cast<size_t>(P2) * vo, "fdk paired views");
+    if (!arr2_) arr2_ = std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(P2), true,
+                                                       "fdk paired views texture", 2);
+  }
+
+  /// Pairs the filtered views p and p + P/2 (linear buffer) into the float2 texture.
+  void pair_views() {
+    const std::int64_t P2 = p_.count() / 2;
+    const size_t half = static_cast<size_t>(P2) * nuo_ * nv_;
     interleave<<<static_cast<unsigned>((half + 255) / 256), 256, 0, st_>>>(all_.get(), pairs2_.get(), half);
     check_launch("interleave");
     arr2_->copy_in(pairs2_.get(), 0, static_cast<size_t>(P2), cudaMemcpyDeviceToDevice, st_);
+  }
+
+  /// Host to host with every filtered view resident and the volume in one piece.
+  /// Uploads go through two page-locked buffers: host threads fill one while the copy
+  /// engine drains the other. Plain kernel: the first `split` views (about half) are
+  /// backprojected into the whole volume as they arrive, which hides the upload; the
+  /// rest go slab by slab, and each slab's download (through the same page-locked
+  /// buffers, emptied by host threads) overlaps the next slabs' backprojection. Packed:
+  /// every view is filtered and paired first, then the pairs go slab by slab.
+  void run_host_to_host(Volume& vol, float* dvol, bool packed, ReconSummary& s) {
+    const double t0 = detail::now_s();
+    const std::int64_t P = p_.count(), nz = vol.size[2];
+    const size_t view = static_cast<size_t>(nu_) * nv_, vo = static_cast<size_t>(nuo_) * nv_;
+    const size_t plane = static_cast<size_t>(vol.size[0]) * vol.size[1];
+    const std::int64_t nk = std::min<std::int64_t>(nz, kSlabPlanes);
+    const size_t stage = std::max(static_cast<size_t>(fb_) * view, static_cast<size_t>(nk) * plane);
+    PinnedBuffer<float> pin0(stage, "fdk staging"), pin1(stage, "fdk staging");
+    float* pins[2] = {pin0.get(), pin1.get()};
+    float* bufs[2] = {raw2_.get(), raw_.get()};
+    Event dma[2], filtered, ready;
+    if (packed) ensure_packed();
+    // Filtering runs on its own stream so that it keeps pace with the uploads instead of
+    // queueing behind the backprojections; it starts after what the constructor queued.
+    Stream fs;
+    ready.record(st_);
+    check(cudaStreamWaitEvent(fs.get(), ready.get(), 0), "wait");
+    const std::int64_t split = packed ? 0 : (P / 2) / fb_ * fb_;
+    int c = 0;
+    for (std::int64_t v0 = 0; v0 < P; v0 += fb_, ++c) {
+      const int nb = static_cast<int>(std::min<std::int64_t>(fb_, P - v0));
+      const int b = c & 1;
+      if (c >= 2) dma[b].sync("fdk upload");  // pins[b] is free again
+      host_copy(pins[b], p_.view(v0), nb * view);
+      check(cudaStreamWaitEvent(copy_.get(), done_[b].get(), 0), "wait");  // bufs[b] no longer read
+      check(cudaMemcpyAsync(bufs[b], pins[b], nb * view * 4, cudaMemcpyHostToDevice, copy_.get()), "upload views");
+      dma[b].record(copy_.get());
+      check(cudaStreamWaitEvent(fs.get(), dma[b].get(), 0), "wait");
+      filter_chunk(bufs[b], v0, nb, static_cast<int>(v0), packed ? all_.get() + v0 * vo : lin_.get(), fs.get());
+      done_[b].record(fs.get());
+      filtered.record(fs.get());
+      if (!packed && v0 + nb <= split) {
+        check(cudaStreamWaitEvent(st_, filtered.get(), 0), "wait");
+        backproject_into(dvol, vol, v0, nb, v0 > 0, static_cast<int>(v0));
+      }
+    }
+    check(cudaStreamWaitEvent(st_, filtered.get(), 0), "wait");  // every view filtered
+    if (packed) pair_views();
+    s.seconds_weight_filter = detail::now_s() - t0;  // host time to upload (the GPU filters meanwhile)
+    const int S = static_cast<int>((nz + nk - 1) / nk);
+    std::vector<Event> slab_done(static_cast<size_t>(S));
+    for (int q = 0; q < S; ++q) {
+      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
+      const Volume sg = slab_grid(vol, k0, kk);
+      if (packed) backproject_packed(dvol + k0 * plane, sg);
+      else backproject_into(dvol + k0 * plane, sg, split, static_cast<int>(P - split), split > 0, static_cast<int>(split));
+      slab_done[q].record(st_);
+    }
+    Event out[2];
+    auto issue = [&](int q) {
+      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
+      check(cudaStreamWaitEvent(copy_.get(), slab_done[q].get(), 0), "wait");
+      check(cudaMemcpyAsync(pins[q & 1], dvol + k0 * plane, static_cast<size_t>(kk) * plane * 4, cudaMemcpyDeviceToHost, copy_.get()),
+            "download volume");
+      out[q & 1].record(copy_.get());
+    };
+    issue(0);
+    for (int q = 0; q < S; ++q) {
+      if (q + 1 < S) issue(q + 1);  // its buffer was emptied by the host in step q - 1
+      out[q & 1].sync("fdk download");
+      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
+      host_copy(vol.data.data() + k0 * plane, pins[q & 1], static_cast<size_t>(kk) * plane);
+    }
+    s.notes += std::string(packed ? "packed views (view k and k + P/2 in one float2 texel); " : "") + "views resident, volume downloaded in " +
+               std::to_string(S) + " slab(s) overlapping the backprojection; ";
   }
 
   /// Packed path, step 2: two views per fetch into the whole volume (overwrites).
@@ -405,6 +522,8 @@ class FdkGpu {
 
 }  // namespace
 
+void release_cache() { DeviceCache::get().release(); }
+
 void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, const FdkOptions& opt, ReconSummary& s) {
   const double t0 = detail::now_s();
   check(cudaSetDevice(0), "set device");
@@ -422,20 +541,13 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
       s.device = Device::Cuda;
       s.slabs = 1;
       s.view_batches = 1;
-      s.notes += "packed views (view k and k + P/2 in one float2 texel); ";
       Stream st;
       FdkGpu gpu(p, prep, 0, st.get());
       DeviceBuffer<float> dvol(vol.voxel_count(), "fdk volume");
-      const double a = detail::now_s();
-      gpu.prepare_packed();
-      st.sync("fdk filter");
-      s.seconds_weight_filter = detail::now_s() - a;
-      gpu.backproject_packed(dvol.get(), vol);
-      check(cudaMemcpyAsync(vol.data.data(), dvol.get(), vol.voxel_count() * 4, cudaMemcpyDeviceToHost, st.get()), "download volume");
-      st.sync("fdk");
+      gpu.run_host_to_host(vol, dvol.get(), true, s);
       const std::uint64_t bad = gpu.bad_pixels();
       if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
-      s.seconds_backproject = detail::now_s() - a - s.seconds_weight_filter;
+      s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
       if (opt.progress) opt.progress(1.0, "fdk: backprojection");
       return;
     }
@@ -488,6 +600,14 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   Stream st;
   FdkGpu gpu(p, prep, batch, st.get());
   DeviceBuffer<float> dvol(static_cast<size_t>(planes) * nx * ny, "fdk volume slab");
+  if (prep && nslabs == 1 && nbatches == 1) {  // everything fits: the overlapped host-to-host path
+    gpu.run_host_to_host(vol, dvol.get(), false, s);
+    const std::uint64_t bad = gpu.bad_pixels();
+    if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
+    s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
+    if (opt.progress) opt.progress(1.0, "fdk: backprojection");
+    return;
+  }
   double tf = 0;
   for (int sl = 0; sl < nslabs; ++sl) {
     const std::int64_t k0 = sl * planes, nk = std::min<std::int64_t>(planes, nz - k0);
@@ -582,6 +702,31 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
     }
   }
   return t;
+}
+
+TransferRates transfer_bench(std::size_t bytes) {
+  check(cudaSetDevice(0), "set device");
+  const std::size_t n = bytes / 4;
+  std::vector<float> host(n, 1.f), host2(n, 0.f);
+  PinnedBuffer<float> pin(n, "transfer bench");
+  DeviceBuffer<float> dev(n, "transfer bench");
+  auto best = [&](auto&& f) {
+    double t = 1e30;
+    for (int r = 0; r < 4; ++r) {
+      const double a = detail::now_s();
+      f();
+      check(cudaDeviceSynchronize(), "sync");
+      t = std::min(t, detail::now_s() - a);
+    }
+    return static_cast<double>(n) * 4 / t * 1e-9;
+  };
+  TransferRates r;
+  r.h2d_pageable = best([&] { check(cudaMemcpy(dev.get(), host.data(), n * 4, cudaMemcpyHostToDevice), "h2d"); });
+  r.d2h_pageable = best([&] { check(cudaMemcpy(host2.data(), dev.get(), n * 4, cudaMemcpyDeviceToHost), "d2h"); });
+  r.h2d_pinned = best([&] { check(cudaMemcpy(dev.get(), pin.get(), n * 4, cudaMemcpyHostToDevice), "h2d"); });
+  r.d2h_pinned = best([&] { check(cudaMemcpy(pin.get(), dev.get(), n * 4, cudaMemcpyDeviceToHost), "d2h"); });
+  r.host_memcpy = best([&] { host_copy(host2.data(), host.data(), n); });
+  return r;
 }
 
 }  // namespace ct4d::recon::cuda

@@ -223,6 +223,34 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
   }
 }
 
+// The host-to-host path: the first views backprojected into the whole volume as they
+// arrive, the rest slab by slab with the download overlapped (200 views: 64 + 136; 64
+// planes: two slabs), against the CPU; a second call (reusing the cached device memory
+// and FFT plan) gives the same bits, and so does one after the cache is emptied. An odd
+// view count and a grid of 40 planes (a partial slab) take the same path.
+TEST(FdkCuda, HostToHostPathMatchesCpuAndRepeats) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  for (int views : {200, 131}) {
+    ProjectionStack p = make_scan(views, 360, 112, 96, 1.0);
+    phantom::project(make_phantom(), p);
+    FdkOptions o;
+    Volume cpu = views == 200 ? make_grid() : Volume::centred(64, 64, 40, {1, 1, 1});
+    Volume a = cpu, b = cpu, c = cpu;
+    o.device = Device::Cpu;
+    fdk(p, cpu, o);
+    o.device = Device::Cuda;
+    const ReconSummary sa = fdk(p, a, o);
+    fdk(p, b, o);
+    release_gpu_cache();
+    fdk(p, c, o);
+    std::printf("%d views: %s\n", views, sa.notes.c_str());
+    EXPECT_NE(sa.notes.find("views resident"), std::string::npos) << sa.notes;
+    EXPECT_LT(rel_l2(a.data, cpu.data), 2e-3) << views << " views";
+    EXPECT_EQ(a.data, b.data) << views << " views";
+    EXPECT_EQ(a.data, c.data) << views << " views";
+  }
+}
+
 // Windows trade resolution for noise: FDK of pure noise has a lower standard
 // deviation with Hann than with Ram-Lak (by more than 1.5x).
 TEST(Fdk, WindowsReduceNoise) {

@@ -87,6 +87,12 @@ ProjectionStack fdk_weight_and_filter(const ProjectionStack& proj, const FdkOpti
 /// (bilinear interpolation, zero outside the detector).
 ReconSummary fdk_backproject(const ProjectionStack& filtered, Volume& volume, const FdkOptions& opt = {});
 
+/// The CUDA backend keeps device memory, texture arrays, FFT plans and page-locked host
+/// buffers between calls for reuse at the same sizes (it frees them itself when an
+/// allocation would fail). This frees them now, e.g. when a service goes idle. No-op
+/// without CUDA.
+void release_gpu_cache();
+
 /// How the forward projector interpolates.
 enum class Interpolation {
   Exact,   ///< trilinear in float arithmetic on both backends: forward and back are exact adjoints
