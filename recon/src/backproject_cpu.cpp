@@ -1,4 +1,5 @@
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #if defined(__x86_64__) || defined(__i386__)
 #include <immintrin.h>
@@ -76,7 +77,19 @@ bool have_avx2() {
 }
 #endif
 
+std::atomic<bool> g_force_scalar{false};
+
 }  // namespace
+
+bool cpu_has_avx2() {
+#ifdef CT4D_RECON_X86
+  return have_avx2();
+#else
+  return false;
+#endif
+}
+
+bool force_scalar_backprojection(bool on) { return g_force_scalar.exchange(on); }
 
 void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
   const auto mats = index_matrices(q.geometry, vol);
@@ -104,7 +117,7 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
       }
     });
 #ifdef CT4D_RECON_X86
-    const bool avx2 = have_avx2();
+    const bool avx2 = have_avx2() && !g_force_scalar.load();
 #endif
     parallel_for(ny, [&](std::int64_t b, std::int64_t e) {
       std::vector<float> acc(static_cast<std::size_t>(nx * nz)), hbuf(static_cast<std::size_t>(pv));

@@ -49,8 +49,15 @@ FdkPrep prepare_fdk(const ProjectionStack& p, const FdkOptions& opt);
 /// nu_out. Non-finite input pixels are set to 0; returns their count.
 std::int64_t weight_filter_cpu(const FdkPrep& prep, const std::vector<float>& in, std::vector<float>& out);
 
-/// CPU voxel-driven FDK backprojection: vol += sum_p q_p(u, v) / w^2.
+/// CPU voxel-driven FDK backprojection: vol += sum_p q_p(u, v) / w^2. Axial geometry
+/// runs AVX2 columns where the CPU has AVX2 and FMA, scalar columns elsewhere.
 void fdk_backproject_cpu(const ProjectionStack& filtered, Volume& vol);
+/// Whether fdk_backproject_cpu can take its AVX2 path on this CPU.
+bool cpu_has_avx2();
+/// Makes fdk_backproject_cpu take its scalar path even where AVX2 runs (so that tests
+/// compare the two on one machine); returns the previous setting. Process-wide: set it
+/// only while no backprojection runs.
+bool force_scalar_backprojection(bool on);
 
 /// CPU ray-driven projector pair (exact trilinear).
 void forward_cpu(const Volume& x, ProjectionStack& y, double step_mm);

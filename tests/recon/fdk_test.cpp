@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "ct4d/core/errors.hpp"
+#include "recon_internal.hpp"
 #include "recon_test_util.hpp"
 
 namespace ct4d::recon::test {
@@ -249,6 +250,31 @@ TEST(FdkCuda, HostToHostPathMatchesCpuAndRepeats) {
     EXPECT_EQ(a.data, b.data) << views << " views";
     EXPECT_EQ(a.data, c.data) << views << " views";
   }
+}
+
+// The CPU backprojection's scalar columns give the AVX2 columns' image: 1e-6 relative
+// L2 (the AVX2 path blends along u first and fuses multiply-adds; float rounding only).
+// Skipped where the CPU has no AVX2 (only the scalar path runs there).
+TEST(FdkCpu, ScalarMatchesAvx2) {
+  if (!detail::cpu_has_avx2()) GTEST_SKIP() << "this CPU has no AVX2: only the scalar path runs";
+  ProjectionStack p = make_scan(40, 360, 64, 48, 1.0, 0.0, 5.0);
+  phantom::project(make_phantom(), p);
+  FdkOptions o;
+  o.device = Device::Cpu;
+  Volume simd = make_grid(40, 1.5), scalar = make_grid(40, 1.5);
+  fdk(p, simd, o);
+  struct Restore {
+    bool was;
+    ~Restore() { detail::force_scalar_backprojection(was); }
+  } restore{detail::force_scalar_backprojection(true)};
+  fdk(p, scalar, o);
+  double n = 0;
+  for (float v : simd.data) n += double(v) * v;
+  ASSERT_GT(n, 0.0);
+  const double e = rel_l2(scalar.data, simd.data);
+  std::printf("scalar against AVX2: %.3g\n", e);
+  EXPECT_LT(e, 1e-6);
+  EXPECT_GT(e, 0.0) << "both runs took the same path";
 }
 
 // Windows trade resolution for noise: FDK of pure noise has a lower standard
