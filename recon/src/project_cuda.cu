@@ -1,22 +1,37 @@
-// Ray-driven trilinear forward projector and its exact adjoint on the GPU.
+// Ray-driven trilinear forward projector and its exact adjoint on the GPU. A volume too
+// large for the card is processed in slabs along its third index axis (see
+// project_split.hpp): every ray is set up against the whole volume, as when unsplit, and
+// each slab takes the samples it owns, so each sample is computed once, by the same
+// arithmetic, whatever the split.
 #include <algorithm>
 #include <cmath>
 #include <vector>
 
 #include "cuda_backend.hpp"
 #include "cuda_common.cuh"
+#include "project_split.hpp"
 
 namespace ct4d::recon::cuda {
 
 namespace {
 
-constexpr int kMaxViews = 512;  // views per launch (constant memory)
+constexpr int kMaxViews = detail::kProjectorViewsPerLaunch;  // views per launch (constant memory)
 __constant__ float c_ray[kMaxViews * 12];
 
 struct Grid {
   int nx, ny, nz;
   float sx, sy, sz;
 };
+
+/// The part of the volume on the GPU: samples with lo <= z < hi (z the third index
+/// position in the whole volume) are taken; planes [k0, k0 + planes) are held, the
+/// buffer's plane q being the volume's plane k0 + q.
+struct Slab {
+  float lo, hi;
+  int k0, planes;
+};
+
+Slab slab_of(const detail::SlabBounds& b) { return {b.lo, b.hi, b.k0, b.planes_held}; }
 
 /// Sets up the ray of pixel (i, j) of view p: base position of its first sample, the
 /// step between samples (voxel index units) and the sample count. Same arithmetic in
@@ -58,8 +73,12 @@ __device__ inline int setup_ray(int p, int i, int j, const Grid& g, float step, 
   return m1 >= m0 ? m1 - m0 + 1 : 0;
 }
 
+/// Visits the trilinear corners of (x, y, z) inside the volume: f(index into the slab's
+/// buffer, weight). Positions and weights are those of the whole volume; only the plane
+/// index is shifted to the slab (the second test never fails for a sample the slab owns;
+/// it keeps memory safe regardless).
 template <typename F>
-__device__ inline void corners(float x, float y, float z, const Grid& g, F&& f) {
+__device__ inline void corners(float x, float y, float z, const Grid& g, const Slab& sl, F&& f) {
   const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
   const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
   const float a = x - fx, b = y - fy, c = z - fz;
@@ -67,6 +86,8 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, F&& f) 
   for (int dk = 0; dk < 2; ++dk) {
     const int kk = k + dk;
     if (kk < 0 || kk >= g.nz) continue;
+    const int kl = kk - sl.k0;
+    if (kl < 0 || kl >= sl.planes) continue;
     const float wk = dk ? c : 1.f - c;
 #pragma unroll
     for (int dj = 0; dj < 2; ++dj) {
@@ -77,38 +98,50 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, F&& f) 
       for (int di = 0; di < 2; ++di) {
         const int ii = i + di;
         if (ii < 0 || ii >= g.nx) continue;
-        f(static_cast<size_t>(ii) + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kk),
+        f(static_cast<size_t>(ii) + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl),
           wj * (di ? a : 1.f - a));
       }
     }
   }
 }
 
+/// Sums the samples of each ray that the slab owns. `out` carries the raw sum of a ray
+/// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the step
+/// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
+/// samples in the order of the unsplit loop where the ray runs towards increasing z.
 template <bool Tex>
 __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict__ vol, float* __restrict__ out, Grid g,
-                               int nu, int nv, float step) {
+                               Slab sl, int nu, int nv, float step, bool begin, bool end) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
   if (i >= nu || j >= nv) return;
   float b[3], ds[3];
   const int ns = setup_ray(p, i, j, g, step, b, ds);
-  float sum = 0.f;
-  for (int m = 0; m < ns; ++m) {
+  int ma, mb;
+  detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
+  float* o = out + (static_cast<size_t>(p) * nv + j) * nu + i;
+  float sum = begin ? 0.f : *o;
+  // The texture holds the slab's planes from 0: only z moves (exact for slab 0).
+  const float tz = 0.5f - static_cast<float>(sl.k0);
+  for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
     if (Tex) {
-      sum += tex3D<float>(tex, x + 0.5f, y + 0.5f, z + 0.5f);
+      sum += tex3D<float>(tex, x + 0.5f, y + 0.5f, z + tz);
     } else {
       float s = 0.f;
-      corners(x, y, z, g, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
+      corners(x, y, z, g, sl, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
       sum += s;
     }
   }
-  out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
+  *o = end ? sum * step : sum;
 }
 
-__global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, int nu, int nv, float step) {
+/// Scatters each ray's value into the samples the slab owns (the halo plane's share is
+/// carried to the next slab by the host loop).
+__global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, Slab sl, int nu, int nv,
+                            float step) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -117,10 +150,12 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   if (val == 0.f) return;
   float b[3], ds[3];
   const int ns = setup_ray(p, i, j, g, step, b, ds);
-  for (int m = 0; m < ns; ++m) {
+  int ma, mb;
+  detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
+  for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-    corners(x, y, z, g, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
+    corners(x, y, z, g, sl, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
   }
 }
 
@@ -143,50 +178,83 @@ Grid grid_of(const Volume& x) {
           static_cast<float>(x.spacing_mm[0]), static_cast<float>(x.spacing_mm[1]), static_cast<float>(x.spacing_mm[2])};
 }
 
-/// Views per batch so that volume + batch fit `limit`; throws DeviceOutOfMemory.
-int plan_batch(const Volume& x, const ProjectionStack& y, std::uint64_t mem_limit, const char* what) {
+/// The memory plan for this card under the caller's cap (see detail::plan_projector).
+detail::ProjectorPlan plan_for(const Volume& x, const ProjectionStack& y, std::uint64_t mem_limit, const char* what) {
   std::uint64_t limit = static_cast<std::uint64_t>(0.9 * static_cast<double>(free_device_bytes()));
   if (mem_limit) limit = std::min(limit, mem_limit);
-  const std::uint64_t vol = x.voxel_count() * 4 + (64u << 20), view = y.pixels_per_view() * 4;
-  if (vol + view > limit) throw DeviceOutOfMemory(what, vol + view, limit);
-  const std::uint64_t b = (limit - vol) / view;
-  return static_cast<int>(std::min<std::uint64_t>({b, static_cast<std::uint64_t>(kMaxViews), static_cast<std::uint64_t>(y.count())}));
+  return detail::plan_projector(limit, x.size[0], x.size[1], x.size[2], y.pixels_per_view(), y.count(), what);
 }
 
-void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture, int batch, ReconSummary& s,
+void record(const detail::ProjectorPlan& pl, ReconSummary& s) {
+  s.slabs = pl.slabs;
+  s.view_batches = pl.batches;
+  s.notes += detail::describe(pl);
+}
+
+dim3 launch_grid(int nu, int nv, int views) { return dim3((nu + 31) / 32, (nv + 7) / 8, views); }
+
+/// Forward projection under plan `pl`: for each batch of views, the slabs in turn (the
+/// rays' raw sums stay on the GPU between them). `repeats` > 0 times each launch
+/// (benchmarks); only unsplit, where a launch can be repeated without changing y.
+void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture, const detail::ProjectorPlan& pl,
                  double* kernel_ms, int repeats) {
   const auto rv = detail::ray_views(y.geometry, x);
   const Grid g = grid_of(x);
   const int nu = static_cast<int>(y.nu()), nv = static_cast<int>(y.nv());
   const std::int64_t P = y.count();
-  y.data.assign(static_cast<size_t>(nu) * nv * P, 0.f);
+  const size_t plane = static_cast<size_t>(g.nx) * g.ny, view = static_cast<size_t>(nu) * nv;
+  const size_t held = static_cast<size_t>(pl.buffer_planes());
+  y.data.assign(view * P, 0.f);
   Stream st;
   DeviceBuffer<float> dvol;
   std::unique_ptr<TextureArray> tvol;
-  if (texture) {
-    tvol = std::make_unique<TextureArray>(g.nx, g.ny, g.nz, false, "projector volume texture");
-    tvol->copy_in(x.data.data(), 0, g.nz, cudaMemcpyHostToDevice, st.get());
-  } else {
-    dvol = DeviceBuffer<float>(x.voxel_count(), "projector volume");
-    check(cudaMemcpyAsync(dvol.get(), x.data.data(), x.voxel_count() * 4, cudaMemcpyHostToDevice, st.get()), "upload volume");
-  }
-  DeviceBuffer<float> dproj(static_cast<size_t>(batch) * nu * nv, "projector views");
-  s.view_batches = static_cast<int>((P + batch - 1) / batch);
+  if (texture) tvol = std::make_unique<TextureArray>(g.nx, g.ny, held, false, "projector volume texture");
+  else dvol = DeviceBuffer<float>(held * plane, "projector volume");
+  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * view, "projector views");
+  // The texture filters across one plane past the last one a slab holds: planes a thin
+  // last slab leaves must read as zero, like the border of the whole volume. (Reads of
+  // the linear buffer stop at Slab::planes.)
+  std::vector<float> zero;
+  if (texture && pl.slabs > 1) zero.assign(plane, 0.f);
+  auto load = [&](const Slab& sl) {
+    const float* src = x.data.data() + static_cast<size_t>(sl.k0) * plane;
+    if (texture) {
+      tvol->copy_in(src, 0, static_cast<size_t>(sl.planes), cudaMemcpyHostToDevice, st.get());
+      for (size_t q = static_cast<size_t>(sl.planes); q < held; ++q) tvol->copy_in(zero.data(), q, 1, cudaMemcpyHostToDevice, st.get());
+    } else {
+      check(cudaMemcpyAsync(dvol.get(), src, static_cast<size_t>(sl.planes) * plane * 4, cudaMemcpyHostToDevice, st.get()),
+            "upload volume");
+    }
+  };
+  const int runs = pl.slabs == 1 && repeats > 0 ? repeats + 1 : 1;
   Event e0, e1;
   std::vector<double> times;
-  for (std::int64_t first = 0; first < P; first += batch) {
-    const int nb = static_cast<int>(std::min<std::int64_t>(batch, P - first));
-    upload_rays(rv, first, nb, st.get());
-    dim3 blk(32, 8), grd((nu + 31) / 32, (nv + 7) / 8, nb);
-    for (int r = 0; r < std::max(1, repeats + (repeats > 0 ? 1 : 0)); ++r) {
-      e0.record(st.get());
-      if (texture) forward_kernel<true><<<grd, blk, 0, st.get()>>>(tvol->tex(), nullptr, dproj.get(), g, nu, nv, static_cast<float>(step));
-      else forward_kernel<false><<<grd, blk, 0, st.get()>>>(0, dvol.get(), dproj.get(), g, nu, nv, static_cast<float>(step));
-      check_launch("forward projection");
-      e1.record(st.get());
-      if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
+  for (std::int64_t first = 0; first < P; first += pl.batch) {
+    const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
+    for (int k = 0; k < pl.slabs; ++k) {
+      const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
+      // A whole volume goes up once; slabs go up again for each batch of views.
+      if (pl.slabs > 1 || first == 0) load(sl);
+      for (int c = 0; c < nb; c += kMaxViews) {
+        const int nc = std::min(kMaxViews, nb - c);
+        upload_rays(rv, first + c, nc, st.get());
+        float* out = dproj.get() + static_cast<size_t>(c) * view;
+        const bool begin = k == 0, end = k + 1 == pl.slabs;
+        for (int r = 0; r < runs; ++r) {
+          e0.record(st.get());
+          if (texture)
+            forward_kernel<true><<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(
+                tvol->tex(), nullptr, out, g, sl, nu, nv, static_cast<float>(step), begin, end);
+          else
+            forward_kernel<false><<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(
+                0, dvol.get(), out, g, sl, nu, nv, static_cast<float>(step), begin, end);
+          check_launch("forward projection");
+          e1.record(st.get());
+          if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
+        }
+      }
     }
-    check(cudaMemcpyAsync(y.data.data() + static_cast<size_t>(first) * nu * nv, dproj.get(), static_cast<size_t>(nb) * nu * nv * 4,
+    check(cudaMemcpyAsync(y.data.data() + static_cast<size_t>(first) * view, dproj.get(), static_cast<size_t>(nb) * view * 4,
                           cudaMemcpyDeviceToHost, st.get()), "download views");
   }
   st.sync("forward projection");
@@ -200,42 +268,62 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
 
 void forward(const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit, ReconSummary& s) {
   check(cudaSetDevice(0), "set device");
-  const int batch = plan_batch(x, y, mem_limit, "forward projection: volume plus one view");
-  run_forward(x, y, step, texture, batch, s, nullptr, 0);
+  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "forward projection");
+  record(pl, s);
+  run_forward(x, y, step, texture, pl, nullptr, 0);
 }
 
+/// Back projection under the plan: for each slab, every batch of views scatters into the
+/// slab's planes and its halo plane. The halo (the next slab's first plane) then moves to
+/// the buffer's plane 0 and the next slab adds to it, so each plane receives every
+/// sample's share once.
 void back(const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
   check(cudaSetDevice(0), "set device");
-  const int batch = plan_batch(x, y, mem_limit, "back projection: volume plus one view");
+  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "back projection");
+  record(pl, s);
   const auto rv = detail::ray_views(y.geometry, x);
   const Grid g = grid_of(x);
   const int nu = static_cast<int>(y.nu()), nv = static_cast<int>(y.nv());
   const std::int64_t P = y.count();
+  const size_t plane = static_cast<size_t>(g.nx) * g.ny, view = static_cast<size_t>(nu) * nv;
+  const size_t held = static_cast<size_t>(pl.buffer_planes());
   Stream st;
-  DeviceBuffer<float> dvol(x.voxel_count(), "back projection volume");
-  check(cudaMemsetAsync(dvol.get(), 0, x.voxel_count() * 4, st.get()), "memset");
-  DeviceBuffer<float> dproj(static_cast<size_t>(batch) * nu * nv, "back projection views");
-  s.view_batches = static_cast<int>((P + batch - 1) / batch);
-  for (std::int64_t first = 0; first < P; first += batch) {
-    const int nb = static_cast<int>(std::min<std::int64_t>(batch, P - first));
-    upload_rays(rv, first, nb, st.get());
-    check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * nu * nv * 4, cudaMemcpyHostToDevice, st.get()),
-          "upload views");
-    dim3 blk(32, 8), grd((nu + 31) / 32, (nv + 7) / 8, nb);
-    back_kernel<<<grd, blk, 0, st.get()>>>(dproj.get(), dvol.get(), g, nu, nv, static_cast<float>(step));
-    check_launch("back projection");
+  DeviceBuffer<float> dvol(held * plane, "back projection volume");
+  check(cudaMemsetAsync(dvol.get(), 0, held * plane * 4, st.get()), "memset");
+  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * view, "back projection views");
+  for (int k = 0; k < pl.slabs; ++k) {
+    const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
+    for (std::int64_t first = 0; first < P; first += pl.batch) {
+      const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
+      // Views that all fit go up once; batches go up again for each slab.
+      if (pl.batches > 1 || k == 0)
+        check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * view * 4, cudaMemcpyHostToDevice, st.get()),
+              "upload views");
+      for (int c = 0; c < nb; c += kMaxViews) {
+        const int nc = std::min(kMaxViews, nb - c);
+        upload_rays(rv, first + c, nc, st.get());
+        back_kernel<<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(dproj.get() + static_cast<size_t>(c) * view, dvol.get(),
+                                                                            g, sl, nu, nv, static_cast<float>(step));
+        check_launch("back projection");
+      }
+    }
+    const size_t owned = static_cast<size_t>(std::min<std::int64_t>(pl.planes, g.nz - sl.k0));
+    check(cudaMemcpyAsync(x.data.data() + static_cast<size_t>(sl.k0) * plane, dvol.get(), owned * plane * 4, cudaMemcpyDeviceToHost,
+                          st.get()), "download volume");
+    if (k + 1 < pl.slabs) {
+      check(cudaMemcpyAsync(dvol.get(), dvol.get() + owned * plane, plane * 4, cudaMemcpyDeviceToDevice, st.get()), "carry halo plane");
+      check(cudaMemsetAsync(dvol.get() + plane, 0, (held - 1) * plane * 4, st.get()), "memset");
+    }
   }
-  check(cudaMemcpyAsync(x.data.data(), dvol.get(), x.voxel_count() * 4, cudaMemcpyDeviceToHost, st.get()), "download volume");
   st.sync("back projection");
 }
 
 DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step, bool texture, int repeats) {
   check(cudaSetDevice(0), "set device");
-  ReconSummary s;
   DeviceTimings t;
-  const int batch = plan_batch(x, y, 0, "forward bench");
-  run_forward(x, y, step, texture, batch, s, &t.forward_ms, std::max(1, repeats));
-  t.views_per_batch = batch;
+  const detail::ProjectorPlan pl = plan_for(x, y, 0, "forward bench");
+  run_forward(x, y, step, texture, pl, &t.forward_ms, std::max(1, repeats));
+  t.views_per_batch = static_cast<int>(pl.batch);
   return t;
 }
 

@@ -2,7 +2,10 @@
 // the forward projection against closed-form line integrals.
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
 #include "ct4d/core/errors.hpp"
+#include "project_split.hpp"
 #include "recon_test_util.hpp"
 
 namespace ct4d::recon::test {
@@ -83,6 +86,193 @@ TEST(ProjectorCpuCuda, Agree) {
   make_projector(oc)->back(r, bc);
   make_projector(og)->back(r, bg);
   EXPECT_LT(rel_l2(bg.data, bc.data), 1e-4);
+}
+
+// A volume too large for the card is projected slab by slab (planes along the third
+// index axis, views in batches) and gives the unsplit result: exact interpolation within
+// 1e-6 relative L2 (the per-sample arithmetic is the same; only a ray's partial sums
+// are added in another order where it runs towards decreasing z, and back projection's
+// atomic adds come in any order anyway), texture interpolation within 1e-3 (the slab's
+// texture coordinate is rounded differently). The volume is tilted about x so that
+// rays cross many planes. Two limits: views in batches beside thin slabs, and all views
+// resident beside thicker ones. A limit below the reserve throws.
+TEST(ProjectorCuda, SplitMatchesWhole) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  ProjectionStack y = make_scan(23, 360, 48, 40, 1.3, 7.0, 11.0);
+  for (std::size_t k = 0; k < y.geometry.views.size(); ++k) y.geometry.views[k].out_of_plane_angle_rad = 0.05 * std::sin(double(k));
+  ProjectionStack r = y;
+  fill_random(r.data, 6);
+  const std::uint64_t view = static_cast<std::uint64_t>(y.pixels_per_view()) * 4;
+  struct Case {
+    Volume x;
+    std::uint64_t limit;
+    bool batched;  // views come in several batches
+  };
+  std::vector<Case> cases;
+  {
+    Volume x = Volume::centred(30, 26, 22, {1.1, 0.9, 1.3}, {1.5, -2.0, 0.5});
+    const std::uint64_t plane = 30 * 26 * 4;
+    cases.push_back({x, detail::kProjectorReserveBytes + 2 * view + 8 * plane, true});
+  }
+  {
+    Volume x = Volume::centred(40, 36, 60, {0.9, 1.0, 0.6}, {-1.0, 0.5, 2.0});
+    const std::uint64_t plane = 40 * 36 * 4;
+    cases.push_back({x, detail::kProjectorReserveBytes + 23 * view + 20 * plane, false});
+  }
+  for (auto& c : cases) {
+    const double cs = std::cos(0.4), sn = std::sin(0.4);
+    c.x.direction = {1, 0, 0, 0, cs, -sn, 0, sn, cs};
+    fill_random(c.x.data, 7);
+    ProjectorOptions o;
+    o.device = Device::Cuda;
+    o.step_fraction = 0.7;
+    ProjectionStack fw = y, fs = y, tw = y, ts = y;
+    Volume bw = c.x, bs = c.x;
+    const ReconSummary s_whole = make_projector(o)->forward(c.x, fw);
+    make_projector(o)->back(r, bw);
+    EXPECT_EQ(s_whole.slabs, 1);
+    o.device_memory_limit_bytes = c.limit;
+    const ReconSummary sf = make_projector(o)->forward(c.x, fs);
+    const ReconSummary sb = make_projector(o)->back(r, bs);
+    std::printf("split forward: %d slabs, %d batches: %s\n", sf.slabs, sf.view_batches, sf.notes.c_str());
+    EXPECT_GE(sf.slabs, c.batched ? 3 : 2);
+    EXPECT_EQ(sf.view_batches > 1, c.batched);
+    EXPECT_EQ(sb.slabs, sf.slabs);
+    EXPECT_EQ(sb.view_batches, sf.view_batches);
+    EXPECT_NE(sf.notes.find("slab(s)"), std::string::npos) << sf.notes;
+    const double ef = rel_l2(fs.data, fw.data), eb = rel_l2(bs.data, bw.data);
+    std::printf("split against whole: forward %.3g, back %.3g\n", ef, eb);
+    EXPECT_LT(ef, 1e-6);
+    EXPECT_LT(eb, 1e-6);
+    // Adjointness of the split pair itself.
+    const double lhs = dot(fs.data, r.data), rhs = dot(c.x.data, bs.data);
+    EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << "lhs " << lhs << " rhs " << rhs;
+    o.interpolation = Interpolation::Texture;
+    o.device_memory_limit_bytes = 0;
+    make_projector(o)->forward(c.x, tw);
+    o.device_memory_limit_bytes = c.limit;
+    const ReconSummary st = make_projector(o)->forward(c.x, ts);
+    EXPECT_EQ(st.slabs, sf.slabs);
+    const double et = rel_l2(ts.data, tw.data);
+    std::printf("split texture against whole texture: %.3g\n", et);
+    EXPECT_LT(et, 1e-3);
+    o.interpolation = Interpolation::Exact;
+    o.device_memory_limit_bytes = 1024;
+    EXPECT_THROW(make_projector(o)->forward(c.x, fs), DeviceOutOfMemory);
+    EXPECT_THROW(make_projector(o)->back(r, bs), DeviceOutOfMemory);
+  }
+}
+
+// The CUDA projector's memory plan, on the CPU: within the limit, the slabs cover the
+// volume, the volume stays whole when it fits beside a view, and only a limit below two
+// planes and one view (past the reserve) throws.
+TEST(ProjectorSplit, PlanFitsLimitAndCoversVolume) {
+  using detail::kProjectorReserveBytes;
+  int split = 0, resident = 0;
+  for (std::int64_t nz : {1, 2, 5, 22, 300})
+    for (std::int64_t views : {1, 23, 700}) {
+      const std::int64_t nx = 30, ny = 26, ppv = 48 * 40;
+      const std::uint64_t plane = nx * ny * 4, view = ppv * 4;
+      for (std::uint64_t k : {0, 1, 2, 3, 17, 40, 299, 300, 301})
+        for (std::uint64_t b : {1, 2, 23, 700})
+          for (std::uint64_t extra : {0, 1, 4095}) {
+            const std::uint64_t limit = kProjectorReserveBytes + k * plane + b * view + extra;
+            const std::uint64_t least = kProjectorReserveBytes + std::min<std::uint64_t>(2, nz) * plane + view;
+            if (limit < kProjectorReserveBytes + 2 * plane + view &&
+                limit < kProjectorReserveBytes + nz * plane + view) {
+              EXPECT_THROW(detail::plan_projector(limit, nx, ny, nz, ppv, views, "test"), DeviceOutOfMemory)
+                  << nz << " " << views << " " << limit;
+              continue;
+            }
+            ASSERT_GE(limit, least);
+            const detail::ProjectorPlan p = detail::plan_projector(limit, nx, ny, nz, ppv, views, "test");
+            const std::string at = std::to_string(nz) + " planes, " + std::to_string(views) + " views, limit " + std::to_string(limit);
+            ASSERT_GE(p.planes, 1) << at;
+            ASSERT_GE(p.batch, 1) << at;
+            EXPECT_LE(kProjectorReserveBytes + p.buffer_planes() * plane + p.batch * view, limit) << at;
+            EXPECT_EQ(p.slabs, (nz + p.planes - 1) / p.planes) << at;
+            EXPECT_EQ(p.batches, (views + p.batch - 1) / p.batch) << at;
+            EXPECT_LE(p.batch, views) << at;
+            EXPECT_EQ(p.limit, limit);
+            if (kProjectorReserveBytes + nz * plane + view <= limit) {
+              EXPECT_EQ(p.slabs, 1) << at;
+              EXPECT_EQ(p.planes, nz) << at;
+              EXPECT_LE(p.batch, detail::kProjectorViewsPerLaunch) << at;
+            } else {
+              EXPECT_GE(p.slabs, 2) << at;
+              EXPECT_LT(p.planes, nz) << at;
+              ++split;
+              if (p.batches == 1) ++resident;
+              // No more views than fit, and no fewer than leave a useful slab.
+              if (p.batch < views && p.batch > 1) EXPECT_GE(p.planes, detail::kProjectorSlabPlanes) << at;
+            }
+            EXPECT_EQ(detail::describe(p).empty(), p.slabs == 1 && p.batches == 1) << at;
+          }
+    }
+  EXPECT_GT(split, 20);
+  EXPECT_GT(resident, 0);
+  // The boundary: two planes and one view past the reserve is the least that runs.
+  const std::uint64_t least = kProjectorReserveBytes + 2 * 3120 + 7680;
+  const detail::ProjectorPlan p = detail::plan_projector(least, 30, 26, 22, 48 * 40, 23, "test");
+  EXPECT_EQ(p.planes, 1);
+  EXPECT_EQ(p.slabs, 22);
+  EXPECT_EQ(p.batch, 1);
+  EXPECT_THROW(detail::plan_projector(least - 1, 30, 26, 22, 48 * 40, 23, "test"), DeviceOutOfMemory);
+  EXPECT_THROW(detail::plan_projector(1024, 30, 26, 22, 48 * 40, 23, "test"), DeviceOutOfMemory);
+  const std::string d = detail::describe(p);
+  EXPECT_NE(d.find("22 slab(s) of up to 1 planes, views in 23 batch(es)"), std::string::npos) << d;
+}
+
+// Every ray sample, at the float position the kernels compute, is owned by exactly one
+// slab: the one holding floor(z) (the first below the volume, the last above it), and
+// that slab holds every plane the sample's trilinear read touches. Rays run up, down and
+// flat, with samples on plane boundaries and outside the volume.
+TEST(ProjectorSplit, EverySampleHasOneSlab) {
+  std::mt19937 gen(11);
+  std::uniform_real_distribution<float> ub(-3.f, 25.f), ud(-0.9f, 0.9f);
+  std::uniform_int_distribution<int> un(0, 160), ukind(0, 5);
+  const std::int64_t nz = 22;
+  std::int64_t samples = 0, bad_owner = 0, bad_read = 0;
+  for (std::int64_t planes : {1, 2, 3, 7, 21}) {
+    detail::ProjectorPlan p;
+    p.planes = planes;
+    p.slabs = static_cast<int>((nz + planes - 1) / planes);
+    p.batch = 1;
+    for (int trial = 0; trial < 3000; ++trial) {
+      float bz = ub(gen), dz = ud(gen);
+      const int kind = ukind(gen), ns = un(gen);
+      if (kind == 0) dz = 0.f;
+      if (kind == 1) dz = (gen() % 2 ? 1.f : -1.f) * 1e-7f;
+      if (kind == 2) bz = std::floor(bz), dz = (gen() % 2 ? 0.25f : -0.5f);  // samples exactly on planes
+      if (kind == 3) dz = gen() % 2 ? -0.f : 0.f, bz = std::floor(bz);
+      std::vector<int> owner(static_cast<std::size_t>(ns), -1);
+      for (int s = 0; s < p.slabs; ++s) {
+        const detail::SlabBounds b = detail::slab_bounds(p, s, nz);
+        int ma = 0, mb = 0;
+        detail::owned_samples(bz, dz, ns, b.lo, b.hi, &ma, &mb);
+        ASSERT_LE(0, ma);
+        ASSERT_LE(ma, mb);
+        ASSERT_LE(mb, ns);
+        for (int m = ma; m < mb; ++m) {
+          if (owner[m] >= 0) ++bad_owner;
+          owner[m] = s;
+          const float z = fmaf(static_cast<float>(m), dz, bz);
+          const std::int64_t k = static_cast<std::int64_t>(std::floor(z));
+          for (std::int64_t kk : {k, k + 1})
+            if (kk >= 0 && kk < nz && (kk < b.k0 || kk >= b.k0 + b.planes_held)) ++bad_read;
+        }
+      }
+      for (int m = 0; m < ns; ++m) {
+        ++samples;
+        const float z = fmaf(static_cast<float>(m), dz, bz);
+        const std::int64_t k = std::min<std::int64_t>(std::max<std::int64_t>(static_cast<std::int64_t>(std::floor(z)), 0), nz - 1);
+        if (owner[m] != static_cast<int>(k / planes)) ++bad_owner;
+      }
+    }
+  }
+  EXPECT_GT(samples, 100000);
+  EXPECT_EQ(bad_owner, 0);
+  EXPECT_EQ(bad_read, 0);
 }
 
 TEST(ProjectorOptions, Validates) {
