@@ -51,6 +51,14 @@ class DeviceCache {
   /// Keeps an object for reuse; `bytes` is what it holds on the device (or pinned host).
   void give(Key k, void* p, std::size_t bytes) {
     std::lock_guard<std::mutex> lock(m_);
+    if (k.kind == PinnedMem && bytes_[1] + bytes > kPinnedCap) {  // page-locked memory is the host's: keep little
+      cudaFreeHost(p);
+      return;
+    }
+    if (k.kind != PinnedMem && bytes_[0] + bytes > device_cap()) {  // leave the card to other processes too
+      destroy(k, p);
+      return;
+    }
     free_.emplace(k, Entry{p, bytes});
     bytes_[k.kind == PinnedMem ? 1 : 0] += bytes;
   }
@@ -70,22 +78,36 @@ class DeviceCache {
       f.swap(free_);
       bytes_[0] = bytes_[1] = 0;
     }
+    for (auto& [k, e] : f) destroy(k, e.ptr);
+  }
+
+ private:
+  static constexpr std::size_t kPinnedCap = std::size_t(1) << 30;
+  /// Half of the card's memory.
+  static std::size_t device_cap() {
+    static const std::size_t cap = [] {
+      std::size_t f = 0, t = 0;
+      if (cudaMemGetInfo(&f, &t) != cudaSuccess) {
+        cudaGetLastError();
+        return std::size_t(0);
+      }
+      return t / 2;
+    }();
+    return cap;
+  }
+  static void destroy(const Key& k, void* p) {
     int cur = 0;
     cudaGetDevice(&cur);
-    for (auto& [k, e] : f) {
-      cudaSetDevice(k.device);
-      switch (k.kind) {
-        case DeviceMem: cudaFree(e.ptr); break;
-        case PinnedMem: cudaFreeHost(e.ptr); break;
-        case ArrayMem: cudaFreeArray(static_cast<cudaArray_t>(e.ptr)); break;
-        case PlanMem: cufftDestroy(plan_of(e.ptr)); break;
-      }
+    if (k.device >= 0) cudaSetDevice(k.device);
+    switch (k.kind) {
+      case DeviceMem: cudaFree(p); break;
+      case PinnedMem: cudaFreeHost(p); break;
+      case ArrayMem: cudaFreeArray(static_cast<cudaArray_t>(p)); break;
+      case PlanMem: cufftDestroy(plan_of(p)); break;
     }
     cudaSetDevice(cur);
     cudaGetLastError();
   }
-
- private:
   struct Entry {
     void* ptr;
     std::size_t bytes;
