@@ -13,4 +13,10 @@ cmake --build $B -j16 -- -k > "$OUT/build.log" 2>&1 || { echo "BUILD HAD ERRORS:
 grep -E "tests passed|tests failed|\*\*\*Failed|Failed  |Not Run|SKIPPED \]" "$OUT/ctest.log" | sort | uniq | head -40
 grep -E "rmse|relative|split|slab|views:|FAILED|Failure|Expected|Which is" "$OUT/ctest.log" | head -40
 [ -x $B/bench/bench_recon_gpu ] && $B/bench/bench_recon_gpu ${REPS:-5} 2>&1 | tee "$OUT/bench_gpu.log"
+if [ "${SANITIZE:-0}" = 1 ] && command -v compute-sanitizer >/dev/null; then
+  echo "compute-sanitizer memcheck on the CUDA FDK and projector tests:"
+  timeout 240 compute-sanitizer --tool memcheck --error-exitcode 9 $B/tests/recon/ct4d_recon_tests \
+    --gtest_filter='FdkCuda.*:ProjectorCuda.*:ProjectorCpuCuda.*' > "$OUT/memcheck.log" 2>&1
+  echo "memcheck exit $?"; grep -E "ERROR SUMMARY|PASSED|FAILED" "$OUT/memcheck.log" | head
+fi
 cat "$OUT/gpu.txt"
