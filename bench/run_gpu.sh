@@ -8,9 +8,16 @@ B=build-gpu
 nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
 git log -1 --format='%H %cd' >> "$OUT/gpu.txt" 2>/dev/null
 cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/configure.log" 2>&1 || { tail -30 "$OUT/configure.log"; exit 1; }
-cmake --build $B -j16 -- -k > "$OUT/build.log" 2>&1 || { echo "BUILD HAD ERRORS:"; grep -E "error" -A3 "$OUT/build.log" | head -40; }
-(cd $B && ctest -V -j8 --timeout 600) > "$OUT/ctest.log" 2>&1
-grep -E "tests passed|tests failed|\*\*\*Failed|Failed  |Not Run|SKIPPED \]" "$OUT/ctest.log" | sort | uniq | head -40
+if [ "${QUICK:-0}" = 1 ]; then
+  # Short of device time: the recon tests that touch the GPU, and the benchmark.
+  cmake --build $B -j16 --target ct4d_recon_tests bench_recon_gpu -- -k > "$OUT/build.log" 2>&1 || { echo "BUILD HAD ERRORS:"; grep -E "error" -A3 "$OUT/build.log" | head -40; }
+  $B/tests/recon/ct4d_recon_tests --gtest_filter='*cuda*:*Cuda*:*CUDA*' > "$OUT/ctest.log" 2>&1
+  grep -E "^\[  (PASSED|FAILED|SKIPPED) |tests ran" "$OUT/ctest.log" | head -40
+else
+  cmake --build $B -j16 -- -k > "$OUT/build.log" 2>&1 || { echo "BUILD HAD ERRORS:"; grep -E "error" -A3 "$OUT/build.log" | head -40; }
+  (cd $B && ctest -V -j8 --timeout 600) > "$OUT/ctest.log" 2>&1
+  grep -E "tests passed|tests failed|\*\*\*Failed|Failed  |Not Run|SKIPPED \]" "$OUT/ctest.log" | sort | uniq | head -40
+fi
 grep -E "rmse|relative|split|slab|views:|FAILED|Failure|Expected|Which is" "$OUT/ctest.log" | head -40
 [ -x $B/bench/bench_recon_gpu ] && $B/bench/bench_recon_gpu ${REPS:-5} 2>&1 | tee "$OUT/bench_gpu.log"
 if [ "${SANITIZE:-0}" = 1 ] && command -v compute-sanitizer >/dev/null; then
