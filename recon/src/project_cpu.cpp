@@ -1,5 +1,7 @@
 #include <algorithm>
+#include <atomic>
 #include <cmath>
+#include <vector>
 
 #include "ct4d/core/errors.hpp"
 #include "recon_internal.hpp"
@@ -66,6 +68,34 @@ inline void corners(const double x[3], const std::int64_t n[3], F&& f) {
   }
 }
 
+/// The same corners and weights (bit for bit: the same products in the same order) for a
+/// sample whose eight corners are all inside, without the bounds tests. Returns false
+/// where a corner is outside (the caller takes corners()).
+template <typename F>
+inline bool corners_inside(const double x[3], const std::int64_t n[3], F&& f) {
+  // Truncation is floor for x >= 0 (and cheaper: std::floor may be a library call).
+  if (!(x[0] >= 0 && x[1] >= 0 && x[2] >= 0)) return false;
+  const std::int64_t i = static_cast<std::int64_t>(x[0]), j = static_cast<std::int64_t>(x[1]), k = static_cast<std::int64_t>(x[2]);
+  if (i + 1 >= n[0] || j + 1 >= n[1] || k + 1 >= n[2]) return false;
+  const double fx = static_cast<double>(i), fy = static_cast<double>(j), fz = static_cast<double>(k);
+  const float a = static_cast<float>(x[0] - fx), b = static_cast<float>(x[1] - fy), c = static_cast<float>(x[2] - fz);
+  const std::int64_t sy = n[0], sz = n[0] * n[1];
+  const std::int64_t o = i + n[0] * (j + n[1] * k);
+  const float w0 = 1 - c, w1 = c;
+  const float w00 = w0 * (1 - b), w01 = w0 * b, w10 = w1 * (1 - b), w11 = w1 * b;
+  f(o, w00 * (1 - a));
+  f(o + 1, w00 * a);
+  f(o + sy, w01 * (1 - a));
+  f(o + sy + 1, w01 * a);
+  f(o + sz, w10 * (1 - a));
+  f(o + sz + 1, w10 * a);
+  f(o + sz + sy, w11 * (1 - a));
+  f(o + sz + sy + 1, w11 * a);
+  return true;
+}
+
+std::atomic<std::uint64_t> g_back_copy_budget{std::uint64_t(2) << 30};
+
 inline void atomic_add(float* p, float v) {
   float old;
   __atomic_load(p, &old, __ATOMIC_RELAXED);
@@ -83,6 +113,7 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
   const double sp[3] = {x.spacing_mm[0], x.spacing_mm[1], x.spacing_mm[2]};
   const std::int64_t nu = y.nu(), nv = y.nv(), P = y.count();
   y.data.assign(static_cast<std::size_t>(nu * nv * P), 0.f);
+  const float* vol = x.data.data();
   parallel_for(P * nv, [&](std::int64_t b, std::int64_t e) {
     for (std::int64_t t = b; t < e; ++t) {
       const std::int64_t p = t / nv, j = t % nv;
@@ -94,7 +125,8 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
           const double tt = (static_cast<double>(m) + 0.5) * step;
           const double pos[3] = {r.o[0] + tt * r.d[0], r.o[1] + tt * r.d[1], r.o[2] + tt * r.d[2]};
           float s = 0;
-          corners(pos, n, [&](std::int64_t idx, float w) { s += w * x.data[idx]; });
+          auto gather = [&](std::int64_t idx, float w) { s += w * vol[idx]; };
+          if (!corners_inside(pos, n, gather)) corners(pos, n, gather);
           sum += s;
         }
         out[i] = static_cast<float>(sum * step);
@@ -103,14 +135,23 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
   });
 }
 
+std::uint64_t set_back_copy_budget(std::uint64_t bytes) { return g_back_copy_budget.exchange(bytes); }
+
 void back_cpu(const ProjectionStack& y, Volume& x, double step) {
   const auto rvs = ray_views(y.geometry, x);
   const std::int64_t n[3] = {x.size[0], x.size[1], x.size[2]};
   const double sp[3] = {x.spacing_mm[0], x.spacing_mm[1], x.spacing_mm[2]};
   const std::int64_t nu = y.nu(), nv = y.nv(), P = y.count();
-  x.data.assign(x.voxel_count(), 0.f);
-  float* vol = x.data.data();
-  parallel_for(P * nv, [&](std::int64_t b, std::int64_t e) {
+  const std::size_t nvox = x.voxel_count();
+  x.data.assign(nvox, 0.f);
+  // Each thread scatters into a volume of its own (plain adds, and a sum that does not
+  // depend on timing) when those copies fit the budget; else all share one with atomic adds.
+  const std::int64_t rows = P * nv;
+  const int threads = static_cast<int>(std::max<std::int64_t>(1, std::min<std::int64_t>(cpu_threads(), rows)));
+  const bool private_copies =
+      static_cast<double>(threads - 1) * static_cast<double>(nvox) * 4 <= static_cast<double>(g_back_copy_budget.load());
+  std::vector<std::vector<float>> extra(private_copies ? static_cast<std::size_t>(threads - 1) : 0);
+  auto scatter_rows = [&](std::int64_t b, std::int64_t e, float* vol, bool atomic) {
     for (std::int64_t t = b; t < e; ++t) {
       const std::int64_t p = t / nv, j = t % nv;
       const float* in = y.data.data() + t * nu;
@@ -121,11 +162,35 @@ void back_cpu(const ProjectionStack& y, Volume& x, double step) {
         for (std::int64_t m = r.m0; m <= r.m1; ++m) {
           const double tt = (static_cast<double>(m) + 0.5) * step;
           const double pos[3] = {r.o[0] + tt * r.d[0], r.o[1] + tt * r.d[1], r.o[2] + tt * r.d[2]};
-          corners(pos, n, [&](std::int64_t idx, float w) { atomic_add(vol + idx, w * val); });
+          if (atomic) {
+            corners(pos, n, [&](std::int64_t idx, float w) { atomic_add(vol + idx, w * val); });
+          } else {
+            auto add = [&](std::int64_t idx, float w) { vol[idx] += w * val; };
+            if (!corners_inside(pos, n, add)) corners(pos, n, add);
+          }
         }
       }
     }
+  };
+  if (!private_copies) {
+    parallel_for(rows, [&](std::int64_t b, std::int64_t e) { scatter_rows(b, e, x.data.data(), true); });
+    return;
+  }
+  parallel_for(threads, [&](std::int64_t t0, std::int64_t t1) {
+    for (std::int64_t t = t0; t < t1; ++t) {
+      float* vol = x.data.data();
+      if (t > 0) {
+        extra[static_cast<std::size_t>(t - 1)].assign(nvox, 0.f);
+        vol = extra[static_cast<std::size_t>(t - 1)].data();
+      }
+      scatter_rows(rows * t / threads, rows * (t + 1) / threads, vol, false);
+    }
   });
+  if (extra.empty()) return;
+  parallel_for(static_cast<std::int64_t>(nvox), [&](std::int64_t b, std::int64_t e) {
+    for (const auto& v : extra)
+      for (std::int64_t q = b; q < e; ++q) x.data[static_cast<std::size_t>(q)] += v[static_cast<std::size_t>(q)];
+  }, 1 << 16);
 }
 
 }  // namespace ct4d::recon::detail

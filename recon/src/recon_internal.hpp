@@ -59,9 +59,14 @@ bool cpu_has_avx2();
 /// only while no backprojection runs.
 bool force_scalar_backprojection(bool on);
 
-/// CPU ray-driven projector pair (exact trilinear).
+/// CPU ray-driven projector pair (exact trilinear). back_cpu gives each thread a volume
+/// of its own (plain adds, summed in a fixed order) while those copies fit the copy
+/// budget, else one shared volume with atomic adds.
 void forward_cpu(const Volume& x, ProjectionStack& y, double step_mm);
 void back_cpu(const ProjectionStack& y, Volume& x, double step_mm);
+/// Tests: sets back_cpu's copy budget in bytes (default 2 GiB; 0 forces the atomic
+/// path); returns the previous one.
+std::uint64_t set_back_copy_budget(std::uint64_t bytes);
 
 /// Step (mm) from the options and the grid.
 double step_mm(const ProjectorOptions& opt, const Volume& grid);

@@ -6,6 +6,7 @@
 
 #include "ct4d/core/errors.hpp"
 #include "project_split.hpp"
+#include "recon_internal.hpp"
 #include "recon_test_util.hpp"
 
 namespace ct4d::recon::test {
@@ -41,6 +42,29 @@ TEST_P(ProjectorBackend, AdjointIsExact) {
   const double lhs = dot(px.data, yr.data), rhs = dot(x.data, pty.data);
   ASSERT_GT(std::abs(lhs), 1.0);
   EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << "lhs " << lhs << " rhs " << rhs;
+}
+
+// The CPU back projection with a volume per thread (the default) and with one shared
+// volume and atomic adds (what a volume too large to copy per thread gets) agree, and
+// the per-thread path gives the same bits twice.
+TEST(ProjectorCpu, BackPathsAgree) {
+  ProjectionStack y = make_scan(31, 360, 48, 40, 1.3, 5.0);
+  fill_random(y.data, 4);
+  Volume a = Volume::centred(30, 26, 22, {1.1, 0.9, 1.3});
+  Volume b = a, c = a;
+  ProjectorOptions o;
+  o.device = Device::Cpu;
+  const auto proj = make_projector(o);
+  const int threads = cpu_threads();
+  set_cpu_threads(std::max(2, threads));
+  proj->back(y, a);
+  proj->back(y, c);
+  const std::uint64_t old = detail::set_back_copy_budget(0);
+  proj->back(y, b);
+  detail::set_back_copy_budget(old);
+  set_cpu_threads(threads);
+  EXPECT_EQ(a.data, c.data);
+  EXPECT_LT(rel_l2(b.data, a.data), 1e-6);
 }
 
 // Forward projection of the voxelised phantom matches the exact line integrals: 2%
