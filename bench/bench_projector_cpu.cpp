@@ -9,26 +9,12 @@
 #include <cstdlib>
 #include <random>
 
-#include "ct4d/phantom/model.hpp"
-#include "ct4d/recon.hpp"
+#include "bench_common.hpp"
 
 using namespace ct4d;
 using namespace ct4d::recon;
 
 namespace {
-
-constexpr double kPi = 3.14159265358979323846;
-
-ProjectionStack scan(int views, int nu, int nv, double pixel) {
-  ProjectionStack s;
-  s.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
-  for (int k = 0; k < views; ++k) {
-    ViewGeometry g;
-    g.gantry_angle_rad = 2 * kPi * k / views;
-    s.geometry.views.push_back(g);
-  }
-  return s;
-}
 
 double seconds() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
@@ -36,22 +22,10 @@ double seconds() { return std::chrono::duration<double>(std::chrono::steady_cloc
 
 int main(int argc, char** argv) {
   const int reps = argc > 1 ? std::atoi(argv[1]) : 3;
-  phantom::AnalyticPhantom ph;
-  auto add = [&](Vec3 c, Vec3 a, double mu) {
-    phantom::Shape s;
-    s.centre_mm = c;
-    s.semi_axes_mm = a;
-    s.mu_per_mm = mu;
-    ph.add(s);
-  };
-  add({0, 0, 0}, {110, 85, 200}, 0.0195);
-  add({-50, 0, 10}, {35, 45, 80}, -0.015);
-  add({50, 0, 10}, {35, 45, 80}, -0.015);
-  add({-45, 10, 5}, {10, 10, 12}, 0.016);
-
+  const auto ph = bench::body();
   Volume x = Volume::centred(128, 128, 128, {2, 2, 2});
   phantom::voxelise(ph, x, 2);
-  ProjectionStack exact = scan(68, 256, 192, 1.552);
+  ProjectionStack exact = bench::scan(68, 256, 192, 1.552);
   phantom::project(ph, exact);
 
   ProjectorOptions o;

@@ -11,45 +11,14 @@
 #include <cstring>
 #include <random>
 
-#include "ct4d/phantom/model.hpp"
-#include "ct4d/recon.hpp"
+#include "bench_common.hpp"
 #include "cuda_backend.hpp"
 
 using namespace ct4d;
 using namespace ct4d::recon;
 
-namespace {
-
-constexpr double kPi = 3.14159265358979323846;
-
-ProjectionStack scan(int views, int nu, int nv, double pixel) {
-  ProjectionStack s;
-  s.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
-  for (int k = 0; k < views; ++k) {
-    ViewGeometry g;
-    g.gantry_angle_rad = 2 * kPi * k / views;
-    s.geometry.views.push_back(g);
-  }
-  return s;
-}
-
-phantom::AnalyticPhantom body() {
-  phantom::AnalyticPhantom p;
-  auto add = [&](Vec3 c, Vec3 a, double mu) {
-    phantom::Shape s;
-    s.centre_mm = c;
-    s.semi_axes_mm = a;
-    s.mu_per_mm = mu;
-    p.add(s);
-  };
-  add({0, 0, 0}, {120, 90, 200}, 0.0195);
-  add({-55, 0, 20}, {40, 50, 90}, -0.015);
-  add({55, 0, 20}, {40, 50, 90}, -0.015);
-  add({-50, 10, 10}, {10, 10, 12}, 0.016);
-  return p;
-}
-
-}  // namespace
+using bench::body;
+using bench::scan;
 
 int main(int argc, char** argv) {
   int reps = argc > 1 ? std::atoi(argv[1]) : 5;

@@ -114,6 +114,21 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
   }
 }
 
+/// One float2 fetch per plane along the axis at the detector point of (x, y, w) (homogeneous,
+/// depth w): .x is added to `first`, .y to `second`, both weighted by 1 / w^2.
+__device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
+                                           float (&first)[kZ], float (&second)[kZ]) {
+  if (w <= 0.f) return;
+  const float iw = 1.0f / w;
+  const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = dvdk * iw, wt = iw * iw;
+#pragma unroll
+  for (int z = 0; z < kZ; ++z) {
+    const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer);
+    first[z] = fmaf(wt, t.x, first[z]);
+    second[z] = fmaf(wt, t.y, second[z]);
+  }
+}
+
 /// Packed views: view p and view p + P/2 are a half turn apart and the grid maps onto
 /// itself under the half turn about the axis, so voxel b = (nx-1-i, ny-1-j, k) seen from
 /// view p + P/2 lands where voxel a = (i, j, k) lands in view p, at the same depth. One
@@ -139,26 +154,8 @@ __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex,
     const float wa = fmaf(m[8], fi, fmaf(m[9], fj, wk));
     const float xb = fmaf(m[0], gi, fmaf(m[1], gj, xk)), yb = fmaf(m[4], gi, fmaf(m[5], gj, yk));
     const float wb = fmaf(m[8], gi, fmaf(m[9], gj, wk));
-    if (wa > 0.f) {
-      const float iw = 1.0f / wa;
-      const float u = fmaf(xa, iw, 0.5f), v = fmaf(ya, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
-#pragma unroll
-      for (int z = 0; z < kZ; ++z) {
-        const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
-        acc_a[z] = fmaf(wt, t.x, acc_a[z]);
-        acc_b[z] = fmaf(wt, t.y, acc_b[z]);
-      }
-    }
-    if (wb > 0.f) {
-      const float iw = 1.0f / wb;
-      const float u = fmaf(xb, iw, 0.5f), v = fmaf(yb, iw, 0.5f), dv = m[6] * iw, wt = iw * iw;
-#pragma unroll
-      for (int z = 0; z < kZ; ++z) {
-        const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer0 + p);
-        acc_b[z] = fmaf(wt, t.x, acc_b[z]);
-        acc_a[z] = fmaf(wt, t.y, acc_a[z]);
-      }
-    }
+    fetch_pair(tex, xa, ya, wa, m[6], layer0 + p, acc_a, acc_b);  // view p at a, view p + P/2 at b
+    fetch_pair(tex, xb, yb, wb, m[6], layer0 + p, acc_b, acc_a);  // view p at b, view p + P/2 at a
   }
   const size_t plane = static_cast<size_t>(nx) * ny;
   const size_t a = static_cast<size_t>(i) + static_cast<size_t>(nx) * j;
