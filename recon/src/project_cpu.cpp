@@ -68,29 +68,27 @@ inline void corners(const double x[3], const std::int64_t n[3], F&& f) {
   }
 }
 
-/// The same corners and weights (bit for bit: the same products in the same order) for a
-/// sample whose eight corners are all inside, without the bounds tests. Returns false
-/// where a corner is outside (the caller takes corners()).
-template <typename F>
-inline bool corners_inside(const double x[3], const std::int64_t n[3], F&& f) {
+/// For a sample whose eight corners are all inside: the linear index of its lowest
+/// corner and the corners' weights (the same products as corners(), in its order: i
+/// fastest, then j, then k). Returns false where a corner is outside (the caller takes
+/// corners()).
+inline bool interior_sample(const double x[3], const std::int64_t n[3], std::int64_t* o, float w[8]) {
   // Truncation is floor for x >= 0 (and cheaper: std::floor may be a library call).
   if (!(x[0] >= 0 && x[1] >= 0 && x[2] >= 0)) return false;
   const std::int64_t i = static_cast<std::int64_t>(x[0]), j = static_cast<std::int64_t>(x[1]), k = static_cast<std::int64_t>(x[2]);
   if (i + 1 >= n[0] || j + 1 >= n[1] || k + 1 >= n[2]) return false;
-  const double fx = static_cast<double>(i), fy = static_cast<double>(j), fz = static_cast<double>(k);
-  const float a = static_cast<float>(x[0] - fx), b = static_cast<float>(x[1] - fy), c = static_cast<float>(x[2] - fz);
-  const std::int64_t sy = n[0], sz = n[0] * n[1];
-  const std::int64_t o = i + n[0] * (j + n[1] * k);
-  const float w0 = 1 - c, w1 = c;
-  const float w00 = w0 * (1 - b), w01 = w0 * b, w10 = w1 * (1 - b), w11 = w1 * b;
-  f(o, w00 * (1 - a));
-  f(o + 1, w00 * a);
-  f(o + sy, w01 * (1 - a));
-  f(o + sy + 1, w01 * a);
-  f(o + sz, w10 * (1 - a));
-  f(o + sz + 1, w10 * a);
-  f(o + sz + sy, w11 * (1 - a));
-  f(o + sz + sy + 1, w11 * a);
+  const float a = static_cast<float>(x[0] - static_cast<double>(i)), b = static_cast<float>(x[1] - static_cast<double>(j)),
+              c = static_cast<float>(x[2] - static_cast<double>(k));
+  *o = i + n[0] * (j + n[1] * k);
+  const float w00 = (1 - c) * (1 - b), w01 = (1 - c) * b, w10 = c * (1 - b), w11 = c * b;
+  w[0] = w00 * (1 - a);
+  w[1] = w00 * a;
+  w[2] = w01 * (1 - a);
+  w[3] = w01 * a;
+  w[4] = w10 * (1 - a);
+  w[5] = w10 * a;
+  w[6] = w11 * (1 - a);
+  w[7] = w11 * a;
   return true;
 }
 
@@ -114,6 +112,7 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
   const std::int64_t nu = y.nu(), nv = y.nv(), P = y.count();
   y.data.assign(static_cast<std::size_t>(nu * nv * P), 0.f);
   const float* vol = x.data.data();
+  const std::int64_t sy = n[0], sz = n[0] * n[1];
   parallel_for(P * nv, [&](std::int64_t b, std::int64_t e) {
     for (std::int64_t t = b; t < e; ++t) {
       const std::int64_t p = t / nv, j = t % nv;
@@ -124,10 +123,21 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
         for (std::int64_t m = r.m0; m <= r.m1; ++m) {
           const double tt = (static_cast<double>(m) + 0.5) * step;
           const double pos[3] = {r.o[0] + tt * r.d[0], r.o[1] + tt * r.d[1], r.o[2] + tt * r.d[2]};
-          float s = 0;
-          auto gather = [&](std::int64_t idx, float w) { s += w * vol[idx]; };
-          if (!corners_inside(pos, n, gather)) corners(pos, n, gather);
-          sum += s;
+          std::int64_t o;
+          float w[8];
+          if (interior_sample(pos, n, &o, w)) {
+            // Summed as a tree: eight dependent adds would set the pace.
+            const float* q = vol + o;
+            const float* r1 = q + sy;
+            const float* r2 = q + sz;
+            const float* r3 = r2 + sy;
+            sum += ((w[0] * q[0] + w[1] * q[1]) + (w[2] * r1[0] + w[3] * r1[1])) +
+                   ((w[4] * r2[0] + w[5] * r2[1]) + (w[6] * r3[0] + w[7] * r3[1]));
+          } else {
+            float s = 0;
+            corners(pos, n, [&](std::int64_t idx, float wt) { s += wt * vol[idx]; });
+            sum += s;
+          }
         }
         out[i] = static_cast<float>(sum * step);
       }
@@ -143,6 +153,7 @@ void back_cpu(const ProjectionStack& y, Volume& x, double step) {
   const double sp[3] = {x.spacing_mm[0], x.spacing_mm[1], x.spacing_mm[2]};
   const std::int64_t nu = y.nu(), nv = y.nv(), P = y.count();
   const std::size_t nvox = x.voxel_count();
+  const std::int64_t sy = n[0], sz = n[0] * n[1];
   x.data.assign(nvox, 0.f);
   // Each thread scatters into a volume of its own (plain adds, and a sum that does not
   // depend on timing) when those copies fit the budget; else all share one with atomic adds.
@@ -165,8 +176,24 @@ void back_cpu(const ProjectionStack& y, Volume& x, double step) {
           if (atomic) {
             corners(pos, n, [&](std::int64_t idx, float w) { atomic_add(vol + idx, w * val); });
           } else {
-            auto add = [&](std::int64_t idx, float w) { vol[idx] += w * val; };
-            if (!corners_inside(pos, n, add)) corners(pos, n, add);
+            std::int64_t o;
+            float w[8];
+            if (interior_sample(pos, n, &o, w)) {
+              float* q = vol + o;
+              float* r1 = q + sy;
+              float* r2 = q + sz;
+              float* r3 = r2 + sy;
+              q[0] += w[0] * val;
+              q[1] += w[1] * val;
+              r1[0] += w[2] * val;
+              r1[1] += w[3] * val;
+              r2[0] += w[4] * val;
+              r2[1] += w[5] * val;
+              r3[0] += w[6] * val;
+              r3[1] += w[7] * val;
+            } else {
+              corners(pos, n, [&](std::int64_t idx, float wt) { vol[idx] += wt * val; });
+            }
           }
         }
       }
