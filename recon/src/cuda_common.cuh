@@ -21,7 +21,7 @@ namespace ct4d::recon::cuda {
 /// repeats): allocating 1 GB and planning the FFT again each time costs tens of
 /// milliseconds. A block is reused only at its exact size and on its own device. When an
 /// allocation fails, everything cached is freed and the allocation tried once more, so the
-/// cache never turns a fit into an out-of-memory. release_cached_gpu_memory() empties it.
+/// cache never turns a fit into an out-of-memory. release() (recon::release_gpu_cache()) empties it.
 /// Never destroyed (freed by the driver at exit: a static destructor may run after the
 /// CUDA runtime has gone).
 class DeviceCache {
@@ -44,23 +44,34 @@ class DeviceCache {
     auto it = free_.find(k);
     if (it == free_.end()) return nullptr;
     void* p = it->second.ptr;
-    bytes_[k.kind == PinnedMem ? 1 : 0] -= it->second.bytes;
+    bytes_[pool(k)] -= it->second.bytes;
     free_.erase(it);
     return p;
   }
   /// Keeps an object for reuse; `bytes` is what it holds on the device (or pinned host).
+  /// Past the pool's cap it is freed instead: half the card (leave it to other processes
+  /// too), 1 GiB of page-locked memory (that is the host's).
   void give(Key k, void* p, std::size_t bytes) {
     std::lock_guard<std::mutex> lock(m_);
-    if (k.kind == PinnedMem && bytes_[1] + bytes > kPinnedCap) {  // page-locked memory is the host's: keep little
-      cudaFreeHost(p);
-      return;
-    }
-    if (k.kind != PinnedMem && bytes_[0] + bytes > device_cap()) {  // leave the card to other processes too
+    const int q = pool(k);
+    if (bytes_[q] + bytes > (q ? kPinnedCap : device_cap())) {
       destroy(k, p);
       return;
     }
     free_.emplace(k, Entry{p, bytes});
-    bytes_[k.kind == PinnedMem ? 1 : 0] += bytes;
+    bytes_[q] += bytes;
+  }
+  /// Runs an allocation; where it fails for want of memory (status `oom`), empties the
+  /// cache and runs it once more. Returns the last status.
+  template <typename F, typename R>
+  R allocate(F&& f, R oom) {
+    R r = f();
+    if (r == oom) {
+      cudaGetLastError();
+      release();
+      r = f();
+    }
+    return r;
   }
   /// Device bytes held by cached objects (counted as free by the planners).
   std::size_t cached_device_bytes() {
@@ -83,6 +94,7 @@ class DeviceCache {
 
  private:
   static constexpr std::size_t kPinnedCap = std::size_t(1) << 30;
+  static int pool(const Key& k) { return k.kind == PinnedMem ? 1 : 0; }
   /// Half of the card's memory.
   static std::size_t device_cap() {
     static const std::size_t cap = [] {
@@ -147,80 +159,53 @@ inline void check_fft(cufftResult r, const char* what) {
   throw DeviceError(std::string("cuFFT ") + what + ": error " + std::to_string(static_cast<int>(r)));
 }
 
-template <typename T>
-class DeviceBuffer {
+/// A block of n T's, on the device (DeviceMem) or page-locked on the host (PinnedMem:
+/// the copy engines read and write it at full speed and asynchronously, which pageable
+/// memory does not allow); taken from and given back to the cache.
+template <typename T, DeviceCache::Kind K>
+class CachedBuffer {
  public:
-  DeviceBuffer() = default;
-  DeviceBuffer(std::size_t n, const char* what) : n_(n), dev_(current_device()) {
+  CachedBuffer() = default;
+  CachedBuffer(std::size_t n, const char* what) : n_(n), dev_(K == DeviceCache::PinnedMem ? -1 : current_device()) {
     if (n == 0) return;
-    const DeviceCache::Key k = key();
-    if ((p_ = static_cast<T*>(DeviceCache::get().take(k)))) return;
-    if (cudaMalloc(reinterpret_cast<void**>(&p_), n * sizeof(T)) != cudaSuccess) {
+    DeviceCache& c = DeviceCache::get();
+    if ((p_ = static_cast<T*>(c.take(key())))) return;
+    void** out = reinterpret_cast<void**>(&p_);
+    const cudaError_t e = c.allocate(
+        [&] { return K == DeviceCache::PinnedMem ? cudaHostAlloc(out, n * sizeof(T), cudaHostAllocPortable) : cudaMalloc(out, n * sizeof(T)); },
+        cudaErrorMemoryAllocation);
+    if (e != cudaSuccess) {
       cudaGetLastError();
-      DeviceCache::get().release();
-      if (cudaMalloc(reinterpret_cast<void**>(&p_), n * sizeof(T)) != cudaSuccess) {
-        cudaGetLastError();
-        p_ = nullptr;
-        throw DeviceOutOfMemory(what, n * sizeof(T), free_device_bytes());
-      }
+      p_ = nullptr;
+      if (K == DeviceCache::PinnedMem) throw DeviceOutOfMemory(std::string(what) + " (page-locked host memory)", n * sizeof(T), 0);
+      throw DeviceOutOfMemory(what, n * sizeof(T), free_device_bytes());
     }
   }
-  ~DeviceBuffer() {
+  ~CachedBuffer() {
     if (p_) DeviceCache::get().give(key(), p_, n_ * sizeof(T));
   }
-  DeviceBuffer(DeviceBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_), dev_(o.dev_) {}
-  DeviceBuffer& operator=(DeviceBuffer&& o) noexcept {
+  CachedBuffer(CachedBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_), dev_(o.dev_) {}
+  CachedBuffer& operator=(CachedBuffer&& o) noexcept {
     std::swap(p_, o.p_);
     std::swap(n_, o.n_);
     std::swap(dev_, o.dev_);
     return *this;
   }
-  DeviceBuffer(const DeviceBuffer&) = delete;
-  DeviceBuffer& operator=(const DeviceBuffer&) = delete;
+  CachedBuffer(const CachedBuffer&) = delete;
+  CachedBuffer& operator=(const CachedBuffer&) = delete;
   T* get() const { return p_; }
   std::size_t size() const { return n_; }
 
  private:
-  DeviceCache::Key key() const { return {DeviceCache::DeviceMem, dev_, n_ * sizeof(T), 0, 0, 0}; }
+  DeviceCache::Key key() const { return {K, dev_, n_ * sizeof(T), 0, 0, 0}; }
   T* p_ = nullptr;
   std::size_t n_ = 0;
-  int dev_ = 0;
+  int dev_ = -1;
 };
-
-/// Page-locked host memory (cached like device blocks): the copy engines read and write
-/// it at full speed and asynchronously, which pageable memory does not allow.
 template <typename T>
-class PinnedBuffer {
- public:
-  PinnedBuffer() = default;
-  PinnedBuffer(std::size_t n, const char* what) : n_(n) {
-    if (n == 0) return;
-    if ((p_ = static_cast<T*>(DeviceCache::get().take(key())))) return;
-    if (cudaHostAlloc(reinterpret_cast<void**>(&p_), n * sizeof(T), cudaHostAllocPortable) != cudaSuccess) {
-      cudaGetLastError();
-      p_ = nullptr;
-      throw DeviceOutOfMemory(std::string(what) + " (page-locked host memory)", n * sizeof(T), 0);
-    }
-  }
-  ~PinnedBuffer() {
-    if (p_) DeviceCache::get().give(key(), p_, n_ * sizeof(T));
-  }
-  PinnedBuffer(PinnedBuffer&& o) noexcept : p_(std::exchange(o.p_, nullptr)), n_(o.n_) {}
-  PinnedBuffer& operator=(PinnedBuffer&& o) noexcept {
-    std::swap(p_, o.p_);
-    std::swap(n_, o.n_);
-    return *this;
-  }
-  PinnedBuffer(const PinnedBuffer&) = delete;
-  PinnedBuffer& operator=(const PinnedBuffer&) = delete;
-  T* get() const { return p_; }
-  std::size_t size() const { return n_; }
-
- private:
-  DeviceCache::Key key() const { return {DeviceCache::PinnedMem, -1, n_ * sizeof(T), 0, 0, 0}; }
-  T* p_ = nullptr;
-  std::size_t n_ = 0;
-};
+using DeviceBuffer = CachedBuffer<T, DeviceCache::DeviceMem>;
+template <typename T>
+using PinnedBuffer = CachedBuffer<T, DeviceCache::PinnedMem>;
 
 /// A float cudaArray (2D layered or 3D) with a linear-filtering, zero-border texture.
 class TextureArray {
@@ -233,12 +218,9 @@ class TextureArray {
     cudaChannelFormatDesc ch = channels == 2 ? cudaCreateChannelDesc<float2>() : cudaCreateChannelDesc<float>();
     a_ = static_cast<cudaArray_t>(DeviceCache::get().take(key_));
     if (!a_) {
-      cudaError_t e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
-      if (e == cudaErrorMemoryAllocation) {
-        cudaGetLastError();
-        DeviceCache::get().release();
-        e = cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0);
-      }
+      const cudaError_t e = DeviceCache::get().allocate(
+          [&] { return cudaMalloc3DArray(&a_, &ch, make_cudaExtent(w, h, d), layered ? cudaArrayLayered : 0); },
+          cudaErrorMemoryAllocation);
       if (e != cudaSuccess) {
         cudaGetLastError();
         a_ = nullptr;
@@ -298,7 +280,7 @@ class Stream {
 
 class Event {
  public:
-  Event() { check(cudaEventCreateWithFlags(&e_, cudaEventDefault), "event"); }
+  Event() { check(cudaEventCreate(&e_), "event"); }
   ~Event() {
     if (e_) cudaEventDestroy(e_);
   }
@@ -326,12 +308,7 @@ class FftPlan {
     if (void* c = DeviceCache::get().take(key_)) {
       h_ = DeviceCache::plan_of(c);
     } else {
-      cufftResult r = cufftPlan1d(&h_, n, CUFFT_C2C, batch);
-      if (r == CUFFT_ALLOC_FAILED) {
-        DeviceCache::get().release();
-        r = cufftPlan1d(&h_, n, CUFFT_C2C, batch);
-      }
-      check_fft(r, "plan");
+      check_fft(DeviceCache::get().allocate([&] { return cufftPlan1d(&h_, n, CUFFT_C2C, batch); }, CUFFT_ALLOC_FAILED), "plan");
     }
     ok_ = true;
     check_fft(cufftSetStream(h_, s), "set stream");
