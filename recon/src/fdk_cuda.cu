@@ -301,7 +301,8 @@ class FdkGpu {
   }
 
   /// Weights and filters nb raw views (first scan view v0) into array layers [layer, layer + nb).
-  /// fst: the stream to filter on (default: the backprojection stream).
+  /// fst: the stream to filter on (default: the backprojection stream); the FFT plan is
+  /// bound to it here, as every use of the plan goes through this function.
   void filter_chunk(const float* src, std::int64_t v0, int nb, int layer, float* lin = nullptr, cudaStream_t fst = nullptr) {
     const cudaStream_t fs = fst ? fst : st_;
     check_fft(cufftSetStream(plan_->get(), fs), "set stream");
@@ -323,7 +324,6 @@ class FdkGpu {
     unpack<<<gu, 256, 0, fs>>>(z_.get(), lin, static_cast<int>(nuo_), static_cast<int>(nv_), n_, pairs_);
     check_launch("unpack");
     if (arr_) arr_->copy_in(lin, layer, nb, cudaMemcpyDeviceToDevice, fs);
-    if (fst) check_fft(cufftSetStream(plan_->get(), st_), "set stream");
   }
 
   /// Backprojects the `count` loaded views (first scan view `first`) into the slab.
@@ -432,19 +432,20 @@ class FdkGpu {
     if (packed) pair_views();
     s.seconds_weight_filter = detail::now_s() - t0;  // host time to upload (the GPU filters meanwhile)
     const int S = static_cast<int>((nz + nk - 1) / nk);
+    auto planes_of = [&](int q) { return std::min<std::int64_t>(nk, nz - q * nk); };  // slab q starts at plane q * nk
     std::vector<Event> slab_done(static_cast<size_t>(S));
     for (int q = 0; q < S; ++q) {
-      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
-      const Volume sg = slab_grid(vol, k0, kk);
+      const std::int64_t k0 = q * nk;
+      const Volume sg = slab_grid(vol, k0, planes_of(q));
       if (packed) backproject_packed(dvol + k0 * plane, sg);
       else backproject_into(dvol + k0 * plane, sg, split, static_cast<int>(P - split), split > 0, static_cast<int>(split));
       slab_done[q].record(st_);
     }
     Event out[2];
     auto issue = [&](int q) {
-      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
       check(cudaStreamWaitEvent(copy_.get(), slab_done[q].get(), 0), "wait");
-      check(cudaMemcpyAsync(pins[q & 1], dvol + k0 * plane, static_cast<size_t>(kk) * plane * 4, cudaMemcpyDeviceToHost, copy_.get()),
+      check(cudaMemcpyAsync(pins[q & 1], dvol + q * nk * plane, static_cast<size_t>(planes_of(q)) * plane * 4, cudaMemcpyDeviceToHost,
+                            copy_.get()),
             "download volume");
       out[q & 1].record(copy_.get());
     };
@@ -452,8 +453,7 @@ class FdkGpu {
     for (int q = 0; q < S; ++q) {
       if (q + 1 < S) issue(q + 1);  // its buffer was emptied by the host in step q - 1
       out[q & 1].sync("fdk download");
-      const std::int64_t k0 = q * nk, kk = std::min<std::int64_t>(nk, nz - k0);
-      host_copy(vol.data.data() + k0 * plane, pins[q & 1], static_cast<size_t>(kk) * plane);
+      host_copy(vol.data.data() + q * nk * plane, pins[q & 1], static_cast<size_t>(planes_of(q)) * plane);
     }
     s.notes += std::string(packed ? "packed views (view k and k + P/2 in one float2 texel); " : "") + "views resident, volume downloaded in " +
                std::to_string(S) + " slab(s) overlapping the backprojection; ";
@@ -482,6 +482,9 @@ class FdkGpu {
     const std::uint64_t vo = static_cast<std::uint64_t>(prep.nu_out) * p.nv() * 4;
     return 3 * vo * static_cast<std::uint64_t>(p.count()) + batch_bytes(p, &prep, std::min<int>(kFilterBatch, static_cast<int>(p.count())));
   }
+
+  std::int64_t views() const { return p_.count(); }
+  bool filters() const { return prep_ != nullptr; }  ///< false: the views came filtered (fdk_backproject)
 
   std::uint64_t bad_pixels() {
     if (!prep_) return 0;
@@ -517,6 +520,36 @@ class FdkGpu {
   std::unique_ptr<FftPlan> plan_;
 };
 
+/// Slabs and view batches streamed through the GPU (what does not fit at once).
+void split_run(FdkGpu& gpu, const Stream& st, float* dvol, Volume& vol, std::int64_t planes, int batch, int nslabs, int nbatches,
+               const FdkOptions& opt, ReconSummary& s) {
+  const std::int64_t P = gpu.views(), nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
+  double tf = 0;
+  for (int sl = 0; sl < nslabs; ++sl) {
+    const std::int64_t k0 = sl * planes, nk = std::min<std::int64_t>(planes, nz - k0);
+    const Volume slab = slab_grid(vol, k0, nk);
+    for (int b = 0; b < nbatches; ++b) {
+      const std::int64_t first = static_cast<std::int64_t>(b) * batch;
+      const int count = static_cast<int>(std::min<std::int64_t>(batch, P - first));
+      if (gpu.filters() && nslabs == 1) {
+        gpu.stream_views(first, count, dvol, slab, b > 0);  // upload, filter, backproject, overlapped
+      } else {
+        if (nbatches > 1 || sl == 0) {
+          const double a = detail::now_s();
+          gpu.load(first, count);
+          tf += detail::now_s() - a;
+        }
+        gpu.backproject_into(dvol, slab, first, count, b > 0);
+      }
+      if (opt.progress) opt.progress(0.05 + 0.95 * (sl * nbatches + b + 1) / double(nslabs * nbatches), "fdk: backprojection");
+    }
+    check(cudaMemcpyAsync(vol.data.data() + static_cast<size_t>(k0) * nx * ny, dvol, static_cast<size_t>(nk) * nx * ny * 4,
+                          cudaMemcpyDeviceToHost, st.get()), "download volume");
+  }
+  st.sync("fdk");
+  s.seconds_weight_filter = tf;
+}
+
 }  // namespace
 
 void release_cache() { DeviceCache::get().release(); }
@@ -530,32 +563,21 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
 
   // Packed views when the geometry and the memory allow: one slab, two views per fetch.
+  bool packed = false;
   if (prep && opt.pack_views && opt.views_per_batch == 0) {
     ScanGeometry geo = p.geometry;
     geo.detector = prep->out_grid;
-    if (packable(detail::index_matrices(geo, vol), vol) &&
-        FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit) {
-      s.device = Device::Cuda;
-      s.slabs = 1;
-      s.view_batches = 1;
-      Stream st;
-      FdkGpu gpu(p, prep, 0, st.get());
-      DeviceBuffer<float> dvol(vol.voxel_count(), "fdk volume");
-      gpu.run_host_to_host(vol, dvol.get(), true, s);
-      const std::uint64_t bad = gpu.bad_pixels();
-      if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
-      s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
-      if (opt.progress) opt.progress(1.0, "fdk: backprojection");
-      return;
-    }
+    packed = packable(detail::index_matrices(geo, vol), vol) &&
+             FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit;
   }
 
   // Plan: one slab if any batch size allows it; else all views resident and slabs; else
   // the largest batch leaving room for 16 planes.
-  int batch = static_cast<int>(opt.views_per_batch > 0 ? std::min<std::int64_t>(opt.views_per_batch, P) : P);
-  batch = std::min(batch, 2048);  // layered texture depth limit
-  std::int64_t planes = 0;
-  {
+  int batch = 0;  // packed: every view is in the pairs' texture
+  std::int64_t planes = nz;
+  if (!packed) {
+    batch = static_cast<int>(opt.views_per_batch > 0 ? std::min<std::int64_t>(opt.views_per_batch, P) : P);
+    batch = std::min(batch, 2048);  // layered texture depth limit
     auto fit = [&](int b) -> std::int64_t {
       const std::uint64_t need = FdkGpu::batch_bytes(p, prep, b);
       return need < limit ? static_cast<std::int64_t>((limit - need) / plane) : 0;
@@ -583,7 +605,7 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
     batch = chosen;
   }
   const int nslabs = static_cast<int>((nz + planes - 1) / planes);
-  const int nbatches = static_cast<int>((P + batch - 1) / batch);
+  const int nbatches = packed ? 1 : static_cast<int>((P + batch - 1) / batch);
   s.slabs = nslabs;
   s.view_batches = nbatches;
   s.device = Device::Cuda;
@@ -597,42 +619,17 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   Stream st;
   FdkGpu gpu(p, prep, batch, st.get());
   DeviceBuffer<float> dvol(static_cast<size_t>(planes) * nx * ny, "fdk volume slab");
-  if (prep && nslabs == 1 && nbatches == 1) {  // everything fits: the overlapped host-to-host path
-    gpu.run_host_to_host(vol, dvol.get(), false, s);
-    const std::uint64_t bad = gpu.bad_pixels();
-    if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
-    s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
+  if (packed || (prep && nslabs == 1 && nbatches == 1)) {  // everything fits: the overlapped host-to-host path
+    gpu.run_host_to_host(vol, dvol.get(), packed, s);
     if (opt.progress) opt.progress(1.0, "fdk: backprojection");
-    return;
+  } else {
+    split_run(gpu, st, dvol.get(), vol, planes, batch, nslabs, nbatches, opt, s);
   }
-  double tf = 0;
-  for (int sl = 0; sl < nslabs; ++sl) {
-    const std::int64_t k0 = sl * planes, nk = std::min<std::int64_t>(planes, nz - k0);
-    const Volume slab = slab_grid(vol, k0, nk);
-    for (int b = 0; b < nbatches; ++b) {
-      const std::int64_t first = static_cast<std::int64_t>(b) * batch;
-      const int count = static_cast<int>(std::min<std::int64_t>(batch, P - first));
-      if (prep && nslabs == 1) {
-        gpu.stream_views(first, count, dvol.get(), slab, b > 0);  // upload, filter, backproject, overlapped
-      } else {
-        if (nbatches > 1 || sl == 0) {
-          const double a = detail::now_s();
-          gpu.load(first, count);
-          tf += detail::now_s() - a;
-        }
-        gpu.backproject_into(dvol.get(), slab, first, count, b > 0);
-      }
-      if (opt.progress) opt.progress(0.05 + 0.95 * (sl * nbatches + b + 1) / double(nslabs * nbatches), "fdk: backprojection");
-    }
-    check(cudaMemcpyAsync(vol.data.data() + static_cast<size_t>(k0) * nx * ny, dvol.get(), static_cast<size_t>(nk) * nx * ny * 4,
-                          cudaMemcpyDeviceToHost, st.get()), "download volume");
-  }
-  st.sync("fdk");
   const std::uint64_t bad = gpu.bad_pixels();
   if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
-  s.seconds_weight_filter = tf;
-  s.seconds_backproject = detail::now_s() - t0 - tf;
+  s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
 }
+
 
 DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats) {
   check(cudaSetDevice(0), "set device");
