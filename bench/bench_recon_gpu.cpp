@@ -43,19 +43,23 @@ int main(int argc, char** argv) {
   o.device = Device::Cuda;
   const auto prep = detail::prepare_fdk(full, o);
   const double updates = 512.0 * 512 * 512 * 680;
+  // Device-resident figures of one case: plain kernel, then packed views where they apply.
+  auto print_resident = [&](const char* what, const cuda::DeviceTimings& t, double updates) {
+    const auto gups = [&](double ms) { return updates / (ms * 1e-3) * 1e-9; };
+    std::printf("%s (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), total %.2f ms\n",
+                what, t.weight_filter_ms, t.backproject_ms, gups(t.backproject_ms), 100.0 * gups(t.backproject_ms) * 1e9 / texel_rate,
+                t.fdk_ms);
+    if (t.packed)
+      std::printf("  packed views (float2 texels, views k and k+P/2): weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS "
+                  "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
+                  t.packed_filter_ms, t.packed_backproject_ms, gups(t.packed_backproject_ms),
+                  100.0 * gups(t.packed_backproject_ms) * 1e9 / texel_rate, t.packed_filter_ms + t.packed_backproject_ms,
+                  t.packed_rel_diff);
+  };
   const auto t = cuda::fdk_bench(full, prep, vol, reps);
-  std::printf("FDK 512^3 x 680 views 512x384 (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS "
-              "(%.0f%% of texel rate), total %.2f ms\n",
-              t.weight_filter_ms, t.backproject_ms, updates / (t.backproject_ms * 1e-3) * 1e-9,
-              100.0 * updates / (t.backproject_ms * 1e-3) / texel_rate, t.fdk_ms);
+  print_resident("FDK 512^3 x 680 views 512x384", t, updates);
   std::printf("  full FDK including weights and filter: %.0f GUPS (%.0f%% of texel rate)\n", updates / (t.fdk_ms * 1e-3) * 1e-9,
               100.0 * updates / (t.fdk_ms * 1e-3) / texel_rate);
-  if (t.packed)
-    std::printf("  packed views (float2 texels, views k and k+340): weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS "
-                "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
-                t.packed_filter_ms, t.packed_backproject_ms, updates / (t.packed_backproject_ms * 1e-3) * 1e-9,
-                100.0 * updates / (t.packed_backproject_ms * 1e-3) / texel_rate, t.packed_filter_ms + t.packed_backproject_ms,
-                t.packed_rel_diff);
   // Accuracy of that reconstruction against the phantom at a few central voxels.
   {
     double se = 0, n = 0;
@@ -115,17 +119,7 @@ int main(int argc, char** argv) {
     ProjectionStack phase = full.subset(idx);
     const auto pp = detail::prepare_fdk(phase, o);
     const auto tp = cuda::fdk_bench(phase, pp, vol, reps);
-    const double up = 512.0 * 512 * 512 * 68;
-    std::printf("FDK one phase 512^3 x 68 views (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS "
-                "(%.0f%% of texel rate), total %.2f ms\n",
-                tp.weight_filter_ms, tp.backproject_ms, up / (tp.backproject_ms * 1e-3) * 1e-9,
-                100.0 * up / (tp.backproject_ms * 1e-3) / texel_rate, tp.fdk_ms);
-    if (tp.packed)
-      std::printf("  packed: weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), total %.2f ms; "
-                  "difference %.2e\n",
-                  tp.packed_filter_ms, tp.packed_backproject_ms, up / (tp.packed_backproject_ms * 1e-3) * 1e-9,
-                  100.0 * up / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_filter_ms + tp.packed_backproject_ms,
-                  tp.packed_rel_diff);
+    print_resident("FDK one phase 512^3 x 68 views", tp, 512.0 * 512 * 512 * 68);
     host_to_host(phase, "FDK one phase 512^3 x 68");
   }
   // Forward projection: 68 views of 512 x 384 through 256^3 (1 mm), step 1 voxel.
