@@ -9,6 +9,7 @@
 #include <dcmtk/dcmdata/dcuid.h>
 
 #include "ct4d/ingest.hpp"
+#include "dicom_test_util.hpp"
 
 using namespace ct4d;
 using namespace ct4d::ingest;
@@ -40,20 +41,12 @@ std::string write_slice(const fs::path& dir, const std::string& name, const Slic
   d->putAndInsertString(DCM_SliceThickness, "2.5");
   d->putAndInsertString(DCM_RescaleSlope, "2");
   d->putAndInsertString(DCM_RescaleIntercept, "-1024");
-  d->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(s.rows));
-  d->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(s.cols));
-  d->putAndInsertUint16(DCM_BitsAllocated, 16);
-  d->putAndInsertUint16(DCM_BitsStored, 16);
-  d->putAndInsertUint16(DCM_HighBit, 15);
-  d->putAndInsertUint16(DCM_PixelRepresentation, 0);
-  d->putAndInsertUint16(DCM_SamplesPerPixel, 1);
-  d->putAndInsertString(DCM_PhotometricInterpretation, "MONOCHROME2");
   std::vector<Uint16> px(static_cast<std::size_t>(s.rows * s.cols));
   for (int r = 0; r < s.rows; ++r)
     for (int c = 0; c < s.cols; ++c)
       px[static_cast<std::size_t>(r * s.cols + c)] =
           static_cast<Uint16>(std::lround((10.0 * c + 100.0 * r + s.z + s.hu_offset + 1024.0) / 2.0));
-  d->putAndInsertUint16Array(DCM_PixelData, px.data(), static_cast<unsigned long>(px.size()));
+  test::put_mono16_pixels(d, s.rows, s.cols, px);
   const std::string p = (dir / name).string();
   EXPECT_TRUE(ff.saveFile(p.c_str(), EXS_LittleEndianExplicit).good());
   return p;

@@ -20,6 +20,7 @@
 #include <dcmtk/dcmdata/dcuid.h>
 
 #include "ct4d/ingest.hpp"
+#include "dicom_test_util.hpp"
 #include "test_encode.hpp"
 
 #ifndef CT4D_FUZZ_DEFAULT_ITERATIONS
@@ -160,17 +161,9 @@ Bytes small_dicom(bool ct) {
   d->putAndInsertString(DCM_RescaleIntercept, "-1024");
   d->putAndInsertString(DCM_AcquisitionDate, "20260101");
   d->putAndInsertString(DCM_AcquisitionTime, "101500.25");
-  d->putAndInsertUint16(DCM_Rows, 8);
-  d->putAndInsertUint16(DCM_Columns, 8);
-  d->putAndInsertUint16(DCM_BitsAllocated, 16);
-  d->putAndInsertUint16(DCM_BitsStored, 16);
-  d->putAndInsertUint16(DCM_HighBit, 15);
-  d->putAndInsertUint16(DCM_PixelRepresentation, 0);
-  d->putAndInsertUint16(DCM_SamplesPerPixel, 1);
-  d->putAndInsertString(DCM_PhotometricInterpretation, "MONOCHROME2");
   std::vector<Uint16> px(64);
   for (int i = 0; i < 64; ++i) px[i] = static_cast<Uint16>(1000 + 7 * i);
-  d->putAndInsertUint16Array(DCM_PixelData, px.data(), 64);
+  test::put_mono16_pixels(d, 8, 8, px);
   const std::string path = ::testing::TempDir() + (ct ? "fuzz_ct.dcm" : "fuzz_rt.dcm");
   ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
   std::ifstream f(path, std::ios::binary);
