@@ -18,7 +18,7 @@ else
   (cd $B && ctest -V -j8 --timeout 600) > "$OUT/ctest.log" 2>&1
   grep -E "tests passed|tests failed|\*\*\*Failed|Failed  |Not Run|SKIPPED \]" "$OUT/ctest.log" | sort | uniq | head -40
 fi
-grep -E "rmse|relative|split|slab|views:|FAILED|Failure|Expected|Which is" "$OUT/ctest.log" | head -40
+grep -E "rmse|relative|packed against|split|slab|views:|FAILED|Failure|Expected|Which is" "$OUT/ctest.log" | head -40
 [ -x $B/bench/bench_recon_gpu ] && $B/bench/bench_recon_gpu ${REPS:-5} 2>&1 | tee "$OUT/bench_gpu.log"
 if [ "${SANITIZE:-0}" = 1 ] && command -v compute-sanitizer >/dev/null; then
   echo "compute-sanitizer memcheck on the CUDA FDK and projector tests:"

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "ct4d/core/backend.hpp"
+#include "ct4d/core/buffer.hpp"
 
 namespace ct4d {
 
@@ -37,6 +38,14 @@ void parallel_for(std::int64_t n, const std::function<void(std::int64_t, std::in
   }
   for (auto& th : pool) th.join();
   if (first) std::rethrow_exception(first);
+}
+
+void fill_parallel(FloatBuffer& v, std::size_t n, float x) {
+  v.resize(n);
+  float* d = v.data();
+  parallel_for(static_cast<std::int64_t>(n), [&](std::int64_t a, std::int64_t b) {
+    std::fill(d + a, d + b, x);
+  }, std::int64_t{1} << 20);
 }
 
 }  // namespace ct4d

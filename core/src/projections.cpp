@@ -6,7 +6,7 @@
 
 namespace ct4d {
 
-void ProjectionStack::allocate(float fill) { data.assign(pixels_per_view() * static_cast<std::size_t>(count()), fill); }
+void ProjectionStack::allocate(float fill) { fill_parallel(data, pixels_per_view() * static_cast<std::size_t>(count()), fill); }
 
 ProjectionStack ProjectionStack::subset(const std::vector<std::int64_t>& views) const {
   ProjectionStack out;

@@ -10,7 +10,7 @@ namespace ct4d {
 Volume::Volume(std::int64_t nx, std::int64_t ny, std::int64_t nz, Vec3 spacing, Vec3 origin, float fill)
     : size{nx, ny, nz}, spacing_mm(spacing), origin_mm(origin) {
   if (nx <= 0 || ny <= 0 || nz <= 0) throw InvalidArgument("Volume: size must be positive");
-  data.assign(static_cast<std::size_t>(nx * ny * nz), fill);
+  fill_parallel(data, static_cast<std::size_t>(nx * ny * nz), fill);
 }
 
 Volume Volume::centred(std::int64_t nx, std::int64_t ny, std::int64_t nz, Vec3 spacing, Vec3 c, float fill) {

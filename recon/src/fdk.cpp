@@ -13,8 +13,8 @@ void prepare_volume(Volume& v, const char* what, bool zero = true) {
     if (v.size[a] <= 0) throw InvalidArgument(std::string(what) + ": volume size must be positive on every axis");
     if (!(v.spacing_mm[a] > 0)) throw InvalidArgument(std::string(what) + ": volume spacing must be positive");
   }
-  if (zero) v.data.assign(v.voxel_count(), 0.f);
-  else v.data.resize(v.voxel_count());  // every voxel is written by the GPU path
+  if (zero) fill_parallel(v.data, v.voxel_count(), 0.f);
+  else v.data.resize(v.voxel_count());  // every voxel is written by the GPU path: no zeroing
 }
 
 void report(const ProgressFn& f, double x, const char* what) {

@@ -313,7 +313,7 @@ FdkPrep prepare_fdk(const ProjectionStack& p, const FdkOptions& opt) {
   return f;
 }
 
-std::int64_t weight_filter_cpu(const FdkPrep& f, const std::vector<float>& data, std::vector<float>& out) {
+std::int64_t weight_filter_cpu(const FdkPrep& f, const FloatBuffer& data, FloatBuffer& out) {
   std::atomic<std::int64_t> bad{0};
   const std::int64_t nu = f.nu, nv = f.nv, P = f.views, n = f.n_fft;
   const std::int64_t pairs = (nv + 1) / 2, no = f.nu_out, lo = f.pad_lo;

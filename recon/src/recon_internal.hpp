@@ -47,7 +47,7 @@ FdkPrep prepare_fdk(const ProjectionStack& p, const FdkOptions& opt);
 
 /// The weighting and row filtering on the CPU: `in` views x nv x nu, `out` views x nv x
 /// nu_out. Non-finite input pixels are set to 0; returns their count.
-std::int64_t weight_filter_cpu(const FdkPrep& prep, const std::vector<float>& in, std::vector<float>& out);
+std::int64_t weight_filter_cpu(const FdkPrep& prep, const FloatBuffer& in, FloatBuffer& out);
 
 /// CPU voxel-driven FDK backprojection: vol += sum_p q_p(u, v) / w^2. Axial geometry
 /// runs AVX2 columns where the CPU has AVX2 and FMA, scalar columns elsewhere.

@@ -111,7 +111,10 @@ TEST_P(FdkBackend, ShortScanParker) {
 }
 
 // A grid whose first index axis is the rotation axis (no axial fast path) gives the
-// same values at the same points as the usual grid: 1e-5 relative.
+// same values at the same points as the usual grid: 1e-5 relative on the CPU, 1e-4 on
+// CUDA. The texture unit's bilinear weights have 8 fractional bits, so two float
+// expressions of one detector coordinate can round to different weights (measured
+// 2.1e-5 on an H100; CPU and CUDA differ by 3.8e-4).
 TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
   ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
   phantom::project(ph(), p);
@@ -126,7 +129,7 @@ TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
   for (std::int64_t k = 0; k < 32; ++k)
     for (std::int64_t j = 0; j < 32; ++j)
       for (std::int64_t i = 0; i < 32; ++i) bt[a.index(i, j, k)] = b.at(k, j, i);
-  EXPECT_LT(rel_l2(bt, a.data), 1e-5);
+  EXPECT_LT(rel_l2(bt, a.data), GetParam() == Device::Cuda ? 1e-4 : 1e-5);
 }
 
 // The views of one breathing-phase bin of a full scan: clusters of 4 views (1.5 degrees
@@ -184,13 +187,16 @@ TEST(FdkCpuCuda, Agree) {
   EXPECT_LT(e, 2e-3);
 }
 
-// Splitting on the GPU (slabs along z, view batches) gives the unsplit result.
+// Splitting on the GPU (slabs along z, view batches) gives the unsplit result. Both
+// run the plain kernel (the split path never packs views; packed against plain is
+// FdkCuda.PackedViewsMatchPlain).
 TEST(FdkCuda, SplitMatchesWhole) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
   ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
   phantom::project(make_phantom(), p);
   FdkOptions o;
   o.device = Device::Cuda;
+  o.pack_views = false;
   Volume a = make_grid(), b = make_grid();
   const ReconSummary sa = fdk(p, a, o);
   EXPECT_EQ(sa.slabs, 1);
@@ -206,21 +212,30 @@ TEST(FdkCuda, SplitMatchesWhole) {
 }
 
 // The packed-view kernel (views k and k + P/2 in one float2 texel) gives the plain
-// kernel's image: 1e-5 relative L2; both the full and the half fan.
+// kernel's image, full and half fan: within 1e-4 relative L2 of it (the texture unit's
+// 8-bit bilinear weights round the two kernels' coordinates differently; measured
+// 2.5e-5 and 4.1e-5 on an H100), and no farther from the CPU image than the plain
+// kernel is, give or take 1e-5. A lost view would cost about 1/P (1.7e-2).
 TEST(FdkCuda, PackedViewsMatchPlain) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
   for (double offset : {0.0, 24.0}) {
     ProjectionStack p = make_scan(60, 360, offset > 0 ? 64 : 112, 96, 1.0, offset);
     phantom::project(make_phantom(), p);
     FdkOptions o;
+    o.device = Device::Cpu;
+    Volume c = make_grid(), a = make_grid(), b = make_grid();
+    fdk(p, c, o);
     o.device = Device::Cuda;
-    Volume a = make_grid(), b = make_grid();
+    o.pack_views = false;
     const ReconSummary sa = fdk(p, a, o);
     o.pack_views = true;
     const ReconSummary sb = fdk(p, b, o);
     EXPECT_EQ(sa.notes.find("packed"), std::string::npos) << sa.notes;
     EXPECT_NE(sb.notes.find("packed"), std::string::npos) << sb.notes;
-    EXPECT_LT(rel_l2(b.data, a.data), 1e-5) << "offset " << offset;
+    const double pp = rel_l2(b.data, a.data), pc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
+    std::printf("offset %g: packed against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, pp, pc, ac);
+    EXPECT_LT(pp, 1e-4) << "offset " << offset;
+    EXPECT_LT(pc, ac + 1e-5) << "offset " << offset;
   }
 }
 

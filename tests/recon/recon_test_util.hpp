@@ -73,13 +73,13 @@ inline std::vector<std::size_t> roi(const Volume& v, double r_mm, double half_z_
   return out;
 }
 
-inline double rmse(const std::vector<float>& a, const std::vector<float>& b, const std::vector<std::size_t>& idx) {
+inline double rmse(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
   double s = 0;
   for (auto i : idx) s += (double(a[i]) - b[i]) * (double(a[i]) - b[i]);
   return std::sqrt(s / double(idx.size()));
 }
 
-inline double ncc(const std::vector<float>& a, const std::vector<float>& b, const std::vector<std::size_t>& idx) {
+inline double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
   double ma = 0, mb = 0;
   for (auto i : idx) ma += a[i], mb += b[i];
   ma /= double(idx.size());
@@ -94,7 +94,8 @@ inline double ncc(const std::vector<float>& a, const std::vector<float>& b, cons
 }
 
 /// ||a - b|| / ||b|| over all elements.
-inline double rel_l2(const std::vector<float>& a, const std::vector<float>& b) {
+template <class A, class B>
+double rel_l2(const A& a, const B& b) {
   double d = 0, n = 0;
   for (std::size_t i = 0; i < a.size(); ++i) {
     d += (double(a[i]) - b[i]) * (double(a[i]) - b[i]);
@@ -103,13 +104,15 @@ inline double rel_l2(const std::vector<float>& a, const std::vector<float>& b) {
   return std::sqrt(d / n);
 }
 
-inline void fill_random(std::vector<float>& v, std::uint32_t seed) {
+template <class V>
+void fill_random(V& v, std::uint32_t seed) {
   std::mt19937 g(seed);
   std::uniform_real_distribution<float> u(0.f, 1.f);
   for (auto& x : v) x = u(g);
 }
 
-inline double dot(const std::vector<float>& a, const std::vector<float>& b) {
+template <class A, class B>
+double dot(const A& a, const B& b) {
   double s = 0;
   for (std::size_t i = 0; i < a.size(); ++i) s += double(a[i]) * b[i];
   return s;

@@ -13,7 +13,7 @@ using namespace ct4d::recon;
 using namespace ct4d::recon::test;
 
 namespace {
-void write_raw(const std::string& path, const std::vector<float>& v) {
+void write_raw(const std::string& path, const FloatBuffer& v) {
   std::ofstream f(path, std::ios::binary | std::ios::trunc);
   f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(float)));
   if (!f) throw Error("cannot write " + path);

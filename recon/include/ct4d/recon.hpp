@@ -48,9 +48,10 @@ struct FdkOptions {
   int views_per_batch = 0;       ///< views uploaded and backprojected together on the GPU; 0: automatic
   /// GPU: pack views k and k + P/2 into one float2 texel (two updates per filtered
   /// fetch) when the scan is an equally spaced full turn with an even view count and the
-  /// grid maps onto itself under the half turn. Off by default until the packed kernel
-  /// has been verified on a GPU (test FdkCuda.PackedViewsMatchPlain).
-  bool pack_views = false;
+  /// grid maps onto itself under the half turn; elsewhere the plain kernel runs. The
+  /// packed image is within 1e-4 relative L2 of the plain one (measured 2e-5 at 512^3 x
+  /// 680 views on an H100, 1.6x the plain kernel's rate).
+  bool pack_views = true;
   ProgressFn progress;           ///< may be empty
   void validate() const;
 };

@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <vector>
 
+#include "ct4d/core/buffer.hpp"
 #include "ct4d/core/geometry.hpp"
 
 namespace ct4d {
@@ -15,7 +16,7 @@ namespace ct4d {
 struct ProjectionStack {
   ScanGeometry geometry;           ///< detector grid + one ViewGeometry per view
   std::vector<double> time_s;      ///< acquisition time per view (s, scan-relative), may be empty
-  std::vector<float> data;
+  FloatBuffer data;
 
   std::int64_t nu() const { return geometry.detector.nu; }
   std::int64_t nv() const { return geometry.detector.nv; }

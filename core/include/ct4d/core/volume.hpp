@@ -5,7 +5,8 @@
 #include <array>
 #include <cstddef>
 #include <cstdint>
-#include <vector>
+
+#include "ct4d/core/buffer.hpp"
 
 namespace ct4d {
 
@@ -16,6 +17,7 @@ using Mat3 = std::array<double, 9>;
 
 constexpr Mat3 kIdentity3 = {1, 0, 0, 0, 1, 0, 0, 0, 1};
 
+
 /// A scalar volume, float32, x fastest: data[i + nx*(j + ny*k)].
 /// Physical position of voxel centre (i,j,k) in patient mm:
 ///   p = origin_mm + direction * (spacing_mm .* (i,j,k)).
@@ -25,7 +27,7 @@ struct Volume {
   Vec3 spacing_mm{1, 1, 1};                   ///< voxel spacing (mm)
   Vec3 origin_mm{0, 0, 0};                    ///< centre of voxel (0,0,0) (mm, LPS)
   Mat3 direction = kIdentity3;                ///< index axes in patient frame
-  std::vector<float> data;
+  FloatBuffer data;
 
   Volume() = default;
   /// Allocates nx*ny*nz voxels set to `fill`.
