@@ -22,6 +22,7 @@ using bench::scan;
 
 int main(int argc, char** argv) {
   int reps = argc > 1 ? std::atoi(argv[1]) : 5;
+  const bool tune = argc > 2 && std::strcmp(argv[2], "tune") == 0;  // also compare launch shapes
   cudaDeviceProp prop{};
   if (cudaGetDeviceProperties(&prop, 0) != cudaSuccess) {
     std::printf("no CUDA device\n");
@@ -118,7 +119,8 @@ int main(int argc, char** argv) {
     for (int k = 0; k < 680; k += 10) idx.push_back(k);
     ProjectionStack phase = full.subset(idx);
     const auto pp = detail::prepare_fdk(phase, o);
-    const auto tp = cuda::fdk_bench(phase, pp, vol, reps);
+    Volume vph = vol;  // `vol` keeps the full-scan image (reference of the tuning runs)
+    const auto tp = cuda::fdk_bench(phase, pp, vph, reps);
     print_resident("FDK one phase 512^3 x 68 views", tp, 512.0 * 512 * 512 * 68);
     host_to_host(phase, "FDK one phase 512^3 x 68");
   }
@@ -141,6 +143,73 @@ int main(int argc, char** argv) {
                   texture ? "texture trilinear" : "exact trilinear", tf.forward_ms, samples * 1e-9,
                   samples / (tf.forward_ms * 1e-3) * 1e-9, 100.0 * samples / (tf.forward_ms * 1e-3) / texel_rate);
     }
+    Volume xb = x;
+    const double tb = cuda::back_bench(y, xb, 1.0, reps);
+    std::printf("back projection (exact adjoint of the exact forward, atomic adds), same case: %.2f ms, %.0f G samples/s\n", tb,
+                samples / (tb * 1e-3) * 1e-9);
+    if (tune) {
+      // Launch shapes and variants, all in this run (ratios are what counts).
+      cuda::Tuning& tu = cuda::tuning();
+      const cuda::Tuning keep = tu;
+      const int shapes[][2] = {{32, 8}, {16, 16}, {8, 32}, {64, 4}, {32, 4}, {16, 8}};
+      // Each variant's views and volume against the defaults' (the same arithmetic per ray).
+      cuda::forward_bench(x, y, 1.0, true, 1);
+      const FloatBuffer ref_tex = y.data;
+      cuda::forward_bench(x, y, 1.0, false, 1);
+      const FloatBuffer ref_exact = y.data;
+      const FloatBuffer ref_back = xb.data;
+      double worst = 0;
+      auto diff = [&](const FloatBuffer& a, const FloatBuffer& b) {
+        double d = 0, n = 0;
+        for (std::size_t q = 0; q < a.size(); ++q) {
+          d += (double(a[q]) - b[q]) * (double(a[q]) - b[q]);
+          n += double(b[q]) * b[q];
+        }
+        worst = std::max(worst, std::sqrt(d / n));
+      };
+      for (const auto& sh : shapes) {
+        tu.proj_block_x = sh[0];
+        tu.proj_block_y = sh[1];
+        for (int fast = 1; fast >= 0; --fast)
+          for (int unroll : {1, 4}) {
+            tu.proj_interior_fast = fast != 0;
+            tu.proj_unroll = unroll;
+            const double ft = cuda::forward_bench(x, y, 1.0, true, reps).forward_ms;
+            diff(y.data, ref_tex);
+            const double fe = cuda::forward_bench(x, y, 1.0, false, reps).forward_ms;
+            diff(y.data, ref_exact);
+            double bk = 0;
+            if (unroll == 1) {
+              bk = cuda::back_bench(y, xb, 1.0, reps);
+              diff(xb.data, ref_back);
+            }
+            std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms, "
+                        "back %.2f ms\n",
+                        sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe, bk);
+          }
+      }
+      std::printf("  tune: largest difference of a variant to the defaults %.2e relative L2 (back: atomic order)\n", worst);
+      tu = keep;
+    }
+  }
+  if (tune) {
+    // Packed FDK kernel: planes per thread and block shape, 512^3 x 680 (the plain image
+    // of the first run is the reference).
+    cuda::Tuning& tu = cuda::tuning();
+    const cuda::Tuning keep = tu;
+    const int shapes[][2] = {{32, 8}, {16, 16}, {64, 4}, {32, 4}};
+    for (int kz : {8, 16, 32})
+      for (const auto& sh : shapes) {
+        tu.pair_planes = kz;
+        tu.pair_block_x = sh[0];
+        tu.pair_block_y = sh[1];
+        const auto tp = cuda::fdk_bench(full, prep, vol, reps, false);
+        std::printf("  tune packed kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
+                    "difference to plain %.2e\n",
+                    kz, sh[0], sh[1], tp.packed_backproject_ms, updates / (tp.packed_backproject_ms * 1e-3) * 1e-9,
+                    100.0 * updates / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_rel_diff);
+      }
+    tu = keep;
   }
   return 0;
 }

@@ -19,7 +19,7 @@ else
   grep -E "tests passed|tests failed|\*\*\*Failed|Failed  |Not Run|SKIPPED \]" "$OUT/ctest.log" | sort | uniq | head -40
 fi
 grep -E "rmse|relative|packed against|split|slab|views:|FAILED|Failure|Expected|Which is" "$OUT/ctest.log" | head -40
-[ -x $B/bench/bench_recon_gpu ] && $B/bench/bench_recon_gpu ${REPS:-5} 2>&1 | tee "$OUT/bench_gpu.log"
+[ -x $B/bench/bench_recon_gpu ] && $B/bench/bench_recon_gpu ${REPS:-5} ${TUNE:+tune} 2>&1 | tee "$OUT/bench_gpu.log"
 if [ "${SANITIZE:-0}" = 1 ] && command -v compute-sanitizer >/dev/null; then
   echo "compute-sanitizer memcheck on the CUDA FDK and projector tests:"
   timeout 240 compute-sanitizer --tool memcheck --error-exitcode 9 $B/tests/recon/ct4d_recon_tests \

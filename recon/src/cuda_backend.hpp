@@ -34,7 +34,8 @@ struct DeviceTimings {
   double packed_rel_diff = 0;    ///< ||packed - plain|| / ||plain|| over the volume
   int views_per_batch = 0;
 };
-DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats);
+/// `plain` false: only the packed path, compared with the plain image already in `vol`.
+DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats, bool plain = true);
 /// Copy rates of this machine in GB/s (benchmarks): host<->device from pageable and
 /// from page-locked memory, and a host memcpy on cpu_threads() threads.
 struct TransferRates {
@@ -42,5 +43,21 @@ struct TransferRates {
 };
 TransferRates transfer_bench(std::size_t bytes);
 DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step_mm, bool texture, int repeats);
+/// Median milliseconds of the back projection kernels of all views (volume resident).
+double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repeats);
+
+/// Launch shapes and kernel variants that the benchmark compares within one run
+/// (`bench_recon_gpu 5 tune`; test ProjectorCuda.LaunchVariantsMatchDefaults checks that
+/// they compute the same samples). The defaults are the kernels measured so far
+/// (bench/RESULTS.md); the interior fast path and the unrolled loop have not run on a GPU
+/// yet and stay off until they have.
+struct Tuning {
+  int proj_block_x = 32, proj_block_y = 8;  ///< projector threads per block over (u, v)
+  bool proj_interior_fast = false;          ///< exact projector: no bounds tests for samples inside
+  int proj_unroll = 1;                      ///< forward projector: samples per loop iteration (1 or 4)
+  int pair_planes = 16;                     ///< packed FDK kernel: planes per thread (8, 16 or 32)
+  int pair_block_x = 32, pair_block_y = 8;  ///< packed FDK kernel: threads per block over (i, j)
+};
+Tuning& tuning();
 
 }  // namespace ct4d::recon::cuda

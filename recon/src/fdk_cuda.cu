@@ -116,13 +116,14 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
 
 /// One float2 fetch per plane along the axis at the detector point of (x, y, w) (homogeneous,
 /// depth w): .x is added to `first`, .y to `second`, both weighted by 1 / w^2.
+template <int KZ>
 __device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
-                                           float (&first)[kZ], float (&second)[kZ]) {
+                                           float (&first)[KZ], float (&second)[KZ]) {
   if (w <= 0.f) return;
   const float iw = 1.0f / w;
   const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = dvdk * iw, wt = iw * iw;
 #pragma unroll
-  for (int z = 0; z < kZ; ++z) {
+  for (int z = 0; z < KZ; ++z) {
     const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer);
     first[z] = fmaf(wt, t.x, first[z]);
     second[z] = fmaf(wt, t.y, second[z]);
@@ -135,16 +136,17 @@ __device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, flo
 /// float2 texel holds both views: the fetch at a's point in view p gives a's value of
 /// view p and b's value of view p + P/2; the fetch at b's point gives b's value of view p
 /// and a's of view p + P/2. Two fetches, four updates: each thread owns the pair (a, b),
-/// and threads cover j < ny/2.
+/// and threads cover j < ny/2. KZ planes per thread.
+template <int KZ>
 __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
                                                         int nz, int layer0, int npairs, int accumulate) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
-  const int k0 = blockIdx.z * kZ;
+  const int k0 = blockIdx.z * KZ;
   if (i >= nx || 2 * j >= ny) return;
-  float acc_a[kZ], acc_b[kZ];
+  float acc_a[KZ], acc_b[KZ];
 #pragma unroll
-  for (int z = 0; z < kZ; ++z) acc_a[z] = acc_b[z] = 0.f;
+  for (int z = 0; z < KZ; ++z) acc_a[z] = acc_b[z] = 0.f;
   const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
   const float gi = static_cast<float>(nx - 1 - i), gj = static_cast<float>(ny - 1 - j);
   for (int p = 0; p < npairs; ++p) {
@@ -154,14 +156,14 @@ __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex,
     const float wa = fmaf(m[8], fi, fmaf(m[9], fj, wk));
     const float xb = fmaf(m[0], gi, fmaf(m[1], gj, xk)), yb = fmaf(m[4], gi, fmaf(m[5], gj, yk));
     const float wb = fmaf(m[8], gi, fmaf(m[9], gj, wk));
-    fetch_pair(tex, xa, ya, wa, m[6], layer0 + p, acc_a, acc_b);  // view p at a, view p + P/2 at b
-    fetch_pair(tex, xb, yb, wb, m[6], layer0 + p, acc_b, acc_a);  // view p at b, view p + P/2 at a
+    fetch_pair<KZ>(tex, xa, ya, wa, m[6], layer0 + p, acc_a, acc_b);  // view p at a, view p + P/2 at b
+    fetch_pair<KZ>(tex, xb, yb, wb, m[6], layer0 + p, acc_b, acc_a);  // view p at b, view p + P/2 at a
   }
   const size_t plane = static_cast<size_t>(nx) * ny;
   const size_t a = static_cast<size_t>(i) + static_cast<size_t>(nx) * j;
   const size_t b = static_cast<size_t>(nx - 1 - i) + static_cast<size_t>(nx) * (ny - 1 - j);
 #pragma unroll
-  for (int z = 0; z < kZ; ++z) {
+  for (int z = 0; z < KZ; ++z) {
     const int k = k0 + z;
     if (k < nz) {
       const size_t o = plane * k;
@@ -470,9 +472,14 @@ class FdkGpu {
       for (int q = 0; q < nc; ++q)
         for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(mats[c0 + q][e]);
       check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
-      dim3 blk(32, 8);
-      dim3 g((nx + 31) / 32, (ny / 2 + 7) / 8, (nz + kZ - 1) / kZ);
-      backproject_pair<<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, c0 > 0 ? 1 : 0);
+      const Tuning& tu = tuning();
+      const int kz = tu.pair_planes == 8 || tu.pair_planes == 32 ? tu.pair_planes : 16;
+      const dim3 blk(tu.pair_block_x, tu.pair_block_y);
+      const dim3 g((nx + blk.x - 1) / blk.x, (ny / 2 + blk.y - 1) / blk.y, (nz + kz - 1) / kz);
+      const int acc = c0 > 0 ? 1 : 0;
+      if (kz == 8) backproject_pair<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
+      else if (kz == 32) backproject_pair<32><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
+      else backproject_pair<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
       check_launch("backproject_pair");
     }
   }
@@ -631,38 +638,40 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
 }
 
 
-DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats) {
+DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats, bool plain) {
   check(cudaSetDevice(0), "set device");
   const std::int64_t P = p.count(), nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
   Stream st;
   DeviceBuffer<float> raw(p.data.size(), "bench views");
   check(cudaMemcpy(raw.get(), p.data.data(), p.data.size() * 4, cudaMemcpyHostToDevice), "upload");
-  FdkGpu gpu(p, &prep, static_cast<int>(P), st.get());
-  DeviceBuffer<float> dvol(static_cast<size_t>(nx) * ny * nz, "bench volume");
   Event e0, e1, e2;
-  std::vector<double> tf, tb, tt;
-  for (int r = 0; r < repeats + 1; ++r) {
-    e0.record(st.get());
-    gpu.load(0, static_cast<int>(P), raw.get());
-    e1.record(st.get());
-    gpu.backproject_into(dvol.get(), vol, 0, static_cast<int>(P), false);
-    e2.record(st.get());
-    const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
-    if (r == 0) continue;  // warm-up
-    tf.push_back(a);
-    tb.push_back(b);
-    tt.push_back(a + b);
-  }
-  check(cudaMemcpy(vol.data.data(), dvol.get(), vol.data.size() * 4, cudaMemcpyDeviceToHost), "download");
   auto med = [](std::vector<double> v) {
     std::sort(v.begin(), v.end());
     return v[v.size() / 2];
   };
   DeviceTimings t;
-  t.weight_filter_ms = med(tf);
-  t.backproject_ms = med(tb);
-  t.fdk_ms = med(tt);
   t.views_per_batch = static_cast<int>(P);
+  if (plain) {
+    FdkGpu gpu(p, &prep, static_cast<int>(P), st.get());
+    DeviceBuffer<float> dvol(static_cast<size_t>(nx) * ny * nz, "bench volume");
+    std::vector<double> tf, tb, tt;
+    for (int r = 0; r < repeats + 1; ++r) {
+      e0.record(st.get());
+      gpu.load(0, static_cast<int>(P), raw.get());
+      e1.record(st.get());
+      gpu.backproject_into(dvol.get(), vol, 0, static_cast<int>(P), false);
+      e2.record(st.get());
+      const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
+      if (r == 0) continue;  // warm-up
+      tf.push_back(a);
+      tb.push_back(b);
+      tt.push_back(a + b);
+    }
+    check(cudaMemcpy(vol.data.data(), dvol.get(), vol.data.size() * 4, cudaMemcpyDeviceToHost), "download");
+    t.weight_filter_ms = med(tf);
+    t.backproject_ms = med(tb);
+    t.fdk_ms = med(tt);
+  }
   // Packed views, when the geometry allows: same data, two views per fetch.
   {
     ScanGeometry geo = p.geometry;

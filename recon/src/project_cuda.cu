@@ -77,11 +77,32 @@ __device__ inline int setup_ray(int p, int i, int j, const Grid& g, float step, 
 /// buffer, weight). Positions and weights are those of the whole volume; only the plane
 /// index is shifted to the slab (the second test never fails for a sample the slab owns;
 /// it keeps memory safe regardless).
+/// `fast`: a sample whose eight corners are all inside the volume and the slab skips
+/// the tests (same indices, same weights, same order).
 template <typename F>
-__device__ inline void corners(float x, float y, float z, const Grid& g, const Slab& sl, F&& f) {
+__device__ inline void corners(float x, float y, float z, const Grid& g, const Slab& sl, bool fast, F&& f) {
   const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
   const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
   const float a = x - fx, b = y - fy, c = z - fz;
+  if (fast) {
+    const int kl = k - sl.k0;
+    if (i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes) {
+      const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
+      const size_t base = static_cast<size_t>(i) + sy * static_cast<size_t>(j) + sz * static_cast<size_t>(kl);
+#pragma unroll
+      for (int dk = 0; dk < 2; ++dk) {
+        const float wk = dk ? c : 1.f - c;
+#pragma unroll
+        for (int dj = 0; dj < 2; ++dj) {
+          const float wj = wk * (dj ? b : 1.f - b);
+          const size_t row = base + (dk ? sz : 0) + (dj ? sy : 0);
+          f(row, wj * (1.f - a));
+          f(row + 1, wj * a);
+        }
+      }
+      return;
+    }
+  }
 #pragma unroll
   for (int dk = 0; dk < 2; ++dk) {
     const int kk = k + dk;
@@ -109,9 +130,9 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
 /// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the step
 /// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
 /// samples in the order of the unsplit loop where the ray runs towards increasing z.
-template <bool Tex>
+template <bool Tex, int Unroll>
 __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict__ vol, float* __restrict__ out, Grid g,
-                               Slab sl, int nu, int nv, float step, bool begin, bool end) {
+                               Slab sl, int nu, int nv, float step, bool begin, bool end, bool fast) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -124,6 +145,7 @@ __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict_
   float sum = begin ? 0.f : *o;
   // The texture holds the slab's planes from 0: only z moves (exact for slab 0).
   const float tz = 0.5f - static_cast<float>(sl.k0);
+#pragma unroll Unroll
   for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
@@ -131,7 +153,7 @@ __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict_
       sum += tex3D<float>(tex, x + 0.5f, y + 0.5f, z + tz);
     } else {
       float s = 0.f;
-      corners(x, y, z, g, sl, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
+      corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
       sum += s;
     }
   }
@@ -141,7 +163,7 @@ __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict_
 /// Scatters each ray's value into the samples the slab owns (the halo plane's share is
 /// carried to the next slab by the host loop).
 __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, Slab sl, int nu, int nv,
-                            float step) {
+                            float step, bool fast) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -155,7 +177,7 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-    corners(x, y, z, g, sl, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
+    corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
   }
 }
 
@@ -191,7 +213,11 @@ void record(const detail::ProjectorPlan& pl, ReconSummary& s) {
   s.notes += detail::describe(pl);
 }
 
-dim3 launch_grid(int nu, int nv, int views) { return dim3((nu + 31) / 32, (nv + 7) / 8, views); }
+dim3 launch_block() { return dim3(tuning().proj_block_x, tuning().proj_block_y); }
+dim3 launch_grid(int nu, int nv, int views) {
+  const dim3 b = launch_block();
+  return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views);
+}
 
 /// Forward projection under plan `pl`: for each batch of views, the slabs in turn (the
 /// rays' raw sums stay on the GPU between them). `repeats` > 0 times each launch
@@ -242,12 +268,17 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
         const bool begin = k == 0, end = k + 1 == pl.slabs;
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
-          if (texture)
-            forward_kernel<true><<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(
-                tvol->tex(), nullptr, out, g, sl, nu, nv, static_cast<float>(step), begin, end);
+          const dim3 gr = launch_grid(nu, nv, nc), bl = launch_block();
+          const float fs = static_cast<float>(step);
+          const bool fast = tuning().proj_interior_fast, u4 = tuning().proj_unroll == 4;
+          if (texture && u4)
+            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, g, sl, nu, nv, fs, begin, end, false);
+          else if (texture)
+            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, g, sl, nu, nv, fs, begin, end, false);
+          else if (u4)
+            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, g, sl, nu, nv, fs, begin, end, fast);
           else
-            forward_kernel<false><<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(
-                0, dvol.get(), out, g, sl, nu, nv, static_cast<float>(step), begin, end);
+            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, g, sl, nu, nv, fs, begin, end, fast);
           check_launch("forward projection");
           e1.record(st.get());
           if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
@@ -264,23 +295,12 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
   }
 }
 
-}  // namespace
-
-void forward(const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit, ReconSummary& s) {
-  check(cudaSetDevice(0), "set device");
-  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "forward projection");
-  record(pl, s);
-  run_forward(x, y, step, texture, pl, nullptr, 0);
-}
-
 /// Back projection under the plan: for each slab, every batch of views scatters into the
 /// slab's planes and its halo plane. The halo (the next slab's first plane) then moves to
 /// the buffer's plane 0 and the next slab adds to it, so each plane receives every
-/// sample's share once.
-void back(const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
-  check(cudaSetDevice(0), "set device");
-  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "back projection");
-  record(pl, s);
+/// sample's share once. `repeats` > 0 times the kernels (benchmarks; unsplit only: the
+/// volume is cleared before each run).
+void run_back(const ProjectionStack& y, Volume& x, double step, const detail::ProjectorPlan& pl, double* kernel_ms, int repeats) {
   const auto rv = detail::ray_views(y.geometry, x);
   const Grid g = grid_of(x);
   const int nu = static_cast<int>(y.nu()), nv = static_cast<int>(y.nv());
@@ -289,33 +309,77 @@ void back(const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_li
   const size_t held = static_cast<size_t>(pl.buffer_planes());
   Stream st;
   DeviceBuffer<float> dvol(held * plane, "back projection volume");
-  check(cudaMemsetAsync(dvol.get(), 0, held * plane * 4, st.get()), "memset");
   DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * view, "back projection views");
-  for (int k = 0; k < pl.slabs; ++k) {
-    const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
-    for (std::int64_t first = 0; first < P; first += pl.batch) {
-      const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
-      // Views that all fit go up once; batches go up again for each slab.
-      if (pl.batches > 1 || k == 0)
-        check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * view * 4, cudaMemcpyHostToDevice, st.get()),
-              "upload views");
-      for (int c = 0; c < nb; c += kMaxViews) {
-        const int nc = std::min(kMaxViews, nb - c);
-        upload_rays(rv, first + c, nc, st.get());
-        back_kernel<<<launch_grid(nu, nv, nc), dim3(32, 8), 0, st.get()>>>(dproj.get() + static_cast<size_t>(c) * view, dvol.get(),
-                                                                            g, sl, nu, nv, static_cast<float>(step));
-        check_launch("back projection");
+  const bool fast = tuning().proj_interior_fast;
+  const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
+  Event e0, e1;
+  std::vector<double> times;
+  for (int r = 0; r < runs; ++r) {
+    check(cudaMemsetAsync(dvol.get(), 0, held * plane * 4, st.get()), "memset");
+    for (int k = 0; k < pl.slabs; ++k) {
+      const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
+      for (std::int64_t first = 0; first < P; first += pl.batch) {
+        const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
+        // Views that all fit go up once; batches go up again for each slab.
+        if ((pl.batches > 1 || k == 0) && r == 0)
+          check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * view * 4, cudaMemcpyHostToDevice, st.get()),
+                "upload views");
+        e0.record(st.get());
+        for (int c = 0; c < nb; c += kMaxViews) {
+          const int nc = std::min(kMaxViews, nb - c);
+          upload_rays(rv, first + c, nc, st.get());
+          back_kernel<<<launch_grid(nu, nv, nc), launch_block(), 0, st.get()>>>(dproj.get() + static_cast<size_t>(c) * view,
+                                                                              dvol.get(), g, sl, nu, nv, static_cast<float>(step), fast);
+          check_launch("back projection");
+        }
+        e1.record(st.get());
+        if (r > 0) times.push_back(Event::ms(e0, e1));
       }
-    }
-    const size_t owned = static_cast<size_t>(std::min<std::int64_t>(pl.planes, g.nz - sl.k0));
-    check(cudaMemcpyAsync(x.data.data() + static_cast<size_t>(sl.k0) * plane, dvol.get(), owned * plane * 4, cudaMemcpyDeviceToHost,
-                          st.get()), "download volume");
-    if (k + 1 < pl.slabs) {
-      check(cudaMemcpyAsync(dvol.get(), dvol.get() + owned * plane, plane * 4, cudaMemcpyDeviceToDevice, st.get()), "carry halo plane");
-      check(cudaMemsetAsync(dvol.get() + plane, 0, (held - 1) * plane * 4, st.get()), "memset");
+      if (r + 1 < runs) continue;
+      const size_t owned = static_cast<size_t>(std::min<std::int64_t>(pl.planes, g.nz - sl.k0));
+      check(cudaMemcpyAsync(x.data.data() + static_cast<size_t>(sl.k0) * plane, dvol.get(), owned * plane * 4,
+                            cudaMemcpyDeviceToHost, st.get()), "download volume");
+      if (k + 1 < pl.slabs) {
+        check(cudaMemcpyAsync(dvol.get(), dvol.get() + owned * plane, plane * 4, cudaMemcpyDeviceToDevice, st.get()),
+              "carry halo plane");
+        check(cudaMemsetAsync(dvol.get() + plane, 0, (held - 1) * plane * 4, st.get()), "memset");
+      }
     }
   }
   st.sync("back projection");
+  if (kernel_ms && !times.empty()) {
+    std::sort(times.begin(), times.end());
+    *kernel_ms = times[times.size() / 2];
+  }
+}
+
+}  // namespace
+
+Tuning& tuning() {
+  static Tuning t;
+  return t;
+}
+
+void forward(const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit, ReconSummary& s) {
+  check(cudaSetDevice(0), "set device");
+  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "forward projection");
+  record(pl, s);
+  run_forward(x, y, step, texture, pl, nullptr, 0);
+}
+
+void back(const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
+  check(cudaSetDevice(0), "set device");
+  const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "back projection");
+  record(pl, s);
+  run_back(y, x, step, pl, nullptr, 0);
+}
+
+double back_bench(const ProjectionStack& y, Volume& x, double step, int repeats) {
+  check(cudaSetDevice(0), "set device");
+  const detail::ProjectorPlan pl = plan_for(x, y, 0, "back bench");
+  double ms = 0;
+  run_back(y, x, step, pl, &ms, std::max(1, repeats));
+  return ms;
 }
 
 DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step, bool texture, int repeats) {

@@ -5,6 +5,7 @@
 #include <cstdio>
 
 #include "ct4d/core/errors.hpp"
+#include "cuda_backend.hpp"
 #include "project_split.hpp"
 #include "recon_internal.hpp"
 #include "recon_test_util.hpp"
@@ -110,6 +111,52 @@ TEST(ProjectorCpuCuda, Agree) {
   make_projector(oc)->back(r, bc);
   make_projector(og)->back(r, bg);
   EXPECT_LT(rel_l2(bg.data, bc.data), 1e-4);
+}
+
+// The launch variants the benchmark compares (bench_recon_gpu tune) compute the same
+// samples: the interior fast path of the exact projector (no bounds tests where all
+// eight corners are inside), other block shapes, four samples per loop iteration. The
+// forward views are bit for bit those of the defaults; the back projection differs
+// only in the order of its atomic adds.
+TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  ProjectionStack y = make_scan(12, 360, 48, 40, 1.3, 7.0, 11.0);
+  ProjectionStack r = y;
+  fill_random(r.data, 8);
+  Volume x = Volume::centred(30, 26, 22, {1.1, 0.9, 1.3}, {1.5, -2.0, 0.5});
+  fill_random(x.data, 9);
+  ProjectorOptions o;
+  o.device = Device::Cuda;
+  o.step_fraction = 0.7;
+  auto run = [&](bool texture, ProjectionStack& f, Volume& b) {
+    o.interpolation = texture ? Interpolation::Texture : Interpolation::Exact;
+    f = y;
+    b = x;
+    make_projector(o)->forward(x, f);
+    if (!texture) make_projector(o)->back(r, b);
+  };
+  cuda::Tuning& tu = cuda::tuning();
+  const cuda::Tuning keep = tu;
+  ProjectionStack f0, t0, f1, t1;
+  Volume b0, b1, unused;
+  run(false, f0, b0);
+  run(true, t0, unused);
+  struct Variant {
+    bool fast;
+    int bx, by, unroll;
+  };
+  for (const Variant v : {Variant{true, 32, 8, 1}, Variant{false, 16, 16, 1}, Variant{true, 8, 32, 4}, Variant{false, 64, 4, 4}}) {
+    tu.proj_interior_fast = v.fast;
+    tu.proj_block_x = v.bx;
+    tu.proj_block_y = v.by;
+    tu.proj_unroll = v.unroll;
+    run(false, f1, b1);
+    run(true, t1, unused);
+    EXPECT_TRUE(f1.data == f0.data) << "exact forward, fast " << v.fast << " block " << v.bx << "x" << v.by << " unroll " << v.unroll;
+    EXPECT_TRUE(t1.data == t0.data) << "texture forward, block " << v.bx << "x" << v.by << " unroll " << v.unroll;
+    EXPECT_LT(rel_l2(b1.data, b0.data), 1e-6) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by;
+  }
+  tu = keep;
 }
 
 // A volume too large for the card is projected slab by slab (planes along the third
