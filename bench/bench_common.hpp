@@ -4,6 +4,9 @@
 /// a centred detector (SID 1000, SDD 1500, the ViewGeometry defaults) and a body of
 /// water with two lungs and a nodule (never zeros, sharp edges).
 
+#include <cmath>
+#include <cstddef>
+
 #include "ct4d/phantom/model.hpp"
 #include "ct4d/recon.hpp"
 
@@ -35,6 +38,16 @@ inline phantom::AnalyticPhantom body() {
   add({55, 0, 20}, {40, 50, 90}, -0.015);
   add({-50, 10, 10}, {10, 10, 12}, 0.016);
   return p;
+}
+
+/// ||a - b|| / ||b|| over all elements.
+inline double rel_l2(const FloatBuffer& a, const FloatBuffer& b) {
+  double d = 0, n = 0;
+  for (std::size_t q = 0; q < a.size(); ++q) {
+    d += (double(a[q]) - b[q]) * (double(a[q]) - b[q]);
+    n += double(b[q]) * b[q];
+  }
+  return std::sqrt(d / n);
 }
 
 }  // namespace ct4d::bench

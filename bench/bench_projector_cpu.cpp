@@ -42,11 +42,7 @@ int main(int argc, char** argv) {
     P->back(exact, b);
     tb = std::min(tb, seconds() - a);
   }
-  double d = 0, n = 0;
-  for (std::size_t q = 0; q < y.data.size(); ++q) {
-    d += (double(y.data[q]) - exact.data[q]) * (double(y.data[q]) - exact.data[q]);
-    n += double(exact.data[q]) * exact.data[q];
-  }
+  const double err = bench::rel_l2(y.data, exact.data);
   // Adjointness on random data of the same sizes.
   std::mt19937 g(5);
   std::uniform_real_distribution<float> u(-1, 1);
@@ -64,6 +60,6 @@ int main(int argc, char** argv) {
   std::printf("CPU projector, %d threads, 68 views 256x192 through 128^3 (2 mm), step 1 voxel (best of %d):\n", cpu_threads(), reps);
   std::printf("  forward %.3f s, back %.3f s; forward of the voxelised phantom against exact line integrals %.4f relative L2; "
               "adjoint mismatch %.2e\n",
-              tf, tb, std::sqrt(d / n), lhs / rhs - 1);
+              tf, tb, err, lhs / rhs - 1);
   return 0;
 }

@@ -99,12 +99,7 @@ int main(int argc, char** argv) {
                   what, packed ? "packed views requested" : "plain kernel", tt[tt.size() / 2], reps, tt.front(), tu[tu.size() / 2],
                   cold.seconds_total * 1e3, s.notes.c_str());
     }
-    double d = 0, nn = 0;
-    for (size_t q = 0; q < ref.data.size(); ++q) {
-      d += (double(v2.data[q]) - ref.data[q]) * (double(v2.data[q]) - ref.data[q]);
-      nn += double(ref.data[q]) * ref.data[q];
-    }
-    std::printf("  %s: packed against plain through fdk(): %.2e relative L2\n", what, std::sqrt(d / nn));
+    std::printf("  %s: packed against plain through fdk(): %.2e relative L2\n", what, bench::rel_l2(v2.data, ref.data));
   };
   host_to_host(full, "FDK 512^3 x 680");
   {
@@ -159,14 +154,7 @@ int main(int argc, char** argv) {
       const FloatBuffer ref_exact = y.data;
       const FloatBuffer ref_back = xb.data;
       double worst = 0;
-      auto diff = [&](const FloatBuffer& a, const FloatBuffer& b) {
-        double d = 0, n = 0;
-        for (std::size_t q = 0; q < a.size(); ++q) {
-          d += (double(a[q]) - b[q]) * (double(a[q]) - b[q]);
-          n += double(b[q]) * b[q];
-        }
-        worst = std::max(worst, std::sqrt(d / n));
-      };
+      auto diff = [&](const FloatBuffer& a, const FloatBuffer& b) { worst = std::max(worst, bench::rel_l2(a, b)); };
       for (const auto& sh : shapes) {
         tu.proj_block_x = sh[0];
         tu.proj_block_y = sh[1];

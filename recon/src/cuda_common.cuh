@@ -5,12 +5,14 @@
 #include <cuda_runtime.h>
 #include <cufft.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <map>
 #include <mutex>
 #include <string>
 #include <tuple>
 #include <utility>
+#include <vector>
 
 #include "ct4d/core/errors.hpp"
 
@@ -300,6 +302,13 @@ class Event {
  private:
   cudaEvent_t e_ = nullptr;
 };
+
+/// Median of kernel timings (benchmarks); 0 when there are none.
+inline double median_ms(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
 
 class FftPlan {
  public:

@@ -645,10 +645,6 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
   DeviceBuffer<float> raw(p.data.size(), "bench views");
   check(cudaMemcpy(raw.get(), p.data.data(), p.data.size() * 4, cudaMemcpyHostToDevice), "upload");
   Event e0, e1, e2;
-  auto med = [](std::vector<double> v) {
-    std::sort(v.begin(), v.end());
-    return v[v.size() / 2];
-  };
   DeviceTimings t;
   t.views_per_batch = static_cast<int>(P);
   if (plain) {
@@ -668,9 +664,9 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
       tt.push_back(a + b);
     }
     check(cudaMemcpy(vol.data.data(), dvol.get(), vol.data.size() * 4, cudaMemcpyDeviceToHost), "download");
-    t.weight_filter_ms = med(tf);
-    t.backproject_ms = med(tb);
-    t.fdk_ms = med(tt);
+    t.weight_filter_ms = median_ms(tf);
+    t.backproject_ms = median_ms(tb);
+    t.fdk_ms = median_ms(tt);
   }
   // Packed views, when the geometry allows: same data, two views per fetch.
   {
@@ -692,8 +688,8 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
         pf.push_back(a);
         pb.push_back(b);
       }
-      t.packed_filter_ms = med(pf);
-      t.packed_backproject_ms = med(pb);
+      t.packed_filter_ms = median_ms(pf);
+      t.packed_backproject_ms = median_ms(pb);
       std::vector<float> h(vol.data.size());
       check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
       double d = 0, n = 0;

@@ -219,80 +219,86 @@ dim3 launch_grid(int nu, int nv, int views) {
   return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views);
 }
 
+/// What forward and back projection derive from the volume, the views and the plan.
+struct Job {
+  Job(const Volume& x, const ProjectionStack& y, const detail::ProjectorPlan& pl)
+      : rv(detail::ray_views(y.geometry, x)), g(grid_of(x)), nu(static_cast<int>(y.nu())), nv(static_cast<int>(y.nv())),
+        P(y.count()), plane(static_cast<size_t>(g.nx) * g.ny), view(static_cast<size_t>(nu) * nv),
+        held(static_cast<size_t>(pl.buffer_planes())) {}
+  std::vector<detail::RayView> rv;
+  Grid g;
+  int nu, nv;
+  std::int64_t P;
+  size_t plane, view, held;  ///< floats per volume plane and per view; planes held on the GPU
+};
+
 /// Forward projection under plan `pl`: for each batch of views, the slabs in turn (the
 /// rays' raw sums stay on the GPU between them). `repeats` > 0 times each launch
 /// (benchmarks); only unsplit, where a launch can be repeated without changing y.
 void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture, const detail::ProjectorPlan& pl,
                  double* kernel_ms, int repeats) {
-  const auto rv = detail::ray_views(y.geometry, x);
-  const Grid g = grid_of(x);
-  const int nu = static_cast<int>(y.nu()), nv = static_cast<int>(y.nv());
-  const std::int64_t P = y.count();
-  const size_t plane = static_cast<size_t>(g.nx) * g.ny, view = static_cast<size_t>(nu) * nv;
-  const size_t held = static_cast<size_t>(pl.buffer_planes());
-  y.data.assign(view * P, 0.f);
+  const Job jb(x, y, pl);
+  y.data.assign(jb.view * jb.P, 0.f);
   Stream st;
   DeviceBuffer<float> dvol;
   std::unique_ptr<TextureArray> tvol;
-  if (texture) tvol = std::make_unique<TextureArray>(g.nx, g.ny, held, false, "projector volume texture");
-  else dvol = DeviceBuffer<float>(held * plane, "projector volume");
-  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * view, "projector views");
+  if (texture) tvol = std::make_unique<TextureArray>(jb.g.nx, jb.g.ny, jb.held, false, "projector volume texture");
+  else dvol = DeviceBuffer<float>(jb.held * jb.plane, "projector volume");
+  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "projector views");
   // The texture filters across one plane past the last one a slab holds: planes a thin
   // last slab leaves must read as zero, like the border of the whole volume. (Reads of
   // the linear buffer stop at Slab::planes.)
   std::vector<float> zero;
-  if (texture && pl.slabs > 1) zero.assign(plane, 0.f);
+  if (texture && pl.slabs > 1) zero.assign(jb.plane, 0.f);
   auto load = [&](const Slab& sl) {
-    const float* src = x.data.data() + static_cast<size_t>(sl.k0) * plane;
+    const float* src = x.data.data() + static_cast<size_t>(sl.k0) * jb.plane;
     if (texture) {
       tvol->copy_in(src, 0, static_cast<size_t>(sl.planes), cudaMemcpyHostToDevice, st.get());
-      for (size_t q = static_cast<size_t>(sl.planes); q < held; ++q) tvol->copy_in(zero.data(), q, 1, cudaMemcpyHostToDevice, st.get());
+      for (size_t q = static_cast<size_t>(sl.planes); q < jb.held; ++q) tvol->copy_in(zero.data(), q, 1, cudaMemcpyHostToDevice, st.get());
     } else {
-      check(cudaMemcpyAsync(dvol.get(), src, static_cast<size_t>(sl.planes) * plane * 4, cudaMemcpyHostToDevice, st.get()),
+      check(cudaMemcpyAsync(dvol.get(), src, static_cast<size_t>(sl.planes) * jb.plane * 4, cudaMemcpyHostToDevice, st.get()),
             "upload volume");
     }
   };
   const int runs = pl.slabs == 1 && repeats > 0 ? repeats + 1 : 1;
+  const dim3 bl = launch_block();
+  const float fs = static_cast<float>(step);
+  const bool fast = tuning().proj_interior_fast, u4 = tuning().proj_unroll == 4;
   Event e0, e1;
   std::vector<double> times;
-  for (std::int64_t first = 0; first < P; first += pl.batch) {
-    const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
+  for (std::int64_t first = 0; first < jb.P; first += pl.batch) {
+    const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, jb.P - first));
     for (int k = 0; k < pl.slabs; ++k) {
-      const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
+      const Slab sl = slab_of(detail::slab_bounds(pl, k, jb.g.nz));
       // A whole volume goes up once; slabs go up again for each batch of views.
       if (pl.slabs > 1 || first == 0) load(sl);
       for (int c = 0; c < nb; c += kMaxViews) {
         const int nc = std::min(kMaxViews, nb - c);
-        upload_rays(rv, first + c, nc, st.get());
-        float* out = dproj.get() + static_cast<size_t>(c) * view;
+        upload_rays(jb.rv, first + c, nc, st.get());
+        float* out = dproj.get() + static_cast<size_t>(c) * jb.view;
         const bool begin = k == 0, end = k + 1 == pl.slabs;
+        const dim3 gr = launch_grid(jb.nu, jb.nv, nc);
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
-          const dim3 gr = launch_grid(nu, nv, nc), bl = launch_block();
-          const float fs = static_cast<float>(step);
-          const bool fast = tuning().proj_interior_fast, u4 = tuning().proj_unroll == 4;
           if (texture && u4)
-            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, g, sl, nu, nv, fs, begin, end, false);
+            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (texture)
-            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, g, sl, nu, nv, fs, begin, end, false);
+            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (u4)
-            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, g, sl, nu, nv, fs, begin, end, fast);
+            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
-            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, g, sl, nu, nv, fs, begin, end, fast);
+            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           check_launch("forward projection");
           e1.record(st.get());
           if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
         }
       }
     }
-    check(cudaMemcpyAsync(y.data.data() + static_cast<size_t>(first) * view, dproj.get(), static_cast<size_t>(nb) * view * 4,
+    check(cudaMemcpyAsync(y.data.data() + static_cast<size_t>(first) * jb.view, dproj.get(), static_cast<size_t>(nb) * jb.view * 4,
                           cudaMemcpyDeviceToHost, st.get()), "download views");
   }
   st.sync("forward projection");
-  if (kernel_ms && !times.empty()) {
-    std::sort(times.begin(), times.end());
-    *kernel_ms = times[times.size() / 2];
-  }
+  if (kernel_ms) *kernel_ms = median_ms(times);
 }
 
 /// Back projection under the plan: for each slab, every batch of views scatters into the
@@ -301,56 +307,49 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
 /// sample's share once. `repeats` > 0 times the kernels (benchmarks; unsplit only: the
 /// volume is cleared before each run).
 void run_back(const ProjectionStack& y, Volume& x, double step, const detail::ProjectorPlan& pl, double* kernel_ms, int repeats) {
-  const auto rv = detail::ray_views(y.geometry, x);
-  const Grid g = grid_of(x);
-  const int nu = static_cast<int>(y.nu()), nv = static_cast<int>(y.nv());
-  const std::int64_t P = y.count();
-  const size_t plane = static_cast<size_t>(g.nx) * g.ny, view = static_cast<size_t>(nu) * nv;
-  const size_t held = static_cast<size_t>(pl.buffer_planes());
+  const Job jb(x, y, pl);
   Stream st;
-  DeviceBuffer<float> dvol(held * plane, "back projection volume");
-  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * view, "back projection views");
+  DeviceBuffer<float> dvol(jb.held * jb.plane, "back projection volume");
+  DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "back projection views");
   const bool fast = tuning().proj_interior_fast;
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
   Event e0, e1;
   std::vector<double> times;
   for (int r = 0; r < runs; ++r) {
-    check(cudaMemsetAsync(dvol.get(), 0, held * plane * 4, st.get()), "memset");
+    check(cudaMemsetAsync(dvol.get(), 0, jb.held * jb.plane * 4, st.get()), "memset");
     for (int k = 0; k < pl.slabs; ++k) {
-      const Slab sl = slab_of(detail::slab_bounds(pl, k, g.nz));
-      for (std::int64_t first = 0; first < P; first += pl.batch) {
-        const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, P - first));
+      const Slab sl = slab_of(detail::slab_bounds(pl, k, jb.g.nz));
+      for (std::int64_t first = 0; first < jb.P; first += pl.batch) {
+        const int nb = static_cast<int>(std::min<std::int64_t>(pl.batch, jb.P - first));
         // Views that all fit go up once; batches go up again for each slab.
         if ((pl.batches > 1 || k == 0) && r == 0)
-          check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * view * 4, cudaMemcpyHostToDevice, st.get()),
+          check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * jb.view * 4, cudaMemcpyHostToDevice, st.get()),
                 "upload views");
         e0.record(st.get());
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
-          upload_rays(rv, first + c, nc, st.get());
-          back_kernel<<<launch_grid(nu, nv, nc), launch_block(), 0, st.get()>>>(dproj.get() + static_cast<size_t>(c) * view,
-                                                                              dvol.get(), g, sl, nu, nv, static_cast<float>(step), fast);
+          upload_rays(jb.rv, first + c, nc, st.get());
+          const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
+          back_kernel<<<launch_grid(jb.nu, jb.nv, nc), launch_block(), 0, st.get()>>>(views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
+                                                                                      static_cast<float>(step), fast);
           check_launch("back projection");
         }
         e1.record(st.get());
         if (r > 0) times.push_back(Event::ms(e0, e1));
       }
       if (r + 1 < runs) continue;
-      const size_t owned = static_cast<size_t>(std::min<std::int64_t>(pl.planes, g.nz - sl.k0));
-      check(cudaMemcpyAsync(x.data.data() + static_cast<size_t>(sl.k0) * plane, dvol.get(), owned * plane * 4,
+      const size_t owned = static_cast<size_t>(std::min<std::int64_t>(pl.planes, jb.g.nz - sl.k0));
+      check(cudaMemcpyAsync(x.data.data() + static_cast<size_t>(sl.k0) * jb.plane, dvol.get(), owned * jb.plane * 4,
                             cudaMemcpyDeviceToHost, st.get()), "download volume");
       if (k + 1 < pl.slabs) {
-        check(cudaMemcpyAsync(dvol.get(), dvol.get() + owned * plane, plane * 4, cudaMemcpyDeviceToDevice, st.get()),
+        check(cudaMemcpyAsync(dvol.get(), dvol.get() + owned * jb.plane, jb.plane * 4, cudaMemcpyDeviceToDevice, st.get()),
               "carry halo plane");
-        check(cudaMemsetAsync(dvol.get() + plane, 0, (held - 1) * plane * 4, st.get()), "memset");
+        check(cudaMemsetAsync(dvol.get() + jb.plane, 0, (jb.held - 1) * jb.plane * 4, st.get()), "memset");
       }
     }
   }
   st.sync("back projection");
-  if (kernel_ms && !times.empty()) {
-    std::sort(times.begin(), times.end());
-    *kernel_ms = times[times.size() / 2];
-  }
+  if (kernel_ms) *kernel_ms = median_ms(times);
 }
 
 }  // namespace

@@ -17,7 +17,6 @@ using Mat3 = std::array<double, 9>;
 
 constexpr Mat3 kIdentity3 = {1, 0, 0, 0, 1, 0, 0, 0, 1};
 
-
 /// A scalar volume, float32, x fastest: data[i + nx*(j + ny*k)].
 /// Physical position of voxel centre (i,j,k) in patient mm:
 ///   p = origin_mm + direction * (spacing_mm .* (i,j,k)).
