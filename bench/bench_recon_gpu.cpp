@@ -156,24 +156,24 @@ int main(int argc, char** argv) {
       double worst = 0;
       auto diff = [&](const FloatBuffer& a, const FloatBuffer& b) { worst = std::max(worst, bench::rel_l2(a, b)); };
       for (const auto& sh : shapes) {
-        tu.proj_block_x = sh[0];
-        tu.proj_block_y = sh[1];
+        tu.tex_block_x = tu.exact_block_x = tu.back_block_x = sh[0];
+        tu.tex_block_y = tu.exact_block_y = tu.back_block_y = sh[1];
         for (int fast = 1; fast >= 0; --fast)
           for (int unroll : {1, 4}) {
-            tu.proj_interior_fast = fast != 0;
-            tu.proj_unroll = unroll;
+            tu.exact_fast = tu.back_fast = fast != 0;
+            tu.tex_unroll = tu.exact_unroll = unroll;
             const double ft = cuda::forward_bench(x, y, 1.0, true, reps).forward_ms;
             diff(y.data, ref_tex);
             const double fe = cuda::forward_bench(x, y, 1.0, false, reps).forward_ms;
             diff(y.data, ref_exact);
-            double bk = 0;
-            if (unroll == 1) {
-              bk = cuda::back_bench(y, xb, 1.0, reps);
-              diff(xb.data, ref_back);
-            }
-            std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms, "
-                        "back %.2f ms\n",
-                        sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe, bk);
+            // Back projection has no unrolled loop: its second column is the vector atomics.
+            tu.back_vector = unroll == 4;
+            const double bk = cuda::back_bench(y, xb, 1.0, reps);
+            diff(xb.data, ref_back);
+            tu.back_vector = keep.back_vector;
+            std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms; "
+                        "back %.2f ms (vector atomics %s)\n",
+                        sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe, bk, unroll == 4 ? "on" : "off");
           }
       }
       std::printf("  tune: largest difference of a variant to the defaults %.2e relative L2 (back: atomic order)\n", worst);

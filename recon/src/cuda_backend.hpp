@@ -48,15 +48,21 @@ double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repea
 
 /// Launch shapes and kernel variants that the benchmark compares within one run
 /// (`bench_recon_gpu 5 tune`; test ProjectorCuda.LaunchVariantsMatchDefaults checks that
-/// they compute the same samples). The defaults are the kernels measured so far
-/// (bench/RESULTS.md); the interior fast path and the unrolled loop have not run on a GPU
-/// yet and stay off until they have.
+/// they compute the same samples). The defaults are the fastest of the tuning run of
+/// 26b35e5 on an H100 (bench/RESULTS.md): each projector kernel has its own shape, since
+/// the best one differs (the back projection's atomic adds want wide rows, the texture
+/// fetches tall blocks).
 struct Tuning {
-  int proj_block_x = 32, proj_block_y = 8;  ///< projector threads per block over (u, v)
-  bool proj_interior_fast = false;          ///< exact projector: no bounds tests for samples inside
-  int proj_unroll = 1;                      ///< forward projector: samples per loop iteration (1 or 4)
-  int pair_planes = 16;                     ///< packed FDK kernel: planes per thread (8, 16 or 32)
-  int pair_block_x = 32, pair_block_y = 8;  ///< packed FDK kernel: threads per block over (i, j)
+  int tex_block_x = 8, tex_block_y = 32;       ///< texture forward projector: threads per block over (u, v)
+  int tex_unroll = 1;                          ///< texture forward projector: samples per loop iteration (1 or 4)
+  int exact_block_x = 16, exact_block_y = 16;  ///< exact forward projector
+  bool exact_fast = true;                      ///< exact forward: no bounds tests where all eight corners are inside
+  int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
+  int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
+  bool back_fast = false;                      ///< back projection: the interior fast path (slower there)
+  bool back_vector = false;                    ///< back projection: x-neighbour corners in one float4 atomic (not yet measured)
+  int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
+  int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
 };
 Tuning& tuning();
 

@@ -160,10 +160,36 @@ __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict_
   *o = end ? sum * step : sum;
 }
 
+/// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). `vec`: where both
+/// are inside and share one aligned group of four floats, one vector atomic adds them
+/// (with zeros for the group's other two), halving the atomic operations; the buffer
+/// holds at least three floats past its last plane so the group stays inside it.
+__device__ inline void add_pair(float* row, int i, int nx, float w0, float w1, bool vec) {
+  const bool in0 = i >= 0 && i < nx, in1 = i >= -1 && i + 1 < nx;
+#if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
+  if (vec && in0 && in1) {
+    float* p = row + i;
+    const int q = static_cast<int>((reinterpret_cast<uintptr_t>(p) >> 2) & 3);
+    if (q < 3) {
+      float4 v = make_float4(0.f, 0.f, 0.f, 0.f);
+      if (q == 0) v.x = w0, v.y = w1;
+      else if (q == 1) v.y = w0, v.z = w1;
+      else v.z = w0, v.w = w1;
+      atomicAdd(reinterpret_cast<float4*>(p - q), v);
+      return;
+    }
+  }
+#endif
+  if (in0) atomicAdd(row + i, w0);
+  if (in1) atomicAdd(row + i + 1, w1);
+}
+
 /// Scatters each ray's value into the samples the slab owns (the halo plane's share is
 /// carried to the next slab by the host loop).
+/// `vec`: the two corners along x of each row go in one vector atomic (add_pair) where
+/// they can; the same weights, the same samples as the corner-by-corner path.
 __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, Slab sl, int nu, int nv,
-                            float step, bool fast) {
+                            float step, bool fast, bool vec) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -177,7 +203,29 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-    corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
+    if (!vec) {
+      corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
+      continue;
+    }
+    const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+    const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
+    const float a = x - fx, b = y - fy, c = z - fz;
+#pragma unroll
+    for (int dk = 0; dk < 2; ++dk) {
+      const int kk = k + dk;
+      if (kk < 0 || kk >= g.nz) continue;
+      const int kl = kk - sl.k0;
+      if (kl < 0 || kl >= sl.planes) continue;
+      const float wk = dk ? c : 1.f - c;
+#pragma unroll
+      for (int dj = 0; dj < 2; ++dj) {
+        const int jj = j + dj;
+        if (jj < 0 || jj >= g.ny) continue;
+        const float wj = wk * (dj ? b : 1.f - b);
+        float* row = vol + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl);
+        add_pair(row, i, g.nx, wj * (1.f - a) * val, wj * a * val, true);
+      }
+    }
   }
 }
 
@@ -213,11 +261,7 @@ void record(const detail::ProjectorPlan& pl, ReconSummary& s) {
   s.notes += detail::describe(pl);
 }
 
-dim3 launch_block() { return dim3(tuning().proj_block_x, tuning().proj_block_y); }
-dim3 launch_grid(int nu, int nv, int views) {
-  const dim3 b = launch_block();
-  return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views);
-}
+dim3 launch_grid(dim3 b, int nu, int nv, int views) { return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views); }
 
 /// What forward and back projection derive from the volume, the views and the plan.
 struct Job {
@@ -261,9 +305,10 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
     }
   };
   const int runs = pl.slabs == 1 && repeats > 0 ? repeats + 1 : 1;
-  const dim3 bl = launch_block();
+  const Tuning& tu = tuning();
+  const dim3 bl = texture ? dim3(tu.tex_block_x, tu.tex_block_y) : dim3(tu.exact_block_x, tu.exact_block_y);
   const float fs = static_cast<float>(step);
-  const bool fast = tuning().proj_interior_fast, u4 = tuning().proj_unroll == 4;
+  const bool fast = tu.exact_fast, u4 = (texture ? tu.tex_unroll : tu.exact_unroll) == 4;
   Event e0, e1;
   std::vector<double> times;
   for (std::int64_t first = 0; first < jb.P; first += pl.batch) {
@@ -277,7 +322,7 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
         upload_rays(jb.rv, first + c, nc, st.get());
         float* out = dproj.get() + static_cast<size_t>(c) * jb.view;
         const bool begin = k == 0, end = k + 1 == pl.slabs;
-        const dim3 gr = launch_grid(jb.nu, jb.nv, nc);
+        const dim3 gr = launch_grid(bl, jb.nu, jb.nv, nc);
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
           if (texture && u4)
@@ -309,14 +354,16 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
 void run_back(const ProjectionStack& y, Volume& x, double step, const detail::ProjectorPlan& pl, double* kernel_ms, int repeats) {
   const Job jb(x, y, pl);
   Stream st;
-  DeviceBuffer<float> dvol(jb.held * jb.plane, "back projection volume");
+  // Three floats of slack past the last plane for the vector atomics (add_pair).
+  DeviceBuffer<float> dvol(jb.held * jb.plane + 4, "back projection volume");
   DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "back projection views");
-  const bool fast = tuning().proj_interior_fast;
+  const bool fast = tuning().back_fast, vec = tuning().back_vector;
+  const dim3 bl(tuning().back_block_x, tuning().back_block_y);
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
   Event e0, e1;
   std::vector<double> times;
   for (int r = 0; r < runs; ++r) {
-    check(cudaMemsetAsync(dvol.get(), 0, jb.held * jb.plane * 4, st.get()), "memset");
+    check(cudaMemsetAsync(dvol.get(), 0, (jb.held * jb.plane + 4) * 4, st.get()), "memset");
     for (int k = 0; k < pl.slabs; ++k) {
       const Slab sl = slab_of(detail::slab_bounds(pl, k, jb.g.nz));
       for (std::int64_t first = 0; first < jb.P; first += pl.batch) {
@@ -330,8 +377,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           const int nc = std::min(kMaxViews, nb - c);
           upload_rays(jb.rv, first + c, nc, st.get());
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
-          back_kernel<<<launch_grid(jb.nu, jb.nv, nc), launch_block(), 0, st.get()>>>(views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
-                                                                                      static_cast<float>(step), fast);
+          back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
+                                                                                      static_cast<float>(step), fast, vec);
           check_launch("back projection");
         }
         e1.record(st.get());
