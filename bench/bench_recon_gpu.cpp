@@ -166,15 +166,22 @@ int main(int argc, char** argv) {
             diff(y.data, ref_tex);
             const double fe = cuda::forward_bench(x, y, 1.0, false, reps).forward_ms;
             diff(y.data, ref_exact);
-            // Back projection has no unrolled loop: its second column is the vector atomics.
-            tu.back_vector = unroll == 4;
-            const double bk = cuda::back_bench(y, xb, 1.0, reps);
-            diff(xb.data, ref_back);
-            tu.back_vector = keep.back_vector;
-            std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms; "
-                        "back %.2f ms (vector atomics %s)\n",
-                        sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe, bk, unroll == 4 ? "on" : "off");
+            std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms\n",
+                        sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe);
           }
+        // Back projection: corner atomics with and without the fast path, float4 pairs, merged cells.
+        double bk[4];
+        for (int mode = 0; mode < 4; ++mode) {
+          tu.back_fast = mode == 3;
+          tu.back_mode = mode == 3 ? 0 : mode;
+          bk[mode] = cuda::back_bench(y, xb, 1.0, reps);
+          diff(xb.data, ref_back);
+        }
+        tu.back_fast = keep.back_fast;
+        tu.back_mode = keep.back_mode;
+        std::printf("  tune back projection block %dx%d: corner atomics %.2f ms (fast path %.2f), float4 pairs %.2f ms, merged "
+                    "cells %.2f ms\n",
+                    sh[0], sh[1], bk[0], bk[3], bk[1], bk[2]);
       }
       std::printf("  tune: largest difference of a variant to the defaults %.2e relative L2 (back: atomic order)\n", worst);
       tu = keep;

@@ -60,7 +60,8 @@ struct Tuning {
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
   int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
   bool back_fast = false;                      ///< back projection: the interior fast path (slower there)
-  bool back_vector = false;                    ///< back projection: x-neighbour corners in one float4 atomic (not yet measured)
+  int back_mode = 0;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for
+                                               ///< x-neighbours, 2 merge a ray's shared cells (not yet measured)
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
 };

@@ -184,12 +184,33 @@ __device__ inline void add_pair(float* row, int i, int nx, float w0, float w1, b
   if (in1) atomicAdd(row + i + 1, w1);
 }
 
+/// Adds w to the cell (i, j, k) of the whole volume where it lies inside the volume and
+/// the slab's planes; zero weights add nothing.
+__device__ inline void add_cell(float* vol, int i, int j, int k, float w, const Grid& g, const Slab& sl) {
+  if (w == 0.f || i < 0 || i >= g.nx || j < 0 || j >= g.ny || k < 0 || k >= g.nz) return;
+  const int kl = k - sl.k0;
+  if (kl < 0 || kl >= sl.planes) return;
+  atomicAdd(vol + static_cast<size_t>(i) + static_cast<size_t>(g.nx) * (static_cast<size_t>(j) + static_cast<size_t>(g.ny) * kl), w);
+}
+
+/// How back projection adds a sample's eight corner shares into the volume.
+enum BackMode : int {
+  kBackCorners = 0,  ///< one atomic per corner
+  kBackVector = 1,   ///< the two x-neighbours of each row in one float4 atomic where they can (add_pair)
+  kBackMerge = 2,    ///< a ray's consecutive samples that share cells sum them in registers first
+};
+
 /// Scatters each ray's value into the samples the slab owns (the halo plane's share is
-/// carried to the next slab by the host loop).
-/// `vec`: the two corners along x of each row go in one vector atomic (add_pair) where
-/// they can; the same weights, the same samples as the corner-by-corner path.
+/// carried to the next slab by the host loop). Every mode adds the same corner weights of
+/// the same samples; they differ in how many atomics carry them (and so in rounding
+/// order only).
+/// kBackMerge: the ray keeps its last sample's 2x2x2 cell shares in registers; the next
+/// sample's box overlaps it (consecutive samples are one step apart, step <= one voxel
+/// along the dominant axis), the shared cells carry over and only the cells the ray
+/// leaves are written. Along a ray that mostly moves one cell in x per step, that halves
+/// the atomics; where it stays in one cell, it writes nothing.
 __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, Slab sl, int nu, int nv,
-                            float step, bool fast, bool vec) {
+                            float step, bool fast, int mode) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -200,30 +221,72 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   const int ns = setup_ray(p, i, j, g, step, b, ds);
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
+  if (mode == kBackMerge) {
+    float pw[8];  // pending shares of cells (pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2))
+    int pi = 0, pj = 0, pk = 0;
+    bool pending = false;
+    for (int m = ma; m < mb; ++m) {
+      const float fm = static_cast<float>(m);
+      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+      const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+      const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
+      const float a = x - fx, bb = y - fy, c = z - fz;
+      float nw[8];
+#pragma unroll
+      for (int n = 0; n < 8; ++n) {
+        const float wk = (n >> 2) ? c : 1.f - c;
+        const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
+        nw[n] = wj * ((n & 1) ? a : 1.f - a) * val;
+      }
+      if (pending) {
+        const int dx = ci - pi, dy = cj - pj, dz = ck - pk;
+#pragma unroll
+        for (int o = 0; o < 8; ++o) {
+          const int na = (o & 1) - dx, nb = (o >> 1 & 1) - dy, nc = (o >> 2) - dz;
+          if ((na | nb | nc) & ~1) {  // outside the new box: the ray has left this cell
+            add_cell(vol, pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o], g, sl);
+          } else {
+            const int t = na + 2 * nb + 4 * nc;
+#pragma unroll
+            for (int n = 0; n < 8; ++n) nw[n] += n == t ? pw[o] : 0.f;
+          }
+        }
+      }
+#pragma unroll
+      for (int n = 0; n < 8; ++n) pw[n] = nw[n];
+      pi = ci, pj = cj, pk = ck;
+      pending = true;
+    }
+    if (pending) {
+#pragma unroll
+      for (int o = 0; o < 8; ++o) add_cell(vol, pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o], g, sl);
+    }
+    return;
+  }
   for (int m = ma; m < mb; ++m) {
     const float fm = static_cast<float>(m);
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-    if (!vec) {
+    if (mode == kBackCorners) {
       corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
       continue;
     }
     const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-    const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
-    const float a = x - fx, b = y - fy, c = z - fz;
+    const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
+    const float a = x - fx, bb = y - fy, c = z - fz;
 #pragma unroll
     for (int dk = 0; dk < 2; ++dk) {
-      const int kk = k + dk;
+      const int kk = ck + dk;
       if (kk < 0 || kk >= g.nz) continue;
       const int kl = kk - sl.k0;
       if (kl < 0 || kl >= sl.planes) continue;
       const float wk = dk ? c : 1.f - c;
 #pragma unroll
       for (int dj = 0; dj < 2; ++dj) {
-        const int jj = j + dj;
+        const int jj = cj + dj;
         if (jj < 0 || jj >= g.ny) continue;
-        const float wj = wk * (dj ? b : 1.f - b);
+        const float wj = wk * (dj ? bb : 1.f - bb);
         float* row = vol + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl);
-        add_pair(row, i, g.nx, wj * (1.f - a) * val, wj * a * val, true);
+        add_pair(row, ci, g.nx, wj * (1.f - a) * val, wj * a * val, true);
       }
     }
   }
@@ -357,7 +420,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
   // Three floats of slack past the last plane for the vector atomics (add_pair).
   DeviceBuffer<float> dvol(jb.held * jb.plane + 4, "back projection volume");
   DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "back projection views");
-  const bool fast = tuning().back_fast, vec = tuning().back_vector;
+  const bool fast = tuning().back_fast;
+  const int mode = tuning().back_mode;
   const dim3 bl(tuning().back_block_x, tuning().back_block_y);
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
   Event e0, e1;
@@ -378,7 +442,7 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           upload_rays(jb.rv, first + c, nc, st.get());
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
-                                                                                      static_cast<float>(step), fast, vec);
+                                                                                      static_cast<float>(step), fast, mode);
           check_launch("back projection");
         }
         e1.record(st.get());

@@ -115,8 +115,9 @@ TEST(ProjectorCpuCuda, Agree) {
 
 // The launch variants the benchmark compares (bench_recon_gpu tune) compute the same
 // samples: the interior fast path of the exact projector (no bounds tests where all
-// eight corners are inside), other block shapes, four samples per loop iteration, one
-// vector atomic for the two x-neighbour corners in back projection. The
+// eight corners are inside), other block shapes, four samples per loop iteration; in
+// back projection one vector atomic for the two x-neighbour corners, or a ray's shared
+// cells merged in registers before they are written. The
 // forward views are bit for bit those of the defaults; the back projection differs
 // only in the order of its atomic adds.
 TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
@@ -145,12 +146,12 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
   struct Variant {
     bool fast;
     int bx, by, unroll;
-    bool vec;
+    int back_mode;
   };
-  for (const Variant v : {Variant{true, 32, 8, 1, false}, Variant{false, 16, 16, 1, true}, Variant{true, 8, 32, 4, true},
-                          Variant{false, 64, 4, 4, false}}) {
+  for (const Variant v : {Variant{true, 32, 8, 1, 0}, Variant{false, 16, 16, 1, 2}, Variant{true, 8, 32, 4, 1},
+                          Variant{false, 64, 4, 4, 2}}) {
     tu.exact_fast = tu.back_fast = v.fast;
-    tu.back_vector = v.vec;
+    tu.back_mode = v.back_mode;
     tu.tex_block_x = tu.exact_block_x = tu.back_block_x = v.bx;
     tu.tex_block_y = tu.exact_block_y = tu.back_block_y = v.by;
     tu.tex_unroll = tu.exact_unroll = v.unroll;
@@ -158,7 +159,7 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
     run(true, t1, unused);
     EXPECT_TRUE(f1.data == f0.data) << "exact forward, fast " << v.fast << " block " << v.bx << "x" << v.by << " unroll " << v.unroll;
     EXPECT_TRUE(t1.data == t0.data) << "texture forward, block " << v.bx << "x" << v.by << " unroll " << v.unroll;
-    EXPECT_LT(rel_l2(b1.data, b0.data), 1e-6) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by << " vector " << v.vec;
+    EXPECT_LT(rel_l2(b1.data, b0.data), 1e-6) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by << " mode " << v.back_mode;
   }
   tu = keep;
 }
