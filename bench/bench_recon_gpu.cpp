@@ -56,6 +56,11 @@ int main(int argc, char** argv) {
                   t.packed_filter_ms, t.packed_backproject_ms, gups(t.packed_backproject_ms),
                   100.0 * gups(t.packed_backproject_ms) * 1e9 / texel_rate, t.packed_filter_ms + t.packed_backproject_ms,
                   t.packed_rel_diff);
+    if (t.quad)
+      std::printf("  quad views (half4 texels, views k + cP/4): weight+filter+scaling %.2f ms, backprojection %.2f ms = %.0f GUPS "
+                  "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
+                  t.quad_filter_ms, t.quad_backproject_ms, gups(t.quad_backproject_ms), 100.0 * gups(t.quad_backproject_ms) * 1e9 / texel_rate,
+                  t.quad_filter_ms + t.quad_backproject_ms, t.quad_rel_diff);
   };
   const auto t = cuda::fdk_bench(full, prep, vol, reps);
   print_resident("FDK 512^3 x 680 views 512x384", t, updates);
@@ -81,9 +86,10 @@ int main(int argc, char** argv) {
     Volume v2 = Volume::centred(512, 512, 512, {0.5, 0.5, 0.5});
     v2.data.assign(v2.voxel_count(), 0.f);
     Volume ref = v2;
-    for (int packed = 0; packed < 2; ++packed) {
+    for (int packed = 0; packed < 3; ++packed) {  // plain, pairs, quads
       FdkOptions oo = o;
       oo.pack_views = packed != 0;
+      oo.pack_quads = packed == 2;
       release_gpu_cache();
       const ReconSummary cold = fdk(views, packed ? v2 : ref, oo);
       std::vector<double> tt, tu;
@@ -96,10 +102,12 @@ int main(int argc, char** argv) {
       std::sort(tt.begin(), tt.end());
       std::sort(tu.begin(), tu.end());
       std::printf("%s host to host through fdk(), %s: %.1f ms median of %d (min %.1f; host upload loop %.1f ms), cold %.1f ms; %s\n",
-                  what, packed ? "packed views requested" : "plain kernel", tt[tt.size() / 2], reps, tt.front(), tu[tu.size() / 2],
-                  cold.seconds_total * 1e3, s.notes.c_str());
+                  what, packed == 2 ? "quad views requested" : packed ? "packed views requested" : "plain kernel", tt[tt.size() / 2],
+                  reps, tt.front(), tu[tu.size() / 2], cold.seconds_total * 1e3, s.notes.c_str());
+      if (packed)
+        std::printf("  %s: %s against plain through fdk(): %.2e relative L2\n", what, packed == 2 ? "quads" : "pairs",
+                    bench::rel_l2(v2.data, ref.data));
     }
-    std::printf("  %s: packed against plain through fdk(): %.2e relative L2\n", what, bench::rel_l2(v2.data, ref.data));
   };
   host_to_host(full, "FDK 512^3 x 680");
   {
@@ -203,6 +211,19 @@ int main(int argc, char** argv) {
                     "difference to plain %.2e\n",
                     kz, sh[0], sh[1], tp.packed_backproject_ms, updates / (tp.packed_backproject_ms * 1e-3) * 1e-9,
                     100.0 * updates / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_rel_diff);
+      }
+    tu = keep;
+    // Quad kernel: planes per thread and block shape over the quadrant.
+    for (int kz : {4, 8, 16})
+      for (const auto& sh : shapes) {
+        tu.quad_planes = kz;
+        tu.quad_block_x = sh[0];
+        tu.quad_block_y = sh[1];
+        const auto tq = cuda::fdk_bench(full, prep, vol, reps, false);
+        std::printf("  tune quad kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
+                    "difference to plain %.2e\n",
+                    kz, sh[0], sh[1], tq.quad_backproject_ms, updates / (tq.quad_backproject_ms * 1e-3) * 1e-9,
+                    100.0 * updates / (tq.quad_backproject_ms * 1e-3) / texel_rate, tq.quad_rel_diff);
       }
     tu = keep;
   }

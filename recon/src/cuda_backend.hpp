@@ -32,6 +32,10 @@ struct DeviceTimings {
   double packed_filter_ms = 0;   ///< weights + filter + pairing into the float2 texture
   double packed_backproject_ms = 0;
   double packed_rel_diff = 0;    ///< ||packed - plain|| / ||plain|| over the volume
+  bool quad = false;             ///< quad views apply (views k + cP/4 in half4 texels; square grid)
+  double quad_filter_ms = 0;     ///< weights + filter + scaling into the half4 texture
+  double quad_backproject_ms = 0;
+  double quad_rel_diff = 0;      ///< ||quad - plain|| / ||plain||
   int views_per_batch = 0;
 };
 /// `plain` false: only the packed path, compared with the plain image already in `vol`.
@@ -64,6 +68,8 @@ struct Tuning {
                                                ///< x-neighbours, 2 merge a ray's shared cells (not yet measured)
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
+  int quad_planes = 8;                         ///< quad FDK kernel: planes per thread (4, 8 or 16)
+  int quad_block_x = 32, quad_block_y = 8;     ///< quad FDK kernel: threads per block over the quadrant (i, j)
 };
 Tuning& tuning();
 

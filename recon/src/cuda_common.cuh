@@ -213,11 +213,14 @@ using PinnedBuffer = CachedBuffer<T, DeviceCache::PinnedMem>;
 class TextureArray {
  public:
   /// layered: w x h x layers as a 2D layered texture; else a 3D texture w x h x d.
-  /// channels: 1 (float texels) or 2 (float2 texels: two values per filtered fetch).
+  /// channels: 1 (float texels), 2 (float2 texels: two values per filtered fetch) or 4
+  /// (half4 texels: four half-precision values per fetch, read as float4).
   TextureArray(std::size_t w, std::size_t h, std::size_t d, bool layered, const char* what, int channels = 1)
-      : w_(w), h_(h), d_(d), elem_(channels == 2 ? 8 : 4),
+      : w_(w), h_(h), d_(d), elem_(channels == 1 ? 4 : 8),
         key_{DeviceCache::ArrayMem, current_device(), w, h, d, static_cast<std::size_t>(channels * 2 + (layered ? 1 : 0))} {
-    cudaChannelFormatDesc ch = channels == 2 ? cudaCreateChannelDesc<float2>() : cudaCreateChannelDesc<float>();
+    cudaChannelFormatDesc ch = channels == 4   ? cudaCreateChannelDescHalf4()
+                               : channels == 2 ? cudaCreateChannelDesc<float2>()
+                                               : cudaCreateChannelDesc<float>();
     a_ = static_cast<cudaArray_t>(DeviceCache::get().take(key_));
     if (!a_) {
       const cudaError_t e = DeviceCache::get().allocate(

@@ -6,6 +6,8 @@
 #include <sstream>
 #include <vector>
 
+#include <cuda_fp16.h>
+
 #include "cuda_backend.hpp"
 #include "cuda_common.cuh"
 
@@ -179,28 +181,172 @@ __global__ void interleave(const float* __restrict__ lin, float2* __restrict__ o
   out[idx] = make_float2(lin[idx], lin[idx + half_count]);
 }
 
+/// One float4 fetch (half4 texels: views p, p + P/4, p + P/2, p + 3P/4) per plane at the
+/// detector point of (x, y, w): component c goes to acc[(Q + c) & 3], weighted by 1 / w^2.
+template <int KZ, int Q>
+__device__ __forceinline__ void fetch_quad(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
+                                           float (&acc)[4][KZ]) {
+  if (w <= 0.f) return;
+  const float iw = 1.0f / w;
+  const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = dvdk * iw, wt = iw * iw;
+#pragma unroll
+  for (int z = 0; z < KZ; ++z) {
+    const float4 t = tex2DLayered<float4>(tex, u, fmaf(dv, static_cast<float>(z), v), layer);
+    acc[Q][z] = fmaf(wt, t.x, acc[Q][z]);
+    acc[(Q + 1) & 3][z] = fmaf(wt, t.y, acc[(Q + 1) & 3][z]);
+    acc[(Q + 2) & 3][z] = fmaf(wt, t.z, acc[(Q + 2) & 3][z]);
+    acc[(Q + 3) & 3][z] = fmaf(wt, t.w, acc[(Q + 3) & 3][z]);
+  }
+}
+
+/// Quad views: views p + cP/4 (c = 0..3) are quarter turns apart and the square grid
+/// maps onto itself under the quarter turn R about the axis (quad_direction), so view
+/// p + cP/4 sees voxel R^c(x) where view p sees x, at the same depth. One half4 texel
+/// holds the four views: the fetch at x's point in view p gives view p + cP/4's value of
+/// R^c(x). Each thread owns the orbit (x, Rx, R^2x, R^3x) of a voxel of the quadrant
+/// i, j < n/2: four fetches, sixteen updates per quarter-turn view and plane. The texels
+/// hold the filtered values times a power of two (`inv_scale` undoes it), so that half
+/// precision keeps its 11 significant bits down to the smallest values.
+template <int KZ>
+__global__ void __launch_bounds__(256) backproject_quad(cudaTextureObject_t tex, float* __restrict__ vol, int n, int nz, int layer0,
+                                                        int nquads, int accumulate, int dir, const float* __restrict__ inv_scale) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y * blockDim.y + threadIdx.y;
+  const int k0 = blockIdx.z * KZ;
+  if (2 * i >= n || 2 * j >= n) return;
+  const int n1 = n - 1;
+  int vi[4], vj[4];
+  vi[0] = i, vj[0] = j;
+  vi[2] = n1 - i, vj[2] = n1 - j;
+  if (dir > 0) vi[1] = n1 - j, vj[1] = i, vi[3] = j, vj[3] = n1 - i;
+  else vi[1] = j, vj[1] = n1 - i, vi[3] = n1 - j, vj[3] = i;
+  float fi[4], fj[4];
+#pragma unroll
+  for (int q = 0; q < 4; ++q) fi[q] = static_cast<float>(vi[q]), fj[q] = static_cast<float>(vj[q]);
+  float acc[4][KZ];
+#pragma unroll
+  for (int q = 0; q < 4; ++q)
+#pragma unroll
+    for (int z = 0; z < KZ; ++z) acc[q][z] = 0.f;
+  const float fk = static_cast<float>(k0);
+  for (int p = 0; p < nquads; ++p) {
+    const float* m = c_mat + 12 * p;
+    const float xk = fmaf(m[2], fk, m[3]), yk = fmaf(m[6], fk, m[7]), wk = fmaf(m[10], fk, m[11]);
+    auto at = [&](int q, float& x, float& y, float& w) {
+      x = fmaf(m[0], fi[q], fmaf(m[1], fj[q], xk));
+      y = fmaf(m[4], fi[q], fmaf(m[5], fj[q], yk));
+      w = fmaf(m[8], fi[q], fmaf(m[9], fj[q], wk));
+    };
+    float x, y, w;
+    at(0, x, y, w);
+    fetch_quad<KZ, 0>(tex, x, y, w, m[6], layer0 + p, acc);
+    at(1, x, y, w);
+    fetch_quad<KZ, 1>(tex, x, y, w, m[6], layer0 + p, acc);
+    at(2, x, y, w);
+    fetch_quad<KZ, 2>(tex, x, y, w, m[6], layer0 + p, acc);
+    at(3, x, y, w);
+    fetch_quad<KZ, 3>(tex, x, y, w, m[6], layer0 + p, acc);
+  }
+  const float sc = *inv_scale;
+  const size_t plane = static_cast<size_t>(n) * n;
+#pragma unroll
+  for (int z = 0; z < KZ; ++z) {
+    const int k = k0 + z;
+    if (k >= nz) continue;
+#pragma unroll
+    for (int q = 0; q < 4; ++q) {
+      const size_t o = plane * k + static_cast<size_t>(vi[q]) + static_cast<size_t>(n) * vj[q];
+      vol[o] = accumulate ? fmaf(acc[q][z], sc, vol[o]) : acc[q][z] * sc;
+    }
+  }
+}
+
+/// Largest |value| of n floats into *mx (float bits; non-negative floats order as
+/// unsigned integers). *mx starts at 0.
+__global__ void abs_max(const float* __restrict__ lin, size_t n, unsigned int* mx) {
+  float m = 0.f;
+  for (size_t idx = static_cast<size_t>(blockIdx.x) * blockDim.x + threadIdx.x; idx < n; idx += static_cast<size_t>(gridDim.x) * blockDim.x)
+    m = fmaxf(m, fabsf(lin[idx]));
+#pragma unroll
+  for (int off = 16; off > 0; off >>= 1) m = fmaxf(m, __shfl_xor_sync(0xffffffffu, m, off));
+  if ((threadIdx.x & 31) == 0) atomicMax(mx, __float_as_uint(m));
+}
+
+/// Views p, p + Q, p + 2Q, p + 3Q (Q = P/4) of the linear filtered stack into one half4
+/// texel each, times the power of two that puts the largest |value| just under 2^14
+/// (half's largest finite value is 65504); *inv_scale gets its inverse.
+__global__ void interleave_quad(const float* __restrict__ lin, ushort4* __restrict__ out, size_t quarter, const unsigned int* mx,
+                                float* inv_scale) {
+  const size_t idx = static_cast<size_t>(blockIdx.x) * blockDim.x + threadIdx.x;
+  const float big = __uint_as_float(*mx);
+  int e = 0;
+  frexpf(big, &e);  // big = f 2^e, f in [0.5, 1)
+  const float sc = big > 0.f ? ldexpf(1.f, 14 - e) : 1.f;
+  if (idx == 0) *inv_scale = 1.f / sc;
+  if (idx >= quarter) return;
+  auto h = [&](float v) { return __half_as_ushort(__float2half_rn(v * sc)); };
+  out[idx] = make_ushort4(h(lin[idx]), h(lin[idx + quarter]), h(lin[idx + 2 * quarter]), h(lin[idx + 3 * quarter]));
+}
+
+/// A map of the grid's index plane onto itself: (i, j) -> (ai i + bi j + ci, aj i + bj j + cj).
+struct GridMap {
+  double ai, bi, ci, aj, bj, cj;
+};
+
+/// True when view b (index matrix rows) sees voxel map(x) at the detector point and
+/// depth where view a sees x, for every voxel x.
+bool sees_mapped(const std::array<double, 12>& a, const std::array<double, 12>& b, const GridMap& g, const Volume& vol) {
+  const double span = static_cast<double>(vol.size[0] + vol.size[1] + vol.size[2] - 1);
+  for (int r = 0; r < 3; ++r) {
+    const double* x = &b[4 * r];
+    const double sc = std::abs(a[4 * r]) + std::abs(a[4 * r + 1]) + std::abs(a[4 * r + 2]) + 1e-300;
+    const double tol = 1e-7 * sc * span;
+    if (std::abs(x[0] * g.ai + x[1] * g.aj - a[4 * r]) > tol || std::abs(x[0] * g.bi + x[1] * g.bj - a[4 * r + 1]) > tol ||
+        std::abs(x[2] - a[4 * r + 2]) > tol || std::abs(x[0] * g.ci + x[1] * g.cj + x[3] - a[4 * r + 3]) > tol)
+      return false;
+  }
+  return true;
+}
+
+/// True when the view is axial: its detector row and depth do not depend on (i, j) through
+/// the third axis beyond rounding (the packed kernels step v along the planes linearly).
+bool axial(const std::array<double, 12>& a, const Volume& vol) {
+  const double nx1 = static_cast<double>(vol.size[0] - 1), ny1 = static_cast<double>(vol.size[1] - 1);
+  const double nz = static_cast<double>(vol.size[2]);
+  const double wc = std::abs(a[8] * 0.5 * nx1 + a[9] * 0.5 * ny1 + a[10] * 0.5 * nz + a[11]);
+  return std::abs(a[2]) * nz <= 1e-4 * wc && std::abs(a[10]) * nz <= 1e-7 * wc;
+}
+
 /// True when the packed-view kernel applies: axial geometry, views k and k + P/2 a half
 /// turn apart with equal parameters, a grid symmetric under that half turn.
 bool packable(const std::vector<std::array<double, 12>>& m, const Volume& vol) {
   const std::size_t P = m.size();
   if (P < 2 || P % 2 || vol.size[1] % 2) return false;
   const double nx1 = static_cast<double>(vol.size[0] - 1), ny1 = static_cast<double>(vol.size[1] - 1);
-  const double nz = static_cast<double>(vol.size[2]);
-  for (std::size_t k = 0; k < P / 2; ++k) {
-    const auto& a = m[k];
-    const auto& b = m[k + P / 2];
-    for (int r = 0; r < 3; ++r) {
-      const double sc = std::abs(a[4 * r]) + std::abs(a[4 * r + 1]) + std::abs(a[4 * r + 2]) + 1e-300;
-      const double tol = 1e-7 * sc * (nx1 + ny1 + nz + 1);
-      if (std::abs(b[4 * r] + a[4 * r]) > tol || std::abs(b[4 * r + 1] + a[4 * r + 1]) > tol ||
-          std::abs(b[4 * r + 2] - a[4 * r + 2]) > tol ||
-          std::abs(b[4 * r] * nx1 + b[4 * r + 1] * ny1 + b[4 * r + 3] - a[4 * r + 3]) > tol)
-        return false;
-    }
-    const double wc = std::abs(a[8] * 0.5 * nx1 + a[9] * 0.5 * ny1 + a[10] * 0.5 * nz + a[11]);
-    if (std::abs(a[2]) * nz > 1e-4 * wc || std::abs(a[10]) * nz > 1e-7 * wc) return false;
-  }
+  const GridMap half{-1, 0, nx1, 0, -1, ny1};
+  for (std::size_t k = 0; k < P / 2; ++k)
+    if (!sees_mapped(m[k], m[k + P / 2], half, vol) || !axial(m[k], vol)) return false;
   return true;
+}
+
+/// Quad views: +1 or -1 when views k + cP/4 (c = 1, 2, 3) see R^c(x) where view k sees
+/// x, R the quarter turn (i, j) -> (n-1-j, i) (+1) or (j, n-1-i) (-1) of a square grid
+/// with an even side; 0 when no such turn exists (then only pairs, or nothing, apply).
+int quad_direction(const std::vector<std::array<double, 12>>& m, const Volume& vol) {
+  const std::size_t P = m.size();
+  if (P < 4 || P % 4 || vol.size[0] != vol.size[1] || vol.size[0] % 2) return 0;
+  const double n1 = static_cast<double>(vol.size[0] - 1);
+  const GridMap plus{0, -1, n1, 1, 0, 0}, minus{0, 1, 0, -1, 0, n1}, half{-1, 0, n1, 0, -1, n1};
+  for (int dir : {1, -1}) {
+    const GridMap& r1 = dir > 0 ? plus : minus;
+    const GridMap& r3 = dir > 0 ? minus : plus;
+    bool ok = true;
+    for (std::size_t k = 0; ok && k < P / 4; ++k)
+      ok = axial(m[k], vol) && sees_mapped(m[k], m[k + P / 4], r1, vol) && sees_mapped(m[k], m[k + P / 2], half, vol) &&
+           sees_mapped(m[k], m[k + 3 * P / 4], r3, vol);
+    if (ok) return dir;
+  }
+  return 0;
 }
 
 /// The slab [k0, k0 + nk) of `vol` as its own grid.
@@ -368,18 +514,43 @@ class FdkGpu {
     pair_views();
   }
 
+  /// The packed path takes four views per half4 texel (views k + cP/4) instead of two;
+  /// `dir` is quad_direction's quarter turn (+1 or -1). Before the first packed call.
+  void use_quads(int dir) { quad_dir_ = dir; }
+  bool quads() const { return quad_dir_ != 0; }
+
   /// Allocates what the packed path needs (once).
   void ensure_packed() {
-    const std::int64_t P = p_.count(), P2 = P / 2;
+    const std::int64_t P = p_.count(), P2 = P / 2, P4 = P / 4;
     const size_t vo = static_cast<size_t>(nuo_) * nv_;
     if (!all_.get()) all_ = DeviceBuffer<float>(static_cast<size_t>(P) * vo, "fdk filtered views (linear)");
+    if (quads()) {
+      if (!quads4_.get()) quads4_ = DeviceBuffer<ushort4>(static_cast<size_t>(P4) * vo, "fdk quad views");
+      if (!qmax_.get()) qmax_ = DeviceBuffer<unsigned int>(1, "fdk quad scale");
+      if (!qscale_.get()) qscale_ = DeviceBuffer<float>(1, "fdk quad scale");
+      if (!arr2_) arr2_ = std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(P4),
+                                                         true, "fdk quad views texture", 4);
+      return;
+    }
     if (!pairs2_.get()) pairs2_ = DeviceBuffer<float2>(static_cast<size_t>(P2) * vo, "fdk paired views");
     if (!arr2_) arr2_ = std::make_unique<TextureArray>(static_cast<size_t>(nuo_), static_cast<size_t>(nv_), static_cast<size_t>(P2), true,
                                                        "fdk paired views texture", 2);
   }
 
-  /// Pairs the filtered views p and p + P/2 (linear buffer) into the float2 texture.
+  /// Pairs the filtered views p and p + P/2 (linear buffer) into the float2 texture, or
+  /// (quads) views p + cP/4 into the half4 texture.
   void pair_views() {
+    if (quads()) {
+      const size_t quarter = static_cast<size_t>(p_.count() / 4) * nuo_ * nv_;
+      check(cudaMemsetAsync(qmax_.get(), 0, sizeof(unsigned int), st_), "memset");
+      abs_max<<<1024, 256, 0, st_>>>(all_.get(), 4 * quarter, qmax_.get());
+      check_launch("abs_max");
+      interleave_quad<<<static_cast<unsigned>((quarter + 255) / 256), 256, 0, st_>>>(all_.get(), quads4_.get(), quarter, qmax_.get(),
+                                                                                       qscale_.get());
+      check_launch("interleave_quad");
+      arr2_->copy_in(quads4_.get(), 0, static_cast<size_t>(p_.count() / 4), cudaMemcpyDeviceToDevice, st_);
+      return;
+    }
     const std::int64_t P2 = p_.count() / 2;
     const size_t half = static_cast<size_t>(P2) * nuo_ * nv_;
     interleave<<<static_cast<unsigned>((half + 255) / 256), 256, 0, st_>>>(all_.get(), pairs2_.get(), half);
@@ -457,14 +628,17 @@ class FdkGpu {
       out[q & 1].sync("fdk download");
       host_copy(vol.data.data() + q * nk * plane, pins[q & 1], static_cast<size_t>(planes_of(q)) * plane);
     }
-    s.notes += std::string(packed ? "packed views (view k and k + P/2 in one float2 texel); " : "") + "views resident, volume downloaded in " +
+    const char* label = !packed ? ""
+                        : quads() ? "quad views (views k, k + P/4, k + P/2, k + 3P/4 in one half4 texel); "
+                                  : "packed views (view k and k + P/2 in one float2 texel); ";
+    s.notes += std::string(label) + "views resident, volume downloaded in " +
                std::to_string(S) + " slab(s) overlapping the backprojection; ";
   }
 
-  /// Packed path, step 2: two views per fetch into the whole volume (overwrites).
+  /// Packed path, step 2: two (or four) views per fetch into the whole volume (overwrites).
   void backproject_packed(float* dvol, const Volume& vol) {
     const auto mats = detail::index_matrices(geo_, vol);
-    const int P2 = static_cast<int>(p_.count() / 2);
+    const int P2 = static_cast<int>(p_.count() / (quads() ? 4 : 2));
     const int nx = static_cast<int>(vol.size[0]), ny = static_cast<int>(vol.size[1]), nz = static_cast<int>(vol.size[2]);
     for (int c0 = 0; c0 < P2; c0 += kChunk) {
       const int nc = std::min(kChunk, P2 - c0);
@@ -473,6 +647,17 @@ class FdkGpu {
         for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(mats[c0 + q][e]);
       check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
       const Tuning& tu = tuning();
+      if (quads()) {
+        const int kz = tu.quad_planes == 16 || tu.quad_planes == 4 ? tu.quad_planes : 8;
+        const dim3 blk(tu.quad_block_x, tu.quad_block_y);
+        const dim3 g((nx / 2 + blk.x - 1) / blk.x, (nx / 2 + blk.y - 1) / blk.y, (nz + kz - 1) / kz);
+        const int acc = c0 > 0 ? 1 : 0;
+        if (kz == 16) backproject_quad<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
+        else if (kz == 4) backproject_quad<4><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
+        else backproject_quad<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
+        check_launch("backproject_quad");
+        continue;
+      }
       const int kz = tu.pair_planes == 8 || tu.pair_planes == 32 ? tu.pair_planes : 16;
       const dim3 blk(tu.pair_block_x, tu.pair_block_y);
       const dim3 g((nx + blk.x - 1) / blk.x, (ny / 2 + blk.y - 1) / blk.y, (nz + kz - 1) / kz);
@@ -522,6 +707,10 @@ class FdkGpu {
   Event up_[2], done_[2];
   DeviceBuffer<float2> z_, pairs2_;
   DeviceBuffer<float> all_;
+  int quad_dir_ = 0;  // quads: the quarter turn of quad_direction
+  DeviceBuffer<ushort4> quads4_;
+  DeviceBuffer<unsigned int> qmax_;
+  DeviceBuffer<float> qscale_;
   std::unique_ptr<TextureArray> arr2_;
   DeviceBuffer<unsigned long long> bad_;
   std::unique_ptr<FftPlan> plan_;
@@ -625,6 +814,11 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
 
   Stream st;
   FdkGpu gpu(p, prep, batch, st.get());
+  if (packed && opt.pack_quads) {
+    ScanGeometry geo = p.geometry;
+    geo.detector = prep->out_grid;
+    if (const int dir = quad_direction(detail::index_matrices(geo, vol), vol)) gpu.use_quads(dir);
+  }
   DeviceBuffer<float> dvol(static_cast<size_t>(planes) * nx * ny, "fdk volume slab");
   if (packed || (prep && nslabs == 1 && nbatches == 1)) {  // everything fits: the overlapped host-to-host path
     gpu.run_host_to_host(vol, dvol.get(), packed, s);
@@ -698,6 +892,31 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
         n += double(vol.data[q]) * vol.data[q];
       }
       t.packed_rel_diff = std::sqrt(d / n);
+      // Quad views (half4 texels), where the grid is square.
+      const int dir = quad_direction(detail::index_matrices(geo, vol), vol);
+      t.quad = dir != 0;
+      if (t.quad) {
+        FdkGpu g4(p, &prep, 0, st.get());
+        g4.use_quads(dir);
+        std::vector<double> qf, qb;
+        for (int r = 0; r < repeats + 1; ++r) {
+          e0.record(st.get());
+          g4.prepare_packed(raw.get());
+          e1.record(st.get());
+          g4.backproject_packed(dv2.get(), vol);
+          e2.record(st.get());
+          const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
+          if (r == 0) continue;
+          qf.push_back(a);
+          qb.push_back(b);
+        }
+        t.quad_filter_ms = median_ms(qf);
+        t.quad_backproject_ms = median_ms(qb);
+        check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
+        d = 0;
+        for (size_t q = 0; q < h.size(); ++q) d += (double(h[q]) - vol.data[q]) * (double(h[q]) - vol.data[q]);
+        t.quad_rel_diff = std::sqrt(d / n);
+      }
     }
   }
   return t;

@@ -239,6 +239,52 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
   }
 }
 
+// Quad views (views k + cP/4 in one half4 texel, four updates per fetch) give the plain
+// kernel's image, full and half fan: within 1e-4 relative L2 of it (8-bit texture
+// weights as above, plus half precision: 2e-5 in bench_packing_cost's CPU emulation), and
+// no farther from the CPU image than the plain kernel is, give or take 3e-5. Where the
+// quarter turn does not map the grid or the views onto themselves (a grid that is not
+// square, a view count that is not a multiple of 4), pairs are used instead.
+TEST(FdkCuda, QuadViewsMatchPlain) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  for (double offset : {0.0, 24.0}) {
+    ProjectionStack p = make_scan(60, 360, offset > 0 ? 64 : 112, 96, 1.0, offset);
+    phantom::project(make_phantom(), p);
+    FdkOptions o;
+    o.device = Device::Cpu;
+    Volume c = make_grid(), a = make_grid(), b = make_grid();
+    fdk(p, c, o);
+    o.device = Device::Cuda;
+    o.pack_views = false;
+    fdk(p, a, o);
+    o.pack_views = true;
+    o.pack_quads = true;
+    const ReconSummary sb = fdk(p, b, o);
+    EXPECT_NE(sb.notes.find("quad views"), std::string::npos) << sb.notes;
+    const double qp = rel_l2(b.data, a.data), qc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
+    std::printf("offset %g: quads against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, qp, qc, ac);
+    EXPECT_LT(qp, 1e-4) << "offset " << offset;
+    EXPECT_LT(qc, ac + 3e-5) << "offset " << offset;
+  }
+  FdkOptions o;
+  o.device = Device::Cuda;
+  o.pack_quads = true;
+  {
+    ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
+    phantom::project(make_phantom(), p);
+    Volume r = Volume::centred(64, 62, 64, {1, 1, 1});
+    const ReconSummary s = fdk(p, r, o);
+    EXPECT_NE(s.notes.find("packed views"), std::string::npos) << "64 x 62 grid: " << s.notes;
+  }
+  {
+    ProjectionStack p = make_scan(62, 360, 112, 96, 1.0);
+    phantom::project(make_phantom(), p);
+    Volume r = make_grid();
+    const ReconSummary s = fdk(p, r, o);
+    EXPECT_NE(s.notes.find("packed views"), std::string::npos) << "62 views: " << s.notes;
+  }
+}
+
 // The host-to-host path: the first views backprojected into the whole volume as they
 // arrive, the rest slab by slab with the download overlapped (200 views: 64 + 136; 64
 // planes: two slabs), against the CPU; a second call (reusing the cached device memory

@@ -52,6 +52,12 @@ struct FdkOptions {
   /// packed image is within 1e-4 relative L2 of the plain one (measured 2e-5 at 512^3 x
   /// 680 views on an H100, 1.6x the plain kernel's rate).
   bool pack_views = true;
+  /// GPU, with pack_views: where the view count is a multiple of 4 and the grid is square
+  /// (even side) and maps onto itself under the quarter turn, four views (k + cP/4) go
+  /// into one half4 texel, four updates per fetch. The filtered values are stored in half
+  /// precision after a power-of-two scale (cost measured on the CPU by
+  /// bench_packing_cost: 2e-5 relative L2). Off until measured on a GPU.
+  bool pack_quads = false;
   ProgressFn progress;           ///< may be empty
   void validate() const;
 };
