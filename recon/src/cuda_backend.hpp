@@ -52,10 +52,10 @@ double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repea
 
 /// Launch shapes and kernel variants that the benchmark compares within one run
 /// (`bench_recon_gpu 5 tune`; test ProjectorCuda.LaunchVariantsMatchDefaults checks that
-/// they compute the same samples). The defaults are the fastest of the tuning run of
-/// 26b35e5 on an H100 (bench/RESULTS.md): each projector kernel has its own shape, since
-/// the best one differs (the back projection's atomic adds want wide rows, the texture
-/// fetches tall blocks).
+/// they compute the same samples). The defaults are the fastest of the tuning runs of
+/// 26b35e5 and 7667334 on an H100 (bench/RESULTS.md): each projector kernel has its own
+/// shape, since the best one differs (the back projection's atomics want wide rows, the
+/// texture fetches tall blocks).
 struct Tuning {
   int tex_block_x = 8, tex_block_y = 32;       ///< texture forward projector: threads per block over (u, v)
   int tex_unroll = 1;                          ///< texture forward projector: samples per loop iteration (1 or 4)
@@ -63,13 +63,13 @@ struct Tuning {
   bool exact_fast = true;                      ///< exact forward: no bounds tests where all eight corners are inside
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
   int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
-  bool back_fast = false;                      ///< back projection: the interior fast path (slower there)
-  int back_mode = 0;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for
-                                               ///< x-neighbours, 2 merge a ray's shared cells (not yet measured)
+  bool back_fast = false;                      ///< back projection, corner mode: the interior fast path (no faster there)
+  int back_mode = 2;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for
+                                               ///< x-neighbours, 2 a ray's shared cells merged in registers (1.7x mode 0)
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
-  int quad_planes = 8;                         ///< quad FDK kernel: planes per thread (4, 8 or 16)
-  int quad_block_x = 32, quad_block_y = 8;     ///< quad FDK kernel: threads per block over the quadrant (i, j)
+  int quad_planes = 4;                         ///< quad FDK kernel: planes per thread (4, 8 or 16)
+  int quad_block_x = 16, quad_block_y = 16;    ///< quad FDK kernel: threads per block over the quadrant (i, j)
 };
 Tuning& tuning();
 

@@ -111,10 +111,13 @@ TEST_P(FdkBackend, ShortScanParker) {
 }
 
 // A grid whose first index axis is the rotation axis (no axial fast path) gives the
-// same values at the same points as the usual grid: 1e-5 relative on the CPU, 1e-4 on
-// CUDA. The texture unit's bilinear weights have 8 fractional bits, so two float
-// expressions of one detector coordinate can round to different weights (measured
-// 2.1e-5 on an H100; CPU and CUDA differ by 3.8e-4).
+// same values at the same points as the usual grid: 1e-5 relative on the CPU, 3e-4 on
+// CUDA. There the usual grid runs the quad-view kernel (half-precision texels) and the
+// turned one the plain kernel; the texture unit's bilinear weights have 8 fractional
+// bits, so two float expressions of one detector coordinate can round to different
+// weights (measured 2.1e-5 on an H100 with pairs against plain; quads against plain
+// 7.8e-5 at 60 views, see FdkCuda.QuadViewsMatchPlain; CPU and CUDA differ by 3.8e-4). A
+// grid read with its axes mixed up would differ by order 1.
 TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
   ProjectionStack p = make_scan(60, 360, 112, 96, 1.0);
   phantom::project(ph(), p);
@@ -129,7 +132,7 @@ TEST_P(FdkBackend, AnyGridOrientationGivesTheSameImage) {
   for (std::int64_t k = 0; k < 32; ++k)
     for (std::int64_t j = 0; j < 32; ++j)
       for (std::int64_t i = 0; i < 32; ++i) bt[a.index(i, j, k)] = b.at(k, j, i);
-  EXPECT_LT(rel_l2(bt, a.data), GetParam() == Device::Cuda ? 1e-4 : 1e-5);
+  EXPECT_LT(rel_l2(bt, a.data), GetParam() == Device::Cuda ? 3e-4 : 1e-5);
 }
 
 // The views of one breathing-phase bin of a full scan: clusters of 4 views (1.5 degrees
@@ -229,6 +232,7 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
     o.pack_views = false;
     const ReconSummary sa = fdk(p, a, o);
     o.pack_views = true;
+    o.pack_quads = false;
     const ReconSummary sb = fdk(p, b, o);
     EXPECT_EQ(sa.notes.find("packed"), std::string::npos) << sa.notes;
     EXPECT_NE(sb.notes.find("packed"), std::string::npos) << sb.notes;
@@ -240,9 +244,12 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
 }
 
 // Quad views (views k + cP/4 in one half4 texel, four updates per fetch) give the plain
-// kernel's image, full and half fan: within 1e-4 relative L2 of it (8-bit texture
-// weights as above, plus half precision: 2e-5 in bench_packing_cost's CPU emulation), and
-// no farther from the CPU image than the plain kernel is, give or take 3e-5. Where the
+// kernel's image, full and half fan: within 3e-4 relative L2 of it (8-bit texture
+// weights as above, plus half precision, whose rounding averages down as 1/sqrt(P):
+// measured on an H100 7.8e-5 full fan and 1.5e-4 half fan at these 60 views, 3.5e-5 at
+// 680), and no farther from the CPU image than the plain kernel is, give or take 3e-5
+// (measured 0.6e-5 and 1.6e-5: the half-precision error is independent of the plain
+// kernel's and adds in quadrature). Where the
 // quarter turn does not map the grid or the views onto themselves (a grid that is not
 // square, a view count that is not a multiple of 4), pairs are used instead.
 TEST(FdkCuda, QuadViewsMatchPlain) {
@@ -263,7 +270,7 @@ TEST(FdkCuda, QuadViewsMatchPlain) {
     EXPECT_NE(sb.notes.find("quad views"), std::string::npos) << sb.notes;
     const double qp = rel_l2(b.data, a.data), qc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
     std::printf("offset %g: quads against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, qp, qc, ac);
-    EXPECT_LT(qp, 1e-4) << "offset " << offset;
+    EXPECT_LT(qp, 3e-4) << "offset " << offset;
     EXPECT_LT(qc, ac + 3e-5) << "offset " << offset;
   }
   FdkOptions o;

@@ -54,10 +54,12 @@ struct FdkOptions {
   bool pack_views = true;
   /// GPU, with pack_views: where the view count is a multiple of 4 and the grid is square
   /// (even side) and maps onto itself under the quarter turn, four views (k + cP/4) go
-  /// into one half4 texel, four updates per fetch. The filtered values are stored in half
-  /// precision after a power-of-two scale (cost measured on the CPU by
-  /// bench_packing_cost: 2e-5 relative L2). Off until measured on a GPU.
-  bool pack_quads = false;
+  /// into one half4 texel, four updates per fetch (2.9 to 3.1 G updates per second at
+  /// 512^3 x 680 on an H100, 1.9x pairs). The filtered values are stored in half
+  /// precision after a power-of-two scale: measured 3.5e-5 relative L2 from the plain
+  /// kernel at 680 views, 1.1e-4 at 68 (the rounding averages over the views), against
+  /// 3.8e-4 between the CPU and the GPU. Elsewhere pairs (or the plain kernel) run.
+  bool pack_quads = true;
   ProgressFn progress;           ///< may be empty
   void validate() const;
 };
