@@ -6,7 +6,8 @@ OUT=${OUT:-$PWD/gpu-logs}
 mkdir -p "$OUT"
 B=build-gpu
 nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
-git log -1 --format='%H %cd' >> "$OUT/gpu.txt" 2>/dev/null
+# A snapshot of the tree (no .git of its own) names its commit in COMMIT.
+if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$OUT/gpu.txt"; else git log -1 --format='%H %cd' >> "$OUT/gpu.txt" 2>/dev/null; fi
 cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/configure.log" 2>&1 || { tail -30 "$OUT/configure.log"; exit 1; }
 if [ "${QUICK:-0}" = 1 ]; then
   # Short of device time: the recon tests that touch the GPU, and the benchmark.
