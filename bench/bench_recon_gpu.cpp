@@ -196,35 +196,25 @@ int main(int argc, char** argv) {
     }
   }
   if (tune) {
-    // Packed FDK kernel: planes per thread and block shape, 512^3 x 680 (the plain image
-    // of the first run is the reference).
+    // Packed FDK kernels (pairs, then quads): planes per thread and block shape, 512^3 x
+    // 680 (the plain image of the first run is the reference).
     cuda::Tuning& tu = cuda::tuning();
     const cuda::Tuning keep = tu;
     const int shapes[][2] = {{32, 8}, {16, 16}, {64, 4}, {32, 4}};
-    for (int kz : {8, 16, 32})
-      for (const auto& sh : shapes) {
-        tu.pair_planes = kz;
-        tu.pair_block_x = sh[0];
-        tu.pair_block_y = sh[1];
-        const auto tp = cuda::fdk_bench(full, prep, vol, reps, false);
-        std::printf("  tune packed kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
-                    "difference to plain %.2e\n",
-                    kz, sh[0], sh[1], tp.packed_backproject_ms, updates / (tp.packed_backproject_ms * 1e-3) * 1e-9,
-                    100.0 * updates / (tp.packed_backproject_ms * 1e-3) / texel_rate, tp.packed_rel_diff);
-      }
-    tu = keep;
-    // Quad kernel: planes per thread and block shape over the quadrant.
-    for (int kz : {4, 8, 16})
-      for (const auto& sh : shapes) {
-        tu.quad_planes = kz;
-        tu.quad_block_x = sh[0];
-        tu.quad_block_y = sh[1];
-        const auto tq = cuda::fdk_bench(full, prep, vol, reps, false);
-        std::printf("  tune quad kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
-                    "difference to plain %.2e\n",
-                    kz, sh[0], sh[1], tq.quad_backproject_ms, updates / (tq.quad_backproject_ms * 1e-3) * 1e-9,
-                    100.0 * updates / (tq.quad_backproject_ms * 1e-3) / texel_rate, tq.quad_rel_diff);
-      }
+    for (int quad = 0; quad < 2; ++quad)
+      for (int kz : quad ? std::vector<int>{4, 8, 16} : std::vector<int>{8, 16, 32})
+        for (const auto& sh : shapes) {
+          tu = keep;
+          (quad ? tu.quad_planes : tu.pair_planes) = kz;
+          (quad ? tu.quad_block_x : tu.pair_block_x) = sh[0];
+          (quad ? tu.quad_block_y : tu.pair_block_y) = sh[1];
+          const auto tp = cuda::fdk_bench(full, prep, vol, reps, false);
+          const double ms = quad ? tp.quad_backproject_ms : tp.packed_backproject_ms;
+          std::printf("  tune %s kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
+                      "difference to plain %.2e\n",
+                      quad ? "quad" : "packed", kz, sh[0], sh[1], ms, updates / (ms * 1e-3) * 1e-9,
+                      100.0 * updates / (ms * 1e-3) / texel_rate, quad ? tp.quad_rel_diff : tp.packed_rel_diff);
+        }
     tu = keep;
   }
   return 0;

@@ -862,63 +862,44 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
     t.backproject_ms = median_ms(tb);
     t.fdk_ms = median_ms(tt);
   }
-  // Packed views, when the geometry allows: same data, two views per fetch.
-  {
-    ScanGeometry geo = p.geometry;
-    geo.detector = prep.out_grid;
-    t.packed = packable(detail::index_matrices(geo, vol), vol);
-    if (t.packed) {
-      FdkGpu g2(p, &prep, 0, st.get());
-      DeviceBuffer<float> dv2(static_cast<size_t>(nx) * ny * nz, "bench packed volume");
-      std::vector<double> pf, pb;
-      for (int r = 0; r < repeats + 1; ++r) {
-        e0.record(st.get());
-        g2.prepare_packed(raw.get());
-        e1.record(st.get());
-        g2.backproject_packed(dv2.get(), vol);
-        e2.record(st.get());
-        const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
-        if (r == 0) continue;
-        pf.push_back(a);
-        pb.push_back(b);
-      }
-      t.packed_filter_ms = median_ms(pf);
-      t.packed_backproject_ms = median_ms(pb);
-      std::vector<float> h(vol.data.size());
-      check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
-      double d = 0, n = 0;
-      for (size_t q = 0; q < h.size(); ++q) {
-        d += (double(h[q]) - vol.data[q]) * (double(h[q]) - vol.data[q]);
-        n += double(vol.data[q]) * vol.data[q];
-      }
-      t.packed_rel_diff = std::sqrt(d / n);
-      // Quad views (half4 texels), where the grid is square.
-      const int dir = quad_direction(detail::index_matrices(geo, vol), vol);
-      t.quad = dir != 0;
-      if (t.quad) {
-        FdkGpu g4(p, &prep, 0, st.get());
-        g4.use_quads(dir);
-        std::vector<double> qf, qb;
-        for (int r = 0; r < repeats + 1; ++r) {
-          e0.record(st.get());
-          g4.prepare_packed(raw.get());
-          e1.record(st.get());
-          g4.backproject_packed(dv2.get(), vol);
-          e2.record(st.get());
-          const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
-          if (r == 0) continue;
-          qf.push_back(a);
-          qb.push_back(b);
-        }
-        t.quad_filter_ms = median_ms(qf);
-        t.quad_backproject_ms = median_ms(qb);
-        check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
-        d = 0;
-        for (size_t q = 0; q < h.size(); ++q) d += (double(h[q]) - vol.data[q]) * (double(h[q]) - vol.data[q]);
-        t.quad_rel_diff = std::sqrt(d / n);
-      }
+  // Packed views, when the geometry allows: same data, two (pairs) or four (quads) views
+  // per fetch, each against the plain image in `vol`.
+  ScanGeometry geo = p.geometry;
+  geo.detector = prep.out_grid;
+  const auto mats = detail::index_matrices(geo, vol);
+  t.packed = packable(mats, vol);
+  if (!t.packed) return t;
+  DeviceBuffer<float> dv2(static_cast<size_t>(nx) * ny * nz, "bench packed volume");
+  std::vector<float> h(vol.data.size());
+  auto time_packed = [&](int quad_dir, double& filter_ms, double& back_ms, double& rel_diff) {
+    FdkGpu g2(p, &prep, 0, st.get());
+    if (quad_dir) g2.use_quads(quad_dir);
+    std::vector<double> pf, pb;
+    for (int r = 0; r < repeats + 1; ++r) {
+      e0.record(st.get());
+      g2.prepare_packed(raw.get());
+      e1.record(st.get());
+      g2.backproject_packed(dv2.get(), vol);
+      e2.record(st.get());
+      const double a = Event::ms(e0, e1), b = Event::ms(e1, e2);
+      if (r == 0) continue;
+      pf.push_back(a);
+      pb.push_back(b);
     }
-  }
+    filter_ms = median_ms(pf);
+    back_ms = median_ms(pb);
+    check(cudaMemcpy(h.data(), dv2.get(), h.size() * 4, cudaMemcpyDeviceToHost), "download");
+    double d = 0, n = 0;
+    for (size_t q = 0; q < h.size(); ++q) {
+      d += (double(h[q]) - vol.data[q]) * (double(h[q]) - vol.data[q]);
+      n += double(vol.data[q]) * vol.data[q];
+    }
+    rel_diff = std::sqrt(d / n);
+  };
+  time_packed(0, t.packed_filter_ms, t.packed_backproject_ms, t.packed_rel_diff);
+  const int dir = quad_direction(mats, vol);
+  t.quad = dir != 0;
+  if (t.quad) time_packed(dir, t.quad_filter_ms, t.quad_backproject_ms, t.quad_rel_diff);
   return t;
 }
 

@@ -73,6 +73,30 @@ __device__ inline int setup_ray(int p, int i, int j, const Grid& g, float step, 
   return m1 >= m0 ? m1 - m0 + 1 : 0;
 }
 
+/// Visits the rows (dk, dj) of the trilinear box of (x, y, z) that lie inside the volume
+/// and the slab: f(offset of the row's voxel 0 in the slab's buffer, i, a, wj), the
+/// box's corners of that row being i and i + 1 with weights wj (1 - a) and wj a.
+template <typename F>
+__device__ inline void box_rows(float x, float y, float z, const Grid& g, const Slab& sl, F&& f) {
+  const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+  const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
+  const float a = x - fx, b = y - fy, c = z - fz;
+#pragma unroll
+  for (int dk = 0; dk < 2; ++dk) {
+    const int kk = k + dk;
+    if (kk < 0 || kk >= g.nz) continue;
+    const int kl = kk - sl.k0;
+    if (kl < 0 || kl >= sl.planes) continue;
+    const float wk = dk ? c : 1.f - c;
+#pragma unroll
+    for (int dj = 0; dj < 2; ++dj) {
+      const int jj = j + dj;
+      if (jj < 0 || jj >= g.ny) continue;
+      f(static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl), i, a, wk * (dj ? b : 1.f - b));
+    }
+  }
+}
+
 /// Visits the trilinear corners of (x, y, z) inside the volume: f(index into the slab's
 /// buffer, weight). Positions and weights are those of the whole volume; only the plane
 /// index is shifted to the slab (the second test never fails for a sample the slab owns;
@@ -81,10 +105,10 @@ __device__ inline int setup_ray(int p, int i, int j, const Grid& g, float step, 
 /// the tests (same indices, same weights, same order).
 template <typename F>
 __device__ inline void corners(float x, float y, float z, const Grid& g, const Slab& sl, bool fast, F&& f) {
-  const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-  const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
-  const float a = x - fx, b = y - fy, c = z - fz;
   if (fast) {
+    const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+    const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
+    const float a = x - fx, b = y - fy, c = z - fz;
     const int kl = k - sl.k0;
     if (i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes) {
       const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
@@ -103,27 +127,13 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
       return;
     }
   }
+  box_rows(x, y, z, g, sl, [&](size_t row, int i, float a, float wj) {
 #pragma unroll
-  for (int dk = 0; dk < 2; ++dk) {
-    const int kk = k + dk;
-    if (kk < 0 || kk >= g.nz) continue;
-    const int kl = kk - sl.k0;
-    if (kl < 0 || kl >= sl.planes) continue;
-    const float wk = dk ? c : 1.f - c;
-#pragma unroll
-    for (int dj = 0; dj < 2; ++dj) {
-      const int jj = j + dj;
-      if (jj < 0 || jj >= g.ny) continue;
-      const float wj = wk * (dj ? b : 1.f - b);
-#pragma unroll
-      for (int di = 0; di < 2; ++di) {
-        const int ii = i + di;
-        if (ii < 0 || ii >= g.nx) continue;
-        f(static_cast<size_t>(ii) + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl),
-          wj * (di ? a : 1.f - a));
-      }
+    for (int di = 0; di < 2; ++di) {
+      const int ii = i + di;
+      if (ii >= 0 && ii < g.nx) f(row + static_cast<size_t>(ii), wj * (di ? a : 1.f - a));
     }
-  }
+  });
 }
 
 /// Sums the samples of each ray that the slab owns. `out` carries the raw sum of a ray
@@ -270,25 +280,9 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
       corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { atomicAdd(vol + idx, w * val); });
       continue;
     }
-    const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-    const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
-    const float a = x - fx, bb = y - fy, c = z - fz;
-#pragma unroll
-    for (int dk = 0; dk < 2; ++dk) {
-      const int kk = ck + dk;
-      if (kk < 0 || kk >= g.nz) continue;
-      const int kl = kk - sl.k0;
-      if (kl < 0 || kl >= sl.planes) continue;
-      const float wk = dk ? c : 1.f - c;
-#pragma unroll
-      for (int dj = 0; dj < 2; ++dj) {
-        const int jj = cj + dj;
-        if (jj < 0 || jj >= g.ny) continue;
-        const float wj = wk * (dj ? bb : 1.f - bb);
-        float* row = vol + static_cast<size_t>(g.nx) * (static_cast<size_t>(jj) + static_cast<size_t>(g.ny) * kl);
-        add_pair(row, ci, g.nx, wj * (1.f - a) * val, wj * a * val, true);
-      }
-    }
+    box_rows(x, y, z, g, sl, [&](size_t row, int ci, float a, float wj) {
+      add_pair(vol + row, ci, g.nx, wj * (1.f - a) * val, wj * a * val, true);
+    });
   }
 }
 

@@ -214,13 +214,10 @@ TEST(FdkCuda, SplitMatchesWhole) {
   EXPECT_THROW(fdk(p, b, o), DeviceOutOfMemory);
 }
 
-// The packed-view kernel (views k and k + P/2 in one float2 texel) gives the plain
-// kernel's image, full and half fan: within 1e-4 relative L2 of it (the texture unit's
-// 8-bit bilinear weights round the two kernels' coordinates differently; measured
-// 2.5e-5 and 4.1e-5 on an H100), and no farther from the CPU image than the plain
-// kernel is, give or take 1e-5. A lost view would cost about 1/P (1.7e-2).
-TEST(FdkCuda, PackedViewsMatchPlain) {
-  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+// A packed kernel's image, full and half fan, against the plain kernel's and the CPU's:
+// within `to_plain` relative L2 of the plain image, and no farther from the CPU image
+// than the plain one is, give or take `to_cpu`. `label` must appear in the notes.
+void expect_packed_matches_plain(bool quads, const char* label, double to_plain, double to_cpu) {
   for (double offset : {0.0, 24.0}) {
     ProjectionStack p = make_scan(60, 360, offset > 0 ? 64 : 112, 96, 1.0, offset);
     phantom::project(make_phantom(), p);
@@ -232,15 +229,26 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
     o.pack_views = false;
     const ReconSummary sa = fdk(p, a, o);
     o.pack_views = true;
-    o.pack_quads = false;
+    o.pack_quads = quads;
     const ReconSummary sb = fdk(p, b, o);
-    EXPECT_EQ(sa.notes.find("packed"), std::string::npos) << sa.notes;
-    EXPECT_NE(sb.notes.find("packed"), std::string::npos) << sb.notes;
+    EXPECT_EQ(sa.notes.find("packed views"), std::string::npos) << sa.notes;
+    EXPECT_EQ(sa.notes.find("quad views"), std::string::npos) << sa.notes;
+    EXPECT_NE(sb.notes.find(label), std::string::npos) << sb.notes;
     const double pp = rel_l2(b.data, a.data), pc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
-    std::printf("offset %g: packed against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, pp, pc, ac);
-    EXPECT_LT(pp, 1e-4) << "offset " << offset;
-    EXPECT_LT(pc, ac + 1e-5) << "offset " << offset;
+    std::printf("offset %g: %s against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, label, pp, pc, ac);
+    EXPECT_LT(pp, to_plain) << "offset " << offset;
+    EXPECT_LT(pc, ac + to_cpu) << "offset " << offset;
   }
+}
+
+// The packed-view kernel (views k and k + P/2 in one float2 texel) gives the plain
+// kernel's image, full and half fan: within 1e-4 relative L2 of it (the texture unit's
+// 8-bit bilinear weights round the two kernels' coordinates differently; measured
+// 2.5e-5 and 4.1e-5 on an H100), and no farther from the CPU image than the plain
+// kernel is, give or take 1e-5. A lost view would cost about 1/P (1.7e-2).
+TEST(FdkCuda, PackedViewsMatchPlain) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  expect_packed_matches_plain(false, "packed views", 1e-4, 1e-5);
 }
 
 // Quad views (views k + cP/4 in one half4 texel, four updates per fetch) give the plain
@@ -249,30 +257,12 @@ TEST(FdkCuda, PackedViewsMatchPlain) {
 // measured on an H100 7.8e-5 full fan and 1.5e-4 half fan at these 60 views, 3.5e-5 at
 // 680), and no farther from the CPU image than the plain kernel is, give or take 3e-5
 // (measured 0.6e-5 and 1.6e-5: the half-precision error is independent of the plain
-// kernel's and adds in quadrature). Where the
-// quarter turn does not map the grid or the views onto themselves (a grid that is not
-// square, a view count that is not a multiple of 4), pairs are used instead.
+// kernel's and adds in quadrature). Where the quarter turn does not map the grid or the
+// views onto themselves (a grid that is not square, a view count that is not a multiple
+// of 4), pairs are used instead.
 TEST(FdkCuda, QuadViewsMatchPlain) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
-  for (double offset : {0.0, 24.0}) {
-    ProjectionStack p = make_scan(60, 360, offset > 0 ? 64 : 112, 96, 1.0, offset);
-    phantom::project(make_phantom(), p);
-    FdkOptions o;
-    o.device = Device::Cpu;
-    Volume c = make_grid(), a = make_grid(), b = make_grid();
-    fdk(p, c, o);
-    o.device = Device::Cuda;
-    o.pack_views = false;
-    fdk(p, a, o);
-    o.pack_views = true;
-    o.pack_quads = true;
-    const ReconSummary sb = fdk(p, b, o);
-    EXPECT_NE(sb.notes.find("quad views"), std::string::npos) << sb.notes;
-    const double qp = rel_l2(b.data, a.data), qc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
-    std::printf("offset %g: quads against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, qp, qc, ac);
-    EXPECT_LT(qp, 3e-4) << "offset " << offset;
-    EXPECT_LT(qc, ac + 3e-5) << "offset " << offset;
-  }
+  expect_packed_matches_plain(true, "quad views", 3e-4, 3e-5);
   FdkOptions o;
   o.device = Device::Cuda;
   o.pack_quads = true;
