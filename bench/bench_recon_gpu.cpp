@@ -50,17 +50,15 @@ int main(int argc, char** argv) {
     std::printf("%s (device resident): weight+filter %.2f ms, backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), total %.2f ms\n",
                 what, t.weight_filter_ms, t.backproject_ms, gups(t.backproject_ms), 100.0 * gups(t.backproject_ms) * 1e9 / texel_rate,
                 t.fdk_ms);
+    auto packed_line = [&](const char* kind, double filter_ms, double back_ms, double diff) {
+      std::printf("  %s: weight+filter+packing %.2f ms, backprojection %.2f ms = %.0f GUPS (%.0f%% of the one-value-per-fetch "
+                  "texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
+                  kind, filter_ms, back_ms, gups(back_ms), 100.0 * gups(back_ms) * 1e9 / texel_rate, filter_ms + back_ms, diff);
+    };
     if (t.packed)
-      std::printf("  packed views (float2 texels, views k and k+P/2): weight+filter+pairing %.2f ms, backprojection %.2f ms = %.0f GUPS "
-                  "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
-                  t.packed_filter_ms, t.packed_backproject_ms, gups(t.packed_backproject_ms),
-                  100.0 * gups(t.packed_backproject_ms) * 1e9 / texel_rate, t.packed_filter_ms + t.packed_backproject_ms,
-                  t.packed_rel_diff);
+      packed_line("packed views (float2 texels, views k and k+P/2)", t.packed_filter_ms, t.packed_backproject_ms, t.packed_rel_diff);
     if (t.quad)
-      std::printf("  quad views (half4 texels, views k + cP/4): weight+filter+scaling %.2f ms, backprojection %.2f ms = %.0f GUPS "
-                  "(%.0f%% of the one-value-per-fetch texel rate), total %.2f ms; difference to the plain kernel %.2e relative L2\n",
-                  t.quad_filter_ms, t.quad_backproject_ms, gups(t.quad_backproject_ms), 100.0 * gups(t.quad_backproject_ms) * 1e9 / texel_rate,
-                  t.quad_filter_ms + t.quad_backproject_ms, t.quad_rel_diff);
+      packed_line("quad views (half4 texels, views k + cP/4)", t.quad_filter_ms, t.quad_backproject_ms, t.quad_rel_diff);
   };
   const auto t = cuda::fdk_bench(full, prep, vol, reps);
   print_resident("FDK 512^3 x 680 views 512x384", t, updates);
@@ -168,7 +166,7 @@ int main(int argc, char** argv) {
         tu.tex_block_y = tu.exact_block_y = tu.back_block_y = sh[1];
         for (int fast = 1; fast >= 0; --fast)
           for (int unroll : {1, 4}) {
-            tu.exact_fast = tu.back_fast = fast != 0;
+            tu.exact_fast = fast != 0;
             tu.tex_unroll = tu.exact_unroll = unroll;
             const double ft = cuda::forward_bench(x, y, 1.0, true, reps).forward_ms;
             diff(y.data, ref_tex);

@@ -116,20 +116,25 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
   }
 }
 
-/// One float2 fetch per plane along the axis at the detector point of (x, y, w) (homogeneous,
-/// depth w): .x is added to `first`, .y to `second`, both weighted by 1 / w^2.
-template <int KZ>
-__device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
-                                           float (&first)[KZ], float (&second)[KZ]) {
+/// One fetch of texel type T per plane along the axis at the detector point of (x, y, w)
+/// (homogeneous, depth w): add(z, 1 / w^2, texel of plane z) for each of the KZ planes.
+template <typename T, int KZ, typename F>
+__device__ __forceinline__ void fetch_planes(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer, F&& add) {
   if (w <= 0.f) return;
   const float iw = 1.0f / w;
   const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = dvdk * iw, wt = iw * iw;
 #pragma unroll
-  for (int z = 0; z < KZ; ++z) {
-    const float2 t = tex2DLayered<float2>(tex, u, fmaf(dv, static_cast<float>(z), v), layer);
+  for (int z = 0; z < KZ; ++z) add(z, wt, tex2DLayered<T>(tex, u, fmaf(dv, static_cast<float>(z), v), layer));
+}
+
+/// float2 texels: .x is added to `first`, .y to `second`, both weighted by 1 / w^2.
+template <int KZ>
+__device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
+                                           float (&first)[KZ], float (&second)[KZ]) {
+  fetch_planes<float2, KZ>(tex, x, y, w, dvdk, layer, [&](int z, float wt, float2 t) {
     first[z] = fmaf(wt, t.x, first[z]);
     second[z] = fmaf(wt, t.y, second[z]);
-  }
+  });
 }
 
 /// Packed views: view p and view p + P/2 are a half turn apart and the grid maps onto
@@ -181,22 +186,17 @@ __global__ void interleave(const float* __restrict__ lin, float2* __restrict__ o
   out[idx] = make_float2(lin[idx], lin[idx + half_count]);
 }
 
-/// One float4 fetch (half4 texels: views p, p + P/4, p + P/2, p + 3P/4) per plane at the
-/// detector point of (x, y, w): component c goes to acc[(Q + c) & 3], weighted by 1 / w^2.
+/// half4 texels (views p, p + P/4, p + P/2, p + 3P/4), read as float4: component c goes
+/// to acc[(Q + c) & 3], weighted by 1 / w^2.
 template <int KZ, int Q>
 __device__ __forceinline__ void fetch_quad(cudaTextureObject_t tex, float x, float y, float w, float dvdk, int layer,
                                            float (&acc)[4][KZ]) {
-  if (w <= 0.f) return;
-  const float iw = 1.0f / w;
-  const float u = fmaf(x, iw, 0.5f), v = fmaf(y, iw, 0.5f), dv = dvdk * iw, wt = iw * iw;
-#pragma unroll
-  for (int z = 0; z < KZ; ++z) {
-    const float4 t = tex2DLayered<float4>(tex, u, fmaf(dv, static_cast<float>(z), v), layer);
+  fetch_planes<float4, KZ>(tex, x, y, w, dvdk, layer, [&](int z, float wt, float4 t) {
     acc[Q][z] = fmaf(wt, t.x, acc[Q][z]);
     acc[(Q + 1) & 3][z] = fmaf(wt, t.y, acc[(Q + 1) & 3][z]);
     acc[(Q + 2) & 3][z] = fmaf(wt, t.z, acc[(Q + 2) & 3][z]);
     acc[(Q + 3) & 3][z] = fmaf(wt, t.w, acc[(Q + 3) & 3][z]);
-  }
+  });
 }
 
 /// Quad views: views p + cP/4 (c = 0..3) are quarter turns apart and the square grid
@@ -758,13 +758,16 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   if (opt.device_memory_limit_bytes) limit = std::min(limit, opt.device_memory_limit_bytes);
   const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
 
-  // Packed views when the geometry and the memory allow: one slab, two views per fetch.
+  // Packed views when the geometry and the memory allow: one slab, two views per fetch,
+  // or four where the quarter turn maps the grid and the views onto themselves.
   bool packed = false;
+  int quad_dir = 0;
   if (prep && opt.pack_views && opt.views_per_batch == 0) {
     ScanGeometry geo = p.geometry;
     geo.detector = prep->out_grid;
-    packed = packable(detail::index_matrices(geo, vol), vol) &&
-             FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit;
+    const auto mats = detail::index_matrices(geo, vol);
+    packed = packable(mats, vol) && FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit;
+    if (packed && opt.pack_quads) quad_dir = quad_direction(mats, vol);
   }
 
   // Plan: one slab if any batch size allows it; else all views resident and slabs; else
@@ -814,11 +817,7 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
 
   Stream st;
   FdkGpu gpu(p, prep, batch, st.get());
-  if (packed && opt.pack_quads) {
-    ScanGeometry geo = p.geometry;
-    geo.detector = prep->out_grid;
-    if (const int dir = quad_direction(detail::index_matrices(geo, vol), vol)) gpu.use_quads(dir);
-  }
+  if (quad_dir) gpu.use_quads(quad_dir);
   DeviceBuffer<float> dvol(static_cast<size_t>(planes) * nx * ny, "fdk volume slab");
   if (packed || (prep && nslabs == 1 && nbatches == 1)) {  // everything fits: the overlapped host-to-host path
     gpu.run_host_to_host(vol, dvol.get(), packed, s);
@@ -830,7 +829,6 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
   s.seconds_backproject = detail::now_s() - t0 - s.seconds_weight_filter;
 }
-
 
 DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats, bool plain) {
   check(cudaSetDevice(0), "set device");

@@ -170,14 +170,14 @@ __global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict_
   *o = end ? sum * step : sum;
 }
 
-/// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). `vec`: where both
-/// are inside and share one aligned group of four floats, one vector atomic adds them
-/// (with zeros for the group's other two), halving the atomic operations; the buffer
-/// holds at least three floats past its last plane so the group stays inside it.
-__device__ inline void add_pair(float* row, int i, int nx, float w0, float w1, bool vec) {
+/// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). Where both are
+/// inside and share one aligned group of four floats, one vector atomic adds them (with
+/// zeros for the group's other two), halving the atomic operations; the buffer holds at
+/// least three floats past its last plane so the group stays inside it.
+__device__ inline void add_pair(float* row, int i, int nx, float w0, float w1) {
   const bool in0 = i >= 0 && i < nx, in1 = i >= -1 && i + 1 < nx;
 #if defined(__CUDA_ARCH__) && __CUDA_ARCH__ >= 900
-  if (vec && in0 && in1) {
+  if (in0 && in1) {
     float* p = row + i;
     const int q = static_cast<int>((reinterpret_cast<uintptr_t>(p) >> 2) & 3);
     if (q < 3) {
@@ -232,9 +232,8 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
   if (mode == kBackMerge) {
-    float pw[8];  // pending shares of cells (pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2))
+    float pw[8];  // pending shares of cells (pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2)), from sample m - 1
     int pi = 0, pj = 0, pk = 0;
-    bool pending = false;
     for (int m = ma; m < mb; ++m) {
       const float fm = static_cast<float>(m);
       const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
@@ -248,7 +247,7 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
         const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
         nw[n] = wj * ((n & 1) ? a : 1.f - a) * val;
       }
-      if (pending) {
+      if (m > ma) {
         const int dx = ci - pi, dy = cj - pj, dz = ck - pk;
 #pragma unroll
         for (int o = 0; o < 8; ++o) {
@@ -265,9 +264,8 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
 #pragma unroll
       for (int n = 0; n < 8; ++n) pw[n] = nw[n];
       pi = ci, pj = cj, pk = ck;
-      pending = true;
     }
-    if (pending) {
+    if (mb > ma) {
 #pragma unroll
       for (int o = 0; o < 8; ++o) add_cell(vol, pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o], g, sl);
     }
@@ -281,7 +279,7 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
       continue;
     }
     box_rows(x, y, z, g, sl, [&](size_t row, int ci, float a, float wj) {
-      add_pair(vol + row, ci, g.nx, wj * (1.f - a) * val, wj * a * val, true);
+      add_pair(vol + row, ci, g.nx, wj * (1.f - a) * val, wj * a * val);
     });
   }
 }
