@@ -71,6 +71,10 @@ double max_hu(const FloatBuffer& a, const FloatBuffer& b) {
 
 int main(int argc, char** argv) {
   const int views = argc > 1 ? std::atoi(argv[1]) : 360;
+  if (views < 4 || views % 2) {
+    std::fprintf(stderr, "bench_packing_cost: view count (argument 1) must be an even number >= 4, got '%s'\n", argc > 1 ? argv[1] : "");
+    return 2;
+  }
   const auto ph = bench::body();
   Volume truth = Volume::centred(128, 128, 64, {2, 2, 2});
   phantom::voxelise(ph, truth, 3);
