@@ -22,3 +22,20 @@ Tuning& tuning() {
 }
 
 }  // namespace ct4d::recon::cuda
+
+#include "ct4d/recon_device.hpp"
+
+namespace ct4d::recon {
+
+struct DeviceProjector::Impl {};
+DeviceProjector::DeviceProjector(const ScanGeometry&, const Volume&, double, int) {
+  throw DeviceError("recon: this build has no CUDA backend (DeviceProjector)");
+}
+DeviceProjector::~DeviceProjector() = default;
+void DeviceProjector::forward(const float*, float*, void*) const {}
+void DeviceProjector::back(const float*, float*, void*) const {}
+std::size_t DeviceProjector::voxels() const { return 0; }
+std::size_t DeviceProjector::pixels() const { return 0; }
+int DeviceProjector::device() const { return 0; }
+
+}  // namespace ct4d::recon

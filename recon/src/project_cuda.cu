@@ -15,8 +15,7 @@ namespace ct4d::recon::cuda {
 
 namespace {
 
-constexpr int kMaxViews = detail::kProjectorViewsPerLaunch;  // views per launch (constant memory)
-__constant__ float c_ray[kMaxViews * 12];
+constexpr int kMaxViews = detail::kProjectorViewsPerLaunch;  // views per launch
 
 struct Grid {
   int nx, ny, nz;
@@ -35,9 +34,12 @@ Slab slab_of(const detail::SlabBounds& b) { return {b.lo, b.hi, b.k0, b.planes_h
 
 /// Sets up the ray of pixel (i, j) of view p: base position of its first sample, the
 /// step between samples (voxel index units) and the sample count. Same arithmetic in
-/// forward and back, so the pair is an exact adjoint.
-__device__ inline int setup_ray(int p, int i, int j, const Grid& g, float step, float b[3], float ds[3]) {
-  const float* r = c_ray + 12 * p;
+/// forward and back, so the pair is an exact adjoint. `rays`: 12 floats per view (source,
+/// pixel (0,0), u step, v step in voxel indices) in device memory, passed with each
+/// launch (every thread of a block reads the same view: one broadcast).
+__device__ inline int setup_ray(const float* __restrict__ rays, int p, int i, int j, const Grid& g, float step, float b[3],
+                                float ds[3]) {
+  const float* r = rays + 12 * p;
   float v[3], o[3], d[3];
   float len2 = 0.f;
   const float sp[3] = {g.sx, g.sy, g.sz};
@@ -141,14 +143,15 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
 /// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
 /// samples in the order of the unsplit loop where the ray runs towards increasing z.
 template <bool Tex, int Unroll>
-__global__ void forward_kernel(cudaTextureObject_t tex, const float* __restrict__ vol, float* __restrict__ out, Grid g,
-                               Slab sl, int nu, int nv, float step, bool begin, bool end, bool fast) {
+__global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject_t tex, const float* __restrict__ vol,
+                               float* __restrict__ out, Grid g, Slab sl, int nu, int nv, float step, bool begin, bool end,
+                               bool fast) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
   if (i >= nu || j >= nv) return;
   float b[3], ds[3];
-  const int ns = setup_ray(p, i, j, g, step, b, ds);
+  const int ns = setup_ray(rays, p, i, j, g, step, b, ds);
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
   float* o = out + (static_cast<size_t>(p) * nv + j) * nu + i;
@@ -219,8 +222,8 @@ enum BackMode : int {
 /// along the dominant axis), the shared cells carry over and only the cells the ray
 /// leaves are written. Along a ray that mostly moves one cell in x per step, that halves
 /// the atomics; where it stays in one cell, it writes nothing.
-__global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ vol, Grid g, Slab sl, int nu, int nv,
-                            float step, bool fast, int mode) {
+__global__ void back_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol, Grid g,
+                            Slab sl, int nu, int nv, float step, bool fast, int mode) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -228,7 +231,7 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   const float val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
   if (val == 0.f) return;
   float b[3], ds[3];
-  const int ns = setup_ray(p, i, j, g, step, b, ds);
+  const int ns = setup_ray(rays, p, i, j, g, step, b, ds);
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
   if (mode == kBackMerge) {
@@ -284,10 +287,12 @@ __global__ void back_kernel(const float* __restrict__ proj, float* __restrict__ 
   }
 }
 
-void upload_rays(const std::vector<detail::RayView>& rv, std::int64_t first, int count, cudaStream_t st) {
+/// The ray geometry of every view in device memory (12 floats a view).
+DeviceBuffer<float> upload_rays(const std::vector<detail::RayView>& rv, cudaStream_t st) {
+  const int count = static_cast<int>(rv.size());
   std::vector<float> h(static_cast<size_t>(count) * 12);
   for (int q = 0; q < count; ++q) {
-    const auto& r = rv[first + q];
+    const auto& r = rv[q];
     for (int a = 0; a < 3; ++a) {
       h[q * 12 + a] = static_cast<float>(r.src[a]);
       h[q * 12 + 3 + a] = static_cast<float>(r.det0[a]);
@@ -295,7 +300,11 @@ void upload_rays(const std::vector<detail::RayView>& rv, std::int64_t first, int
       h[q * 12 + 9 + a] = static_cast<float>(r.dv[a]);
     }
   }
-  check(cudaMemcpyToSymbolAsync(c_ray, h.data(), h.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st), "ray geometry");
+  DeviceBuffer<float> d(h.size(), "ray geometry");
+  check(cudaMemcpyAsync(d.get(), h.data(), h.size() * sizeof(float), cudaMemcpyHostToDevice, st), "ray geometry");
+  // The host copy must outlive the asynchronous copy.
+  check(cudaStreamSynchronize(st), "ray geometry");
+  return d;
 }
 
 Grid grid_of(const Volume& x) {
@@ -344,6 +353,7 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
   if (texture) tvol = std::make_unique<TextureArray>(jb.g.nx, jb.g.ny, jb.held, false, "projector volume texture");
   else dvol = DeviceBuffer<float>(jb.held * jb.plane, "projector volume");
   DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "projector views");
+  const DeviceBuffer<float> rays = upload_rays(jb.rv, st.get());
   // The texture filters across one plane past the last one a slab holds: planes a thin
   // last slab leaves must read as zero, like the border of the whole volume. (Reads of
   // the linear buffer stop at Slab::planes.)
@@ -374,20 +384,20 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
       if (pl.slabs > 1 || first == 0) load(sl);
       for (int c = 0; c < nb; c += kMaxViews) {
         const int nc = std::min(kMaxViews, nb - c);
-        upload_rays(jb.rv, first + c, nc, st.get());
+        const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
         float* out = dproj.get() + static_cast<size_t>(c) * jb.view;
         const bool begin = k == 0, end = k + 1 == pl.slabs;
         const dim3 gr = launch_grid(bl, jb.nu, jb.nv, nc);
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
           if (texture && u4)
-            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (texture)
-            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (u4)
-            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
-            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           check_launch("forward projection");
           e1.record(st.get());
           if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
@@ -412,6 +422,7 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
   // Three floats of slack past the last plane for the vector atomics (add_pair).
   DeviceBuffer<float> dvol(jb.held * jb.plane + 4, "back projection volume");
   DeviceBuffer<float> dproj(static_cast<size_t>(pl.batch) * jb.view, "back projection views");
+  const DeviceBuffer<float> rays = upload_rays(jb.rv, st.get());
   const bool fast = tuning().back_fast;
   const int mode = tuning().back_mode;
   const dim3 bl(tuning().back_block_x, tuning().back_block_y);
@@ -431,9 +442,9 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
         e0.record(st.get());
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
-          upload_rays(jb.rv, first + c, nc, st.get());
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
-          back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
+          back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rays.get() + 12 * static_cast<size_t>(first + c), views,
+                                                                                      dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                       static_cast<float>(step), fast, mode);
           check_launch("back projection");
         }
@@ -494,3 +505,87 @@ DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step, bo
 }
 
 }  // namespace ct4d::recon::cuda
+
+// --- the device-resident projector pair -------------------------------------------------
+
+#include "ct4d/recon_device.hpp"
+
+namespace ct4d::recon {
+
+struct DeviceProjector::Impl {
+  int device = 0;
+  cuda::Grid g{};
+  int nu = 0, nv = 0;
+  std::int64_t P = 0;
+  float step = 1;
+  cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
+  cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
+};
+
+DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device)
+    : impl_(std::make_unique<Impl>()) {
+  if (!(step_mm > 0)) throw InvalidArgument("DeviceProjector: the ray step must be positive");
+  cuda::check(cudaSetDevice(device), "set device");
+  Impl& m = *impl_;
+  m.device = device;
+  m.g = cuda::grid_of(grid);
+  m.nu = static_cast<int>(scan.detector.nu);
+  m.nv = static_cast<int>(scan.detector.nv);
+  m.P = static_cast<std::int64_t>(scan.views.size());
+  m.step = static_cast<float>(step_mm);
+  m.tuning = cuda::tuning();
+  cuda::Stream st;
+  m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
+}
+
+DeviceProjector::~DeviceProjector() = default;
+
+std::size_t DeviceProjector::voxels() const {
+  return static_cast<std::size_t>(impl_->g.nx) * impl_->g.ny * impl_->g.nz;
+}
+std::size_t DeviceProjector::pixels() const { return static_cast<std::size_t>(impl_->nu) * impl_->nv * impl_->P; }
+int DeviceProjector::device() const { return impl_->device; }
+
+void DeviceProjector::forward(const float* x, float* y, void* stream) const {
+  const Impl& m = *impl_;
+  cuda::check(cudaSetDevice(m.device), "set device");
+  const cudaStream_t st = static_cast<cudaStream_t>(stream);
+  constexpr float inf = std::numeric_limits<float>::infinity();
+  const cuda::Slab whole{-inf, inf, 0, m.g.nz};
+  const dim3 bl(m.tuning.exact_block_x, m.tuning.exact_block_y);
+  const size_t view = static_cast<size_t>(m.nu) * m.nv;
+  for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
+    const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
+    const float* rc = m.rays.get() + 12 * static_cast<size_t>(c);
+    float* out = y + static_cast<size_t>(c) * view;
+    const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
+    if (m.tuning.exact_unroll == 4)
+      cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+    else
+      cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+    cuda::check_launch("device forward projection");
+  }
+}
+
+void DeviceProjector::back(const float* y, float* x, void* stream) const {
+  const Impl& m = *impl_;
+  cuda::check(cudaSetDevice(m.device), "set device");
+  const cudaStream_t st = static_cast<cudaStream_t>(stream);
+  constexpr float inf = std::numeric_limits<float>::infinity();
+  const cuda::Slab whole{-inf, inf, 0, m.g.nz};
+  cuda::check(cudaMemsetAsync(x, 0, voxels() * sizeof(float), st), "device back projection memset");
+  const dim3 bl(m.tuning.back_block_x, m.tuning.back_block_y);
+  const size_t view = static_cast<size_t>(m.nu) * m.nv;
+  // The merged-cell mode adds cell by cell (no vector atomics: the caller's buffer has no
+  // slack past its last voxel).
+  const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
+  for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
+    const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
+    cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
+                                                                             y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
+                                                                             m.nv, m.step, m.tuning.back_fast, mode);
+    cuda::check_launch("device back projection");
+  }
+}
+
+}  // namespace ct4d::recon

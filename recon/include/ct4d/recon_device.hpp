@@ -1,0 +1,43 @@
+#pragma once
+/// @file recon_device.hpp
+/// The projector pair on device-resident buffers, for iterative solvers (the restore):
+/// the ray geometry of one scan and grid is uploaded once into device memory owned by the
+/// handle, and every call works on the caller's device buffers on the caller's stream,
+/// so an iteration moves no volume and no view across the bus. The same arithmetic as
+/// Projector's exact CUDA path (ray-driven trilinear, exact adjoint). Free of CUDA
+/// types: device pointers are float*, the stream a cudaStream_t passed as void*.
+/// Holds no process-wide state: two handles on two threads, or on two devices, run
+/// independently.
+
+#include <cstddef>
+#include <memory>
+
+#include "ct4d/core/projections.hpp"
+#include "ct4d/core/volume.hpp"
+
+namespace ct4d::recon {
+
+class DeviceProjector {
+ public:
+  /// Uploads the rays of `scan` for `grid` (size, spacing, origin, orthonormal direction)
+  /// to device `device`; `step_mm` the sampling step along each ray. Throws DeviceError,
+  /// DeviceOutOfMemory, InvalidArgument (no CUDA in this build: DeviceError).
+  DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device = 0);
+  ~DeviceProjector();
+  DeviceProjector(const DeviceProjector&) = delete;
+  DeviceProjector& operator=(const DeviceProjector&) = delete;
+
+  /// y = P x. x: nx*ny*nz floats, y: nu*nv*views floats, both on this device.
+  void forward(const float* x, float* y, void* stream) const;
+  /// x = P^T y (x overwritten).
+  void back(const float* y, float* x, void* stream) const;
+  std::size_t voxels() const;
+  std::size_t pixels() const;
+  int device() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace ct4d::recon

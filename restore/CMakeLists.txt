@@ -1,0 +1,21 @@
+# ct4d_restore: the prior-image B-spline restore (compute only: C++ and CUDA, no I/O library).
+set(restore_sources src/bspline.cpp src/engine_cpu.cpp src/solver.cpp src/restore.cpp)
+if(CT4D_HAVE_CUDA)
+  list(APPEND restore_sources src/engine_cuda.cu)
+else()
+  list(APPEND restore_sources src/engine_cuda_stub.cpp)
+endif()
+add_library(ct4d_restore ${restore_sources})
+target_include_directories(ct4d_restore PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(ct4d_restore PUBLIC ct4d_core PRIVATE ct4d_recon)
+ct4d_warnings(ct4d_restore)
+if(CT4D_HAVE_CUDA)
+  # recon's private CUDA helpers (RAII device buffers, streams, error mapping) serve both stages.
+  target_include_directories(ct4d_restore PRIVATE ${PROJECT_SOURCE_DIR}/recon/src)
+  target_link_libraries(ct4d_restore PRIVATE CUDA::cudart CUDA::cufft)
+  target_compile_options(ct4d_restore PRIVATE $<$<COMPILE_LANGUAGE:CUDA>:-lineinfo --extended-lambda>)
+endif()
+# Private headers for white-box tests and benchmarks.
+add_library(ct4d_restore_internal INTERFACE)
+target_include_directories(ct4d_restore_internal INTERFACE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(ct4d_restore_internal INTERFACE ct4d_restore ct4d_recon)

@@ -1,0 +1,167 @@
+#pragma once
+/// @file restore.hpp
+/// Prior-image restore of one breathing phase: the full-scan prior f0 is deformed by a
+/// cubic B-spline free-form deformation so that its projections match the phase's views,
+///
+///     minimise g(phi) = ||W (P f(phi) - y)||^2 / d0 + mu TV_eta(f(phi)) / t0 + lambda R(phi),
+///     f(phi)(x) = a f0(x + D_phi(x)) + b,
+///
+/// found by nonlinear conjugate gradient (Fletcher-Reeves or Polak-Ribiere+) with Armijo
+/// backtracking, coarse to fine over control grids. After the prior-image deformation
+/// method of the seed thesis (B-spline FFD of a prior by NLCG on a data term plus TV), with
+/// the corrections in DESIGN.md: trilinear warp, the prior's central-difference gradient
+/// sampled at x + D, a penalty on the displacement and a stop at the data floor.
+///
+/// Units and frames: volumes in 1/mm on their grid (ct4d/core/volume.hpp); D in mm along
+/// the volume's index axes (for an identity direction, LPS x, y, z), f(phi)(x) = f0(x + D):
+/// a point at x in the phase sits at x + D in the prior (the phantom's truth DVF
+/// convention). Terms are normalised so one weight works across sizes: d0 the data term
+/// at phi = 0, t0 the TV of the mapped prior, R the mean squared second difference of
+/// the coefficients divided by the control spacing (dimensionless).
+///
+/// Rays that leave the volume through its top or bottom face (the body goes on past the
+/// slab) or that miss it are left out of the data term (W = 0): the forward model holds
+/// only what the volume contains.
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "ct4d/core/backend.hpp"
+#include "ct4d/core/projections.hpp"
+#include "ct4d/core/volume.hpp"
+
+namespace ct4d::restore {
+
+/// Search direction of the nonlinear conjugate gradient.
+enum class Direction {
+  FletcherReeves,      ///< beta = |g_k|^2 / |g_{k-1}|^2 (the seed's choice)
+  PolakRibierePlus     ///< beta = max(0, g_k . (g_k - g_{k-1}) / |g_{k-1}|^2)
+};
+Direction parse_direction(const std::string& s);  ///< "fr" | "pr+"; throws ConfigError
+std::string to_string(Direction d);
+
+/// Linear intensity map between the prior and the phase data, estimated before deforming.
+enum class IntensityMap {
+  Off,          ///< a = 1, b = 0
+  Scale,        ///< a from least squares on the projections, b = 0
+  ScaleOffset   ///< a, b from least squares on the projections (b over the whole volume box)
+};
+IntensityMap parse_intensity_map(const std::string& s);  ///< "off" | "scale" | "scale-offset"
+std::string to_string(IntensityMap m);
+
+/// Why the solver stopped.
+enum class Termination {
+  DataFloor,          ///< the data term reached its noise level (discrepancy principle)
+  GradientTolerance,  ///< |grad| <= gradient_tolerance * |grad at start| (or exactly 0)
+  CostChange,         ///< relative cost decrease below cost_tolerance
+  IterationLimit,     ///< max_iterations reached (a result, not a failure)
+  LineSearchFailed    ///< no step along the steepest descent lowered the cost
+};
+std::string to_string(Termination t);
+
+/// One level of the coarse-to-fine schedule.
+struct Level {
+  double control_spacing_mm = 30;  ///< B-spline control spacing (mm), every axis
+  int image_downsample = 1;        ///< the prior averaged over f^3 voxels for this level (1, 2 or 4)
+  int detector_binning = 1;        ///< the phase views averaged over b x b pixels for this level (1..8)
+};
+
+/// Restore settings. validate() throws ConfigError naming the field.
+struct RestoreOptions {
+  /// Coarse-to-fine levels, coarsest first; each control spacing half of the previous one
+  /// (the coarse field is then exactly a field of the finer grid). Empty: one level of
+  /// 30 mm.
+  std::vector<Level> levels{Level{60, 2, 2}, Level{30, 1, 1}};
+  double mu = 0.05;                ///< weight of TV_eta(f) / TV_eta(prior)  (0: off)
+  double tv_eta = 1e-8;            ///< eta of TV (1/mm^2)^2: keeps flat regions finite
+  double lambda = 1.0;             ///< weight of the bending penalty R  (0: off)
+  IntensityMap intensity = IntensityMap::ScaleOffset;
+  Direction direction = Direction::PolakRibierePlus;
+  int restart_every = 20;          ///< steepest-descent restart every n iterations (and on loss of descent)
+  int max_iterations = 40;         ///< per level
+  double gradient_tolerance = 1e-4;   ///< relative to the gradient norm at the level's start
+  double cost_tolerance = 1e-4;       ///< stop when (E_prev - E) / E_prev stays below this for 2 iterations
+  /// Discrepancy principle: stop when the data term falls to (1 + data_floor_margin)
+  /// times the noise floor estimated from the views (robust second differences along
+  /// rows). Negative: never stop on the floor.
+  double data_floor_margin = 0.05;
+  double initial_step_mm = 1.0;    ///< first trial moves the largest coefficient this far (mm)
+  double armijo_alpha = 1e-4;      ///< sufficient decrease
+  double armijo_beta = 0.5;        ///< backtracking factor
+  double step_growth = 2.0;        ///< a step accepted at once starts the next search this much longer
+  int max_trials = 12;             ///< backtracking trials per line search
+  double step_fraction = 1.0;      ///< projector ray step as a fraction of the smallest voxel spacing
+  Device device = Device::Auto;
+  int device_index = 0;            ///< CUDA device
+  /// Called after every iteration: level, iteration, cost, data term (raw).
+  std::function<void(int level, int iteration, double cost, double data)> progress;
+  void validate() const;
+};
+
+/// One accepted iteration.
+struct IterationRecord {
+  int level = 0, iteration = 0;
+  double cost = 0;       ///< normalised total
+  double data = 0;       ///< raw weighted squared residual
+  double tv = 0;         ///< raw TV_eta(f)
+  double bending = 0;    ///< R(phi)
+  double gradient_norm = 0;
+  double step = 0;       ///< accepted step length t (coefficient units: mm per unit direction)
+  int trials = 0;        ///< cost evaluations of its line search
+  bool restart = false;  ///< the direction was reset to steepest descent
+};
+
+/// What a restore did (shaped like a Ceres summary).
+struct RestoreSummary {
+  Device device = Device::Cpu;
+  Termination termination = Termination::IterationLimit;  ///< of the last level
+  std::vector<Termination> level_terminations;
+  std::vector<int> level_iterations;
+  std::vector<int> level_coefficients;  ///< 3 x control points per level
+  int iterations = 0;                    ///< accepted iterations, all levels
+  int cost_evaluations = 0;
+  int gradient_evaluations = 0;
+  std::vector<IterationRecord> history;
+  double intensity_scale = 1, intensity_offset = 0;  ///< the map a, b (b in 1/mm)
+  double initial_data = 0, final_data = 0;           ///< raw data term at phi = 0 and at the end (full resolution)
+  double data_floor = 0;                              ///< estimated noise floor of the data term (full resolution)
+  double noise_sigma = 0;                             ///< estimated per-pixel noise of the views
+  std::int64_t rays_used = 0, rays_excluded = 0;      ///< data weights W (full resolution)
+  double max_displacement_mm = 0;
+  // Seconds per part, all levels.
+  double seconds_setup = 0, seconds_warp = 0, seconds_forward = 0, seconds_adjoint = 0, seconds_bspline = 0,
+         seconds_tv = 0, seconds_solver = 0, seconds_total = 0;
+  std::string notes;
+};
+
+/// The result: the restored phase, its field and the coefficients of the finest level.
+struct RestoreResult {
+  Volume volume;                  ///< a f0(x + D) + b on the prior's grid (1/mm)
+  std::vector<float> displacement;  ///< D per voxel, (dx, dy, dz) interleaved, patient LPS mm
+  std::vector<float> coefficients;  ///< finest level, component-major (all x, then y, then z), mm
+  std::array<int, 3> control_points{0, 0, 0};
+  double control_spacing_mm = 0;
+  RestoreSummary summary;
+};
+
+/// Restores one phase: `prior` (1/mm, orthonormal direction) deformed onto the views of
+/// `views` (line integrals with geometry). Throws InvalidArgument on inconsistent input,
+/// ConfigError on bad options, DeviceError / DeviceOutOfMemory from the GPU (the caller
+/// may fall back to the CPU). Never returns non-finite voxels: a non-finite cost is a
+/// rejected step.
+RestoreResult restore(const Volume& prior, const ProjectionStack& views, const RestoreOptions& opt = {});
+
+/// The displacement field of B-spline coefficients (component-major, mm) with control
+/// spacing h_mm anchored at `grid`'s voxel 0, evaluated on `grid`: (dx, dy, dz) per voxel
+/// along the index axes (mm).
+std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& control_points, double h_mm,
+                                  const std::vector<float>& coefficients);
+
+/// Average of 2x2x2 (f = 2) or 4^3 voxels; the grid's voxel 0 moves to the block's centre.
+Volume downsample(const Volume& v, int f);
+/// Average of b x b detector pixels (line integrals); views and geometry kept.
+ProjectionStack bin_views(const ProjectionStack& p, int b);
+
+}  // namespace ct4d::restore

@@ -1,0 +1,102 @@
+#pragma once
+/// @file engine.hpp
+/// The restore's compute backend behind one interface: the CPU reference and CUDA. An
+/// engine holds one level's problem (the mapped prior, its gradient, the views, the
+/// data weights and a control grid) and a few coefficient vectors in slots, on its own
+/// device; the solver (solver.cpp) sees only slots and scalars, so on the GPU nothing
+/// but scalars crosses the bus during a solve. Free of CUDA types.
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "bspline.hpp"
+#include "ct4d/restore.hpp"
+
+namespace ct4d::restore::detail {
+
+/// The raw terms of the cost at one coefficient vector.
+struct Terms {
+  double data = 0;     ///< sum W (P f - y)^2
+  double tv = 0;       ///< sum sqrt(|grad f|^2 + eta)  (0 when not asked)
+  double bending = 0;  ///< R(phi)  (0 when not asked)
+};
+
+/// Weights of the terms in the cost E = wd data + wtv tv + wr bending.
+struct Weights {
+  double data = 1, tv = 0, bending = 0;
+};
+
+/// Seconds per part, accumulated by the engine.
+struct PartTimes {
+  double warp = 0, forward = 0, adjoint = 0, bspline = 0, tv = 0;
+};
+
+/// The problem of one level as the engine receives it (host arrays).
+struct LevelProblem {
+  Volume prior;                 ///< f0 on this level's grid (1/mm)
+  ProjectionStack views;        ///< y with geometry (this level's binning)
+  std::vector<float> weights;   ///< W per pixel (0 or 1), views x nv x nu
+  ControlGrid control;          ///< anchored in this level's voxel coordinates
+  double step_fraction = 1;     ///< projector ray step, fraction of the smallest voxel spacing
+  double tv_eta = 1e-8;
+};
+
+class Engine {
+ public:
+  virtual ~Engine() = default;
+  virtual Device device() const = 0;
+  /// Coefficient count (3 x control points).
+  virtual std::size_t size() const = 0;
+  /// Linear least squares of y on (P f0, P 1) with the weights: returns {a, b} (b = 0
+  /// when `offset` is false); {1, 0} when the system is singular.
+  virtual std::array<double, 2> fit_intensity(bool offset) = 0;
+  /// f0 <- a f0 + b (and its gradient <- a gradient).
+  virtual void map_intensity(double a, double b) = 0;
+
+  // Coefficient vectors in slots 0..kSlots-1.
+  static constexpr int kSlots = 6;
+  virtual void upload(int slot, const std::vector<float>& host) = 0;
+  virtual std::vector<float> download(int slot) = 0;
+  virtual void zero(int slot) = 0;
+  virtual void copy(int dst, int src) = 0;
+  virtual double dot(int a, int b) = 0;
+  virtual double max_abs(int a) = 0;
+  /// y <- y + s x
+  virtual void axpy(double s, int x, int y) = 0;
+  /// dst <- a + s x  (the line search's trial point)
+  virtual void add_scaled(int dst, int a, double s, int x) = 0;
+  /// d <- -g + beta d
+  virtual void direction_update(int d, int g, double beta) = 0;
+
+  /// The terms at coefficients `slot`; `tv`, `bending`: compute those terms. Keeps the
+  /// warped image, the residual and the field for gradient().
+  virtual Terms cost(int slot, bool tv, bool bending) = 0;
+  /// dE/dphi of wd data + wtv tv + wr bending at the point of the last cost() call,
+  /// into `out`.
+  virtual void gradient(const Weights& w, int out) = 0;
+  /// The warped prior and the field (mm along index axes, interleaved) at the last cost().
+  virtual Volume warped() = 0;
+  virtual std::vector<float> field() = 0;
+  virtual const PartTimes& times() const = 0;
+};
+
+/// The intensity map's least squares from the weighted sums of q1 = P f0, q2 = P 1, y:
+/// {a, b}; {1, 0} (or b = 0) where the system is singular or a is not positive.
+std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, double s2y, bool offset);
+
+std::unique_ptr<Engine> make_cpu_engine(const LevelProblem& p);
+/// Throws DeviceError where CUDA is not compiled in or no device answers.
+std::unique_ptr<Engine> make_cuda_engine(const LevelProblem& p, int device_index);
+
+/// The data weights W: 1 for rays that enter and leave the volume's box through its
+/// lateral faces (x and y index faces), 0 for rays that cross its top or bottom face (the
+/// third index axis) or miss it.
+std::vector<float> data_weights(const ProjectionStack& views, const Volume& grid, std::int64_t* used);
+
+/// Robust per-pixel noise sigma of the views: the median of squared fourth differences
+/// along u of weighted pixels, as a Gaussian's.
+double noise_sigma(const ProjectionStack& views, const std::vector<float>& w);
+
+}  // namespace ct4d::restore::detail

@@ -1,0 +1,260 @@
+// The CPU reference engine: threads over voxels and rays, the recon CPU projector pair.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
+#include "ct4d/recon.hpp"
+#include "engine.hpp"
+#include "pointwise.hpp"
+
+namespace ct4d::restore::detail {
+
+namespace {
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+/// Sum of f(q) over [0, n) in double, parallel, in a fixed order per chunk count.
+template <typename F>
+double reduce(std::int64_t n, F&& f) {
+  const int chunks = std::max(1, std::min<int>(64, static_cast<int>(n / 4096) + 1));
+  std::vector<double> part(static_cast<std::size_t>(chunks), 0.0);
+  parallel_for(chunks, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t c = b; c < e; ++c) {
+      double s = 0;
+      for (std::int64_t q = n * c / chunks; q < n * (c + 1) / chunks; ++q) s += f(q);
+      part[static_cast<std::size_t>(c)] = s;
+    }
+  });
+  double s = 0;
+  for (double v : part) s += v;
+  return s;
+}
+
+class CpuEngine final : public Engine {
+ public:
+  explicit CpuEngine(const LevelProblem& p)
+      : prior_(p.prior), views_(p.views), w_(p.weights), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
+    recon::ProjectorOptions o;
+    o.device = Device::Cpu;
+    o.step_fraction = p.step_fraction;
+    proj_ = recon::make_projector(o);
+    d_ = {static_cast<int>(prior_.size[0]), static_cast<int>(prior_.size[1]), static_cast<int>(prior_.size[2]),
+          static_cast<float>(prior_.spacing_mm[0]), static_cast<float>(prior_.spacing_mm[1]), static_cast<float>(prior_.spacing_mm[2])};
+    const std::size_t nv = prior_.voxel_count();
+    for (auto& s : slots_) s.assign(g_.coefficients(), 0.f);
+    for (auto& c : D_) c.assign(nv, 0.f);
+    warped_ = prior_;
+    model_ = views_;
+    bend_ = BendGrid{{g_.n[0], g_.n[1], g_.n[2]},
+                     {static_cast<float>(1 / g_.h_mm[0]), static_cast<float>(1 / g_.h_mm[1]), static_cast<float>(1 / g_.h_mm[2])},
+                     {static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[1])), static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[2])),
+                      static_cast<float>(1 / std::sqrt(g_.h_mm[1] * g_.h_mm[2]))}};
+  }
+
+  Device device() const override { return Device::Cpu; }
+  std::size_t size() const override { return g_.coefficients(); }
+
+  std::array<double, 2> fit_intensity(bool offset) override {
+    ProjectionStack q1 = views_, q2 = views_;
+    double t = now();
+    proj_->forward(prior_, q1);
+    Volume ones = prior_;
+    fill_parallel(ones.data, ones.voxel_count(), 1.f);
+    proj_->forward(ones, q2);
+    times_.forward += now() - t;
+    const std::int64_t n = static_cast<std::int64_t>(views_.data.size());
+    const auto& y = views_.data;
+    const double s11 = reduce(n, [&](std::int64_t i) { return w_[i] * double(q1.data[i]) * q1.data[i]; });
+    const double s12 = reduce(n, [&](std::int64_t i) { return w_[i] * double(q1.data[i]) * q2.data[i]; });
+    const double s22 = reduce(n, [&](std::int64_t i) { return w_[i] * double(q2.data[i]) * q2.data[i]; });
+    const double s1y = reduce(n, [&](std::int64_t i) { return w_[i] * double(q1.data[i]) * y[i]; });
+    const double s2y = reduce(n, [&](std::int64_t i) { return w_[i] * double(q2.data[i]) * y[i]; });
+    return solve_map(s11, s12, s22, s1y, s2y, offset);
+  }
+
+  void map_intensity(double a, double b) override {
+    const float fa = static_cast<float>(a), fb = static_cast<float>(b);
+    parallel_for(static_cast<std::int64_t>(prior_.voxel_count()), [&](std::int64_t lo, std::int64_t hi) {
+      for (std::int64_t q = lo; q < hi; ++q) prior_.data[q] = fa * prior_.data[q] + fb;
+    }, 1 << 14);
+  }
+
+  void upload(int s, const std::vector<float>& h) override {
+    if (h.size() != size()) throw InvalidArgument("restore: coefficient vector of the wrong size");
+    slots_[s] = h;
+  }
+  std::vector<float> download(int s) override { return slots_[s]; }
+  void zero(int s) override { std::fill(slots_[s].begin(), slots_[s].end(), 0.f); }
+  void copy(int d, int s) override { slots_[d] = slots_[s]; }
+  double dot(int a, int b) override {
+    double s = 0;
+    for (std::size_t i = 0; i < size(); ++i) s += double(slots_[a][i]) * slots_[b][i];
+    return s;
+  }
+  double max_abs(int a) override {
+    double m = 0;
+    for (float v : slots_[a]) m = std::max(m, double(std::abs(v)));
+    return m;
+  }
+  void axpy(double s, int x, int y) override {
+    for (std::size_t i = 0; i < size(); ++i) slots_[y][i] = static_cast<float>(slots_[y][i] + s * slots_[x][i]);
+  }
+  void add_scaled(int d, int a, double s, int x) override {
+    for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(slots_[a][i] + s * slots_[x][i]);
+  }
+  void direction_update(int d, int g, double beta) override {
+    for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
+  }
+
+  Terms cost(int slot, bool tv, bool bending) override {
+    Terms t;
+    double t0 = now();
+    float* out[3] = {D_[0].data(), D_[1].data(), D_[2].data()};
+    bspline_eval_cpu(g_, slots_[slot].data(), out);
+    times_.bspline += now() - t0;
+    t0 = now();
+    const Dims d = d_;
+    parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t k = b; k < e; ++k)
+        for (int j = 0; j < d.ny; ++j)
+          for (int i = 0; i < d.nx; ++i) {
+            const long c = vindex(d, i, j, static_cast<int>(k));
+            warped_.data[c] = sample(prior_.data.data(), d, i + D_[0][c] / d.sx, j + D_[1][c] / d.sy, k + D_[2][c] / d.sz);
+          }
+    });
+    times_.warp += now() - t0;
+    t0 = now();
+    proj_->forward(warped_, model_);
+    times_.forward += now() - t0;
+    const std::int64_t n = static_cast<std::int64_t>(model_.data.size());
+    parallel_for(n, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t i = b; i < e; ++i) model_.data[i] = w_[i] * (model_.data[i] - views_.data[i]);
+    }, 1 << 16);
+    t.data = reduce(n, [&](std::int64_t i) { return double(model_.data[i]) * model_.data[i]; });
+    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
+    if (tv) {
+      t0 = now();
+      t.tv = reduce(static_cast<std::int64_t>(warped_.voxel_count()), [&](std::int64_t q) {
+        const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
+        return double(tv_term(warped_.data.data(), d, i, j, k, eta_));
+      });
+      times_.tv += now() - t0;
+    }
+    if (bending) {
+      double e = 0;
+      for (int c = 0; c < 3; ++c)
+        for (int z = 0; z < g_.n[2]; ++z)
+          for (int y = 0; y < g_.n[1]; ++y)
+            for (int x = 0; x < g_.n[0]; ++x) e += bend_energy_at(bend_, slots_[slot].data() + c * g_.points(), x, y, z);
+      t.bending = e / bend_count(bend_);
+    }
+    last_ = slot;
+    last_phi_ = slots_[slot];
+    return t;
+  }
+
+  void gradient(const Weights& w, int out) override {
+    double t0 = now();
+    Volume adj = warped_;
+    proj_->back(model_, adj);  // P^T W r  (model_ holds the weighted residual)
+    times_.adjoint += now() - t0;
+    const Dims d = d_;
+    const float wd2 = static_cast<float>(2 * w.data), wtv = static_cast<float>(w.tv);
+    if (wtv != 0.f) {
+      t0 = now();
+      parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t k = b; k < e; ++k)
+          for (int j = 0; j < d.ny; ++j)
+            for (int i = 0; i < d.nx; ++i) {
+              const long c = vindex(d, i, j, static_cast<int>(k));
+              adj.data[c] = wd2 * adj.data[c] + wtv * tv_gradient(warped_.data.data(), d, i, j, static_cast<int>(k), eta_);
+            }
+      });
+      times_.tv += now() - t0;
+    } else {
+      parallel_for(static_cast<std::int64_t>(adj.voxel_count()), [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t q = b; q < e; ++q) adj.data[q] *= wd2;
+      }, 1 << 16);
+    }
+    // dE/dD(x) = dE/df(x) * grad f0(x + D(x)), into D_ (no longer needed as the field).
+    t0 = now();
+    std::vector<float> G[3];
+    for (auto& c : G) c.resize(adj.voxel_count());
+    parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t k = b; k < e; ++k)
+        for (int j = 0; j < d.ny; ++j)
+          for (int i = 0; i < d.nx; ++i) {
+            const long c = vindex(d, i, j, static_cast<int>(k));
+            const float x = i + D_[0][c] / d.sx, y = j + D_[1][c] / d.sy, z = k + D_[2][c] / d.sz;
+            float gr[3];
+            warp_derivative(prior_.data.data(), d, x, y, z, gr);
+            const float s = adj.data[c];
+            G[0][c] = s * gr[0];
+            G[1][c] = s * gr[1];
+            G[2][c] = s * gr[2];
+          }
+    });
+    times_.warp += now() - t0;
+    t0 = now();
+    const float* gp[3] = {G[0].data(), G[1].data(), G[2].data()};
+    bspline_adjoint_cpu(g_, gp, slots_[out].data());
+    times_.bspline += now() - t0;
+    if (w.bending != 0) {
+      const double s = w.bending / bend_count(bend_);
+      for (int c = 0; c < 3; ++c) {
+        const float* phi = last_phi_.data() + c * g_.points();
+        float* o = slots_[out].data() + c * g_.points();
+        for (int z = 0; z < g_.n[2]; ++z)
+          for (int y = 0; y < g_.n[1]; ++y)
+            for (int x = 0; x < g_.n[0]; ++x)
+              o[bend_index(bend_, x, y, z)] += static_cast<float>(s * bend_gradient_at(bend_, phi, x, y, z));
+      }
+    }
+  }
+
+  Volume warped() override { return warped_; }
+  std::vector<float> field() override {
+    std::vector<float> f(3 * prior_.voxel_count());
+    for (std::size_t q = 0; q < prior_.voxel_count(); ++q)
+      for (int c = 0; c < 3; ++c) f[3 * q + c] = D_[c][q];
+    return f;
+  }
+  const PartTimes& times() const override { return times_; }
+
+ private:
+  Volume prior_;
+  ProjectionStack views_;
+  std::vector<float> w_;
+  ControlGrid g_;
+  float eta_;
+  Dims d_{};
+  BendGrid bend_{};
+  std::unique_ptr<recon::Projector> proj_;
+  std::array<std::vector<float>, kSlots> slots_;
+  std::array<std::vector<float>, 3> D_;
+  Volume warped_;
+  ProjectionStack model_;  ///< after cost(): the weighted residual W (P f - y)
+  int last_ = -1;
+  std::vector<float> last_phi_;
+  PartTimes times_;
+};
+
+}  // namespace
+
+std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, double s2y, bool offset) {
+  if (!offset || !(s22 > 0)) {
+    if (s11 > 0 && std::isfinite(s1y / s11)) return {s1y / s11, 0.0};
+    return {1.0, 0.0};
+  }
+  const double det = s11 * s22 - s12 * s12;
+  if (!(det > 1e-12 * s11 * s22)) return s11 > 0 ? std::array<double, 2>{s1y / s11, 0.0} : std::array<double, 2>{1.0, 0.0};
+  const double a = (s22 * s1y - s12 * s2y) / det, b = (s11 * s2y - s12 * s1y) / det;
+  if (!std::isfinite(a) || !std::isfinite(b) || !(a > 0)) return {1.0, 0.0};
+  return {a, b};
+}
+
+std::unique_ptr<Engine> make_cpu_engine(const LevelProblem& p) { return std::make_unique<CpuEngine>(p); }
+
+}  // namespace ct4d::restore::detail

@@ -1,0 +1,522 @@
+// The CUDA engine: everything of a level on the card (prior, warped image, field, views,
+// weights, residual, the B-spline tables and intermediates, the solver's coefficient
+// slots); the projector pair on device buffers (recon::DeviceProjector). Per solver call
+// only scalars cross the bus. Reductions are per block into partial sums, then one block
+// (deterministic, no global atomics); the B-spline transpose gathers per control plane.
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <vector>
+
+#include "cuda_common.cuh"  // recon's RAII device buffers, streams, events and error mapping
+#include "ct4d/recon_device.hpp"
+#include "engine.hpp"
+#include "pointwise.hpp"
+
+namespace ct4d::restore::detail {
+
+namespace {
+
+using recon::cuda::check;
+using recon::cuda::check_launch;
+using recon::cuda::DeviceBuffer;
+using recon::cuda::Event;
+using recon::cuda::Stream;
+
+constexpr int kThreads = 256;
+constexpr int kPartials = 1024;  ///< blocks of a reduction's first pass
+
+inline unsigned blocks_for(std::size_t n) {
+  return static_cast<unsigned>(std::max<std::size_t>(1, std::min<std::size_t>((n + kThreads - 1) / kThreads, 1u << 20)));
+}
+
+/// One axis's B-spline tables on the device.
+struct AxisTables {
+  DeviceBuffer<int> base, lo, hi;
+  DeviceBuffer<float> w;
+};
+
+struct AxisView {
+  const int* base;
+  const float* w;
+  const int* lo;
+  const int* hi;
+};
+
+/// Block sum (or max) of per-thread doubles into out[blockIdx.x].
+template <bool Max>
+__device__ inline void block_reduce(double v, double* out) {
+  __shared__ double sh[kThreads];
+  sh[threadIdx.x] = v;
+  __syncthreads();
+  for (int s = kThreads / 2; s > 0; s >>= 1) {
+    if (static_cast<int>(threadIdx.x) < s) sh[threadIdx.x] = Max ? fmax(sh[threadIdx.x], sh[threadIdx.x + s]) : sh[threadIdx.x] + sh[threadIdx.x + s];
+    __syncthreads();
+  }
+  if (threadIdx.x == 0) out[blockIdx.x] = sh[0];
+}
+
+template <bool Max, typename F>
+__global__ void partial_kernel(long n, F f, double* part) {
+  double acc = 0;
+  for (long q = blockIdx.x * static_cast<long>(blockDim.x) + threadIdx.x; q < n; q += static_cast<long>(gridDim.x) * blockDim.x) {
+    const double v = f(q);
+    acc = Max ? fmax(acc, v) : acc + v;
+  }
+  block_reduce<Max>(acc, part);
+}
+
+template <bool Max>
+__global__ void final_kernel(const double* part, int n, double* out) {
+  double acc = 0;
+  for (int q = threadIdx.x; q < n; q += blockDim.x) acc = Max ? fmax(acc, part[q]) : acc + part[q];
+  block_reduce<Max>(acc, out);
+}
+
+// --- B-spline evaluation (x, y stages) and the fused z stage + warp ------------------------
+
+/// A[c][(qz * cy + qy) * nx + i] = sum_l wx(i, l) phi_c[base(i) + l, qy, qz]
+__global__ void bs_eval_x(const float* __restrict__ phi, float* __restrict__ A, AxisView X, int nx, int cx, int cy, int cz) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int r = blockIdx.y;  // qy + cy * qz
+  const int c = blockIdx.z;
+  if (i >= nx) return;
+  const float* row = phi + static_cast<size_t>(c) * cx * cy * cz + static_cast<size_t>(r) * cx + X.base[i];
+  const float* w = X.w + 4 * i;
+  A[(static_cast<size_t>(c) * cy * cz + r) * nx + i] = w[0] * row[0] + w[1] * row[1] + w[2] * row[2] + w[3] * row[3];
+}
+
+/// Bq[c][(qz * ny + j) * nx + i] = sum_m wy(j, m) A[c][(qz * cy + base(j) + m) * nx + i]
+__global__ void bs_eval_y(const float* __restrict__ A, float* __restrict__ Bq, AxisView Y, int nx, int ny, int cy, int cz) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y;
+  const int qz = blockIdx.z % cz, c = blockIdx.z / cz;
+  if (i >= nx) return;
+  const float* w = Y.w + 4 * j;
+  const size_t pl = static_cast<size_t>(nx);
+  const float* a = A + (static_cast<size_t>(c) * cy * cz + static_cast<size_t>(qz) * cy + Y.base[j]) * pl + i;
+  Bq[((static_cast<size_t>(c) * cz + qz) * ny + j) * pl + i] = w[0] * a[0] + w[1] * a[pl] + w[2] * a[2 * pl] + w[3] * a[3 * pl];
+}
+
+/// D = sum_n wz(k, n) Bq[base(k) + n] per voxel, then f = prior(x + D).
+__global__ void bs_eval_z_warp(const float* __restrict__ Bq, AxisView Z, Dims d, int cz, const float* __restrict__ prior,
+                               float* __restrict__ f, float* __restrict__ Dx, float* __restrict__ Dy, float* __restrict__ Dz) {
+  const size_t plane = static_cast<size_t>(d.nx) * d.ny;
+  const size_t n = plane * d.nz;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
+    const int k = static_cast<int>(q / plane);
+    const size_t ij = q % plane;
+    const float* w = Z.w + 4 * k;
+    const size_t b = static_cast<size_t>(Z.base[k]) * plane + ij;
+    float D[3];
+#pragma unroll
+    for (int c = 0; c < 3; ++c) {
+      const float* p = Bq + static_cast<size_t>(c) * cz * plane + b;
+      D[c] = w[0] * p[0] + w[1] * p[plane] + w[2] * p[2 * plane] + w[3] * p[3 * plane];
+    }
+    Dx[q] = D[0];
+    Dy[q] = D[1];
+    Dz[q] = D[2];
+    const int i = static_cast<int>(ij % d.nx), j = static_cast<int>(ij / d.nx);
+    f[q] = sample(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz);
+  }
+}
+
+// --- residual, TV, the chain rule ---------------------------------------------------------
+
+__global__ void residual_kernel(float* __restrict__ model, const float* __restrict__ y, const float* __restrict__ w, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    model[q] = w[q] * (model[q] - y[q]);
+}
+
+/// adj = wd2 * adj + wtv * dTV/df
+__global__ void combine_kernel(float* __restrict__ adj, const float* __restrict__ f, Dims d, float wd2, float wtv, float eta) {
+  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
+    float v = wd2 * adj[q];
+    if (wtv != 0.f) {
+      const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
+      v += wtv * tv_gradient(f, d, i, j, k, eta);
+    }
+    adj[q] = v;
+  }
+}
+
+/// G_c = dE/df * d prior(x + D) / dD_c
+__global__ void chain_kernel(const float* __restrict__ adj, const float* __restrict__ prior, Dims d, const float* __restrict__ Dx,
+                             const float* __restrict__ Dy, const float* __restrict__ Dz, float* __restrict__ Gx,
+                             float* __restrict__ Gy, float* __restrict__ Gz) {
+  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
+    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
+    float g[3];
+    warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
+    const float s = adj[q];
+    Gx[q] = s * g[0];
+    Gy[q] = s * g[1];
+    Gz[q] = s * g[2];
+  }
+}
+
+// --- the B-spline transpose: gathers, one output element per thread ------------------------
+
+/// Bq[c][qz][j][i] = sum over k in qz's support of wz(k, qz) G_c[k][j][i]
+__global__ void bs_adj_z(const float* __restrict__ Gx, const float* __restrict__ Gy, const float* __restrict__ Gz, float* __restrict__ Bq,
+                         AxisView Z, int nx, int ny, int cz) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y;
+  const int qz = blockIdx.z;
+  if (i >= nx) return;
+  const size_t plane = static_cast<size_t>(nx) * ny, ij = static_cast<size_t>(j) * nx + i;
+  double s0 = 0, s1 = 0, s2 = 0;
+  for (int k = Z.lo[qz]; k < Z.hi[qz]; ++k) {
+    const float w = Z.w[4 * k + (qz - Z.base[k])];
+    const size_t q = static_cast<size_t>(k) * plane + ij;
+    s0 += w * Gx[q];
+    s1 += w * Gy[q];
+    s2 += w * Gz[q];
+  }
+  const size_t o = static_cast<size_t>(qz) * plane + ij, cs = static_cast<size_t>(cz) * plane;
+  Bq[o] = static_cast<float>(s0);
+  Bq[cs + o] = static_cast<float>(s1);
+  Bq[2 * cs + o] = static_cast<float>(s2);
+}
+
+/// A[c][qz][qy][i] = sum over j in qy's support of wy(j, qy) Bq[c][qz][j][i]
+__global__ void bs_adj_y(const float* __restrict__ Bq, float* __restrict__ A, AxisView Y, int nx, int ny, int cy, int cz) {
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int qy = blockIdx.y;
+  const int qz = blockIdx.z % cz, c = blockIdx.z / cz;
+  if (i >= nx) return;
+  const float* src = Bq + ((static_cast<size_t>(c) * cz + qz) * ny) * nx + i;
+  double s = 0;
+  for (int j = Y.lo[qy]; j < Y.hi[qy]; ++j) s += Y.w[4 * j + (qy - Y.base[j])] * src[static_cast<size_t>(j) * nx];
+  A[((static_cast<size_t>(c) * cz + qz) * cy + qy) * nx + i] = static_cast<float>(s);
+}
+
+/// grad[c][qz][qy][qx] = sum over i in qx's support of wx(i, qx) A[c][qz][qy][i]
+__global__ void bs_adj_x(const float* __restrict__ A, float* __restrict__ grad, AxisView X, int nx, int cx, int rows) {
+  const int qx = blockIdx.x * blockDim.x + threadIdx.x;
+  const int r = blockIdx.y;  // c * cy * cz + qz * cy + qy
+  if (qx >= cx || r >= rows) return;
+  const float* src = A + static_cast<size_t>(r) * nx;
+  double s = 0;
+  for (int i = X.lo[qx]; i < X.hi[qx]; ++i) s += X.w[4 * i + (qx - X.base[i])] * src[i];
+  grad[static_cast<size_t>(r) * cx + qx] = static_cast<float>(s);
+}
+
+__global__ void bending_gradient_kernel(const float* __restrict__ phi, float* __restrict__ grad, BendGrid g, double s) {
+  const long np = static_cast<long>(g.n[0]) * g.n[1] * g.n[2];
+  for (long q = blockIdx.x * static_cast<long>(blockDim.x) + threadIdx.x; q < 3 * np; q += static_cast<long>(gridDim.x) * blockDim.x) {
+    const long c = q / np, p = q % np;
+    const int x = static_cast<int>(p % g.n[0]), y = static_cast<int>((p / g.n[0]) % g.n[1]), z = static_cast<int>(p / (static_cast<long>(g.n[0]) * g.n[1]));
+    grad[q] += static_cast<float>(s * bend_gradient_at(g, phi + c * np, x, y, z));
+  }
+}
+
+// --- vectors -------------------------------------------------------------------------------
+
+__global__ void add_scaled_kernel(float* __restrict__ dst, const float* __restrict__ a, double s, const float* __restrict__ x, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    dst[q] = static_cast<float>(a[q] + s * x[q]);
+}
+
+__global__ void direction_kernel(float* __restrict__ d, const float* __restrict__ g, double beta, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    d[q] = static_cast<float>(-g[q] + beta * d[q]);
+}
+
+__global__ void affine_kernel(float* __restrict__ v, float a, float b, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    v[q] = a * v[q] + b;
+}
+
+__global__ void fill_kernel(float* __restrict__ v, float x, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) v[q] = x;
+}
+
+// Per-element terms of the reductions (functors: no extended lambdas needed).
+struct WeightedProduct {
+  const float *w, *a, *b;
+  __device__ double operator()(long i) const { return double(w[i]) * a[i] * b[i]; }
+};
+struct Product {
+  const float *a, *b;
+  __device__ double operator()(long i) const { return double(a[i]) * b[i]; }
+};
+struct Magnitude {
+  const float* a;
+  __device__ double operator()(long i) const { return fabs(double(a[i])); }
+};
+struct TvTerm {
+  const float* f;
+  Dims d;
+  float eta;
+  __device__ double operator()(long q) const {
+    const long plane = static_cast<long>(d.nx) * d.ny;
+    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
+    return double(tv_term(f, d, i, j, k, eta));
+  }
+};
+struct BendTerm {
+  const float* phi;
+  BendGrid g;
+  long np;
+  __device__ double operator()(long q) const {
+    const long c = q / np, p = q % np;
+    const int x = static_cast<int>(p % g.n[0]), y = static_cast<int>((p / g.n[0]) % g.n[1]),
+              z = static_cast<int>(p / (static_cast<long>(g.n[0]) * g.n[1]));
+    return bend_energy_at(g, phi + c * np, x, y, z);
+  }
+};
+
+template <typename T>
+DeviceBuffer<T> to_device(const std::vector<T>& h, const char* what, cudaStream_t st) {
+  DeviceBuffer<T> d(std::max<std::size_t>(1, h.size()), what);
+  if (!h.empty()) check(cudaMemcpyAsync(d.get(), h.data(), h.size() * sizeof(T), cudaMemcpyHostToDevice, st), what);
+  return d;
+}
+
+class CudaEngine final : public Engine {
+ public:
+  CudaEngine(const LevelProblem& p, int device) : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
+    check(cudaSetDevice(device), "set device");
+    grid_ = p.prior;
+    grid_.data.clear();
+    grid_.data.shrink_to_fit();
+    d_ = {static_cast<int>(p.prior.size[0]), static_cast<int>(p.prior.size[1]), static_cast<int>(p.prior.size[2]),
+          static_cast<float>(p.prior.spacing_mm[0]), static_cast<float>(p.prior.spacing_mm[1]), static_cast<float>(p.prior.spacing_mm[2])};
+    geometry_ = p.views.geometry;
+    nvox_ = p.prior.voxel_count();
+    npix_ = p.views.data.size();
+    double smin = std::min({p.prior.spacing_mm[0], p.prior.spacing_mm[1], p.prior.spacing_mm[2]});
+    proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.prior, p.step_fraction * smin, device);
+    const cudaStream_t st = stream_.get();
+    prior_ = DeviceBuffer<float>(nvox_, "restore prior");
+    check(cudaMemcpyAsync(prior_.get(), p.prior.data.data(), nvox_ * 4, cudaMemcpyHostToDevice, st), "upload prior");
+    f_ = DeviceBuffer<float>(nvox_, "restore warped prior");
+    adj_ = DeviceBuffer<float>(nvox_, "restore adjoint");
+    for (auto& b : D_) b = DeviceBuffer<float>(nvox_, "restore field");
+    for (auto& b : G_) b = DeviceBuffer<float>(nvox_, "restore field gradient");
+    y_ = DeviceBuffer<float>(npix_, "restore views");
+    check(cudaMemcpyAsync(y_.get(), p.views.data.data(), npix_ * 4, cudaMemcpyHostToDevice, st), "upload views");
+    w_ = to_device(p.weights, "restore data weights", st);
+    model_ = DeviceBuffer<float>(npix_, "restore residual");
+    for (int a = 0; a < 3; ++a) {
+      tab_[a].base = to_device(g_.axis[a].base, "restore basis", st);
+      tab_[a].w = to_device(g_.axis[a].w, "restore basis", st);
+      tab_[a].lo = to_device(g_.axis[a].lo, "restore basis", st);
+      tab_[a].hi = to_device(g_.axis[a].hi, "restore basis", st);
+    }
+    const size_t nx = static_cast<size_t>(d_.nx), ny = static_cast<size_t>(d_.ny);
+    A_ = DeviceBuffer<float>(3 * nx * g_.n[1] * g_.n[2], "restore B-spline intermediate");
+    Bq_ = DeviceBuffer<float>(3 * nx * ny * g_.n[2], "restore B-spline intermediate");
+    for (auto& s : slots_) s = DeviceBuffer<float>(g_.coefficients(), "restore coefficients");
+    last_phi_ = DeviceBuffer<float>(g_.coefficients(), "restore coefficients");
+    part_ = DeviceBuffer<double>(kPartials, "restore reduction");
+    scalar_ = DeviceBuffer<double>(1, "restore reduction");
+    bend_ = BendGrid{{g_.n[0], g_.n[1], g_.n[2]},
+                     {static_cast<float>(1 / g_.h_mm[0]), static_cast<float>(1 / g_.h_mm[1]), static_cast<float>(1 / g_.h_mm[2])},
+                     {static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[1])), static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[2])),
+                      static_cast<float>(1 / std::sqrt(g_.h_mm[1] * g_.h_mm[2]))}};
+    for (int s = 0; s < kSlots; ++s) zero(s);
+    stream_.sync("restore setup");
+  }
+
+  Device device() const override { return Device::Cuda; }
+  std::size_t size() const override { return g_.coefficients(); }
+
+  std::array<double, 2> fit_intensity(bool offset) override {
+    set();
+    const cudaStream_t st = stream_.get();
+    DeviceBuffer<float> q1(npix_, "restore intensity fit"), q2(npix_, "restore intensity fit");
+    proj_->forward(prior_.get(), q1.get(), st);
+    fill_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(f_.get(), 1.f, nvox_);
+    check_launch("fill");
+    proj_->forward(f_.get(), q2.get(), st);
+    const float *a = q1.get(), *b = q2.get(), *y = y_.get(), *w = w_.get();
+    const double s11 = sum(WeightedProduct{w, a, a}, npix_), s12 = sum(WeightedProduct{w, a, b}, npix_),
+                 s22 = sum(WeightedProduct{w, b, b}, npix_), s1y = sum(WeightedProduct{w, a, y}, npix_),
+                 s2y = sum(WeightedProduct{w, b, y}, npix_);
+    return solve_map(s11, s12, s22, s1y, s2y, offset);
+  }
+
+  void map_intensity(double a, double b) override {
+    set();
+    affine_kernel<<<blocks_for(nvox_), kThreads, 0, stream_.get()>>>(prior_.get(), static_cast<float>(a), static_cast<float>(b), nvox_);
+    check_launch("intensity map");
+  }
+
+  void upload(int s, const std::vector<float>& h) override {
+    if (h.size() != size()) throw InvalidArgument("restore: coefficient vector of the wrong size");
+    set();
+    check(cudaMemcpyAsync(slots_[s].get(), h.data(), h.size() * 4, cudaMemcpyHostToDevice, stream_.get()), "upload coefficients");
+    stream_.sync("upload coefficients");
+  }
+  std::vector<float> download(int s) override {
+    set();
+    std::vector<float> h(size());
+    check(cudaMemcpyAsync(h.data(), slots_[s].get(), h.size() * 4, cudaMemcpyDeviceToHost, stream_.get()), "download coefficients");
+    stream_.sync("download coefficients");
+    return h;
+  }
+  void zero(int s) override { check(cudaMemsetAsync(slots_[s].get(), 0, size() * 4, stream_.get()), "zero coefficients"); }
+  void copy(int d, int s) override {
+    check(cudaMemcpyAsync(slots_[d].get(), slots_[s].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "copy coefficients");
+  }
+  double dot(int a, int b) override {
+    return sum(Product{slots_[a].get(), slots_[b].get()}, size());
+  }
+  double max_abs(int a) override {
+    return reduce<true>(Magnitude{slots_[a].get()}, size());
+  }
+  void axpy(double s, int x, int y) override { add_scaled(y, y, s, x); }
+  void add_scaled(int d, int a, double s, int x) override {
+    add_scaled_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[a].get(), s, slots_[x].get(), size());
+    check_launch("add scaled");
+  }
+  void direction_update(int d, int g, double beta) override {
+    direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
+    check_launch("direction");
+  }
+
+  Terms cost(int slot, bool tv, bool bending) override {
+    set();
+    const cudaStream_t st = stream_.get();
+    Terms t;
+    Event e0, e1, e2, e3, e4;
+    e0.record(st);
+    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
+    bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(slots_[slot].get(), A_.get(), view(0), d_.nx, cx, cy, cz);
+    check_launch("B-spline x");
+    bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
+    check_launch("B-spline y");
+    e1.record(st);
+    bs_eval_z_warp<<<blocks_for(nvox_), kThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
+                                                          D_[2].get());
+    check_launch("warp");
+    e2.record(st);
+    proj_->forward(f_.get(), model_.get(), st);
+    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
+    check_launch("residual");
+    t.data = sum(Product{model_.get(), model_.get()}, npix_);
+    e3.record(st);
+    if (tv) t.tv = sum(TvTerm{f_.get(), d_, eta_}, nvox_);
+    e4.record(st);
+    if (bending) t.bending = sum(BendTerm{slots_[slot].get(), bend_, static_cast<long>(g_.points())}, 3 * g_.points()) / bend_count(bend_);
+    check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, st), "keep coefficients");
+    times_.bspline += Event::ms(e0, e1) * 1e-3;
+    times_.warp += Event::ms(e1, e2) * 1e-3;
+    times_.forward += Event::ms(e2, e3) * 1e-3;
+    times_.tv += Event::ms(e3, e4) * 1e-3;
+    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
+    return t;
+  }
+
+  void gradient(const Weights& w, int out) override {
+    set();
+    const cudaStream_t st = stream_.get();
+    Event e0, e1, e2, e3, e4;
+    e0.record(st);
+    proj_->back(model_.get(), adj_.get(), st);
+    e1.record(st);
+    combine_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
+                                                          eta_);
+    check_launch("combine");
+    e2.record(st);
+    chain_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(), G_[0].get(),
+                                                        G_[1].get(), G_[2].get());
+    check_launch("chain rule");
+    e3.record(st);
+    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
+    bs_adj_z<<<dim3((d_.nx + 127) / 128, d_.ny, cz), 128, 0, st>>>(G_[0].get(), G_[1].get(), G_[2].get(), Bq_.get(), view(2), d_.nx, d_.ny, cz);
+    check_launch("B-spline transpose z");
+    bs_adj_y<<<dim3((d_.nx + 127) / 128, cy, 3 * cz), 128, 0, st>>>(Bq_.get(), A_.get(), view(1), d_.nx, d_.ny, cy, cz);
+    check_launch("B-spline transpose y");
+    const int rows = 3 * cy * cz;
+    bs_adj_x<<<dim3((cx + 63) / 64, rows), 64, 0, st>>>(A_.get(), slots_[out].get(), view(0), d_.nx, cx, rows);
+    check_launch("B-spline transpose x");
+    if (w.bending != 0) {
+      bending_gradient_kernel<<<blocks_for(3 * g_.points()), kThreads, 0, st>>>(last_phi_.get(), slots_[out].get(), bend_,
+                                                                                w.bending / bend_count(bend_));
+      check_launch("bending gradient");
+    }
+    e4.record(st);
+    times_.adjoint += Event::ms(e0, e1) * 1e-3;
+    times_.tv += Event::ms(e1, e2) * 1e-3;
+    times_.warp += Event::ms(e2, e3) * 1e-3;
+    times_.bspline += Event::ms(e3, e4) * 1e-3;
+  }
+
+  Volume warped() override {
+    set();
+    Volume v = grid_;
+    v.data.resize(nvox_);
+    check(cudaMemcpyAsync(v.data.data(), f_.get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download restored volume");
+    stream_.sync("download restored volume");
+    return v;
+  }
+  std::vector<float> field() override {
+    set();
+    std::vector<float> planar(3 * nvox_), out(3 * nvox_);
+    for (int c = 0; c < 3; ++c)
+      check(cudaMemcpyAsync(planar.data() + c * nvox_, D_[c].get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download field");
+    stream_.sync("download field");
+    for (std::size_t q = 0; q < nvox_; ++q)
+      for (int c = 0; c < 3; ++c) out[3 * q + c] = planar[c * nvox_ + q];
+    return out;
+  }
+  const PartTimes& times() const override { return times_; }
+
+ private:
+  void set() const { check(cudaSetDevice(device_), "set device"); }
+  AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
+  template <bool Max, typename F>
+  double reduce(F f, std::size_t n) {
+    const cudaStream_t st = stream_.get();
+    const unsigned nb = std::min<unsigned>(kPartials, blocks_for(n));
+    partial_kernel<Max><<<nb, kThreads, 0, st>>>(static_cast<long>(n), f, part_.get());
+    check_launch("reduction");
+    final_kernel<Max><<<1, kThreads, 0, st>>>(part_.get(), static_cast<int>(nb), scalar_.get());
+    check_launch("reduction");
+    double h = 0;
+    check(cudaMemcpyAsync(&h, scalar_.get(), sizeof(double), cudaMemcpyDeviceToHost, st), "reduction result");
+    stream_.sync("reduction");
+    return h;
+  }
+  template <typename F>
+  double sum(F f, std::size_t n) {
+    return reduce<false>(f, n);
+  }
+
+  int device_;
+  ControlGrid g_;
+  float eta_;
+  Volume grid_;
+  Dims d_{};
+  ScanGeometry geometry_;
+  std::size_t nvox_ = 0, npix_ = 0;
+  Stream stream_;
+  std::unique_ptr<recon::DeviceProjector> proj_;
+  DeviceBuffer<float> prior_, f_, adj_, y_, w_, model_, A_, Bq_, last_phi_;
+  std::array<DeviceBuffer<float>, 3> D_, G_;
+  std::array<AxisTables, 3> tab_;
+  std::array<DeviceBuffer<float>, kSlots> slots_;
+  DeviceBuffer<double> part_, scalar_;
+  BendGrid bend_{};
+  PartTimes times_;
+};
+
+}  // namespace
+
+std::unique_ptr<Engine> make_cuda_engine(const LevelProblem& p, int device_index) {
+  const CudaInfo ci = cuda_info();
+  if (!ci.available) throw DeviceError("restore: no CUDA device answers: " + ci.reason);
+  if (device_index >= ci.device_count)
+    throw DeviceError("restore: CUDA device " + std::to_string(device_index) + " does not exist (" + std::to_string(ci.device_count) +
+                      " found)");
+  return std::make_unique<CudaEngine>(p, device_index);
+}
+
+}  // namespace ct4d::restore::detail

@@ -1,0 +1,149 @@
+#pragma once
+/// @file pointwise.hpp
+/// Per-voxel arithmetic shared by the CPU and CUDA engines (host and device code):
+/// trilinear sampling with clamped borders, the prior's central-difference gradient and
+/// the TV_eta terms.
+
+#include "bending.hpp"
+
+namespace ct4d::restore::detail {
+
+struct Dims {
+  int nx, ny, nz;
+  float sx, sy, sz;  ///< spacing (mm)
+};
+
+CT4D_RESTORE_HD inline long vindex(const Dims& d, int i, int j, int k) {
+  return i + static_cast<long>(d.nx) * (j + static_cast<long>(d.ny) * k);
+}
+
+CT4D_RESTORE_HD inline float clampf(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
+
+/// Trilinear value of v at continuous index (x, y, z), each clamped to [0, n - 1] (the
+/// border voxels extend outward: a body that goes on past the slab stays there).
+CT4D_RESTORE_HD inline float sample(const float* v, const Dims& d, float x, float y, float z) {
+  x = clampf(x, 0.f, static_cast<float>(d.nx - 1));
+  y = clampf(y, 0.f, static_cast<float>(d.ny - 1));
+  z = clampf(z, 0.f, static_cast<float>(d.nz - 1));
+  int i = static_cast<int>(x), j = static_cast<int>(y), k = static_cast<int>(z);
+  if (i > d.nx - 2) i = d.nx > 1 ? d.nx - 2 : 0;
+  if (j > d.ny - 2) j = d.ny > 1 ? d.ny - 2 : 0;
+  if (k > d.nz - 2) k = d.nz > 1 ? d.nz - 2 : 0;
+  const float a = x - i, b = y - j, c = z - k;
+  const int di = d.nx > 1 ? 1 : 0;
+  const long sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? static_cast<long>(d.nx) * d.ny : 0;
+  const float* p = v + vindex(d, i, j, k);
+  const float c00 = p[0] + a * (p[di] - p[0]);
+  const float c01 = p[sy] + a * (p[sy + di] - p[sy]);
+  const float c10 = p[sz] + a * (p[sz + di] - p[sz]);
+  const float c11 = p[sz + sy] + a * (p[sz + sy + di] - p[sz + sy]);
+  const float c0 = c00 + b * (c01 - c00), c1 = c10 + b * (c11 - c10);
+  return c0 + c * (c1 - c0);
+}
+
+/// d sample(v, x, y, z) / d(x, y, z) per mm (the exact derivative of the trilinear
+/// interpolation; 0 along an axis where the position is clamped).
+CT4D_RESTORE_HD inline void sample_derivative(const float* v, const Dims& d, float x, float y, float z, float g[3]) {
+  const bool ox = x < 0.f || x > static_cast<float>(d.nx - 1), oy = y < 0.f || y > static_cast<float>(d.ny - 1),
+             oz = z < 0.f || z > static_cast<float>(d.nz - 1);
+  x = clampf(x, 0.f, static_cast<float>(d.nx - 1));
+  y = clampf(y, 0.f, static_cast<float>(d.ny - 1));
+  z = clampf(z, 0.f, static_cast<float>(d.nz - 1));
+  int i = static_cast<int>(x), j = static_cast<int>(y), k = static_cast<int>(z);
+  if (i > d.nx - 2) i = d.nx > 1 ? d.nx - 2 : 0;
+  if (j > d.ny - 2) j = d.ny > 1 ? d.ny - 2 : 0;
+  if (k > d.nz - 2) k = d.nz > 1 ? d.nz - 2 : 0;
+  const float a = x - i, b = y - j, c = z - k;
+  const int di = d.nx > 1 ? 1 : 0;
+  const long sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? static_cast<long>(d.nx) * d.ny : 0;
+  const float* p = v + vindex(d, i, j, k);
+  const float v000 = p[0], v100 = p[di], v010 = p[sy], v110 = p[sy + di];
+  const float v001 = p[sz], v101 = p[sz + di], v011 = p[sz + sy], v111 = p[sz + sy + di];
+  const float dx = (1 - b) * (1 - c) * (v100 - v000) + b * (1 - c) * (v110 - v010) + (1 - b) * c * (v101 - v001) + b * c * (v111 - v011);
+  const float dy = (1 - a) * (1 - c) * (v010 - v000) + a * (1 - c) * (v110 - v100) + (1 - a) * c * (v011 - v001) + a * c * (v111 - v101);
+  const float dz = (1 - a) * (1 - b) * (v001 - v000) + a * (1 - b) * (v101 - v100) + (1 - a) * b * (v011 - v010) + a * b * (v111 - v110);
+  g[0] = ox || d.nx < 2 ? 0.f : dx / d.sx;
+  g[1] = oy || d.ny < 2 ? 0.f : dy / d.sy;
+  g[2] = oz || d.nz < 2 ? 0.f : dz / d.sz;
+}
+
+/// The warp's derivative: d sample(v) / d(x, y, z) per mm, the exact derivative of the
+/// trilinear interpolation except on a grid plane (a fractional index of 0 along an axis,
+/// where every sample sits at D = 0), where the one-sided derivative is replaced by the
+/// mean of the two sides (the central difference). Finite differences of the cost see
+/// this derivative wherever a sample is off the grid planes.
+CT4D_RESTORE_HD inline void warp_derivative(const float* v, const Dims& d, float x, float y, float z, float g[3]) {
+  sample_derivative(v, d, x, y, z, g);
+  const float p[3] = {x, y, z};
+  const int n[3] = {d.nx, d.ny, d.nz};
+  for (int a = 0; a < 3; ++a) {
+    const float f = p[a] - floorf(p[a]);
+    if (f != 0.f || p[a] < 1.f || p[a] > static_cast<float>(n[a] - 2)) continue;
+    float q[3] = {x, y, z}, h[3];
+    q[a] -= 0.5f;
+    sample_derivative(v, d, q[0], q[1], q[2], h);
+    g[a] = 0.5f * (g[a] + h[a]);
+  }
+}
+
+/// True when the continuous index lies outside [0, n - 1] along axis a.
+CT4D_RESTORE_HD inline bool clamped(const Dims& d, int a, float x) {
+  const int n = a == 0 ? d.nx : (a == 1 ? d.ny : d.nz);
+  return x < 0.f || x > static_cast<float>(n - 1);
+}
+
+/// Central difference of v along axis `a` at voxel (i, j, k), per mm (one-sided at the
+/// border).
+CT4D_RESTORE_HD inline float central_difference(const float* v, const Dims& d, int i, int j, int k, int a) {
+  const int n = a == 0 ? d.nx : (a == 1 ? d.ny : d.nz);
+  const int q = a == 0 ? i : (a == 1 ? j : k);
+  const float s = a == 0 ? d.sx : (a == 1 ? d.sy : d.sz);
+  if (n < 2) return 0.f;
+  const long st = a == 0 ? 1 : (a == 1 ? static_cast<long>(d.nx) : static_cast<long>(d.nx) * d.ny);
+  const long c = vindex(d, i, j, k);
+  const int lo = q > 0 ? 1 : 0, hi = q < n - 1 ? 1 : 0;
+  return (v[c + hi * st] - v[c - lo * st]) / (static_cast<float>(lo + hi) * s);
+}
+
+/// The forward differences at (i, j, k), per mm (0 past the last voxel).
+CT4D_RESTORE_HD inline void forward_differences(const float* f, const Dims& d, int i, int j, int k, float g[3]) {
+  const long c = vindex(d, i, j, k);
+  const float v = f[c];
+  g[0] = i + 1 < d.nx ? (f[c + 1] - v) / d.sx : 0.f;
+  g[1] = j + 1 < d.ny ? (f[c + d.nx] - v) / d.sy : 0.f;
+  g[2] = k + 1 < d.nz ? (f[c + static_cast<long>(d.nx) * d.ny] - v) / d.sz : 0.f;
+}
+
+/// TV_eta term at a voxel: sqrt(|forward differences|^2 + eta).
+CT4D_RESTORE_HD inline float tv_term(const float* f, const Dims& d, int i, int j, int k, float eta) {
+  float g[3];
+  forward_differences(f, d, i, j, k, g);
+  return sqrtf(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + eta);
+}
+
+/// d(sum TV_eta) / d f at voxel (i, j, k): its own term and the terms of its three
+/// lower neighbours.
+CT4D_RESTORE_HD inline float tv_gradient(const float* f, const Dims& d, int i, int j, int k, float eta) {
+  float g[3];
+  forward_differences(f, d, i, j, k, g);
+  float out = 0.f;
+  {
+    const float t = sqrtf(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + eta);
+    if (i + 1 < d.nx) out -= g[0] / (d.sx * t);
+    if (j + 1 < d.ny) out -= g[1] / (d.sy * t);
+    if (k + 1 < d.nz) out -= g[2] / (d.sz * t);
+  }
+  const int lo[3][3] = {{i - 1, j, k}, {i, j - 1, k}, {i, j, k - 1}};
+  const float sp[3] = {d.sx, d.sy, d.sz};
+  for (int a = 0; a < 3; ++a) {
+    const int ii = lo[a][0], jj = lo[a][1], kk = lo[a][2];
+    if (ii < 0 || jj < 0 || kk < 0) continue;
+    float h[3];
+    forward_differences(f, d, ii, jj, kk, h);
+    const float t = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2] + eta);
+    out += h[a] / (sp[a] * t);
+  }
+  return out;
+}
+
+}  // namespace ct4d::restore::detail

@@ -1,0 +1,418 @@
+// The restore driver: input checks, data weights and noise floor, intensity map, the
+// coarse-to-fine levels over one engine per level, the final warp at full resolution.
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <sstream>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
+#include "engine.hpp"
+#include "solver.hpp"
+
+namespace ct4d::restore {
+
+namespace {
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+void require(bool ok, const char* key, double v, const char* what) {
+  if (!ok) {
+    std::ostringstream s;
+    s << v;
+    throw ConfigError(std::string("restore.") + key, s.str(), what);
+  }
+}
+
+}  // namespace
+
+Direction parse_direction(const std::string& s) {
+  if (s == "fr") return Direction::FletcherReeves;
+  if (s == "pr+") return Direction::PolakRibierePlus;
+  throw ConfigError("restore.direction", s, "expected fr or pr+");
+}
+std::string to_string(Direction d) { return d == Direction::FletcherReeves ? "fr" : "pr+"; }
+
+IntensityMap parse_intensity_map(const std::string& s) {
+  if (s == "off") return IntensityMap::Off;
+  if (s == "scale") return IntensityMap::Scale;
+  if (s == "scale-offset") return IntensityMap::ScaleOffset;
+  throw ConfigError("restore.intensity_map", s, "expected off, scale or scale-offset");
+}
+std::string to_string(IntensityMap m) {
+  switch (m) {
+    case IntensityMap::Off: return "off";
+    case IntensityMap::Scale: return "scale";
+    default: return "scale-offset";
+  }
+}
+
+std::string to_string(Termination t) {
+  switch (t) {
+    case Termination::DataFloor: return "data floor";
+    case Termination::GradientTolerance: return "gradient tolerance";
+    case Termination::CostChange: return "cost change";
+    case Termination::IterationLimit: return "iteration limit";
+    default: return "line search failed";
+  }
+}
+
+void RestoreOptions::validate() const {
+  for (std::size_t l = 0; l < levels.size(); ++l) {
+    const Level& v = levels[l];
+    require(v.control_spacing_mm > 0 && std::isfinite(v.control_spacing_mm), "levels.control_spacing_mm", v.control_spacing_mm,
+            "must be positive");
+    require(v.image_downsample == 1 || v.image_downsample == 2 || v.image_downsample == 4, "levels.image_downsample",
+            v.image_downsample, "must be 1, 2 or 4");
+    require(v.detector_binning >= 1 && v.detector_binning <= 8, "levels.detector_binning", v.detector_binning, "must be 1..8");
+    if (l > 0) {
+      const double r = levels[l - 1].control_spacing_mm / v.control_spacing_mm;
+      require(std::abs(r - 1) < 1e-9 || std::abs(r - 2) < 1e-9, "levels.control_spacing_mm", v.control_spacing_mm,
+              "each level's spacing must equal or halve the previous one's");
+    }
+  }
+  require(mu >= 0 && std::isfinite(mu), "mu", mu, "must be >= 0");
+  require(tv_eta > 0 && std::isfinite(tv_eta), "tv_eta", tv_eta, "must be > 0");
+  require(lambda >= 0 && std::isfinite(lambda), "lambda", lambda, "must be >= 0");
+  require(restart_every >= 0, "restart_every", restart_every, "must be >= 0");
+  require(max_iterations >= 0, "max_iterations", max_iterations, "must be >= 0");
+  require(gradient_tolerance >= 0, "gradient_tolerance", gradient_tolerance, "must be >= 0");
+  require(cost_tolerance >= 0, "cost_tolerance", cost_tolerance, "must be >= 0");
+  require(std::isfinite(data_floor_margin), "data_floor_margin", data_floor_margin, "must be finite");
+  require(initial_step_mm > 0 && std::isfinite(initial_step_mm), "initial_step_mm", initial_step_mm, "must be positive");
+  require(armijo_alpha > 0 && armijo_alpha < 0.5, "armijo_alpha", armijo_alpha, "must be in (0, 0.5)");
+  require(armijo_beta > 0 && armijo_beta < 1, "armijo_beta", armijo_beta, "must be in (0, 1)");
+  require(step_growth >= 1 && std::isfinite(step_growth), "step_growth", step_growth, "must be >= 1");
+  require(max_trials >= 1, "max_trials", max_trials, "must be >= 1");
+  require(step_fraction > 0 && step_fraction <= 4, "step_fraction", step_fraction, "must be in (0, 4]");
+  require(device_index >= 0, "device_index", device_index, "must be >= 0");
+}
+
+Volume downsample(const Volume& v, int f) {
+  if (f == 1) return v;
+  Volume o;
+  for (int a = 0; a < 3; ++a) {
+    o.size[a] = std::max<std::int64_t>(1, v.size[a] / f);
+    o.spacing_mm[a] = v.spacing_mm[a] * f;
+  }
+  o.direction = v.direction;
+  const double c = 0.5 * (f - 1);
+  o.origin_mm = v.world(c, c, c);
+  o.data.resize(o.voxel_count());
+  const double inv = 1.0 / (f * f * f);
+  parallel_for(o.size[2], [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t k = b; k < e; ++k)
+      for (std::int64_t j = 0; j < o.size[1]; ++j)
+        for (std::int64_t i = 0; i < o.size[0]; ++i) {
+          double s = 0;
+          for (int dk = 0; dk < f; ++dk)
+            for (int dj = 0; dj < f; ++dj)
+              for (int di = 0; di < f; ++di) {
+                const std::int64_t ii = std::min(v.size[0] - 1, i * f + di), jj = std::min(v.size[1] - 1, j * f + dj),
+                                   kk = std::min(v.size[2] - 1, k * f + dk);
+                s += v.at(ii, jj, kk);
+              }
+          o.at(i, j, k) = static_cast<float>(s * inv);
+        }
+  });
+  return o;
+}
+
+ProjectionStack bin_views(const ProjectionStack& p, int b) {
+  if (b == 1) return p;
+  ProjectionStack o;
+  o.geometry = p.geometry;
+  o.time_s = p.time_s;
+  DetectorGrid& d = o.geometry.detector;
+  const DetectorGrid& s = p.geometry.detector;
+  d.nu = std::max<std::int64_t>(1, s.nu / b);
+  d.nv = std::max<std::int64_t>(1, s.nv / b);
+  d.spacing_u_mm = s.spacing_u_mm * b;
+  d.spacing_v_mm = s.spacing_v_mm * b;
+  d.origin_u_mm = s.origin_u_mm + 0.5 * (b - 1) * s.spacing_u_mm;
+  d.origin_v_mm = s.origin_v_mm + 0.5 * (b - 1) * s.spacing_v_mm;
+  o.data.resize(static_cast<std::size_t>(d.nu * d.nv * p.count()));
+  parallel_for(p.count() * d.nv, [&](std::int64_t lo, std::int64_t hi) {
+    for (std::int64_t t = lo; t < hi; ++t) {
+      const std::int64_t v = t / d.nv, j = t % d.nv;
+      const float* in = p.view(v);
+      for (std::int64_t i = 0; i < d.nu; ++i) {
+        double sum = 0;
+        int n = 0;
+        for (int dj = 0; dj < b; ++dj)
+          for (int di = 0; di < b; ++di) {
+            const std::int64_t ii = std::min(s.nu - 1, i * b + di), jj = std::min(s.nv - 1, j * b + dj);
+            const float x = in[ii + s.nu * jj];
+            if (std::isfinite(x)) sum += x, ++n;
+          }
+        o.data[static_cast<std::size_t>(i + d.nu * t)] = n ? static_cast<float>(sum / n) : std::numeric_limits<float>::quiet_NaN();
+      }
+    }
+  });
+  return o;
+}
+
+std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& n, double h_mm, const std::vector<float>& coef) {
+  const detail::ControlGrid g = detail::make_control_grid(grid, h_mm, {0, 0, 0}, n);
+  if (coef.size() != g.coefficients()) throw InvalidArgument("evaluate_field: coefficient count does not match the control grid");
+  std::vector<float> planar[3];
+  for (auto& p : planar) p.resize(grid.voxel_count());
+  float* out[3] = {planar[0].data(), planar[1].data(), planar[2].data()};
+  detail::bspline_eval_cpu(g, coef.data(), out);
+  std::vector<float> f(3 * grid.voxel_count());
+  for (std::size_t q = 0; q < grid.voxel_count(); ++q)
+    for (int c = 0; c < 3; ++c) f[3 * q + c] = planar[c][q];
+  return f;
+}
+
+namespace detail {
+
+std::vector<float> data_weights(const ProjectionStack& views, const Volume& grid, std::int64_t* used) {
+  // The index axis that runs along the rotation axis (patient z for every orientation).
+  int axial = 2;
+  double best = -1;
+  for (int a = 0; a < 3; ++a) {
+    const double c = std::abs(grid.direction[6 + a]);  // z row of column a
+    if (c > best) best = c, axial = a;
+  }
+  const auto vv = views.geometry.vectors();
+  const std::int64_t nu = views.nu(), nv = views.nv(), P = views.count();
+  std::vector<float> w(static_cast<std::size_t>(nu * nv * P), 0.f);
+  std::vector<std::int64_t> count(static_cast<std::size_t>(P), 0);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p) {
+      const ViewVectors& v = vv[static_cast<std::size_t>(p)];
+      const Vec3 s = grid.continuous_index(v.source_mm);
+      std::int64_t c = 0;
+      for (std::int64_t j = 0; j < nv; ++j)
+        for (std::int64_t i = 0; i < nu; ++i) {
+          Vec3 q_mm;
+          for (int a = 0; a < 3; ++a) q_mm[a] = v.det_origin_mm[a] + i * v.det_u_mm[a] + j * v.det_v_mm[a];
+          const Vec3 q = grid.continuous_index(q_mm);
+          double t0 = 0, t1 = 1;
+          int f0 = -1, f1 = -1;
+          bool hit = true;
+          for (int a = 0; a < 3 && hit; ++a) {
+            const double d = q[a] - s[a], lo = -0.5, hi = static_cast<double>(grid.size[a]) - 0.5;
+            if (std::abs(d) < 1e-12) {
+              if (s[a] < lo || s[a] > hi) hit = false;
+              continue;
+            }
+            double ta = (lo - s[a]) / d, tb = (hi - s[a]) / d;
+            if (ta > tb) std::swap(ta, tb);
+            if (ta > t0) t0 = ta, f0 = a;
+            if (tb < t1) t1 = tb, f1 = a;
+          }
+          const std::size_t idx = static_cast<std::size_t>(i + nu * (j + nv * p));
+          const float y = views.data[idx];
+          if (hit && t1 > t0 && f0 != axial && f1 != axial && std::isfinite(y)) {
+            w[idx] = 1.f;
+            ++c;
+          }
+        }
+      count[static_cast<std::size_t>(p)] = c;
+    }
+  });
+  if (used) {
+    *used = 0;
+    for (auto c : count) *used += c;
+  }
+  return w;
+}
+
+double noise_sigma(const ProjectionStack& views, const std::vector<float>& w) {
+  const std::int64_t nu = views.nu(), rows = views.nv() * views.count();
+  std::vector<float> e2;
+  const std::int64_t stride = std::max<std::int64_t>(1, rows * nu / 2000000);
+  for (std::int64_t r = 0; r < rows; r += 1) {
+    const float* y = views.data.data() + r * nu;
+    const float* wr = w.data() + r * nu;
+    for (std::int64_t i = 2 + (r % stride); i + 2 < nu; i += stride) {
+      if (wr[i - 2] == 0.f || wr[i - 1] == 0.f || wr[i] == 0.f || wr[i + 1] == 0.f || wr[i + 2] == 0.f) continue;
+      const float e = y[i - 2] - 4 * y[i - 1] + 6 * y[i] - 4 * y[i + 1] + y[i + 2];
+      e2.push_back(e * e);
+    }
+  }
+  if (e2.empty()) return 0;
+  std::nth_element(e2.begin(), e2.begin() + e2.size() / 2, e2.end());
+  // The fourth difference cancels a smooth signal up to its cubic term; for Gaussian
+  // noise e ~ N(0, 70 sigma^2), and the median of chi-square(1) is 0.454936.
+  return std::sqrt(e2[e2.size() / 2] / (70.0 * 0.454936));
+}
+
+}  // namespace detail
+
+namespace {
+
+struct LevelData {
+  detail::LevelProblem problem;
+  double floor = -1;  ///< data floor (raw) or -1
+  std::int64_t used = 0;
+  double sigma = 0;
+};
+
+LevelData build_level(const Volume& prior, const ProjectionStack& views, const Volume& full, const Level& lv, double h_mm,
+                      const RestoreOptions& o) {
+  LevelData d;
+  d.problem.prior = downsample(prior, lv.image_downsample);
+  d.problem.views = bin_views(views, lv.detector_binning);
+  d.problem.weights = detail::data_weights(d.problem.views, d.problem.prior, &d.used);
+  // Pixels left out carry no data: zero them so no NaN reaches an engine.
+  for (std::size_t i = 0; i < d.problem.weights.size(); ++i)
+    if (d.problem.weights[i] == 0.f) d.problem.views.data[i] = 0.f;
+  const int f = lv.image_downsample;
+  const double o_vox = -(f - 1) / (2.0 * f);
+  std::array<int, 3> n{};
+  for (int a = 0; a < 3; ++a) n[a] = detail::control_count(full.size[a], full.spacing_mm[a], h_mm);
+  d.problem.control = detail::make_control_grid(d.problem.prior, h_mm, {o_vox, o_vox, o_vox}, n);
+  d.problem.step_fraction = o.step_fraction;
+  d.problem.tv_eta = o.tv_eta;
+  d.sigma = detail::noise_sigma(d.problem.views, d.problem.weights);
+  if (o.data_floor_margin >= 0) d.floor = (1 + o.data_floor_margin) * d.sigma * d.sigma * static_cast<double>(d.used);
+  return d;
+}
+
+std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProblem& p, const RestoreOptions& o) {
+  return dev == Device::Cuda ? detail::make_cuda_engine(p, o.device_index) : detail::make_cpu_engine(p);
+}
+
+}  // namespace
+
+RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, const RestoreOptions& opt_in) {
+  const double t_start = now();
+  RestoreOptions opt = opt_in;
+  if (opt.levels.empty()) opt.levels = {Level{30, 1, 1}};
+  opt.validate();
+  prior_in.validate("restore prior");
+  views_in.validate("restore views");
+  if (views_in.count() < 1) throw InvalidArgument("restore: the phase has no views");
+  for (int a = 0; a < 3; ++a)
+    if (prior_in.size[a] < 2) throw InvalidArgument("restore: the prior needs at least 2 voxels along every axis");
+  RestoreResult res;
+  RestoreSummary& s = res.summary;
+  s.device = resolve_device(opt.device);
+
+  // Non-finite prior voxels would spread through the warp: count them, set them to 0.
+  Volume prior = prior_in;
+  std::int64_t bad = 0;
+  for (auto& v : prior.data)
+    if (!std::isfinite(v)) v = 0.f, ++bad;
+  if (bad) s.notes += std::to_string(bad) + " non-finite prior voxels set to 0; ";
+
+  // The full-resolution problem: the intensity map, the check at phi = 0, the final warp.
+  const double h_fine = opt.levels.back().control_spacing_mm;
+  LevelData full = build_level(prior, views_in, prior, Level{h_fine, 1, 1}, h_fine, opt);
+  s.rays_used = full.used;
+  s.rays_excluded = static_cast<std::int64_t>(full.problem.weights.size()) - full.used;
+  s.noise_sigma = full.sigma;
+  s.data_floor = full.floor;
+  if (full.used == 0) throw InvalidArgument("restore: no ray of the phase's views runs inside the volume through its side faces");
+  auto engine_full = make_engine(s.device, full.problem, opt);
+  if (opt.intensity != IntensityMap::Off) {
+    const auto ab = engine_full->fit_intensity(opt.intensity == IntensityMap::ScaleOffset);
+    s.intensity_scale = ab[0];
+    s.intensity_offset = ab[1];
+    engine_full->map_intensity(ab[0], ab[1]);
+    const float a = static_cast<float>(ab[0]), b = static_cast<float>(ab[1]);
+    for (auto& v : prior.data) v = a * v + b;
+  }
+  engine_full->zero(detail::kX);
+  const detail::Terms t0 = engine_full->cost(detail::kX, false, false);
+  ++s.cost_evaluations;
+  s.initial_data = t0.data;
+  s.seconds_setup = now() - t_start;
+
+  std::vector<float> coef;
+  std::array<int, 3> n_prev{};
+  bool done = full.floor >= 0 && t0.data <= full.floor;
+  if (done) {
+    s.termination = Termination::DataFloor;
+    s.notes += "the prior already meets the data floor; ";
+  }
+  for (std::size_t l = 0; l < opt.levels.size() && !done; ++l) {
+    const Level& lv = opt.levels[l];
+    const bool is_full = lv.image_downsample == 1 && lv.detector_binning == 1 && lv.control_spacing_mm == h_fine;
+    LevelData ld;
+    std::unique_ptr<detail::Engine> own;
+    detail::Engine* e = engine_full.get();
+    double floor = full.floor;
+    if (!is_full) {
+      ld = build_level(prior, views_in, prior, lv, lv.control_spacing_mm, opt);
+      own = make_engine(s.device, ld.problem, opt);
+      e = own.get();
+      floor = ld.floor;
+    }
+    const std::array<int, 3> n = is_full ? full.problem.control.n : ld.problem.control.n;
+    if (coef.empty()) coef.assign(3 * static_cast<std::size_t>(n[0]) * n[1] * n[2], 0.f);
+    else if (n != n_prev) coef = detail::refine(n_prev, coef, n);
+    n_prev = n;
+    // Normalisation at phi = 0 on this level's data.
+    e->zero(detail::kTrial);
+    const detail::Terms z = e->cost(detail::kTrial, opt.mu > 0, false);
+    ++s.cost_evaluations;
+    detail::Weights w;
+    w.data = 1.0 / std::max(z.data, 1e-30);
+    w.tv = z.tv > 0 ? opt.mu / z.tv : 0.0;
+    w.bending = opt.lambda;
+    e->upload(detail::kX, coef);
+    const detail::LevelOutcome oc = detail::solve_level(*e, opt, w, floor, static_cast<int>(l), s);
+    coef = e->download(detail::kX);
+    s.level_terminations.push_back(oc.termination);
+    s.level_iterations.push_back(oc.iterations);
+    s.level_coefficients.push_back(static_cast<int>(coef.size()));
+    s.termination = oc.termination;
+    const auto& pt = e->times();
+    if (own) {
+      s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
+          s.seconds_tv += pt.tv;
+    }
+  }
+
+  // The result at full resolution.
+  if (coef.empty()) coef.assign(full.problem.control.coefficients(), 0.f);
+  engine_full->upload(detail::kX, coef);
+  detail::Terms fin = engine_full->cost(detail::kX, false, false);
+  ++s.cost_evaluations;
+  if (!(fin.data <= s.initial_data)) {
+    // The deformation fits the full-resolution data worse than the prior itself (a coarse
+    // level that fitted its own discretisation): keep the prior.
+    s.notes += "the deformed prior fit the full-resolution views worse (" + std::to_string(fin.data) + " against " +
+               std::to_string(s.initial_data) + "): the prior is returned undeformed; ";
+    std::fill(coef.begin(), coef.end(), 0.f);
+    engine_full->upload(detail::kX, coef);
+    fin = engine_full->cost(detail::kX, false, false);
+    ++s.cost_evaluations;
+  }
+  s.final_data = fin.data;
+  res.volume = engine_full->warped();
+  std::int64_t nonfinite = 0;
+  for (auto& v : res.volume.data)
+    if (!std::isfinite(v)) v = 0.f, ++nonfinite;
+  if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
+  // The field along the index axes -> patient LPS.
+  std::vector<float> fi = engine_full->field();
+  res.displacement.resize(fi.size());
+  const Mat3& M = prior.direction;
+  double maxd = 0;
+  for (std::size_t q = 0; q < fi.size() / 3; ++q) {
+    double d2 = 0;
+    for (int r = 0; r < 3; ++r) {
+      const double v = M[3 * r] * fi[3 * q] + M[3 * r + 1] * fi[3 * q + 1] + M[3 * r + 2] * fi[3 * q + 2];
+      res.displacement[3 * q + r] = static_cast<float>(v);
+      d2 += v * v;
+    }
+    maxd = std::max(maxd, d2);
+  }
+  s.max_displacement_mm = std::sqrt(maxd);
+  res.coefficients = coef;
+  res.control_points = full.problem.control.n;
+  res.control_spacing_mm = h_fine;
+  const auto& pt = engine_full->times();
+  s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
+      s.seconds_tv += pt.tv;
+  s.seconds_total = now() - t_start;
+  s.seconds_solver = s.seconds_total - s.seconds_setup;
+  return res;
+}
+
+}  // namespace ct4d::restore

@@ -1,0 +1,302 @@
+// The restore on small analytic problems, over every backend: the gradient of the cost
+// against central finite differences, recovery of a known motion, a phase equal to the
+// prior, hard cases (few views, short arc, extreme weights, a flat prior, brighter data),
+// CPU against CUDA.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/recon.hpp"
+#include "ct4d/restore.hpp"
+#include "engine.hpp"
+#include "recon_test_util.hpp"
+#include "solver.hpp"
+
+namespace ct4d::restore::test {
+namespace {
+
+using recon::test::make_scan;
+using recon::test::ncc;
+using recon::test::rmse;
+
+/// A body with a lung-like cavity and a dense nodule inside it; `dz` moves the cavity's
+/// base and the nodule along z (mm), like breathing.
+phantom::AnalyticPhantom chest(double dz) {
+  phantom::AnalyticPhantom p;
+  auto add = [&](Vec3 c, Vec3 a, double mu) {
+    phantom::Shape s;
+    s.centre_mm = c;
+    s.semi_axes_mm = a;
+    s.mu_per_mm = mu;
+    p.add(s);
+  };
+  add({0, 0, 0}, {26, 22, 40}, 0.0195);                   // body, static
+  add({-8, 0, 2 - 0.5 * dz}, {11, 12, 16 + 0.5 * dz}, -0.0156);  // cavity, base moves with dz
+  add({-8, 1, 4 - dz}, {5, 5, 5}, 0.0195);                // nodule inside the cavity
+  add({12, -4, 0}, {5, 6, 12}, 0.01);                     // a static dense part
+  return p;
+}
+
+Volume grid() { return Volume::centred(26, 24, 22, {2.5, 2.5, 2.5}); }
+
+Volume voxelised(const phantom::AnalyticPhantom& p) {
+  Volume v = grid();
+  phantom::voxelise(p, v, 3);
+  return v;
+}
+
+ProjectionStack views(const phantom::AnalyticPhantom& p, int n = 24, double arc = 360, bool full = true) {
+  ProjectionStack s = make_scan(n, arc, 48, 24, 2.4, 0.0, 10.0, full);
+  phantom::project(p, s);
+  return s;
+}
+
+class RestoreBackend : public ::testing::TestWithParam<Device> {
+ protected:
+  void SetUp() override { CT4D_SKIP_WITHOUT(GetParam()); }
+  RestoreOptions options() const {
+    RestoreOptions o;
+    o.device = GetParam();
+    o.levels = {Level{20, 1, 1}};
+    return o;
+  }
+};
+
+std::unique_ptr<detail::Engine> engine(Device d, const detail::LevelProblem& p) {
+  return d == Device::Cuda ? detail::make_cuda_engine(p, 0) : detail::make_cpu_engine(p);
+}
+
+detail::LevelProblem problem(double h_mm = 15) {
+  detail::LevelProblem p;
+  p.prior = voxelised(chest(0));
+  p.views = views(chest(4));
+  p.weights = detail::data_weights(p.views, p.prior, nullptr);
+  std::array<int, 3> n{};
+  for (int a = 0; a < 3; ++a) n[a] = detail::control_count(p.prior.size[a], p.prior.spacing_mm[a], h_mm);
+  p.control = detail::make_control_grid(p.prior, h_mm, {0, 0, 0}, n);
+  return p;
+}
+
+double total(const detail::Terms& t, const detail::Weights& w) { return w.data * t.data + w.tv * t.tv + w.bending * t.bending; }
+
+std::vector<float> random_coefficients(std::size_t n, unsigned seed, float amp) {
+  std::mt19937 g(seed);
+  std::uniform_real_distribution<float> u(-amp, amp);
+  std::vector<float> v(n);
+  for (auto& x : v) x = u(g);
+  return v;
+}
+
+/// Directional derivative g . v of the cost against (E(phi + e v) - E(phi - e v)) / 2e.
+double gradient_error(detail::Engine& e, const detail::Weights& w, const std::vector<float>& phi, const std::vector<float>& v,
+                      double eps, double* analytic) {
+  e.upload(0, phi);
+  e.cost(0, w.tv != 0, w.bending != 0);
+  e.gradient(w, 1);
+  if (v.empty()) {  // along the gradient, scaled to move the largest coefficient 1 mm
+    e.zero(4);
+    e.add_scaled(2, 4, 1.0 / e.max_abs(1), 1);
+  } else {
+    e.upload(2, v);
+  }
+  const double an = e.dot(1, 2);
+  e.add_scaled(3, 0, eps, 2);
+  const double ep = total(e.cost(3, w.tv != 0, w.bending != 0), w);
+  e.add_scaled(3, 0, -eps, 2);
+  const double em = total(e.cost(3, w.tv != 0, w.bending != 0), w);
+  *analytic = an;
+  return std::abs(an - (ep - em) / (2 * eps)) / std::abs(an);
+}
+
+// The contract: the gradient matches central finite differences to 1e-3 relative on
+// random coefficients: each term alone and all together along the gradient itself, and
+// the whole cost along random directions (a random direction sees a smaller derivative,
+// so float rounding in the cost takes more of the difference: step 3e-3 mm balances it
+// against the kinks of the trilinear warp).
+TEST_P(RestoreBackend, GradientMatchesFiniteDifferences) {
+  auto p = problem();
+  auto e = engine(GetParam(), p);
+  e->zero(0);
+  const auto t0 = e->cost(0, true, true);
+  const auto phi = random_coefficients(e->size(), 3, 1.5f);
+  const detail::Weights all{1.0 / t0.data, 0.1 / t0.tv, 1.0};
+  for (auto w : {detail::Weights{1.0 / t0.data, 0, 0}, detail::Weights{0, 0.1 / t0.tv, 0}, detail::Weights{0, 0, 1.0}, all}) {
+    double an = 0;
+    const double err = gradient_error(*e, w, phi, {}, 1e-3, &an);
+    ASSERT_GT(std::abs(an), 1e-9);
+    EXPECT_LT(err, 1e-3) << "weights " << w.data << " " << w.tv << " " << w.bending;
+  }
+  for (unsigned s = 0; s < 3; ++s) {
+    double an = 0;
+    const double err = gradient_error(*e, all, phi, random_coefficients(e->size(), 10 + s, 1.f), 3e-3, &an);
+    ASSERT_GT(std::abs(an), 1e-9);
+    EXPECT_LT(err, 1e-3) << "random direction " << s;
+  }
+}
+
+// A known motion (cavity base and nodule 4 mm along z) is recovered from the static
+// prior: the restored image is closer to the truth than the prior on NCC and RMSE, and
+// the field moves the nodule by about 4 mm.
+TEST_P(RestoreBackend, RecoversKnownMotion) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  RestoreOptions o = options();
+  o.lambda = 0.1;
+  const RestoreResult r = restore(prior, views(chest(4)), o);
+  const auto idx = recon::test::roi(truth, 24, 25);
+  const double ncc_prior = ncc(prior.data, truth.data, idx), ncc_rest = ncc(r.volume.data, truth.data, idx);
+  const double rmse_prior = rmse(prior.data, truth.data, idx), rmse_rest = rmse(r.volume.data, truth.data, idx);
+  EXPECT_GT(ncc_rest, ncc_prior + 0.5 * (1 - ncc_prior)) << "prior " << ncc_prior << " restored " << ncc_rest;
+  EXPECT_LT(rmse_rest, 0.7 * rmse_prior);
+  EXPECT_LT(r.summary.final_data, 0.5 * r.summary.initial_data);
+  // The nodule's centre (-8, 1, 0) in the phase sits at (-8, 1, 4) in the prior: D_z = +4.
+  const Vec3 ci = prior.continuous_index({-8, 1, 0});
+  const std::size_t q = prior.index(std::lround(ci[0]), std::lround(ci[1]), std::lround(ci[2]));
+  EXPECT_NEAR(r.displacement[3 * q + 2], 4.0, 1.0);
+  EXPECT_NEAR(r.displacement[3 * q + 0], 0.0, 1.0);
+  EXPECT_FALSE(r.summary.history.empty());
+  EXPECT_EQ(r.summary.level_iterations.size(), 1u);
+}
+
+// Views that are the prior's own projections (with noise): no motion is invented and the
+// solver stops on the data floor.
+TEST_P(RestoreBackend, PhaseEqualToPriorStopsOnTheDataFloor) {
+  const Volume prior = voxelised(chest(0));
+  ProjectionStack y = make_scan(24, 360, 48, 24, 2.4, 0.0, 10.0);
+  recon::ProjectorOptions po;
+  po.device = Device::Cpu;
+  recon::make_projector(po)->forward(prior, y);
+  std::mt19937 g(5);
+  std::normal_distribution<float> n(0.f, 1e-2f);
+  for (auto& v : y.data) v += n(g);
+  const RestoreResult r = restore(prior, y, options());
+  EXPECT_EQ(r.summary.termination, Termination::DataFloor) << to_string(r.summary.termination);
+  EXPECT_LT(r.summary.max_displacement_mm, 1.0);
+  EXPECT_NEAR(r.summary.noise_sigma, 1e-2, 2e-3);  // the estimator itself, within 20%
+}
+
+// Hard cases: each stops cleanly with a reason, never NaN, never worse on the data than
+// the prior it started from.
+TEST_P(RestoreBackend, HardCasesStopCleanly) {
+  const auto moved = chest(4);
+  struct Case {
+    const char* name;
+    ProjectionStack y;
+    Volume prior;
+    double mu, lambda;
+  };
+  std::vector<Case> cases;
+  cases.push_back({"5 views", views(moved, 5), voxelised(chest(0)), 0.05, 1});
+  cases.push_back({"20-degree arc", views(moved, 12, 20, false), voxelised(chest(0)), 0.05, 1});
+  cases.push_back({"mu = 0", views(moved), voxelised(chest(0)), 0, 1});
+  cases.push_back({"mu = 10", views(moved), voxelised(chest(0)), 10, 1});
+  cases.push_back({"lambda = 0", views(moved), voxelised(chest(0)), 0.05, 0});
+  Volume flat = grid();
+  flat.data.assign(flat.voxel_count(), 0.0195f);
+  cases.push_back({"flat prior (zero gradient at the start)", views(moved), flat, 0.05, 1});
+  Volume zero = grid();
+  zero.data.assign(zero.voxel_count(), 0.f);
+  cases.push_back({"empty prior", views(moved), zero, 0.05, 1});
+  for (auto& c : cases) {
+    RestoreOptions o = options();
+    o.mu = c.mu;
+    o.lambda = c.lambda;
+    o.max_iterations = 15;
+    const RestoreResult r = restore(c.prior, c.y, o);
+    for (float v : r.volume.data) ASSERT_TRUE(std::isfinite(v)) << c.name;
+    for (float v : r.displacement) ASSERT_TRUE(std::isfinite(v)) << c.name;
+    EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
+    EXPECT_FALSE(to_string(r.summary.termination).empty());
+  }
+}
+
+// Data 10% brighter than the prior: the intensity map takes the scale before the warp.
+TEST_P(RestoreBackend, IntensityMapTakesTheScale) {
+  const Volume prior = voxelised(chest(0));
+  ProjectionStack y = views(chest(0));
+  for (auto& v : y.data) v *= 1.1f;
+  RestoreOptions o = options();
+  o.intensity = IntensityMap::Scale;
+  const RestoreResult r = restore(prior, y, o);
+  EXPECT_NEAR(r.summary.intensity_scale, 1.1, 0.02);
+  EXPECT_LT(r.summary.max_displacement_mm, 1.5);
+  o.intensity = IntensityMap::ScaleOffset;
+  const RestoreResult r2 = restore(prior, y, o);
+  EXPECT_NEAR(r2.summary.intensity_scale, 1.1, 0.05);
+}
+
+// Coarse to fine: a 40 mm level on a 2x downsampled image and 2x binned views, then 20 mm
+// at full resolution: the result is as good as the single fine level.
+TEST_P(RestoreBackend, CoarseToFineLevels) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  RestoreOptions o = options();
+  o.lambda = 0.1;
+  o.levels = {Level{40, 2, 2}, Level{20, 1, 1}};
+  const RestoreResult r = restore(prior, views(chest(4)), o);
+  ASSERT_EQ(r.summary.level_iterations.size(), 2u);
+  EXPECT_GT(r.summary.level_iterations[0], 0);
+  const auto idx = recon::test::roi(truth, 24, 25);
+  EXPECT_GT(ncc(r.volume.data, truth.data, idx), ncc(prior.data, truth.data, idx));
+  EXPECT_LT(r.summary.final_data, 0.5 * r.summary.initial_data);
+}
+
+// Non-finite view pixels are left out of the data term (and counted), not propagated.
+TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
+  const Volume prior = voxelised(chest(0));
+  ProjectionStack y = views(chest(4));
+  const ProjectionStack clean = y;
+  for (std::size_t i = 0; i < y.data.size(); i += 97) y.data[i] = std::numeric_limits<float>::quiet_NaN();
+  const RestoreResult r = restore(prior, y, options());
+  for (float v : r.volume.data) ASSERT_TRUE(std::isfinite(v));
+  const RestoreResult c = restore(prior, clean, options());
+  EXPECT_GT(r.summary.rays_excluded, c.summary.rays_excluded);
+}
+
+INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);
+
+// The data weights leave out rays that cross the volume's top or bottom face.
+TEST(RestoreWeights, RaysThroughTheAxialFacesAreLeftOut) {
+  ProjectionStack y = make_scan(4, 360, 40, 60, 2.4);
+  std::int64_t used = 0;
+  const auto w = detail::data_weights(y, grid(), &used);
+  // Rows near the detector's centre see the volume through its sides, the outer rows
+  // through its top and bottom (22 x 2.5 mm = 55 mm tall against 96 mm of detector at the
+  // isocentre).
+  const std::int64_t nu = 40;
+  EXPECT_EQ(w[static_cast<std::size_t>(nu * 30 + 20)], 1.f);
+  EXPECT_EQ(w[static_cast<std::size_t>(nu * 1 + 20)], 0.f);
+  EXPECT_EQ(w[static_cast<std::size_t>(nu * 58 + 20)], 0.f);
+  EXPECT_GT(used, 0);
+  EXPECT_LT(used, static_cast<std::int64_t>(w.size()));
+}
+
+TEST(RestoreOptions, ValidateNamesTheField) {
+  RestoreOptions o;
+  o.levels = {Level{30, 1, 1}, Level{20, 1, 1}};
+  try {
+    o.validate();
+    FAIL() << "accepted";
+  } catch (const ConfigError& e) {
+    EXPECT_NE(std::string(e.what()).find("restore.levels.control_spacing_mm"), std::string::npos) << e.what();
+  }
+  o = RestoreOptions{};
+  o.mu = -1;
+  EXPECT_THROW(o.validate(), ConfigError);
+  o = RestoreOptions{};
+  o.armijo_beta = 1;
+  EXPECT_THROW(o.validate(), ConfigError);
+  EXPECT_EQ(parse_direction("fr"), Direction::FletcherReeves);
+  EXPECT_THROW(parse_direction("cg"), ConfigError);
+  EXPECT_EQ(parse_intensity_map("scale"), IntensityMap::Scale);
+}
+
+TEST(RestoreInput, InconsistentInputIsRefused) {
+  Volume prior = voxelised(chest(0));
+  ProjectionStack y = views(chest(0));
+  y.data.resize(10);
+  EXPECT_THROW(restore(prior, y, RestoreOptions{}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace ct4d::restore::test
