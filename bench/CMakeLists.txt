@@ -19,6 +19,17 @@ if(TARGET ct4d_recon AND TARGET ct4d_phantom_model)
   endif()
 endif()
 
+# The restore: one evaluation by part and one phase, beside its error (CPU or CUDA).
+if(TARGET ct4d_restore AND TARGET ct4d_phantom_model)
+  add_executable(bench_restore bench_restore.cpp)
+  target_link_libraries(bench_restore PRIVATE ct4d_restore_internal ct4d_phantom_model)
+  if(CT4D_HAVE_CUDA)
+    target_compile_definitions(bench_restore PRIVATE CT4D_BENCH_CUDA=1)
+    target_link_libraries(bench_restore PRIVATE CUDA::cudart)
+  endif()
+  ct4d_warnings(bench_restore)
+endif()
+
 # Ingest speed (ingest/): decode MB/s and the whole ingest of 680 HND views.
 if(TARGET ct4d_ingest)
   add_executable(ingest_bench ingest_bench.cpp)

@@ -108,3 +108,44 @@ fdk:
   displaced_detector: auto
   # [MiB] GPU memory FDK may use; 0 = what the card has free. Range 0..1e7.
   gpu_memory_limit_mb: 0
+
+restore:
+  # Coarse-to-fine levels, coarsest first, comma separated: control spacing [mm], optionally
+  # :image downsample (1|2|4):detector binning (1..8); a spacing alone takes the coarsest
+  # image (voxels <= spacing / 7.5) and binning (pixels <= those voxels) it allows. Each
+  # spacing equals or halves the last. The result is always warped at full resolution.
+  levels: "60,30"
+  # Weight of TV_eta(f) relative to the prior's TV. Range 0..100.
+  mu: 0.05
+  # [(1/mm^2)^2] eta of TV_eta: keeps flat regions finite. Range 1e-20..1.
+  tv_eta: 1e-8
+  # Weight of the bending penalty on the displacement (mean squared second difference of
+  # the coefficients over the control spacing). Range 0..1e6.
+  lambda: 1
+  # Linear map from the prior to the phase data, estimated first: off | scale | scale-offset.
+  intensity_map: scale-offset
+  # NLCG direction: fr (Fletcher-Reeves) | pr+ (Polak-Ribiere+).
+  direction: pr+
+  # NLCG iterations per level. Range 0..100000.
+  max_iterations: 40
+  # Steepest-descent restart every n iterations; 0 = only on loss of descent.
+  restart_every: 20
+  # Stop when |gradient| falls to this fraction of its start. Range 0..1.
+  gradient_tolerance: 1e-4
+  # Stop when the relative cost decrease stays below this for 2 iterations. Range 0..1.
+  cost_tolerance: 1e-4
+  # Stop when the data term reaches (1 + margin) x the noise floor estimated from the
+  # views (discrepancy principle); negative: never. Range -1..10.
+  data_floor_margin: 0.05
+  # [mm] First trial step: the largest coefficient moves this far. Range 1e-4..100.
+  initial_step_mm: 1
+  # Armijo sufficient decrease. Range 1e-10..0.49.
+  armijo_alpha: 1e-4
+  # Armijo backtracking factor. Range 0.01..0.99.
+  armijo_beta: 0.5
+  # A step accepted at once starts the next line search this much longer. Range 1..100.
+  step_growth: 2
+  # Cost evaluations per line search. Range 1..100.
+  max_trials: 12
+  # Projector ray step as a fraction of the smallest voxel spacing. Range 0.05..4.
+  step_fraction: 1

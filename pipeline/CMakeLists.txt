@@ -1,7 +1,7 @@
 # The ct4d executable: CLI, settings, logging and the subcommands.
 # Each stage engineer adds its cmd_<name>.cpp to CT4D_COMMANDS and its library to the link.
 set(CT4D_COMMANDS cmd_foundation.cpp)
-foreach(cmd phantom ingest info sort fdk export)
+foreach(cmd phantom ingest info sort fdk restore export)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_${cmd}.cpp)
     list(APPEND CT4D_COMMANDS cmd_${cmd}.cpp)
   endif()
@@ -12,10 +12,10 @@ target_include_directories(ct4d_pipeline_base PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
 target_link_libraries(ct4d_pipeline_base PUBLIC ct4d_core yaml-cpp spdlog::spdlog nlohmann_json::nlohmann_json)
 ct4d_warnings(ct4d_pipeline_base)
 
-add_executable(ct4d main.cpp cli.cpp ${CT4D_COMMANDS})
+add_executable(ct4d main.cpp cli.cpp inputs.cpp ${CT4D_COMMANDS})
 target_compile_definitions(ct4d PRIVATE CT4D_VERSION="${PROJECT_VERSION}")
 target_link_libraries(ct4d PRIVATE ct4d_pipeline_base CLI11::CLI11 ct4d_imageio)
-foreach(lib ct4d_ingest ct4d_sorting ct4d_recon ct4d_export ct4d_phantom_writer ct4d_phantom_model)
+foreach(lib ct4d_ingest ct4d_sorting ct4d_recon ct4d_restore ct4d_export ct4d_phantom_writer ct4d_phantom_model)
   if(TARGET ${lib})
     target_link_libraries(ct4d PRIVATE ${lib})
   endif()

@@ -72,6 +72,20 @@ struct FdkArgs {
 };
 int run_fdk(const Context& ctx, const FdkArgs& args);
 
+// --- restore (restore/) ----------------------------------------------------------------
+/// `ct4d restore DIR --phases CSV --phase K --prior PRIOR --out FILE [--dvf FILE]`: the
+/// prior deformed onto the views of one phase bin (restore.* settings); the summary as
+/// JSON beside the volume (FILE with .json for its extension).
+struct RestoreArgs {
+  std::string input;   ///< ingested folder
+  std::string phases;  ///< phase table CSV
+  int phase = -1;      ///< bin to restore
+  std::string prior;   ///< prior volume (1/mm): the full-scan FDK or a planning CT on its grid
+  std::string out;     ///< restored volume (.mha, .nrrd)
+  std::string dvf;     ///< optional displacement field (3-component .mha, mm, LPS)
+};
+int run_restore(const Context& ctx, const RestoreArgs& args);
+
 // --- export (export/) -------------------------------------------------------------------
 /// `ct4d export --out DIR PHASE.mha ...`: one DICOM CT series per phase volume (1/mm,
 /// converted to HU at physics.mu_water_per_mm), all in one study and one frame of

@@ -86,6 +86,27 @@ const std::vector<SettingSpec>& setting_specs() {
        "half-fan weights: auto applies them when the detector is off-centre by more than a pixel"},
       {"fdk.gpu_memory_limit_mb", T::Double, "0", 0, 1e7, "MiB", "",
        "GPU memory FDK may use; 0 = what the card has free (past it the volume is split into slabs)"},
+      {"restore.levels", T::String, "60,30", 1, kNoRange, "", "",
+       "coarse-to-fine levels, coarsest first: control spacing mm[:image downsample (1|2|4):detector binning (1..8)] "
+       "(a spacing alone: the coarsest image and binning the spacing allows), each spacing equal to or half the previous"},
+      {"restore.mu", T::Double, "0.05", 0, 100, "", "", "weight of TV(f) relative to the prior's TV"},
+      {"restore.tv_eta", T::Double, "1e-8", 1e-20, 1, "(1/mm^2)^2", "", "eta of TV_eta: keeps flat regions finite"},
+      {"restore.lambda", T::Double, "1", 0, 1e6, "", "", "weight of the bending penalty on the displacement"},
+      {"restore.intensity_map", T::String, "scale-offset", 1, kNoRange, "", "off|scale|scale-offset",
+       "linear map from the prior to the phase data, estimated first"},
+      {"restore.direction", T::String, "pr+", 1, kNoRange, "", "fr|pr+", "NLCG direction: Fletcher-Reeves or Polak-Ribiere+"},
+      {"restore.max_iterations", T::Int, "40", 0, 100000, "", "", "NLCG iterations per level"},
+      {"restore.restart_every", T::Int, "20", 0, 100000, "", "", "steepest-descent restart every n iterations (0: only on loss of descent)"},
+      {"restore.gradient_tolerance", T::Double, "1e-4", 0, 1, "", "", "stop when |gradient| falls to this fraction of its start"},
+      {"restore.cost_tolerance", T::Double, "1e-4", 0, 1, "", "", "stop when the relative cost decrease stays below this for 2 iterations"},
+      {"restore.data_floor_margin", T::Double, "0.05", -1, 10, "", "",
+       "stop when the data term reaches (1 + margin) x the noise floor estimated from the views; negative: never"},
+      {"restore.initial_step_mm", T::Double, "1", 1e-4, 100, "mm", "", "first trial step: the largest coefficient moves this far"},
+      {"restore.armijo_alpha", T::Double, "1e-4", 1e-10, 0.49, "", "", "Armijo sufficient decrease"},
+      {"restore.armijo_beta", T::Double, "0.5", 0.01, 0.99, "", "", "Armijo backtracking factor"},
+      {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
+      {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
+      {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
   };
   return specs;
 }

@@ -1,10 +1,9 @@
 #!/usr/bin/env bash
 # The main job on the built-in synthetic breathing acquisition: installs what is
-# missing, builds ct4d, then runs every stage that exists today:
+# missing, builds ct4d, then runs every stage:
 #   phantom (writes a real OBI acquisition folder) -> ingest -> sort -> FDK of the
-#   full scan (the prior) and of each phase -> DICOM CT series per phase -> report.
-# The restore (deforming the prior onto each phase) is not built yet: the phase
-# volumes exported here are the conventional per-phase FDKs.
+#   full scan (the prior) and of each phase -> restore of each phase (the prior deformed
+#   onto the phase's views) -> DICOM CT series of the restored phases -> report.
 #   scripts/demo.sh [OUT_DIR] [PRESET]      (defaults: out/demo, small)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,7 +17,6 @@ cmake -S . -B "$BUILD_DIR" -G Ninja -DCMAKE_BUILD_TYPE=Release >/dev/null
 cmake --build "$BUILD_DIR" -j "$(nproc)" --target ct4d
 CT4D="$ROOT/$BUILD_DIR/bin/ct4d"
 
-echo "demo: the restore stage is not implemented yet; this run stops after the per-phase FDK and exports those."
 rm -rf "$OUT"
 mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
@@ -34,25 +32,25 @@ timed() {  # name, command...
   echo "$name $(( $(ms) - a ))" >> "$OUT/timings.txt"
 }
 
-step "1/6 phantom ($PRESET) -> $OUT/acquisition"
+step "1/7 phantom ($PRESET) -> $OUT/acquisition"
 timed phantom "$CT4D" phantom --preset "$PRESET" --out "$OUT/acquisition"
 
-step "2/6 ingest"
+step "2/7 ingest"
 timed ingest "$CT4D" ingest "$OUT/acquisition" --out "$OUT/ingested"
 
-step "3/6 sort"
+step "3/7 sort"
 timed sort "$CT4D" sort "$OUT/ingested" --out "$OUT/sorted"
 
 # Reconstruct on the truth grid so the report compares voxel for voxel.
 GRID=$(python3 scripts/report.py --fdk-grid "$OUT/acquisition/truth/phase_00.mha")
 BINS=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['bins'])" "$OUT/sorted/sort.json")
 
-step "4/6 FDK of the full scan (the prior)"
+step "4/7 FDK of the full scan (the prior)"
 mkdir -p "$OUT/recon"
 # shellcheck disable=SC2086
 timed fdk_prior "$CT4D" $GRID fdk "$OUT/ingested" --out "$OUT/recon/prior.mha"
 
-step "5/6 FDK of each of the $BINS phases"
+step "5/7 FDK of each of the $BINS phases"
 PHASES=()
 for ((k = 0; k < BINS; k++)); do
   f=$(printf '%s/recon/phase_%02d.mha' "$OUT" "$k")
@@ -61,8 +59,18 @@ for ((k = 0; k < BINS; k++)); do
   PHASES+=("$f")
 done
 
-step "6/6 DICOM export and report"
-timed export "$CT4D" export --out "$OUT/dicom" --prior "$OUT/recon/prior.mha" "${PHASES[@]}"
+step "6/7 restore of each of the $BINS phases from the prior"
+RESTORED=()
+for ((k = 0; k < BINS; k++)); do
+  f=$(printf '%s/recon/restored_%02d.mha' "$OUT" "$k")
+  d=$(printf '%s/recon/dvf_%02d.mha' "$OUT" "$k")
+  timed "restore_phase_$k" "$CT4D" restore "$OUT/ingested" --phases "$OUT/sorted/phases.csv" --phase "$k" \
+    --prior "$OUT/recon/prior.mha" --out "$f" --dvf "$d"
+  RESTORED+=("$f")
+done
+
+step "7/7 DICOM export of the restored phases and report"
+timed export "$CT4D" export --out "$OUT/dicom" --prior "$OUT/recon/prior.mha" "${RESTORED[@]}"
 echo "total $(( $(ms) - t0 ))" >> "$OUT/timings.txt"
 python3 scripts/report.py "$OUT"
 echo "demo: done in $(( ($(ms) - t0) / 1000 )) s. Report: $OUT/REPORT.md; DICOM: $OUT/dicom; log: $LOG"

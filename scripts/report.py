@@ -31,8 +31,9 @@ def load(p):
     if h.get("ElementDataFile") != "LOCAL" or h.get("CompressedData", "False") == "True":
         raise SystemExit(f"{p}: only single-file uncompressed MetaImage is read here")
     dims = [int(x) for x in h["DimSize"].split()]
-    arr = np.frombuffer(data, dtype=_MET_TYPES[h["ElementType"]], count=int(np.prod(dims)), offset=pos)
-    arr = arr.reshape(dims[::-1]).astype(np.float64)
+    ch = int(h.get("ElementNumberOfChannels", "1"))
+    arr = np.frombuffer(data, dtype=_MET_TYPES[h["ElementType"]], count=int(np.prod(dims)) * ch, offset=pos)
+    arr = arr.reshape(dims[::-1] + ([ch] if ch > 1 else [])).astype(np.float64)
     return arr, np.array([float(x) for x in h["Offset"].split()]), np.array([float(x) for x in h["ElementSpacing"].split()])
 
 
@@ -87,6 +88,8 @@ def main(out):
     bins = sort["bins"]
     truth0, org, sp = load(os.path.join(truth_dir, "phase_00.mha"))
     body = truth0 > 0.5 * mu_w
+    zz, yy, xx = np.meshgrid(*[np.arange(n) for n in truth0.shape], indexing="ij")
+    X, Y, Z = org[0] + xx * sp[0], org[1] + yy * sp[1], org[2] + zz * sp[2]
 
     def metrics(v, t):
         a, b = v[body], t[body]
@@ -94,25 +97,61 @@ def main(out):
         rmse_hu = float(np.sqrt(np.mean((a - b) ** 2)) / mu_w * 1000)
         return ncc, rmse_hu
 
+    def centroid(v, c):
+        """Tumour centre of mass: attenuation above lung + half the way to tissue within 18 mm of c."""
+        m = (X - c[0]) ** 2 + (Y - c[1]) ** 2 + (Z - c[2]) ** 2 < 18.0 ** 2
+        w = np.clip(v - 0.6 * mu_w, 0, None) * m
+        return np.array([(w * X).sum(), (w * Y).sum(), (w * Z).sum()]) / max(w.sum(), 1e-30)
+
+    def restore_summary(k):
+        p = os.path.join(out, "recon", f"restored_{k:02d}.json")
+        return json.load(open(p)) if os.path.exists(p) else None
+
+    have_restore = restore_summary(0) is not None
+    ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
+    prior, _, _ = load(os.path.join(out, "recon", "prior.mha"))
+    mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
+    p_ncc, p_rmse = metrics(prior, mean_truth)
+    dvf = {}
+    if have_restore:
+        for k in range(bins):
+            dvf[k] = (load(os.path.join(out, "recon", f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
         v, _, _ = load(os.path.join(out, "recon", f"phase_{k:02d}.mha"))
-        vols[k] = (v, t)
-        ncc, rmse = metrics(v, t)
+        c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
+        ct = centroid(t, c)
         rep = sort["bin_reports"][k]
-        rows.append((k, rep["views"], rep["largest_gap_deg"], ncc, rmse, timings.get(f"fdk_phase_{k}", float("nan"))))
-    prior, _, _ = load(os.path.join(out, "recon", "prior.mha"))
-    mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
-    p_ncc, p_rmse = metrics(prior, mean_truth)
+        row = {"k": k, "views": rep["views"], "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
+               "fdk_com": float(np.linalg.norm(centroid(v, c) - ct)), "prior": metrics(prior, t),
+               "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
+        r = None
+        if have_restore:
+            r, _, _ = load(os.path.join(out, "recon", f"restored_{k:02d}.mha"))
+            js = restore_summary(k)
+            row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
+                        "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
+                        "term": js["termination"]})
+            # The field relative to the end-exhale phase against the truth's (the prior is the
+            # motion-blurred full scan, the truth's reference the end-exhale state: the
+            # difference of two phases' fields cancels the reference).
+            d_ours = dvf[k][0] - dvf[ex][0]
+            d_true = dvf[k][1] - dvf[ex][1]
+            e = np.linalg.norm(d_ours - d_true, axis=-1)[body]
+            row["dvf_err"] = (float(np.mean(e)), float(np.percentile(e, 95)))
+        vols[k] = (v, t, r)
+        rows.append(row)
 
     # Pictures: coronal slices through the first tumour at end inhale and end exhale.
     tumour = tj["phases"][0].get("tumour0_centre_mm", [0, 0, 0])
     j = int(round((tumour[1] - org[1]) / sp[1]))
     j = min(max(j, 0), truth0.shape[1] - 1)
     lo, hi = 0.0, 1.6 * mu_w
-    ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
-    panels = [vols[0][1][:, j, :], vols[0][0][:, j, :], vols[ex][1][:, j, :], vols[ex][0][:, j, :], prior[:, j, :]]
+    panels = []
+    for k in (0, ex):
+        panels += [vols[k][1][:, j, :], vols[k][0][:, j, :]] + ([vols[k][2][:, j, :]] if have_restore else [])
+    panels.append(prior[:, j, :])
     gap = np.full((panels[0].shape[0], 4), hi)
     montage = np.concatenate(sum(([np.flipud(p), gap] for p in panels), [])[:-1], axis=1)
     to_png(montage, lo, hi, os.path.join(out, "report_coronal.png"))
@@ -121,14 +160,17 @@ def main(out):
     md = []
     md.append("# ct4d demo report\n")
     md.append(f"Synthetic acquisition: preset `{tj.get('preset')}`, seed {tj.get('seed')}; "
-              f"{sort['views']} views. Stages run: phantom, ingest, sort, FDK (prior and per phase), DICOM export. "
-              "**The restore stage is not implemented yet**: the phase volumes are the conventional per-phase FDKs.\n")
+              f"{sort['views']} views. Stages run: phantom, ingest, sort, FDK (prior and per phase), "
+              + ("restore of every phase from the full-scan FDK prior, DICOM export of the restored phases.\n" if have_restore else
+                 "DICOM export of the per-phase FDKs (no restore ran).\n"))
     md.append("## Time per stage (this machine, CPU)\n")
     md.append("| stage | s |\n|---|---|")
     for k in ("phantom", "ingest", "sort", "fdk_prior", "export"):
         if k in timings:
             md.append(f"| {k} | {timings[k]:.2f} |")
-    md.append(f"| fdk, all {bins} phases | {sum(r[5] for r in rows):.2f} |")
+    md.append(f"| fdk, all {bins} phases | {sum(r['fdk_s'] for r in rows):.2f} |")
+    if have_restore:
+        md.append(f"| restore, all {bins} phases | {sum(r['rest_s'] for r in rows):.2f} |")
     md.append(f"| total | {total:.2f} |\n")
     md.append("## Sorting\n")
     md.append(f"Signal `{sort['signal']}` (quality {sort['quality']:.3f}), median period {sort['median_period_s']:.2f} s, "
@@ -136,21 +178,49 @@ def main(out):
               f"Phase error against the truth: median {100 * np.median(err):.2f}% of a cycle, "
               f"95th percentile {100 * np.percentile(err, 95):.2f}%.\n")
     md.append("![sorting](sorted/sort.png)\n")
-    md.append("## Volumes against the truth (inside the body)\n")
-    md.append("| volume | views | largest gap (deg) | NCC | RMSE (HU) | FDK time (s) |\n|---|---|---|---|---|---|")
-    md.append(f"| prior (full scan) vs mean state | {sort['views']} | - | {p_ncc:.3f} | {p_rmse:.0f} | "
-              f"{timings.get('fdk_prior', float('nan')):.2f} |")
-    for k, n, g, ncc, rmse, t in rows:
-        md.append(f"| phase {k} | {n} | {g:.0f} | {ncc:.3f} | {rmse:.0f} | {t:.2f} |")
-    md.append("\nCoronal slices through the tumour, left to right: truth at end inhale (phase 0), FDK phase 0, "
-              f"truth at end exhale (phase {ex}), FDK phase {ex}, full-scan prior (motion blurred).\n")
+    md.append("## Volumes against the truth of each phase (inside the body)\n")
+    md.append(f"Full-scan prior against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
+              f"(FDK {timings.get('fdk_prior', float('nan')):.2f} s). Per phase, against that phase's truth: NCC, RMSE (HU) and "
+              "the tumour's centre-of-mass error (mm) of the phase FDK, of the prior itself and of the restored phase; "
+              "the restored field's error against the true field, relative to the end-exhale phase (mean and 95th "
+              "percentile, mm).\n")
+    if have_restore:
+        md.append("| phase | views | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
+                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s |")
+        md.append("|" + "---|" * 16)
+        for r in rows:
+            md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
+                      f"{r['prior'][0]:.3f} | {r['prior'][1]:.0f} | {r['prior_com']:.1f} | **{r['rest'][0]:.3f}** | "
+                      f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
+                      f"{r['it']} | {r['term']} | {r['rest_s']:.1f} |")
+    else:
+        md.append("| phase | views | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
+        for r in rows:
+            md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
+                      f"{r['fdk_s']:.2f} |")
+    md.append("\nCoronal slices through the tumour, left to right: " +
+              (f"truth, FDK and restored at end inhale (phase 0), the same at end exhale (phase {ex}), "
+               if have_restore else f"truth and FDK at end inhale (phase 0), the same at end exhale (phase {ex}), ") +
+              "and the full-scan prior (motion blurred).\n")
     md.append("![coronal](report_coronal.png)\n")
-    md.append(f"DICOM: `dicom/` holds one CT series per phase and the prior, one study and frame of reference "
-              "(`dicom/export.json`).\n")
+    md.append("DICOM: `dicom/` holds one CT series per " + ("restored " if have_restore else "") +
+              "phase and the prior, one study and frame of reference (`dicom/export.json`).\n")
     open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
-    print(f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
-          f"{100 * np.percentile(err, 95):.2f}%; phase NCC {min(r[3] for r in rows):.3f}..{max(r[3] for r in rows):.3f}; "
-          f"prior NCC {p_ncc:.3f}")
+    worst = min(rows, key=lambda r: (r["rest"][0] - max(r["fdk"][0], r["prior"][0])) if have_restore else r["fdk"][0])
+    line = (f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
+            f"{100 * np.percentile(err, 95):.2f}%; FDK NCC {min(r['fdk'][0] for r in rows):.3f}..{max(r['fdk'][0] for r in rows):.3f}; "
+            f"prior NCC {p_ncc:.3f}")
+    if have_restore:
+        line += (f"; restored NCC {min(r['rest'][0] for r in rows):.3f}..{max(r['rest'][0] for r in rows):.3f}, "
+                 f"RMSE {min(r['rest'][1] for r in rows):.0f}..{max(r['rest'][1] for r in rows):.0f} HU, tumour COM "
+                 f"{max(r['rest_com'] for r in rows):.2f} mm at most")
+    print(line)
+    if "--check" in sys.argv and have_restore:
+        bad = [r["k"] for r in rows if not (r["rest"][0] > max(r["fdk"][0], r["prior"][0]) and
+                                           r["rest"][1] < min(r["fdk"][1], r["prior"][1]) and
+                                           r["rest_com"] < min(r["fdk_com"], r["prior_com"]))]
+        if bad:
+            raise SystemExit(f"report: restored phases {bad} do not beat both the prior and their FDK")
 
 
 def fdk_grid(path):

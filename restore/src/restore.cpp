@@ -62,9 +62,10 @@ void RestoreOptions::validate() const {
     const Level& v = levels[l];
     require(v.control_spacing_mm > 0 && std::isfinite(v.control_spacing_mm), "levels.control_spacing_mm", v.control_spacing_mm,
             "must be positive");
-    require(v.image_downsample == 1 || v.image_downsample == 2 || v.image_downsample == 4, "levels.image_downsample",
-            v.image_downsample, "must be 1, 2 or 4");
-    require(v.detector_binning >= 1 && v.detector_binning <= 8, "levels.detector_binning", v.detector_binning, "must be 1..8");
+    require(v.image_downsample == 0 || v.image_downsample == 1 || v.image_downsample == 2 || v.image_downsample == 4,
+            "levels.image_downsample", v.image_downsample, "must be 0 (auto), 1, 2 or 4");
+    require(v.detector_binning >= 0 && v.detector_binning <= 8, "levels.detector_binning", v.detector_binning,
+            "must be 0 (auto) or 1..8");
     if (l > 0) {
       const double r = levels[l - 1].control_spacing_mm / v.control_spacing_mm;
       require(std::abs(r - 1) < 1e-9 || std::abs(r - 2) < 1e-9, "levels.control_spacing_mm", v.control_spacing_mm,
@@ -272,6 +273,28 @@ LevelData build_level(const Volume& prior, const ProjectionStack& views, const V
   return d;
 }
 
+/// Resolves a level's automatic image downsampling and detector binning (see Level).
+Level resolve_level(Level l, const Volume& prior, const ProjectionStack& views) {
+  const double smax = std::max({prior.spacing_mm[0], prior.spacing_mm[1], prior.spacing_mm[2]});
+  if (l.image_downsample == 0) {
+    l.image_downsample = 1;
+    for (int f : {2, 4})
+      if (smax * f <= l.control_spacing_mm / 7.5 + 1e-9 && prior.size[0] >= 8 * f && prior.size[1] >= 8 * f && prior.size[2] >= 8 * f)
+        l.image_downsample = f;
+  }
+  if (l.detector_binning == 0) {
+    // Pixel size at the isocentre (magnification of the first view).
+    const ViewGeometry& g = views.geometry.views.front();
+    const double mag = g.sdd_mm / g.sid_mm;
+    const double pix = std::max(views.geometry.detector.spacing_u_mm, views.geometry.detector.spacing_v_mm) / mag;
+    const double vox = smax * l.image_downsample;
+    l.detector_binning = 1;
+    for (int b = 2; b <= 8; ++b)
+      if (pix * b <= vox + 1e-9 && views.nu() >= 16 * b && views.nv() >= 16 * b) l.detector_binning = b;
+  }
+  return l;
+}
+
 std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProblem& p, const RestoreOptions& o) {
   return dev == Device::Cuda ? detail::make_cuda_engine(p, o.device_index) : detail::make_cpu_engine(p);
 }
@@ -329,6 +352,8 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     s.termination = Termination::DataFloor;
     s.notes += "the prior already meets the data floor; ";
   }
+  for (auto& lv : opt.levels) lv = resolve_level(lv, prior, views_in);
+  s.levels = opt.levels;
   for (std::size_t l = 0; l < opt.levels.size() && !done; ++l) {
     const Level& lv = opt.levels[l];
     const bool is_full = lv.image_downsample == 1 && lv.detector_binning == 1 && lv.control_spacing_mm == h_fine;

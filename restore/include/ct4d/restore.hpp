@@ -61,19 +61,23 @@ enum class Termination {
 };
 std::string to_string(Termination t);
 
-/// One level of the coarse-to-fine schedule.
+/// One level of the coarse-to-fine schedule. A field of control spacing h needs neither
+/// the prior's finest voxels nor the detector's finest pixels to be found: by default
+/// (0) each level takes the coarsest image with voxels no larger than h / 7.5 (f in 1, 2,
+/// 4) and the coarsest binning whose pixels, at the isocentre, are no larger than those
+/// voxels; the result is always warped at full resolution.
 struct Level {
   double control_spacing_mm = 30;  ///< B-spline control spacing (mm), every axis
-  int image_downsample = 1;        ///< the prior averaged over f^3 voxels for this level (1, 2 or 4)
-  int detector_binning = 1;        ///< the phase views averaged over b x b pixels for this level (1..8)
+  int image_downsample = 0;        ///< the prior averaged over f^3 voxels for this level (1, 2 or 4; 0: auto)
+  int detector_binning = 0;        ///< the phase views averaged over b x b pixels for this level (1..8; 0: auto)
 };
 
 /// Restore settings. validate() throws ConfigError naming the field.
 struct RestoreOptions {
-  /// Coarse-to-fine levels, coarsest first; each control spacing half of the previous one
-  /// (the coarse field is then exactly a field of the finer grid). Empty: one level of
-  /// 30 mm.
-  std::vector<Level> levels{Level{60, 2, 2}, Level{30, 1, 1}};
+  /// Coarse-to-fine levels, coarsest first; each control spacing equal to or half of the
+  /// previous one (the coarse field is then exactly a field of the finer grid). Empty: one
+  /// level of 30 mm.
+  std::vector<Level> levels{Level{60, 0, 0}, Level{30, 0, 0}};
   double mu = 0.05;                ///< weight of TV_eta(f) / TV_eta(prior)  (0: off)
   double tv_eta = 1e-8;            ///< eta of TV (1/mm^2)^2: keeps flat regions finite
   double lambda = 1.0;             ///< weight of the bending penalty R  (0: off)
@@ -120,6 +124,7 @@ struct RestoreSummary {
   std::vector<Termination> level_terminations;
   std::vector<int> level_iterations;
   std::vector<int> level_coefficients;  ///< 3 x control points per level
+  std::vector<Level> levels;            ///< the levels as run (auto resolved)
   int iterations = 0;                    ///< accepted iterations, all levels
   int cost_evaluations = 0;
   int gradient_evaluations = 0;

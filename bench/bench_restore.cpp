@@ -1,0 +1,184 @@
+// Benchmark of the restore (speed beside error), on the path clinical data takes: a
+// sorted phase bin (every tenth of each breath of a 680-view turn: clustered, irregular
+// angles), the exact projector pair, the thorax phantom at end exhale as the prior and at
+// end inhale as the phase. Prints the time of one cost and one gradient evaluation by
+// part (with the bytes each part moves against the card's memory bandwidth), one NLCG
+// iteration with its line search, then a whole restore of the phase with its error
+// against the truth beside the prior's.
+//   bench_restore [cpu|cuda] [nx ny nz] [views of the full turn] [nu nv] [reps]
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <string>
+#include <vector>
+
+#if defined(CT4D_BENCH_CUDA)
+#include <cuda_runtime.h>
+#endif
+
+#include "ct4d/phantom/model.hpp"
+#include "ct4d/restore.hpp"
+#include "engine.hpp"
+
+using namespace ct4d;
+using namespace ct4d::restore;
+
+namespace {
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
+  double ma = 0, mb = 0;
+  for (auto i : idx) ma += a[i], mb += b[i];
+  ma /= double(idx.size()), mb /= double(idx.size());
+  double sab = 0, saa = 0, sbb = 0;
+  for (auto i : idx) sab += (a[i] - ma) * (b[i] - mb), saa += (a[i] - ma) * (a[i] - ma), sbb += (b[i] - mb) * (b[i] - mb);
+  return sab / std::sqrt(saa * sbb);
+}
+double rmse_hu(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
+  double s = 0;
+  for (auto i : idx) s += (double(a[i]) - b[i]) * (double(a[i]) - b[i]);
+  return 1000.0 * std::sqrt(s / double(idx.size())) / phantom::kMuWaterPerMm;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const std::string dev = argc > 1 ? argv[1] : "cuda";
+  const int nx = argc > 4 ? std::atoi(argv[2]) : 256, ny = argc > 4 ? std::atoi(argv[3]) : 256, nz = argc > 4 ? std::atoi(argv[4]) : 256;
+  const int full_views = argc > 5 ? std::atoi(argv[5]) : 680;
+  const int nu = argc > 7 ? std::atoi(argv[6]) : 512, nv = argc > 7 ? std::atoi(argv[7]) : 384;
+  const int reps = argc > 8 ? std::atoi(argv[8]) : 5;
+  const Device device = dev == "cpu" ? Device::Cpu : Device::Cuda;
+  if (nx < 8 || ny < 8 || nz < 8 || full_views < 20 || nu < 8 || nv < 8 || reps < 1) {
+    std::fprintf(stderr, "usage: bench_restore [cpu|cuda] [nx ny nz] [views] [nu nv] [reps]\n");
+    return 2;
+  }
+  double bandwidth = 0;
+  std::string card = "CPU (" + std::to_string(cpu_threads()) + " threads)";
+#if defined(CT4D_BENCH_CUDA)
+  if (device == Device::Cuda) {
+    cudaDeviceProp prop{};
+    if (cudaGetDeviceProperties(&prop, 0) != cudaSuccess) {
+      std::printf("no CUDA device\n");
+      return 1;
+    }
+    int mem_khz = 0, bus = 0;
+    cudaDeviceGetAttribute(&mem_khz, cudaDevAttrMemoryClockRate, 0);
+    cudaDeviceGetAttribute(&bus, cudaDevAttrGlobalMemoryBusWidth, 0);
+    bandwidth = 2.0 * mem_khz * 1e3 * bus / 8.0;
+    card = prop.name;
+  }
+#endif
+  // The detector covers the grid's field with margin: 0.776 mm pixels at 512 across, scaled.
+  const double fov_mm = 500.0, pixel = 0.776 * 512.0 / nu;
+  const double sxy = fov_mm / 2.0 / nx * 1.0, sz = std::min(sxy * 1.0, 200.0 / nz * 1.0);
+  Volume grid = Volume::centred(nx, ny, nz, {sxy, sxy, sz});
+  std::printf("restore benchmark on %s: grid %dx%dx%d at %.2fx%.2fx%.2f mm\n", card.c_str(), nx, ny, nz, sxy, sxy, sz);
+
+  // The phantom: prior at end exhale (s = 0), phase at end inhale (s = 1).
+  phantom::Thorax thorax;
+  phantom::BreathingState exhale, inhale;
+  inhale.s = 1.0;
+  double t = now();
+  Volume prior = grid, truth = grid;
+  phantom::voxelise(thorax.at(exhale), prior, 1);
+  phantom::voxelise(thorax.at(inhale), truth, 1);
+  // The phase bin: views whose breathing phase (4 s period over 60 s) is in the first
+  // tenth of its cycle.
+  constexpr double kPi = 3.14159265358979323846;
+  ProjectionStack views;
+  views.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
+  for (int k = 0; k < full_views; ++k) {
+    const double time_s = 60.0 * k / full_views, phase = std::fmod(time_s / 4.0, 1.0);
+    if (phase >= 0.1) continue;
+    ViewGeometry g;
+    g.gantry_angle_rad = 2 * kPi * k / full_views;
+    views.geometry.views.push_back(g);
+  }
+  views.allocate();
+  phantom::project(thorax.at(inhale), views);
+  std::printf("phase bin: %lld of %d views (clustered angles) of %dx%d at %.3f mm; phantom %.1f s\n",
+              static_cast<long long>(views.count()), full_views, nu, nv, pixel, now() - t);
+
+  // One cost and one gradient evaluation at full resolution, 30 mm control spacing.
+  detail::LevelProblem p;
+  p.prior = prior;
+  p.views = views;
+  std::int64_t used = 0;
+  p.weights = detail::data_weights(p.views, p.prior, &used);
+  for (std::size_t i = 0; i < p.weights.size(); ++i)
+    if (p.weights[i] == 0.f) p.views.data[i] = 0.f;
+  std::array<int, 3> n{};
+  for (int a = 0; a < 3; ++a) n[a] = detail::control_count(grid.size[a], grid.spacing_mm[a], 30.0);
+  p.control = detail::make_control_grid(p.prior, 30.0, {0, 0, 0}, n);
+  auto e = device == Device::Cuda ? detail::make_cuda_engine(p, 0) : detail::make_cpu_engine(p);
+  e->zero(0);
+  e->cost(0, true, true);
+  e->gradient(detail::Weights{1, 1e-3, 1}, 1);  // warm up
+  const detail::PartTimes t0 = e->times();
+  double wall_cost = 0, wall_grad = 0;
+  for (int r = 0; r < reps; ++r) {
+    const double a = now();
+    e->cost(0, true, true);
+    wall_cost += now() - a;
+  }
+  const detail::PartTimes t1 = e->times();
+  for (int r = 0; r < reps; ++r) {  // the gradient at the state of the last cost
+    const double a = now();
+    e->gradient(detail::Weights{1, 1e-3, 1}, 1);
+    wall_grad += now() - a;
+  }
+  const detail::PartTimes t2 = e->times();
+  const double N = double(grid.voxel_count()), M = double(views.data.size());
+  auto line = [&](const char* what, double s, double bytes) {
+    const double ms = s / reps * 1e3;
+    if (bandwidth > 0)
+      std::printf("  %-36s %8.2f ms  %7.2f GB moved  %6.0f GB/s = %3.0f%% of %.0f GB/s\n", what, ms, bytes * 1e-9,
+                  bytes / (ms * 1e-3) * 1e-9, 100.0 * bytes / (ms * 1e-3) / bandwidth, bandwidth * 1e-9);
+    else
+      std::printf("  %-36s %8.2f ms  %7.2f GB moved\n", what, ms, bytes * 1e-9);
+  };
+  std::printf("parts, mean of %d evaluations (control grid %dx%dx%d, %lld rays used of %.0f):\n", reps, n[0], n[1], n[2],
+              static_cast<long long>(used), M);
+  // Bytes: what each part must read and write at least once (trilinear neighbours from cache).
+  std::printf(" cost:\n");
+  line("B-spline field, x and y stages", t1.bspline - t0.bspline, 0);
+  line("z stage + warp (field D and f out)", t1.warp - t0.warp, 4 * N * (1 + 1 + 3));
+  line("forward projection (exact) + residual", t1.forward - t0.forward, 4 * (N + 3 * M));
+  line("TV", t1.tv - t0.tv, 4 * N);
+  std::printf(" gradient:\n");
+  line("adjoint (exact back projection)", t2.adjoint - t1.adjoint, 4 * (2 * N + M));
+  line("TV gradient + combine", t2.tv - t1.tv, 4 * N * 3);
+  line("chain rule (adj x prior'(x + D))", t2.warp - t1.warp, 4 * N * (1 + 3 + 1 + 3));
+  line("B-spline transpose", t2.bspline - t1.bspline, 4 * N * 3);
+  std::printf("cost evaluation %.2f ms, gradient evaluation %.2f ms (wall, scalars back to the host)\n", wall_cost / reps * 1e3,
+              wall_grad / reps * 1e3);
+  std::printf("one NLCG iteration (gradient + line search of 1 / 2 trials): %.2f / %.2f ms\n", (wall_grad + wall_cost) / reps * 1e3,
+              (wall_grad + 2 * wall_cost) / reps * 1e3);
+  e.reset();
+
+  // The whole restore of the phase (default options), time beside error.
+  RestoreOptions o;
+  o.device = device;
+  t = now();
+  const RestoreResult r = restore::restore(prior, views, o);
+  const double secs = now() - t;
+  std::vector<std::size_t> body;
+  for (std::size_t q = 0; q < truth.voxel_count(); ++q)
+    if (truth.data[q] > 0.3 * phantom::kMuWaterPerMm || prior.data[q] > 0.3 * phantom::kMuWaterPerMm) body.push_back(q);
+  std::printf("restore: %.2f s (%d iterations, %d cost and %d gradient evaluations, %s), levels:", secs, r.summary.iterations,
+              r.summary.cost_evaluations, r.summary.gradient_evaluations, to_string(r.summary.termination).c_str());
+  for (std::size_t l = 0; l < r.summary.level_iterations.size(); ++l)
+    std::printf(" %g mm/%d it", o.levels[l].control_spacing_mm, r.summary.level_iterations[l]);
+  std::printf("\n  inside the body: prior NCC %.4f RMSE %.1f HU; restored NCC %.4f RMSE %.1f HU; data %.4g -> %.4g\n",
+              ncc(prior.data, truth.data, body), rmse_hu(prior.data, truth.data, body), ncc(r.volume.data, truth.data, body),
+              rmse_hu(r.volume.data, truth.data, body), r.summary.initial_data, r.summary.final_data);
+  std::printf("  parts (s): setup %.2f warp %.2f forward %.2f adjoint %.2f bspline %.2f tv %.2f\n", r.summary.seconds_setup,
+              r.summary.seconds_warp, r.summary.seconds_forward, r.summary.seconds_adjoint, r.summary.seconds_bspline,
+              r.summary.seconds_tv);
+  return 0;
+}

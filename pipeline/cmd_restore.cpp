@@ -1,0 +1,164 @@
+// `ct4d restore DIR --phases CSV --phase K --prior PRIOR --out FILE [--dvf FILE]`: the
+// prior deformed onto one phase bin's views (restore/), with its summary as JSON.
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "ct4d/core/errors.hpp"
+#include "ct4d/image_io.hpp"
+#include "ct4d/restore.hpp"
+#include "inputs.hpp"
+#include "log.hpp"
+
+namespace fs = std::filesystem;
+
+namespace ct4d::pipeline {
+
+namespace {
+
+/// "60,30" or "60:2:2,30:1:1" -> levels (a spacing alone: automatic downsampling and
+/// binning); throws ConfigError naming the setting.
+std::vector<restore::Level> parse_levels(const std::string& text) {
+  std::vector<restore::Level> out;
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    restore::Level l;
+    char c1 = 0, c2 = 0;
+    std::istringstream is(item);
+    bool ok = static_cast<bool>(is >> l.control_spacing_mm);
+    if (ok && !(is >> std::ws).eof()) ok = (is >> c1 >> l.image_downsample >> c2 >> l.detector_binning) && c1 == ':' && c2 == ':';
+    if (!ok || !(is >> std::ws).eof())
+      throw ConfigError("restore.levels", text, "expected spacing_mm[:downsample:binning][,...], e.g. 60,30 or 60:2:2,30:1:1");
+    out.push_back(l);
+  }
+  if (out.empty()) throw ConfigError("restore.levels", text, "names no level");
+  return out;
+}
+
+restore::RestoreOptions options_from(const Settings& s, Device device) {
+  restore::RestoreOptions o;
+  o.levels = parse_levels(s.get_string("restore.levels"));
+  o.mu = s.get_double("restore.mu");
+  o.tv_eta = s.get_double("restore.tv_eta");
+  o.lambda = s.get_double("restore.lambda");
+  o.intensity = restore::parse_intensity_map(s.get_string("restore.intensity_map"));
+  o.direction = restore::parse_direction(s.get_string("restore.direction"));
+  o.max_iterations = static_cast<int>(s.get_int("restore.max_iterations"));
+  o.restart_every = static_cast<int>(s.get_int("restore.restart_every"));
+  o.gradient_tolerance = s.get_double("restore.gradient_tolerance");
+  o.cost_tolerance = s.get_double("restore.cost_tolerance");
+  o.data_floor_margin = s.get_double("restore.data_floor_margin");
+  o.initial_step_mm = s.get_double("restore.initial_step_mm");
+  o.armijo_alpha = s.get_double("restore.armijo_alpha");
+  o.armijo_beta = s.get_double("restore.armijo_beta");
+  o.step_growth = s.get_double("restore.step_growth");
+  o.max_trials = static_cast<int>(s.get_int("restore.max_trials"));
+  o.step_fraction = s.get_double("restore.step_fraction");
+  o.device = device;
+  o.validate();
+  return o;
+}
+
+nlohmann::json summary_json(const restore::RestoreResult& r, const restore::RestoreOptions& o, int phase, std::size_t views,
+                            const std::string& prior) {
+  const restore::RestoreSummary& s = r.summary;
+  nlohmann::json j;
+  j["kind"] = "restored";
+  j["phase_bin"] = phase;
+  j["views"] = views;
+  j["prior"] = prior;
+  j["device"] = to_string(s.device);
+  j["termination"] = to_string(s.termination);
+  j["iterations"] = s.iterations;
+  j["cost_evaluations"] = s.cost_evaluations;
+  j["gradient_evaluations"] = s.gradient_evaluations;
+  nlohmann::json levels = nlohmann::json::array();
+  for (std::size_t l = 0; l < s.level_iterations.size(); ++l) {
+    levels.push_back({{"control_spacing_mm", s.levels[l].control_spacing_mm},
+                      {"image_downsample", s.levels[l].image_downsample},
+                      {"detector_binning", s.levels[l].detector_binning},
+                      {"iterations", s.level_iterations[l]},
+                      {"coefficients", s.level_coefficients[l]},
+                      {"termination", to_string(s.level_terminations[l])}});
+  }
+  j["levels"] = levels;
+  j["intensity_map"] = {{"mode", restore::to_string(o.intensity)}, {"scale", s.intensity_scale}, {"offset_per_mm", s.intensity_offset}};
+  j["data"] = {{"initial", s.initial_data}, {"final", s.final_data}, {"floor", s.data_floor}, {"noise_sigma", s.noise_sigma},
+               {"rays_used", s.rays_used}, {"rays_excluded", s.rays_excluded}};
+  j["max_displacement_mm"] = s.max_displacement_mm;
+  j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)}};
+  j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
+                  {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv}};
+  nlohmann::json hist = nlohmann::json::array();
+  for (const auto& h : s.history)
+    hist.push_back({{"level", h.level}, {"iteration", h.iteration}, {"cost", h.cost}, {"data", h.data}, {"tv", h.tv},
+                    {"bending", h.bending}, {"gradient_norm", h.gradient_norm}, {"step", h.step}, {"trials", h.trials}});
+  j["history"] = hist;
+  j["notes"] = s.notes;
+  return j;
+}
+
+void write_text_atomic(const fs::path& path, const std::string& text) {
+  const fs::path tmp = path.string() + ".partial";
+  {
+    std::ofstream f(tmp, std::ios::binary);
+    f << text;
+    f.flush();
+    if (!f) throw InputError(path.string(), "file", tmp.string(), "cannot write");
+  }
+  fs::rename(tmp, path);
+}
+
+}  // namespace
+
+int run_restore(const Context& ctx, const RestoreArgs& args) {
+  const Settings& s = ctx.settings;
+  restore::RestoreOptions o = options_from(s, ctx.device);
+  if (args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "must be a phase bin (>= 0)");
+  const fs::path out = args.out;
+  const fs::path json_path = fs::path(out).replace_extension(".json");
+  ProjectionStack p = read_ingested(args.input, s);
+  const auto idx = views_of_bin(args.phases, args.phase, p.count());
+  if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
+  p = p.subset(idx);
+  const Volume prior = read_volume(args.prior);
+  o.progress = [&](int level, int it, double cost, double data) {
+    char buf[160];
+    std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);
+    log_info(buf);
+  };
+  restore::RestoreResult r;
+  try {
+    r = restore::restore(prior, p, o);
+  } catch (const DeviceError& e) {
+    // Out of memory always falls back; any other GPU failure only when the backend was
+    // chosen automatically (an explicit --device cuda reports it).
+    const bool oom = dynamic_cast<const DeviceOutOfMemory*>(&e) != nullptr;
+    if (o.device != Device::Cuda || (!oom && s.get_string("device") != "auto")) throw;
+    log_warn(std::string("restore: ") + e.what() + "; running on the CPU");
+    o.device = Device::Cpu;
+    r = restore::restore(prior, p, o);
+  }
+  write_volume(out.string(), r.volume);
+  if (!args.dvf.empty()) write_vector_field(args.dvf, r.volume, r.displacement);
+  write_text_atomic(json_path, summary_json(r, o, args.phase, idx.size(), args.prior).dump(1) + "\n");
+  const auto& sm = r.summary;
+  char buf[320];
+  std::snprintf(buf, sizeof buf,
+                "restore: phase bin %d, %zu views -> %s on %s in %.1f s: %s after %d iterations, data %.4g -> %.4g (floor %.4g), "
+                "max |D| %.1f mm, intensity %.3f x + %.2g",
+                args.phase, idx.size(), out.string().c_str(), to_string(sm.device).c_str(), sm.seconds_total,
+                restore::to_string(sm.termination).c_str(), sm.iterations, sm.initial_data, sm.final_data, sm.data_floor,
+                sm.max_displacement_mm, sm.intensity_scale, sm.intensity_offset);
+  log_info(buf);
+  if (!sm.notes.empty()) log_info("restore: " + sm.notes);
+  return 0;
+}
+
+}  // namespace ct4d::pipeline
