@@ -45,6 +45,49 @@ TEST_P(ProjectorBackend, AdjointIsExact) {
   EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << "lhs " << lhs << " rhs " << rhs;
 }
 
+// The same contract at the size the restore runs it: a 64^3 grid of 3 mm voxels, a
+// step of one voxel, a phase bin's 68 views of the clinical half-fan panel (397 x 298
+// mm binned to 128 x 96, 160 mm offset) at irregular angles, and signed random x and y
+// (zero mean, so that the two sides carry no common positive bias that would hide an
+// error): 1e-5 relative, dot products in double. A pair whose back projection dropped
+// a view, or its last sample along each ray, misses by 1e-2 or more.
+TEST_P(ProjectorBackend, AdjointHoldsForSignedDataAtTheRestoreGrid) {
+  ProjectionStack y;
+  y.geometry.detector = DetectorGrid::centred(128, 96, 397.0 / 128, 298.0 / 96);
+  std::mt19937 gen(21);
+  std::uniform_real_distribution<double> jitter(-0.4, 0.4);
+  for (int k = 0; k < 68; ++k) {
+    ViewGeometry g;
+    g.projection_offset_x_mm = 160.0;
+    g.gantry_angle_rad = (k * 360.0 / 68 + jitter(gen)) * kPi / 180.0;
+    y.geometry.views.push_back(g);
+  }
+  y.allocate();
+  Volume x = Volume::centred(64, 64, 64, {3, 3, 3});
+  auto fill_signed = [](auto& v, std::uint32_t seed) {
+    std::mt19937 g(seed);
+    std::uniform_real_distribution<float> u(-1.f, 1.f);
+    for (auto& e : v) e = u(g);
+  };
+  fill_signed(x.data, 31);
+  ProjectionStack yr = y;
+  fill_signed(yr.data, 32);
+  ProjectorOptions o;
+  o.device = GetParam();
+  o.step_fraction = 1.0;
+  const auto proj = make_projector(o);
+  ProjectionStack px = y;
+  proj->forward(x, px);
+  Volume pty = x;
+  proj->back(yr, pty);
+  const double lhs = dot(px.data, yr.data), rhs = dot(x.data, pty.data);
+  const double scale = std::sqrt(dot(px.data, px.data) * dot(yr.data, yr.data));
+  std::printf("signed adjoint %s: <Px,y> %.6e, <x,P^T y> %.6e, relative %.2e (%.2e of |Px||y|)\n",
+              to_string(GetParam()).c_str(), lhs, rhs, std::abs(lhs - rhs) / std::abs(lhs), std::abs(lhs - rhs) / scale);
+  ASSERT_GT(std::abs(lhs), 1e-4 * scale) << "the signed data left too little to compare";
+  EXPECT_NEAR(rhs / lhs, 1.0, 1e-5) << "lhs " << lhs << " rhs " << rhs;
+}
+
 // The CPU back projection with a volume per thread (the default) and with one shared
 // volume and atomic adds (what a volume too large to copy per thread gets) agree, and
 // the per-thread path gives the same bits twice.
