@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <memory>
 #include <string>
@@ -29,6 +30,15 @@ inline std::filesystem::path fresh_temp(const std::string& prefix, const std::st
       std::filesystem::temp_directory_path() / (prefix + "_" + name + "_" + std::to_string(::getpid()));
   std::filesystem::remove_all(p);
   return p;
+}
+
+/// True where a missing independent reference (itk-rtk, pydicom) fails a test instead
+/// of skipping it: in CI (CI=true) and where CT4D_REQUIRE_REFERENCES=1 (the GPU script).
+/// tests/common/reference.py says the same to the Python checks.
+inline bool references_required() {
+  const char* ci = std::getenv("CI");
+  const char* req = std::getenv("CT4D_REQUIRE_REFERENCES");
+  return (ci && std::string(ci) == "true") || (req && std::string(req) == "1");
 }
 
 }  // namespace ct4d::test

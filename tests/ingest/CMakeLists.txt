@@ -23,14 +23,16 @@ if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
   target_compile_definitions(ct4d_ingest_fuzz_asan PRIVATE CT4D_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
   gtest_discover_tests(ct4d_ingest_fuzz_asan TEST_PREFIX "asan." DISCOVERY_MODE PRE_TEST DISCOVERY_TIMEOUT 60
                        PROPERTIES TIMEOUT 900 LABELS sanitize)
-  target_include_directories(ct4d_ingest_fuzz_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src)
+  target_include_directories(ct4d_ingest_fuzz_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src
+                             ${PROJECT_SOURCE_DIR}/tests/common)
   target_include_directories(ct4d_ingest_fuzz_asan SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
   target_compile_definitions(ct4d_ingest_fuzz_asan PRIVATE CT4D_FUZZ_DEFAULT_ITERATIONS=100000)
   # The unit tests too, under the same sanitizers.
   add_executable(ct4d_ingest_tests_asan rpm_test.cpp varian_test.cpp ingest_test.cpp ct_series_test.cpp ${_ingest_sources})
   target_link_libraries(ct4d_ingest_tests_asan PRIVATE ct4d_core DCMTK::dcmdata nlohmann_json::nlohmann_json
                                                        GTest::gtest_main Threads::Threads)
-  target_include_directories(ct4d_ingest_tests_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src)
+  target_include_directories(ct4d_ingest_tests_asan PRIVATE ${PROJECT_SOURCE_DIR}/ingest/include ${PROJECT_SOURCE_DIR}/ingest/src
+                             ${PROJECT_SOURCE_DIR}/tests/common)
   target_include_directories(ct4d_ingest_tests_asan SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
   target_compile_definitions(ct4d_ingest_tests_asan PRIVATE CT4D_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
   target_compile_options(ct4d_ingest_tests_asan PRIVATE -fsanitize=address,undefined -fno-omit-frame-pointer
@@ -51,7 +53,7 @@ find_package(Python3 COMPONENTS Interpreter)
 if(Python3_Interpreter_FOUND)
   add_test(NAME ingest_against_rtk COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/rtk_ingest_compare.py
                                            $<TARGET_FILE:ct4d_ingest_rtk_dump>)
-  set_tests_properties(ingest_against_rtk PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS rtk)
+  set_tests_properties(ingest_against_rtk PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "rtk;reference")
 endif()
 
 # `ct4d ingest` / `ct4d info` end to end on the tiny phantom.

@@ -12,6 +12,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <random>
+#include "real_data.hpp"
 
 #include <dcmtk/config/osconfig.h>
 #include <dcmtk/dcmdata/dcdeftag.h>
@@ -196,7 +197,8 @@ TEST(Fuzz, Xim) {
 }
 
 TEST(Fuzz, Vxp) {
-  std::ifstream in(std::string(CT4D_SHARED_DIR) + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp", std::ios::binary);
+  CT4D_REQUIRE_REAL_DATA();
+  std::ifstream in(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp"), std::ios::binary);
   std::string real((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   std::string head = real.substr(0, real.find("\n", 2000) + 1);  // header + ~60 samples
   std::vector<Bytes> seeds{text_bytes(head),

@@ -8,13 +8,13 @@
 
 #include "ct4d/ingest.hpp"
 #include "test_encode.hpp"
+#include "real_data.hpp"
 
 using namespace ct4d;
 using namespace ct4d::ingest;
 namespace fs = std::filesystem;
 
 namespace {
-const std::string kShared = CT4D_SHARED_DIR;
 
 struct TempDir {
   fs::path p;
@@ -139,6 +139,7 @@ TEST(AcquisitionXml, ObiHalfFanOffset) {
 }
 
 TEST(Ingest, FolderOfHndWithXmlTraceAndManifest) {
+  CT4D_REQUIRE_REAL_DATA();
   TempDir d("folder");
   const std::uint32_t w = 32, h = 24;
   const int P = 12;
@@ -153,7 +154,7 @@ TEST(Ingest, FolderOfHndWithXmlTraceAndManifest) {
     test::write_bytes(d / ("Proj_" + std::to_string(1000 + k) + ".hnd"), test::encode_hnd(p, w, h, f));
   }
   test::write_text(d / "ProjectionInfo.xml", kObiXml);
-  std::ifstream vx(kShared + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp", std::ios::binary);
+  std::ifstream vx(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp"), std::ios::binary);
   std::ofstream(d / "trace.vxp", std::ios::binary) << vx.rdbuf();
   IngestOptions opt;
   opt.intensity.binning = 2;
@@ -222,7 +223,8 @@ TEST(Ingest, RefusesMixedSizesDuplicateAnglesAndTimes) {
 }
 
 TEST(Dicom, RealRtImage) {
-  const RawProjection r = read_projection(kShared + "/data/real/dicom/mvi_beamcheck_rtimg_example_anon.dcm");
+  CT4D_REQUIRE_REAL_DATA();
+  const RawProjection r = read_projection(real_data::file("dicom/mvi_beamcheck_rtimg_example_anon.dcm"));
   EXPECT_EQ(r.format, "DICOM");
   EXPECT_NEAR(r.gantry_deg, 90.0, 1e-9);
   EXPECT_NEAR(r.sdd_mm, 2657.36, 1e-9);
@@ -233,14 +235,15 @@ TEST(Dicom, RealRtImage) {
   EXPECT_EQ(r.pixels.size(), static_cast<std::size_t>(r.width * r.height));
   // RT Image Position -205\205 is the centre of the first pixel: the image is centred.
   EXPECT_NEAR(r.detector_lat_mm, -205 + 0.5 * (r.width - 1) * 0.4, 1e-9);
-  const std::string js = describe_file_json(kShared + "/data/real/dicom/mvi_beamcheck_rtimg_example_anon.dcm");
+  const std::string js = describe_file_json(real_data::file("dicom/mvi_beamcheck_rtimg_example_anon.dcm"));
   EXPECT_NE(js.find("RTImageSID"), std::string::npos);
 }
 
 TEST(Dicom, RealCtSlice) {
+  CT4D_REQUIRE_REAL_DATA();
   CtOptions o;
   o.keep_hu = true;
-  const PlanningCt hu = read_planning_ct({kShared + "/data/real/dicom/dicompyler_ct.0.dcm"}, o);
+  const PlanningCt hu = read_planning_ct({real_data::file("dicom/dicompyler_ct.0.dcm")}, o);
   EXPECT_EQ(hu.volume.size[0], 512);
   EXPECT_EQ(hu.volume.size[1], 512);
   EXPECT_EQ(hu.volume.size[2], 1);
@@ -254,24 +257,25 @@ TEST(Dicom, RealCtSlice) {
   }
   EXPECT_LE(lo, -900.f);  // air after the rescale
   EXPECT_GE(hi, 100.f);
-  const PlanningCt mu = read_planning_ct({kShared + "/data/real/dicom/dicompyler_ct.0.dcm"}, {});
+  const PlanningCt mu = read_planning_ct({real_data::file("dicom/dicompyler_ct.0.dcm")}, {});
   EXPECT_EQ(mu.unit, "1/mm");
   for (std::size_t i = 0; i < mu.volume.data.size(); i += 997)
     EXPECT_NEAR(mu.volume.data[i], std::max(0.0, 0.0195 * (1 + hu.volume.data[i] / 1000.0)), 1e-6);
   // The same slice twice is a duplicate position.
-  EXPECT_THROW(read_planning_ct({kShared + "/data/real/dicom/dicompyler_ct.0.dcm",
-                                 kShared + "/data/real/dicom/dicompyler_ct.0.dcm"}),
+  EXPECT_THROW(read_planning_ct({real_data::file("dicom/dicompyler_ct.0.dcm"),
+                                 real_data::file("dicom/dicompyler_ct.0.dcm")}),
                InputError);
-  EXPECT_THROW(read_planning_ct({kShared + "/data/real/dicom/mvi_beamcheck_rtimg_example_anon.dcm"}), InputError);
+  EXPECT_THROW(read_planning_ct({real_data::file("dicom/mvi_beamcheck_rtimg_example_anon.dcm")}), InputError);
 }
 
 TEST(Describe, JsonForEveryFormat) {
-  const std::string hnd = describe_file_json(kShared + "/data/real/hnd/winkpoke_test_data_1.hnd");
+  CT4D_REQUIRE_REAL_DATA();
+  const std::string hnd = describe_file_json(real_data::file("hnd/winkpoke_test_data_1.hnd"));
   EXPECT_NE(hnd.find("\"dCTProjectionAngle\""), std::string::npos);
   EXPECT_NE(hnd.find("\"pixel_max\": 88230"), std::string::npos);
-  const std::string vxp = describe_file_json(kShared + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp");
+  const std::string vxp = describe_file_json(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp"));
   EXPECT_NE(vxp.find("\"samples\": 3823"), std::string::npos);
-  EXPECT_THROW(describe_file_json(kShared + "/data/real/README.md"), InputError);
+  EXPECT_THROW(describe_file_json(real_data::file("README.md")), InputError);
 }
 
 TEST(Ingest, AirScanIsTheFloodImageAndNothingIsMistakenForOne) {

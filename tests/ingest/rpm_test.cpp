@@ -3,14 +3,14 @@
 #include <cmath>
 
 #include "ct4d/ingest.hpp"
+#include "real_data.hpp"
 
 using namespace ct4d;
 using namespace ct4d::ingest;
 
 namespace {
-const std::string kShared = CT4D_SHARED_DIR;
-const std::string kSiro = kShared + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp";
-const std::string kSine = kShared + "/data/real/vxp/plastimatch_sine_SYNTHETIC.vxp";
+const std::string kSiro = real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp");
+const std::string kSine = real_data::file("vxp/plastimatch_sine_SYNTHETIC.vxp");
 
 std::string vxp15(const std::string& data, const char* eol = "\n") {
   std::string h = std::string("[Header]") + eol + "CRC=0" + eol + "Version=1.5" + eol +
@@ -22,6 +22,7 @@ std::string vxp15(const std::string& data, const char* eol = "\n") {
 }  // namespace
 
 TEST(Rpm, RealSiroVxp16) {
+  CT4D_REQUIRE_REAL_DATA();
   const RpmTrace t = read_rpm(kSiro);
   EXPECT_EQ(t.format, "VXP");
   EXPECT_EQ(t.version, "1.6");
@@ -53,6 +54,7 @@ TEST(Rpm, RealSiroVxp16) {
 }
 
 TEST(Rpm, SyntheticSineLf) {
+  CT4D_REQUIRE_REAL_DATA();
   const RpmTrace t = read_rpm(kSine);
   EXPECT_EQ(t.version, "1.6");
   ASSERT_GT(t.signal.size(), 100u);
@@ -125,6 +127,7 @@ TEST(Rpm, Dat14) {
 }
 
 TEST(Rpm, SyncThroughXrayWindowAndCoverage) {
+  CT4D_REQUIRE_REAL_DATA();
   const RpmTrace t = read_rpm(kSiro);
   std::vector<double> views;
   for (int k = 0; k < 100; ++k) views.push_back(k * 1.0);

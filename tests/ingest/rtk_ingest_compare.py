@@ -8,7 +8,7 @@ ProjectionsReader (HND IO + VarianObiRawImageFilter, I0 = 139000). Checked:
   (side and size) and offset y (negated: our rows are flipped);
 - the line integrals: ours[v][u] == RTK's[nv-1-v][u] (columns as RTK reads them, rows
   flipped so that row index increases toward superior).
-Exit 77 (skip) without itk-rtk.
+Exit 77 (skip) without itk-rtk, 1 where references are required (tests/common/reference.py).
 """
 import glob
 import math
@@ -17,14 +17,11 @@ import subprocess
 import sys
 import tempfile
 
-import numpy as np
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+import reference  # noqa: E402
 
-try:
-    import itk
-    from itk import RTK as rtk
-except Exception as e:  # noqa: BLE001
-    print("skip: itk-rtk not importable:", e)
-    sys.exit(77)
+np = reference.module("numpy")
+itk, rtk = reference.rtk()
 
 
 def main():

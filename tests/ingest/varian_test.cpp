@@ -6,14 +6,14 @@
 
 #include "ct4d/ingest.hpp"
 #include "test_encode.hpp"
+#include "real_data.hpp"
 
 using namespace ct4d;
 using namespace ct4d::ingest;
 
 namespace {
-const std::string kShared = CT4D_SHARED_DIR;
-const std::string kHnd = kShared + "/data/real/hnd/winkpoke_test_data_1.hnd";
-const std::string kRaw = kShared + "/data/real/hnd/winkpoke_test_data_1.decoded_u32le_1024x768.raw";
+const std::string kHnd = real_data::file("hnd/winkpoke_test_data_1.hnd");
+const std::string kRaw = real_data::file("hnd/winkpoke_test_data_1.decoded_u32le_1024x768.raw");
 
 std::vector<std::uint8_t> slurp(const std::string& p) {
   std::ifstream f(p, std::ios::binary);
@@ -36,6 +36,7 @@ std::vector<std::uint32_t> random_image(std::uint32_t w, std::uint32_t h, unsign
 }  // namespace
 
 TEST(Hnd, RealFileDecodesBitExactAndConsumesEveryByte) {
+  CT4D_REQUIRE_REAL_DATA();
   const auto b = slurp(kHnd);
   ASSERT_EQ(b.size(), 1225359u);
   const HndHeader h = parse_hnd_header(b.data(), b.size(), kHnd);
@@ -58,6 +59,7 @@ TEST(Hnd, RealFileDecodesBitExactAndConsumesEveryByte) {
 }
 
 TEST(Hnd, RealHeaderAndGeometryFields) {
+  CT4D_REQUIRE_REAL_DATA();
   const RawProjection r = read_projection(kHnd);
   EXPECT_EQ(r.format, "HND");
   EXPECT_NEAR(r.gantry_deg, 18.989, 1e-3);
@@ -187,13 +189,14 @@ TEST(Sha256, KnownVectors) {
 }
 
 TEST(Sha256, RealFilesMatchShippedChecksums) {
-  std::ifstream f(kShared + "/data/real/SHA256SUMS");
+  CT4D_REQUIRE_REAL_DATA();
+  std::ifstream f(real_data::file("SHA256SUMS"));
   std::string sum, name;
   int checked = 0;
   while (f >> sum >> name) {
     if (name.rfind("./", 0) == 0) name = name.substr(2);
     if (name.rfind("hnd/", 0) != 0 && name.rfind("vxp/", 0) != 0) continue;
-    EXPECT_EQ(sha256_file(kShared + "/data/real/" + name), sum) << name;
+    EXPECT_EQ(sha256_file(real_data::file(name)), sum) << name;
     ++checked;
   }
   EXPECT_GE(checked, 3);

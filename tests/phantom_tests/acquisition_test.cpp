@@ -19,6 +19,7 @@
 #include "ct4d/image_io.hpp"
 #include "ct4d/ingest.hpp"
 #include "test_util.hpp"
+#include "real_data.hpp"
 
 namespace fs = std::filesystem;
 using namespace ct4d;
@@ -65,9 +66,9 @@ double ncc(const std::vector<float>& a, const std::vector<float>& b) {
 }  // namespace
 
 TEST(PhantomHnd, EncoderReproducesTheRealFileBitExactly) {
-  const fs::path real = fs::path(CT4D_SHARED_DIR) / "data/real/hnd/winkpoke_test_data_1.hnd";
-  const fs::path raw = fs::path(CT4D_SHARED_DIR) / "data/real/hnd/winkpoke_test_data_1.decoded_u32le_1024x768.raw";
-  if (!fs::exists(real) || !fs::exists(raw)) GTEST_SKIP() << "real HND sample not present";
+  CT4D_REQUIRE_REAL_DATA();
+  const fs::path real = real_data::file("hnd/winkpoke_test_data_1.hnd");
+  const fs::path raw = real_data::file("hnd/winkpoke_test_data_1.decoded_u32le_1024x768.raw");
   const auto file = read_all(real);
   const auto rb = read_all(raw);
   ASSERT_EQ(rb.size(), 1024u * 768u * 4u);
@@ -228,9 +229,10 @@ TEST(PhantomAcquisition, VxpParsesAndFollowsTheRealSamplesConventions) {
   const std::string text(bytes.begin(), bytes.end());
   EXPECT_NE(text.find("\r\n"), std::string::npos);
   // Both traces: Z marks sit at the trace minima (inhale), P marks near phase pi higher up.
-  const fs::path real = fs::path(CT4D_SHARED_DIR) / "data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp";
+  // The real trace too, where the real-data folder is present (CI requires it).
   std::vector<ingest::RpmTrace> traces{ours};
-  if (fs::exists(real)) traces.push_back(ingest::read_rpm(real.string()));
+  if (real_data::missing().empty() || real_data::in_ci())
+    traces.push_back(ingest::read_rpm(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp")));
   for (const auto& t : traces) {
     double z = 0, p = 0;
     int nz = 0, np = 0;

@@ -10,6 +10,7 @@
 #include "ct4d/ingest.hpp"
 #include "ct4d/sorting.hpp"
 #include "synthetic.hpp"
+#include "real_data.hpp"
 
 namespace ct4d::sorting {
 namespace {
@@ -84,7 +85,8 @@ Agreement compare(const std::string& file, double match_window_s) {
 }
 
 TEST(SortingRealVxp, SiroTraceAgreesWithRpmMarksAndPhase) {
-  const auto a = compare(std::string(CT4D_SHARED_DIR) + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp", 1.0);
+  CT4D_REQUIRE_REAL_DATA();
+  const auto a = compare(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp"), 1.0);
   EXPECT_EQ(a.sign, -1);  // this site's amplitude falls on inhale: Z (phase 0) sits at its minima
   // 25 Z marks; the RPM splits two irregular breaths in two (Z marks with validflag -2
   // at 301.0 s and 315.8 s) that we see as one cycle each. Measured: 23/25 matched,
@@ -102,7 +104,8 @@ TEST(SortingRealVxp, SiroTraceAgreesWithRpmMarksAndPhase) {
 }
 
 TEST(SortingRealVxp, PlastimatchSineAgreesExactly) {
-  const auto a = compare(std::string(CT4D_SHARED_DIR) + "/data/real/vxp/plastimatch_sine_SYNTHETIC.vxp", 0.5);
+  CT4D_REQUIRE_REAL_DATA();
+  const auto a = compare(real_data::file("vxp/plastimatch_sine_SYNTHETIC.vxp"), 0.5);
   EXPECT_EQ(a.sign, -1);
   EXPECT_EQ(a.matched, a.marks);
   EXPECT_LT(a.max_dt, 0.03);
@@ -110,7 +113,8 @@ TEST(SortingRealVxp, PlastimatchSineAgreesExactly) {
 }
 
 TEST(SortingRealVxp, SyncThroughTtlinWindow) {
-  const auto trace = ingest::read_rpm(std::string(CT4D_SHARED_DIR) + "/data/real/vxp/SIRO_PT01_PT09-2_13112021.vxp");
+  CT4D_REQUIRE_REAL_DATA();
+  const auto trace = ingest::read_rpm(real_data::file("vxp/SIRO_PT01_PT09-2_13112021.vxp"));
   std::vector<double> proj;  // 600 views over the 104.59 s window
   for (int i = 0; i < 600; ++i) proj.push_back(i * 104.59 / 599);
   const auto r = sync_rpm(trace.signal.time_s, trace.ttlin, proj, {}, NAN, 0.5);
