@@ -6,5 +6,5 @@ find_package(Python3 COMPONENTS Interpreter)
 if(Python3_Interpreter_FOUND)
   add_test(NAME Geometry.MatchesRtkReference
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/rtk_geometry_check.py $<TARGET_FILE:ct4d_geometry_dump>)
-  set_tests_properties(Geometry.MatchesRtkReference PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 120)
+  set_tests_properties(Geometry.MatchesRtkReference PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "rtk;reference")
 endif()

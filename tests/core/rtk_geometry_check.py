@@ -1,18 +1,17 @@
 """Checks ct4d's geometry against RTK's own: RTK reads the XML ct4d wrote; its source
 positions must equal ours, its matrices must equal the ones we wrote, and our detector
-pixel centres must project to their own (u, v). Skips (77) when itk-rtk is missing."""
+pixel centres must project to their own (u, v). Skips (77) when itk-rtk is missing; fails
+where references are required (tests/common/reference.py)."""
 import subprocess
 import sys
 import tempfile
 import os
 
-try:
-    import numpy as np
-    import itk
-    from itk import RTK as rtk
-except Exception as e:  # noqa: BLE001
-    print("skip: itk-rtk not importable:", e)
-    sys.exit(77)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+import reference  # noqa: E402
+
+np = reference.module("numpy")
+itk, rtk = reference.rtk()
 
 dump = sys.argv[1]
 with tempfile.TemporaryDirectory() as d:

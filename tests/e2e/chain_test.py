@@ -1,6 +1,7 @@
 """The whole chain on the tiny phantom: phantom -> ingest -> sort -> FDK (prior and
 one phase) -> export, as a user runs it; every output read back by an independent tool.
-Skips (77) when pydicom, numpy or itk is missing."""
+Skips (77) when pydicom, numpy or itk is missing, fails where references are
+required (tests/common/reference.py)."""
 import csv
 import glob
 import json
@@ -10,13 +11,12 @@ import subprocess
 import sys
 import tempfile
 
-try:
-    import numpy as np
-    import pydicom
-    import itk
-except Exception as e:  # noqa: BLE001
-    print("skip:", e)
-    sys.exit(77)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+import reference  # noqa: E402
+
+np = reference.module("numpy")
+pydicom = reference.module("pydicom")
+itk = reference.module("itk")
 
 CT4D = sys.argv[1]
 failures = []
@@ -70,6 +70,7 @@ with tempfile.TemporaryDirectory() as d:
     check(ncc_prior > 0.75, f"prior FDK vs truth NCC inside the body {ncc_prior:.3f} > 0.75")
     check(rel_mean < 0.05, f"prior mean attenuation within 5% of truth ({100 * rel_mean:.2f}%)")
     check(ncc_phase > 0.4, f"phase {k} FDK ({best['views']} views) vs truth NCC {ncc_phase:.3f} > 0.4")
+
 
     # Left and right: the tumour sits in one lung; at its true centre the phase FDK
     # shows soft tissue, at the point mirrored left-right, lung.

@@ -23,7 +23,10 @@ namespace {
 }  // namespace
 
 TEST(PhantomAcquisition, RtkVarianReadersAgreeUpToTheRowOrder) {
-  if (std::system("python3 -c 'from itk import RTK' > /dev/null 2>&1") != 0) GTEST_SKIP() << "itk-rtk not installed";
+  if (std::system("python3 -c 'from itk import RTK' > /dev/null 2>&1") != 0) {
+    if (test::references_required()) FAIL() << "itk-rtk not importable by python3; references are required here (scripts/setup.sh)";
+    GTEST_SKIP() << "itk-rtk not importable by python3 (scripts/setup.sh installs it)";
+  }
   const fs::path d = test::fresh_temp("ct4d_phantom_test", "rtk");
   AcquisitionSpec s = preset("half-fan");
   apply_setting(s, "static", "true");

@@ -1,16 +1,17 @@
 """Reconstructs a phantom acquisition folder with RTK's own Varian OBI readers
 (HndImageIO, VarianObiGeometryReader, DisplacedDetectorImageFilter, FDK) and prints the
 correlation with the truth volume, as written and mirrored superior-inferior.
-Usage: rtk_varian_check.py ACQ_DIR TRUTH_MHA NX NY NZ SPACING. Exit 77 without itk-rtk."""
+Usage: rtk_varian_check.py ACQ_DIR TRUTH_MHA NX NY NZ SPACING. Exit 77 without itk-rtk, 1 where
+references are required (tests/common/reference.py)."""
 import glob
+import os
 import sys
 
-try:
-    import itk
-    import numpy as np
-    from itk import RTK as rtk
-except Exception:  # itk-rtk is optional on the build machine
-    sys.exit(77)
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+import reference  # noqa: E402
+
+np = reference.module("numpy")
+itk, rtk = reference.rtk()
 
 acq, truth_path = sys.argv[1], sys.argv[2]
 nx, ny, nz, sp = int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5]), float(sys.argv[6])

@@ -4,21 +4,19 @@
 Runs the dump program for full fan, half fan and short scan, reconstructs with RTK
 (FDKConeBeamReconstructionFilter, plus DisplacedDetectorImageFilter or
 ParkerShortScanImageFilter), maps RTK's fixed frame to LPS (HFS: Xf = x, Yf = z,
-Zf = -y) and compares inside the central cylinder. Exit 77 (skip) without itk-rtk.
+Zf = -y) and compares inside the central cylinder. Exit 77 (skip) without itk-rtk,
+1 where references are required (tests/common/reference.py).
 """
 import os
 import subprocess
 import sys
 import tempfile
 
-import numpy as np
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+import reference  # noqa: E402
 
-try:
-    import itk
-    from itk import RTK as rtk
-except Exception as e:  # noqa: BLE001
-    print("skip: itk-rtk not importable:", e)
-    sys.exit(77)
+np = reference.module("numpy")
+itk, rtk = reference.rtk()
 
 # Bounds: RMS difference between the two reconstructions / mu_water, and ratio of
 # their means (scale) in the central cylinder.
