@@ -1,5 +1,6 @@
 add_library(ct4d_core
   src/errors.cpp
+  src/file_io.cpp
   src/volume.cpp
   src/projections.cpp
   src/signal.cpp

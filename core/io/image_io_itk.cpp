@@ -10,9 +10,11 @@
 #include <cstdint>
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <mutex>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "ct4d/image_io.hpp"
 
 namespace ct4d {
@@ -44,15 +46,27 @@ void check_ext(const std::string& path) {
 }
 
 /// Temporary sibling with the same extension (ITK picks the format by extension).
-std::string temp_name(const std::string& path) {
-  fs::path p(path);
-  return (p.parent_path() / (".part-" + p.stem().string() + p.extension().string())).string();
-}
+std::string temp_name(const std::string& path) { return temp_sibling(path, "part") + lower_ext(path); }
 
-void commit(const std::string& tmp, const std::string& path) {
-  std::error_code ec;
-  fs::rename(tmp, path, ec);
-  if (ec) throw Error("cannot rename " + tmp + " to " + path + ": " + ec.message());
+/// The size a complete, uncompressed .mha or .nrrd file of `data_bytes` must have: its
+/// header (up to "ElementDataFile = LOCAL" or NRRD's blank line) plus the data. ITK does
+/// not report every failed write (a full disk leaves a short file), so the size is checked.
+std::uint64_t complete_size(const std::string& file, const std::string& ext, std::uint64_t data_bytes) {
+  std::ifstream f(file, std::ios::binary);
+  std::string head(1 << 16, '\0');
+  f.read(&head[0], static_cast<std::streamsize>(head.size()));
+  head.resize(static_cast<std::size_t>(f.gcount()));
+  std::size_t end = std::string::npos;
+  if (ext == ".mha") {
+    const std::size_t k = head.find("ElementDataFile = LOCAL");
+    if (k != std::string::npos) end = head.find('\n', k);
+    if (end != std::string::npos) ++end;
+  } else {
+    end = head.find("\n\n");
+    if (end != std::string::npos) end += 2;
+  }
+  if (end == std::string::npos) throw OutputError(file, "the written header is incomplete (disk full or I/O error)");
+  return end + data_bytes;
 }
 
 template <typename ImageT>
@@ -66,12 +80,18 @@ void write_image(typename ImageT::Pointer img, const std::string& path) {
   w->SetUseCompression(false);
   try {
     w->Update();
+    const auto n = static_cast<std::uint64_t>(img->GetLargestPossibleRegion().GetNumberOfPixels());
+    check_file_size(target, complete_size(target, lower_ext(path), n * sizeof(typename ImageT::PixelType)));
+    publish_file(target, path);
   } catch (const itk::ExceptionObject& ex) {
     std::error_code ec;
     fs::remove(target, ec);
-    throw Error("cannot write " + path + ": " + ex.GetDescription());
+    throw OutputError(path, ex.GetDescription());
+  } catch (...) {
+    std::error_code ec;
+    fs::remove(target, ec);
+    throw;
   }
-  commit(target, path);
 }
 
 /// An allocated image of type ImageT on the given grid (patient mm, LPS).
@@ -99,11 +119,29 @@ typename ImageT::Pointer make_grid_image(const std::array<std::int64_t, 3>& size
   return img;
 }
 
+/// An ITK image over the caller's floats (not a copy: a volume is written without a
+/// second copy of it in memory). ITK only reads the buffer while writing.
 Image3::Pointer make_image(const std::array<std::int64_t, 3>& size, const Vec3& spacing, const Vec3& origin,
                            const Mat3& dir, const float* data) {
-  auto img = make_grid_image<Image3>(size, spacing, origin, dir);
+  auto img = Image3::New();
+  Image3::RegionType region;
+  Image3::SizeType sz;
+  for (int a = 0; a < 3; ++a) sz[a] = static_cast<itk::SizeValueType>(size[a]);
+  region.SetSize(sz);
+  img->SetRegions(region);
+  Image3::SpacingType sp;
+  Image3::PointType org;
+  Image3::DirectionType d;
+  for (int a = 0; a < 3; ++a) {
+    sp[a] = spacing[a];
+    org[a] = origin[a];
+    for (int b = 0; b < 3; ++b) d[a][b] = dir[3 * a + b];
+  }
+  img->SetSpacing(sp);
+  img->SetOrigin(org);
+  img->SetDirection(d);
   const std::size_t n = static_cast<std::size_t>(size[0] * size[1] * size[2]);
-  std::copy(data, data + n, img->GetBufferPointer());
+  img->GetPixelContainer()->SetImportPointer(const_cast<float*>(data), n, false);
   return img;
 }
 

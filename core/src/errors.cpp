@@ -15,6 +15,9 @@ ConfigError::ConfigError(std::string key, std::string value, std::string reason)
       value_(std::move(value)),
       reason_(std::move(reason)) {}
 
+OutputError::OutputError(std::string path, std::string reason)
+    : Error(path + ": cannot write: " + reason), path_(std::move(path)) {}
+
 DeviceOutOfMemory::DeviceOutOfMemory(std::string what_for, std::uint64_t requested_bytes,
                                      std::uint64_t free_bytes)
     : DeviceError("GPU out of memory for " + what_for + ": asked " + std::to_string(requested_bytes) +

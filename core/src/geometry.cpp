@@ -1,5 +1,7 @@
 #include "ct4d/core/geometry.hpp"
 
+#include "ct4d/core/file_io.hpp"
+
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -236,14 +238,7 @@ std::vector<ViewGeometry> read_rtk_geometry(const std::string& path) {
 }
 
 void write_rtk_geometry(const std::string& path, const std::vector<ViewGeometry>& views) {
-  const std::string tmp = path + ".part";
-  {
-    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-    if (!out) throw Error("cannot write " + tmp);
-    out << to_rtk_xml(views);
-    if (!out) throw Error("write failed: " + tmp);
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) throw Error("cannot rename " + tmp + " to " + path);
+  write_file_atomic(path, to_rtk_xml(views));
 }
 
 }  // namespace ct4d

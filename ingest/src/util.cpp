@@ -1,5 +1,7 @@
 #include "util.hpp"
 
+#include "ct4d/core/file_io.hpp"
+
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
@@ -29,27 +31,7 @@ std::string read_file_text(const std::string& path) {
   return std::string(b.begin(), b.end());
 }
 
-void write_file_atomic(const std::string& path, const std::string& data) {
-  std::random_device rd;
-  const std::string tmp = path + ".tmp-" + std::to_string(rd() % 1000000);
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) throw InputError(path, "output", tmp, "cannot be created");
-    f.write(data.data(), static_cast<std::streamsize>(data.size()));
-    f.flush();
-    if (!f) {
-      std::error_code ec;
-      std::filesystem::remove(tmp, ec);
-      throw InputError(path, "output", tmp, "write failed");
-    }
-  }
-  std::error_code ec;
-  std::filesystem::rename(tmp, path, ec);
-  if (ec) {
-    std::filesystem::remove(tmp, ec);
-    throw InputError(path, "output", tmp, "rename failed");
-  }
-}
+void write_file_atomic(const std::string& path, const std::string& data) { ct4d::write_file_atomic(path, data); }
 
 std::string trim(const std::string& s) {
   std::size_t a = 0, b = s.size();

@@ -11,6 +11,7 @@
 #include <string>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "ct4d/sorting.hpp"
 #include "util.hpp"
 
@@ -19,13 +20,6 @@ namespace ct4d::sorting {
 using detail::kTwoPi;
 
 namespace {
-
-void rename_into_place(const std::string& tmp, const std::string& path) {
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    throw InputError(path, "file", "", "cannot rename the temporary file into place");
-  }
-}
 
 std::string num(double v, const char* fmt = "%.6g") {
   if (!std::isfinite(v)) return "null";
@@ -73,21 +67,14 @@ void text(cv::Mat& img, const std::string& s, cv::Point at, double scale = 0.5, 
 }  // namespace
 
 void write_phase_csv(const std::string& path, const PhaseTable& t) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    if (!f) throw InputError(path, "file", "", "cannot open for writing");
-    f << "index,time_s,angle_deg,signal,phase,amplitude,bin,flags\n";
-    char b[256];
-    for (const auto& r : t.rows) {
-      std::snprintf(b, sizeof b, "%lld,%.4f,%.4f,%.6g,%.5f,%.5f,%d,%u\n", static_cast<long long>(r.index), r.time_s,
-                    r.angle_rad * 360.0 / kTwoPi, r.signal, r.phase, r.amplitude, r.bin, r.flags);
-      f << b;
-    }
-    f.flush();
-    if (!f) throw InputError(path, "file", "", "write failed");
+  std::string out = "index,time_s,angle_deg,signal,phase,amplitude,bin,flags\n";
+  char b[256];
+  for (const auto& r : t.rows) {
+    std::snprintf(b, sizeof b, "%lld,%.4f,%.4f,%.6g,%.5f,%.5f,%d,%u\n", static_cast<long long>(r.index), r.time_s,
+                  r.angle_rad * 360.0 / kTwoPi, r.signal, r.phase, r.amplitude, r.bin, r.flags);
+    out += b;
   }
-  rename_into_place(tmp, path);
+  write_file_atomic(path, out);
 }
 
 PhaseTable read_phase_csv(const std::string& path) {
@@ -259,18 +246,16 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
       }
     }
   }
-  const std::string tmp = path + ".tmp.png";
+  // Encoded in memory, then written by the checked writer (imwrite reports no full disk).
+  std::vector<unsigned char> png;
   bool ok = false;
   try {
-    ok = cv::imwrite(tmp, img);
+    ok = cv::imencode(".png", img, png);
   } catch (const cv::Exception& e) {
     ok = false;
   }
-  if (!ok) {
-    std::remove(tmp.c_str());
-    throw InputError(path, "file", "", "cannot write the PNG");
-  }
-  rename_into_place(tmp, path);
+  if (!ok) throw InputError(path, "file", "", "cannot encode the PNG");
+  write_file_atomic(path, std::string_view(reinterpret_cast<const char*>(png.data()), png.size()));
 }
 
 std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,

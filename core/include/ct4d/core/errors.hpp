@@ -57,6 +57,17 @@ class DeviceOutOfMemory : public DeviceError {
   std::uint64_t requested_, free_;
 };
 
+/// An output could not be written completely (disk full, permission, I/O error): names
+/// the path and the system's reason. Nothing is left under the final name.
+class OutputError : public Error {
+ public:
+  OutputError(std::string path, std::string reason);
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
 /// Arguments that violate a function's contract (sizes that do not match, etc.).
 class InvalidArgument : public Error {
  public:
