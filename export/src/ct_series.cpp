@@ -12,6 +12,7 @@
 #include <unistd.h>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/file_io.hpp"
 
 namespace fs = std::filesystem;
 
@@ -52,7 +53,26 @@ bool valid_uid(const std::string& u) {
   return true;
 }
 
+/// DCMTK does not report every failed write (a full disk leaves a short file): the file
+/// must hold the whole encoding, and is fsynced.
+void check_saved(DcmFileFormat& ff, const std::string& path) {
+  check_file_size(path, ff.calcElementLength(EXS_LittleEndianExplicit, EET_ExplicitLength));
+  sync_path(path);
+}
+
 }  // namespace
+
+NonFinite find_non_finite(const Volume& v) {
+  NonFinite r;
+  for (std::int64_t k = 0; k < v.size[2]; ++k)
+    for (std::int64_t j = 0; j < v.size[1]; ++j)
+      for (std::int64_t i = 0; i < v.size[0]; ++i)
+        if (!std::isfinite(v.at(i, j, k))) {
+          if (r.count == 0) r.first = {i, j, k};
+          ++r.count;
+        }
+  return r;
+}
 
 std::string new_uid() {
   char b[100];
@@ -98,6 +118,10 @@ CtSeriesWriter::~CtSeriesWriter() {
 void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) {
   if (committed_) throw InvalidArgument("CT series: add() after commit()");
   hu.validate("CT series volume");
+  if (const NonFinite nf = find_non_finite(hu); nf.count > 0)
+    throw InvalidArgument("CT series: " + std::to_string(nf.count) + " voxels are NaN or infinite (the first at " +
+                          std::to_string(nf.first[0]) + "," + std::to_string(nf.first[1]) + "," +
+                          std::to_string(nf.first[2]) + "): nothing is written");
   if (hu.size[0] > 65535 || hu.size[1] > 65535) throw InvalidArgument("CT series: slice larger than 65535 pixels");
   const std::vector<double>& times = times_in.empty() ? opt_.acquisition_time_s : times_in;
   if (!times.empty() && static_cast<std::int64_t>(times.size()) != hu.size[2])
@@ -186,7 +210,8 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, pix.data(), static_cast<unsigned long>(pix.size()));
     if (c.bad()) throw InputError(path, "PixelData", "", c.text());
     c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
-    if (c.bad()) throw InputError(path, "file", "", std::string("cannot write DICOM: ") + c.text());
+    if (c.bad()) throw OutputError(path, std::string("cannot write DICOM: ") + c.text());
+    check_saved(ff, path);
     result_.files.push_back(final_path);
   }
 }
@@ -194,11 +219,13 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
 CtSeriesResult CtSeriesWriter::commit() {
   if (committed_) return result_;
   std::error_code ec;
+  sync_path(staging_);
   if (fs::exists(out_dir_)) fs::remove(out_dir_, ec);  // an empty folder (checked in the constructor)
   fs::create_directories(fs::path(out_dir_).parent_path(), ec);
   fs::rename(staging_, out_dir_, ec);
   if (ec) throw InputError(out_dir_, "folder", staging_, "cannot rename the finished series into place: " + ec.message());
   committed_ = true;
+  sync_path(fs::path(out_dir_).has_parent_path() ? fs::path(out_dir_).parent_path().string() : std::string("."));
   result_.dir = out_dir_;
   return result_;
 }

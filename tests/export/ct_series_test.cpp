@@ -115,11 +115,35 @@ TEST(ExportCtSeries, ClampsAndCountsOutOfRange) {
   o.frame_of_reference_uid = exporter::new_uid();
   Volume v = test_volume();
   v.at(0, 0, 0) = -3000;
-  v.at(1, 0, 0) = std::nanf("");
+  v.at(1, 0, 0) = 70000;
   const fs::path dir = test::fresh_temp("ct4d_export_test", "clamp");
   const auto r = exporter::write_ct_series(v, dir.string(), o);
   EXPECT_EQ(r.clamped_voxels, 2);
   fs::remove_all(dir);
+}
+
+TEST(ExportCtSeries, RefusesNonFiniteVoxelsNamingHowManyAndWhere) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  Volume v = test_volume();
+  v.at(3, 2, 4) = std::nanf("");
+  v.at(5, 2, 4) = INFINITY;
+  v.at(0, 0, 5) = -INFINITY;
+  const exporter::NonFinite nf = exporter::find_non_finite(v);
+  EXPECT_EQ(nf.count, 3);
+  EXPECT_EQ(nf.first, (std::array<std::int64_t, 3>{3, 2, 4}));
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "nonfinite");
+  try {
+    exporter::write_ct_series(v, dir.string(), o);
+    ADD_FAILURE() << "a volume with NaN and Inf voxels was exported";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("3 voxels"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("3,2,4"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(dir));
+  for (const auto& e : fs::directory_iterator(dir.parent_path()))
+    EXPECT_EQ(e.path().filename().string().find("." + dir.filename().string() + ".partial"), std::string::npos);
 }
 
 TEST(ExportCtSeries, PhaseSeriesShareStudyAndFrameOfReference) {

@@ -4,6 +4,7 @@
 /// DCMTK. A series is written into a temporary folder beside the target and renamed
 /// into place when complete, so no reader ever sees half a series.
 
+#include <array>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -88,5 +89,13 @@ CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, con
 /// base.series_number + k. Each series appears complete or not at all.
 std::vector<CtSeriesResult> write_phase_series(const std::vector<Volume>& hu, const std::string& out_root,
                                                const CtSeriesOptions& base);
+
+/// Voxels that are NaN or infinite: how many, and the index (i, j, k) of the first in
+/// memory order. The series writer refuses a volume with any.
+struct NonFinite {
+  std::int64_t count = 0;
+  std::array<std::int64_t, 3> first{};
+};
+NonFinite find_non_finite(const Volume& v);
 
 }  // namespace ct4d::exporter
