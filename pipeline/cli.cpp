@@ -78,7 +78,7 @@ int run_cli(int argc, char** argv) {
     auto* c = app.add_subcommand("ingest", "read an acquisition folder (HND/HNC/XIM/DICOM projections, acquisition XML, "
                                            "RPM trace, planning CT) into projections.mha, geometry.xml, trace.csv, "
                                            "views.csv and manifest.json");
-    c->add_option("acquisition", ingest_args->acquisition, "acquisition folder")->required()->check(CLI::ExistingDirectory);
+    c->add_option("acquisition", ingest_args->acquisition, "acquisition folder")->required();
     c->add_option("--out", ingest_args->out, "output folder")->required();
     c->add_flag("--force", ingest_args->force, "replace the output folder if it exists");
     runners[c] = [ingest_args](const Context& ctx) { return run_ingest(ctx, *ingest_args); };
@@ -87,7 +87,7 @@ int run_cli(int argc, char** argv) {
   auto info_args = std::make_shared<InfoArgs>();
   {
     auto* c = app.add_subcommand("info", "print the header of an HND, HNC, XIM, VXP, DAT, DICOM or acquisition XML file as JSON");
-    c->add_option("file", info_args->file, "the file")->required()->check(CLI::ExistingFile);
+    c->add_option("file", info_args->file, "the file")->required();
     runners[c] = [info_args](const Context& ctx) { return run_info(ctx, *info_args); };
   }
 
@@ -114,13 +114,11 @@ int run_cli(int argc, char** argv) {
     auto* c = app.add_subcommand("sort", "breathing phase, amplitude and bin per projection of an ingested folder "
                                          "(phases.csv, sort.png, sort.json; sorting.* settings)");
     c->add_option("input", sort_args->input, "ingested folder (views.csv, projections.mha, geometry.xml, trace.csv)")
-        ->required()
-        ->check(CLI::ExistingDirectory);
+        ->required();
     c->add_option("--out", sort_args->out, "output folder (default: the input folder)");
     c->add_option("--signal", sort_args->signal, "auto|rpm|body-area|shroud (overrides sorting.signal)")
         ->check(CLI::IsMember({"auto", "rpm", "body-area", "shroud"}));
-    c->add_option("--cine", sort_args->cine, "cine 4D-CT folder (DICOM CT images): also sort it into phase volumes")
-        ->check(CLI::ExistingDirectory);
+    c->add_option("--cine", sort_args->cine, "cine 4D-CT folder (DICOM CT images): also sort it into phase volumes");
     runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };
   }
 
@@ -129,11 +127,15 @@ int run_cli(int argc, char** argv) {
   {
     auto* c = app.add_subcommand("fdk", "FDK reconstruction of an ingested folder: the full scan, or one phase bin "
                                         "(grid and filter: fdk.* settings)");
-    c->add_option("input", fdk_args->input, "ingested folder (projections.mha, geometry.xml)")->required()->check(CLI::ExistingDirectory);
+    c->add_option("input", fdk_args->input, "ingested folder (projections.mha, geometry.xml)")->required();
     c->add_option("--out", fdk_args->out, "output volume (.mha or .nrrd)")->required();
-    c->add_option("--phases", fdk_args->phases, "phase table CSV (index and bin columns), for --phase")->check(CLI::ExistingFile);
-    c->add_option("--phase", fdk_args->phase, "phase bin to reconstruct (needs --phases); default: every view");
-    runners[c] = [fdk_args](const Context& ctx) { return run_fdk(ctx, *fdk_args); };
+    c->add_option("--phases", fdk_args->phases, "phase table CSV (index and bin columns), for --phase");
+    auto* phase = c->add_option("--phase", fdk_args->phase, "phase bin to reconstruct (needs --phases); default: every view");
+    c->add_flag("--force", fdk_args->force, "replace the output file if it exists");
+    runners[c] = [fdk_args, phase](const Context& ctx) {
+      fdk_args->phase_set = phase->count() > 0;
+      return run_fdk(ctx, *fdk_args);
+    };
   }
 
   // --- export --------------------------------------------------------------------
@@ -155,7 +157,9 @@ int run_cli(int argc, char** argv) {
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
-    return app.exit(e);
+    // Help and version exit 0; every usage error is a configuration error (2), never
+    // CLI11's own codes (100 and up).
+    return app.exit(e) == 0 ? 0 : 2;
   }
   for (auto& [sub, run] : runners)
     if (sub->parsed()) return run(make_context(g));

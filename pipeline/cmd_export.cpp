@@ -9,23 +9,56 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/export.hpp"
 #include "ct4d/image_io.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace ct4d::pipeline {
 
 namespace fs = std::filesystem;
 
+namespace {
+
+/// A volume with NaN or infinite voxels is not a CT: refused before anything is written,
+/// naming how many and the first (voxel index and patient position).
+void refuse_non_finite(const Volume& v, const std::string& file) {
+  const exporter::NonFinite nf = exporter::find_non_finite(v);
+  if (nf.count == 0) return;
+  const auto& f = nf.first;
+  const Vec3 p = v.world(static_cast<double>(f[0]), static_cast<double>(f[1]), static_cast<double>(f[2]));
+  char where[160];
+  std::snprintf(where, sizeof where, "the first at voxel (%lld, %lld, %lld), (%.1f, %.1f, %.1f) mm",
+                static_cast<long long>(f[0]), static_cast<long long>(f[1]), static_cast<long long>(f[2]), p[0], p[1],
+                p[2]);
+  throw InputError(file, "voxels", std::to_string(nf.count) + " of " + std::to_string(v.voxel_count()) + " NaN or infinite",
+                   std::string(where) + "; nothing exported");
+}
+
+}  // namespace
+
 int run_export(const Context& ctx, const ExportArgs& a) {
   if (fs::exists(a.out)) throw ConfigError("--out", a.out, "exists already; export never overwrites a series");
+  std::vector<std::string> inputs = a.phases;
+  inputs.push_back(a.prior);
+  for (const auto& p : inputs)
+    if (!p.empty()) require_input(p == a.prior ? "--prior" : "phases", p, false);
+  // The output folder is created (staged) before the volumes are read and converted.
+  OutputFolder staged("--out", a.out, false, inputs, "export");
   const double mu_water = ctx.settings.get_double("physics.mu_water_per_mm");
   // Read and check every input before anything is written.
   std::vector<Volume> vols;
-  for (const auto& p : a.phases) vols.push_back(read_volume(p));
+  for (const auto& p : a.phases) {
+    vols.push_back(read_volume(p));
+    refuse_non_finite(vols.back(), p);
+  }
   for (std::size_t k = 1; k < vols.size(); ++k)
     if (!vols[k].same_grid(vols[0]))
       throw InputError(a.phases[k], "grid", "size/spacing/origin", "differs from " + a.phases[0] + "'s: phases must share one grid");
   Volume prior;
-  if (!a.prior.empty()) prior = read_volume(a.prior);
+  if (!a.prior.empty()) {
+    prior = read_volume(a.prior);
+    refuse_non_finite(prior, a.prior);
+  }
 
   exporter::CtSeriesOptions base;
   base.study_instance_uid = a.study_uid.empty() ? exporter::new_uid() : a.study_uid;
@@ -43,15 +76,11 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     base.study_time = h;
   }
 
-  const fs::path out(a.out);
-  const fs::path staging = out.parent_path() / (".part-" + out.filename().string());
-  std::error_code ec;
-  fs::remove_all(staging, ec);
-  fs::create_directories(staging);
+  const fs::path staging(staged.staging());
   nlohmann::json summary;
   summary["study_instance_uid"] = base.study_instance_uid;
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;
-  try {
+  {
     std::int64_t clamped = 0;
     auto record = [&](const exporter::CtSeriesResult& r, const std::string& what) {
       clamped += r.clamped_voxels;
@@ -75,11 +104,8 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     if (clamped > 0)
       log_info("export: " + std::to_string(clamped) +
                " voxels outside the stored HU range [-1024, 64511] were clamped (air reconstructs slightly below -1024)");
-    std::ofstream(staging / "export.json") << summary.dump(2) << "\n";
-    fs::rename(staging, out);
-  } catch (...) {
-    fs::remove_all(staging, ec);
-    throw;
+    write_file_atomic((staging / "export.json").string(), summary.dump(2) + "\n");
+    staged.commit();
   }
   log_info("export: " + std::to_string(vols.size()) + " phase series" + (a.prior.empty() ? "" : " and the prior") +
            " -> " + a.out + " (study " + base.study_instance_uid + ")");

@@ -11,6 +11,7 @@
 #include "ct4d/image_io.hpp"
 #include "ct4d/recon.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace fs = std::filesystem;
 
@@ -47,6 +48,7 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
   }
   if (ci < 0 || cb < 0) throw InputError(path, "header", line, "needs columns index and bin");
   std::vector<std::int64_t> out;
+  std::vector<int> row_of(static_cast<std::size_t>(nviews), 0);  // the row that listed each view
   int row = 0;
   while (std::getline(f, line)) {
     ++row;
@@ -57,6 +59,11 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
     const long long idx = std::strtoll(c[ci].c_str(), &end, 10);
     if (*end || idx < 0 || idx >= nviews)
       throw InputError(path, "row " + std::to_string(row) + ".index", c[ci], "not a view index below " + std::to_string(nviews));
+    int& first = row_of[static_cast<std::size_t>(idx)];
+    if (first != 0)
+      throw InputError(path, "row " + std::to_string(row) + ".index", c[ci],
+                       "view listed twice (first in row " + std::to_string(first) + ")");
+    first = row;
     const long bin = std::strtol(c[cb].c_str(), &end, 10);
     if (*end) throw InputError(path, "row " + std::to_string(row) + ".bin", c[cb], "not an integer");
     if (bin == phase) out.push_back(idx);
@@ -64,11 +71,26 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
   return out;
 }
 
+/// Everything about the arguments that can be checked before the projections are read
+/// and the volume computed.
+void check_fdk_args(const FdkArgs& args) {
+  const fs::path dir = args.input;
+  require_input("input", args.input, true);
+  if (!args.phases.empty()) require_input("--phases", args.phases, false);
+  if (args.phase_set && args.phases.empty()) throw ConfigError("--phase", std::to_string(args.phase), "needs the phase table (--phases FILE)");
+  if (!args.phases.empty() && !args.phase_set)
+    throw ConfigError("--phases", args.phases, "needs --phase K, the bin to reconstruct (without both: the full scan)");
+  if (args.phase_set && args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "a phase bin is >= 0");
+  check_output_file("--out", args.out, args.force, {".mha", ".nrrd"},
+                    {(dir / "projections.mha").string(), (dir / "geometry.xml").string(), args.phases});
+}
+
 }  // namespace
 
 int run_fdk(const Context& ctx, const FdkArgs& args) {
   const Settings& s = ctx.settings;
   const fs::path dir = args.input;
+  check_fdk_args(args);
   ProjectionStack p = read_projections((dir / "projections.mha").string());
   p.geometry.views = read_rtk_geometry((dir / "geometry.xml").string());
   if (p.count() * static_cast<std::int64_t>(p.pixels_per_view()) != static_cast<std::int64_t>(p.data.size()))
@@ -76,8 +98,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
                      "count differs from the views in projections.mha");
   p.geometry.orientation = parse_orientation(s.get_string("ingest.orientation"));
   std::string what = "full scan";
-  if (args.phase >= 0) {
-    if (args.phases.empty()) throw ConfigError("--phases", "", "--phase needs the phase table (--phases FILE)");
+  if (args.phase_set) {
     const auto idx = views_of_bin(args.phases, args.phase, p.count());
     if (idx.size() < 2)
       throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");

@@ -13,7 +13,9 @@
 #include "commands.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/ingest.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace fs = std::filesystem;
 
@@ -21,11 +23,7 @@ namespace ct4d::pipeline {
 
 namespace {
 
-void write_text(const fs::path& p, const std::string& s) {
-  std::ofstream f(p, std::ios::binary | std::ios::trunc);
-  f << s;
-  if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
-}
+void write_text(const fs::path& p, const std::string& s) { write_file_atomic(p.string(), s); }
 
 }  // namespace
 
@@ -49,10 +47,10 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
   const auto t0 = std::chrono::steady_clock::now();
   ingest::IngestOptions opt = ingest_options_from(ctx.settings);
   opt.progress = make_progress("ingest");
-  const fs::path out = args.out;
-  std::error_code ec;
-  if (fs::exists(out, ec) && !args.force)
-    throw InputError(out.string(), "--out", out.string(), "exists: give --force to replace it");
+  require_input("acquisition", args.acquisition, true);
+  // The output is checked and its staging folder made before the acquisition is read.
+  OutputFolder staged("--out", args.out, args.force, {args.acquisition}, "ingest");
+  const fs::path out = staged.path();
   const ingest::IngestResult r = ingest::ingest_acquisition(args.acquisition, opt);
   std::optional<ingest::PlanningCt> ct;
   std::vector<std::string> ct_files;
@@ -73,12 +71,8 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
     ct = ingest::read_planning_ct(ct_files, co);
   }
 
-  fs::path parent = out.has_parent_path() ? out.parent_path() : fs::path(".");
-  fs::create_directories(parent, ec);
-  const fs::path tmp = parent / (out.filename().string() + ".partial");
-  fs::remove_all(tmp, ec);
-  fs::create_directories(tmp);
-  try {
+  const fs::path tmp = staged.staging();
+  {
     write_projections((tmp / "projections.mha").string(), r.stack);
     write_rtk_geometry((tmp / "geometry.xml").string(), r.stack.geometry.views);
     if (r.trace) ingest::write_trace_csv((tmp / "trace.csv").string(), *r.trace);
@@ -128,18 +122,7 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
     if (ct) s["outputs"].push_back("planning_ct.mha");
     m["ingest"] = s;
     write_text(tmp / "manifest.json", m.dump(2) + "\n");
-    if (fs::exists(out, ec)) {
-      const fs::path old = parent / (out.filename().string() + ".old");
-      fs::remove_all(old, ec);
-      fs::rename(out, old);
-      fs::rename(tmp, out);
-      fs::remove_all(old, ec);
-    } else {
-      fs::rename(tmp, out);
-    }
-  } catch (...) {
-    fs::remove_all(tmp, ec);
-    throw;
+    staged.commit();
   }
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   log_info("ingest: " + std::to_string(r.stack.count()) + " views " + std::to_string(r.stack.nu()) + "x" +

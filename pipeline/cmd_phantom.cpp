@@ -6,6 +6,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/phantom/acquisition.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace ct4d::pipeline {
 
@@ -26,10 +27,13 @@ int run_phantom(const Context& ctx, const PhantomArgs& args) {
     if (eq == std::string::npos || eq == 0) throw ConfigError("--set", a, "expected key=value");
     phantom::apply_setting(spec, a.substr(0, eq), a.substr(eq + 1));
   }
-  if (args.force && std::filesystem::exists(args.out)) std::filesystem::remove_all(args.out);
+  // --force replaces only a folder ct4d wrote; the acquisition is written into an empty
+  // staging folder and renamed into place when complete.
+  OutputFolder staged("--out", args.out, args.force, {}, "phantom");
   log_info("phantom: preset " + spec.preset + ", seed " + std::to_string(spec.seed) + ", " + std::to_string(spec.views) +
-           " views -> " + args.out);
-  const auto rep = phantom::write_acquisition(spec, args.out, make_progress("phantom"));
+           " views -> " + staged.path());
+  const auto rep = phantom::write_acquisition(spec, staged.staging(), make_progress("phantom"));
+  staged.commit();
   char b[256];
   std::snprintf(b, sizeof b, "phantom: %lld views, %.1f MB of HND, %lld files; projecting %.2f s, DICOM %.2f s, truth %.2f s, total %.2f s",
                 static_cast<long long>(rep.views), rep.hnd_bytes / 1e6, static_cast<long long>(rep.files),

@@ -13,7 +13,9 @@
 #include "ct4d/core/geometry.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/sorting.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace fs = std::filesystem;
 
@@ -71,15 +73,7 @@ Table read_csv(const std::string& path) {
   return t;
 }
 
-void write_text_atomic(const fs::path& p, const std::string& s) {
-  const fs::path tmp = p.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    f << s;
-    if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
-  }
-  fs::rename(tmp, p);
-}
+void write_text_atomic(const fs::path& p, const std::string& s) { write_file_atomic(p.string(), s); }
 
 sorting::Policy policy_of(const std::string& s) {
   if (s == "error") return sorting::Policy::kError;
@@ -93,8 +87,11 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   const Settings& st = ctx.settings;
   const fs::path in = args.input;
   const fs::path out = args.out.empty() ? in : fs::path(args.out);
+  require_input("input", args.input, true);
+  if (!args.cine.empty()) require_input("--cine", args.cine, true);
   std::error_code ec;
-  fs::create_directories(out, ec);
+  fs::create_directories(out, ec);  // before the work: an output that cannot be made fails now
+  if (ec || !fs::is_directory(out)) throw ConfigError("--out", out.string(), "cannot be made a folder: " + ec.message());
 
   // Views: scan time and angle.
   const std::string views_csv = (in / "views.csv").string();

@@ -68,7 +68,9 @@ struct FdkArgs {
   std::string input;   ///< ingested folder
   std::string out;     ///< output volume (.mha, .nrrd), written to a temporary name and renamed
   std::string phases;  ///< per-projection phase table (CSV with index and bin columns)
-  int phase = -1;      ///< bin to reconstruct; -1: every view (full scan)
+  int phase = -1;      ///< bin to reconstruct (>= 0) when phase_set; else every view (full scan)
+  bool phase_set = false;  ///< --phase was given (a negative value is then refused)
+  bool force = false;      ///< replace an existing output file
 };
 int run_fdk(const Context& ctx, const FdkArgs& args);
 

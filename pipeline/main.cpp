@@ -1,5 +1,6 @@
 // ct4d entry point: maps ct4d errors to messages and exit codes. The service never
-// sees an abort from here: every error is a message and a code.
+// sees an abort from here: every error is a message and a code (2 configuration and
+// usage, 3 input data, 4 compute device, 1 anything else).
 #include <cstdio>
 #include <exception>
 #include <string>
@@ -25,6 +26,9 @@ int main(int argc, char** argv) {
   } catch (const Error& e) {
     return fail("error", e, 1);
   } catch (const std::exception& e) {
-    return fail("internal error", e, 70);
+    return fail("internal error", e, 1);
+  } catch (...) {
+    pipeline::log_error("internal error: unknown exception");
+    return 1;
   }
 }

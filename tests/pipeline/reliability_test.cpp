@@ -1,0 +1,350 @@
+// Reliability of the ct4d command as a hostile user and a full disk see it: inputs are
+// never deleted, a failed write never reports success or leaves a file under its final
+// name, output paths are checked before the compute, exit codes are the documented ones.
+#include <gtest/gtest.h>
+#include <sys/mount.h>
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include "test_util.hpp"
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Result {
+  int code;
+  std::string out;
+};
+
+Result run(const std::string& args) {
+  const std::string cmd = std::string(CT4D_BIN) + " " + args + " 2>&1";
+  Result r{0, ""};
+  FILE* p = popen(cmd.c_str(), "r");
+  std::array<char, 4096> buf;
+  while (p && fgets(buf.data(), buf.size(), p)) r.out += buf.data();
+  const int st = pclose(p);
+  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  return r;
+}
+
+std::string q(const fs::path& p) { return "'" + p.string() + "'"; }
+
+/// Every regular file under `dir`, counted.
+std::size_t count_files(const fs::path& dir) {
+  std::size_t n = 0;
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::recursive_directory_iterator(); ++it)
+    n += it->is_regular_file() ? 1 : 0;
+  return n;
+}
+
+/// Names under `dir` (not recursive), for "nothing left behind" checks.
+std::string listing(const fs::path& dir) {
+  std::string s;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir, ec)) s += e.path().filename().string() + " ";
+  return s;
+}
+
+const char* kGrid = "--set fdk.size_xy=64 --set fdk.size_z=48 --set fdk.spacing_xy_mm=4 --set fdk.spacing_z_mm=4";
+
+/// One tiny acquisition, ingested and sorted, shared by the tests (read-only to them).
+class Reliability : public ::testing::Test {
+ protected:
+  static fs::path root, acq, ing, srt;
+  static void SetUpTestSuite() {
+    root = ct4d::test::fresh_temp("ct4d_rel", "suite");
+    fs::create_directories(root);
+    acq = root / "acq";
+    ing = root / "ing";
+    srt = root / "sorted";
+    const Result p = run("phantom --preset tiny --set views=40 --out " + q(acq));
+    ASSERT_EQ(p.code, 0) << p.out;
+    const Result i = run("ingest " + q(acq) + " --out " + q(ing));
+    ASSERT_EQ(i.code, 0) << i.out;
+    const Result s = run("sort " + q(ing) + " --out " + q(srt));
+    ASSERT_EQ(s.code, 0) << s.out;
+  }
+  static void TearDownTestSuite() {
+    std::error_code ec;
+    fs::remove_all(root, ec);
+  }
+  fs::path dir;  ///< this test's own folder
+  void SetUp() override {
+    dir = ct4d::test::fresh_temp("ct4d_rel", ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::create_directories(dir);
+  }
+  void TearDown() override {
+    for (const auto& m : mounts) ::umount2(m.c_str(), MNT_DETACH);
+    std::error_code ec;
+    fs::remove_all(dir, ec);
+  }
+  std::vector<std::string> mounts;
+  /// A tmpfs of `kib` KiB at dir/name (a full disk on demand); false where mounting is
+  /// not allowed.
+  bool small_disk(const std::string& name, int kib, bool read_only = false) {
+    const fs::path m = dir / name;
+    fs::create_directories(m);
+    const std::string opts = "size=" + std::to_string(kib) + "k" + (read_only ? ",ro" : "");
+    if (::mount("tmpfs", m.c_str(), "tmpfs", read_only ? MS_RDONLY : 0, opts.c_str()) != 0) return false;
+    mounts.push_back(m.string());
+    return true;
+  }
+  /// A copy of the acquisition for tests that try to destroy it.
+  fs::path copy_acquisition(const fs::path& to) {
+    fs::create_directories(to.parent_path());
+    fs::copy(acq, to, fs::copy_options::recursive);
+    return to;
+  }
+};
+fs::path Reliability::root, Reliability::acq, Reliability::ing, Reliability::srt;
+
+// --- never delete an input ------------------------------------------------------------
+
+TEST_F(Reliability, IngestRefusesItsOwnInputAsOutput) {
+  const fs::path a = copy_acquisition(dir / "acq");
+  const std::size_t n = count_files(a);
+  const Result r = run("ingest " + q(a) + " --out " + q(a) + " --force");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--out"), std::string::npos) << r.out;
+  EXPECT_EQ(count_files(a), n) << "the acquisition lost files";
+  // The same folder spelled differently (trailing slash, "./", a symbolic link).
+  fs::create_directory_symlink(a, dir / "link");
+  for (const std::string& o : {a.string() + "/", (a / ".").string(), (dir / "link").string()}) {
+    const Result r2 = run("ingest " + q(a) + " --out " + q(o) + " --force");
+    EXPECT_EQ(r2.code, 2) << o << ": " << r2.out;
+    EXPECT_EQ(count_files(a), n) << o;
+  }
+}
+
+TEST_F(Reliability, IngestRefusesAFolderAboveOrInsideItsInput) {
+  const fs::path a = copy_acquisition(dir / "parent" / "acq");
+  std::ofstream(dir / "parent" / "unrelated.txt") << "keep me\n";
+  const std::size_t n = count_files(dir / "parent");
+  const Result above = run("ingest " + q(a) + " --out " + q(dir / "parent") + " --force");
+  EXPECT_EQ(above.code, 2) << above.out;
+  const Result inside = run("ingest " + q(a) + " --out " + q(a / "acquisition" / "ing") + " --force");
+  EXPECT_EQ(inside.code, 2) << inside.out;
+  EXPECT_EQ(count_files(dir / "parent"), n);
+  EXPECT_TRUE(fs::exists(dir / "parent" / "unrelated.txt"));
+}
+
+TEST_F(Reliability, ForceReplacesOnlyAFolderCt4dWrote) {
+  // A folder someone else wrote: refused with --force, left as it was.
+  fs::create_directories(dir / "theirs" / "sub");
+  std::ofstream(dir / "theirs" / "sub" / "notes.txt") << "keep me\n";
+  const Result r = run("ingest " + q(acq) + " --out " + q(dir / "theirs") + " --force");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("not written by ct4d"), std::string::npos) << r.out;
+  EXPECT_TRUE(fs::exists(dir / "theirs" / "sub" / "notes.txt"));
+  const Result p = run("phantom --preset tiny --set views=8 --out " + q(dir / "theirs") + " --force");
+  EXPECT_EQ(p.code, 2) << p.out;
+  EXPECT_TRUE(fs::exists(dir / "theirs" / "sub" / "notes.txt"));
+  // A plain file in the way is never replaced by a folder.
+  std::ofstream(dir / "afile") << "keep me\n";
+  EXPECT_EQ(run("ingest " + q(acq) + " --out " + q(dir / "afile") + " --force").code, 2);
+  EXPECT_TRUE(fs::is_regular_file(dir / "afile"));
+  // What ct4d wrote, it may replace.
+  const Result first = run("ingest " + q(acq) + " --out " + q(dir / "ours"));
+  ASSERT_EQ(first.code, 0) << first.out;
+  EXPECT_TRUE(fs::exists(dir / "ours" / ".ct4d-output"));
+  const Result again = run("ingest " + q(acq) + " --out " + q(dir / "ours") + " --force");
+  EXPECT_EQ(again.code, 0) << again.out;
+  EXPECT_TRUE(fs::exists(dir / "ours" / "projections.mha"));
+  const Result ph = run("phantom --preset tiny --set views=8 --out " + q(dir / "ph"));
+  ASSERT_EQ(ph.code, 0) << ph.out;
+  EXPECT_EQ(run("phantom --preset tiny --set views=8 --out " + q(dir / "ph") + " --force").code, 0);
+  EXPECT_EQ(listing(dir).find(".partial"), std::string::npos) << listing(dir);
+  EXPECT_EQ(listing(dir).find(".old"), std::string::npos) << listing(dir);
+}
+
+TEST_F(Reliability, StagingNeverRemovesAFolderOfTheSameName) {
+  // Earlier versions staged into OUT.partial and removed whatever had that name first.
+  fs::create_directories(dir / "ing.partial");
+  std::ofstream(dir / "ing.partial" / "mine.txt") << "keep me\n";
+  fs::create_directories(dir / ".part-dicom");
+  std::ofstream(dir / ".part-dicom" / "mine.txt") << "keep me\n";
+  ASSERT_EQ(run("ingest " + q(acq) + " --out " + q(dir / "ing")).code, 0);
+  const fs::path vol = dir / "vol.mha";
+  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=2 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  const Result e = run("export --out " + q(dir / "dicom") + " " + q(vol));
+  EXPECT_EQ(e.code, 0) << e.out;
+  EXPECT_TRUE(fs::exists(dir / "ing.partial" / "mine.txt"));
+  EXPECT_TRUE(fs::exists(dir / ".part-dicom" / "mine.txt"));
+}
+
+TEST_F(Reliability, FdkNeverWritesOverItsInputs) {
+  fs::create_directories(dir / "ing");
+  for (const char* f : {"projections.mha", "geometry.xml"}) fs::copy_file(ing / f, dir / "ing" / f);
+  const auto bytes = fs::file_size(dir / "ing" / "projections.mha");
+  const Result r = run(std::string(kGrid) + " fdk " + q(dir / "ing") + " --out " + q(dir / "ing" / "projections.mha") +
+                       " --force");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_EQ(fs::file_size(dir / "ing" / "projections.mha"), bytes);
+}
+
+// --- a failed write is a failure, with nothing under the final name ----------------------
+
+TEST_F(Reliability, FdkOnAFullDiskFailsAndLeavesNoFile) {
+  if (!small_disk("disk", 256)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
+  const fs::path out = dir / "disk" / "prior.mha";  // 64*64*48 floats: 786 kB
+  const Result r = run(std::string(kGrid) + " fdk " + q(ing) + " --out " + q(out));
+  EXPECT_NE(r.code, 0) << r.out;
+  EXPECT_FALSE(fs::exists(out)) << "a truncated volume was published, " << fs::file_size(out) << " bytes";
+  EXPECT_EQ(listing(dir / "disk"), "") << "temporary files left behind";
+}
+
+TEST_F(Reliability, ExportOnAFullDiskFailsAndLeavesNoSeries) {
+  const fs::path vol = dir / "vol.mha";
+  ASSERT_EQ(run(std::string(kGrid) + " fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  if (!small_disk("disk", 200)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
+  const fs::path out = dir / "disk" / "dicom";  // 2 series of 48 slices of 8 kB
+  const Result r = run("export --out " + q(out) + " " + q(vol) + " " + q(vol));
+  EXPECT_NE(r.code, 0) << r.out;
+  EXPECT_FALSE(fs::exists(out)) << "a truncated export was published";
+  EXPECT_EQ(listing(dir / "disk"), "") << "temporary files left behind";
+}
+
+TEST_F(Reliability, ExportWhoseLastFileDoesNotFitFails) {
+  // Room for the DICOM files but (almost) none for export.json: the summary must not be
+  // published empty.
+  const fs::path vol = dir / "vol.mha";
+  ASSERT_EQ(run("--set fdk.size_xy=32 --set fdk.size_z=4 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  bool failed_once = false;
+  for (int kib = 16; kib <= 64 && !failed_once; kib += 4) {
+    const std::string name = "disk" + std::to_string(kib);
+    if (!small_disk(name, kib)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
+    const fs::path out = dir / name / "dicom";
+    const Result r = run("export --out " + q(out) + " " + q(vol));
+    if (r.code != 0) {
+      EXPECT_FALSE(fs::exists(out)) << kib << " KiB: " << r.out;
+    } else {
+      ASSERT_TRUE(fs::exists(out / "export.json"));
+      EXPECT_GT(fs::file_size(out / "export.json"), 10u) << kib << " KiB: success over an empty export.json";
+      for (const auto& e : fs::recursive_directory_iterator(out))
+        if (e.path().extension() == ".dcm") EXPECT_GT(e.file_size(), 2048u) << e.path();
+    }
+    failed_once = r.code != 0;
+  }
+}
+
+TEST_F(Reliability, IngestOnAFullDiskFailsAndLeavesNothing) {
+  if (!small_disk("disk", 300)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
+  const fs::path out = dir / "disk" / "ing";
+  const Result r = run("ingest " + q(acq) + " --out " + q(out));
+  EXPECT_NE(r.code, 0) << r.out;
+  EXPECT_FALSE(fs::exists(out));
+  EXPECT_EQ(listing(dir / "disk"), "") << "temporary files left behind";
+}
+
+TEST_F(Reliability, SortOnAFullDiskFails) {
+  if (!small_disk("disk", 8)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
+  const fs::path out = dir / "disk" / "sorted";
+  const Result r = run("sort " + q(ing) + " --out " + q(out));
+  EXPECT_NE(r.code, 0) << r.out;
+  for (const char* f : {"phases.csv", "sort.png", "sort.json"})
+    if (fs::exists(out / f)) EXPECT_GT(fs::file_size(out / f), 0u) << f;
+}
+
+// --- output paths checked before the compute ---------------------------------------------
+
+TEST_F(Reliability, FdkChecksItsOutputBeforeTheCompute) {
+  struct Case {
+    std::string out, says;
+  };
+  fs::create_directories(dir / "afolder");
+  const std::vector<Case> cases = {{(dir / "p.txt").string(), "extension"},
+                                   {(dir / "missing" / "p.mha").string(), "does not exist"},
+                                   {(dir / "p.mha/").string(), "trailing slash"},
+                                   {(dir / "afolder").string(), "extension"}};
+  for (const auto& c : cases) {
+    const Result r = run(std::string(kGrid) + " fdk " + q(ing) + " --out " + q(c.out));
+    EXPECT_EQ(r.code, 2) << c.out << ": " << r.out;
+    EXPECT_NE(r.out.find(c.says), std::string::npos) << c.out << ": " << r.out;
+    EXPECT_EQ(r.out.find("fdk: 0%"), std::string::npos) << c.out << ": the compute ran first\n" << r.out;
+  }
+  if (small_disk("ro", 64, true)) {
+    const Result r = run(std::string(kGrid) + " fdk " + q(ing) + " --out " + q(dir / "ro" / "p.mha"));
+    EXPECT_EQ(r.code, 2) << r.out;
+    EXPECT_EQ(r.out.find("fdk: 0%"), std::string::npos) << "the compute ran first\n" << r.out;
+  }
+}
+
+TEST_F(Reliability, IngestAndExportCheckTheirOutputBeforeTheWork) {
+  const Result i = run("ingest " + q(acq) + " --out " + q(dir / "missing" / "ing"));
+  EXPECT_EQ(i.code, 2) << i.out;
+  EXPECT_EQ(i.out.find("ingest: 0%"), std::string::npos) << i.out;
+  const Result t = run("ingest " + q(acq) + " --out " + q(dir / "ing2/"));
+  EXPECT_EQ(t.code, 0) << "a trailing slash is the same folder: " << t.out;
+  EXPECT_TRUE(fs::exists(dir / "ing2" / "projections.mha"));
+  if (small_disk("ro", 64, true)) {
+    const Result r = run("ingest " + q(acq) + " --out " + q(dir / "ro" / "ing"));
+    EXPECT_EQ(r.code, 2) << r.out;
+    EXPECT_EQ(r.out.find("ingest: 0%"), std::string::npos) << r.out;
+  }
+}
+
+// --- exit codes --------------------------------------------------------------------------
+
+TEST_F(Reliability, UsageErrorsExitWithTheConfigurationCode) {
+  for (const std::string& a : std::vector<std::string>{"", "nonsense", "ingest", "fdk --out x.mha", "--bogus config", "config --bogus",
+                               "fdk " + ing.string() + " --out x.mha --phase notanumber", "export --out x"}) {
+    const Result r = run(a);
+    EXPECT_EQ(r.code, 2) << "'" << a << "': " << r.out;
+  }
+  EXPECT_EQ(run("--help").code, 0);
+  EXPECT_EQ(run("fdk --help").code, 0);
+  EXPECT_EQ(run("--version").code, 0);
+  // A missing input is an input error.
+  EXPECT_EQ(run("ingest " + q(dir / "nothing") + " --out " + q(dir / "o")).code, 3);
+  EXPECT_EQ(run("info " + q(dir / "nothing.hnd")).code, 3);
+}
+
+TEST_F(Reliability, FdkRefusesInconsistentPhaseArguments) {
+  const std::string base = std::string(kGrid) + " fdk " + q(ing) + " ";
+  const fs::path phases = srt / "phases.csv";
+  const Result no_phase = run(base + "--phases " + q(phases) + " --out " + q(dir / "a.mha"));
+  EXPECT_EQ(no_phase.code, 2) << no_phase.out;
+  EXPECT_NE(no_phase.out.find("--phase"), std::string::npos) << no_phase.out;
+  const Result negative = run(base + "--phases " + q(phases) + " --phase -1 --out " + q(dir / "b.mha"));
+  EXPECT_EQ(negative.code, 2) << negative.out;
+  const Result negative2 = run(base + "--phases " + q(phases) + " --phase -3 --out " + q(dir / "b.mha"));
+  EXPECT_EQ(negative2.code, 2) << negative2.out;
+  // Duplicate rows in the phase table: an input error naming the row.
+  std::ifstream in(phases);
+  std::string header, first, line, all;
+  std::getline(in, header);
+  std::getline(in, first);
+  all = header + "\n" + first + "\n" + first + "\n";
+  while (std::getline(in, line)) all += line + "\n";
+  std::ofstream(dir / "dup.csv") << all;
+  std::vector<std::string> cols;
+  for (std::size_t a = 0, b; a <= first.size(); a = b + 1) {
+    b = first.find(',', a);
+    if (b == std::string::npos) b = first.size();
+    cols.push_back(first.substr(a, b - a));
+  }
+  ASSERT_GE(cols.size(), 7u) << first;
+  const std::string bin = cols[6];  // index,time_s,angle_deg,signal,phase,amplitude,bin,flags
+  const Result dup = run(base + "--phases " + q(dir / "dup.csv") + " --phase " + (bin == "-1" ? "0" : bin) + " --out " +
+                         q(dir / "c.mha"));
+  EXPECT_EQ(dup.code, 3) << dup.out;
+  EXPECT_NE(dup.out.find("row 2"), std::string::npos) << dup.out;
+  EXPECT_FALSE(fs::exists(dir / "c.mha"));
+  // An existing output needs --force.
+  std::ofstream(dir / "exists.mha") << "old\n";
+  const Result exists = run(base + "--out " + q(dir / "exists.mha"));
+  EXPECT_EQ(exists.code, 2) << exists.out;
+  std::ifstream old(dir / "exists.mha");
+  std::getline(old, line);
+  EXPECT_EQ(line, "old");
+  EXPECT_EQ(run(base + "--out " + q(dir / "exists.mha") + " --force").code, 0);
+}
+
+}  // namespace
