@@ -1,6 +1,7 @@
 add_library(ct4d_core
   src/errors.cpp
   src/file_io.cpp
+  src/utf8.cpp
   src/volume.cpp
   src/projections.cpp
   src/signal.cpp

@@ -15,6 +15,7 @@
 #include "ct4d/ingest.hpp"
 #include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "csv.hpp"
 #include "outputs.hpp"
 
 namespace fs = std::filesystem;
@@ -83,7 +84,7 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
          "saturated,non_finite,below_dark\n";
     for (std::int64_t k = 0; k < r.stack.count(); ++k) {
       const auto& c = r.corrections[static_cast<std::size_t>(k)];
-      v << k << ',' << fs::path(r.view_files[static_cast<std::size_t>(k)]).filename().string() << ','
+      v << k << ',' << csv_field(fs::path(r.view_files[static_cast<std::size_t>(k)]).filename().string()) << ','
         << r.stack.geometry.views[static_cast<std::size_t>(k)].gantry_angle_rad * 180.0 / M_PI << ','
         << (r.stack.time_s.empty() ? NAN : r.stack.time_s[static_cast<std::size_t>(k)]) << ','
         << r.gating_time_tag_s[static_cast<std::size_t>(k)] << ','
@@ -121,7 +122,8 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
     if (r.trace) s["outputs"].push_back("trace.csv");
     if (ct) s["outputs"].push_back("planning_ct.mha");
     m["ingest"] = s;
-    write_text(tmp / "manifest.json", m.dump(2) + "\n");
+    // Names from other systems may hold Latin-1 bytes: never a failure after the work.
+    write_text(tmp / "manifest.json", m.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace) + "\n");
     staged.commit();
   }
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();

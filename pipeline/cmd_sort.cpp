@@ -15,6 +15,7 @@
 #include "ct4d/sorting.hpp"
 #include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "csv.hpp"
 #include "outputs.hpp"
 
 namespace fs = std::filesystem;
@@ -24,18 +25,6 @@ namespace ct4d::pipeline {
 namespace {
 
 constexpr double kDeg = 3.14159265358979323846 / 180.0;
-
-std::vector<std::string> split_csv(const std::string& line) {
-  std::vector<std::string> out;
-  std::string cur;
-  std::stringstream ss(line);
-  while (std::getline(ss, cur, ',')) {
-    if (!cur.empty() && cur.back() == '\r') cur.pop_back();
-    out.push_back(cur);
-  }
-  if (!line.empty() && line.back() == ',') out.emplace_back();
-  return out;
-}
 
 double to_num(const std::string& s, const std::string& file, const std::string& field) {
   if (s.empty() || s == "nan" || s == "NaN" || s == "-nan") return NAN;
@@ -57,18 +46,19 @@ struct Table {
 };
 
 Table read_csv(const std::string& path) {
-  std::ifstream f(path);
+  std::ifstream f(path, std::ios::binary);
   if (!f) throw InputError(path, "file", "", "cannot open");
+  std::ostringstream all;
+  all << f.rdbuf();
+  auto records = parse_csv(all.str(), path);
+  if (records.empty()) throw InputError(path, "header", "", "empty file");
   Table t;
-  std::string line;
-  if (!std::getline(f, line)) throw InputError(path, "header", "", "empty file");
-  t.header = split_csv(line);
-  std::size_t ln = 1;
-  while (std::getline(f, line)) {
-    ++ln;
-    if (line.empty() || line == "\r") continue;
-    t.rows.push_back(split_csv(line));
-    if (t.rows.back().size() < t.header.size()) t.rows.back().resize(t.header.size());
+  t.header = std::move(records.front());
+  for (std::size_t i = 1; i < records.size(); ++i) {
+    t.rows.push_back(std::move(records[i]));
+    if (t.rows.back().size() != t.header.size())
+      throw InputError(path, "record " + std::to_string(i + 1), std::to_string(t.rows.back().size()) + " fields",
+                       "the header has " + std::to_string(t.header.size()));
   }
   return t;
 }

@@ -13,6 +13,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "ct4d/core/utf8.hpp"
 #include "ct4d/core/xml_lite.hpp"
 #include "ct4d/ingest.hpp"
 #include "util.hpp"
@@ -405,14 +406,14 @@ Manifest discover_acquisition(const std::string& dir) {
 
 std::string Manifest::to_json() const {
   nlohmann::ordered_json j;
-  j["root"] = root;
+  j["root"] = utf8_from_bytes(root);
   j["found"] = found;
   j["missing"] = missing;
   j["warnings"] = warnings;
   auto& fl = j["files"] = nlohmann::ordered_json::array();
   for (const auto& e : files)
-    fl.push_back({{"path", e.path}, {"size", e.size}, {"sha256", e.sha256}, {"role", e.role}, {"format", e.format}});
-  return j.dump(2);
+    fl.push_back({{"path", utf8_from_bytes(e.path)}, {"size", e.size}, {"sha256", e.sha256}, {"role", e.role}, {"format", e.format}});
+  return j.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
 }
 
 IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt) {
@@ -517,7 +518,7 @@ std::string describe_file_json(const std::string& path) {
       j["pixel_max"] = hi;
     }
     nlohmann::ordered_json h;
-    for (const auto& [key, v] : r.header) h[key] = v;
+    for (const auto& [key, v] : r.header) h[utf8_from_bytes(key)] = utf8_from_bytes(v);
     j["header"] = h;
   };
   switch (k) {
@@ -530,7 +531,7 @@ std::string describe_file_json(const std::string& path) {
       const std::string text(b.begin(), b.end());
       const RpmTrace t = k == Kind::VXP ? parse_vxp(text, path) : parse_dat(text, path);
       j["version"] = t.version;
-      j["patient_id"] = t.patient_id;
+      j["patient_id"] = utf8_from_bytes(t.patient_id);
       j["date"] = t.date;
       j["samples"] = t.signal.size();
       j["samples_per_second"] = t.samples_per_second;
@@ -557,7 +558,7 @@ std::string describe_file_json(const std::string& path) {
     }
     default: throw InputError(path, "format", std::to_string(b.size()) + " bytes", "not a supported file");
   }
-  return j.dump(2);
+  return j.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
 }
 
 }  // namespace ct4d::ingest

@@ -5,12 +5,14 @@
 #include <sys/mount.h>
 #include <sys/wait.h>
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <string>
 
+#include "csv.hpp"
 #include "test_util.hpp"
 
 namespace fs = std::filesystem;
@@ -288,6 +290,56 @@ TEST_F(Reliability, IngestAndExportCheckTheirOutputBeforeTheWork) {
     EXPECT_EQ(r.code, 2) << r.out;
     EXPECT_EQ(r.out.find("ingest: 0%"), std::string::npos) << r.out;
   }
+}
+
+// --- names from other systems --------------------------------------------------------------
+
+/// The column `name` of a CSV file, per row.
+std::vector<std::string> column(const fs::path& csv, const std::string& name) {
+  std::ifstream f(csv, std::ios::binary);
+  const std::string text((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  const auto rows = ct4d::pipeline::parse_csv(text, csv.string());
+  std::vector<std::string> out;
+  if (rows.empty()) return out;
+  const auto c = std::find(rows[0].begin(), rows[0].end(), name) - rows[0].begin();
+  for (std::size_t i = 1; i < rows.size(); ++i) out.push_back(static_cast<std::size_t>(c) < rows[i].size() ? rows[i][c] : "?");
+  return out;
+}
+
+TEST_F(Reliability, CommaAndLatin1InFileNamesChangeNothing) {
+  const fs::path a = copy_acquisition(dir / "acq");
+  const fs::path from = a / "acquisition" / "Proj_00003.hnd";
+  ASSERT_TRUE(fs::exists(from)) << listing(a / "acquisition");
+  fs::rename(from, a / "acquisition" / "Proj_00003,M\xfcller \"x\".hnd");
+  const Result i = run("ingest " + q(a) + " --out " + q(dir / "ing"));
+  ASSERT_EQ(i.code, 0) << i.out;
+  const Result s = run("sort " + q(dir / "ing") + " --out " + q(dir / "sorted"));
+  ASSERT_EQ(s.code, 0) << s.out;
+  for (const char* c : {"time_s", "gantry_angle_deg", "i0"})
+    EXPECT_EQ(column(dir / "ing" / "views.csv", c), column(ing / "views.csv", c)) << c;
+  for (const char* c : {"time_s", "phase", "bin"})
+    EXPECT_EQ(column(dir / "sorted" / "phases.csv", c), column(srt / "phases.csv", c)) << c;
+  // The manifest is valid JSON with the name (its Latin-1 byte as UTF-8).
+  std::ifstream m(dir / "ing" / "manifest.json");
+  const std::string text((std::istreambuf_iterator<char>(m)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("Proj_00003,M\xc3\xbcller"), std::string::npos);
+}
+
+TEST_F(Reliability, Latin1PatientIdInTheTraceIsReported) {
+  const fs::path a = copy_acquisition(dir / "acq");
+  const fs::path vxp = a / "rpm" / "trace.vxp";
+  std::ifstream in(vxp, std::ios::binary);
+  std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  in.close();
+  const std::size_t k = text.find("Patient_ID=PHANTOM");
+  ASSERT_NE(k, std::string::npos);
+  text.replace(k, 18, "Patient_ID=M\xfcller\xe9");
+  std::ofstream(vxp, std::ios::binary) << text;
+  const Result r = run("info " + q(vxp));
+  EXPECT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("M\xc3\xbcller\xc3\xa9"), std::string::npos) << r.out;
+  const Result i = run("ingest " + q(a) + " --out " + q(dir / "ing"));
+  EXPECT_EQ(i.code, 0) << i.out;
 }
 
 // --- exit codes --------------------------------------------------------------------------
