@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -211,6 +212,69 @@ double median_of(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+std::string percent(double f) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.3g%%", 100.0 * f);
+  return b;
+}
+
+std::string setting(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+
+/// Settings or data that turn the scan into repaired pixels or air are errors, not a
+/// quietly wrong reconstruction: a view whose every pixel was repaired, more than
+/// kRepairedErrorFraction of the scan repaired, or (with a configured I0) more than that
+/// fraction of negative line integrals. The error names the setting when one caused it,
+/// else the file.
+void check_corrections(const IngestResult& res, const IntensityOptions& o) {
+  struct Tally {
+    std::int64_t pixels = 0, repaired = 0, dead = 0, saturated = 0, non_finite = 0, below_dark = 0, negative = 0;
+    void add(const ViewCorrection& c) {
+      pixels += c.pixels;
+      repaired += c.repaired;
+      dead += c.dead;
+      saturated += c.saturated;
+      non_finite += c.non_finite;
+      below_dark += c.below_dark;
+      negative += c.negative;
+    }
+  };
+  auto fail = [&](const Tally& t, const std::string& where, const std::string& what) {
+    const double f = static_cast<double>(t.repaired) / static_cast<double>(std::max<std::int64_t>(1, t.pixels));
+    const std::string n = std::to_string(t.repaired) + " of " + std::to_string(t.pixels) + " pixels (" + percent(f) + ")";
+    if (t.below_dark >= t.dead && t.below_dark >= t.saturated && t.below_dark >= t.non_finite && o.dark > 0)
+      throw ConfigError("ingest.dark", setting(o.dark),
+                        n + " of " + what + " are at or below the dark level: it lies above the data");
+    if (t.saturated >= t.dead && t.saturated >= t.non_finite && std::isfinite(o.saturation))
+      throw ConfigError("ingest.saturation", setting(o.saturation),
+                        n + " of " + what + " are at or above the saturation level: it lies below the data");
+    throw InputError(where, "pixels", n + " unusable (" + std::to_string(t.dead) + " zero, " +
+                                          std::to_string(t.non_finite) + " not finite, " + std::to_string(t.below_dark) +
+                                          " at or below the dark level)",
+                     what + " would be air after the repair");
+  };
+  Tally all;
+  for (std::size_t v = 0; v < res.corrections.size(); ++v) {
+    const ViewCorrection& c = res.corrections[v];
+    all.add(c);
+    if (c.pixels > 0 && c.repaired == c.pixels) {
+      Tally one;
+      one.add(c);
+      fail(one, res.view_files[v], "the view");
+    }
+  }
+  const double frac = static_cast<double>(all.repaired) / static_cast<double>(std::max<std::int64_t>(1, all.pixels));
+  if (frac > kRepairedErrorFraction) fail(all, res.view_files.front(), "the scan");
+  const double neg = static_cast<double>(all.negative) / static_cast<double>(std::max<std::int64_t>(1, all.pixels));
+  if (std::isfinite(o.i0) && o.flood.empty() && neg > kRepairedErrorFraction)
+    throw ConfigError("ingest.i0", setting(o.i0),
+                      percent(neg) + " of the line integrals are negative (intensity more than 5% above I0): "
+                      "I0 lies below the unattenuated intensity");
+}
+
 }  // namespace
 
 IngestResult ingest_projections(const std::vector<std::string>& files_in, const IngestOptions& opt,
@@ -328,6 +392,7 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
       },
       1);
   st.validate("ingest");
+  check_corrections(res, opt.intensity);
   return res;
 }
 
@@ -476,8 +541,15 @@ IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt
   } else if (opt.require_trace) {
     throw InputError(dir, "trace", "(missing)", "an RPM trace is required");
   }
-  std::int64_t repaired = 0;
-  for (const auto& c : res.corrections) repaired += c.repaired;
+  std::int64_t repaired = 0, pixels = 0;
+  for (const auto& c : res.corrections) {
+    repaired += c.repaired;
+    pixels += c.pixels;
+  }
+  if (pixels > 0 && static_cast<double>(repaired) > kRepairedWarnFraction * static_cast<double>(pixels))
+    man.warnings.push_back(std::to_string(repaired) + " of " + std::to_string(pixels) + " pixels repaired (" +
+                           percent(static_cast<double>(repaired) / static_cast<double>(pixels)) + ", above " +
+                           percent(kRepairedWarnFraction) + "): check ingest.dark, ingest.saturation and the detector");
   man.found.push_back(std::to_string(res.stack.count()) + " views ingested, " + std::to_string(repaired) +
                       " pixels repaired, " + std::to_string(res.skipped_empty_frames) + " empty frames skipped");
   res.manifest = std::move(man);

@@ -119,6 +119,7 @@ ViewCorrection convert(const float* pixels, float* scratch, std::int64_t width, 
     src_img = work;
   }
   c.repaired = nbad;
+  c.pixels = static_cast<std::int64_t>(n);
   std::int64_t w = width, h = height;
   std::vector<float> binned, binned_flood;
   const float* flood = opt.flood.empty() ? nullptr : opt.flood.data();
@@ -152,6 +153,7 @@ ViewCorrection convert(const float* pixels, float* scratch, std::int64_t width, 
       const float b = std::max(minv, src[x] - dark);
       const float li = std::log(a / b);
       dst[x] = std::isfinite(li) ? li : 0.f;
+      c.negative += dst[x] < -0.05f ? 1 : 0;
     }
   }
   return c;

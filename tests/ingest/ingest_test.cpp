@@ -297,3 +297,75 @@ TEST(Ingest, AirScanIsTheFloodImageAndNothingIsMistakenForOne) {
   ASSERT_EQ(r.stack.count(), 3);  // "repair_log" holds projections, not air scans
   for (float v : r.stack.data) EXPECT_NEAR(v, std::log(2.0), 1e-4);
 }
+
+// Settings that turn the scan into repaired pixels or air are errors naming the setting;
+// an all-zero view is an error naming its file; many repaired pixels are a warning.
+TEST(Ingest, SettingsThatRepairEveryPixelOrMakeAirAreErrors) {
+  TempDir d("repair_all");
+  const std::uint32_t w = 16, h = 12;
+  std::vector<std::string> files;
+  auto write = [&](int k, std::uint32_t base) {
+    std::vector<std::uint32_t> p(w * h);
+    for (std::uint32_t i = 0; i < w * h; ++i) p[i] = base == 0 ? 0 : base + 7 * (i % w);  // 20000..20105
+    if (base) p[5 * w + 4] = base / 4;                                                   // one absorbing pixel
+    test::HndFields f;
+    f.gantry = 10.0 * k;
+    f.gating = 100.0 + k;
+    const std::string name = d / ("Proj_" + std::to_string(100 + k) + ".hnd");
+    test::write_bytes(name, test::encode_hnd(p, w, h, f));
+    return name;
+  };
+  for (int k = 0; k < 6; ++k) files.push_back(write(k, 20000));
+  EXPECT_EQ(ingest_projections(files, {}).stack.count(), 6);
+  auto config_error_key = [&](const IngestOptions& o) -> std::string {
+    try {
+      ingest_projections(files, o);
+    } catch (const ConfigError& e) {
+      return e.key();
+    } catch (const std::exception& e) {
+      return std::string("other: ") + e.what();
+    }
+    return "none";
+  };
+  IngestOptions dark;
+  dark.intensity.dark = 30000;  // above every pixel
+  EXPECT_EQ(config_error_key(dark), "ingest.dark");
+  IngestOptions sat;
+  sat.intensity.saturation = 1000;  // below every pixel
+  EXPECT_EQ(config_error_key(sat), "ingest.saturation");
+  IngestOptions i0;
+  i0.intensity.i0 = 10000;  // half the unattenuated intensity: every line integral negative
+  EXPECT_EQ(config_error_key(i0), "ingest.i0");
+  i0.intensity.i0 = 20200;  // a right I0 passes
+  EXPECT_EQ(config_error_key(i0), "none");
+  // More than half of the scan at or below the dark level, though no view entirely.
+  IngestOptions half;
+  half.intensity.dark = 20060;
+  EXPECT_EQ(config_error_key(half), "ingest.dark");
+  // One all-zero view: an input error naming it.
+  files.push_back(write(6, 0));
+  try {
+    ingest_projections(files, {});
+    ADD_FAILURE() << "an all-zero view was ingested as air";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), files.back());
+    EXPECT_EQ(e.field(), "pixels");
+  }
+}
+
+TEST(Ingest, ManyRepairedPixelsAreAWarning) {
+  TempDir d("repair_some");
+  const std::uint32_t w = 16, h = 12;
+  for (int k = 0; k < 4; ++k) {
+    std::vector<std::uint32_t> p(w * h, 30000);
+    for (std::uint32_t x = 0; x < w; ++x) p[3 * w + x] = 0;  // a dead row: 1/12 of the pixels
+    test::HndFields f;
+    f.gantry = 20.0 * k;
+    f.gating = 50.0 + k;
+    test::write_bytes(d / ("Proj_" + std::to_string(10 + k) + ".hnd"), test::encode_hnd(p, w, h, f));
+  }
+  const IngestResult r = ingest_acquisition(d.p.string(), {});
+  bool warned = false;
+  for (const auto& wmsg : r.manifest.warnings) warned |= wmsg.find("pixels repaired") != std::string::npos;
+  EXPECT_TRUE(warned) << "no warning for 8% repaired pixels";
+}

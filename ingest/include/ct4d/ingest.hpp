@@ -224,7 +224,16 @@ struct ViewCorrection {
   std::int64_t non_finite = 0;
   std::int64_t below_dark = 0;      ///< I <= dark
   std::int64_t repaired = 0;        ///< total replaced from neighbours
+  std::int64_t negative = 0;        ///< line integrals below -0.05 (I more than 5% above I0)
+  std::int64_t pixels = 0;          ///< pixels of the view before binning
 };
+
+/// Above this fraction of repaired pixels over the scan, the manifest warns.
+inline constexpr double kRepairedWarnFraction = 0.01;
+/// Above this fraction of repaired pixels over the scan (or for any view whose every
+/// pixel is repaired), or of negative line integrals with a configured I0, ingest is an
+/// error naming the setting (ingest.dark, ingest.saturation, ingest.i0) or the file.
+inline constexpr double kRepairedErrorFraction = 0.5;
 
 /// Converts one view (width x height, file order) into line integrals, rows flipped
 /// (output row j = file row height-1-j) and optionally binned. `norm_chamber` NaN = none,
