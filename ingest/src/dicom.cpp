@@ -156,6 +156,11 @@ std::vector<float> DicomFile::pixels(std::int64_t& rows, std::int64_t& cols) con
   if (el->getLength() < bytes)
     throw InputError(source_, "Pixel Data (7FE0,0010)", std::to_string(el->getLength()) + " bytes",
                      "shorter than Rows x Columns x Bits Allocated (" + std::to_string(bytes) + ")");
+  if (el->getLength() > bytes + (bytes & 1))  // one pad byte makes an odd length even
+    throw InputError(source_, "Rows x Columns x Bits Allocated",
+                     std::to_string(r) + " x " + std::to_string(c) + " x " + std::to_string(bits),
+                     "describe " + std::to_string(bytes) + " bytes but Pixel Data (7FE0,0010) holds " +
+                         std::to_string(el->getLength()) + ": the header disagrees with the data");
   std::vector<float> out(n);
   if (bits == 8) {
     Uint8* p = nullptr;

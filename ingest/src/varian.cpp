@@ -204,7 +204,15 @@ std::vector<std::uint32_t> decode_hnd_pixels(const std::uint8_t* bytes, std::siz
   std::size_t used = 0;
   auto p = decode_stream(bytes + kHndHeader, static_cast<std::size_t>(table), bytes + kHndHeader + table,
                          size - kHndHeader - static_cast<std::size_t>(table), w, h, source, used);
-  if (consumed) *consumed = kHndHeader + static_cast<std::size_t>(table) + used;
+  const std::size_t end = kHndHeader + static_cast<std::size_t>(table) + used;
+  // Size fields that leave much of the stream unread describe another image than the one
+  // stored (a few bytes of padding pass).
+  const std::size_t unread = size - end, stream = size - kHndHeader;
+  if (unread > 64 && unread > stream / 10)
+    throw InputError(source, "SizeX x SizeY", std::to_string(w) + " x " + std::to_string(h),
+                     "decodes " + std::to_string(end) + " of the file's " + std::to_string(size) + " bytes (" +
+                         std::to_string(unread) + " unread): the header disagrees with the data");
+  if (consumed) *consumed = end;
   return p;
 }
 

@@ -6,6 +6,10 @@
 
 #include <unistd.h>
 
+#include <dcmtk/config/osconfig.h>
+#include <dcmtk/dcmdata/dcdeftag.h>
+#include <dcmtk/dcmdata/dcfilefo.h>
+
 #include "ct4d/ingest.hpp"
 #include "test_encode.hpp"
 
@@ -368,4 +372,35 @@ TEST(Ingest, ManyRepairedPixelsAreAWarning) {
   bool warned = false;
   for (const auto& wmsg : r.manifest.warnings) warned |= wmsg.find("pixels repaired") != std::string::npos;
   EXPECT_TRUE(warned) << "no warning for 8% repaired pixels";
+}
+
+// DICOM whose image pixel module describes less than the pixel data holds.
+TEST(Dicom, RefusesRowsColumnsOrBitsSmallerThanThePixelData) {
+  const std::string real = kShared + "/data/real/dicom/mvi_beamcheck_rtimg_example_anon.dcm";
+  EXPECT_NO_THROW(read_projection(real));
+  TempDir d("dicom_lies");
+  struct Lie {
+    const DcmTagKey tag;
+    const char* name;
+  };
+  for (const Lie& lie : {Lie{DCM_Rows, "rows"}, Lie{DCM_Columns, "cols"}, Lie{DCM_BitsAllocated, "bits"}}) {
+    DcmFileFormat ff;
+    ASSERT_TRUE(ff.loadFile(real.c_str()).good());
+    Uint16 v = 0;
+    ASSERT_TRUE(ff.getDataset()->findAndGetUint16(lie.tag, v).good());
+    ff.getDataset()->putAndInsertUint16(lie.tag, static_cast<Uint16>(lie.tag == DCM_BitsAllocated ? 8 : v / 2));
+    if (lie.tag == DCM_BitsAllocated) {
+      ff.getDataset()->putAndInsertUint16(DCM_BitsStored, 8);
+      ff.getDataset()->putAndInsertUint16(DCM_HighBit, 7);
+    }
+    const std::string path = d / (std::string(lie.name) + ".dcm");
+    ASSERT_TRUE(ff.saveFile(path.c_str(), EXS_LittleEndianExplicit).good());
+    try {
+      read_projection(path);
+      ADD_FAILURE() << lie.name << ": a header smaller than the pixel data was read";
+    } catch (const InputError& e) {
+      EXPECT_EQ(e.file(), path);
+      EXPECT_NE(e.reason().find("disagrees"), std::string::npos) << e.what();
+    }
+  }
 }

@@ -133,6 +133,26 @@ TEST(Hnd, RefusesLiesAndTruncation) {
   EXPECT_THROW(parse_hnd(zero.data(), zero.size(), "z.hnd"), InputError);
 }
 
+TEST(Hnd, RefusesSizeFieldsThatLeaveMostOfTheStreamUnread) {
+  const auto b = test::encode_hnd(random_image(64, 48, 5), 64, 48);
+  EXPECT_NO_THROW(parse_hnd(b.data(), b.size(), "ok.hnd"));
+  for (const auto& [w, h] : std::vector<std::pair<std::uint32_t, std::uint32_t>>{{64, 24}, {32, 48}, {64, 40}}) {
+    auto lie = b;
+    test::put_u32(lie, 120, w);
+    test::put_u32(lie, 124, h);
+    try {
+      parse_hnd(lie.data(), lie.size(), "lie.hnd");
+      ADD_FAILURE() << w << " x " << h << " of a 64 x 48 stream was read";
+    } catch (const InputError& e) {
+      EXPECT_NE(e.field().find("SizeX"), std::string::npos) << e.what();
+      EXPECT_NE(e.reason().find("unread"), std::string::npos) << e.what();
+    }
+  }
+  auto padded = b;  // a few bytes of padding are not a lie
+  padded.resize(b.size() + 16, 0);
+  EXPECT_NO_THROW(parse_hnd(padded.data(), padded.size(), "pad.hnd"));
+}
+
 TEST(Hnc, ReadsUint16) {
   std::vector<std::uint16_t> p(12 * 5);
   for (std::size_t i = 0; i < p.size(); ++i) p[i] = static_cast<std::uint16_t>(i * 1000 + 7);
