@@ -3,10 +3,13 @@
 // name, output paths are checked before the compute, exit codes are the documented ones.
 #include <gtest/gtest.h>
 #include <sys/mount.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 
 #include <algorithm>
 #include <array>
+#include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -24,8 +27,10 @@ struct Result {
   std::string out;
 };
 
-Result run(const std::string& args) {
-  const std::string cmd = std::string(CT4D_BIN) + " " + args + " 2>&1";
+/// Runs ct4d; `limit_s` > 0 kills it after that many seconds (exit code 124).
+Result run(const std::string& args, int limit_s = 0) {
+  const std::string cmd =
+      (limit_s > 0 ? "timeout -s KILL " + std::to_string(limit_s) + " " : std::string()) + CT4D_BIN + " " + args + " 2>&1";
   Result r{0, ""};
   FILE* p = popen(cmd.c_str(), "r");
   std::array<char, 4096> buf;
@@ -340,6 +345,53 @@ TEST_F(Reliability, Latin1PatientIdInTheTraceIsReported) {
   EXPECT_NE(r.out.find("M\xc3\xbcller\xc3\xa9"), std::string::npos) << r.out;
   const Result i = run("ingest " + q(a) + " --out " + q(dir / "ing"));
   EXPECT_EQ(i.code, 0) << i.out;
+}
+
+// --- what export refuses ------------------------------------------------------------------
+
+/// A MetaImage written by hand (not by the code under test): 4 x 3 x 2 floats.
+void write_mha(const fs::path& p, const std::vector<float>& v) {
+  std::ofstream f(p, std::ios::binary);
+  f << "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\nDimSize = 4 3 2\n"
+       "ElementSpacing = 2 2 3\nOffset = -10 -20 -30\nElementType = MET_FLOAT\nElementDataFile = LOCAL\n";
+  f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(float)));
+}
+
+TEST_F(Reliability, ExportRefusesNaNAndInfVoxelsNamingHowManyAndWhere) {
+  std::vector<float> v(24, 0.02f);
+  write_mha(dir / "ok.mha", v);
+  v[1 + 4 * 2 + 12 * 1] = NAN;  // voxel (1, 2, 1)
+  v[23] = INFINITY;
+  write_mha(dir / "bad.mha", v);
+  const Result r = run("export --out " + q(dir / "dicom") + " " + q(dir / "ok.mha") + " " + q(dir / "bad.mha"));
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("bad.mha"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("2 of 24"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("(1, 2, 1)"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(dir / "dicom"));
+  EXPECT_EQ(listing(dir).find("dicom"), std::string::npos) << listing(dir);
+  const Result p = run("export --out " + q(dir / "dicom") + " --prior " + q(dir / "bad.mha") + " " + q(dir / "ok.mha"));
+  EXPECT_EQ(p.code, 3) << p.out;
+  EXPECT_EQ(run("export --out " + q(dir / "dicom") + " " + q(dir / "ok.mha")).code, 0);
+}
+
+TEST_F(Reliability, AFifoIsRefusedNotWaitedOn) {
+  ASSERT_EQ(::mkfifo((dir / "fifo.hnd").c_str(), 0600), 0);
+  const auto t0 = std::chrono::steady_clock::now();
+  const Result i = run("info " + q(dir / "fifo.hnd"), 20);
+  EXPECT_EQ(i.code, 3) << i.out;
+  ASSERT_EQ(::mkfifo((dir / "fifo.mha").c_str(), 0600), 0);
+  const Result e = run("export --out " + q(dir / "dicom") + " " + q(dir / "fifo.mha"), 20);
+  EXPECT_EQ(e.code, 3) << e.out;
+  ASSERT_EQ(::mkfifo((dir / "phases.csv").c_str(), 0600), 0);
+  const Result f = run(std::string(kGrid) + " fdk " + q(ing) + " --phases " + q(dir / "phases.csv") + " --phase 0 --out " +
+                       q(dir / "p.mha"), 20);
+  EXPECT_EQ(f.code, 3) << f.out;
+  // A FIFO inside an acquisition folder is not a file of it: skipped, not read.
+  const fs::path a = copy_acquisition(dir / "acq");
+  ASSERT_EQ(::mkfifo((a / "acquisition" / "Proj_99999.hnd").c_str(), 0600), 0);
+  EXPECT_EQ(run("ingest " + q(a) + " --out " + q(dir / "ing"), 60).code, 0);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 60.0);
 }
 
 // --- exit codes --------------------------------------------------------------------------
