@@ -71,6 +71,35 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
   return out;
 }
 
+/// MemAvailable of /proc/meminfo in bytes; 0 where it cannot be read.
+std::uint64_t available_memory_bytes() {
+  std::ifstream f("/proc/meminfo");
+  std::string key;
+  std::uint64_t kib = 0;
+  std::string unit;
+  while (f >> key >> kib >> unit)
+    if (key == "MemAvailable:") return kib * 1024;
+  return 0;
+}
+
+/// A grid (with the projections and their filtered copy) that cannot fit in memory is
+/// refused before anything is allocated, with the size it needs.
+void check_memory(const Settings& s, const fs::path& projections) {
+  const auto nxy = static_cast<std::uint64_t>(s.get_int("fdk.size_xy")), nz = static_cast<std::uint64_t>(s.get_int("fdk.size_z"));
+  const std::uint64_t volume = nxy * nxy * nz * sizeof(float);
+  std::error_code ec;
+  const std::uint64_t proj = static_cast<std::uint64_t>(fs::file_size(projections, ec));
+  const std::uint64_t need = volume + (ec ? 0 : 2 * proj);
+  const std::uint64_t have = available_memory_bytes();
+  if (have > 0 && need > have) {
+    char b[200];
+    std::snprintf(b, sizeof b, "%llu x %llu x %llu voxels need %.1f GiB with the projections; %.1f GiB of memory is available",
+                  static_cast<unsigned long long>(nxy), static_cast<unsigned long long>(nxy),
+                  static_cast<unsigned long long>(nz), need / 1073741824.0, have / 1073741824.0);
+    throw ConfigError("fdk.size_xy, fdk.size_z", std::to_string(nxy) + ", " + std::to_string(nz), b);
+  }
+}
+
 /// Everything about the arguments that can be checked before the projections are read
 /// and the volume computed.
 void check_fdk_args(const FdkArgs& args) {
@@ -91,6 +120,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   const Settings& s = ctx.settings;
   const fs::path dir = args.input;
   check_fdk_args(args);
+  check_memory(s, dir / "projections.mha");
   ProjectionStack p = read_projections((dir / "projections.mha").string());
   p.geometry.views = read_rtk_geometry((dir / "geometry.xml").string());
   if (p.count() * static_cast<std::int64_t>(p.pixels_per_view()) != static_cast<std::int64_t>(p.data.size()))

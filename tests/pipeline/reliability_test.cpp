@@ -394,6 +394,14 @@ TEST_F(Reliability, AFifoIsRefusedNotWaitedOn) {
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 60.0);
 }
 
+TEST_F(Reliability, FdkRefusesAGridThatCannotFitBeforeAllocating) {
+  // 4096 x 4096 x 4096 floats: 256 GiB.
+  const Result r = run("--set fdk.size_xy=4096 --set fdk.size_z=4096 fdk " + q(ing) + " --out " + q(dir / "big.mha"), 60);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("GiB"), std::string::npos) << r.out;
+  EXPECT_EQ(r.out.find("fdk: 0%"), std::string::npos) << r.out;
+}
+
 // --- exit codes --------------------------------------------------------------------------
 
 TEST_F(Reliability, UsageErrorsExitWithTheConfigurationCode) {
