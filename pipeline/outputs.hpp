@@ -8,11 +8,13 @@
 #include <string>
 #include <vector>
 
+#include "ct4d/core/file_io.hpp"
+
 namespace ct4d::pipeline {
 
-/// The file every output folder of ct4d holds (`ct4d ingest`, `phantom`, `export`);
-/// `--force` replaces a folder only when it is there.
-inline constexpr const char* kOutputMarker = ".ct4d-output";
+/// The marker file of every ct4d output folder (core/file_io.hpp); `--force` replaces a
+/// folder only when it is there.
+using ct4d::kOutputMarker;
 
 /// An output folder written through a staging folder beside it: created (so an
 /// unwritable or missing parent fails here, before the compute), filled by the caller,

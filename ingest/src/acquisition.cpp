@@ -14,6 +14,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "ct4d/core/file_io.hpp"
 #include "ct4d/core/utf8.hpp"
 #include "ct4d/core/xml_lite.hpp"
 #include "ct4d/ingest.hpp"
@@ -398,6 +399,28 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
 
 // ---------------------------------------------------------------------------------
 
+namespace {
+
+/// The folder of `file`, or one above it up to the acquisition root, holds the marker of
+/// a `ct4d export`: its CT images are ct4d's own output, not a planning CT.
+bool inside_ct4d_export(const fs::path& file, const fs::path& root, std::map<fs::path, bool>& cache) {
+  std::error_code ec;
+  const fs::path top = fs::weakly_canonical(root, ec);
+  for (fs::path d = fs::weakly_canonical(file, ec).parent_path(); !d.empty(); d = d.parent_path()) {
+    auto it = cache.find(d);
+    if (it == cache.end()) {
+      std::ifstream m(d / kOutputMarker);
+      std::string text((std::istreambuf_iterator<char>(m)), std::istreambuf_iterator<char>());
+      it = cache.emplace(d, text.find("\"ct4d export\"") != std::string::npos).first;
+    }
+    if (it->second) return true;
+    if (d == top || d == d.parent_path()) break;
+  }
+  return false;
+}
+
+}  // namespace
+
 Manifest discover_acquisition(const std::string& dir) {
   std::error_code ec;
   if (!fs::is_directory(dir, ec)) throw InputError(dir, "folder", dir, "is not a folder");
@@ -412,6 +435,7 @@ Manifest discover_acquisition(const std::string& dir) {
   if (ec) throw InputError(dir, "folder", dir, "cannot be listed: " + ec.message());
   std::sort(paths.begin(), paths.end());
   std::map<std::string, int> count;
+  std::map<fs::path, bool> exports;
   for (const auto& p : paths) {
     ManifestEntry e;
     e.path = fs::relative(p, dir, ec).generic_string();
@@ -441,6 +465,7 @@ Manifest discover_acquisition(const std::string& dir) {
                         s.find("1.2.840.10008.5.1.4.1.1.2.") == std::string::npos;
         const bool rt = s.find("1.2.840.10008.5.1.4.1.1.481.1") != std::string::npos;
         e.role = ct ? (rel.find("cine") != std::string::npos ? "cine-ct" : "planning-ct") : rt ? "projection" : "other";
+        if (ct && inside_ct4d_export(p, dir, exports)) e.role = "ct4d-export";
         break;
       }
       default: e.role = "other";
@@ -466,6 +491,12 @@ Manifest discover_acquisition(const std::string& dir) {
   if (trace == 0) man.missing.push_back("RPM trace (VXP or DAT)");
   if (trace > 1) man.warnings.push_back(std::to_string(trace) + " RPM traces: the first is used");
   if (ct == 0) man.missing.push_back("planning CT");
+  int exported = 0;
+  for (const auto& [k, v] : count)
+    if (k.rfind("ct4d-export/", 0) == 0) exported += v;
+  if (exported > 0)
+    man.warnings.push_back(std::to_string(exported) +
+                           " CT images of an earlier ct4d export: skipped, not taken for the planning CT");
   return man;
 }
 

@@ -402,6 +402,25 @@ TEST_F(Reliability, FdkRefusesAGridThatCannotFitBeforeAllocating) {
   EXPECT_EQ(r.out.find("fdk: 0%"), std::string::npos) << r.out;
 }
 
+TEST_F(Reliability, AnEarlierExportInsideTheAcquisitionIsNotThePlanningCt) {
+  const fs::path a = copy_acquisition(dir / "acq");
+  const fs::path vol = dir / "vol.mha";
+  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=3 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  // "a_export" sorts before "planning_ct": the first CT folder found.
+  const Result e = run("export --out " + q(a / "a_export") + " " + q(vol));
+  ASSERT_EQ(e.code, 0) << e.out;
+  const Result i = run("ingest " + q(a) + " --out " + q(dir / "ing"));
+  ASSERT_EQ(i.code, 0) << i.out;
+  auto slices = [](const fs::path& manifest) {
+    std::ifstream f(manifest);
+    const std::string t((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    const std::size_t k = t.find("\"slices\":");
+    return k == std::string::npos ? std::string("none") : t.substr(k, t.find(',', k) - k);
+  };
+  EXPECT_EQ(slices(dir / "ing" / "manifest.json"), slices(ing / "manifest.json"));
+  EXPECT_NE(i.out.find("earlier ct4d export"), std::string::npos) << i.out;
+}
+
 // --- exit codes --------------------------------------------------------------------------
 
 TEST_F(Reliability, UsageErrorsExitWithTheConfigurationCode) {

@@ -11,6 +11,11 @@
 
 namespace ct4d {
 
+/// The file every output folder of ct4d holds, naming the subcommand that wrote it
+/// (`{"writer": "ct4d ingest"}`): `--force` replaces only such a folder, and ingest
+/// recognises an earlier `ct4d export` inside an acquisition folder by it.
+inline constexpr const char* kOutputMarker = ".ct4d-output";
+
 /// Writes `data` to `path` through a unique temporary sibling: write, fsync, close, rename,
 /// fsync of the folder. Throws OutputError naming the file and the system's reason; the
 /// temporary file is removed and `path` is left as it was.
