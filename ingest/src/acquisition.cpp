@@ -326,7 +326,19 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
                        "not monotonic: the scan turns the other way after " + meta[i - 1].file);
   }
   bool all_times = true;
-  for (const auto& m : meta) all_times = all_times && std::isfinite(m.time_s);
+  std::size_t timed = 0;
+  for (const auto& m : meta) {
+    all_times = all_times && std::isfinite(m.time_s);
+    timed += std::isfinite(m.time_s) ? 1 : 0;
+  }
+  // Some views with a time and some without: the scan's clock (and so the trace sync)
+  // would silently be off for every view.
+  if (timed > 0 && !all_times)
+    for (const auto& m : meta)
+      if (!std::isfinite(m.time_s))
+        throw InputError(m.file, "acquisition time", "not available",
+                         std::to_string(timed) + " of " + std::to_string(meta.size()) +
+                             " views carry a time and this one does not: the time sync would be off for the whole scan");
   if (all_times)
     for (std::size_t i = 1; i < meta.size(); ++i)
       if (!(meta[i].time_s > meta[i - 1].time_s))

@@ -404,3 +404,24 @@ TEST(Dicom, RefusesRowsColumnsOrBitsSmallerThanThePixelData) {
     }
   }
 }
+
+TEST(Ingest, OneViewWithoutATimeIsAnErrorNotASilentLossOfTheClock) {
+  TempDir d("one_untimed");
+  std::vector<std::string> files;
+  for (int k = 0; k < 5; ++k) {
+    test::HndFields f;
+    f.gantry = 10.0 * k;
+    if (k != 3) f.gating = 1.56e9 + k;  // view 3 carries no dGatingTimeTag
+    files.push_back(d / ("Proj_" + std::to_string(10 + k) + ".hnd"));
+    test::write_bytes(files.back(), test::encode_hnd(std::vector<std::uint32_t>(16 * 8, 30000), 16, 8, f));
+  }
+  try {
+    ingest_projections(files, {});
+    ADD_FAILURE() << "a scan with one untimed view was ingested";
+  } catch (const InputError& e) {
+    EXPECT_EQ(e.file(), files[3]);
+    EXPECT_EQ(e.field(), "acquisition time");
+  }
+  files.erase(files.begin() + 3);
+  EXPECT_EQ(ingest_projections(files, {}).stack.time_s.size(), 4u);
+}
