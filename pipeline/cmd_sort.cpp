@@ -71,6 +71,49 @@ sorting::Policy policy_of(const std::string& s) {
   return sorting::Policy::kWarn;
 }
 
+/// Below this |correlation| between the RPM trace and an image signal, the trace is
+/// reported as unrelated to the images (noise, or another scan's trace).
+constexpr double kUnrelatedCorrelation = 0.3;
+/// Below this quality figure (find_extrema's r^2 times the regular-cycle fraction) the
+/// sorting signal is reported as noise rather than breathing.
+constexpr double kNoiseQuality = 0.3;
+
+/// Warnings a physicist must see before trusting the bins: a sorting signal that looks
+/// like noise, an RPM trace that the images do not follow; and an error when no bin holds
+/// the two views fdk needs.
+void add_trust_warnings(const sorting::BreathingModel& model, const std::vector<std::pair<std::string, double>>& corr,
+                        sorting::SortResult& r) {
+  if (std::isfinite(model.quality) && model.quality < kNoiseQuality) {
+    char b[300];
+    std::snprintf(b, sizeof b,
+                  "the sorting signal (%s) has quality %.2f (below %.1f): it looks like noise, not breathing; check it "
+                  "before trusting the bins",
+                  model.source.c_str(), model.quality, kNoiseQuality);
+    r.warnings.push_back(b);
+  }
+  // The best agreement counts: one poor image signal does not make the trace suspect.
+  double best = -1;
+  std::string with;
+  for (const auto& [k, v] : corr)
+    if (k.rfind("rpm/", 0) == 0 && std::isfinite(v) && std::fabs(v) > best) {
+      best = std::fabs(v);
+      with = k.substr(4);
+    }
+  if (model.source == "rpm" && best >= 0 && best < kUnrelatedCorrelation) {
+    char b[300];
+    std::snprintf(b, sizeof b,
+                  "the RPM trace correlates with no image signal (best |r| %.2f, with %s, below %.1f): it may "
+                  "belong to another scan; check it before trusting the bins",
+                  best, with.c_str(), kUnrelatedCorrelation);
+    r.warnings.push_back(b);
+  }
+  bool any = false;
+  for (const auto& b : r.bin_reports) any = any || b.views >= 2;  // what fdk needs at least
+  if (!r.bin_reports.empty() && !any)
+    throw InputError("(sort)", "bins", "every one of " + std::to_string(r.bin_reports.size()) + " under 2 views",
+                     "no phase bin can be reconstructed from this breathing signal (signal " + model.source + ")");
+}
+
 }  // namespace
 
 int run_sort(const Context& ctx, const SortArgs& args) {
@@ -225,6 +268,7 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     if (v < 0 && k.find(model.source) != std::string::npos)
       result_w.warnings.push_back("signals " + k + " correlate negatively (" + std::to_string(v) +
                                   "): one has inhale upside down; check the sorting signal");
+  add_trust_warnings(model, corr, result_w);
   std::string json = sorting::summary_json(model, result_w, sync ? &*sync : nullptr, corr);
   {
     // Per-signal quality figures beside the summary.

@@ -421,6 +421,42 @@ TEST_F(Reliability, AnEarlierExportInsideTheAcquisitionIsNotThePlanningCt) {
   EXPECT_NE(i.out.find("earlier ct4d export"), std::string::npos) << i.out;
 }
 
+TEST_F(Reliability, ANoiseTraceIsAWarningInTheSortResult) {
+  // The RPM amplitudes replaced by noise: the trace still parses and still syncs.
+  const fs::path i2 = dir / "ing";
+  fs::copy(ing, i2, fs::copy_options::recursive);
+  std::ifstream in(i2 / "trace.csv");
+  std::string header, line, out;
+  std::getline(in, header);
+  out = header + "\n";
+  const auto cols = ct4d::pipeline::parse_csv(header, "trace.csv").front();
+  const auto ca = std::find(cols.begin(), cols.end(), "amplitude_mm") - cols.begin();
+  const auto cp = std::find(cols.begin(), cols.end(), "phase_rad") - cols.begin();
+  std::uint32_t x = 12345;
+  while (std::getline(in, line)) {
+    auto f = ct4d::pipeline::parse_csv(line, "trace.csv").front();
+    x = x * 1664525u + 1013904223u;
+    f[static_cast<std::size_t>(ca)] = std::to_string(static_cast<double>(x >> 8) / (1 << 24) * 10.0);
+    f[static_cast<std::size_t>(cp)] = "";
+    for (std::size_t k = 0; k < f.size(); ++k) out += (k ? "," : "") + f[k];
+    out += "\n";
+  }
+  in.close();
+  std::ofstream(i2 / "trace.csv") << out;
+  const Result r = run("--set sorting.signal=rpm sort " + q(i2) + " --out " + q(dir / "sorted"));
+  ASSERT_EQ(r.code, 0) << r.out;
+  {
+    std::ifstream j(dir / "sorted" / "sort.json");
+    const std::string t((std::istreambuf_iterator<char>(j)), std::istreambuf_iterator<char>());
+    EXPECT_NE(t.find("looks like noise"), std::string::npos) << t;
+  }
+  // The real trace carries no such warning.
+  std::ifstream j(srt / "sort.json");
+  const std::string t((std::istreambuf_iterator<char>(j)), std::istreambuf_iterator<char>());
+  EXPECT_EQ(t.find("looks like noise"), std::string::npos) << t;
+  EXPECT_EQ(t.find("another scan"), std::string::npos) << t;
+}
+
 // --- exit codes --------------------------------------------------------------------------
 
 TEST_F(Reliability, UsageErrorsExitWithTheConfigurationCode) {
