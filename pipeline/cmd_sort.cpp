@@ -13,7 +13,10 @@
 #include "ct4d/core/geometry.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/sorting.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "log.hpp"
+#include "csv.hpp"
+#include "outputs.hpp"
 
 namespace fs = std::filesystem;
 
@@ -22,18 +25,6 @@ namespace ct4d::pipeline {
 namespace {
 
 constexpr double kDeg = 3.14159265358979323846 / 180.0;
-
-std::vector<std::string> split_csv(const std::string& line) {
-  std::vector<std::string> out;
-  std::string cur;
-  std::stringstream ss(line);
-  while (std::getline(ss, cur, ',')) {
-    if (!cur.empty() && cur.back() == '\r') cur.pop_back();
-    out.push_back(cur);
-  }
-  if (!line.empty() && line.back() == ',') out.emplace_back();
-  return out;
-}
 
 double to_num(const std::string& s, const std::string& file, const std::string& field) {
   if (s.empty() || s == "nan" || s == "NaN" || s == "-nan") return NAN;
@@ -55,36 +46,72 @@ struct Table {
 };
 
 Table read_csv(const std::string& path) {
-  std::ifstream f(path);
+  std::ifstream f(path, std::ios::binary);
   if (!f) throw InputError(path, "file", "", "cannot open");
+  std::ostringstream all;
+  all << f.rdbuf();
+  auto records = parse_csv(all.str(), path);
+  if (records.empty()) throw InputError(path, "header", "", "empty file");
   Table t;
-  std::string line;
-  if (!std::getline(f, line)) throw InputError(path, "header", "", "empty file");
-  t.header = split_csv(line);
-  std::size_t ln = 1;
-  while (std::getline(f, line)) {
-    ++ln;
-    if (line.empty() || line == "\r") continue;
-    t.rows.push_back(split_csv(line));
-    if (t.rows.back().size() < t.header.size()) t.rows.back().resize(t.header.size());
+  t.header = std::move(records.front());
+  for (std::size_t i = 1; i < records.size(); ++i) {
+    t.rows.push_back(std::move(records[i]));
+    if (t.rows.back().size() != t.header.size())
+      throw InputError(path, "record " + std::to_string(i + 1), std::to_string(t.rows.back().size()) + " fields",
+                       "the header has " + std::to_string(t.header.size()));
   }
   return t;
 }
 
-void write_text_atomic(const fs::path& p, const std::string& s) {
-  const fs::path tmp = p.string() + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    f << s;
-    if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
-  }
-  fs::rename(tmp, p);
-}
+void write_text_atomic(const fs::path& p, const std::string& s) { write_file_atomic(p.string(), s); }
 
 sorting::Policy policy_of(const std::string& s) {
   if (s == "error") return sorting::Policy::kError;
   if (s == "ignore") return sorting::Policy::kIgnore;
   return sorting::Policy::kWarn;
+}
+
+/// Below this |correlation| between the RPM trace and an image signal, the trace is
+/// reported as unrelated to the images (noise, or another scan's trace).
+constexpr double kUnrelatedCorrelation = 0.3;
+/// Below this quality figure (find_extrema's r^2 times the regular-cycle fraction) the
+/// sorting signal is reported as noise rather than breathing.
+constexpr double kNoiseQuality = 0.3;
+
+/// Warnings a physicist must see before trusting the bins: a sorting signal that looks
+/// like noise, an RPM trace that the images do not follow; and an error when no bin holds
+/// the two views fdk needs.
+void add_trust_warnings(const sorting::BreathingModel& model, const std::vector<std::pair<std::string, double>>& corr,
+                        sorting::SortResult& r) {
+  if (std::isfinite(model.quality) && model.quality < kNoiseQuality) {
+    char b[300];
+    std::snprintf(b, sizeof b,
+                  "the sorting signal (%s) has quality %.2f (below %.1f): it looks like noise, not breathing; check it "
+                  "before trusting the bins",
+                  model.source.c_str(), model.quality, kNoiseQuality);
+    r.warnings.push_back(b);
+  }
+  // The best agreement counts: one poor image signal does not make the trace suspect.
+  double best = -1;
+  std::string with;
+  for (const auto& [k, v] : corr)
+    if (k.rfind("rpm/", 0) == 0 && std::isfinite(v) && std::fabs(v) > best) {
+      best = std::fabs(v);
+      with = k.substr(4);
+    }
+  if (model.source == "rpm" && best >= 0 && best < kUnrelatedCorrelation) {
+    char b[300];
+    std::snprintf(b, sizeof b,
+                  "the RPM trace correlates with no image signal (best |r| %.2f, with %s, below %.1f): it may "
+                  "belong to another scan; check it before trusting the bins",
+                  best, with.c_str(), kUnrelatedCorrelation);
+    r.warnings.push_back(b);
+  }
+  bool any = false;
+  for (const auto& b : r.bin_reports) any = any || b.views >= 2;  // what fdk needs at least
+  if (!r.bin_reports.empty() && !any)
+    throw InputError("(sort)", "bins", "every one of " + std::to_string(r.bin_reports.size()) + " under 2 views",
+                     "no phase bin can be reconstructed from this breathing signal (signal " + model.source + ")");
 }
 
 }  // namespace
@@ -93,8 +120,11 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   const Settings& st = ctx.settings;
   const fs::path in = args.input;
   const fs::path out = args.out.empty() ? in : fs::path(args.out);
+  require_input("input", args.input, true);
+  if (!args.cine.empty()) require_input("--cine", args.cine, true);
   std::error_code ec;
-  fs::create_directories(out, ec);
+  fs::create_directories(out, ec);  // before the work: an output that cannot be made fails now
+  if (ec || !fs::is_directory(out)) throw ConfigError("--out", out.string(), "cannot be made a folder: " + ec.message());
 
   // Views: scan time and angle.
   const std::string views_csv = (in / "views.csv").string();
@@ -238,6 +268,7 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     if (v < 0 && k.find(model.source) != std::string::npos)
       result_w.warnings.push_back("signals " + k + " correlate negatively (" + std::to_string(v) +
                                   "): one has inhale upside down; check the sorting signal");
+  add_trust_warnings(model, corr, result_w);
   std::string json = sorting::summary_json(model, result_w, sync ? &*sync : nullptr, corr);
   {
     // Per-signal quality figures beside the summary.

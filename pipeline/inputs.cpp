@@ -46,6 +46,7 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
   }
   if (ci < 0 || cb < 0) throw InputError(path, "header", line, "needs columns index and bin");
   std::vector<std::int64_t> out;
+  std::vector<int> row_of(static_cast<std::size_t>(nviews), 0);  // the row that listed each view
   int row = 0;
   while (std::getline(f, line)) {
     ++row;
@@ -56,6 +57,11 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
     const long long idx = std::strtoll(c[ci].c_str(), &end, 10);
     if (*end || idx < 0 || idx >= nviews)
       throw InputError(path, "row " + std::to_string(row) + ".index", c[ci], "not a view index below " + std::to_string(nviews));
+    int& first = row_of[static_cast<std::size_t>(idx)];
+    if (first != 0)
+      throw InputError(path, "row " + std::to_string(row) + ".index", c[ci],
+                       "view listed twice (first in row " + std::to_string(first) + ")");
+    first = row;
     const long bin = std::strtol(c[cb].c_str(), &end, 10);
     if (*end) throw InputError(path, "row " + std::to_string(row) + ".bin", c[cb], "not an integer");
     if (bin == phase) out.push_back(idx);

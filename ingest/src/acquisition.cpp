@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -13,6 +14,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "ct4d/core/file_io.hpp"
+#include "ct4d/core/utf8.hpp"
 #include "ct4d/core/xml_lite.hpp"
 #include "ct4d/ingest.hpp"
 #include "util.hpp"
@@ -210,6 +213,69 @@ double median_of(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+std::string percent(double f) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%.3g%%", 100.0 * f);
+  return b;
+}
+
+std::string setting(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+
+/// Settings or data that turn the scan into repaired pixels or air are errors, not a
+/// quietly wrong reconstruction: a view whose every pixel was repaired, more than
+/// kRepairedErrorFraction of the scan repaired, or (with a configured I0) more than that
+/// fraction of negative line integrals. The error names the setting when one caused it,
+/// else the file.
+void check_corrections(const IngestResult& res, const IntensityOptions& o) {
+  struct Tally {
+    std::int64_t pixels = 0, repaired = 0, dead = 0, saturated = 0, non_finite = 0, below_dark = 0, negative = 0;
+    void add(const ViewCorrection& c) {
+      pixels += c.pixels;
+      repaired += c.repaired;
+      dead += c.dead;
+      saturated += c.saturated;
+      non_finite += c.non_finite;
+      below_dark += c.below_dark;
+      negative += c.negative;
+    }
+  };
+  auto fail = [&](const Tally& t, const std::string& where, const std::string& what) {
+    const double f = static_cast<double>(t.repaired) / static_cast<double>(std::max<std::int64_t>(1, t.pixels));
+    const std::string n = std::to_string(t.repaired) + " of " + std::to_string(t.pixels) + " pixels (" + percent(f) + ")";
+    if (t.below_dark >= t.dead && t.below_dark >= t.saturated && t.below_dark >= t.non_finite && o.dark > 0)
+      throw ConfigError("ingest.dark", setting(o.dark),
+                        n + " of " + what + " are at or below the dark level: it lies above the data");
+    if (t.saturated >= t.dead && t.saturated >= t.non_finite && std::isfinite(o.saturation))
+      throw ConfigError("ingest.saturation", setting(o.saturation),
+                        n + " of " + what + " are at or above the saturation level: it lies below the data");
+    throw InputError(where, "pixels", n + " unusable (" + std::to_string(t.dead) + " zero, " +
+                                          std::to_string(t.non_finite) + " not finite, " + std::to_string(t.below_dark) +
+                                          " at or below the dark level)",
+                     what + " would be air after the repair");
+  };
+  Tally all;
+  for (std::size_t v = 0; v < res.corrections.size(); ++v) {
+    const ViewCorrection& c = res.corrections[v];
+    all.add(c);
+    if (c.pixels > 0 && c.repaired == c.pixels) {
+      Tally one;
+      one.add(c);
+      fail(one, res.view_files[v], "the view");
+    }
+  }
+  const double frac = static_cast<double>(all.repaired) / static_cast<double>(std::max<std::int64_t>(1, all.pixels));
+  if (frac > kRepairedErrorFraction) fail(all, res.view_files.front(), "the scan");
+  const double neg = static_cast<double>(all.negative) / static_cast<double>(std::max<std::int64_t>(1, all.pixels));
+  if (std::isfinite(o.i0) && o.flood.empty() && neg > kRepairedErrorFraction)
+    throw ConfigError("ingest.i0", setting(o.i0),
+                      percent(neg) + " of the line integrals are negative (intensity more than 5% above I0): "
+                      "I0 lies below the unattenuated intensity");
+}
+
 }  // namespace
 
 IngestResult ingest_projections(const std::vector<std::string>& files_in, const IngestOptions& opt,
@@ -260,7 +326,19 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
                        "not monotonic: the scan turns the other way after " + meta[i - 1].file);
   }
   bool all_times = true;
-  for (const auto& m : meta) all_times = all_times && std::isfinite(m.time_s);
+  std::size_t timed = 0;
+  for (const auto& m : meta) {
+    all_times = all_times && std::isfinite(m.time_s);
+    timed += std::isfinite(m.time_s) ? 1 : 0;
+  }
+  // Some views with a time and some without: the scan's clock (and so the trace sync)
+  // would silently be off for every view.
+  if (timed > 0 && !all_times)
+    for (const auto& m : meta)
+      if (!std::isfinite(m.time_s))
+        throw InputError(m.file, "acquisition time", "not available",
+                         std::to_string(timed) + " of " + std::to_string(meta.size()) +
+                             " views carry a time and this one does not: the time sync would be off for the whole scan");
   if (all_times)
     for (std::size_t i = 1; i < meta.size(); ++i)
       if (!(meta[i].time_s > meta[i - 1].time_s))
@@ -327,10 +405,33 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
       },
       1);
   st.validate("ingest");
+  check_corrections(res, opt.intensity);
   return res;
 }
 
 // ---------------------------------------------------------------------------------
+
+namespace {
+
+/// The folder of `file`, or one above it up to the acquisition root, holds the marker of
+/// a `ct4d export`: its CT images are ct4d's own output, not a planning CT.
+bool inside_ct4d_export(const fs::path& file, const fs::path& root, std::map<fs::path, bool>& cache) {
+  std::error_code ec;
+  const fs::path top = fs::weakly_canonical(root, ec);
+  for (fs::path d = fs::weakly_canonical(file, ec).parent_path(); !d.empty(); d = d.parent_path()) {
+    auto it = cache.find(d);
+    if (it == cache.end()) {
+      std::ifstream m(d / kOutputMarker);
+      std::string text((std::istreambuf_iterator<char>(m)), std::istreambuf_iterator<char>());
+      it = cache.emplace(d, text.find("\"ct4d export\"") != std::string::npos).first;
+    }
+    if (it->second) return true;
+    if (d == top || d == d.parent_path()) break;
+  }
+  return false;
+}
+
+}  // namespace
 
 Manifest discover_acquisition(const std::string& dir) {
   std::error_code ec;
@@ -346,6 +447,7 @@ Manifest discover_acquisition(const std::string& dir) {
   if (ec) throw InputError(dir, "folder", dir, "cannot be listed: " + ec.message());
   std::sort(paths.begin(), paths.end());
   std::map<std::string, int> count;
+  std::map<fs::path, bool> exports;
   for (const auto& p : paths) {
     ManifestEntry e;
     e.path = fs::relative(p, dir, ec).generic_string();
@@ -375,6 +477,7 @@ Manifest discover_acquisition(const std::string& dir) {
                         s.find("1.2.840.10008.5.1.4.1.1.2.") == std::string::npos;
         const bool rt = s.find("1.2.840.10008.5.1.4.1.1.481.1") != std::string::npos;
         e.role = ct ? (rel.find("cine") != std::string::npos ? "cine-ct" : "planning-ct") : rt ? "projection" : "other";
+        if (ct && inside_ct4d_export(p, dir, exports)) e.role = "ct4d-export";
         break;
       }
       default: e.role = "other";
@@ -400,19 +503,25 @@ Manifest discover_acquisition(const std::string& dir) {
   if (trace == 0) man.missing.push_back("RPM trace (VXP or DAT)");
   if (trace > 1) man.warnings.push_back(std::to_string(trace) + " RPM traces: the first is used");
   if (ct == 0) man.missing.push_back("planning CT");
+  int exported = 0;
+  for (const auto& [k, v] : count)
+    if (k.rfind("ct4d-export/", 0) == 0) exported += v;
+  if (exported > 0)
+    man.warnings.push_back(std::to_string(exported) +
+                           " CT images of an earlier ct4d export: skipped, not taken for the planning CT");
   return man;
 }
 
 std::string Manifest::to_json() const {
   nlohmann::ordered_json j;
-  j["root"] = root;
+  j["root"] = utf8_from_bytes(root);
   j["found"] = found;
   j["missing"] = missing;
   j["warnings"] = warnings;
   auto& fl = j["files"] = nlohmann::ordered_json::array();
   for (const auto& e : files)
-    fl.push_back({{"path", e.path}, {"size", e.size}, {"sha256", e.sha256}, {"role", e.role}, {"format", e.format}});
-  return j.dump(2);
+    fl.push_back({{"path", utf8_from_bytes(e.path)}, {"size", e.size}, {"sha256", e.sha256}, {"role", e.role}, {"format", e.format}});
+  return j.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
 }
 
 IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt) {
@@ -475,8 +584,15 @@ IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt
   } else if (opt.require_trace) {
     throw InputError(dir, "trace", "(missing)", "an RPM trace is required");
   }
-  std::int64_t repaired = 0;
-  for (const auto& c : res.corrections) repaired += c.repaired;
+  std::int64_t repaired = 0, pixels = 0;
+  for (const auto& c : res.corrections) {
+    repaired += c.repaired;
+    pixels += c.pixels;
+  }
+  if (pixels > 0 && static_cast<double>(repaired) > kRepairedWarnFraction * static_cast<double>(pixels))
+    man.warnings.push_back(std::to_string(repaired) + " of " + std::to_string(pixels) + " pixels repaired (" +
+                           percent(static_cast<double>(repaired) / static_cast<double>(pixels)) + ", above " +
+                           percent(kRepairedWarnFraction) + "): check ingest.dark, ingest.saturation and the detector");
   man.found.push_back(std::to_string(res.stack.count()) + " views ingested, " + std::to_string(repaired) +
                       " pixels repaired, " + std::to_string(res.skipped_empty_frames) + " empty frames skipped");
   res.manifest = std::move(man);
@@ -517,7 +633,7 @@ std::string describe_file_json(const std::string& path) {
       j["pixel_max"] = hi;
     }
     nlohmann::ordered_json h;
-    for (const auto& [key, v] : r.header) h[key] = v;
+    for (const auto& [key, v] : r.header) h[utf8_from_bytes(key)] = utf8_from_bytes(v);
     j["header"] = h;
   };
   switch (k) {
@@ -530,7 +646,7 @@ std::string describe_file_json(const std::string& path) {
       const std::string text(b.begin(), b.end());
       const RpmTrace t = k == Kind::VXP ? parse_vxp(text, path) : parse_dat(text, path);
       j["version"] = t.version;
-      j["patient_id"] = t.patient_id;
+      j["patient_id"] = utf8_from_bytes(t.patient_id);
       j["date"] = t.date;
       j["samples"] = t.signal.size();
       j["samples_per_second"] = t.samples_per_second;
@@ -557,7 +673,7 @@ std::string describe_file_json(const std::string& path) {
     }
     default: throw InputError(path, "format", std::to_string(b.size()) + " bytes", "not a supported file");
   }
-  return j.dump(2);
+  return j.dump(2, ' ', false, nlohmann::ordered_json::error_handler_t::replace);
 }
 
 }  // namespace ct4d::ingest
