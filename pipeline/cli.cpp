@@ -144,12 +144,13 @@ int run_cli(int argc, char** argv) {
     auto* c = app.add_subcommand("restore", "deform the prior onto one phase bin's views (cubic B-spline field by nonlinear "
                                             "conjugate gradient; restore.* settings); writes the volume, its summary JSON "
                                             "and optionally the field");
-    c->add_option("input", restore_args->input, "ingested folder (projections.mha, geometry.xml)")->required()->check(CLI::ExistingDirectory);
-    c->add_option("--phases", restore_args->phases, "phase table CSV (index and bin columns)")->required()->check(CLI::ExistingFile);
+    c->add_option("input", restore_args->input, "ingested folder (projections.mha, geometry.xml)")->required();
+    c->add_option("--phases", restore_args->phases, "phase table CSV (index and bin columns)")->required();
     c->add_option("--phase", restore_args->phase, "phase bin to restore")->required();
-    c->add_option("--prior", restore_args->prior, "prior volume (.mha/.nrrd, 1/mm), e.g. the full-scan FDK")->required()->check(CLI::ExistingFile);
+    c->add_option("--prior", restore_args->prior, "prior volume (.mha/.nrrd, 1/mm), e.g. the full-scan FDK")->required();
     c->add_option("--out", restore_args->out, "restored volume (.mha or .nrrd)")->required();
     c->add_option("--dvf", restore_args->dvf, "displacement field of the phase (3-component .mha, mm, LPS)");
+    c->add_flag("--force", restore_args->force, "replace existing outputs");
     runners[c] = [restore_args](const Context& ctx) { return run_restore(ctx, *restore_args); };
   }
 

@@ -10,10 +10,12 @@
 
 #include "commands.hpp"
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/file_io.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/restore.hpp"
 #include "inputs.hpp"
 #include "log.hpp"
+#include "outputs.hpp"
 
 namespace fs = std::filesystem;
 
@@ -104,25 +106,22 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   return j;
 }
 
-void write_text_atomic(const fs::path& path, const std::string& text) {
-  const fs::path tmp = path.string() + ".partial";
-  {
-    std::ofstream f(tmp, std::ios::binary);
-    f << text;
-    f.flush();
-    if (!f) throw InputError(path.string(), "file", tmp.string(), "cannot write");
-  }
-  fs::rename(tmp, path);
-}
-
 }  // namespace
 
 int run_restore(const Context& ctx, const RestoreArgs& args) {
   const Settings& s = ctx.settings;
   restore::RestoreOptions o = options_from(s, ctx.device);
   if (args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "must be a phase bin (>= 0)");
-  const fs::path out = args.out;
+  // Inputs and outputs checked before any work.
+  const fs::path dir = args.input;
+  require_input("input", args.input, true);
+  require_input("--phases", args.phases, false);
+  require_input("--prior", args.prior, false);
+  const std::vector<std::string> inputs{(dir / "projections.mha").string(), (dir / "geometry.xml").string(), args.phases, args.prior};
+  const fs::path out = check_output_file("--out", args.out, args.force, {".mha", ".nrrd"}, inputs);
   const fs::path json_path = fs::path(out).replace_extension(".json");
+  check_output_file("--out (its summary)", json_path.string(), args.force, {".json"}, inputs);
+  if (!args.dvf.empty()) check_output_file("--dvf", args.dvf, args.force, {".mha", ".nrrd"}, inputs);
   ProjectionStack p = read_ingested(args.input, s);
   const auto idx = views_of_bin(args.phases, args.phase, p.count());
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
@@ -147,7 +146,7 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   }
   write_volume(out.string(), r.volume);
   if (!args.dvf.empty()) write_vector_field(args.dvf, r.volume, r.displacement);
-  write_text_atomic(json_path, summary_json(r, o, args.phase, idx.size(), args.prior).dump(1) + "\n");
+  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior).dump(1) + "\n");
   const auto& sm = r.summary;
   char buf[320];
   std::snprintf(buf, sizeof buf,

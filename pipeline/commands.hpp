@@ -85,6 +85,7 @@ struct RestoreArgs {
   std::string prior;   ///< prior volume (1/mm): the full-scan FDK or a planning CT on its grid
   std::string out;     ///< restored volume (.mha, .nrrd)
   std::string dvf;     ///< optional displacement field (3-component .mha, mm, LPS)
+  bool force = false;  ///< replace existing outputs
 };
 int run_restore(const Context& ctx, const RestoreArgs& args);
 
