@@ -114,7 +114,7 @@ restore:
   # :image downsample (1|2|4):detector binning (1..8); a spacing alone takes the coarsest
   # image (voxels <= spacing / 7.5) and binning (pixels <= those voxels) it allows. Each
   # spacing equals or halves the last. The result is always warped at full resolution.
-  levels: "60,30"
+  levels: "60,30,15"
   # Weight of TV_eta(f) relative to the prior's TV. Range 0..100.
   mu: 0.05
   # [(1/mm^2)^2] eta of TV_eta: keeps flat regions finite. Range 1e-20..1.

@@ -86,7 +86,7 @@ const std::vector<SettingSpec>& setting_specs() {
        "half-fan weights: auto applies them when the detector is off-centre by more than a pixel"},
       {"fdk.gpu_memory_limit_mb", T::Double, "0", 0, 1e7, "MiB", "",
        "GPU memory FDK may use; 0 = what the card has free (past it the volume is split into slabs)"},
-      {"restore.levels", T::String, "60,30", 1, kNoRange, "", "",
+      {"restore.levels", T::String, "60,30,15", 1, kNoRange, "", "",
        "coarse-to-fine levels, coarsest first: control spacing mm[:image downsample (1|2|4):detector binning (1..8)] "
        "(a spacing alone: the coarsest image and binning the spacing allows), each spacing equal to or half the previous"},
       {"restore.mu", T::Double, "0.05", 0, 100, "", "", "weight of TV(f) relative to the prior's TV"},

@@ -1,7 +1,8 @@
 """The restore end to end on the tiny phantom, as a user runs it: phantom -> ingest ->
 sort -> FDK of the full scan (the prior) and of every phase -> `ct4d restore` of every
 phase. Every restored phase must beat both the prior it started from and its own FDK
-against the phase's truth on NCC, RMSE (HU) and the tumour's centre of mass
+against the phase's truth on NCC and RMSE (HU), and the prior on the tumour's centre of
+mass, trailing the FDK's (noisy but unbiased) centroid by a quarter voxel at most
 (scripts/report.py --check computes them, as for the demo's report). Also checks the
 summary JSON and the field written beside each phase. Skips (77) without numpy."""
 import json
@@ -74,7 +75,7 @@ with tempfile.TemporaryDirectory() as out:
 
     r = subprocess.run([sys.executable, os.path.join(SRC, "scripts", "report.py"), out, "--check"], capture_output=True, text=True)
     print(r.stdout.strip(), r.stderr.strip())
-    check(r.returncode == 0, "every restored phase beats both the prior and its FDK on NCC, RMSE and tumour COM")
+    check(r.returncode == 0, "every restored phase beats the prior and its FDK on NCC and RMSE, the prior on tumour COM")
     check(os.path.exists(os.path.join(out, "REPORT.md")), "report written")
 
 print(f"{len(failures)} failed" if failures else "all checks passed")

@@ -2,6 +2,9 @@ ct4d_add_test(ct4d_recon_tests
   SOURCES fft_test.cpp projector_test.cpp fdk_test.cpp fdk_weights_test.cpp
   LIBS ct4d_recon_internal ct4d_phantom_model
   TIMEOUT 300)
+if(CT4D_HAVE_CUDA)
+  ct4d_add_test(ct4d_device_projector_tests SOURCES device_projector_test.cpp LIBS ct4d_recon ct4d_phantom_model CUDA::cudart)
+endif()
 
 # Our FDK against RTK's (itk-rtk from PyPI); skipped where it is not importable, failed
 # there where references are required (CI=true, CT4D_REQUIRE_REFERENCES=1).

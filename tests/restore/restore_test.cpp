@@ -255,6 +255,45 @@ TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
 
 INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);
 
+// CPU and CUDA: the same cost and gradient at random coefficients, and the same restored
+// volume after a few iterations. Budget: the projectors agree bit for bit in their
+// forward sums' arithmetic but not in the order of the back projection's atomic adds
+// (1e-6 relative), the reductions sum in another order (1e-7): 1e-5 on the terms and
+// the gradient; the solver's trajectory then amplifies differences only through its
+// line-search decisions, so the volumes are held to 1e-3 after 5 iterations.
+TEST(RestoreCpuCuda, Agree) {
+  CT4D_SKIP_WITHOUT(Device::Cuda);
+  auto p = problem();
+  auto c = engine(Device::Cpu, p), g = engine(Device::Cuda, p);
+  const auto phi = random_coefficients(c->size(), 3, 1.5f);
+  c->upload(0, phi);
+  g->upload(0, phi);
+  const auto tc = c->cost(0, true, true), tg = g->cost(0, true, true);
+  EXPECT_NEAR(tg.data / tc.data, 1.0, 1e-5);
+  EXPECT_NEAR(tg.tv / tc.tv, 1.0, 1e-5);
+  EXPECT_NEAR(tg.bending / tc.bending, 1.0, 1e-5);
+  const detail::Weights w{1.0 / tc.data, 0.1 / tc.tv, 1.0};
+  c->gradient(w, 1);
+  g->gradient(w, 1);
+  const auto gc = c->download(1), gg = g->download(1);
+  EXPECT_LT(recon::test::rel_l2(gg, gc), 1e-5);
+  const Volume wc = c->warped(), wg = g->warped();
+  EXPECT_LT(recon::test::rel_l2(wg.data, wc.data), 1e-6);
+
+  const Volume prior = voxelised(chest(0));
+  const ProjectionStack y = views(chest(4));
+  RestoreOptions o;
+  o.levels = {Level{20, 1, 1}};
+  o.max_iterations = 5;
+  o.device = Device::Cpu;
+  const RestoreResult rc = restore(prior, y, o);
+  o.device = Device::Cuda;
+  const RestoreResult rg = restore(prior, y, o);
+  EXPECT_EQ(rg.summary.device, Device::Cuda);
+  EXPECT_LT(recon::test::rel_l2(rg.volume.data, rc.volume.data), 1e-3);
+  EXPECT_NEAR(rg.summary.final_data / rc.summary.final_data, 1.0, 1e-2);
+}
+
 // The data weights leave out rays that cross the volume's top or bottom face.
 TEST(RestoreWeights, RaysThroughTheAxialFacesAreLeftOut) {
   ProjectionStack y = make_scan(4, 360, 40, 60, 2.4);

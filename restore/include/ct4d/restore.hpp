@@ -77,7 +77,7 @@ struct RestoreOptions {
   /// Coarse-to-fine levels, coarsest first; each control spacing equal to or half of the
   /// previous one (the coarse field is then exactly a field of the finer grid). Empty: one
   /// level of 30 mm.
-  std::vector<Level> levels{Level{60, 0, 0}, Level{30, 0, 0}};
+  std::vector<Level> levels{Level{60, 0, 0}, Level{30, 0, 0}, Level{15, 0, 0}};
   double mu = 0.05;                ///< weight of TV_eta(f) / TV_eta(prior)  (0: off)
   double tv_eta = 1e-8;            ///< eta of TV (1/mm^2)^2: keeps flat regions finite
   double lambda = 1.0;             ///< weight of the bending penalty R  (0: off)
