@@ -76,7 +76,11 @@ class Engine {
   /// dE/dphi of wd data + wtv tv + wr bending at the point of the last cost() call,
   /// into `out`.
   virtual void gradient(const Weights& w, int out) = 0;
-  /// The warped prior and the field (mm along index axes, interleaved) at the last cost().
+  /// The field and the warped prior at coefficients `slot`, without projecting (the final
+  /// image at full resolution); warped() and field() then return them.
+  virtual void warp(int slot) = 0;
+  /// The warped prior and the field (mm along index axes, interleaved) at the last cost()
+  /// or warp().
   virtual Volume warped() = 0;
   virtual std::vector<float> field() = 0;
   virtual const PartTimes& times() const = 0;

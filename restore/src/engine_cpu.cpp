@@ -108,8 +108,7 @@ class CpuEngine final : public Engine {
     for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
   }
 
-  Terms cost(int slot, bool tv, bool bending) override {
-    Terms t;
+  void warp(int slot) override {
     double t0 = now();
     float* out[3] = {D_[0].data(), D_[1].data(), D_[2].data()};
     bspline_eval_cpu(g_, slots_[slot].data(), out);
@@ -125,7 +124,13 @@ class CpuEngine final : public Engine {
           }
     });
     times_.warp += now() - t0;
-    t0 = now();
+  }
+
+  Terms cost(int slot, bool tv, bool bending) override {
+    Terms t;
+    warp(slot);
+    const Dims d = d_;
+    double t0 = now();
     proj_->forward(warped_, model_);
     times_.forward += now() - t0;
     const std::int64_t n = static_cast<std::int64_t>(model_.data.size());

@@ -381,23 +381,22 @@ class CudaEngine final : public Engine {
     check_launch("direction");
   }
 
+  void warp(int slot) override {
+    set();
+    Event e0, e1, e2;
+    eval_warp(slot, e0, e1, e2);
+    times_.bspline += Event::ms(e0, e1) * 1e-3;
+    times_.warp += Event::ms(e1, e2) * 1e-3;
+  }
+
   Terms cost(int slot, bool tv, bool bending) override {
     set();
     const cudaStream_t st = stream_.get();
     Terms t;
     Event e0, e1, e2, e3, e4;
-    e0.record(st);
-    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
-    bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(slots_[slot].get(), A_.get(), view(0), d_.nx, cx, cy, cz);
-    check_launch("B-spline x");
-    bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
-    check_launch("B-spline y");
-    e1.record(st);
-    bs_eval_z_warp<<<blocks_for(nvox_), kThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
-                                                          D_[2].get());
-    check_launch("warp");
-    e2.record(st);
+    eval_warp(slot, e0, e1, e2);
     proj_->forward(f_.get(), model_.get(), st);
+
     residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
     check_launch("residual");
     t.data = sum(Product{model_.get(), model_.get()}, npix_);
@@ -471,6 +470,21 @@ class CudaEngine final : public Engine {
 
  private:
   void set() const { check(cudaSetDevice(device_), "set device"); }
+  /// The field (x, y stages between e0 and e1) and the z stage with the warp (to e2).
+  void eval_warp(int slot, Event& e0, Event& e1, Event& e2) {
+    const cudaStream_t st = stream_.get();
+    e0.record(st);
+    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
+    bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(slots_[slot].get(), A_.get(), view(0), d_.nx, cx, cy, cz);
+    check_launch("B-spline x");
+    bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
+    check_launch("B-spline y");
+    e1.record(st);
+    bs_eval_z_warp<<<blocks_for(nvox_), kThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
+                                                          D_[2].get());
+    check_launch("warp");
+    e2.record(st);
+  }
   AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
   template <bool Max, typename F>
   double reduce(F f, std::size_t n) {

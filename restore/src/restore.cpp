@@ -322,52 +322,59 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     if (!std::isfinite(v)) v = 0.f, ++bad;
   if (bad) s.notes += std::to_string(bad) + " non-finite prior voxels set to 0; ";
 
-  // The full-resolution problem: the intensity map, the check at phi = 0, the final warp.
-  const double h_fine = opt.levels.back().control_spacing_mm;
-  LevelData full = build_level(prior, views_in, prior, Level{h_fine, 1, 1}, h_fine, opt);
-  s.rays_used = full.used;
-  s.rays_excluded = static_cast<std::int64_t>(full.problem.weights.size()) - full.used;
-  s.noise_sigma = full.sigma;
-  s.data_floor = full.floor;
-  if (full.used == 0) throw InvalidArgument("restore: no ray of the phase's views runs inside the volume through its side faces");
-  auto engine_full = make_engine(s.device, full.problem, opt);
+  // The finest level's problem: the intensity map, the data at phi = 0 and its floor,
+  // and the final check; its engine serves the last level.
+  for (auto& lv : opt.levels) lv = resolve_level(lv, prior, views_in);
+  s.levels = opt.levels;
+  const std::size_t last = opt.levels.size() - 1;
+  const Level& fine = opt.levels[last];
+  const double h_fine = fine.control_spacing_mm;
+  LevelData finest = build_level(prior, views_in, prior, fine, h_fine, opt);
+  s.rays_used = finest.used;
+  s.rays_excluded = static_cast<std::int64_t>(finest.problem.weights.size()) - finest.used;
+  s.noise_sigma = finest.sigma;
+  s.data_floor = finest.floor;
+  if (finest.used == 0) throw InvalidArgument("restore: no ray of the phase's views runs inside the volume through its side faces");
+  auto engine_fine = make_engine(s.device, finest.problem, opt);
   if (opt.intensity != IntensityMap::Off) {
-    const auto ab = engine_full->fit_intensity(opt.intensity == IntensityMap::ScaleOffset);
+    const auto ab = engine_fine->fit_intensity(opt.intensity == IntensityMap::ScaleOffset);
     s.intensity_scale = ab[0];
     s.intensity_offset = ab[1];
-    engine_full->map_intensity(ab[0], ab[1]);
+    engine_fine->map_intensity(ab[0], ab[1]);
     const float a = static_cast<float>(ab[0]), b = static_cast<float>(ab[1]);
     for (auto& v : prior.data) v = a * v + b;
   }
-  engine_full->zero(detail::kX);
-  const detail::Terms t0 = engine_full->cost(detail::kX, false, false);
+  engine_fine->zero(detail::kX);
+  const detail::Terms t0 = engine_fine->cost(detail::kX, false, false);
   ++s.cost_evaluations;
   s.initial_data = t0.data;
   s.seconds_setup = now() - t_start;
 
   std::vector<float> coef;
   std::array<int, 3> n_prev{};
-  bool done = full.floor >= 0 && t0.data <= full.floor;
+  bool done = finest.floor >= 0 && t0.data <= finest.floor;
   if (done) {
     s.termination = Termination::DataFloor;
     s.notes += "the prior already meets the data floor; ";
   }
-  for (auto& lv : opt.levels) lv = resolve_level(lv, prior, views_in);
-  s.levels = opt.levels;
-  for (std::size_t l = 0; l < opt.levels.size() && !done; ++l) {
+  auto add_times = [&](const detail::Engine& e) {
+    const auto& pt = e.times();
+    s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
+        s.seconds_tv += pt.tv;
+  };
+  for (std::size_t l = 0; l <= last && !done; ++l) {
     const Level& lv = opt.levels[l];
-    const bool is_full = lv.image_downsample == 1 && lv.detector_binning == 1 && lv.control_spacing_mm == h_fine;
     LevelData ld;
     std::unique_ptr<detail::Engine> own;
-    detail::Engine* e = engine_full.get();
-    double floor = full.floor;
-    if (!is_full) {
+    detail::Engine* e = engine_fine.get();
+    double floor = finest.floor;
+    if (l != last) {
       ld = build_level(prior, views_in, prior, lv, lv.control_spacing_mm, opt);
       own = make_engine(s.device, ld.problem, opt);
       e = own.get();
       floor = ld.floor;
     }
-    const std::array<int, 3> n = is_full ? full.problem.control.n : ld.problem.control.n;
+    const std::array<int, 3> n = l == last ? finest.problem.control.n : ld.problem.control.n;
     if (coef.empty()) coef.assign(3 * static_cast<std::size_t>(n[0]) * n[1] * n[2], 0.f);
     else if (n != n_prev) coef = detail::refine(n_prev, coef, n);
     n_prev = n;
@@ -386,36 +393,47 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     s.level_iterations.push_back(oc.iterations);
     s.level_coefficients.push_back(static_cast<int>(coef.size()));
     s.termination = oc.termination;
-    const auto& pt = e->times();
-    if (own) {
-      s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
-          s.seconds_tv += pt.tv;
-    }
+    if (own) add_times(*own);
   }
 
-  // The result at full resolution.
-  if (coef.empty()) coef.assign(full.problem.control.coefficients(), 0.f);
-  engine_full->upload(detail::kX, coef);
-  detail::Terms fin = engine_full->cost(detail::kX, false, false);
+  // The check on the finest level's data: never worse than the prior itself.
+  if (coef.empty()) coef.assign(finest.problem.control.coefficients(), 0.f);
+  engine_fine->upload(detail::kX, coef);
+  detail::Terms fin = engine_fine->cost(detail::kX, false, false);
   ++s.cost_evaluations;
   if (!(fin.data <= s.initial_data)) {
-    // The deformation fits the full-resolution data worse than the prior itself (a coarse
-    // level that fitted its own discretisation): keep the prior.
-    s.notes += "the deformed prior fit the full-resolution views worse (" + std::to_string(fin.data) + " against " +
-               std::to_string(s.initial_data) + "): the prior is returned undeformed; ";
+    s.notes += "the deformed prior fit the views worse (" + std::to_string(fin.data) + " against " + std::to_string(s.initial_data) +
+               "): the prior is returned undeformed; ";
     std::fill(coef.begin(), coef.end(), 0.f);
-    engine_full->upload(detail::kX, coef);
-    fin = engine_full->cost(detail::kX, false, false);
+    engine_fine->upload(detail::kX, coef);
+    fin = engine_fine->cost(detail::kX, false, false);
     ++s.cost_evaluations;
   }
   s.final_data = fin.data;
-  res.volume = engine_full->warped();
+  // The result at full resolution: the field of the finest level on the prior's own grid.
+  detail::Engine* out = engine_fine.get();
+  std::unique_ptr<detail::Engine> engine_full;
+  if (fine.image_downsample != 1 || fine.detector_binning != 1) {
+    detail::LevelProblem fp;
+    fp.prior = prior;
+    fp.views = bin_views(views_in, 8);  // a warp only: no projection, the smallest stack that is valid
+    fp.weights.assign(fp.views.data.size(), 0.f);
+    for (auto& v : fp.views.data) v = 0.f;
+    fp.control = detail::make_control_grid(prior, h_fine, {0, 0, 0}, finest.problem.control.n);
+    fp.step_fraction = opt.step_fraction;
+    fp.tv_eta = opt.tv_eta;
+    engine_full = make_engine(s.device, fp, opt);
+    engine_full->upload(detail::kX, coef);
+    engine_full->warp(detail::kX);
+    out = engine_full.get();
+  }
+  res.volume = out->warped();
   std::int64_t nonfinite = 0;
   for (auto& v : res.volume.data)
     if (!std::isfinite(v)) v = 0.f, ++nonfinite;
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   // The field along the index axes -> patient LPS.
-  std::vector<float> fi = engine_full->field();
+  std::vector<float> fi = out->field();
   res.displacement.resize(fi.size());
   const Mat3& M = prior.direction;
   double maxd = 0;
@@ -430,11 +448,10 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   }
   s.max_displacement_mm = std::sqrt(maxd);
   res.coefficients = coef;
-  res.control_points = full.problem.control.n;
+  res.control_points = finest.problem.control.n;
   res.control_spacing_mm = h_fine;
-  const auto& pt = engine_full->times();
-  s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
-      s.seconds_tv += pt.tv;
+  add_times(*engine_fine);
+  if (engine_full) add_times(*engine_full);
   s.seconds_total = now() - t_start;
   s.seconds_solver = s.seconds_total - s.seconds_setup;
   return res;

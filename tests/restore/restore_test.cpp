@@ -241,6 +241,21 @@ TEST_P(RestoreBackend, CoarseToFineLevels) {
   EXPECT_LT(r.summary.final_data, 0.5 * r.summary.initial_data);
 }
 
+// A finest level on a downsampled image and binned views: the field found there warps
+// the prior at its own full resolution.
+TEST_P(RestoreBackend, CoarseFinestLevelWarpsAtFullResolution) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  RestoreOptions o = options();
+  o.lambda = 0.1;
+  o.levels = {Level{20, 2, 2}};
+  const RestoreResult r = restore(prior, views(chest(4)), o);
+  ASSERT_TRUE(r.volume.same_grid(prior));
+  ASSERT_EQ(r.displacement.size(), 3 * prior.voxel_count());
+  const auto idx = recon::test::roi(truth, 24, 25);
+  EXPECT_GT(ncc(r.volume.data, truth.data, idx), ncc(prior.data, truth.data, idx));
+  EXPECT_EQ(r.summary.levels.at(0).image_downsample, 2);
+}
+
 // Non-finite view pixels are left out of the data term (and counted), not propagated.
 TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
   const Volume prior = voxelised(chest(0));

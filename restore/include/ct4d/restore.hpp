@@ -130,10 +130,10 @@ struct RestoreSummary {
   int gradient_evaluations = 0;
   std::vector<IterationRecord> history;
   double intensity_scale = 1, intensity_offset = 0;  ///< the map a, b (b in 1/mm)
-  double initial_data = 0, final_data = 0;           ///< raw data term at phi = 0 and at the end (full resolution)
-  double data_floor = 0;                              ///< estimated noise floor of the data term (full resolution)
+  double initial_data = 0, final_data = 0;           ///< raw data term at phi = 0 and at the end (the finest level's views)
+  double data_floor = 0;                              ///< estimated noise floor of the data term (finest level)
   double noise_sigma = 0;                             ///< estimated per-pixel noise of the views
-  std::int64_t rays_used = 0, rays_excluded = 0;      ///< data weights W (full resolution)
+  std::int64_t rays_used = 0, rays_excluded = 0;      ///< data weights W (finest level)
   double max_displacement_mm = 0;
   // Seconds per part, all levels.
   double seconds_setup = 0, seconds_warp = 0, seconds_forward = 0, seconds_adjoint = 0, seconds_bspline = 0,
