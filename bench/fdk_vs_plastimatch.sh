@@ -23,10 +23,10 @@ wall() { local log=$1 s e; shift; s=$(date +%s.%N); /usr/bin/time -f "%U %S" -o 
 cpu_of() { awk '{print $1 + $2}' "$1.cpu"; }
 for r in $(seq $REPS); do
   t_ours+=($(wall fdk_ram-lak.log "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
-    --set fdk.spacing_z_mm=2 --set fdk.window=ram-lak fdk ing --out ct4d_ram-lak.mha)); c_ours+=($(cpu_of fdk_ram-lak.log))
+    --set fdk.spacing_z_mm=2 --set fdk.window=ram-lak fdk ing --force --out ct4d_ram-lak.mha)); c_ours+=($(cpu_of fdk_ram-lak.log))
   t_pl+=($(wall plastimatch.log plastimatch fdk -I acq/acquisition -O plastimatch.mha -r "128 128 80" -z "256 256 160")); c_pl+=($(cpu_of plastimatch.log))
   t_hann+=($(wall fdk_hann.log "$CT4D" --set device=cpu --set fdk.size_xy=128 --set fdk.size_z=80 --set fdk.spacing_xy_mm=2 \
-    --set fdk.spacing_z_mm=2 --set fdk.window=hann fdk ing --out ct4d_hann.mha))
+    --set fdk.spacing_z_mm=2 --set fdk.window=hann fdk ing --force --out ct4d_hann.mha))
 done
 min() { printf '%s\n' "$@" | sort -g | head -1; }
 echo "ct4d fdk ram-lak: min $(min "${t_ours[@]}") s (all: ${t_ours[*]})"

@@ -726,16 +726,26 @@ double signal_correlation(const BreathingSignal& a, const BreathingSignal& b, do
   auto hp = [highpass_s](const BreathingSignal& s) {
     std::vector<double> v = s.value;
     if (highpass_s <= 0) return v;
+    // The mean over |t_j - t_i| <= highpass_s / 2 as a sliding window over the samples in
+    // time order: linear in the trace length (a 100k-sample trace takes milliseconds).
+    const std::vector<double>& t = s.time_s;
+    std::vector<std::size_t> order(v.size());
+    for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+    if (!std::is_sorted(t.begin(), t.end()))
+      std::stable_sort(order.begin(), order.end(), [&t](std::size_t x, std::size_t y) { return t[x] < t[y]; });
     std::vector<double> out(v.size(), kNaN);
-    for (std::size_t i = 0; i < v.size(); ++i) {
-      double sum = 0;
-      int n = 0;
-      for (std::size_t j = 0; j < v.size(); ++j)
-        if (std::abs(s.time_s[j] - s.time_s[i]) <= 0.5 * highpass_s && std::isfinite(v[j])) {
-          sum += v[j];
-          ++n;
-        }
-      if (n > 0 && std::isfinite(v[i])) out[i] = v[i] - sum / n;
+    const double half = 0.5 * highpass_s;
+    double sum = 0;
+    long n = 0;
+    std::size_t lo = 0, hi = 0;  // window [lo, hi) in `order`
+    for (std::size_t k = 0; k < order.size(); ++k) {
+      const double ti = t[order[k]];
+      for (; hi < order.size() && t[order[hi]] - ti <= half; ++hi)
+        if (std::isfinite(v[order[hi]])) sum += v[order[hi]], ++n;
+      for (; lo < hi && ti - t[order[lo]] > half; ++lo)
+        if (std::isfinite(v[order[lo]])) sum -= v[order[lo]], --n;
+      const std::size_t i = order[k];
+      if (n > 0 && std::isfinite(v[i])) out[i] = v[i] - sum / static_cast<double>(n);
     }
     return out;
   };

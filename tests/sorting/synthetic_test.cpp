@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <fstream>
@@ -469,6 +470,70 @@ TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
   ProjectionStack dead = st;
   std::fill(dead.data.begin(), dead.data.end(), NAN);
   EXPECT_THROW(body_area_signal(dead), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace ct4d::sorting
+
+namespace ct4d::sorting {
+namespace {
+
+/// The high-passed correlation by its definition, every sample against every other
+/// (the reference for the sliding-window version).
+double correlation_by_definition(const BreathingSignal& a, const BreathingSignal& b, double highpass_s) {
+  auto hp = [highpass_s](const BreathingSignal& s) {
+    std::vector<double> out(s.value.size(), NAN);
+    for (std::size_t i = 0; i < s.value.size(); ++i) {
+      double sum = 0;
+      int n = 0;
+      for (std::size_t j = 0; j < s.value.size(); ++j)
+        if (std::abs(s.time_s[j] - s.time_s[i]) <= 0.5 * highpass_s && std::isfinite(s.value[j])) sum += s.value[j], ++n;
+      if (n > 0 && std::isfinite(s.value[i])) out[i] = s.value[i] - sum / n;
+    }
+    return out;
+  };
+  BreathingSignal bb = b;
+  bb.value = hp(b);
+  const auto bi = interpolate(bb, a.time_s);
+  const auto ha = hp(a);
+  double ma = 0, mb = 0;
+  int n = 0;
+  for (std::size_t i = 0; i < ha.size(); ++i)
+    if (std::isfinite(ha[i]) && std::isfinite(bi[i])) ma += ha[i], mb += bi[i], ++n;
+  ma /= n;
+  mb /= n;
+  double sab = 0, saa = 0, sbb = 0;
+  for (std::size_t i = 0; i < ha.size(); ++i)
+    if (std::isfinite(ha[i]) && std::isfinite(bi[i]))
+      sab += (ha[i] - ma) * (bi[i] - mb), saa += (ha[i] - ma) * (ha[i] - ma), sbb += (bi[i] - mb) * (bi[i] - mb);
+  return sab / std::sqrt(saa * sbb);
+}
+
+BreathingSignal wobbly(std::size_t n, double dt, double period, double drift, unsigned seed) {
+  BreathingSignal s;
+  std::uint32_t x = seed;
+  double t = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    x = x * 1664525u + 1013904223u;
+    t += dt * (0.5 + static_cast<double>(x >> 8) / (1 << 24));  // irregular sampling
+    s.time_s.push_back(t);
+    s.value.push_back(i % 97 == 5 ? NAN : std::sin(2 * M_PI * t / period) + drift * t);
+  }
+  return s;
+}
+
+TEST(SignalCorrelation, SlidingWindowEqualsTheDefinitionAndIsLinear) {
+  const BreathingSignal a = wobbly(700, 0.033, 4.0, 0.01, 1), b = wobbly(300, 0.09, 4.0, -0.02, 2);
+  EXPECT_NEAR(signal_correlation(a, b, 8.0), correlation_by_definition(a, b, 8.0), 1e-9);
+  EXPECT_NEAR(signal_correlation(b, a, 3.0), correlation_by_definition(b, a, 3.0), 1e-9);
+  // 102k samples (an hour of RPM at 30 Hz): seconds for every sample against every
+  // other, milliseconds for the window.
+  const BreathingSignal la = wobbly(102000, 0.033, 4.0, 0.001, 3), lb = wobbly(102000, 0.033, 4.0, 0.0, 4);
+  const auto t0 = std::chrono::steady_clock::now();
+  const double r = signal_correlation(la, lb, 8.0);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  EXPECT_TRUE(std::isfinite(r));
+  EXPECT_LT(secs, 2.0) << "102000 samples took " << secs << " s";
 }
 
 }  // namespace
