@@ -111,6 +111,7 @@ AcquisitionInfo parse_acquisition_xml(const std::string& text, const std::string
     a.offset_y_mm = xml_number(root, {"CalibratedDetectorOffsetY"}, source, 0.0);
     a.start_angle_deg = xml_number(root, {"StartAngle"}, source, NAN);
     a.stop_angle_deg = xml_number(root, {"StopAngle"}, source, NAN);
+    a.number_of_projections = static_cast<std::int64_t>(xml_number(root, {"NumberOfProjections"}, source, 0));
   } else if (root.find_deep("SAD") || root.find_deep("SID")) {
     a.kind = "TrueBeam";
     a.sad_mm = xml_number(root, {"SAD"}, source, NAN);
@@ -225,6 +226,24 @@ std::string setting(double v) {
   return b;
 }
 
+/// The acquisition XML's fan type against the projection headers' lateral detector
+/// position: a detector shifted by more than a quarter of its width is a half-fan scan.
+/// A disagreement would reconstruct with the wrong weights: an error naming both.
+void check_fan_against_headers(const std::vector<RawProjection>& meta, const AcquisitionInfo& acq) {
+  std::vector<double> lat;
+  for (const auto& m : meta)
+    if (std::isfinite(m.detector_lat_mm)) lat.push_back(m.detector_lat_mm);
+  const RawProjection& m0 = meta.front();
+  if (lat.size() != meta.size() || !std::isfinite(m0.pixel_u_mm) || acq.fan_type.empty()) return;
+  std::nth_element(lat.begin(), lat.begin() + static_cast<std::ptrdiff_t>(lat.size() / 2), lat.end());
+  const double median = lat[lat.size() / 2], width = static_cast<double>(m0.width) * m0.pixel_u_mm;
+  const bool shifted = std::fabs(median) > 0.25 * width;
+  if (shifted != acq.half_fan)
+    throw InputError(acq.file, "FanType", acq.fan_type,
+                     "the projection headers put the detector " + num(median) + " mm off centre (width " + num(width) +
+                         " mm), which is " + (shifted ? "a half-fan" : "a full-fan") + " scan");
+}
+
 /// Settings or data that turn the scan into repaired pixels or air are errors, not a
 /// quietly wrong reconstruction: a view whose every pixel was repaired, more than
 /// kRepairedErrorFraction of the scan repaired, or (with a configured I0) more than that
@@ -325,6 +344,7 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
       throw InputError(meta[i].file, "projection angle", num(meta[i].rtk_angle_deg) + " degrees",
                        "not monotonic: the scan turns the other way after " + meta[i - 1].file);
   }
+  if (acq) check_fan_against_headers(meta, *acq);
   bool all_times = true;
   std::size_t timed = 0;
   for (const auto& m : meta) {
@@ -584,6 +604,11 @@ IngestResult ingest_acquisition(const std::string& dir, const IngestOptions& opt
   } else if (opt.require_trace) {
     throw InputError(dir, "trace", "(missing)", "an RPM trace is required");
   }
+  if (acq && acq->number_of_projections > 0 &&
+      res.stack.count() + res.skipped_empty_frames != acq->number_of_projections)
+    man.warnings.push_back(std::to_string(res.stack.count() + res.skipped_empty_frames) + " views found but " +
+                           acq->file + " says NumberOfProjections " + std::to_string(acq->number_of_projections) +
+                           ": views are missing or extra");
   std::int64_t repaired = 0, pixels = 0;
   for (const auto& c : res.corrections) {
     repaired += c.repaired;

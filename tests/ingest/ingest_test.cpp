@@ -3,6 +3,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 
 #include <unistd.h>
 
@@ -154,6 +155,7 @@ TEST(Ingest, FolderOfHndWithXmlTraceAndManifest) {
     f.gantry = 10.0 + 30.0 * k;
     f.gating = 1.56e9 + 0.5 * k;
     f.res_x = f.res_y = 1.0;
+    f.idu_lat = 14.8;  // cm: the half-fan shift the XML states
     test::write_bytes(d / ("Proj_" + std::to_string(1000 + k) + ".hnd"), test::encode_hnd(p, w, h, f));
   }
   test::write_text(d / "ProjectionInfo.xml", kObiXml);
@@ -424,4 +426,43 @@ TEST(Ingest, OneViewWithoutATimeIsAnErrorNotASilentLossOfTheClock) {
   }
   files.erase(files.begin() + 3);
   EXPECT_EQ(ingest_projections(files, {}).stack.time_s.size(), 4u);
+}
+
+// An acquisition that disagrees with itself: the XML's fan type against the headers is an
+// error (wrong weights), views missing against NumberOfProjections a manifest warning.
+TEST(Ingest, FanTypeAndProjectionCountAgainstTheXml) {
+  auto folder = [](const std::string& name, double idu_lat_cm, const std::string& fan, int count) {
+    auto d = std::make_unique<TempDir>(name);
+    for (int k = 0; k < 6; ++k) {
+      test::HndFields f;
+      f.gantry = 20.0 * k;
+      f.gating = 1.56e9 + k;
+      f.res_x = f.res_y = 1.0;
+      f.idu_lat = idu_lat_cm;
+      test::write_bytes(*d / ("Proj_" + std::to_string(100 + k) + ".hnd"),
+                        test::encode_hnd(std::vector<std::uint32_t>(32 * 24, 30000), 32, 24, f));
+    }
+    test::write_text(*d / "ProjectionInfo.xml",
+                     "<?xml version=\"1.0\"?>\n<ProjectionInfo><CalibratedSAD>1000</CalibratedSAD><CalibratedSID>1500"
+                     "</CalibratedSID><DetectorPosLat>148</DetectorPosLat><FanType>" + fan +
+                         "</FanType><NumberOfProjections>" + std::to_string(count) + "</NumberOfProjections></ProjectionInfo>\n");
+    return d;
+  };
+  auto field_of = [](const TempDir& d) -> std::string {
+    try {
+      ingest_acquisition(d.p.string(), {});
+    } catch (const InputError& e) {
+      return e.field();
+    }
+    return "none";
+  };
+  EXPECT_EQ(field_of(*folder("fan_ok_half", 14.8, "HalfFan", 6)), "none");
+  EXPECT_EQ(field_of(*folder("fan_ok_full", 0.0, "FullFan", 6)), "none");
+  EXPECT_EQ(field_of(*folder("fan_xml_half", 0.0, "HalfFan", 6)), "FanType");
+  EXPECT_EQ(field_of(*folder("fan_xml_full", 14.8, "FullFan", 6)), "FanType");
+  const auto missing = folder("count", 0.0, "FullFan", 8);
+  const IngestResult r = ingest_acquisition(missing->p.string(), {});
+  bool warned = false;
+  for (const auto& w : r.manifest.warnings) warned |= w.find("NumberOfProjections 8") != std::string::npos;
+  EXPECT_TRUE(warned) << "6 views of 8 ingested without a word";
 }

@@ -191,6 +191,7 @@ struct AcquisitionInfo {
   std::string fan_type;             ///< as written ("HalfFan", "FullFan", ...)
   bool half_fan = false;
   double start_angle_deg = NAN, stop_angle_deg = NAN;
+  std::int64_t number_of_projections = 0;  ///< NumberOfProjections (0: not given)
   double imager_res_x_mm = NAN, imager_res_y_mm = NAN;
   std::int64_t imager_size_x = 0, imager_size_y = 0;
 };
