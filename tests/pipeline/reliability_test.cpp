@@ -65,22 +65,28 @@ const char* kGrid = "--set fdk.size_xy=64 --set fdk.size_z=48 --set fdk.spacing_
 class Reliability : public ::testing::Test {
  protected:
   static fs::path root, acq, ing, srt;
+  /// CTest runs each test in its own process: the fixture is made once per build of
+  /// ct4d (keyed by the binary's time stamp) and shared, read-only, by every test.
   static void SetUpTestSuite() {
-    root = ct4d::test::fresh_temp("ct4d_rel", "suite");
-    fs::create_directories(root);
+    const auto stamp = fs::last_write_time(CT4D_BIN).time_since_epoch().count();
+    root = fs::temp_directory_path() / ("ct4d_rel_fixture_" + std::to_string(stamp));
     acq = root / "acq";
     ing = root / "ing";
     srt = root / "sorted";
-    const Result p = run("phantom --preset tiny --set views=40 --out " + q(acq));
+    if (fs::exists(root / "done")) return;
+    const fs::path tmp = ct4d::test::fresh_temp("ct4d_rel_fixture", "making");
+    fs::create_directories(tmp);
+    const Result p = run("phantom --preset tiny --set views=40 --out " + q(tmp / "acq"));
     ASSERT_EQ(p.code, 0) << p.out;
-    const Result i = run("ingest " + q(acq) + " --out " + q(ing));
+    const Result i = run("ingest " + q(tmp / "acq") + " --out " + q(tmp / "ing"));
     ASSERT_EQ(i.code, 0) << i.out;
-    const Result s = run("sort " + q(ing) + " --out " + q(srt));
+    const Result s = run("sort " + q(tmp / "ing") + " --out " + q(tmp / "sorted"));
     ASSERT_EQ(s.code, 0) << s.out;
-  }
-  static void TearDownTestSuite() {
+    std::ofstream(tmp / "done") << "ok\n";
     std::error_code ec;
-    fs::remove_all(root, ec);
+    fs::rename(tmp, root, ec);  // another test process may have been first: then use its copy
+    if (ec) fs::remove_all(tmp, ec);
+    ASSERT_TRUE(fs::exists(root / "done"));
   }
   fs::path dir;  ///< this test's own folder
   void SetUp() override {
