@@ -369,7 +369,7 @@ TEST(SortingOutput, CsvRoundTripAndPng) {
   const auto js = summary_json(m, r, nullptr, {{"rpm/body-area", 0.97}});
   EXPECT_NE(js.find("\"bin_reports\""), std::string::npos);
   EXPECT_NE(js.find("\"rpm/body-area\": 0.9700"), std::string::npos);
-  EXPECT_THROW(write_phase_csv("/nonexistent-dir/x.csv", r.table), InputError);
+  EXPECT_THROW(write_phase_csv("/nonexistent-dir/x.csv", r.table), OutputError);  // a write failure, not bad input
 }
 
 // A stack whose rows carry a diaphragm edge that moves with breathing, under an angle
