@@ -19,9 +19,14 @@ CT4D_RESTORE_HD inline long vindex(const Dims& d, int i, int j, int k) {
 
 CT4D_RESTORE_HD inline float clampf(float v, float lo, float hi) { return v < lo ? lo : (v > hi ? hi : v); }
 
-/// Trilinear value of v at continuous index (x, y, z), each clamped to [0, n - 1] (the
-/// border voxels extend outward: a body that goes on past the slab stays there).
-CT4D_RESTORE_HD inline float sample(const float* v, const Dims& d, float x, float y, float z) {
+/// The trilinear cell of continuous index (x, y, z), each clamped to [0, n - 1]: its
+/// eight corners v[0], v[1] (+x), v[2] (+y), v[3] (+x +y), v[4..7] the same one plane up,
+/// and the fractions a, b, c (an axis of one voxel has both corners at that voxel).
+struct Cell {
+  float v[8];
+  float a, b, c;
+};
+CT4D_RESTORE_HD inline Cell cell_at(const float* v, const Dims& d, float x, float y, float z) {
   x = clampf(x, 0.f, static_cast<float>(d.nx - 1));
   y = clampf(y, 0.f, static_cast<float>(d.ny - 1));
   z = clampf(z, 0.f, static_cast<float>(d.nz - 1));
@@ -29,42 +34,44 @@ CT4D_RESTORE_HD inline float sample(const float* v, const Dims& d, float x, floa
   if (i > d.nx - 2) i = d.nx > 1 ? d.nx - 2 : 0;
   if (j > d.ny - 2) j = d.ny > 1 ? d.ny - 2 : 0;
   if (k > d.nz - 2) k = d.nz > 1 ? d.nz - 2 : 0;
-  const float a = x - i, b = y - j, c = z - k;
   const int di = d.nx > 1 ? 1 : 0;
   const long sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? static_cast<long>(d.nx) * d.ny : 0;
   const float* p = v + vindex(d, i, j, k);
-  const float c00 = p[0] + a * (p[di] - p[0]);
-  const float c01 = p[sy] + a * (p[sy + di] - p[sy]);
-  const float c10 = p[sz] + a * (p[sz + di] - p[sz]);
-  const float c11 = p[sz + sy] + a * (p[sz + sy + di] - p[sz + sy]);
+  return Cell{{p[0], p[di], p[sy], p[sy + di], p[sz], p[sz + di], p[sz + sy], p[sz + sy + di]}, x - i, y - j, z - k};
+}
+
+/// Trilinear value of v at continuous index (x, y, z), each clamped to [0, n - 1] (the
+/// border voxels extend outward: a body that goes on past the slab stays there).
+CT4D_RESTORE_HD inline float sample(const float* v, const Dims& d, float x, float y, float z) {
+  const Cell q = cell_at(v, d, x, y, z);
+  const float a = q.a, b = q.b, c = q.c;
+  const float c00 = q.v[0] + a * (q.v[1] - q.v[0]);
+  const float c01 = q.v[2] + a * (q.v[3] - q.v[2]);
+  const float c10 = q.v[4] + a * (q.v[5] - q.v[4]);
+  const float c11 = q.v[6] + a * (q.v[7] - q.v[6]);
   const float c0 = c00 + b * (c01 - c00), c1 = c10 + b * (c11 - c10);
   return c0 + c * (c1 - c0);
+}
+
+/// True when the continuous index lies outside [0, n - 1] along axis a.
+CT4D_RESTORE_HD inline bool clamped(const Dims& d, int a, float x) {
+  const int n = a == 0 ? d.nx : (a == 1 ? d.ny : d.nz);
+  return x < 0.f || x > static_cast<float>(n - 1);
 }
 
 /// d sample(v, x, y, z) / d(x, y, z) per mm (the exact derivative of the trilinear
 /// interpolation; 0 along an axis where the position is clamped).
 CT4D_RESTORE_HD inline void sample_derivative(const float* v, const Dims& d, float x, float y, float z, float g[3]) {
-  const bool ox = x < 0.f || x > static_cast<float>(d.nx - 1), oy = y < 0.f || y > static_cast<float>(d.ny - 1),
-             oz = z < 0.f || z > static_cast<float>(d.nz - 1);
-  x = clampf(x, 0.f, static_cast<float>(d.nx - 1));
-  y = clampf(y, 0.f, static_cast<float>(d.ny - 1));
-  z = clampf(z, 0.f, static_cast<float>(d.nz - 1));
-  int i = static_cast<int>(x), j = static_cast<int>(y), k = static_cast<int>(z);
-  if (i > d.nx - 2) i = d.nx > 1 ? d.nx - 2 : 0;
-  if (j > d.ny - 2) j = d.ny > 1 ? d.ny - 2 : 0;
-  if (k > d.nz - 2) k = d.nz > 1 ? d.nz - 2 : 0;
-  const float a = x - i, b = y - j, c = z - k;
-  const int di = d.nx > 1 ? 1 : 0;
-  const long sy = d.ny > 1 ? d.nx : 0, sz = d.nz > 1 ? static_cast<long>(d.nx) * d.ny : 0;
-  const float* p = v + vindex(d, i, j, k);
-  const float v000 = p[0], v100 = p[di], v010 = p[sy], v110 = p[sy + di];
-  const float v001 = p[sz], v101 = p[sz + di], v011 = p[sz + sy], v111 = p[sz + sy + di];
+  const Cell q = cell_at(v, d, x, y, z);
+  const float a = q.a, b = q.b, c = q.c;
+  const float v000 = q.v[0], v100 = q.v[1], v010 = q.v[2], v110 = q.v[3];
+  const float v001 = q.v[4], v101 = q.v[5], v011 = q.v[6], v111 = q.v[7];
   const float dx = (1 - b) * (1 - c) * (v100 - v000) + b * (1 - c) * (v110 - v010) + (1 - b) * c * (v101 - v001) + b * c * (v111 - v011);
   const float dy = (1 - a) * (1 - c) * (v010 - v000) + a * (1 - c) * (v110 - v100) + (1 - a) * c * (v011 - v001) + a * c * (v111 - v101);
   const float dz = (1 - a) * (1 - b) * (v001 - v000) + a * (1 - b) * (v101 - v100) + (1 - a) * b * (v011 - v010) + a * b * (v111 - v110);
-  g[0] = ox || d.nx < 2 ? 0.f : dx / d.sx;
-  g[1] = oy || d.ny < 2 ? 0.f : dy / d.sy;
-  g[2] = oz || d.nz < 2 ? 0.f : dz / d.sz;
+  g[0] = clamped(d, 0, x) || d.nx < 2 ? 0.f : dx / d.sx;
+  g[1] = clamped(d, 1, y) || d.ny < 2 ? 0.f : dy / d.sy;
+  g[2] = clamped(d, 2, z) || d.nz < 2 ? 0.f : dz / d.sz;
 }
 
 /// The warp's derivative: d sample(v) / d(x, y, z) per mm, the exact derivative of the
@@ -86,11 +93,6 @@ CT4D_RESTORE_HD inline void warp_derivative(const float* v, const Dims& d, float
   }
 }
 
-/// True when the continuous index lies outside [0, n - 1] along axis a.
-CT4D_RESTORE_HD inline bool clamped(const Dims& d, int a, float x) {
-  const int n = a == 0 ? d.nx : (a == 1 ? d.ny : d.nz);
-  return x < 0.f || x > static_cast<float>(n - 1);
-}
 
 /// Central difference of v along axis `a` at voxel (i, j, k), per mm (one-sided at the
 /// border).
