@@ -3,7 +3,9 @@ if(TARGET ct4d_phantom_writer AND TARGET ct4d_ingest)
   ct4d_add_test(phantom_acquisition_test SOURCES acquisition_test.cpp
                 LIBS ct4d_phantom_writer ct4d_ingest ct4d_imageio DCMTK::dcmdata TIMEOUT 300)
   # RTK's Varian readers on the phantom's folder (about 30 s, mostly importing itk).
-  ct4d_add_test(phantom_rtk_check_test SOURCES rtk_check_test.cpp LIBS ct4d_phantom_writer LABELS "slow;rtk;reference" TIMEOUT 300)
+  # One label only: ct4d_add_test hands a label list to gtest_discover_tests unescaped,
+  # which would read its second element as a property name.
+  ct4d_add_test(phantom_rtk_check_test SOURCES rtk_check_test.cpp LIBS ct4d_phantom_writer LABELS reference TIMEOUT 300)
 endif()
 if(TARGET ct4d AND TARGET ct4d_phantom_writer)
   # The CLI: a tiny acquisition with overrides, and a bad key refused with exit code 2.
