@@ -71,6 +71,32 @@ with tempfile.TemporaryDirectory() as d:
     check(rel_mean < 0.05, f"prior mean attenuation within 5% of truth ({100 * rel_mean:.2f}%)")
     check(ncc_phase > 0.4, f"phase {k} FDK ({best['views']} views) vs truth NCC {ncc_phase:.3f} > 0.4")
 
+    # A right sort from a wrong one: the FDK of bin k and of bin k + N/2 (half a breath
+    # away) each correlate better with their own truth than with the other's, where the
+    # two truths differ (the voxels that move; over the whole body the two NCCs differ in
+    # the third decimal). Measured on tiny: 0.878 against 0.814 and 0.737 against 0.644;
+    # with every view's bin moved by N/2 (a wrong sort) the pairs swap. The change
+    # between the two FDKs also correlates with the change between the two truths
+    # (measured 0.30; -0.30 for the wrong sort).
+    n_bins = len(summary["bin_reports"])
+    k2 = (k + n_bins // 2) % n_bins
+    phase2 = os.path.join(d, "phase2.mha")
+    run(*grid, "fdk", ing, "--phases", os.path.join(srt, "phases.csv"), "--phase", str(k2), "--out", phase2)
+    t_phase2 = load(os.path.join(truth, f"phase_{k2:02d}.mha"))
+    moving = body & (np.abs(t_phase - t_phase2) > 0.1 * mu_w)
+    v_phase2 = load(phase2)
+
+    def ncc_in(a, b):
+        return np.corrcoef(a[moving], b[moving])[0, 1]
+
+    check(moving.sum() > 100, f"{moving.sum()} voxels move between phases {k} and {k2}")
+    own, other = ncc_in(v_phase, t_phase), ncc_in(v_phase, t_phase2)
+    check(own > other + 0.02, f"phase {k} FDK: NCC with truth {k} {own:.3f} > with truth {k2} {other:.3f} + 0.02 (moving voxels)")
+    own2, other2 = ncc_in(v_phase2, t_phase2), ncc_in(v_phase2, t_phase)
+    check(own2 > other2 + 0.02,
+          f"phase {k2} FDK: NCC with truth {k2} {own2:.3f} > with truth {k} {other2:.3f} + 0.02 (moving voxels)")
+    change = ncc_in(v_phase - v_phase2, t_phase - t_phase2)
+    check(change > 0.15, f"FDK change {k} - {k2} against truth change: NCC {change:.3f} > 0.15 (moving voxels)")
 
     # Left and right: the tumour sits in one lung; at its true centre the phase FDK
     # shows soft tissue, at the point mirrored left-right, lung.
