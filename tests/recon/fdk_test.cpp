@@ -190,6 +190,46 @@ TEST(FdkCpuCuda, Agree) {
   EXPECT_LT(e, 2e-3);
 }
 
+// CPU and CUDA on the geometry real scans have, which the packed kernels never take
+// (they need views exactly equally spaced, in pairs half a turn apart): angles jittered
+// by up to 0.3 degrees, and the views of one breathing-phase bin (clusters of 4 views
+// every 30 degrees), each full fan and half fan. Both run the plain kernel there.
+// Error budget of the 2e-3 relative L2 bound, the same terms as FdkCpuCuda.Agree:
+// - the texture unit's bilinear weights have 8 fractional bits: each detector read
+//   is off by up to 2^-9 of the difference between neighbouring pixels, about 1e-3 of
+//   the signal at the phantom's sharp edges and far less elsewhere; the errors of
+//   different views are independent and average down over the views;
+// - cuFFT against the CPU FFT in float: about 1e-6 relative per row;
+// - float accumulation over at most 240 views in both: about 1e-6.
+// A lost or doubled view costs about 1/P (at least 4e-3 here), a wrong weight more.
+TEST(FdkCpuCuda, AgreeOnGeometryThatCannotBePacked) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  std::mt19937 gen(5);
+  std::uniform_real_distribution<double> jitter(-0.3, 0.3);
+  for (double offset : {0.0, 24.0}) {
+    const int nu = offset > 0 ? 64 : 112;
+    ProjectionStack irregular = make_scan(120, 360, nu, 96, 1.0, offset);
+    for (auto& g : irregular.geometry.views) g.gantry_angle_rad += jitter(gen) * kPi / 180.0;
+    std::vector<std::int64_t> bin;
+    for (std::int64_t k = 0; k < 240; ++k)
+      if (k % 20 < 4) bin.push_back(k);
+    ProjectionStack phase_bin = make_scan(240, 360, nu, 96, 1.0, offset).subset(bin);
+    for (ProjectionStack* p : {&irregular, &phase_bin}) {
+      const char* what = p == &irregular ? "irregular angles" : "phase bin";
+      phantom::project(make_phantom(), *p);
+      FdkOptions o;
+      Volume c = make_grid(), g = make_grid();
+      o.device = Device::Cpu;
+      fdk(*p, c, o);
+      o.device = Device::Cuda;
+      const ReconSummary s = fdk(*p, g, o);
+      const double e = rel_l2(g.data, c.data);
+      std::printf("%s, offset %g: cpu/cuda relative L2 %.2e (%s)\n", what, offset, e, s.notes.c_str());
+      EXPECT_LT(e, 2e-3) << what << ", offset " << offset;
+    }
+  }
+}
+
 // Splitting on the GPU (slabs along z, view batches) gives the unsplit result. Both
 // run the plain kernel (the split path never packs views; packed against plain is
 // FdkCuda.PackedViewsMatchPlain).

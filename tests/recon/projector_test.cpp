@@ -156,6 +156,43 @@ TEST(ProjectorCpuCuda, Agree) {
   EXPECT_LT(rel_l2(bg.data, bc.data), 1e-4);
 }
 
+// The same agreement on the geometry of a real phase bin: clusters of 4 views every 30
+// degrees with up to 0.3 degrees of jitter, half fan, a tilted grid. Error budget of the
+// 1e-4 bounds (exact interpolation both ways): the GPU computes sample positions and
+// trilinear weights in float against double on the CPU, about 1e-6 relative per sample
+// on this grid's 40 voxels, and sums a ray's up to 100 samples in float (a few 1e-6);
+// back projection adds atomically in any order (float rounding, 1e-6). A sample lost at
+// a ray's end costs about 1/100.
+TEST(ProjectorCpuCuda, AgreeOnAPhaseBin) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  std::vector<std::int64_t> bin;
+  for (std::int64_t k = 0; k < 240; ++k)
+    if (k % 20 < 4) bin.push_back(k);
+  ProjectionStack y = make_scan(240, 360, 48, 40, 1.3, 9.0).subset(bin);
+  std::mt19937 gen(12);
+  std::uniform_real_distribution<double> jitter(-0.3, 0.3);
+  for (auto& g : y.geometry.views) g.gantry_angle_rad += jitter(gen) * kPi / 180.0;
+  Volume x = Volume::centred(40, 36, 30, {1.2, 1.2, 1.5});
+  const double c = std::cos(0.2), s = std::sin(0.2);
+  x.direction = {c, -s, 0, s, c, 0, 0, 0, 1};
+  fill_random(x.data, 13);
+  ProjectorOptions oc, og;
+  oc.device = Device::Cpu;
+  og.device = Device::Cuda;
+  ProjectionStack yc = y, yg = y;
+  make_projector(oc)->forward(x, yc);
+  make_projector(og)->forward(x, yg);
+  ProjectionStack r = y;
+  fill_random(r.data, 14);
+  Volume bc = x, bg = x;
+  make_projector(oc)->back(r, bc);
+  make_projector(og)->back(r, bg);
+  const double ef = rel_l2(yg.data, yc.data), eb = rel_l2(bg.data, bc.data);
+  std::printf("phase bin: cpu/cuda forward %.2e, back %.2e\n", ef, eb);
+  EXPECT_LT(ef, 1e-4);
+  EXPECT_LT(eb, 1e-4);
+}
+
 // The launch variants the benchmark compares (bench_recon_gpu tune) compute the same
 // samples: the interior fast path of the exact projector (no bounds tests where all
 // eight corners are inside), other block shapes, four samples per loop iteration; in
