@@ -6,14 +6,16 @@
 # The independent references are required here (CT4D_REQUIRE_REFERENCES=1): a missing
 # itk-rtk fails its tests. The GPU machine cannot reach PyPI; where a folder .whl holds
 # the wheels of itk-rtk and its dependencies (carried with the tree), they are installed
-# from it first.
+# from it first. CT4D_REQUIRE_REFERENCES=0 lets them skip, and gpu.txt says so.
 set -o pipefail
-export CT4D_REQUIRE_REFERENCES=1
+export CT4D_REQUIRE_REFERENCES=${CT4D_REQUIRE_REFERENCES:-1}
 status=0
 OUT=${OUT:-$PWD/gpu-logs}
 mkdir -p "$OUT"
 B=build-gpu
 nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$OUT/gpu.txt" 2>&1
+[ "$CT4D_REQUIRE_REFERENCES" = 1 ] ||
+  echo "WARNING: CT4D_REQUIRE_REFERENCES=$CT4D_REQUIRE_REFERENCES: the reference tests were allowed to skip" | tee -a "$OUT/gpu.txt"
 # A snapshot of the tree (no .git of its own) names its commit in COMMIT.
 if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$OUT/gpu.txt"; else git log -1 --format='%H %cd' >> "$OUT/gpu.txt" 2>/dev/null; fi
 if [ -d .whl ] && ! python3 -c "from itk import RTK" >/dev/null 2>&1; then
