@@ -6,6 +6,7 @@
 
 #include <thread>
 
+#include "ct4d/core/errors.hpp"
 #include "ct4d/recon_device.hpp"
 #include "recon_test_util.hpp"
 
