@@ -3,10 +3,12 @@
 #include <itkImageFileReader.h>
 #include <itkImageFileWriter.h>
 #include <itkImageIOFactory.h>
+#include <itkMetaDataObject.h>
 #include <itkMetaImageIOFactory.h>
 #include <itkNrrdImageIOFactory.h>
 #include <itkVector.h>
 
+#include <cctype>
 #include <cstdint>
 #include <cstdio>
 #include <filesystem>
@@ -166,6 +168,43 @@ Image3::Pointer read_image(const std::string& path) {
 void write_volume(const std::string& path, const Volume& v) {
   v.validate(path.c_str());
   write_image<Image3>(make_image(v.size, v.spacing_mm, v.origin_mm, v.direction, v.data.data()), path);
+}
+
+void write_volume(const std::string& path, const Volume& v, const ImageTags& tags) {
+  v.validate(path.c_str());
+  auto img = make_image(v.size, v.spacing_mm, v.origin_mm, v.direction, v.data.data());
+  auto& dict = img->GetMetaDataDictionary();
+  for (const auto& [key, value] : tags) {
+    bool ok_key = !key.empty() && !std::isdigit(static_cast<unsigned char>(key[0]));
+    for (char c : key) ok_key = ok_key && (std::isalnum(static_cast<unsigned char>(c)) || c == '_');
+    if (!ok_key) throw InvalidArgument("image_io: tag key '" + key + "' for " + path + " is not letters, digits and '_'");
+    for (char c : value)
+      if (!std::isprint(static_cast<unsigned char>(c)))
+        throw InvalidArgument("image_io: tag " + key + " for " + path + " holds a character that is not printable");
+    if (value.empty()) throw InvalidArgument("image_io: tag " + key + " for " + path + " is empty");
+    itk::EncapsulateMetaData<std::string>(dict, key, value);
+  }
+  write_image<Image3>(img, path);
+}
+
+ImageTags read_image_tags(const std::string& path) {
+  register_factories();
+  if (!fs::exists(path)) throw InputError(path, "file", path, "does not exist");
+  auto io = itk::ImageIOFactory::CreateImageIO(path.c_str(), itk::IOFileModeEnum::ReadMode);
+  if (!io) throw InputError(path, "format", lower_ext(path), "no reader for this file");
+  try {
+    io->SetFileName(path);
+    io->ReadImageInformation();
+  } catch (const itk::ExceptionObject& ex) {
+    throw InputError(path, "header", "", ex.GetDescription());
+  }
+  ImageTags out;
+  const auto& dict = io->GetMetaDataDictionary();
+  for (const auto& key : dict.GetKeys()) {
+    std::string value;
+    if (itk::ExposeMetaData<std::string>(dict, key, value)) out[key] = value;
+  }
+  return out;
 }
 
 Volume read_volume(const std::string& path) {

@@ -62,3 +62,23 @@ TEST(ImageIo, ErrorsNameTheFile) {
   Volume v = Volume::centred(2, 2, 2, {1, 1, 1});
   EXPECT_THROW(write_volume((tmpdir() / "v.png").string(), v), InvalidArgument);
 }
+
+TEST(ImageIo, TagsTravelInTheHeader) {
+  Volume v = Volume::centred(3, 3, 2, {1, 1, 1});
+  const ImageTags tags = {{"ct4d_kind", "fdk"}, {"ct4d_bin", "3"}, {"ct4d_patient_name", "DOE^JANE"}};
+  for (const char* ext : {".mha", ".nrrd"}) {
+    const std::string p = (tmpdir() / (std::string("tagged") + ext)).string();
+    write_volume(p, v, tags);
+    const ImageTags back = read_image_tags(p);
+    for (const auto& [k, val] : tags) {
+      ASSERT_TRUE(back.count(k)) << ext << " lost " << k;
+      EXPECT_EQ(back.at(k), val) << ext;
+    }
+    EXPECT_EQ(read_volume(p).data, v.data) << ext;
+    const std::string plain = (tmpdir() / (std::string("plain") + ext)).string();
+    write_volume(plain, v);
+    EXPECT_EQ(read_image_tags(plain).count("ct4d_kind"), 0u) << ext;
+  }
+  EXPECT_THROW(write_volume((tmpdir() / "bad.mha").string(), v, {{"bad key", "x"}}), InvalidArgument);
+  EXPECT_THROW(write_volume((tmpdir() / "bad.mha").string(), v, {{"k", "two\nlines"}}), InvalidArgument);
+}

@@ -4,6 +4,7 @@
 /// .nhdr) through ITK, at the pipeline's boundary. Writes go to a temporary name in the
 /// same folder and are renamed into place, so no reader sees half a file.
 
+#include <map>
 #include <string>
 
 #include "ct4d/core/projections.hpp"
@@ -11,8 +12,19 @@
 
 namespace ct4d {
 
+/// Text fields kept in an image's own header (MetaImage or NRRD key = value lines):
+/// what a volume is, recorded with it (see pipeline/volume_label.hpp). Keys are
+/// letters, digits and '_'; values one line of printable text.
+using ImageTags = std::map<std::string, std::string>;
+
 /// Writes a float32 volume; the format follows the extension (.mha, .mhd, .nrrd, .nhdr).
 void write_volume(const std::string& path, const Volume& v);
+/// The same, with `tags` in the header. Throws InvalidArgument on a key or value the
+/// header cannot hold.
+void write_volume(const std::string& path, const Volume& v, const ImageTags& tags);
+/// The text fields of an image's header that the reader reports besides the grid
+/// (those written by write_volume with tags among them). Reads the header only.
+ImageTags read_image_tags(const std::string& path);
 /// Reads a scalar 3D image (any pixel type ITK reads) as float32 in patient LPS mm.
 /// Throws InputError naming the file when it is missing, not 3D or not scalar.
 Volume read_volume(const std::string& path);
