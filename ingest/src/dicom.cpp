@@ -296,6 +296,7 @@ namespace {
 struct Slice {
   std::string file;
   std::string series, frame;
+  DicomIdentity id;
   std::int64_t rows = 0, cols = 0;
   Vec3 pos{}, row_dir{}, col_dir{};
   double ps_row = 0, ps_col = 0;
@@ -319,6 +320,18 @@ Slice read_slice(const std::uint8_t* data, std::size_t size, const std::string& 
     throw InputError(path, "SOP Class UID (0008,0016)", sop.empty() ? mod : sop, "not a CT image");
   s.series = f.str(DCM_SeriesInstanceUID);
   s.frame = f.str(DCM_FrameOfReferenceUID);
+  s.id.patient_name = f.str(DCM_PatientName);
+  s.id.patient_id = f.str(DCM_PatientID);
+  s.id.patient_birth_date = f.str(DCM_PatientBirthDate);
+  s.id.patient_sex = f.str(DCM_PatientSex);
+  s.id.study_instance_uid = f.str(DCM_StudyInstanceUID);
+  s.id.study_id = f.str(DCM_StudyID);
+  s.id.study_date = f.str(DCM_StudyDate);
+  s.id.study_time = f.str(DCM_StudyTime);
+  s.id.accession_number = f.str(DCM_AccessionNumber);
+  s.id.study_description = f.str(DCM_StudyDescription);
+  s.id.frame_of_reference_uid = s.frame;
+  s.id.patient_position = f.str(DCM_PatientPosition);
   const auto ipp = f.numbers(DCM_ImagePositionPatient, "Image Position (Patient) (0020,0032)");
   if (ipp.size() != 3) throw InputError(path, "Image Position (Patient) (0020,0032)", std::to_string(ipp.size()) + " values", "need 3");
   const auto iop = f.numbers(DCM_ImageOrientationPatient, "Image Orientation (Patient) (0020,0037)");
@@ -374,6 +387,15 @@ PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt) {
   for (const auto& s : sl) {
     if (s.series != a.series)
       throw InputError(s.file, "Series Instance UID (0020,000E)", s.series, "mixed series: " + a.file + " has " + a.series);
+    const std::pair<const char*, std::string DicomIdentity::*> same[] = {
+        {"Patient's Name (0010,0010)", &DicomIdentity::patient_name},
+        {"Patient ID (0010,0020)", &DicomIdentity::patient_id},
+        {"Study Instance UID (0020,000D)", &DicomIdentity::study_instance_uid},
+        {"Frame of Reference UID (0020,0052)", &DicomIdentity::frame_of_reference_uid},
+        {"Patient Position (0018,5100)", &DicomIdentity::patient_position}};
+    for (const auto& [name, field] : same)
+      if (s.id.*field != a.id.*field)
+        throw InputError(s.file, name, s.id.*field, "differs within one series: " + a.file + " has '" + a.id.*field + "'");
     if (s.rows != a.rows || s.cols != a.cols)
       throw InputError(s.file, "Rows x Columns", std::to_string(s.rows) + " x " + std::to_string(s.cols),
                        "mixed sizes: " + a.file + " has " + std::to_string(a.rows) + " x " + std::to_string(a.cols));
@@ -390,6 +412,7 @@ PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt) {
   CtSeriesReport& rep = ct.report;
   rep.series_uid = a.series;
   rep.frame_of_reference_uid = a.frame;
+  rep.identity = a.id;
   rep.slices = sl.size();
   std::vector<double> d;
   for (std::size_t i = 1; i < sl.size(); ++i) {

@@ -22,6 +22,7 @@ struct SliceSpec {
   std::string series = "1.2.3.9";
   int rows = 6, cols = 5;
   double hu_offset = 0;  ///< added to every pixel (after the rescale)
+  std::string patient_id = "PID-7", patient_name = "DOE^JANE", study = "1.2.3.5", position = "FFS";
 };
 
 /// A CT slice whose stored value at (r, c) gives HU = 10*c + 100*r + z + hu_offset.
@@ -33,6 +34,13 @@ std::string write_slice(const fs::path& dir, const std::string& name, const Slic
   d->putAndInsertString(DCM_Modality, "CT");
   d->putAndInsertString(DCM_SeriesInstanceUID, s.series.c_str());
   d->putAndInsertString(DCM_FrameOfReferenceUID, "1.2.3.7");
+  d->putAndInsertString(DCM_PatientID, s.patient_id.c_str());
+  d->putAndInsertString(DCM_PatientName, s.patient_name.c_str());
+  d->putAndInsertString(DCM_PatientBirthDate, "19600101");
+  d->putAndInsertString(DCM_StudyInstanceUID, s.study.c_str());
+  d->putAndInsertString(DCM_StudyDate, "20260102");
+  d->putAndInsertString(DCM_AccessionNumber, "ACC9");
+  if (!s.position.empty()) d->putAndInsertString(DCM_PatientPosition, s.position.c_str());
   char ipp[96];
   std::snprintf(ipp, sizeof ipp, "%g\\%g\\%g", s.x, s.y, s.z);
   d->putAndInsertString(DCM_ImagePositionPatient, ipp);
@@ -167,4 +175,38 @@ TEST(CtSeries, GapsUnevenTiltAndMixedSeriesAreReported) {
   std::vector<std::string> sizes = f;
   sizes.push_back(write_slice(t.p, "small.dcm", small));
   EXPECT_THROW(read_planning_ct(sizes, allow), InputError);
+}
+
+TEST(CtSeries, CarriesPatientStudyFrameAndPositionAndRefusesAMixture) {
+  TempDir t("id");
+  std::vector<std::string> f;
+  for (int k = 0; k < 3; ++k) {
+    SliceSpec s;
+    s.z = 2.5 * k;
+    f.push_back(write_slice(t.p, "S" + std::to_string(k) + ".dcm", s));
+  }
+  const DicomIdentity id = read_planning_ct(f, hu()).report.identity;
+  EXPECT_EQ(id.patient_id, "PID-7");
+  EXPECT_EQ(id.patient_name, "DOE^JANE");
+  EXPECT_EQ(id.patient_birth_date, "19600101");
+  EXPECT_EQ(id.study_instance_uid, "1.2.3.5");
+  EXPECT_EQ(id.study_date, "20260102");
+  EXPECT_EQ(id.accession_number, "ACC9");
+  EXPECT_EQ(id.frame_of_reference_uid, "1.2.3.7");
+  EXPECT_EQ(id.patient_position, "FFS");
+  EXPECT_TRUE(id.complete());
+  // One slice of another patient (or another position) in the series is an error naming it.
+  for (int which = 0; which < 2; ++which) {
+    SliceSpec odd;
+    odd.z = 7.5;
+    (which == 0 ? odd.patient_id : odd.position) = which == 0 ? "OTHER" : "HFS";
+    std::vector<std::string> g = f;
+    g.push_back(write_slice(t.p, "odd" + std::to_string(which) + ".dcm", odd));
+    try {
+      read_planning_ct(g, hu());
+      ADD_FAILURE() << "mixed identity accepted";
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(which == 0 ? "Patient ID" : "Patient Position"), std::string::npos) << e.what();
+    }
+  }
 }

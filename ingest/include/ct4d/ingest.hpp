@@ -310,10 +310,31 @@ struct CtOptions {
   bool allow_missing = false;       ///< gaps (missing slices) are an error unless allowed
 };
 
+/// Who and where a CT series belongs to: what a derived series (the 4D CBCT phases)
+/// must repeat so that a planning system files it with the patient's plan. Every slice
+/// of a series must agree on each field (read_planning_ct throws otherwise).
+struct DicomIdentity {
+  std::string patient_name;            ///< (0010,0010), as written (PN)
+  std::string patient_id;              ///< (0010,0020)
+  std::string patient_birth_date;      ///< (0010,0030)
+  std::string patient_sex;             ///< (0010,0040)
+  std::string study_instance_uid;      ///< (0020,000D)
+  std::string study_id;                ///< (0020,0010)
+  std::string study_date;              ///< (0008,0020)
+  std::string study_time;              ///< (0008,0030)
+  std::string accession_number;        ///< (0008,0050)
+  std::string study_description;       ///< (0008,1030)
+  std::string frame_of_reference_uid;  ///< (0020,0052)
+  std::string patient_position;        ///< (0018,5100): HFS, FFS, HFP, FFP, ...; empty when absent
+  /// Patient ID, Study Instance UID and Frame of Reference UID are all present.
+  bool complete() const { return !patient_id.empty() && !study_instance_uid.empty() && !frame_of_reference_uid.empty(); }
+};
+
 /// What was found in a CT series.
 struct CtSeriesReport {
   std::string series_uid;
   std::string frame_of_reference_uid;
+  DicomIdentity identity;             ///< patient, study, frame of reference, patient position
   std::size_t slices = 0;
   double slice_spacing_mm = 0;        ///< median
   bool uneven_spacing = false;
