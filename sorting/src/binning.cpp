@@ -1,6 +1,7 @@
 // Phase/amplitude binning, exclusion policy and per-bin angular coverage.
 
 #include <algorithm>
+#include <map>
 #include <cmath>
 #include <complex>
 #include <cstdio>
@@ -96,6 +97,7 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
                       "amplitude binning needs an even count (half exhale, half inhale)");
   SortResult r;
   r.table.bins = opt.bins;
+  r.mode = opt.mode;
   r.table.signal_source = m.source;
   r.table.rows.resize(n);
   std::vector<double> tt, vv;
@@ -104,6 +106,7 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
       tt.push_back(m.time_s[i]);
       vv.push_back(m.detrended[i]);
     }
+  std::vector<std::map<std::string, std::int64_t>> would_be(static_cast<std::size_t>(opt.bins));
   for (std::size_t i = 0; i < n; ++i) {
     PhaseRow& row = r.table.rows[i];
     row.index = static_cast<std::int64_t>(i);
@@ -126,18 +129,30 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
     }
     if (opt.exclude_irregular && (row.flags & (kSignalIrregular | kSignalTrackingLost | kSignalGap))) excluded = true;
     if (opt.exclude_extrapolated && extra) excluded = true;
+    int bin = -1;
+    if (std::isfinite(row.phase) && std::isfinite(row.amplitude)) {
+      if (opt.mode == BinMode::kPhase) {
+        bin = phase_bin(row.phase, opt.bins);
+      } else {
+        const double local = phase_at(m, row.time_s, PhaseMethod::kLocal);
+        bin = amplitude_bin(row.amplitude, local >= m.exhale_fraction, opt.bins);
+      }
+    }
     if (excluded) {
       row.flags |= kSignalExcluded;
       row.bin = -1;
       ++r.excluded_views;
+      if (bin < 0) {
+        ++r.unphased_views;
+      } else {
+        const char* why = (row.flags & kSignalTrackingLost) ? "tracking lost"
+                          : (opt.exclude_irregular && (row.flags & (kSignalIrregular | kSignalGap))) ? "irregular cycle"
+                                                                                                     : "extrapolated";
+        would_be[static_cast<std::size_t>(bin)][why] += 1;
+      }
       continue;
     }
-    if (opt.mode == BinMode::kPhase) {
-      row.bin = phase_bin(row.phase, opt.bins);
-    } else {
-      const double local = phase_at(m, row.time_s, PhaseMethod::kLocal);
-      row.bin = amplitude_bin(row.amplitude, local >= m.exhale_fraction, opt.bins);
-    }
+    row.bin = bin;
   }
   r.scan_arc_rad = scan_arc(view_angle_rad).arc_rad;
   const ScanArc arc = scan_arc(view_angle_rad);
@@ -157,6 +172,7 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
     angular_coverage(ang, arc, &br.coverage_rad, &br.largest_gap_rad);
     br.mean_phase = ang.empty() ? kNaN : detail::wrap01(std::arg(z) / kTwoPi);
     br.mean_amplitude = ang.empty() ? kNaN : amp / ang.size();
+    for (const auto& [why, count] : would_be[static_cast<std::size_t>(b)]) br.dropped.push_back({why, count});
     char buf[200];
     if (br.views < opt.min_views_per_bin) {
       br.usable = false;

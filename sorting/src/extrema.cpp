@@ -173,6 +173,7 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
   BreathingModel m;
   m.source = s.source;
   m.time_s = s.time_s;
+  if (s.device_phase.size() == s.time_s.size()) m.device_phase = s.device_phase;
   m.detrended.assign(s.size(), kNaN);
 
   // Detrend and smooth each segment on a uniform grid.
@@ -462,10 +463,44 @@ int segment_of(const BreathingModel& m, double t) {
 
 }  // namespace
 
+PhaseMethod resolve_phase_method(const std::string& name, bool has_device_phase, const std::string& key) {
+  if (name == "linear") return PhaseMethod::kLinear;
+  if (name == "local") return PhaseMethod::kLocal;
+  if (name == "auto") return has_device_phase ? PhaseMethod::kDevice : PhaseMethod::kLinear;
+  if (name == "device") {
+    if (!has_device_phase) throw ConfigError(key, name, "the signal that sorts has no device phase column (only RPM traces do)");
+    return PhaseMethod::kDevice;
+  }
+  throw ConfigError(key, name, "expected auto, device, linear or local");
+}
+
+namespace {
+/// The device phase at t (fraction of a cycle), interpolated on the circle between the
+/// two samples around t; NaN outside the samples or where one of them is not finite.
+double device_phase_at(const BreathingModel& m, double t) {
+  const auto& ts = m.time_s;
+  if (ts.empty() || t < ts.front() || t > ts.back()) return kNaN;
+  const auto it = std::upper_bound(ts.begin(), ts.end(), t);
+  const std::size_t hi = std::min<std::size_t>(static_cast<std::size_t>(it - ts.begin()), ts.size() - 1);
+  const std::size_t lo = hi > 0 ? hi - 1 : 0;
+  const double a = m.device_phase[lo] / detail::kTwoPi, b = m.device_phase[hi] / detail::kTwoPi;
+  if (!std::isfinite(a) || !std::isfinite(b)) return kNaN;
+  double d = b - a;
+  d -= std::round(d);  // the shorter way round
+  const double w = ts[hi] > ts[lo] ? (t - ts[lo]) / (ts[hi] - ts[lo]) : 0.0;
+  return detail::wrap01(a + w * d);
+}
+}  // namespace
+
 double phase_at(const BreathingModel& m, double t, PhaseMethod method, bool* extrapolated) {
   if (extrapolated) *extrapolated = false;
   const int g = segment_of(m, t);
   if (g < 0 || !std::isfinite(t)) return kNaN;
+  if (method == PhaseMethod::kDevice) {
+    if (m.device_phase.size() != m.time_s.size())
+      throw InvalidArgument("phase_at: device phase requested but the signal " + m.source + " has none");
+    return device_phase_at(m, t);
+  }
   double fp, lp;
   const auto a = anchors(m, g, method, &fp, &lp);
   if (a.empty() || !(m.median_period_s > 0)) return kNaN;

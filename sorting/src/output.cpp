@@ -281,7 +281,7 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
   o << "{\n  \"signal\": " << jstr(m.source) << ",\n  \"quality\": " << num(m.quality)
     << ",\n  \"median_period_s\": " << num(m.median_period_s) << ",\n  \"cycles\": " << m.cycles.size()
     << ",\n  \"irregular_cycles\": " << irregular << ",\n  \"views\": " << r.table.rows.size()
-    << ",\n  \"excluded_views\": " << r.excluded_views << ",\n  \"bins\": " << r.table.bins
+    << ",\n  \"excluded_views\": " << r.excluded_views << ",\n  \"unphased_views\": " << r.unphased_views << ",\n  \"bins\": " << r.table.bins << ",\n  \"mode\": " << (r.mode == BinMode::kAmplitude ? "\"amplitude\"" : "\"phase\"")
     << ",\n  \"scan_arc_deg\": " << num(r.scan_arc_rad * 360 / kTwoPi);
   if (sync) {
     o << ",\n  \"sync\": {\"method\": " << jstr(sync->method) << ", \"offset_s\": " << num(sync->offset_s, "%.4f")
@@ -301,7 +301,11 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
       << ", \"coverage_deg\": " << num(b.coverage_rad * 360 / kTwoPi, "%.2f")
       << ", \"largest_gap_deg\": " << num(b.largest_gap_rad * 360 / kTwoPi, "%.2f")
       << ", \"mean_phase\": " << num(b.mean_phase, "%.4f") << ", \"mean_amplitude\": " << num(b.mean_amplitude, "%.4f")
-      << ", \"usable\": " << (b.usable ? "true" : "false") << ", \"problem\": " << jstr(b.problem) << "}";
+      << ", \"usable\": " << (b.usable ? "true" : "false") << ", \"problem\": " << jstr(b.problem)
+      << ", \"kept\": " << b.views << ", \"dropped\": " << b.dropped_views() << ", \"dropped_by_reason\": {";
+    for (std::size_t k = 0; k < b.dropped.size(); ++k)
+      o << (k ? ", " : "") << jstr(b.dropped[k].first) << ": " << b.dropped[k].second;
+    o << "}}";
   }
   o << "\n  ],\n  \"warnings\": [";
   for (std::size_t i = 0; i < r.warnings.size(); ++i) o << (i ? ", " : "") << jstr(r.warnings[i]);

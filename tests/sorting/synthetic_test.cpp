@@ -239,6 +239,41 @@ TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
   }
 }
 
+TEST(SortingBins, EachBinReportsItsDroppedViewsAndWhy) {
+  SynthOptions o;
+  o.noise_sd = 0.03;
+  o.deep_breath_at_s = 30;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  // The RPM lost tracking for 2 s at t = 60.
+  std::vector<std::uint32_t> flags(scan.t.size(), 0u);
+  for (std::size_t i = 0; i < scan.t.size(); ++i)
+    if (scan.t[i] >= 60 && scan.t[i] < 62) flags[i] = kSignalTrackingLost;
+  BinOptions bo;
+  bo.max_gap_rad = 80 * kPi / 180;
+  const auto r = sort_views(m, scan.t, scan.a, {}, flags, bo);
+  std::int64_t kept = 0, dropped = 0, lost = 0, irregular = 0;
+  for (const auto& br : r.bin_reports) {
+    kept += br.views;
+    dropped += br.dropped_views();
+    for (const auto& [why, n] : br.dropped) {
+      EXPECT_TRUE(why == "tracking lost" || why == "irregular cycle" || why == "extrapolated") << why;
+      if (why == "tracking lost") lost += n;
+      if (why == "irregular cycle") irregular += n;
+    }
+  }
+  EXPECT_EQ(kept + dropped + r.unphased_views, static_cast<std::int64_t>(scan.t.size()));
+  EXPECT_EQ(dropped + r.unphased_views, r.excluded_views);
+  std::int64_t in_loss = 0;
+  for (double t : scan.t) in_loss += t >= 60 && t < 62;
+  EXPECT_EQ(lost, in_loss);
+  EXPECT_GT(irregular, 20);  // the deep breath
+  const std::string json = summary_json(m, r, nullptr, {});
+  EXPECT_NE(json.find("\"dropped_by_reason\": {"), std::string::npos);
+  EXPECT_NE(json.find("\"tracking lost\": "), std::string::npos);
+}
+
 TEST(SortingBins, AmplitudeModeKeepsInhaleAndExhaleApart) {
   SynthOptions o;
   o.n = 1;

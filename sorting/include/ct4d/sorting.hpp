@@ -76,6 +76,7 @@ struct BreathingModel {
   std::vector<Cycle> cycles;                           ///< peak-to-peak cycles, time order
   std::vector<double> detrended;                       ///< the signal with its slow trend removed, per sample
   std::vector<double> time_s;                          ///< sample times (copy of the signal's)
+  std::vector<double> device_phase;                    ///< the device's own phase per sample (radians), may be empty
   std::vector<double> segment_start_s, segment_end_s;  ///< per segment
   double median_period_s = 0;
   double median_amplitude = 0;              ///< median peak-to-valley swing (signal unit)
@@ -98,7 +99,13 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt 
 enum class PhaseMethod {
   kLinear,  ///< linear in time from one end inhale to the next
   kLocal,   ///< piecewise linear through the end exhale, which sits at exhale_fraction
+  kDevice,  ///< the device's own phase column (Varian RPM), 0 at end inhale, interpolated on the circle
 };
+
+/// The phase method a setting names: "linear", "local", "device", or "auto" (device
+/// when the signal that sorts carries a device phase, else linear). Throws ConfigError
+/// naming `key` otherwise, or for "device" without a device phase.
+PhaseMethod resolve_phase_method(const std::string& name, bool has_device_phase, const std::string& key);
 
 /// Phase in [0,1) at time t; NaN when t lies outside every segment. `extrapolated`
 /// is set when t lies before the first or after the last end inhale of its segment
@@ -139,6 +146,15 @@ struct BinReport {
   double mean_amplitude = 0;
   bool usable = true;
   std::string problem;  ///< why it is not usable
+  /// Views whose phase (or amplitude) falls in this bin but that were dropped, by
+  /// reason: "tracking lost", "irregular cycle", "extrapolated" (before the first or
+  /// after the last end inhale). A view with several reasons counts under the first.
+  std::vector<std::pair<std::string, std::int64_t>> dropped;
+  std::int64_t dropped_views() const {
+    std::int64_t n = 0;
+    for (const auto& d : dropped) n += d.second;
+    return n;
+  }
 };
 
 /// The result of sorting: the per-projection table, the per-bin report, warnings.
@@ -147,7 +163,9 @@ struct SortResult {
   std::vector<BinReport> bin_reports;
   std::vector<std::string> warnings;
   std::int64_t excluded_views = 0;
+  std::int64_t unphased_views = 0;  ///< excluded views with no phase at all (outside the signal, gaps): no bin to count them in
   double scan_arc_rad = 0;  ///< arc covered by all views
+  BinMode mode = BinMode::kPhase;
 };
 
 /// Phases, amplitudes and bins of the views at `view_time_s` (on the model's clock)
