@@ -32,8 +32,10 @@ ingest:
   saturation: 0
   # Scale a configured or flood I0 by each view's norm chamber reading.
   use_norm_chamber: true
-  # Patient orientation on the couch: HFS | FFS | HFP | FFP.
-  orientation: HFS
+  # Patient orientation on the couch: auto | HFS | FFS | HFP | FFP. auto: the planning
+  # CT's Patient Position (HFS, with a warning, when the acquisition has none); a value
+  # that disagrees with the data is an error.
+  orientation: auto
   # How the RPM clock is aligned with the projections: xray-window (ttlin) | offset.
   trace_sync: xray-window
   # [s] Trace time of the first projection minus its scan time (trace_sync: offset).
@@ -51,8 +53,10 @@ sorting:
   bins: 10
   # Bin by phase, or by amplitude with inhale and exhale kept apart: phase | amplitude.
   mode: phase
-  # Phase linear between end inhales, or piecewise linear through end exhale: linear | local.
-  phase_method: linear
+  # Phase from the device's own phase column (RPM), linear between end inhales, or
+  # piecewise linear through end exhale: auto | device | linear | local. auto: device
+  # when the signal that sorts has one, else linear.
+  phase_method: auto
   # Which way the RPM amplitude goes on inhale: auto | up | down (auto: from the RPM phase).
   rpm_inhale: auto
   # [s] Largest accepted difference between the x-ray window and the projections' span.
@@ -81,6 +85,8 @@ sorting:
   max_gap_deg: 40
   # What a bin that cannot support a reconstruction is: warn | error | ignore.
   bin_policy: warn
+  # What fdk, restore and export do with a bin that sorting marked not usable: warn | error.
+  unusable_bin: warn
   # Body-area signal: rows (attenuation per detector row, sees the diaphragm at every
   # angle) | outline (pixels inside the body outline) | lung | auto (best quality).
   body_region: rows

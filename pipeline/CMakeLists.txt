@@ -7,7 +7,7 @@ foreach(cmd phantom ingest info sort fdk export)
   endif()
 endforeach()
 
-add_library(ct4d_pipeline_base STATIC settings.cpp settings_table.cpp log.cpp)
+add_library(ct4d_pipeline_base STATIC settings.cpp settings_table.cpp log.cpp volume_label.cpp)
 target_include_directories(ct4d_pipeline_base PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(ct4d_pipeline_base PUBLIC ct4d_core yaml-cpp spdlog::spdlog nlohmann_json::nlohmann_json)
 ct4d_warnings(ct4d_pipeline_base)

@@ -141,14 +141,19 @@ int run_cli(int argc, char** argv) {
   {
     auto* c = app.add_subcommand("export", "write phase volumes (and the prior) as DICOM CT series: one study, one frame "
                                            "of reference, one series per phase");
-    c->add_option("phases", export_args->phases, "phase volumes (.mha/.nrrd, 1/mm) in bin order")->required();
+    c->add_option("phases", export_args->phases,
+                  "phase volumes written by ct4d fdk --phase or ct4d restore (.mha/.nrrd, 1/mm), any order: each "
+                  "carries its bin")->required();
     c->add_option("--prior", export_args->prior, "full-scan prior volume, exported as series \"CT prior\"");
     c->add_option("--out", export_args->out, "output folder (must not exist)")->required();
-    c->add_option("--patient-id", export_args->patient_id, "Patient ID");
-    c->add_option("--patient-name", export_args->patient_name, "Patient's Name (DICOM PN, e.g. LAST^FIRST)");
-    c->add_option("--study-uid", export_args->study_uid, "Study Instance UID (default: a new one)");
+    c->add_option("--patient-id", export_args->patient_id,
+                  "Patient ID: needed when the acquisition had no planning CT, else must agree with it");
+    c->add_option("--patient-name", export_args->patient_name, "Patient's Name (DICOM PN, e.g. LAST^FIRST), as --patient-id");
+    c->add_option("--study-uid", export_args->study_uid, "Study Instance UID, as --patient-id");
     c->add_option("--frame-of-reference-uid", export_args->frame_of_reference_uid,
-                  "Frame of Reference UID shared by every series (default: a new one)");
+                  "Frame of Reference UID shared by every series, as --patient-id");
+    c->add_flag("--phantom", export_args->phantom,
+                "no planning CT: write the phantom's identity (CT4D-PHANTOM) with a new study and frame of reference");
     runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
   }
 

@@ -10,38 +10,142 @@
 #include "ct4d/export.hpp"
 #include "ct4d/image_io.hpp"
 #include "log.hpp"
+#include "volume_label.hpp"
 
 namespace ct4d::pipeline {
 
 namespace fs = std::filesystem;
 
-int run_export(const Context& ctx, const ExportArgs& a) {
-  if (fs::exists(a.out)) throw ConfigError("--out", a.out, "exists already; export never overwrites a series");
-  const double mu_water = ctx.settings.get_double("physics.mu_water_per_mm");
-  // Read and check every input before anything is written.
-  std::vector<Volume> vols;
-  for (const auto& p : a.phases) vols.push_back(read_volume(p));
-  for (std::size_t k = 1; k < vols.size(); ++k)
-    if (!vols[k].same_grid(vols[0]))
-      throw InputError(a.phases[k], "grid", "size/spacing/origin", "differs from " + a.phases[0] + "'s: phases must share one grid");
-  Volume prior;
-  if (!a.prior.empty()) prior = read_volume(a.prior);
+namespace {
 
-  exporter::CtSeriesOptions base;
-  base.study_instance_uid = a.study_uid.empty() ? exporter::new_uid() : a.study_uid;
-  base.frame_of_reference_uid = a.frame_of_reference_uid.empty() ? exporter::new_uid() : a.frame_of_reference_uid;
-  base.patient_id = a.patient_id;
-  base.patient_name = a.patient_name;
-  {
+/// The one identity every exported series carries: from the volumes' labels (the
+/// ingested planning CT), which must agree; else from the options, all given; else the
+/// phantom's with --phantom. Options that contradict the data are an error.
+exporter::CtSeriesOptions identity_options(const std::vector<VolumeLabel>& labels, const std::vector<std::string>& files,
+                                           const ExportArgs& a, std::vector<std::string>& notes) {
+  exporter::CtSeriesOptions o;
+  const PatientIdentity& id = labels.front().identity;
+  for (std::size_t k = 1; k < labels.size(); ++k) {
+    const PatientIdentity& b = labels[k].identity;
+    const std::pair<const char*, std::string PatientIdentity::*> keys[] = {
+        {"ct4d_patient_id", &PatientIdentity::patient_id},
+        {"ct4d_study_instance_uid", &PatientIdentity::study_instance_uid},
+        {"ct4d_frame_of_reference_uid", &PatientIdentity::frame_of_reference_uid}};
+    for (const auto& [name, f] : keys)
+      if (b.*f != id.*f)
+        throw InputError(files[k], name, b.*f, "differs from " + files.front() + "'s '" + id.*f + "': one export, one patient");
+    if (labels[k].orientation != labels.front().orientation)
+      throw InputError(files[k], "ct4d_orientation", labels[k].orientation,
+                       "differs from " + files.front() + "'s " + labels.front().orientation);
+  }
+  auto agree = [&](const char* option, const std::string& given, const std::string& data) {
+    if (!given.empty() && given != data)
+      throw ConfigError(option, given, "disagrees with the ingested planning CT's '" + data + "' (" + files.front() + ")");
+  };
+  if (id.complete()) {
+    agree("--patient-id", a.patient_id, id.patient_id);
+    agree("--patient-name", a.patient_name, id.patient_name);
+    agree("--study-uid", a.study_uid, id.study_instance_uid);
+    agree("--frame-of-reference-uid", a.frame_of_reference_uid, id.frame_of_reference_uid);
+    o.patient_name = id.patient_name;
+    o.patient_id = id.patient_id;
+    o.patient_birth_date = id.patient_birth_date;
+    o.patient_sex = id.patient_sex;
+    o.accession_number = id.accession_number;
+    o.study_description = id.study_description;
+    o.study_instance_uid = id.study_instance_uid;
+    o.study_id = id.study_id.empty() ? o.study_id : id.study_id;
+    o.study_date = id.study_date;
+    o.study_time = id.study_time;
+    o.frame_of_reference_uid = id.frame_of_reference_uid;
+    notes.push_back("patient, study and frame of reference from the ingested planning CT");
+    if (a.phantom) notes.push_back("--phantom ignored: the volumes carry a patient identity");
+  } else if (!a.patient_id.empty() && !a.patient_name.empty() && !a.study_uid.empty() &&
+             !a.frame_of_reference_uid.empty()) {
+    o.patient_id = a.patient_id;
+    o.patient_name = a.patient_name;
+    o.study_instance_uid = a.study_uid;
+    o.frame_of_reference_uid = a.frame_of_reference_uid;
+    notes.push_back("patient, study and frame of reference from the command line (the acquisition had no planning CT)");
+  } else if (a.phantom) {
+    o.study_instance_uid = exporter::new_uid();
+    o.frame_of_reference_uid = exporter::new_uid();
+    notes.push_back("phantom mode: patient " + o.patient_id + ", a new study and frame of reference");
+  } else {
+    throw InputError(files.front(), "ct4d_patient_id", "",
+                     "no patient identity: the ingested acquisition had no planning CT with Patient ID, Study Instance "
+                     "UID and Frame of Reference UID; give --patient-id, --patient-name, --study-uid and "
+                     "--frame-of-reference-uid, or --phantom for a phantom");
+  }
+  const std::string date = o.study_date;
+  if (date.empty() || o.study_time.empty()) {
     const std::time_t t = std::time(nullptr);
     std::tm tm{};
     gmtime_r(&t, &tm);
     char d[16], h[16];
     std::strftime(d, sizeof d, "%Y%m%d", &tm);
     std::strftime(h, sizeof h, "%H%M%S", &tm);
-    base.study_date = d;
-    base.study_time = h;
+    if (o.study_date.empty()) o.study_date = d;
+    if (o.study_time.empty()) o.study_time = h;
   }
+  return o;
+}
+
+}  // namespace
+
+int run_export(const Context& ctx, const ExportArgs& a) {
+  if (fs::exists(a.out)) throw ConfigError("--out", a.out, "exists already; export never overwrites a series");
+  const double mu_water = ctx.settings.get_double("physics.mu_water_per_mm");
+  // Read and check every input before anything is written.
+  std::vector<Volume> vols;
+  std::vector<VolumeLabel> labels;
+  std::vector<std::string> files = a.phases;
+  std::vector<std::string> warnings, notes;
+  for (const auto& p : a.phases) {
+    labels.push_back(label_from_tags(read_image_tags(p), p));
+    const VolumeLabel& l = labels.back();
+    if (l.kind == "prior")
+      throw InputError(p, "ct4d_kind", l.kind, "a full-scan prior is not a phase: give it with --prior");
+    vols.push_back(read_volume(p));
+  }
+  for (std::size_t k = 1; k < vols.size(); ++k) {
+    if (!vols[k].same_grid(vols[0]))
+      throw InputError(a.phases[k], "grid", "size/spacing/origin", "differs from " + a.phases[0] + "'s: phases must share one grid");
+    if (labels[k].bins != labels[0].bins || labels[k].mode != labels[0].mode)
+      throw InputError(a.phases[k], "ct4d_bins", std::to_string(labels[k].bins) + " " + labels[k].mode,
+                       "differs from " + a.phases[0] + "'s " + std::to_string(labels[0].bins) + " " + labels[0].mode +
+                           ": phases of one sorting only");
+    for (std::size_t j = 0; j < k; ++j)
+      if (labels[j].bin == labels[k].bin)
+        throw InputError(a.phases[k], "ct4d_bin", std::to_string(labels[k].bin), "also the bin of " + a.phases[j]);
+  }
+  const bool refuse_unusable = ctx.settings.get_string("sorting.unusable_bin") == "error";
+  for (std::size_t k = 0; k < labels.size(); ++k) {
+    if (labels[k].bin_usable) continue;
+    const std::string msg = a.phases[k] + ": bin " + std::to_string(labels[k].bin) +
+                            " is NOT USABLE according to sorting: " + labels[k].bin_problem;
+    if (refuse_unusable)
+      throw InputError(a.phases[k], "ct4d_bin_usable", "false", msg + " (sorting.unusable_bin is error)");
+    warnings.push_back(msg);
+  }
+  Volume prior;
+  if (!a.prior.empty()) {
+    labels.push_back(label_from_tags(read_image_tags(a.prior), a.prior));
+    files.push_back(a.prior);
+    if (labels.back().kind != "prior")
+      throw InputError(a.prior, "ct4d_kind", labels.back().kind, "--prior takes a full-scan prior");
+    prior = read_volume(a.prior);
+  }
+  const std::string setting = ctx.settings.get_string("ingest.orientation");
+  const std::string orientation = labels.front().orientation.empty() ? "HFS" : labels.front().orientation;
+  if (labels.front().orientation.empty()) warnings.push_back("the volumes record no patient orientation: HFS assumed");
+  if (setting != "auto" && setting != orientation)
+    throw ConfigError("ingest.orientation", setting,
+                      "disagrees with the volumes' orientation " + orientation + " (" +
+                          labels.front().orientation_source + ", " + files.front() + ")");
+
+  exporter::CtSeriesOptions base = identity_options(labels, files, a, notes);
+  base.patient_position = orientation;
 
   const fs::path out(a.out);
   const fs::path staging = out.parent_path() / (".part-" + out.filename().string());
@@ -63,15 +167,29 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     };
     std::vector<Volume> hu;
     for (const auto& v : vols) hu.push_back(exporter::hu_from_mu(v, mu_water));
-    const auto phases = exporter::write_phase_series(hu, staging.string(), base);
-    for (std::size_t k = 0; k < phases.size(); ++k)
+    std::vector<exporter::PhaseSeries> ps;
+    for (std::size_t k = 0; k < hu.size(); ++k) ps.push_back({&hu[k], labels[k].bin, phase_series_description(labels[k])});
+    const auto phases = exporter::write_phase_series(ps, staging.string(), base);
+    for (std::size_t k = 0; k < phases.size(); ++k) {
       record(phases[k], a.phases[k]);
+      auto& e = summary["series"].back();
+      e["bin"] = labels[k].bin;
+      e["bins"] = labels[k].bins;
+      e["kind"] = labels[k].kind;
+      e["description"] = ps[k].description;
+      e["bin_usable"] = labels[k].bin_usable;
+      if (!labels[k].bin_usable) e["bin_problem"] = labels[k].bin_problem;
+    }
     if (!a.prior.empty()) {
       exporter::CtSeriesOptions o = base;
       o.series_description = "CT prior (full scan)";
       o.series_number = 100;
       record(exporter::write_ct_series(exporter::hu_from_mu(prior, mu_water), (staging / "prior").string(), o), a.prior);
     }
+    summary["patient_id"] = base.patient_id;
+    summary["patient_position"] = base.patient_position;
+    summary["notes"] = notes;
+    summary["warnings"] = warnings;
     if (clamped > 0)
       log_info("export: " + std::to_string(clamped) +
                " voxels outside the stored HU range [-1024, 64511] were clamped (air reconstructs slightly below -1024)");
@@ -81,6 +199,8 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     fs::remove_all(staging, ec);
     throw;
   }
+  for (const auto& n : notes) log_info("export: " + n);
+  for (const auto& w : warnings) log_warn("export: " + w);
   log_info("export: " + std::to_string(vols.size()) + " phase series" + (a.prior.empty() ? "" : " and the prior") +
            " -> " + a.out + " (study " + base.study_instance_uid + ")");
   return 0;

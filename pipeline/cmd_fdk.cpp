@@ -1,16 +1,21 @@
 // `ct4d fdk DIR --out FILE [--phases CSV --phase K]`: FDK of an ingested folder
 // (projections.mha + geometry.xml written by `ct4d ingest`), the full scan or one bin.
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <sstream>
+
+#include <nlohmann/json.hpp>
 
 #include "commands.hpp"
 #include "ct4d/core/errors.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/recon.hpp"
 #include "log.hpp"
+#include "volume_label.hpp"
 
 namespace fs = std::filesystem;
 
@@ -64,6 +69,80 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
   return out;
 }
 
+nlohmann::json read_json(const fs::path& p) {
+  std::ifstream f(p);
+  if (!f) throw InputError(p.string(), "file", p.string(), "cannot open");
+  try {
+    return nlohmann::json::parse(f);
+  } catch (const nlohmann::json::exception& e) {
+    throw InputError(p.string(), "JSON", "", e.what());
+  }
+}
+
+/// Orientation and identity of an ingested folder, from its manifest; the setting
+/// ingest.orientation (unless auto) must agree.
+VolumeLabel label_of_ingest(const fs::path& dir, const Settings& s) {
+  VolumeLabel l;
+  const std::string want = s.get_string("ingest.orientation");
+  const fs::path mf = dir / "manifest.json";
+  std::error_code ec;
+  if (!fs::exists(mf, ec)) {
+    l.orientation = want == "auto" ? "HFS" : want;
+    l.orientation_source = want == "auto" ? "assumed" : "setting ingest.orientation";
+    log_warn("fdk: " + mf.string() + " is missing: orientation " + l.orientation + " (" + l.orientation_source +
+             "), no patient identity");
+    return l;
+  }
+  const auto m = read_json(mf);
+  if (!m.contains("ingest") || !m["ingest"].is_object() || !m["ingest"].contains("orientation"))
+    throw InputError(mf.string(), "ingest.orientation", "", "missing: ingest the acquisition again");
+  const auto& in = m["ingest"];
+  l.orientation = in["orientation"].get<std::string>();
+  parse_orientation(l.orientation);
+  l.orientation_source = in.value("orientation_source", std::string("ingest"));
+  if (want != "auto" && want != l.orientation)
+    throw ConfigError("ingest.orientation", want,
+                      "disagrees with the ingested acquisition's orientation " + l.orientation + " (" +
+                          l.orientation_source + ", " + mf.string() + ")");
+  l.identity = identity_from_manifest_json(in.dump());
+  return l;
+}
+
+/// Sorting's verdict on one bin, from the sort.json beside the phase table.
+void label_bin(VolumeLabel& l, const std::string& phases_csv, int bin) {
+  const fs::path sj = fs::path(phases_csv).parent_path() / "sort.json";
+  const auto j = read_json(sj);
+  if (!j.contains("bins") || !j.contains("bin_reports"))
+    throw InputError(sj.string(), "bins", "", "not a ct4d sort summary (bins, bin_reports)");
+  l.bins = j["bins"].get<int>();
+  if (bin < 0 || bin >= l.bins)
+    throw ConfigError("--phase", std::to_string(bin), "the sorting has bins 0.." + std::to_string(l.bins - 1));
+  l.bin = bin;
+  l.mode = j.value("mode", std::string("phase"));
+  l.signal = j.value("signal", std::string());
+  for (const auto& b : j["bin_reports"])
+    if (b.value("bin", -1) == bin) {
+      l.bin_usable = b.value("usable", true);
+      l.bin_problem = b.value("problem", std::string());
+    }
+}
+
+/// Whether views at these angles close a full turn: no gap between neighbouring angles
+/// wider than 45 degrees, or than 4 median gaps (and 5 degrees): recon's own test,
+/// applied here to the whole scan.
+bool full_turn(const std::vector<ViewGeometry>& views, double* largest_gap_rad) {
+  std::vector<double> a;
+  for (const auto& v : views) a.push_back(v.gantry_angle_rad - 2 * M_PI * std::floor(v.gantry_angle_rad / (2 * M_PI)));
+  std::sort(a.begin(), a.end());
+  std::vector<double> gaps;
+  for (std::size_t i = 0; i < a.size(); ++i) gaps.push_back(i + 1 < a.size() ? a[i + 1] - a[i] : a.front() + 2 * M_PI - a[i]);
+  const double big = *std::max_element(gaps.begin(), gaps.end());
+  std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
+  const double median = gaps[gaps.size() / 2];
+  *largest_gap_rad = big;
+  return big <= std::max(4.0 * median, 5.0 * M_PI / 180.0) || big <= M_PI / 4;
+}
+
 }  // namespace
 
 int run_fdk(const Context& ctx, const FdkArgs& args) {
@@ -74,13 +153,34 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   if (p.count() * static_cast<std::int64_t>(p.pixels_per_view()) != static_cast<std::int64_t>(p.data.size()))
     throw InputError((dir / "geometry.xml").string(), "Projection", std::to_string(p.geometry.views.size()),
                      "count differs from the views in projections.mha");
-  p.geometry.orientation = parse_orientation(s.get_string("ingest.orientation"));
+  VolumeLabel label = label_of_ingest(dir, s);
+  std::optional<bool> whole_scan_full;
+  std::string whole_scan_note;
+  p.geometry.orientation = parse_orientation(label.orientation);
+  label.kind = "prior";
   std::string what = "full scan";
   if (args.phase >= 0) {
     if (args.phases.empty()) throw ConfigError("--phases", "", "--phase needs the phase table (--phases FILE)");
+    label.kind = "fdk";
+    label_bin(label, args.phases, args.phase);
+    if (!label.bin_usable) {
+      const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE according to sorting: " + label.bin_problem;
+      if (s.get_string("sorting.unusable_bin") == "error")
+        throw InputError(fs::path(args.phases).replace_filename("sort.json").string(),
+                         "bin_reports[" + std::to_string(args.phase) + "].usable", "false",
+                         msg + " (sorting.unusable_bin is error)");
+      log_warn("fdk: " + msg + "; the volume records it");
+    }
     const auto idx = views_of_bin(args.phases, args.phase, p.count());
     if (idx.size() < 2)
       throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
+    // A bin of a full scan is a sparse full scan whatever gaps its own views leave:
+    // the full-turn decision (Parker weights or not) is the whole scan's.
+    double gap = 0;
+    whole_scan_full = full_turn(p.geometry.views, &gap);
+    whole_scan_note = std::string("whole scan ") + (whole_scan_full ? "a full turn" : "a short arc") +
+                      " (largest gap " + std::to_string(gap * 180 / M_PI) + " deg): " +
+                      (whole_scan_full ? "no short-scan weights for the bin" : "short-scan weights");
     p = p.subset(idx);
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
   }
@@ -94,6 +194,10 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   o.cutoff = s.get_double("fdk.cutoff");
   o.pad_factor = static_cast<int>(s.get_int("fdk.pad_factor"));
   o.short_scan = toggle("fdk.short_scan", s.get_string("fdk.short_scan"));
+  if (o.short_scan == recon::Toggle::Auto && whole_scan_full) {
+    o.short_scan = *whole_scan_full ? recon::Toggle::Off : recon::Toggle::On;
+    log_info("fdk: " + whole_scan_note);
+  }
   o.displaced_detector = toggle("fdk.displaced_detector", s.get_string("fdk.displaced_detector"));
   o.device_memory_limit_bytes = static_cast<std::uint64_t>(s.get_double("fdk.gpu_memory_limit_mb") * 1048576.0);
   o.device = ctx.device;
@@ -110,7 +214,8 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     o.device = Device::Cpu;
     r = recon::fdk(p, vol, o);
   }
-  write_volume(args.out, vol);
+  label.views = p.count();
+  write_volume(args.out, vol, to_tags(label));
   char buf[256];
   std::snprintf(buf, sizeof buf, "fdk: %s, %lld views -> %s on %s in %.2f s (filter %.2f s, backprojection %.2f s)", what.c_str(),
                 static_cast<long long>(p.count()), args.out.c_str(), to_string(r.device).c_str(), r.seconds_total,

@@ -6,11 +6,13 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <optional>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
 
 #include "commands.hpp"
+#include "ct4d/core/errors.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/ingest.hpp"
 #include "log.hpp"
@@ -27,6 +29,37 @@ void write_text(const fs::path& p, const std::string& s) {
   if (!f) throw InputError(p.string(), "output", p.string(), "write failed");
 }
 
+/// The patient's orientation: from the planning CT's Patient Position when it has one
+/// (a setting other than auto must agree), else the setting (auto: HFS, with a warning).
+struct Orientation {
+  PatientOrientation value = PatientOrientation::HFS;
+  std::string source, warning;
+};
+
+Orientation resolve_orientation(const std::string& setting, const std::optional<ingest::PlanningCt>& ct,
+                                const std::string& ct_file) {
+  Orientation o;
+  const std::string data = ct ? ct->report.identity.patient_position : std::string();
+  if (!data.empty()) {
+    if (data != "HFS" && data != "FFS" && data != "HFP" && data != "FFP")
+      throw InputError(ct_file, "Patient Position (0018,5100)", data, "ct4d reconstructs HFS, FFS, HFP and FFP only");
+    o.value = parse_orientation(data);
+    o.source = "planning CT Patient Position (0018,5100)";
+    if (setting != "auto" && setting != data)
+      throw ConfigError("ingest.orientation", setting,
+                        "disagrees with the planning CT's Patient Position (0018,5100) " + data + " (" + ct_file +
+                            "); set auto or " + data);
+  } else if (setting != "auto") {
+    o.value = parse_orientation(setting);
+    o.source = "setting ingest.orientation";
+  } else {
+    o.source = "assumed";
+    o.warning = "the acquisition records no patient orientation (no planning CT Patient Position): HFS assumed; set "
+                "ingest.orientation to state it";
+  }
+  return o;
+}
+
 }  // namespace
 
 static ingest::IngestOptions ingest_options_from(const Settings& s) {
@@ -39,7 +72,7 @@ static ingest::IngestOptions ingest_options_from(const Settings& s) {
   const double sat = s.get_double("ingest.saturation");
   o.intensity.saturation = sat > 0 ? sat : NAN;
   o.intensity.use_norm_chamber = s.get_bool("ingest.use_norm_chamber");
-  o.orientation = parse_orientation(s.get_string("ingest.orientation"));
+  if (s.get_string("ingest.orientation") != "auto") o.orientation = parse_orientation(s.get_string("ingest.orientation"));
   if (s.get_string("ingest.trace_sync") == "offset") o.trace_offset_s = s.get_double("ingest.trace_offset_s");
   o.require_trace = s.get_bool("ingest.require_trace");
   return o;
@@ -53,7 +86,7 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
   std::error_code ec;
   if (fs::exists(out, ec) && !args.force)
     throw InputError(out.string(), "--out", out.string(), "exists: give --force to replace it");
-  const ingest::IngestResult r = ingest::ingest_acquisition(args.acquisition, opt);
+  ingest::IngestResult r = ingest::ingest_acquisition(args.acquisition, opt);
   std::optional<ingest::PlanningCt> ct;
   std::vector<std::string> ct_files;
   std::string ct_dir;
@@ -72,6 +105,13 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
     co.mu_water_per_mm = ctx.settings.get_double("physics.mu_water_per_mm");
     ct = ingest::read_planning_ct(ct_files, co);
   }
+  const Orientation orient =
+      resolve_orientation(ctx.settings.get_string("ingest.orientation"), ct, ct_files.empty() ? "" : ct_files.front());
+  r.stack.geometry.orientation = orient.value;
+  if (!orient.warning.empty()) r.manifest.warnings.push_back(orient.warning);
+  if (ct && !ct->report.identity.complete())
+    r.manifest.warnings.push_back("the planning CT lacks Patient ID, Study Instance UID or Frame of Reference UID: "
+                                  "export needs them given");
 
   fs::path parent = out.has_parent_path() ? out.parent_path() : fs::path(".");
   fs::create_directories(parent, ec);
@@ -106,7 +146,8 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
                      {"spacing_u_mm", r.stack.geometry.detector.spacing_u_mm},
                      {"spacing_v_mm", r.stack.geometry.detector.spacing_v_mm}};
     s["binning"] = opt.intensity.binning;
-    s["orientation"] = to_string(opt.orientation);
+    s["orientation"] = to_string(orient.value);
+    s["orientation_source"] = orient.source;
     s["skipped_empty_frames"] = r.skipped_empty_frames;
     std::int64_t repaired = 0;
     for (const auto& c : r.corrections) repaired += c.repaired;
@@ -123,6 +164,22 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
                           {"tilt_rad", ct->report.tilt_rad},
                           {"warnings", ct->report.warnings},
                           {"unit", ct->unit}};
+    if (ct) {
+      const auto& id = ct->report.identity;
+      s["identity"] = {{"source", "planning CT series " + ct->report.series_uid},
+                       {"patient_name", id.patient_name},
+                       {"patient_id", id.patient_id},
+                       {"patient_birth_date", id.patient_birth_date},
+                       {"patient_sex", id.patient_sex},
+                       {"study_instance_uid", id.study_instance_uid},
+                       {"study_id", id.study_id},
+                       {"study_date", id.study_date},
+                       {"study_time", id.study_time},
+                       {"accession_number", id.accession_number},
+                       {"study_description", id.study_description},
+                       {"frame_of_reference_uid", id.frame_of_reference_uid},
+                       {"patient_position", id.patient_position}};
+    }
     s["outputs"] = {"projections.mha", "geometry.xml", "views.csv"};
     if (r.trace) s["outputs"].push_back("trace.csv");
     if (ct) s["outputs"].push_back("planning_ct.mha");

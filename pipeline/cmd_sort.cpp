@@ -212,8 +212,8 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   sorting::BinOptions bo;
   bo.bins = static_cast<int>(st.get_int("sorting.bins"));
   bo.mode = st.get_string("sorting.mode") == "amplitude" ? sorting::BinMode::kAmplitude : sorting::BinMode::kPhase;
-  bo.phase_method =
-      st.get_string("sorting.phase_method") == "local" ? sorting::PhaseMethod::kLocal : sorting::PhaseMethod::kLinear;
+  bo.phase_method = sorting::resolve_phase_method(st.get_string("sorting.phase_method"), !model.device_phase.empty(),
+                                                 "sorting.phase_method");
   bo.exclude_irregular = st.get_bool("sorting.exclude_irregular");
   bo.exclude_extrapolated = st.get_bool("sorting.exclude_extrapolated");
   bo.min_views_per_bin = static_cast<int>(st.get_int("sorting.min_views_per_bin"));
@@ -266,7 +266,9 @@ int run_sort(const Context& ctx, const SortArgs& args) {
     const auto cine_sig = sorting::cine_body_area_signal(images);
     const auto cine_model = sorting::find_extrema(cine_sig, eo, co);
     std::vector<std::vector<std::int64_t>> chosen_images;
-    const auto vols = sorting::cine_phase_volumes(images, cine_model, bo.bins, bo.phase_method, &chosen_images);
+    const sorting::PhaseMethod cine_method =
+        bo.phase_method == sorting::PhaseMethod::kDevice ? sorting::PhaseMethod::kLinear : bo.phase_method;
+    const auto vols = sorting::cine_phase_volumes(images, cine_model, bo.bins, cine_method, &chosen_images);
     std::ostringstream cs;
     cs << "bin,slice,z_mm,file,acquisition_time_s,phase\n";
     for (std::size_t b = 0; b < vols.size(); ++b) {
@@ -276,13 +278,14 @@ int run_sort(const Context& ctx, const SortArgs& args) {
       for (std::size_t k = 0; k < chosen_images[b].size(); ++k) {
         const auto& im = images[static_cast<std::size_t>(chosen_images[b][k])];
         cs << b << ',' << k << ',' << im.slice_location_mm << ',' << fs::path(im.file).filename().string() << ','
-           << im.acquisition_time_s << ',' << sorting::phase_at(cine_model, im.acquisition_time_s, bo.phase_method)
+           << im.acquisition_time_s << ',' << sorting::phase_at(cine_model, im.acquisition_time_s, cine_method)
            << '\n';
       }
     }
     write_text_atomic(out / "cine_phases.csv", cs.str());
     // The curve's samples as rows, so the plot shows their bins.
     sorting::BinOptions cbo = bo;
+    cbo.phase_method = cine_method;
     cbo.bin_policy = sorting::Policy::kIgnore;
     cbo.exclude_irregular = false;
     const auto cine_r = sorting::sort_views(cine_model, cine_sig.time_s, std::vector<double>(cine_sig.size(), 0.0),

@@ -75,16 +75,21 @@ int run_fdk(const Context& ctx, const FdkArgs& args);
 // --- export (export/) -------------------------------------------------------------------
 /// `ct4d export --out DIR PHASE.mha ...`: one DICOM CT series per phase volume (1/mm,
 /// converted to HU at physics.mu_water_per_mm), all in one study and one frame of
-/// reference; phase k of N is described as "CT <100k/N>%". The whole export is staged
-/// and renamed into place, so a planning system never sees half of it.
+/// reference. Each series is named from the volume's own label (its bin, "CT 30% FDK"
+/// for a per-phase FDK, "CT 30%" for a restored phase: see volume_label.hpp), never
+/// from the order of the files. Patient, study and frame of reference come from the
+/// labels (the ingested planning CT); without them export refuses unless all four
+/// identity options or --phantom are given. The whole export is staged and renamed into
+/// place, so a planning system never sees half of it.
 struct ExportArgs {
-  std::vector<std::string> phases;  ///< phase volumes in bin order
+  std::vector<std::string> phases;  ///< phase volumes, any order
   std::string prior;                ///< optional full-scan prior, exported as its own series
   std::string out;                  ///< output folder (must not exist)
-  std::string patient_id = "CT4D-PHANTOM";
-  std::string patient_name = "PHANTOM^CT4D";
-  std::string study_uid;            ///< empty: a new UID
-  std::string frame_of_reference_uid;  ///< empty: a new UID
+  std::string patient_id;           ///< must agree with the data; needed when the data has none
+  std::string patient_name;
+  std::string study_uid;
+  std::string frame_of_reference_uid;
+  bool phantom = false;             ///< no identity in the data: write the phantom's (CT4D-PHANTOM)
 };
 int run_export(const Context& ctx, const ExportArgs& args);
 

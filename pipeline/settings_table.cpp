@@ -27,7 +27,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "pixels at or above are saturated and repaired; 0 = no saturation check"},
       {"ingest.use_norm_chamber", T::Bool, "true", 1, kNoRange, "", "",
        "scale a configured or flood I0 by each view's norm chamber reading"},
-      {"ingest.orientation", T::String, "HFS", 1, kNoRange, "", "HFS|FFS|HFP|FFP", "patient orientation on the couch"},
+      {"ingest.orientation", T::String, "auto", 1, kNoRange, "", "auto|HFS|FFS|HFP|FFP",
+       "patient orientation on the couch; auto: the planning CT's Patient Position (HFS, with a warning, when the "
+       "acquisition has none); a value that disagrees with the data is an error"},
       {"ingest.trace_sync", T::String, "xray-window", 1, kNoRange, "", "xray-window|offset",
        "how the RPM clock is aligned with the projections: the ttlin x-ray window, or ingest.trace_offset_s"},
       {"ingest.trace_offset_s", T::Double, "0", -1e9, 1e9, "s",
@@ -40,8 +42,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"sorting.bins", T::Int, "10", 1, 100, "", "", "number of breathing bins (amplitude mode: even)"},
       {"sorting.mode", T::String, "phase", 1, kNoRange, "", "phase|amplitude",
        "bin by phase, or by amplitude with inhale and exhale kept apart"},
-      {"sorting.phase_method", T::String, "linear", 1, kNoRange, "", "linear|local",
-       "phase linear between end inhales, or piecewise linear through end exhale"},
+      {"sorting.phase_method", T::String, "auto", 1, kNoRange, "", "auto|device|linear|local",
+       "phase from the device's own phase column (RPM), linear between end inhales, or piecewise linear through end "
+       "exhale; auto: device when the signal that sorts has one, else linear"},
       {"sorting.rpm_inhale", T::String, "auto", 1, kNoRange, "", "auto|up|down",
        "which way the RPM amplitude goes on inhale; auto reads it from the RPM's own phase column"},
       {"sorting.sync_tolerance_s", T::Double, "1", 0, 1e6, "s", "",
@@ -68,6 +71,8 @@ const std::vector<SettingSpec>& setting_specs() {
        "a bin whose largest angular gap exceeds this cannot support a reconstruction"},
       {"sorting.bin_policy", T::String, "warn", 1, kNoRange, "", "warn|error|ignore",
        "what a bin that cannot support a reconstruction is"},
+      {"sorting.unusable_bin", T::String, "warn", 1, kNoRange, "", "warn|error",
+       "what fdk, restore and export do with a bin that sorting marked not usable: warn, or refuse it"},
       {"sorting.body_region", T::String, "rows", 1, kNoRange, "", "rows|outline|lung|auto",
        "body-area signal: attenuation per detector row (sees the diaphragm at every angle), pixels inside "
        "the body outline, the lung pixels inside it, or the best of the three"},

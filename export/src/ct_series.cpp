@@ -132,15 +132,16 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
       put(ds_, DCM_AcquisitionDate, opt_.study_date, path);
       put(ds_, DCM_AcquisitionTime, tm_string(times[static_cast<std::size_t>(k)]), path);
     }
-    put(ds_, DCM_AccessionNumber, "", path);
+    put(ds_, DCM_AccessionNumber, opt_.accession_number, path);
+    if (!opt_.study_description.empty()) put(ds_, DCM_StudyDescription, opt_.study_description, path);
     put(ds_, DCM_Modality, "CT", path);
     put(ds_, DCM_Manufacturer, opt_.manufacturer, path);
     put(ds_, DCM_ReferringPhysicianName, "", path);
     if (!opt_.series_description.empty()) put(ds_, DCM_SeriesDescription, opt_.series_description, path);
     put(ds_, DCM_PatientName, opt_.patient_name, path);
     put(ds_, DCM_PatientID, opt_.patient_id, path);
-    put(ds_, DCM_PatientBirthDate, "", path);
-    put(ds_, DCM_PatientSex, "O", path);
+    put(ds_, DCM_PatientBirthDate, opt_.patient_birth_date, path);
+    put(ds_, DCM_PatientSex, opt_.patient_sex, path);
     put(ds_, DCM_BodyPartExamined, opt_.body_part_examined, path);
     put(ds_, DCM_SliceThickness, ds(thickness), path);
     put(ds_, DCM_KVP, ds(opt_.kvp), path);
@@ -209,19 +210,26 @@ CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, con
   return w.commit();
 }
 
-std::vector<CtSeriesResult> write_phase_series(const std::vector<Volume>& hu, const std::string& out_root,
+std::vector<CtSeriesResult> write_phase_series(const std::vector<PhaseSeries>& phases, const std::string& out_root,
                                                const CtSeriesOptions& base) {
-  if (hu.empty()) throw InvalidArgument("write_phase_series: no phases");
+  if (phases.empty()) throw InvalidArgument("write_phase_series: no phases");
+  std::vector<bool> seen(100, false);
+  for (const auto& p : phases) {
+    if (!p.hu) throw InvalidArgument("write_phase_series: a phase without a volume");
+    if (p.bin < 0 || p.bin > 99) throw InvalidArgument("write_phase_series: bin " + std::to_string(p.bin) + " is not 0..99");
+    if (seen[static_cast<std::size_t>(p.bin)])
+      throw InvalidArgument("write_phase_series: two volumes of bin " + std::to_string(p.bin));
+    seen[static_cast<std::size_t>(p.bin)] = true;
+  }
   std::vector<CtSeriesResult> out;
-  const int n = static_cast<int>(hu.size());
-  for (int k = 0; k < n; ++k) {
+  for (const auto& p : phases) {
     CtSeriesOptions o = base;
     o.series_instance_uid.clear();
-    o.series_number = base.series_number + k;
-    o.series_description = "CT " + std::to_string(100 * k / n) + "%";
+    o.series_number = base.series_number + p.bin;
+    o.series_description = p.description;
     char name[32];
-    std::snprintf(name, sizeof name, "phase_%02d", k);
-    out.push_back(write_ct_series(hu[static_cast<std::size_t>(k)], (fs::path(out_root) / name).string(), o));
+    std::snprintf(name, sizeof name, "phase_%02d", p.bin);
+    out.push_back(write_ct_series(*p.hu, (fs::path(out_root) / name).string(), o));
   }
   return out;
 }

@@ -96,19 +96,32 @@ with tempfile.TemporaryDirectory() as d:
 
     # Export, then read back with pydicom and dciodvfy.
     out = os.path.join(d, "dicom")
-    run("export", "--out", out, "--prior", prior, phase, phase)
+    run("export", "--out", out, "--prior", prior, phase)
     check(not glob.glob(os.path.join(d, ".part*")), "no staging folder left behind")
     series = sorted(glob.glob(os.path.join(out, "*", "")))
-    check(len(series) == 3, f"3 series written ({len(series)})")
-    files = sorted(glob.glob(os.path.join(out, "phase_00", "*.dcm")))
-    check(len(files) == 48, f"48 slices in phase_00 ({len(files)})")
+    check(len(series) == 2, f"2 series written ({len(series)})")
+    files = sorted(glob.glob(os.path.join(out, f"phase_{k:02d}", "*.dcm")))
+    check(len(files) == 48, f"48 slices in phase_{k:02d} ({len(files)})")
     ds = [pydicom.dcmread(f) for f in files]
+    label = f"CT {100 * k // summary['bins']}% FDK"
     for x in ds[:1]:
         check(x.SOPClassUID == "1.2.840.10008.5.1.4.1.1.2", "CT Image Storage")
-        check(x.SeriesDescription == "CT 0%", f"phase 0 described as 'CT 0%' ({x.SeriesDescription})")
+        check(x.SeriesDescription == label, f"bin {k} exported alone is described as '{label}' ({x.SeriesDescription})")
     prior_ds = pydicom.dcmread(sorted(glob.glob(os.path.join(out, "prior", "*.dcm")))[0])
     check(prior_ds.FrameOfReferenceUID == ds[0].FrameOfReferenceUID, "one frame of reference")
     check(prior_ds.StudyInstanceUID == ds[0].StudyInstanceUID, "one study")
+    # Patient, study and frame of reference are the planning CT's, carried by ingest.
+    plan = pydicom.dcmread(sorted(glob.glob(os.path.join(acq, "planning_ct", "*.dcm")))[0])
+    check(ds[0].PatientID == plan.PatientID, f"the planning CT's patient ({ds[0].PatientID})")
+    check(ds[0].StudyInstanceUID == plan.StudyInstanceUID, "the planning CT's study")
+    check(ds[0].FrameOfReferenceUID == plan.FrameOfReferenceUID, "the planning CT's frame of reference")
+    check(ds[0].PatientPosition == plan.PatientPosition, f"the planning CT's patient position ({ds[0].PatientPosition})")
+    manifest = json.load(open(os.path.join(ing, "manifest.json")))["ingest"]
+    check(manifest["orientation_source"].startswith("planning CT"), "orientation from the planning CT")
+    r = subprocess.run([CT4D, "--set", "ingest.orientation=FFS", "ingest", acq, "--out", os.path.join(d, "ffs")],
+                       capture_output=True, text=True)
+    check(r.returncode == 2 and "ingest.orientation" in r.stderr,
+          f"a setting that contradicts the planning CT's Patient Position is an error ({r.returncode})")
     z = sorted(float(x.ImagePositionPatient[2]) for x in ds)
     check(np.allclose(np.diff(z), 4.0, atol=1e-3), "slices 4 mm apart")
     hu = np.stack([x.pixel_array * float(x.RescaleSlope) + float(x.RescaleIntercept) for x in

@@ -128,25 +128,62 @@ TEST(ExportCtSeries, PhaseSeriesShareStudyAndFrameOfReference) {
   o.frame_of_reference_uid = exporter::new_uid();
   o.series_number = 100;
   const fs::path dir = test::fresh_temp("ct4d_export_test", "phases");
-  const std::vector<Volume> phases(4, test_volume());
+  const Volume v = test_volume();
+  // The bins come with the volumes, in any order: never from their position.
+  const std::vector<int> bins = {5, 0, 7, 2};
+  std::vector<exporter::PhaseSeries> phases;
+  for (int b : bins) phases.push_back({&v, b, "CT " + std::to_string(10 * b) + "% FDK"});
   const auto r = exporter::write_phase_series(phases, dir.string(), o);
   ASSERT_EQ(r.size(), 4u);
   std::set<std::string> series;
-  for (int k = 0; k < 4; ++k) {
-    series.insert(r[static_cast<std::size_t>(k)].series_instance_uid);
+  for (std::size_t k = 0; k < bins.size(); ++k) {
+    const int b = bins[k];
+    series.insert(r[k].series_instance_uid);
     DcmFileFormat ff;
-    ASSERT_TRUE(ff.loadFile(r[static_cast<std::size_t>(k)].files[0].c_str()).good());
+    ASSERT_TRUE(ff.loadFile(r[k].files[0].c_str()).good());
     OFString desc, study, fr, num;
     ff.getDataset()->findAndGetOFString(DCM_SeriesDescription, desc);
     ff.getDataset()->findAndGetOFString(DCM_StudyInstanceUID, study);
     ff.getDataset()->findAndGetOFString(DCM_FrameOfReferenceUID, fr);
     ff.getDataset()->findAndGetOFString(DCM_SeriesNumber, num);
-    EXPECT_EQ(std::string(desc.c_str()), "CT " + std::to_string(25 * k) + "%");
+    EXPECT_EQ(std::string(desc.c_str()), "CT " + std::to_string(10 * b) + "% FDK");
     EXPECT_EQ(std::string(study.c_str()), o.study_instance_uid);
     EXPECT_EQ(std::string(fr.c_str()), o.frame_of_reference_uid);
-    EXPECT_EQ(std::string(num.c_str()), std::to_string(100 + k));
-    EXPECT_TRUE(fs::exists(dir / ("phase_0" + std::to_string(k))));
+    EXPECT_EQ(std::string(num.c_str()), std::to_string(100 + b));
+    EXPECT_EQ(fs::path(r[k].dir).filename().string(), "phase_0" + std::to_string(b));
   }
   EXPECT_EQ(series.size(), 4u);
+  const fs::path dup = test::fresh_temp("ct4d_export_test", "dup");
+  EXPECT_THROW(exporter::write_phase_series({{&v, 3, "CT 30%"}, {&v, 3, "CT 30%"}}, dup.string(), o), InvalidArgument);
+  EXPECT_FALSE(fs::exists(dup / "phase_03"));
+  fs::remove_all(dir);
+  fs::remove_all(dup);
+}
+
+TEST(ExportCtSeries, PatientAndStudyFromTheOptions) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  o.patient_name = "DOE^JANE";
+  o.patient_id = "12345";
+  o.patient_birth_date = "19600101";
+  o.patient_sex = "F";
+  o.accession_number = "A77";
+  o.patient_position = "FFS";
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "identity");
+  const auto r = exporter::write_ct_series(test_volume(), (dir / "s").string(), o);
+  DcmFileFormat ff;
+  ASSERT_TRUE(ff.loadFile(r.files[0].c_str()).good());
+  auto str = [&](const DcmTagKey& t) {
+    OFString x;
+    ff.getDataset()->findAndGetOFString(t, x);
+    return std::string(x.c_str());
+  };
+  EXPECT_EQ(str(DCM_PatientName), "DOE^JANE");
+  EXPECT_EQ(str(DCM_PatientID), "12345");
+  EXPECT_EQ(str(DCM_PatientBirthDate), "19600101");
+  EXPECT_EQ(str(DCM_PatientSex), "F");
+  EXPECT_EQ(str(DCM_AccessionNumber), "A77");
+  EXPECT_EQ(str(DCM_PatientPosition), "FFS");
   fs::remove_all(dir);
 }

@@ -25,6 +25,10 @@ struct CtSeriesOptions {
   std::string series_instance_uid;       ///< empty: a new UID
   std::string patient_name = "PHANTOM^CT4D";
   std::string patient_id = "CT4D-PHANTOM";
+  std::string patient_birth_date;        ///< YYYYMMDD; empty: unknown
+  std::string patient_sex = "O";         ///< M, F, O; empty: unknown
+  std::string accession_number;
+  std::string study_description;         ///< empty: none
   std::string study_id = "1";
   std::string study_date = "20260101";   ///< YYYYMMDD
   std::string study_time = "100000";     ///< HHMMSS
@@ -82,11 +86,19 @@ class CtSeriesWriter {
 /// One volume in HU as one CT series in `out_dir` (see CtSeriesWriter).
 CtSeriesResult write_ct_series(const Volume& hu, const std::string& out_dir, const CtSeriesOptions& opt);
 
-/// A 4D CT: one series per breathing phase (hu[k] is phase k of N), all in the study
-/// and frame of reference of `base`, each in out_root/phase_NN with SeriesDescription
-/// "CT P%" (P = 100 k / N, rounded down), a new Series Instance UID and series number
-/// base.series_number + k. Each series appears complete or not at all.
-std::vector<CtSeriesResult> write_phase_series(const std::vector<Volume>& hu, const std::string& out_root,
+/// One phase of a 4D CT: its volume in HU, the breathing bin sorting gave it and the
+/// Series Description that says what it is ("CT 30%", "CT 30% FDK").
+struct PhaseSeries {
+  const Volume* hu = nullptr;
+  int bin = -1;              ///< 0..99, from the data (the volume's label), never from an order
+  std::string description;
+};
+
+/// A 4D CT: one series per phase, all in the study and frame of reference of `base`,
+/// each in out_root/phase_NN (NN = its bin) with its description, a new Series Instance
+/// UID and series number base.series_number + bin. Two phases of one bin are an
+/// InvalidArgument. Each series appears complete or not at all.
+std::vector<CtSeriesResult> write_phase_series(const std::vector<PhaseSeries>& phases, const std::string& out_root,
                                                const CtSeriesOptions& base);
 
 }  // namespace ct4d::exporter

@@ -1,0 +1,227 @@
+// `ct4d export` names each series from the volume's own label and takes patient, study
+// and frame of reference from the data (the ingested planning CT), as a user runs it.
+#include <gtest/gtest.h>
+
+#include <dcmtk/config/osconfig.h>
+#include <dcmtk/dcmdata/dcdeftag.h>
+#include <dcmtk/dcmdata/dcfilefo.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <nlohmann/json.hpp>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/image_io.hpp"
+#include "volume_label.hpp"
+
+using namespace ct4d;
+using namespace ct4d::pipeline;
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Result {
+  int code;
+  std::string out;
+};
+
+Result run(const std::string& args) {
+  const std::string cmd = std::string(CT4D_BIN) + " --device cpu " + args + " 2>&1";
+  Result r{0, ""};
+  FILE* p = popen(cmd.c_str(), "r");
+  std::array<char, 4096> buf;
+  while (p && fgets(buf.data(), buf.size(), p)) r.out += buf.data();
+  const int st = pclose(p);
+  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  return r;
+}
+
+fs::path fresh(const std::string& name) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_export_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  return d;
+}
+
+VolumeLabel patient_label(const std::string& kind, int bin) {
+  VolumeLabel l;
+  l.kind = kind;
+  l.bin = bin;
+  l.bins = kind == "prior" ? 0 : 10;
+  l.mode = kind == "prior" ? "" : "phase";
+  l.signal = "rpm";
+  l.orientation = "FFS";
+  l.orientation_source = "planning CT Patient Position (0018,5100)";
+  l.identity.patient_id = "PID-7";
+  l.identity.patient_name = "DOE^JANE";
+  l.identity.study_instance_uid = "1.2.826.0.1.3680043.2.1125.77.1";
+  l.identity.frame_of_reference_uid = "1.2.826.0.1.3680043.2.1125.77.2";
+  l.identity.study_date = "20260102";
+  return l;
+}
+
+std::string write(const fs::path& dir, const std::string& name, const VolumeLabel& l) {
+  Volume v = Volume::centred(8, 6, 3, {2, 2, 3}, {0, 0, 0}, 0.0195f);
+  const std::string p = (dir / name).string();
+  write_volume(p, v, to_tags(l));
+  return p;
+}
+
+std::string tag(const fs::path& series_dir, const DcmTagKey& t) {
+  for (const auto& e : fs::directory_iterator(series_dir)) {
+    DcmFileFormat ff;
+    EXPECT_TRUE(ff.loadFile(e.path().string().c_str()).good());
+    OFString s;
+    ff.getDataset()->findAndGetOFStringArray(t, s);
+    return s.c_str();
+  }
+  return "(no file)";
+}
+
+}  // namespace
+
+TEST(CliExport, LabelsComeFromTheVolumesNotTheirOrder) {
+  const fs::path d = fresh("labels");
+  // Given in the order 5, 7, 2: bin 7 restored, the others per-phase FDKs.
+  const std::string p5 = write(d, "a.mha", patient_label("fdk", 5));
+  const std::string p7 = write(d, "b.mha", patient_label("restored", 7));
+  const std::string p2 = write(d, "c.mha", patient_label("fdk", 2));
+  const std::string prior = write(d, "prior.mha", patient_label("prior", -1));
+  const Result r = run("export --out " + (d / "dicom").string() + " --prior " + prior + " " + p5 + " " + p7 + " " + p2);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(tag(d / "dicom" / "phase_05", DCM_SeriesDescription), "CT 50% FDK");
+  EXPECT_EQ(tag(d / "dicom" / "phase_07", DCM_SeriesDescription), "CT 70%");
+  EXPECT_EQ(tag(d / "dicom" / "phase_02", DCM_SeriesDescription), "CT 20% FDK");
+  EXPECT_FALSE(fs::exists(d / "dicom" / "phase_00"));
+  for (const char* s : {"phase_05", "phase_07", "phase_02", "prior"}) {
+    const fs::path sd = d / "dicom" / s;
+    EXPECT_EQ(tag(sd, DCM_PatientID), "PID-7") << s;
+    EXPECT_EQ(tag(sd, DCM_PatientName), "DOE^JANE") << s;
+    EXPECT_EQ(tag(sd, DCM_StudyInstanceUID), "1.2.826.0.1.3680043.2.1125.77.1") << s;
+    EXPECT_EQ(tag(sd, DCM_FrameOfReferenceUID), "1.2.826.0.1.3680043.2.1125.77.2") << s;
+    EXPECT_EQ(tag(sd, DCM_PatientPosition), "FFS") << s;
+    EXPECT_EQ(tag(sd, DCM_StudyDate), "20260102") << s;
+  }
+  const auto j = nlohmann::json::parse(std::ifstream(d / "dicom" / "export.json"));
+  EXPECT_EQ(j["series"][0]["bin"], 5);
+  EXPECT_EQ(j["series"][0]["kind"], "fdk");
+  // Exporting one phase alone keeps its label.
+  const Result one = run("export --out " + (d / "one").string() + " " + p7);
+  ASSERT_EQ(one.code, 0) << one.out;
+  EXPECT_EQ(tag(d / "one" / "phase_07", DCM_SeriesDescription), "CT 70%");
+  fs::remove_all(d);
+}
+
+TEST(CliExport, RefusesVolumesWithoutALabelOrWithOneBinTwice) {
+  const fs::path d = fresh("nolabel");
+  const std::string plain = (d / "plain.mha").string();
+  write_volume(plain, Volume::centred(8, 6, 3, {2, 2, 3}));
+  Result r = run("export --out " + (d / "x").string() + " " + plain);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("ct4d_kind"), std::string::npos) << r.out;
+  const std::string a = write(d, "a.mha", patient_label("fdk", 3)), b = write(d, "b.mha", patient_label("restored", 3));
+  r = run("export --out " + (d / "x").string() + " " + a + " " + b);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("ct4d_bin"), std::string::npos) << r.out;
+  const std::string pr = write(d, "p.mha", patient_label("prior", -1));
+  r = run("export --out " + (d / "x").string() + " " + pr);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_FALSE(fs::exists(d / "x"));
+  fs::remove_all(d);
+}
+
+TEST(CliExport, NoIdentityNoExportOutsidePhantomMode) {
+  const fs::path d = fresh("identity");
+  VolumeLabel l = patient_label("fdk", 4);
+  l.identity = {};
+  l.orientation = "HFS";
+  const std::string p = write(d, "p.mha", l);
+  Result r = run("export --out " + (d / "x").string() + " " + p);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("no patient identity"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(d / "x"));
+  r = run("export --phantom --out " + (d / "ph").string() + " " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(tag(d / "ph" / "phase_04", DCM_PatientID), "CT4D-PHANTOM");
+  r = run("export --out " + (d / "given").string() +
+          " --patient-id P1 --patient-name A^B --study-uid 1.2.3.4 --frame-of-reference-uid 1.2.3.5 " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(tag(d / "given" / "phase_04", DCM_PatientID), "P1");
+  EXPECT_EQ(tag(d / "given" / "phase_04", DCM_FrameOfReferenceUID), "1.2.3.5");
+  // Options that contradict the data are an error, not an override.
+  const std::string q = write(d, "q.mha", patient_label("fdk", 4));
+  r = run("export --out " + (d / "y").string() + " --patient-id SOMEONE-ELSE " + q);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("--patient-id"), std::string::npos) << r.out;
+  // Two patients in one export.
+  VolumeLabel other = patient_label("fdk", 5);
+  other.identity.patient_id = "PID-8";
+  r = run("export --out " + (d / "z").string() + " " + q + " " + write(d, "o.mha", other));
+  EXPECT_EQ(r.code, 3) << r.out;
+  fs::remove_all(d);
+}
+
+TEST(CliExport, OrientationFromTheDataAndASettingThatDisagreesIsAnError) {
+  const fs::path d = fresh("orient");
+  const std::string p = write(d, "p.mha", patient_label("fdk", 1));  // FFS
+  Result r = run("--set ingest.orientation=HFS export --out " + (d / "x").string() + " " + p);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("ingest.orientation"), std::string::npos) << r.out;
+  r = run("--set ingest.orientation=FFS export --out " + (d / "y").string() + " " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(tag(d / "y" / "phase_01", DCM_PatientPosition), "FFS");
+  fs::remove_all(d);
+}
+
+TEST(CliExport, ANotUsableBinWarnsOrIsRefused) {
+  const fs::path d = fresh("unusable");
+  VolumeLabel l = patient_label("fdk", 6);
+  l.bin_usable = false;
+  l.bin_problem = "largest gap 63 deg > 40 deg";
+  const std::string p = write(d, "p.mha", l);
+  Result r = run("export --out " + (d / "x").string() + " " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("NOT USABLE"), std::string::npos) << r.out;
+  const auto j = nlohmann::json::parse(std::ifstream(d / "x" / "export.json"));
+  ASSERT_EQ(j["warnings"].size(), 1u);
+  EXPECT_NE(j["warnings"][0].get<std::string>().find("largest gap 63 deg"), std::string::npos);
+  EXPECT_EQ(j["series"][0]["bin_usable"], false);
+  r = run("--set sorting.unusable_bin=error export --out " + (d / "y").string() + " " + p);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_FALSE(fs::exists(d / "y"));
+  fs::remove_all(d);
+}
+
+TEST(VolumeLabel, TagsRoundTripAndDescriptions) {
+  VolumeLabel l = patient_label("fdk", 3);
+  l.bin_usable = false;
+  l.bin_problem = "9 views < 10";
+  l.views = 41;
+  const VolumeLabel b = label_from_tags(to_tags(l), "x");
+  EXPECT_EQ(b.kind, "fdk");
+  EXPECT_EQ(b.bin, 3);
+  EXPECT_EQ(b.bins, 10);
+  EXPECT_FALSE(b.bin_usable);
+  EXPECT_EQ(b.bin_problem, "9 views < 10");
+  EXPECT_EQ(b.views, 41);
+  EXPECT_EQ(b.identity.patient_id, "PID-7");
+  EXPECT_EQ(b.orientation, "FFS");
+  EXPECT_EQ(phase_series_description(b), "CT 30% FDK");
+  l.kind = "restored";
+  EXPECT_EQ(phase_series_description(l), "CT 30%");
+  l.mode = "amplitude";
+  l.bin = 0;
+  EXPECT_EQ(phase_series_description(l), "CT EX 80-100%");
+  l.bin = 5;
+  EXPECT_EQ(phase_series_description(l), "CT IN 0-20%");
+  auto t = to_tags(l);
+  t["ct4d_kind"] = "planning";
+  EXPECT_THROW(label_from_tags(t, "x"), InputError);
+  t["ct4d_kind"] = "fdk";
+  t["ct4d_bin"] = "10";
+  EXPECT_THROW(label_from_tags(t, "x"), InputError);
+}

@@ -1,0 +1,137 @@
+// `ct4d fdk` records what it reconstructed in the volume (kind, bin, sorting's verdict,
+// orientation and patient from the ingest), and takes the full-turn decision for a bin
+// from the whole scan; run as a user runs it, on the tiny phantom.
+#include <gtest/gtest.h>
+
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "ct4d/image_io.hpp"
+#include "volume_label.hpp"
+
+using namespace ct4d;
+using namespace ct4d::pipeline;
+namespace fs = std::filesystem;
+
+namespace {
+
+struct Result {
+  int code;
+  std::string out;
+};
+
+Result run(const std::string& args) {
+  const std::string cmd = std::string(CT4D_BIN) + " --device cpu --set fdk.size_xy=24 --set fdk.size_z=8 "
+                          "--set fdk.spacing_xy_mm=10 --set fdk.spacing_z_mm=10 " + args + " 2>&1";
+  Result r{0, ""};
+  FILE* p = popen(cmd.c_str(), "r");
+  std::array<char, 4096> buf;
+  while (p && fgets(buf.data(), buf.size(), p)) r.out += buf.data();
+  const int st = pclose(p);
+  r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+  return r;
+}
+
+class CliFdk : public ::testing::Test {
+ protected:
+  static fs::path dir_;
+  static std::vector<double> angles_;
+  static void SetUpTestSuite() {
+    dir_ = fs::temp_directory_path() / ("ct4d_cli_fdk_" + std::to_string(::getpid()));
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    Result r = run("phantom --preset tiny --out " + (dir_ / "acq").string());
+    ASSERT_EQ(r.code, 0) << r.out;
+    r = run("ingest " + (dir_ / "acq").string() + " --out " + (dir_ / "ing").string());
+    ASSERT_EQ(r.code, 0) << r.out;
+    std::ifstream v(dir_ / "ing" / "views.csv");
+    std::string line;
+    std::getline(v, line);
+    while (std::getline(v, line)) {
+      std::stringstream ss(line);
+      std::string c;
+      std::vector<std::string> cols;
+      while (std::getline(ss, c, ',')) cols.push_back(c);
+      angles_.push_back(std::stod(cols[2]));
+    }
+  }
+  static void TearDownTestSuite() { fs::remove_all(dir_); }
+
+  /// A hand-made sorting of two bins: bin 0 every view outside [a0, a0 + 60) degrees,
+  /// bin 1 the rest; sort.json marks bin 0 `usable`.
+  static std::string sorting(const std::string& name, bool usable) {
+    const fs::path d = dir_ / name;
+    fs::create_directories(d);
+    std::ofstream p(d / "phases.csv");
+    p << "index,time_s,angle_deg,signal,phase,amplitude,bin,flags\n";
+    const double a0 = angles_.front() + 100;
+    for (std::size_t i = 0; i < angles_.size(); ++i) {
+      const double rel = std::fmod(angles_[i] - a0 + 720.0, 360.0);
+      p << i << ",0," << angles_[i] << ",0,0,0," << (rel < 60 ? 1 : 0) << ",0\n";
+    }
+    std::ofstream j(d / "sort.json");
+    j << "{\"signal\": \"rpm\", \"bins\": 2, \"mode\": \"phase\", \"bin_reports\": [{\"bin\": 0, \"usable\": "
+      << (usable ? "true" : "false") << ", \"problem\": \"largest angular gap 60.0 deg > 40.0 deg\"}, {\"bin\": 1, "
+      << "\"usable\": true, \"problem\": \"\"}]}\n";
+    return (d / "phases.csv").string();
+  }
+};
+fs::path CliFdk::dir_;
+std::vector<double> CliFdk::angles_;
+
+}  // namespace
+
+TEST_F(CliFdk, ThePriorCarriesOrientationAndPatientFromTheIngest) {
+  const std::string out = (dir_ / "prior.mha").string();
+  const Result r = run("fdk " + (dir_ / "ing").string() + " --out " + out);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const VolumeLabel l = label_from_tags(read_image_tags(out), out);
+  EXPECT_EQ(l.kind, "prior");
+  EXPECT_EQ(l.orientation, "HFS");
+  EXPECT_NE(l.orientation_source.find("planning CT"), std::string::npos) << l.orientation_source;
+  EXPECT_EQ(l.identity.patient_id, "CT4D-PHANTOM");
+  EXPECT_FALSE(l.identity.study_instance_uid.empty());
+  EXPECT_FALSE(l.identity.frame_of_reference_uid.empty());
+  // A setting that contradicts the ingested orientation is an error.
+  const Result e = run("--set ingest.orientation=FFS fdk " + (dir_ / "ing").string() + " --out " + (dir_ / "x.mha").string());
+  EXPECT_EQ(e.code, 2) << e.out;
+  EXPECT_NE(e.out.find("ingest.orientation"), std::string::npos) << e.out;
+  EXPECT_FALSE(fs::exists(dir_ / "x.mha"));
+}
+
+TEST_F(CliFdk, ABinOfAFullScanGetsNoShortScanWeightsAndCarriesItsLabel) {
+  const std::string phases = sorting("gap", false);
+  const std::string out = (dir_ / "bin0.mha").string();
+  const Result r = run("fdk " + (dir_ / "ing").string() + " --phases " + phases + " --phase 0 --out " + out);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(r.out.find("short scan over"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("whole scan a full turn"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("NOT USABLE"), std::string::npos) << r.out;
+  const VolumeLabel l = label_from_tags(read_image_tags(out), out);
+  EXPECT_EQ(l.kind, "fdk");
+  EXPECT_EQ(l.bin, 0);
+  EXPECT_EQ(l.bins, 2);
+  EXPECT_EQ(l.signal, "rpm");
+  EXPECT_FALSE(l.bin_usable);
+  EXPECT_NE(l.bin_problem.find("60.0 deg"), std::string::npos);
+  EXPECT_EQ(l.identity.patient_id, "CT4D-PHANTOM");
+  EXPECT_EQ(phase_series_description(l), "CT 0% FDK");
+  // The setting that turns a not usable bin into an error.
+  const Result e = run("--set sorting.unusable_bin=error fdk " + (dir_ / "ing").string() + " --phases " + phases +
+                       " --phase 0 --out " + (dir_ / "bin0_err.mha").string());
+  EXPECT_EQ(e.code, 3) << e.out;
+  EXPECT_FALSE(fs::exists(dir_ / "bin0_err.mha"));
+  // A usable bin says nothing of it; a bin the sorting does not have is refused.
+  const std::string ok = sorting("ok", true);
+  const Result u = run("fdk " + (dir_ / "ing").string() + " --phases " + ok + " --phase 0 --out " + (dir_ / "u.mha").string());
+  ASSERT_EQ(u.code, 0) << u.out;
+  EXPECT_EQ(u.out.find("NOT USABLE"), std::string::npos) << u.out;
+  const Result b = run("fdk " + (dir_ / "ing").string() + " --phases " + ok + " --phase 2 --out " + (dir_ / "b.mha").string());
+  EXPECT_EQ(b.code, 2) << b.out;
+}
