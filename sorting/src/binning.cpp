@@ -118,16 +118,26 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
     const double dv = detail::interp(tt, vv, row.time_s);
     row.amplitude =
         std::isfinite(dv) ? std::clamp((dv - m.level_valley) / (m.level_peak - m.level_valley), 0.0, 1.0) : kNaN;
-    row.flags = view_flags.empty() ? 0u : view_flags[i];
+    const std::uint32_t device = view_flags.empty() ? 0u : view_flags[i];
+    row.flags = device;
     const int c = cycle_at(m, row.time_s);
     if (c >= 0) row.flags |= m.cycles[c].flags;
     if (extra) row.flags |= kSignalExtrapolated;
-    bool excluded = false;
+    bool excluded = false, beyond = false;
     if (!std::isfinite(row.phase) || !std::isfinite(row.amplitude)) {
       row.flags |= kSignalGap;
       excluded = true;
     }
-    if (opt.exclude_irregular && (row.flags & (kSignalIrregular | kSignalTrackingLost | kSignalGap))) excluded = true;
+    // A deep breath keeps the views a normal breath also reaches.
+    if (c >= 0 && m.cycles[c].kind == Cycle::kDeep && std::isfinite(dv) &&
+        (dv - m.level_valley) / (m.level_peak - m.level_valley) > 1.0 + opt.deep_margin) {
+      row.flags |= kSignalIrregular;
+      beyond = true;
+    }
+    // The device's own irregular mark is noted; the cycle's figures decide.
+    const bool cycle_out = c >= 0 && (m.cycles[c].flags & kSignalIrregular) &&
+                           !(opt.phase_method == PhaseMethod::kDevice && m.cycles[c].timing_lost_only);
+    if (opt.exclude_irregular && ((device & (kSignalTrackingLost | kSignalGap)) || cycle_out || beyond)) excluded = true;
     if (opt.exclude_extrapolated && extra) excluded = true;
     int bin = -1;
     if (std::isfinite(row.phase) && std::isfinite(row.amplitude)) {
@@ -145,9 +155,10 @@ SortResult sort_views(const BreathingModel& m, const std::vector<double>& view_t
       if (bin < 0) {
         ++r.unphased_views;
       } else {
-        const char* why = (row.flags & kSignalTrackingLost) ? "tracking lost"
-                          : (opt.exclude_irregular && (row.flags & (kSignalIrregular | kSignalGap))) ? "irregular cycle"
-                                                                                                     : "extrapolated";
+        const char* why = (device & (kSignalTrackingLost | kSignalGap)) ? "tracking lost"
+                          : beyond                                        ? "deep breath beyond the normal range"
+                          : cycle_out                                     ? "irregular cycle"
+                                                                          : "extrapolated";
         would_be[static_cast<std::size_t>(bin)][why] += 1;
       }
       continue;

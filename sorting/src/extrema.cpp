@@ -334,37 +334,66 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
   }
   m.median_period_s = periods.size() >= 2 ? detail::median(periods) : period;
   m.median_amplitude = amps.empty() ? range : detail::median(amps);
-  for (auto& c : m.cycles) {
+  std::vector<bool> long_only(m.cycles.size(), false);
+  for (std::size_t ci = 0; ci < m.cycles.size(); ++ci) {
+    Cycle& c = m.cycles[ci];
     const double dev = std::abs(c.period_s() - m.median_period_s) / m.median_period_s;
     auto add = [&c](const std::string& r) { c.reason += (c.reason.empty() ? "" : "; ") + r; };
+    bool other = false, deep = false;
+    const bool too_long = dev > copt.max_period_deviation && c.period_s() > m.median_period_s;
     if (dev > copt.max_period_deviation) {
-      c.flags |= kSignalIrregular;
+      other |= !too_long;
       add("period " + std::to_string(c.period_s()) + " s vs median " + std::to_string(m.median_period_s));
     }
     if (!std::isfinite(c.valley_s)) {
-      c.flags |= kSignalIrregular;
+      other = true;
       add("no end exhale");
     } else if (m.median_amplitude > 0) {
       const double ar = c.amplitude / m.median_amplitude;
       const double ar_hi = (c.amplitude + 0.5 * c.peak_difference) / m.median_amplitude;
-      if (ar < copt.min_amplitude_ratio || ar_hi > copt.max_amplitude_ratio) {
-        c.flags |= kSignalIrregular;
-        add("amplitude ratio " + std::to_string(ar < copt.min_amplitude_ratio ? ar : ar_hi));
+      if (ar < copt.min_amplitude_ratio) {
+        other = true;
+        add("amplitude ratio " + std::to_string(ar));
+      } else if (ar_hi > copt.max_amplitude_ratio) {
+        deep = true;
+        add("deep breath: amplitude ratio " + std::to_string(ar_hi));
       }
     }
     if (!s.flags.empty()) {
-      std::size_t n = 0, bad = 0, lost = 0;
+      std::size_t n = 0, lost = 0, device_irregular = 0;
       for (std::size_t i = 0; i < s.size(); ++i)
         if (s.time_s[i] >= c.start_s && s.time_s[i] < c.end_s) {
           ++n;
-          if (s.flags[i] & (kSignalIrregular | kSignalTrackingLost | kSignalGap)) ++bad;
-          if (s.flags[i] & kSignalTrackingLost) ++lost;
+          if (s.flags[i] & (kSignalTrackingLost | kSignalGap)) ++lost;
+          if (s.flags[i] & kSignalIrregular) ++device_irregular;
         }
-      if (n > 0 && static_cast<double>(bad) / n > copt.max_invalid_fraction) {
-        c.flags |= kSignalIrregular;
+      // An extremum inside the loss: the cycle's timing went with it.
+      auto lost_at = [&](double t) {
+        const auto it = std::lower_bound(s.time_s.begin(), s.time_s.end(), t);
+        const std::size_t k = static_cast<std::size_t>(std::min<std::ptrdiff_t>(it - s.time_s.begin(), s.size() - 1));
+        for (std::size_t q = k > 2 ? k - 2 : 0; q < std::min(s.size(), k + 3); ++q)
+          if (s.flags[q] & (kSignalTrackingLost | kSignalGap)) return true;
+        return false;
+      };
+      const bool timing_lost = lost_at(c.start_s) || lost_at(c.end_s) || (std::isfinite(c.valley_s) && lost_at(c.valley_s));
+      if (n > 0 && lost > 0 && (timing_lost || static_cast<double>(lost) / n > 0.5)) {
+        c.timing_lost_only = !other && !deep && !too_long && static_cast<double>(lost) / n <= 0.5;
+        other = true;
         if (static_cast<double>(lost) / n > copt.max_invalid_fraction) c.flags |= kSignalTrackingLost;
-        add("device flags on " + std::to_string(bad) + "/" + std::to_string(n) + " samples");
+        add("tracking lost on " + std::to_string(lost) + "/" + std::to_string(n) + " samples" +
+            (timing_lost ? ", an end inhale or exhale among them" : ""));
+      } else if (lost > 0) {
+        add("tracking lost on " + std::to_string(lost) + "/" + std::to_string(n) + " samples (only those views dropped)");
       }
+      if (device_irregular > 0) add("device marks " + std::to_string(device_irregular) + "/" + std::to_string(n) + " samples irregular");
+    }
+    if (other) {
+      c.kind = Cycle::kIrregular;
+      c.flags |= kSignalIrregular;
+    } else if (deep) {
+      c.kind = Cycle::kDeep;
+    } else if (too_long) {
+      long_only[ci] = true;  // a pause, if the signal holds at end exhale (decided below)
     }
   }
   // Weak cycles: a swing that noise of the cycle's own samples (signal minus its
@@ -398,6 +427,32 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt,
   m.level_peak = pv.empty() ? detail::percentile(all_smooth, 0.95) : detail::median(pv);
   m.level_valley = vv.empty() ? detail::percentile(all_smooth, 0.05) : detail::median(vv);
   if (!(m.level_peak > m.level_valley)) m.level_peak = m.level_valley + 1e-12;
+  // Long cycles: an end-exhale pause when the time beyond the median is spent near end
+  // exhale; else irregular.
+  for (std::size_t ci = 0; ci < m.cycles.size(); ++ci) {
+    if (!long_only[ci]) continue;
+    Cycle& c = m.cycles[ci];
+    const double hs = c.start_s + m.exhale_fraction * m.median_period_s;
+    const double he = c.end_s - (1.0 - m.exhale_fraction) * m.median_period_s;
+    double sum = 0;
+    std::size_t n = 0;
+    for (std::size_t i = 0; i < m.time_s.size(); ++i)
+      if (m.time_s[i] >= hs && m.time_s[i] <= he && std::isfinite(m.detrended[i])) {
+        sum += (m.detrended[i] - m.level_valley) / (m.level_peak - m.level_valley);
+        ++n;
+      }
+    const double level = n > 0 ? sum / n : 1.0;
+    if (he > hs && level < copt.pause_level) {
+      c.kind = Cycle::kPause;
+      c.hold_start_s = hs;
+      c.hold_end_s = he;
+      c.reason += "; end-exhale pause of " + std::to_string(he - hs) + " s (held at end exhale, kept)";
+    } else {
+      c.kind = Cycle::kIrregular;
+      c.flags |= kSignalIrregular;
+      c.reason += "; not held at end exhale (mean level " + std::to_string(level) + ")";
+    }
+  }
   const double r = r_cnt > 0 ? r_num / r_cnt : 0.0;
   // Without a single full cycle (short cine segments) regularity is unknown: count it half.
   const double reg = m.cycles.empty() ? 0.5 : static_cast<double>(regular) / m.cycles.size();
@@ -496,11 +551,17 @@ double phase_at(const BreathingModel& m, double t, PhaseMethod method, bool* ext
   if (extrapolated) *extrapolated = false;
   const int g = segment_of(m, t);
   if (g < 0 || !std::isfinite(t)) return kNaN;
-  if (method == PhaseMethod::kDevice) {
-    if (m.device_phase.size() != m.time_s.size())
-      throw InvalidArgument("phase_at: device phase requested but the signal " + m.source + " has none");
-    return device_phase_at(m, t);
+  if (method == PhaseMethod::kDevice && m.device_phase.size() != m.time_s.size())
+    throw InvalidArgument("phase_at: device phase requested but the signal " + m.source + " has none");
+  for (const auto& c : m.cycles) {
+    if (c.kind != Cycle::kPause || t < c.start_s || t >= c.end_s) continue;
+    // The hold is end exhale; the breaths around it run at the median pace.
+    if (t >= c.hold_start_s && t <= c.hold_end_s) return detail::wrap01(m.exhale_fraction);
+    if (method == PhaseMethod::kDevice) break;
+    if (t < c.hold_start_s) return detail::wrap01((t - c.start_s) / m.median_period_s);
+    return detail::wrap01(1.0 - (c.end_s - t) / m.median_period_s);
   }
+  if (method == PhaseMethod::kDevice) return device_phase_at(m, t);
   double fp, lp;
   const auto a = anchors(m, g, method, &fp, &lp);
   if (a.empty() || !(m.median_period_s > 0)) return kNaN;

@@ -291,6 +291,15 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
       << ", \"disagreement_s\": " << num(sync->disagreement_s, "%.4f") << ", \"ok\": " << (sync->ok ? "true" : "false")
       << ", \"note\": " << jstr(sync->note) << "}";
   }
+  o << ",\n  \"irregular\": [";
+  bool first_irregular = true;
+  for (const auto& c : m.cycles) {
+    if (!c.flags && c.reason.empty()) continue;
+    o << (first_irregular ? "" : ", ") << "{\"start_s\": " << num(c.start_s, "%.3f") << ", \"end_s\": " << num(c.end_s, "%.3f")
+      << ", \"excluded\": " << (c.flags ? "true" : "false") << ", \"reason\": " << jstr(c.reason) << "}";
+    first_irregular = false;
+  }
+  o << "]";
   o << ",\n  \"correlations\": {";
   for (std::size_t i = 0; i < correlations.size(); ++i)
     o << (i ? ", " : "") << jstr(correlations[i].first) << ": " << num(correlations[i].second, "%.4f");

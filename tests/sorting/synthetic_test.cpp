@@ -83,18 +83,22 @@ TEST(SortingExtrema, NoiseDriftAndIrregularCycles) {
   const auto err_local = phase_error(s, m, PhaseMethod::kLocal);
   EXPECT_LT(err_local.median, 0.04);
   EXPECT_LT(err_local.p95, 0.12);
-  // The deep breath and the pause are flagged; most others are not.
+  // The deep breath and the pause are told apart (and kept: their views are data);
+  // few cycles are irregular.
   bool deep = false, pause = false;
   int flagged = 0;
   for (const auto& c : m.cycles) {
     if (c.flags) ++flagged;
-    if (c.flags && c.start_s <= 40.5 && c.end_s >= 39.5) deep = true;
-    if (c.flags && c.start_s <= 80.5 && c.end_s >= 79.5) pause = true;
+    if (c.kind == Cycle::kDeep && c.start_s <= 40.5 && c.end_s >= 39.5) deep = true;
+    if (c.kind == Cycle::kPause && c.start_s <= 80.5 && c.end_s >= 79.5) {
+      pause = true;
+      EXPECT_GT(c.hold_end_s - c.hold_start_s, 3.5);  // the 5 s pause, less the flanks' timing
+      EXPECT_EQ(c.flags, 0u);
+    }
   }
   EXPECT_TRUE(deep);
   EXPECT_TRUE(pause);
-  EXPECT_LE(flagged, 5);
-  EXPECT_LT(m.quality, 0.95);
+  EXPECT_LE(flagged, 3);
   EXPECT_GT(m.quality, 0.5);
 }
 
@@ -210,15 +214,19 @@ TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
   const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
   ASSERT_EQ(r.table.rows.size(), scan.t.size());
   ASSERT_EQ(r.bin_reports.size(), 10u);
-  EXPECT_GT(r.excluded_views, 20);  // the deep-breath cycle
-  EXPECT_LT(r.excluded_views, 120);
-  // Views of the deep breath are excluded and flagged.
-  for (const auto& row : r.table.rows)
-    if (std::abs(row.time_s - 30) < 0.3) {
-      EXPECT_EQ(row.bin, -1);
+  // Only the views of the deep breath above every normal end inhale are excluded.
+  EXPECT_GT(r.excluded_views, 3);
+  EXPECT_LT(r.excluded_views, 40);
+  for (const auto& row : r.table.rows) {
+    const int c = cycle_at(m, row.time_s);
+    if (row.bin < 0) {
+      ASSERT_GE(c, 0) << row.time_s;
+      EXPECT_EQ(m.cycles[static_cast<std::size_t>(c)].kind, Cycle::kDeep) << row.time_s;
       EXPECT_TRUE(row.flags & kSignalExcluded);
       EXPECT_TRUE(row.flags & kSignalIrregular);
+      EXPECT_GE(row.amplitude, 1.0);
     }
+  }
   // Mean true state per bin: decreasing from bin 0 to mid, then increasing.
   std::vector<double> sum(10, 0), cnt(10, 0);
   for (const auto& row : r.table.rows) {
@@ -258,9 +266,11 @@ TEST(SortingBins, EachBinReportsItsDroppedViewsAndWhy) {
     kept += br.views;
     dropped += br.dropped_views();
     for (const auto& [why, n] : br.dropped) {
-      EXPECT_TRUE(why == "tracking lost" || why == "irregular cycle" || why == "extrapolated") << why;
+      EXPECT_TRUE(why == "tracking lost" || why == "irregular cycle" || why == "extrapolated" ||
+                  why == "deep breath beyond the normal range")
+          << why;
       if (why == "tracking lost") lost += n;
-      if (why == "irregular cycle") irregular += n;
+      if (why == "deep breath beyond the normal range") irregular += n;
     }
   }
   EXPECT_EQ(kept + dropped + r.unphased_views, static_cast<std::int64_t>(scan.t.size()));
@@ -268,10 +278,76 @@ TEST(SortingBins, EachBinReportsItsDroppedViewsAndWhy) {
   std::int64_t in_loss = 0;
   for (double t : scan.t) in_loss += t >= 60 && t < 62;
   EXPECT_EQ(lost, in_loss);
-  EXPECT_GT(irregular, 20);  // the deep breath
+  EXPECT_GT(irregular, 3);  // the top of the deep breath
+  // Nothing else is dropped: the tracking loss costs its own views, not its cycle.
+  EXPECT_EQ(r.excluded_views, lost + irregular);
   const std::string json = summary_json(m, r, nullptr, {});
   EXPECT_NE(json.find("\"dropped_by_reason\": {"), std::string::npos);
   EXPECT_NE(json.find("\"tracking lost\": "), std::string::npos);
+}
+
+TEST(SortingBins, AnEndExhalePauseBelongsToTheEndExhaleBin) {
+  SynthOptions o;
+  o.noise_sd = 0.02;
+  o.pause_at_s = 40;  // a 5 s hold at end exhale inside the scan (5..65 s)
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, BinOptions{});
+  EXPECT_EQ(r.excluded_views, 0);
+  const int exhale_bin = phase_bin(m.exhale_fraction, 10);
+  int held = 0;
+  for (const auto& row : r.table.rows) {
+    const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+    // The truth holds at end exhale: its value sits at the valley for the whole pause.
+    const int c = cycle_at(m, row.time_s);
+    if (c < 0 || m.cycles[static_cast<std::size_t>(c)].kind != Cycle::kPause) continue;
+    const auto& cy = m.cycles[static_cast<std::size_t>(c)];
+    if (row.time_s < cy.hold_start_s || row.time_s > cy.hold_end_s) continue;
+    ++held;
+    EXPECT_EQ(row.bin, exhale_bin) << row.time_s;
+    EXPECT_LT(syn.signal.value[i], 0.1) << row.time_s;
+  }
+  EXPECT_GT(held, 30);  // about 4 s of the pause at 10 views/s
+}
+
+TEST(SortingBins, ATrackingLossCostsItsOwnViewsWhenTheDevicePhaseTimesTheBreath) {
+  SynthOptions o;
+  o.noise_sd = 0.02;
+  auto syn = make_synth(o);
+  double peak = 0;
+  for (double t0 : syn.cycle_start)
+    if (t0 > 40) {
+      peak = t0;
+      break;
+    }
+  BreathingSignal& sig = syn.signal;
+  sig.flags.assign(sig.size(), 0u);
+  for (std::size_t i = 0; i < sig.size(); ++i) {
+    sig.device_phase.push_back(2 * kPi * std::fmod(syn.phase[i], 1.0));
+    if (sig.time_s[i] >= peak - 0.5 && sig.time_s[i] < peak + 1.0) sig.flags[i] = kSignalTrackingLost;
+  }
+  const auto m = find_extrema(sig);
+  bool timing = false;
+  for (const auto& c : m.cycles) timing |= c.timing_lost_only;
+  EXPECT_TRUE(timing) << "the loss covers the end inhale at " << peak << " s";
+  const auto scan = make_scan();
+  const auto flags = flags_at(sig, scan.t);
+  std::int64_t in_loss = 0;
+  for (auto f : flags) in_loss += (f & kSignalTrackingLost) ? 1 : 0;
+  EXPECT_GT(in_loss, 10);
+  BinOptions device;
+  device.phase_method = PhaseMethod::kDevice;
+  const auto rd = sort_views(m, scan.t, scan.a, {}, flags, device);
+  EXPECT_EQ(rd.excluded_views, in_loss);
+  for (const auto& row : rd.table.rows)
+    if (row.bin >= 0) {
+      const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+      EXPECT_LT(phase_distance(row.phase, std::fmod(syn.phase[i], 1.0)), 0.01) << row.time_s;
+    }
+  // A phase timed by the extrema loses the cycles whose end inhale went with the loss.
+  const auto rl = sort_views(m, scan.t, scan.a, {}, flags, BinOptions{});
+  EXPECT_GT(rl.excluded_views, in_loss + 20);
 }
 
 TEST(SortingBins, AmplitudeModeKeepsInhaleAndExhaleApart) {

@@ -52,8 +52,18 @@ struct Cycle {
   double amplitude = 0;           ///< mean peak height minus valley (signal unit)
   double peak_difference = 0;     ///< |first peak - second peak| (signal unit)
   int segment = 0;
-  std::uint32_t flags = 0;  ///< kSignalIrregular / kSignalTrackingLost
-  std::string reason;       ///< why it was flagged, empty when regular
+  std::uint32_t flags = 0;  ///< kSignalIrregular / kSignalTrackingLost: its views get no bin
+  std::string reason;       ///< what is unusual about it, empty when regular
+  /// kRegular; kPause: a long cycle whose extra time is held at end exhale (its views
+  /// keep their bins, the hold [hold_start_s, hold_end_s] at end-exhale phase); kDeep:
+  /// a deep breath (only its views beyond the normal amplitude range lose their bin);
+  /// kIrregular: flagged, every view loses its bin.
+  enum Kind { kRegular, kPause, kDeep, kIrregular } kind = kRegular;
+  double hold_start_s = 0, hold_end_s = 0;  ///< kPause: the end-exhale hold (s)
+  /// kIrregular only because tracking was lost at one of its extrema: its timing is
+  /// gone, its breath is not; a phase that does not come from the timing (the device's
+  /// own) keeps its views outside the loss.
+  bool timing_lost_only = false;
   double period_s() const { return end_s - start_s; }
 };
 
@@ -62,7 +72,15 @@ struct CycleOptions {
   double max_period_deviation = 0.35;  ///< |T - median T| / median T above this: irregular
   double min_amplitude_ratio = 0.5;    ///< amplitude / median below this: irregular
   double max_amplitude_ratio = 1.4;    ///< (higher peak - valley) / median amplitude above this: irregular
-  double max_invalid_fraction = 0.2;   ///< fraction of samples with device flags above this: irregular
+  /// Fraction of samples with tracking lost (or gaps) above this: irregular when the
+  /// loss also covers one of the cycle's extrema (its timing is lost with it); otherwise
+  /// only the views inside the loss lose their bins. The device's own "irregular" flag
+  /// (RPM validflag -2) is noted, never counted: the cycle's own figures judge it.
+  double max_invalid_fraction = 0.2;
+  /// A cycle longer than the median by more than max_period_deviation, at a normal
+  /// amplitude, whose extra time the signal spends below this fraction of the normal
+  /// swing above end exhale, is an end-exhale pause (Cycle::kPause), not irregular.
+  double pause_level = 0.5;
   /// Cycle swing over the RMS of its samples about their smoothed copy below this:
   /// irregular (too weak to time); 0 turns the check off.
   double min_snr = 0.0;
@@ -131,6 +149,9 @@ struct BinOptions {
   PhaseMethod phase_method = PhaseMethod::kLinear;
   bool exclude_irregular = true;      ///< views in irregular cycles get no bin
   bool exclude_extrapolated = true;   ///< views beyond the first/last end inhale of their segment get no bin
+  /// Views of a deep breath (Cycle::kDeep) above end inhale by more than this fraction
+  /// of the normal swing get no bin (no normal phase shows that anatomy).
+  double deep_margin = 0.15;
   int min_views_per_bin = 10;         ///< fewer: bin cannot support a reconstruction
   double max_gap_rad = 0.7;           ///< largest angular gap allowed inside a bin (40 deg)
   Policy bin_policy = Policy::kWarn;  ///< what a bin below the limits is
@@ -147,8 +168,8 @@ struct BinReport {
   bool usable = true;
   std::string problem;  ///< why it is not usable
   /// Views whose phase (or amplitude) falls in this bin but that were dropped, by
-  /// reason: "tracking lost", "irregular cycle", "extrapolated" (before the first or
-  /// after the last end inhale). A view with several reasons counts under the first.
+  /// reason: "tracking lost", "irregular cycle", "deep breath beyond the normal range",
+  /// "extrapolated" (before the first or after the last end inhale). A view with several reasons counts under the first.
   std::vector<std::pair<std::string, std::int64_t>> dropped;
   std::int64_t dropped_views() const {
     std::int64_t n = 0;
