@@ -118,11 +118,20 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
     const auto tb = read_phase_csv((dir / "sorted_body" / "phases.csv").string());
     const auto irregular = truth_irregular(dir / "acq" / "truth" / "views.csv");
     ASSERT_EQ(irregular.size(), truth.size());
+    // Views of the truth's irregular cycles that keep a bin (the pause, held at end
+    // exhale; a deep breath within the normal range) are judged by their anatomy: the
+    // truth's state lies within what regular breaths reach. Their truth phase runs on
+    // linearly through a pause, so they are not judged by it.
+    const auto state = truth_column(dir / "acq" / "truth" / "views.csv", "state_s");
+    double s_max = 0;
+    for (std::size_t i = 0; i < truth.size(); ++i)
+      if (!irregular[i]) s_max = std::max(s_max, state[i]);
     std::vector<double> eb, ea;
     for (std::size_t i = 0; i < truth.size(); ++i) {
       const double d = std::isfinite(tb.rows[i].phase) ? testing::phase_distance(tb.rows[i].phase, truth[i]) : 0.5;
       if (!irregular[i]) ea.push_back(d);
-      if (tb.rows[i].bin >= 0) eb.push_back(d);
+      if (tb.rows[i].bin >= 0 && !irregular[i]) eb.push_back(d);
+      if (tb.rows[i].bin >= 0 && irregular[i]) EXPECT_LE(state[i], 1.2 * s_max) << "view " << i << " of a deep breath binned";
     }
     std::printf(
         "%s: body-area over %zu regular views: median %.4f p95 %.4f; over %zu binned views: median %.4f p95 %.4f\n",
@@ -140,6 +149,53 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
 INSTANTIATE_TEST_SUITE_P(Presets, SortingCli,
                          ::testing::Values("tiny", "irregular", "few-views", "short-arc", "large-motion", "truncation",
                                            "bad-pixels", "half-fan", "low-dose"));
+
+// The two ways to a phase from the RPM trace, measured on the irregular phantom (one
+// deep breath, a 4 s end-exhale pause, a 1.5 s tracking loss; 404 views): the share of
+// binned views in regular cycles that land in their true bin. Measured: device phase
+// 99.6% (276/277), linear between end inhales 82.8% (212/256); the default (auto) takes
+// the device phase where the trace has one.
+TEST(SortingCliPhaseMethod, DevicePhaseBeatsLinearBetweenPeaksOnTheIrregularPhantom) {
+  const fs::path dir = fs::path(::testing::TempDir()) / "ct4d_sort_cli_phase_method";
+  fs::remove_all(dir);
+  auto spec = phantom::preset("irregular");
+  spec.views = 404;
+  spec.planning_ct = false;
+  spec.truth_dvf = false;
+  spec.truth_nx = spec.truth_ny = 16;
+  spec.truth_nz = 12;
+  spec.truth_spacing_mm = 16;
+  phantom::write_acquisition(spec, (dir / "acq").string());
+  pipeline::Context ctx;
+  pipeline::IngestArgs ia;
+  ia.acquisition = (dir / "acq").string();
+  ia.out = (dir / "ingested").string();
+  ASSERT_EQ(pipeline::run_ingest(ctx, ia), 0);
+  const auto truth_bin = truth_column(dir / "acq" / "truth" / "views.csv", "bin");
+  const auto irregular = truth_irregular(dir / "acq" / "truth" / "views.csv");
+  auto right_share = [&](const std::string& method) {
+    pipeline::Context c = ctx;
+    c.settings.set("sorting.phase_method", method, "test");
+    pipeline::SortArgs sa;
+    sa.input = ia.out;
+    sa.out = (dir / ("sorted_" + method)).string();
+    EXPECT_EQ(pipeline::run_sort(c, sa), 0);
+    const auto t = read_phase_csv(sa.out + "/phases.csv");
+    std::size_t n = 0, right = 0;
+    for (std::size_t i = 0; i < t.rows.size(); ++i) {
+      if (t.rows[i].bin < 0 || irregular[i]) continue;
+      ++n;
+      right += t.rows[i].bin == static_cast<int>(truth_bin[i]) ? 1 : 0;
+    }
+    std::printf("phase method %s: %zu/%zu binned views of regular cycles in their true bin\n", method.c_str(), right, n);
+    return n ? static_cast<double>(right) / n : 0.0;
+  };
+  const double device = right_share("device"), linear = right_share("linear"), dflt = right_share("auto");
+  EXPECT_GE(device, 0.97);
+  EXPECT_GT(device, linear + 0.05);
+  EXPECT_EQ(dflt, device);
+  if (!std::getenv("CT4D_SORT_KEEP")) fs::remove_all(dir);
+}
 
 }  // namespace
 }  // namespace ct4d::sorting
