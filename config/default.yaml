@@ -44,8 +44,11 @@ ingest:
   require_trace: false
 
 sorting:
-  # Breathing signal that sorts: auto | rpm | body-area | shroud. auto takes the RPM
-  # trace when there is one, else the better image signal.
+  # Breathing signal that sorts: auto | rpm | row-pca | body-area | shroud. rpm: the
+  # trace; row-pca: attenuation per detector row, combined by its first principal
+  # component; body-area: the body outline's pixel count per view; shroud: the
+  # Amsterdam shroud. auto takes the RPM trace when there is one, else the image
+  # signal of best quality.
   signal: auto
   # Also compute the image signals (body area, shroud) and report their correlation.
   cross_check: true
@@ -59,8 +62,9 @@ sorting:
   phase_method: auto
   # Which way the RPM amplitude goes on inhale: auto | up | down (auto: from the RPM phase).
   rpm_inhale: auto
-  # [s] Largest accepted difference between the x-ray window and the projections' span.
-  sync_tolerance_s: 1
+  # [s] Largest accepted disagreement between the RPM x-ray window and the projections'
+  # time span; a larger one is flagged in the sort result (sort.json sync.ok, warnings).
+  sync_tolerance_s: 0.2
   # [s] Shortest breathing period searched. Range 0.1..60.
   min_period_s: 1.5
   # [s] Longest breathing period searched. Range 0.2..120.
@@ -87,9 +91,9 @@ sorting:
   bin_policy: warn
   # What fdk, restore and export do with a bin that sorting marked not usable: warn | error.
   unusable_bin: warn
-  # Body-area signal: rows (attenuation per detector row, sees the diaphragm at every
-  # angle) | outline (pixels inside the body outline) | lung | auto (best quality).
-  body_region: rows
+  # What the body-area signal counts: outline (the pixels inside the body outline,
+  # threshold and morphology) | lung (the lung pixels inside it).
+  body_region: outline
   # Harmonics of the gantry angle removed from the body-area signal. Range 0..20.
   angle_harmonics: 4
 

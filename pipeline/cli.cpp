@@ -117,8 +117,9 @@ int run_cli(int argc, char** argv) {
         ->required()
         ->check(CLI::ExistingDirectory);
     c->add_option("--out", sort_args->out, "output folder (default: the input folder)");
-    c->add_option("--signal", sort_args->signal, "auto|rpm|body-area|shroud (overrides sorting.signal)")
-        ->check(CLI::IsMember({"auto", "rpm", "body-area", "shroud"}));
+    c->add_option("--signal", sort_args->signal, "auto|rpm|row-pca|body-area|shroud (overrides sorting.signal)")
+        ->check(CLI::IsMember({"auto", "rpm", "row-pca", "body-area", "shroud"}));
+    c->add_flag("--force", sort_args->force, "replace a sorting already in the output folder");
     c->add_option("--cine", sort_args->cine, "cine 4D-CT folder (DICOM CT images): also sort it into phase volumes")
         ->check(CLI::ExistingDirectory);
     runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };

@@ -50,13 +50,15 @@ struct PhantomArgs {
 int run_phantom(const Context& ctx, const PhantomArgs& args);
 
 // --- sort (sorting/) ------------------------------------------------------------------
-/// `ct4d sort DIR [--out DIR] [--signal auto|rpm|body-area|shroud]`: phase, amplitude and
-/// bin per projection of an ingested folder; writes phases.csv, sort.png, sort.json.
+/// `ct4d sort DIR [--out DIR] [--signal auto|rpm|row-pca|body-area|shroud] [--force]`:
+/// phase, amplitude and bin per projection of an ingested folder (sorting::sort_acquisition);
+/// writes phases.csv, sort.png, sort.json; refuses to replace a sorting without --force.
 struct SortArgs {
   std::string input;   ///< ingested folder (views.csv, projections.mha, geometry.xml, trace.csv)
   std::string out;     ///< output folder; empty: the input folder
   std::string signal;  ///< overrides sorting.signal when not empty
   std::string cine;    ///< cine 4D-CT folder (DICOM CT images): also write its phase volumes
+  bool force = false;  ///< replace phases.csv, sort.json and sort.png already in the output folder
 };
 int run_sort(const Context& ctx, const SortArgs& args);
 

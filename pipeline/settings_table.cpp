@@ -35,10 +35,12 @@ const std::vector<SettingSpec>& setting_specs() {
       {"ingest.trace_offset_s", T::Double, "0", -1e9, 1e9, "s",
        "", "trace time of the first projection minus its scan time, used when ingest.trace_sync is offset"},
       {"ingest.require_trace", T::Bool, "false", 1, kNoRange, "", "", "refuse an acquisition without an RPM trace"},
-      {"sorting.signal", T::String, "auto", 1, kNoRange, "", "auto|rpm|body-area|shroud",
-       "breathing signal that sorts: auto takes the RPM trace when there is one, else the better image signal"},
+      {"sorting.signal", T::String, "auto", 1, kNoRange, "", "auto|rpm|row-pca|body-area|shroud",
+       "breathing signal that sorts: rpm (the trace), row-pca (attenuation per detector row, first principal "
+       "component), body-area (the body outline's pixel count per view), shroud (Amsterdam shroud); auto takes the RPM "
+       "trace when there is one, else the image signal of best quality"},
       {"sorting.cross_check", T::Bool, "true", 1, kNoRange, "", "",
-       "also compute the image signals (body area, Amsterdam shroud) and report their correlation"},
+       "also compute the image signals (row-pca, body-area, Amsterdam shroud) and report their correlations"},
       {"sorting.bins", T::Int, "10", 1, 100, "", "", "number of breathing bins (amplitude mode: even)"},
       {"sorting.mode", T::String, "phase", 1, kNoRange, "", "phase|amplitude",
        "bin by phase, or by amplitude with inhale and exhale kept apart"},
@@ -47,8 +49,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "exhale; auto: device when the signal that sorts has one, else linear"},
       {"sorting.rpm_inhale", T::String, "auto", 1, kNoRange, "", "auto|up|down",
        "which way the RPM amplitude goes on inhale; auto reads it from the RPM's own phase column"},
-      {"sorting.sync_tolerance_s", T::Double, "1", 0, 1e6, "s", "",
-       "largest accepted difference between the x-ray window and the projections' time span"},
+      {"sorting.sync_tolerance_s", T::Double, "0.2", 0, 1e6, "s", "",
+       "largest accepted disagreement between the RPM x-ray window and the projections' time span; a larger one is "
+       "flagged in the sort result (sort.json sync.ok, warnings)"},
       {"sorting.min_period_s", T::Double, "1.5", 0.1, 60, "s", "", "shortest breathing period searched"},
       {"sorting.max_period_s", T::Double, "12", 0.2, 120, "s", "", "longest breathing period searched"},
       {"sorting.hysteresis", T::Double, "0.3", 0.01, 0.9, "", "",
@@ -73,9 +76,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "what a bin that cannot support a reconstruction is"},
       {"sorting.unusable_bin", T::String, "warn", 1, kNoRange, "", "warn|error",
        "what fdk, restore and export do with a bin that sorting marked not usable: warn, or refuse it"},
-      {"sorting.body_region", T::String, "rows", 1, kNoRange, "", "rows|outline|lung|auto",
-       "body-area signal: attenuation per detector row (sees the diaphragm at every angle), pixels inside "
-       "the body outline, the lung pixels inside it, or the best of the three"},
+      {"sorting.body_region", T::String, "outline", 1, kNoRange, "", "outline|lung",
+       "what the body-area signal counts: the pixels inside the body outline (threshold and morphology), or the lung "
+       "pixels inside it"},
       {"sorting.angle_harmonics", T::Int, "4", 0, 20, "", "",
        "harmonics of the gantry angle removed from the body-area signal"},
       {"fdk.size_xy", T::Int, "256", 8, 4096, "voxels", "", "FDK grid: voxels along x and y (centred on the isocentre)"},

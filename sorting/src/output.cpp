@@ -273,12 +273,21 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   rename_into_place(tmp, path);
 }
 
-std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
-                         const std::vector<std::pair<std::string, double>>& correlations) {
+namespace {
+std::string summary(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
+                    const std::vector<std::pair<std::string, double>>& correlations, const SortRun* run) {
   std::ostringstream o;
   std::size_t irregular = 0;
   for (const auto& c : m.cycles) irregular += c.flags ? 1 : 0;
-  o << "{\n  \"signal\": " << jstr(m.source) << ",\n  \"quality\": " << num(m.quality)
+  o << "{\n  \"signal\": " << jstr(m.source);
+  if (run) {
+    o << ",\n  \"signal_unit\": " << jstr(run->signal.unit) << ",\n  \"phase_method\": " << jstr(run->phase_method)
+      << ",\n  \"signal_quality\": {";
+    for (std::size_t i = 0; i < run->signal_quality.size(); ++i)
+      o << (i ? ", " : "") << jstr(run->signal_quality[i].first) << ": " << num(run->signal_quality[i].second);
+    o << "}";
+  }
+  o << ",\n  \"quality\": " << num(m.quality)
     << ",\n  \"median_period_s\": " << num(m.median_period_s) << ",\n  \"cycles\": " << m.cycles.size()
     << ",\n  \"irregular_cycles\": " << irregular << ",\n  \"views\": " << r.table.rows.size()
     << ",\n  \"excluded_views\": " << r.excluded_views << ",\n  \"unphased_views\": " << r.unphased_views << ",\n  \"bins\": " << r.table.bins << ",\n  \"mode\": " << (r.mode == BinMode::kAmplitude ? "\"amplitude\"" : "\"phase\"")
@@ -320,6 +329,16 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
   for (std::size_t i = 0; i < r.warnings.size(); ++i) o << (i ? ", " : "") << jstr(r.warnings[i]);
   o << "]\n}\n";
   return o.str();
+}
+}  // namespace
+
+std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
+                         const std::vector<std::pair<std::string, double>>& correlations) {
+  return summary(m, r, sync, correlations, nullptr);
+}
+
+std::string summary_json(const SortRun& run) {
+  return summary(run.model, run.result, run.sync ? &*run.sync : nullptr, run.correlations, &run);
 }
 
 }  // namespace ct4d::sorting

@@ -77,8 +77,12 @@ SyncReport sync_rpm(const std::vector<double>& rpm_time_s, const std::vector<int
       if (std::isfinite(o)) spread = std::max(spread, std::abs(o - r.offset_s));
     r.disagreement_s = spread;
     if (have_window) {
-      std::snprintf(buf, sizeof buf, "time tags; their first projection lies %.3f s from the ttlin window start",
-                    (p0 + r.offset_s) - ws);
+      // The tags must also agree with the x-ray window: its length against the span.
+      r.disagreement_s = std::max(spread, std::abs((we - ws) - r.projection_span_s));
+      std::snprintf(buf, sizeof buf,
+                    "time tags; their first projection lies %.3f s from the ttlin window start; x-ray window %.3f s "
+                    "long, projections span %.3f s",
+                    (p0 + r.offset_s) - ws, we - ws, r.projection_span_s);
       r.note = buf;
     }
   } else if (have_window) {
@@ -328,7 +332,7 @@ BreathingSignal rows_signal(const ProjectionStack& stack, const BodyAreaOptions&
     if (std::abs(w[k]) > std::abs(w[kmax])) kmax = k;
   const double sign = w[kmax] < 0 ? 1.0 : -1.0;
   BreathingSignal s;
-  s.source = "body-area";
+  s.source = "row-pca";
   s.unit = "line integral x pixels (rows)";
   s.clock = "scan";
   s.time_s = stack.time_s;

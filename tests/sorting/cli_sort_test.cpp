@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "commands.hpp"
+#include "ct4d/core/errors.hpp"
 #include "ct4d/phantom/acquisition.hpp"
 #include "ct4d/sorting.hpp"
 #include "synthetic.hpp"
@@ -94,13 +95,22 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
               testing::quantile(e, 0.5), testing::quantile(e, 0.95), buf.str().substr(0, 900).c_str());
   EXPECT_LE(testing::quantile(e, 0.5), 0.02);
   EXPECT_LE(testing::quantile(e, 0.95), 0.05);
-  EXPECT_NE(buf.str().find("\"method\": \"ttlin\""), std::string::npos);
+  EXPECT_NE(buf.str().find("\"method\": \"ingest\""), std::string::npos);  // the one sync, ingest's
+  EXPECT_NE(buf.str().find("\"signal\": \"rpm\""), std::string::npos);
+  // A sorting is not replaced without --force.
+  EXPECT_THROW(pipeline::run_sort(ctx, sa), InputError);
+  {
+    pipeline::SortArgs again = sa;
+    again.force = true;
+    again.cine.clear();
+    EXPECT_EQ(pipeline::run_sort(ctx, again), 0);
+  }
   {
     // The body-area signal agrees with the RPM on every preset (measured 0.995-0.998;
     // the short arc's was 0.34 while all angle harmonics were removed over its 40 deg).
-    const std::string key = "\"rpm/body-area\": ";
+    const std::string key = "\"rpm/row-pca\": ";
     const auto at = buf.str().find(key);
-    ASSERT_NE(at, std::string::npos) << "sort.json has no rpm/body-area correlation";
+    ASSERT_NE(at, std::string::npos) << "sort.json has no rpm/row-pca correlation";
     EXPECT_GT(std::stod(buf.str().substr(at + key.size(), 12)), 0.95) << preset;
   }
   if (preset != "few-views" && preset != "short-arc") {
@@ -112,10 +122,16 @@ TEST_P(SortingCli, PhantomThroughIngestAndSort) {
     // cycles and the few-views preset's 40 views are mostly extrapolated: not judged.)
     pipeline::SortArgs sb = sa;
     sb.out = (dir / "sorted_body").string();
-    sb.signal = "body-area";
+    sb.signal = "row-pca";
     sb.cine.clear();
     ASSERT_EQ(pipeline::run_sort(ctx, sb), 0);
     const auto tb = read_phase_csv((dir / "sorted_body" / "phases.csv").string());
+    {
+      std::ifstream jb(dir / "sorted_body" / "sort.json");
+      std::stringstream b;
+      b << jb.rdbuf();
+      EXPECT_NE(b.str().find("\"signal\": \"row-pca\""), std::string::npos) << "the report names the signal";
+    }
     const auto irregular = truth_irregular(dir / "acq" / "truth" / "views.csv");
     ASSERT_EQ(irregular.size(), truth.size());
     // Views of the truth's irregular cycles that keep a bin (the pause, held at end

@@ -424,6 +424,13 @@ TEST(SortingSignals, TtlinSyncAndDisagreement) {
   const auto rt = sync_rpm(t, ttl, proj, tags, NAN, 0.5);
   EXPECT_EQ(rt.method, "time-tags");
   EXPECT_NEAR(rt.offset_s, 108.2, 1e-9);
+  // Tags (ingest's sync) are checked against the x-ray window too: 22 s of projections
+  // in a 20 s window is a 2 s disagreement whatever the tags say.
+  std::vector<double> tags2;
+  for (double p : proj2) tags2.push_back(p + 108.0);
+  const auto rt2 = sync_rpm(t, ttl, proj2, tags2, NAN, 0.2);
+  EXPECT_NEAR(rt2.disagreement_s, 2.0, 1e-6);
+  EXPECT_FALSE(rt2.ok);
   std::vector<int> none(t.size(), 1);
   EXPECT_THROW(sync_rpm(t, none, proj, {}, NAN), InputError);
 }
@@ -532,6 +539,13 @@ TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
   for (std::int64_t k = 0; k < st.nu() * st.nv(); ++k) st.view(100)[k] = NAN;
   std::vector<double> raw;
   const auto sig = body_area_signal(st, BodyAreaOptions{}, &raw);
+  // The row-PCA signal is named for what it is; "body-area" is the outline's count.
+  EXPECT_EQ(sig.source, "row-pca");
+  {
+    BodyAreaOptions oo;
+    oo.region = BodyRegion::kOutline;
+    EXPECT_EQ(body_area_signal(st, oo).source, "body-area");
+  }
   ASSERT_EQ(sig.size(), truth.size());
   ASSERT_EQ(raw.size(), truth.size());
   EXPECT_EQ(sig.unit, "line integral x pixels (rows)");
@@ -580,6 +594,61 @@ TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
   ProjectionStack dead = st;
   std::fill(dead.data.begin(), dead.data.end(), NAN);
   EXPECT_THROW(body_area_signal(dead), InvalidArgument);
+}
+
+// The whole sort from a trace: one sync (the ingest's, by per-view trace times) checked
+// against the x-ray window and flagged in the result beyond the tolerance; the typed
+// result and its summary say which signal sorted and how.
+TEST(SortingRun, OneSyncFlaggedInTheResultAndTheSignalNamed) {
+  SynthOptions o;
+  o.duration_s = 120;
+  const auto syn = make_synth(o);
+  BreathingSignal trace = syn.signal;
+  trace.source = "rpm";
+  trace.unit = "mm";
+  for (std::size_t i = 0; i < trace.size(); ++i) {
+    trace.value[i] = -trace.value[i];  // RPM block falls on inhale
+    trace.device_phase.push_back(2 * kPi * std::fmod(syn.phase[i], 1.0));
+  }
+  const auto scan = make_scan();  // 5..65 s on the trace clock
+  auto inputs = [&](double window_extra_s) {
+    SortInputs in;
+    for (double t : scan.t) {
+      in.view_time_s.push_back(t - 5.0);  // scan clock: first view at 0
+      in.view_trace_time_s.push_back(t);
+    }
+    in.view_angle_rad = scan.a;
+    in.rpm = trace;
+    for (double t : trace.time_s) in.rpm_ttlin.push_back(t >= 5.0 && t <= scan.t.back() + window_extra_s ? 0 : 1);
+    return in;
+  };
+  SortOptions opt;
+  const SortRun good = sort_acquisition(inputs(0.0), opt);
+  ASSERT_TRUE(good.sync.has_value());
+  EXPECT_EQ(good.sync->method, "ingest");
+  EXPECT_NEAR(good.sync->offset_s, 5.0, 1e-9);
+  EXPECT_TRUE(good.sync->ok) << good.sync->disagreement_s;
+  EXPECT_EQ(good.signal.source, "rpm");
+  EXPECT_EQ(good.phase_method, "device");
+  for (const auto& w : good.result.warnings) EXPECT_EQ(w.find("RPM sync"), std::string::npos) << w;
+  const std::string js = summary_json(good);
+  EXPECT_NE(js.find("\"signal\": \"rpm\""), std::string::npos);
+  EXPECT_NE(js.find("\"phase_method\": \"device\""), std::string::npos);
+  EXPECT_NE(js.find("\"signal_quality\": {\"rpm\": "), std::string::npos);
+  // A window 0.5 s longer than the projections: beyond the default 0.2 s, flagged.
+  const SortRun off = sort_acquisition(inputs(0.5), opt);
+  EXPECT_FALSE(off.sync->ok);
+  bool flagged = false;
+  for (const auto& w : off.result.warnings) flagged |= w.find("RPM sync") != std::string::npos;
+  EXPECT_TRUE(flagged);
+  EXPECT_NE(summary_json(off).find("\"ok\": false"), std::string::npos);
+  opt.sync_tolerance_s = 1.0;
+  EXPECT_TRUE(sort_acquisition(inputs(0.5), opt).sync->ok);
+  opt.signal = "row-pca";
+  EXPECT_THROW(sort_acquisition(inputs(0.0), opt), InputError);  // no projections
+  opt.signal = "auto";
+  opt.phase_method = "linear";
+  EXPECT_EQ(sort_acquisition(inputs(0.0), opt).phase_method, "linear");
 }
 
 }  // namespace

@@ -10,6 +10,8 @@
 /// signal), as in ct4d::PhaseTable. Time in seconds, angles in radians.
 
 #include <cstdint>
+#include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -386,6 +388,58 @@ std::vector<Volume> cine_phase_volumes(const std::vector<CineImage>& images, con
                                        PhaseMethod method, std::vector<std::vector<std::int64_t>>* chosen = nullptr);
 
 // ---------------------------------------------------------------------------------
+// The whole sort of one acquisition
+// ---------------------------------------------------------------------------------
+
+/// What sort_acquisition works on: the views, and whichever signals the acquisition has.
+struct SortInputs {
+  std::vector<double> view_time_s;     ///< per view, scan clock (s)
+  std::vector<double> view_angle_rad;  ///< per view, gantry angle (RTK)
+  /// Per view, its time on the RPM clock as ingest synced it (the one synchronisation,
+  /// checked here); empty: sort syncs by the trace's ttlin window (or the fixed offset).
+  std::vector<double> view_trace_time_s;
+  std::optional<BreathingSignal> rpm;  ///< the trace as read: amplitude (mm), device phase and flags, RPM clock
+  std::vector<int> rpm_ttlin;          ///< per trace sample, the imager's x-ray signal (0 = on); may be empty
+  /// Line integrals with time_s = view_time_s, for the image signals; may be null.
+  const ProjectionStack* projections = nullptr;
+};
+
+/// How to sort. Signals by name: "rpm" (the trace), "row-pca" (the attenuation per
+/// detector row combined by its first principal component), "body-area" (the body
+/// outline's pixel count per view, threshold and morphology: BodyRegion::kOutline, or
+/// the lung pixels inside it with body_region kLung), "shroud" (the Amsterdam shroud).
+struct SortOptions {
+  std::string signal = "auto";       ///< auto | rpm | row-pca | body-area | shroud; auto: rpm, else the best image signal
+  bool cross_check = true;           ///< also every image signal, and the correlations between signals
+  int rpm_inhale = 0;                ///< +1 / -1: which way the RPM amplitude goes on inhale; 0: from its phase
+  double rpm_offset_s = std::numeric_limits<double>::quiet_NaN();  ///< fixed: rpm = scan + offset (NaN: unused)
+  double sync_tolerance_s = 0.2;     ///< larger disagreement between the x-ray window and the projections: flagged
+  std::string phase_method = "auto"; ///< resolve_phase_method's names
+  BodyRegion body_region = BodyRegion::kOutline;  ///< what "body-area" counts: kOutline or kLung
+  int angle_harmonics = 4;
+  ExtremaOptions extrema;
+  CycleOptions cycles;
+  BinOptions bins;                   ///< its phase_method is replaced by the resolved one
+};
+
+/// Everything a sort found.
+struct SortRun {
+  BreathingSignal signal;  ///< the signal that sorted (on the RPM clock when there is a trace)
+  BreathingModel model;
+  SortResult result;       ///< warnings include a sync beyond tolerance and negative correlations
+  std::optional<SyncReport> sync;
+  std::vector<std::pair<std::string, double>> signal_quality;  ///< per signal computed
+  std::vector<std::pair<std::string, double>> correlations;    ///< "a/b" -> Pearson r (8 s high-pass)
+  std::string phase_method;          ///< the method used: device, linear or local
+  std::vector<std::string> notes;    ///< what was decided, for the log
+};
+
+/// The whole sort: the signals, the sync check, the breathing model, phase and bin per
+/// view. Throws InputError when the signal asked for cannot be made, ConfigError on
+/// options that contradict the data (device phase without a trace).
+SortRun sort_acquisition(const SortInputs& in, const SortOptions& opt);
+
+// ---------------------------------------------------------------------------------
 // Output
 // ---------------------------------------------------------------------------------
 
@@ -404,5 +458,8 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
 /// per-bin figures, warnings, sync.
 std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
                          const std::vector<std::pair<std::string, double>>& correlations);
+/// The summary of a whole sort (sort.json): the above, with the signal qualities, the
+/// phase method and the signal that sorted, by name and unit.
+std::string summary_json(const SortRun& run);
 
 }  // namespace ct4d::sorting
