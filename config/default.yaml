@@ -98,10 +98,17 @@ sorting:
   angle_harmonics: 4
 
 fdk:
-  # [voxels] FDK grid along x and y, centred on the isocentre. Range 8..4096.
-  size_xy: 256
-  # [voxels] FDK grid along z (the rotation axis). Range 1..4096.
-  size_z: 160
+  # [voxels] FDK grid along x and y, centred on the isocentre; 0 = the geometry's
+  # fully sampled field of view (a full fan's nearer detector edge, a half fan's far
+  # edge). Range 0..4096.
+  size_xy: 0
+  # [voxels] FDK grid along x (patient left-right); 0 = size_xy. Range 0..4096.
+  size_x: 0
+  # [voxels] FDK grid along y (anterior-posterior); 0 = size_xy. Range 0..4096.
+  size_y: 0
+  # [voxels] FDK grid along z (the rotation axis); 0 = the detector's axial coverage
+  # at the isocentre. Range 0..4096.
+  size_z: 0
   # [mm] Voxel spacing along x and y. Range 0.05..20.
   spacing_xy_mm: 1
   # [mm] Voxel spacing along z. Range 0.05..20.

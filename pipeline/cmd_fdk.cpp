@@ -143,6 +143,40 @@ bool full_turn(const std::vector<ViewGeometry>& views, double* largest_gap_rad) 
   return big <= std::max(4.0 * median, 5.0 * M_PI / 180.0) || big <= M_PI / 4;
 }
 
+/// The FDK grid: sizes from the fdk.* settings, or, where a size is 0, from the
+/// geometry: x and y cover the fully sampled field of view (the circle every view's
+/// fan covers: a full fan's nearer detector edge, a half fan's far edge), z the
+/// detector's axial coverage at the isocentre. Non-square (size_x, size_y) allowed.
+Volume fdk_grid(const Settings& s, const ProjectionStack& p, std::string* note) {
+  const double sxy = s.get_double("fdk.spacing_xy_mm"), sz = s.get_double("fdk.spacing_z_mm");
+  const auto& d = p.geometry.detector;
+  const auto& g = p.geometry.views.front();
+  const double u0 = d.origin_u_mm + g.projection_offset_x_mm - g.source_offset_x_mm - 0.5 * d.spacing_u_mm;
+  const double u1 = u0 + static_cast<double>(d.nu) * d.spacing_u_mm;
+  const double centre = 0.5 * (u0 + u1);
+  const bool displaced = std::abs(centre) > d.spacing_u_mm;
+  const double edge = displaced ? std::max(std::abs(u0), std::abs(u1)) : std::min(std::abs(u0), std::abs(u1));
+  const double radius = g.sid_mm * std::sin(std::atan(edge / g.sdd_mm));
+  const double axial = static_cast<double>(d.nv) * d.spacing_v_mm * g.sid_mm / g.sdd_mm;
+  auto size = [&](const char* key, double extent_mm, double spacing) {
+    const long long n = s.get_int(key);
+    if (n > 0) return static_cast<std::int64_t>(n);
+    return static_cast<std::int64_t>(std::max(8.0, std::ceil(extent_mm / spacing - 1e-9)));
+  };
+  const auto nxy = s.get_int("fdk.size_xy");
+  const std::int64_t nx = s.get_int("fdk.size_x") > 0 ? s.get_int("fdk.size_x") : nxy > 0 ? nxy : size("fdk.size_x", 2 * radius, sxy);
+  const std::int64_t ny = s.get_int("fdk.size_y") > 0 ? s.get_int("fdk.size_y") : nxy > 0 ? nxy : size("fdk.size_y", 2 * radius, sxy);
+  const std::int64_t nz = size("fdk.size_z", axial, sz);
+  char buf[256];
+  std::snprintf(buf, sizeof buf,
+                "grid %lld x %lld x %lld at %.3g x %.3g mm; the geometry's fully sampled field of view: radius %.1f mm "
+                "(%s), axial coverage %.1f mm",
+                static_cast<long long>(nx), static_cast<long long>(ny), static_cast<long long>(nz), sxy, sz, radius,
+                displaced ? "half fan" : "full fan", axial);
+  *note = buf;
+  return Volume::centred(nx, ny, nz, {sxy, sxy, sz});
+}
+
 }  // namespace
 
 int run_fdk(const Context& ctx, const FdkArgs& args) {
@@ -185,9 +219,9 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
   }
 
-  const double sxy = s.get_double("fdk.spacing_xy_mm"), sz = s.get_double("fdk.spacing_z_mm");
-  const auto nxy = s.get_int("fdk.size_xy"), nz = s.get_int("fdk.size_z");
-  Volume vol = Volume::centred(nxy, nxy, nz, {sxy, sxy, sz});
+  std::string grid_note;
+  Volume vol = fdk_grid(s, p, &grid_note);
+  log_info("fdk: " + grid_note);
 
   recon::FdkOptions o;
   o.window = recon::parse_ramp_window(s.get_string("fdk.window"));

@@ -26,9 +26,8 @@ struct Result {
   std::string out;
 };
 
-Result run(const std::string& args) {
-  const std::string cmd = std::string(CT4D_BIN) + " --device cpu --set fdk.size_xy=24 --set fdk.size_z=8 "
-                          "--set fdk.spacing_xy_mm=10 --set fdk.spacing_z_mm=10 " + args + " 2>&1";
+Result run_plain(const std::string& args) {
+  const std::string cmd = std::string(CT4D_BIN) + " --device cpu " + args + " 2>&1";
   Result r{0, ""};
   FILE* p = popen(cmd.c_str(), "r");
   std::array<char, 4096> buf;
@@ -36,6 +35,35 @@ Result run(const std::string& args) {
   const int st = pclose(p);
   r.code = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
   return r;
+}
+
+Result run(const std::string& args) {
+  return run_plain("--set fdk.size_xy=24 --set fdk.size_z=8 --set fdk.spacing_xy_mm=10 --set fdk.spacing_z_mm=10 " + args);
+}
+
+/// A number from the first <name>...</name> of an RTK geometry file.
+double rtk_field(const fs::path& xml, const std::string& name) {
+  std::ifstream f(xml);
+  std::stringstream b;
+  b << f.rdbuf();
+  const std::string t = b.str(), open = "<" + name + ">";
+  const auto at = t.find(open);
+  EXPECT_NE(at, std::string::npos) << name;
+  return at == std::string::npos ? NAN : std::stod(t.substr(at + open.size()));
+}
+
+/// The radius every view's fan covers: a centred detector's nearer edge, a displaced
+/// one's far edge, seen from the source at the isocentre distance.
+double fov_radius(const fs::path& ing) {
+  const ProjectionStack p = read_projections((ing / "projections.mha").string());
+  const double sid = rtk_field(ing / "geometry.xml", "SourceToIsocenterDistance");
+  const double sdd = rtk_field(ing / "geometry.xml", "SourceToDetectorDistance");
+  const double off = rtk_field(ing / "geometry.xml", "ProjectionOffsetX");
+  const auto& d = p.geometry.detector;
+  const double a = d.origin_u_mm + off - 0.5 * d.spacing_u_mm, b = a + d.nu * d.spacing_u_mm;
+  const bool half = std::abs(0.5 * (a + b)) > d.spacing_u_mm;
+  const double edge = half ? std::max(std::abs(a), std::abs(b)) : std::min(std::abs(a), std::abs(b));
+  return sid * std::sin(std::atan(edge / sdd));
 }
 
 class CliFdk : public ::testing::Test {
@@ -134,4 +162,39 @@ TEST_F(CliFdk, ABinOfAFullScanGetsNoShortScanWeightsAndCarriesItsLabel) {
   EXPECT_EQ(u.out.find("NOT USABLE"), std::string::npos) << u.out;
   const Result b = run("fdk " + (dir_ / "ing").string() + " --phases " + ok + " --phase 2 --out " + (dir_ / "b.mha").string());
   EXPECT_EQ(b.code, 2) << b.out;
+}
+
+TEST_F(CliFdk, TheDefaultGridCoversTheFieldOfViewAndMayBeNonSquare) {
+  // Full fan (the tiny phantom) and half fan: x and y from the field of view, z from
+  // the detector's axial coverage at the isocentre.
+  Result r = run_plain("phantom --preset half-fan --set views=72 --out " + (dir_ / "acq_hf").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain("ingest " + (dir_ / "acq_hf").string() + " --out " + (dir_ / "ing_hf").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  double radius[2] = {0, 0};
+  for (int half = 0; half < 2; ++half) {
+    const fs::path ing = dir_ / (half ? "ing_hf" : "ing");
+    const std::string out = (dir_ / (half ? "grid_hf.mha" : "grid.mha")).string();
+    r = run_plain("--set fdk.spacing_xy_mm=8 --set fdk.spacing_z_mm=8 fdk " + ing.string() + " --out " + out);
+    ASSERT_EQ(r.code, 0) << r.out;
+    const Volume v = read_volume(out);
+    radius[half] = fov_radius(ing);
+    EXPECT_GE(v.size[0] * 8.0, 2 * radius[half]) << out;
+    EXPECT_LT((v.size[0] - 1) * 8.0, 2 * radius[half]) << out;
+    EXPECT_EQ(v.size[0], v.size[1]);
+    const ProjectionStack p = read_projections((ing / "projections.mha").string());
+    const double axial = p.nv() * p.geometry.detector.spacing_v_mm * rtk_field(ing / "geometry.xml", "SourceToIsocenterDistance") /
+                         rtk_field(ing / "geometry.xml", "SourceToDetectorDistance");
+    EXPECT_GE(v.size[2] * 8.0, axial - 1e-6) << out;
+    EXPECT_LT((v.size[2] - 1) * 8.0, axial) << out;
+  }
+  EXPECT_GT(radius[1], 1.5 * radius[0]);  // the half fan's wider field of view
+  // A non-square axial grid when asked.
+  r = run_plain("--set fdk.size_x=30 --set fdk.size_y=20 --set fdk.size_z=6 --set fdk.spacing_xy_mm=10 fdk " +
+                (dir_ / "ing").string() + " --out " + (dir_ / "rect.mha").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  const Volume rect = read_volume((dir_ / "rect.mha").string());
+  EXPECT_EQ(rect.size[0], 30);
+  EXPECT_EQ(rect.size[1], 20);
+  EXPECT_EQ(rect.size[2], 6);
 }
