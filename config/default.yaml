@@ -32,8 +32,10 @@ ingest:
   saturation: 0
   # Scale a configured or flood I0 by each view's norm chamber reading.
   use_norm_chamber: true
-  # Patient orientation on the couch: HFS | FFS | HFP | FFP.
-  orientation: HFS
+  # Patient orientation on the couch: auto | HFS | FFS | HFP | FFP. auto: the planning
+  # CT's Patient Position (HFS, with a warning, when the acquisition has none); a value
+  # that disagrees with the data is an error.
+  orientation: auto
   # How the RPM clock is aligned with the projections: xray-window (ttlin) | offset.
   trace_sync: xray-window
   # [s] Trace time of the first projection minus its scan time (trace_sync: offset).
@@ -42,8 +44,11 @@ ingest:
   require_trace: false
 
 sorting:
-  # Breathing signal that sorts: auto | rpm | body-area | shroud. auto takes the RPM
-  # trace when there is one, else the better image signal.
+  # Breathing signal that sorts: auto | rpm | row-pca | body-area | shroud. rpm: the
+  # trace; row-pca: attenuation per detector row, combined by its first principal
+  # component; body-area: the body outline's pixel count per view; shroud: the
+  # Amsterdam shroud. auto takes the RPM trace when there is one, else the image
+  # signal of best quality.
   signal: auto
   # Also compute the image signals (body area, shroud) and report their correlation.
   cross_check: true
@@ -51,12 +56,15 @@ sorting:
   bins: 10
   # Bin by phase, or by amplitude with inhale and exhale kept apart: phase | amplitude.
   mode: phase
-  # Phase linear between end inhales, or piecewise linear through end exhale: linear | local.
-  phase_method: linear
+  # Phase from the device's own phase column (RPM), linear between end inhales, or
+  # piecewise linear through end exhale: auto | device | linear | local. auto: device
+  # when the signal that sorts has one, else linear.
+  phase_method: auto
   # Which way the RPM amplitude goes on inhale: auto | up | down (auto: from the RPM phase).
   rpm_inhale: auto
-  # [s] Largest accepted difference between the x-ray window and the projections' span.
-  sync_tolerance_s: 1
+  # [s] Largest accepted disagreement between the RPM x-ray window and the projections'
+  # time span; a larger one is flagged in the sort result (sort.json sync.ok, warnings).
+  sync_tolerance_s: 0.2
   # [s] Shortest breathing period searched. Range 0.1..60.
   min_period_s: 1.5
   # [s] Longest breathing period searched. Range 0.2..120.
@@ -81,17 +89,26 @@ sorting:
   max_gap_deg: 40
   # What a bin that cannot support a reconstruction is: warn | error | ignore.
   bin_policy: warn
-  # Body-area signal: rows (attenuation per detector row, sees the diaphragm at every
-  # angle) | outline (pixels inside the body outline) | lung | auto (best quality).
-  body_region: rows
+  # What fdk, restore and export do with a bin that sorting marked not usable: warn | error.
+  unusable_bin: warn
+  # What the body-area signal counts: outline (the pixels inside the body outline,
+  # threshold and morphology) | lung (the lung pixels inside it).
+  body_region: outline
   # Harmonics of the gantry angle removed from the body-area signal. Range 0..20.
   angle_harmonics: 4
 
 fdk:
-  # [voxels] FDK grid along x and y, centred on the isocentre. Range 8..4096.
-  size_xy: 256
-  # [voxels] FDK grid along z (the rotation axis). Range 1..4096.
-  size_z: 160
+  # [voxels] FDK grid along x and y, centred on the isocentre; 0 = the geometry's
+  # fully sampled field of view (a full fan's nearer detector edge, a half fan's far
+  # edge). Range 0..4096.
+  size_xy: 0
+  # [voxels] FDK grid along x (patient left-right); 0 = size_xy. Range 0..4096.
+  size_x: 0
+  # [voxels] FDK grid along y (anterior-posterior); 0 = size_xy. Range 0..4096.
+  size_y: 0
+  # [voxels] FDK grid along z (the rotation axis); 0 = the detector's axial coverage
+  # at the isocentre. Range 0..4096.
+  size_z: 0
   # [mm] Voxel spacing along x and y. Range 0.05..20.
   spacing_xy_mm: 1
   # [mm] Voxel spacing along z. Range 0.05..20.

@@ -68,10 +68,11 @@ restore::RestoreOptions options_from(const Settings& s, Device device) {
 }
 
 nlohmann::json summary_json(const restore::RestoreResult& r, const restore::RestoreOptions& o, int phase, std::size_t views,
-                            const std::string& prior) {
+                            const std::string& prior, const VolumeLabel& label) {
   const restore::RestoreSummary& s = r.summary;
   nlohmann::json j;
   j["kind"] = "restored";
+  j["bin_usable"] = label.bin_usable;
   j["phase_bin"] = phase;
   j["views"] = views;
   j["prior"] = prior;
@@ -123,6 +124,18 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   check_output_file("--out (its summary)", json_path.string(), args.force, {".json"}, inputs);
   if (!args.dvf.empty()) check_output_file("--dvf", args.dvf, args.force, {".mha", ".nrrd"}, inputs);
   ProjectionStack p = read_ingested(args.input, s);
+  // What the volume is: the ingest's orientation and patient, the bin and sorting's verdict.
+  VolumeLabel label = label_of_ingest(args.input, s);
+  p.geometry.orientation = parse_orientation(label.orientation);
+  label.kind = "restored";
+  label_bin(label, args.phases, args.phase);
+  if (!label.bin_usable) {
+    const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE according to sorting: " + label.bin_problem;
+    if (s.get_string("sorting.unusable_bin") == "error")
+      throw InputError(fs::path(args.phases).replace_filename("sort.json").string(),
+                       "bin_reports[" + std::to_string(args.phase) + "].usable", "false", msg + " (sorting.unusable_bin is error)");
+    log_warn("restore: " + msg + "; the volume records it");
+  }
   const auto idx = views_of_bin(args.phases, args.phase, p.count());
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
   p = p.subset(idx);
@@ -144,9 +157,10 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
     o.device = Device::Cpu;
     r = restore::restore(prior, p, o);
   }
-  write_volume(out.string(), r.volume);
+  label.views = static_cast<std::int64_t>(idx.size());
+  write_volume(out.string(), r.volume, to_tags(label));
   if (!args.dvf.empty()) write_vector_field(args.dvf, r.volume, r.displacement);
-  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior).dump(1) + "\n");
+  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior, label).dump(1) + "\n");
   const auto& sm = r.summary;
   char buf[320];
   std::snprintf(buf, sizeof buf,

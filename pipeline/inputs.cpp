@@ -8,6 +8,7 @@
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/image_io.hpp"
+#include "log.hpp"
 
 namespace fs = std::filesystem;
 
@@ -67,6 +68,66 @@ std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::
     if (bin == phase) out.push_back(idx);
   }
   return out;
+}
+
+nlohmann::json read_json(const std::string& path) {
+  const fs::path p = path;
+  std::ifstream f(p);
+  if (!f) throw InputError(p.string(), "file", p.string(), "cannot open");
+  try {
+    return nlohmann::json::parse(f);
+  } catch (const nlohmann::json::exception& e) {
+    throw InputError(p.string(), "JSON", "", e.what());
+  }
+}
+
+/// Orientation and identity of an ingested folder, from its manifest; the setting
+/// ingest.orientation (unless auto) must agree.
+VolumeLabel label_of_ingest(const std::string& dir_name, const Settings& s) {
+  const fs::path dir = dir_name;
+  VolumeLabel l;
+  const std::string want = s.get_string("ingest.orientation");
+  const fs::path mf = dir / "manifest.json";
+  std::error_code ec;
+  if (!fs::exists(mf, ec)) {
+    l.orientation = want == "auto" ? "HFS" : want;
+    l.orientation_source = want == "auto" ? "assumed" : "setting ingest.orientation";
+    log_warn(mf.string() + " is missing: orientation " + l.orientation + " (" + l.orientation_source +
+             "), no patient identity");
+    return l;
+  }
+  const auto m = read_json(mf.string());
+  if (!m.contains("ingest") || !m["ingest"].is_object() || !m["ingest"].contains("orientation"))
+    throw InputError(mf.string(), "ingest.orientation", "", "missing: ingest the acquisition again");
+  const auto& in = m["ingest"];
+  l.orientation = in["orientation"].get<std::string>();
+  parse_orientation(l.orientation);
+  l.orientation_source = in.value("orientation_source", std::string("ingest"));
+  if (want != "auto" && want != l.orientation)
+    throw ConfigError("ingest.orientation", want,
+                      "disagrees with the ingested acquisition's orientation " + l.orientation + " (" +
+                          l.orientation_source + ", " + mf.string() + ")");
+  l.identity = identity_from_manifest_json(in.dump());
+  return l;
+}
+
+/// Sorting's verdict on one bin, from the sort.json beside the phase table.
+void label_bin(VolumeLabel& l, const std::string& phases_csv, int bin) {
+  const fs::path sj = fs::path(phases_csv).parent_path() / "sort.json";
+  const auto j = read_json(sj.string());
+  if (!j.contains("bins") || !j.contains("bin_reports"))
+    throw InputError(sj.string(), "bins", "", "not a ct4d sort summary (bins, bin_reports)");
+  l.bins = j["bins"].get<int>();
+  if (bin < 0 || bin >= l.bins)
+    throw ConfigError("--phase", std::to_string(bin), "the sorting has bins 0.." + std::to_string(l.bins - 1));
+  l.bin = bin;
+  l.mode = j.value("mode", std::string("phase"));
+  l.signal = j.value("signal", std::string());
+  for (const auto& b : j["bin_reports"])
+    if (b.value("bin", -1) == bin) {
+      l.bin_usable = b.value("usable", true);
+      l.bin_problem = b.value("problem", std::string());
+    }
 }
 
 }  // namespace ct4d::pipeline

@@ -8,7 +8,10 @@
 #include <vector>
 
 #include "ct4d/core/projections.hpp"
+#include <nlohmann/json.hpp>
+
 #include "settings.hpp"
+#include "volume_label.hpp"
 
 namespace ct4d::pipeline {
 
@@ -19,5 +22,15 @@ ProjectionStack read_ingested(const std::string& dir, const Settings& s);
 /// Views whose `bin` column equals `phase` in a per-projection CSV with a header that
 /// names `index` and `bin` columns (the sorting stage's phase table).
 std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::int64_t nviews);
+
+/// A JSON file; InputError naming it when it cannot be read or parsed.
+nlohmann::json read_json(const std::string& path);
+
+/// Orientation and identity of an ingested folder, from its manifest; the setting
+/// ingest.orientation (unless auto) must agree (ConfigError otherwise).
+VolumeLabel label_of_ingest(const std::string& dir, const Settings& s);
+
+/// Sorting's verdict on one bin, from the sort.json beside the phase table.
+void label_bin(VolumeLabel& l, const std::string& phases_csv, int bin);
 
 }  // namespace ct4d::pipeline

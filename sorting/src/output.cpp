@@ -258,15 +258,24 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
   write_file_atomic(path, std::string_view(reinterpret_cast<const char*>(png.data()), png.size()));
 }
 
-std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
-                         const std::vector<std::pair<std::string, double>>& correlations) {
+namespace {
+std::string summary(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
+                    const std::vector<std::pair<std::string, double>>& correlations, const SortRun* run) {
   std::ostringstream o;
   std::size_t irregular = 0;
   for (const auto& c : m.cycles) irregular += c.flags ? 1 : 0;
-  o << "{\n  \"signal\": " << jstr(m.source) << ",\n  \"quality\": " << num(m.quality)
+  o << "{\n  \"signal\": " << jstr(m.source);
+  if (run) {
+    o << ",\n  \"signal_unit\": " << jstr(run->signal.unit) << ",\n  \"phase_method\": " << jstr(run->phase_method)
+      << ",\n  \"signal_quality\": {";
+    for (std::size_t i = 0; i < run->signal_quality.size(); ++i)
+      o << (i ? ", " : "") << jstr(run->signal_quality[i].first) << ": " << num(run->signal_quality[i].second);
+    o << "}";
+  }
+  o << ",\n  \"quality\": " << num(m.quality)
     << ",\n  \"median_period_s\": " << num(m.median_period_s) << ",\n  \"cycles\": " << m.cycles.size()
     << ",\n  \"irregular_cycles\": " << irregular << ",\n  \"views\": " << r.table.rows.size()
-    << ",\n  \"excluded_views\": " << r.excluded_views << ",\n  \"bins\": " << r.table.bins
+    << ",\n  \"excluded_views\": " << r.excluded_views << ",\n  \"unphased_views\": " << r.unphased_views << ",\n  \"bins\": " << r.table.bins << ",\n  \"mode\": " << (r.mode == BinMode::kAmplitude ? "\"amplitude\"" : "\"phase\"")
     << ",\n  \"scan_arc_deg\": " << num(r.scan_arc_rad * 360 / kTwoPi);
   if (sync) {
     o << ",\n  \"sync\": {\"method\": " << jstr(sync->method) << ", \"offset_s\": " << num(sync->offset_s, "%.4f")
@@ -276,6 +285,15 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
       << ", \"disagreement_s\": " << num(sync->disagreement_s, "%.4f") << ", \"ok\": " << (sync->ok ? "true" : "false")
       << ", \"note\": " << jstr(sync->note) << "}";
   }
+  o << ",\n  \"irregular\": [";
+  bool first_irregular = true;
+  for (const auto& c : m.cycles) {
+    if (!c.flags && c.reason.empty()) continue;
+    o << (first_irregular ? "" : ", ") << "{\"start_s\": " << num(c.start_s, "%.3f") << ", \"end_s\": " << num(c.end_s, "%.3f")
+      << ", \"excluded\": " << (c.flags ? "true" : "false") << ", \"reason\": " << jstr(c.reason) << "}";
+    first_irregular = false;
+  }
+  o << "]";
   o << ",\n  \"correlations\": {";
   for (std::size_t i = 0; i < correlations.size(); ++i)
     o << (i ? ", " : "") << jstr(correlations[i].first) << ": " << num(correlations[i].second, "%.4f");
@@ -286,12 +304,26 @@ std::string summary_json(const BreathingModel& m, const SortResult& r, const Syn
       << ", \"coverage_deg\": " << num(b.coverage_rad * 360 / kTwoPi, "%.2f")
       << ", \"largest_gap_deg\": " << num(b.largest_gap_rad * 360 / kTwoPi, "%.2f")
       << ", \"mean_phase\": " << num(b.mean_phase, "%.4f") << ", \"mean_amplitude\": " << num(b.mean_amplitude, "%.4f")
-      << ", \"usable\": " << (b.usable ? "true" : "false") << ", \"problem\": " << jstr(b.problem) << "}";
+      << ", \"usable\": " << (b.usable ? "true" : "false") << ", \"problem\": " << jstr(b.problem)
+      << ", \"kept\": " << b.views << ", \"dropped\": " << b.dropped_views() << ", \"dropped_by_reason\": {";
+    for (std::size_t k = 0; k < b.dropped.size(); ++k)
+      o << (k ? ", " : "") << jstr(b.dropped[k].first) << ": " << b.dropped[k].second;
+    o << "}}";
   }
   o << "\n  ],\n  \"warnings\": [";
   for (std::size_t i = 0; i < r.warnings.size(); ++i) o << (i ? ", " : "") << jstr(r.warnings[i]);
   o << "]\n}\n";
   return o.str();
+}
+}  // namespace
+
+std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
+                         const std::vector<std::pair<std::string, double>>& correlations) {
+  return summary(m, r, sync, correlations, nullptr);
+}
+
+std::string summary_json(const SortRun& run) {
+  return summary(run.model, run.result, run.sync ? &*run.sync : nullptr, run.correlations, &run);
 }
 
 }  // namespace ct4d::sorting

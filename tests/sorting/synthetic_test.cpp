@@ -84,18 +84,22 @@ TEST(SortingExtrema, NoiseDriftAndIrregularCycles) {
   const auto err_local = phase_error(s, m, PhaseMethod::kLocal);
   EXPECT_LT(err_local.median, 0.04);
   EXPECT_LT(err_local.p95, 0.12);
-  // The deep breath and the pause are flagged; most others are not.
+  // The deep breath and the pause are told apart (and kept: their views are data);
+  // few cycles are irregular.
   bool deep = false, pause = false;
   int flagged = 0;
   for (const auto& c : m.cycles) {
     if (c.flags) ++flagged;
-    if (c.flags && c.start_s <= 40.5 && c.end_s >= 39.5) deep = true;
-    if (c.flags && c.start_s <= 80.5 && c.end_s >= 79.5) pause = true;
+    if (c.kind == Cycle::kDeep && c.start_s <= 40.5 && c.end_s >= 39.5) deep = true;
+    if (c.kind == Cycle::kPause && c.start_s <= 80.5 && c.end_s >= 79.5) {
+      pause = true;
+      EXPECT_GT(c.hold_end_s - c.hold_start_s, 3.5);  // the 5 s pause, less the flanks' timing
+      EXPECT_EQ(c.flags, 0u);
+    }
   }
   EXPECT_TRUE(deep);
   EXPECT_TRUE(pause);
-  EXPECT_LE(flagged, 5);
-  EXPECT_LT(m.quality, 0.95);
+  EXPECT_LE(flagged, 3);
   EXPECT_GT(m.quality, 0.5);
 }
 
@@ -211,15 +215,19 @@ TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
   const auto r = sort_views(m, scan.t, scan.a, {}, {}, bo);
   ASSERT_EQ(r.table.rows.size(), scan.t.size());
   ASSERT_EQ(r.bin_reports.size(), 10u);
-  EXPECT_GT(r.excluded_views, 20);  // the deep-breath cycle
-  EXPECT_LT(r.excluded_views, 120);
-  // Views of the deep breath are excluded and flagged.
-  for (const auto& row : r.table.rows)
-    if (std::abs(row.time_s - 30) < 0.3) {
-      EXPECT_EQ(row.bin, -1);
+  // Only the views of the deep breath above every normal end inhale are excluded.
+  EXPECT_GT(r.excluded_views, 3);
+  EXPECT_LT(r.excluded_views, 40);
+  for (const auto& row : r.table.rows) {
+    const int c = cycle_at(m, row.time_s);
+    if (row.bin < 0) {
+      ASSERT_GE(c, 0) << row.time_s;
+      EXPECT_EQ(m.cycles[static_cast<std::size_t>(c)].kind, Cycle::kDeep) << row.time_s;
       EXPECT_TRUE(row.flags & kSignalExcluded);
       EXPECT_TRUE(row.flags & kSignalIrregular);
+      EXPECT_GE(row.amplitude, 1.0);
     }
+  }
   // Mean true state per bin: decreasing from bin 0 to mid, then increasing.
   std::vector<double> sum(10, 0), cnt(10, 0);
   for (const auto& row : r.table.rows) {
@@ -238,6 +246,109 @@ TEST(SortingBins, SortViewsPhaseModeOrderedStatesAndCoverage) {
     EXPECT_TRUE(br.usable) << br.problem;
     EXPECT_NEAR(br.mean_phase, (br.bin + 0.5) / 10, 0.03);
   }
+}
+
+TEST(SortingBins, EachBinReportsItsDroppedViewsAndWhy) {
+  SynthOptions o;
+  o.noise_sd = 0.03;
+  o.deep_breath_at_s = 30;
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  // The RPM lost tracking for 2 s at t = 60.
+  std::vector<std::uint32_t> flags(scan.t.size(), 0u);
+  for (std::size_t i = 0; i < scan.t.size(); ++i)
+    if (scan.t[i] >= 60 && scan.t[i] < 62) flags[i] = kSignalTrackingLost;
+  BinOptions bo;
+  bo.max_gap_rad = 80 * kPi / 180;
+  const auto r = sort_views(m, scan.t, scan.a, {}, flags, bo);
+  std::int64_t kept = 0, dropped = 0, lost = 0, irregular = 0;
+  for (const auto& br : r.bin_reports) {
+    kept += br.views;
+    dropped += br.dropped_views();
+    for (const auto& [why, n] : br.dropped) {
+      EXPECT_TRUE(why == "tracking lost" || why == "irregular cycle" || why == "extrapolated" ||
+                  why == "deep breath beyond the normal range")
+          << why;
+      if (why == "tracking lost") lost += n;
+      if (why == "deep breath beyond the normal range") irregular += n;
+    }
+  }
+  EXPECT_EQ(kept + dropped + r.unphased_views, static_cast<std::int64_t>(scan.t.size()));
+  EXPECT_EQ(dropped + r.unphased_views, r.excluded_views);
+  std::int64_t in_loss = 0;
+  for (double t : scan.t) in_loss += t >= 60 && t < 62;
+  EXPECT_EQ(lost, in_loss);
+  EXPECT_GT(irregular, 3);  // the top of the deep breath
+  // Nothing else is dropped: the tracking loss costs its own views, not its cycle.
+  EXPECT_EQ(r.excluded_views, lost + irregular);
+  const std::string json = summary_json(m, r, nullptr, {});
+  EXPECT_NE(json.find("\"dropped_by_reason\": {"), std::string::npos);
+  EXPECT_NE(json.find("\"tracking lost\": "), std::string::npos);
+}
+
+TEST(SortingBins, AnEndExhalePauseBelongsToTheEndExhaleBin) {
+  SynthOptions o;
+  o.noise_sd = 0.02;
+  o.pause_at_s = 40;  // a 5 s hold at end exhale inside the scan (5..65 s)
+  const auto syn = make_synth(o);
+  const auto m = find_extrema(syn.signal);
+  const auto scan = make_scan();
+  const auto r = sort_views(m, scan.t, scan.a, {}, {}, BinOptions{});
+  EXPECT_EQ(r.excluded_views, 0);
+  const int exhale_bin = phase_bin(m.exhale_fraction, 10);
+  int held = 0;
+  for (const auto& row : r.table.rows) {
+    const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+    // The truth holds at end exhale: its value sits at the valley for the whole pause.
+    const int c = cycle_at(m, row.time_s);
+    if (c < 0 || m.cycles[static_cast<std::size_t>(c)].kind != Cycle::kPause) continue;
+    const auto& cy = m.cycles[static_cast<std::size_t>(c)];
+    if (row.time_s < cy.hold_start_s || row.time_s > cy.hold_end_s) continue;
+    ++held;
+    EXPECT_EQ(row.bin, exhale_bin) << row.time_s;
+    EXPECT_LT(syn.signal.value[i], 0.1) << row.time_s;
+  }
+  EXPECT_GT(held, 30);  // about 4 s of the pause at 10 views/s
+}
+
+TEST(SortingBins, ATrackingLossCostsItsOwnViewsWhenTheDevicePhaseTimesTheBreath) {
+  SynthOptions o;
+  o.noise_sd = 0.02;
+  auto syn = make_synth(o);
+  double peak = 0;
+  for (double t0 : syn.cycle_start)
+    if (t0 > 40) {
+      peak = t0;
+      break;
+    }
+  BreathingSignal& sig = syn.signal;
+  sig.flags.assign(sig.size(), 0u);
+  for (std::size_t i = 0; i < sig.size(); ++i) {
+    sig.device_phase.push_back(2 * kPi * std::fmod(syn.phase[i], 1.0));
+    if (sig.time_s[i] >= peak - 0.5 && sig.time_s[i] < peak + 1.0) sig.flags[i] = kSignalTrackingLost;
+  }
+  const auto m = find_extrema(sig);
+  bool timing = false;
+  for (const auto& c : m.cycles) timing |= c.timing_lost_only;
+  EXPECT_TRUE(timing) << "the loss covers the end inhale at " << peak << " s";
+  const auto scan = make_scan();
+  const auto flags = flags_at(sig, scan.t);
+  std::int64_t in_loss = 0;
+  for (auto f : flags) in_loss += (f & kSignalTrackingLost) ? 1 : 0;
+  EXPECT_GT(in_loss, 10);
+  BinOptions device;
+  device.phase_method = PhaseMethod::kDevice;
+  const auto rd = sort_views(m, scan.t, scan.a, {}, flags, device);
+  EXPECT_EQ(rd.excluded_views, in_loss);
+  for (const auto& row : rd.table.rows)
+    if (row.bin >= 0) {
+      const std::size_t i = static_cast<std::size_t>(std::lround(row.time_s / o.dt_s));
+      EXPECT_LT(phase_distance(row.phase, std::fmod(syn.phase[i], 1.0)), 0.01) << row.time_s;
+    }
+  // A phase timed by the extrema loses the cycles whose end inhale went with the loss.
+  const auto rl = sort_views(m, scan.t, scan.a, {}, flags, BinOptions{});
+  EXPECT_GT(rl.excluded_views, in_loss + 20);
 }
 
 TEST(SortingBins, AmplitudeModeKeepsInhaleAndExhaleApart) {
@@ -314,6 +425,13 @@ TEST(SortingSignals, TtlinSyncAndDisagreement) {
   const auto rt = sync_rpm(t, ttl, proj, tags, NAN, 0.5);
   EXPECT_EQ(rt.method, "time-tags");
   EXPECT_NEAR(rt.offset_s, 108.2, 1e-9);
+  // Tags (ingest's sync) are checked against the x-ray window too: 22 s of projections
+  // in a 20 s window is a 2 s disagreement whatever the tags say.
+  std::vector<double> tags2;
+  for (double p : proj2) tags2.push_back(p + 108.0);
+  const auto rt2 = sync_rpm(t, ttl, proj2, tags2, NAN, 0.2);
+  EXPECT_NEAR(rt2.disagreement_s, 2.0, 1e-6);
+  EXPECT_FALSE(rt2.ok);
   std::vector<int> none(t.size(), 1);
   EXPECT_THROW(sync_rpm(t, none, proj, {}, NAN), InputError);
 }
@@ -422,6 +540,13 @@ TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
   for (std::int64_t k = 0; k < st.nu() * st.nv(); ++k) st.view(100)[k] = NAN;
   std::vector<double> raw;
   const auto sig = body_area_signal(st, BodyAreaOptions{}, &raw);
+  // The row-PCA signal is named for what it is; "body-area" is the outline's count.
+  EXPECT_EQ(sig.source, "row-pca");
+  {
+    BodyAreaOptions oo;
+    oo.region = BodyRegion::kOutline;
+    EXPECT_EQ(body_area_signal(st, oo).source, "body-area");
+  }
   ASSERT_EQ(sig.size(), truth.size());
   ASSERT_EQ(raw.size(), truth.size());
   EXPECT_EQ(sig.unit, "line integral x pixels (rows)");
@@ -470,6 +595,61 @@ TEST(SortingSignals, BodyAreaRowsFollowTheDiaphragmAtEveryAngle) {
   ProjectionStack dead = st;
   std::fill(dead.data.begin(), dead.data.end(), NAN);
   EXPECT_THROW(body_area_signal(dead), InvalidArgument);
+}
+
+// The whole sort from a trace: one sync (the ingest's, by per-view trace times) checked
+// against the x-ray window and flagged in the result beyond the tolerance; the typed
+// result and its summary say which signal sorted and how.
+TEST(SortingRun, OneSyncFlaggedInTheResultAndTheSignalNamed) {
+  SynthOptions o;
+  o.duration_s = 120;
+  const auto syn = make_synth(o);
+  BreathingSignal trace = syn.signal;
+  trace.source = "rpm";
+  trace.unit = "mm";
+  for (std::size_t i = 0; i < trace.size(); ++i) {
+    trace.value[i] = -trace.value[i];  // RPM block falls on inhale
+    trace.device_phase.push_back(2 * kPi * std::fmod(syn.phase[i], 1.0));
+  }
+  const auto scan = make_scan();  // 5..65 s on the trace clock
+  auto inputs = [&](double window_extra_s) {
+    SortInputs in;
+    for (double t : scan.t) {
+      in.view_time_s.push_back(t - 5.0);  // scan clock: first view at 0
+      in.view_trace_time_s.push_back(t);
+    }
+    in.view_angle_rad = scan.a;
+    in.rpm = trace;
+    for (double t : trace.time_s) in.rpm_ttlin.push_back(t >= 5.0 && t <= scan.t.back() + window_extra_s ? 0 : 1);
+    return in;
+  };
+  SortOptions opt;
+  const SortRun good = sort_acquisition(inputs(0.0), opt);
+  ASSERT_TRUE(good.sync.has_value());
+  EXPECT_EQ(good.sync->method, "ingest");
+  EXPECT_NEAR(good.sync->offset_s, 5.0, 1e-9);
+  EXPECT_TRUE(good.sync->ok) << good.sync->disagreement_s;
+  EXPECT_EQ(good.signal.source, "rpm");
+  EXPECT_EQ(good.phase_method, "device");
+  for (const auto& w : good.result.warnings) EXPECT_EQ(w.find("RPM sync"), std::string::npos) << w;
+  const std::string js = summary_json(good);
+  EXPECT_NE(js.find("\"signal\": \"rpm\""), std::string::npos);
+  EXPECT_NE(js.find("\"phase_method\": \"device\""), std::string::npos);
+  EXPECT_NE(js.find("\"signal_quality\": {\"rpm\": "), std::string::npos);
+  // A window 0.5 s longer than the projections: beyond the default 0.2 s, flagged.
+  const SortRun off = sort_acquisition(inputs(0.5), opt);
+  EXPECT_FALSE(off.sync->ok);
+  bool flagged = false;
+  for (const auto& w : off.result.warnings) flagged |= w.find("RPM sync") != std::string::npos;
+  EXPECT_TRUE(flagged);
+  EXPECT_NE(summary_json(off).find("\"ok\": false"), std::string::npos);
+  opt.sync_tolerance_s = 1.0;
+  EXPECT_TRUE(sort_acquisition(inputs(0.5), opt).sync->ok);
+  opt.signal = "row-pca";
+  EXPECT_THROW(sort_acquisition(inputs(0.0), opt), InputError);  // no projections
+  opt.signal = "auto";
+  opt.phase_method = "linear";
+  EXPECT_EQ(sort_acquisition(inputs(0.0), opt).phase_method, "linear");
 }
 
 }  // namespace

@@ -10,6 +10,8 @@
 /// signal), as in ct4d::PhaseTable. Time in seconds, angles in radians.
 
 #include <cstdint>
+#include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -52,8 +54,18 @@ struct Cycle {
   double amplitude = 0;           ///< mean peak height minus valley (signal unit)
   double peak_difference = 0;     ///< |first peak - second peak| (signal unit)
   int segment = 0;
-  std::uint32_t flags = 0;  ///< kSignalIrregular / kSignalTrackingLost
-  std::string reason;       ///< why it was flagged, empty when regular
+  std::uint32_t flags = 0;  ///< kSignalIrregular / kSignalTrackingLost: its views get no bin
+  std::string reason;       ///< what is unusual about it, empty when regular
+  /// kRegular; kPause: a long cycle whose extra time is held at end exhale (its views
+  /// keep their bins, the hold [hold_start_s, hold_end_s] at end-exhale phase); kDeep:
+  /// a deep breath (only its views beyond the normal amplitude range lose their bin);
+  /// kIrregular: flagged, every view loses its bin.
+  enum Kind { kRegular, kPause, kDeep, kIrregular } kind = kRegular;
+  double hold_start_s = 0, hold_end_s = 0;  ///< kPause: the end-exhale hold (s)
+  /// kIrregular only because tracking was lost at one of its extrema: its timing is
+  /// gone, its breath is not; a phase that does not come from the timing (the device's
+  /// own) keeps its views outside the loss.
+  bool timing_lost_only = false;
   double period_s() const { return end_s - start_s; }
 };
 
@@ -62,7 +74,15 @@ struct CycleOptions {
   double max_period_deviation = 0.35;  ///< |T - median T| / median T above this: irregular
   double min_amplitude_ratio = 0.5;    ///< amplitude / median below this: irregular
   double max_amplitude_ratio = 1.4;    ///< (higher peak - valley) / median amplitude above this: irregular
-  double max_invalid_fraction = 0.2;   ///< fraction of samples with device flags above this: irregular
+  /// Fraction of samples with tracking lost (or gaps) above this: irregular when the
+  /// loss also covers one of the cycle's extrema (its timing is lost with it); otherwise
+  /// only the views inside the loss lose their bins. The device's own "irregular" flag
+  /// (RPM validflag -2) is noted, never counted: the cycle's own figures judge it.
+  double max_invalid_fraction = 0.2;
+  /// A cycle longer than the median by more than max_period_deviation, at a normal
+  /// amplitude, whose extra time the signal spends below this fraction of the normal
+  /// swing above end exhale, is an end-exhale pause (Cycle::kPause), not irregular.
+  double pause_level = 0.5;
   /// Cycle swing over the RMS of its samples about their smoothed copy below this:
   /// irregular (too weak to time); 0 turns the check off.
   double min_snr = 0.0;
@@ -76,6 +96,7 @@ struct BreathingModel {
   std::vector<Cycle> cycles;                           ///< peak-to-peak cycles, time order
   std::vector<double> detrended;                       ///< the signal with its slow trend removed, per sample
   std::vector<double> time_s;                          ///< sample times (copy of the signal's)
+  std::vector<double> device_phase;                    ///< the device's own phase per sample (radians), may be empty
   std::vector<double> segment_start_s, segment_end_s;  ///< per segment
   double median_period_s = 0;
   double median_amplitude = 0;              ///< median peak-to-valley swing (signal unit)
@@ -98,7 +119,13 @@ BreathingModel find_extrema(const BreathingSignal& s, const ExtremaOptions& opt 
 enum class PhaseMethod {
   kLinear,  ///< linear in time from one end inhale to the next
   kLocal,   ///< piecewise linear through the end exhale, which sits at exhale_fraction
+  kDevice,  ///< the device's own phase column (Varian RPM), 0 at end inhale, interpolated on the circle
 };
+
+/// The phase method a setting names: "linear", "local", "device", or "auto" (device
+/// when the signal that sorts carries a device phase, else linear). Throws ConfigError
+/// naming `key` otherwise, or for "device" without a device phase.
+PhaseMethod resolve_phase_method(const std::string& name, bool has_device_phase, const std::string& key);
 
 /// Phase in [0,1) at time t; NaN when t lies outside every segment. `extrapolated`
 /// is set when t lies before the first or after the last end inhale of its segment
@@ -124,6 +151,9 @@ struct BinOptions {
   PhaseMethod phase_method = PhaseMethod::kLinear;
   bool exclude_irregular = true;      ///< views in irregular cycles get no bin
   bool exclude_extrapolated = true;   ///< views beyond the first/last end inhale of their segment get no bin
+  /// Views of a deep breath (Cycle::kDeep) above end inhale by more than this fraction
+  /// of the normal swing get no bin (no normal phase shows that anatomy).
+  double deep_margin = 0.15;
   int min_views_per_bin = 10;         ///< fewer: bin cannot support a reconstruction
   double max_gap_rad = 0.7;           ///< largest angular gap allowed inside a bin (40 deg)
   Policy bin_policy = Policy::kWarn;  ///< what a bin below the limits is
@@ -139,6 +169,15 @@ struct BinReport {
   double mean_amplitude = 0;
   bool usable = true;
   std::string problem;  ///< why it is not usable
+  /// Views whose phase (or amplitude) falls in this bin but that were dropped, by
+  /// reason: "tracking lost", "irregular cycle", "deep breath beyond the normal range",
+  /// "extrapolated" (before the first or after the last end inhale). A view with several reasons counts under the first.
+  std::vector<std::pair<std::string, std::int64_t>> dropped;
+  std::int64_t dropped_views() const {
+    std::int64_t n = 0;
+    for (const auto& d : dropped) n += d.second;
+    return n;
+  }
 };
 
 /// The result of sorting: the per-projection table, the per-bin report, warnings.
@@ -147,7 +186,9 @@ struct SortResult {
   std::vector<BinReport> bin_reports;
   std::vector<std::string> warnings;
   std::int64_t excluded_views = 0;
+  std::int64_t unphased_views = 0;  ///< excluded views with no phase at all (outside the signal, gaps): no bin to count them in
   double scan_arc_rad = 0;  ///< arc covered by all views
+  BinMode mode = BinMode::kPhase;
 };
 
 /// Phases, amplitudes and bins of the views at `view_time_s` (on the model's clock)
@@ -347,6 +388,58 @@ std::vector<Volume> cine_phase_volumes(const std::vector<CineImage>& images, con
                                        PhaseMethod method, std::vector<std::vector<std::int64_t>>* chosen = nullptr);
 
 // ---------------------------------------------------------------------------------
+// The whole sort of one acquisition
+// ---------------------------------------------------------------------------------
+
+/// What sort_acquisition works on: the views, and whichever signals the acquisition has.
+struct SortInputs {
+  std::vector<double> view_time_s;     ///< per view, scan clock (s)
+  std::vector<double> view_angle_rad;  ///< per view, gantry angle (RTK)
+  /// Per view, its time on the RPM clock as ingest synced it (the one synchronisation,
+  /// checked here); empty: sort syncs by the trace's ttlin window (or the fixed offset).
+  std::vector<double> view_trace_time_s;
+  std::optional<BreathingSignal> rpm;  ///< the trace as read: amplitude (mm), device phase and flags, RPM clock
+  std::vector<int> rpm_ttlin;          ///< per trace sample, the imager's x-ray signal (0 = on); may be empty
+  /// Line integrals with time_s = view_time_s, for the image signals; may be null.
+  const ProjectionStack* projections = nullptr;
+};
+
+/// How to sort. Signals by name: "rpm" (the trace), "row-pca" (the attenuation per
+/// detector row combined by its first principal component), "body-area" (the body
+/// outline's pixel count per view, threshold and morphology: BodyRegion::kOutline, or
+/// the lung pixels inside it with body_region kLung), "shroud" (the Amsterdam shroud).
+struct SortOptions {
+  std::string signal = "auto";       ///< auto | rpm | row-pca | body-area | shroud; auto: rpm, else the best image signal
+  bool cross_check = true;           ///< also every image signal, and the correlations between signals
+  int rpm_inhale = 0;                ///< +1 / -1: which way the RPM amplitude goes on inhale; 0: from its phase
+  double rpm_offset_s = std::numeric_limits<double>::quiet_NaN();  ///< fixed: rpm = scan + offset (NaN: unused)
+  double sync_tolerance_s = 0.2;     ///< larger disagreement between the x-ray window and the projections: flagged
+  std::string phase_method = "auto"; ///< resolve_phase_method's names
+  BodyRegion body_region = BodyRegion::kOutline;  ///< what "body-area" counts: kOutline or kLung
+  int angle_harmonics = 4;
+  ExtremaOptions extrema;
+  CycleOptions cycles;
+  BinOptions bins;                   ///< its phase_method is replaced by the resolved one
+};
+
+/// Everything a sort found.
+struct SortRun {
+  BreathingSignal signal;  ///< the signal that sorted (on the RPM clock when there is a trace)
+  BreathingModel model;
+  SortResult result;       ///< warnings include a sync beyond tolerance and negative correlations
+  std::optional<SyncReport> sync;
+  std::vector<std::pair<std::string, double>> signal_quality;  ///< per signal computed
+  std::vector<std::pair<std::string, double>> correlations;    ///< "a/b" -> Pearson r (8 s high-pass)
+  std::string phase_method;          ///< the method used: device, linear or local
+  std::vector<std::string> notes;    ///< what was decided, for the log
+};
+
+/// The whole sort: the signals, the sync check, the breathing model, phase and bin per
+/// view. Throws InputError when the signal asked for cannot be made, ConfigError on
+/// options that contradict the data (device phase without a trace).
+SortRun sort_acquisition(const SortInputs& in, const SortOptions& opt);
+
+// ---------------------------------------------------------------------------------
 // Output
 // ---------------------------------------------------------------------------------
 
@@ -365,5 +458,8 @@ void write_sort_png(const std::string& path, const BreathingSignal& signal, cons
 /// per-bin figures, warnings, sync.
 std::string summary_json(const BreathingModel& m, const SortResult& r, const SyncReport* sync,
                          const std::vector<std::pair<std::string, double>>& correlations);
+/// The summary of a whole sort (sort.json): the above, with the signal qualities, the
+/// phase method and the signal that sorted, by name and unit.
+std::string summary_json(const SortRun& run);
 
 }  // namespace ct4d::sorting
