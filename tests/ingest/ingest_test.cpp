@@ -382,7 +382,8 @@ TEST(Ingest, ManyRepairedPixelsAreAWarning) {
 
 // DICOM whose image pixel module describes less than the pixel data holds.
 TEST(Dicom, RefusesRowsColumnsOrBitsSmallerThanThePixelData) {
-  const std::string real = kShared + "/data/real/dicom/mvi_beamcheck_rtimg_example_anon.dcm";
+  CT4D_REQUIRE_REAL_DATA();
+  const std::string real = real_data::file("dicom/mvi_beamcheck_rtimg_example_anon.dcm");
   EXPECT_NO_THROW(read_projection(real));
   TempDir d("dicom_lies");
   struct Lie {
