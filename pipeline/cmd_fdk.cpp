@@ -1,6 +1,7 @@
 // `ct4d fdk DIR --out FILE [--phases CSV --phase K]`: FDK of an ingested folder
 // (projections.mha + geometry.xml written by `ct4d ingest`), the full scan or one bin.
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -45,9 +46,9 @@ std::uint64_t available_memory_bytes() {
 
 /// A grid (with the projections and their filtered copy) that cannot fit in memory is
 /// refused before anything is allocated, with the size it needs.
-void check_memory(const Settings& s, const fs::path& projections) {
-  const auto nxy = static_cast<std::uint64_t>(s.get_int("fdk.size_xy")), nz = static_cast<std::uint64_t>(s.get_int("fdk.size_z"));
-  const std::uint64_t volume = nxy * nxy * nz * sizeof(float);
+void check_memory(const std::array<std::int64_t, 3>& n, const fs::path& projections) {
+  const auto nx = static_cast<std::uint64_t>(n[0]), ny = static_cast<std::uint64_t>(n[1]), nz = static_cast<std::uint64_t>(n[2]);
+  const std::uint64_t volume = nx * ny * nz * sizeof(float);
   std::error_code ec;
   const std::uint64_t proj = static_cast<std::uint64_t>(fs::file_size(projections, ec));
   const std::uint64_t need = volume + (ec ? 0 : 2 * proj);
@@ -55,9 +56,9 @@ void check_memory(const Settings& s, const fs::path& projections) {
   if (have > 0 && need > have) {
     char b[200];
     std::snprintf(b, sizeof b, "%llu x %llu x %llu voxels need %.1f GiB with the projections; %.1f GiB of memory is available",
-                  static_cast<unsigned long long>(nxy), static_cast<unsigned long long>(nxy),
+                  static_cast<unsigned long long>(nx), static_cast<unsigned long long>(ny),
                   static_cast<unsigned long long>(nz), need / 1073741824.0, have / 1073741824.0);
-    throw ConfigError("fdk.size_xy, fdk.size_z", std::to_string(nxy) + ", " + std::to_string(nz), b);
+    throw ConfigError("fdk.size_xy, fdk.size_z", std::to_string(nx) + "x" + std::to_string(ny) + ", " + std::to_string(nz), b);
   }
 }
 
@@ -95,7 +96,7 @@ bool full_turn(const std::vector<ViewGeometry>& views, double* largest_gap_rad) 
 /// geometry: x and y cover the fully sampled field of view (the circle every view's
 /// fan covers: a full fan's nearer detector edge, a half fan's far edge), z the
 /// detector's axial coverage at the isocentre. Non-square (size_x, size_y) allowed.
-Volume fdk_grid(const Settings& s, const ProjectionStack& p, std::string* note) {
+std::array<std::int64_t, 3> fdk_grid(const Settings& s, const ProjectionStack& p, std::string* note) {
   const double sxy = s.get_double("fdk.spacing_xy_mm"), sz = s.get_double("fdk.spacing_z_mm");
   const auto& d = p.geometry.detector;
   const auto& g = p.geometry.views.front();
@@ -122,7 +123,7 @@ Volume fdk_grid(const Settings& s, const ProjectionStack& p, std::string* note) 
                 static_cast<long long>(nx), static_cast<long long>(ny), static_cast<long long>(nz), sxy, sz, radius,
                 displaced ? "half fan" : "full fan", axial);
   *note = buf;
-  return Volume::centred(nx, ny, nz, {sxy, sxy, sz});
+  return {nx, ny, nz};
 }
 
 }  // namespace
@@ -131,7 +132,6 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   const Settings& s = ctx.settings;
   const fs::path dir = args.input;
   check_fdk_args(args);
-  check_memory(s, dir / "projections.mha");
   ProjectionStack p = read_ingested(args.input, s);
   VolumeLabel label = label_of_ingest(args.input, s);
   std::optional<bool> whole_scan_full;
@@ -140,6 +140,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   label.kind = "prior";
   std::string what = "full scan";
   if (args.phase_set) {
+    const auto idx = views_of_bin(args.phases, args.phase, p.count());  // the table's own errors first
     label.kind = "fdk";
     label_bin(label, args.phases, args.phase);
     if (!label.bin_usable) {
@@ -150,23 +151,25 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
                          msg + " (sorting.unusable_bin is error)");
       log_warn("fdk: " + msg + "; the volume records it");
     }
-    const auto idx = views_of_bin(args.phases, args.phase, p.count());
     if (idx.size() < 2)
       throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
     // A bin of a full scan is a sparse full scan whatever gaps its own views leave:
     // the full-turn decision (Parker weights or not) is the whole scan's.
     double gap = 0;
     whole_scan_full = full_turn(p.geometry.views, &gap);
-    whole_scan_note = std::string("whole scan ") + (whole_scan_full ? "a full turn" : "a short arc") +
+    whole_scan_note = std::string("whole scan ") + (*whole_scan_full ? "a full turn" : "a short arc") +
                       " (largest gap " + std::to_string(gap * 180 / M_PI) + " deg): " +
-                      (whole_scan_full ? "no short-scan weights for the bin" : "short-scan weights");
+                      (*whole_scan_full ? "no short-scan weights for the bin" : "short-scan weights");
     p = p.subset(idx);
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
   }
 
   std::string grid_note;
-  Volume vol = fdk_grid(s, p, &grid_note);
+  const auto n = fdk_grid(s, p, &grid_note);
   log_info("fdk: " + grid_note);
+  check_memory(n, dir / "projections.mha");
+  Volume vol = Volume::centred(n[0], n[1], n[2], {s.get_double("fdk.spacing_xy_mm"), s.get_double("fdk.spacing_xy_mm"),
+                                                  s.get_double("fdk.spacing_z_mm")});
 
   recon::FdkOptions o;
   o.window = recon::parse_ramp_window(s.get_string("fdk.window"));

@@ -128,6 +128,7 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   VolumeLabel label = label_of_ingest(args.input, s);
   p.geometry.orientation = parse_orientation(label.orientation);
   label.kind = "restored";
+  const auto idx = views_of_bin(args.phases, args.phase, p.count());  // the table's own errors first
   label_bin(label, args.phases, args.phase);
   if (!label.bin_usable) {
     const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE according to sorting: " + label.bin_problem;
@@ -136,7 +137,6 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
                        "bin_reports[" + std::to_string(args.phase) + "].usable", "false", msg + " (sorting.unusable_bin is error)");
     log_warn("restore: " + msg + "; the volume records it");
   }
-  const auto idx = views_of_bin(args.phases, args.phase, p.count());
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
   p = p.subset(idx);
   const Volume prior = read_volume(args.prior);

@@ -21,7 +21,7 @@ ProjectionStack read_ingested(const std::string& dir_name, const Settings& s) {
   if (p.count() * static_cast<std::int64_t>(p.pixels_per_view()) != static_cast<std::int64_t>(p.data.size()))
     throw InputError((dir / "geometry.xml").string(), "Projection", std::to_string(p.geometry.views.size()),
                      "count differs from the views in projections.mha");
-  p.geometry.orientation = parse_orientation(s.get_string("ingest.orientation"));
+  p.geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
   return p;
 }
 

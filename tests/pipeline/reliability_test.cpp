@@ -2,6 +2,7 @@
 // never deleted, a failed write never reports success or leaves a file under its final
 // name, output paths are checked before the compute, exit codes are the documented ones.
 #include <gtest/gtest.h>
+
 #include <sys/mount.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
@@ -9,6 +10,8 @@
 #include <algorithm>
 #include <array>
 #include <chrono>
+#include <map>
+#include <sstream>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -61,32 +64,46 @@ std::string listing(const fs::path& dir) {
 
 const char* kGrid = "--set fdk.size_xy=64 --set fdk.size_z=48 --set fdk.spacing_xy_mm=4 --set fdk.spacing_z_mm=4";
 
+/// The `fdk` arguments that reconstruct the k-th fullest bin of the sorting in `srt`
+/// (export takes phase volumes, each labelled with its bin by fdk --phase).
+std::string phase_args(const fs::path& srt, int k) {
+  std::ifstream f(srt / "phases.csv");
+  std::string line;
+  std::getline(f, line);
+  std::map<int, int> n;
+  while (std::getline(f, line)) {
+    std::stringstream ss(line);
+    std::string c;
+    for (int i = 0; std::getline(ss, c, ','); ++i)
+      if (i == 6) ++n[std::stoi(c)];
+  }
+  std::vector<std::pair<int, int>> bins;
+  for (const auto& [b, c] : n)
+    if (b >= 0) bins.push_back({c, b});
+  std::sort(bins.rbegin(), bins.rend());
+  return " --phases '" + (srt / "phases.csv").string() + "' --phase " + std::to_string(bins.at(static_cast<std::size_t>(k)).second);
+}
+
 /// One tiny acquisition, ingested and sorted, shared by the tests (read-only to them).
 class Reliability : public ::testing::Test {
  protected:
   static fs::path root, acq, ing, srt;
-  /// CTest runs each test in its own process: the fixture is made once per build of
-  /// ct4d (keyed by the binary's time stamp) and shared, read-only, by every test.
   static void SetUpTestSuite() {
-    const auto stamp = fs::last_write_time(CT4D_BIN).time_since_epoch().count();
-    root = fs::temp_directory_path() / ("ct4d_rel_fixture_" + std::to_string(stamp));
+    root = ct4d::test::fresh_temp("ct4d_rel", "suite");
+    fs::create_directories(root);
     acq = root / "acq";
     ing = root / "ing";
     srt = root / "sorted";
-    if (fs::exists(root / "done")) return;
-    const fs::path tmp = ct4d::test::fresh_temp("ct4d_rel_fixture", "making");
-    fs::create_directories(tmp);
-    const Result p = run("phantom --preset tiny --set views=40 --out " + q(tmp / "acq"));
+    const Result p = run("phantom --preset tiny --set views=40 --out " + q(acq));
     ASSERT_EQ(p.code, 0) << p.out;
-    const Result i = run("ingest " + q(tmp / "acq") + " --out " + q(tmp / "ing"));
+    const Result i = run("ingest " + q(acq) + " --out " + q(ing));
     ASSERT_EQ(i.code, 0) << i.out;
-    const Result s = run("sort " + q(tmp / "ing") + " --out " + q(tmp / "sorted"));
+    const Result s = run("sort " + q(ing) + " --out " + q(srt));
     ASSERT_EQ(s.code, 0) << s.out;
-    std::ofstream(tmp / "done") << "ok\n";
+  }
+  static void TearDownTestSuite() {
     std::error_code ec;
-    fs::rename(tmp, root, ec);  // another test process may have been first: then use its copy
-    if (ec) fs::remove_all(tmp, ec);
-    ASSERT_TRUE(fs::exists(root / "done"));
+    fs::remove_all(root, ec);
   }
   fs::path dir;  ///< this test's own folder
   void SetUp() override {
@@ -185,7 +202,7 @@ TEST_F(Reliability, StagingNeverRemovesAFolderOfTheSameName) {
   std::ofstream(dir / ".part-dicom" / "mine.txt") << "keep me\n";
   ASSERT_EQ(run("ingest " + q(acq) + " --out " + q(dir / "ing")).code, 0);
   const fs::path vol = dir / "vol.mha";
-  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=2 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=2 fdk " + q(ing) + phase_args(srt, 0) + " --out " + q(vol)).code, 0);
   const Result e = run("export --out " + q(dir / "dicom") + " " + q(vol));
   EXPECT_EQ(e.code, 0) << e.out;
   EXPECT_TRUE(fs::exists(dir / "ing.partial" / "mine.txt"));
@@ -214,11 +231,12 @@ TEST_F(Reliability, FdkOnAFullDiskFailsAndLeavesNoFile) {
 }
 
 TEST_F(Reliability, ExportOnAFullDiskFailsAndLeavesNoSeries) {
-  const fs::path vol = dir / "vol.mha";
-  ASSERT_EQ(run(std::string(kGrid) + " fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  const fs::path vol = dir / "vol.mha", vol2 = dir / "vol2.mha";
+  ASSERT_EQ(run(std::string(kGrid) + " fdk " + q(ing) + phase_args(srt, 0) + " --out " + q(vol)).code, 0);
+  ASSERT_EQ(run(std::string(kGrid) + " fdk " + q(ing) + phase_args(srt, 1) + " --out " + q(vol2)).code, 0);
   if (!small_disk("disk", 200)) GTEST_SKIP() << "mounting a tmpfs is not allowed here";
   const fs::path out = dir / "disk" / "dicom";  // 2 series of 48 slices of 8 kB
-  const Result r = run("export --out " + q(out) + " " + q(vol) + " " + q(vol));
+  const Result r = run("export --out " + q(out) + " " + q(vol) + " " + q(vol2));
   EXPECT_NE(r.code, 0) << r.out;
   EXPECT_FALSE(fs::exists(out)) << "a truncated export was published";
   EXPECT_EQ(listing(dir / "disk"), "") << "temporary files left behind";
@@ -228,7 +246,7 @@ TEST_F(Reliability, ExportWhoseLastFileDoesNotFitFails) {
   // Room for the DICOM files but (almost) none for export.json: the summary must not be
   // published empty.
   const fs::path vol = dir / "vol.mha";
-  ASSERT_EQ(run("--set fdk.size_xy=32 --set fdk.size_z=4 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  ASSERT_EQ(run("--set fdk.size_xy=32 --set fdk.size_z=4 fdk " + q(ing) + phase_args(srt, 0) + " --out " + q(vol)).code, 0);
   bool failed_once = false;
   for (int kib = 16; kib <= 64 && !failed_once; kib += 4) {
     const std::string name = "disk" + std::to_string(kib);
@@ -355,11 +373,17 @@ TEST_F(Reliability, Latin1PatientIdInTheTraceIsReported) {
 
 // --- what export refuses ------------------------------------------------------------------
 
-/// A MetaImage written by hand (not by the code under test): 4 x 3 x 2 floats.
-void write_mha(const fs::path& p, const std::vector<float>& v) {
+/// A MetaImage written by hand (not by the code under test): 4 x 3 x 2 floats, labelled
+/// as ct4d fdk labels a phase volume (bin `bin` of 10) or, with bin -1, a prior.
+void write_mha(const fs::path& p, const std::vector<float>& v, int bin = 1) {
   std::ofstream f(p, std::ios::binary);
   f << "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\nDimSize = 4 3 2\n"
-       "ElementSpacing = 2 2 3\nOffset = -10 -20 -30\nElementType = MET_FLOAT\nElementDataFile = LOCAL\n";
+       "ElementSpacing = 2 2 3\nOffset = -10 -20 -30\nElementType = MET_FLOAT\n";
+  if (bin < 0)
+    f << "ct4d_kind = prior\n";
+  else
+    f << "ct4d_kind = fdk\nct4d_bin = " << bin << "\nct4d_bins = 10\nct4d_mode = phase\nct4d_bin_usable = true\n";
+  f << "ElementDataFile = LOCAL\n";
   f.write(reinterpret_cast<const char*>(v.data()), static_cast<std::streamsize>(v.size() * sizeof(float)));
 }
 
@@ -368,17 +392,20 @@ TEST_F(Reliability, ExportRefusesNaNAndInfVoxelsNamingHowManyAndWhere) {
   write_mha(dir / "ok.mha", v);
   v[1 + 4 * 2 + 12 * 1] = NAN;  // voxel (1, 2, 1)
   v[23] = INFINITY;
-  write_mha(dir / "bad.mha", v);
-  const Result r = run("export --out " + q(dir / "dicom") + " " + q(dir / "ok.mha") + " " + q(dir / "bad.mha"));
+  write_mha(dir / "bad.mha", v, 2);
+  write_mha(dir / "bad_prior.mha", v, -1);
+  const Result r = run("export --phantom --out " + q(dir / "dicom") + " " + q(dir / "ok.mha") + " " + q(dir / "bad.mha"));
   EXPECT_EQ(r.code, 3) << r.out;
   EXPECT_NE(r.out.find("bad.mha"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("2 of 24"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("(1, 2, 1)"), std::string::npos) << r.out;
   EXPECT_FALSE(fs::exists(dir / "dicom"));
   EXPECT_EQ(listing(dir).find("dicom"), std::string::npos) << listing(dir);
-  const Result p = run("export --out " + q(dir / "dicom") + " --prior " + q(dir / "bad.mha") + " " + q(dir / "ok.mha"));
+  const Result p =
+      run("export --phantom --out " + q(dir / "dicom") + " --prior " + q(dir / "bad_prior.mha") + " " + q(dir / "ok.mha"));
   EXPECT_EQ(p.code, 3) << p.out;
-  EXPECT_EQ(run("export --out " + q(dir / "dicom") + " " + q(dir / "ok.mha")).code, 0);
+  EXPECT_NE(p.out.find("2 of 24"), std::string::npos) << p.out;
+  EXPECT_EQ(run("export --phantom --out " + q(dir / "dicom") + " " + q(dir / "ok.mha")).code, 0);
 }
 
 TEST_F(Reliability, AFifoIsRefusedNotWaitedOn) {
@@ -411,7 +438,7 @@ TEST_F(Reliability, FdkRefusesAGridThatCannotFitBeforeAllocating) {
 TEST_F(Reliability, AnEarlierExportInsideTheAcquisitionIsNotThePlanningCt) {
   const fs::path a = copy_acquisition(dir / "acq");
   const fs::path vol = dir / "vol.mha";
-  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=3 fdk " + q(ing) + " --out " + q(vol)).code, 0);
+  ASSERT_EQ(run("--set fdk.size_xy=16 --set fdk.size_z=3 fdk " + q(ing) + phase_args(srt, 0) + " --out " + q(vol)).code, 0);
   // "a_export" sorts before "planning_ct": the first CT folder found.
   const Result e = run("export --out " + q(a / "a_export") + " " + q(vol));
   ASSERT_EQ(e.code, 0) << e.out;
