@@ -123,7 +123,9 @@ def main(out):
         c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
         ct = centroid(t, c)
         rep = sort["bin_reports"][k]
-        row = {"k": k, "views": rep["views"], "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
+        dropped = rep.get("dropped", None)
+        views = f"{rep['views']} / {dropped}" if dropped is not None else f"{rep['views']}"
+        row = {"k": k, "views": views, "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
                "fdk_com": float(np.linalg.norm(centroid(v, c) - ct)), "prior": metrics(prior, t),
                "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
         r = None
@@ -185,7 +187,7 @@ def main(out):
               "the restored field's error against the true field, relative to the end-exhale phase (mean and 95th "
               "percentile, mm).\n")
     if have_restore:
-        md.append("| phase | views | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
+        md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
                   "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s |")
         md.append("|" + "---|" * 16)
         for r in rows:
@@ -194,7 +196,7 @@ def main(out):
                       f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
                       f"{r['it']} | {r['term']} | {r['rest_s']:.1f} |")
     else:
-        md.append("| phase | views | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
+        md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['fdk_s']:.2f} |")
