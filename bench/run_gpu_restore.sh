@@ -1,0 +1,56 @@
+#!/bin/bash
+# One call on the GPU machine for the restore: core-only build of the restore and recon
+# tests and benchmarks, the CUDA tests (restore engine, device-resident projector pair,
+# CPU against CUDA), the restore benchmark at the goal sizes, the recon benchmark, then
+# compute-sanitizer on the restore's CUDA tests while time is left. Every step has its own
+# time limit so that what ran comes back even when the call runs out. Logs go to $OUT.
+# Exit status: 1 when the build fails, 2 when a test or a benchmark fails, 0 otherwise.
+set -o pipefail
+export CT4D_REQUIRE_REFERENCES=0  # the GPU machine has no itk-rtk; only CUDA tests run here
+OUT=${OUT:-$PWD/gpu-logs}
+BUDGET=${BUDGET:-570}
+mkdir -p "$OUT"
+B=build-gpu
+S="$OUT/summary.txt"
+status=0
+left() { echo $((BUDGET - SECONDS)); }
+step() {  # step NAME LIMIT LOG command...: runs when LIMIT seconds are left, bounded by them
+  local name=$1 limit=$2 log=$3
+  shift 3
+  if [ "$(left)" -lt 20 ]; then echo "$name: skipped, $(left) s left" | tee -a "$S"; return; fi
+  [ "$limit" -gt "$(left)" ] && limit=$(left)
+  local t0=$SECONDS
+  timeout "$limit" "$@" >> "$log" 2>&1
+  local rc=$?
+  echo "$name: exit $rc after $((SECONDS - t0)) s" | tee -a "$S"
+  [ $rc = 0 ] || status=2
+}
+nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
+if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; else git log -1 --format='%H %cd' >> "$S" 2>/dev/null; fi
+date -u >> "$S"
+cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 ||
+  { tail -30 "$OUT/build.log"; exit 1; }
+cmake --build $B -j16 --target ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu -- -k >> "$OUT/build.log" 2>&1 ||
+  { echo "BUILD FAILED:"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
+echo "build: done after $SECONDS s" | tee -a "$S"
+DP=$(find $B -name ct4d_device_projector_tests -type f | head -1)
+RC=$(find $B -name ct4d_recon_tests -type f | head -1)
+F='*cuda*:*Cuda*:*CUDA*'
+step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
+[ -n "$DP" ] && step "device projector tests" 60 "$OUT/tests.log" "$DP"
+step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
+grep -E "^\[  (PASSED|FAILED|SKIPPED) |^\[       OK|tests ran|Failure|Expected|Which is" "$OUT/tests.log" | tee -a "$S" | head -80
+BR=$(find $B -name bench_restore -type f | head -1)
+BG=$(find $B -name bench_recon_gpu -type f | head -1)
+step "bench_restore 256^3" 120 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5
+step "bench_restore 512x512x200" 150 "$OUT/bench_restore.log" "$BR" cuda 512 512 200 680 512 384 3
+cat "$OUT/bench_restore.log"
+step "bench_recon_gpu" 90 "$OUT/bench_recon.log" "$BG" 3
+tail -30 "$OUT/bench_recon.log"
+if command -v compute-sanitizer > /dev/null; then
+  step "memcheck restore CUDA" 150 "$OUT/memcheck.log" compute-sanitizer --tool memcheck --error-exitcode 9 "$RT" \
+    --gtest_filter='*RestoreBackend.GradientMatchesFiniteDifferences/*uda*:*RestoreBackend.NonFinitePixelsAreLeftOut/*uda*'
+  grep -E "ERROR SUMMARY|PASSED|FAILED" "$OUT/memcheck.log" | head | tee -a "$S"
+fi
+[ $status = 0 ] && echo "run_gpu_restore: all passed" | tee -a "$S" || echo "run_gpu_restore: FAILURES (see $OUT)" | tee -a "$S"
+exit $status
