@@ -34,6 +34,7 @@ cmake --build $B -j16 --target ct4d_restore_tests ct4d_recon_tests ct4d_device_p
   { echo "BUILD FAILED:"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
 echo "build: done after $SECONDS s" | tee -a "$S"
 DP=$(find $B -name ct4d_device_projector_tests -type f | head -1)
+RT=$(find $B -name ct4d_restore_tests -type f | head -1)
 RC=$(find $B -name ct4d_recon_tests -type f | head -1)
 F='*cuda*:*Cuda*:*CUDA*'
 step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
