@@ -16,9 +16,9 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
 void release_cache();
 
 /// Ray-driven projector pair (see Projector). `texture`: hardware trilinear fetches.
-void forward(const Volume& x, ProjectionStack& y, double step_mm, bool texture, std::uint64_t mem_limit,
+void forward(int device, const Volume& x, ProjectionStack& y, double step_mm, bool texture, std::uint64_t mem_limit,
              ReconSummary& s);
-void back(const ProjectionStack& y, Volume& x, double step_mm, std::uint64_t mem_limit, ReconSummary& s);
+void back(int device, const ProjectionStack& y, Volume& x, double step_mm, std::uint64_t mem_limit, ReconSummary& s);
 
 /// Timings of the device-resident parts of FDK for the benchmarks (no host transfers):
 /// projections and volume stay on the GPU. Returns milliseconds per stage, medians over

@@ -118,7 +118,7 @@ class CudaProjector final : public Projector {
     ReconSummary s;
     s.device = Device::Cuda;
     const double t0 = detail::now_s();
-    cuda::forward(x, y, detail::step_mm(opt_, x), opt_.interpolation == Interpolation::Texture,
+    cuda::forward(opt_.device_index, x, y, detail::step_mm(opt_, x), opt_.interpolation == Interpolation::Texture,
                   opt_.device_memory_limit_bytes, s);
     s.seconds_total = detail::now_s() - t0;
     return s;
@@ -129,7 +129,7 @@ class CudaProjector final : public Projector {
     ReconSummary s;
     s.device = Device::Cuda;
     const double t0 = detail::now_s();
-    cuda::back(y, x, detail::step_mm(opt_, x), opt_.device_memory_limit_bytes, s);
+    cuda::back(opt_.device_index, y, x, detail::step_mm(opt_, x), opt_.device_memory_limit_bytes, s);
     s.seconds_total = detail::now_s() - t0;
     return s;
   }

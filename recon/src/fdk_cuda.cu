@@ -16,10 +16,18 @@ namespace ct4d::recon::cuda {
 namespace {
 
 constexpr int kZ = 16;       // voxels per thread along the third index axis
-constexpr int kChunk = 64;   // views per backprojection launch (constant memory)
+constexpr int kChunk = 64;   // views per backprojection launch (their matrices are one kernel parameter)
 constexpr int kFilterBatch = 64;  // views per filtering pass
 constexpr int kSlabPlanes = 32;   // planes per slab of the overlapped download
-__constant__ float c_mat[kChunk * 12];
+/// The index-to-detector matrices of one launch's views, passed by value: kernel
+/// parameters live in the constant bank (the same broadcast reads as __constant__
+/// memory) but belong to the launch, so concurrent FDKs on other streams or threads
+/// cannot overwrite each other's views. __grid_constant__ lets the kernels index the
+/// array without a per-thread copy. 3 KiB, within the 4 KiB parameter limit.
+struct ViewMats {
+  float m[kChunk * 12];
+};
+static_assert(sizeof(ViewMats) <= 4000, "kernel parameters are limited to 4 KiB");
 
 __global__ void weight_pack(const float* __restrict__ raw, float2* __restrict__ z, int nu, int nv, int n, int pairs, int pad_lo,
                             const float* __restrict__ colw, const float* __restrict__ u0, const float* __restrict__ v0,
@@ -75,7 +83,8 @@ __global__ void unpack(const float2* __restrict__ z, float* __restrict__ lin, in
 /// the depth w are constant): one reciprocal per view and thread, one fetch per update.
 template <bool Axial>
 __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
-                                                   int nz, int layer0, int nviews, int accumulate) {
+                                                   int nz, int layer0, int nviews, int accumulate,
+                                                   const __grid_constant__ ViewMats mats) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int k0 = blockIdx.z * kZ;
@@ -85,7 +94,7 @@ __global__ void __launch_bounds__(256) backproject(cudaTextureObject_t tex, floa
   for (int z = 0; z < kZ; ++z) acc[z] = 0.f;
   const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
   for (int p = 0; p < nviews; ++p) {
-    const float* m = c_mat + 12 * p;
+    const float* m = mats.m + 12 * p;
     const float x = fmaf(m[0], fi, fmaf(m[1], fj, fmaf(m[2], fk, m[3])));
     const float y = fmaf(m[4], fi, fmaf(m[5], fj, fmaf(m[6], fk, m[7])));
     const float w = fmaf(m[8], fi, fmaf(m[9], fj, fmaf(m[10], fk, m[11])));
@@ -146,7 +155,8 @@ __device__ __forceinline__ void fetch_pair(cudaTextureObject_t tex, float x, flo
 /// and threads cover j < ny/2. KZ planes per thread.
 template <int KZ>
 __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex, float* __restrict__ vol, int nx, int ny,
-                                                        int nz, int layer0, int npairs, int accumulate) {
+                                                        int nz, int layer0, int npairs, int accumulate,
+                                                        const __grid_constant__ ViewMats mats) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int k0 = blockIdx.z * KZ;
@@ -157,7 +167,7 @@ __global__ void __launch_bounds__(256) backproject_pair(cudaTextureObject_t tex,
   const float fi = static_cast<float>(i), fj = static_cast<float>(j), fk = static_cast<float>(k0);
   const float gi = static_cast<float>(nx - 1 - i), gj = static_cast<float>(ny - 1 - j);
   for (int p = 0; p < npairs; ++p) {
-    const float* m = c_mat + 12 * p;
+    const float* m = mats.m + 12 * p;
     const float xk = fmaf(m[2], fk, m[3]), yk = fmaf(m[6], fk, m[7]), wk = fmaf(m[10], fk, m[11]);
     const float xa = fmaf(m[0], fi, fmaf(m[1], fj, xk)), ya = fmaf(m[4], fi, fmaf(m[5], fj, yk));
     const float wa = fmaf(m[8], fi, fmaf(m[9], fj, wk));
@@ -209,7 +219,8 @@ __device__ __forceinline__ void fetch_quad(cudaTextureObject_t tex, float x, flo
 /// precision keeps its 11 significant bits down to the smallest values.
 template <int KZ>
 __global__ void __launch_bounds__(256) backproject_quad(cudaTextureObject_t tex, float* __restrict__ vol, int n, int nz, int layer0,
-                                                        int nquads, int accumulate, int dir, const float* __restrict__ inv_scale) {
+                                                        int nquads, int accumulate, int dir, const float* __restrict__ inv_scale,
+                                                        const __grid_constant__ ViewMats mats) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int k0 = blockIdx.z * KZ;
@@ -230,7 +241,7 @@ __global__ void __launch_bounds__(256) backproject_quad(cudaTextureObject_t tex,
     for (int z = 0; z < KZ; ++z) acc[q][z] = 0.f;
   const float fk = static_cast<float>(k0);
   for (int p = 0; p < nquads; ++p) {
-    const float* m = c_mat + 12 * p;
+    const float* m = mats.m + 12 * p;
     const float xk = fmaf(m[2], fk, m[3]), yk = fmaf(m[6], fk, m[7]), wk = fmaf(m[10], fk, m[11]);
     auto at = [&](int q, float& x, float& y, float& w) {
       x = fmaf(m[0], fi[q], fmaf(m[1], fj[q], xk));
@@ -480,20 +491,19 @@ class FdkGpu {
     const int nx = static_cast<int>(slab.size[0]), ny = static_cast<int>(slab.size[1]), nz = static_cast<int>(slab.size[2]);
     for (int c0 = 0; c0 < count; c0 += kChunk) {
       const int nc = std::min(kChunk, count - c0);
-      std::vector<float> m(static_cast<size_t>(nc) * 12);
+      ViewMats m{};
       bool axial = true;
       for (int q = 0; q < nc; ++q) {
         const auto& d = mats[first + c0 + q];
         const double wc = d[8] * 0.5 * nx + d[9] * 0.5 * ny + d[10] * 0.5 * nz + d[11];
         if (std::abs(d[2]) * nz > 1e-4 * std::abs(wc) || std::abs(d[10]) * nz > 1e-7 * std::abs(wc)) axial = false;
-        for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(d[e]);
+        for (int e = 0; e < 12; ++e) m.m[q * 12 + e] = static_cast<float>(d[e]);
       }
-      check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
       dim3 blk(32, 8);
       dim3 g((nx + 31) / 32, (ny + 7) / 8, (nz + kZ - 1) / kZ);
       const int acc = (accumulate || c0 > 0) ? 1 : 0;
-      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
-      else backproject<false><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc);
+      if (axial) backproject<true><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc, m);
+      else backproject<false><<<g, blk, 0, st_>>>(arr_->tex(), dvol, nx, ny, nz, layer_base + c0, nc, acc, m);
       check_launch("backproject");
     }
   }
@@ -642,19 +652,18 @@ class FdkGpu {
     const int nx = static_cast<int>(vol.size[0]), ny = static_cast<int>(vol.size[1]), nz = static_cast<int>(vol.size[2]);
     for (int c0 = 0; c0 < P2; c0 += kChunk) {
       const int nc = std::min(kChunk, P2 - c0);
-      std::vector<float> m(static_cast<size_t>(nc) * 12);
+      ViewMats m{};
       for (int q = 0; q < nc; ++q)
-        for (int e = 0; e < 12; ++e) m[q * 12 + e] = static_cast<float>(mats[c0 + q][e]);
-      check(cudaMemcpyToSymbolAsync(c_mat, m.data(), m.size() * sizeof(float), 0, cudaMemcpyHostToDevice, st_), "matrices");
+        for (int e = 0; e < 12; ++e) m.m[q * 12 + e] = static_cast<float>(mats[c0 + q][e]);
       const Tuning& tu = tuning();
       if (quads()) {
         const int kz = tu.quad_planes == 16 || tu.quad_planes == 4 ? tu.quad_planes : 8;
         const dim3 blk(tu.quad_block_x, tu.quad_block_y);
         const dim3 g((nx / 2 + blk.x - 1) / blk.x, (nx / 2 + blk.y - 1) / blk.y, (nz + kz - 1) / kz);
         const int acc = c0 > 0 ? 1 : 0;
-        if (kz == 16) backproject_quad<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
-        else if (kz == 4) backproject_quad<4><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
-        else backproject_quad<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get());
+        if (kz == 16) backproject_quad<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get(), m);
+        else if (kz == 4) backproject_quad<4><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get(), m);
+        else backproject_quad<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, nz, c0, nc, acc, quad_dir_, qscale_.get(), m);
         check_launch("backproject_quad");
         continue;
       }
@@ -662,9 +671,9 @@ class FdkGpu {
       const dim3 blk(tu.pair_block_x, tu.pair_block_y);
       const dim3 g((nx + blk.x - 1) / blk.x, (ny / 2 + blk.y - 1) / blk.y, (nz + kz - 1) / kz);
       const int acc = c0 > 0 ? 1 : 0;
-      if (kz == 8) backproject_pair<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
-      else if (kz == 32) backproject_pair<32><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
-      else backproject_pair<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc);
+      if (kz == 8) backproject_pair<8><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc, m);
+      else if (kz == 32) backproject_pair<32><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc, m);
+      else backproject_pair<16><<<g, blk, 0, st_>>>(arr2_->tex(), dvol, nx, ny, nz, c0, nc, acc, m);
       check_launch("backproject_pair");
     }
   }
@@ -752,7 +761,7 @@ void release_cache() { DeviceCache::get().release(); }
 
 void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, const FdkOptions& opt, ReconSummary& s) {
   const double t0 = detail::now_s();
-  check(cudaSetDevice(0), "set device");
+  check(cudaSetDevice(opt.device_index), "set device");
   const std::int64_t P = p.count(), nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
   std::uint64_t limit = static_cast<std::uint64_t>(0.9 * static_cast<double>(free_device_bytes()));
   if (opt.device_memory_limit_bytes) limit = std::min(limit, opt.device_memory_limit_bytes);

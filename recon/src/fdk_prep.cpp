@@ -43,11 +43,13 @@ void FdkOptions::validate() const {
   if (!(cutoff > 0.0 && cutoff <= 1.0)) throw ConfigError("fdk.cutoff", num(cutoff), "must be in (0, 1] (fraction of Nyquist)");
   if (pad_factor < 1 || pad_factor > 4) throw ConfigError("fdk.pad_factor", num(pad_factor), "must be 1..4");
   if (views_per_batch < 0) throw ConfigError("fdk.views_per_batch", num(views_per_batch), "must be >= 0");
+  if (device_index < 0) throw ConfigError("fdk.device_index", num(device_index), "must be >= 0");
 }
 
 void ProjectorOptions::validate() const {
   if (!(step_fraction > 0.0 && step_fraction <= 4.0))
     throw ConfigError("projector.step_fraction", num(step_fraction), "must be in (0, 4]");
+  if (device_index < 0) throw ConfigError("projector.device_index", num(device_index), "must be >= 0");
 }
 
 namespace detail {

@@ -473,15 +473,16 @@ Tuning& tuning() {
   return t;
 }
 
-void forward(const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit, ReconSummary& s) {
-  check(cudaSetDevice(0), "set device");
+void forward(int device, const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit,
+             ReconSummary& s) {
+  check(cudaSetDevice(device), "set device");
   const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "forward projection");
   record(pl, s);
   run_forward(x, y, step, texture, pl, nullptr, 0);
 }
 
-void back(const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
-  check(cudaSetDevice(0), "set device");
+void back(int device, const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
+  check(cudaSetDevice(device), "set device");
   const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "back projection");
   record(pl, s);
   run_back(y, x, step, pl, nullptr, 0);

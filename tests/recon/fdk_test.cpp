@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdio>
+#include <thread>
 
 #include "ct4d/core/errors.hpp"
 #include "recon_internal.hpp"
@@ -227,6 +228,35 @@ TEST(FdkCpuCuda, AgreeOnGeometryThatCannotBePacked) {
       std::printf("%s, offset %g: cpu/cuda relative L2 %.2e (%s)\n", what, offset, e, s.notes.c_str());
       EXPECT_LT(e, 2e-3) << what << ", offset " << offset;
     }
+  }
+}
+
+// No process-wide state on the FDK path: two threads reconstructing different scans
+// (one a phase bin on the plain kernel, one an equally spaced full turn on the packed
+// kernels) at once on one GPU give, bit for bit, what each gives alone. Each launch
+// carries its own views' matrices; a shared matrix table would mix the two scans.
+TEST(FdkCuda, TwoThreadsOnOneGpu) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  std::vector<std::int64_t> bin;
+  for (std::int64_t k = 0; k < 240; ++k)
+    if (k % 20 < 4) bin.push_back(k);
+  ProjectionStack pa = make_scan(240, 360, 112, 96, 1.0).subset(bin), pb = make_scan(120, 360, 112, 96, 1.0);
+  phantom::project(make_phantom(), pa);
+  phantom::project(make_phantom(), pb);
+  FdkOptions o;
+  o.device = Device::Cuda;
+  auto run = [&](const ProjectionStack& p, Volume& v) { fdk(p, v, o); };
+  Volume alone_a = make_grid(), alone_b = make_grid();
+  run(pa, alone_a);
+  run(pb, alone_b);
+  for (int round = 0; round < 3; ++round) {
+    Volume a = make_grid(), b = make_grid();
+    std::thread ta([&] { for (int r = 0; r < 4; ++r) run(pa, a); });
+    std::thread tb([&] { for (int r = 0; r < 4; ++r) run(pb, b); });
+    ta.join();
+    tb.join();
+    EXPECT_EQ(rel_l2(a.data, alone_a.data), 0.0) << "phase bin, round " << round;
+    EXPECT_EQ(rel_l2(b.data, alone_b.data), 0.0) << "full turn, round " << round;
   }
 }
 

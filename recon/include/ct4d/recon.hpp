@@ -42,6 +42,7 @@ struct FdkOptions {
   Toggle short_scan = Toggle::Auto;          ///< Parker weights (auto: arc shorter than a full turn)
   Toggle displaced_detector = Toggle::Auto;  ///< half-fan weights (auto: detector off-centre by > 1 pixel)
   Device device = Device::Auto;
+  int device_index = 0;          ///< CUDA: the device that runs it (one worker per GPU passes its own)
   /// Cap on GPU memory used (bytes); 0: what the card reports free. Past it the volume is
   /// split into slabs along its third index axis and views are streamed in batches.
   std::uint64_t device_memory_limit_bytes = 0;
@@ -111,6 +112,7 @@ enum class Interpolation {
 /// Projector settings. validate() throws ConfigError.
 struct ProjectorOptions {
   Device device = Device::Auto;
+  int device_index = 0;  ///< CUDA: the device that runs it
   /// Sampling step along each ray, as a fraction of the smallest voxel spacing (0, 4].
   double step_fraction = 1.0;
   Interpolation interpolation = Interpolation::Exact;
