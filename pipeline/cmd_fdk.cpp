@@ -199,9 +199,9 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   label.views = p.count();
   write_volume(args.out, vol, to_tags(label));
   char buf[256];
-  std::snprintf(buf, sizeof buf, "fdk: %s, %lld views -> %s on %s in %.2f s (filter %.2f s, backprojection %.2f s)", what.c_str(),
-                static_cast<long long>(p.count()), args.out.c_str(), to_string(r.device).c_str(), r.seconds_total,
-                r.seconds_weight_filter, r.seconds_backproject);
+  std::snprintf(buf, sizeof buf, "fdk: %s, %lld views -> %s on %s (%s kernel) in %.2f s (filter %.2f s, backprojection %.2f s)",
+                what.c_str(), static_cast<long long>(p.count()), args.out.c_str(), to_string(r.device).c_str(),
+                recon::to_string(r.kernel).c_str(), r.seconds_total, r.seconds_weight_filter, r.seconds_backproject);
   log_info(buf);
   if (!r.notes.empty()) log_info("fdk: " + r.notes);
   return 0;

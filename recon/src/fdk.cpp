@@ -48,7 +48,7 @@ ReconSummary fdk_backproject(const ProjectionStack& filtered, Volume& volume, co
   const double t0 = detail::now_s();
   s.device = resolve_device(opt.device);
   if (s.device == Device::Cuda) cuda::fdk(filtered, nullptr, volume, opt, s);
-  else detail::fdk_backproject_cpu(filtered, volume);
+  else detail::fdk_backproject_cpu(filtered, volume), s.kernel = BackprojectKernel::Cpu;
   s.seconds_backproject = s.seconds_total = detail::now_s() - t0;
   return s;
 }
@@ -75,6 +75,7 @@ ReconSummary fdk(const ProjectionStack& proj, Volume& volume, const FdkOptions& 
     s.seconds_weight_filter = t2 - t1;
     report(opt.progress, 0.3, "fdk: backprojection");
     detail::fdk_backproject_cpu(q, volume);
+    s.kernel = BackprojectKernel::Cpu;
     s.seconds_backproject = detail::now_s() - t2;
   }
   s.seconds_total = detail::now_s() - t0;

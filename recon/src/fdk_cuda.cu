@@ -817,6 +817,7 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   s.slabs = nslabs;
   s.view_batches = nbatches;
   s.device = Device::Cuda;
+  s.kernel = quad_dir ? BackprojectKernel::Quads : packed ? BackprojectKernel::Pairs : BackprojectKernel::Plain;
   if (nslabs > 1 || nbatches > 1) {
     std::ostringstream os;
     os << "GPU memory (" << (limit >> 20) << " MiB usable): volume in " << nslabs << " slab(s) of up to " << planes

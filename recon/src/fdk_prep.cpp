@@ -29,6 +29,17 @@ RampWindow parse_ramp_window(const std::string& s) {
   throw ConfigError("fdk.window", s, "expected ram-lak, shepp-logan, cosine or hann");
 }
 
+std::string to_string(BackprojectKernel k) {
+  switch (k) {
+    case BackprojectKernel::None: return "none";
+    case BackprojectKernel::Cpu: return "cpu";
+    case BackprojectKernel::Plain: return "plain";
+    case BackprojectKernel::Pairs: return "pairs";
+    case BackprojectKernel::Quads: return "quads";
+  }
+  return "?";
+}
+
 std::string to_string(RampWindow w) {
   switch (w) {
     case RampWindow::RamLak: return "ram-lak";

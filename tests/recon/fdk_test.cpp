@@ -67,6 +67,8 @@ TEST_P(FdkBackend, FullFanMatchesTruth) {
   std::printf("full fan %s: rmse %.4f of water, ncc %.5f\n", to_string(GetParam()).c_str(), sc.rmse_rel, sc.ncc);
   EXPECT_FALSE(s.short_scan);
   EXPECT_FALSE(s.displaced_detector);
+  // An equally spaced full turn of 120 views on a square grid: the GPU takes its quad kernel.
+  EXPECT_EQ(s.kernel, GetParam() == Device::Cpu ? BackprojectKernel::Cpu : BackprojectKernel::Quads) << s.notes;
   EXPECT_LT(sc.rmse_rel, 0.04);
   EXPECT_GT(sc.ncc, 0.995);
   // Quantitative: the mean inside the body's water region matches within 1%.
@@ -245,10 +247,10 @@ TEST(FdkCuda, TwoThreadsOnOneGpu) {
   phantom::project(make_phantom(), pb);
   FdkOptions o;
   o.device = Device::Cuda;
-  auto run = [&](const ProjectionStack& p, Volume& v) { fdk(p, v, o); };
+  auto run = [&](const ProjectionStack& p, Volume& v) { return fdk(p, v, o); };
   Volume alone_a = make_grid(), alone_b = make_grid();
-  run(pa, alone_a);
-  run(pb, alone_b);
+  EXPECT_EQ(run(pa, alone_a).kernel, BackprojectKernel::Plain);
+  EXPECT_NE(run(pb, alone_b).kernel, BackprojectKernel::Plain);
   for (int round = 0; round < 3; ++round) {
     Volume a = make_grid(), b = make_grid();
     std::thread ta([&] { for (int r = 0; r < 4; ++r) run(pa, a); });
@@ -301,9 +303,8 @@ void expect_packed_matches_plain(bool quads, const char* label, double to_plain,
     o.pack_views = true;
     o.pack_quads = quads;
     const ReconSummary sb = fdk(p, b, o);
-    EXPECT_EQ(sa.notes.find("packed views"), std::string::npos) << sa.notes;
-    EXPECT_EQ(sa.notes.find("quad views"), std::string::npos) << sa.notes;
-    EXPECT_NE(sb.notes.find(label), std::string::npos) << sb.notes;
+    EXPECT_EQ(sa.kernel, BackprojectKernel::Plain) << sa.notes;
+    EXPECT_EQ(sb.kernel, quads ? BackprojectKernel::Quads : BackprojectKernel::Pairs) << sb.notes;
     const double pp = rel_l2(b.data, a.data), pc = rel_l2(b.data, c.data), ac = rel_l2(a.data, c.data);
     std::printf("offset %g: %s against plain %.2e, against cpu %.2e (plain against cpu %.2e)\n", offset, label, pp, pc, ac);
     EXPECT_LT(pp, to_plain) << "offset " << offset;
@@ -341,14 +342,14 @@ TEST(FdkCuda, QuadViewsMatchPlain) {
     phantom::project(make_phantom(), p);
     Volume r = Volume::centred(64, 62, 64, {1, 1, 1});
     const ReconSummary s = fdk(p, r, o);
-    EXPECT_NE(s.notes.find("packed views"), std::string::npos) << "64 x 62 grid: " << s.notes;
+    EXPECT_EQ(s.kernel, BackprojectKernel::Pairs) << "64 x 62 grid: " << s.notes;
   }
   {
     ProjectionStack p = make_scan(62, 360, 112, 96, 1.0);
     phantom::project(make_phantom(), p);
     Volume r = make_grid();
     const ReconSummary s = fdk(p, r, o);
-    EXPECT_NE(s.notes.find("packed views"), std::string::npos) << "62 views: " << s.notes;
+    EXPECT_EQ(s.kernel, BackprojectKernel::Pairs) << "62 views: " << s.notes;
   }
 }
 

@@ -65,9 +65,20 @@ struct FdkOptions {
   void validate() const;
 };
 
+/// The FDK backprojection kernel that ran (none: a projection, not an FDK).
+enum class BackprojectKernel {
+  None,
+  Cpu,    ///< the CPU's voxel-driven loop
+  Plain,  ///< GPU, one view per texel: any geometry (clinical scans, phase bins)
+  Pairs,  ///< GPU, views k and k + P/2 in one float2 texel: equally spaced full turns only
+  Quads,  ///< GPU, views k + cP/4 in one half4 texel: equally spaced full turns, square grids
+};
+std::string to_string(BackprojectKernel k);
+
 /// What a reconstruction or projection did: backend, splitting, weights, timings.
 struct ReconSummary {
   Device device = Device::Cpu;   ///< backend that ran
+  BackprojectKernel kernel = BackprojectKernel::None;  ///< FDK: the backprojection kernel that ran
   int slabs = 1;                 ///< volume pieces along the third index axis
   int view_batches = 1;          ///< view batches streamed through the GPU
   bool short_scan = false;       ///< Parker weights applied
