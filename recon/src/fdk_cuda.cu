@@ -10,6 +10,7 @@
 
 #include "cuda_backend.hpp"
 #include "cuda_common.cuh"
+#include "fdk_plan.hpp"
 
 namespace ct4d::recon::cuda {
 
@@ -297,67 +298,6 @@ __global__ void interleave_quad(const float* __restrict__ lin, ushort4* __restri
   if (idx >= quarter) return;
   auto h = [&](float v) { return __half_as_ushort(__float2half_rn(v * sc)); };
   out[idx] = make_ushort4(h(lin[idx]), h(lin[idx + quarter]), h(lin[idx + 2 * quarter]), h(lin[idx + 3 * quarter]));
-}
-
-/// A map of the grid's index plane onto itself: (i, j) -> (ai i + bi j + ci, aj i + bj j + cj).
-struct GridMap {
-  double ai, bi, ci, aj, bj, cj;
-};
-
-/// True when view b (index matrix rows) sees voxel map(x) at the detector point and
-/// depth where view a sees x, for every voxel x.
-bool sees_mapped(const std::array<double, 12>& a, const std::array<double, 12>& b, const GridMap& g, const Volume& vol) {
-  const double span = static_cast<double>(vol.size[0] + vol.size[1] + vol.size[2] - 1);
-  for (int r = 0; r < 3; ++r) {
-    const double* x = &b[4 * r];
-    const double sc = std::abs(a[4 * r]) + std::abs(a[4 * r + 1]) + std::abs(a[4 * r + 2]) + 1e-300;
-    const double tol = 1e-7 * sc * span;
-    if (std::abs(x[0] * g.ai + x[1] * g.aj - a[4 * r]) > tol || std::abs(x[0] * g.bi + x[1] * g.bj - a[4 * r + 1]) > tol ||
-        std::abs(x[2] - a[4 * r + 2]) > tol || std::abs(x[0] * g.ci + x[1] * g.cj + x[3] - a[4 * r + 3]) > tol)
-      return false;
-  }
-  return true;
-}
-
-/// True when the view is axial: its detector row and depth do not depend on (i, j) through
-/// the third axis beyond rounding (the packed kernels step v along the planes linearly).
-bool axial(const std::array<double, 12>& a, const Volume& vol) {
-  const double nx1 = static_cast<double>(vol.size[0] - 1), ny1 = static_cast<double>(vol.size[1] - 1);
-  const double nz = static_cast<double>(vol.size[2]);
-  const double wc = std::abs(a[8] * 0.5 * nx1 + a[9] * 0.5 * ny1 + a[10] * 0.5 * nz + a[11]);
-  return std::abs(a[2]) * nz <= 1e-4 * wc && std::abs(a[10]) * nz <= 1e-7 * wc;
-}
-
-/// True when the packed-view kernel applies: axial geometry, views k and k + P/2 a half
-/// turn apart with equal parameters, a grid symmetric under that half turn.
-bool packable(const std::vector<std::array<double, 12>>& m, const Volume& vol) {
-  const std::size_t P = m.size();
-  if (P < 2 || P % 2 || vol.size[1] % 2) return false;
-  const double nx1 = static_cast<double>(vol.size[0] - 1), ny1 = static_cast<double>(vol.size[1] - 1);
-  const GridMap half{-1, 0, nx1, 0, -1, ny1};
-  for (std::size_t k = 0; k < P / 2; ++k)
-    if (!sees_mapped(m[k], m[k + P / 2], half, vol) || !axial(m[k], vol)) return false;
-  return true;
-}
-
-/// Quad views: +1 or -1 when views k + cP/4 (c = 1, 2, 3) see R^c(x) where view k sees
-/// x, R the quarter turn (i, j) -> (n-1-j, i) (+1) or (j, n-1-i) (-1) of a square grid
-/// with an even side; 0 when no such turn exists (then only pairs, or nothing, apply).
-int quad_direction(const std::vector<std::array<double, 12>>& m, const Volume& vol) {
-  const std::size_t P = m.size();
-  if (P < 4 || P % 4 || vol.size[0] != vol.size[1] || vol.size[0] % 2) return 0;
-  const double n1 = static_cast<double>(vol.size[0] - 1);
-  const GridMap plus{0, -1, n1, 1, 0, 0}, minus{0, 1, 0, -1, 0, n1}, half{-1, 0, n1, 0, -1, n1};
-  for (int dir : {1, -1}) {
-    const GridMap& r1 = dir > 0 ? plus : minus;
-    const GridMap& r3 = dir > 0 ? minus : plus;
-    bool ok = true;
-    for (std::size_t k = 0; ok && k < P / 4; ++k)
-      ok = axial(m[k], vol) && sees_mapped(m[k], m[k + P / 4], r1, vol) && sees_mapped(m[k], m[k + P / 2], half, vol) &&
-           sees_mapped(m[k], m[k + 3 * P / 4], r3, vol);
-    if (ok) return dir;
-  }
-  return 0;
 }
 
 /// The slab [k0, k0 + nk) of `vol` as its own grid.
@@ -768,52 +708,26 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
   const std::uint64_t plane = static_cast<std::uint64_t>(nx) * ny * 4;
 
   // Packed views when the geometry and the memory allow: one slab, two views per fetch,
-  // or four where the quarter turn maps the grid and the views onto themselves.
-  bool packed = false;
+  // or four where the quarter turn maps the grid and the views onto themselves. Else one
+  // slab if any batch size allows it; else all views resident and slabs; else the
+  // largest batch leaving room for 16 planes (fdk_plan.cpp).
+  bool packable_geometry = false;
   int quad_dir = 0;
   if (prep && opt.pack_views && opt.views_per_batch == 0) {
     ScanGeometry geo = p.geometry;
     geo.detector = prep->out_grid;
     const auto mats = detail::index_matrices(geo, vol);
-    packed = packable(mats, vol) && FdkGpu::packed_bytes(p, *prep) + static_cast<std::uint64_t>(nz) * plane < limit;
-    if (packed && opt.pack_quads) quad_dir = quad_direction(mats, vol);
+    packable_geometry = detail::packable(mats, vol);
+    if (packable_geometry && opt.pack_quads) quad_dir = detail::quad_direction(mats, vol);
   }
-
-  // Plan: one slab if any batch size allows it; else all views resident and slabs; else
-  // the largest batch leaving room for 16 planes.
-  int batch = 0;  // packed: every view is in the pairs' texture
-  std::int64_t planes = nz;
-  if (!packed) {
-    batch = static_cast<int>(opt.views_per_batch > 0 ? std::min<std::int64_t>(opt.views_per_batch, P) : P);
-    batch = std::min(batch, 2048);  // layered texture depth limit
-    auto fit = [&](int b) -> std::int64_t {
-      const std::uint64_t need = FdkGpu::batch_bytes(p, prep, b);
-      return need < limit ? static_cast<std::int64_t>((limit - need) / plane) : 0;
-    };
-    int chosen = 0;
-    for (int b = batch;; b = std::max(1, b / 2)) {
-      if (fit(b) >= nz) {
-        chosen = b;
-        planes = nz;
-        break;
-      }
-      if (b == 1) break;
-    }
-    if (!chosen)
-      for (int b = batch;; b = std::max(1, b / 2)) {
-        if (fit(b) >= kZ) {
-          chosen = b;
-          planes = fit(b) / kZ * kZ;
-          break;
-        }
-        if (b == 1) break;
-      }
-    if (!chosen)
-      throw DeviceOutOfMemory("fdk: 16 planes of the volume plus one view", FdkGpu::batch_bytes(p, prep, 1) + plane * kZ, limit);
-    batch = chosen;
-  }
-  const int nslabs = static_cast<int>((nz + planes - 1) / planes);
-  const int nbatches = packed ? 1 : static_cast<int>((P + batch - 1) / batch);
+  const detail::FdkMemoryPlan mp = detail::plan_fdk_memory(
+      P, nz, plane, limit, packable_geometry, packable_geometry ? FdkGpu::packed_bytes(p, *prep) : 0,
+      [&](int b) { return FdkGpu::batch_bytes(p, prep, b); }, opt.views_per_batch, kZ, 2048 /* layered texture depth */);
+  const bool packed = mp.packed;
+  if (!packed) quad_dir = 0;
+  const int batch = mp.batch;
+  const std::int64_t planes = mp.planes;
+  const int nslabs = mp.slabs, nbatches = mp.batches;
   s.slabs = nslabs;
   s.view_batches = nbatches;
   s.device = Device::Cuda;
@@ -875,7 +789,7 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
   ScanGeometry geo = p.geometry;
   geo.detector = prep.out_grid;
   const auto mats = detail::index_matrices(geo, vol);
-  t.packed = packable(mats, vol);
+  t.packed = detail::packable(mats, vol);
   if (!t.packed) return t;
   DeviceBuffer<float> dv2(static_cast<size_t>(nx) * ny * nz, "bench packed volume");
   std::vector<float> h(vol.data.size());
@@ -905,7 +819,7 @@ DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, V
     rel_diff = std::sqrt(d / n);
   };
   time_packed(0, t.packed_filter_ms, t.packed_backproject_ms, t.packed_rel_diff);
-  const int dir = quad_direction(mats, vol);
+  const int dir = detail::quad_direction(mats, vol);
   t.quad = dir != 0;
   if (t.quad) time_packed(dir, t.quad_filter_ms, t.quad_backproject_ms, t.quad_rel_diff);
   return t;

@@ -195,8 +195,8 @@ TEST(FdkCpuCuda, Agree) {
 
 // CPU and CUDA on the geometry real scans have, which the packed kernels never take
 // (they need views exactly equally spaced, in pairs half a turn apart): angles jittered
-// by up to 0.3 degrees, and the views of one breathing-phase bin (clusters of 4 views
-// every 30 degrees), each full fan and half fan. Both run the plain kernel there.
+// by up to 0.3 degrees, and the views of one breathing-phase bin (4 views of every 17,
+// a period that does not divide the turn), each full fan and half fan. Both run the plain kernel there.
 // Error budget of the 2e-3 relative L2 bound, the same terms as FdkCpuCuda.Agree:
 // - the texture unit's bilinear weights have 8 fractional bits: each detector read
 //   is off by up to 2^-9 of the difference between neighbouring pixels, about 1e-3 of
@@ -215,7 +215,7 @@ TEST(FdkCpuCuda, AgreeOnGeometryThatCannotBePacked) {
     for (auto& g : irregular.geometry.views) g.gantry_angle_rad += jitter(gen) * kPi / 180.0;
     std::vector<std::int64_t> bin;
     for (std::int64_t k = 0; k < 240; ++k)
-      if (k % 20 < 4) bin.push_back(k);
+      if (k % 17 < 4) bin.push_back(k);
     ProjectionStack phase_bin = make_scan(240, 360, nu, 96, 1.0, offset).subset(bin);
     for (ProjectionStack* p : {&irregular, &phase_bin}) {
       const char* what = p == &irregular ? "irregular angles" : "phase bin";
@@ -228,6 +228,7 @@ TEST(FdkCpuCuda, AgreeOnGeometryThatCannotBePacked) {
       const ReconSummary s = fdk(*p, g, o);
       const double e = rel_l2(g.data, c.data);
       std::printf("%s, offset %g: cpu/cuda relative L2 %.2e (%s)\n", what, offset, e, s.notes.c_str());
+      EXPECT_EQ(s.kernel, BackprojectKernel::Plain) << what << ", offset " << offset;
       EXPECT_LT(e, 2e-3) << what << ", offset " << offset;
     }
   }
@@ -241,7 +242,7 @@ TEST(FdkCuda, TwoThreadsOnOneGpu) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
   std::vector<std::int64_t> bin;
   for (std::int64_t k = 0; k < 240; ++k)
-    if (k % 20 < 4) bin.push_back(k);
+    if (k % 17 < 4) bin.push_back(k);
   ProjectionStack pa = make_scan(240, 360, 112, 96, 1.0).subset(bin), pb = make_scan(120, 360, 112, 96, 1.0);
   phantom::project(make_phantom(), pa);
   phantom::project(make_phantom(), pb);
