@@ -56,7 +56,7 @@ int run_cli(int argc, char** argv) {
   app.add_option("--config", g.config, "YAML settings file (config/default.yaml documents every setting)");
   app.add_option("--set", g.sets, "override one setting: key=value (repeatable)");
   app.add_option("--device", g.device, "compute backend: auto|cpu|cuda (auto uses CUDA when a device answers)");
-  app.add_option("--threads", g.threads, "CPU threads (0 = all)");
+  app.add_option("--threads", g.threads, "CPU threads (0 = all)")->check(CLI::NonNegativeNumber);
   app.add_flag("--log-json", g.log_json, "log JSON lines instead of text (for the service)");
 
   std::map<CLI::App*, Runner> runners;

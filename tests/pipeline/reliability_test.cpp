@@ -494,7 +494,11 @@ TEST_F(Reliability, ANoiseTraceIsAWarningInTheSortResult) {
 
 TEST_F(Reliability, UsageErrorsExitWithTheConfigurationCode) {
   for (const std::string& a : std::vector<std::string>{"", "nonsense", "ingest", "fdk --out x.mha", "--bogus config", "config --bogus",
-                               "fdk " + ing.string() + " --out x.mha --phase notanumber", "export --out x"}) {
+                               "fdk " + ing.string() + " --out x.mha --phase notanumber", "export --out x", "sort", "restore",
+                               "phantom --preset nonsense --out " + (dir / "p").string(), "config --set no.such.key=1",
+                               "devices --bogus", "--device gpu config", "--threads -3 config", "--threads many config",
+                               "sort " + ing.string() + " --signal nonsense --out " + (dir / "s").string(),
+                               "restore " + ing.string() + " --phases x.csv --phase -1 --prior x.mha --out y.mha"}) {
     const Result r = run(a);
     EXPECT_EQ(r.code, 2) << "'" << a << "': " << r.out;
   }
