@@ -11,9 +11,10 @@
 namespace ct4d::recon::test {
 namespace {
 
-// Against a direct DFT in double: 1e-5 relative (float butterflies, 64 and 1024 points).
+// Against a direct DFT in double: 1e-5 relative (float butterflies, 64 to 2048 points:
+// the padded rows of every detector width the project meets).
 TEST(Fft, MatchesDirectDft) {
-  for (std::size_t n : {std::size_t(64), std::size_t(1024)}) {
+  for (std::size_t n : {std::size_t(64), std::size_t(512), std::size_t(1024), std::size_t(2048)}) {
     std::vector<float> re(n), im(n);
     fill_random(re, 5);
     fill_random(im, 6);
