@@ -5,7 +5,10 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
+#include <limits>
 #include <random>
+#include <string>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/recon.hpp"
@@ -208,6 +211,61 @@ TEST_P(RestoreBackend, HardCasesStopCleanly) {
     for (float v : r.displacement) ASSERT_TRUE(std::isfinite(v)) << c.name;
     EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
     EXPECT_FALSE(to_string(r.summary.termination).empty());
+  }
+}
+
+// Hard cases against the truth: low dose (Poisson noise at I0 = 5e3 photons, a twentieth
+// of a clinical 1e5), truncation (a detector narrower than the body), dead detector rows
+// (read as NaN), large motion (12 mm, five voxels), a tiny mu. Each stops cleanly, stays
+// finite, lowers the data term and is never worse than the phase's own FDK inside the
+// body (NCC against the truth), and better than the prior it started from.
+TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
+  struct Case {
+    std::string name;
+    double dz = 4, mu = 0.05;
+    int nu = 48;
+    double i0 = 0;        // > 0: Poisson counts at this I0
+    bool dead_rows = false;
+  };
+  std::vector<Case> cases(5);
+  cases[0].name = "low dose (I0 5e3)", cases[0].i0 = 5e3;
+  cases[1].name = "truncated (detector 45 mm at the isocentre, body 52 mm)", cases[1].nu = 28;
+  cases[2].name = "dead rows 5, 11, 12", cases[2].dead_rows = true;
+  cases[3].name = "large motion (12 mm)", cases[3].dz = 12;
+  cases[4].name = "mu = 1e-4", cases[4].mu = 1e-4;
+  std::mt19937 gen(11);
+  for (const Case& c : cases) {
+    const Volume prior = voxelised(chest(0)), truth = voxelised(chest(c.dz));
+    ProjectionStack y = make_scan(24, 360, c.nu, 24, 2.4, 0.0, 10.0, true);
+    phantom::project(chest(c.dz), y);
+    if (c.i0 > 0)
+      for (auto& v : y.data) {
+        std::poisson_distribution<long> counts(c.i0 * std::exp(-double(v)));
+        v = static_cast<float>(-std::log(std::max<long>(1, counts(gen)) / c.i0));
+      }
+    if (c.dead_rows)
+      for (std::int64_t p = 0; p < y.count(); ++p)
+        for (int row : {5, 11, 12})
+          for (std::int64_t i = 0; i < y.nu(); ++i) y.view(p)[row * y.nu() + i] = std::numeric_limits<float>::quiet_NaN();
+    Volume fdk = grid();
+    recon::FdkOptions fo;
+    fo.device = GetParam();
+    recon::fdk(y, fdk, fo);
+    RestoreOptions o = options();
+    o.mu = c.mu;
+    o.max_iterations = 25;
+    const RestoreResult r = restore(prior, y, o);
+    for (float v : r.volume.data) ASSERT_TRUE(std::isfinite(v)) << c.name;
+    for (float v : r.displacement) ASSERT_TRUE(std::isfinite(v)) << c.name;
+    const auto idx = recon::test::roi(truth, 22, 25);
+    const double nr = ncc(r.volume.data, truth.data, idx), nf = ncc(fdk.data, truth.data, idx),
+                 np = ncc(prior.data, truth.data, idx);
+    std::printf("%s: NCC restored %.4f, phase FDK %.4f, prior %.4f; %d iterations, %s\n", c.name.c_str(), nr, nf, np,
+                r.summary.iterations, to_string(r.summary.termination).c_str());
+    EXPECT_GE(nr, nf) << c.name;
+    EXPECT_GT(nr, np) << c.name;  // measured 0.980-0.994 against the prior's 0.82-0.94 (CPU)
+    EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
+    EXPECT_FALSE(to_string(r.summary.termination).empty()) << c.name;
   }
 }
 
