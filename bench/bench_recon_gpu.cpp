@@ -60,6 +60,38 @@ int main(int argc, char** argv) {
     if (t.quad)
       packed_line("quad views (half4 texels, views k + cP/4)", t.quad_filter_ms, t.quad_backproject_ms, t.quad_rel_diff);
   };
+  // First the path clinical data takes: one sorted phase bin of the 680-view turn (the
+  // views in the first tenth of each 4 s breath over 60 s: clusters of irregular angles,
+  // each jittered by up to 0.1 degree as a gantry's encoder reads them). No packing
+  // applies: the plain kernel runs, device resident and host to host through fdk().
+  {
+    std::mt19937 gen(7);
+    std::uniform_real_distribution<double> jitter(-0.1, 0.1);
+    std::vector<std::int64_t> idx;
+    for (int k = 0; k < 680; ++k)
+      if (std::fmod(60.0 * k / 680 / 4.0, 1.0) < 0.1) idx.push_back(k);
+    ProjectionStack bin = full.subset(idx);
+    for (auto& g : bin.geometry.views) g.gantry_angle_rad += jitter(gen) * 3.14159265358979 / 180.0;
+    phantom::project(ph, bin);
+    const auto pb = detail::prepare_fdk(bin, o);
+    Volume vb = vol;
+    const auto tb = cuda::fdk_bench(bin, pb, vb, reps);
+    const double ub = 512.0 * 512 * 512 * double(bin.count());
+    char what[128];
+    std::snprintf(what, sizeof what, "CLINICAL PATH: FDK of a sorted phase bin, 512^3 x %lld views (irregular)",
+                  static_cast<long long>(bin.count()));
+    print_resident(what, tb, ub);
+    std::vector<double> tt;
+    ReconSummary s;
+    fdk(bin, vb, o);  // warm
+    for (int r = 0; r < reps; ++r) {
+      s = fdk(bin, vb, o);
+      tt.push_back(s.seconds_total * 1e3);
+    }
+    std::sort(tt.begin(), tt.end());
+    std::printf("  host to host through fdk(): %.1f ms median of %d, kernel %s; %s\n", tt[tt.size() / 2], reps,
+                to_string(s.kernel).c_str(), s.notes.c_str());
+  }
   const auto t = cuda::fdk_bench(full, prep, vol, reps);
   print_resident("FDK 512^3 x 680 views 512x384", t, updates);
   std::printf("  full FDK including weights and filter: %.0f GUPS (%.0f%% of texel rate)\n", updates / (t.fdk_ms * 1e-3) * 1e-9,
