@@ -1,0 +1,80 @@
+// The HU map from the data: the air and soft-tissue peaks of the full-scan image pinned
+// to -1000 and +20 HU (the phantom's body), on the thorax phantom with a 2% attenuation
+// scale error and a 10 HU offset (what a fixed constant turns into +30 HU of error) and
+// noise; the fixed map where no peak can be found; bad input refused.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+#include <random>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/hu_calibration.hpp"
+#include "ct4d/phantom/model.hpp"
+
+namespace ct4d::exporter {
+namespace {
+
+constexpr double kMuW = phantom::kMuWaterPerMm;
+
+/// The phantom thorax voxelised on a grid wider than the body (air around it), scaled by
+/// `scale` and offset by `offset` (1/mm), with Gaussian noise of `sigma_hu` nominal HU.
+Volume image(double scale, double offset, double sigma_hu) {
+  Volume v = Volume::centred(96, 96, 24, {4.5, 4.5, 5});
+  phantom::Thorax t;
+  phantom::voxelise(t.at(phantom::BreathingState{}), v, 1);
+  std::mt19937 g(3);
+  std::normal_distribution<double> n(0, sigma_hu * kMuW / 1000);
+  for (float& x : v.data) x = static_cast<float>(scale * x + offset + n(g));
+  return v;
+}
+
+double mean_hu(const Volume& hu, const Volume& truth, double lo_mu, double hi_mu) {
+  double s = 0, c = 0;
+  for (std::size_t i = 0; i < hu.data.size(); ++i)
+    if (truth.data[i] >= lo_mu && truth.data[i] <= hi_mu) s += hu.data[i], c += 1;
+  return s / c;
+}
+
+TEST(HuCalibration, DataPinsAirAndTissueWhereTheFixedConstantIsOff) {
+  const Volume truth = image(1.0, 0.0, 0.0);
+  const Volume mu = image(1.02, 0.0002, 15.0);  // 2% scale, +10 HU offset, 15 HU noise
+  const HuMap fixed = hu_map_fixed(kMuW);
+  const HuMap data = hu_map_from_data(mu, kMuW);
+  ASSERT_EQ(data.method, "data") << data.note;
+  std::printf("%s\n%s\n", describe(fixed).c_str(), describe(data).c_str());
+  const Volume hf = apply_hu_map(mu, fixed), hd = apply_hu_map(mu, data);
+  // The body's soft tissue (truth +20 HU) and the air around the body.
+  const double body = phantom::mu_from_hu(20.0), lo = 0.999 * body, hi = 1.001 * body;
+  const double wf = mean_hu(hf, truth, lo, hi) - 20.0, wd = mean_hu(hd, truth, lo, hi) - 20.0;
+  const double af = mean_hu(hf, truth, -1e-9, 1e-9), ad = mean_hu(hd, truth, -1e-9, 1e-9);
+  std::printf("body error: fixed %+.1f HU, data %+.1f HU; air: fixed %+.1f, data %+.1f\n", wf, wd, af, ad);
+  EXPECT_GT(std::abs(wf), 25.0);  // the fixed constant: 1.02 x 1020 - 1000 + 10 - 20 = +30 HU
+  EXPECT_LT(std::abs(wd), 3.0);
+  EXPECT_NEAR(ad, -1000.0, 3.0);
+  EXPECT_NEAR(data.fixed_tissue_hu, wf + 20.0, 3.0);  // the report says what the constant would have done
+  EXPECT_THROW(hu_map_from_data(mu, kMuW, 400.0), InvalidArgument);
+}
+
+TEST(HuCalibration, FallsBackToTheFixedMapWithItsReason) {
+  Volume flat = Volume::centred(40, 40, 10, {1, 1, 1});
+  flat.data.assign(flat.voxel_count(), static_cast<float>(kMuW));  // tissue only: no air peak
+  const HuMap m = hu_map_from_data(flat, kMuW);
+  EXPECT_EQ(m.method, "fixed");
+  EXPECT_NE(m.note.find("air"), std::string::npos) << m.note;
+  EXPECT_NE(describe(m).find("not used"), std::string::npos);
+  Volume tiny = Volume::centred(5, 5, 5, {1, 1, 1});
+  tiny.data.assign(tiny.voxel_count(), 0.f);
+  EXPECT_EQ(hu_map_from_data(tiny, kMuW).method, "fixed");
+  // Non-finite voxels are left out of the histogram, not propagated into the map.
+  Volume nan = image(1.0, 0.0, 10.0);
+  for (std::size_t i = 0; i < nan.data.size(); i += 7) nan.data[i] = std::numeric_limits<float>::quiet_NaN();
+  const HuMap n = hu_map_from_data(nan, kMuW);
+  EXPECT_EQ(n.method, "data") << n.note;
+  EXPECT_TRUE(std::isfinite(n.slope) && std::isfinite(n.intercept));
+  EXPECT_THROW(hu_map_fixed(0), InvalidArgument);
+  EXPECT_THROW(apply_hu_map(flat, HuMap{}), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace ct4d::exporter
