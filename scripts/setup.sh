@@ -10,7 +10,7 @@ PKGS=(cmake ninja-build g++ pkg-config
   libboost-program-options-dev libboost-system-dev libboost-filesystem-dev
   libgtest-dev libgmock-dev
   libyaml-cpp-dev libspdlog-dev libcli11-dev nlohmann-json3-dev
-  dicom3tools plastimatch)
+  dicom3tools plastimatch orthanc)
 
 missing=()
 for p in "${PKGS[@]}"; do

@@ -7,60 +7,21 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <filesystem>
 #include <system_error>
 #include <unistd.h>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/file_io.hpp"
+#include "dicom_util.hpp"
 
 namespace fs = std::filesystem;
 
 namespace ct4d::exporter {
 
-namespace {
+using namespace detail;
 
-/// A DS value of at most 16 characters.
-std::string ds(double v) {
-  char b[32];
-  for (int prec = 10; prec >= 1; --prec) {
-    std::snprintf(b, sizeof b, "%.*g", prec, v);
-    if (std::strlen(b) <= 16) break;
-  }
-  return b;
-}
-
-std::string tm_string(double seconds_since_midnight) {
-  double s = std::fmod(std::max(0.0, seconds_since_midnight), 86400.0);
-  const int h = static_cast<int>(s / 3600);
-  s -= h * 3600;
-  const int m = static_cast<int>(s / 60);
-  s -= m * 60;
-  char b[32];
-  std::snprintf(b, sizeof b, "%02d%02d%09.6f", h, m, s);
-  return b;
-}
-
-void put(DcmDataset* d, const DcmTagKey& tag, const std::string& v, const std::string& file) {
-  const OFCondition c = d->putAndInsertString(tag, v.c_str());
-  if (c.bad()) throw InputError(file, DcmTag(tag).getTagName(), v, std::string("DCMTK refused the value: ") + c.text());
-}
-
-bool valid_uid(const std::string& u) {
-  if (u.empty() || u.size() > 64) return false;
-  for (char c : u)
-    if (!(c == '.' || (c >= '0' && c <= '9'))) return false;
-  return true;
-}
-
-/// DCMTK does not report every failed write (a full disk leaves a short file): the file
-/// must hold the whole encoding, and is fsynced.
-void check_saved(DcmFileFormat& ff, const std::string& path) {
-  check_file_size(path, ff.calcElementLength(EXS_LittleEndianExplicit, EET_ExplicitLength));
-  sync_path(path);
-}
-
-}  // namespace
 
 NonFinite find_non_finite(const Volume& v) {
   NonFinite r;
@@ -74,9 +35,23 @@ NonFinite find_non_finite(const Volume& v) {
   return r;
 }
 
-std::string new_uid() {
+void check_uid_root(const std::string& root) {
+  if (root.empty()) return;
+  bool ok = root.size() <= 24 && root.front() != '.' && root.back() != '.' && root.find("..") == std::string::npos;
+  for (char c : root) ok = ok && (c == '.' || (c >= '0' && c <= '9'));
+  if (ok)  // no component with a leading zero (PS3.5 9.1)
+    for (std::size_t p = 0; p < root.size(); p = root.find('.', p) == std::string::npos ? root.size() : root.find('.', p) + 1)
+      if (root[p] == '0' && p + 1 < root.size() && root[p + 1] != '.') ok = false;
+  if (!ok)
+    throw InvalidArgument("UID root '" + root +
+                          "' is not a DICOM UID root: digits and dots, no empty component, no leading zero, at most 24 "
+                          "characters");
+}
+
+std::string new_uid(const std::string& root) {
+  check_uid_root(root);
   char b[100];
-  dcmGenerateUniqueIdentifier(b, SITE_INSTANCE_UID_ROOT);
+  dcmGenerateUniqueIdentifier(b, root.empty() ? SITE_INSTANCE_UID_ROOT : root.c_str());
   return b;
 }
 
@@ -92,7 +67,14 @@ CtSeriesWriter::CtSeriesWriter(std::string out_dir, CtSeriesOptions opt) : out_d
     throw InvalidArgument("CT series: study_instance_uid '" + opt_.study_instance_uid + "' is not a DICOM UID");
   if (!valid_uid(opt_.frame_of_reference_uid))
     throw InvalidArgument("CT series: frame_of_reference_uid '" + opt_.frame_of_reference_uid + "' is not a DICOM UID");
-  if (opt_.series_instance_uid.empty()) opt_.series_instance_uid = new_uid();
+  check_uid_root(opt_.uid_root);
+  if (opt_.derivation_description.size() > 1024)
+    throw InvalidArgument("CT series: derivation_description has " + std::to_string(opt_.derivation_description.size()) +
+                          " characters, more than the 1024 of an ST value");
+  if (opt_.windows.empty()) throw InvalidArgument("CT series: no window preset");
+  for (const auto& w : opt_.windows)
+    if (!(w.width_hu >= 1)) throw InvalidArgument("CT series: window '" + w.name + "' width " + ds(w.width_hu) + " < 1");
+  if (opt_.series_instance_uid.empty()) opt_.series_instance_uid = new_uid(opt_.uid_root);
   if (!valid_uid(opt_.series_instance_uid))
     throw InvalidArgument("CT series: series_instance_uid '" + opt_.series_instance_uid + "' is not a DICOM UID");
   if (!(opt_.rescale_slope > 0)) throw InvalidArgument("CT series: rescale_slope must be > 0");
@@ -132,7 +114,13 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
   // Row direction = index x axis, column direction = index y axis (direction columns).
   const std::string iop = ds(d[0]) + "\\" + ds(d[3]) + "\\" + ds(d[6]) + "\\" + ds(d[1]) + "\\" + ds(d[4]) + "\\" + ds(d[7]);
   const double thickness = opt_.slice_thickness_mm > 0 ? opt_.slice_thickness_mm : hu.spacing_mm[2];
-  std::vector<Uint16> pix(static_cast<std::size_t>(nx * ny));
+  std::string wc, ww, wx;
+  for (const auto& w : opt_.windows) {
+    wc += (wc.empty() ? "" : "\\") + ds(w.center_hu);
+    ww += (ww.empty() ? "" : "\\") + ds(w.width_hu);
+    wx += (wx.empty() ? "" : "\\") + w.name;
+  }
+  std::vector<Sint16> pix(static_cast<std::size_t>(nx * ny));
   for (std::int64_t k = 0; k < hu.size[2]; ++k) {
     const int inst = next_instance_++;
     char name[64];
@@ -141,7 +129,7 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     const std::string final_path = (fs::path(out_dir_) / name).string();
     DcmFileFormat ff;
     DcmDataset* ds_ = ff.getDataset();
-    const std::string sop_uid = new_uid();
+    const std::string sop_uid = new_uid(opt_.uid_root);
     put(ds_, DCM_SOPClassUID, UID_CTImageStorage, path);
     put(ds_, DCM_SOPInstanceUID, sop_uid, path);
     put(ds_, DCM_SpecificCharacterSet, "ISO_IR 100", path);
@@ -160,6 +148,9 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     if (!opt_.study_description.empty()) put(ds_, DCM_StudyDescription, opt_.study_description, path);
     put(ds_, DCM_Modality, "CT", path);
     put(ds_, DCM_Manufacturer, opt_.manufacturer, path);
+    if (!opt_.manufacturer_model.empty()) put(ds_, DCM_ManufacturerModelName, opt_.manufacturer_model, path);
+    if (!opt_.software_versions.empty()) put(ds_, DCM_SoftwareVersions, opt_.software_versions, path);
+    if (!opt_.derivation_description.empty()) put(ds_, DCM_DerivationDescription, opt_.derivation_description, path);
     put(ds_, DCM_ReferringPhysicianName, "", path);
     if (!opt_.series_description.empty()) put(ds_, DCM_SeriesDescription, opt_.series_description, path);
     put(ds_, DCM_PatientName, opt_.patient_name, path);
@@ -192,28 +183,37 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     ds_->putAndInsertUint16(DCM_BitsAllocated, 16);
     ds_->putAndInsertUint16(DCM_BitsStored, 16);
     ds_->putAndInsertUint16(DCM_HighBit, 15);
-    ds_->putAndInsertUint16(DCM_PixelRepresentation, 0);
+    ds_->putAndInsertUint16(DCM_PixelRepresentation, 1);
     put(ds_, DCM_RescaleIntercept, ds(opt_.rescale_intercept), path);
     put(ds_, DCM_RescaleSlope, ds(opt_.rescale_slope), path);
     put(ds_, DCM_RescaleType, "HU", path);
-    put(ds_, DCM_WindowCenter, "40", path);
-    put(ds_, DCM_WindowWidth, "400", path);
+    put(ds_, DCM_WindowCenter, wc, path);
+    put(ds_, DCM_WindowWidth, ww, path);
+    put(ds_, DCM_WindowCenterWidthExplanation, wx, path);
     for (std::int64_t j = 0; j < ny; ++j)
       for (std::int64_t i = 0; i < nx; ++i) {
         const double v = hu.at(i, j, k);
         double s = std::isfinite(v) ? std::round((v - opt_.rescale_intercept) / opt_.rescale_slope) : 0.0;
-        if (s < 0 || s > 65535 || !std::isfinite(v)) {
+        if (s < -32768) {
           ++result_.clamped_voxels;
-          s = std::clamp(std::isfinite(s) ? s : 0.0, 0.0, 65535.0);
+          ++result_.clamped_low;
+          s = -32768;
+        } else if (s > 32767) {
+          ++result_.clamped_voxels;
+          ++result_.clamped_high;
+          s = 32767;
         }
-        pix[static_cast<std::size_t>(i + nx * j)] = static_cast<Uint16>(s);
+        pix[static_cast<std::size_t>(i + nx * j)] = static_cast<Sint16>(s);
       }
-    OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, pix.data(), static_cast<unsigned long>(pix.size()));
+    // Pixel Data is OW: the signed values go in as their 16-bit patterns.
+    OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, reinterpret_cast<const Uint16*>(pix.data()),
+                                                 static_cast<unsigned long>(pix.size()));
     if (c.bad()) throw InputError(path, "PixelData", "", c.text());
     c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
     if (c.bad()) throw OutputError(path, std::string("cannot write DICOM: ") + c.text());
     check_saved(ff, path);
     result_.files.push_back(final_path);
+    result_.sop_instance_uids.push_back(sop_uid);
   }
 }
 

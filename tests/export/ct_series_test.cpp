@@ -10,12 +10,14 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
 #include <memory>
 #include <set>
 #include <string>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/export.hpp"
+#include "ct4d/image_io.hpp"
 
 namespace fs = std::filesystem;
 using namespace ct4d;
@@ -63,8 +65,9 @@ TEST(ExportCtSeries, WritesSlicesWithGeometryAndHu) {
     EXPECT_NEAR(ps1, 0.8, 1e-9);
     d->findAndGetFloat64(DCM_RescaleSlope, slope);
     d->findAndGetFloat64(DCM_RescaleIntercept, icpt);
-    const Uint16* px = nullptr;
-    ASSERT_TRUE(d->findAndGetUint16Array(DCM_PixelData, px).good());
+    const Uint16* raw = nullptr;
+    ASSERT_TRUE(d->findAndGetUint16Array(DCM_PixelData, raw).good());
+    const Sint16* px = reinterpret_cast<const Sint16*>(raw);
     for (int j = 0; j < 16; j += 5)
       for (int i = 0; i < 20; i += 3) EXPECT_NEAR(px[i + 20 * j] * slope + icpt, v.at(i, j, k), 0.5);
     OFString s;
@@ -114,11 +117,23 @@ TEST(ExportCtSeries, ClampsAndCountsOutOfRange) {
   o.study_instance_uid = exporter::new_uid();
   o.frame_of_reference_uid = exporter::new_uid();
   Volume v = test_volume();
-  v.at(0, 0, 0) = -3000;
+  v.at(0, 0, 0) = -40000;
   v.at(1, 0, 0) = 70000;
+  v.at(2, 0, 0) = 40000;
+  v.at(3, 0, 0) = -3000;  // storable: signed 16 bit, intercept 0
   const fs::path dir = test::fresh_temp("ct4d_export_test", "clamp");
   const auto r = exporter::write_ct_series(v, dir.string(), o);
-  EXPECT_EQ(r.clamped_voxels, 2);
+  EXPECT_EQ(r.clamped_voxels, 3);
+  EXPECT_EQ(r.clamped_low, 1);
+  EXPECT_EQ(r.clamped_high, 2);
+  DcmFileFormat ff;
+  ASSERT_TRUE(ff.loadFile(r.files[0].c_str()).good());
+  const Uint16* raw = nullptr;
+  ASSERT_TRUE(ff.getDataset()->findAndGetUint16Array(DCM_PixelData, raw).good());
+  const Sint16* px = reinterpret_cast<const Sint16*>(raw);
+  EXPECT_EQ(px[0], -32768);
+  EXPECT_EQ(px[1], 32767);
+  EXPECT_EQ(px[3], -3000);
   fs::remove_all(dir);
 }
 
@@ -209,5 +224,120 @@ TEST(ExportCtSeries, PatientAndStudyFromTheOptions) {
   EXPECT_EQ(str(DCM_PatientSex), "F");
   EXPECT_EQ(str(DCM_AccessionNumber), "A77");
   EXPECT_EQ(str(DCM_PatientPosition), "FFS");
+  fs::remove_all(dir);
+}
+
+namespace {
+
+/// A peer program the test needs: present, or the test skips (fails where CI=true).
+bool have(const std::string& prog) {
+  if (!test::shell("command -v " + prog).empty()) return true;
+  const char* ci = std::getenv("CI");
+  if (ci && std::string(ci) == "true") ADD_FAILURE() << prog << " is missing and CI is true";
+  return false;
+}
+
+std::string dcm_string(const std::string& file, const DcmTagKey& t) {
+  DcmFileFormat ff;
+  if (ff.loadFile(file.c_str()).bad()) return "(unreadable)";
+  OFString s;
+  ff.getDataset()->findAndGetOFStringArray(t, s);
+  return s.c_str();
+}
+
+}  // namespace
+
+TEST(ExportCtSeries, EquipmentDerivationWindowsPhaseAndUidRoot) {
+  exporter::CtSeriesOptions o;
+  o.uid_root = "1.2.826.0.1.3680043.9";
+  o.study_instance_uid = exporter::new_uid(o.uid_root);
+  o.frame_of_reference_uid = exporter::new_uid(o.uid_root);
+  o.software_versions = "ct4d 0.1.0";
+  o.derivation_description = "B-spline restore of the full-scan FDK; restore.mu=0.05";
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "equipment");
+  const auto r = exporter::write_ct_series(test_volume(), dir.string(), o);
+  const std::string f = r.files[2];
+  EXPECT_EQ(dcm_string(f, DCM_ImageType), "DERIVED\\SECONDARY\\AXIAL");
+  EXPECT_EQ(dcm_string(f, DCM_Manufacturer), "ct4d");
+  EXPECT_EQ(dcm_string(f, DCM_ManufacturerModelName), "ct4d 4D CBCT");
+  EXPECT_EQ(dcm_string(f, DCM_SoftwareVersions), "ct4d 0.1.0");
+  EXPECT_EQ(dcm_string(f, DCM_DerivationDescription), o.derivation_description);
+  EXPECT_EQ(dcm_string(f, DCM_WindowCenter), "40\\-600\\400");
+  EXPECT_EQ(dcm_string(f, DCM_WindowWidth), "400\\1500\\1800");
+  EXPECT_EQ(dcm_string(f, DCM_WindowCenterWidthExplanation), "SOFT TISSUE\\LUNG\\BONE");
+  EXPECT_EQ(dcm_string(f, DCM_NominalPercentageOfRespiratoryPhase), "");  // not in the CT Image IOD
+  for (const DcmTagKey& t : {DCM_SeriesInstanceUID, DCM_SOPInstanceUID})
+    EXPECT_EQ(dcm_string(f, t).rfind(o.uid_root + ".", 0), 0u) << dcm_string(f, t);
+  EXPECT_THROW(exporter::new_uid("1.2.03"), InvalidArgument);
+  EXPECT_THROW(exporter::new_uid("1.2..3"), InvalidArgument);
+  EXPECT_THROW(exporter::new_uid("1.2.3.4.5.6.7.8.9.10.11.12"), InvalidArgument);
+  exporter::CtSeriesOptions bad = o;
+  bad.derivation_description.assign(1025, 'x');
+  EXPECT_THROW(exporter::write_ct_series(test_volume(), (dir.string() + "_bad"), bad), InvalidArgument);
+  fs::remove_all(dir);
+}
+
+// Every file written passes dciodvfy without an error (its warnings are printed), dcmdump
+// and pydicom read every file, and plastimatch reads the series back to our volume on
+// our grid and orientation, within the rounding to integer HU.
+TEST(ExportCtSeries, ValidatedAndReadBackByIndependentReaders) {
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "readers");
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  o.series_description = "CT 30%";
+  o.derivation_description = "test";
+  o.software_versions = "ct4d test";
+  Volume v(24, 20, 7, {0.8, 0.9, 2.5}, {-10.5, 20.25, -30});
+  for (std::int64_t k = 0; k < 7; ++k)
+    for (std::int64_t j = 0; j < 20; ++j)
+      for (std::int64_t i = 0; i < 24; ++i) v.at(i, j, k) = static_cast<float>(-1100.3 + 41.7 * i + 13.1 * j + 170.2 * k);
+  const auto r = exporter::write_ct_series(v, (dir / "series").string(), o);
+  ASSERT_EQ(r.files.size(), 7u);
+  if (have("dciodvfy")) {
+    std::string warnings;
+    for (const auto& f : r.files) {
+      const std::string out = test::shell("dciodvfy " + f + " 2>&1");
+      EXPECT_EQ(out.find("Error"), std::string::npos) << f << ":\n" << out;
+      std::size_t p = 0;
+      while ((p = out.find("Warning", p)) != std::string::npos) {
+        const std::size_t e = out.find('\n', p);
+        warnings += "  " + fs::path(f).filename().string() + ": " + out.substr(p, e - p) + "\n";
+        p = e;
+      }
+    }
+    std::cout << "dciodvfy warnings on " << r.files.size() << " files:\n" << (warnings.empty() ? "  none\n" : warnings);
+  }
+  if (have("dcmdump")) {
+    std::string all;
+    for (const auto& f : r.files) all += " " + f;
+    EXPECT_EQ(test::shell("dcmdump -q" + all + " >/dev/null 2>&1; echo $?"), "0\n");
+  }
+  if (test::shell("python3 -c 'import pydicom' 2>&1").empty()) {
+    std::ofstream(dir / "check.py") << "import pydicom,glob\n"
+                                       "ds=[pydicom.dcmread(f) for f in sorted(glob.glob('"
+                                    << (dir / "series").string()
+                                    << "/*.dcm'))]\n"
+                                       "print(len(ds), len({d.SOPInstanceUID for d in ds}), ds[0].pixel_array.dtype)\n";
+    EXPECT_EQ(test::shell("python3 " + (dir / "check.py").string() + " 2>&1"), "7 7 int16\n");
+  } else if (test::references_required()) {
+    ADD_FAILURE() << "pydicom is missing";
+  }
+  if (have("plastimatch")) {
+    const std::string mha = (dir / "back.mha").string();
+    const std::string out =
+        test::shell("plastimatch convert --input " + (dir / "series").string() + " --output-img " + mha + " 2>&1");
+    ASSERT_TRUE(fs::exists(mha)) << out;
+    const Volume b = read_volume(mha);
+    ASSERT_EQ(b.size, v.size);
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_NEAR(b.spacing_mm[a], v.spacing_mm[a], 1e-4) << a;
+      EXPECT_NEAR(b.origin_mm[a], v.origin_mm[a], 1e-4) << a;
+    }
+    for (int a = 0; a < 9; ++a) EXPECT_NEAR(b.direction[a], v.direction[a], 1e-6) << a;
+    double worst = 0;
+    for (std::size_t n = 0; n < v.voxel_count(); ++n) worst = std::max(worst, std::abs(double(b.data[n]) - v.data[n]));
+    EXPECT_LE(worst, 0.5 + 1e-3);
+  }
   fs::remove_all(dir);
 }

@@ -13,8 +13,19 @@
 
 namespace ct4d::exporter {
 
-/// A new globally unique DICOM UID (DCMTK's generator under its site root).
-std::string new_uid();
+/// A new globally unique DICOM UID under `root` (digits and dots, at most 24 characters
+/// so that the generated UID fits 64); an empty root: DCMTK's site root.
+std::string new_uid(const std::string& root = "");
+
+/// Checks a UID root (export.uid_root): empty, or digits and dots without empty
+/// components, at most 24 characters. Throws InvalidArgument naming the value.
+void check_uid_root(const std::string& root);
+
+/// A VOI window preset (Window Center / Width with its explanation), HU.
+struct WindowPreset {
+  double center_hu = 40, width_hu = 400;
+  std::string name;  ///< Window Center & Width Explanation, e.g. "SOFT TISSUE"
+};
 
 /// Converts attenuation (1/mm) to HU: HU = 1000 (mu - mu_water) / mu_water.
 Volume hu_from_mu(const Volume& mu, double mu_water_per_mm);
@@ -38,10 +49,20 @@ struct CtSeriesOptions {
   std::string patient_position = "HFS";
   std::string body_part_examined = "CHEST";
   std::string manufacturer = "ct4d";
+  std::string manufacturer_model = "ct4d 4D CBCT";  ///< Manufacturer's Model Name
+  std::string software_versions;                    ///< Software Versions; empty: not written
+  /// Derivation Description (0008,2111): the method and its settings (at most 1024
+  /// characters; longer is an InvalidArgument). Empty: not written.
+  std::string derivation_description;
   std::string image_type = "DERIVED\\SECONDARY\\AXIAL";
   double kvp = 120;
-  /// Stored value = round((HU - intercept) / slope), clamped to uint16.
-  double rescale_slope = 1.0, rescale_intercept = -1024.0;
+  /// VOI windows written as multi-valued Window Center / Width (the first is the default).
+  std::vector<WindowPreset> windows = {{40, 400, "SOFT TISSUE"}, {-600, 1500, "LUNG"}, {400, 1800, "BONE"}};
+  /// UID root of the series' and instances' new UIDs (see new_uid).
+  std::string uid_root;
+  /// Stored value (signed 16 bit) = round((HU - intercept) / slope), clamped to
+  /// -32768..32767 and counted in CtSeriesResult::clamped_voxels.
+  double rescale_slope = 1.0, rescale_intercept = 0.0;
   double slice_thickness_mm = 0;         ///< 0: the slice spacing
   /// Acquisition Time per slice (s since midnight of study_date); empty: not written.
   std::vector<double> acquisition_time_s;
@@ -55,7 +76,9 @@ struct CtSeriesResult {
   std::string dir;
   std::string series_instance_uid;
   std::vector<std::string> files;  ///< full paths, in slice order
+  std::vector<std::string> sop_instance_uids;  ///< of each file, in the same order
   std::int64_t clamped_voxels = 0; ///< HU outside the storable range
+  std::int64_t clamped_low = 0, clamped_high = 0;  ///< of those, below and above it
 };
 
 /// Writes several volumes (slabs) as one series: each slice of each volume one CT
@@ -95,12 +118,48 @@ struct PhaseSeries {
   std::string description;
 };
 
-/// A 4D CT: one series per phase, all in the study and frame of reference of `base`,
+/// A 4D CT: one series per phase (the phase in the Series Description only: the CT Image
+/// IOD has no respiratory attribute; Nominal Percentage of Respiratory Phase (0020,9245)
+/// belongs to the enhanced IODs and dciodvfy flags it in a CT Image), all in the study and frame of reference of `base`,
 /// each in out_root/phase_NN (NN = its bin) with its description, a new Series Instance
 /// UID and series number base.series_number + bin. Two phases of one bin are an
 /// InvalidArgument. Each series appears complete or not at all.
 std::vector<CtSeriesResult> write_phase_series(const std::vector<PhaseSeries>& phases, const std::string& out_root,
                                                const CtSeriesOptions& base);
+
+/// A deformation field as a DICOM Deformable Spatial Registration object (modality REG,
+/// 1.2.840.10008.5.1.4.1.1.66.3, PS3.3 A.39.2). The registered frame of reference is the
+/// phase's (`identity.frame_of_reference_uid`); the source is the prior's. The field D is
+/// restore's: the phase at x is the prior at x + D(x), which is exactly PS3.3 C.20.3.1.1's
+/// source coordinate = registered coordinate + deformation (pre and post matrices the
+/// identity). Vectors in patient LPS mm on `grid` (voxel centres), (dx, dy, dz) per voxel,
+/// x fastest.
+struct RegistrationOptions {
+  CtSeriesOptions identity;                   ///< patient, study, frame of reference, equipment, UID root
+  std::string source_frame_of_reference_uid;  ///< the prior's
+  std::string series_description = "REG prior to phase";
+  int series_number = 200;
+  std::string content_label = "CT4D_DVF";     ///< CS: upper case, digits, '_' (16 characters at most)
+  std::string content_description;            ///< e.g. "prior -> CT 30%"
+  std::string comment;                        ///< Frame of Reference Transformation Comment
+  /// The source images (the prior's CT series), referenced in the object; may be empty.
+  std::string source_series_instance_uid;
+  std::vector<std::string> source_sop_instance_uids;
+  /// The registered images (the phase's CT series), referenced in the object; may be empty.
+  std::string registered_series_instance_uid;
+  std::vector<std::string> registered_sop_instance_uids;
+};
+
+/// What write_deformable_registration wrote.
+struct RegistrationResult {
+  std::string file, series_instance_uid, sop_instance_uid;
+};
+
+/// Writes one registration object to `path` (temporary name, then renamed). Throws
+/// InvalidArgument when `dvf_xyz` does not hold 3 finite values per voxel of `grid` or
+/// the grid's direction is not orthonormal, OutputError on a failed write.
+RegistrationResult write_deformable_registration(const Volume& grid, const std::vector<float>& dvf_xyz,
+                                                 const std::string& path, const RegistrationOptions& opt);
 
 /// Voxels that are NaN or infinite: how many, and the index (i, j, k) of the first in
 /// memory order. The series writer refuses a volume with any.
