@@ -166,3 +166,28 @@ restore:
   max_trials: 12
   # Projector ray step as a fraction of the smallest voxel spacing. Range 0.05..4.
   step_fraction: 1
+
+export:
+  # UID root of every UID export writes (series, instances, registrations; a new study and
+  # frame of reference in phantom mode): digits and dots, at most 24 characters;
+  # empty = DCMTK's root.
+  uid_root: ""
+
+send:
+  # Our AE title in C-STORE associations (16 characters at most).
+  calling_aet: CT4D
+  # DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT
+  # (e.g. "tps=TPS_AE@10.1.2.3:104,pacs=ORTHANC@10.1.2.4:4242").
+  nodes: ""
+  # [s] TCP connect and association timeout. Range 0.1..600.
+  connect_timeout_s: 10
+  # [s] Wait for each C-STORE response. Range 0.1..3600.
+  dimse_timeout_s: 30
+  # Attempts after the first within one send; a series still not delivered stays in the
+  # outbox for a later `ct4d send --retry`. Range 0..100.
+  retries: 3
+  # [s] Wait before the first retry; doubled for each further one. Range 0..3600.
+  backoff_s: 1
+  # Outbox folder of series waiting to be delivered, with the delivery journal
+  # (journal.jsonl); empty = a folder "outbox" beside the export folder.
+  outbox: ""

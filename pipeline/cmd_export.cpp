@@ -1,4 +1,5 @@
 // `ct4d export`: phase volumes as DICOM CT series, staged then renamed into place.
+#include <cmath>
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
@@ -39,8 +40,10 @@ void refuse_non_finite(const Volume& v, const std::string& file) {
 /// ingested planning CT), which must agree; else from the options, all given; else the
 /// phantom's with --phantom. Options that contradict the data are an error.
 exporter::CtSeriesOptions identity_options(const std::vector<VolumeLabel>& labels, const std::vector<std::string>& files,
-                                           const ExportArgs& a, std::vector<std::string>& notes) {
+                                           const ExportArgs& a, const std::string& uid_root,
+                                           std::vector<std::string>& notes) {
   exporter::CtSeriesOptions o;
+  o.uid_root = uid_root;
   const PatientIdentity& id = labels.front().identity;
   for (std::size_t k = 1; k < labels.size(); ++k) {
     const PatientIdentity& b = labels[k].identity;
@@ -85,8 +88,8 @@ exporter::CtSeriesOptions identity_options(const std::vector<VolumeLabel>& label
     o.frame_of_reference_uid = a.frame_of_reference_uid;
     notes.push_back("patient, study and frame of reference from the command line (the acquisition had no planning CT)");
   } else if (a.phantom) {
-    o.study_instance_uid = exporter::new_uid();
-    o.frame_of_reference_uid = exporter::new_uid();
+    o.study_instance_uid = exporter::new_uid(uid_root);
+    o.frame_of_reference_uid = exporter::new_uid(uid_root);
     notes.push_back("phantom mode: patient " + o.patient_id + ", a new study and frame of reference");
   } else {
     throw InputError(files.front(), "ct4d_patient_id", "",
@@ -108,6 +111,53 @@ exporter::CtSeriesOptions identity_options(const std::vector<VolumeLabel>& label
   return o;
 }
 
+/// Derivation Description: what made the volume and with which settings, from its label
+/// and, for a restored phase, the restore's summary beside it (FILE.json) when present.
+std::string derivation(const VolumeLabel& l, const std::string& file) {
+  std::string sorting = l.bins > 0 ? "breathing bin " + std::to_string(l.bin) + " of " + std::to_string(l.bins) + " (" +
+                                         l.mode + " sorting, " + (l.signal.empty() ? "?" : l.signal) + " signal)"
+                                   : "";
+  const std::string views = l.views > 0 ? std::to_string(l.views) + " " : "";
+  std::string d;
+  if (l.kind == "prior") d = "FDK of all " + views + "views of the scan (the full-scan prior)";
+  else if (l.kind == "fdk") d = "FDK of the " + views + "views of " + sorting;
+  else {
+    d = "full-scan prior deformed onto the " + views + "views of " + sorting +
+        " by a cubic B-spline field (nonlinear conjugate gradient)";
+    const fs::path sidecar = fs::path(file).replace_extension(".json");
+    std::ifstream in(sidecar);
+    nlohmann::json j;
+    if (in && (in >> j, true) && j.is_object()) try {
+        std::string lv;
+        for (const auto& x : j.value("levels", nlohmann::json::array()))
+          lv += (lv.empty() ? "" : "/") + std::to_string(static_cast<int>(x.value("control_spacing_mm", 0.0)));
+        const auto& st = j.value("settings", nlohmann::json::object());
+        char b[400];
+        std::snprintf(b, sizeof b, "; levels %s mm, direction %s, mu %g, lambda %g, intensity map %s; %s after %d iterations",
+                      lv.c_str(), st.value("direction", std::string("?")).c_str(), st.value("mu", 0.0),
+                      st.value("lambda", 0.0), j.value("intensity_map", nlohmann::json::object()).value("mode", std::string("?")).c_str(),
+                      j.value("termination", std::string("?")).c_str(), j.value("iterations", 0));
+        d += b;
+      } catch (const nlohmann::json::exception&) {
+        d += " (its summary " + sidecar.filename().string() + " is unreadable)";
+      }
+  }
+  d = std::string("ct4d ") + CT4D_VERSION + ": " + d;
+  if (d.size() > 1024) d.resize(1024);
+  return d;
+}
+
+/// --dvf BIN=FILE.
+std::pair<int, std::string> parse_dvf_option(const std::string& v) {
+  const auto eq = v.find('=');
+  int bin = -1;
+  if (eq != std::string::npos && eq > 0 && v.substr(0, eq).find_first_not_of("0123456789") == std::string::npos &&
+      eq < 3)
+    bin = std::stoi(v.substr(0, eq));
+  if (bin < 0 || eq + 1 >= v.size()) throw ConfigError("--dvf", v, "expected BIN=FILE (the phase bin of the field, 0..99)");
+  return {bin, v.substr(eq + 1)};
+}
+
 }  // namespace
 
 int run_export(const Context& ctx, const ExportArgs& a) {
@@ -116,6 +166,22 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   inputs.push_back(a.prior);
   for (const auto& p : inputs)
     if (!p.empty()) require_input(p == a.prior ? "--prior" : "phases", p, false);
+  std::vector<std::pair<int, std::string>> dvfs;
+  for (const auto& d : a.dvfs) {
+    dvfs.push_back(parse_dvf_option(d));
+    require_input("--dvf", dvfs.back().second, false);
+    for (std::size_t k = 0; k + 1 < dvfs.size(); ++k)
+      if (dvfs[k].first == dvfs.back().first) throw ConfigError("--dvf", d, "a second field for bin " + std::to_string(dvfs[k].first));
+    inputs.push_back(dvfs.back().second);
+  }
+  const std::string uid_root = ctx.settings.get_string("export.uid_root");
+  try {
+    exporter::check_uid_root(uid_root);
+  } catch (const InvalidArgument& e) {
+    throw ConfigError("export.uid_root", uid_root, e.what());
+  }
+  // Nodes are checked before anything is written.
+  std::vector<exporter::DicomNode> send_to = select_nodes(ctx, a.send);
   // The output folder is created (staged) before the volumes are read and converted.
   OutputFolder staged("--out", a.out, false, inputs, "export");
   const double mu_water = ctx.settings.get_double("physics.mu_water_per_mm");
@@ -169,8 +235,25 @@ int run_export(const Context& ctx, const ExportArgs& a) {
                       "disagrees with the volumes' orientation " + orientation + " (" +
                           labels.front().orientation_source + ", " + files.front() + ")");
 
-  exporter::CtSeriesOptions base = identity_options(labels, files, a, notes);
+  exporter::CtSeriesOptions base = identity_options(labels, files, a, uid_root, notes);
   base.patient_position = orientation;
+  base.software_versions = std::string("ct4d ") + CT4D_VERSION;
+  // The fields, checked against their phases before anything is written.
+  std::vector<std::pair<std::size_t, std::vector<float>>> fields;  // phase index, field
+  for (const auto& [bin, file] : dvfs) {
+    std::size_t k = 0;
+    while (k < labels.size() && !(labels[k].kind != "prior" && labels[k].bin == bin && k < vols.size())) ++k;
+    if (k >= vols.size()) throw ConfigError("--dvf", std::to_string(bin) + "=" + file, "no phase of bin " + std::to_string(bin) + " is exported");
+    Volume g;
+    std::vector<float> xyz = read_vector_field(file, g);
+    g.data.assign(g.voxel_count(), 0.f);
+    if (!g.same_grid(vols[k]))
+      throw InputError(file, "grid", "size/spacing/origin/direction", "differs from its phase " + a.phases[k] + "'s");
+    for (std::size_t n = 0; n < xyz.size(); ++n)
+      if (!std::isfinite(xyz[n]))
+        throw InputError(file, "vector", std::to_string(n / 3), "not finite (voxel " + std::to_string(n / 3) + ")");
+    fields.emplace_back(k, std::move(xyz));
+  }
 
   const fs::path staging(staged.staging());
   nlohmann::json summary;
@@ -178,18 +261,25 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;
   {
     std::int64_t clamped = 0;
+    std::int64_t clamped_low = 0, clamped_high = 0;
     auto record = [&](const exporter::CtSeriesResult& r, const std::string& what) {
       clamped += r.clamped_voxels;
+      clamped_low += r.clamped_low;
+      clamped_high += r.clamped_high;
       summary["series"].push_back({{"folder", fs::path(r.dir).filename().string()},
                                    {"volume", what},
                                    {"series_instance_uid", r.series_instance_uid},
                                    {"images", r.files.size()},
-                                   {"clamped_voxels", r.clamped_voxels}});
+                                   {"clamped_voxels", r.clamped_voxels},
+                                   {"clamped_below", r.clamped_low},
+                                   {"clamped_above", r.clamped_high}});
     };
+    exporter::CtSeriesResult prior_series;
     std::vector<Volume> hu;
     for (const auto& v : vols) hu.push_back(exporter::hu_from_mu(v, mu_water));
     std::vector<exporter::PhaseSeries> ps;
-    for (std::size_t k = 0; k < hu.size(); ++k) ps.push_back({&hu[k], labels[k].bin, phase_series_description(labels[k])});
+    for (std::size_t k = 0; k < hu.size(); ++k)
+      ps.push_back({&hu[k], labels[k].bin, phase_series_description(labels[k]), derivation(labels[k], a.phases[k])});
     const auto phases = exporter::write_phase_series(ps, staging.string(), base);
     for (std::size_t k = 0; k < phases.size(); ++k) {
       record(phases[k], a.phases[k]);
@@ -205,23 +295,64 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       exporter::CtSeriesOptions o = base;
       o.series_description = "CT prior (full scan)";
       o.series_number = 100;
-      record(exporter::write_ct_series(exporter::hu_from_mu(prior, mu_water), (staging / "prior").string(), o), a.prior);
+      o.derivation_description = derivation(labels.back(), a.prior);
+      prior_series = exporter::write_ct_series(exporter::hu_from_mu(prior, mu_water), (staging / "prior").string(), o);
+      record(prior_series, a.prior);
+    }
+    // Deformation fields: the MHA beside each DICOM registration object, in reg/.
+    if (!fields.empty()) {
+      fs::create_directories(staging / "reg");
+      summary["registrations"] = nlohmann::json::array();
+    }
+    for (std::size_t f = 0; f < fields.size(); ++f) {
+      const std::size_t k = fields[f].first;
+      const std::vector<float>& xyz = fields[f].second;
+      const int bin = labels[k].bin;
+      char name[32];
+      std::snprintf(name, sizeof name, "REG_%02d.dcm", bin);
+      exporter::RegistrationOptions ro;
+      ro.identity = base;
+      ro.source_frame_of_reference_uid = base.frame_of_reference_uid;  // the prior shares the export's frame
+      ro.series_number = 200 + bin;
+      ro.series_description = "REG prior to " + ps[k].description;
+      ro.content_description = "deformation of the prior onto " + ps[k].description;
+      ro.comment = "phase(x) = prior(x + D(x)), D from ct4d restore";
+      if (!a.prior.empty()) {
+        ro.source_series_instance_uid = prior_series.series_instance_uid;
+        ro.source_sop_instance_uids = prior_series.sop_instance_uids;
+      }
+      ro.registered_series_instance_uid = phases[k].series_instance_uid;
+      ro.registered_sop_instance_uids = phases[k].sop_instance_uids;
+      const auto rr = exporter::write_deformable_registration(vols[k], xyz, (staging / "reg" / name).string(), ro);
+      char mha[32];
+      std::snprintf(mha, sizeof mha, "dvf_%02d.mha", bin);
+      write_vector_field((staging / "reg" / mha).string(), vols[k], xyz);
+      summary["registrations"].push_back({{"bin", bin},
+                                          {"file", std::string("reg/") + name},
+                                          {"mha", std::string("reg/") + mha},
+                                          {"field", dvfs[f].second},
+                                          {"series_instance_uid", rr.series_instance_uid},
+                                          {"sop_instance_uid", rr.sop_instance_uid},
+                                          {"description", ro.series_description}});
     }
     summary["patient_id"] = base.patient_id;
     summary["patient_position"] = base.patient_position;
     summary["notes"] = notes;
     summary["warnings"] = warnings;
     if (clamped > 0)
-      log_info("export: " + std::to_string(clamped) +
-               " voxels outside the stored HU range [-1024, 64511] were clamped (air reconstructs slightly below -1024)");
+      log_warn("export: " + std::to_string(clamped) + " voxels outside the storable range were clamped (" +
+               std::to_string(clamped_low) + " below -32768 HU, " + std::to_string(clamped_high) +
+               " above 32767 HU; per series in export.json)");
     write_file_atomic((staging / "export.json").string(), summary.dump(2) + "\n");
     staged.commit();
   }
   for (const auto& n : notes) log_info("export: " + n);
   for (const auto& w : warnings) log_warn("export: " + w);
   log_info("export: " + std::to_string(vols.size()) + " phase series" + (a.prior.empty() ? "" : " and the prior") +
-           " -> " + a.out + " (study " + base.study_instance_uid + ")");
-  return 0;
+           (fields.empty() ? "" : ", " + std::to_string(fields.size()) + " deformation fields") + " -> " + a.out +
+           " (study " + base.study_instance_uid + ")");
+  if (send_to.empty()) return 0;
+  return send_export(ctx, a.out, send_to, a.outbox);
 }
 
 }  // namespace ct4d::pipeline

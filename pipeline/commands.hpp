@@ -9,6 +9,10 @@
 #include "ct4d/core/backend.hpp"
 #include "settings.hpp"
 
+namespace ct4d::exporter {
+struct DicomNode;  // ct4d/export.hpp
+}
+
 namespace ct4d::pipeline {
 
 /// What every subcommand gets: the effective settings and the resolved device.
@@ -109,7 +113,37 @@ struct ExportArgs {
   std::string study_uid;
   std::string frame_of_reference_uid;
   bool phantom = false;             ///< no identity in the data: write the phantom's (CT4D-PHANTOM)
+  std::vector<std::string> dvfs;    ///< BIN=FILE: the phase's displacement field (ct4d restore --dvf)
+  std::vector<std::string> send;    ///< node names (send.nodes): send the series once written
+  std::string outbox;               ///< outbox folder; empty: send.outbox, else OUT's sibling "outbox"
 };
 int run_export(const Context& ctx, const ExportArgs& args);
+
+// --- send (export/, DcmSCU) -------------------------------------------------------------
+/// The configured nodes (send.nodes) of the given names, in that order; ConfigError
+/// naming a name that is not configured or a malformed send.nodes. Empty names: none.
+std::vector<exporter::DicomNode> select_nodes(const Context& ctx, const std::vector<std::string>& names);
+/// Queues every series of an export folder (export.json: CT series and registration
+/// objects) in the outbox for each node and delivers them (send.* settings). Returns 0
+/// when every series reached every node, else 1 with the series left in the outbox
+/// named in the log.
+int send_export(const Context& ctx, const std::string& export_dir, const std::vector<exporter::DicomNode>& nodes,
+                const std::string& outbox);
+
+/// `ct4d send EXPORT --to NODE ...` (queue and deliver a finished export) or
+/// `ct4d send --retry [--outbox DIR]` (deliver what the outbox holds).
+struct SendArgs {
+  std::string export_dir;
+  std::vector<std::string> to;
+  bool retry = false;
+  std::string outbox;
+};
+int run_send(const Context& ctx, const SendArgs& args);
+/// `ct4d send-status OUTBOX [--json]`: what waits in the outbox, what was delivered.
+struct SendStatusArgs {
+  std::string outbox;
+  bool json = false;
+};
+int run_send_status(const Context& ctx, const SendStatusArgs& args);
 
 }  // namespace ct4d::pipeline

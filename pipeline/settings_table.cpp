@@ -119,6 +119,19 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
+      {"export.uid_root", T::String, "", 1, kNoRange, "", "",
+       "UID root of every UID export writes (series, instances, registrations; a new study or frame of reference in "
+       "phantom mode): digits and dots, at most 24 characters; empty = DCMTK's root"},
+      {"send.calling_aet", T::String, "CT4D", 1, kNoRange, "", "", "our AE title in C-STORE associations (16 characters at most)"},
+      {"send.nodes", T::String, "", 1, kNoRange, "", "",
+       "DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT (e.g. tps=TPS_AE@10.1.2.3:104)"},
+      {"send.connect_timeout_s", T::Double, "10", 0.1, 600, "s", "", "TCP connect and association timeout"},
+      {"send.dimse_timeout_s", T::Double, "30", 0.1, 3600, "s", "", "wait for each C-STORE response"},
+      {"send.retries", T::Int, "3", 0, 100, "", "", "attempts after the first within one send (a failed series stays in the outbox)"},
+      {"send.backoff_s", T::Double, "1", 0, 3600, "s", "", "wait before the first retry; doubled for each further one"},
+      {"send.outbox", T::String, "", 1, kNoRange, "", "",
+       "outbox folder of series waiting to be delivered, with the delivery journal; empty = outbox beside the export "
+       "folder"},
   };
   return specs;
 }

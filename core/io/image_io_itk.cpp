@@ -294,4 +294,52 @@ void write_vector_field(const std::string& path, const Volume& grid, const std::
   write_image<VImage>(img, path);
 }
 
+std::vector<float> read_vector_field(const std::string& path, Volume& grid) {
+  using VImage = itk::Image<itk::Vector<float, 3>, 3>;
+  register_factories();
+  if (!fs::exists(path)) throw InputError(path, "file", path, "does not exist");
+  auto io = itk::ImageIOFactory::CreateImageIO(path.c_str(), itk::IOFileModeEnum::ReadMode);
+  if (!io) throw InputError(path, "format", lower_ext(path), "no reader for this file");
+  try {
+    io->SetFileName(path);
+    io->ReadImageInformation();
+  } catch (const itk::ExceptionObject& ex) {
+    throw InputError(path, "header", "", ex.GetDescription());
+  }
+  if (io->GetNumberOfDimensions() != 3)
+    throw InputError(path, "NDims", std::to_string(io->GetNumberOfDimensions()), "expected a 3D vector field");
+  if (io->GetNumberOfComponents() != 3)
+    throw InputError(path, "ElementNumberOfChannels", std::to_string(io->GetNumberOfComponents()),
+                     "expected 3 components (dx, dy, dz)");
+  std::uint64_t elements = 1;
+  for (unsigned a = 0; a < 3; ++a) elements *= io->GetDimensions(a);
+  if (elements > (1ull << 31)) throw InputError(path, "DimSize", std::to_string(elements) + " voxels", "larger than 2^31 voxels");
+  std::error_code ec;
+  const auto file_bytes = static_cast<std::uint64_t>(fs::file_size(path, ec));
+  if (!ec && !io->GetUseCompression() && lower_ext(path) != ".mhd" && lower_ext(path) != ".nhdr" &&
+      static_cast<std::uint64_t>(io->GetImageSizeInBytes()) > file_bytes)
+    throw InputError(path, "DimSize", std::to_string(elements) + " voxels",
+                     "header claims more data than the file's " + std::to_string(file_bytes) + " bytes");
+  auto r = itk::ImageFileReader<VImage>::New();
+  r->SetFileName(path);
+  try {
+    r->Update();
+  } catch (const itk::ExceptionObject& ex) {
+    throw InputError(path, "data", "", ex.GetDescription());
+  }
+  const auto img = r->GetOutput();
+  grid = Volume();
+  for (int a = 0; a < 3; ++a) {
+    grid.size[a] = static_cast<std::int64_t>(img->GetLargestPossibleRegion().GetSize()[a]);
+    grid.spacing_mm[a] = img->GetSpacing()[a];
+    grid.origin_mm[a] = img->GetOrigin()[a];
+    for (int b = 0; b < 3; ++b) grid.direction[3 * a + b] = img->GetDirection()[a][b];
+  }
+  std::vector<float> xyz(3 * static_cast<std::size_t>(elements));
+  const auto* buf = img->GetBufferPointer();
+  for (std::size_t i = 0; i < elements; ++i)
+    for (int c = 0; c < 3; ++c) xyz[3 * i + c] = buf[i][c];
+  return xyz;
+}
+
 }  // namespace ct4d

@@ -254,6 +254,7 @@ std::vector<CtSeriesResult> write_phase_series(const std::vector<PhaseSeries>& p
     o.series_instance_uid.clear();
     o.series_number = base.series_number + p.bin;
     o.series_description = p.description;
+    if (!p.derivation_description.empty()) o.derivation_description = p.derivation_description;
     char name[32];
     std::snprintf(name, sizeof name, "phase_%02d", p.bin);
     out.push_back(write_ct_series(*p.hu, (fs::path(out_root) / name).string(), o));

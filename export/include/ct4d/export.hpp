@@ -6,6 +6,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -116,6 +117,7 @@ struct PhaseSeries {
   const Volume* hu = nullptr;
   int bin = -1;              ///< 0..99, from the data (the volume's label), never from an order
   std::string description;
+  std::string derivation_description;  ///< empty: the base options'
 };
 
 /// A 4D CT: one series per phase (the phase in the Series Description only: the CT Image
@@ -160,6 +162,80 @@ struct RegistrationResult {
 /// the grid's direction is not orthonormal, OutputError on a failed write.
 RegistrationResult write_deformable_registration(const Volume& grid, const std::vector<float>& dvf_xyz,
                                                  const std::string& path, const RegistrationOptions& opt);
+
+// --- C-STORE delivery ------------------------------------------------------------------
+
+/// A DICOM node that takes C-STORE.
+struct DicomNode {
+  std::string name;      ///< the configured name (send.nodes), used on the command line
+  std::string ae_title;  ///< its (called) AE title
+  std::string host;
+  int port = 104;
+};
+
+/// Parses send.nodes: comma-separated NAME=AETITLE@HOST:PORT. Throws InvalidArgument
+/// naming the entry that is malformed (AE title 1..16 characters without a backslash,
+/// port 1..65535, names unique).
+std::vector<DicomNode> parse_nodes(const std::string& spec);
+
+/// How an association is made and how often it is tried.
+struct SendOptions {
+  std::string calling_aet = "CT4D";
+  double connect_timeout_s = 10;  ///< TCP connect and association negotiation
+  double dimse_timeout_s = 30;    ///< wait for each C-STORE response
+  int retries = 3;                ///< attempts after the first, within one deliver()
+  double backoff_s = 1;           ///< wait before the first retry, doubled for each further one
+};
+
+/// One series queued for one node, as the outbox holds it.
+struct OutboxJob {
+  std::string id;                   ///< folder name under OUTBOX/pending (or delivered)
+  DicomNode node;
+  std::string series_instance_uid, description, source;  ///< source: the folder it was queued from
+  std::string queued_at, last_attempt_at, delivered_at;  ///< UTC, ISO 8601
+  int instances = 0, accepted = 0;  ///< accepted: instances the node answered with success (or warning)
+  int attempts = 0;
+  std::string last_error;           ///< why the last attempt did not deliver it; empty: none
+  bool delivered = false;
+};
+
+/// What one deliver() did.
+struct DeliveryReport {
+  std::vector<OutboxJob> delivered;  ///< now delivered (moved to OUTBOX/delivered)
+  std::vector<OutboxJob> queued;     ///< still pending after every attempt, with the reason
+};
+
+/// The outbox: a folder that keeps every series not yet delivered, on disk, until a node
+/// accepted every instance of it; never drops one.
+///   OUTBOX/pending/JOB/job.json + the instance files (hard links, else copies)
+///   OUTBOX/delivered/JOB/job.json (the record only)
+///   OUTBOX/journal.jsonl  one JSON line per event: queued, attempt, delivered, failed
+/// An instance already accepted is not sent again on a retry. One process at a time
+/// works on an outbox (a lock file); a second one is an Error naming it.
+class Outbox {
+ public:
+  explicit Outbox(std::string dir);  ///< creates the folder when missing
+  ~Outbox();
+  Outbox(const Outbox&) = delete;
+  Outbox& operator=(const Outbox&) = delete;
+  const std::string& dir() const { return dir_; }
+  /// Queues one series (its DICOM files) for one node; returns the job. The files are
+  /// checked (readable DICOM with SOP Class and Instance UIDs, one series) before
+  /// anything is queued.
+  OutboxJob enqueue(const DicomNode& node, const std::vector<std::string>& files, const std::string& description,
+                    const std::string& source);
+  std::vector<OutboxJob> pending() const;
+  std::vector<OutboxJob> delivered() const;
+  /// Tries every pending job (only those of `jobs` when not empty), each with up to
+  /// 1 + retries associations and backoff in between. A series is delivered only when
+  /// every instance was accepted. `progress` (may be empty) gets one line per event.
+  DeliveryReport deliver(const SendOptions& opt, const std::vector<std::string>& jobs = {},
+                         const std::function<void(const std::string&)>& progress = {});
+
+ private:
+  std::string dir_;
+  int lock_fd_ = -1;
+};
 
 /// Voxels that are NaN or infinite: how many, and the index (i, j, k) of the first in
 /// memory order. The series writer refuses a volume with any.

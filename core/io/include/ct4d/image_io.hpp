@@ -6,6 +6,7 @@
 
 #include <map>
 #include <string>
+#include <vector>
 
 #include "ct4d/core/projections.hpp"
 #include "ct4d/core/volume.hpp"
@@ -39,5 +40,9 @@ ProjectionStack read_projections(const std::string& path);
 
 /// Writes a 3-component float32 vector field (dx, dy, dz per voxel, mm) on v's grid.
 void write_vector_field(const std::string& path, const Volume& grid, const std::vector<float>& xyz);
+/// Reads a 3-component vector field written by write_vector_field: its grid (with no
+/// voxel data) into `grid` and the (dx, dy, dz) per voxel, interleaved. Throws InputError
+/// naming the file when it is not a 3D, 3-component image.
+std::vector<float> read_vector_field(const std::string& path, Volume& grid);
 
 }  // namespace ct4d
