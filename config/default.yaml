@@ -169,7 +169,7 @@ restore:
 
 export:
   # UID root of every UID export writes (series, instances, registrations; a new study and
-  # frame of reference in phantom mode): digits and dots, at most 24 characters;
+  # frame of reference in phantom mode): digits and dots, at most 32 characters;
   # empty = DCMTK's root.
   uid_root: ""
 

@@ -175,8 +175,10 @@ int run_cli(int argc, char** argv) {
                 "no planning CT: write the phantom's identity (CT4D-PHANTOM) with a new study and frame of reference");
     c->add_option("--dvf", export_args->dvfs,
                   "BIN=FILE: the displacement field of phase BIN (ct4d restore --dvf), written as a DICOM Deformable "
-                  "Spatial Registration object and MHA in reg/ (repeatable)");
-    c->add_option("--send", export_args->send, "send every series to this node of send.nodes once written (repeatable)");
+                  "Spatial Registration object and MHA in reg/ (repeatable)")
+        ->allow_extra_args(false);
+    c->add_option("--send", export_args->send, "send every series to this node of send.nodes once written (repeatable)")
+        ->allow_extra_args(false);
     c->add_option("--outbox", export_args->outbox, "outbox folder for --send (default: send.outbox, else OUT's sibling outbox/)");
     runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
   }
@@ -186,7 +188,7 @@ int run_cli(int argc, char** argv) {
     auto* c = app.add_subcommand("send", "C-STORE the series of an export folder to configured nodes (send.*), through "
                                          "the outbox; or --retry what the outbox holds");
     c->add_option("export", send_args->export_dir, "export folder (written by ct4d export)");
-    c->add_option("--to", send_args->to, "node name of send.nodes (repeatable)");
+    c->add_option("--to", send_args->to, "node name of send.nodes (repeatable)")->allow_extra_args(false);
     c->add_flag("--retry", send_args->retry, "deliver every series waiting in the outbox");
     c->add_option("--outbox", send_args->outbox, "outbox folder (default: send.outbox, else the export's sibling outbox/)");
     runners[c] = [send_args](const Context& ctx) { return run_send(ctx, *send_args); };

@@ -145,7 +145,7 @@ int run_send_status(const Context& ctx, const SendStatusArgs& a) {
   require_input("outbox", a.outbox, true);
   if (!fs::is_directory(fs::path(a.outbox) / "pending"))
     throw InputError(a.outbox, "pending", "", "not a ct4d outbox (no pending/ folder)");
-  exporter::Outbox box(a.outbox);
+  const exporter::Outbox box(a.outbox, false);  // read only: works while a send runs
   const auto pending = box.pending();
   const auto delivered = box.delivered();
   auto to_json = [](const exporter::OutboxJob& j) {

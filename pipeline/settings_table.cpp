@@ -121,7 +121,7 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
       {"export.uid_root", T::String, "", 1, kNoRange, "", "",
        "UID root of every UID export writes (series, instances, registrations; a new study or frame of reference in "
-       "phantom mode): digits and dots, at most 24 characters; empty = DCMTK's root"},
+       "phantom mode): digits and dots, at most 32 characters; empty = DCMTK's root"},
       {"send.calling_aet", T::String, "CT4D", 1, kNoRange, "", "", "our AE title in C-STORE associations (16 characters at most)"},
       {"send.nodes", T::String, "", 1, kNoRange, "", "",
        "DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT (e.g. tps=TPS_AE@10.1.2.3:104)"},

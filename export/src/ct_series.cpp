@@ -5,6 +5,9 @@
 #include <dcmtk/dcmdata/dcuid.h>
 
 #include <algorithm>
+#include <chrono>
+#include <mutex>
+#include <random>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -37,21 +40,35 @@ NonFinite find_non_finite(const Volume& v) {
 
 void check_uid_root(const std::string& root) {
   if (root.empty()) return;
-  bool ok = root.size() <= 24 && root.front() != '.' && root.back() != '.' && root.find("..") == std::string::npos;
+  bool ok = root.size() <= 32 && root.front() != '.' && root.back() != '.' && root.find("..") == std::string::npos;
   for (char c : root) ok = ok && (c == '.' || (c >= '0' && c <= '9'));
   if (ok)  // no component with a leading zero (PS3.5 9.1)
     for (std::size_t p = 0; p < root.size(); p = root.find('.', p) == std::string::npos ? root.size() : root.find('.', p) + 1)
       if (root[p] == '0' && p + 1 < root.size() && root[p + 1] != '.') ok = false;
   if (!ok)
     throw InvalidArgument("UID root '" + root +
-                          "' is not a DICOM UID root: digits and dots, no empty component, no leading zero, at most 24 "
+                          "' is not a DICOM UID root: digits and dots, no empty component, no leading zero, at most 32 "
                           "characters");
 }
 
 std::string new_uid(const std::string& root) {
   check_uid_root(root);
   char b[100];
-  dcmGenerateUniqueIdentifier(b, root.empty() ? SITE_INSTANCE_UID_ROOT : root.c_str());
+  if (root.empty()) {
+    dcmGenerateUniqueIdentifier(b, SITE_INSTANCE_UID_ROOT);
+    return b;
+  }
+  // ROOT.R.TC: R a random 32-bit number drawn once per process, T the microseconds since
+  // the epoch and C a counter (4 digits) that keeps UIDs of one microsecond apart. At most
+  // 32 + 1 + 10 + 1 + 20 = 64 characters.
+  static std::mutex m;
+  static const std::uint32_t r = std::random_device{}();
+  static std::uint64_t counter = 0;
+  std::lock_guard<std::mutex> lock(m);
+  const auto us = std::chrono::duration_cast<std::chrono::microseconds>(
+                      std::chrono::system_clock::now().time_since_epoch()).count();
+  std::snprintf(b, sizeof b, "%s.%u.%lld%04u", root.c_str(), r, static_cast<long long>(us),
+                static_cast<unsigned>(counter++ % 10000));
   return b;
 }
 

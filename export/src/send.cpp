@@ -267,12 +267,13 @@ std::vector<DicomNode> parse_nodes(const std::string& spec) {
   return out;
 }
 
-Outbox::Outbox(std::string dir) : dir_(std::move(dir)) {
+Outbox::Outbox(std::string dir, bool exclusive) : dir_(std::move(dir)) {
   std::error_code ec;
   fs::create_directories(fs::path(dir_) / "pending", ec);
   fs::create_directories(fs::path(dir_) / "delivered", ec);
   if (ec || !fs::is_directory(fs::path(dir_) / "pending"))
     throw OutputError(dir_, "cannot create the outbox: " + (ec ? ec.message() : std::string("not a folder")));
+  if (!exclusive) return;
   const std::string lock = (fs::path(dir_) / ".lock").string();
   lock_fd_ = ::open(lock.c_str(), O_RDWR | O_CREAT, 0644);
   if (lock_fd_ < 0) throw OutputError(lock, "cannot open the outbox lock");
@@ -287,8 +288,13 @@ Outbox::~Outbox() {
   if (lock_fd_ >= 0) ::close(lock_fd_);
 }
 
+void Outbox::require_lock() const {
+  if (lock_fd_ < 0) throw InvalidArgument("outbox " + dir_ + " opened to read only");
+}
+
 OutboxJob Outbox::enqueue(const DicomNode& node, const std::vector<std::string>& files, const std::string& description,
                           const std::string& source) {
+  require_lock();
   if (files.empty()) throw InvalidArgument("outbox: a series without files");
   JobFile j;
   for (const auto& f : files) {
@@ -364,7 +370,7 @@ std::vector<OutboxJob> Outbox::delivered() const {
   std::vector<OutboxJob> out;
   std::vector<fs::path> dirs;
   for (const auto& e : fs::directory_iterator(fs::path(dir_) / "delivered"))
-    if (e.is_directory()) dirs.push_back(e.path());
+    if (e.is_directory() && e.path().filename().string().front() != '.') dirs.push_back(e.path());
   std::sort(dirs.begin(), dirs.end());
   for (const auto& d : dirs) out.push_back(read_job(d).job);
   return out;
@@ -372,6 +378,7 @@ std::vector<OutboxJob> Outbox::delivered() const {
 
 DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::string>& only,
                                const std::function<void(const std::string&)>& progress) {
+  require_lock();
   if (!valid_ae(opt.calling_aet)) throw InvalidArgument("send: calling AE title '" + opt.calling_aet + "' is not 1..16 characters");
   DeliveryReport report;
   for (const OutboxJob& pj : pending()) {
@@ -405,9 +412,12 @@ DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::st
       j.job.delivered = true;
       j.job.delivered_at = now_iso();
       const fs::path done = fs::path(dir_) / "delivered" / j.job.id;
+      const fs::path done_tmp = fs::path(dir_) / "delivered" / ("." + j.job.id + ".partial");
       std::error_code ec;
-      fs::create_directories(done, ec);
-      save_job(done, j);
+      fs::create_directories(done_tmp, ec);
+      save_job(done_tmp, j);
+      fs::rename(done_tmp, done, ec);
+      if (ec) throw OutputError(done.string(), "cannot record the delivery: " + ec.message());
       fs::remove_all(jobdir, ec);  // the record stays in delivered/, the instance copies go
       if (ec) throw OutputError(jobdir.string(), "delivered, but cannot remove the outbox copy: " + ec.message());
       report.delivered.push_back(j.job);

@@ -270,7 +270,15 @@ TEST(ExportCtSeries, EquipmentDerivationWindowsPhaseAndUidRoot) {
     EXPECT_EQ(dcm_string(f, t).rfind(o.uid_root + ".", 0), 0u) << dcm_string(f, t);
   EXPECT_THROW(exporter::new_uid("1.2.03"), InvalidArgument);
   EXPECT_THROW(exporter::new_uid("1.2..3"), InvalidArgument);
-  EXPECT_THROW(exporter::new_uid("1.2.3.4.5.6.7.8.9.10.11.12"), InvalidArgument);
+  EXPECT_THROW(exporter::new_uid("1.2.3.4.5.6.7.8.9.10.11.12.13.145"), InvalidArgument);  // 33 characters
+  const std::string longest = "1.2.826.0.1.3680043.10.999.12345";                      // 32
+  std::set<std::string> uids;
+  for (int k = 0; k < 2000; ++k) {
+    const std::string u = exporter::new_uid(longest);
+    EXPECT_LE(u.size(), 64u) << u;
+    uids.insert(u);
+  }
+  EXPECT_EQ(uids.size(), 2000u);
   exporter::CtSeriesOptions bad = o;
   bad.derivation_description.assign(1025, 'x');
   EXPECT_THROW(exporter::write_ct_series(test_volume(), (dir.string() + "_bad"), bad), InvalidArgument);

@@ -9,8 +9,11 @@
 #include <array>
 #include <cstdio>
 #include <filesystem>
+#include <cstdlib>
 #include <fstream>
+#include <iostream>
 #include <string>
+#include <vector>
 
 #include <nlohmann/json.hpp>
 
@@ -224,4 +227,148 @@ TEST(VolumeLabel, TagsRoundTripAndDescriptions) {
   t["ct4d_kind"] = "fdk";
   t["ct4d_bin"] = "10";
   EXPECT_THROW(label_from_tags(t, "x"), InputError);
+}
+
+namespace {
+
+std::string uid_of(const fs::path& series_dir) { return tag(series_dir, DCM_SeriesInstanceUID); }
+
+/// dciodvfy on every DICOM file under `dir`: the errors (none expected) and the warnings.
+std::string dciodvfy_all(const fs::path& dir, std::string& warnings) {
+  std::string errors;
+  for (const auto& e : fs::recursive_directory_iterator(dir)) {
+    if (e.path().extension() != ".dcm") continue;
+    Result r{0, ""};
+    FILE* p = popen(("dciodvfy " + e.path().string() + " 2>&1").c_str(), "r");
+    std::array<char, 4096> buf;
+    while (p && fgets(buf.data(), buf.size(), p)) {
+      const std::string line = buf.data();
+      if (line.find("Error") != std::string::npos) errors += e.path().string() + ": " + line;
+      if (line.find("Warning") != std::string::npos) warnings += e.path().filename().string() + ": " + line;
+    }
+    if (p) pclose(p);
+  }
+  return errors;
+}
+
+bool have_program(const std::string& prog) {
+  if (std::system(("command -v " + prog + " >/dev/null 2>&1").c_str()) == 0) return true;
+  const char* ci = std::getenv("CI");
+  if (ci && std::string(ci) == "true") ADD_FAILURE() << prog << " is missing and CI is true";
+  return false;
+}
+
+}  // namespace
+
+TEST(CliExport, DerivedSeriesWithTheMethodUidRootAndNewUidsOnARerun) {
+  const fs::path d = fresh("derived");
+  const std::string p = write(d, "r3.mha", patient_label("restored", 3));
+  std::ofstream(d / "r3.json") << R"({"termination": "data floor", "iterations": 17,
+    "levels": [{"control_spacing_mm": 60}, {"control_spacing_mm": 30}],
+    "settings": {"mu": 0.05, "lambda": 1, "direction": "pr+"}, "intensity_map": {"mode": "scale-offset"}})";
+  const std::string root = "1.2.826.0.1.3680043.10.99";
+  Result r = run("--set export.uid_root=" + root + " export --out " + (d / "a").string() + " " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const fs::path s = d / "a" / "phase_03";
+  EXPECT_EQ(tag(s, DCM_ImageType), "DERIVED\\SECONDARY\\AXIAL");
+  const std::string deriv = tag(s, DCM_DerivationDescription);
+  EXPECT_NE(deriv.find("bin 3 of 10"), std::string::npos) << deriv;
+  EXPECT_NE(deriv.find("levels 60/30 mm"), std::string::npos) << deriv;
+  EXPECT_NE(deriv.find("mu 0.05"), std::string::npos) << deriv;
+  EXPECT_NE(deriv.find("data floor after 17 iterations"), std::string::npos) << deriv;
+  EXPECT_EQ(tag(s, DCM_SoftwareVersions).rfind("ct4d ", 0), 0u);
+  EXPECT_EQ(tag(s, DCM_Manufacturer), "ct4d");
+  EXPECT_EQ(tag(s, DCM_WindowCenterWidthExplanation), "SOFT TISSUE\\LUNG\\BONE");
+  const std::string first = uid_of(s);
+  EXPECT_EQ(first.rfind(root + ".", 0), 0u) << first;
+  // A rerun: new series UIDs in the same study; the older export is never overwritten.
+  r = run("export --out " + (d / "b").string() + " " + p);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(uid_of(d / "b" / "phase_03"), first);
+  EXPECT_EQ(tag(d / "b" / "phase_03", DCM_StudyInstanceUID), tag(s, DCM_StudyInstanceUID));
+  r = run("export --out " + (d / "a").string() + " " + p);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_EQ(uid_of(s), first);
+  r = run("--set export.uid_root=1.2.03 export --out " + (d / "c").string() + " " + p);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("export.uid_root"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(d / "c"));
+  // Values past the int16 range are clamped and counted in the log and export.json.
+  VolumeLabel hot = patient_label("fdk", 4);
+  Volume v = Volume::centred(8, 6, 3, {2, 2, 3}, {0, 0, 0}, 0.0195f);
+  v.at(1, 1, 1) = 0.0195f * 40;  // 39000 HU
+  write_volume((d / "hot.mha").string(), v, to_tags(hot));
+  r = run("export --out " + (d / "h").string() + " " + (d / "hot.mha").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("1 voxels outside the storable range were clamped (0 below -32768 HU, 1 above"), std::string::npos)
+      << r.out;
+  const auto j = nlohmann::json::parse(std::ifstream(d / "h" / "export.json"));
+  EXPECT_EQ(j["series"][0]["clamped_above"], 1);
+  fs::remove_all(d);
+}
+
+TEST(CliExport, DeformationFieldsAsRegistrationObjectsBesideTheMha) {
+  const fs::path d = fresh("dvf");
+  const std::string p3 = write(d, "r3.mha", patient_label("restored", 3));
+  const std::string p5 = write(d, "r5.mha", patient_label("restored", 5));
+  const std::string prior = write(d, "prior.mha", patient_label("prior", -1));
+  const Volume grid = Volume::centred(8, 6, 3, {2, 2, 3}, {0, 0, 0});
+  std::vector<float> xyz(3 * grid.voxel_count());
+  for (std::size_t n = 0; n < xyz.size(); ++n) xyz[n] = 0.25f * static_cast<float>(n % 11) - 1.0f;
+  write_vector_field((d / "dvf3.mha").string(), grid, xyz);
+  Result r = run("export --out " + (d / "x").string() + " --prior " + prior + " --dvf 3=" + (d / "dvf3.mha").string() +
+                 " " + p3 + " " + p5);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const fs::path reg = d / "x" / "reg" / "REG_03.dcm";
+  ASSERT_TRUE(fs::exists(reg));
+  Volume g;
+  EXPECT_EQ(read_vector_field((d / "x" / "reg" / "dvf_03.mha").string(), g), xyz);
+  DcmFileFormat ff;
+  ASSERT_TRUE(ff.loadFile(reg.string().c_str()).good());
+  DcmDataset* ds = ff.getDataset();
+  OFString modality, fr, src, study;
+  ds->findAndGetOFString(DCM_Modality, modality);
+  ds->findAndGetOFString(DCM_FrameOfReferenceUID, fr);
+  ds->findAndGetOFString(DCM_StudyInstanceUID, study);
+  DcmItem* item = nullptr;
+  ASSERT_TRUE(ds->findAndGetSequenceItem(DCM_DeformableRegistrationSequence, item, 0).good());
+  item->findAndGetOFString(DCM_SourceFrameOfReferenceUID, src);
+  EXPECT_EQ(std::string(modality.c_str()), "REG");
+  EXPECT_EQ(std::string(fr.c_str()), "1.2.826.0.1.3680043.2.1125.77.2");
+  EXPECT_EQ(std::string(src.c_str()), std::string(fr.c_str()));
+  EXPECT_EQ(std::string(study.c_str()), "1.2.826.0.1.3680043.2.1125.77.1");
+  DcmItem* refd = nullptr;
+  EXPECT_TRUE(ds->findAndGetSequenceItem(DCM_ReferencedSeriesSequence, refd, 1).good());  // prior and phase
+  const auto j = nlohmann::json::parse(std::ifstream(d / "x" / "export.json"));
+  ASSERT_EQ(j["registrations"].size(), 1u);
+  EXPECT_EQ(j["registrations"][0]["bin"], 3);
+  if (have_program("dciodvfy")) {
+    std::string warnings;
+    const std::string errors = dciodvfy_all(d / "x", warnings);
+    EXPECT_TRUE(errors.empty()) << errors;
+    std::cout << "dciodvfy warnings over the whole export:\n" << (warnings.empty() ? "  none\n" : warnings);
+  }
+  // A field for a bin that is not exported, or on another grid, is refused before anything is written.
+  r = run("export --out " + (d / "y").string() + " --dvf 4=" + (d / "dvf3.mha").string() + " " + p3);
+  EXPECT_EQ(r.code, 2) << r.out;
+  write_vector_field((d / "small.mha").string(), Volume::centred(4, 6, 3, {2, 2, 3}), std::vector<float>(3 * 72, 0.f));
+  r = run("export --out " + (d / "y").string() + " --dvf 3=" + (d / "small.mha").string() + " " + p3);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_FALSE(fs::exists(d / "y"));
+  fs::remove_all(d);
+}
+
+TEST(CliExport, SendNeedsAConfiguredNode) {
+  const fs::path d = fresh("send");
+  const std::string p = write(d, "r3.mha", patient_label("restored", 3));
+  Result r = run("--set send.nodes=tps=TPS@127.0.0.1:1 export --out " + (d / "x").string() + " --send pacs " + p);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("not a configured node"), std::string::npos) << r.out;
+  r = run("--set send.nodes=tps=TPS@127.0.0.1:99999 export --out " + (d / "x").string() + " --send tps " + p);
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("send.nodes"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(d / "x"));
+  r = run("send-status " + (d / "nothing").string());
+  EXPECT_EQ(r.code, 3) << r.out;
+  fs::remove_all(d);
 }

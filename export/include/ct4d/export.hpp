@@ -14,12 +14,12 @@
 
 namespace ct4d::exporter {
 
-/// A new globally unique DICOM UID under `root` (digits and dots, at most 24 characters
-/// so that the generated UID fits 64); an empty root: DCMTK's site root.
+/// A new globally unique DICOM UID under `root` (digits and dots, at most 32 characters):
+/// ROOT.RANDOM.MICROSECONDS+COUNTER; an empty root: DCMTK's generator under its own root.
 std::string new_uid(const std::string& root = "");
 
 /// Checks a UID root (export.uid_root): empty, or digits and dots without empty
-/// components, at most 24 characters. Throws InvalidArgument naming the value.
+/// components or leading zeros, at most 32 characters. Throws InvalidArgument naming the value.
 void check_uid_root(const std::string& root);
 
 /// A VOI window preset (Window Center / Width with its explanation), HU.
@@ -211,10 +211,12 @@ struct DeliveryReport {
 ///   OUTBOX/delivered/JOB/job.json (the record only)
 ///   OUTBOX/journal.jsonl  one JSON line per event: queued, attempt, delivered, failed
 /// An instance already accepted is not sent again on a retry. One process at a time
-/// works on an outbox (a lock file); a second one is an Error naming it.
+/// sends from an outbox (a lock file); a second one is an Error naming it.
 class Outbox {
  public:
-  explicit Outbox(std::string dir);  ///< creates the folder when missing
+  /// Opens (creates when missing) the outbox. `exclusive`: takes the lock (enqueue and
+  /// deliver need it); without it the outbox is only read (pending(), delivered()).
+  explicit Outbox(std::string dir, bool exclusive = true);
   ~Outbox();
   Outbox(const Outbox&) = delete;
   Outbox& operator=(const Outbox&) = delete;
@@ -233,6 +235,7 @@ class Outbox {
                          const std::function<void(const std::string&)>& progress = {});
 
  private:
+  void require_lock() const;
   std::string dir_;
   int lock_fd_ = -1;
 };
