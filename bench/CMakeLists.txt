@@ -37,3 +37,11 @@ if(TARGET ct4d_ingest)
   target_compile_definitions(ingest_bench PRIVATE CT4D_SHARED_DIR="${PROJECT_SOURCE_DIR}/../shared")
   ct4d_warnings(ingest_bench)
 endif()
+
+# Export speed (export/): 10 phases of 512x512x200 written as DICOM, then sent by C-STORE
+# (bench/export_bench.sh starts a loopback Orthanc).
+if(TARGET ct4d_export)
+  add_executable(export_bench export_bench.cpp)
+  target_link_libraries(export_bench PRIVATE ct4d_export)
+  ct4d_warnings(export_bench)
+endif()

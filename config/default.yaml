@@ -188,6 +188,9 @@ send:
   retries: 3
   # [s] Wait before the first retry; doubled for each further one. Range 0..3600.
   backoff_s: 1
+  # Series sent at once, each on its own association; the node must accept that many
+  # (storescp without --fork takes one). Range 1..16.
+  associations: 1
   # Outbox folder of series waiting to be delivered, with the delivery journal
   # (journal.jsonl); empty = a folder "outbox" beside the export folder.
   outbox: ""

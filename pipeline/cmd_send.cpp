@@ -27,6 +27,7 @@ exporter::SendOptions send_options(const Context& ctx) {
   o.dimse_timeout_s = ctx.settings.get_double("send.dimse_timeout_s");
   o.retries = static_cast<int>(ctx.settings.get_int("send.retries"));
   o.backoff_s = ctx.settings.get_double("send.backoff_s");
+  o.associations = static_cast<int>(ctx.settings.get_int("send.associations"));
   if (o.calling_aet.empty() || o.calling_aet.size() > 16)
     throw ConfigError("send.calling_aet", o.calling_aet, "an AE title is 1..16 characters");
   return o;

@@ -129,6 +129,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"send.dimse_timeout_s", T::Double, "30", 0.1, 3600, "s", "", "wait for each C-STORE response"},
       {"send.retries", T::Int, "3", 0, 100, "", "", "attempts after the first within one send (a failed series stays in the outbox)"},
       {"send.backoff_s", T::Double, "1", 0, 3600, "s", "", "wait before the first retry; doubled for each further one"},
+      {"send.associations", T::Int, "1", 1, 16, "", "",
+       "series sent at once, each on its own association (a node must accept that many; storescp without --fork "
+       "takes one)"},
       {"send.outbox", T::String, "", 1, kNoRange, "", "",
        "outbox folder of series waiting to be delivered, with the delivery journal; empty = outbox beside the export "
        "folder"},

@@ -5,6 +5,9 @@
 #include <dcmtk/dcmdata/dcuid.h>
 
 #include <algorithm>
+#include <atomic>
+#include <exception>
+#include <thread>
 #include <chrono>
 #include <mutex>
 #include <random>
@@ -54,6 +57,8 @@ void check_uid_root(const std::string& root) {
 std::string new_uid(const std::string& root) {
   check_uid_root(root);
   char b[100];
+  static std::mutex m;  // the series of a 4D CT are written by several threads
+  std::lock_guard<std::mutex> lock(m);
   if (root.empty()) {
     dcmGenerateUniqueIdentifier(b, SITE_INSTANCE_UID_ROOT);
     return b;
@@ -61,10 +66,8 @@ std::string new_uid(const std::string& root) {
   // ROOT.R.TC: R a random 32-bit number drawn once per process, T the microseconds since
   // the epoch and C a counter (4 digits) that keeps UIDs of one microsecond apart. At most
   // 32 + 1 + 10 + 1 + 20 = 64 characters.
-  static std::mutex m;
   static const std::uint32_t r = std::random_device{}();
   static std::uint64_t counter = 0;
-  std::lock_guard<std::mutex> lock(m);
   const auto us = std::chrono::duration_cast<std::chrono::microseconds>(
                       std::chrono::system_clock::now().time_since_epoch()).count();
   std::snprintf(b, sizeof b, "%s.%u.%lld%04u", root.c_str(), r, static_cast<long long>(us),
@@ -265,17 +268,35 @@ std::vector<CtSeriesResult> write_phase_series(const std::vector<PhaseSeries>& p
       throw InvalidArgument("write_phase_series: two volumes of bin " + std::to_string(p.bin));
     seen[static_cast<std::size_t>(p.bin)] = true;
   }
-  std::vector<CtSeriesResult> out;
-  for (const auto& p : phases) {
-    CtSeriesOptions o = base;
-    o.series_instance_uid.clear();
-    o.series_number = base.series_number + p.bin;
-    o.series_description = p.description;
-    if (!p.derivation_description.empty()) o.derivation_description = p.derivation_description;
-    char name[32];
-    std::snprintf(name, sizeof name, "phase_%02d", p.bin);
-    out.push_back(write_ct_series(*p.hu, (fs::path(out_root) / name).string(), o));
-  }
+  // One phase a worker, as many workers as cores (the encoding and the fsyncs overlap).
+  std::vector<CtSeriesResult> out(phases.size());
+  std::vector<std::exception_ptr> errors(phases.size());
+  std::atomic<std::size_t> next{0};
+  auto work = [&] {
+    for (std::size_t k; (k = next++) < phases.size();) {
+      const PhaseSeries& p = phases[k];
+      try {
+        CtSeriesOptions o = base;
+        o.series_instance_uid.clear();
+        o.series_number = base.series_number + p.bin;
+        o.series_description = p.description;
+        if (!p.derivation_description.empty()) o.derivation_description = p.derivation_description;
+        char name[32];
+        std::snprintf(name, sizeof name, "phase_%02d", p.bin);
+        out[k] = write_ct_series(*p.hu, (fs::path(out_root) / name).string(), o);
+      } catch (...) {
+        errors[k] = std::current_exception();
+        next = phases.size();  // no new phase once one failed
+      }
+    }
+  };
+  const std::size_t n = std::min<std::size_t>(phases.size(), std::max(1u, std::thread::hardware_concurrency()));
+  std::vector<std::thread> pool;
+  for (std::size_t t = 1; t < n; ++t) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+  for (const auto& e : errors)
+    if (e) std::rethrow_exception(e);
   return out;
 }
 

@@ -12,6 +12,9 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
+#include <exception>
+#include <mutex>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -377,19 +380,32 @@ std::vector<OutboxJob> Outbox::delivered() const {
 }
 
 DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::string>& only,
-                               const std::function<void(const std::string&)>& progress) {
+                               const std::function<void(const std::string&)>& progress_in) {
   require_lock();
   if (!valid_ae(opt.calling_aet)) throw InvalidArgument("send: calling AE title '" + opt.calling_aet + "' is not 1..16 characters");
-  DeliveryReport report;
-  for (const OutboxJob& pj : pending()) {
-    if (!only.empty() && std::find(only.begin(), only.end(), pj.id) == only.end()) continue;
+  if (opt.associations < 1) throw InvalidArgument("send: associations must be >= 1");
+  std::vector<OutboxJob> todo;
+  for (const OutboxJob& pj : pending())
+    if (only.empty() || std::find(only.begin(), only.end(), pj.id) != only.end()) todo.push_back(pj);
+  std::mutex log_mutex;  // the journal and the progress callback, shared by the workers
+  const std::function<void(const std::string&)> progress = [&](const std::string& line) {
+    if (!progress_in) return;
+    std::lock_guard<std::mutex> lock(log_mutex);
+    progress_in(line);
+  };
+  auto log_event = [&](const json& line) {
+    std::lock_guard<std::mutex> lock(log_mutex);
+    journal(dir_, line);
+  };
+  // One job: up to 1 + retries associations with backoff in between.
+  auto run_job = [&](const OutboxJob& pj) -> std::pair<bool, OutboxJob> {
     const fs::path jobdir = fs::path(dir_) / "pending" / pj.id;
     JobFile j = read_job(jobdir);
     double wait = opt.backoff_s;
     std::string error;
     for (int a = 0; a <= opt.retries; ++a) {
       if (a > 0) {
-        if (progress) progress("send: retry " + std::to_string(a) + " of " + j.job.id + " in " + std::to_string(wait) + " s");
+        progress("send: retry " + std::to_string(a) + " of " + j.job.id + " in " + std::to_string(wait) + " s");
         std::this_thread::sleep_for(std::chrono::duration<double>(wait));
         wait *= 2;
       }
@@ -402,34 +418,51 @@ DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::st
       json line = job_line(j, error.empty() ? "delivered" : "attempt_failed");
       line["sent"] = sent;
       if (!error.empty()) line["error"] = error;
-      journal(dir_, line);
-      if (progress)
-        progress("send: " + j.job.description + " -> " + j.job.node.name + ": " + std::to_string(j.job.accepted) + "/" +
-                 std::to_string(j.instances.size()) + " accepted" + (error.empty() ? "" : ": " + error));
+      log_event(line);
+      progress("send: " + j.job.description + " -> " + j.job.node.name + ": " + std::to_string(j.job.accepted) + "/" +
+               std::to_string(j.instances.size()) + " accepted" + (error.empty() ? "" : ": " + error));
       if (error.empty()) break;
     }
-    if (error.empty()) {
-      j.job.delivered = true;
-      j.job.delivered_at = now_iso();
-      const fs::path done = fs::path(dir_) / "delivered" / j.job.id;
-      const fs::path done_tmp = fs::path(dir_) / "delivered" / ("." + j.job.id + ".partial");
-      std::error_code ec;
-      fs::create_directories(done_tmp, ec);
-      save_job(done_tmp, j);
-      fs::rename(done_tmp, done, ec);
-      if (ec) throw OutputError(done.string(), "cannot record the delivery: " + ec.message());
-      fs::remove_all(jobdir, ec);  // the record stays in delivered/, the instance copies go
-      if (ec) throw OutputError(jobdir.string(), "delivered, but cannot remove the outbox copy: " + ec.message());
-      report.delivered.push_back(j.job);
-    } else {
-      journal(dir_, [&] {
-        json l = job_line(j, "queued_for_retry");
-        l["error"] = error;
-        return l;
-      }());
-      report.queued.push_back(j.job);
+    if (!error.empty()) {
+      json l = job_line(j, "queued_for_retry");
+      l["error"] = error;
+      log_event(l);
+      return {false, j.job};
     }
-  }
+    j.job.delivered = true;
+    j.job.delivered_at = now_iso();
+    const fs::path done = fs::path(dir_) / "delivered" / j.job.id;
+    const fs::path done_tmp = fs::path(dir_) / "delivered" / ("." + j.job.id + ".partial");
+    std::error_code ec;
+    fs::create_directories(done_tmp, ec);
+    save_job(done_tmp, j);
+    fs::rename(done_tmp, done, ec);
+    if (ec) throw OutputError(done.string(), "cannot record the delivery: " + ec.message());
+    fs::remove_all(jobdir, ec);  // the record stays in delivered/, the instance copies go
+    if (ec) throw OutputError(jobdir.string(), "delivered, but cannot remove the outbox copy: " + ec.message());
+    return {true, j.job};
+  };
+  // Up to `associations` jobs at once (a node that answers each C-STORE slowly is
+  // latency bound, not bandwidth bound).
+  std::vector<std::pair<bool, OutboxJob>> results(todo.size());
+  std::vector<std::exception_ptr> errors(todo.size());
+  std::atomic<std::size_t> next{0};
+  auto work = [&] {
+    for (std::size_t k; (k = next++) < todo.size();) try {
+        results[k] = run_job(todo[k]);
+      } catch (...) {
+        errors[k] = std::current_exception();
+      }
+  };
+  std::vector<std::thread> pool;
+  const std::size_t n = std::min<std::size_t>(todo.size(), static_cast<std::size_t>(opt.associations));
+  for (std::size_t t = 1; t < n; ++t) pool.emplace_back(work);
+  work();
+  for (auto& t : pool) t.join();
+  for (const auto& e : errors)
+    if (e) std::rethrow_exception(e);
+  DeliveryReport report;
+  for (const auto& [ok, job] : results) (ok ? report.delivered : report.queued).push_back(job);
   return report;
 }
 

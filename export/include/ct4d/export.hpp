@@ -185,6 +185,7 @@ struct SendOptions {
   double dimse_timeout_s = 30;    ///< wait for each C-STORE response
   int retries = 3;                ///< attempts after the first, within one deliver()
   double backoff_s = 1;           ///< wait before the first retry, doubled for each further one
+  int associations = 1;           ///< series sent at once, each on its own association
 };
 
 /// One series queued for one node, as the outbox holds it.
