@@ -5,6 +5,7 @@ Usage: send_test.py CT4D_BIN [SCENARIO ...]
 Every peer is started here on a free port and stopped at the end. A peer program that
 is missing skips (exit 77) unless CI=true, where it fails. Scenarios:
   storescp   every instance arrives; the journal and send-status say so
+  later      a finished export sent afterwards with ct4d send EXPORT --to NODE
   orthanc    Orthanc's REST API lists each series with its instance count
   down       a node that is down: queued, reported; a later retry delivers exactly once
   refuse     storescp --refuse: the same
@@ -305,6 +306,24 @@ def scenario_storescp():
     w.clean()
 
 
+def scenario_later():
+    """A finished export sent afterwards: ct4d send EXPORT --to NODE."""
+    w = Work("later")
+    port = free_port()
+    nodes = "scp=STORESCP@127.0.0.1:%d" % port
+    rc, out = w.ct4d(nodes, "export", "--out", w.out, "--prior", w.prior, "--dvf", "3=" + w.dvf, *w.vols)
+    check(rc == 0 and not os.path.exists(w.outbox), "export without --send", out)
+    scp = StoreScp(port, os.path.join(w.dir, "scp"))
+    try:
+        rc, out = w.ct4d(nodes, "send", w.out, "--to", "scp", "--outbox", w.outbox)
+        check(rc == 0, "ct4d send returned %d" % rc, out)
+        delivered_exactly_once(w, scp.uids(), out)
+    finally:
+        scp.stop()
+    print("  later: ct4d send delivered the finished export")
+    w.clean()
+
+
 def scenario_orthanc():
     w = Work("orthanc")
     o = Orthanc(os.path.join(w.dir, "orthanc"))
@@ -426,7 +445,7 @@ def scenario_instance():
     w.clean()
 
 
-SCENARIOS = {"storescp": scenario_storescp, "orthanc": scenario_orthanc, "down": scenario_down,
+SCENARIOS = {"storescp": scenario_storescp, "later": scenario_later, "orthanc": scenario_orthanc, "down": scenario_down,
              "refuse": scenario_refuse, "drop": scenario_drop, "instance": scenario_instance}
 
 if __name__ == "__main__":
