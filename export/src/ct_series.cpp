@@ -231,7 +231,9 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     if (c.bad()) throw InputError(path, "PixelData", "", c.text());
     c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
     if (c.bad()) throw OutputError(path, std::string("cannot write DICOM: ") + c.text());
-    check_saved(ff, path);
+    // The size now; the fsync at commit(), when the kernel has written most of it back.
+    check_file_size(path, ff.calcElementLength(EXS_LittleEndianExplicit, EET_ExplicitLength));
+    unsynced_.push_back(path);
     result_.files.push_back(final_path);
     result_.sop_instance_uids.push_back(sop_uid);
   }
@@ -240,6 +242,8 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
 CtSeriesResult CtSeriesWriter::commit() {
   if (committed_) return result_;
   std::error_code ec;
+  for (const auto& f : unsynced_) sync_path(f);
+  unsynced_.clear();
   sync_path(staging_);
   if (fs::exists(out_dir_)) fs::remove(out_dir_, ec);  // an empty folder (checked in the constructor)
   fs::create_directories(fs::path(out_dir_).parent_path(), ec);

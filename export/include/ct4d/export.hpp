@@ -102,6 +102,7 @@ class CtSeriesWriter {
 
  private:
   std::string out_dir_, staging_;
+  std::vector<std::string> unsynced_;  ///< written, size checked, fsynced at commit()
   CtSeriesOptions opt_;
   CtSeriesResult result_;
   int next_instance_ = 1;
