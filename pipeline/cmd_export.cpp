@@ -125,22 +125,26 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
     d = "full-scan prior deformed onto the " + views + "views of " + sorting +
         " by a cubic B-spline field (nonlinear conjugate gradient)";
     const fs::path sidecar = fs::path(file).replace_extension(".json");
-    std::ifstream in(sidecar);
     nlohmann::json j;
-    if (in && (in >> j, true) && j.is_object()) try {
+    try {
+      std::ifstream in(sidecar);
+      if (in) in >> j;
+      if (j.is_object() && j.value("kind", "") == "restored" && j.value("phase_bin", -1) == l.bin) {
         std::string lv;
         for (const auto& x : j.value("levels", nlohmann::json::array()))
           lv += (lv.empty() ? "" : "/") + std::to_string(static_cast<int>(x.value("control_spacing_mm", 0.0)));
-        const auto& st = j.value("settings", nlohmann::json::object());
+        const auto st = j.value("settings", nlohmann::json::object());
         char b[400];
         std::snprintf(b, sizeof b, "; levels %s mm, direction %s, mu %g, lambda %g, intensity map %s; %s after %d iterations",
                       lv.c_str(), st.value("direction", std::string("?")).c_str(), st.value("mu", 0.0),
-                      st.value("lambda", 0.0), j.value("intensity_map", nlohmann::json::object()).value("mode", std::string("?")).c_str(),
+                      st.value("lambda", 0.0),
+                      j.value("intensity_map", nlohmann::json::object()).value("mode", std::string("?")).c_str(),
                       j.value("termination", std::string("?")).c_str(), j.value("iterations", 0));
         d += b;
-      } catch (const nlohmann::json::exception&) {
-        d += " (its summary " + sidecar.filename().string() + " is unreadable)";
       }
+    } catch (const nlohmann::json::exception&) {
+      d += " (its summary " + sidecar.filename().string() + " is unreadable)";
+    }
   }
   d = std::string("ct4d ") + CT4D_VERSION + ": " + d;
   if (d.size() > 1024) d.resize(1024);
@@ -238,21 +242,15 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   exporter::CtSeriesOptions base = identity_options(labels, files, a, uid_root, notes);
   base.patient_position = orientation;
   base.software_versions = std::string("ct4d ") + CT4D_VERSION;
-  // The fields, checked against their phases before anything is written.
-  std::vector<std::pair<std::size_t, std::vector<float>>> fields;  // phase index, field
+  // Each field's phase, known before anything is written; the field itself is read (and
+  // its grid checked) when its registration is written, one at a time.
+  std::vector<std::size_t> field_phase;
   for (const auto& [bin, file] : dvfs) {
     std::size_t k = 0;
-    while (k < labels.size() && !(labels[k].kind != "prior" && labels[k].bin == bin && k < vols.size())) ++k;
-    if (k >= vols.size()) throw ConfigError("--dvf", std::to_string(bin) + "=" + file, "no phase of bin " + std::to_string(bin) + " is exported");
-    Volume g;
-    std::vector<float> xyz = read_vector_field(file, g);
-    g.data.assign(g.voxel_count(), 0.f);
-    if (!g.same_grid(vols[k]))
-      throw InputError(file, "grid", "size/spacing/origin/direction", "differs from its phase " + a.phases[k] + "'s");
-    for (std::size_t n = 0; n < xyz.size(); ++n)
-      if (!std::isfinite(xyz[n]))
-        throw InputError(file, "vector", std::to_string(n / 3), "not finite (voxel " + std::to_string(n / 3) + ")");
-    fields.emplace_back(k, std::move(xyz));
+    while (k < vols.size() && labels[k].bin != bin) ++k;
+    if (k == vols.size())
+      throw ConfigError("--dvf", std::to_string(bin) + "=" + file, "no phase of bin " + std::to_string(bin) + " is exported");
+    field_phase.push_back(k);
   }
 
   const fs::path staging(staged.staging());
@@ -300,13 +298,20 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       record(prior_series, a.prior);
     }
     // Deformation fields: the MHA beside each DICOM registration object, in reg/.
-    if (!fields.empty()) {
+    if (!dvfs.empty()) {
       fs::create_directories(staging / "reg");
       summary["registrations"] = nlohmann::json::array();
     }
-    for (std::size_t f = 0; f < fields.size(); ++f) {
-      const std::size_t k = fields[f].first;
-      const std::vector<float>& xyz = fields[f].second;
+    for (std::size_t f = 0; f < dvfs.size(); ++f) {
+      const std::size_t k = field_phase[f];
+      const std::string& file = dvfs[f].second;
+      Volume g;
+      const std::vector<float> xyz = read_vector_field(file, g);
+      if (!g.same_grid(vols[k]))
+        throw InputError(file, "grid", "size/spacing/origin/direction", "differs from its phase " + a.phases[k] + "'s");
+      for (std::size_t n = 0; n < xyz.size(); ++n)
+        if (!std::isfinite(xyz[n]))
+          throw InputError(file, "vector", std::to_string(n / 3), "not finite (voxel " + std::to_string(n / 3) + ")");
       const int bin = labels[k].bin;
       char name[32];
       std::snprintf(name, sizeof name, "REG_%02d.dcm", bin);
@@ -349,7 +354,7 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   for (const auto& n : notes) log_info("export: " + n);
   for (const auto& w : warnings) log_warn("export: " + w);
   log_info("export: " + std::to_string(vols.size()) + " phase series" + (a.prior.empty() ? "" : " and the prior") +
-           (fields.empty() ? "" : ", " + std::to_string(fields.size()) + " deformation fields") + " -> " + a.out +
+           (dvfs.empty() ? "" : ", " + std::to_string(dvfs.size()) + " deformation fields") + " -> " + a.out +
            " (study " + base.study_instance_uid + ")");
   if (send_to.empty()) return 0;
   return send_export(ctx, a.out, send_to, a.outbox);

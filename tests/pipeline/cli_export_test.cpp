@@ -263,7 +263,7 @@ bool have_program(const std::string& prog) {
 TEST(CliExport, DerivedSeriesWithTheMethodUidRootAndNewUidsOnARerun) {
   const fs::path d = fresh("derived");
   const std::string p = write(d, "r3.mha", patient_label("restored", 3));
-  std::ofstream(d / "r3.json") << R"({"termination": "data floor", "iterations": 17,
+  std::ofstream(d / "r3.json") << R"({"kind": "restored", "phase_bin": 3, "termination": "data floor", "iterations": 17,
     "levels": [{"control_spacing_mm": 60}, {"control_spacing_mm": 30}],
     "settings": {"mu": 0.05, "lambda": 1, "direction": "pr+"}, "intensity_map": {"mode": "scale-offset"}})";
   const std::string root = "1.2.826.0.1.3680043.10.99";
