@@ -259,11 +259,11 @@ def check(cond, msg, out=""):
         sys.exit(1)
 
 
-def delivered_exactly_once(w, received_uids, out):
+def delivered_exactly_once(w, received_uids, out, expected=None):
     st = w.status()
     check(not st["pending"], "the outbox still holds %d series after the retry" % len(st["pending"]), out)
     check(len(st["delivered"]) == w.series, "%d series delivered, expected %d" % (len(st["delivered"]), w.series), out)
-    expected = w.sop_uids()
+    expected = expected or w.sop_uids()
     check(len(expected) == w.instances, "the export holds %d objects, expected %d" % (len(expected), w.instances))
     check(received_uids == expected, "the node received %d objects (%d distinct) for %d written" %
           (len(received_uids), len(set(received_uids)), len(expected)), out)
@@ -342,10 +342,10 @@ def scenario_orthanc():
     w.clean()
 
 
-def retry_until_delivered(w, nodes, received):
+def retry_until_delivered(w, nodes, received, expected=None):
     rc, out = w.retry(nodes)
     check(rc == 0, "the retry returned %d" % rc, out)
-    delivered_exactly_once(w, received(), out)
+    delivered_exactly_once(w, received(), out, expected)
 
 
 def scenario_down():
@@ -354,12 +354,15 @@ def scenario_down():
     nodes = "tps=STORESCP@127.0.0.1:%d" % port
     rc, out = w.export(nodes, "tps")
     queued_and_reported(w, rc, out, "down")
+    # The outbox holds the instances itself: the export folder may be gone by the retry.
+    expected = w.sop_uids()
+    shutil.rmtree(w.out)
     scp = StoreScp(port, os.path.join(w.dir, "scp"))
     try:
-        retry_until_delivered(w, nodes, scp.uids)
+        retry_until_delivered(w, nodes, scp.uids, expected)
     finally:
         scp.stop()
-    print("  down: delivered exactly once by the retry")
+    print("  down: delivered exactly once by the retry, the export folder removed before it")
     w.clean()
 
 
