@@ -46,8 +46,15 @@ std::string outbox_path(const Context& ctx, const std::string& option, const std
 
 /// Delivers what the outbox holds (only `jobs` when not empty) and reports.
 int deliver(const Context& ctx, exporter::Outbox& box, const std::vector<std::string>& jobs) {
+  // The nodes as configured now: a corrected address applies to what waits.
+  std::vector<exporter::DicomNode> nodes;
+  try {
+    nodes = exporter::parse_nodes(ctx.settings.get_string("send.nodes"));
+  } catch (const InvalidArgument& e) {
+    throw ConfigError("send.nodes", ctx.settings.get_string("send.nodes"), e.what());
+  }
   const exporter::DeliveryReport r =
-      box.deliver(send_options(ctx), jobs, [](const std::string& line) { log_info(line); });
+      box.deliver(send_options(ctx), jobs, [](const std::string& line) { log_info(line); }, nodes);
   for (const auto& j : r.delivered)
     log_info("send: delivered " + j.description + " (" + std::to_string(j.instances) + " instances) to " + j.node.name +
              " (" + j.node.ae_title + "@" + j.node.host + ":" + std::to_string(j.node.port) + ")");

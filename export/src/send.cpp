@@ -380,7 +380,8 @@ std::vector<OutboxJob> Outbox::delivered() const {
 }
 
 DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::string>& only,
-                               const std::function<void(const std::string&)>& progress_in) {
+                               const std::function<void(const std::string&)>& progress_in,
+                               const std::vector<DicomNode>& nodes) {
   require_lock();
   if (!valid_ae(opt.calling_aet)) throw InvalidArgument("send: calling AE title '" + opt.calling_aet + "' is not 1..16 characters");
   if (opt.associations < 1) throw InvalidArgument("send: associations must be >= 1");
@@ -401,6 +402,13 @@ DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::st
   auto run_job = [&](const OutboxJob& pj) -> std::pair<bool, OutboxJob> {
     const fs::path jobdir = fs::path(dir_) / "pending" / pj.id;
     JobFile j = read_job(jobdir);
+    for (const auto& n : nodes)
+      if (n.name == j.job.node.name && (n.ae_title != j.job.node.ae_title || n.host != j.job.node.host || n.port != j.job.node.port)) {
+        progress("send: node " + n.name + " is now " + n.ae_title + "@" + n.host + ":" + std::to_string(n.port) +
+                 " (queued for " + j.job.node.ae_title + "@" + j.job.node.host + ":" + std::to_string(j.job.node.port) + ")");
+        j.job.node = n;
+        save_job(jobdir, j);
+      }
     double wait = opt.backoff_s;
     std::string error;
     for (int a = 0; a <= opt.retries; ++a) {

@@ -9,6 +9,7 @@ is missing skips (exit 77) unless CI=true, where it fails. Scenarios:
   orthanc    Orthanc's REST API lists each series with its instance count
   down       a node that is down: queued, reported; a later retry delivers exactly once
   refuse     storescp --refuse: the same
+  aet        a wrong AE title (Orthanc rejects the association); the corrected one applies to the retry
   drop       the connection cut mid-series (a proxy closes it inside an instance): the same
   instance   Orthanc refuses one instance (a Lua filter): the same
 """
@@ -411,6 +412,27 @@ def scenario_drop():
     w.clean()
 
 
+def scenario_aet():
+    """A node configured with the wrong AE title: Orthanc rejects the association; the
+    corrected configuration applies to the retry."""
+    w = Work("aet")
+    o = Orthanc(os.path.join(w.dir, "orthanc"))
+    try:
+        rc, out = w.export("pacs=WRONG_AE@127.0.0.1:%d" % o.dicom, "pacs")
+        queued_and_reported(w, rc, out, "aet")
+        check(o.series_counts() == {}, "Orthanc stored something for a wrong AE title")
+        rc, out = w.retry("pacs=ORTHANC@127.0.0.1:%d" % o.dicom)
+        check(rc == 0 and "is now ORTHANC@" in out, "the retry with the corrected AE title returned %d" % rc, out)
+        counts = o.series_counts()
+        check(sorted(counts.values()) == [1, NZ, NZ, NZ], "Orthanc lists %s" % counts)
+        st = w.status()
+        check(not st["pending"] and all(d["ae_title"] == "ORTHANC" for d in st["delivered"]), "status %s" % st)
+    finally:
+        o.stop()
+    print("  aet: rejected for a wrong AE title, delivered once to the corrected one")
+    w.clean()
+
+
 def scenario_instance():
     w = Work("instance")
     flag = os.path.join(w.dir, "refuse-instance-2")
@@ -449,7 +471,7 @@ def scenario_instance():
 
 
 SCENARIOS = {"storescp": scenario_storescp, "later": scenario_later, "orthanc": scenario_orthanc, "down": scenario_down,
-             "refuse": scenario_refuse, "drop": scenario_drop, "instance": scenario_instance}
+             "refuse": scenario_refuse, "drop": scenario_drop, "aet": scenario_aet, "instance": scenario_instance}
 
 if __name__ == "__main__":
     try:

@@ -233,8 +233,12 @@ class Outbox {
   /// Tries every pending job (only those of `jobs` when not empty), each with up to
   /// 1 + retries associations and backoff in between. A series is delivered only when
   /// every instance was accepted. `progress` (may be empty) gets one line per event.
+  /// A job whose node name is among `nodes` goes to that node's address as given there
+  /// (the configuration now, so a corrected AE title, host or port applies to a retry);
+  /// else to the address it was queued with.
   DeliveryReport deliver(const SendOptions& opt, const std::vector<std::string>& jobs = {},
-                         const std::function<void(const std::string&)>& progress = {});
+                         const std::function<void(const std::string&)>& progress = {},
+                         const std::vector<DicomNode>& nodes = {});
 
  private:
   void require_lock() const;
