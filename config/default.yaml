@@ -176,8 +176,8 @@ export:
 send:
   # Our AE title in C-STORE associations (16 characters at most).
   calling_aet: CT4D
-  # DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT
-  # (e.g. "tps=TPS_AE@10.1.2.3:104,pacs=ORTHANC@10.1.2.4:4242").
+  # DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT, with /tls
+  # appended for DICOM over TLS (e.g. "tps=TPS_AE@10.1.2.3:104,pacs=PACS@10.1.2.4:2762/tls").
   nodes: ""
   # [s] TCP connect and association timeout. Range 0.1..600.
   connect_timeout_s: 10
@@ -191,6 +191,13 @@ send:
   # Series sent at once, each on its own association; the node must accept that many
   # (storescp without --fork takes one). Range 1..16.
   associations: 1
+  # TLS nodes: the certificates (PEM) that may sign the node's certificate (the node's
+  # certificate is verified against them).
+  tls_ca_file: ""
+  # TLS nodes: our certificate (PEM), for a node that asks for one; empty: none.
+  tls_cert_file: ""
+  # TLS nodes: the private key (PEM, unencrypted) of tls_cert_file.
+  tls_key_file: ""
   # Outbox folder of series waiting to be delivered, with the delivery journal
   # (journal.jsonl); empty = a folder "outbox" beside the export folder.
   outbox: ""

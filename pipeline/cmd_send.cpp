@@ -28,6 +28,9 @@ exporter::SendOptions send_options(const Context& ctx) {
   o.retries = static_cast<int>(ctx.settings.get_int("send.retries"));
   o.backoff_s = ctx.settings.get_double("send.backoff_s");
   o.associations = static_cast<int>(ctx.settings.get_int("send.associations"));
+  o.tls_ca_file = ctx.settings.get_string("send.tls_ca_file");
+  o.tls_cert_file = ctx.settings.get_string("send.tls_cert_file");
+  o.tls_key_file = ctx.settings.get_string("send.tls_key_file");
   if (o.calling_aet.empty() || o.calling_aet.size() > 16)
     throw ConfigError("send.calling_aet", o.calling_aet, "an AE title is 1..16 characters");
   return o;

@@ -124,7 +124,8 @@ const std::vector<SettingSpec>& setting_specs() {
        "phantom mode): digits and dots, at most 32 characters; empty = DCMTK's root"},
       {"send.calling_aet", T::String, "CT4D", 1, kNoRange, "", "", "our AE title in C-STORE associations (16 characters at most)"},
       {"send.nodes", T::String, "", 1, kNoRange, "", "",
-       "DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT (e.g. tps=TPS_AE@10.1.2.3:104)"},
+       "DICOM nodes that take C-STORE, comma separated: NAME=AETITLE@HOST:PORT, with /tls appended for DICOM over TLS "
+       "(e.g. tps=TPS_AE@10.1.2.3:104,pacs=PACS@10.1.2.4:2762/tls)"},
       {"send.connect_timeout_s", T::Double, "10", 0.1, 600, "s", "", "TCP connect and association timeout"},
       {"send.dimse_timeout_s", T::Double, "30", 0.1, 3600, "s", "", "wait for each C-STORE response"},
       {"send.retries", T::Int, "3", 0, 100, "", "", "attempts after the first within one send (a failed series stays in the outbox)"},
@@ -132,6 +133,11 @@ const std::vector<SettingSpec>& setting_specs() {
       {"send.associations", T::Int, "1", 1, 16, "", "",
        "series sent at once, each on its own association (a node must accept that many; storescp without --fork "
        "takes one)"},
+      {"send.tls_ca_file", T::String, "", 1, kNoRange, "", "",
+       "TLS nodes (address ending in /tls): the certificates (PEM) that may sign the node's certificate"},
+      {"send.tls_cert_file", T::String, "", 1, kNoRange, "", "",
+       "TLS nodes: our certificate (PEM), for a node that asks for one; empty: none"},
+      {"send.tls_key_file", T::String, "", 1, kNoRange, "", "", "TLS nodes: the private key (PEM, unencrypted) of send.tls_cert_file"},
       {"send.outbox", T::String, "", 1, kNoRange, "", "",
        "outbox folder of series waiting to be delivered, with the delivery journal; empty = outbox beside the export "
        "folder"},

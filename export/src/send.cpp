@@ -5,6 +5,7 @@
 #include <dcmtk/dcmdata/dcuid.h>
 #include <dcmtk/dcmnet/diutil.h>
 #include <dcmtk/dcmnet/scu.h>
+#include <dcmtk/dcmtls/tlsscu.h>
 #include <dcmtk/oflog/oflog.h>
 
 #include <fcntl.h>
@@ -21,6 +22,7 @@
 #include <ctime>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <set>
 #include <sstream>
 #include <system_error>
@@ -59,7 +61,9 @@ bool valid_ae(const std::string& a) {
   return a.find_first_not_of(' ') != std::string::npos;
 }
 
-json node_json(const DicomNode& n) { return {{"name", n.name}, {"ae_title", n.ae_title}, {"host", n.host}, {"port", n.port}}; }
+json node_json(const DicomNode& n) {
+  return {{"name", n.name}, {"ae_title", n.ae_title}, {"host", n.host}, {"port", n.port}, {"tls", n.tls}};
+}
 
 /// One instance of a job as job.json keeps it.
 struct Instance {
@@ -104,7 +108,7 @@ JobFile read_job(const fs::path& dir) {
     j.job.id = o.at("id").get<std::string>();
     const json& n = o.at("node");
     j.job.node = {n.at("name").get<std::string>(), n.at("ae_title").get<std::string>(), n.at("host").get<std::string>(),
-                  n.at("port").get<int>()};
+                  n.at("port").get<int>(), n.value("tls", false)};
     j.job.series_instance_uid = o.at("series_instance_uid").get<std::string>();
     j.job.description = o.value("description", "");
     j.job.source = o.value("source", "");
@@ -177,7 +181,22 @@ std::string attempt(const fs::path& jobdir, JobFile& j, const SendOptions& opt,
     return true;
   }();
   (void)quiet;
-  DcmSCU scu;
+  std::unique_ptr<DcmSCU> scu_ptr;
+  if (j.job.node.tls) {
+    if (opt.tls_ca_file.empty()) return "node " + j.job.node.name + " uses TLS but no trusted certificate is set (send.tls_ca_file)";
+    if (opt.tls_cert_file.empty() != opt.tls_key_file.empty())
+      return "send.tls_cert_file and send.tls_key_file go together";
+    for (const auto* f : {&opt.tls_ca_file, &opt.tls_cert_file, &opt.tls_key_file})
+      if (!f->empty() && !fs::is_regular_file(*f)) return "TLS file " + *f + " does not exist";
+    auto tls = std::make_unique<DcmTLSSCU>();
+    tls->addTrustedCertFile(opt.tls_ca_file.c_str());
+    tls->setPeerCertVerification(DCV_requireCertificate);
+    if (!opt.tls_cert_file.empty()) tls->enableAuthentication(opt.tls_key_file.c_str(), opt.tls_cert_file.c_str());
+    scu_ptr = std::move(tls);
+  } else {
+    scu_ptr = std::make_unique<DcmSCU>();
+  }
+  DcmSCU& scu = *scu_ptr;
   scu.setAETitle(opt.calling_aet.c_str());
   scu.setPeerAETitle(j.job.node.ae_title.c_str());
   scu.setPeerHostName(j.job.node.host.c_str());
@@ -246,7 +265,7 @@ std::vector<DicomNode> parse_nodes(const std::string& spec) {
     while (!e.empty() && e.back() == ' ') e.pop_back();
     if (e.empty()) continue;
     const auto bad = [&](const std::string& why) {
-      return InvalidArgument("send.nodes: '" + e + "': " + why + " (expected NAME=AETITLE@HOST:PORT)");
+      return InvalidArgument("send.nodes: '" + e + "': " + why + " (expected NAME=AETITLE@HOST:PORT or .../tls)");
     };
     const auto eq = e.find('='), at = e.rfind('@'), colon = e.rfind(':');
     if (eq == std::string::npos || at == std::string::npos || colon == std::string::npos || !(eq < at && at < colon))
@@ -255,7 +274,11 @@ std::vector<DicomNode> parse_nodes(const std::string& spec) {
     n.name = e.substr(0, eq);
     n.ae_title = e.substr(eq + 1, at - eq - 1);
     n.host = e.substr(at + 1, colon - at - 1);
-    const std::string port = e.substr(colon + 1);
+    std::string port = e.substr(colon + 1);
+    if (port.size() > 4 && port.compare(port.size() - 4, 4, "/tls") == 0) {
+      n.tls = true;
+      port.resize(port.size() - 4);
+    }
     if (n.name.empty() || n.name.find_first_of(" /") != std::string::npos) throw bad("bad node name");
     if (!valid_ae(n.ae_title)) throw bad("AE title '" + n.ae_title + "' is not 1..16 printable characters");
     if (n.host.empty()) throw bad("no host");
@@ -403,7 +426,8 @@ DeliveryReport Outbox::deliver(const SendOptions& opt, const std::vector<std::st
     const fs::path jobdir = fs::path(dir_) / "pending" / pj.id;
     JobFile j = read_job(jobdir);
     for (const auto& n : nodes)
-      if (n.name == j.job.node.name && (n.ae_title != j.job.node.ae_title || n.host != j.job.node.host || n.port != j.job.node.port)) {
+      if (n.name == j.job.node.name && (n.ae_title != j.job.node.ae_title || n.host != j.job.node.host ||
+                                        n.port != j.job.node.port || n.tls != j.job.node.tls)) {
         progress("send: node " + n.name + " is now " + n.ae_title + "@" + n.host + ":" + std::to_string(n.port) +
                  " (queued for " + j.job.node.ae_title + "@" + j.job.node.host + ":" + std::to_string(j.job.node.port) + ")");
         j.job.node = n;

@@ -33,6 +33,11 @@ TEST(ExportNodes, ParsesAndRefusesWithTheEntry) {
   EXPECT_EQ(n[0].host, "10.1.2.3");
   EXPECT_EQ(n[0].port, 104);
   EXPECT_EQ(n[1].host, "pacs.local");
+  EXPECT_FALSE(n[0].tls);
+  const auto t = exporter::parse_nodes("sec=PACS@10.0.0.9:2762/tls");
+  ASSERT_EQ(t.size(), 1u);
+  EXPECT_TRUE(t[0].tls);
+  EXPECT_EQ(t[0].port, 2762);
   EXPECT_TRUE(exporter::parse_nodes("").empty());
   for (const char* bad : {"tps", "tps=AE@host", "tps=@h:1", "tps=AE@h:0", "tps=AE@h:65536", "tps=AE@:104",
                           "tps=WAY_TOO_LONG_AE_TITLE@h:1", "a=X@h:1,a=Y@h:2", "tps=A\\B@h:1"}) {

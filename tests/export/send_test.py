@@ -12,6 +12,7 @@ is missing skips (exit 77) unless CI=true, where it fails. Scenarios:
   aet        a wrong AE title (Orthanc rejects the association); the corrected one applies to the retry
   drop       the connection cut mid-series (a proxy closes it inside an instance): the same
   instance   Orthanc refuses one instance (a Lua filter): the same
+  tls        DICOM over TLS (storescp +tls): an untrusted certificate queues, the right one delivers
 """
 import json
 import os
@@ -433,6 +434,35 @@ def scenario_aet():
     w.clean()
 
 
+def scenario_tls():
+    """DICOM over TLS to storescp +tls: delivered with the node's certificate trusted;
+    queued and reported with another certificate trusted."""
+    w = Work("tls")
+    openssl = need("openssl")
+    certs = {}
+    for name in ("node", "other"):
+        key, cert = os.path.join(w.dir, name + "_key.pem"), os.path.join(w.dir, name + "_cert.pem")
+        subprocess.run([openssl, "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-keyout", key, "-out", cert,
+                        "-subj", "/CN=" + name, "-days", "2"], check=True, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL)
+        certs[name] = (key, cert)
+    port = free_port()
+    nodes = "tps=STORESCP@127.0.0.1:%d/tls" % port
+    scp = StoreScp(port, os.path.join(w.dir, "scp"), "+tls", certs["node"][0], certs["node"][1], "-ic")
+    try:
+        rc, out = w.ct4d(nodes, "--set", "send.tls_ca_file=" + certs["other"][1], "export", "--out", w.out, "--prior",
+                         w.prior, "--dvf", "3=" + w.dvf, "--send", "tps", "--outbox", w.outbox, *w.vols)
+        queued_and_reported(w, rc, out, "tls, untrusted certificate")
+        check(not scp.uids(), "storescp received instances over an untrusted TLS connection")
+        rc, out = w.ct4d(nodes, "--set", "send.tls_ca_file=" + certs["node"][1], "send", "--retry", "--outbox", w.outbox)
+        check(rc == 0, "the TLS retry returned %d" % rc, out)
+        delivered_exactly_once(w, scp.uids(), out)
+    finally:
+        scp.stop()
+    print("  tls: refused with an untrusted certificate, delivered once over TLS with the node's")
+    w.clean()
+
+
 def scenario_instance():
     w = Work("instance")
     flag = os.path.join(w.dir, "refuse-instance-2")
@@ -471,7 +501,8 @@ def scenario_instance():
 
 
 SCENARIOS = {"storescp": scenario_storescp, "later": scenario_later, "orthanc": scenario_orthanc, "down": scenario_down,
-             "refuse": scenario_refuse, "drop": scenario_drop, "aet": scenario_aet, "instance": scenario_instance}
+             "refuse": scenario_refuse, "drop": scenario_drop, "aet": scenario_aet, "instance": scenario_instance,
+             "tls": scenario_tls}
 
 if __name__ == "__main__":
     try:

@@ -172,9 +172,10 @@ struct DicomNode {
   std::string ae_title;  ///< its (called) AE title
   std::string host;
   int port = 104;
+  bool tls = false;      ///< DICOM over TLS (the node's address ends in /tls)
 };
 
-/// Parses send.nodes: comma-separated NAME=AETITLE@HOST:PORT. Throws InvalidArgument
+/// Parses send.nodes: comma-separated NAME=AETITLE@HOST:PORT[/tls]. Throws InvalidArgument
 /// naming the entry that is malformed (AE title 1..16 characters without a backslash,
 /// port 1..65535, names unique).
 std::vector<DicomNode> parse_nodes(const std::string& spec);
@@ -187,6 +188,10 @@ struct SendOptions {
   int retries = 3;                ///< attempts after the first, within one deliver()
   double backoff_s = 1;           ///< wait before the first retry, doubled for each further one
   int associations = 1;           ///< series sent at once, each on its own association
+  /// TLS nodes: the certificates (PEM) that may sign the node's certificate (required for
+  /// a TLS node; the node's certificate is verified against them), and our certificate
+  /// and private key (PEM) where the node asks for one (both empty: none).
+  std::string tls_ca_file, tls_cert_file, tls_key_file;
 };
 
 /// One series queued for one node, as the outbox holds it.
