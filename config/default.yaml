@@ -168,6 +168,13 @@ restore:
   step_fraction: 1
 
 export:
+  # HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and
+  # tissue_hu (one map for every phase; the fixed map where no peak is found, with the
+  # reason in the log); fixed uses physics.mu_water_per_mm. One of data|fixed.
+  hu_calibration: data
+  # [HU] HU of the soft-tissue peak under the data HU map (a thorax's mix of muscle, fat
+  # and blood; the phantom's body). Range -300..300.
+  tissue_hu: 20
   # UID root of every UID export writes (series, instances, registrations; a new study and
   # frame of reference in phantom mode): digits and dots, at most 32 characters;
   # empty = DCMTK's root.

@@ -9,6 +9,7 @@
 #include "commands.hpp"
 #include "ct4d/core/errors.hpp"
 #include "ct4d/export.hpp"
+#include "ct4d/hu_calibration.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/core/file_io.hpp"
 #include "log.hpp"
@@ -253,14 +254,41 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     field_phase.push_back(k);
   }
 
+  // One HU map for every series: from the full-scan prior's air and tissue peaks (the
+  // first phase where no prior is given), or the fixed constant.
+  const std::string calibration = ctx.settings.get_string("export.hu_calibration");
+  if (calibration != "data" && calibration != "fixed")
+    throw ConfigError("export.hu_calibration", calibration, "expected data or fixed");
+  const exporter::HuMap hu_map =
+      calibration == "fixed" ? exporter::hu_map_fixed(mu_water)
+                             : exporter::hu_map_from_data(a.prior.empty() ? vols.front() : prior, mu_water,
+                                                          ctx.settings.get_double("export.tissue_hu"));
+  if (calibration == "data" && hu_map.method != "data") log_warn("export: " + exporter::describe(hu_map));
+  else log_info("export: " + exporter::describe(hu_map) + (calibration == "data" ? (a.prior.empty() ? " (from the first phase)" : " (from the prior)") : ""));
+
   const fs::path staging(staged.staging());
   nlohmann::json summary;
+  summary["hu_map"] = {{"method", hu_map.method},
+                       {"slope_hu_mm", hu_map.slope},
+                       {"intercept_hu", hu_map.intercept},
+                       {"air_mu_per_mm", hu_map.air_mu},
+                       {"tissue_mu_per_mm", hu_map.tissue_mu},
+                       {"tissue_hu", hu_map.tissue_hu},
+                       {"fixed_map_tissue_hu", hu_map.fixed_tissue_hu},
+                       {"source", calibration == "fixed" ? "physics.mu_water_per_mm" : a.prior.empty() ? "first phase" : "prior"},
+                       {"note", hu_map.note}};
   summary["study_instance_uid"] = base.study_instance_uid;
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;
   {
     std::int64_t clamped = 0;
     std::int64_t clamped_low = 0, clamped_high = 0;
+    bool text_logged = false;
     auto record = [&](const exporter::CtSeriesResult& r, const std::string& what) {
+      if (!text_logged && !r.text_changes.empty()) {  // the same options go into every series
+        for (const auto& c : r.text_changes) log_warn("export: " + c);
+        summary["text_changes"] = r.text_changes;
+        text_logged = true;
+      }
       clamped += r.clamped_voxels;
       clamped_low += r.clamped_low;
       clamped_high += r.clamped_high;
@@ -274,7 +302,7 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     };
     exporter::CtSeriesResult prior_series;
     std::vector<Volume> hu;
-    for (const auto& v : vols) hu.push_back(exporter::hu_from_mu(v, mu_water));
+    for (const auto& v : vols) hu.push_back(exporter::apply_hu_map(v, hu_map));
     std::vector<exporter::PhaseSeries> ps;
     for (std::size_t k = 0; k < hu.size(); ++k)
       ps.push_back({&hu[k], labels[k].bin, phase_series_description(labels[k]), derivation(labels[k], a.phases[k])});
@@ -294,7 +322,7 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       o.series_description = "CT prior (full scan)";
       o.series_number = 100;
       o.derivation_description = derivation(labels.back(), a.prior);
-      prior_series = exporter::write_ct_series(exporter::hu_from_mu(prior, mu_water), (staging / "prior").string(), o);
+      prior_series = exporter::write_ct_series(exporter::apply_hu_map(prior, hu_map), (staging / "prior").string(), o);
       record(prior_series, a.prior);
     }
     // Deformation fields: the MHA beside each DICOM registration object, in reg/.

@@ -119,6 +119,12 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
+      {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed",
+       "HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and export.tissue_hu (one map "
+       "for every phase; the fixed map where no peak is found, with the reason in the log); fixed uses "
+       "physics.mu_water_per_mm"},
+      {"export.tissue_hu", T::Double, "20", -300, 300, "HU", "",
+       "HU of the soft-tissue peak under the data HU map (a thorax's mix of muscle, fat and blood; the phantom's body)"},
       {"export.uid_root", T::String, "", 1, kNoRange, "", "",
        "UID root of every UID export writes (series, instances, registrations; a new study or frame of reference in "
        "phantom mode): digits and dots, at most 32 characters; empty = DCMTK's root"},

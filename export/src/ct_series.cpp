@@ -20,6 +20,7 @@
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/file_io.hpp"
+#include "dicom_text.hpp"
 #include "dicom_util.hpp"
 
 namespace fs = std::filesystem;
@@ -98,6 +99,28 @@ CtSeriesWriter::CtSeriesWriter(std::string out_dir, CtSeriesOptions opt) : out_d
   if (!valid_uid(opt_.series_instance_uid))
     throw InvalidArgument("CT series: series_instance_uid '" + opt_.series_instance_uid + "' is not a DICOM UID");
   if (!(opt_.rescale_slope > 0)) throw InvalidArgument("CT series: rescale_slope must be > 0");
+  // Text from the planning CT or the settings, checked against its VR once.
+  bool non_ascii = false;
+  auto text = [&](std::string& v, Vr vr, const char* field) {
+    TextValue t = dicom_text(v, vr, field);
+    for (auto& c : t.changes) result_.text_changes.push_back(std::move(c));
+    non_ascii = non_ascii || t.non_ascii;
+    v = std::move(t.value);
+  };
+  text(opt_.patient_name, Vr::PN, "Patient's Name");
+  text(opt_.patient_id, Vr::LO, "Patient ID");
+  text(opt_.patient_birth_date, Vr::DA, "Patient's Birth Date");
+  text(opt_.patient_sex, Vr::CS, "Patient's Sex");
+  text(opt_.accession_number, Vr::SH, "Accession Number");
+  text(opt_.study_description, Vr::LO, "Study Description");
+  text(opt_.study_id, Vr::SH, "Study ID");
+  text(opt_.series_description, Vr::LO, "Series Description");
+  text(opt_.patient_position, Vr::CS, "Patient Position");
+  text(opt_.body_part_examined, Vr::CS, "Body Part Examined");
+  text(opt_.manufacturer, Vr::LO, "Manufacturer");
+  text(opt_.manufacturer_model, Vr::LO, "Manufacturer's Model Name");
+  text(opt_.derivation_description, Vr::ST, "Derivation Description");
+  result_.character_set = non_ascii ? "ISO_IR 192" : "ISO_IR 100";
   std::error_code ec;
   if (fs::exists(out_dir_) && !(fs::is_directory(out_dir_) && fs::is_empty(out_dir_)))
     throw InvalidArgument("CT series: output folder '" + out_dir_ + "' exists and is not empty");
@@ -152,7 +175,7 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     const std::string sop_uid = new_uid(opt_.uid_root);
     put(ds_, DCM_SOPClassUID, UID_CTImageStorage, path);
     put(ds_, DCM_SOPInstanceUID, sop_uid, path);
-    put(ds_, DCM_SpecificCharacterSet, "ISO_IR 100", path);
+    put(ds_, DCM_SpecificCharacterSet, result_.character_set, path);
     put(ds_, DCM_ImageType, opt_.image_type, path);
     put(ds_, DCM_StudyDate, opt_.study_date, path);
     put(ds_, DCM_SeriesDate, opt_.study_date, path);

@@ -80,6 +80,10 @@ struct CtSeriesResult {
   std::vector<std::string> sop_instance_uids;  ///< of each file, in the same order
   std::int64_t clamped_voxels = 0; ///< HU outside the storable range
   std::int64_t clamped_low = 0, clamped_high = 0;  ///< of those, below and above it
+  /// Text values made valid for their DICOM VR (too long, a backslash, control
+  /// characters...), in words naming the field: the caller logs them.
+  std::vector<std::string> text_changes;
+  std::string character_set;       ///< Specific Character Set written (ISO_IR 192 for non-ASCII text)
 };
 
 /// Writes several volumes (slabs) as one series: each slice of each volume one CT
