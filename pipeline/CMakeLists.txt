@@ -1,7 +1,7 @@
 # The ct4d executable: CLI, settings, logging and the subcommands.
 # Each stage engineer adds its cmd_<name>.cpp to CT4D_COMMANDS and its library to the link.
 set(CT4D_COMMANDS cmd_foundation.cpp)
-foreach(cmd phantom ingest info sort fdk restore export)
+foreach(cmd phantom ingest info sort fdk restore export run)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_${cmd}.cpp)
     list(APPEND CT4D_COMMANDS cmd_${cmd}.cpp)
   endif()
@@ -21,4 +21,8 @@ foreach(lib ct4d_ingest ct4d_sorting ct4d_recon ct4d_restore ct4d_export ct4d_ph
   endif()
 endforeach()
 ct4d_warnings(ct4d)
+# `ct4d run` calls scripts/report.py for the quality against a phantom's truth.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_run.cpp)
+  set_source_files_properties(cmd_run.cpp PROPERTIES COMPILE_DEFINITIONS CT4D_REPORT_SCRIPT="${PROJECT_SOURCE_DIR}/scripts/report.py")
+endif()
 set_target_properties(ct4d PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

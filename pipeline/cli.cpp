@@ -176,6 +176,36 @@ int run_cli(int argc, char** argv) {
     runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
   }
 
+  // --- run ----------------------------------------------------------------------
+  auto run_args = std::make_shared<RunArgs>();
+  {
+    auto* c = app.add_subcommand("run", "every stage of one acquisition: ingest, sort, full-scan FDK (the prior), per "
+                                        "phase FDK, restore and DICOM export to OUT/dicom/phase_NN, and OUT/report.json; "
+                                        "the work folder keeps each stage's result with a record, so a run resumes and "
+                                        "redoes only what changed");
+    c->add_option("acquisition", run_args->acquisition, "acquisition folder")->required();
+    c->add_option("--out", run_args->out, "output folder (dicom/phase_NN, report.json)")->required();
+    c->add_option("--work", run_args->work, "work folder (default: OUT/work)");
+    c->add_option("--phantom-truth", run_args->truth,
+                  "a ct4d phantom's truth folder: FDK on its grid, quality against it in the report (default: ACQ/truth "
+                  "when it holds truth.json)");
+    c->add_option("--devices", run_args->devices, "compute device of the phases: cpu, cuda or cuda:0 (default: --device)");
+    c->add_flag("--phantom", run_args->phantom,
+                "no planning CT: export with the phantom's identity (CT4D-PHANTOM), one new study for the run");
+    runners[c] = [run_args](const Context& ctx) { return run_run(ctx, *run_args); };
+  }
+  // --- rerun ----------------------------------------------------------------------
+  auto rerun_args = std::make_shared<RerunArgs>();
+  {
+    auto* c = app.add_subcommand("rerun", "redo one phase's restore and export of an earlier `ct4d run` with changed "
+                                          "restore.* settings, reusing its ingest, sorting and prior");
+    c->add_option("work", rerun_args->work, "work folder of the run")->required();
+    c->add_option("--phase", rerun_args->phase, "phase bin to redo")->required();
+    c->add_option("--set", rerun_args->sets, "restore setting key=value (repeatable)");
+    c->add_flag("--force", rerun_args->force, "redo the restore even when its settings did not change");
+    runners[c] = [rerun_args](const Context& ctx) { return run_rerun(ctx, *rerun_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

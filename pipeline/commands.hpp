@@ -112,4 +112,36 @@ struct ExportArgs {
 };
 int run_export(const Context& ctx, const ExportArgs& args);
 
+// --- run and rerun (every stage; cmd_run.cpp) ---------------------------------------
+/// `ct4d run ACQ --out OUT [--work WORK] [--phantom-truth DIR] [--devices LIST]`: ingest,
+/// sort, the full-scan FDK (the prior), then per phase its FDK, its restore, its DICOM
+/// export and its delivery to OUT/dicom/phase_NN, through the subcommands' functions
+/// above. WORK keeps each stage's result with a record (WORK/records/STAGE.json: the
+/// content hashes of its inputs, the settings it reads, its outputs' hashes and its time):
+/// a stage whose record matches is reused, so an interrupted run resumes, a repeated run
+/// redoes nothing and a changed setting redoes the stages that read it (and those whose
+/// inputs then change). Writes OUT/report.json (and, given a truth and python3 with numpy,
+/// the quality against it by scripts/report.py).
+struct RunArgs {
+  std::string acquisition;  ///< acquisition folder
+  std::string out;          ///< output folder: dicom/phase_NN, report.json
+  std::string work;         ///< work folder; empty: OUT/work
+  std::string truth;        ///< phantom truth folder; empty: ACQ/truth when it holds truth.json
+  std::string devices;      ///< "cpu", "cuda" or "cuda:0" (a list of one: one worker)
+  bool phantom = false;     ///< no planning CT: export with the phantom's identity
+};
+int run_run(const Context& ctx, const RunArgs& args);
+
+/// `ct4d rerun WORK --phase K [--set key=value ...]`: the restore, export and delivery
+/// of one phase again, with the run's settings (WORK/run.json) changed by `sets`
+/// (restore.*, and the log, thread and device settings); ingest, sorting and the prior
+/// are reused, the other phases untouched. Refreshes OUT/report.json.
+struct RerunArgs {
+  std::string work;               ///< work folder of an earlier `ct4d run`
+  int phase = -1;                 ///< the bin to redo
+  std::vector<std::string> sets;  ///< key=value
+  bool force = false;             ///< redo the restore even when its record matches
+};
+int run_rerun(const Context& ctx, const RerunArgs& args);
+
 }  // namespace ct4d::pipeline

@@ -1,0 +1,792 @@
+// `ct4d run` and `ct4d rerun`: every stage of one acquisition through the subcommands'
+// functions (commands.hpp), each stage's result kept in the work folder with a record of
+// what made it, so that a run resumes, repeats nothing and redoes only what changed.
+//
+// Work folder:
+//   run.json                    the run: acquisition, output, truth, every setting
+//   ingested/ sorted/           ct4d ingest and ct4d sort
+//   recon/prior.mha             the full-scan FDK
+//   recon/phase_NN.mha          FDK of bin NN
+//   recon/restored_NN.{mha,json} dvf_NN.mha   the restore of bin NN
+//   export/phase_NN/            ct4d export of restored_NN.mha
+//   records/STAGE.json          per stage: key (hash of its inputs' content hashes and of
+//                               the settings it reads), outputs' hashes, seconds
+//   identity.json               study and frame of reference (acquisitions without a
+//                               planning CT, --phantom)
+// Output folder: dicom/phase_NN/ (one CT series per phase), report.json.
+#include <fcntl.h>
+#include <sys/file.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <ctime>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <map>
+#include <optional>
+#include <regex>
+#include <sstream>
+
+#include <nlohmann/json.hpp>
+
+#include "commands.hpp"
+#include "ct4d/core/errors.hpp"
+#include "ct4d/core/file_io.hpp"
+#include "ct4d/export.hpp"
+#include "ct4d/image_io.hpp"
+#include "ct4d/ingest.hpp"
+#include "inputs.hpp"
+#include "log.hpp"
+#include "outputs.hpp"
+
+#ifndef CT4D_REPORT_SCRIPT
+#define CT4D_REPORT_SCRIPT ""
+#endif
+
+namespace fs = std::filesystem;
+using ojson = nlohmann::ordered_json;
+
+namespace ct4d::pipeline {
+
+namespace {
+
+// --- content hashes ---------------------------------------------------------------------
+
+/// SHA-256 of a file, remembered for the process by (path, size, modification time): the
+/// projections are an input of every stage and are read once.
+std::string hash_file(const fs::path& p) {
+  static std::map<std::string, std::pair<std::string, std::string>> cache;
+  std::error_code ec;
+  const auto size = fs::file_size(p, ec);
+  if (ec) throw InputError(p.string(), "file", p.string(), "cannot be read: " + ec.message());
+  const auto mtime = fs::last_write_time(p, ec).time_since_epoch().count();
+  const std::string stamp = std::to_string(size) + ":" + std::to_string(mtime);
+  auto it = cache.find(p.string());
+  if (it != cache.end() && it->second.first == stamp) return it->second.second;
+  const std::string h = ingest::sha256_file(p.string());
+  cache[p.string()] = {stamp, h};
+  return h;
+}
+
+std::string hash_text(const std::string& s) {
+  return ingest::sha256_hex(reinterpret_cast<const std::uint8_t*>(s.data()), s.size());
+}
+
+/// The files of a folder (recursively, hidden names left out: markers and temporaries),
+/// by relative path, in order.
+std::vector<std::string> tree_files(const fs::path& dir) {
+  std::vector<std::string> out;
+  std::error_code ec;
+  for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::recursive_directory_iterator(); it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (!name.empty() && name[0] == '.') {
+      if (it->is_directory()) it.disable_recursion_pending();
+      continue;
+    }
+    if (it->is_regular_file()) out.push_back(fs::relative(it->path(), dir).generic_string());
+  }
+  if (ec) throw InputError(dir.string(), "folder", dir.string(), "cannot be listed: " + ec.message());
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+/// One hash over a folder's files: relative path and content hash of each.
+std::string hash_tree(const fs::path& dir) {
+  std::string all;
+  for (const auto& rel : tree_files(dir)) all += rel + " " + hash_file(dir / rel) + "\n";
+  return hash_text(all);
+}
+
+std::string hash_path(const fs::path& p) { return fs::is_directory(p) ? hash_tree(p) : hash_file(p); }
+
+/// The settings a stage reads: every key under one of `prefixes` ("restore.") or equal
+/// to one of them.
+ojson settings_of(const Settings& s, const std::vector<std::string>& prefixes) {
+  ojson j = ojson::object();
+  for (const auto& spec : setting_specs())
+    for (const auto& p : prefixes)
+      if (spec.key == p || (p.back() == '.' && spec.key.rfind(p, 0) == 0)) {
+        j[spec.key] = s.value(spec.key);
+        break;
+      }
+  return j;
+}
+
+// --- stages and their records -------------------------------------------------------------
+
+struct Stage {
+  std::string name;                ///< "ingest", "restore_03"
+  ojson inputs = ojson::object();  ///< name -> content hash
+  ojson settings = ojson::object();
+  std::vector<fs::path> outputs;   ///< files or folders
+  std::string key() const {
+    ojson k;
+    k["stage"] = name;
+    k["inputs"] = inputs;
+    k["settings"] = settings;
+    return hash_text(k.dump());
+  }
+};
+
+/// What this invocation did with each stage (for the report).
+struct StageOutcome {
+  double seconds = 0;  ///< the time the stage took when it was computed
+  bool redone = false;
+};
+
+class Work {
+ public:
+  Work(fs::path root, fs::path out) : root_(std::move(root)), out_(std::move(out)) {}
+  const fs::path& root() const { return root_; }
+  const fs::path& out() const { return out_; }
+  fs::path record_path(const std::string& stage) const { return root_ / "records" / (stage + ".json"); }
+
+  std::optional<ojson> record(const std::string& stage) const {
+    const fs::path p = record_path(stage);
+    std::error_code ec;
+    if (!fs::exists(p, ec)) return std::nullopt;
+    try {
+      std::ifstream f(p);
+      return ojson::parse(f);
+    } catch (const std::exception&) {
+      log_warn("run: " + p.string() + " cannot be parsed: the stage is redone");
+      return std::nullopt;
+    }
+  }
+
+  /// The record matches the stage's key and every output is there with its hash.
+  bool up_to_date(const Stage& s, std::string* why) const {
+    const auto r = record(s.name);
+    if (!r) return *why = "no record", false;
+    if (r->value("key", "") != s.key()) return *why = "inputs or settings changed", false;
+    for (const auto& o : s.outputs) {
+      std::error_code ec;
+      const std::string rel = fs::relative(o, base_of(o)).generic_string();
+      if (!fs::exists(o, ec)) return *why = o.string() + " missing", false;
+      const auto& outs = (*r)["outputs"];
+      if (!outs.contains(rel) || outs[rel].get<std::string>() != hash_path(o)) return *why = o.string() + " changed", false;
+    }
+    return true;
+  }
+
+  void write_record(const Stage& s, double seconds) const {
+    ojson r;
+    r["stage"] = s.name;
+    r["key"] = s.key();
+    r["inputs"] = s.inputs;
+    r["settings"] = s.settings;
+    ojson outs = ojson::object();
+    for (const auto& o : s.outputs) outs[fs::relative(o, base_of(o)).generic_string()] = hash_path(o);
+    r["outputs"] = outs;
+    r["seconds"] = seconds;
+    const std::time_t t = std::time(nullptr);
+    char when[32];
+    std::tm tm{};
+    gmtime_r(&t, &tm);
+    std::strftime(when, sizeof when, "%Y-%m-%dT%H:%M:%SZ", &tm);
+    r["finished"] = when;
+    fs::create_directories(root_ / "records");
+    write_file_atomic(record_path(s.name).string(), r.dump(1) + "\n");
+  }
+
+  /// Runs `body` unless the stage is up to date; records it when it finishes.
+  StageOutcome run(const Stage& s, const std::function<void()>& body, bool force = false) const {
+    std::string why;
+    if (!force && up_to_date(s, &why)) {
+      log_info("run: " + s.name + ": up to date, reused");
+      return {record(s.name)->value("seconds", 0.0), false};
+    }
+    log_info("run: " + s.name + (force ? ": forced" : ": " + why) + ", running");
+    const auto t0 = std::chrono::steady_clock::now();
+    body();
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    write_record(s, secs);
+    return {secs, true};
+  }
+
+ private:
+  /// Outputs are named relative to the folder they belong to (work or output).
+  fs::path base_of(const fs::path& p) const {
+    const std::string ps = p.string(), ws = root_.string();
+    return ps.compare(0, ws.size(), ws) == 0 ? root_ : out_;
+  }
+  fs::path root_, out_;
+};
+
+/// An advisory lock on WORK/.lock (exclusive for run, shared for rerun) and, for a rerun,
+/// on WORK/.lock-phase_NN; refuses at once when another ct4d holds it.
+class Lock {
+ public:
+  Lock(const fs::path& file, bool exclusive, const std::string& what) {
+    fd_ = ::open(file.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+    if (fd_ < 0) throw OutputError(file.string(), "cannot be opened for locking");
+    if (::flock(fd_, (exclusive ? LOCK_EX : LOCK_SH) | LOCK_NB) != 0) {
+      ::close(fd_);
+      throw ConfigError("work folder", file.parent_path().string(), "another ct4d " + what + " is using it");
+    }
+  }
+  ~Lock() { ::close(fd_); }
+  Lock(const Lock&) = delete;
+  Lock& operator=(const Lock&) = delete;
+
+ private:
+  int fd_ = -1;
+};
+
+/// Temporary names an interrupted ct4d leaves (core/file_io.hpp temp_sibling:
+/// ".NAME.TAG-PID-N"), removed from `dir` (recursively) when their name contains `only`.
+void remove_leftovers(const fs::path& dir, const std::string& only = "") {
+  static const std::regex temp(R"(^\..+\.(tmp|part|partial|old|probe)-[0-9]+-[0-9]+.*$)");
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) return;
+  std::vector<fs::path> doomed;
+  for (auto it = fs::recursive_directory_iterator(dir, ec); !ec && it != fs::recursive_directory_iterator(); it.increment(ec)) {
+    const std::string name = it->path().filename().string();
+    if (std::regex_match(name, temp) && (only.empty() || name.find(only) != std::string::npos)) {
+      doomed.push_back(it->path());
+      if (it->is_directory()) it.disable_recursion_pending();
+    }
+  }
+  for (const auto& p : doomed) {
+    log_info("run: removing " + p.string() + " (left by an interrupted run)");
+    fs::remove_all(p, ec);
+  }
+}
+
+/// Copies (hard links where it can) a series folder to `dst` through a temporary sibling,
+/// then swaps it into place: `dst` is the old series or the new one, whole, never a mix.
+void deliver_folder(const fs::path& src, const fs::path& dst) {
+  fs::create_directories(dst.parent_path());
+  const fs::path tmp = temp_sibling(dst.string(), "partial");
+  fs::create_directories(tmp);
+  try {
+    for (const auto& rel : tree_files(src)) {
+      const fs::path to = tmp / rel;
+      fs::create_directories(to.parent_path());
+      std::error_code ec;
+      fs::create_hard_link(src / rel, to, ec);
+      if (ec) fs::copy_file(src / rel, to);
+      sync_path(to.string());
+    }
+    sync_path(tmp.string());
+    std::error_code ec;
+    if (fs::exists(dst, ec)) {
+      const fs::path old = temp_sibling(dst.string(), "old");
+      fs::rename(dst, old);
+      fs::rename(tmp, dst);
+      fs::remove_all(old, ec);
+    } else {
+      fs::rename(tmp, dst);
+    }
+    sync_path(dst.parent_path().string());
+  } catch (const fs::filesystem_error& e) {
+    std::error_code ec;
+    fs::remove_all(tmp, ec);
+    throw OutputError(dst.string(), e.what());
+  }
+}
+
+std::string two(int k) {
+  char b[16];
+  std::snprintf(b, sizeof b, "%02d", k);
+  return b;
+}
+
+ojson read_ojson(const fs::path& p) {
+  std::ifstream f(p);
+  if (!f) throw InputError(p.string(), "file", p.string(), "cannot be opened");
+  try {
+    return ojson::parse(f);
+  } catch (const std::exception& e) {
+    throw InputError(p.string(), "JSON", "", e.what());
+  }
+}
+
+/// What one run is: kept in WORK/run.json so that rerun finds it.
+struct RunInfo {
+  std::string acquisition, out, truth;
+  bool phantom = false;
+  ojson settings = ojson::object();
+};
+
+RunInfo read_run_info(const fs::path& work) {
+  const fs::path p = work / "run.json";
+  const ojson j = read_ojson(p);
+  RunInfo r;
+  try {
+    r.acquisition = j.at("acquisition").get<std::string>();
+    r.out = j.at("out").get<std::string>();
+    r.truth = j.value("truth", "");
+    r.phantom = j.value("phantom", false);
+    r.settings = j.at("settings");
+  } catch (const std::exception& e) {
+    throw InputError(p.string(), "run", "", std::string("not a ct4d run record: ") + e.what());
+  }
+  return r;
+}
+
+/// The settings each stage reads.
+const std::vector<std::string> kIngestKeys{"ingest.", "physics.mu_water_per_mm"};
+const std::vector<std::string> kSortKeys{"sorting.", "ingest.trace_sync", "ingest.trace_offset_s"};
+const std::vector<std::string> kFdkKeys{"fdk.", "ingest.orientation", "sorting.unusable_bin"};
+const std::vector<std::string> kRestoreKeys{"restore.", "ingest.orientation", "sorting.unusable_bin"};
+const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.orientation", "sorting.unusable_bin"};
+
+/// The stages of one phase after the prior: restore, export, delivery to OUT/dicom.
+struct PhaseOutcome {
+  StageOutcome fdk, restore, exp, deliver;
+};
+
+struct Pipeline {
+  const Context& ctx;
+  Work work;
+  RunInfo info;
+  fs::path ing() const { return work.root() / "ingested"; }
+  fs::path srt() const { return work.root() / "sorted"; }
+  fs::path rec() const { return work.root() / "recon"; }
+  fs::path prior() const { return rec() / "prior.mha"; }
+  fs::path fdk_of(int k) const { return rec() / ("phase_" + two(k) + ".mha"); }
+  fs::path restored_of(int k) const { return rec() / ("restored_" + two(k) + ".mha"); }
+  fs::path summary_of(int k) const { return rec() / ("restored_" + two(k) + ".json"); }
+  fs::path dvf_of(int k) const { return rec() / ("dvf_" + two(k) + ".mha"); }
+  fs::path export_of(int k) const { return work.root() / "export" / ("phase_" + two(k)); }
+  fs::path series_of(int k) const { return work.out() / "dicom" / ("phase_" + two(k)); }
+
+  StageOutcome ingest_stage() {
+    Stage s{"ingest", {{"acquisition", hash_tree(info.acquisition)}}, settings_of(ctx.settings, kIngestKeys), {ing()}};
+    return work.run(s, [&] {
+      IngestArgs a;
+      a.acquisition = info.acquisition;
+      a.out = ing().string();
+      a.force = true;
+      run_ingest(ctx, a);
+    });
+  }
+
+  StageOutcome sort_stage() {
+    Stage s{"sort", {{"ingested", hash_tree(ing())}}, settings_of(ctx.settings, kSortKeys),
+            {srt() / "phases.csv", srt() / "sort.json", srt() / "sort.png"}};
+    return work.run(s, [&] {
+      SortArgs a;
+      a.input = ing().string();
+      a.out = srt().string();
+      a.force = true;
+      run_sort(ctx, a);
+    });
+  }
+
+  StageOutcome prior_stage() {
+    Stage s{"fdk_prior", {{"ingested", hash_tree(ing())}}, settings_of(ctx.settings, kFdkKeys), {prior()}};
+    return work.run(s, [&] {
+      fs::create_directories(rec());
+      FdkArgs a;
+      a.input = ing().string();
+      a.out = prior().string();
+      a.force = true;
+      run_fdk(ctx, a);
+    });
+  }
+
+  ojson sorted_inputs() const {
+    return {{"ingested", hash_tree(ing())}, {"phases", hash_file(srt() / "phases.csv")}, {"sort", hash_file(srt() / "sort.json")}};
+  }
+
+  StageOutcome fdk_stage(int k) {
+    Stage s{"fdk_" + two(k), sorted_inputs(), settings_of(ctx.settings, kFdkKeys), {fdk_of(k)}};
+    s.inputs["phase"] = k;
+    return work.run(s, [&] {
+      FdkArgs a;
+      a.input = ing().string();
+      a.phases = (srt() / "phases.csv").string();
+      a.phase = k;
+      a.phase_set = true;
+      a.out = fdk_of(k).string();
+      a.force = true;
+      run_fdk(ctx, a);
+    });
+  }
+
+  StageOutcome restore_stage(int k, bool force) {
+    Stage s{"restore_" + two(k), sorted_inputs(), settings_of(ctx.settings, kRestoreKeys),
+            {restored_of(k), summary_of(k), dvf_of(k)}};
+    s.inputs["phase"] = k;
+    s.inputs["prior"] = hash_file(prior());
+    return work.run(
+        s,
+        [&] {
+          RestoreArgs a;
+          a.input = ing().string();
+          a.phases = (srt() / "phases.csv").string();
+          a.phase = k;
+          a.prior = prior().string();
+          a.out = restored_of(k).string();
+          a.dvf = dvf_of(k).string();
+          a.force = true;
+          run_restore(ctx, a);
+        },
+        force);
+  }
+
+  StageOutcome export_stage(int k) {
+    Stage s{"export_" + two(k), {{"restored", hash_file(restored_of(k))}}, settings_of(ctx.settings, kExportKeys),
+            {export_of(k)}};
+    const fs::path idf = work.root() / "identity.json";
+    if (fs::exists(idf)) s.inputs["identity"] = hash_file(idf);
+    return work.run(s, [&] {
+      std::error_code ec;
+      fs::remove_all(export_of(k), ec);  // a work result: export refuses to overwrite
+      fs::create_directories(export_of(k).parent_path());
+      ExportArgs a;
+      a.phases = {restored_of(k).string()};
+      a.out = export_of(k).string();
+      if (fs::exists(idf)) {
+        // No planning CT: the phantom's identity, one study and frame of reference for
+        // every phase of the run.
+        const ojson id = read_ojson(idf);
+        const exporter::CtSeriesOptions d;
+        a.patient_id = d.patient_id;
+        a.patient_name = d.patient_name;
+        a.study_uid = id.at("study_instance_uid").get<std::string>();
+        a.frame_of_reference_uid = id.at("frame_of_reference_uid").get<std::string>();
+      }
+      run_export(ctx, a);
+    });
+  }
+
+  StageOutcome deliver_stage(int k) {
+    const fs::path src = export_of(k) / ("phase_" + two(k));
+    if (!fs::is_directory(src))
+      throw InputError(export_of(k).string(), "series", "phase_" + two(k), "the export holds no series of bin " + std::to_string(k));
+    Stage s{"deliver_" + two(k), {{"series", hash_tree(src)}, {"to", series_of(k).string()}}, ojson::object(), {series_of(k)}};
+    return work.run(s, [&] { deliver_folder(src, series_of(k)); });
+  }
+
+  int bins() const {
+    const ojson j = read_ojson(srt() / "sort.json");
+    if (!j.contains("bins") || !j["bins"].is_number_integer())
+      throw InputError((srt() / "sort.json").string(), "bins", "", "missing");
+    return j["bins"].get<int>();
+  }
+};
+
+// --- the report ----------------------------------------------------------------------------
+
+ojson outcome_json(const StageOutcome& o) { return {{"seconds", o.seconds}, {"redone", o.redone}}; }
+
+/// report.json from the records and this invocation's outcomes; the quality against the
+/// truth is added by scripts/report.py where it can run.
+void write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages, const std::vector<PhaseOutcome>& phases,
+                  double wall_s, const std::string& command) {
+  ojson r;
+  r["command"] = command;
+  r["acquisition"] = fs::absolute(p.info.acquisition).string();
+  r["work"] = fs::absolute(p.work.root()).string();
+  r["out"] = fs::absolute(p.work.out()).string();
+  r["truth"] = p.info.truth.empty() ? ojson(nullptr) : ojson(fs::absolute(p.info.truth).string());
+  r["device"] = to_string(p.ctx.device);
+  r["wall_seconds"] = wall_s;
+  const ojson sort = read_ojson(p.srt() / "sort.json");
+  r["sorting"] = {{"signal", sort.value("signal", "")}, {"quality", sort.value("quality", 0.0)}, {"bins", sort.value("bins", 0)},
+                  {"views", sort.value("views", 0)}, {"excluded_views", sort.value("excluded_views", 0)}};
+  ojson st = ojson::object();
+  for (const auto& [name, o] : stages) st[name] = outcome_json(o);
+  r["stages"] = st;
+  ojson ph = ojson::array();
+  ojson residuals = ojson::array();
+  double total_fdk = 0, total_restore = 0, total_export = 0;
+  for (std::size_t k = 0; k < phases.size(); ++k) {
+    const int b = static_cast<int>(k);
+    const PhaseOutcome& o = phases[k];
+    ojson e;
+    e["bin"] = b;
+    e["fdk"] = outcome_json(o.fdk);
+    e["restore"] = outcome_json(o.restore);
+    e["export"] = outcome_json(o.exp);
+    e["deliver"] = outcome_json(o.deliver);
+    total_fdk += o.fdk.seconds;
+    total_restore += o.restore.seconds;
+    total_export += o.exp.seconds + o.deliver.seconds;
+    e["series"] = fs::relative(p.series_of(b), p.work.out()).generic_string();
+    e["images"] = tree_files(p.series_of(b)).size();
+    const ojson js = read_ojson(p.summary_of(b));
+    ojson sm;
+    for (const char* key : {"views", "bin_usable", "device", "termination", "iterations", "cost_evaluations", "levels",
+                            "intensity_map", "data", "max_displacement_mm", "settings", "seconds", "notes"})
+      if (js.contains(key)) sm[key] = js[key];
+    e["restore_summary"] = sm;
+    if (js.contains("data")) {
+      const auto& d = js["data"];
+      const double i = d.value("initial", NAN), f = d.value("final", NAN);
+      residuals.push_back({{"bin", b}, {"initial", i}, {"final", f}, {"floor", d.value("floor", NAN)},
+                           {"final_over_initial", i > 0 ? f / i : NAN}});
+    }
+    ph.push_back(e);
+  }
+  r["phases"] = ph;
+  r["totals_seconds"] = {{"fdk_phases", total_fdk}, {"restore_phases", total_restore}, {"export_phases", total_export}};
+  r["quality"] = {{"kind", "data residuals"},
+                  {"note", "the restore's data term ||W(P f - y)||^2 per phase, before and after, and its noise floor"},
+                  {"phases", residuals}};
+  write_file_atomic((p.work.out() / "report.json").string(), r.dump(1) + "\n");
+}
+
+/// scripts/report.py --run OUT: the quality against the truth into report.json, REPORT.md,
+/// report.html and pictures. Skipped with a note where python3, numpy or the script is
+/// missing (exit 77); its failure is logged, not hidden, and fails the run.
+void run_report_script(const fs::path& out) {
+  const char* env = std::getenv("CT4D_REPORT_SCRIPT");
+  std::string script = env && *env ? env : CT4D_REPORT_SCRIPT;
+  std::error_code ec;
+  if (script.empty() || !fs::exists(script, ec)) {
+    log_warn("run: the report script (scripts/report.py; CT4D_REPORT_SCRIPT) is not found: report.json has no quality "
+             "against the truth");
+    return;
+  }
+  const std::string outs = out.string();
+  std::fflush(nullptr);
+  const pid_t pid = ::fork();
+  if (pid < 0) throw OutputError(outs, "cannot start the report script");
+  if (pid == 0) {
+    const char* argv[] = {"python3", script.c_str(), "--run", outs.c_str(), nullptr};
+    ::execvp("python3", const_cast<char* const*>(argv));
+    ::_exit(127);
+  }
+  int status = 0;
+  ::waitpid(pid, &status, 0);
+  const int rc = WIFEXITED(status) ? WEXITSTATUS(status) : 128;
+  if (rc == 0) return;
+  if (rc == 77 || rc == 127) {
+    log_warn("run: python3 with numpy is not there: report.json holds data residuals, no quality against the truth");
+    return;
+  }
+  throw OutputError((out / "report.json").string(), "scripts/report.py exited " + std::to_string(rc));
+}
+
+/// `--devices`: a list of cpu, cuda, cuda:0 (one worker per device). The recon and
+/// restore libraries drive CUDA device 0 only, so one device is taken.
+Device parse_devices(const std::string& list, Device current) {
+  if (list.empty()) return current;
+  std::vector<std::string> items;
+  std::stringstream ss(list);
+  std::string it;
+  while (std::getline(ss, it, ','))
+    if (!it.empty()) items.push_back(it);
+  if (items.empty()) throw ConfigError("--devices", list, "names no device");
+  for (const auto& d : items)
+    if (d != "cpu" && d != "cuda" && d != "cuda:0" && d != "0")
+      throw ConfigError("--devices", list, "'" + d + "': expected cpu, cuda or cuda:0");
+  if (items.size() > 1)
+    throw ConfigError("--devices", list,
+                      "one device per run: the phases run one after another (the recon and restore libraries drive "
+                      "CUDA device 0); run one phase per device with `ct4d rerun` instead");
+  return resolve_device(items.front() == "cpu" ? Device::Cpu : Device::Cuda);
+}
+
+std::string now_command(const std::string& what, const std::string& arg) { return "ct4d " + what + " " + arg; }
+
+}  // namespace
+
+int run_run(const Context& ctx_in, const RunArgs& args) {
+  const auto t0 = std::chrono::steady_clock::now();
+  Context ctx = ctx_in;
+  ctx.device = parse_devices(args.devices, ctx.device);
+  require_input("acquisition", args.acquisition, true);
+  if (args.out.empty()) throw ConfigError("--out", "", "an output folder is needed");
+  const fs::path out = fs::absolute(args.out).lexically_normal();
+  const fs::path work = args.work.empty() ? out / "work" : fs::absolute(args.work).lexically_normal();
+  if (paths_overlap(args.acquisition, out.string()) || paths_overlap(args.acquisition, work.string()))
+    throw ConfigError("--out/--work", out.string(), "overlaps the acquisition folder " + args.acquisition);
+  std::error_code ec;
+  fs::create_directories(work, ec);
+  if (ec || !fs::is_directory(work)) throw ConfigError("--work", work.string(), "cannot be made a folder: " + ec.message());
+  fs::create_directories(out / "dicom", ec);
+  if (ec) throw ConfigError("--out", out.string(), "cannot be made a folder: " + ec.message());
+  Lock lock(work / ".lock", true, "run or rerun");
+  remove_leftovers(work);
+  remove_leftovers(out);
+
+  // The truth of a ct4d phantom: reconstruct on its grid (unless the fdk grid was set),
+  // so that the report compares voxel for voxel.
+  std::string truth = args.truth;
+  const fs::path auto_truth = fs::path(args.acquisition) / "truth";
+  if (truth.empty() && fs::exists(auto_truth / "truth.json", ec)) truth = auto_truth.string();
+  if (!truth.empty()) {
+    require_input("--phantom-truth", truth, true);
+    const fs::path grid = fs::path(truth) / "phase_00.mha";
+    require_input("--phantom-truth (phase_00.mha)", grid.string(), false);
+    const Volume t = read_volume(grid.string());
+    auto set_default = [&](const char* key, const std::string& v) {
+      if (ctx.settings.origin(key) == "default") ctx.settings.set(key, v, "the truth's grid (" + grid.string() + ")");
+    };
+    if (ctx.settings.origin("fdk.size_x") == "default" && ctx.settings.origin("fdk.size_y") == "default")
+      set_default("fdk.size_xy", std::to_string(t.size[0]));
+    set_default("fdk.size_z", std::to_string(t.size[2]));
+    char b[32];
+    std::snprintf(b, sizeof b, "%.9g", t.spacing_mm[0]);
+    set_default("fdk.spacing_xy_mm", b);
+    std::snprintf(b, sizeof b, "%.9g", t.spacing_mm[2]);
+    set_default("fdk.spacing_z_mm", b);
+    log_info("run: phantom truth " + truth + ": FDK on its grid, quality against it in the report");
+  }
+
+  Pipeline p{ctx, Work(work, out), {}};
+  p.info.acquisition = fs::absolute(args.acquisition).lexically_normal().string();
+  p.info.out = out.string();
+  p.info.truth = truth.empty() ? "" : fs::absolute(truth).lexically_normal().string();
+  p.info.phantom = args.phantom;
+  for (const auto& spec : setting_specs()) p.info.settings[spec.key] = ctx.settings.value(spec.key);
+  {
+    ojson j;
+    j["acquisition"] = p.info.acquisition;
+    j["out"] = p.info.out;
+    j["truth"] = p.info.truth;
+    j["phantom"] = p.info.phantom;
+    j["settings"] = p.info.settings;
+    write_file_atomic((work / "run.json").string(), j.dump(1) + "\n");
+  }
+
+  std::vector<std::pair<std::string, StageOutcome>> stages;
+  stages.emplace_back("ingest", p.ingest_stage());
+  const VolumeLabel label = label_of_ingest(p.ing().string(), ctx.settings);
+  const fs::path idf = work / "identity.json";
+  if (!label.identity.complete()) {
+    if (!args.phantom)
+      throw InputError((p.ing() / "manifest.json").string(), "ingest.identity", "",
+                       "the acquisition has no planning CT with Patient ID, Study Instance UID and Frame of Reference "
+                       "UID: the DICOM series need them; give --phantom for a phantom (or export the phases with "
+                       "ct4d export and the identity options)");
+    if (!fs::exists(idf, ec))
+      write_file_atomic(idf.string(), ojson({{"study_instance_uid", exporter::new_uid()},
+                                             {"frame_of_reference_uid", exporter::new_uid()}})
+                                              .dump(1) + "\n");
+  } else if (fs::exists(idf, ec)) {
+    fs::remove(idf, ec);  // the data carries its identity now
+  }
+  stages.emplace_back("sort", p.sort_stage());
+  stages.emplace_back("fdk_prior", p.prior_stage());
+  const int bins = p.bins();
+  std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
+  for (int k = 0; k < bins; ++k) {
+    log_info("run: phase " + std::to_string(k) + " of " + std::to_string(bins));
+    PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
+    o.fdk = p.fdk_stage(k);
+    o.restore = p.restore_stage(k, false);
+    o.exp = p.export_stage(k);
+    o.deliver = p.deliver_stage(k);
+  }
+  // Series of bins an earlier sorting had and this one has not.
+  for (const auto& e : fs::directory_iterator(out / "dicom")) {
+    const std::string n = e.path().filename().string();
+    int b = -1;
+    if (std::sscanf(n.c_str(), "phase_%d", &b) == 1 && b >= bins && n == "phase_" + two(b)) {
+      log_info("run: removing " + e.path().string() + " (bin " + std::to_string(b) + " is no longer sorted)");
+      fs::remove_all(e.path(), ec);
+    }
+  }
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  write_report(p, stages, phases, wall, now_command("run", p.info.acquisition));
+  if (!p.info.truth.empty()) run_report_script(out);
+  int redone = 0;
+  for (const auto& [n, o] : stages) redone += o.redone;
+  for (const auto& o : phases) redone += o.fdk.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
+  char b[256];
+  std::snprintf(b, sizeof b, "run: %d phases -> %s in %.1f s (%d stages run, the others reused); report: %s", bins,
+                (out / "dicom").c_str(), wall, redone, (out / "report.json").c_str());
+  log_info(b);
+  return 0;
+}
+
+int run_rerun(const Context& ctx_in, const RerunArgs& args) {
+  const auto t0 = std::chrono::steady_clock::now();
+  require_input("work", args.work, true);
+  const fs::path work = fs::absolute(args.work).lexically_normal();
+  RunInfo info = read_run_info(work);
+  // The run's settings, then what this command line changes (--config/--set before the
+  // subcommand, then the rerun's own --set). Only what the restore and export read may
+  // change: the rest would leave the reused stages out of step.
+  Context ctx = ctx_in;
+  Settings s;
+  for (const auto& [k, v] : info.settings.items()) {
+    if (!find_setting(k)) continue;  // a setting of another ct4d version
+    s.set(k, v.get<std::string>(), (work / "run.json").string());
+  }
+  auto changeable = [](const std::string& k) {
+    return k.rfind("restore.", 0) == 0 || k.rfind("log.", 0) == 0 || k == "threads" || k == "device";
+  };
+  for (const auto& spec : setting_specs()) {
+    const std::string origin = ctx_in.settings.origin(spec.key);
+    if (origin == "default" || ctx_in.settings.value(spec.key) == s.value(spec.key)) continue;
+    if (!changeable(spec.key))
+      throw ConfigError(spec.key, ctx_in.settings.value(spec.key),
+                        "rerun redoes one phase's restore and export: only restore.* settings (and log, threads, "
+                        "device) may change; run `ct4d run` again to change " + spec.key);
+    s.set(spec.key, ctx_in.settings.value(spec.key), origin);
+  }
+  for (const auto& a : args.sets) {
+    const auto eq = a.find('=');
+    const std::string key = a.substr(0, eq);
+    if (eq != std::string::npos && find_setting(key) && !changeable(key))
+      throw ConfigError(key, a.substr(eq + 1),
+                        "rerun redoes one phase's restore and export: only restore.* settings (and log, threads, "
+                        "device) may change; run `ct4d run` again to change " + key);
+    s.set_assignment(a, "rerun --set");
+  }
+  ctx.settings = s;
+  set_cpu_threads(static_cast<int>(s.get_int("threads")));
+  ctx.device = resolve_device(parse_device(s.get_string("device")));
+
+  Pipeline p{ctx, Work(work, info.out), info};
+  for (const char* stage : {"ingest", "sort", "fdk_prior"})
+    if (!p.work.record(stage))
+      throw InputError(p.work.record_path(stage).string(), "record", stage,
+                       "missing: run `ct4d run` on the acquisition first (rerun reuses its ingest, sorting and prior)");
+  const int bins = p.bins();
+  if (args.phase < 0 || args.phase >= bins)
+    throw ConfigError("--phase", std::to_string(args.phase), "the sorting has bins 0.." + std::to_string(bins - 1));
+  Lock shared(work / ".lock", false, "run");
+  Lock mine(work / (".lock-phase_" + two(args.phase)), true, "rerun of phase " + std::to_string(args.phase));
+  remove_leftovers(work / "recon", "_" + two(args.phase) + ".");
+  remove_leftovers(work / "export", "phase_" + two(args.phase));
+  remove_leftovers(fs::path(info.out) / "dicom", "phase_" + two(args.phase));
+
+  // The phase's FDK is reused as the run left it (rerun changes the restore only); the
+  // others' outcomes are their records.
+  auto recorded = [&](const std::string& stage) {
+    const auto r = p.work.record(stage);
+    return StageOutcome{r ? r->value("seconds", 0.0) : 0.0, false};
+  };
+  std::vector<std::pair<std::string, StageOutcome>> stages;
+  for (const char* st : {"ingest", "sort", "fdk_prior"}) stages.emplace_back(st, recorded(st));
+  std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
+  for (int k = 0; k < bins; ++k) {
+    PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
+    o.fdk = recorded("fdk_" + two(k));
+    if (k != args.phase) {
+      o.restore = recorded("restore_" + two(k));
+      o.exp = recorded("export_" + two(k));
+      o.deliver = recorded("deliver_" + two(k));
+      continue;
+    }
+    o.restore = p.restore_stage(k, args.force);
+    o.exp = p.export_stage(k);
+    o.deliver = p.deliver_stage(k);
+  }
+  const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  write_report(p, stages, phases, wall, now_command("rerun", work.string() + " --phase " + std::to_string(args.phase)));
+  if (!info.truth.empty()) run_report_script(info.out);
+  const PhaseOutcome& o = phases[static_cast<std::size_t>(args.phase)];
+  char b[256];
+  std::snprintf(b, sizeof b, "rerun: phase %d %s in %.1f s -> %s", args.phase,
+                o.restore.redone ? "restored and exported" : "up to date (nothing redone; --force redoes it)", wall,
+                p.series_of(args.phase).c_str());
+  log_info(b);
+  return 0;
+}
+
+}  // namespace ct4d::pipeline
