@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Report of a demo run (scripts/demo.sh): sorting against the phantom's true phases,
+"""Report of a run (`ct4d run`, which calls `report.py --run OUT`; or the older demo layout): sorting against the phantom's true phases,
 each phase FDK and the prior against the phantom's truth volumes (time beside error),
 and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs only numpy (installed by
 scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
@@ -10,7 +10,11 @@ import struct
 import sys
 import zlib
 
-import numpy as np
+try:
+    import numpy as np
+except ImportError as e:  # `ct4d run` reads 77 as "no quality against the truth here"
+    print(f"report: {e}", file=sys.stderr)
+    sys.exit(77)
 
 _MET_TYPES = {"MET_FLOAT": "<f4", "MET_DOUBLE": "<f8", "MET_SHORT": "<i2", "MET_USHORT": "<u2",
               "MET_UCHAR": "u1", "MET_CHAR": "i1", "MET_INT": "<i4", "MET_UINT": "<u4"}
@@ -62,14 +66,92 @@ def to_png(arr, lo, hi, path):
 
 
 def main(out):
-    truth_dir = os.path.join(out, "acquisition", "truth")
-    tj = json.load(open(os.path.join(truth_dir, "truth.json")))
-    mu_w = tj.get("mu_water_per_mm", 0.0195)
-    sort = json.load(open(os.path.join(out, "sorted", "sort.json")))
+    """The demo's layout: OUT/acquisition/truth, OUT/sorted, OUT/recon, OUT/timings.txt."""
     timings = {}
     for line in open(os.path.join(out, "timings.txt")):
         k, v = line.split()
         timings[k] = int(v) / 1000.0
+    check(report(out, os.path.join(out, "acquisition", "truth"), os.path.join(out, "sorted"), os.path.join(out, "recon"),
+                 timings, "sorted/sort.png"))
+
+
+def main_run(out):
+    """`ct4d run`'s layout: OUT/report.json names the work folder and the truth; the quality
+    against the truth goes into report.json (key "quality"), beside REPORT.md and report.html."""
+    rp = os.path.join(out, "report.json")
+    rj = json.load(open(rp))
+    if not rj.get("truth"):
+        raise SystemExit(f"report: {rp} names no truth: nothing to compare")
+    work = rj["work"]
+    truth_phases = len(json.load(open(os.path.join(rj["truth"], "truth.json"))).get("phases", []))
+    if truth_phases != rj["sorting"]["bins"]:
+        print(f"report: the truth has {truth_phases} phases, the sorting {rj['sorting']['bins']} bins: no comparison")
+        return
+    timings = {k: v["seconds"] for k, v in rj["stages"].items()}
+    for ph in rj["phases"]:
+        timings[f"fdk_phase_{ph['bin']}"] = ph["fdk"]["seconds"]
+        timings[f"restore_phase_{ph['bin']}"] = ph["restore"]["seconds"]
+    timings["export"] = sum(ph["export"]["seconds"] + ph["deliver"]["seconds"] for ph in rj["phases"])
+    timings["total"] = sum(timings.values())
+    sort_png = os.path.relpath(os.path.join(work, "sorted", "sort.png"), out)
+    q = report(out, rj["truth"], os.path.join(work, "sorted"), os.path.join(work, "recon"), timings, sort_png)
+    q["data_residuals"] = rj["quality"].get("phases") if rj.get("quality", {}).get("kind") == "data residuals" else \
+        rj["quality"].get("data_residuals")
+    rj["quality"] = q
+    tmp = os.path.join(out, f".report.json.tmp-{os.getpid()}-0")
+    with open(tmp, "w") as f:
+        json.dump(rj, f, indent=1)
+        f.write("\n")
+    os.replace(tmp, rp)
+    write_html(out, rj)
+    check(q)
+
+
+def write_html(out, rj):
+    """report.html, self-contained: the tables of report.json and the pictures inline."""
+    import base64
+    import html
+
+    def img(path):
+        if not os.path.exists(path):
+            return ""
+        return f'<img src="data:image/png;base64,{base64.b64encode(open(path, "rb").read()).decode()}" style="max-width:100%">'
+
+    q = rj["quality"]
+    h = ["<!doctype html><html><head><meta charset='utf-8'><title>ct4d report</title>",
+         "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
+         "padding:2px 6px;text-align:right}</style></head><body>",
+         f"<h1>ct4d report</h1><p>{html.escape(rj['command'])}; device {html.escape(rj['device'])}; "
+         f"{rj['sorting']['views']} views, {rj['sorting']['bins']} phases; this invocation {rj['wall_seconds']:.1f} s.</p>",
+         "<h2>Time per stage (s, as computed; 'reused' where this invocation took the earlier result)</h2><table>"
+         "<tr><th>stage</th><th>s</th><th></th></tr>"]
+    for k, v in rj["stages"].items():
+        h.append(f"<tr><td>{k}</td><td>{v['seconds']:.2f}</td><td>{'run' if v['redone'] else 'reused'}</td></tr>")
+    h.append("</table><h2>Per phase against its truth (inside the body)</h2><p>Prior against the time-averaged truth: "
+             f"NCC {q['prior']['ncc']:.3f}, RMSE {q['prior']['rmse_hu']:.0f} HU.</p><table><tr><th>phase</th><th>FDK NCC</th>"
+             "<th>FDK HU</th><th>prior NCC</th><th>prior HU</th><th>restored NCC</th><th>restored HU</th>"
+             "<th>tumour COM mm</th><th>field err mm</th><th>iterations</th><th>stop</th><th>FDK s</th><th>restore s</th></tr>")
+    for p, ph in zip(q["phases"], rj["phases"]):
+        s = ph["restore_summary"]
+        h.append(f"<tr><td>{p['bin']}</td><td>{p['fdk']['ncc']:.3f}</td><td>{p['fdk']['rmse_hu']:.0f}</td>"
+                 f"<td>{p['prior']['ncc']:.3f}</td><td>{p['prior']['rmse_hu']:.0f}</td><td><b>{p['restored']['ncc']:.3f}</b></td>"
+                 f"<td><b>{p['restored']['rmse_hu']:.0f}</b></td><td>{p['restored']['tumour_com_mm']:.1f}</td>"
+                 f"<td>{p['field_error_mm']['mean']:.1f} / {p['field_error_mm']['p95']:.1f}</td><td>{s.get('iterations')}</td>"
+                 f"<td>{html.escape(str(s.get('termination')))}</td><td>{ph['fdk']['seconds']:.2f}</td>"
+                 f"<td>{ph['restore']['seconds']:.1f}</td></tr>")
+    h.append("</table><h2>Breathing trace and bins</h2>" + img(os.path.join(rj["work"], "sorted", "sort.png")))
+    h.append("<h2>Coronal slices through the tumour</h2><p>Truth, FDK and restored at end inhale (phase 0), the same at "
+             "end exhale, and the full-scan prior.</p>" + img(os.path.join(out, "report_coronal.png")))
+    h.append("</body></html>")
+    tmp = os.path.join(out, f".report.html.tmp-{os.getpid()}-0")
+    open(tmp, "w").write("\n".join(h) + "\n")
+    os.replace(tmp, os.path.join(out, "report.html"))
+
+
+def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
+    tj = json.load(open(os.path.join(truth_dir, "truth.json")))
+    mu_w = tj.get("mu_water_per_mm", 0.0195)
+    sort = json.load(open(os.path.join(sorted_dir, "sort.json")))
 
     # Sorting against the true phase of every view.
     true_phase = {}
@@ -77,7 +159,7 @@ def main(out):
         for r in csv.DictReader(f):
             true_phase[int(r["index"])] = float(r["phase"])
     err = []
-    with open(os.path.join(out, "sorted", "phases.csv")) as f:
+    with open(os.path.join(sorted_dir, "phases.csv")) as f:
         for r in csv.DictReader(f):
             if int(r["bin"]) >= 0:
                 err.append(circ(float(r["phase"]), true_phase[int(r["index"])]))
@@ -104,22 +186,22 @@ def main(out):
         return np.array([(w * X).sum(), (w * Y).sum(), (w * Z).sum()]) / max(w.sum(), 1e-30)
 
     def restore_summary(k):
-        p = os.path.join(out, "recon", f"restored_{k:02d}.json")
+        p = os.path.join(recon_dir, f"restored_{k:02d}.json")
         return json.load(open(p)) if os.path.exists(p) else None
 
     have_restore = restore_summary(0) is not None
     ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
-    prior, _, _ = load(os.path.join(out, "recon", "prior.mha"))
+    prior, _, _ = load(os.path.join(recon_dir, "prior.mha"))
     mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
     p_ncc, p_rmse = metrics(prior, mean_truth)
     dvf = {}
     if have_restore:
         for k in range(bins):
-            dvf[k] = (load(os.path.join(out, "recon", f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
+            dvf[k] = (load(os.path.join(recon_dir, f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
-        v, _, _ = load(os.path.join(out, "recon", f"phase_{k:02d}.mha"))
+        v, _, _ = load(os.path.join(recon_dir, f"phase_{k:02d}.mha"))
         c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
         ct = centroid(t, c)
         rep = sort["bin_reports"][k]
@@ -130,7 +212,7 @@ def main(out):
                "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
         r = None
         if have_restore:
-            r, _, _ = load(os.path.join(out, "recon", f"restored_{k:02d}.mha"))
+            r, _, _ = load(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
             js = restore_summary(k)
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
@@ -179,7 +261,7 @@ def main(out):
               f"{sort['irregular_cycles']} irregular cycles, {sort['excluded_views']} views excluded. "
               f"Phase error against the truth: median {100 * np.median(err):.2f}% of a cycle, "
               f"95th percentile {100 * np.percentile(err, 95):.2f}%.\n")
-    md.append("![sorting](sorted/sort.png)\n")
+    md.append(f"![sorting]({sort_png})\n")
     md.append("## Volumes against the truth of each phase (inside the body)\n")
     md.append(f"Full-scan prior against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
               f"(FDK {timings.get('fdk_prior', float('nan')):.2f} s). Per phase, against that phase's truth: NCC, RMSE (HU) and "
@@ -217,7 +299,17 @@ def main(out):
                  f"RMSE {min(r['rest'][1] for r in rows):.0f}..{max(r['rest'][1] for r in rows):.0f} HU, tumour COM "
                  f"{max(r['rest_com'] for r in rows):.2f} mm at most")
     print(line)
-    if "--check" in sys.argv and have_restore:
+    q = {"kind": "against the phantom's truth (inside the body)", "truth": truth_dir,
+         "phase_error": {"median_cycle": float(np.median(err)), "p95_cycle": float(np.percentile(err, 95))},
+         "prior": {"ncc": p_ncc, "rmse_hu": p_rmse}, "phases": []}
+    for r in rows:
+        e = {"bin": r["k"], "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"]},
+             "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"]}}
+        if have_restore:
+            e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"]}
+            e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
+        q["phases"].append(e)
+    if have_restore:
         # Every restored phase beats both the prior and its FDK on NCC and RMSE, and the
         # prior on the tumour's centre of mass; against the FDK's centroid (noisy but
         # unbiased) it may trail by at most a quarter voxel.
@@ -225,8 +317,15 @@ def main(out):
         bad = [r["k"] for r in rows if not (r["rest"][0] > max(r["fdk"][0], r["prior"][0]) and
                                            r["rest"][1] < min(r["fdk"][1], r["prior"][1]) and
                                            r["rest_com"] < r["prior_com"] and r["rest_com"] <= r["fdk_com"] + quarter)]
-        if bad:
-            raise SystemExit(f"report: restored phases {bad} do not beat both the prior and their FDK")
+        q["restored_beats_prior_and_fdk"] = {"passed": not bad, "failed_phases": bad}
+    return q
+
+
+def check(q):
+    """--check: every restored phase better than both its prior and its FDK."""
+    c = q.get("restored_beats_prior_and_fdk")
+    if "--check" in sys.argv and c and not c["passed"]:
+        raise SystemExit(f"report: restored phases {c['failed_phases']} do not beat both the prior and their FDK")
 
 
 def fdk_grid(path):
@@ -240,5 +339,7 @@ def fdk_grid(path):
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--fdk-grid":
         print(fdk_grid(sys.argv[2]))
+    elif len(sys.argv) >= 3 and sys.argv[1] == "--run":
+        main_run(sys.argv[2])
     else:
         main(sys.argv[1])
