@@ -6,9 +6,14 @@ if(Python3_Interpreter_FOUND)
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/chain_test.py $<TARGET_FILE:ct4d>)
   set_tests_properties(E2E.TinyPhantomThroughEveryStage PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS e2e)
 endif()
-# The restore of every phase of the tiny phantom, each better than its prior and its FDK.
+# `ct4d run`: killed during the restore and resumed, repeated, a setting changed (4 bins,
+# few restore iterations); and the whole 10-phase run of the tiny phantom, every restored
+# phase better than its prior and its FDK, then `ct4d rerun` of one phase.
 if(Python3_Interpreter_FOUND)
-  add_test(NAME E2E.TinyPhantomRestoreEveryPhase
-           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/restore_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR})
-  set_tests_properties(E2E.TinyPhantomRestoreEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow")
+  add_test(NAME E2E.RunResumesAfterKill
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} resume)
+  set_tests_properties(E2E.RunResumesAfterKill PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "e2e;run")
+  add_test(NAME E2E.TinyPhantomRunEveryPhase
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} full)
+  set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")
 endif()

@@ -1,0 +1,184 @@
+"""`ct4d run` and `ct4d rerun` end to end on the tiny phantom.
+
+run_test.py CT4D SRC resume: a run with few restore iterations and 4 bins, killed (-9)
+  during the restore of bin 2, run again: it resumes (the finished phases are not redone),
+  the output holds each phase's series exactly once and whole, no temporary names are
+  left; a repeated run redoes nothing; a changed restore setting redoes the restores and
+  exports only; rerun refuses a setting it cannot honour.
+run_test.py CT4D SRC full: the whole run of the 10 phases with the default settings, every
+  phase's DICOM series and report.json, every restored phase better than both the prior
+  and its FDK against the truth (scripts/report.py --check); then `rerun --phase K` with a
+  changed setting changes phase K's outputs only and takes a fraction of the full run.
+Skips (77) without numpy."""
+import hashlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+
+try:
+    import numpy as np  # noqa: F401  (report.py needs it)
+except Exception as e:  # noqa: BLE001
+    print("skip:", e)
+    sys.exit(77)
+
+CT4D, SRC, MODE = sys.argv[1], sys.argv[2], sys.argv[3]
+failures = []
+
+
+def check(cond, what):
+    print(("ok   " if cond else "FAIL ") + what)
+    if not cond:
+        failures.append(what)
+
+
+def ct4d(*args, expect=0):
+    t = time.time()
+    r = subprocess.run([CT4D, *args], capture_output=True, text=True)
+    if r.returncode != expect:
+        print(r.stdout[-3000:], r.stderr[-3000:])
+        raise SystemExit(f"ct4d {' '.join(args)} exited {r.returncode}, expected {expect}")
+    return r.stdout + r.stderr, time.time() - t
+
+
+def stages_run(log):
+    """The stages a run ran (not reused), from its log lines 'run: STAGE: ..., running'."""
+    return {line.split("run: ")[1].split(":")[0] for line in log.splitlines() if "run: " in line and line.endswith(", running")}
+
+
+def tree(root):
+    """Relative path -> SHA-256 of every file under root."""
+    out = {}
+    for d, _, files in os.walk(root):
+        for f in files:
+            p = os.path.join(d, f)
+            out[os.path.relpath(p, root)] = hashlib.sha256(open(p, "rb").read()).hexdigest()
+    return out
+
+
+def hidden(root):
+    return [os.path.join(d, n) for d, dirs, files in os.walk(root) for n in dirs + files
+            if n.startswith(".") and n != ".lock" and not n.startswith(".lock-") and n != ".ct4d-output"]
+
+
+def check_series(out, bins, nz):
+    """Each bin's series once, whole: dicom/phase_NN with nz DICOM files, nothing else."""
+    dicom = os.path.join(out, "dicom")
+    names = sorted(os.listdir(dicom))
+    check(names == [f"phase_{k:02d}" for k in range(bins)], f"dicom/ holds one series per bin, once: {names}")
+    for k in range(bins):
+        d = os.path.join(dicom, f"phase_{k:02d}")
+        files = sorted(os.listdir(d)) if os.path.isdir(d) else []
+        whole = len(files) == nz and all(open(os.path.join(d, f), "rb").read()[128:132] == b"DICM" for f in files)
+        check(whole, f"phase {k}: {len(files)} DICOM images of {nz}")
+    check(not hidden(out), f"no temporary names left: {hidden(out)[:5]}")
+
+
+with tempfile.TemporaryDirectory() as tmp:
+    acq, out = os.path.join(tmp, "acq"), os.path.join(tmp, "out")
+    ct4d("phantom", "--preset", "tiny", "--out", acq)
+    nz = 48  # the tiny truth's grid, which run reconstructs on
+
+    if MODE == "resume":
+        quick = ["--set", "restore.max_iterations=3", "--set", "sorting.bins=4"]
+        p = subprocess.Popen([CT4D, *quick, "run", acq, "--out", out], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             text=True)
+        first = []
+        for line in p.stdout:
+            first.append(line)
+            if "run: restore_02:" in line and "running" in line:
+                time.sleep(0.5)  # into the restore's work
+                p.send_signal(signal.SIGKILL)
+                break
+        p.wait()
+        check(p.returncode == -signal.SIGKILL, "the first run was killed during the restore of bin 2")
+        done = stages_run("".join(first))
+        check({"restore_00", "deliver_00", "restore_01", "deliver_01"} <= done, "bins 0 and 1 finished before the kill")
+
+        # What a writer killed mid-write leaves (core/file_io.hpp temp_sibling names): the
+        # kill above may land between writes, so one is put there as a crash would.
+        open(os.path.join(out, "work", "recon", ".restored_02.mha.part-999999-0.mha"), "wb").write(b"half")
+        log, _ = ct4d(*quick, "run", acq, "--out", out)
+        ran = stages_run(log)
+        check(not ran & {"ingest", "sort", "fdk_prior", "fdk_00", "restore_00", "export_00", "deliver_00", "fdk_01",
+                         "restore_01", "export_01", "deliver_01"}, f"the resumed run did not redo finished stages: {sorted(ran)}")
+        check({"restore_02", "deliver_02", "restore_03", "deliver_03"} <= ran, "the resumed run finished bins 2 and 3")
+        check_series(out, 4, nz)
+        rj = json.load(open(os.path.join(out, "report.json")))
+        check(len(rj["phases"]) == 4 and all(ph["images"] == nz for ph in rj["phases"]), "report.json lists every phase's series")
+        check(rj["phases"][0]["restore"]["redone"] is False and rj["phases"][3]["restore"]["redone"] is True,
+              "report.json says what this run redid")
+        check(all(ph["restore_summary"]["iterations"] > 0 for ph in rj["phases"]), "report.json holds each restore's summary")
+        check(rj["quality"]["kind"] == "data residuals" and len(rj["quality"]["phases"]) == 4,
+              "quality: the data residuals (4 bins: the 10-phase truth is not compared)")
+        for k in range(4):
+            q = rj["quality"]["phases"][k]
+            check(q["final"] < q["initial"], f"phase {k}: data residual lowered {q['initial']:.4g} -> {q['final']:.4g}")
+
+        before = tree(out)
+        log, secs = ct4d(*quick, "run", acq, "--out", out)
+        check(not stages_run(log), f"a repeated run redoes nothing ({secs:.1f} s): {sorted(stages_run(log))}")
+        after = tree(out)
+        check({k: v for k, v in before.items() if k != "report.json"} == {k: v for k, v in after.items() if k != "report.json"},
+              "a repeated run leaves every output as it was")
+
+        log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "sorting.bins=4", "run", acq, "--out", out)
+        ran = stages_run(log)
+        want = {f"{s}_{k:02d}" for s in ("restore", "export", "deliver") for k in range(4)}
+        check(ran == want, f"a changed restore setting redoes the restores and exports only: {sorted(ran ^ want)}")
+        check_series(out, 4, nz)
+
+        work = os.path.join(out, "work")
+        _, _ = ct4d("rerun", work, "--phase", "1", "--set", "fdk.cutoff=0.5", expect=2)
+        check(True, "rerun refuses a setting of a stage it reuses (exit 2)")
+        _, _ = ct4d("rerun", work, "--phase", "7", expect=2)
+        check(True, "rerun refuses a bin the sorting does not have (exit 2)")
+
+    elif MODE == "full":
+        log, full_s = ct4d("run", acq, "--out", out)
+        check(log.count("iteration") >= 10, "progress lines of the restore")
+        check_series(out, 10, nz)
+        rj = json.load(open(os.path.join(out, "report.json")))
+        for k in ("ingest", "sort", "fdk_prior"):
+            check(rj["stages"][k]["seconds"] > 0, f"report.json: {k} time {rj['stages'][k]['seconds']:.2f} s")
+        check(all(ph["restore"]["seconds"] > 0 and ph["fdk"]["seconds"] > 0 for ph in rj["phases"]),
+              "report.json: each phase's FDK and restore time")
+        q = rj["quality"]
+        check(q["kind"].startswith("against the phantom's truth") and len(q["phases"]) == 10, "report.json: quality against the truth")
+        check(q["restored_beats_prior_and_fdk"]["passed"], f"every restored phase beats its prior and its FDK: "
+              f"failed {q['restored_beats_prior_and_fdk']['failed_phases']}")
+        for e in q["phases"]:
+            print(f"     phase {e['bin']}: NCC FDK {e['fdk']['ncc']:.3f} prior {e['prior']['ncc']:.3f} restored "
+                  f"{e['restored']['ncc']:.3f}; RMSE HU {e['fdk']['rmse_hu']:.0f} {e['prior']['rmse_hu']:.0f} "
+                  f"{e['restored']['rmse_hu']:.0f}")
+        r = subprocess.run([sys.executable, os.path.join(SRC, "scripts", "report.py"), "--run", out, "--check"],
+                           capture_output=True, text=True)
+        print(r.stdout.strip(), r.stderr.strip())
+        check(r.returncode == 0, "report.py --check passes")
+        html = open(os.path.join(out, "report.html")).read()
+        check(html.count("data:image/png;base64,") >= 2, "report.html is self-contained with its pictures")
+
+        K = 4
+        before = tree(out)
+        log, rerun_s = ct4d("rerun", os.path.join(out, "work"), "--phase", str(K), "--set", "restore.lambda=0.02")
+        after = tree(out)
+        changed = {p for p in set(before) | set(after) if before.get(p) != after.get(p)}
+        mine = (f"dicom/phase_{K:02d}/", f"work/recon/restored_{K:02d}.", f"work/recon/dvf_{K:02d}.",
+                f"work/export/phase_{K:02d}/", f"work/records/restore_{K:02d}.", f"work/records/export_{K:02d}.",
+                f"work/records/deliver_{K:02d}.", "report.", "REPORT.md", "report_coronal.png")
+        others = sorted(p for p in changed if not p.startswith(mine))
+        check(not others, f"rerun --phase {K} changed phase {K}'s outputs only: others changed {others[:5]}")
+        check(any(p.startswith(f"dicom/phase_{K:02d}/") for p in changed), f"rerun --phase {K} replaced its series")
+        check(rerun_s < 0.35 * full_s, f"rerun took {rerun_s:.1f} s, the full run {full_s:.1f} s")
+        check_series(out, 10, nz)
+        rj = json.load(open(os.path.join(out, "report.json")))
+        check(rj["phases"][K]["restore"]["redone"] and rj["phases"][K]["restore_summary"]["settings"]["lambda"] == 0.02,
+              "report.json holds the rerun phase's new summary")
+    else:
+        raise SystemExit(f"unknown mode {MODE}")
+
+print(f"{len(failures)} failed" if failures else "all checks passed")
+sys.exit(1 if failures else 0)
