@@ -58,19 +58,47 @@ namespace {
 
 // --- content hashes ---------------------------------------------------------------------
 
-/// SHA-256 of a file, remembered for the process by (path, size, modification time): the
-/// projections are an input of every stage and are read once.
-std::string hash_file(const fs::path& p) {
+/// SHA-256 of files by path, with the size and modification time they had when hashed:
+/// kept in WORK/hashes.json between runs, so that an unchanged file (the acquisition's
+/// projections, the phantom's truth) is read once, not at every run.
+std::map<std::string, std::pair<std::string, std::string>>& hash_cache() {
   static std::map<std::string, std::pair<std::string, std::string>> cache;
+  return cache;
+}
+
+void load_hash_cache(const fs::path& file) {
+  std::error_code ec;
+  if (!fs::exists(file, ec)) return;
+  try {
+    std::ifstream f(file);
+    const auto j = nlohmann::json::parse(f);
+    for (const auto& [k, v] : j.items()) hash_cache()[k] = {v.at(0).get<std::string>(), v.at(1).get<std::string>()};
+  } catch (const std::exception&) {
+    log_warn("run: " + file.string() + " cannot be parsed: every file is hashed again");
+    hash_cache().clear();
+  }
+}
+
+void save_hash_cache(const fs::path& file) {
+  nlohmann::json j = nlohmann::json::object();
+  std::error_code ec;
+  for (const auto& [k, v] : hash_cache())
+    if (fs::exists(k, ec)) j[k] = {v.first, v.second};
+  write_file_atomic(file.string(), j.dump() + "\n");
+}
+
+std::string hash_file(const fs::path& p) {
   std::error_code ec;
   const auto size = fs::file_size(p, ec);
   if (ec) throw InputError(p.string(), "file", p.string(), "cannot be read: " + ec.message());
   const auto mtime = fs::last_write_time(p, ec).time_since_epoch().count();
   const std::string stamp = std::to_string(size) + ":" + std::to_string(mtime);
-  auto it = cache.find(p.string());
+  const std::string key = fs::absolute(p).lexically_normal().string();
+  auto& cache = hash_cache();
+  auto it = cache.find(key);
   if (it != cache.end() && it->second.first == stamp) return it->second.second;
   const std::string h = ingest::sha256_file(p.string());
-  cache[p.string()] = {stamp, h};
+  cache[key] = {stamp, h};
   return h;
 }
 
@@ -193,6 +221,7 @@ class Work {
     r["finished"] = when;
     fs::create_directories(root_ / "records");
     write_file_atomic(record_path(s.name).string(), r.dump(1) + "\n");
+    save_hash_cache(root_ / "hashes.json");
   }
 
   /// Runs `body` unless the stage is up to date; records it when it finishes.
@@ -610,6 +639,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   Lock lock(work / ".lock", true, "run or rerun");
   remove_leftovers(work);
   remove_leftovers(out);
+  load_hash_cache(work / "hashes.json");
 
   // The truth of a ct4d phantom: reconstruct on its grid (unless the fdk grid was set),
   // so that the report compares voxel for voxel.
@@ -754,6 +784,7 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   remove_leftovers(work / "recon", "_" + two(args.phase) + ".");
   remove_leftovers(work / "export", "phase_" + two(args.phase));
   remove_leftovers(fs::path(info.out) / "dicom", "phase_" + two(args.phase));
+  load_hash_cache(work / "hashes.json");
 
   // The phase's FDK is reused as the run left it (rerun changes the restore only); the
   // others' outcomes are their records.
