@@ -206,6 +206,25 @@ int run_cli(int argc, char** argv) {
     runners[c] = [rerun_args](const Context& ctx) { return run_rerun(ctx, *rerun_args); };
   }
 
+  // --- watch --------------------------------------------------------------------
+  auto watch_args = std::make_shared<WatchArgs>();
+  {
+    auto* c = app.add_subcommand("watch", "the watch-folder service: each complete acquisition of INBOX claimed, run "
+                                          "(ct4d run) into OUT/ACQ, journaled, moved to INBOX/.ct4d/done or quarantine");
+    c->add_option("inbox", watch_args->inbox, "inbox folder: one acquisition folder each")->required();
+    c->add_option("--out", watch_args->out, "output folder: OUT/ACQ per acquisition, OUT/journal.jsonl, OUT/logs")->required();
+    c->add_option("--name", watch_args->name, "this service's name (its claim folder; a restart resumes its claims)")
+        ->capture_default_str();
+    c->add_option("--marker", watch_args->marker, "file that marks an acquisition complete (empty: none)")->capture_default_str();
+    c->add_option("--expect-views", watch_args->expect_views,
+                  "also complete with this many projection files (HND/HNC/XIM) and no change for --quiet-s");
+    c->add_option("--quiet-s", watch_args->quiet_s, "seconds without a change (with --expect-views)")->capture_default_str();
+    c->add_option("--poll-s", watch_args->poll_s, "seconds between looks at the inbox")->capture_default_str();
+    c->add_flag("--once", watch_args->once, "process what is complete, then exit (for a timer)");
+    c->add_flag("--phantom", watch_args->phantom, "passed to ct4d run: no planning CT, the phantom's identity");
+    runners[c] = [watch_args](const Context& ctx) { return run_watch(ctx, *watch_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

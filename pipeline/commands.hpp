@@ -144,4 +144,23 @@ struct RerunArgs {
 };
 int run_rerun(const Context& ctx, const RerunArgs& args);
 
+/// `ct4d watch INBOX --out DIR`: the watch-folder service (cmd_watch.cpp). A complete
+/// acquisition folder (its marker file, or the expected projection count and quiet for
+/// quiet_s) is claimed by an atomic rename, run by `ct4d run` in a child process,
+/// journaled (DIR/journal.jsonl), and moved to INBOX/.ct4d/done or, failed, to
+/// INBOX/.ct4d/quarantine with ACQ.reason.txt beside it. SIGTERM stops within seconds;
+/// a restart resumes what this service (--name) had claimed.
+struct WatchArgs {
+  std::string inbox;
+  std::string out;                ///< DIR/ACQ per acquisition, DIR/logs, DIR/journal.jsonl
+  std::string name = "ct4d";      ///< the service's name: its claim folder
+  std::string marker = "READY";   ///< file that marks an acquisition complete ("" : none)
+  long expect_views = 0;          ///< > 0: also complete with this many projection files, quiet
+  double quiet_s = 30;            ///< seconds without a change, with expect_views
+  double poll_s = 2;              ///< seconds between looks at the inbox
+  bool once = false;              ///< process what is complete, then exit (the scheduled run)
+  bool phantom = false;           ///< passed to ct4d run
+};
+int run_watch(const Context& ctx, const WatchArgs& args);
+
 }  // namespace ct4d::pipeline
