@@ -192,6 +192,9 @@ int run_cli(int argc, char** argv) {
     c->add_option("--devices", run_args->devices, "compute device of the phases: cpu, cuda or cuda:0 (default: --device)");
     c->add_flag("--phantom", run_args->phantom,
                 "no planning CT: export with the phantom's identity (CT4D-PHANTOM), one new study for the run");
+    c->add_flag("--prepare-only", run_args->prepare_only,
+                "ingest, sort and the prior only; the phases then as separate tasks (`ct4d rerun WORK --phase K`, e.g. "
+                "a Slurm job array: docs/cluster.md)");
     runners[c] = [run_args](const Context& ctx) { return run_run(ctx, *run_args); };
   }
   // --- rerun ----------------------------------------------------------------------

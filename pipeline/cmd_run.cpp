@@ -509,8 +509,9 @@ struct Pipeline {
 ojson outcome_json(const StageOutcome& o) { return {{"seconds", o.seconds}, {"redone", o.redone}}; }
 
 /// report.json from the records and this invocation's outcomes; the quality against the
-/// truth is added by scripts/report.py where it can run.
-void write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages, const std::vector<PhaseOutcome>& phases,
+/// truth is added by scripts/report.py where it can run. Returns whether every phase is
+/// complete.
+bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages, const std::vector<PhaseOutcome>& phases,
                   double wall_s, const std::string& command) {
   ojson r;
   r["command"] = command;
@@ -529,6 +530,7 @@ void write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   ojson ph = ojson::array();
   ojson residuals = ojson::array();
   double total_fdk = 0, total_restore = 0, total_export = 0;
+  bool all_complete = true;
   for (std::size_t k = 0; k < phases.size(); ++k) {
     const int b = static_cast<int>(k);
     const PhaseOutcome& o = phases[k];
@@ -541,6 +543,14 @@ void write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
     total_fdk += o.fdk.seconds;
     total_restore += o.restore.seconds;
     total_export += o.exp.seconds + o.deliver.seconds;
+    std::error_code ec;
+    const bool complete = fs::is_directory(p.series_of(b), ec) && fs::exists(p.summary_of(b), ec);
+    e["complete"] = complete;
+    all_complete = all_complete && complete;
+    if (!complete) {  // another task's phase, not finished yet (phases run as separate tasks)
+      ph.push_back(e);
+      continue;
+    }
     e["series"] = fs::relative(p.series_of(b), p.work.out()).generic_string();
     e["images"] = tree_files(p.series_of(b)).size();
     const ojson js = read_ojson(p.summary_of(b));
@@ -562,7 +572,9 @@ void write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   r["quality"] = {{"kind", "data residuals"},
                   {"note", "the restore's data term ||W(P f - y)||^2 per phase, before and after, and its noise floor"},
                   {"phases", residuals}};
+  r["complete"] = all_complete;
   write_file_atomic((p.work.out() / "report.json").string(), r.dump(1) + "\n");
+  return all_complete;
 }
 
 /// scripts/report.py --run OUT: the quality against the truth into report.json, REPORT.md,
@@ -701,6 +713,12 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   stages.emplace_back("sort", p.sort_stage());
   stages.emplace_back("fdk_prior", p.prior_stage());
   const int bins = p.bins();
+  if (args.prepare_only) {
+    log_info("run: ingest, sorting and prior ready in " + work.string() + "; the " + std::to_string(bins) +
+             " phases: `ct4d rerun " + work.string() + " --phase K` for K in 0.." + std::to_string(bins - 1) +
+             " (one task each), then `ct4d run` again for the report");
+    return 0;
+  }
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
   for (int k = 0; k < bins; ++k) {
     log_info("run: phase " + std::to_string(k) + " of " + std::to_string(bins));
@@ -804,13 +822,14 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
       o.deliver = recorded("deliver_" + two(k));
       continue;
     }
+    o.fdk = p.fdk_stage(k);  // reused unless this phase never ran (a cluster task)
     o.restore = p.restore_stage(k, args.force);
     o.exp = p.export_stage(k);
     o.deliver = p.deliver_stage(k);
   }
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  write_report(p, stages, phases, wall, now_command("rerun", work.string() + " --phase " + std::to_string(args.phase)));
-  if (!info.truth.empty()) run_report_script(info.out);
+  const bool all = write_report(p, stages, phases, wall, now_command("rerun", work.string() + " --phase " + std::to_string(args.phase)));
+  if (!info.truth.empty() && all) run_report_script(info.out);
   const PhaseOutcome& o = phases[static_cast<std::size_t>(args.phase)];
   char b[256];
   std::snprintf(b, sizeof b, "rerun: phase %d %s in %.1f s -> %s", args.phase,

@@ -129,13 +129,16 @@ struct RunArgs {
   std::string truth;        ///< phantom truth folder; empty: ACQ/truth when it holds truth.json
   std::string devices;      ///< "cpu", "cuda" or "cuda:0" (a list of one: one worker)
   bool phantom = false;     ///< no planning CT: export with the phantom's identity
+  bool prepare_only = false;  ///< ingest, sort and the prior only: the phases as separate tasks (rerun)
 };
 int run_run(const Context& ctx, const RunArgs& args);
 
 /// `ct4d rerun WORK --phase K [--set key=value ...]`: the restore, export and delivery
 /// of one phase again, with the run's settings (WORK/run.json) changed by `sets`
 /// (restore.*, and the log, thread and device settings); ingest, sorting and the prior
-/// are reused, the other phases untouched. Refreshes OUT/report.json.
+/// are reused, the other phases untouched. Refreshes OUT/report.json. Also the task of one
+/// phase on a cluster after `ct4d run --prepare-only` (docs/cluster.md): it then runs the
+/// phase's FDK too, and reruns of different phases may run at once on one work folder.
 struct RerunArgs {
   std::string work;               ///< work folder of an earlier `ct4d run`
   int phase = -1;                 ///< the bin to redo

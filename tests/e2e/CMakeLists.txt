@@ -13,6 +13,9 @@ if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.RunResumesAfterKill
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} resume)
   set_tests_properties(E2E.RunResumesAfterKill PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "e2e;run")
+  add_test(NAME E2E.RunPhasesAsClusterTasks
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} cluster)
+  set_tests_properties(E2E.RunPhasesAsClusterTasks PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "e2e;run")
   add_test(NAME E2E.TinyPhantomRunEveryPhase
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} full)
   set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")

@@ -9,6 +9,8 @@ run_test.py CT4D SRC full: the whole run of the 10 phases with the default setti
   phase's DICOM series and report.json, every restored phase better than both the prior
   and its FDK against the truth (scripts/report.py --check); then `rerun --phase K` with a
   changed setting changes phase K's outputs only and takes a fraction of the full run.
+run_test.py CT4D SRC cluster: `run --prepare-only`, then the four phases as four `rerun`
+  tasks at once on the shared work folder (a job array's tasks), then `run` for the report.
 Skips (77) without numpy."""
 import hashlib
 import json
@@ -136,6 +138,27 @@ with tempfile.TemporaryDirectory() as tmp:
         check(True, "rerun refuses a setting of a stage it reuses (exit 2)")
         _, _ = ct4d("rerun", work, "--phase", "7", expect=2)
         check(True, "rerun refuses a bin the sorting does not have (exit 2)")
+
+    elif MODE == "cluster":
+        # What a Slurm job array or a Kubernetes Indexed Job runs (docs/cluster.md): the
+        # preparation, then one task per phase on the shared work folder, all at once.
+        quick = ["--set", "restore.max_iterations=2", "--set", "sorting.bins=4"]
+        log, _ = ct4d(*quick, "run", acq, "--out", out, "--prepare-only")
+        work = os.path.join(out, "work")
+        check(stages_run(log) == {"ingest", "sort", "fdk_prior"}, f"--prepare-only: ingest, sort, prior: {sorted(stages_run(log))}")
+        check(not os.listdir(os.path.join(out, "dicom")), "--prepare-only: no phase yet")
+        tasks = [subprocess.Popen([CT4D, "rerun", work, "--phase", str(k)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True) for k in range(4)]
+        logs = [t.communicate()[0] for t in tasks]
+        check(all(t.returncode == 0 for t in tasks), f"four phase tasks at once: exits {[t.returncode for t in tasks]}")
+        for k, l in enumerate(logs):
+            check(stages_run(l) == {f"{s}_{k:02d}" for s in ("fdk", "restore", "export", "deliver")},
+                  f"task {k}: its phase's stages only: {sorted(stages_run(l))}")
+        check_series(out, 4, nz)
+        log, _ = ct4d(*quick, "run", acq, "--out", out)
+        check(not stages_run(log), f"the closing run redoes nothing: {sorted(stages_run(log))}")
+        rj = json.load(open(os.path.join(out, "report.json")))
+        check(rj["complete"] and all(ph["complete"] for ph in rj["phases"]), "report.json: every phase complete")
 
     elif MODE == "full":
         log, full_s = ct4d("run", acq, "--out", out)
