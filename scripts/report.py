@@ -53,6 +53,40 @@ def write_png(gray, path):
         f.write(png)
 
 
+def plot(series, path, xlabel_max=None, points=False, w=560, h=260):
+    """A plot without a plotting library: each (x, y) series as a line (or points) in its
+    own grey on white, axes at the data's ranges (x from 0, y from 0). Returns the ranges."""
+    xs = np.concatenate([np.asarray(x, float) for x, _ in series])
+    ys = np.concatenate([np.asarray(y, float) for _, y in series])
+    xmax = float(np.nanmax(xs)) if xlabel_max is None else xlabel_max
+    ymax = float(np.nanmax(ys)) * 1.05
+    xmax, ymax = (xmax if xmax > 0 else 1.0), (ymax if ymax > 0 else 1.0)
+    img = np.full((h, w), 255, np.uint8)
+    m = 12
+    img[h - m, m:w - m] = 0
+    img[m:h - m, m] = 0
+
+    def px(x, y):
+        return (m + (np.asarray(x) / xmax) * (w - 3 * m)).astype(int), (h - m - (np.asarray(y) / ymax) * (h - 3 * m)).astype(int)
+
+    for i, (x, y) in enumerate(series):
+        grey = int(200 * i / max(1, len(series) - 1)) if len(series) > 1 else 0
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if points:
+            cx, cy = px(x, y)
+            for a, b in zip(cx, cy):
+                img[max(b - 2, 0):b + 3, max(a - 2, 0):a + 3] = grey
+            continue
+        for a in range(len(x) - 1):
+            t = np.linspace(0, 1, 50)
+            cx, cy = px(x[a] + t * (x[a + 1] - x[a]), y[a] + t * (y[a + 1] - y[a]))
+            ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+            img[cy[ok], cx[ok]] = grey
+            img[np.clip(cy[ok] + 1, 0, h - 1), cx[ok]] = grey
+    write_png(img, path)
+    return xmax, ymax
+
+
 def circ(a, b):
     d = np.abs(np.asarray(a) - np.asarray(b)) % 1.0
     return np.minimum(d, 1.0 - d)
@@ -142,6 +176,14 @@ def write_html(out, rj):
     h.append("</table><h2>Breathing trace and bins</h2>" + img(os.path.join(rj["work"], "sorted", "sort.png")))
     h.append("<h2>Coronal slices through the tumour</h2><p>Truth, FDK and restored at end inhale (phase 0), the same at "
              "end exhale, and the full-scan prior.</p>" + img(os.path.join(out, "report_coronal.png")))
+    h.append("<h2>Orthogonal slices through the tumour</h2><p>Rows axial, coronal, sagittal; left to right the FDK "
+             "and the restored image of end inhale (phase 0), then of end exhale.</p>" + img(os.path.join(out, "report_slices.png")))
+    h.append("<h2>Displacement</h2><p>Coronal: the restored end-inhale image and the magnitude of its displacement "
+             "relative to end exhale (white: the largest).</p>" + img(os.path.join(out, "report_dvf.png")))
+    h.append("<h2>Convergence</h2><p>Each phase's cost over its iterations (all levels in turn), relative to its first; "
+             "x from 0 to the most iterations, y from 0 to 1.05.</p>" + img(os.path.join(out, "report_convergence.png")))
+    h.append("<h2>Time against error</h2><p>Per phase: restore time (x, s, from 0) against the restored phase's RMSE "
+             "(y, HU, from 0).</p>" + img(os.path.join(out, "report_time_error.png")))
     h.append("</body></html>")
     tmp = os.path.join(out, f".report.html.tmp-{os.getpid()}-0")
     open(tmp, "w").write("\n".join(h) + "\n")
@@ -239,6 +281,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     gap = np.full((panels[0].shape[0], 4), hi)
     montage = np.concatenate(sum(([np.flipud(p), gap] for p in panels), [])[:-1], axis=1)
     to_png(montage, lo, hi, os.path.join(out, "report_coronal.png"))
+    if have_restore:
+        pictures(out, tj, sort, vols, prior, dvf, rows, ex, org, sp, truth0.shape, lo, hi, recon_dir)
 
     total = timings.get("total", float("nan"))
     md = []
@@ -287,6 +331,11 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                if have_restore else f"truth and FDK at end inhale (phase 0), the same at end exhale (phase {ex}), ") +
               "and the full-scan prior (motion blurred).\n")
     md.append("![coronal](report_coronal.png)\n")
+    if have_restore:
+        md.append("Axial, coronal and sagittal slices (FDK and restored, end inhale then end exhale), the field's "
+                  "magnitude relative to end exhale, each phase's convergence and restore time against RMSE:\n")
+        md.append("![slices](report_slices.png) ![field](report_dvf.png)\n")
+        md.append("![convergence](report_convergence.png) ![time against error](report_time_error.png)\n")
     md.append("DICOM: `dicom/` holds one CT series per " + ("restored " if have_restore else "") +
               "phase and the prior, one study and frame of reference (`dicom/export.json`).\n")
     open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
@@ -319,6 +368,44 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                                            r["rest_com"] < r["prior_com"] and r["rest_com"] <= r["fdk_com"] + quarter)]
         q["restored_beats_prior_and_fdk"] = {"passed": not bad, "failed_phases": bad}
     return q
+
+
+def pictures(out, tj, sort, vols, prior, dvf, rows, ex, org, sp, shape, lo, hi, recon_dir):
+    """report_slices.png: axial, coronal and sagittal slices through the tumour of the FDK
+    and the restored image of end inhale and end exhale, side by side; report_dvf.png: the
+    displacement's magnitude relative to end exhale beside the restored image (coronal);
+    report_convergence.png: each phase's cost over the iterations, relative to its first;
+    report_time_error.png: restore time (s) against the restored phase's RMSE (HU)."""
+    c = tj["phases"][0].get("tumour0_centre_mm", [0, 0, 0])
+    i, j, k = (min(max(int(round((c[a] - org[a]) / sp[a])), 0), shape[2 - a] - 1) for a in range(3))
+    views = {"axial": lambda v: v[k, :, :], "coronal": lambda v: np.flipud(v[:, j, :]), "sagittal": lambda v: np.flipud(v[:, :, i])}
+    rows_img = []
+    for name, cut in views.items():
+        panels = []
+        for b in (0, ex):
+            panels += [cut(vols[b][0]), cut(vols[b][2])]
+        row = np.concatenate(sum(([p_, np.full((p_.shape[0], 4), hi)] for p_ in panels), [])[:-1], axis=1)
+        rows_img.append(row)
+    width = max(r.shape[1] for r in rows_img)
+    rows_img = [np.pad(r, ((0, 4), (0, width - r.shape[1])), constant_values=hi) for r in rows_img]
+    to_png(np.concatenate(rows_img, axis=0), lo, hi, os.path.join(out, "report_slices.png"))
+    mag = np.linalg.norm(dvf[0][0] - dvf[ex][0], axis=-1)
+    d = np.flipud(mag[:, j, :])
+    r0 = np.flipud(vols[0][2][:, j, :])
+    top = float(max(d.max(), 1e-6))
+    both = np.concatenate([(np.clip((r0 - lo) / (hi - lo), 0, 1)), np.ones((d.shape[0], 4)), d / top], axis=1)
+    to_png(both, 0.0, 1.0, os.path.join(out, "report_dvf.png"))
+    curves = []
+    for b in range(len(rows)):
+        js = json.load(open(os.path.join(recon_dir, f"restored_{b:02d}.json")))
+        cost = [h_["cost"] for h_ in js["history"]]
+        if cost and cost[0] > 0:
+            curves.append((np.arange(len(cost)), np.array(cost) / cost[0]))
+    if curves:
+        plot(curves, os.path.join(out, "report_convergence.png"))
+    pts = [(np.array([r["rest_s"] for r in rows]), np.array([r["rest"][1] for r in rows]))]
+    plot(pts, os.path.join(out, "report_time_error.png"), points=True)
+    return top
 
 
 def check(q):

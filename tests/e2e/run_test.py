@@ -182,7 +182,7 @@ with tempfile.TemporaryDirectory() as tmp:
         print(r.stdout.strip(), r.stderr.strip())
         check(r.returncode == 0, "report.py --check passes")
         html = open(os.path.join(out, "report.html")).read()
-        check(html.count("data:image/png;base64,") >= 2, "report.html is self-contained with its pictures")
+        check(html.count("data:image/png;base64,") >= 6, "report.html is self-contained with its pictures (trace, slices, field, convergence, time against error)")
 
         K = 4
         before = tree(out)
@@ -191,7 +191,7 @@ with tempfile.TemporaryDirectory() as tmp:
         changed = {p for p in set(before) | set(after) if before.get(p) != after.get(p)}
         mine = (f"dicom/phase_{K:02d}/", f"work/recon/restored_{K:02d}.", f"work/recon/dvf_{K:02d}.",
                 f"work/export/phase_{K:02d}/", f"work/records/restore_{K:02d}.", f"work/records/export_{K:02d}.",
-                f"work/records/deliver_{K:02d}.", "work/hashes.json", f"work/.lock-phase_{K:02d}", "report.", "REPORT.md", "report_coronal.png")
+                f"work/records/deliver_{K:02d}.", "work/hashes.json", f"work/.lock-phase_{K:02d}", "report.", "report_", "REPORT.md")
         others = sorted(p for p in changed if not p.startswith(mine))
         check(not others, f"rerun --phase {K} changed phase {K}'s outputs only: others changed {others[:5]}")
         check(any(p.startswith(f"dicom/phase_{K:02d}/") for p in changed), f"rerun --phase {K} replaced its series")
