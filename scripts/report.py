@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Report of a run (`ct4d run`, which calls `report.py --run OUT`; or the older demo layout): sorting against the phantom's true phases,
-each phase FDK and the prior against the phantom's truth volumes (time beside error),
-and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs only numpy (installed by
+"""Report of a `ct4d run` (which calls `report.py --run OUT` given a phantom's truth):
+sorting against the phantom's true phases, each phase's FDK, the prior and the restored
+phase against the truth volumes (time beside error), and pictures. Adds the figures to
+OUT/report.json (key "quality"; --check fails unless every restored phase beats its prior
+and its FDK) and writes OUT/report.html (self-contained), OUT/REPORT.md, OUT/report_*.png. Needs only numpy (installed by
 scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
 import csv
 import json
@@ -97,16 +99,6 @@ def to_png(arr, lo, hi, path):
     scale = max(1, 512 // max(1, arr.shape[0]))
     a = np.repeat(np.repeat(a, scale, axis=0), scale, axis=1)
     write_png(np.ascontiguousarray((a * 255).astype(np.uint8)), path)
-
-
-def main(out):
-    """The demo's layout: OUT/acquisition/truth, OUT/sorted, OUT/recon, OUT/timings.txt."""
-    timings = {}
-    for line in open(os.path.join(out, "timings.txt")):
-        k, v = line.split()
-        timings[k] = int(v) / 1000.0
-    check(report(out, os.path.join(out, "acquisition", "truth"), os.path.join(out, "sorted"), os.path.join(out, "recon"),
-                 timings, "sorted/sort.png"))
 
 
 def main_run(out):
@@ -286,12 +278,12 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
 
     total = timings.get("total", float("nan"))
     md = []
-    md.append("# ct4d demo report\n")
+    md.append("# ct4d report\n")
     md.append(f"Synthetic acquisition: preset `{tj.get('preset')}`, seed {tj.get('seed')}; "
-              f"{sort['views']} views. Stages run: phantom, ingest, sort, FDK (prior and per phase), "
+              f"{sort['views']} views. Stages: ingest, sort, FDK (prior and per phase), "
               + ("restore of every phase from the full-scan FDK prior, DICOM export of the restored phases.\n" if have_restore else
                  "DICOM export of the per-phase FDKs (no restore ran).\n"))
-    md.append("## Time per stage (this machine, CPU)\n")
+    md.append("## Time per stage (as each stage took when it was computed)\n")
     md.append("| stage | s |\n|---|---|")
     for k in ("phantom", "ingest", "sort", "fdk_prior", "export"):
         if k in timings:
@@ -336,8 +328,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                   "magnitude relative to end exhale, each phase's convergence and restore time against RMSE:\n")
         md.append("![slices](report_slices.png) ![field](report_dvf.png)\n")
         md.append("![convergence](report_convergence.png) ![time against error](report_time_error.png)\n")
-    md.append("DICOM: `dicom/` holds one CT series per " + ("restored " if have_restore else "") +
-              "phase and the prior, one study and frame of reference (`dicom/export.json`).\n")
+    md.append("DICOM: `dicom/phase_NN/` holds one CT series per " + ("restored " if have_restore else "") +
+              "phase, all in one study and frame of reference (the planning CT's).\n")
     open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
     worst = min(rows, key=lambda r: (r["rest"][0] - max(r["fdk"][0], r["prior"][0])) if have_restore else r["fdk"][0])
     line = (f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
@@ -429,4 +421,4 @@ if __name__ == "__main__":
     elif len(sys.argv) >= 3 and sys.argv[1] == "--run":
         main_run(sys.argv[2])
     else:
-        main(sys.argv[1])
+        raise SystemExit("usage: report.py --run OUT [--check] | report.py --fdk-grid VOLUME.mha")
