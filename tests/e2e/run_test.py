@@ -10,7 +10,8 @@ run_test.py CT4D SRC full: the whole run of the 10 phases with the default setti
   and its FDK against the truth (scripts/report.py --check); then `rerun --phase K` with a
   changed setting changes phase K's outputs only and takes a fraction of the full run.
 run_test.py CT4D SRC cluster: `run --prepare-only`, then the four phases as four `rerun`
-  tasks at once on the shared work folder (a job array's tasks), then `run` for the report.
+  tasks at once on the shared work folder (a job array's tasks), then `run` for the report;
+  and an acquisition without a planning CT (refused, then --phantom).
 Skips (77) without numpy."""
 import hashlib
 import json
@@ -159,6 +160,18 @@ with tempfile.TemporaryDirectory() as tmp:
         check(not stages_run(log), f"the closing run redoes nothing: {sorted(stages_run(log))}")
         rj = json.load(open(os.path.join(out, "report.json")))
         check(rj["complete"] and all(ph["complete"] for ph in rj["phases"]), "report.json: every phase complete")
+
+        # No planning CT: refused without --phantom (before any phase), else one study and
+        # frame of reference for every phase of the run.
+        noct, out2 = os.path.join(tmp, "noct"), os.path.join(tmp, "out2")
+        ct4d("phantom", "--preset", "tiny", "--set", "planning_ct=false", "--out", noct)
+        fast = ["--set", "restore.max_iterations=1", "--set", "sorting.bins=2"]
+        log, _ = ct4d(*fast, "run", noct, "--out", out2, expect=3)
+        check("--phantom" in log and not os.listdir(os.path.join(out2, "dicom")), "no planning CT: refused, naming --phantom")
+        ct4d(*fast, "run", noct, "--out", out2, "--phantom")
+        ids = [json.load(open(os.path.join(out2, "work", "export", f"phase_{k:02d}", "export.json"))) for k in range(2)]
+        check(len({(i["study_instance_uid"], i["frame_of_reference_uid"]) for i in ids}) == 1 and ids[0]["patient_id"] == "CT4D-PHANTOM",
+              "--phantom: every phase in one study and frame of reference")
 
     elif MODE == "full":
         log, full_s = ct4d("run", acq, "--out", out)
