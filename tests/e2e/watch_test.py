@@ -124,5 +124,20 @@ with tempfile.TemporaryDirectory() as tmp:
     check(sorted(os.listdir(os.path.join(out, "acq_d", "dicom"))) == ["phase_00", "phase_01", "phase_02"],
           "acq_d: its DICOM series")
 
+    # Complete by quiescence and the expected projection count (no marker): too few
+    # expected views leave it in the inbox; the right count takes it.
+    shutil.copytree(src, os.path.join(staging, "acq_e"))
+    os.rename(os.path.join(staging, "acq_e"), os.path.join(inbox, "acq_e"))
+    time.sleep(1.5)
+    quiet = ["--marker", "", "--quiet-s", "1", "--once"]
+    r = subprocess.run([CT4D, *FAST, "watch", inbox, "--out", out, "--name", "svc3", "--expect-views", "121", *quiet],
+                       capture_output=True, text=True)
+    check(r.returncode == 0 and os.path.isdir(os.path.join(inbox, "acq_e")), "121 views expected, 120 there: not taken")
+    r = subprocess.run([CT4D, *FAST, "watch", inbox, "--out", out, "--name", "svc3", "--expect-views", "120", *quiet],
+                       capture_output=True, text=True)
+    check(r.returncode == 0 and os.path.isdir(os.path.join(inbox, ".ct4d", "done", "acq_e")) and
+          any(e["event"] == "done" and e["acquisition"] == "acq_e" for e in journal(out)),
+          "120 views expected and quiet: taken and done")
+
 print(f"{len(failures)} failed" if failures else "all checks passed")
 sys.exit(1 if failures else 0)
