@@ -201,6 +201,58 @@ int run_cli(int argc, char** argv) {
     runners[c] = [send_status_args](const Context& ctx) { return run_send_status(ctx, *send_status_args); };
   }
 
+  // --- run ----------------------------------------------------------------------
+  auto run_args = std::make_shared<RunArgs>();
+  {
+    auto* c = app.add_subcommand("run", "every stage of one acquisition: ingest, sort, full-scan FDK (the prior), per "
+                                        "phase FDK, restore and DICOM export to OUT/dicom/phase_NN, and OUT/report.json; "
+                                        "the work folder keeps each stage's result with a record, so a run resumes and "
+                                        "redoes only what changed");
+    c->add_option("acquisition", run_args->acquisition, "acquisition folder")->required();
+    c->add_option("--out", run_args->out, "output folder (dicom/phase_NN, report.json)")->required();
+    c->add_option("--work", run_args->work, "work folder (default: OUT/work)");
+    c->add_option("--phantom-truth", run_args->truth,
+                  "a ct4d phantom's truth folder: FDK on its grid, quality against it in the report (default: ACQ/truth "
+                  "when it holds truth.json)");
+    c->add_option("--devices", run_args->devices, "compute device of the phases: cpu, cuda or cuda:0 (default: --device)");
+    c->add_flag("--phantom", run_args->phantom,
+                "no planning CT: export with the phantom's identity (CT4D-PHANTOM), one new study for the run");
+    c->add_flag("--prepare-only", run_args->prepare_only,
+                "ingest, sort and the prior only; the phases then as separate tasks (`ct4d rerun WORK --phase K`, e.g. "
+                "a Slurm job array: docs/cluster.md)");
+    runners[c] = [run_args](const Context& ctx) { return run_run(ctx, *run_args); };
+  }
+  // --- rerun ----------------------------------------------------------------------
+  auto rerun_args = std::make_shared<RerunArgs>();
+  {
+    auto* c = app.add_subcommand("rerun", "redo one phase's restore and export of an earlier `ct4d run` with changed "
+                                          "restore.* settings, reusing its ingest, sorting and prior");
+    c->add_option("work", rerun_args->work, "work folder of the run")->required();
+    c->add_option("--phase", rerun_args->phase, "phase bin to redo")->required();
+    c->add_option("--set", rerun_args->sets, "restore setting key=value (repeatable)");
+    c->add_flag("--force", rerun_args->force, "redo the restore even when its settings did not change");
+    runners[c] = [rerun_args](const Context& ctx) { return run_rerun(ctx, *rerun_args); };
+  }
+
+  // --- watch --------------------------------------------------------------------
+  auto watch_args = std::make_shared<WatchArgs>();
+  {
+    auto* c = app.add_subcommand("watch", "the watch-folder service: each complete acquisition of INBOX claimed, run "
+                                          "(ct4d run) into OUT/ACQ, journaled, moved to INBOX/.ct4d/done or quarantine");
+    c->add_option("inbox", watch_args->inbox, "inbox folder: one acquisition folder each")->required();
+    c->add_option("--out", watch_args->out, "output folder: OUT/ACQ per acquisition, OUT/journal.jsonl, OUT/logs")->required();
+    c->add_option("--name", watch_args->name, "this service's name (its claim folder; a restart resumes its claims)")
+        ->capture_default_str();
+    c->add_option("--marker", watch_args->marker, "file that marks an acquisition complete (empty: none)")->capture_default_str();
+    c->add_option("--expect-views", watch_args->expect_views,
+                  "also complete with this many projection files (HND/HNC/XIM) and no change for --quiet-s");
+    c->add_option("--quiet-s", watch_args->quiet_s, "seconds without a change (with --expect-views)")->capture_default_str();
+    c->add_option("--poll-s", watch_args->poll_s, "seconds between looks at the inbox")->capture_default_str();
+    c->add_flag("--once", watch_args->once, "process what is complete, then exit (for a timer)");
+    c->add_flag("--phantom", watch_args->phantom, "passed to ct4d run: no planning CT, the phantom's identity");
+    runners[c] = [watch_args](const Context& ctx) { return run_watch(ctx, *watch_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -146,4 +146,58 @@ struct SendStatusArgs {
 };
 int run_send_status(const Context& ctx, const SendStatusArgs& args);
 
+// --- run and rerun (every stage; cmd_run.cpp) ---------------------------------------
+/// `ct4d run ACQ --out OUT [--work WORK] [--phantom-truth DIR] [--devices LIST]`: ingest,
+/// sort, the full-scan FDK (the prior), then per phase its FDK, its restore, its DICOM
+/// export and its delivery to OUT/dicom/phase_NN, through the subcommands' functions
+/// above. WORK keeps each stage's result with a record (WORK/records/STAGE.json: the
+/// content hashes of its inputs, the settings it reads, its outputs' hashes and its time):
+/// a stage whose record matches is reused, so an interrupted run resumes, a repeated run
+/// redoes nothing and a changed setting redoes the stages that read it (and those whose
+/// inputs then change). Writes OUT/report.json (and, given a truth and python3 with numpy,
+/// the quality against it by scripts/report.py).
+struct RunArgs {
+  std::string acquisition;  ///< acquisition folder
+  std::string out;          ///< output folder: dicom/phase_NN, report.json
+  std::string work;         ///< work folder; empty: OUT/work
+  std::string truth;        ///< phantom truth folder; empty: ACQ/truth when it holds truth.json
+  std::string devices;      ///< "cpu", "cuda" or "cuda:0" (a list of one: one worker)
+  bool phantom = false;     ///< no planning CT: export with the phantom's identity
+  bool prepare_only = false;  ///< ingest, sort and the prior only: the phases as separate tasks (rerun)
+};
+int run_run(const Context& ctx, const RunArgs& args);
+
+/// `ct4d rerun WORK --phase K [--set key=value ...]`: the restore, export and delivery
+/// of one phase again, with the run's settings (WORK/run.json) changed by `sets`
+/// (restore.*, and the log, thread and device settings); ingest, sorting and the prior
+/// are reused, the other phases untouched. Refreshes OUT/report.json. Also the task of one
+/// phase on a cluster after `ct4d run --prepare-only` (docs/cluster.md): it then runs the
+/// phase's FDK too, and reruns of different phases may run at once on one work folder.
+struct RerunArgs {
+  std::string work;               ///< work folder of an earlier `ct4d run`
+  int phase = -1;                 ///< the bin to redo
+  std::vector<std::string> sets;  ///< key=value
+  bool force = false;             ///< redo the restore even when its record matches
+};
+int run_rerun(const Context& ctx, const RerunArgs& args);
+
+/// `ct4d watch INBOX --out DIR`: the watch-folder service (cmd_watch.cpp). A complete
+/// acquisition folder (its marker file, or the expected projection count and quiet for
+/// quiet_s) is claimed by an atomic rename, run by `ct4d run` in a child process,
+/// journaled (DIR/journal.jsonl), and moved to INBOX/.ct4d/done or, failed, to
+/// INBOX/.ct4d/quarantine with ACQ.reason.txt beside it. SIGTERM stops within seconds;
+/// a restart resumes what this service (--name) had claimed.
+struct WatchArgs {
+  std::string inbox;
+  std::string out;                ///< DIR/ACQ per acquisition, DIR/logs, DIR/journal.jsonl
+  std::string name = "ct4d";      ///< the service's name: its claim folder
+  std::string marker = "READY";   ///< file that marks an acquisition complete ("" : none)
+  long expect_views = 0;          ///< > 0: also complete with this many projection files, quiet
+  double quiet_s = 30;            ///< seconds without a change, with expect_views
+  double poll_s = 2;              ///< seconds between looks at the inbox
+  bool once = false;              ///< process what is complete, then exit (the scheduled run)
+  bool phantom = false;           ///< passed to ct4d run
+};
+int run_watch(const Context& ctx, const WatchArgs& args);
+
 }  // namespace ct4d::pipeline

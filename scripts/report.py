@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Report of a demo run (scripts/demo.sh): sorting against the phantom's true phases,
-each phase FDK and the prior against the phantom's truth volumes (time beside error),
-and pictures. Writes OUT/REPORT.md and OUT/report_*.png. Needs only numpy (installed by
+"""Report of a `ct4d run` (which calls `report.py --run OUT` given a phantom's truth):
+sorting against the phantom's true phases, each phase's FDK, the prior and the restored
+phase against the truth volumes (time beside error), and pictures. Adds the figures to
+OUT/report.json (key "quality"; --check fails unless every restored phase beats its prior
+and its FDK) and writes OUT/report.html (self-contained), OUT/REPORT.md, OUT/report_*.png. Needs only numpy (installed by
 scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
 import csv
 import json
@@ -10,7 +12,11 @@ import struct
 import sys
 import zlib
 
-import numpy as np
+try:
+    import numpy as np
+except ImportError as e:  # `ct4d run` reads 77 as "no quality against the truth here"
+    print(f"report: {e}", file=sys.stderr)
+    sys.exit(77)
 
 _MET_TYPES = {"MET_FLOAT": "<f4", "MET_DOUBLE": "<f8", "MET_SHORT": "<i2", "MET_USHORT": "<u2",
               "MET_UCHAR": "u1", "MET_CHAR": "i1", "MET_INT": "<i4", "MET_UINT": "<u4"}
@@ -49,6 +55,40 @@ def write_png(gray, path):
         f.write(png)
 
 
+def plot(series, path, xlabel_max=None, points=False, w=560, h=260):
+    """A plot without a plotting library: each (x, y) series as a line (or points) in its
+    own grey on white, axes at the data's ranges (x from 0, y from 0). Returns the ranges."""
+    xs = np.concatenate([np.asarray(x, float) for x, _ in series])
+    ys = np.concatenate([np.asarray(y, float) for _, y in series])
+    xmax = float(np.nanmax(xs)) if xlabel_max is None else xlabel_max
+    ymax = float(np.nanmax(ys)) * 1.05
+    xmax, ymax = (xmax if xmax > 0 else 1.0), (ymax if ymax > 0 else 1.0)
+    img = np.full((h, w), 255, np.uint8)
+    m = 12
+    img[h - m, m:w - m] = 0
+    img[m:h - m, m] = 0
+
+    def px(x, y):
+        return (m + (np.asarray(x) / xmax) * (w - 3 * m)).astype(int), (h - m - (np.asarray(y) / ymax) * (h - 3 * m)).astype(int)
+
+    for i, (x, y) in enumerate(series):
+        grey = int(200 * i / max(1, len(series) - 1)) if len(series) > 1 else 0
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if points:
+            cx, cy = px(x, y)
+            for a, b in zip(cx, cy):
+                img[max(b - 2, 0):b + 3, max(a - 2, 0):a + 3] = grey
+            continue
+        for a in range(len(x) - 1):
+            t = np.linspace(0, 1, 50)
+            cx, cy = px(x[a] + t * (x[a + 1] - x[a]), y[a] + t * (y[a + 1] - y[a]))
+            ok = (cx >= 0) & (cx < w) & (cy >= 0) & (cy < h)
+            img[cy[ok], cx[ok]] = grey
+            img[np.clip(cy[ok] + 1, 0, h - 1), cx[ok]] = grey
+    write_png(img, path)
+    return xmax, ymax
+
+
 def circ(a, b):
     d = np.abs(np.asarray(a) - np.asarray(b)) % 1.0
     return np.minimum(d, 1.0 - d)
@@ -61,15 +101,91 @@ def to_png(arr, lo, hi, path):
     write_png(np.ascontiguousarray((a * 255).astype(np.uint8)), path)
 
 
-def main(out):
-    truth_dir = os.path.join(out, "acquisition", "truth")
+def main_run(out):
+    """`ct4d run`'s layout: OUT/report.json names the work folder and the truth; the quality
+    against the truth goes into report.json (key "quality"), beside REPORT.md and report.html."""
+    rp = os.path.join(out, "report.json")
+    rj = json.load(open(rp))
+    if not rj.get("truth"):
+        raise SystemExit(f"report: {rp} names no truth: nothing to compare")
+    work = rj["work"]
+    truth_phases = len(json.load(open(os.path.join(rj["truth"], "truth.json"))).get("phases", []))
+    if truth_phases != rj["sorting"]["bins"]:
+        print(f"report: the truth has {truth_phases} phases, the sorting {rj['sorting']['bins']} bins: no comparison")
+        return
+    timings = {k: v["seconds"] for k, v in rj["stages"].items()}
+    for ph in rj["phases"]:
+        timings[f"fdk_phase_{ph['bin']}"] = ph["fdk"]["seconds"]
+        timings[f"restore_phase_{ph['bin']}"] = ph["restore"]["seconds"]
+    timings["export"] = sum(ph["export"]["seconds"] + ph["deliver"]["seconds"] for ph in rj["phases"])
+    timings["total"] = sum(timings.values())
+    sort_png = os.path.relpath(os.path.join(work, "sorted", "sort.png"), out)
+    q = report(out, rj["truth"], os.path.join(work, "sorted"), os.path.join(work, "recon"), timings, sort_png)
+    q["data_residuals"] = rj["quality"].get("phases") if rj.get("quality", {}).get("kind") == "data residuals" else \
+        rj["quality"].get("data_residuals")
+    rj["quality"] = q
+    tmp = os.path.join(out, f".report.json.tmp-{os.getpid()}-0")
+    with open(tmp, "w") as f:
+        json.dump(rj, f, indent=1)
+        f.write("\n")
+    os.replace(tmp, rp)
+    write_html(out, rj)
+    check(q)
+
+
+def write_html(out, rj):
+    """report.html, self-contained: the tables of report.json and the pictures inline."""
+    import base64
+    import html
+
+    def img(path):
+        if not os.path.exists(path):
+            return ""
+        return f'<img src="data:image/png;base64,{base64.b64encode(open(path, "rb").read()).decode()}" style="max-width:100%">'
+
+    q = rj["quality"]
+    h = ["<!doctype html><html><head><meta charset='utf-8'><title>ct4d report</title>",
+         "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
+         "padding:2px 6px;text-align:right}</style></head><body>",
+         f"<h1>ct4d report</h1><p>{html.escape(rj['command'])}; device {html.escape(rj['device'])}; "
+         f"{rj['sorting']['views']} views, {rj['sorting']['bins']} phases; this invocation {rj['wall_seconds']:.1f} s.</p>",
+         "<h2>Time per stage (s, as computed; 'reused' where this invocation took the earlier result)</h2><table>"
+         "<tr><th>stage</th><th>s</th><th></th></tr>"]
+    for k, v in rj["stages"].items():
+        h.append(f"<tr><td>{k}</td><td>{v['seconds']:.2f}</td><td>{'run' if v['redone'] else 'reused'}</td></tr>")
+    h.append("</table><h2>Per phase against its truth (inside the body)</h2><p>Prior against the time-averaged truth: "
+             f"NCC {q['prior']['ncc']:.3f}, RMSE {q['prior']['rmse_hu']:.0f} HU.</p><table><tr><th>phase</th><th>FDK NCC</th>"
+             "<th>FDK HU</th><th>prior NCC</th><th>prior HU</th><th>restored NCC</th><th>restored HU</th>"
+             "<th>tumour COM mm</th><th>field err mm</th><th>iterations</th><th>stop</th><th>FDK s</th><th>restore s</th></tr>")
+    for p, ph in zip(q["phases"], rj["phases"]):
+        s = ph["restore_summary"]
+        h.append(f"<tr><td>{p['bin']}</td><td>{p['fdk']['ncc']:.3f}</td><td>{p['fdk']['rmse_hu']:.0f}</td>"
+                 f"<td>{p['prior']['ncc']:.3f}</td><td>{p['prior']['rmse_hu']:.0f}</td><td><b>{p['restored']['ncc']:.3f}</b></td>"
+                 f"<td><b>{p['restored']['rmse_hu']:.0f}</b></td><td>{p['restored']['tumour_com_mm']:.1f}</td>"
+                 f"<td>{p['field_error_mm']['mean']:.1f} / {p['field_error_mm']['p95']:.1f}</td><td>{s.get('iterations')}</td>"
+                 f"<td>{html.escape(str(s.get('termination')))}</td><td>{ph['fdk']['seconds']:.2f}</td>"
+                 f"<td>{ph['restore']['seconds']:.1f}</td></tr>")
+    h.append("</table><h2>Breathing trace and bins</h2>" + img(os.path.join(rj["work"], "sorted", "sort.png")))
+    h.append("<h2>Coronal slices through the tumour</h2><p>Truth, FDK and restored at end inhale (phase 0), the same at "
+             "end exhale, and the full-scan prior.</p>" + img(os.path.join(out, "report_coronal.png")))
+    h.append("<h2>Orthogonal slices through the tumour</h2><p>Rows axial, coronal, sagittal; left to right the FDK "
+             "and the restored image of end inhale (phase 0), then of end exhale.</p>" + img(os.path.join(out, "report_slices.png")))
+    h.append("<h2>Displacement</h2><p>Coronal: the restored end-inhale image and the magnitude of its displacement "
+             "relative to end exhale (white: the largest).</p>" + img(os.path.join(out, "report_dvf.png")))
+    h.append("<h2>Convergence</h2><p>Each phase's cost over its iterations (all levels in turn), relative to its first; "
+             "x from 0 to the most iterations, y from 0 to 1.05.</p>" + img(os.path.join(out, "report_convergence.png")))
+    h.append("<h2>Time against error</h2><p>Per phase: restore time (x, s, from 0) against the restored phase's RMSE "
+             "(y, HU, from 0).</p>" + img(os.path.join(out, "report_time_error.png")))
+    h.append("</body></html>")
+    tmp = os.path.join(out, f".report.html.tmp-{os.getpid()}-0")
+    open(tmp, "w").write("\n".join(h) + "\n")
+    os.replace(tmp, os.path.join(out, "report.html"))
+
+
+def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     tj = json.load(open(os.path.join(truth_dir, "truth.json")))
     mu_w = tj.get("mu_water_per_mm", 0.0195)
-    sort = json.load(open(os.path.join(out, "sorted", "sort.json")))
-    timings = {}
-    for line in open(os.path.join(out, "timings.txt")):
-        k, v = line.split()
-        timings[k] = int(v) / 1000.0
+    sort = json.load(open(os.path.join(sorted_dir, "sort.json")))
 
     # Sorting against the true phase of every view.
     true_phase = {}
@@ -77,7 +193,7 @@ def main(out):
         for r in csv.DictReader(f):
             true_phase[int(r["index"])] = float(r["phase"])
     err = []
-    with open(os.path.join(out, "sorted", "phases.csv")) as f:
+    with open(os.path.join(sorted_dir, "phases.csv")) as f:
         for r in csv.DictReader(f):
             if int(r["bin"]) >= 0:
                 err.append(circ(float(r["phase"]), true_phase[int(r["index"])]))
@@ -104,22 +220,22 @@ def main(out):
         return np.array([(w * X).sum(), (w * Y).sum(), (w * Z).sum()]) / max(w.sum(), 1e-30)
 
     def restore_summary(k):
-        p = os.path.join(out, "recon", f"restored_{k:02d}.json")
+        p = os.path.join(recon_dir, f"restored_{k:02d}.json")
         return json.load(open(p)) if os.path.exists(p) else None
 
     have_restore = restore_summary(0) is not None
     ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
-    prior, _, _ = load(os.path.join(out, "recon", "prior.mha"))
+    prior, _, _ = load(os.path.join(recon_dir, "prior.mha"))
     mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
     p_ncc, p_rmse = metrics(prior, mean_truth)
     dvf = {}
     if have_restore:
         for k in range(bins):
-            dvf[k] = (load(os.path.join(out, "recon", f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
+            dvf[k] = (load(os.path.join(recon_dir, f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
-        v, _, _ = load(os.path.join(out, "recon", f"phase_{k:02d}.mha"))
+        v, _, _ = load(os.path.join(recon_dir, f"phase_{k:02d}.mha"))
         c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
         ct = centroid(t, c)
         rep = sort["bin_reports"][k]
@@ -130,7 +246,7 @@ def main(out):
                "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
         r = None
         if have_restore:
-            r, _, _ = load(os.path.join(out, "recon", f"restored_{k:02d}.mha"))
+            r, _, _ = load(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
             js = restore_summary(k)
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
@@ -157,15 +273,17 @@ def main(out):
     gap = np.full((panels[0].shape[0], 4), hi)
     montage = np.concatenate(sum(([np.flipud(p), gap] for p in panels), [])[:-1], axis=1)
     to_png(montage, lo, hi, os.path.join(out, "report_coronal.png"))
+    if have_restore:
+        pictures(out, tj, sort, vols, prior, dvf, rows, ex, org, sp, truth0.shape, lo, hi, recon_dir)
 
     total = timings.get("total", float("nan"))
     md = []
-    md.append("# ct4d demo report\n")
+    md.append("# ct4d report\n")
     md.append(f"Synthetic acquisition: preset `{tj.get('preset')}`, seed {tj.get('seed')}; "
-              f"{sort['views']} views. Stages run: phantom, ingest, sort, FDK (prior and per phase), "
+              f"{sort['views']} views. Stages: ingest, sort, FDK (prior and per phase), "
               + ("restore of every phase from the full-scan FDK prior, DICOM export of the restored phases.\n" if have_restore else
                  "DICOM export of the per-phase FDKs (no restore ran).\n"))
-    md.append("## Time per stage (this machine, CPU)\n")
+    md.append("## Time per stage (as each stage took when it was computed)\n")
     md.append("| stage | s |\n|---|---|")
     for k in ("phantom", "ingest", "sort", "fdk_prior", "export"):
         if k in timings:
@@ -179,7 +297,7 @@ def main(out):
               f"{sort['irregular_cycles']} irregular cycles, {sort['excluded_views']} views excluded. "
               f"Phase error against the truth: median {100 * np.median(err):.2f}% of a cycle, "
               f"95th percentile {100 * np.percentile(err, 95):.2f}%.\n")
-    md.append("![sorting](sorted/sort.png)\n")
+    md.append(f"![sorting]({sort_png})\n")
     md.append("## Volumes against the truth of each phase (inside the body)\n")
     md.append(f"Full-scan prior against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
               f"(FDK {timings.get('fdk_prior', float('nan')):.2f} s). Per phase, against that phase's truth: NCC, RMSE (HU) and "
@@ -205,8 +323,13 @@ def main(out):
                if have_restore else f"truth and FDK at end inhale (phase 0), the same at end exhale (phase {ex}), ") +
               "and the full-scan prior (motion blurred).\n")
     md.append("![coronal](report_coronal.png)\n")
-    md.append("DICOM: `dicom/` holds one CT series per " + ("restored " if have_restore else "") +
-              "phase and the prior, one study and frame of reference (`dicom/export.json`).\n")
+    if have_restore:
+        md.append("Axial, coronal and sagittal slices (FDK and restored, end inhale then end exhale), the field's "
+                  "magnitude relative to end exhale, each phase's convergence and restore time against RMSE:\n")
+        md.append("![slices](report_slices.png) ![field](report_dvf.png)\n")
+        md.append("![convergence](report_convergence.png) ![time against error](report_time_error.png)\n")
+    md.append("DICOM: `dicom/phase_NN/` holds one CT series per " + ("restored " if have_restore else "") +
+              "phase, all in one study and frame of reference (the planning CT's).\n")
     open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
     worst = min(rows, key=lambda r: (r["rest"][0] - max(r["fdk"][0], r["prior"][0])) if have_restore else r["fdk"][0])
     line = (f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
@@ -217,7 +340,17 @@ def main(out):
                  f"RMSE {min(r['rest'][1] for r in rows):.0f}..{max(r['rest'][1] for r in rows):.0f} HU, tumour COM "
                  f"{max(r['rest_com'] for r in rows):.2f} mm at most")
     print(line)
-    if "--check" in sys.argv and have_restore:
+    q = {"kind": "against the phantom's truth (inside the body)", "truth": truth_dir,
+         "phase_error": {"median_cycle": float(np.median(err)), "p95_cycle": float(np.percentile(err, 95))},
+         "prior": {"ncc": p_ncc, "rmse_hu": p_rmse}, "phases": []}
+    for r in rows:
+        e = {"bin": r["k"], "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"]},
+             "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"]}}
+        if have_restore:
+            e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"]}
+            e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
+        q["phases"].append(e)
+    if have_restore:
         # Every restored phase beats both the prior and its FDK on NCC and RMSE, and the
         # prior on the tumour's centre of mass; against the FDK's centroid (noisy but
         # unbiased) it may trail by at most a quarter voxel.
@@ -225,8 +358,53 @@ def main(out):
         bad = [r["k"] for r in rows if not (r["rest"][0] > max(r["fdk"][0], r["prior"][0]) and
                                            r["rest"][1] < min(r["fdk"][1], r["prior"][1]) and
                                            r["rest_com"] < r["prior_com"] and r["rest_com"] <= r["fdk_com"] + quarter)]
-        if bad:
-            raise SystemExit(f"report: restored phases {bad} do not beat both the prior and their FDK")
+        q["restored_beats_prior_and_fdk"] = {"passed": not bad, "failed_phases": bad}
+    return q
+
+
+def pictures(out, tj, sort, vols, prior, dvf, rows, ex, org, sp, shape, lo, hi, recon_dir):
+    """report_slices.png: axial, coronal and sagittal slices through the tumour of the FDK
+    and the restored image of end inhale and end exhale, side by side; report_dvf.png: the
+    displacement's magnitude relative to end exhale beside the restored image (coronal);
+    report_convergence.png: each phase's cost over the iterations, relative to its first;
+    report_time_error.png: restore time (s) against the restored phase's RMSE (HU)."""
+    c = tj["phases"][0].get("tumour0_centre_mm", [0, 0, 0])
+    i, j, k = (min(max(int(round((c[a] - org[a]) / sp[a])), 0), shape[2 - a] - 1) for a in range(3))
+    views = {"axial": lambda v: v[k, :, :], "coronal": lambda v: np.flipud(v[:, j, :]), "sagittal": lambda v: np.flipud(v[:, :, i])}
+    rows_img = []
+    for name, cut in views.items():
+        panels = []
+        for b in (0, ex):
+            panels += [cut(vols[b][0]), cut(vols[b][2])]
+        row = np.concatenate(sum(([p_, np.full((p_.shape[0], 4), hi)] for p_ in panels), [])[:-1], axis=1)
+        rows_img.append(row)
+    width = max(r.shape[1] for r in rows_img)
+    rows_img = [np.pad(r, ((0, 4), (0, width - r.shape[1])), constant_values=hi) for r in rows_img]
+    to_png(np.concatenate(rows_img, axis=0), lo, hi, os.path.join(out, "report_slices.png"))
+    mag = np.linalg.norm(dvf[0][0] - dvf[ex][0], axis=-1)
+    d = np.flipud(mag[:, j, :])
+    r0 = np.flipud(vols[0][2][:, j, :])
+    top = float(max(d.max(), 1e-6))
+    both = np.concatenate([(np.clip((r0 - lo) / (hi - lo), 0, 1)), np.ones((d.shape[0], 4)), d / top], axis=1)
+    to_png(both, 0.0, 1.0, os.path.join(out, "report_dvf.png"))
+    curves = []
+    for b in range(len(rows)):
+        js = json.load(open(os.path.join(recon_dir, f"restored_{b:02d}.json")))
+        cost = [h_["cost"] for h_ in js["history"]]
+        if cost and cost[0] > 0:
+            curves.append((np.arange(len(cost)), np.array(cost) / cost[0]))
+    if curves:
+        plot(curves, os.path.join(out, "report_convergence.png"))
+    pts = [(np.array([r["rest_s"] for r in rows]), np.array([r["rest"][1] for r in rows]))]
+    plot(pts, os.path.join(out, "report_time_error.png"), points=True)
+    return top
+
+
+def check(q):
+    """--check: every restored phase better than both its prior and its FDK."""
+    c = q.get("restored_beats_prior_and_fdk")
+    if "--check" in sys.argv and c and not c["passed"]:
+        raise SystemExit(f"report: restored phases {c['failed_phases']} do not beat both the prior and their FDK")
 
 
 def fdk_grid(path):
@@ -240,5 +418,7 @@ def fdk_grid(path):
 if __name__ == "__main__":
     if len(sys.argv) == 3 and sys.argv[1] == "--fdk-grid":
         print(fdk_grid(sys.argv[2]))
+    elif len(sys.argv) >= 3 and sys.argv[1] == "--run":
+        main_run(sys.argv[2])
     else:
-        main(sys.argv[1])
+        raise SystemExit("usage: report.py --run OUT [--check] | report.py --fdk-grid VOLUME.mha")
