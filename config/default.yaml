@@ -180,6 +180,11 @@ export:
   # empty = DCMTK's root.
   uid_root: ""
 
+run:
+  # Node names of send.nodes, comma separated, that ct4d run (and so ct4d watch) sends every
+  # phase's series and registration to by C-STORE through OUT/outbox; empty: files only.
+  send_to: ""
+
 send:
   # Our AE title in C-STORE associations (16 characters at most).
   calling_aet: CT4D

@@ -180,6 +180,9 @@ int run_cli(int argc, char** argv) {
     c->add_option("--send", export_args->send, "send every series to this node of send.nodes once written (repeatable)")
         ->allow_extra_args(false);
     c->add_option("--outbox", export_args->outbox, "outbox folder for --send (default: send.outbox, else OUT's sibling outbox/)");
+    c->add_option("--hu-reference", export_args->hu_reference,
+                  "full-scan prior whose air and tissue peaks set the HU map (export.hu_calibration data) when --prior "
+                  "is not given");
     runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
   }
   // --- send ----------------------------------------------------------------------

@@ -259,12 +259,23 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   const std::string calibration = ctx.settings.get_string("export.hu_calibration");
   if (calibration != "data" && calibration != "fixed")
     throw ConfigError("export.hu_calibration", calibration, "expected data or fixed");
-  const exporter::HuMap hu_map =
-      calibration == "fixed" ? exporter::hu_map_fixed(mu_water)
-                             : exporter::hu_map_from_data(a.prior.empty() ? vols.front() : prior, mu_water,
-                                                          ctx.settings.get_double("export.tissue_hu"));
+  Volume reference;
+  std::string hu_source = calibration == "fixed" ? "physics.mu_water_per_mm" : "prior";
+  if (calibration == "data" && a.prior.empty()) {
+    if (!a.hu_reference.empty()) {
+      require_input("--hu-reference", a.hu_reference, false);
+      reference = read_volume(a.hu_reference);
+      refuse_non_finite(reference, a.hu_reference);
+      hu_source = a.hu_reference;
+    } else {
+      hu_source = "first phase";
+    }
+  }
+  const Volume& calib = !a.prior.empty() ? prior : !reference.data.empty() ? reference : vols.front();
+  const exporter::HuMap hu_map = calibration == "fixed" ? exporter::hu_map_fixed(mu_water)
+                                                        : exporter::hu_map_from_data(calib, mu_water, ctx.settings.get_double("export.tissue_hu"));
   if (calibration == "data" && hu_map.method != "data") log_warn("export: " + exporter::describe(hu_map));
-  else log_info("export: " + exporter::describe(hu_map) + (calibration == "data" ? (a.prior.empty() ? " (from the first phase)" : " (from the prior)") : ""));
+  else log_info("export: " + exporter::describe(hu_map) + " (from " + hu_source + ")");
 
   const fs::path staging(staged.staging());
   nlohmann::json summary;
@@ -275,7 +286,7 @@ int run_export(const Context& ctx, const ExportArgs& a) {
                        {"tissue_mu_per_mm", hu_map.tissue_mu},
                        {"tissue_hu", hu_map.tissue_hu},
                        {"fixed_map_tissue_hu", hu_map.fixed_tissue_hu},
-                       {"source", calibration == "fixed" ? "physics.mu_water_per_mm" : a.prior.empty() ? "first phase" : "prior"},
+                       {"source", hu_source},
                        {"note", hu_map.note}};
   summary["study_instance_uid"] = base.study_instance_uid;
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;

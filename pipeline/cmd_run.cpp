@@ -365,11 +365,13 @@ const std::vector<std::string> kIngestKeys{"ingest.", "physics.mu_water_per_mm"}
 const std::vector<std::string> kSortKeys{"sorting.", "ingest.trace_sync", "ingest.trace_offset_s"};
 const std::vector<std::string> kFdkKeys{"fdk.", "ingest.orientation", "sorting.unusable_bin"};
 const std::vector<std::string> kRestoreKeys{"restore.", "ingest.orientation", "sorting.unusable_bin"};
-const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.orientation", "sorting.unusable_bin"};
+const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.orientation", "sorting.unusable_bin",
+                                           "export.hu_calibration", "export.tissue_hu", "export.uid_root"};
 
 /// The stages of one phase after the prior: restore, export, delivery to OUT/dicom.
 struct PhaseOutcome {
   StageOutcome fdk, restore, exp, deliver;
+  int send_status = -1;  ///< C-STORE (run.send_to): -1 not asked, 0 every node took every instance, 1 queued in the outbox
 };
 
 struct Pipeline {
@@ -463,8 +465,10 @@ struct Pipeline {
   }
 
   StageOutcome export_stage(int k) {
-    Stage s{"export_" + two(k), {{"restored", hash_file(restored_of(k))}}, settings_of(ctx.settings, kExportKeys),
-            {export_of(k)}};
+    Stage s{"export_" + two(k), {{"restored", hash_file(restored_of(k))}, {"prior", hash_file(prior())}},
+            settings_of(ctx.settings, kExportKeys), {export_of(k)}};
+    const bool field = fs::exists(dvf_of(k));
+    if (field) s.inputs["dvf"] = hash_file(dvf_of(k));
     const fs::path idf = work.root() / "identity.json";
     if (fs::exists(idf)) s.inputs["identity"] = hash_file(idf);
     return work.run(s, [&] {
@@ -474,6 +478,8 @@ struct Pipeline {
       ExportArgs a;
       a.phases = {restored_of(k).string()};
       a.out = export_of(k).string();
+      a.hu_reference = prior().string();  // one HU map, the prior's, for every phase
+      if (field) a.dvfs = {std::to_string(k) + "=" + dvf_of(k).string()};
       if (fs::exists(idf)) {
         // No planning CT: the phantom's identity, one study and frame of reference for
         // every phase of the run.
@@ -492,8 +498,33 @@ struct Pipeline {
     const fs::path src = export_of(k) / ("phase_" + two(k));
     if (!fs::is_directory(src))
       throw InputError(export_of(k).string(), "series", "phase_" + two(k), "the export holds no series of bin " + std::to_string(k));
+    const fs::path reg = export_of(k) / "reg";
+    const fs::path reg_to = work.out() / "dicom" / ("reg_" + two(k));
     Stage s{"deliver_" + two(k), {{"series", hash_tree(src)}, {"to", series_of(k).string()}}, ojson::object(), {series_of(k)}};
-    return work.run(s, [&] { deliver_folder(src, series_of(k)); });
+    if (fs::is_directory(reg)) {
+      s.inputs["registration"] = hash_tree(reg);
+      s.outputs.push_back(reg_to);
+    }
+    return work.run(s, [&] {
+      deliver_folder(src, series_of(k));
+      if (fs::is_directory(reg)) deliver_folder(reg, reg_to);
+    });
+  }
+
+  /// C-STORE of phase k's export to the nodes of run.send_to through OUT/outbox (what a
+  /// node does not take stays queued there: `ct4d send --retry --outbox OUT/outbox`).
+  int send_stage(int k) {
+    const std::string names = ctx.settings.get_string("run.send_to");
+    if (names.empty()) return -1;
+    std::vector<std::string> list;
+    for (std::size_t a = 0, b; a <= names.size(); a = b + 1) {
+      b = names.find(',', a);
+      if (b == std::string::npos) b = names.size();
+      if (b > a) list.push_back(names.substr(a, b - a));
+    }
+    const int rc = send_export(ctx, export_of(k).string(), select_nodes(ctx, list), (work.out() / "outbox").string());
+    if (rc != 0) log_warn("run: phase " + std::to_string(k) + ": not every node took every instance; queued in " + (work.out() / "outbox").string());
+    return rc;
   }
 
   int bins() const {
@@ -540,6 +571,7 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
     e["restore"] = outcome_json(o.restore);
     e["export"] = outcome_json(o.exp);
     e["deliver"] = outcome_json(o.deliver);
+    if (o.send_status >= 0) e["sent"] = o.send_status == 0;
     total_fdk += o.fdk.seconds;
     total_restore += o.restore.seconds;
     total_export += o.exp.seconds + o.deliver.seconds;
@@ -727,6 +759,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     o.restore = p.restore_stage(k, false);
     o.exp = p.export_stage(k);
     o.deliver = p.deliver_stage(k);
+    o.send_status = p.send_stage(k);
   }
   // Series of bins an earlier sorting had and this one has not.
   for (const auto& e : fs::directory_iterator(out / "dicom")) {
@@ -826,6 +859,7 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
     o.restore = p.restore_stage(k, args.force);
     o.exp = p.export_stage(k);
     o.deliver = p.deliver_stage(k);
+    o.send_status = p.send_stage(k);
   }
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const bool all = write_report(p, stages, phases, wall, now_command("rerun", work.string() + " --phase " + std::to_string(args.phase)));

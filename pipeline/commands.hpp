@@ -116,6 +116,9 @@ struct ExportArgs {
   std::vector<std::string> dvfs;    ///< BIN=FILE: the phase's displacement field (ct4d restore --dvf)
   std::vector<std::string> send;    ///< node names (send.nodes): send the series once written
   std::string outbox;               ///< outbox folder; empty: send.outbox, else OUT's sibling "outbox"
+  /// The full-scan prior whose air and tissue peaks set the HU map when the prior is not
+  /// exported (--hu-reference; ct4d run exports one phase at a time under one map).
+  std::string hu_reference;
 };
 int run_export(const Context& ctx, const ExportArgs& args);
 

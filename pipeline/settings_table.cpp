@@ -125,6 +125,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "physics.mu_water_per_mm"},
       {"export.tissue_hu", T::Double, "20", -300, 300, "HU", "",
        "HU of the soft-tissue peak under the data HU map (a thorax's mix of muscle, fat and blood; the phantom's body)"},
+      {"run.send_to", T::String, "", 1, kNoRange, "", "",
+       "node names of send.nodes, comma separated, that ct4d run (and so ct4d watch) sends every phase's series and "
+       "registration to by C-STORE through OUT/outbox; empty: files only"},
       {"export.uid_root", T::String, "", 1, kNoRange, "", "",
        "UID root of every UID export writes (series, instances, registrations; a new study or frame of reference in "
        "phantom mode): digits and dots, at most 32 characters; empty = DCMTK's root"},
