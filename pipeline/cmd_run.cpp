@@ -499,7 +499,7 @@ struct Pipeline {
     if (!fs::is_directory(src))
       throw InputError(export_of(k).string(), "series", "phase_" + two(k), "the export holds no series of bin " + std::to_string(k));
     const fs::path reg = export_of(k) / "reg";
-    const fs::path reg_to = work.out() / "dicom" / ("reg_" + two(k));
+    const fs::path reg_to = work.out() / "registration" / ("phase_" + two(k));
     Stage s{"deliver_" + two(k), {{"series", hash_tree(src)}, {"to", series_of(k).string()}}, ojson::object(), {series_of(k)}};
     if (fs::is_directory(reg)) {
       s.inputs["registration"] = hash_tree(reg);

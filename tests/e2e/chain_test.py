@@ -153,9 +153,16 @@ with tempfile.TemporaryDirectory() as d:
     check(np.allclose(np.diff(z), 4.0, atol=1e-3), "slices 4 mm apart")
     hu = np.stack([x.pixel_array * float(x.RescaleSlope) + float(x.RescaleIntercept) for x in
                    sorted(ds, key=lambda x: float(x.ImagePositionPatient[2]))])
-    hu_ref = 1000 * (v_phase - mu_w) / mu_w
+    # One HU map for every series, from the prior's air and tissue peaks (export.json).
+    hm = json.load(open(os.path.join(out, "export.json")))["hu_map"]
+    check(hm["method"] == "data" and hm["source"] == "prior", f"HU map from the prior's peaks ({hm['method']}, {hm['source']})")
+    check(abs(hm["slope_hu_mm"] * hm["air_mu_per_mm"] + hm["intercept_hu"] + 1000) < 0.01 and
+          abs(hm["slope_hu_mm"] * hm["tissue_mu_per_mm"] + hm["intercept_hu"] - hm["tissue_hu"]) < 0.01,
+          f"the map pins air to -1000 HU and tissue to {hm['tissue_hu']} HU "
+          f"(the fixed constant would read that tissue {hm['fixed_map_tissue_hu']:+.1f} HU)")
+    hu_ref = hm["slope_hu_mm"] * v_phase + hm["intercept_hu"]
     inside = (hu_ref > -1000) & (hu_ref < 3000)
-    check(np.abs(hu[inside] - hu_ref[inside]).max() <= 1.0, "DICOM pixels equal the volume in HU to 1 HU")
+    check(np.abs(hu[inside] - hu_ref[inside]).max() <= 1.0, "DICOM pixels equal the volume under the HU map to 1 HU")
     if shutil.which("dciodvfy"):
         r = subprocess.run(["dciodvfy", files[0]], capture_output=True, text=True)
         errors = [l for l in (r.stdout + r.stderr).splitlines() if l.startswith("Error")]
