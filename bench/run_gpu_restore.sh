@@ -30,7 +30,7 @@ if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; else git 
 date -u >> "$S"
 cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 ||
   { tail -30 "$OUT/build.log"; exit 1; }
-cmake --build $B -j16 --target ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu -- -k >> "$OUT/build.log" 2>&1 ||
+timeout $((BUDGET - 90)) cmake --build $B -j16 --target ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu -- -k >> "$OUT/build.log" 2>&1 ||
   { echo "BUILD FAILED:"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
 echo "build: done after $SECONDS s" | tee -a "$S"
 DP=$(find $B -name ct4d_device_projector_tests -type f | head -1)
@@ -39,11 +39,12 @@ RC=$(find $B -name ct4d_recon_tests -type f | head -1)
 F='*cuda*:*Cuda*:*CUDA*'
 step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
 [ -n "$DP" ] && step "device projector tests" 60 "$OUT/tests.log" "$DP"
+BR=$(find $B -name bench_restore -type f | head -1)
+step "bench_restore 256^3" 120 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5
 step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED|SKIPPED) |^\[       OK|tests ran|Failure|Expected|Which is" "$OUT/tests.log" | tee -a "$S" | head -80
 BR=$(find $B -name bench_restore -type f | head -1)
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
-step "bench_restore 256^3" 120 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5
 step "bench_restore 512x512x200" 150 "$OUT/bench_restore.log" "$BR" cuda 512 512 200 680 512 384 3
 cat "$OUT/bench_restore.log"
 step "bench_recon_gpu" 90 "$OUT/bench_recon.log" "$BG" 3
