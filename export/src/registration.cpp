@@ -155,8 +155,13 @@ RegistrationResult write_deformable_registration(const Volume& grid, const std::
       put(ri, DCM_ReferencedSOPInstanceUID, u, tmp);
     }
   };
-  ref_series(opt.source_series_instance_uid, opt.source_sop_instance_uids);
-  ref_series(opt.registered_series_instance_uid, opt.registered_sop_instance_uids);
+  // Only where the registration references images: the Common Instance Reference of a
+  // registration whose source (the prior) was not exported in the same call (ct4d run
+  // exports one phase at a time) would list images nothing in the object refers to.
+  if (!opt.source_sop_instance_uids.empty()) {
+    ref_series(opt.source_series_instance_uid, opt.source_sop_instance_uids);
+    ref_series(opt.registered_series_instance_uid, opt.registered_sop_instance_uids);
+  }
 
   c = ff.saveFile(tmp.c_str(), EXS_LittleEndianExplicit, EET_ExplicitLength);
   if (c.bad()) {

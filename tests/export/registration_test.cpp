@@ -102,6 +102,26 @@ TEST(ExportRegistration, WritesAStandardObjectThatReadsBack) {
   fs::remove_all(dir);
 }
 
+// A phase exported without its prior (ct4d run exports one phase at a time): no source
+// images to reference, and dciodvfy still finds no error (no Common Instance Reference
+// listing images that nothing in the object refers to).
+TEST(ExportRegistration, WithoutTheSourceImagesIsStillStandard) {
+  Fixture f;
+  f.opt.source_series_instance_uid.clear();
+  f.opt.source_sop_instance_uids.clear();
+  const fs::path dir = test::fresh_temp("ct4d_export_reg", "nosource");
+  fs::create_directories(dir);
+  const std::string path = (dir / "REG_01.dcm").string();
+  exporter::write_deformable_registration(f.grid, f.dvf, path, f.opt);
+  if (have("dciodvfy")) {
+    const std::string out = test::shell("dciodvfy " + path + " 2>&1");
+    EXPECT_EQ(out.find("Error"), std::string::npos) << out;
+  } else if (test::references_required()) {
+    ADD_FAILURE() << "dciodvfy is missing";
+  }
+  fs::remove_all(dir);
+}
+
 TEST(ExportRegistration, RefusesABadField) {
   Fixture f;
   const fs::path dir = test::fresh_temp("ct4d_export_reg", "bad");
