@@ -16,7 +16,9 @@ Skips (77) without numpy."""
 import hashlib
 import json
 import os
+import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -133,6 +135,37 @@ with tempfile.TemporaryDirectory() as tmp:
         want = {f"{s}_{k:02d}" for s in ("restore", "export", "deliver") for k in range(4)}
         check(ran == want, f"a changed restore setting redoes the restores and exports only: {sorted(ran ^ want)}")
         check_series(out, 4, nz)
+
+        # C-STORE from the run (run.send_to) to DCMTK's storescp on loopback: every phase's
+        # series and registration arrive, the run redoes no stage for it, report.json says sent.
+        scp = shutil.which("storescp")
+        if scp:
+            with socket.socket() as sk:
+                sk.bind(("127.0.0.1", 0))
+                port = sk.getsockname()[1]
+            got = os.path.join(out, "..", "scp_received")
+            os.makedirs(got, exist_ok=True)
+            srv = subprocess.Popen([scp, "-aet", "STORESCP", "-od", got, "-uf", str(port)],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            try:
+                for _ in range(100):
+                    with socket.socket() as sk:
+                        if sk.connect_ex(("127.0.0.1", port)) == 0:
+                            break
+                    time.sleep(0.1)
+                log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "sorting.bins=4",
+                              "--set", f"send.nodes=scp=STORESCP@127.0.0.1:{port}", "--set", "run.send_to=scp",
+                              "run", acq, "--out", out)
+                check(not stages_run(log), f"sending redoes no stage: {sorted(stages_run(log))}")
+                n = len(os.listdir(got))
+                check(n == 4 * nz + 4, f"storescp received every phase's {nz} images and its registration: {n} of {4 * nz + 4}")
+                rj = json.load(open(os.path.join(out, "report.json")))
+                check(all(ph.get("sent") is True for ph in rj["phases"]), "report.json: every phase sent")
+            finally:
+                srv.terminate()
+                srv.wait(10)
+        elif os.environ.get("CI") == "true":
+            check(False, "storescp is missing and CI is true (scripts/setup.sh installs dcmtk)")
 
         work = os.path.join(out, "work")
         _, _ = ct4d("rerun", work, "--phase", "1", "--set", "fdk.cutoff=0.5", expect=2)
