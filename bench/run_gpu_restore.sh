@@ -30,7 +30,11 @@ if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; else git 
 date -u >> "$S"
 cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 ||
   { tail -30 "$OUT/build.log"; exit 1; }
-timeout $((BUDGET - 90)) cmake --build $B -j16 --target ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu -- -k >> "$OUT/build.log" 2>&1 ||
+# QUICK=1 (little device time): the restore's and the device projector's tests and the
+# restore benchmark only.
+TARGETS="ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu"
+[ "${QUICK:-0}" = 1 ] && TARGETS="ct4d_restore_tests ct4d_device_projector_tests bench_restore"
+timeout $((BUDGET - 40)) cmake --build $B -j16 --target $TARGETS -- -k >> "$OUT/build.log" 2>&1 ||
   { echo "BUILD FAILED:"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
 echo "build: done after $SECONDS s" | tee -a "$S"
 DP=$(find $B -name ct4d_device_projector_tests -type f | head -1)
