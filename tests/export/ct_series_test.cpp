@@ -349,3 +349,32 @@ TEST(ExportCtSeries, ValidatedAndReadBackByIndependentReaders) {
   }
   fs::remove_all(dir);
 }
+
+// Text from the planning CT made valid for its VR, and dciodvfy stays clean: a 64-character
+// Patient ID passes whole, a backslash in a name (a value separator) becomes '^' and is
+// reported, "Müller" in UTF-8 is kept and declared by Specific Character Set ISO_IR 192.
+TEST(ExportCtSeries, TextValuesValidForTheirVr) {
+  exporter::CtSeriesOptions o;
+  o.study_instance_uid = exporter::new_uid();
+  o.frame_of_reference_uid = exporter::new_uid();
+  o.patient_id = std::string(64, '9');
+  o.patient_name = "M\xC3\xBCLLER\\ANNA";
+  o.study_description = "Thorax\t4D";
+  const fs::path dir = test::fresh_temp("ct4d_export_test", "vr");
+  const auto r = exporter::write_ct_series(test_volume(), (dir / "s").string(), o);
+  EXPECT_EQ(r.character_set, "ISO_IR 192");
+  EXPECT_EQ(r.text_changes.size(), 2u);  // the backslash and the tab, each named
+  EXPECT_EQ(dcm_string(r.files[0], DCM_PatientID), std::string(64, '9'));
+  EXPECT_EQ(dcm_string(r.files[0], DCM_PatientName), "M\xC3\xBCLLER^ANNA");
+  EXPECT_EQ(dcm_string(r.files[0], DCM_SpecificCharacterSet), "ISO_IR 192");
+  if (have("dciodvfy")) {
+    const std::string out = test::shell("dciodvfy " + r.files[0] + " 2>&1");
+    EXPECT_EQ(out.find("Error"), std::string::npos) << out;
+  }
+  if (test::shell("python3 -c 'import pydicom' 2>&1").empty()) {
+    std::ofstream(dir / "name.py") << "import pydicom\nd = pydicom.dcmread('" << r.files[0]
+                                   << "')\nprint(str(d.PatientName) == 'M\\u00fcLLER^ANNA', len(d.PatientID))\n";
+    EXPECT_EQ(test::shell("python3 " + (dir / "name.py").string() + " 2>&1"), "True 64\n");
+  }
+  fs::remove_all(dir);
+}
