@@ -235,7 +235,7 @@ with tempfile.TemporaryDirectory() as tmp:
         log, rerun_s = ct4d("rerun", os.path.join(out, "work"), "--phase", str(K), "--set", "restore.lambda=0.02")
         after = tree(out)
         changed = {p for p in set(before) | set(after) if before.get(p) != after.get(p)}
-        mine = (f"dicom/phase_{K:02d}/", f"work/recon/restored_{K:02d}.", f"work/recon/dvf_{K:02d}.",
+        mine = (f"dicom/phase_{K:02d}/", f"registration/phase_{K:02d}/", f"work/recon/restored_{K:02d}.", f"work/recon/dvf_{K:02d}.",
                 f"work/export/phase_{K:02d}/", f"work/records/restore_{K:02d}.", f"work/records/export_{K:02d}.",
                 f"work/records/deliver_{K:02d}.", "work/hashes.json", f"work/.lock-phase_{K:02d}", "report.", "report_", "REPORT.md")
         others = sorted(p for p in changed if not p.startswith(mine))
