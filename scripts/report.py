@@ -330,6 +330,18 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         md.append("![convergence](report_convergence.png) ![time against error](report_time_error.png)\n")
     md.append("DICOM: `dicom/phase_NN/` holds one CT series per " + ("restored " if have_restore else "") +
               "phase, all in one study and frame of reference (the planning CT's).\n")
+    # The HU map every series was written under (ct4d export's export.json, phase 0's).
+    ej = os.path.join(os.path.dirname(os.path.abspath(recon_dir)), "export", "phase_00", "export.json")
+    hm = json.load(open(ej)).get("hu_map") if os.path.exists(ej) else None
+    if hm:
+        if hm["method"] == "data":
+            md.append(f"HU map from the data ({hm['source']}): HU = {hm['slope_hu_mm']:.6g} mu {hm['intercept_hu']:+.1f} "
+                      f"(air peak {hm['air_mu_per_mm']:.5f}/mm at -1000 HU, soft-tissue peak {hm['tissue_mu_per_mm']:.5f}/mm "
+                      f"at {hm['tissue_hu']:+.0f} HU; the fixed constant would have put that tissue at "
+                      f"{hm['fixed_map_tissue_hu']:+.1f} HU).\n")
+        else:
+            md.append(f"HU map fixed: HU = 1000 (mu - {hm['tissue_mu_per_mm']:.5f}) / {hm['tissue_mu_per_mm']:.5f}"
+                      + (f" (the data map was not used: {hm['note']})" if hm.get("note") else "") + ".\n")
     open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
     worst = min(rows, key=lambda r: (r["rest"][0] - max(r["fdk"][0], r["prior"][0])) if have_restore else r["fdk"][0])
     line = (f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
