@@ -2,6 +2,7 @@
 /// @file test_util.hpp
 /// Small helpers the test binaries share: run a shell command, make a fresh folder.
 
+#include <gtest/gtest.h>
 #include <unistd.h>
 
 #include <array>
@@ -39,6 +40,16 @@ inline bool references_required() {
   const char* ci = std::getenv("CI");
   const char* req = std::getenv("CT4D_REQUIRE_REFERENCES");
   return (ci && std::string(ci) == "true") || (req && std::string(req) == "1");
+}
+
+/// A peer program a test needs (dciodvfy, dcmdump): true when it is on the PATH. Missing,
+/// the check is skipped, and where CI=true that is a test failure (scripts/setup.sh
+/// installs it).
+inline bool have_program(const std::string& prog) {
+  if (!shell("command -v " + prog).empty()) return true;
+  const char* ci = std::getenv("CI");
+  if (ci && std::string(ci) == "true") ADD_FAILURE() << prog << " is missing and CI is true";
+  return false;
 }
 
 }  // namespace ct4d::test

@@ -229,14 +229,6 @@ TEST(ExportCtSeries, PatientAndStudyFromTheOptions) {
 
 namespace {
 
-/// A peer program the test needs: present, or the test skips (fails where CI=true).
-bool have(const std::string& prog) {
-  if (!test::shell("command -v " + prog).empty()) return true;
-  const char* ci = std::getenv("CI");
-  if (ci && std::string(ci) == "true") ADD_FAILURE() << prog << " is missing and CI is true";
-  return false;
-}
-
 std::string dcm_string(const std::string& file, const DcmTagKey& t) {
   DcmFileFormat ff;
   if (ff.loadFile(file.c_str()).bad()) return "(unreadable)";
@@ -302,7 +294,7 @@ TEST(ExportCtSeries, ValidatedAndReadBackByIndependentReaders) {
       for (std::int64_t i = 0; i < 24; ++i) v.at(i, j, k) = static_cast<float>(-1100.3 + 41.7 * i + 13.1 * j + 170.2 * k);
   const auto r = exporter::write_ct_series(v, (dir / "series").string(), o);
   ASSERT_EQ(r.files.size(), 7u);
-  if (have("dciodvfy")) {
+  if (test::have_program("dciodvfy")) {
     std::string warnings;
     for (const auto& f : r.files) {
       const std::string out = test::shell("dciodvfy " + f + " 2>&1");
@@ -316,7 +308,7 @@ TEST(ExportCtSeries, ValidatedAndReadBackByIndependentReaders) {
     }
     std::cout << "dciodvfy warnings on " << r.files.size() << " files:\n" << (warnings.empty() ? "  none\n" : warnings);
   }
-  if (have("dcmdump")) {
+  if (test::have_program("dcmdump")) {
     std::string all;
     for (const auto& f : r.files) all += " " + f;
     EXPECT_EQ(test::shell("dcmdump -q" + all + " >/dev/null 2>&1; echo $?"), "0\n");
@@ -331,7 +323,7 @@ TEST(ExportCtSeries, ValidatedAndReadBackByIndependentReaders) {
   } else if (test::references_required()) {
     ADD_FAILURE() << "pydicom is missing";
   }
-  if (have("plastimatch")) {
+  if (test::have_program("plastimatch")) {
     const std::string mha = (dir / "back.mha").string();
     const std::string out =
         test::shell("plastimatch convert --input " + (dir / "series").string() + " --output-img " + mha + " 2>&1");
@@ -367,7 +359,7 @@ TEST(ExportCtSeries, TextValuesValidForTheirVr) {
   EXPECT_EQ(dcm_string(r.files[0], DCM_PatientID), std::string(64, '9'));
   EXPECT_EQ(dcm_string(r.files[0], DCM_PatientName), "M\xC3\xBCLLER^ANNA");
   EXPECT_EQ(dcm_string(r.files[0], DCM_SpecificCharacterSet), "ISO_IR 192");
-  if (have("dciodvfy")) {
+  if (test::have_program("dciodvfy")) {
     const std::string out = test::shell("dciodvfy " + r.files[0] + " 2>&1");
     EXPECT_EQ(out.find("Error"), std::string::npos) << out;
   }

@@ -22,13 +22,6 @@ using namespace ct4d;
 
 namespace {
 
-bool have(const std::string& prog) {
-  if (!test::shell("command -v " + prog).empty()) return true;
-  const char* ci = std::getenv("CI");
-  if (ci && std::string(ci) == "true") ADD_FAILURE() << prog << " is missing and CI is true";
-  return false;
-}
-
 struct Fixture {
   Volume grid{6, 5, 4, {2.0, 2.5, 3.0}, {-5, 7.5, -12}};
   std::vector<float> dvf;
@@ -78,7 +71,7 @@ TEST(ExportRegistration, WritesAStandardObjectThatReadsBack) {
   Uint32 dim = 0;
   g->findAndGetUint32(DCM_GridDimensions, dim, 1);
   EXPECT_EQ(dim, 5u);
-  if (have("dciodvfy")) {
+  if (test::have_program("dciodvfy")) {
     const std::string out = test::shell("dciodvfy " + path + " 2>&1");
     EXPECT_EQ(out.find("Error"), std::string::npos) << out;
     std::cout << "dciodvfy on the registration object:\n" << out;
@@ -113,7 +106,7 @@ TEST(ExportRegistration, WithoutTheSourceImagesIsStillStandard) {
   fs::create_directories(dir);
   const std::string path = (dir / "REG_01.dcm").string();
   exporter::write_deformable_registration(f.grid, f.dvf, path, f.opt);
-  if (have("dciodvfy")) {
+  if (test::have_program("dciodvfy")) {
     const std::string out = test::shell("dciodvfy " + path + " 2>&1");
     EXPECT_EQ(out.find("Error"), std::string::npos) << out;
   } else if (test::references_required()) {
