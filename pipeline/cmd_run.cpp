@@ -369,6 +369,16 @@ const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.or
                                            "export.hu_calibration", "export.tissue_hu", "export.uid_root"};
 
 /// The stages of one phase after the prior: restore, export, delivery to OUT/dicom.
+/// The non-empty items of a comma-separated list ("a,,b" gives a and b).
+std::vector<std::string> comma_list(const std::string& list) {
+  std::vector<std::string> items;
+  std::stringstream ss(list);
+  std::string it;
+  while (std::getline(ss, it, ','))
+    if (!it.empty()) items.push_back(it);
+  return items;
+}
+
 struct PhaseOutcome {
   StageOutcome fdk, restore, exp, deliver;
   int send_status = -1;  ///< C-STORE (run.send_to): -1 not asked, 0 every node took every instance, 1 queued in the outbox
@@ -516,13 +526,7 @@ struct Pipeline {
   int send_stage(int k) {
     const std::string names = ctx.settings.get_string("run.send_to");
     if (names.empty()) return -1;
-    std::vector<std::string> list;
-    for (std::size_t a = 0, b; a <= names.size(); a = b + 1) {
-      b = names.find(',', a);
-      if (b == std::string::npos) b = names.size();
-      if (b > a) list.push_back(names.substr(a, b - a));
-    }
-    const int rc = send_export(ctx, export_of(k).string(), select_nodes(ctx, list), (work.out() / "outbox").string());
+    const int rc = send_export(ctx, export_of(k).string(), select_nodes(ctx, comma_list(names)), (work.out() / "outbox").string());
     if (rc != 0) log_warn("run: phase " + std::to_string(k) + ": not every node took every instance; queued in " + (work.out() / "outbox").string());
     return rc;
   }
@@ -645,11 +649,7 @@ void run_report_script(const fs::path& out) {
 /// restore libraries drive CUDA device 0 only, so one device is taken.
 Device parse_devices(const std::string& list, Device current) {
   if (list.empty()) return current;
-  std::vector<std::string> items;
-  std::stringstream ss(list);
-  std::string it;
-  while (std::getline(ss, it, ','))
-    if (!it.empty()) items.push_back(it);
+  const std::vector<std::string> items = comma_list(list);
   if (items.empty()) throw ConfigError("--devices", list, "names no device");
   for (const auto& d : items)
     if (d != "cpu" && d != "cuda" && d != "cuda:0" && d != "0")
