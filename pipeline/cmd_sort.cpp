@@ -12,6 +12,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/geometry.hpp"
 #include "ct4d/image_io.hpp"
+#include "ct4d/ingest.hpp"
 #include "ct4d/sorting.hpp"
 #include "ct4d/core/file_io.hpp"
 #include "log.hpp"
@@ -232,7 +233,9 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   const sorting::PhaseMethod method = sorting::resolve_phase_method(run.phase_method, true, "sorting.phase_method");
   if (!args.cine.empty()) {
     // Cine 4D-CT: its own body-area curve, one HU volume per phase bin (per-phase priors).
-    auto images = sorting::read_cine_folder(args.cine);
+    ingest::CineCt cine = ingest::read_cine_ct_dir(args.cine);
+    for (const auto& k : cine.skipped) log_warn("sort: cine 4D-CT: skipped " + k);
+    auto& images = cine.images;
     const auto cine_sig = sorting::cine_body_area_signal(images);
     const auto cine_model = sorting::find_extrema(cine_sig, eo, co);
     std::vector<std::vector<std::int64_t>> chosen_images;

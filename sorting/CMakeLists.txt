@@ -3,10 +3,8 @@ add_library(ct4d_sorting
   src/binning.cpp
   src/signals.cpp
   src/cine.cpp
-  src/cine_dicom.cpp
   src/output.cpp
   src/run.cpp)
 target_include_directories(ct4d_sorting PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
-target_include_directories(ct4d_sorting SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS})
-target_link_libraries(ct4d_sorting PUBLIC ct4d_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs DCMTK::dcmdata)
+target_link_libraries(ct4d_sorting PUBLIC ct4d_core PRIVATE opencv_core opencv_imgproc opencv_imgcodecs)
 ct4d_warnings(ct4d_sorting)

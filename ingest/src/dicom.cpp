@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <map>
 #include <set>
+#include <tuple>
 
 #include <dcmtk/config/osconfig.h>
 #include <dcmtk/dcmdata/dcdeftag.h>
@@ -315,14 +316,18 @@ Vec3 cross(const Vec3& a, const Vec3& b) {
 }
 double dot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
-Slice read_slice(const std::uint8_t* data, std::size_t size, const std::string& path) {
-  detail::DicomFile f;
-  f.load(data, size, path);
+bool is_ct(const detail::DicomFile& f) {
+  const std::string sop = f.str(DCM_SOPClassUID), mod = f.str(DCM_Modality);
+  return sop == UID_CTImageStorage || sop == UID_EnhancedCTImageStorage || mod == "CT";
+}
+
+Slice slice_of(const detail::DicomFile& f, const std::string& path) {
   Slice s;
   s.file = path;
-  const std::string sop = f.str(DCM_SOPClassUID), mod = f.str(DCM_Modality);
-  if (sop != UID_CTImageStorage && sop != UID_EnhancedCTImageStorage && mod != "CT")
-    throw InputError(path, "SOP Class UID (0008,0016)", sop.empty() ? mod : sop, "not a CT image");
+  if (!is_ct(f)) {
+    const std::string sop = f.str(DCM_SOPClassUID);
+    throw InputError(path, "SOP Class UID (0008,0016)", sop.empty() ? f.str(DCM_Modality) : sop, "not a CT image");
+  }
   s.series = f.str(DCM_SeriesInstanceUID);
   s.frame = f.str(DCM_FrameOfReferenceUID);
   s.id.patient_name = f.str(DCM_PatientName);
@@ -358,6 +363,12 @@ Slice read_slice(const std::uint8_t* data, std::size_t size, const std::string& 
   if (std::isfinite(sbs) && sbs > 0) s.thickness = sbs;
   s.hu = f.pixels(s.rows, s.cols);
   return s;
+}
+
+Slice read_slice(const std::uint8_t* data, std::size_t size, const std::string& path) {
+  detail::DicomFile f;
+  f.load(data, size, path);
+  return slice_of(f, path);
 }
 
 }  // namespace
@@ -530,6 +541,125 @@ PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt) {
   if (ec) throw InputError(dir, "folder", dir, "cannot be listed: " + ec.message());
   std::sort(files.begin(), files.end());
   return read_planning_ct(files, opt);
+}
+
+// ---------------------------------------------------------------------------------
+// Cine 4D-CT
+// ---------------------------------------------------------------------------------
+
+namespace {
+
+/// When one cine image was acquired: seconds since 1970 of its date at midnight (NaN when
+/// the file has no date) and its time of day.
+struct CineTime {
+  double day = NAN, time_of_day = NAN;
+};
+
+CineTime cine_time(const detail::DicomFile& f, const std::string& path) {
+  auto split = [](const std::string& da, std::string tm) {
+    // A DateTime's time may end in a UTC offset (+HHMM / -HHMM): the scanner's clock is kept.
+    const auto z = tm.find_first_of("+-");
+    if (z != std::string::npos) tm.erase(z);
+    CineTime t;
+    t.time_of_day = detail::dicom_time_s("19700101", tm);
+    if (std::isfinite(t.time_of_day) && da.size() >= 8) {
+      t.day = detail::dicom_time_s(da.substr(0, 8), "000000");
+      if (!std::isfinite(t.day)) t.time_of_day = NAN;  // a date that is there but broken
+    }
+    return t;
+  };
+  const std::string dt = f.str(DCM_AcquisitionDateTime);
+  if (dt.size() >= 10) {
+    const CineTime t = split(dt.substr(0, 8), dt.substr(8));
+    if (std::isfinite(t.time_of_day)) return t;
+    throw InputError(path, "Acquisition DateTime (0008,002A)", dt, "not a DICOM date and time");
+  }
+  for (const auto& [date_tag, time_tag, name] :
+       {std::tuple<DcmTagKey, DcmTagKey, const char*>{DCM_AcquisitionDate, DCM_AcquisitionTime, "Acquisition Time (0008,0032)"},
+        std::tuple<DcmTagKey, DcmTagKey, const char*>{DCM_ContentDate, DCM_ContentTime, "Content Time (0008,0033)"}}) {
+    const std::string tm = f.str(time_tag);
+    if (tm.empty()) continue;
+    const CineTime t = split(f.str(date_tag), tm);
+    if (std::isfinite(t.time_of_day)) return t;
+    throw InputError(path, name, tm + " (date " + f.str(date_tag) + ")", "not a DICOM time (or its date is broken)");
+  }
+  throw InputError(path, "Acquisition Time (0008,0032)", "(missing)",
+                   "a cine image needs Acquisition DateTime, Acquisition Time or Content Time");
+}
+
+/// Seconds since midnight of the series' first day; see read_cine_ct_memory.
+void cine_clock(std::vector<CineImage>& im, const std::vector<CineTime>& t) {
+  bool dated = true;
+  for (const auto& x : t) dated = dated && std::isfinite(x.day);
+  if (dated) {
+    double first = INFINITY;
+    for (const auto& x : t) first = std::min(first, x.day);
+    for (std::size_t i = 0; i < im.size(); ++i) im[i].acquisition_time_s = t[i].day - first + t[i].time_of_day;
+    return;
+  }
+  // Times of day alone: the series starts after the largest gap of the 24-hour circle.
+  std::vector<double> tod;
+  for (const auto& x : t) tod.push_back(x.time_of_day);
+  std::sort(tod.begin(), tod.end());
+  double gap = tod.front() + 86400.0 - tod.back(), start = tod.front();
+  for (std::size_t i = 1; i < tod.size(); ++i)
+    if (tod[i] - tod[i - 1] > gap) gap = tod[i] - tod[i - 1], start = tod[i];
+  for (std::size_t i = 0; i < im.size(); ++i)
+    im[i].acquisition_time_s = t[i].time_of_day + (t[i].time_of_day < start ? 86400.0 : 0.0);
+}
+
+}  // namespace
+
+CineCt read_cine_ct_memory(const std::vector<std::pair<std::string, std::vector<std::uint8_t>>>& files) {
+  CineCt out;
+  std::vector<CineTime> times;
+  for (const auto& [name, bytes] : files) {
+    detail::DicomFile f;
+    f.load(bytes.data(), bytes.size(), name);
+    if (!is_ct(f)) {
+      out.skipped.push_back(name + ": modality " + f.str(DCM_Modality) + ", SOP class " + f.str(DCM_SOPClassUID));
+      continue;
+    }
+    const Slice s = slice_of(f, name);
+    // The body-area step reads the image as an axial slice: rows along y, columns along x.
+    if (std::abs(s.row_dir[0]) < 0.99 || std::abs(s.col_dir[1]) < 0.99)
+      throw InputError(name, "Image Orientation (Patient) (0020,0037)", f.str(DCM_ImageOrientationPatient),
+                       "a cine image must be axial (its rows along x, its columns along y)");
+    CineImage im;
+    im.file = name;
+    im.nx = s.cols;
+    im.ny = s.rows;
+    im.hu = s.hu;
+    im.pixel_spacing_mm[0] = s.ps_col;
+    im.pixel_spacing_mm[1] = s.ps_row;
+    im.origin_mm = s.pos;
+    im.slice_location_mm = s.pos[2];
+    out.images.push_back(std::move(im));
+    times.push_back(cine_time(f, name));
+  }
+  if (out.images.empty())
+    throw InputError(files.empty() ? "(cine 4D-CT)" : files.front().first, "files", std::to_string(files.size()),
+                     "no DICOM CT image among them");
+  cine_clock(out.images, times);
+  return out;
+}
+
+CineCt read_cine_ct_dir(const std::string& dir) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) throw InputError(dir, "folder", dir, "not a folder");
+  std::vector<std::string> paths;
+  for (fs::recursive_directory_iterator it(dir, ec), end; !ec && it != end; it.increment(ec))
+    if (it->is_regular_file()) paths.push_back(it->path().string());
+  if (ec) throw InputError(dir, "folder", dir, "cannot be listed: " + ec.message());
+  std::sort(paths.begin(), paths.end());
+  std::vector<std::pair<std::string, std::vector<std::uint8_t>>> files;
+  for (const auto& p : paths) {
+    auto bytes = detail::read_file_bytes(p);
+    if (bytes.size() >= 132 && std::memcmp(bytes.data() + 128, "DICM", 4) == 0) files.emplace_back(p, std::move(bytes));
+  }
+  if (files.empty()) throw InputError(dir, "files", std::to_string(paths.size()), "no DICOM file (DICM preamble) in the folder");
+  return read_cine_ct_memory(files);
 }
 
 }  // namespace ct4d::ingest

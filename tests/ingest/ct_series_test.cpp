@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 
 #include <dcmtk/config/osconfig.h>
 #include <dcmtk/dcmdata/dcdeftag.h>
@@ -23,15 +24,25 @@ struct SliceSpec {
   int rows = 6, cols = 5;
   double hu_offset = 0;  ///< added to every pixel (after the rescale)
   std::string patient_id = "PID-7", patient_name = "DOE^JANE", study = "1.2.3.5", position = "FFS";
+  // Cine timing (written when not empty).
+  std::string acq_datetime, acq_date, acq_time, content_date, content_time;
+  std::string sop_class = UID_CTImageStorage, modality = "CT";
 };
 
 /// A CT slice whose stored value at (r, c) gives HU = 10*c + 100*r + z + hu_offset.
 std::string write_slice(const fs::path& dir, const std::string& name, const SliceSpec& s) {
   DcmFileFormat ff;
   DcmDataset* d = ff.getDataset();
-  d->putAndInsertString(DCM_SOPClassUID, UID_CTImageStorage);
+  d->putAndInsertString(DCM_SOPClassUID, s.sop_class.c_str());
   d->putAndInsertString(DCM_SOPInstanceUID, ("1.2.3.4." + std::to_string(std::lround(s.z * 10 + 5000))).c_str());
-  d->putAndInsertString(DCM_Modality, "CT");
+  d->putAndInsertString(DCM_Modality, s.modality.c_str());
+  const std::pair<DcmTagKey, const std::string*> timing[] = {{DCM_AcquisitionDateTime, &s.acq_datetime},
+                                                             {DCM_AcquisitionDate, &s.acq_date},
+                                                             {DCM_AcquisitionTime, &s.acq_time},
+                                                             {DCM_ContentDate, &s.content_date},
+                                                             {DCM_ContentTime, &s.content_time}};
+  for (const auto& [tag, v] : timing)
+    if (!v->empty()) d->putAndInsertString(tag, v->c_str());
   d->putAndInsertString(DCM_SeriesInstanceUID, s.series.c_str());
   d->putAndInsertString(DCM_FrameOfReferenceUID, "1.2.3.7");
   d->putAndInsertString(DCM_PatientID, s.patient_id.c_str());
@@ -209,4 +220,123 @@ TEST(CtSeries, CarriesPatientStudyFrameAndPositionAndRefusesAMixture) {
       EXPECT_NE(std::string(e.what()).find(which == 0 ? "Patient ID" : "Patient Position"), std::string::npos) << e.what();
     }
   }
+}
+
+// ---------------------------------------------------------------------------------
+// Cine 4D-CT
+// ---------------------------------------------------------------------------------
+
+namespace {
+SliceSpec cine(double z, const std::string& date, const std::string& time) {
+  SliceSpec s;
+  s.z = z;
+  s.acq_date = date;
+  s.acq_time = time;
+  return s;
+}
+}  // namespace
+
+TEST(CineCt, ReadsHuSpacingAndPositionWithTheCtChecks) {
+  TempDir t("cine_basic");
+  write_slice(t.p, "a.dcm", cine(4, "20260102", "101500.5"));
+  const CineCt c = read_cine_ct_dir(t.p.string());
+  ASSERT_EQ(c.images.size(), 1u);
+  const CineImage& im = c.images[0];
+  EXPECT_EQ(im.nx, 5);
+  EXPECT_EQ(im.ny, 6);
+  EXPECT_DOUBLE_EQ(im.pixel_spacing_mm[0], 1.5);  // between columns (x)
+  EXPECT_DOUBLE_EQ(im.pixel_spacing_mm[1], 2.0);  // between rows (y)
+  EXPECT_DOUBLE_EQ(im.slice_location_mm, 4.0);
+  EXPECT_DOUBLE_EQ(im.origin_mm[0], -10.0);
+  EXPECT_NEAR(im.hu[2 * 5 + 3], 10.0 * 3 + 100.0 * 2 + 4, 1.0);
+  EXPECT_NEAR(im.acquisition_time_s, 10 * 3600 + 15 * 60 + 0.5, 1e-6);
+  EXPECT_EQ(im.couch_position, -1);
+}
+
+TEST(CineCt, ASeriesAcrossMidnightGoesOnPast86400Seconds) {
+  {  // dated: the date carries the day over
+    TempDir t("cine_midnight");
+    write_slice(t.p, "a.dcm", cine(0, "20260103", "000001"));
+    write_slice(t.p, "b.dcm", cine(2, "20260102", "235958"));
+    write_slice(t.p, "c.dcm", cine(4, "20260102", "235959.5"));
+    const CineCt c = read_cine_ct_dir(t.p.string());
+    ASSERT_EQ(c.images.size(), 3u);
+    EXPECT_NEAR(c.images[0].acquisition_time_s, 86401.0, 1e-6);
+    EXPECT_NEAR(c.images[1].acquisition_time_s, 86398.0, 1e-6);
+    EXPECT_NEAR(c.images[2].acquisition_time_s, 86399.5, 1e-6);
+  }
+  {  // undated: unwrapped at the largest gap of the day
+    TempDir t("cine_midnight_undated");
+    write_slice(t.p, "a.dcm", cine(0, "", "000001"));
+    write_slice(t.p, "b.dcm", cine(2, "", "235958"));
+    write_slice(t.p, "c.dcm", cine(4, "", "000030"));
+    const CineCt c = read_cine_ct_dir(t.p.string());
+    EXPECT_NEAR(c.images[0].acquisition_time_s, 86401.0, 1e-6);
+    EXPECT_NEAR(c.images[1].acquisition_time_s, 86398.0, 1e-6);
+    EXPECT_NEAR(c.images[2].acquisition_time_s, 86430.0, 1e-6);
+  }
+  {  // undated within one day: the times of day as they are
+    TempDir t("cine_day");
+    write_slice(t.p, "a.dcm", cine(0, "", "120000"));
+    write_slice(t.p, "b.dcm", cine(2, "", "120105"));
+    const CineCt c = read_cine_ct_dir(t.p.string());
+    EXPECT_NEAR(c.images[0].acquisition_time_s, 43200.0, 1e-6);
+    EXPECT_NEAR(c.images[1].acquisition_time_s, 43265.0, 1e-6);
+  }
+}
+
+TEST(CineCt, TimeFromDateTimeThenAcquisitionThenContent) {
+  TempDir t("cine_precedence");
+  SliceSpec a = cine(0, "20260102", "090000");
+  a.acq_datetime = "20260102100000.25+0100";  // wins over the Acquisition Time; the offset is dropped
+  write_slice(t.p, "a.dcm", a);
+  SliceSpec b;
+  b.z = 2;
+  b.content_date = "20260102";
+  b.content_time = "100001";
+  write_slice(t.p, "b.dcm", b);
+  const CineCt c = read_cine_ct_dir(t.p.string());
+  ASSERT_EQ(c.images.size(), 2u);
+  EXPECT_NEAR(c.images[0].acquisition_time_s, 36000.25, 1e-6);
+  EXPECT_NEAR(c.images[1].acquisition_time_s, 36001.0, 1e-6);
+}
+
+TEST(CineCt, RefusesAnImageWithoutTimeOrWithABrokenOneNamingFileAndField) {
+  auto expect_error = [](const SliceSpec& s, const std::string& field) {
+    TempDir t("cine_bad");
+    const std::string f = write_slice(t.p, "bad.dcm", s);
+    try {
+      read_cine_ct_dir(t.p.string());
+      ADD_FAILURE() << "no error for " << field;
+    } catch (const InputError& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find("bad.dcm"), std::string::npos) << m;
+      EXPECT_NE(m.find(field), std::string::npos) << m;
+    }
+  };
+  expect_error(SliceSpec{}, "Acquisition Time");
+  expect_error(cine(0, "20260102", "25xx00"), "Acquisition Time");
+  expect_error(cine(0, "20261340", "100000"), "Acquisition Time");
+  SliceSpec dt;
+  dt.acq_datetime = "2026010210xx00";
+  expect_error(dt, "Acquisition DateTime");
+}
+
+TEST(CineCt, SkipsOtherModalitiesAndNonDicomFilesAndSaysWhich) {
+  TempDir t("cine_mixed");
+  write_slice(t.p, "a.dcm", cine(0, "20260102", "100000"));
+  SliceSpec rt = cine(2, "20260102", "100001");
+  rt.sop_class = UID_RTImageStorage;
+  rt.modality = "RTIMAGE";
+  write_slice(t.p, "rt.dcm", rt);
+  { std::ofstream(t.p / "notes.txt") << "not DICOM"; }
+  const CineCt c = read_cine_ct_dir(t.p.string());
+  ASSERT_EQ(c.images.size(), 1u);
+  ASSERT_EQ(c.skipped.size(), 1u);
+  EXPECT_NE(c.skipped[0].find("rt.dcm"), std::string::npos);
+  EXPECT_NE(c.skipped[0].find("RTIMAGE"), std::string::npos);
+  // A folder with no CT image at all is an error, not an empty curve.
+  TempDir e("cine_none");
+  write_slice(e.p, "rt.dcm", rt);
+  EXPECT_THROW(read_cine_ct_dir(e.p.string()), InputError);
 }

@@ -246,6 +246,20 @@ TEST(Fuzz, DicomCtSlice) {
        19);
 }
 
+TEST(Fuzz, DicomCineImage) {
+  // Alone and beside a good image (the clock is unwrapped over the pair).
+  const Bytes good = small_dicom(true);
+  fuzz("DICOM cine CT image", {good},
+       [&](const Bytes& b) {
+         read_cine_ct_memory({{"fuzz.dcm", b}});
+         try {
+           read_cine_ct_memory({{"good.dcm", good}, {"fuzz.dcm", b}});
+         } catch (const ct4d::Error&) {
+         }
+       },
+       23);
+}
+
 TEST(Fuzz, RtkGeometryAndTraceSync) {
   // The whole-view path: line integrals of mutated-but-valid HND never hold NaN/Inf.
   std::mt19937_64 rng(18);

@@ -14,10 +14,10 @@ if(TARGET ct4d_phantom_model)
     LIBS ct4d_sorting ct4d_phantom_model
     TIMEOUT 300)
 endif()
-if(TARGET ct4d_phantom_writer)
+if(TARGET ct4d_phantom_writer AND TARGET ct4d_ingest)
   ct4d_add_test(ct4d_sorting_cine_tests
     SOURCES cine_test.cpp
-    LIBS ct4d_sorting ct4d_phantom_writer
+    LIBS ct4d_sorting ct4d_ingest ct4d_phantom_writer
     TIMEOUT 300)
 endif()
 # `ct4d sort` on an acquisition written by the phantom and read by `ct4d ingest`.

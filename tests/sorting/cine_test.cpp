@@ -13,6 +13,7 @@
 #include <sstream>
 
 #include "ct4d/phantom/acquisition.hpp"
+#include "ct4d/ingest.hpp"
 #include "ct4d/sorting.hpp"
 #include "synthetic.hpp"
 
@@ -50,7 +51,7 @@ TEST(SortingCine, BodyAreaFollowsBreathingAndPhaseVolumesMatchTruth) {
   spec.views = 20;
   spec.write_vxp = false;
   phantom::write_acquisition(spec, dir.string());
-  auto images = read_cine_folder((dir / "cine_4dct").string());
+  auto images = ingest::read_cine_ct_dir((dir / "cine_4dct").string()).images;
   const auto truth = read_truth((dir / "truth" / "cine.csv").string());
   ASSERT_EQ(images.size(), truth.size());
   std::vector<const TruthRow*> tr;

@@ -368,4 +368,25 @@ PlanningCt read_planning_ct_memory(const std::vector<std::pair<std::string, std:
 /// All *.dcm (or DICOM-magic) files of a folder.
 PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt = {});
 
+// ---------------------------------------------------------------------------------
+// Cine 4D-CT
+// ---------------------------------------------------------------------------------
+
+/// The images of a cine 4D-CT and the files of its folder that were not CT images.
+struct CineCt {
+  std::vector<CineImage> images;      ///< in file-name order; couch_position left -1
+  std::vector<std::string> skipped;   ///< "file: reason" of DICOM files of another modality
+};
+
+/// Reads cine CT images (one DICOM CT image per file) with the checks of the planning CT
+/// reader (element lengths, pixel data size, orientation, spacing). Acquisition time from
+/// Acquisition DateTime, else Acquisition Date and Time, else Content Date and Time; a
+/// file without one is an error naming it. Times are seconds since midnight of the
+/// series' first day: with dates, a series across midnight goes on past 86400 s; where
+/// the dates are missing, the times of day are unwrapped at the largest gap of the day
+/// (a cine series lasts minutes). DICOM files of another modality are skipped and listed.
+CineCt read_cine_ct_memory(const std::vector<std::pair<std::string, std::vector<std::uint8_t>>>& files);
+/// The same from every file of a folder (recursively) that carries the DICOM preamble.
+CineCt read_cine_ct_dir(const std::string& dir);
+
 }  // namespace ct4d::ingest

@@ -15,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "ct4d/core/cine.hpp"
 #include "ct4d/core/projections.hpp"
 #include "ct4d/core/signal.hpp"
 #include "ct4d/core/volume.hpp"
@@ -348,18 +349,6 @@ std::vector<double> interpolate(const BreathingSignal& s, const std::vector<doub
 // Cine 4D-CT
 // ---------------------------------------------------------------------------------
 
-/// One cine CT image: HU, x fastest.
-struct CineImage {
-  std::int64_t nx = 0, ny = 0;
-  std::vector<float> hu;
-  double acquisition_time_s = 0;  ///< on the scanner's clock
-  double slice_location_mm = 0;   ///< along the patient axis
-  int couch_position = -1;        ///< index of the couch position, -1: derive from time gaps
-  double pixel_spacing_mm[2] = {1, 1};
-  Vec3 origin_mm{0, 0, 0};  ///< Image Position (Patient) of the first pixel
-  std::string file;         ///< where it came from, for errors
-};
-
 /// Options of the cine body-area signal.
 struct CineOptions {
   double threshold_hu = -350;
@@ -376,10 +365,6 @@ BreathingSignal cine_body_area_signal(std::vector<CineImage>& images, const Cine
 
 /// Pixels inside the body outline of one HU image (the per-image step).
 std::int64_t cine_body_pixels(const CineImage& img, const CineOptions& opt);
-
-/// Reads cine CT images (DICOM CT, one file each) from a folder; acquisition time from
-/// Acquisition DateTime, Acquisition Time or Content Time; HU from rescale.
-std::vector<CineImage> read_cine_folder(const std::string& folder);
 
 /// Sorts cine images into phase volumes: for each bin and slice location, the image
 /// whose phase is nearest the bin centre. Volumes in HU, z along slice location
