@@ -166,6 +166,13 @@ restore:
   max_trials: 12
   # Projector ray step as a fraction of the smallest voxel spacing. Range 0.05..4.
   step_fraction: 1
+  # Model only where motion is: at each level's start a control point moves only when
+  # the norm of its gradient reaches this fraction of the level's 99th percentile (or it
+  # lies within active_margin points of one that does); the others stay frozen. 0: every
+  # control point moves. Range 0..0.99.
+  active_threshold: 0
+  # [control points] Frozen points this close to an active one move too. Range 0..8.
+  active_margin: 1
 
 export:
   # HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and

@@ -62,6 +62,8 @@ restore::RestoreOptions options_from(const Settings& s, Device device) {
   o.step_growth = s.get_double("restore.step_growth");
   o.max_trials = static_cast<int>(s.get_int("restore.max_trials"));
   o.step_fraction = s.get_double("restore.step_fraction");
+  o.active_threshold = s.get_double("restore.active_threshold");
+  o.active_margin = static_cast<int>(s.get_int("restore.active_margin"));
   o.device = device;
   o.validate();
   return o;
@@ -88,6 +90,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                       {"detector_binning", s.levels[l].detector_binning},
                       {"iterations", s.level_iterations[l]},
                       {"coefficients", s.level_coefficients[l]},
+                      {"active_coefficients", s.level_active[l]},
                       {"termination", to_string(s.level_terminations[l])}});
   }
   j["levels"] = levels;

@@ -119,6 +119,10 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
+      {"restore.active_threshold", T::Double, "0", 0, 0.99, "", "",
+       "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
+       "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},
+      {"restore.active_margin", T::Int, "1", 0, 8, "control points", "", "frozen points this close to an active one move too"},
       {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed",
        "HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and export.tissue_hu (one map "
        "for every phase; the fixed map where no peak is found, with the reason in the log); fixed uses "

@@ -69,6 +69,8 @@ class Engine {
   virtual void add_scaled(int dst, int a, double s, int x) = 0;
   /// d <- -g + beta d
   virtual void direction_update(int d, int g, double beta) = 0;
+  /// a <- a * m, element by element (m: the active coefficients' 0/1 mask)
+  virtual void multiply(int a, int m) = 0;
 
   /// The terms at coefficients `slot`; `tv`, `bending`: compute those terms. Keeps the
   /// warped image, the residual and the field for gradient().

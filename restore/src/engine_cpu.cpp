@@ -107,6 +107,9 @@ class CpuEngine final : public Engine {
   void direction_update(int d, int g, double beta) override {
     for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
   }
+  void multiply(int a, int m) override {
+    for (std::size_t i = 0; i < size(); ++i) slots_[a][i] *= slots_[m][i];
+  }
 
   void warp(int slot) override {
     double t0 = now();

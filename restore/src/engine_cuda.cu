@@ -227,6 +227,11 @@ __global__ void direction_kernel(float* __restrict__ d, const float* __restrict_
     d[q] = static_cast<float>(-g[q] + beta * d[q]);
 }
 
+__global__ void multiply_kernel(float* __restrict__ a, const float* __restrict__ m, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    a[q] *= m[q];
+}
+
 __global__ void affine_kernel(float* __restrict__ v, float a, float b, size_t n) {
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
     v[q] = a * v[q] + b;
@@ -379,6 +384,10 @@ class CudaEngine final : public Engine {
   void direction_update(int d, int g, double beta) override {
     direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
     check_launch("direction");
+  }
+  void multiply(int a, int m) override {
+    multiply_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[a].get(), slots_[m].get(), size());
+    check_launch("multiply");
   }
 
   void warp(int slot) override {

@@ -87,6 +87,8 @@ void RestoreOptions::validate() const {
   require(max_trials >= 1, "max_trials", max_trials, "must be >= 1");
   require(step_fraction > 0 && step_fraction <= 4, "step_fraction", step_fraction, "must be in (0, 4]");
   require(device_index >= 0, "device_index", device_index, "must be >= 0");
+  require(active_threshold >= 0 && active_threshold < 1, "active_threshold", active_threshold, "must be in [0, 1)");
+  require(active_margin >= 0 && active_margin <= 8, "active_margin", active_margin, "must be 0..8");
 }
 
 Volume downsample(const Volume& v, int f) {
@@ -295,6 +297,44 @@ Level resolve_level(Level l, const Volume& prior, const ProjectionStack& views) 
   return l;
 }
 
+/// The active control points of a level from the gradient g (component-major) at its
+/// start; see RestoreOptions::active_threshold. Returns the 0/1 mask per coefficient
+/// (empty when every point stays active) and the active coefficient count.
+std::vector<float> active_mask(const std::vector<float>& g, const std::array<int, 3>& n, double threshold, int margin,
+                               int* active) {
+  const std::size_t np = static_cast<std::size_t>(n[0]) * n[1] * n[2];
+  std::vector<float> m2(np);
+  for (std::size_t q = 0; q < np; ++q)
+    m2[q] = g[q] * g[q] + g[np + q] * g[np + q] + g[2 * np + q] * g[2 * np + q];
+  std::vector<float> sorted = m2;
+  const std::size_t k = std::min(np - 1, static_cast<std::size_t>(0.99 * static_cast<double>(np)));
+  std::nth_element(sorted.begin(), sorted.begin() + static_cast<std::ptrdiff_t>(k), sorted.end());
+  const double ref = std::sqrt(static_cast<double>(sorted[k]));
+  *active = static_cast<int>(3 * np);
+  if (!(ref > 0) || !std::isfinite(ref)) return {};
+  const float t2 = static_cast<float>(threshold * threshold * ref * ref);
+  std::vector<char> seed(np, 0), on(np, 0);
+  for (std::size_t q = 0; q < np; ++q) seed[q] = m2[q] >= t2;
+  for (int z = 0; z < n[2]; ++z)
+    for (int y = 0; y < n[1]; ++y)
+      for (int x = 0; x < n[0]; ++x) {
+        if (!seed[static_cast<std::size_t>(x + n[0] * (y + n[1] * z))]) continue;
+        for (int c = std::max(0, z - margin); c <= std::min(n[2] - 1, z + margin); ++c)
+          for (int b = std::max(0, y - margin); b <= std::min(n[1] - 1, y + margin); ++b)
+            for (int a = std::max(0, x - margin); a <= std::min(n[0] - 1, x + margin); ++a)
+              on[static_cast<std::size_t>(a + n[0] * (b + n[1] * c))] = 1;
+      }
+  std::size_t count = 0;
+  for (char c : on) count += c;
+  // A mask that frees almost everything saves nothing: leave the level whole.
+  if (count >= np * 9 / 10) return {};
+  std::vector<float> mask(3 * np, 0.f);
+  for (std::size_t q = 0; q < np; ++q)
+    if (on[q]) mask[q] = mask[np + q] = mask[2 * np + q] = 1.f;
+  *active = static_cast<int>(3 * count);
+  return mask;
+}
+
 std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProblem& p, const RestoreOptions& o) {
   return dev == Device::Cuda ? detail::make_cuda_engine(p, o.device_index) : detail::make_cpu_engine(p);
 }
@@ -387,11 +427,21 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     w.tv = z.tv > 0 ? opt.mu / z.tv : 0.0;
     w.bending = opt.lambda;
     e->upload(detail::kX, coef);
-    const detail::LevelOutcome oc = detail::solve_level(*e, opt, w, floor, static_cast<int>(l), s);
+    int active = static_cast<int>(coef.size());
+    detail::ActiveSelection select;
+    if (opt.active_threshold > 0)
+      select = [&](detail::Engine& eng) {
+        const std::vector<float> mask = active_mask(eng.download(detail::kGrad), n, opt.active_threshold, opt.active_margin, &active);
+        if (mask.empty()) return false;
+        eng.upload(detail::kMask, mask);
+        return true;
+      };
+    const detail::LevelOutcome oc = detail::solve_level(*e, opt, w, floor, static_cast<int>(l), s, select);
     coef = e->download(detail::kX);
     s.level_terminations.push_back(oc.termination);
     s.level_iterations.push_back(oc.iterations);
     s.level_coefficients.push_back(static_cast<int>(coef.size()));
+    s.level_active.push_back(active);
     s.termination = oc.termination;
     if (own) add_times(*own);
   }

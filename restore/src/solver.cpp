@@ -15,7 +15,7 @@ double total(const Terms& t, const Weights& w) {
 }  // namespace
 
 LevelOutcome solve_level(Engine& e, const RestoreOptions& o, const Weights& w, double floor_data, int level,
-                         RestoreSummary& s) {
+                         RestoreSummary& s, const ActiveSelection& select) {
   LevelOutcome out;
   const bool need_tv = w.tv != 0, need_bend = w.bending != 0;
   Terms t = e.cost(kX, need_tv, need_bend);
@@ -28,6 +28,8 @@ LevelOutcome solve_level(Engine& e, const RestoreOptions& o, const Weights& w, d
   }
   e.gradient(w, kGrad);
   ++s.gradient_evaluations;
+  const bool masked = select && select(e);
+  if (masked) e.multiply(kGrad, kMask);
   double gg = e.dot(kGrad, kGrad);
   const double g0 = std::sqrt(gg);
   if (!(g0 > 0) || !std::isfinite(g0)) {
@@ -110,6 +112,7 @@ LevelOutcome solve_level(Engine& e, const RestoreOptions& o, const Weights& w, d
     e.copy(kPrevGrad, kGrad);
     e.gradient(w, kGrad);
     ++s.gradient_evaluations;
+    if (masked) e.multiply(kGrad, kMask);
     const double gg_new = e.dot(kGrad, kGrad);
     r.gradient_norm = std::sqrt(gg_new);
     s.history.push_back(r);

@@ -314,6 +314,35 @@ TEST_P(RestoreBackend, CoarseFinestLevelWarpsAtFullResolution) {
   EXPECT_EQ(r.summary.levels.at(0).image_downsample, 2);
 }
 
+// Model only where motion is: with active control points, those the data do not pull
+// stay frozen (exactly zero from a zero start), fewer coefficients move, and the motion
+// is recovered about as well as with every control point free.
+TEST_P(RestoreBackend, ActiveControlPointsFreezeStaticAnatomy) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  const ProjectionStack y = views(chest(4));
+  RestoreOptions o = options();
+  o.lambda = 0.1;
+  o.levels = {Level{10, 1, 1}};
+  const RestoreResult all = restore(prior, y, o);
+  o.active_threshold = 0.15;
+  const RestoreResult act = restore(prior, y, o);
+  ASSERT_EQ(act.summary.level_active.size(), 1u);
+  const int total = act.summary.level_coefficients[0], active = act.summary.level_active[0];
+  EXPECT_EQ(all.summary.level_active[0], total);
+  EXPECT_LT(active, total * 3 / 4) << active << " of " << total;
+  EXPECT_GT(active, 0);
+  int moved = 0;
+  for (float c : act.coefficients) moved += c != 0.f;
+  EXPECT_LE(moved, active);
+  const auto idx = recon::test::roi(truth, 24, 25);
+  const double n_prior = ncc(prior.data, truth.data, idx), n_all = ncc(all.volume.data, truth.data, idx),
+               n_act = ncc(act.volume.data, truth.data, idx);
+  EXPECT_GT(n_act, n_prior + 0.5 * (1 - n_prior)) << "prior " << n_prior << " active " << n_act;
+  EXPECT_GT(n_act, n_all - 0.01) << "all " << n_all << " active " << n_act;
+  std::printf("active %d of %d coefficients: NCC prior %.4f, all %.4f (%.2f s), active %.4f (%.2f s)\n", active, total, n_prior,
+              n_all, all.summary.seconds_total, n_act, act.summary.seconds_total);
+}
+
 // Non-finite view pixels are left out of the data term (and counted), not propagated.
 TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
   const Volume prior = voxelised(chest(0));

@@ -97,6 +97,13 @@ struct RestoreOptions {
   double step_growth = 2.0;        ///< a step accepted at once starts the next search this much longer
   int max_trials = 12;             ///< backtracking trials per line search
   double step_fraction = 1.0;      ///< projector ray step as a fraction of the smallest voxel spacing
+  /// Active control points (model only where motion is): at each level's start, a control
+  /// point moves only when the norm of its gradient reaches this fraction of the 99th
+  /// percentile over the level (the data pull from where the prior and the views
+  /// disagree), or lies within `active_margin` points of one that does; the others stay
+  /// frozen at their values from the coarser level. 0: every control point moves.
+  double active_threshold = 0.0;
+  int active_margin = 1;
   Device device = Device::Auto;
   int device_index = 0;            ///< CUDA device
   /// Called after every iteration: level, iteration, cost, data term (raw).
@@ -124,6 +131,7 @@ struct RestoreSummary {
   std::vector<Termination> level_terminations;
   std::vector<int> level_iterations;
   std::vector<int> level_coefficients;  ///< 3 x control points per level
+  std::vector<int> level_active;        ///< coefficients free to move per level (the rest frozen)
   std::vector<Level> levels;            ///< the levels as run (auto resolved)
   int iterations = 0;                    ///< accepted iterations, all levels
   int cost_evaluations = 0;
