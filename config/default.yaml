@@ -127,6 +127,9 @@ fdk:
   gpu_memory_limit_mb: 0
 
 restore:
+  # Prior of every phase's restore: the full-scan FDK, or the planning CT rigidly aligned
+  # onto it (ct4d align). One of fdk|planning-ct.
+  prior: fdk
   # Coarse-to-fine levels, coarsest first, comma separated: control spacing [mm], optionally
   # :image downsample (1|2|4):detector binning (1..8); a spacing alone takes the coarsest
   # image (voxels <= spacing / 7.5) and binning (pixels <= those voxels) it allows. Each
@@ -173,6 +176,18 @@ restore:
   active_threshold: 0
   # [control points] Frozen points this close to an active one move too. Range 0..8.
   active_margin: 1
+
+align:
+  # Fraction of the reference's voxels the alignment's metric samples. Range 0.001..1.
+  sampling: 0.2
+  # [mm] An alignment that shifts the planning CT further is an error (not this scan's
+  # patient set-up). Range 0.1..1000.
+  max_shift_mm: 80
+  # [degrees] Likewise for any rotation angle of the alignment. Range 0.1..180.
+  max_rotation_deg: 15
+  # A lower correlation with the full-scan FDK after alignment is an error (another
+  # anatomy). Range -1..0.999.
+  min_correlation: 0.5
 
 export:
   # HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and

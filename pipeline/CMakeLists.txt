@@ -1,7 +1,7 @@
 # The ct4d executable: CLI, settings, logging and the subcommands.
 # Each stage engineer adds its cmd_<name>.cpp to CT4D_COMMANDS and its library to the link.
 set(CT4D_COMMANDS cmd_foundation.cpp)
-foreach(cmd phantom ingest info sort fdk restore export send run watch)
+foreach(cmd phantom ingest info sort fdk align restore export send run watch)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_${cmd}.cpp)
     list(APPEND CT4D_COMMANDS cmd_${cmd}.cpp)
   endif()

@@ -139,6 +139,18 @@ int run_cli(int argc, char** argv) {
     };
   }
 
+  // --- align ---------------------------------------------------------------------
+  auto align_args = std::make_shared<AlignArgs>();
+  {
+    auto* c = app.add_subcommand("align", "rigidly align the planning CT onto the full-scan FDK and resample it on its grid "
+                                          "(the prior of restore.prior planning-ct; align.* settings); writes the volume and "
+                                          "its transform JSON beside it");
+    c->add_option("--ct", align_args->ct, "planning CT volume (.mha/.nrrd, 1/mm: ingested/planning_ct.mha)")->required();
+    c->add_option("--reference", align_args->reference, "the full-scan FDK (.mha/.nrrd, 1/mm)")->required();
+    c->add_option("--out", align_args->out, "aligned CT on the reference's grid (.mha or .nrrd)")->required();
+    c->add_flag("--force", align_args->force, "replace existing outputs");
+    runners[c] = [align_args](const Context& ctx) { return run_align(ctx, *align_args); };
+  }
   // --- restore -------------------------------------------------------------------
   auto restore_args = std::make_shared<RestoreArgs>();
   {

@@ -365,6 +365,7 @@ const std::vector<std::string> kIngestKeys{"ingest.", "physics.mu_water_per_mm"}
 const std::vector<std::string> kSortKeys{"sorting.", "ingest.trace_sync", "ingest.trace_offset_s"};
 const std::vector<std::string> kFdkKeys{"fdk.", "ingest.orientation", "sorting.unusable_bin"};
 const std::vector<std::string> kRestoreKeys{"restore.", "ingest.orientation", "sorting.unusable_bin"};
+const std::vector<std::string> kAlignKeys{"align."};
 const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.orientation", "sorting.unusable_bin",
                                            "export.hu_calibration", "export.tissue_hu", "export.uid_root"};
 
@@ -392,6 +393,8 @@ struct Pipeline {
   fs::path srt() const { return work.root() / "sorted"; }
   fs::path rec() const { return work.root() / "recon"; }
   fs::path prior() const { return rec() / "prior.mha"; }
+  fs::path prior_ct() const { return rec() / "prior_ct.mha"; }
+  bool ct_prior() const { return ctx.settings.get_string("restore.prior") == "planning-ct"; }
   fs::path fdk_of(int k) const { return rec() / ("phase_" + two(k) + ".mha"); }
   fs::path restored_of(int k) const { return rec() / ("restored_" + two(k) + ".mha"); }
   fs::path summary_of(int k) const { return rec() / ("restored_" + two(k) + ".json"); }
@@ -434,6 +437,30 @@ struct Pipeline {
     });
   }
 
+  /// The planning CT aligned onto the full-scan FDK (restore.prior planning-ct).
+  StageOutcome align_stage() {
+    const fs::path ct = ing() / "planning_ct.mha";
+    if (!fs::exists(ct))
+      throw ConfigError("restore.prior", "planning-ct", "the acquisition has no planning CT (" + ct.string() + " is missing)");
+    Stage s{"align_prior", {{"ct", hash_file(ct)}, {"prior", hash_file(prior())}}, settings_of(ctx.settings, kAlignKeys),
+            {prior_ct(), rec() / "prior_ct.json"}};
+    return work.run(s, [&] {
+      AlignArgs a;
+      a.ct = ct.string();
+      a.reference = prior().string();
+      a.out = prior_ct().string();
+      a.force = true;
+      run_align(ctx, a);
+    });
+  }
+
+  /// The restore's prior: the full-scan FDK, or the planning CT aligned onto it.
+  fs::path restore_prior() {
+    if (!ct_prior()) return prior();
+    align_stage();
+    return prior_ct();
+  }
+
   ojson sorted_inputs() const {
     return {{"ingested", hash_tree(ing())}, {"phases", hash_file(srt() / "phases.csv")}, {"sort", hash_file(srt() / "sort.json")}};
   }
@@ -457,7 +484,8 @@ struct Pipeline {
     Stage s{"restore_" + two(k), sorted_inputs(), settings_of(ctx.settings, kRestoreKeys),
             {restored_of(k), summary_of(k), dvf_of(k)}};
     s.inputs["phase"] = k;
-    s.inputs["prior"] = hash_file(prior());
+    const fs::path prior_used = restore_prior();
+    s.inputs["prior"] = hash_file(prior_used);
     return work.run(
         s,
         [&] {
@@ -465,7 +493,7 @@ struct Pipeline {
           a.input = ing().string();
           a.phases = (srt() / "phases.csv").string();
           a.phase = k;
-          a.prior = prior().string();
+          a.prior = prior_used.string();
           a.out = restored_of(k).string();
           a.dvf = dvf_of(k).string();
           a.force = true;
@@ -744,6 +772,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   }
   stages.emplace_back("sort", p.sort_stage());
   stages.emplace_back("fdk_prior", p.prior_stage());
+  if (p.ct_prior()) stages.emplace_back("align_prior", p.align_stage());
   const int bins = p.bins();
   if (args.prepare_only) {
     log_info("run: ingest, sorting and prior ready in " + work.string() + "; the " + std::to_string(bins) +

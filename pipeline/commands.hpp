@@ -95,6 +95,18 @@ struct RestoreArgs {
 };
 int run_restore(const Context& ctx, const RestoreArgs& args);
 
+// --- align (ingest/) ---------------------------------------------------------------------
+/// `ct4d align --ct CT.mha --reference PRIOR.mha --out FILE`: the planning CT (1/mm, as
+/// ct4d ingest writes it) rigidly aligned onto the full-scan FDK and resampled on its grid
+/// (align.* settings); the transform and the correlation before and after as JSON beside it.
+struct AlignArgs {
+  std::string ct;         ///< planning CT volume (ingested/planning_ct.mha)
+  std::string reference;  ///< the full-scan FDK (recon/prior.mha)
+  std::string out;        ///< aligned CT on the reference's grid (.mha, .nrrd)
+  bool force = false;
+};
+int run_align(const Context& ctx, const AlignArgs& args);
+
 // --- export (export/) -------------------------------------------------------------------
 /// `ct4d export --out DIR PHASE.mha ...`: one DICOM CT series per phase volume (1/mm,
 /// converted to HU at physics.mu_water_per_mm), all in one study and one frame of

@@ -68,3 +68,8 @@ if(TARGET ct4d_phantom_writer AND TARGET ct4d_recon)
   ct4d_add_test(ct4d_ingest_phantom_tests SOURCES halffan_phantom_test.cpp
                 LIBS ct4d_ingest ct4d_phantom_writer ct4d_recon ct4d_imageio TIMEOUT 300)
 endif()
+
+# Rigid alignment of the planning CT (ITK registration) on analytic phantoms.
+if(TARGET ct4d_phantom_model)
+  ct4d_add_test(ct4d_ingest_align_tests SOURCES align_test.cpp LIBS ct4d_ingest ct4d_phantom_model TIMEOUT 300)
+endif()

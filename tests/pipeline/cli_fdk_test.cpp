@@ -12,6 +12,8 @@
 #include <string>
 #include <vector>
 
+#include <nlohmann/json.hpp>
+
 #include "ct4d/image_io.hpp"
 #include "volume_label.hpp"
 
@@ -197,4 +199,43 @@ TEST_F(CliFdk, TheDefaultGridCoversTheFieldOfViewAndMayBeNonSquare) {
   EXPECT_EQ(rect.size[0], 30);
   EXPECT_EQ(rect.size[1], 20);
   EXPECT_EQ(rect.size[2], 6);
+}
+
+// `ct4d align` on a phantom whose planning CT has the patient set up 6 mm left, 4 mm
+// anterior and 5 mm superior of where the cone-beam scan has it: the alignment onto the
+// full-scan FDK finds that shift beside the same phantom without it (the CT's breathing
+// state against the FDK's average adds a shift of its own to both), and the aligned CT
+// lies on the FDK's grid.
+TEST(CliAlign, FindsThePlanningCtSetUpShift) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_align_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  auto align = [&](const std::string& name, const std::string& shift) {
+    const fs::path w = d / name;
+    fs::create_directories(w);
+    Result r = run_plain("phantom --preset tiny " + shift + " --out " + (w / "acq").string());
+    EXPECT_EQ(r.code, 0) << r.out;
+    r = run_plain("ingest " + (w / "acq").string() + " --out " + (w / "ing").string());
+    EXPECT_EQ(r.code, 0) << r.out;
+    r = run_plain("fdk " + (w / "ing").string() + " --out " + (w / "prior.mha").string());
+    EXPECT_EQ(r.code, 0) << r.out;
+    const std::string cmd = "align --ct " + (w / "ing" / "planning_ct.mha").string() + " --reference " + (w / "prior.mha").string() +
+                            " --out " + (w / "prior_ct.mha").string();
+    r = run_plain(cmd);
+    EXPECT_EQ(r.code, 0) << r.out;
+    EXPECT_TRUE(read_volume((w / "prior_ct.mha").string()).same_grid(read_volume((w / "prior.mha").string())));
+    // Asked again without --force, it refuses to overwrite.
+    EXPECT_NE(run_plain(cmd).code, 0);
+    return nlohmann::json::parse(std::ifstream(w / "prior_ct.json"));
+  };
+  const auto j0 = align("plain", "");
+  const auto j1 = align("shifted", "--set setup_shift_x_mm=6 --set setup_shift_y_mm=-4 --set setup_shift_z_mm=5");
+  const double want[3] = {6, -4, 5};
+  for (int a = 0; a < 3; ++a) {
+    const double t0 = j0["translation_mm"][a].get<double>(), t1 = j1["translation_mm"][a].get<double>();
+    EXPECT_NEAR(t1 - t0, want[a], 1.0) << "axis " << a << ": " << t1 << " with the shift, " << t0 << " without";
+    EXPECT_NEAR(j1["rotation_deg"][a].get<double>(), 0.0, 1.0) << "axis " << a;
+  }
+  EXPECT_GT(j1["ncc_after"].get<double>(), j1["ncc_before"].get<double>() + 0.2);
+  fs::remove_all(d);
 }

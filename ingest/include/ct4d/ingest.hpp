@@ -369,6 +369,43 @@ PlanningCt read_planning_ct_memory(const std::vector<std::pair<std::string, std:
 PlanningCt read_planning_ct_dir(const std::string& dir, const CtOptions& opt = {});
 
 // ---------------------------------------------------------------------------------
+// The planning CT on the cone-beam CT
+// ---------------------------------------------------------------------------------
+
+struct AlignOptions {
+  int levels = 3;                 ///< multi-resolution levels (shrink 4, 2, 1)
+  int max_iterations = 100;       ///< optimizer iterations per level
+  double sampling = 0.2;          ///< fraction of the reference's voxels the metric samples (random, seeded)
+  double max_step_mm = 4;         ///< the optimizer's first step
+  double max_shift_mm = 80;       ///< a larger result is an error (the CT is not this scan's patient set-up)
+  double max_rotation_deg = 15;   ///< likewise for any rotation angle
+  double min_correlation = 0.5;   ///< a lower correlation after alignment is an error (another anatomy)
+  unsigned seed = 1;
+  void validate() const;
+};
+
+struct AlignResult {
+  Volume aligned;                      ///< the planning CT resampled on the reference's grid (linear; 0 outside it)
+  /// The rigid map from a reference point x to the planning CT: R (x - c) + c + t, R the
+  /// Euler rotation about x, then y, then z.
+  std::array<double, 3> rotation_rad{0, 0, 0}, translation_mm{0, 0, 0};
+  Vec3 centre_mm{0, 0, 0};
+  std::string start;                   ///< "identity" or "centres of mass"
+  double ncc_before = 0, ncc_after = 0;  ///< correlation with the reference inside the body
+  int iterations = 0;                  ///< of the last level
+  std::string stop;                    ///< the optimizer's stop condition
+};
+
+/// Rigid alignment (ITK: Euler 3D transform, correlation metric, regular-step gradient
+/// descent over a pyramid) of `moving` (the planning CT, 1/mm) onto `fixed` (the full-scan
+/// cone-beam FDK, 1/mm, the same linear attenuation up to scale and offset). The start is
+/// the frames as they are when the reference's centre lies inside the CT, else the
+/// centres of mass; where the optimizer ends with a lower correlation than the start, the
+/// start is kept. Throws InvalidArgument when the correlation stays below
+/// min_correlation or the result moves further than the options allow, naming the figures.
+AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt = {});
+
+// ---------------------------------------------------------------------------------
 // Cine 4D-CT
 // ---------------------------------------------------------------------------------
 

@@ -1,0 +1,258 @@
+// Rigid alignment of the planning CT onto the cone-beam CT (ITK's v4 registration
+// framework): the one translation unit of ingest that includes ITK.
+#include <itkCenteredTransformInitializer.h>
+#include <itkCorrelationImageToImageMetricv4.h>
+#include <itkEuler3DTransform.h>
+#include <itkImage.h>
+#include <itkImageRegistrationMethodv4.h>
+#include <itkLinearInterpolateImageFunction.h>
+#include <itkRegistrationParameterScalesFromPhysicalShift.h>
+#include <itkRegularStepGradientDescentOptimizerv4.h>
+#include <itkResampleImageFilter.h>
+
+#include <algorithm>
+#include <cmath>
+#include <sstream>
+
+#include "ct4d/core/errors.hpp"
+#include "ct4d/ingest.hpp"
+
+namespace ct4d::ingest {
+
+namespace {
+
+using Image = itk::Image<float, 3>;
+
+Image::Pointer to_itk(const Volume& v) {
+  auto im = Image::New();
+  Image::RegionType region;
+  Image::SizeType size;
+  for (int a = 0; a < 3; ++a) size[a] = static_cast<itk::SizeValueType>(v.size[a]);
+  region.SetSize(size);
+  im->SetRegions(region);
+  Image::SpacingType sp;
+  Image::PointType o;
+  Image::DirectionType d;
+  for (int a = 0; a < 3; ++a) {
+    sp[a] = v.spacing_mm[a];
+    o[a] = v.origin_mm[a];
+    for (int b = 0; b < 3; ++b) d[a][b] = v.direction[3 * a + b];
+  }
+  im->SetSpacing(sp);
+  im->SetOrigin(o);
+  im->SetDirection(d);
+  im->Allocate();
+  std::copy(v.data.begin(), v.data.end(), im->GetBufferPointer());
+  return im;
+}
+
+/// Pearson correlation of a and b over the voxels where either is above `floor` (the body).
+double correlation(const FloatBuffer& a, const FloatBuffer& b, float floor) {
+  double sa = 0, sb = 0, saa = 0, sbb = 0, sab = 0;
+  std::size_t n = 0;
+  for (std::size_t i = 0; i < a.size(); ++i) {
+    if (!(a[i] > floor || b[i] > floor)) continue;
+    sa += a[i], sb += b[i], saa += double(a[i]) * a[i], sbb += double(b[i]) * b[i], sab += double(a[i]) * b[i];
+    ++n;
+  }
+  if (n < 2) return 0;
+  const double ca = saa - sa * sa / n, cb = sbb - sb * sb / n, cab = sab - sa * sb / n;
+  return ca > 0 && cb > 0 ? cab / std::sqrt(ca * cb) : 0;
+}
+
+FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t, const Volume& fixed, float outside) {
+  using Resampler = itk::ResampleImageFilter<Image, Image, double>;
+  auto r = Resampler::New();
+  r->SetInput(moving);
+  r->SetTransform(t);
+  r->SetInterpolator(itk::LinearInterpolateImageFunction<Image, double>::New());
+  Image::SizeType size;
+  Image::SpacingType sp;
+  Image::PointType o;
+  Image::DirectionType d;
+  for (int a = 0; a < 3; ++a) {
+    size[a] = static_cast<itk::SizeValueType>(fixed.size[a]);
+    sp[a] = fixed.spacing_mm[a];
+    o[a] = fixed.origin_mm[a];
+    for (int b = 0; b < 3; ++b) d[a][b] = fixed.direction[3 * a + b];
+  }
+  r->SetSize(size);
+  r->SetOutputSpacing(sp);
+  r->SetOutputOrigin(o);
+  r->SetOutputDirection(d);
+  r->SetDefaultPixelValue(outside);
+  r->Update();
+  const float* p = r->GetOutput()->GetBufferPointer();
+  return FloatBuffer(p, p + fixed.voxel_count());
+}
+
+/// Block average of v by f along every axis (the registration needs no finer grid than
+/// the planning CT's own).
+Volume block_average(const Volume& v, int f) {
+  if (f <= 1) return v;
+  Volume o;
+  for (int a = 0; a < 3; ++a) {
+    o.size[a] = std::max<std::int64_t>(1, v.size[a] / f);
+    o.spacing_mm[a] = v.spacing_mm[a] * f;
+  }
+  o.direction = v.direction;
+  o.origin_mm = v.world(0.5 * (f - 1), 0.5 * (f - 1), 0.5 * (f - 1));
+  o.data.assign(o.voxel_count(), 0.f);
+  const double inv = 1.0 / (double(f) * f * f);
+  for (std::int64_t k = 0; k < o.size[2]; ++k)
+    for (std::int64_t j = 0; j < o.size[1]; ++j)
+      for (std::int64_t i = 0; i < o.size[0]; ++i) {
+        double s = 0;
+        for (int c = 0; c < f; ++c)
+          for (int b = 0; b < f; ++b)
+            for (int a = 0; a < f; ++a) s += v.at(i * f + a, j * f + b, k * f + c);
+        o.at(i, j, k) = static_cast<float>(s * inv);
+      }
+  return o;
+}
+
+}  // namespace
+
+void AlignOptions::validate() const {
+  auto bad = [](const char* key, double v, const char* what) {
+    std::ostringstream s;
+    s << v;
+    throw ConfigError(std::string("align.") + key, s.str(), what);
+  };
+  if (levels < 1 || levels > 4) bad("levels", levels, "must be 1..4");
+  if (max_iterations < 1) bad("max_iterations", max_iterations, "must be >= 1");
+  if (!(sampling > 0 && sampling <= 1)) bad("sampling", sampling, "must be in (0, 1]");
+  if (!(max_step_mm > 0 && std::isfinite(max_step_mm))) bad("max_step_mm", max_step_mm, "must be positive");
+  if (!(max_shift_mm > 0 && std::isfinite(max_shift_mm))) bad("max_shift_mm", max_shift_mm, "must be positive");
+  if (!(max_rotation_deg > 0 && std::isfinite(max_rotation_deg))) bad("max_rotation_deg", max_rotation_deg, "must be positive");
+  if (!(min_correlation >= -1 && min_correlation < 1)) bad("min_correlation", min_correlation, "must be in [-1, 1)");
+}
+
+AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt) {
+  opt.validate();
+  moving.validate("align: planning CT");
+  fixed.validate("align: reference");
+  for (const Volume* v : {&moving, &fixed})
+    for (int a = 0; a < 3; ++a)
+      if (v->size[a] < 8) throw InvalidArgument("align: every axis needs at least 8 voxels");
+  // The metric runs on the reference averaged down towards the CT's voxel size (and to at
+  // most about 2 million voxels); the result is resampled on the reference's own grid.
+  int f = 1;
+  const double coarse = std::min({moving.spacing_mm[0], moving.spacing_mm[1], moving.spacing_mm[2]}),
+               fine = std::max({fixed.spacing_mm[0], fixed.spacing_mm[1], fixed.spacing_mm[2]});
+  while ((f + 1) * fine <= coarse + 1e-9 ||
+         static_cast<double>(fixed.voxel_count()) / (double(f) * f * f) > 2e6) {
+    bool fits = true;
+    for (int a = 0; a < 3; ++a) fits = fits && fixed.size[a] / (f + 1) >= 16;
+    if (!fits) break;
+    ++f;
+  }
+  const Volume reduced = block_average(fixed, f);
+  const Image::Pointer fi = to_itk(reduced), mi = to_itk(moving);
+  using Transform = itk::Euler3DTransform<double>;
+  auto t = Transform::New();
+  // The fixed image's centre is the centre of rotation. The start: the two frames as they
+  // are when the reference's centre lies inside the planning CT, else the centres of mass.
+  AlignResult res;
+  const Vec3 c = fixed.world(0.5 * (fixed.size[0] - 1), 0.5 * (fixed.size[1] - 1), 0.5 * (fixed.size[2] - 1));
+  const Vec3 ci = moving.continuous_index(c);
+  bool inside = true;
+  for (int a = 0; a < 3; ++a) inside = inside && ci[a] >= 0 && ci[a] <= moving.size[a] - 1;
+  if (inside) {
+    Transform::InputPointType centre;
+    for (int a = 0; a < 3; ++a) centre[a] = c[a];
+    t->SetCenter(centre);
+    res.start = "identity";
+  } else {
+    using Init = itk::CenteredTransformInitializer<Transform, Image, Image>;
+    auto init = Init::New();
+    init->SetTransform(t);
+    init->SetFixedImage(fi);
+    init->SetMovingImage(mi);
+    init->MomentsOn();
+    init->InitializeTransform();
+    res.start = "centres of mass";
+  }
+  const float floor = 0.3f * static_cast<float>(*std::max_element(fixed.data.begin(), fixed.data.end()));
+  FloatBuffer start = resample(mi, t, fixed, 0.f);
+  res.ncc_before = correlation(fixed.data, start, floor);
+  const auto start_parameters = t->GetParameters();
+
+  using Metric = itk::CorrelationImageToImageMetricv4<Image, Image>;
+  using Optimizer = itk::RegularStepGradientDescentOptimizerv4<double>;
+  using Registration = itk::ImageRegistrationMethodv4<Image, Image, Transform>;
+  auto metric = Metric::New();
+  auto optimizer = Optimizer::New();
+  auto reg = Registration::New();
+  auto scales = itk::RegistrationParameterScalesFromPhysicalShift<Metric>::New();
+  scales->SetMetric(metric);
+  optimizer->SetScalesEstimator(scales);
+  optimizer->SetLearningRate(opt.max_step_mm);
+  optimizer->SetMinimumStepLength(1e-4);
+  optimizer->SetGradientMagnitudeTolerance(1e-8);
+  optimizer->SetRelaxationFactor(0.5);
+  optimizer->SetNumberOfIterations(static_cast<itk::SizeValueType>(opt.max_iterations));
+  optimizer->SetReturnBestParametersAndValue(true);
+  reg->SetMetric(metric);
+  reg->SetOptimizer(optimizer);
+  reg->SetFixedImage(fi);
+  reg->SetMovingImage(mi);
+  reg->SetInitialTransform(t);
+  reg->InPlaceOn();
+  Registration::ShrinkFactorsArrayType shrink;
+  Registration::SmoothingSigmasArrayType sigma;
+  shrink.SetSize(static_cast<unsigned>(opt.levels));
+  sigma.SetSize(static_cast<unsigned>(opt.levels));
+  for (int l = 0; l < opt.levels; ++l) {
+    shrink[static_cast<unsigned>(l)] = 1u << (opt.levels - 1 - l);
+    sigma[static_cast<unsigned>(l)] = opt.levels - 1 - l;
+  }
+  reg->SetNumberOfLevels(static_cast<itk::SizeValueType>(opt.levels));
+  reg->SetShrinkFactorsPerLevel(shrink);
+  reg->SetSmoothingSigmasPerLevel(sigma);
+  reg->SetSmoothingSigmasAreSpecifiedInPhysicalUnits(false);
+  reg->SetMetricSamplingStrategy(opt.sampling < 1 ? Registration::MetricSamplingStrategyEnum::RANDOM
+                                                  : Registration::MetricSamplingStrategyEnum::NONE);
+  reg->SetMetricSamplingPercentage(opt.sampling);
+  reg->MetricSamplingReinitializeSeed(static_cast<int>(opt.seed));
+  try {
+    reg->Update();
+  } catch (const itk::ExceptionObject& e) {
+    throw InvalidArgument(std::string("align: the registration failed: ") + e.GetDescription());
+  }
+  res.iterations = static_cast<int>(optimizer->GetCurrentIteration());
+  res.stop = optimizer->GetStopConditionDescription();
+  res.aligned = fixed;
+  res.aligned.data = resample(mi, t, fixed, 0.f);
+  res.ncc_after = correlation(fixed.data, res.aligned.data, floor);
+  if (!(res.ncc_after >= res.ncc_before)) {
+    // Already aligned to within the metric's sampling noise: the start is kept.
+    res.stop += "; the start correlated better (" + std::to_string(res.ncc_before) + " against " + std::to_string(res.ncc_after) +
+                ") and was kept";
+    t->SetParameters(start_parameters);
+    res.aligned.data = std::move(start);
+    res.ncc_after = res.ncc_before;
+  }
+  const auto p = t->GetParameters();  // angle x, y, z (rad), translation x, y, z (mm)
+  for (int a = 0; a < 3; ++a) {
+    res.rotation_rad[a] = p[a];
+    res.translation_mm[a] = p[3 + a];
+    res.centre_mm[a] = t->GetCenter()[a];
+  }
+  double shift = 0, rot = 0;
+  for (int a = 0; a < 3; ++a) shift += res.translation_mm[a] * res.translation_mm[a], rot = std::max(rot, std::abs(res.rotation_rad[a]));
+  shift = std::sqrt(shift);
+  rot *= 180 / M_PI;
+  std::ostringstream why;
+  if (!std::isfinite(res.ncc_after) || res.ncc_after < opt.min_correlation)
+    why << "correlation with the reference " << res.ncc_after << " after alignment is below align.min_correlation "
+        << opt.min_correlation;
+  else if (shift > opt.max_shift_mm)
+    why << "shift " << shift << " mm exceeds align.max_shift_mm " << opt.max_shift_mm;
+  else if (rot > opt.max_rotation_deg)
+    why << "rotation " << rot << " degrees exceeds align.max_rotation_deg " << opt.max_rotation_deg;
+  if (!why.str().empty()) throw InvalidArgument("align: " + why.str() + ": the planning CT does not match this scan");
+  return res;
+}
+
+}  // namespace ct4d::ingest
