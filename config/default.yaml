@@ -192,7 +192,9 @@ align:
 export:
   # HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and
   # tissue_hu (one map for every phase; the fixed map where no peak is found, with the
-  # reason in the log); fixed uses physics.mu_water_per_mm. One of data|fixed.
+  # reason in the log); fixed uses physics.mu_water_per_mm; planning-ct fits the map to
+  # the planning CT's HU inside the body, aligned by ct4d align (ct4d run; ct4d export
+  # --hu-planning-ct). One of data|fixed|planning-ct.
   hu_calibration: data
   # [HU] HU of the soft-tissue peak under the data HU map (a thorax's mix of muscle, fat
   # and blood; the phantom's body). Range -300..300.

@@ -195,6 +195,9 @@ int run_cli(int argc, char** argv) {
     c->add_option("--hu-reference", export_args->hu_reference,
                   "full-scan prior whose air and tissue peaks set the HU map (export.hu_calibration data) when --prior "
                   "is not given");
+    c->add_option("--hu-planning-ct", export_args->hu_planning_ct,
+                  "the planning CT aligned onto the prior (ct4d align): export.hu_calibration planning-ct fits the HU map "
+                  "to its HU inside the body");
     runners[c] = [export_args](const Context& ctx) { return run_export(ctx, *export_args); };
   }
   // --- send ----------------------------------------------------------------------

@@ -257,11 +257,19 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   // One HU map for every series: from the full-scan prior's air and tissue peaks (the
   // first phase where no prior is given), or the fixed constant.
   const std::string calibration = ctx.settings.get_string("export.hu_calibration");
-  if (calibration != "data" && calibration != "fixed")
-    throw ConfigError("export.hu_calibration", calibration, "expected data or fixed");
+  if (calibration != "data" && calibration != "fixed" && calibration != "planning-ct")
+    throw ConfigError("export.hu_calibration", calibration, "expected data, fixed or planning-ct");
   Volume reference;
   std::string hu_source = calibration == "fixed" ? "physics.mu_water_per_mm" : "prior";
-  if (calibration == "data" && a.prior.empty()) {
+  if (calibration == "planning-ct") {
+    if (a.hu_planning_ct.empty())
+      throw ConfigError("export.hu_calibration", calibration, "needs --hu-planning-ct (the planning CT aligned by ct4d align)");
+    if (a.prior.empty() && a.hu_reference.empty())
+      throw ConfigError("export.hu_calibration", calibration,
+                        "needs --prior or --hu-reference (the full-scan image the planning CT was aligned onto)");
+    require_input("--hu-planning-ct", a.hu_planning_ct, false);
+  }
+  if (calibration != "fixed" && a.prior.empty()) {
     if (!a.hu_reference.empty()) {
       require_input("--hu-reference", a.hu_reference, false);
       reference = read_volume(a.hu_reference);
@@ -272,8 +280,20 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     }
   }
   const Volume& calib = !a.prior.empty() ? prior : !reference.data.empty() ? reference : vols.front();
-  const exporter::HuMap hu_map = calibration == "fixed" ? exporter::hu_map_fixed(mu_water)
-                                                        : exporter::hu_map_from_data(calib, mu_water, ctx.settings.get_double("export.tissue_hu"));
+  exporter::HuMap hu_map;
+  if (calibration == "fixed") {
+    hu_map = exporter::hu_map_fixed(mu_water);
+  } else if (calibration == "data") {
+    hu_map = exporter::hu_map_from_data(calib, mu_water, ctx.settings.get_double("export.tissue_hu"));
+  } else {
+    const Volume ct = read_volume(a.hu_planning_ct);
+    try {
+      hu_map = exporter::hu_map_from_planning_ct(calib, ct, mu_water);
+    } catch (const InvalidArgument& e) {
+      throw InputError(a.hu_planning_ct, "HU map", hu_source, e.what());
+    }
+    hu_source = a.hu_planning_ct + " on " + hu_source;
+  }
   if (calibration == "data" && hu_map.method != "data") log_warn("export: " + exporter::describe(hu_map));
   else log_info("export: " + exporter::describe(hu_map) + " (from " + hu_source + ")");
 
@@ -287,6 +307,8 @@ int run_export(const Context& ctx, const ExportArgs& a) {
                        {"tissue_hu", hu_map.tissue_hu},
                        {"fixed_map_tissue_hu", hu_map.fixed_tissue_hu},
                        {"source", hu_source},
+                       {"fit_voxels", hu_map.fit_voxels},
+                       {"fit_rms_hu", hu_map.fit_rms_hu},
                        {"note", hu_map.note}};
   summary["study_instance_uid"] = base.study_instance_uid;
   summary["frame_of_reference_uid"] = base.frame_of_reference_uid;

@@ -509,6 +509,11 @@ struct Pipeline {
     if (field) s.inputs["dvf"] = hash_file(dvf_of(k));
     const fs::path idf = work.root() / "identity.json";
     if (fs::exists(idf)) s.inputs["identity"] = hash_file(idf);
+    const bool ct_hu = ctx.settings.get_string("export.hu_calibration") == "planning-ct";
+    if (ct_hu) {
+      align_stage();
+      s.inputs["planning_ct_aligned"] = hash_file(prior_ct());
+    }
     return work.run(s, [&] {
       std::error_code ec;
       fs::remove_all(export_of(k), ec);  // a work result: export refuses to overwrite
@@ -517,6 +522,7 @@ struct Pipeline {
       a.phases = {restored_of(k).string()};
       a.out = export_of(k).string();
       a.hu_reference = prior().string();  // one HU map, the prior's, for every phase
+      if (ct_hu) a.hu_planning_ct = prior_ct().string();
       if (field) a.dvfs = {std::to_string(k) + "=" + dvf_of(k).string()};
       if (fs::exists(idf)) {
         // No planning CT: the phantom's identity, one study and frame of reference for
@@ -772,7 +778,8 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   }
   stages.emplace_back("sort", p.sort_stage());
   stages.emplace_back("fdk_prior", p.prior_stage());
-  if (p.ct_prior()) stages.emplace_back("align_prior", p.align_stage());
+  if (p.ct_prior() || ctx.settings.get_string("export.hu_calibration") == "planning-ct")
+    stages.emplace_back("align_prior", p.align_stage());
   const int bins = p.bins();
   if (args.prepare_only) {
     log_info("run: ingest, sorting and prior ready in " + work.string() + "; the " + std::to_string(bins) +

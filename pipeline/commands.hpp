@@ -131,6 +131,9 @@ struct ExportArgs {
   /// The full-scan prior whose air and tissue peaks set the HU map when the prior is not
   /// exported (--hu-reference; ct4d run exports one phase at a time under one map).
   std::string hu_reference;
+  /// The planning CT aligned onto that prior (ct4d align): export.hu_calibration
+  /// planning-ct fits the map to its HU inside the body.
+  std::string hu_planning_ct;
 };
 int run_export(const Context& ctx, const ExportArgs& args);
 

@@ -131,10 +131,11 @@ const std::vector<SettingSpec>& setting_specs() {
        "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
        "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},
       {"restore.active_margin", T::Int, "1", 0, 8, "control points", "", "frozen points this close to an active one move too"},
-      {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed",
+      {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed|planning-ct",
        "HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and export.tissue_hu (one map "
        "for every phase; the fixed map where no peak is found, with the reason in the log); fixed uses "
-       "physics.mu_water_per_mm"},
+       "physics.mu_water_per_mm; planning-ct fits the map to the planning CT's HU inside the body, aligned by ct4d align "
+       "(ct4d run; ct4d export --hu-planning-ct)"},
       {"export.tissue_hu", T::Double, "20", -300, 300, "HU", "",
        "HU of the soft-tissue peak under the data HU map (a thorax's mix of muscle, fat and blood; the phantom's body)"},
       {"run.send_to", T::String, "", 1, kNoRange, "", "",

@@ -94,6 +94,59 @@ HuMap hu_map_from_data(const Volume& mu, double mu_water, double tissue_hu, doub
   return m;
 }
 
+HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct, double mu_water) {
+  if (!(mu_water > 0)) throw InvalidArgument("hu map: mu_water = " + std::to_string(mu_water) + " must be > 0");
+  if (!mu.same_grid(ct)) throw InvalidArgument("hu map: the aligned planning CT is not on the image's grid (run ct4d align)");
+  std::vector<std::size_t> in;
+  for (std::size_t q = 0; q < mu.data.size(); ++q) {
+    const float c = ct.data[q], m = mu.data[q];
+    if (!std::isfinite(c) || !std::isfinite(m) || c == 0.f) continue;  // 0: outside the CT's extent
+    // Inside the body by both images (the cone-beam one under the nominal water value):
+    // what one of them misplaces (breathing, a set-up residue) stays out.
+    if (1000.0 * (c - mu_water) / mu_water > -500 && 1000.0 * (m - mu_water) / mu_water > -500) in.push_back(q);
+  }
+  auto fit = [&](const std::vector<std::size_t>& idx, double& a, double& b) {
+    double sx = 0, sy = 0, sxx = 0, sxy = 0;
+    for (std::size_t q : idx) {
+      const double x = mu.data[q], y = 1000.0 * (ct.data[q] - mu_water) / mu_water;
+      sx += x, sy += y, sxx += x * x, sxy += x * y;
+    }
+    const double n = static_cast<double>(idx.size()), den = n * sxx - sx * sx;
+    if (!(den > 0)) return false;
+    a = (n * sxy - sx * sy) / den;
+    b = (sy - a * sx) / n;
+    return std::isfinite(a) && std::isfinite(b) && a > 0;
+  };
+  auto residual = [&](std::size_t q, double a, double b) {
+    return 1000.0 * (ct.data[q] - mu_water) / mu_water - (a * mu.data[q] + b);
+  };
+  double a = 0, b = 0;
+  if (in.size() < 1000 || !fit(in, a, b))
+    throw InvalidArgument("hu map: " + std::to_string(in.size()) + " voxels inside the body of the planning CT give no positive slope");
+  std::vector<double> r;
+  r.reserve(in.size());
+  for (std::size_t q : in) r.push_back(std::abs(residual(q, a, b)));
+  std::nth_element(r.begin(), r.begin() + static_cast<std::ptrdiff_t>(r.size() / 2), r.end());
+  const double cut = 3 * 1.4826 * r[r.size() / 2];
+  std::vector<std::size_t> kept;
+  for (std::size_t q : in)
+    if (std::abs(residual(q, a, b)) <= cut) kept.push_back(q);
+  if (kept.size() < 1000 || !fit(kept, a, b))
+    throw InvalidArgument("hu map: the planning CT fit keeps " + std::to_string(kept.size()) + " voxels and no positive slope");
+  HuMap m;
+  m.method = "planning-ct";
+  m.slope = a;
+  m.intercept = b;
+  m.air_mu = -(1000.0 + b) / a;
+  m.tissue_mu = -b / a;  // where the map gives 0 HU (water)
+  m.fit_voxels = static_cast<std::int64_t>(kept.size());
+  double ss = 0;
+  for (std::size_t q : kept) ss += residual(q, a, b) * residual(q, a, b);
+  m.fit_rms_hu = std::sqrt(ss / static_cast<double>(kept.size()));
+  m.fixed_tissue_hu = hu_map_fixed(mu_water).hu(m.tissue_mu);
+  return m;
+}
+
 Volume apply_hu_map(const Volume& mu, const HuMap& map) {
   if (!(map.slope > 0) || !std::isfinite(map.intercept))
     throw InvalidArgument("hu map: slope " + std::to_string(map.slope) + " must be > 0");
@@ -110,6 +163,11 @@ std::string describe(const HuMap& m) {
                   "-> %+.0f HU, %.1f%%; the fixed constant would put that tissue at %+.1f HU)",
                   m.slope, m.intercept, m.air_mu, 100 * m.air_fraction, m.tissue_mu, m.tissue_hu, 100 * m.tissue_fraction,
                   m.fixed_tissue_hu);
+  else if (m.method == "planning-ct")
+    std::snprintf(buf, sizeof buf,
+                  "HU map from the planning CT: HU = %.6g mu %+.2f (least squares over %lld voxels inside the body, residual "
+                  "RMS %.1f HU; water at %.5f/mm, where the fixed constant gives %+.1f HU)",
+                  m.slope, m.intercept, static_cast<long long>(m.fit_voxels), m.fit_rms_hu, m.tissue_mu, m.fixed_tissue_hu);
   else
     std::snprintf(buf, sizeof buf, "HU map fixed: HU = 1000 (mu - %.5f) / %.5f%s%s", m.tissue_mu, m.tissue_mu,
                   m.note.empty() ? "" : "; the data map was not used: ", m.note.c_str());

@@ -78,3 +78,39 @@ TEST(HuCalibration, FallsBackToTheFixedMapWithItsReason) {
 
 }  // namespace
 }  // namespace ct4d::exporter
+
+namespace ct4d::exporter {
+namespace {
+
+// The map to the planning CT: the cone-beam image off by 3% in scale and +15 HU, with
+// noise; the CT (1/mm, as ingest writes it) on the same grid, with 5% of its voxels
+// replaced by a misplaced structure (breathing, edges). The fit recovers the true map
+// and trims the misfits; other grids and no body are refused.
+TEST(HuCalibration, PlanningCtFitsTheMapInsideTheBody) {
+  const Volume ct = image(1.0, 0.0, 5.0);
+  const Volume mu = image(1.03, 0.0003, 15.0);
+  Volume ct_off = ct;
+  std::mt19937 g(5);
+  std::uniform_int_distribution<std::size_t> u(0, ct.data.size() - 1);
+  for (int i = 0; i < static_cast<int>(ct.data.size() / 20); ++i) ct_off.data[u(g)] = static_cast<float>(phantom::mu_from_hu(900));
+  const HuMap m = hu_map_from_planning_ct(mu, ct_off, kMuW);
+  EXPECT_EQ(m.method, "planning-ct");
+  std::printf("%s\n", describe(m).c_str());
+  // HU of the CT = 1000 (x - mu_w) / mu_w with x = (mu - 0.0003) / 1.03.
+  const double slope = 1000 / (kMuW * 1.03), intercept = -1000 - slope * 0.0003;
+  EXPECT_NEAR(m.slope / slope, 1.0, 0.01);
+  EXPECT_NEAR(m.intercept, intercept, 8.0);
+  EXPECT_LT(m.fit_rms_hu, 25.0);
+  EXPECT_GT(m.fit_voxels, 1000);
+  const Volume hu = apply_hu_map(mu, m);
+  const double body = phantom::mu_from_hu(20.0);
+  EXPECT_NEAR(mean_hu(hu, ct, 0.999 * body, 1.001 * body), 20.0, 3.0);
+  Volume other = Volume::centred(10, 10, 10, {1, 1, 1});
+  EXPECT_THROW(hu_map_from_planning_ct(mu, other, kMuW), InvalidArgument);
+  Volume air = ct;
+  for (float& x : air.data) x = 0.f;
+  EXPECT_THROW(hu_map_from_planning_ct(mu, air, kMuW), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace ct4d::exporter

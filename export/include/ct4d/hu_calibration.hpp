@@ -17,11 +17,13 @@ namespace ct4d::exporter {
 
 struct HuMap {
   double slope = 0, intercept = 0;  ///< HU = slope * mu + intercept
-  std::string method;               ///< "fixed" or "data"
+  std::string method;               ///< "fixed", "data" or "planning-ct"
   double air_mu = 0, tissue_mu = 0; ///< the attenuations pinned to -1000 HU and tissue_hu (1/mm)
   double tissue_hu = 0;             ///< the HU the tissue peak is pinned to
   double air_fraction = 0, tissue_fraction = 0;  ///< data: the voxel fraction under each peak
   double fixed_tissue_hu = 0;       ///< data: the tissue peak under the fixed map (its error)
+  std::int64_t fit_voxels = 0;      ///< planning-ct: voxels of the fit (inside the body, outliers trimmed)
+  double fit_rms_hu = 0;            ///< planning-ct: RMS of the fit's residual over them (HU)
   std::string note;                 ///< why the data map was not used, where it was not
   double hu(double mu) const { return slope * mu + intercept; }
 };
@@ -35,6 +37,15 @@ HuMap hu_map_fixed(double mu_water_per_mm);
 /// refined to a fraction of a bin. Each must hold at least `min_fraction` of the voxels
 /// within 3 bins, else the fixed map is returned with the reason in `note`.
 HuMap hu_map_from_data(const Volume& mu, double mu_water_nominal_per_mm, double tissue_hu = 20.0, double min_fraction = 0.005);
+
+/// The map from the planning CT: HU_ct = slope mu + intercept by least squares over the
+/// voxels inside the body (both images above -500 HU, the cone-beam one under the nominal
+/// water value; both finite; inside the CT's extent), refit
+/// once without the residuals past 3 robust sigmas (edges, breathing). `ct_aligned` is the
+/// planning CT in 1/mm on `mu`'s grid (ct4d align), converted back to its HU with the same
+/// `mu_water_per_mm` ingest used. Throws InvalidArgument on other grids or when fewer
+/// than 1000 voxels or no positive slope remain.
+HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct_aligned, double mu_water_per_mm);
 
 /// The volume in HU under the map.
 Volume apply_hu_map(const Volume& mu, const HuMap& map);
