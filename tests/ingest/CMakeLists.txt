@@ -12,6 +12,8 @@ target_include_directories(ct4d_ingest_fuzz SYSTEM PRIVATE ${DCMTK_INCLUDE_DIRS}
 option(CT4D_INGEST_FUZZ_SANITIZE "Build ct4d_ingest_fuzz_asan (ASan+UBSan fuzz of the ingest parsers)" OFF)
 if(CT4D_INGEST_FUZZ_SANITIZE OR CT4D_SANITIZE)
   get_target_property(_ingest_sources ct4d_ingest SOURCES)
+  # The planning CT's alignment is ITK's registration on volumes, no parser: left out.
+  list(FILTER _ingest_sources EXCLUDE REGEX "align_itk")
   list(TRANSFORM _ingest_sources PREPEND ${PROJECT_SOURCE_DIR}/ingest/)
   # core's sources too (the XML reader the acquisition XML goes through), instrumented.
   get_target_property(_core_sources ct4d_core SOURCES)
