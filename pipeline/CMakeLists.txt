@@ -1,7 +1,7 @@
 # The ct4d executable: CLI, settings, logging and the subcommands.
 # Each stage engineer adds its cmd_<name>.cpp to CT4D_COMMANDS and its library to the link.
 set(CT4D_COMMANDS cmd_foundation.cpp)
-foreach(cmd phantom ingest info sort fdk restore export send run watch)
+foreach(cmd phantom ingest info sort fdk restore export send run watch bench)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_${cmd}.cpp)
     list(APPEND CT4D_COMMANDS cmd_${cmd}.cpp)
   endif()
@@ -26,3 +26,17 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_run.cpp)
   set_source_files_properties(cmd_run.cpp PROPERTIES COMPILE_DEFINITIONS CT4D_REPORT_SCRIPT="${PROJECT_SOURCE_DIR}/scripts/report.py")
 endif()
 set_target_properties(ct4d PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+# `ct4d bench` runs bench/ct4d_bench.py and names the commit it was built from (git
+# describe, rewritten at every build by cmake/GitDescribe.cmake; "unknown" without git).
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_bench.cpp)
+  set(CT4D_COMMIT_HEADER ${CMAKE_BINARY_DIR}/generated/ct4d_commit.h)
+  add_custom_target(ct4d_commit_header
+                    COMMAND ${CMAKE_COMMAND} -DSOURCE_DIR=${PROJECT_SOURCE_DIR} -DOUT=${CT4D_COMMIT_HEADER}
+                            -P ${PROJECT_SOURCE_DIR}/cmake/GitDescribe.cmake
+                    BYPRODUCTS ${CT4D_COMMIT_HEADER}
+                    COMMENT "ct4d: commit of the build")
+  add_dependencies(ct4d ct4d_commit_header)
+  target_include_directories(ct4d PRIVATE ${CMAKE_BINARY_DIR}/generated)
+  set_source_files_properties(cmd_bench.cpp PROPERTIES COMPILE_DEFINITIONS
+                              CT4D_BENCH_SCRIPT="${PROJECT_SOURCE_DIR}/bench/ct4d_bench.py")
+endif()
