@@ -256,6 +256,21 @@ int run_cli(int argc, char** argv) {
     runners[c] = [watch_args](const Context& ctx) { return run_watch(ctx, *watch_args); };
   }
 
+  // --- bench --------------------------------------------------------------------
+  auto bench_args = std::make_shared<BenchArgs>();
+  {
+    auto* c = app.add_subcommand("bench", "speed against error on the phantom: a named case's sweep (FDK binning, voxel "
+                                          "size, views; restore levels, iterations, mu) timed and compared with the truth, "
+                                          "beside plastimatch and RTK; bench.csv, bench.md, bench.png");
+    c->add_option("--case", bench_args->case_name, "case name (--list shows them)");
+    c->add_option("--out", bench_args->out, "output folder (default: bench-CASE)");
+    c->add_option("--results", bench_args->results, "RESULTS.md to update: the case's generated block, the old one "
+                                                     "moved to its history");
+    c->add_flag("--force", bench_args->force, "replace the output folder if it exists");
+    c->add_flag("--list", bench_args->list, "list the cases");
+    runners[c] = [bench_args](const Context& ctx) { return run_bench(ctx, *bench_args); };
+  }
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

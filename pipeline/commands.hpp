@@ -184,6 +184,21 @@ struct RerunArgs {
 };
 int run_rerun(const Context& ctx, const RerunArgs& args);
 
+/// `ct4d bench --case NAME [--out DIR] [--results FILE]`: the named case's sweep of
+/// settings that trade time for accuracy (FDK: detector binning, voxel size, views; the
+/// restore: levels, iterations, mu) on the phantom, each run timed and compared with the
+/// phantom's truth, the peers (plastimatch fdk, RTK's FDK) on the same raw files, as
+/// bench.csv, bench.md and bench.png (time against error, Pareto front marked) in DIR.
+/// Run by bench/ct4d_bench.py (python3 with numpy); fails when it cannot run.
+struct BenchArgs {
+  std::string case_name;  ///< quick, cpu, ... (--list)
+  std::string out;        ///< output folder; empty: bench-CASE
+  std::string results;    ///< a RESULTS.md whose generated block for the case is replaced
+  bool force = false;     ///< replace an existing output folder
+  bool list = false;      ///< print the cases and exit
+};
+int run_bench(const Context& ctx, const BenchArgs& args);
+
 /// `ct4d watch INBOX --out DIR`: the watch-folder service (cmd_watch.cpp). A complete
 /// acquisition folder (its marker file, or the expected projection count and quiet for
 /// quiet_s) is claimed by an atomic rename, run by `ct4d run` in a child process,
