@@ -27,3 +27,9 @@ if(Python3_Interpreter_FOUND)
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/watch_test.py $<TARGET_FILE:ct4d>)
   set_tests_properties(E2E.WatchInbox PROPERTIES TIMEOUT 600 LABELS "e2e;run")
 endif()
+# `ct4d bench --case quick` (about 2 minutes on 2 cores): the table, the plot and sane
+# figures; plastimatch and RTK measured where installed, else rows that say why.
+if(Python3_Interpreter_FOUND)
+  add_test(NAME E2E.BenchQuick COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/bench_test.py $<TARGET_FILE:ct4d>)
+  set_tests_properties(E2E.BenchQuick PROPERTIES TIMEOUT 900 LABELS "e2e;slow;bench")
+endif()
