@@ -10,10 +10,17 @@ VIEWS=${VIEWS:-360}
 mkdir -p "$W"
 cd "$W"
 rm -rf acq ing
-"$CT4D" phantom --preset small --out acq --set static=true --set views=$VIEWS --set detector_nu=256 \
-  --set detector_nv=192 --set pixel_mm=1.552 --set truth_nx=128 --set truth_ny=128 --set truth_nz=80 \
+# The OBI's 1024 x 768 detector of 0.388 mm binned 4x4: 256 x 192 views of 1.552 mm (before
+# 2026-12-18 this script also set detector_nu=256, which the preset's 4x4 binning then made
+# 64 x 48 views of 6.2 mm while the table said 256 x 192).
+"$CT4D" phantom --preset small --out acq --set static=true --set views=$VIEWS --set binning=4 \
+  --set truth_nx=128 --set truth_ny=128 --set truth_nz=80 \
   --set truth_spacing_mm=2 --set photons_per_pixel=1000000 > phantom.log 2>&1
 "$CT4D" ingest acq --out ing > ingest.log 2>&1
+# What is really computed, read back from the files (never the sizes asked for).
+header() { grep -a -m1 "^$2 = " "$1" | cut -d= -f2- | sed 's/^ //'; }
+echo "views read back from ing/projections.mha: $(header ing/projections.mha DimSize) (u v views)," \
+  "pixel $(header ing/projections.mha ElementSpacing | cut -d' ' -f1-2) mm"
 echo "cpu: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
 # Alternating runs (the machine may be shared): minimum and all wall times of each.
 REPS=${REPS:-3}
@@ -35,4 +42,8 @@ echo "plastimatch fdk:  min $(min "${t_pl[@]}") s (all: ${t_pl[*]})"
 echo "CPU time (user+sys): ct4d ram-lak min $(min "${c_ours[@]}") s (all: ${c_ours[*]}); plastimatch min $(min "${c_pl[@]}") s (all: ${c_pl[*]})"
 echo "last runs: ct4d $(grep -o 'filter [0-9.]* s, backprojection [0-9.]* s' fdk_ram-lak.log); plastimatch $(grep -m1 -o 'Backprojection time = [0-9.]*' plastimatch.log) s"
 echo "speed-up (min/min, ram-lak): $(echo "$(min "${t_pl[@]}") / $(min "${t_ours[@]}")" | bc -l | cut -c1-5)"
+for v in ct4d_ram-lak.mha ct4d_hann.mha plastimatch.mha; do
+  n=$(header "$v" ct4d_views)
+  echo "$v read back: $(header "$v" DimSize) voxels of $(header "$v" ElementSpacing) mm${n:+, from $n views}"
+done
 python3 "$HERE/compare_volumes.py" acq/truth/mean_all_views.mha ct4d_ram-lak.mha ct4d_hann.mha plastimatch.mha
