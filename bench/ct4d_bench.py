@@ -179,14 +179,14 @@ def device_name(ct4d, device):
     cores = os.cpu_count() or 0
     if device == "cpu":
         return f"CPU {cpu_model()} ({cores} threads)"
-    try:
+    try:  # `ct4d devices`: {"name": ..., "device_count": ...} of the device ct4d drives
         js = json.loads(subprocess.run([ct4d, "devices"], capture_output=True, text=True).stdout)
-        devs = js.get("devices", js if isinstance(js, list) else [])
-        if devs:
-            return f"GPU {devs[0].get('name', 'unknown')} (host CPU {cpu_model()})"
-    except (ValueError, OSError, AttributeError):
-        pass
-    return f"{device} (unnamed; host CPU {cpu_model()})"
+        if js.get("name"):
+            return f"GPU {js['name']} (host CPU {cpu_model()})"
+        why = js.get("reason", "no name reported")
+    except (ValueError, OSError, AttributeError) as e:
+        why = f"ct4d devices unreadable: {e}"
+    return f"{device} ({why}; host CPU {cpu_model()})"
 
 
 # --- error against the truth -----------------------------------------------------------
@@ -218,7 +218,8 @@ def metrics(v, t, mu_w):
 
 
 def best_frame(v, t, mu_w):
-    """A peer's volume in its own frame: each axis flip (and x/y swap) tried, the best NCC kept."""
+    """A peer's volume in its own frame: each axis flip (and x/y swap) tried, the best NCC
+    kept: (metrics, the frame's name, the volume in the truth's frame)."""
     best = None
     for swap in (False, True):
         a0 = v.transpose(0, 2, 1) if swap else v
@@ -232,7 +233,7 @@ def best_frame(v, t, mu_w):
                     name = "".join(c for c, on in (("z", fz), ("y", fy), ("x", fx)) if on)
                     name = (f"flipped {name}" if name else "as written") + (", x/y swapped" if swap else "")
                     if best is None or m[0] > best[0][0]:
-                        best = (m, name)
+                        best = (m, name, a)
     if best is None:
         raise BenchError(f"peer volume of shape {v.shape} matches no orientation of the truth {t.shape}")
     return best
@@ -458,7 +459,9 @@ class Bench:
             v, org, sp = load(outs[p])
             t = truth_on(truth, t_org, t_sp, [nxy, nxy, nz], [mm, mm, mm], [t_org[a] + 0.5 * (mm / t_sp[a] - 1) * t_sp[a]
                                                                              for a in range(3)], outs[p])
-            (ncc, rmse, fit), frame = best_frame(v, t, mu_w)
+            (ncc, rmse, fit), frame, in_frame = best_frame(v, t, mu_w)
+            if p == "ct4d":
+                ct4d_image = in_frame
             dims = list(v.shape[::-1])
             note = f"frame {frame}; wall of all {len(runs[p])} runs: " + " ".join(f"{x[0]:.2f}" for x in runs[p])
             rmse_text = f"{rmse:.1f}"
@@ -473,6 +476,9 @@ class Bench:
                 note += f" s (ingest + fdk; the fdk's own compute {best[1]:.3f} s)"
             else:
                 note += " s"
+            if p != "ct4d":
+                body = t > 0.5 * mu_w
+                note += f"; NCC to ct4d's image {np.corrcoef(in_frame[body], ct4d_image[body])[0, 1]:.4f} in the body"
             note += f"; {best[0] / fdk_alone:.2f}x ct4d fdk alone (from the ingested line integrals, {fdk_alone:.3f} s)"
             self.row(stage="fdk", path=path, program=names[p], variant=variants[p], input="raw HND files",
                      detector=det if p != "plastimatch" else det + " (plastimatch assumes a 400 x 300 mm imager)",
@@ -497,8 +503,35 @@ def mark_pareto(rows):
             r["pareto"] = "no" if dominated else "yes"
 
 
+def summary(rows):
+    """The figures a reader wants first: the clinical phase, then the peers."""
+    out = []
+    num = lambda r, k: float(r[k]) if r.get(k) else None  # noqa: E731
+    ph = [r for r in rows if r["stage"] == "fdk" and r["path"].startswith("clinical")]
+    pr = [r for r in rows if r["stage"] == "restore" and "prior" in r["program"]]
+    rs = [r for r in rows if r["program"] == "ct4d restore" and r["rmse_hu"]]
+    if ph and pr and rs:
+        b = min(rs, key=lambda r: num(r, "rmse_hu"))
+        out.append(f"- Clinical path ({ph[0]['path'].split(': ', 1)[1]}): its FDK from {ph[0]['views']} views NCC "
+                   f"{ph[0]['ncc']} / {ph[0]['rmse_hu']} HU in {ph[0]['wall_s']} s; the prior {pr[0]['ncc']} / "
+                   f"{pr[0]['rmse_hu']} HU; the best restore ({b['variant']}) {b['ncc']} / {b['rmse_hu']} HU in "
+                   f"{b['wall_s']} s.")
+    peers = [r for r in rows if r["path"].startswith("peers")]
+    if peers:
+        parts = []
+        for r in peers:
+            if r["wall_s"]:
+                parts.append(f"{r['program']} {r['wall_s']} s ({r['time_ratio']}x ct4d), NCC {r['ncc']}, "
+                             f"{r['rmse_fit_hu']} HU after the fit")
+            else:
+                parts.append(f"{r['program']}: {r['note']}")
+        out.append(f"- Peers from the raw HND files ({peers[0]['detector'].split(' (')[0]}, {peers[0]['views']} views, "
+                   f"{peers[0]['grid'] or 'the same grid'}): " + "; ".join(parts) + ".")
+    return out
+
+
 def write_markdown(path, case, about, rows, device, commit, date, seconds):
-    lines = [f"### `ct4d bench --case {case}`: {date}, commit {commit}, {device}", "",
+    lines = [f"### `ct4d bench --case {case}`: {date}, commit {commit}, {device}", "", *summary(rows), "",
              f"{about}. Whole case {seconds:.0f} s. Sizes, spacings and views read back from the files. Error inside "
              "the body (truth > half of water) against the phantom's truth; RMSE fit: after a linear (gain, offset) "
              "fit; time: wall of the command (min of the runs); ratio: the peer's time over ct4d's; * = on the Pareto "
@@ -627,7 +660,7 @@ def update_results(path, case, block):
 # --- main --------------------------------------------------------------------------------
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--ct4d", required=True)
+    ap.add_argument("--ct4d", help="the ct4d executable (ct4d bench passes itself)")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--commit", default="unknown")
     ap.add_argument("--threads", type=int, default=0)
@@ -636,7 +669,22 @@ def main():
     ap.add_argument("--results")
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--list", action="store_true")
+    ap.add_argument("--table-from", help="rewrite bench.md (and --results) from an earlier run's bench.json")
     a = ap.parse_args()
+    if a.table_from:
+        js = json.load(open(a.table_from))
+        if js.get("case") not in CASES:
+            print(f"ct4d bench: {a.table_from}: field case = {js.get('case')}: unknown case", file=sys.stderr)
+            return 2
+        block = write_markdown(os.path.join(os.path.dirname(os.path.abspath(a.table_from)), "bench.md"), js["case"],
+                               CASES[js["case"]]["about"], js["rows"], js["device"], js["commit"], js["date"],
+                               js["seconds"])
+        if a.results:
+            update_results(a.results, js["case"], block)
+        return 0
+    if not a.list and not a.ct4d:
+        print("ct4d bench: --ct4d: the ct4d executable is required (run `ct4d bench`, not this script)", file=sys.stderr)
+        return 2
     if a.list:
         for k, v in CASES.items():
             print(f"{k}: {v['about']}")
