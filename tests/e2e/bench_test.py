@@ -43,6 +43,14 @@ with tempfile.TemporaryDirectory() as d:
     bad = subprocess.run([CT4D, "bench", "--case", "no-such-case", "--out", os.path.join(d, "x")], capture_output=True,
                          text=True)
     check(bad.returncode != 0 and "no-such-case" in bad.stderr, "an unknown case exits non-zero, naming it")
+    env = dict(os.environ, CT4D_BENCH_SCRIPT=os.path.join(d, "missing.py"))
+    gone = subprocess.run([CT4D, "bench", "--case", "quick", "--out", os.path.join(d, "y")], capture_output=True,
+                          text=True, env=env)
+    check(gone.returncode != 0 and "missing.py" in gone.stderr, "a missing bench script exits non-zero, naming it")
+    env = dict(os.environ, PATH=os.path.join(d, "empty"))
+    nopy = subprocess.run([CT4D, "bench", "--case", "quick", "--out", os.path.join(d, "z")], capture_output=True,
+                          text=True, env=env)
+    check(nopy.returncode != 0 and "python3" in nopy.stderr, "no python3 on PATH exits non-zero, saying so")
     again = subprocess.run([CT4D, "bench", "--case", "quick", "--out", out], capture_output=True, text=True)
     check(again.returncode != 0 and "exists" in again.stderr, "an existing output folder is refused without --force")
 
