@@ -10,9 +10,10 @@ executable, the device, the commit of the build and the thread count. Each case:
 - the FDK swept over detector binning (one acquisition per binning of the phantom's
   1024 x 768 detector), voxel size and views (every k-th view of the turn) on the static
   phantom, errors against its truth (block averaged onto coarser grids);
-- the peers, from the same raw HND files: ct4d (ingest + fdk), `plastimatch fdk`, RTK's
-  FDK (bench/rtk_fdk.py), on the same detector and grid; the ratios are the peer's
-  time over ct4d's. A peer that cannot run gets a row saying why.
+- the peers, from the same raw HND files (a folder of the HND files and ProjectionInfo.xml
+  only): ct4d (ingest + fdk), `plastimatch fdk`, RTK's FDK (bench/rtk_fdk.py), on the
+  same detector and grid; the ratios are the peer's time over ct4d's (and, in the note,
+  over ct4d's fdk alone from its ingested line integrals). A peer that cannot run gets a row saying why.
 
 Every figure of size, spacing and views in the output is read back from the files
 (projections.mha, the reconstructed volumes), never taken from the settings asked for.
@@ -404,9 +405,17 @@ class Bench:
         b = c["peers"]["binning"]
         nxy, nz, mm = c["peers"]["grid"]
         acq, ing, _ = acqs[b]
-        hnd = os.path.join(acq, "acquisition")
+        # The same input for all three: a folder of the acquisition's HND files and
+        # ProjectionInfo.xml only (hard links), so that ct4d ingest reads no more than the
+        # peers do (no planning CT, cine CT or RPM trace).
+        peer_acq = os.path.join(self.work, "peer_input")
+        hnd = os.path.join(peer_acq, "acquisition")
+        os.makedirs(hnd)
+        for name in sorted(os.listdir(os.path.join(acq, "acquisition"))):
+            if name.lower().endswith(".hnd") or name == "ProjectionInfo.xml":
+                os.link(os.path.join(acq, "acquisition", name), os.path.join(hnd, name))
         det, nviews = detector_text(os.path.join(ing, "projections.mha"))
-        path = "peers: the same raw HND files, the same grid, the plain ramp"
+        path = "peers: the same raw HND files (and ProjectionInfo.xml, nothing else), the same grid, the plain ramp"
         reps = int(c.get("peer_reps", 1))
         runs = {"ct4d": [], "plastimatch": [], "rtk": []}
         why = {}
@@ -418,7 +427,7 @@ class Bench:
         if not pl:
             why["plastimatch"] = "not run: plastimatch is not on PATH (Debian: apt-get install plastimatch)"
         for r in range(reps):  # alternating, the machine may be shared
-            w1, _ = self.c4(["ingest", acq, "--out", ing_peer, "--force"], "peer_ct4d_ingest")
+            w1, _ = self.c4(["ingest", peer_acq, "--out", ing_peer, "--force"], "peer_ct4d_ingest")
             w2, txt = self.c4([*self.grid_sets(nxy, nz, mm), "--set", "fdk.window=ram-lak", "fdk", ing_peer, "--out",
                                outs["ct4d"], "--force"], "peer_ct4d_fdk")
             runs["ct4d"].append((w1 + w2, self.compute_seconds(txt)))

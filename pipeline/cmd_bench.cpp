@@ -5,8 +5,10 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -65,8 +67,8 @@ int run_bench(const Context& ctx, const BenchArgs& args) {
     ::_exit(127);
   }
   int status = 0;
-  while (::waitpid(pid, &status, 0) < 0) {
-  }
+  while (::waitpid(pid, &status, 0) < 0)
+    if (errno != EINTR) throw Error("bench: lost the python3 child: " + std::string(std::strerror(errno)));
   if (WIFSIGNALED(status)) throw Error("bench: " + script + " was killed by signal " + std::to_string(WTERMSIG(status)));
   const int rc = WEXITSTATUS(status);
   if (rc == 0) return 0;
