@@ -18,7 +18,7 @@ rm -rf acq ing
   --set truth_spacing_mm=2 --set photons_per_pixel=1000000 > phantom.log 2>&1
 "$CT4D" ingest acq --out ing > ingest.log 2>&1
 # What is really computed, read back from the files (never the sizes asked for).
-header() { grep -a -m1 "^$2 = " "$1" | cut -d= -f2- | sed 's/^ //'; }
+header() { { grep -a -m1 "^$2 = " "$1" || true; } | cut -d= -f2- | sed 's/^ //'; }
 echo "views read back from ing/projections.mha: $(header ing/projections.mha DimSize) (u v views)," \
   "pixel $(header ing/projections.mha ElementSpacing | cut -d' ' -f1-2) mm"
 echo "cpu: $(nproc) cores, $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
