@@ -69,11 +69,18 @@ Device resolve_device(Device requested) {
 
 namespace {
 std::atomic<int> g_threads{0};
-}
+thread_local int t_threads = 0;
+}  // namespace
 
 void set_cpu_threads(int n) { g_threads = std::max(0, n); }
 
+ScopedCpuThreads::ScopedCpuThreads(int n) : previous_(t_threads) { t_threads = std::max(0, n); }
+ScopedCpuThreads::~ScopedCpuThreads() { t_threads = previous_; }
+
+int thread_cpu_threads() { return t_threads; }
+
 int cpu_threads() {
+  if (t_threads > 0) return t_threads;
   const int n = g_threads.load();
   if (n > 0) return n;
   return std::max(1u, std::thread::hardware_concurrency());

@@ -24,10 +24,12 @@ void parallel_for(std::int64_t n, const std::function<void(std::int64_t, std::in
   std::exception_ptr first;
   std::mutex m;
   const std::int64_t chunk = (n + threads - 1) / threads;
+  const int inherited = thread_cpu_threads();  // a nested parallel_for keeps the caller's share
   for (std::int64_t t = 0; t < threads; ++t) {
     const std::int64_t b = t * chunk, e = std::min(n, b + chunk);
     if (b >= e) break;
     pool.emplace_back([&, b, e] {
+      const ScopedCpuThreads share(inherited);
       try {
         body(b, e);
       } catch (...) {

@@ -28,6 +28,25 @@ Device resolve_device(Device requested);
 
 /// Threads for CPU kernels: 0 means all hardware threads.
 void set_cpu_threads(int n);
+/// The CPU kernels' thread count on the calling thread: its own (ScopedCpuThreads) if
+/// set, else the process-wide one (set_cpu_threads).
 int cpu_threads();
+
+/// Gives the calling thread, and the parallel_for threads it starts, `n` CPU threads
+/// (n > 0) instead of the process-wide count while it lives: one worker among several
+/// (`ct4d run --devices cpu,cpu`) then keeps to its share.
+class ScopedCpuThreads {
+ public:
+  explicit ScopedCpuThreads(int n);
+  ~ScopedCpuThreads();
+  ScopedCpuThreads(const ScopedCpuThreads&) = delete;
+  ScopedCpuThreads& operator=(const ScopedCpuThreads&) = delete;
+
+ private:
+  int previous_;
+};
+
+/// The calling thread's own count (0: none, the process-wide count applies).
+int thread_cpu_threads();
 
 }  // namespace ct4d
