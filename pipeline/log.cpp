@@ -16,6 +16,8 @@ namespace ct4d::pipeline {
 
 namespace {
 
+thread_local std::string t_worker;
+
 /// One JSON object a line on stderr: time (UTC, ISO 8601), level, msg.
 class JsonSink : public spdlog::sinks::base_sink<std::mutex> {
  protected:
@@ -30,6 +32,7 @@ class JsonSink : public spdlog::sinks::base_sink<std::mutex> {
     nlohmann::json j;
     j["time"] = buf;
     j["level"] = std::string(spdlog::level::to_string_view(m.level).data(), spdlog::level::to_string_view(m.level).size());
+    if (!t_worker.empty()) j["worker"] = t_worker;
     j["msg"] = std::string(m.payload.data(), m.payload.size());
     const std::string line = j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
     std::fwrite(line.data(), 1, line.size(), stderr);
@@ -60,16 +63,27 @@ void init_logging(bool json, const std::string& level) {
   logger()->flush_on(spdlog::level::info);
 }
 
-void log_info(const std::string& msg) { logger()->info(msg); }
-void log_warn(const std::string& msg) { logger()->warn(msg); }
-void log_error(const std::string& msg) { logger()->error(msg); }
-void log_debug(const std::string& msg) { logger()->debug(msg); }
+namespace {
+
+/// The message with the worker's name in front.
+std::string tagged(const std::string& msg) { return t_worker.empty() ? msg : "[" + t_worker + "] " + msg; }
+
+}  // namespace
+
+LogWorker::LogWorker(std::string name) : previous_(std::move(t_worker)) { t_worker = std::move(name); }
+LogWorker::~LogWorker() { t_worker = std::move(previous_); }
+
+void log_info(const std::string& msg) { logger()->info(tagged(msg)); }
+void log_warn(const std::string& msg) { logger()->warn(tagged(msg)); }
+void log_error(const std::string& msg) { logger()->error(tagged(msg)); }
+void log_debug(const std::string& msg) { logger()->debug(tagged(msg)); }
 
 ProgressFn make_progress(const std::string& step) {
   const bool tty = !g_json && ::isatty(STDOUT_FILENO);
   auto last = std::make_shared<int>(-1);
   auto mtx = std::make_shared<std::mutex>();
-  return [step, tty, last, mtx](double f, const char* what) {
+  const std::string name = tagged(step);
+  return [name, tty, last, mtx](double f, const char* what) {
     std::lock_guard<std::mutex> lk(*mtx);
     f = f < 0 ? 0 : (f > 1 ? 1 : f);
     if (tty) {
@@ -77,7 +91,7 @@ ProgressFn make_progress(const std::string& step) {
       if (pct == *last) return;
       *last = pct;
       const int width = 30, fill = static_cast<int>(f * width);
-      std::printf("\r%-12s [%.*s%*s] %3d%% %s", step.c_str(), fill, "##############################", width - fill, "",
+      std::printf("\r%-12s [%.*s%*s] %3d%% %s", name.c_str(), fill, "##############################", width - fill, "",
                   pct, what ? what : "");
       if (pct >= 100) std::printf("\n");
       std::fflush(stdout);
@@ -85,7 +99,7 @@ ProgressFn make_progress(const std::string& step) {
       const int decile = static_cast<int>(f * 10.0);
       if (decile == *last) return;
       *last = decile;
-      logger()->info("{}: {}%{}{}", step, decile * 10, what && *what ? " " : "", what ? what : "");
+      logger()->info("{}: {}%{}{}", name, decile * 10, what && *what ? " " : "", what ? what : "");
     }
   };
 }
