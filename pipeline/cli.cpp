@@ -217,7 +217,9 @@ int run_cli(int argc, char** argv) {
     c->add_option("--phantom-truth", run_args->truth,
                   "a ct4d phantom's truth folder: FDK on its grid, quality against it in the report (default: ACQ/truth "
                   "when it holds truth.json)");
-    c->add_option("--devices", run_args->devices, "compute device of the phases: cpu, cuda or cuda:0 (default: --device)");
+    c->add_option("--devices", run_args->devices,
+                  "phase workers, one per item: cpu, cuda (every visible GPU), cuda:N; e.g. cuda:0,cuda:1 or cpu,cpu "
+                  "(default: every GPU with --device cuda, else one CPU worker)");
     c->add_flag("--phantom", run_args->phantom,
                 "no planning CT: export with the phantom's identity (CT4D-PHANTOM), one new study for the run");
     c->add_flag("--prepare-only", run_args->prepare_only,

@@ -183,6 +183,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   o.displaced_detector = toggle("fdk.displaced_detector", s.get_string("fdk.displaced_detector"));
   o.device_memory_limit_bytes = static_cast<std::uint64_t>(s.get_double("fdk.gpu_memory_limit_mb") * 1048576.0);
   o.device = ctx.device;
+  o.device_index = ctx.device_index;
   o.progress = make_progress("fdk");
   recon::ReconSummary r;
   try {

@@ -43,7 +43,7 @@ std::vector<restore::Level> parse_levels(const std::string& text) {
   return out;
 }
 
-restore::RestoreOptions options_from(const Settings& s, Device device) {
+restore::RestoreOptions options_from(const Settings& s, Device device, int device_index) {
   restore::RestoreOptions o;
   o.levels = parse_levels(s.get_string("restore.levels"));
   o.mu = s.get_double("restore.mu");
@@ -63,6 +63,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device) {
   o.max_trials = static_cast<int>(s.get_int("restore.max_trials"));
   o.step_fraction = s.get_double("restore.step_fraction");
   o.device = device;
+  o.device_index = device_index;
   o.validate();
   return o;
 }
@@ -111,7 +112,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
 
 int run_restore(const Context& ctx, const RestoreArgs& args) {
   const Settings& s = ctx.settings;
-  restore::RestoreOptions o = options_from(s, ctx.device);
+  restore::RestoreOptions o = options_from(s, ctx.device, ctx.device_index);
   if (args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "must be a phase bin (>= 0)");
   // Inputs and outputs checked before any work.
   const fs::path dir = args.input;

@@ -29,9 +29,11 @@
 #include <fstream>
 #include <functional>
 #include <map>
+#include <mutex>
 #include <optional>
 #include <regex>
 #include <sstream>
+#include <thread>
 
 #include <nlohmann/json.hpp>
 
@@ -66,7 +68,14 @@ std::map<std::string, std::pair<std::string, std::string>>& hash_cache() {
   return cache;
 }
 
+/// Guards hash_cache() and WORK/hashes.json: the phase workers hash and record at once.
+std::mutex& hash_cache_mutex() {
+  static std::mutex m;
+  return m;
+}
+
 void load_hash_cache(const fs::path& file) {
+  const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   std::error_code ec;
   if (!fs::exists(file, ec)) return;
   try {
@@ -80,6 +89,7 @@ void load_hash_cache(const fs::path& file) {
 }
 
 void save_hash_cache(const fs::path& file) {
+  const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   nlohmann::json j = nlohmann::json::object();
   std::error_code ec;
   for (const auto& [k, v] : hash_cache())
@@ -94,11 +104,14 @@ std::string hash_file(const fs::path& p) {
   const auto mtime = fs::last_write_time(p, ec).time_since_epoch().count();
   const std::string stamp = std::to_string(size) + ":" + std::to_string(mtime);
   const std::string key = fs::absolute(p).lexically_normal().string();
-  auto& cache = hash_cache();
-  auto it = cache.find(key);
-  if (it != cache.end() && it->second.first == stamp) return it->second.second;
+  {
+    const std::lock_guard<std::mutex> lk(hash_cache_mutex());
+    const auto it = hash_cache().find(key);
+    if (it != hash_cache().end() && it->second.first == stamp) return it->second.second;
+  }
   const std::string h = ingest::sha256_file(p.string());
-  cache[key] = {stamp, h};
+  const std::lock_guard<std::mutex> lk(hash_cache_mutex());
+  hash_cache()[key] = {stamp, h};
   return h;
 }
 
@@ -382,7 +395,15 @@ std::vector<std::string> comma_list(const std::string& list) {
 struct PhaseOutcome {
   StageOutcome fdk, restore, exp, deliver;
   int send_status = -1;  ///< C-STORE (run.send_to): -1 not asked, 0 every node took every instance, 1 queued in the outbox
+  std::string worker;    ///< the worker that ran it ("w1 cuda:0"); empty: not run by this invocation
+  std::string failed;    ///< why it failed; empty: it did not
 };
+
+/// One C-STORE at a time: the phase workers share OUT/outbox and its journal.
+std::mutex& send_mutex() {
+  static std::mutex m;
+  return m;
+}
 
 struct Pipeline {
   const Context& ctx;
@@ -526,6 +547,7 @@ struct Pipeline {
   int send_stage(int k) {
     const std::string names = ctx.settings.get_string("run.send_to");
     if (names.empty()) return -1;
+    const std::lock_guard<std::mutex> lk(send_mutex());
     const int rc = send_export(ctx, export_of(k).string(), select_nodes(ctx, comma_list(names)), (work.out() / "outbox").string());
     if (rc != 0) log_warn("run: phase " + std::to_string(k) + ": not every node took every instance; queued in " + (work.out() / "outbox").string());
     return rc;
@@ -547,7 +569,7 @@ ojson outcome_json(const StageOutcome& o) { return {{"seconds", o.seconds}, {"re
 /// truth is added by scripts/report.py where it can run. Returns whether every phase is
 /// complete.
 bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages, const std::vector<PhaseOutcome>& phases,
-                  double wall_s, const std::string& command) {
+                  double wall_s, const std::string& command, const std::vector<std::string>& workers = {}) {
   ojson r;
   r["command"] = command;
   r["acquisition"] = fs::absolute(p.info.acquisition).string();
@@ -555,6 +577,7 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   r["out"] = fs::absolute(p.work.out()).string();
   r["truth"] = p.info.truth.empty() ? ojson(nullptr) : ojson(fs::absolute(p.info.truth).string());
   r["device"] = to_string(p.ctx.device);
+  if (!workers.empty()) r["workers"] = workers;
   r["wall_seconds"] = wall_s;
   const ojson sort = read_ojson(p.srt() / "sort.json");
   r["sorting"] = {{"signal", sort.value("signal", "")}, {"quality", sort.value("quality", 0.0)}, {"bins", sort.value("bins", 0)},
@@ -576,6 +599,8 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
     e["export"] = outcome_json(o.exp);
     e["deliver"] = outcome_json(o.deliver);
     if (o.send_status >= 0) e["sent"] = o.send_status == 0;
+    if (!o.worker.empty()) e["worker"] = o.worker;
+    if (!o.failed.empty()) e["failed"] = o.failed;
     total_fdk += o.fdk.seconds;
     total_restore += o.restore.seconds;
     total_export += o.exp.seconds + o.deliver.seconds;
@@ -645,20 +670,122 @@ void run_report_script(const fs::path& out) {
   throw OutputError((out / "report.json").string(), "scripts/report.py exited " + std::to_string(rc));
 }
 
-/// `--devices`: a list of cpu, cuda, cuda:0 (one worker per device). The recon and
-/// restore libraries drive CUDA device 0 only, so one device is taken.
-Device parse_devices(const std::string& list, Device current) {
-  if (list.empty()) return current;
-  const std::vector<std::string> items = comma_list(list);
-  if (items.empty()) throw ConfigError("--devices", list, "names no device");
-  for (const auto& d : items)
-    if (d != "cpu" && d != "cuda" && d != "cuda:0" && d != "0")
-      throw ConfigError("--devices", list, "'" + d + "': expected cpu, cuda or cuda:0");
-  if (items.size() > 1)
-    throw ConfigError("--devices", list,
-                      "one device per run: the phases run one after another (the recon and restore libraries drive "
-                      "CUDA device 0); run one phase per device with `ct4d rerun` instead");
-  return resolve_device(items.front() == "cpu" ? Device::Cpu : Device::Cuda);
+/// One phase worker of `ct4d run`: a device and its share of the CPU threads.
+struct Worker {
+  std::string name;  ///< "w1 cpu", "w2 cuda:1": in its log lines and the report
+  Device device = Device::Cpu;
+  int device_index = 0;
+  int threads = 0;   ///< CPU threads of its kernels (0: the process-wide count)
+};
+
+/// `--devices`: a comma-separated list of cpu, cuda (every visible CUDA device) and
+/// cuda:N, one worker per item (an item may repeat: `cpu,cpu` is two CPU workers). Empty:
+/// every visible CUDA device when `current` is CUDA, else one CPU worker. The CPU
+/// threads (the threads setting) are shared equally among the workers.
+std::vector<Worker> parse_devices(const std::string& list, Device current) {
+  std::vector<std::pair<Device, int>> devs;
+  const CudaInfo ci = cuda_info();
+  auto every_cuda = [&](const std::string& item) {
+    if (!ci.available) throw DeviceError("--devices " + list + ": '" + item + "': no CUDA device (" + ci.reason + ")");
+    for (int i = 0; i < ci.device_count; ++i) devs.emplace_back(Device::Cuda, i);
+  };
+  if (list.empty()) {
+    if (current == Device::Cuda) every_cuda("cuda");
+    else devs.emplace_back(Device::Cpu, 0);
+  } else {
+    const std::vector<std::string> items = comma_list(list);
+    if (items.empty()) throw ConfigError("--devices", list, "names no device");
+    static const std::regex one(R"(^cuda:([0-9]{1,3})$)");
+    for (const auto& d : items) {
+      std::smatch m;
+      if (d == "cpu") {
+        devs.emplace_back(Device::Cpu, 0);
+      } else if (d == "cuda") {
+        every_cuda(d);
+      } else if (std::regex_match(d, m, one)) {
+        const int i = std::stoi(m[1].str());
+        if (!ci.available) throw DeviceError("--devices " + list + ": '" + d + "': no CUDA device (" + ci.reason + ")");
+        if (i >= ci.device_count)
+          throw DeviceError("--devices " + list + ": '" + d + "': CUDA device " + std::to_string(i) + " does not exist (" +
+                            std::to_string(ci.device_count) + " visible)");
+        devs.emplace_back(Device::Cuda, i);
+      } else {
+        throw ConfigError("--devices", list, "'" + d + "': expected cpu, cuda or cuda:N");
+      }
+    }
+  }
+  const int n = static_cast<int>(devs.size());
+  const int share = n > 1 ? std::max(1, cpu_threads() / n) : 0;
+  std::vector<Worker> out;
+  for (int w = 0; w < n; ++w) {
+    const auto [dev, idx] = devs[static_cast<std::size_t>(w)];
+    const std::string where = dev == Device::Cuda ? "cuda:" + std::to_string(idx) : "cpu";
+    out.push_back({"w" + std::to_string(w + 1) + " " + where, dev, idx, share});
+  }
+  return out;
+}
+
+/// The message of an exception_ptr.
+std::string what_of(const std::exception_ptr& e) {
+  try {
+    std::rethrow_exception(e);
+  } catch (const std::exception& x) {
+    return x.what();
+  } catch (...) {
+    return "unknown exception";
+  }
+}
+
+/// A phase that failed: the first is what `ct4d run` exits with.
+struct PhaseFailure {
+  int phase = -1;
+  std::string worker;
+  std::exception_ptr error;
+};
+
+/// Runs `phase(k)` for k = 0 .. bins-1 on the workers, each phase taken by the next free
+/// worker, each worker in a thread of its own with its device, its share of the CPU
+/// threads and its name in its log lines. A failing phase stops the handing out: the
+/// phases in flight finish, the others are not started. Returns the failures by phase.
+std::vector<PhaseFailure> run_phases(const std::vector<Worker>& workers, int bins, const Context& ctx,
+                                     const std::function<void(const Context&, const Worker&, int)>& phase) {
+  std::mutex m;
+  int next = 0;
+  bool stop = false;
+  std::vector<PhaseFailure> failures;
+  auto loop = [&](const Worker& w) {
+    const LogWorker tag(w.name);
+    const ScopedCpuThreads share(w.threads);
+    Context wctx = ctx;
+    wctx.device = w.device;
+    wctx.device_index = w.device_index;
+    for (;;) {
+      int k = -1;
+      {
+        const std::lock_guard<std::mutex> lk(m);
+        if (stop || next >= bins) return;
+        k = next++;
+      }
+      try {
+        phase(wctx, w, k);
+      } catch (...) {
+        const std::exception_ptr e = std::current_exception();
+        log_error("run: phase " + std::to_string(k) + " failed: " + what_of(e));
+        const std::lock_guard<std::mutex> lk(m);
+        stop = true;
+        failures.push_back({k, w.name, e});
+      }
+    }
+  };
+  if (workers.size() == 1) {
+    loop(workers.front());
+  } else {
+    std::vector<std::thread> threads;
+    for (const auto& w : workers) threads.emplace_back(loop, std::cref(w));
+    for (auto& t : threads) t.join();
+  }
+  std::sort(failures.begin(), failures.end(), [](const PhaseFailure& a, const PhaseFailure& b) { return a.phase < b.phase; });
+  return failures;
 }
 
 std::string now_command(const std::string& what, const std::string& arg) { return "ct4d " + what + " " + arg; }
@@ -668,7 +795,11 @@ std::string now_command(const std::string& what, const std::string& arg) { retur
 int run_run(const Context& ctx_in, const RunArgs& args) {
   const auto t0 = std::chrono::steady_clock::now();
   Context ctx = ctx_in;
-  ctx.device = parse_devices(args.devices, ctx.device);
+  const std::vector<Worker> workers = parse_devices(args.devices, ctx.device);
+  // The shared stages (the prior) on the first GPU worker, else on the CPU.
+  const auto gpu = std::find_if(workers.begin(), workers.end(), [](const Worker& w) { return w.device == Device::Cuda; });
+  ctx.device = gpu != workers.end() ? Device::Cuda : Device::Cpu;
+  ctx.device_index = gpu != workers.end() ? gpu->device_index : 0;
   require_input("acquisition", args.acquisition, true);
   if (args.out.empty()) throw ConfigError("--out", "", "an output folder is needed");
   const fs::path out = fs::absolute(args.out).lexically_normal();
@@ -752,15 +883,23 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     return 0;
   }
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
-  for (int k = 0; k < bins; ++k) {
+  std::vector<std::string> worker_names;
+  for (const auto& w : workers) worker_names.push_back(w.name);
+  if (workers.size() > 1)
+    log_info("run: " + std::to_string(bins) + " phases on " + std::to_string(workers.size()) + " workers (" +
+             std::to_string(std::max(1, workers.front().threads)) + " CPU threads each)");
+  const std::vector<PhaseFailure> failures = run_phases(workers, bins, ctx, [&](const Context& wctx, const Worker& w, int k) {
     log_info("run: phase " + std::to_string(k) + " of " + std::to_string(bins));
+    Pipeline wp{wctx, p.work, p.info};
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
-    o.fdk = p.fdk_stage(k);
-    o.restore = p.restore_stage(k, false);
-    o.exp = p.export_stage(k);
-    o.deliver = p.deliver_stage(k);
-    o.send_status = p.send_stage(k);
-  }
+    o.worker = w.name;
+    o.fdk = wp.fdk_stage(k);
+    o.restore = wp.restore_stage(k, false);
+    o.exp = wp.export_stage(k);
+    o.deliver = wp.deliver_stage(k);
+    o.send_status = wp.send_stage(k);
+  });
+  for (const auto& f : failures) phases[static_cast<std::size_t>(f.phase)].failed = what_of(f.error);
   // Series of bins an earlier sorting had and this one has not.
   for (const auto& e : fs::directory_iterator(out / "dicom")) {
     const std::string n = e.path().filename().string();
@@ -771,7 +910,19 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     }
   }
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  write_report(p, stages, phases, wall, now_command("run", p.info.acquisition));
+  write_report(p, stages, phases, wall, now_command("run", p.info.acquisition), worker_names);
+  if (!failures.empty()) {
+    // The first failure is the run's: its error and exit code. The phases in flight
+    // finished and kept their records; `ct4d run` again resumes with the rest.
+    int done = 0;
+    for (const auto& o : phases) done += !o.worker.empty() && o.failed.empty();
+    std::string which;
+    for (const auto& f : failures) which += (which.empty() ? "" : ", ") + std::to_string(f.phase) + " (" + f.worker + ")";
+    log_error("run: phase" + std::string(failures.size() > 1 ? "s " : " ") + which + " failed; " + std::to_string(done) +
+              " phases finished, " + std::to_string(bins - done - static_cast<int>(failures.size())) +
+              " not started; report: " + (out / "report.json").string() + "; `ct4d run` again resumes");
+    std::rethrow_exception(failures.front().error);
+  }
   if (!p.info.truth.empty()) run_report_script(out);
   int redone = 0;
   for (const auto& [n, o] : stages) redone += o.redone;

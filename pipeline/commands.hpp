@@ -19,6 +19,7 @@ namespace ct4d::pipeline {
 struct Context {
   Settings settings;
   Device device = Device::Cpu;  ///< resolved (never Auto)
+  int device_index = 0;         ///< the CUDA device (one worker per device: `ct4d run --devices`)
 };
 
 // --- foundation ----------------------------------------------------------------------
@@ -158,13 +159,17 @@ int run_send_status(const Context& ctx, const SendStatusArgs& args);
 /// a stage whose record matches is reused, so an interrupted run resumes, a repeated run
 /// redoes nothing and a changed setting redoes the stages that read it (and those whose
 /// inputs then change). Writes OUT/report.json (and, given a truth and python3 with numpy,
-/// the quality against it by scripts/report.py).
+/// the quality against it by scripts/report.py). The per-phase stages run on a pool of
+/// workers, one per device of `devices`, each phase taken by the next free worker. A
+/// phase that fails stops the handing out of phases: those in flight finish (records
+/// written), the report marks the failed one, and the run throws its error; running
+/// again resumes.
 struct RunArgs {
   std::string acquisition;  ///< acquisition folder
   std::string out;          ///< output folder: dicom/phase_NN, report.json
   std::string work;         ///< work folder; empty: OUT/work
   std::string truth;        ///< phantom truth folder; empty: ACQ/truth when it holds truth.json
-  std::string devices;      ///< "cpu", "cuda" or "cuda:0" (a list of one: one worker)
+  std::string devices;      ///< phase workers: "cpu", "cuda" (every GPU), "cuda:N", comma-separated, one worker each
   bool phantom = false;     ///< no planning CT: export with the phantom's identity
   bool prepare_only = false;  ///< ingest, sort and the prior only: the phases as separate tasks (rerun)
 };
