@@ -9,6 +9,11 @@ run_test.py CT4D SRC full: the whole run of the 10 phases with the default setti
   phase's DICOM series and report.json, every restored phase better than both the prior
   and its FDK against the truth (scripts/report.py --check); then `rerun --phase K` with a
   changed setting changes phase K's outputs only and takes a fraction of the full run.
+run_test.py CT4D SRC workers: the phases on two CPU workers (`--devices cpu,cpu`, each with
+  half of --threads 2) give the same volumes, bit for bit, as one worker with 1 thread, the
+  log lines naming each worker; then a phase that fails (its restore's output blocked by a
+  folder): the phases in flight finish, the run exits non-zero naming the phase and the
+  file, report.json marks it, and the next run resumes with that phase.
 run_test.py CT4D SRC cluster: `run --prepare-only`, then the four phases as four `rerun`
   tasks at once on the shared work folder (a job array's tasks), then `run` for the report;
   and an acquisition without a planning CT (refused, then --phantom).
@@ -172,6 +177,53 @@ with tempfile.TemporaryDirectory() as tmp:
         check(True, "rerun refuses a setting of a stage it reuses (exit 2)")
         _, _ = ct4d("rerun", work, "--phase", "7", expect=2)
         check(True, "rerun refuses a bin the sorting does not have (exit 2)")
+
+    elif MODE == "workers":
+        quick = ["--set", "restore.max_iterations=1", "--set", "sorting.bins=4"]
+        one, two = os.path.join(tmp, "one"), os.path.join(tmp, "two")
+        ct4d(*quick, "--threads", "1", "run", acq, "--out", one, "--devices", "cpu")
+        log, _ = ct4d(*quick, "--threads", "2", "run", acq, "--out", two, "--devices", "cpu,cpu")
+        check("run: 4 phases on 2 workers (1 CPU threads each)" in log, "two workers of one thread each")
+        vols = sorted(f for f in os.listdir(os.path.join(one, "work", "recon")) if f.endswith(".mha"))
+        check(len(vols) == 13, f"13 volumes (prior, 4 FDK, 4 restored, 4 fields): {vols}")
+        differ = [f for f in vols if tree(os.path.join(one, "work", "recon")).get(f) != tree(os.path.join(two, "work", "recon")).get(f)]
+        check(not differ, f"two workers give the volumes of one, bit for bit: differ {differ}")
+        check_series(two, 4, nz)
+        rj = json.load(open(os.path.join(two, "report.json")))
+        check(rj["workers"] == ["w1 cpu", "w2 cpu"], f"report.json: the workers {rj['workers']}")
+        check({ph["worker"] for ph in rj["phases"]} == {"w1 cpu", "w2 cpu"}, "report.json: both workers ran phases")
+        for w in ("w1", "w2"):
+            check(any(l.startswith(f"[{w} cpu] restore: phase bin") for l in (x.split(" ", 2)[-1] for x in log.splitlines())),
+                  f"log lines name worker {w} and its device")
+        lines = log.splitlines()
+        first_done = min(i for i, l in enumerate(lines) if "restore: phase bin" in l)
+        check(sum("run: phase " in l for l in lines[:first_done]) == 2, "two phases in flight at once")
+
+        # Phase 2 fails (its restored volume's name is taken by a folder).
+        three = os.path.join(tmp, "three")
+        block = os.path.join(three, "work", "recon", "restored_02.mha")
+        os.makedirs(block)
+        open(os.path.join(block, "keep"), "w").close()
+        log, _ = ct4d(*quick, "--threads", "2", "run", acq, "--out", three, "--devices", "cpu,cpu", expect=2)
+        check("run: phase 2 failed: " in log and "restored_02.mha" in log and "is a folder" in log,
+              "the log names the failed phase, the file and the fault")
+        last = [l for l in log.splitlines() if l.strip()][-1]
+        check("restored_02.mha" in last and "configuration error" in last, f"the run's last line is the phase's error: {last}")
+        records = os.listdir(os.path.join(three, "work", "records"))
+        check(all(f"deliver_{k:02d}.json" in records for k in (0, 1)), "the phases in flight (0, 1) finished")
+        check("restore_02.json" not in records, "no record of the failed restore")
+        rj = json.load(open(os.path.join(three, "report.json")))
+        check(not rj["complete"] and "restored_02.mha" in rj["phases"][2].get("failed", ""), "report.json marks phase 2 failed")
+        check(rj["phases"][0]["complete"] and rj["phases"][1]["complete"], "report.json: phases 0 and 1 complete")
+        started3 = "fdk_03.json" in records
+        shutil.rmtree(block)
+        log, _ = ct4d(*quick, "--threads", "2", "run", acq, "--out", three, "--devices", "cpu,cpu")
+        ran = stages_run(log)
+        check(not ran & {f"{s}_{k:02d}" for s in ("fdk", "restore", "export", "deliver") for k in (0, 1)},
+              f"the next run reuses phases 0 and 1: ran {sorted(ran)}")
+        check({"restore_02", "deliver_02"} <= ran and ("restore_03" in ran) != ("restore_03.json" in records),
+              f"the next run does phase 2 (and 3 unless it had finished{', it had started' if started3 else ''})")
+        check_series(three, 4, nz)
 
     elif MODE == "cluster":
         # What a Slurm job array or a Kubernetes Indexed Job runs (docs/cluster.md): the
