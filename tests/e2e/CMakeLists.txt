@@ -24,9 +24,13 @@ if(Python3_Interpreter_FOUND)
   set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")
 endif()
 # `ct4d watch`: five acquisitions (two corrupt) into an inbox watched by two services;
-# SIGTERM in the middle of a run, then a restart that resumes it.
+# SIGTERM in the middle of a run, then a restart that resumes it. And the five through a
+# service that delivers to an Orthanc on loopback (skipped without Orthanc, except in CI).
 if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.WatchInbox
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/watch_test.py $<TARGET_FILE:ct4d>)
   set_tests_properties(E2E.WatchInbox PROPERTIES TIMEOUT 600 LABELS "e2e;run")
+  add_test(NAME E2E.WatchInboxDeliversToOrthanc
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/watch_test.py $<TARGET_FILE:ct4d> orthanc)
+  set_tests_properties(E2E.WatchInboxDeliversToOrthanc PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS "e2e;run;send")
 endif()

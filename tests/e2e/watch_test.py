@@ -1,10 +1,17 @@
 """`ct4d watch` end to end: five acquisitions of the tiny phantom dropped into an inbox,
 two of them corrupt (a truncated projection; an RPM trace that ends before the scan
-does). Two services watch the inbox; the three good ones are each processed once (their
-DICOM series in OUT/ACQ/dicom), the two bad ones quarantined with their reasons beside
-them, the services still running, and each answers SIGTERM within 10 s. Then a service
-stopped during a run resumes it after a restart. Fast settings (3 bins, 2 restore
-iterations); DICOM delivery to a PACS is not part of this test (files only)."""
+does). Fast settings (3 bins, 2 restore iterations).
+
+watch_test.py CT4D [files]: two services watch the inbox; the three good ones are each
+  processed once (their DICOM series in OUT/ACQ/dicom), the two bad ones quarantined with
+  their reasons beside them, the services still running, and each answers SIGTERM within
+  10 s. Then a service stopped during a run resumes it after a restart, and completion by
+  quiescence and the expected view count.
+watch_test.py CT4D orthanc: the same five through one service that sends every phase by
+  C-STORE (run.send_to) to an Orthanc on loopback: Orthanc's REST API lists each of the
+  three good acquisitions' series with all its instances and nothing else; the two bad
+  ones quarantined; the service still running and answering SIGTERM within 10 s. Skips
+  (77) where Orthanc is not installed, unless CI=true."""
 import glob
 import json
 import os
@@ -15,7 +22,11 @@ import sys
 import tempfile
 import time
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "common"))
+from peers import Orthanc, need  # noqa: E402
+
 CT4D = sys.argv[1]
+MODE = sys.argv[2] if len(sys.argv) > 2 else "files"
 failures = []
 FAST = ["--set", "restore.max_iterations=2", "--set", "sorting.bins=3"]
 
@@ -52,6 +63,11 @@ def stop(p, what):
     check(dt < 10 and p.returncode == 0, f"{what} answered SIGTERM in {dt:.1f} s (exit {p.returncode})")
 
 
+if MODE == "orthanc":
+    need("Orthanc")
+elif MODE != "files":
+    raise SystemExit(f"unknown mode {MODE}")
+
 with tempfile.TemporaryDirectory() as tmp:
     src = os.path.join(tmp, "src")
     subprocess.run([CT4D, "phantom", "--preset", "tiny", "--out", src], check=True, capture_output=True)
@@ -70,8 +86,12 @@ with tempfile.TemporaryDirectory() as tmp:
     data = lines.index("[Data]") + 1
     open(vxp, "w").write("\n".join(lines[:data + 900]) + "\n")  # 30 s of 90: ends during the scan
 
-    svc = [subprocess.Popen([CT4D, *FAST, "--log-json", "watch", inbox, "--out", out, "--name", f"svc{i}", "--poll-s", "0.5"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for i in (1, 2)]
+    pacs = Orthanc(os.path.join(tmp, "orthanc")) if MODE == "orthanc" else None
+    send = ["--set", "send.nodes=" + pacs.node("pacs"), "--set", "run.send_to=pacs", "--set", "send.calling_aet=CT4D",
+            "--set", "send.connect_timeout_s=5"] if pacs else []
+    svc = [subprocess.Popen([CT4D, *FAST, *send, "--log-json", "watch", inbox, "--out", out, "--name", f"svc{i}",
+                             "--poll-s", "0.5"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+           for i in ((1,) if pacs else (1, 2))]
     # Dropped in whole (a rename), each marked complete by its marker file.
     for n in names:
         open(os.path.join(staging, n, "READY"), "w").close()
@@ -99,9 +119,34 @@ with tempfile.TemporaryDirectory() as tmp:
     check("exited 3" in r2 and "outside the trace" in r2, "bad_trace: the reason says the trace does not cover the scan")
     check(os.path.isdir(os.path.join(q, "bad_truncated")) and os.path.isdir(os.path.join(q, "bad_trace")),
           "the bad acquisitions lie in quarantine/")
-    check(all(p.poll() is None for p in svc), "both services still running after the bad acquisitions")
+    if pacs:
+        # What Orthanc received, by series: each good acquisition's CT series and
+        # registrations (its export.json files), every instance of each, nothing more.
+        try:
+            got = pacs.series_counts()
+        finally:
+            pacs.stop()
+        want_all = {}
+        for n in done:
+            want = {}
+            for k in range(3):
+                ex = json.load(open(os.path.join(out, n, "work", "export", f"phase_{k:02d}", "export.json")))
+                want.update({s["series_instance_uid"]: s["images"] for s in ex["series"]})
+                want.update({r["series_instance_uid"]: 1 for r in ex["registrations"]})
+            have = {uid: got.get(uid, 0) for uid in want}
+            check(have == want and len(want) == 6,
+                  f"{n}: Orthanc holds its {len(want)} series with {sum(want.values())} instances: {sorted(have.values())}")
+            st = subprocess.run([CT4D, "send-status", os.path.join(out, n, "outbox"), "--json"], capture_output=True, text=True)
+            check(st.returncode == 0 and not json.loads(st.stdout)["pending"], f"{n}: nothing left in its outbox")
+            want_all.update(want)
+        check(set(got) == set(want_all), f"Orthanc holds nothing else: {len(got)} series, {len(want_all)} sent")
+        check(all(not os.path.exists(os.path.join(out, n, "outbox")) for n in quar), "the bad ones sent nothing")
+    check(all(p.poll() is None for p in svc), "the services still running after the bad acquisitions")
     for i, p in enumerate(svc):
         stop(p, f"service {i + 1}")
+    if pacs:
+        print(f"{len(failures)} failed" if failures else "all checks passed")
+        sys.exit(1 if failures else 0)
 
     # SIGTERM during a run: the acquisition stays claimed; the restart resumes it.
     shutil.copytree(src, os.path.join(staging, "acq_d"))
