@@ -26,3 +26,10 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_run.cpp)
   set_source_files_properties(cmd_run.cpp PROPERTIES COMPILE_DEFINITIONS CT4D_REPORT_SCRIPT="${PROJECT_SOURCE_DIR}/scripts/report.py")
 endif()
 set_target_properties(ct4d PROPERTIES RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+# `ct4d watch`: Boost.Asio (event loop, signals, timers, inotify) and Boost.Interprocess
+# (file locks), both header-only.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_watch.cpp)
+  find_package(Boost 1.71 REQUIRED)
+  find_package(Threads REQUIRED)
+  target_link_libraries(ct4d PRIVATE Boost::headers Threads::Threads)
+endif()

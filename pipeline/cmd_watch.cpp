@@ -7,6 +7,15 @@
 // claimed acquisition stays claimed and its work folder holds every finished stage, so
 // a restart resumes it where it stopped.
 //
+// The service is one Boost.Asio event loop: the stop signals and the child's SIGCHLD
+// (signal_set), the look at the inbox every poll_s (steady_timer), and, where the file
+// system has it, inotify on the inbox and its folders, which looks at once when
+// something arrives (polling stays, for quiescence and for file systems without
+// inotify, such as many network mounts). Boost.Interprocess file locks: the service's
+// name (INBOX/.ct4d/claimed/NAME.lock, held while it runs: a second service of that name
+// refuses to start, as it would resume the same claims) and the claim itself
+// (INBOX/.ct4d/claim.lock, held while one service chooses and renames).
+//
 // Inbox:
 //   INBOX/ACQ/                    incoming acquisitions (names starting with '.' ignored)
 //   INBOX/.ct4d/claimed/NAME/ACQ  taken by the service NAME (--name), being processed
@@ -16,12 +25,12 @@
 //   DIR/logs/ACQ.log (the child's log), DIR/journal.jsonl (one JSON line per event).
 #include <fcntl.h>
 #include <signal.h>
+#include <sys/inotify.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
 #include <algorithm>
-#include <atomic>
 #include <cerrno>
 #include <chrono>
 #include <cstring>
@@ -29,10 +38,18 @@
 #include <deque>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <map>
+#include <memory>
 #include <optional>
-#include <thread>
 #include <vector>
 
+#include <boost/asio/io_context.hpp>
+#include <boost/asio/posix/stream_descriptor.hpp>
+#include <boost/asio/signal_set.hpp>
+#include <boost/asio/steady_timer.hpp>
+#include <boost/interprocess/sync/file_lock.hpp>
+#include <boost/interprocess/sync/scoped_lock.hpp>
 #include <nlohmann/json.hpp>
 
 #include "commands.hpp"
@@ -46,19 +63,6 @@ namespace fs = std::filesystem;
 namespace ct4d::pipeline {
 
 namespace {
-
-std::atomic<int> g_stop{0};
-
-extern "C" void on_stop_signal(int sig) { g_stop.store(sig); }
-
-void install_stop_handlers() {
-  struct sigaction sa {};
-  sa.sa_handler = on_stop_signal;
-  sigemptyset(&sa.sa_mask);
-  sa.sa_flags = 0;  // no SA_RESTART: sleeps and waits return on the signal
-  sigaction(SIGTERM, &sa, nullptr);
-  sigaction(SIGINT, &sa, nullptr);
-}
 
 std::string utc_now() {
   const std::time_t t = std::time(nullptr);
@@ -81,12 +85,6 @@ void journal(const fs::path& file, nlohmann::json e) {
   ::close(fd);
   if (!ok) throw OutputError(file.string(), "journal line not written");
   log_info("watch: " + e.dump());
-}
-
-/// Sleeps up to `seconds`, returning early on a stop signal.
-void nap(double seconds) {
-  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
-  while (!g_stop.load() && std::chrono::steady_clock::now() < end) std::this_thread::sleep_for(std::chrono::milliseconds(50));
 }
 
 /// Whether an acquisition folder is complete: its marker file is there, or (with an
@@ -140,109 +138,340 @@ std::string reason_of(const fs::path& log, int rc) {
   return r;
 }
 
-struct Service {
-  const Context& ctx;
-  const WatchArgs& a;
-  fs::path inbox, out, claimed, done, quarantine, logs, journal_file;
+namespace asio = boost::asio;
+namespace bip = boost::interprocess;
 
-  /// argv of the child: the settings that differ from the defaults, then run.
-  std::vector<std::string> child_args(const fs::path& acq, const std::string& name) const {
-    std::vector<std::string> v{"ct4d"};
-    for (const auto& spec : setting_specs())
-      if (ctx.settings.origin(spec.key) != "default") {
-        v.push_back("--set");
-        v.push_back(spec.key + "=" + ctx.settings.value(spec.key));
-      }
-    v.insert(v.end(), {"run", acq.string(), "--out", (out / name).string()});
-    if (a.phantom) v.push_back("--phantom");
-    return v;
+/// A Boost.Interprocess file lock on `file`, created empty when missing.
+std::unique_ptr<bip::file_lock> open_lock(const fs::path& file) {
+  {
+    std::ofstream touch(file, std::ios::app);
+    if (!touch) throw OutputError(file.string(), "cannot be created for locking");
+  }
+  try {
+    return std::make_unique<bip::file_lock>(file.c_str());
+  } catch (const bip::interprocess_exception& e) {
+    throw OutputError(file.string(), std::string("cannot be opened for locking: ") + e.what());
+  }
+}
+
+/// The acquisition the child `ct4d run` works on.
+struct Job {
+  fs::path acq;
+  std::string name;
+  pid_t pid = -1;
+  std::chrono::steady_clock::time_point t0;
+  bool stopping = false;  ///< the service is stopping: SIGTERM sent to the child
+};
+
+class Service {
+ public:
+  Service(const Context& ctx, const WatchArgs& a, fs::path inbox, fs::path out)
+      : ctx_(ctx), a_(a), inbox_(std::move(inbox)), out_(std::move(out)), signals_(io_, SIGTERM, SIGINT),
+        children_(io_, SIGCHLD), poll_(io_), soon_(io_), kill_timer_(io_), notify_(io_) {
+    const fs::path meta = inbox_ / ".ct4d";
+    claimed_ = meta / "claimed" / a.name;
+    done_ = meta / "done";
+    quarantine_ = meta / "quarantine";
+    logs_ = out_ / "logs";
+    journal_file_ = out_ / "journal.jsonl";
+    std::error_code ec;
+    for (const auto& d : {claimed_, done_, quarantine_, logs_}) {
+      fs::create_directories(d, ec);
+      if (ec) throw ConfigError("inbox/--out", d.string(), "cannot be made a folder: " + ec.message());
+    }
+    const fs::path mine = meta / "claimed" / (a.name + ".lock");
+    name_lock_ = open_lock(mine);
+    if (!name_lock_->try_lock())
+      throw ConfigError("--name", a.name, "another ct4d watch of that name runs on " + inbox_.string() + " (it holds " +
+                                              mine.string() + ")");
+    claim_lock_ = open_lock(meta / "claim.lock");
   }
 
-  /// Runs `ct4d run` on a claimed acquisition; moves it to done/ or quarantine/.
-  /// Returns false when a stop signal interrupted it (it stays claimed).
-  bool process(const fs::path& acq, const std::string& how) {
+  int run() {
+    journal(journal_file_, {{"event", "service start"}, {"service", a_.name}, {"inbox", inbox_.string()},
+                            {"pid", static_cast<long>(::getpid())}});
+    // What this service had claimed when it stopped: resumed first.
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(claimed_, ec)) resume_.push_back(e.path());
+    std::sort(resume_.begin(), resume_.end());
+    signals_.async_wait([this](const boost::system::error_code& e, int sig) { on_signal(e, sig); });
+    children_.async_wait([this](const boost::system::error_code& e, int) { on_child(e); });
+    start_inotify();
+    guarded([this] { look(); });
+    arm_poll();
+    io_.run();
+    journal(journal_file_, {{"event", "service stop"}, {"service", a_.name}, {"processed", processed_},
+                            {"signal", stop_signal_}});
+    return 0;
+  }
+
+ private:
+  /// Runs `body`; an error is logged and journaled, never the end of the service.
+  void guarded(const std::function<void()>& body) {
+    try {
+      body();
+    } catch (const std::exception& e) {
+      log_error(std::string("watch: ") + e.what());
+      try {
+        journal(journal_file_, {{"event", "error"}, {"what", e.what()}});
+      } catch (const std::exception&) {
+      }
+    }
+  }
+
+  void on_signal(const boost::system::error_code& ec, int sig) {
+    if (ec) return;
+    signals_.async_wait([this](const boost::system::error_code& e, int s) { on_signal(e, s); });
+    stop_signal_ = sig;
+    if (!job_) {
+      io_.stop();
+      return;
+    }
+    if (job_->stopping) {
+      ::kill(job_->pid, SIGKILL);  // a second signal: at once
+      return;
+    }
+    job_->stopping = true;
+    ::kill(job_->pid, SIGTERM);  // ct4d run dies at once; its work folder keeps the finished stages
+    kill_timer_.expires_after(std::chrono::seconds(5));
+    kill_timer_.async_wait([this](const boost::system::error_code& e) {
+      if (!e && job_) ::kill(job_->pid, SIGKILL);
+    });
+  }
+
+  void on_child(const boost::system::error_code& ec) {
+    if (ec) return;
+    children_.async_wait([this](const boost::system::error_code& e, int) { on_child(e); });
+    reap();
+  }
+
+  /// Collects the child when it has ended, then looks for the next acquisition.
+  void reap() {
+    if (!job_) return;
+    int status = 0;
+    const pid_t r = ::waitpid(job_->pid, &status, WNOHANG);
+    if (r == 0 || (r < 0 && errno == EINTR)) return;
+    kill_timer_.cancel();
+    guarded([&] { finish(r == job_->pid ? status : -1); });
+    job_.reset();
+    if (stop_signal_) {
+      io_.stop();
+      return;
+    }
+    guarded([this] { look(); });
+  }
+
+  /// Every poll_s: collect a child whose SIGCHLD went astray, look at the inbox.
+  void arm_poll() {
+    poll_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(std::chrono::duration<double>(a_.poll_s)));
+    poll_.async_wait([this](const boost::system::error_code& e) {
+      if (e) return;
+      reap();
+      guarded([this] { look(); });
+      arm_poll();
+    });
+  }
+
+  /// A look shortly after inotify reports a change (a burst of files makes one look).
+  void look_soon() {
+    if (soon_armed_) return;
+    soon_armed_ = true;
+    soon_.expires_after(std::chrono::milliseconds(200));
+    soon_.async_wait([this](const boost::system::error_code& e) {
+      soon_armed_ = false;
+      if (!e) guarded([this] { look(); });
+    });
+  }
+
+  /// Starts the next acquisition (one it had claimed, else a complete one of the inbox)
+  /// unless one runs; with --once, stops when there is none.
+  void look() {
+    if (stop_signal_ || job_) return;
+    std::error_code ec;
+    while (!resume_.empty()) {
+      const fs::path p = resume_.front();
+      resume_.erase(resume_.begin());
+      if (fs::exists(p, ec)) return start(p, "resumed after a restart");
+    }
+    if (auto c = claim_one()) return start(c->first, c->second);
+    if (a_.once) io_.stop();
+  }
+
+  /// `ct4d run` on a claimed acquisition, in a child process.
+  void start(const fs::path& acq, const std::string& how) {
     const std::string name = acq.filename().string();
-    const fs::path log = logs / (name + ".log");
-    journal(journal_file, {{"event", "start"}, {"acquisition", name}, {"complete_by", how}, {"service", a.name}});
-    const auto t0 = std::chrono::steady_clock::now();
+    const fs::path log = logs_ / (name + ".log");
+    journal(journal_file_, {{"event", "start"}, {"acquisition", name}, {"complete_by", how}, {"service", a_.name}});
     const auto args = child_args(acq, name);
     std::fflush(nullptr);
     const pid_t pid = ::fork();
     if (pid < 0) throw OutputError(acq.string(), std::string("fork: ") + std::strerror(errno));
     if (pid == 0) {
+      signal(SIGTERM, SIG_DFL);
+      signal(SIGINT, SIG_DFL);
+      signal(SIGCHLD, SIG_DFL);
       const int fd = ::open(log.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0644);
       if (fd >= 0) {
         ::dup2(fd, 1);
         ::dup2(fd, 2);
       }
-      signal(SIGTERM, SIG_DFL);
-      signal(SIGINT, SIG_DFL);
+      ::closefrom(3);  // the service's locks, inotify and event loop stay its own
       std::vector<char*> argv;
       for (const auto& s : args) argv.push_back(const_cast<char*>(s.c_str()));
       argv.push_back(nullptr);
       ::execv("/proc/self/exe", argv.data());
       ::_exit(127);
     }
-    int status = 0;
-    bool stopped = false;
-    for (;;) {
-      const pid_t r = ::waitpid(pid, &status, WNOHANG);
-      if (r == pid) break;
-      if (r < 0 && errno != EINTR) break;
-      if (g_stop.load() && !stopped) {
-        stopped = true;
-        ::kill(pid, SIGTERM);  // ct4d run dies at once; its work folder keeps the finished stages
-        const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(5);
-        while (::waitpid(pid, &status, WNOHANG) == 0 && std::chrono::steady_clock::now() < until)
-          std::this_thread::sleep_for(std::chrono::milliseconds(50));
-        if (::waitpid(pid, &status, WNOHANG) == 0) {
-          ::kill(pid, SIGKILL);
-          ::waitpid(pid, &status, 0);
-        }
-        break;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(100));
-    }
-    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (stopped) {
-      journal(journal_file, {{"event", "interrupted"}, {"acquisition", name}, {"seconds", secs},
-                             {"note", "stays claimed; a restart resumes it"}});
-      return false;
-    }
-    const int rc = WIFEXITED(status) ? WEXITSTATUS(status) : 128 + (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
-    if (rc == 0) {
-      const fs::path to = free_name(done / name);
-      fs::rename(acq, to);
-      journal(journal_file, {{"event", "done"}, {"acquisition", name}, {"seconds", secs},
-                             {"out", (out / name).string()}, {"moved_to", to.string()}});
-    } else {
-      const fs::path to = free_name(quarantine / name);
-      const std::string reason = reason_of(log, rc);
-      write_file_atomic(to.string() + ".reason.txt", reason);
-      fs::rename(acq, to);
-      journal(journal_file, {{"event", "quarantined"}, {"acquisition", name}, {"seconds", secs}, {"exit_code", rc},
-                             {"reason", reason.substr(0, reason.find('\n'))}, {"moved_to", to.string()},
-                             {"log", log.string()}});
-    }
-    return true;
+    job_ = Job{acq, name, pid, std::chrono::steady_clock::now(), false};
   }
 
-  /// Claims one complete acquisition; empty when none.
+  /// The child has ended (`status` from waitpid; -1: lost): done/, quarantine/ or, when
+  /// the service stopped it, still claimed.
+  void finish(int status) {
+    const Job& j = *job_;
+    const fs::path log = logs_ / (j.name + ".log");
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - j.t0).count();
+    if (j.stopping) {
+      journal(journal_file_, {{"event", "interrupted"}, {"acquisition", j.name}, {"seconds", secs},
+                              {"note", "stays claimed; a restart resumes it"}});
+      return;
+    }
+    ++processed_;
+    const int rc = status < 0 ? 128
+                   : WIFEXITED(status) ? WEXITSTATUS(status)
+                                       : 128 + (WIFSIGNALED(status) ? WTERMSIG(status) : 0);
+    if (rc == 0) {
+      const fs::path to = free_name(done_ / j.name);
+      fs::rename(j.acq, to);
+      journal(journal_file_, {{"event", "done"}, {"acquisition", j.name}, {"seconds", secs},
+                              {"out", (out_ / j.name).string()}, {"moved_to", to.string()}});
+    } else {
+      const fs::path to = free_name(quarantine_ / j.name);
+      const std::string reason = reason_of(log, rc);
+      write_file_atomic(to.string() + ".reason.txt", reason);
+      fs::rename(j.acq, to);
+      journal(journal_file_, {{"event", "quarantined"}, {"acquisition", j.name}, {"seconds", secs}, {"exit_code", rc},
+                              {"reason", reason.substr(0, reason.find('\n'))}, {"moved_to", to.string()},
+                              {"log", log.string()}});
+    }
+  }
+
+  /// argv of the child: the settings that differ from the defaults, then run.
+  std::vector<std::string> child_args(const fs::path& acq, const std::string& name) const {
+    std::vector<std::string> v{"ct4d"};
+    for (const auto& spec : setting_specs())
+      if (ctx_.settings.origin(spec.key) != "default") {
+        v.push_back("--set");
+        v.push_back(spec.key + "=" + ctx_.settings.value(spec.key));
+      }
+    v.insert(v.end(), {"run", acq.string(), "--out", (out_ / name).string()});
+    if (a_.phantom) v.push_back("--phantom");
+    return v;
+  }
+
+  /// Claims one complete acquisition (under the claim lock, by an atomic rename into
+  /// this service's claim folder); empty when none.
   std::optional<std::pair<fs::path, std::string>> claim_one() {
     std::error_code ec;
     std::vector<fs::path> entries;
-    for (const auto& e : fs::directory_iterator(inbox, ec))
+    for (const auto& e : fs::directory_iterator(inbox_, ec))
       if (e.is_directory(ec) && e.path().filename().string()[0] != '.') entries.push_back(e.path());
+    if (entries.empty()) return std::nullopt;
     std::sort(entries.begin(), entries.end());
+    const bip::scoped_lock<bip::file_lock> claim(*claim_lock_);
     for (const auto& e : entries) {
       std::string how;
-      if (!complete(e, a, &how)) continue;
-      const fs::path to = free_name(claimed / e.filename());
+      if (!fs::exists(e, ec) || !complete(e, a_, &how)) continue;
+      const fs::path to = free_name(claimed_ / e.filename());
       if (::rename(e.c_str(), to.c_str()) != 0) continue;  // another service took it
+      unwatch(e);
       return std::make_pair(to, how);
     }
     return std::nullopt;
   }
+
+  // --- inotify ------------------------------------------------------------------------
+
+  void start_inotify() {
+    const int fd = ::inotify_init1(IN_NONBLOCK | IN_CLOEXEC);
+    if (fd < 0) {
+      log_info(std::string("watch: no inotify (") + std::strerror(errno) + "): looking at the inbox every " +
+               std::to_string(a_.poll_s) + " s");
+      return;
+    }
+    notify_.assign(fd);
+    if (!watch(inbox_)) {
+      log_info("watch: inotify does not watch " + inbox_.string() + " (" + std::strerror(errno) +
+               "): looking at the inbox every " + std::to_string(a_.poll_s) + " s");
+      notify_.close();
+      return;
+    }
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(inbox_, ec))
+      if (e.is_directory(ec) && e.path().filename().string()[0] != '.') watch(e.path());
+    events_.resize(64 * 1024);
+    read_events();
+    log_info("watch: inotify on " + inbox_.string() + " and its folders; also looking every " + std::to_string(a_.poll_s) + " s");
+  }
+
+  /// Watches one folder (the inbox, or an acquisition for its marker and files).
+  bool watch(const fs::path& dir) {
+    const int wd = ::inotify_add_watch(notify_.native_handle(), dir.c_str(),
+                                       IN_CREATE | IN_MOVED_TO | IN_CLOSE_WRITE | IN_ATTRIB | IN_ONLYDIR);
+    if (wd < 0) return false;
+    watched_[wd] = dir;
+    return true;
+  }
+
+  void unwatch(const fs::path& dir) {
+    for (auto it = watched_.begin(); it != watched_.end(); ++it)
+      if (it->second == dir && dir != inbox_) {
+        ::inotify_rm_watch(notify_.native_handle(), it->first);
+        watched_.erase(it);
+        return;
+      }
+  }
+
+  void read_events() {
+    notify_.async_read_some(asio::buffer(events_), [this](const boost::system::error_code& e, std::size_t n) {
+      if (e) {
+        if (e != asio::error::operation_aborted)
+          log_warn("watch: inotify: " + e.message() + "; looking at the inbox every " + std::to_string(a_.poll_s) + " s");
+        return;
+      }
+      for (std::size_t off = 0; off + sizeof(inotify_event) <= n;) {
+        inotify_event ev;
+        std::memcpy(&ev, events_.data() + off, sizeof ev);
+        const auto it = watched_.find(ev.wd);
+        if (ev.mask & IN_IGNORED) {
+          if (it != watched_.end()) watched_.erase(it);
+        } else if ((ev.mask & IN_ISDIR) && (ev.mask & (IN_CREATE | IN_MOVED_TO)) && ev.len > 0 && it != watched_.end() &&
+                   it->second == inbox_) {
+          const std::string name(events_.data() + off + sizeof(inotify_event));
+          if (!name.empty() && name[0] != '.') watch(inbox_ / name);
+        }
+        off += sizeof(inotify_event) + ev.len;
+      }
+      look_soon();
+      read_events();
+    });
+  }
+
+  const Context& ctx_;
+  const WatchArgs& a_;
+  fs::path inbox_, out_, claimed_, done_, quarantine_, logs_, journal_file_;
+  asio::io_context io_;
+  asio::signal_set signals_, children_;
+  asio::steady_timer poll_, soon_, kill_timer_;
+  asio::posix::stream_descriptor notify_;
+  std::vector<char> events_;
+  std::map<int, fs::path> watched_;
+  bool soon_armed_ = false;
+  std::unique_ptr<bip::file_lock> name_lock_, claim_lock_;
+  std::vector<fs::path> resume_;
+  std::optional<Job> job_;
+  int stop_signal_ = 0;
+  int processed_ = 0;
 };
 
 }  // namespace
@@ -252,57 +481,10 @@ int run_watch(const Context& ctx, const WatchArgs& a) {
   if (a.out.empty()) throw ConfigError("--out", "", "an output folder is needed");
   if (a.name.empty() || a.name.find('/') != std::string::npos || a.name[0] == '.')
     throw ConfigError("--name", a.name, "a plain folder name");
-  Service s{ctx, a, fs::absolute(a.inbox).lexically_normal(), fs::absolute(a.out).lexically_normal(), {}, {}, {}, {}, {}};
-  if (paths_overlap(s.inbox.string(), s.out.string()))
-    throw ConfigError("--out", s.out.string(), "overlaps the inbox " + s.inbox.string());
-  const fs::path meta = s.inbox / ".ct4d";
-  s.claimed = meta / "claimed" / a.name;
-  s.done = meta / "done";
-  s.quarantine = meta / "quarantine";
-  s.logs = s.out / "logs";
-  s.journal_file = s.out / "journal.jsonl";
-  std::error_code ec;
-  for (const auto& d : {s.claimed, s.done, s.quarantine, s.logs}) {
-    fs::create_directories(d, ec);
-    if (ec) throw ConfigError("inbox/--out", d.string(), "cannot be made a folder: " + ec.message());
-  }
-  install_stop_handlers();
-  journal(s.journal_file, {{"event", "service start"}, {"service", a.name}, {"inbox", s.inbox.string()},
-                           {"pid", static_cast<long>(::getpid())}});
-  int processed = 0;
-  // What this service had claimed when it stopped: resumed first.
-  std::vector<fs::path> mine;
-  for (const auto& e : fs::directory_iterator(s.claimed, ec)) mine.push_back(e.path());
-  std::sort(mine.begin(), mine.end());
-  for (const auto& p : mine) {
-    if (g_stop.load()) break;
-    try {
-      if (s.process(p, "resumed after a restart")) ++processed;
-    } catch (const std::exception& e) {
-      log_error(std::string("watch: ") + p.string() + ": " + e.what());
-    }
-  }
-  while (!g_stop.load()) {
-    std::optional<std::pair<fs::path, std::string>> job;
-    try {
-      job = s.claim_one();
-      if (job && s.process(job->first, job->second)) ++processed;
-    } catch (const std::exception& e) {
-      // One bad acquisition never stops the service.
-      log_error(std::string("watch: ") + (job ? job->first.string() : s.inbox.string()) + ": " + e.what());
-      try {
-        journal(s.journal_file, {{"event", "error"}, {"what", e.what()}});
-      } catch (const std::exception&) {
-      }
-    }
-    if (!job) {
-      if (a.once) break;
-      nap(a.poll_s);
-    }
-  }
-  journal(s.journal_file, {{"event", "service stop"}, {"service", a.name}, {"processed", processed},
-                           {"signal", g_stop.load()}});
-  return 0;
+  const fs::path inbox = fs::absolute(a.inbox).lexically_normal(), out = fs::absolute(a.out).lexically_normal();
+  if (paths_overlap(inbox.string(), out.string())) throw ConfigError("--out", out.string(), "overlaps the inbox " + inbox.string());
+  Service s(ctx, a, inbox, out);
+  return s.run();
 }
 
 }  // namespace ct4d::pipeline

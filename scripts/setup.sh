@@ -7,7 +7,7 @@ PKGS=(cmake ninja-build g++ pkg-config
   libinsighttoolkit5-dev libfftw3-dev libgdcm-tools
   libdcmtk-dev dcmtk
   libopencv-dev
-  libboost-program-options-dev libboost-system-dev libboost-filesystem-dev
+  libboost-dev libboost-program-options-dev libboost-system-dev libboost-filesystem-dev
   libgtest-dev libgmock-dev
   libyaml-cpp-dev libspdlog-dev libcli11-dev nlohmann-json3-dev
   dicom3tools plastimatch orthanc)

@@ -5,8 +5,10 @@ does). Fast settings (3 bins, 2 restore iterations).
 watch_test.py CT4D [files]: two services watch the inbox; the three good ones are each
   processed once (their DICOM series in OUT/ACQ/dicom), the two bad ones quarantined with
   their reasons beside them, the services still running, and each answers SIGTERM within
-  10 s. Then a service stopped during a run resumes it after a restart, and completion by
-  quiescence and the expected view count.
+  10 s. Then a service stopped during a run resumes it after a restart, completion by
+  quiescence and the expected view count, inotify (a marker written into a folder of the
+  inbox is seen within seconds by a service that polls every 60 s), and a second service
+  of the same name refused (its name lock).
 watch_test.py CT4D orthanc: the same five through one service that sends every phase by
   C-STORE (run.send_to) to an Orthanc on loopback: Orthanc's REST API lists each of the
   three good acquisitions' series with all its instances and nothing else; the two bad
@@ -183,6 +185,22 @@ with tempfile.TemporaryDirectory() as tmp:
     check(r.returncode == 0 and os.path.isdir(os.path.join(inbox, ".ct4d", "done", "acq_e")) and
           any(e["event"] == "done" and e["acquisition"] == "acq_e" for e in journal(out)),
           "120 views expected and quiet: taken and done")
+
+    # inotify: a service that polls every 60 s sees a marker written into a folder of
+    # the inbox at once; a second service of its name is refused.
+    err = os.path.join(tmp, "svc4.log")
+    p = subprocess.Popen([CT4D, *FAST, "watch", inbox, "--out", out, "--name", "svc4", "--poll-s", "60"],
+                         stdout=subprocess.DEVNULL, stderr=open(err, "w"))
+    check(wait_for(lambda: "inotify on " in open(err).read(), 20), "the service watches the inbox by inotify")
+    shutil.copytree(src, os.path.join(inbox, "acq_f"))
+    time.sleep(1.0)
+    t0 = time.time()
+    open(os.path.join(inbox, "acq_f", "READY"), "w").close()
+    started = lambda: any(e["event"] == "start" and e["acquisition"] == "acq_f" for e in journal(out))
+    check(wait_for(started, 10), f"acq_f's marker seen in {time.time() - t0:.1f} s (polling every 60 s)")
+    r = subprocess.run([CT4D, "watch", inbox, "--out", out, "--name", "svc4", "--once"], capture_output=True, text=True)
+    check(r.returncode == 2 and "svc4.lock" in r.stderr, f"a second svc4 refused (exit {r.returncode}): {r.stderr.strip()[-160:]}")
+    stop(p, "the service in the middle of acq_f")
 
 print(f"{len(failures)} failed" if failures else "all checks passed")
 sys.exit(1 if failures else 0)
