@@ -181,6 +181,10 @@ with tempfile.TemporaryDirectory() as tmp:
     elif MODE == "workers":
         quick = ["--set", "restore.max_iterations=1", "--set", "sorting.bins=4"]
         one, two = os.path.join(tmp, "one"), os.path.join(tmp, "two")
+        log, _ = ct4d("run", acq, "--out", one, "--devices", "cpu,gpu", expect=2)
+        check("--devices" in log and "'gpu'" in log, "--devices cpu,gpu refused (exit 2), naming the item")
+        log, _ = ct4d("run", acq, "--out", one, "--devices", "cpu,cuda:99", expect=4)
+        check("cuda:99" in log, "--devices cuda:99: no such device (exit 4)")
         ct4d(*quick, "--threads", "1", "run", acq, "--out", one, "--devices", "cpu")
         log, _ = ct4d(*quick, "--threads", "2", "run", acq, "--out", two, "--devices", "cpu,cpu")
         check("run: 4 phases on 2 workers (1 CPU threads each)" in log, "two workers of one thread each")
