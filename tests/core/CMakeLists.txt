@@ -1,4 +1,4 @@
-ct4d_add_test(ct4d_core_tests SOURCES geometry_test.cpp volume_test.cpp xml_lite_test.cpp file_io_test.cpp LIBS ct4d_core)
+ct4d_add_test(ct4d_core_tests SOURCES geometry_test.cpp volume_test.cpp xml_lite_test.cpp file_io_test.cpp parallel_test.cpp LIBS ct4d_core)
 
 add_executable(ct4d_geometry_dump geometry_dump.cpp)
 target_link_libraries(ct4d_geometry_dump PRIVATE ct4d_core)
