@@ -568,8 +568,9 @@ ojson outcome_json(const StageOutcome& o) { return {{"seconds", o.seconds}, {"re
 /// report.json from the records and this invocation's outcomes; the quality against the
 /// truth is added by scripts/report.py where it can run. Returns whether every phase is
 /// complete.
-bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages, const std::vector<PhaseOutcome>& phases,
-                  double wall_s, const std::string& command, const std::vector<std::string>& workers = {}) {
+bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, StageOutcome>>& stages,
+                  const std::vector<PhaseOutcome>& phases, double wall_s, const std::string& command,
+                  const std::vector<std::string>& workers = {}) {
   ojson r;
   r["command"] = command;
   r["acquisition"] = fs::absolute(p.info.acquisition).string();
@@ -675,7 +676,7 @@ struct Worker {
   std::string name;  ///< "w1 cpu", "w2 cuda:1": in its log lines and the report
   Device device = Device::Cpu;
   int device_index = 0;
-  int threads = 0;   ///< CPU threads of its kernels (0: the process-wide count)
+  int threads = 0;  ///< CPU threads of its kernels (0: the process-wide count)
 };
 
 /// `--devices`: a comma-separated list of cpu, cuda (every visible CUDA device) and
@@ -690,8 +691,10 @@ std::vector<Worker> parse_devices(const std::string& list, Device current) {
     for (int i = 0; i < ci.device_count; ++i) devs.emplace_back(Device::Cuda, i);
   };
   if (list.empty()) {
-    if (current == Device::Cuda) every_cuda("cuda");
-    else devs.emplace_back(Device::Cpu, 0);
+    if (current == Device::Cuda)
+      every_cuda("cuda");
+    else
+      devs.emplace_back(Device::Cpu, 0);
   } else {
     const std::vector<std::string> items = comma_list(list);
     if (items.empty()) throw ConfigError("--devices", list, "names no device");
