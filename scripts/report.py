@@ -147,7 +147,8 @@ def write_html(out, rj):
     h = ["<!doctype html><html><head><meta charset='utf-8'><title>ct4d report</title>",
          "<style>body{font-family:sans-serif;margin:2em}table{border-collapse:collapse}td,th{border:1px solid #ccc;"
          "padding:2px 6px;text-align:right}</style></head><body>",
-         f"<h1>ct4d report</h1><p>{html.escape(rj['command'])}; device {html.escape(rj['device'])}; "
+         f"<h1>ct4d report</h1><p>{html.escape(rj['command'])}; device {html.escape(rj['device'])}"
+         f"{'; workers ' + html.escape(', '.join(rj['workers'])) if len(rj.get('workers', [])) > 1 else ''}; "
          f"{rj['sorting']['views']} views, {rj['sorting']['bins']} phases; this invocation {rj['wall_seconds']:.1f} s.</p>",
          "<h2>Time per stage (s, as computed; 'reused' where this invocation took the earlier result)</h2><table>"
          "<tr><th>stage</th><th>s</th><th></th></tr>"]
