@@ -194,7 +194,9 @@ int run_rerun(const Context& ctx, const RerunArgs& args);
 /// quiet_s) is claimed by an atomic rename, run by `ct4d run` in a child process,
 /// journaled (DIR/journal.jsonl), and moved to INBOX/.ct4d/done or, failed, to
 /// INBOX/.ct4d/quarantine with ACQ.reason.txt beside it. SIGTERM stops within seconds;
-/// a restart resumes what this service (--name) had claimed.
+/// a restart resumes what this service (--name) had claimed. One service per name (a
+/// file lock); inotify, where the file system has it, sees an arrival at once, and the
+/// inbox is looked at every poll_s besides.
 struct WatchArgs {
   std::string inbox;
   std::string out;                ///< DIR/ACQ per acquisition, DIR/logs, DIR/journal.jsonl
