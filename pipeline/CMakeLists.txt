@@ -40,3 +40,10 @@ if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_bench.cpp)
   set_source_files_properties(cmd_bench.cpp PROPERTIES COMPILE_DEFINITIONS
                               CT4D_BENCH_SCRIPT="${PROJECT_SOURCE_DIR}/bench/ct4d_bench.py")
 endif()
+# `ct4d watch`: Boost.Asio (event loop, signals, timers, inotify) and Boost.Interprocess
+# (file locks), both header-only.
+if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_watch.cpp)
+  find_package(Boost 1.71 REQUIRED)
+  find_package(Threads REQUIRED)
+  target_link_libraries(ct4d PRIVATE Boost::headers Threads::Threads)
+endif()

@@ -7,7 +7,7 @@ if(Python3_Interpreter_FOUND)
   set_tests_properties(E2E.TinyPhantomThroughEveryStage PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS e2e)
 endif()
 # `ct4d run`: killed during the restore and resumed, repeated, a setting changed (4 bins,
-# few restore iterations); and the whole 10-phase run of the tiny phantom, every restored
+# few restore iterations); two CPU workers against one, and a failing phase; and the whole 10-phase run of the tiny phantom, every restored
 # phase better than its prior and its FDK, then `ct4d rerun` of one phase.
 if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.RunResumesAfterKill
@@ -16,16 +16,23 @@ if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.RunPhasesAsClusterTasks
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} cluster)
   set_tests_properties(E2E.RunPhasesAsClusterTasks PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 300 LABELS "e2e;run")
+  add_test(NAME E2E.RunPhasesOnWorkers
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} workers)
+  set_tests_properties(E2E.RunPhasesOnWorkers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 400 LABELS "e2e;run")
   add_test(NAME E2E.TinyPhantomRunEveryPhase
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} full)
   set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")
 endif()
 # `ct4d watch`: five acquisitions (two corrupt) into an inbox watched by two services;
-# SIGTERM in the middle of a run, then a restart that resumes it.
+# SIGTERM in the middle of a run, then a restart that resumes it. And the five through a
+# service that delivers to an Orthanc on loopback (skipped without Orthanc, except in CI).
 if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.WatchInbox
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/watch_test.py $<TARGET_FILE:ct4d>)
   set_tests_properties(E2E.WatchInbox PROPERTIES TIMEOUT 600 LABELS "e2e;run")
+  add_test(NAME E2E.WatchInboxDeliversToOrthanc
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/watch_test.py $<TARGET_FILE:ct4d> orthanc)
+  set_tests_properties(E2E.WatchInboxDeliversToOrthanc PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS "e2e;run;send")
 endif()
 # `ct4d bench --case quick` (about 2 minutes on 2 cores): the table, the plot and sane
 # figures; plastimatch and RTK measured where installed, else rows that say why.
