@@ -1,5 +1,5 @@
 # ct4d_restore: the prior-image B-spline restore (compute only: C++ and CUDA, no I/O library).
-set(restore_sources src/bspline.cpp src/engine_cpu.cpp src/solver.cpp src/restore.cpp src/mc_prior.cpp)
+set(restore_sources src/bspline.cpp src/engine_cpu.cpp src/solver.cpp src/restore.cpp)
 if(CT4D_HAVE_CUDA)
   list(APPEND restore_sources src/engine_cuda.cu)
 else()

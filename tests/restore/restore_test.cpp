@@ -343,41 +343,6 @@ TEST_P(RestoreBackend, ActiveControlPointsFreezeStaticAnatomy) {
               n_all, all.summary.seconds_total, n_act, act.summary.seconds_total);
 }
 
-// Prior refinement: noisy phase images brought back through their restored fields and
-// averaged are closer to the prior's state than their plain average (the full-scan
-// image's breathing blur), and less noisy than any one of them.
-TEST_P(RestoreBackend, MotionCompensatedPriorBeatsThePlainAverage) {
-  const Volume truth0 = voxelised(chest(0));
-  RestoreOptions o = options();
-  o.lambda = 0.1;
-  std::vector<Volume> images;
-  std::vector<std::vector<float>> fields;
-  std::mt19937 g(11);
-  std::normal_distribution<float> noise(0.f, 0.002f);
-  for (double dz : {-4.0, 2.0, 6.0}) {
-    Volume ph = voxelised(chest(dz));
-    fields.push_back(restore(truth0, views(chest(dz)), o).displacement);
-    for (float& v : ph.data) v += noise(g);
-    images.push_back(std::move(ph));
-  }
-  std::vector<const Volume*> ip;
-  std::vector<const std::vector<float>*> fp;
-  for (std::size_t k = 0; k < images.size(); ++k) ip.push_back(&images[k]), fp.push_back(&fields[k]);
-  const Volume mc = motion_compensated_prior(ip, fp, {1, 1, 1});
-  Volume plain = truth0;
-  for (std::size_t q = 0; q < plain.data.size(); ++q)
-    plain.data[q] = (images[0].data[q] + images[1].data[q] + images[2].data[q]) / 3;
-  const auto idx = recon::test::roi(truth0, 24, 25);
-  const double n_mc = ncc(mc.data, truth0.data, idx), n_plain = ncc(plain.data, truth0.data, idx),
-               n_one = ncc(images[0].data, voxelised(chest(-4)).data, idx);
-  std::printf("NCC to the prior's state: motion-compensated %.4f, plain average %.4f; one noisy phase to its own state %.4f\n",
-              n_mc, n_plain, n_one);
-  EXPECT_GT(n_mc, n_plain + 0.3 * (1 - n_plain));
-  EXPECT_GT(n_mc, n_one);
-  EXPECT_THROW(motion_compensated_prior(ip, fp, {1, 1}), InvalidArgument);
-  EXPECT_THROW(motion_compensated_prior(ip, fp, {0, 0, 0}), InvalidArgument);
-}
-
 // Non-finite view pixels are left out of the data term (and counted), not propagated.
 TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
   const Volume prior = voxelised(chest(0));

@@ -172,15 +172,6 @@ RestoreResult restore(const Volume& prior, const ProjectionStack& views, const R
 std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& control_points, double h_mm,
                                   const std::vector<float>& coefficients);
 
-/// The motion-compensated prior (prior refinement): each phase image (the FDK of its
-/// bin) brought to the prior's state through the inverse of its restored field, f0(x~) =
-/// f_k(x) where x + D_k(x) = x~ (solved by `inverse_iterations` fixed-point steps), and
-/// averaged with `weights` (the bins' view counts). Its streaks average out as the
-/// full-scan FDK's do, without the breathing blur. Phases and fields (patient LPS mm,
-/// interleaved, as RestoreResult::displacement) share one grid.
-Volume motion_compensated_prior(const std::vector<const Volume*>& phases, const std::vector<const std::vector<float>*>& fields,
-                                const std::vector<double>& weights, int inverse_iterations = 8);
-
 /// Average of 2x2x2 (f = 2) or 4^3 voxels; the grid's voxel 0 moves to the block's centre.
 Volume downsample(const Volume& v, int f);
 /// Average of b x b detector pixels (line integrals); views and geometry kept.
