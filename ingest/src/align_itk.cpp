@@ -23,24 +23,33 @@ namespace {
 
 using Image = itk::Image<float, 3>;
 
+/// A volume's grid in ITK's terms.
+struct Grid {
+  Image::SizeType size;
+  Image::SpacingType spacing;
+  Image::PointType origin;
+  Image::DirectionType direction;
+};
+Grid grid_of(const Volume& v) {
+  Grid g;
+  for (int a = 0; a < 3; ++a) {
+    g.size[a] = static_cast<itk::SizeValueType>(v.size[a]);
+    g.spacing[a] = v.spacing_mm[a];
+    g.origin[a] = v.origin_mm[a];
+    for (int b = 0; b < 3; ++b) g.direction[a][b] = v.direction[3 * a + b];
+  }
+  return g;
+}
+
 Image::Pointer to_itk(const Volume& v) {
   auto im = Image::New();
+  const Grid g = grid_of(v);
   Image::RegionType region;
-  Image::SizeType size;
-  for (int a = 0; a < 3; ++a) size[a] = static_cast<itk::SizeValueType>(v.size[a]);
-  region.SetSize(size);
+  region.SetSize(g.size);
   im->SetRegions(region);
-  Image::SpacingType sp;
-  Image::PointType o;
-  Image::DirectionType d;
-  for (int a = 0; a < 3; ++a) {
-    sp[a] = v.spacing_mm[a];
-    o[a] = v.origin_mm[a];
-    for (int b = 0; b < 3; ++b) d[a][b] = v.direction[3 * a + b];
-  }
-  im->SetSpacing(sp);
-  im->SetOrigin(o);
-  im->SetDirection(d);
+  im->SetSpacing(g.spacing);
+  im->SetOrigin(g.origin);
+  im->SetDirection(g.direction);
   im->Allocate();
   std::copy(v.data.begin(), v.data.end(), im->GetBufferPointer());
   return im;
@@ -66,20 +75,11 @@ FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t,
   r->SetInput(moving);
   r->SetTransform(t);
   r->SetInterpolator(itk::LinearInterpolateImageFunction<Image, double>::New());
-  Image::SizeType size;
-  Image::SpacingType sp;
-  Image::PointType o;
-  Image::DirectionType d;
-  for (int a = 0; a < 3; ++a) {
-    size[a] = static_cast<itk::SizeValueType>(fixed.size[a]);
-    sp[a] = fixed.spacing_mm[a];
-    o[a] = fixed.origin_mm[a];
-    for (int b = 0; b < 3; ++b) d[a][b] = fixed.direction[3 * a + b];
-  }
-  r->SetSize(size);
-  r->SetOutputSpacing(sp);
-  r->SetOutputOrigin(o);
-  r->SetOutputDirection(d);
+  const Grid g = grid_of(fixed);
+  r->SetSize(g.size);
+  r->SetOutputSpacing(g.spacing);
+  r->SetOutputOrigin(g.origin);
+  r->SetOutputDirection(g.direction);
   r->SetDefaultPixelValue(outside);
   r->Update();
   const float* p = r->GetOutput()->GetBufferPointer();
