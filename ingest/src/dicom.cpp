@@ -37,6 +37,7 @@ void check_element_lengths(const std::uint8_t* b, std::size_t n, const std::stri
            (static_cast<std::uint32_t>(b[at + 2]) << 16) | (static_cast<std::uint32_t>(b[at + 3]) << 24);
   };
   std::string xfer;
+  bool encapsulated = false;
   while (pos < n) {
     if (n - pos < 8) throw InputError(source, "DICOM element", "offset " + std::to_string(pos), "truncated element header");
     const unsigned group = u16(pos), elem = u16(pos + 2);
@@ -71,10 +72,22 @@ void check_element_lengths(const std::uint8_t* b, std::size_t n, const std::stri
       head = 8;
     }
     pos += head;
-    if (len == 0xFFFFFFFFu) continue;  // undefined length: its contents follow as elements
+    if (len == 0xFFFFFFFFu) {  // undefined length: its contents follow as elements
+      // Encapsulated (compressed) pixel data: items of fragments, not elements, up to the
+      // sequence delimiter. Each fragment must fit in the file; its bytes are DCMTK's.
+      if (group == 0x7FE0 && elem == 0x0010) encapsulated = true;
+      continue;
+    }
     if (len > n - pos)
-      throw InputError(source, std::string("element ") + tag + " length", std::to_string(len) + " bytes",
-                       "runs past the end of the file (" + std::to_string(n - pos) + " bytes left)");
+      throw InputError(source, std::string(encapsulated && group == 0xFFFE ? "pixel data fragment " : "element ") + tag + " length",
+                       std::to_string(len) + " bytes",
+                       "runs past the end of the file (" + std::to_string(n - pos) + " bytes left)" +
+                           (encapsulated ? ": a compressed file cut short" : ""));
+    if (encapsulated && group == 0xFFFE) {
+      if (elem == 0xE0DD) encapsulated = false;  // sequence delimiter
+      pos += static_cast<std::size_t>(len);      // a fragment (or the offset table)
+      continue;
+    }
     if (group == 0x0002 && elem == 0x0010) xfer = detail::trim(std::string(reinterpret_cast<const char*>(b + pos), static_cast<std::size_t>(len)));
     if (xfer.size() && xfer.back() == '\0') xfer.pop_back();
     if (group == 0xFFFE && elem == 0xE000) continue;  // item: descend

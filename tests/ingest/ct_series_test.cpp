@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 
@@ -11,6 +12,7 @@
 
 #include "ct4d/ingest.hpp"
 #include "dicom_test_util.hpp"
+#include "test_util.hpp"
 
 using namespace ct4d;
 using namespace ct4d::ingest;
@@ -65,7 +67,7 @@ std::string write_slice(const fs::path& dir, const std::string& name, const Slic
     for (int c = 0; c < s.cols; ++c)
       px[static_cast<std::size_t>(r * s.cols + c)] =
           static_cast<Uint16>(std::lround((10.0 * c + 100.0 * r + s.z + s.hu_offset + 1024.0) / 2.0));
-  test::put_mono16_pixels(d, s.rows, s.cols, px);
+  ingest::test::put_mono16_pixels(d, s.rows, s.cols, px);
   const std::string p = (dir / name).string();
   EXPECT_TRUE(ff.saveFile(p.c_str(), EXS_LittleEndianExplicit).good());
   return p;
@@ -339,4 +341,40 @@ TEST(CineCt, SkipsOtherModalitiesAndNonDicomFilesAndSaysWhich) {
   TempDir e("cine_none");
   write_slice(e.p, "rt.dcm", rt);
   EXPECT_THROW(read_cine_ct_dir(e.p.string()), InputError);
+}
+
+// The length check tells a compressed file from a broken one: RLE-compressed pixel data
+// (DCMTK's dcmcrle) is refused as compressed, naming the transfer syntax; the same file
+// cut short is refused as a compressed file cut short.
+TEST(CtSeries, CompressedPixelDataIsNamedAndACutCompressedFileIsBroken) {
+  if (!ct4d::test::have_program("dcmcrle")) GTEST_SKIP() << "dcmcrle (DCMTK) is missing";
+  TempDir t("rle");
+  SliceSpec s;
+  s.rows = 64;
+  s.cols = 64;
+  const std::string plain = write_slice(t.p, "plain.dcm", s);
+  const std::string rle = (t.p / "rle.dcm").string();
+  ASSERT_EQ(std::system(("dcmcrle " + plain + " " + rle).c_str()), 0);
+  try {
+    read_planning_ct({rle}, hu());
+    ADD_FAILURE() << "a compressed file was read";
+  } catch (const InputError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("compressed"), std::string::npos) << m;
+    EXPECT_NE(m.find("1.2.840.10008.1.2.5"), std::string::npos) << m;  // RLE Lossless
+    EXPECT_EQ(m.find("runs past the end"), std::string::npos) << m;
+  }
+  // Cut 40 bytes off the end: inside the last fragment.
+  std::ifstream in(rle, std::ios::binary);
+  std::vector<char> bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  ASSERT_GT(bytes.size(), 400u);
+  const std::string cut = (t.p / "cut.dcm").string();
+  std::ofstream(cut, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size() - 40));
+  try {
+    read_planning_ct({cut}, hu());
+    ADD_FAILURE() << "a cut compressed file was read";
+  } catch (const InputError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("cut short"), std::string::npos) << m;
+  }
 }
