@@ -239,3 +239,34 @@ TEST(CliAlign, FindsThePlanningCtSetUpShift) {
   EXPECT_GT(j1["ncc_after"].get<double>(), j1["ncc_before"].get<double>() + 0.2);
   fs::remove_all(d);
 }
+
+// `ct4d run` with restore.prior planning-ct: the align stage runs before the phases
+// (its record, the aligned CT and its JSON in the work folder), a phase's restore takes
+// the aligned CT as its prior, and an acquisition without a planning CT is refused
+// naming the setting.
+TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_run_ct_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  const std::string fast = "--set restore.prior=planning-ct --set restore.levels=30 --set restore.max_iterations=2 ";
+  Result r = run_plain("phantom --preset tiny --set phase_bins=3 --out " + (d / "acq").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain(fast + "run " + (d / "acq").string() + " --out " + (d / "out").string() + " --phantom --prepare-only");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const fs::path w = d / "out" / "work";
+  EXPECT_TRUE(fs::exists(w / "recon" / "prior_ct.mha"));
+  EXPECT_TRUE(fs::exists(w / "records" / "align_prior.json"));
+  const auto a = nlohmann::json::parse(std::ifstream(w / "recon" / "prior_ct.json"));
+  EXPECT_GT(a["ncc_after"].get<double>(), 0.5);
+  r = run_plain(fast + "rerun " + w.string() + " --phase 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto s = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
+  EXPECT_NE(s["prior"].get<std::string>().find("prior_ct.mha"), std::string::npos) << s["prior"];
+  // No planning CT in the acquisition: refused before any phase, naming the setting.
+  r = run_plain("phantom --preset tiny --set planning_ct=false --out " + (d / "acq2").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain(fast + "run " + (d / "acq2").string() + " --out " + (d / "out2").string() + " --phantom --prepare-only");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("restore.prior"), std::string::npos) << r.out;
+  fs::remove_all(d);
+}
