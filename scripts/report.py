@@ -226,7 +226,13 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
 
     have_restore = restore_summary(0) is not None
     ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
-    prior, _, _ = load(os.path.join(recon_dir, "prior.mha"))
+    # The prior the restores used (a summary names it: the full-scan FDK, or the planning
+    # CT aligned onto it under restore.prior planning-ct).
+    prior_path, prior_name = os.path.join(recon_dir, "prior.mha"), "the full-scan FDK prior"
+    used = (restore_summary(0) or {}).get("prior", "")
+    if used and os.path.basename(used) == "prior_ct.mha" and os.path.exists(os.path.join(recon_dir, "prior_ct.mha")):
+        prior_path, prior_name = os.path.join(recon_dir, "prior_ct.mha"), "the planning CT aligned onto the full-scan FDK"
+    prior, _, _ = load(prior_path)
     mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
     p_ncc, p_rmse = metrics(prior, mean_truth)
     dvf = {}
@@ -282,7 +288,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     md.append("# ct4d report\n")
     md.append(f"Synthetic acquisition: preset `{tj.get('preset')}`, seed {tj.get('seed')}; "
               f"{sort['views']} views. Stages: ingest, sort, FDK (prior and per phase), "
-              + ("restore of every phase from the full-scan FDK prior, DICOM export of the restored phases.\n" if have_restore else
+              + (f"restore of every phase from {prior_name}, DICOM export of the restored phases.\n" if have_restore else
                  "DICOM export of the per-phase FDKs (no restore ran).\n"))
     md.append("## Time per stage (as each stage took when it was computed)\n")
     md.append("| stage | s |\n|---|---|")
@@ -300,7 +306,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
               f"95th percentile {100 * np.percentile(err, 95):.2f}%.\n")
     md.append(f"![sorting]({sort_png})\n")
     md.append("## Volumes against the truth of each phase (inside the body)\n")
-    md.append(f"Full-scan prior against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
+    md.append(f"The prior ({prior_name}) against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
               f"(FDK {timings.get('fdk_prior', float('nan')):.2f} s). Per phase, against that phase's truth: NCC, RMSE (HU) and "
               "the tumour's centre-of-mass error (mm) of the phase FDK, of the prior itself and of the restored phase; "
               "the restored field's error against the true field, relative to the end-exhale phase (mean and 95th "
@@ -355,7 +361,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     print(line)
     q = {"kind": "against the phantom's truth (inside the body)", "truth": truth_dir,
          "phase_error": {"median_cycle": float(np.median(err)), "p95_cycle": float(np.percentile(err, 95))},
-         "prior": {"ncc": p_ncc, "rmse_hu": p_rmse}, "phases": []}
+         "prior": {"ncc": p_ncc, "rmse_hu": p_rmse, "name": prior_name}, "phases": []}
     for r in rows:
         e = {"bin": r["k"], "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"]},
              "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"]}}
