@@ -43,7 +43,7 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   } catch (const InvalidArgument& e) {
     throw InputError(args.ct, "alignment onto", args.reference, e.what());
   }
-  write_volume(out.string(), r.aligned);
+  write_volume(out.string(), r.aligned, {{"ct4d_kind", "planning-ct"}, {"ct4d_aligned_onto", fs::path(args.reference).filename().string()}});
   nlohmann::ordered_json j;
   j["kind"] = "planning CT aligned";
   j["ct"] = args.ct;

@@ -123,14 +123,26 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
   if (l.kind == "prior") d = "FDK of all " + views + "views of the scan (the full-scan prior)";
   else if (l.kind == "fdk") d = "FDK of the " + views + "views of " + sorting;
   else {
-    d = "full-scan prior deformed onto the " + views + "views of " + sorting +
-        " by a cubic B-spline field (nonlinear conjugate gradient)";
     const fs::path sidecar = fs::path(file).replace_extension(".json");
     nlohmann::json j;
+    std::string unreadable;
     try {
       std::ifstream in(sidecar);
       if (in) in >> j;
-      if (j.is_object() && j.value("kind", "") == "restored" && j.value("phase_bin", -1) == l.bin) {
+    } catch (const nlohmann::json::exception&) {
+      unreadable = " (its summary " + sidecar.filename().string() + " is unreadable)";
+      j = nlohmann::json();
+    }
+    const bool summary = j.is_object() && j.value("kind", "") == "restored" && j.value("phase_bin", -1) == l.bin;
+    // The prior the restore started from, as its summary records it.
+    const std::string prior_kind = summary ? j.value("prior_kind", std::string()) : std::string();
+    const std::string prior = prior_kind == "planning-ct" ? "planning CT (rigidly aligned onto the full-scan FDK)"
+                              : prior_kind == "prior"     ? "full-scan prior"
+                                                          : "prior";
+    d = prior + " deformed onto the " + views + "views of " + sorting + " by a cubic B-spline field (nonlinear conjugate gradient)" +
+        unreadable;
+    try {
+      if (summary) {
         std::string lv;
         for (const auto& x : j.value("levels", nlohmann::json::array()))
           lv += (lv.empty() ? "" : "/") + std::to_string(static_cast<int>(x.value("control_spacing_mm", 0.0)));

@@ -71,7 +71,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
 }
 
 nlohmann::json summary_json(const restore::RestoreResult& r, const restore::RestoreOptions& o, int phase, std::size_t views,
-                            const std::string& prior, const VolumeLabel& label) {
+                            const std::string& prior, const std::string& prior_kind, const VolumeLabel& label) {
   const restore::RestoreSummary& s = r.summary;
   nlohmann::json j;
   j["kind"] = "restored";
@@ -79,6 +79,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   j["phase_bin"] = phase;
   j["views"] = views;
   j["prior"] = prior;
+  j["prior_kind"] = prior_kind;
   j["device"] = to_string(s.device);
   j["termination"] = to_string(s.termination);
   j["iterations"] = s.iterations;
@@ -144,6 +145,11 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
   p = p.subset(idx);
   const Volume prior = read_volume(args.prior);
+  // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
+  // (ct4d align), empty for a volume of another origin.
+  const ImageTags prior_tags = read_image_tags(args.prior);
+  const auto pk = prior_tags.find("ct4d_kind");
+  const std::string prior_kind = pk == prior_tags.end() ? "" : pk->second;
   o.progress = [&](int level, int it, double cost, double data) {
     char buf[160];
     std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);
@@ -164,7 +170,7 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   label.views = static_cast<std::int64_t>(idx.size());
   write_volume(out.string(), r.volume, to_tags(label));
   if (!args.dvf.empty()) write_vector_field(args.dvf, r.volume, r.displacement);
-  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior, label).dump(1) + "\n");
+  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior, prior_kind, label).dump(1) + "\n");
   const auto& sm = r.summary;
   char buf[320];
   std::snprintf(buf, sizeof buf,

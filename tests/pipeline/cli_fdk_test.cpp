@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "ct4d/image_io.hpp"
+#include "test_util.hpp"
 #include "volume_label.hpp"
 
 using namespace ct4d;
@@ -262,6 +263,14 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   ASSERT_EQ(r.code, 0) << r.out;
   const auto s = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
   EXPECT_NE(s["prior"].get<std::string>().find("prior_ct.mha"), std::string::npos) << s["prior"];
+  EXPECT_EQ(s["prior_kind"], "planning-ct");
+  // The series says what it was made from (Derivation Description, 0008,2111).
+  const fs::path series = d / "out" / "dicom" / "phase_01";
+  ASSERT_TRUE(fs::is_directory(series));
+  const std::string one = fs::directory_iterator(series)->path().string();
+  const Result dump = Result{0, test::shell("dcmdump +L +P 0008,2111 " + one + " 2>&1")};
+  if (test::have_program("dcmdump"))
+    EXPECT_NE(dump.out.find("planning CT (rigidly aligned onto the full-scan FDK) deformed"), std::string::npos) << dump.out;
   // No planning CT in the acquisition: refused before any phase, naming the setting.
   r = run_plain("phantom --preset tiny --set planning_ct=false --out " + (d / "acq2").string());
   ASSERT_EQ(r.code, 0) << r.out;
