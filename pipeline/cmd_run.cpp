@@ -475,12 +475,14 @@ struct Pipeline {
     });
   }
 
-  /// The restore's prior: the full-scan FDK, or the planning CT aligned onto it.
-  fs::path restore_prior() {
-    if (!ct_prior()) return prior();
-    align_stage();
-    return prior_ct();
+  /// The planning CT aligned onto the prior serves the restore (restore.prior) or the HU
+  /// map (export.hu_calibration): align_stage() runs once before the phases.
+  bool needs_aligned_ct() const {
+    return ct_prior() || ctx.settings.get_string("export.hu_calibration") == "planning-ct";
   }
+
+  /// The restore's prior: the full-scan FDK, or the planning CT aligned onto it.
+  fs::path restore_prior() const { return ct_prior() ? prior_ct() : prior(); }
 
   ojson sorted_inputs() const {
     return {{"ingested", hash_tree(ing())}, {"phases", hash_file(srt() / "phases.csv")}, {"sort", hash_file(srt() / "sort.json")}};
@@ -531,10 +533,7 @@ struct Pipeline {
     const fs::path idf = work.root() / "identity.json";
     if (fs::exists(idf)) s.inputs["identity"] = hash_file(idf);
     const bool ct_hu = ctx.settings.get_string("export.hu_calibration") == "planning-ct";
-    if (ct_hu) {
-      align_stage();
-      s.inputs["planning_ct_aligned"] = hash_file(prior_ct());
-    }
+    if (ct_hu) s.inputs["planning_ct_aligned"] = hash_file(prior_ct());
     return work.run(s, [&] {
       std::error_code ec;
       fs::remove_all(export_of(k), ec);  // a work result: export refuses to overwrite
@@ -912,8 +911,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   }
   stages.emplace_back("sort", p.sort_stage());
   stages.emplace_back("fdk_prior", p.prior_stage());
-  if (p.ct_prior() || ctx.settings.get_string("export.hu_calibration") == "planning-ct")
-    stages.emplace_back("align_prior", p.align_stage());
+  if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());
   const int bins = p.bins();
   if (args.prepare_only) {
     log_info("run: ingest, sorting and prior ready in " + work.string() + "; the " + std::to_string(bins) +
@@ -1035,6 +1033,7 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   };
   std::vector<std::pair<std::string, StageOutcome>> stages;
   for (const char* st : {"ingest", "sort", "fdk_prior"}) stages.emplace_back(st, recorded(st));
+  if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());  // a rerun may ask for it first
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
   for (int k = 0; k < bins; ++k) {
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];

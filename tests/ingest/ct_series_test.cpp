@@ -355,11 +355,17 @@ TEST(CtSeries, CompressedPixelDataIsNamedAndACutCompressedFileIsBroken) {
   const std::string plain = write_slice(t.p, "plain.dcm", s);
   const std::string rle = (t.p / "rle.dcm").string();
   ASSERT_EQ(std::system(("dcmcrle " + plain + " " + rle).c_str()), 0);
-  try {
-    read_planning_ct({rle}, hu());
-    ADD_FAILURE() << "a compressed file was read";
-  } catch (const InputError& e) {
-    const std::string m = e.what();
+  auto refusal = [](const std::string& file) {
+    try {
+      read_planning_ct({file}, hu());
+    } catch (const InputError& e) {
+      return std::string(e.what());
+    }
+    ADD_FAILURE() << file << " was read";
+    return std::string();
+  };
+  {
+    const std::string m = refusal(rle);
     EXPECT_NE(m.find("compressed"), std::string::npos) << m;
     EXPECT_NE(m.find("1.2.840.10008.1.2.5"), std::string::npos) << m;  // RLE Lossless
     EXPECT_EQ(m.find("runs past the end"), std::string::npos) << m;
@@ -370,11 +376,6 @@ TEST(CtSeries, CompressedPixelDataIsNamedAndACutCompressedFileIsBroken) {
   ASSERT_GT(bytes.size(), 400u);
   const std::string cut = (t.p / "cut.dcm").string();
   std::ofstream(cut, std::ios::binary).write(bytes.data(), static_cast<std::streamsize>(bytes.size() - 40));
-  try {
-    read_planning_ct({cut}, hu());
-    ADD_FAILURE() << "a cut compressed file was read";
-  } catch (const InputError& e) {
-    const std::string m = e.what();
-    EXPECT_NE(m.find("cut short"), std::string::npos) << m;
-  }
+  const std::string m = refusal(cut);
+  EXPECT_NE(m.find("cut short"), std::string::npos) << m;
 }
