@@ -40,6 +40,11 @@ ingest:
   trace_sync: xray-window
   # [s] Trace time of the first projection minus its scan time (trace_sync: offset).
   trace_offset_s: 0
+  # [degrees] Added to a DICOM projection's angle (RT Image Gantry Angle, XA/DX
+  # Positioner Primary Angle) to give the kV source's IEC gantry angle: 0 where the file
+  # states the imaging source's angle, as the RT Image geometry does; -90 where an OBI
+  # writes the treatment gantry's angle on its kV images.
+  dicom_angle_offset_deg: 0
   # Refuse an acquisition without an RPM trace.
   require_trace: false
 

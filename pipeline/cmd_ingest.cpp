@@ -74,6 +74,7 @@ static ingest::IngestOptions ingest_options_from(const Settings& s) {
   if (s.get_string("ingest.orientation") != "auto") o.orientation = parse_orientation(s.get_string("ingest.orientation"));
   if (s.get_string("ingest.trace_sync") == "offset") o.trace_offset_s = s.get_double("ingest.trace_offset_s");
   o.require_trace = s.get_bool("ingest.require_trace");
+  o.dicom_angle_offset_deg = s.get_double("ingest.dicom_angle_offset_deg");
   return o;
 }
 

@@ -34,6 +34,10 @@ const std::vector<SettingSpec>& setting_specs() {
        "how the RPM clock is aligned with the projections: the ttlin x-ray window, or ingest.trace_offset_s"},
       {"ingest.trace_offset_s", T::Double, "0", -1e9, 1e9, "s",
        "", "trace time of the first projection minus its scan time, used when ingest.trace_sync is offset"},
+      {"ingest.dicom_angle_offset_deg", T::Double, "0", -360, 360, "degrees", "",
+       "added to a DICOM projection's angle (RT Image Gantry Angle, XA/DX Positioner Primary Angle) to give the kV "
+       "source's IEC gantry angle: 0 where the file states the imaging source's angle, as the RT Image geometry does; "
+       "-90 where an OBI writes the treatment gantry's angle on its kV images"},
       {"ingest.require_trace", T::Bool, "false", 1, kNoRange, "", "", "refuse an acquisition without an RPM trace"},
       {"sorting.signal", T::String, "auto", 1, kNoRange, "", "auto|rpm|row-pca|body-area|shroud",
        "breathing signal that sorts: rpm (the trace), row-pca (attenuation per detector row, first principal "

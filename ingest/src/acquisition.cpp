@@ -375,7 +375,7 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
     g.sdd_mm = acq ? acq->sdd_mm : m.sdd_mm;
     if (!(g.sdd_mm > g.sid_mm && g.sid_mm > 0))
       throw InputError(m.file, "SAD/SID", num(g.sid_mm) + "/" + num(g.sdd_mm), "the detector must lie beyond the isocentre");
-    g.gantry_angle_rad = m.rtk_angle_deg * kPi / 180.0;
+    g.gantry_angle_rad = (m.rtk_angle_deg + (m.format == "DICOM" ? opt.dicom_angle_offset_deg : 0.0)) * kPi / 180.0;
     if (m.format == "XIM") {
       // TrueBeam: the detector shifts come per view from KVDetectorLat/Lng.
       g.projection_offset_x_mm = std::isfinite(m.detector_lat_mm) ? m.detector_lat_mm : 0.0;
@@ -384,6 +384,11 @@ IngestResult ingest_projections(const std::vector<std::string>& files_in, const 
       g.projection_offset_x_mm = acq->offset_x_mm;
       // Rows are flipped at ingest, so a shift along the file's v is a shift along -v here.
       g.projection_offset_y_mm = -acq->offset_y_mm;
+    } else if (m.format == "DICOM") {
+      // RT Image Position / Receptor Translation: the receptor's centre in (X_r, Y_r);
+      // after the row flip stack v runs along +Y_r.
+      g.projection_offset_x_mm = std::isfinite(m.detector_lat_mm) ? m.detector_lat_mm : 0.0;
+      g.projection_offset_y_mm = std::isfinite(m.detector_lng_mm) ? m.detector_lng_mm : 0.0;
     } else {
       g.projection_offset_x_mm = std::isfinite(m.detector_lat_mm) ? m.detector_lat_mm : 0.0;
     }

@@ -264,8 +264,21 @@ RawProjection parse_dicom_projection(const std::uint8_t* bytes, std::size_t size
   const bool rt = sop == UID_RTImageStorage || f.has(DCM_RTImageSID);
   r.pixels = f.pixels(r.height, r.width);
   if (rt) {
+    // The one conical geometry of the RT Image IOD: the imaging source at Gantry Angle,
+    // the receptor opposite it, rows from +Y_r (top, superior at gantry 0 for a
+    // head-first patient) down, columns along +X_r. Geometry the model does not hold is
+    // refused, never ignored.
     r.gantry_deg = f.number(DCM_GantryAngle, "Gantry Angle (300A,011E)", NAN);
     r.rtk_angle_deg = r.gantry_deg;
+    const std::string plane = f.str(DCM_RTImagePlane);
+    if (!plane.empty() && plane != "NORMAL")
+      throw InputError(source, "RT Image Plane (3002,000C)", plane, "only NORMAL (receptor perpendicular to the beam axis) is supported");
+    const double rot = f.number(DCM_XRayImageReceptorAngle, "X-Ray Image Receptor Angle (3002,000E)", 0.0);
+    if (std::abs(std::remainder(rot, 360.0)) > 0.01)
+      throw InputError(source, "X-Ray Image Receptor Angle (3002,000E)", num(rot), "a rotated receptor is not supported");
+    const double pitch = f.number(DCM_GantryPitchAngle, "Gantry Pitch Angle (300A,014A)", 0.0);
+    if (std::abs(pitch) > 0.01)
+      throw InputError(source, "Gantry Pitch Angle (300A,014A)", num(pitch), "a pitched gantry is not supported");
     r.sdd_mm = f.number(DCM_RTImageSID, "RT Image SID (3002,0026)", NAN);
     r.sad_mm = f.number(DCM_RadiationMachineSAD, "Radiation Machine SAD (3002,0022)", NAN);
     const auto ps = f.numbers(DCM_ImagePlanePixelSpacing, "Image Plane Pixel Spacing (3002,0011)");

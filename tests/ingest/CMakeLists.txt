@@ -67,7 +67,7 @@ endif()
 # Half-fan side and angle direction proved by reconstructing the phantom (needs the
 # phantom writer and the recon stage).
 if(TARGET ct4d_phantom_writer AND TARGET ct4d_recon)
-  ct4d_add_test(ct4d_ingest_phantom_tests SOURCES halffan_phantom_test.cpp
+  ct4d_add_test(ct4d_ingest_phantom_tests SOURCES halffan_phantom_test.cpp rtimage_phantom_test.cpp
                 LIBS ct4d_ingest ct4d_phantom_writer ct4d_recon ct4d_imageio TIMEOUT 300)
 endif()
 

@@ -14,6 +14,12 @@
 ///   store row 0 at the top (superior), so rows are flipped at ingest.
 /// - columns: kept in file order (column i at u = origin_u + i*spacing_u), as RTK's HND
 ///   reader does.
+/// - DICOM RT Image: Gantry Angle is the imaging source's IEC angle (plus
+///   IngestOptions::dicom_angle_offset_deg); row 0 is the top of the receptor (+Y_r,
+///   superior at gantry 0 for a head-first patient), flipped like Varian rows; columns
+///   along +X_r; RT Image Position (first pixel's centre) gives the receptor's shift as
+///   projection_offset_x_mm (X_r) and projection_offset_y_mm (Y_r). A receptor rotated in
+///   its plane, a pitched gantry or a non-NORMAL RT Image Plane is refused.
 /// - half fan: projection_offset_x_mm = CalibratedDetectorOffsetX + DetectorPosLat (mm,
 ///   acquisition XML) or 10 * dIDUPosLat (cm in the HND header) when no XML is given;
 ///   XIM: 10 * KVDetectorLat (x) and -10 * KVDetectorLng (y, rows flipped) per view.
@@ -280,6 +286,9 @@ struct IngestOptions {
   PatientOrientation orientation = PatientOrientation::HFS;
   std::optional<double> trace_offset_s;  ///< trace_time = view_time + offset
   bool require_trace = false;
+  /// Added to every DICOM projection's angle (ingest.dicom_angle_offset_deg): 0 where
+  /// the file states the imaging source's angle, as the RT Image geometry does.
+  double dicom_angle_offset_deg = 0;
   ProgressFn progress;
 };
 

@@ -73,6 +73,8 @@ const std::map<std::string, Entry>& setters() {
 #define CT4D_L(key, field)                                                                                     \
   s[key] = {[](AcquisitionSpec& a, const std::string& k, const std::string& v) { a.field = to_list(k, v); },   \
             [](const AcquisitionSpec& a) { return text(a.field); }}
+    s["projection_format"] = {[](AcquisitionSpec& a, const std::string&, const std::string& v) { a.projection_format = v; },
+                              [](const AcquisitionSpec& a) { return a.projection_format; }};
     CT4D_I("seed", seed);
     CT4D_D("mu_water_per_mm", mu_water_per_mm);
     CT4D_D("sid_mm", sid_mm);
@@ -192,6 +194,8 @@ void cfg(bool ok, const std::string& key, double v, const std::string& why) {
 
 void AcquisitionSpec::validate() const {
   cfg(views >= 2 && views <= 100000, "views", views, "expected 2..100000");
+  if (projection_format != "hnd" && projection_format != "rt-image")
+    throw ConfigError("phantom.projection_format", projection_format, "expected hnd or rt-image");
   cfg(binning == 1 || binning == 2 || binning == 4 || binning == 8, "binning", binning, "expected 1, 2, 4 or 8");
   cfg(detector_nu > 0 && detector_nu % binning == 0, "detector_nu", detector_nu, "must be a positive multiple of binning");
   cfg(detector_nv > 0 && detector_nv % binning == 0, "detector_nv", detector_nv, "must be a positive multiple of binning");

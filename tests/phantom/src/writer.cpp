@@ -231,6 +231,12 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
   truth_stack.time_s = plan.time_s;
   if (keep_truth_projections) truth_stack.allocate(0.f);
   std::vector<std::string> names(static_cast<std::size_t>(spec.views));
+  const bool rt_image = spec.projection_format == "rt-image";
+  // RT Image: the CBCT is a study of its own; counts are stored as uint16 with a slope.
+  const std::string cbct_study_uid = rt_image ? exporter::new_uid() : "", cbct_series_uid = rt_image ? exporter::new_uid() : "";
+  std::vector<std::string> sop_uids;
+  for (int p = 0; rt_image && p < spec.views; ++p) sop_uids.push_back(exporter::new_uid());
+  const double rt_slope = std::max(1.0, std::ceil(spec.i0_counts * 1.25 / 65535.0 * 1000.0) / 1000.0);
   std::atomic<std::int64_t> bytes{0}, done{0};
   std::mutex progress_mutex;
   Timer proj_timer;
@@ -270,8 +276,42 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
         }
       }
       const ViewGeometry& g = plan.geometry.views[static_cast<std::size_t>(p)];
-      HndFields h;
       const double t_epoch = spec.epoch_start_s + plan.time_s[static_cast<std::size_t>(p)];
+      char name[32];
+      if (rt_image) {
+        RtImageFields f;
+        f.study_uid = cbct_study_uid;
+        f.series_uid = cbct_series_uid;
+        f.sop_uid = sop_uids[static_cast<std::size_t>(p)];
+        f.instance_number = static_cast<int>(p + 1);
+        f.acquisition_date = fmt_time(t_epoch, "%Y%m%d");
+        char frac[8];
+        std::snprintf(frac, sizeof frac, ".%03d", static_cast<int>(std::floor(std::fmod(t_epoch, 1.0) * 1000.0)));
+        f.acquisition_time = fmt_time(t_epoch, "%H%M%S") + frac;
+        double a = std::fmod(deg(g.gantry_angle_rad), 360.0);
+        f.gantry_deg = a < 0 ? a + 360.0 : a;
+        f.sad_mm = g.sid_mm;
+        f.sid_mm = g.sdd_mm;
+        f.pixel_mm = det.spacing_u_mm;
+        f.detector_dx_mm = g.projection_offset_x_mm;
+        f.detector_dy_mm = g.projection_offset_y_mm;  // stack v runs along +Y_r (rows flipped)
+        f.rescale_slope = rt_slope;
+        std::vector<std::uint16_t> px(counts.size());
+        for (std::size_t k = 0; k < px.size(); ++k)
+          px[k] = static_cast<std::uint16_t>(std::min(65535.0, std::round(counts[k] / rt_slope)));
+        const auto file = encode_rt_image(f, px.data(), static_cast<std::uint32_t>(nu), static_cast<std::uint32_t>(nv));
+        std::snprintf(name, sizeof name, "Proj_%05lld.dcm", static_cast<long long>(p));
+        names[static_cast<std::size_t>(p)] = name;
+        write_bytes(stage / "acquisition" / name, file);
+        bytes += static_cast<std::int64_t>(file.size());
+        const std::int64_t n = ++done;
+        if (n % 8 == 0 || n == spec.views) {
+          std::lock_guard<std::mutex> lk(progress_mutex);
+          report_progress(0.7 * static_cast<double>(n) / spec.views, "projections");
+        }
+        continue;
+      }
+      HndFields h;
       h.creation_date = fmt_time(t_epoch, "%Y%m%d");
       h.creation_time = fmt_time(t_epoch, "%H:%M:%S");
       double gantry = std::fmod(deg(g.gantry_angle_rad) + 90.0, 360.0);
@@ -290,7 +330,6 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
       h.gating_time_tag_s = t_epoch;
       h.norm_chamber = spec.norm_chamber * tube;
       const auto file = encode_hnd(h, counts.data(), static_cast<std::uint32_t>(nu), static_cast<std::uint32_t>(nv));
-      char name[32];
       std::snprintf(name, sizeof name, "Proj_%05lld.hnd", static_cast<long long>(p));
       names[static_cast<std::size_t>(p)] = name;
       write_bytes(stage / "acquisition" / name, file);
@@ -306,8 +345,8 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
   rep.hnd_bytes = bytes;
   Timer write_timer;
 
-  // Acquisition XML beside the projections.
-  {
+  // Acquisition XML beside the projections (an RT Image carries its own geometry).
+  if (!rt_image) {
     const double off = spec.half_fan ? spec.half_fan_offset_mm : 0.0;
     double g0 = std::fmod(spec.start_angle_deg + 90.0, 360.0);
     if (g0 < 0) g0 += 360.0;

@@ -61,6 +61,42 @@ std::vector<std::uint8_t> encode_hnd(const HndFields& h, const std::uint32_t* pi
                                      std::uint32_t height);
 
 // --------------------------------------------------------------------------------------
+// DICOM RT Image (kV projections as a DICOM export carries them)
+
+/// The fields of one kV projection written as an RT Image (1.2.840.10008.5.1.4.1.1.481.1).
+/// Convention written (and read back by ingest, see ct4d/ingest.hpp):
+/// - Gantry Angle (300A,011E) is the IEC gantry angle of the imaging (kV) source, the
+///   RT Image IOD's one conical geometry: source at Radiation Machine SAD, receptor at
+///   RT Image SID, both on the gantry at that angle ([0, 360) degrees);
+/// - rows: row 0 is the top of the image in the IEC X-RAY IMAGE RECEPTOR frame (+Y_r,
+///   toward the gantry: superior for a head-first patient), columns run along +X_r;
+/// - RT Image Position (3002,0012) is the centre of the first pixel (x, y in mm, receptor
+///   frame), so a detector shifted by (dx, dy) has its first pixel at
+///   (dx - (cols-1)/2 * ps, dy + (rows-1)/2 * ps); X-Ray Image Receptor Translation
+///   (3002,000D) says the same shift as (dx, dy, SAD - SID);
+/// - pixels: uint16, Rescale Slope/Intercept map them to detector counts.
+struct RtImageFields {
+  std::string patient_id = "PHANTOM", patient_name = "PHANTOM^CBCT";
+  std::string study_uid, series_uid, sop_uid;  ///< required (digits and dots)
+  int series_number = 3, instance_number = 1;
+  std::string acquisition_date = "20260101";   ///< YYYYMMDD
+  std::string acquisition_time = "100000.000"; ///< HHMMSS.FFF
+  double gantry_deg = 0;                       ///< IEC angle of the kV source, [0, 360)
+  double sad_mm = 1000, sid_mm = 1500;
+  double pixel_mm = 0.388;                     ///< at the receptor, square
+  double detector_dx_mm = 0, detector_dy_mm = 0;  ///< receptor shift (X_r, Y_r)
+  double receptor_angle_deg = 0;               ///< X-Ray Image Receptor Angle (in plane)
+  std::string image_plane = "NORMAL";          ///< RT Image Plane
+  double rescale_slope = 1, rescale_intercept = 0;
+};
+
+/// A complete DICOM Part 10 file (explicit VR little endian), encoded here byte by byte
+/// rather than through DCMTK, so that ingest's DCMTK reader is checked against an
+/// independent writer. `pixels` is width x height uint16, row 0 first.
+std::vector<std::uint8_t> encode_rt_image(const RtImageFields& f, const std::uint16_t* pixels, std::uint32_t width,
+                                          std::uint32_t height);
+
+// --------------------------------------------------------------------------------------
 // RPM
 
 /// One RPM sample as written.
@@ -106,6 +142,9 @@ struct AcquisitionSpec {
   double scan_time_s = 60;                    ///< first to last exposure
   int views = 680;                            ///< over scan_time_s
   int supersample = 1;                        ///< sub-rays per pixel axis
+  /// "hnd": OBI HND files and ProjectionInfo.xml; "rt-image": DICOM RT Image files
+  /// (Proj_NNNNN.dcm, uint16 with a rescale slope) carrying their own geometry, no XML.
+  std::string projection_format = "hnd";
 
   // Intensities.
   double i0_counts = 139000;                  ///< unattenuated counts
@@ -192,7 +231,7 @@ struct AcquisitionReport {
 };
 
 /// Writes the acquisition folder `out_dir` (created; must not exist or be empty):
-///   acquisition/Proj_NNNNN.hnd, acquisition/ProjectionInfo.xml
+///   acquisition/Proj_NNNNN.hnd, acquisition/ProjectionInfo.xml (or Proj_NNNNN.dcm)
 ///   rpm/trace.vxp
 ///   planning_ct/CT_NNNN.dcm
 ///   cine_4dct/CINE_NNNNN.dcm (optional)
