@@ -5,7 +5,9 @@
 // part (with the bytes each part moves against the card's memory bandwidth), one NLCG
 // iteration with its line search, then a whole restore of the phase with its error
 // against the truth beside the prior's.
-//   bench_restore [cpu|cuda] [nx ny nz] [views of the full turn] [nu nv] [reps]
+//   bench_restore [cpu|cuda] [nx ny nz] [views of the full turn] [nu nv] [reps] [sweep]
+// `sweep` adds the time against error of the restore with one setting changed at a time
+// (levels, control spacing, iterations, active control points, views, a darker prior).
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -52,6 +54,7 @@ int main(int argc, char** argv) {
   const int full_views = argc > 5 ? std::atoi(argv[5]) : 680;
   const int nu = argc > 7 ? std::atoi(argv[6]) : 512, nv = argc > 7 ? std::atoi(argv[7]) : 384;
   const int reps = argc > 8 ? std::atoi(argv[8]) : 5;
+  const bool sweep = argc > 9 && std::strcmp(argv[9], "sweep") == 0;
   const Device device = dev == "cpu" ? Device::Cpu : Device::Cuda;
   if (nx < 8 || ny < 8 || nz < 8 || full_views < 20 || nu < 8 || nv < 8 || reps < 1) {
     std::fprintf(stderr, "usage: bench_restore [cpu|cuda] [nx ny nz] [views] [nu nv] [reps]\n");
@@ -173,12 +176,73 @@ int main(int argc, char** argv) {
   std::printf("restore: %.2f s (%d iterations, %d cost and %d gradient evaluations, %s), levels:", secs, r.summary.iterations,
               r.summary.cost_evaluations, r.summary.gradient_evaluations, to_string(r.summary.termination).c_str());
   for (std::size_t l = 0; l < r.summary.level_iterations.size(); ++l)
-    std::printf(" %g mm/%d it", o.levels[l].control_spacing_mm, r.summary.level_iterations[l]);
+    std::printf(" %g mm (image /%d, views /%d)/%d it", r.summary.levels[l].control_spacing_mm, r.summary.levels[l].image_downsample,
+                r.summary.levels[l].detector_binning, r.summary.level_iterations[l]);
   std::printf("\n  inside the body: prior NCC %.4f RMSE %.1f HU; restored NCC %.4f RMSE %.1f HU; data %.4g -> %.4g\n",
               ncc(prior.data, truth.data, body), rmse_hu(prior.data, truth.data, body), ncc(r.volume.data, truth.data, body),
               rmse_hu(r.volume.data, truth.data, body), r.summary.initial_data, r.summary.final_data);
-  std::printf("  parts (s): setup %.2f warp %.2f forward %.2f adjoint %.2f bspline %.2f tv %.2f\n", r.summary.seconds_setup,
-              r.summary.seconds_warp, r.summary.seconds_forward, r.summary.seconds_adjoint, r.summary.seconds_bspline,
-              r.summary.seconds_tv);
+  const auto& m = r.summary;
+  const double kernels = m.seconds_warp + m.seconds_forward + m.seconds_adjoint + m.seconds_bspline + m.seconds_tv;
+  std::printf("  parts (s): setup %.2f, coarser levels' setup %.2f, result %.2f; kernels: warp %.2f forward %.2f adjoint %.2f "
+              "bspline %.2f tv %.2f; the rest (solver on the host, copies, waits) %.2f\n",
+              m.seconds_setup, m.seconds_levels, m.seconds_result, m.seconds_warp, m.seconds_forward, m.seconds_adjoint,
+              m.seconds_bspline, m.seconds_tv, m.seconds_total - m.seconds_setup - m.seconds_levels - m.seconds_result - kernels);
+  std::printf("  timeline (s from the start):");
+  for (const auto& [what, t] : m.timeline) std::printf(" %s %.3f;", what.c_str(), t);
+  std::printf("\n");
+  if (!sweep) return 0;
+
+  // Time against error: the default restore with one thing changed at a time.
+  std::printf("\ntime against error (one setting changed from the default; NCC and RMSE inside the body):\n");
+  std::printf("| variant | s | iterations | stop | NCC | RMSE HU | active / all coefficients (finest) |\n|---|---|---|---|---|---|---|\n");
+  auto run = [&](const char* name, RestoreOptions v, const ProjectionStack& y, const Volume& pr) {
+    v.device = device;
+    const double a = now();
+    const RestoreResult x = restore::restore(pr, y, v);
+    const double sec = now() - a;
+    const auto& q = x.summary;
+    std::printf("| %s | %.2f | %d | %s | %.4f | %.1f | %d / %d |\n", name, sec, q.iterations, to_string(q.termination).c_str(),
+                ncc(x.volume.data, truth.data, body), rmse_hu(x.volume.data, truth.data, body),
+                q.level_active.empty() ? 0 : q.level_active.back(), q.level_coefficients.empty() ? 0 : q.level_coefficients.back());
+    std::fflush(stdout);
+  };
+  auto with_levels = [](std::vector<double> h) {
+    RestoreOptions v;
+    v.levels.clear();
+    for (double x : h) v.levels.push_back(Level{x, 0, 0});
+    return v;
+  };
+  run("default: levels 60, 30, 15 mm, 40 iterations a level", RestoreOptions{}, views, prior);
+  run("levels 60, 30 mm", with_levels({60, 30}), views, prior);
+  run("levels 30, 15 mm", with_levels({30, 15}), views, prior);
+  run("one level, 15 mm", with_levels({15}), views, prior);
+  run("one level, 30 mm", with_levels({30}), views, prior);
+  run("levels 60, 30, 15, 7.5 mm", with_levels({60, 30, 15, 7.5}), views, prior);
+  for (int it : {10, 20, 80}) {
+    RestoreOptions v;
+    v.max_iterations = it;
+    const std::string name = std::to_string(it) + " iterations a level";
+    run(name.c_str(), v, views, prior);
+  }
+  {
+    RestoreOptions v;
+    v.active_threshold = 0.05;
+    run("active control points (threshold 0.05)", v, views, prior);
+  }
+  for (int every : {2, 4, 8}) {
+    ProjectionStack y;
+    y.geometry.detector = views.geometry.detector;
+    for (std::int64_t k = 0; k < views.count(); k += every) y.geometry.views.push_back(views.geometry.views[static_cast<std::size_t>(k)]);
+    y.allocate();
+    for (std::int64_t k = 0, q = 0; k < views.count(); k += every, ++q)
+      std::copy(views.view(k), views.view(k) + views.nu() * views.nv(), y.view(q));
+    const std::string name = std::to_string(y.count()) + " views (one in " + std::to_string(every) + " of the bin)";
+    run(name.c_str(), RestoreOptions{}, y, prior);
+  }
+  {
+    Volume dark = prior;
+    for (auto& v : dark.data) v *= 0.9f;
+    run("prior 10% too dark", RestoreOptions{}, views, dark);
+  }
   return 0;
 }

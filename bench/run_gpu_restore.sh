@@ -44,7 +44,7 @@ F='*cuda*:*Cuda*:*CUDA*'
 step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
 [ -n "$DP" ] && step "device projector tests" 60 "$OUT/tests.log" "$DP"
 BR=$(find $B -name bench_restore -type f | head -1)
-step "bench_restore 256^3" 120 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5
+step "bench_restore 256^3" 200 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5 sweep
 step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED|SKIPPED) |^\[       OK|tests ran|Failure|Expected|Which is" "$OUT/tests.log" | tee -a "$S" | head -80
 BR=$(find $B -name bench_restore -type f | head -1)

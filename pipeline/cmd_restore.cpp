@@ -102,7 +102,10 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   j["max_displacement_mm"] = s.max_displacement_mm;
   j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)}};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
-                  {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv}};
+                  {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},
+                  {"levels", s.seconds_levels}, {"result", s.seconds_result}};
+  j["timeline"] = nlohmann::json::array();
+  for (const auto& [what, t] : s.timeline) j["timeline"].push_back({{"step", what}, {"seconds", t}});
   nlohmann::json hist = nlohmann::json::array();
   for (const auto& h : s.history)
     hist.push_back({{"level", h.level}, {"iteration", h.iteration}, {"cost", h.cost}, {"data", h.data}, {"tv", h.tv},

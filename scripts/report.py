@@ -3,7 +3,7 @@
 sorting against the phantom's true phases, each phase's FDK, the prior and the restored
 phase against the truth volumes (time beside error), and pictures. Adds the figures to
 OUT/report.json (key "quality"; --check fails unless every restored phase beats its prior
-and its FDK) and writes OUT/report.html (self-contained), OUT/REPORT.md, OUT/report_*.png. Needs only numpy (installed by
+and its FDK, and comes within 0.003 NCC of its ceiling where the phantom wrote one) and writes OUT/report.html (self-contained), OUT/REPORT.md, OUT/report_*.png. Needs only numpy (installed by
 scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
 import csv
 import json
@@ -251,6 +251,9 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         row = {"k": k, "views": views, "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
                "fdk_com": float(np.linalg.norm(centroid(v, c) - ct)), "prior": metrics(prior, t),
                "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
+        cp = os.path.join(truth_dir, f"ceiling_phase_{k:02d}.mha")
+        if os.path.exists(cp):  # the FDK of every view at this phase's state: the ceiling
+            row["ceil"] = metrics(load(cp)[0], t)
         r = None
         if have_restore:
             r, _, _ = load(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
@@ -311,15 +314,24 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
               "the tumour's centre-of-mass error (mm) of the phase FDK, of the prior itself and of the restored phase; "
               "the restored field's error against the true field, relative to the end-exhale phase (mean and 95th "
               "percentile, mm).\n")
+    have_ceil = all("ceil" in r for r in rows)
+    if have_ceil:
+        md.append("The ceiling: the phantom wrote, for every phase, the FDK of all the scan's views with the "
+                  "breathing frozen at that phase (same noise and scatter); no method working from these data is "
+                  "expected to beat it by much without a prior or a regulariser (the restore has both: it "
+                  "may beat an unregularised FDK's noise and streaks, not its resolution). Its NCC and RMSE "
+                  "are the last two columns.\n")
     if have_restore:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
-                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s |")
-        md.append("|" + "---|" * 16)
+                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s |" +
+                  (" ceiling NCC | ceiling HU |" if have_ceil else ""))
+        md.append("|" + "---|" * (18 if have_ceil else 16))
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['prior'][0]:.3f} | {r['prior'][1]:.0f} | {r['prior_com']:.1f} | **{r['rest'][0]:.3f}** | "
                       f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
-                      f"{r['it']} | {r['term']} | {r['rest_s']:.1f} |")
+                      f"{r['it']} | {r['term']} | {r['rest_s']:.1f} |" +
+                      (f" {r['ceil'][0]:.3f} | {r['ceil'][1]:.0f} |" if have_ceil else ""))
     else:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
         for r in rows:
@@ -358,6 +370,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         line += (f"; restored NCC {min(r['rest'][0] for r in rows):.3f}..{max(r['rest'][0] for r in rows):.3f}, "
                  f"RMSE {min(r['rest'][1] for r in rows):.0f}..{max(r['rest'][1] for r in rows):.0f} HU, tumour COM "
                  f"{max(r['rest_com'] for r in rows):.2f} mm at most")
+    if have_ceil:
+        gap = [(r["rest"][0] if have_restore else r["fdk"][0]) - r["ceil"][0] for r in rows]
+        line += (f"; ceiling NCC {min(r['ceil'][0] for r in rows):.3f}..{max(r['ceil'][0] for r in rows):.3f} "
+                 f"({'restored' if have_restore else 'FDK'} minus ceiling {min(gap):+.3f}..{max(gap):+.3f})")
     print(line)
     q = {"kind": "against the phantom's truth (inside the body)", "truth": truth_dir,
          "phase_error": {"median_cycle": float(np.median(err)), "p95_cycle": float(np.percentile(err, 95))},
@@ -368,6 +384,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         if have_restore:
             e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"]}
             e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
+        if "ceil" in r:
+            e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1]}
         q["phases"].append(e)
     if have_restore:
         # Every restored phase beats both the prior and its FDK on NCC and RMSE, and the
@@ -378,6 +396,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                                            r["rest"][1] < min(r["fdk"][1], r["prior"][1]) and
                                            r["rest_com"] < r["prior_com"] and r["rest_com"] <= r["fdk_com"] + quarter)]
         q["restored_beats_prior_and_fdk"] = {"passed": not bad, "failed_phases": bad}
+        if all("ceil" in r for r in rows):
+            # Within 0.003 NCC of the ceiling (or above it), every phase.
+            low = [r["k"] for r in rows if r["rest"][0] < r["ceil"][0] - 0.003]
+            q["restored_at_ceiling"] = {"tolerance_ncc": 0.003, "passed": not low, "failed_phases": low}
     return q
 
 
@@ -420,10 +442,14 @@ def pictures(out, tj, sort, vols, prior, dvf, rows, ex, org, sp, shape, lo, hi, 
 
 
 def check(q):
-    """--check: every restored phase better than both its prior and its FDK."""
+    """--check: every restored phase better than both its prior and its FDK, and within
+    0.003 NCC of its ceiling where the phantom wrote one."""
     c = q.get("restored_beats_prior_and_fdk")
     if "--check" in sys.argv and c and not c["passed"]:
         raise SystemExit(f"report: restored phases {c['failed_phases']} do not beat both the prior and their FDK")
+    c = q.get("restored_at_ceiling")
+    if "--check" in sys.argv and c and not c["passed"]:
+        raise SystemExit(f"report: restored phases {c['failed_phases']} trail their ceiling by more than 0.003 NCC")
 
 
 def fdk_grid(path):

@@ -9,6 +9,8 @@
 #include <limits>
 #include <vector>
 
+#include "ct4d/core/buffer.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "cuda_common.cuh"  // recon's RAII device buffers, streams, events and error mapping
 #include "ct4d/recon_device.hpp"
 #include "engine.hpp"
@@ -467,12 +469,15 @@ class CudaEngine final : public Engine {
   }
   std::vector<float> field() override {
     set();
-    std::vector<float> planar(3 * nvox_), out(3 * nvox_);
+    FloatBuffer planar(3 * nvox_);  // uninitialised: every value is downloaded
+    std::vector<float> out(3 * nvox_);
     for (int c = 0; c < 3; ++c)
       check(cudaMemcpyAsync(planar.data() + c * nvox_, D_[c].get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download field");
     stream_.sync("download field");
-    for (std::size_t q = 0; q < nvox_; ++q)
-      for (int c = 0; c < 3; ++c) out[3 * q + c] = planar[c * nvox_ + q];
+    parallel_for(static_cast<std::int64_t>(nvox_), [&](std::int64_t lo, std::int64_t hi) {
+      for (std::int64_t q = lo; q < hi; ++q)
+        for (int c = 0; c < 3; ++c) out[3 * q + c] = planar[c * nvox_ + q];
+    }, 1 << 16);
     return out;
   }
   const PartTimes& times() const override { return times_; }

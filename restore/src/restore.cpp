@@ -1,8 +1,10 @@
 // The restore driver: input checks, data weights and noise floor, intensity map, the
 // coarse-to-fine levels over one engine per level, the final warp at full resolution.
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <mutex>
 #include <sstream>
 
 #include "ct4d/core/errors.hpp"
@@ -335,6 +337,19 @@ std::vector<float> active_mask(const std::vector<float>& g, const std::array<int
   return mask;
 }
 
+/// Sets the non-finite values of v to 0 (in parallel); returns how many there were.
+std::int64_t zero_nonfinite(FloatBuffer& v) {
+  std::atomic<std::int64_t> bad{0};
+  float* d = v.data();
+  parallel_for(static_cast<std::int64_t>(v.size()), [&](std::int64_t lo, std::int64_t hi) {
+    std::int64_t n = 0;
+    for (std::int64_t q = lo; q < hi; ++q)
+      if (!std::isfinite(d[q])) d[q] = 0.f, ++n;
+    bad += n;
+  }, 1 << 16);
+  return bad;
+}
+
 std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProblem& p, const RestoreOptions& o) {
   return dev == Device::Cuda ? detail::make_cuda_engine(p, o.device_index) : detail::make_cpu_engine(p);
 }
@@ -344,6 +359,9 @@ std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProbl
 RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, const RestoreOptions& opt_in) {
   const double t_start = now();
   RestoreOptions opt = opt_in;
+  RestoreResult res;
+  RestoreSummary& s = res.summary;
+  auto mark = [&](const std::string& what) { s.timeline.emplace_back(what, now() - t_start); };
   if (opt.levels.empty()) opt.levels = {Level{30, 1, 1}};
   opt.validate();
   prior_in.validate("restore prior");
@@ -351,16 +369,13 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   if (views_in.count() < 1) throw InvalidArgument("restore: the phase has no views");
   for (int a = 0; a < 3; ++a)
     if (prior_in.size[a] < 2) throw InvalidArgument("restore: the prior needs at least 2 voxels along every axis");
-  RestoreResult res;
-  RestoreSummary& s = res.summary;
   s.device = resolve_device(opt.device);
 
   // Non-finite prior voxels would spread through the warp: count them, set them to 0.
   Volume prior = prior_in;
-  std::int64_t bad = 0;
-  for (auto& v : prior.data)
-    if (!std::isfinite(v)) v = 0.f, ++bad;
+  const std::int64_t bad = zero_nonfinite(prior.data);
   if (bad) s.notes += std::to_string(bad) + " non-finite prior voxels set to 0; ";
+  mark("prior checked");
 
   // The finest level's problem: the intensity map, the data at phi = 0 and its floor,
   // and the final check; its engine serves the last level.
@@ -370,25 +385,31 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   const Level& fine = opt.levels[last];
   const double h_fine = fine.control_spacing_mm;
   LevelData finest = build_level(prior, views_in, prior, fine, h_fine, opt);
+  mark("finest level's problem");
   s.rays_used = finest.used;
   s.rays_excluded = static_cast<std::int64_t>(finest.problem.weights.size()) - finest.used;
   s.noise_sigma = finest.sigma;
   s.data_floor = finest.floor;
   if (finest.used == 0) throw InvalidArgument("restore: no ray of the phase's views runs inside the volume through its side faces");
   auto engine_fine = make_engine(s.device, finest.problem, opt);
+  mark("finest level's engine");
   if (opt.intensity != IntensityMap::Off) {
     const auto ab = engine_fine->fit_intensity(opt.intensity == IntensityMap::ScaleOffset);
     s.intensity_scale = ab[0];
     s.intensity_offset = ab[1];
     engine_fine->map_intensity(ab[0], ab[1]);
     const float a = static_cast<float>(ab[0]), b = static_cast<float>(ab[1]);
-    for (auto& v : prior.data) v = a * v + b;
+    float* pd = prior.data.data();
+    parallel_for(static_cast<std::int64_t>(prior.data.size()), [&](std::int64_t lo, std::int64_t hi) {
+      for (std::int64_t q = lo; q < hi; ++q) pd[q] = a * pd[q] + b;
+    }, 1 << 16);
   }
   engine_fine->zero(detail::kX);
   const detail::Terms t0 = engine_fine->cost(detail::kX, false, false);
   ++s.cost_evaluations;
   s.initial_data = t0.data;
   s.seconds_setup = now() - t_start;
+  mark("intensity map and the initial cost");
 
   std::vector<float> coef;
   std::array<int, 3> n_prev{};
@@ -409,8 +430,11 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     detail::Engine* e = engine_fine.get();
     double floor = finest.floor;
     if (l != last) {
+      const double t_level = now();
       ld = build_level(prior, views_in, prior, lv, lv.control_spacing_mm, opt);
       own = make_engine(s.device, ld.problem, opt);
+      s.seconds_levels += now() - t_level;
+      mark("level " + std::to_string(l) + ": problem and engine");
       e = own.get();
       floor = ld.floor;
     }
@@ -444,9 +468,11 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     s.level_active.push_back(active);
     s.termination = oc.termination;
     if (own) add_times(*own);
+    mark("level " + std::to_string(l) + ": solved");
   }
 
   // The check on the finest level's data: never worse than the prior itself.
+  const double t_result = now();
   if (coef.empty()) coef.assign(finest.problem.control.coefficients(), 0.f);
   engine_fine->upload(detail::kX, coef);
   detail::Terms fin = engine_fine->cost(detail::kX, false, false);
@@ -473,36 +499,45 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     fp.step_fraction = opt.step_fraction;
     fp.tv_eta = opt.tv_eta;
     engine_full = make_engine(s.device, fp, opt);
+    mark("full-resolution engine");
     engine_full->upload(detail::kX, coef);
     engine_full->warp(detail::kX);
     out = engine_full.get();
   }
   res.volume = out->warped();
-  std::int64_t nonfinite = 0;
-  for (auto& v : res.volume.data)
-    if (!std::isfinite(v)) v = 0.f, ++nonfinite;
+  mark("warped prior downloaded");
+  const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   // The field along the index axes -> patient LPS.
   std::vector<float> fi = out->field();
+  mark("field downloaded");
   res.displacement.resize(fi.size());
   const Mat3& M = prior.direction;
+  std::mutex max_mutex;
   double maxd = 0;
-  for (std::size_t q = 0; q < fi.size() / 3; ++q) {
-    double d2 = 0;
-    for (int r = 0; r < 3; ++r) {
-      const double v = M[3 * r] * fi[3 * q] + M[3 * r + 1] * fi[3 * q + 1] + M[3 * r + 2] * fi[3 * q + 2];
-      res.displacement[3 * q + r] = static_cast<float>(v);
-      d2 += v * v;
+  parallel_for(static_cast<std::int64_t>(fi.size() / 3), [&](std::int64_t lo, std::int64_t hi) {
+    double m = 0;
+    for (std::int64_t q = lo; q < hi; ++q) {
+      double d2 = 0;
+      for (int r = 0; r < 3; ++r) {
+        const double v = M[3 * r] * fi[3 * q] + M[3 * r + 1] * fi[3 * q + 1] + M[3 * r + 2] * fi[3 * q + 2];
+        res.displacement[3 * q + r] = static_cast<float>(v);
+        d2 += v * v;
+      }
+      m = std::max(m, d2);
     }
-    maxd = std::max(maxd, d2);
-  }
+    std::lock_guard<std::mutex> lk(max_mutex);
+    maxd = std::max(maxd, m);
+  }, 1 << 16);
   s.max_displacement_mm = std::sqrt(maxd);
   res.coefficients = coef;
   res.control_points = finest.problem.control.n;
   res.control_spacing_mm = h_fine;
   add_times(*engine_fine);
   if (engine_full) add_times(*engine_full);
+  mark("field in patient axes");
   s.seconds_total = now() - t_start;
+  s.seconds_result = s.seconds_total - (t_result - t_start);
   s.seconds_solver = s.seconds_total - s.seconds_setup;
   return res;
 }

@@ -275,10 +275,13 @@ with tempfile.TemporaryDirectory() as tmp:
         check(q["kind"].startswith("against the phantom's truth") and len(q["phases"]) == 10, "report.json: quality against the truth")
         check(q["restored_beats_prior_and_fdk"]["passed"], f"every restored phase beats its prior and its FDK: "
               f"failed {q['restored_beats_prior_and_fdk']['failed_phases']}")
+        check(all("ceiling" in e for e in q["phases"]) and q["restored_at_ceiling"]["passed"],
+              f"every restored phase within 0.003 NCC of its ceiling (the FDK of all views frozen at its state): "
+              f"failed {q.get('restored_at_ceiling', {}).get('failed_phases')}")
         for e in q["phases"]:
             print(f"     phase {e['bin']}: NCC FDK {e['fdk']['ncc']:.3f} prior {e['prior']['ncc']:.3f} restored "
-                  f"{e['restored']['ncc']:.3f}; RMSE HU {e['fdk']['rmse_hu']:.0f} {e['prior']['rmse_hu']:.0f} "
-                  f"{e['restored']['rmse_hu']:.0f}")
+                  f"{e['restored']['ncc']:.3f} ceiling {e['ceiling']['ncc']:.3f}; RMSE HU {e['fdk']['rmse_hu']:.0f} "
+                  f"{e['prior']['rmse_hu']:.0f} {e['restored']['rmse_hu']:.0f} {e['ceiling']['rmse_hu']:.0f}")
         r = subprocess.run([sys.executable, os.path.join(SRC, "scripts", "report.py"), "--run", out, "--check"],
                            capture_output=True, text=True)
         print(r.stdout.strip(), r.stderr.strip())

@@ -112,7 +112,9 @@ TEST(PhantomHnd, RoundTripThroughTheIngestReaderIsBitExact) {
 TEST(PhantomAcquisition, TinyIsFastAndComplete) {
   const fs::path d = test::fresh_temp("ct4d_phantom_test", "tiny_timed");
   const auto t0 = std::chrono::steady_clock::now();
-  const auto rep = write_acquisition(preset("tiny"), d.string());
+  AcquisitionSpec spec = preset("tiny");
+  spec.truth_ceiling = false;  // ten FDKs more (CeilingIsTheFrozenPhaseFdk reads them)
+  const auto rep = write_acquisition(spec, d.string());
   const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_LT(s, 30.0);  // about 1 s on 2 cores; generous for sanitizer builds
   EXPECT_EQ(rep.views, 120);
@@ -311,6 +313,36 @@ TEST(PhantomAcquisition, CineFourDctHasTimedImagesAndCouchGaps) {
   // Every position is imaged for at least one breathing period plus one second.
   const double period = 0.5 * (preset("tiny").breathing.period_min_s + preset("tiny").breathing.period_max_s);
   EXPECT_GE((zt.back().second - zt.front().second) / 4.0, period + 1.0 - 0.5);
+}
+
+// The ceiling of a bin is the FDK of every view with the breathing frozen at the bin's
+// state: on the truth grid, finite, and inside the body closer to its own phase's truth
+// than to the opposite phase's (end inhale against end exhale), both ways round.
+TEST(PhantomAcquisition, CeilingIsTheFrozenPhaseFdk) {
+  const fs::path t = tiny_dir() / "truth";
+  auto vol = [&](const char* fmt, int k) {
+    char name[40];
+    std::snprintf(name, sizeof name, fmt, k);
+    return read_volume((t / name).string());
+  };
+  const Volume t0 = vol("phase_%02d.mha", 0), t5 = vol("phase_%02d.mha", 5);
+  const Volume c0 = vol("ceiling_phase_%02d.mha", 0), c5 = vol("ceiling_phase_%02d.mha", 5);
+  ASSERT_TRUE(c0.same_grid(t0));
+  for (float v : c0.data) ASSERT_TRUE(std::isfinite(v));
+  auto body = [&](const Volume& v) {
+    std::vector<float> o;
+    for (std::size_t i = 0; i < t0.data.size(); ++i)
+      if (t0.data[i] > 0.01f) o.push_back(v.data[i]);
+    return o;
+  };
+  const double own0 = ncc(body(c0), body(t0)), other0 = ncc(body(c0), body(t5));
+  const double own5 = ncc(body(c5), body(t5)), other5 = ncc(body(c5), body(t0));
+  std::printf("ceiling NCC: phase 0 %.4f (against phase 5 %.4f), phase 5 %.4f (against phase 0 %.4f)\n", own0, other0,
+              own5, other5);
+  EXPECT_GT(own0, 0.85);  // measured 0.884 and 0.916 on tiny's 120 noisy views
+  EXPECT_GT(own5, 0.85);
+  EXPECT_GT(own0, other0 + 0.01);
+  EXPECT_GT(own5, other5 + 0.01);
 }
 
 TEST(PhantomAcquisition, PlastimatchReconstructionCorrelatesWithTruth) {

@@ -214,30 +214,69 @@ TEST_P(RestoreBackend, HardCasesStopCleanly) {
   }
 }
 
+/// Sliding motion: the lung's contents (a nodule, a vessel) move `dz` along z inside a
+/// static lung and chest wall, with static ribs just outside the lung: the field is
+/// discontinuous at the lung's boundary, which a smooth B-spline field cannot follow.
+phantom::AnalyticPhantom sliding(double dz) {
+  phantom::AnalyticPhantom p;
+  auto add = [&](Vec3 c, Vec3 a, double mu) {
+    phantom::Shape s;
+    s.centre_mm = c;
+    s.semi_axes_mm = a;
+    s.mu_per_mm = mu;
+    p.add(s);
+  };
+  add({0, 0, 0}, {26, 22, 40}, 0.0195);           // body, static
+  add({-6, 0, 0}, {13, 14, 24}, -0.0156);         // lung, static
+  add({-6, 1, 4 - dz}, {5, 5, 5}, 0.0195);        // nodule, slides with dz
+  add({-10, -5, -4 - dz}, {2.5, 2.5, 9}, 0.012);  // vessel, slides with dz
+  for (double z : {-12.0, 0.0, 12.0}) add({-21.5, 0, z}, {2, 7, 2}, 0.03);  // ribs, static
+  return p;
+}
+
 // Hard cases against the truth: low dose (Poisson noise at I0 = 5e3 photons, a twentieth
 // of a clinical 1e5), truncation (a detector narrower than the body), dead detector rows
-// (read as NaN), large motion (12 mm, five voxels), a tiny mu. Each stops cleanly, stays
-// finite, lowers the data term and is never worse than the phase's own FDK inside the
-// body (NCC against the truth), and better than the prior it started from.
+// (read as NaN), large motion (12 mm, five voxels), a tiny mu, 5 views, a 20-degree arc,
+// sliding motion at the lung's wall, an irregular breath (a sixth of the bin's views
+// caught in a deep breath, 12 mm instead of 4), a prior 10% too dark. Each stops
+// cleanly, stays finite, lowers the data term and is never worse than the phase's own
+// FDK inside the body (NCC against the truth), and better than the prior it started from.
 TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
   struct Case {
     std::string name;
     double dz = 4, mu = 0.05;
-    int nu = 48;
+    int nu = 48, views = 24;
+    double arc = 360;
     double i0 = 0;        // > 0: Poisson counts at this I0
     bool dead_rows = false;
+    bool slide = false;   // the sliding phantom instead of the chest
+    double outlier_dz = 0;  // > 0: every sixth view from this state instead of dz
+    float prior_scale = 1;
   };
-  std::vector<Case> cases(5);
+  std::vector<Case> cases(10);
   cases[0].name = "low dose (I0 5e3)", cases[0].i0 = 5e3;
   cases[1].name = "truncated (detector 45 mm at the isocentre, body 52 mm)", cases[1].nu = 28;
   cases[2].name = "dead rows 5, 11, 12", cases[2].dead_rows = true;
   cases[3].name = "large motion (12 mm)", cases[3].dz = 12;
   cases[4].name = "mu = 1e-4", cases[4].mu = 1e-4;
+  cases[5].name = "5 views", cases[5].views = 5;
+  cases[6].name = "20-degree arc (12 views)", cases[6].views = 12, cases[6].arc = 20;
+  cases[7].name = "sliding motion (6 mm inside a static lung and ribs)", cases[7].slide = true, cases[7].dz = 6;
+  cases[8].name = "irregular breath (every sixth view 12 mm deep)", cases[8].outlier_dz = 12;
+  cases[9].name = "prior 10% too dark", cases[9].prior_scale = 0.9f;
   std::mt19937 gen(11);
   for (const Case& c : cases) {
-    const Volume prior = voxelised(chest(0)), truth = voxelised(chest(c.dz));
-    ProjectionStack y = make_scan(24, 360, c.nu, 24, 2.4, 0.0, 10.0, true);
-    phantom::project(chest(c.dz), y);
+    auto model = [&](double dz) { return c.slide ? sliding(dz) : chest(dz); };
+    Volume prior = voxelised(model(0));
+    for (auto& v : prior.data) v *= c.prior_scale;
+    const Volume truth = voxelised(model(c.dz));
+    ProjectionStack y = make_scan(c.views, c.arc, c.nu, 24, 2.4, 0.0, 10.0, c.arc >= 360);
+    phantom::project(model(c.dz), y);
+    if (c.outlier_dz > 0) {
+      ProjectionStack deep = y;
+      phantom::project(model(c.outlier_dz), deep);
+      for (std::int64_t p = 0; p < y.count(); p += 6) std::copy(deep.view(p), deep.view(p) + y.nu() * y.nv(), y.view(p));
+    }
     if (c.i0 > 0)
       for (auto& v : y.data) {
         std::poisson_distribution<long> counts(c.i0 * std::exp(-double(v)));
@@ -260,10 +299,14 @@ TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
     const auto idx = recon::test::roi(truth, 22, 25);
     const double nr = ncc(r.volume.data, truth.data, idx), nf = ncc(fdk.data, truth.data, idx),
                  np = ncc(prior.data, truth.data, idx);
-    std::printf("%s: NCC restored %.4f, phase FDK %.4f, prior %.4f; %d iterations, %s\n", c.name.c_str(), nr, nf, np,
-                r.summary.iterations, to_string(r.summary.termination).c_str());
+    const double er = rmse(r.volume.data, truth.data, idx), ep = rmse(prior.data, truth.data, idx);
+    std::printf("%s: NCC restored %.4f, phase FDK %.4f, prior %.4f; RMSE restored %.5f, prior %.5f /mm; %d iterations, %s\n",
+                c.name.c_str(), nr, nf, np, er, ep, r.summary.iterations, to_string(r.summary.termination).c_str());
     EXPECT_GE(nr, nf) << c.name;
-    EXPECT_GT(nr, np) << c.name;  // measured 0.980-0.994 against the prior's 0.82-0.94 (CPU)
+    // Measured (CPU): restored 0.980-0.994, the prior 0.82-0.97, the phase FDK 0.40-0.64;
+    // the sliding case recovers half of what the prior misses (0.986 against 0.969).
+    EXPECT_GT(nr, np) << c.name;
+    EXPECT_LT(er, ep) << c.name;
     EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
     EXPECT_FALSE(to_string(r.summary.termination).empty()) << c.name;
   }

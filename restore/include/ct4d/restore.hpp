@@ -26,6 +26,7 @@
 #include <cstdint>
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "ct4d/core/backend.hpp"
@@ -146,6 +147,12 @@ struct RestoreSummary {
   // Seconds per part, all levels.
   double seconds_setup = 0, seconds_warp = 0, seconds_forward = 0, seconds_adjoint = 0, seconds_bspline = 0,
          seconds_tv = 0, seconds_solver = 0, seconds_total = 0;
+  /// Host-side parts: the coarser levels' problems (downsampled prior, binned views, ray
+  /// weights) and their engines; the result (final check, the field and the warp at full
+  /// resolution, their download and conversion to patient axes).
+  double seconds_levels = 0, seconds_result = 0;
+  /// When each step of the restore ended (seconds from its start): a label and a time.
+  std::vector<std::pair<std::string, double>> timeline;
   std::string notes;
 };
 

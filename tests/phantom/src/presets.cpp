@@ -132,6 +132,7 @@ const std::map<std::string, Entry>& setters() {
     CT4D_D("truth_spacing_mm", truth_spacing_mm);
     CT4D_I("truth_supersample", truth_supersample);
     CT4D_B("truth_dvf", truth_dvf);
+    CT4D_B("truth_ceiling", truth_ceiling);
     CT4D_D("breathing.period_min_s", breathing.period_min_s);
     CT4D_D("breathing.period_max_s", breathing.period_max_s);
     CT4D_D("breathing.amplitude_variation", breathing.amplitude_variation);
@@ -264,6 +265,7 @@ AcquisitionSpec preset(const std::string& name) {
     a.truth_ny = 128;
     a.truth_nz = 96;
     a.truth_spacing_mm = 2;
+    a.truth_ceiling = false;  // ten more 680-view scans: ct4d phantom --set truth_ceiling=true
     a.ct_nx = 128;
     a.ct_ny = 128;
     a.ct_nz = 100;

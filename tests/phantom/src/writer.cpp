@@ -13,6 +13,7 @@
 #include "ct4d/export.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/phantom/acquisition.hpp"
+#include "ct4d/recon.hpp"
 
 namespace fs = std::filesystem;
 
@@ -62,7 +63,7 @@ struct Rng {
   }
 };
 
-enum Purpose : std::uint64_t { kNoise = 1, kDefects = 2, kRpm = 3, kCine = 4 };
+enum Purpose : std::uint64_t { kNoise = 1, kDefects = 2, kRpm = 3, kCine = 4, kCeiling = 5 };
 
 void write_text(const fs::path& p, const std::string& text) {
   std::ofstream f(p, std::ios::binary);
@@ -114,6 +115,62 @@ void box_blur(std::vector<double>& img, std::int64_t nu, std::int64_t nv, std::i
     }
     for (std::int64_t k = 0; k < n; ++k) at(k) = line[static_cast<std::size_t>(k)];
   }
+}
+
+/// The expected detector counts of one view (stack order) from its line integrals: I0
+/// exp(-p) plus the low-frequency scatter of the spec.
+void expected_counts(const AcquisitionSpec& spec, const float* line, std::int64_t nu, std::int64_t nv, double i0,
+                     std::vector<double>& inten, std::vector<double>& scatter) {
+  const std::size_t npx = static_cast<std::size_t>(nu * nv);
+  inten.resize(npx);
+  for (std::size_t k = 0; k < npx; ++k) inten[k] = i0 * std::exp(-static_cast<double>(line[k]));
+  if (spec.scatter_fraction > 0) {
+    scatter = inten;
+    for (int pass = 0; pass < 2; ++pass) {
+      box_blur(scatter, nu, nv, std::max<std::int64_t>(1, nu / 8), true);
+      box_blur(scatter, nu, nv, std::max<std::int64_t>(1, nv / 8), false);
+    }
+    for (std::size_t k = 0; k < npx; ++k) inten[k] += spec.scatter_fraction * scatter[k];
+  }
+}
+
+/// The ceiling of one bin: every view of the scan with the phantom frozen at `st`, the
+/// scan's noise and scatter (a stream of its own), as line integrals after an ideal
+/// flood correction (no tube fluctuation, no dead pixels: ingest corrects both), and
+/// their FDK on the truth grid with the run's default window.
+Volume ceiling_fdk(const AcquisitionSpec& spec, const ScanPlan& plan, const Thorax& thorax, const BreathingState& st,
+                   int bin, const Volume& grid) {
+  ProjectionStack y;
+  y.geometry = plan.geometry;
+  y.allocate(0.f);
+  const std::int64_t nu = y.nu(), nv = y.nv();
+  parallel_for(y.count(), [&](std::int64_t b, std::int64_t e) {
+    std::vector<double> inten, scatter;
+    for (std::int64_t p = b; p < e; ++p) {
+      ProjectionStack one;
+      one.geometry.detector = y.geometry.detector;
+      one.geometry.orientation = y.geometry.orientation;
+      one.geometry.views = {y.geometry.views[static_cast<std::size_t>(p)]};
+      ProjectOptions po;
+      po.supersample = spec.supersample;
+      project(thorax.at(st), one, po);
+      expected_counts(spec, one.data.data(), nu, nv, spec.i0_counts, inten, scatter);
+      Rng rng(spec.seed, kCeiling, static_cast<std::uint64_t>(bin) * 1000003u + static_cast<std::uint64_t>(p));
+      const double n0 = spec.photons_per_pixel;
+      float* out = y.view(p);
+      for (std::int64_t k = 0; k < nu * nv; ++k) {
+        double c = inten[static_cast<std::size_t>(k)];
+        if (n0 > 0) c = spec.i0_counts / n0 * std::max(0.5, static_cast<double>(rng.poisson(n0 * c / spec.i0_counts)));
+        out[k] = static_cast<float>(-std::log(c / spec.i0_counts));
+      }
+    }
+  });
+  recon::FdkOptions fo;
+  fo.device = Device::Cpu;
+  fo.window = recon::RampWindow::Hann;
+  Volume v = grid;
+  recon::fdk(y, v, fo);
+  return v;
 }
 
 Volume truth_grid(const AcquisitionSpec& s) {
@@ -254,16 +311,7 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
       if (keep_truth_projections) std::copy(one.data.begin(), one.data.end(), truth_stack.view(p));
       Rng rng(spec.seed, kNoise, static_cast<std::uint64_t>(p));
       const double tube = std::max(0.5, 1.0 + spec.norm_chamber_variation * rng.normal());
-      const double i0 = spec.i0_counts * tube;
-      for (std::int64_t k = 0; k < npx; ++k) inten[static_cast<std::size_t>(k)] = i0 * std::exp(-static_cast<double>(one.data[static_cast<std::size_t>(k)]));
-      if (spec.scatter_fraction > 0) {
-        scatter = inten;
-        for (int pass = 0; pass < 2; ++pass) {
-          box_blur(scatter, nu, nv, std::max<std::int64_t>(1, nu / 8), true);
-          box_blur(scatter, nu, nv, std::max<std::int64_t>(1, nv / 8), false);
-        }
-        for (std::int64_t k = 0; k < npx; ++k) inten[static_cast<std::size_t>(k)] += spec.scatter_fraction * scatter[static_cast<std::size_t>(k)];
-      }
+      expected_counts(spec, one.data.data(), nu, nv, spec.i0_counts * tube, inten, scatter);
       const double n0 = spec.photons_per_pixel;
       for (std::int64_t r = 0; r < nv; ++r) {
         const std::int64_t j = nv - 1 - r;  // file row r holds stack row nv-1-r (row 0 superior)
@@ -546,6 +594,10 @@ AcquisitionReport write_staged(const AcquisitionSpec& spec, const std::string& o
     Volume v = grid;
     voxelise(thorax.at(st), v, spec.truth_supersample);
     write_volume((stage / "truth" / name).string(), v);
+    if (spec.truth_ceiling) {
+      std::snprintf(name, sizeof name, "ceiling_phase_%02d.mha", b);
+      write_volume((stage / "truth" / name).string(), ceiling_fdk(spec, plan, thorax, st, b, grid));
+    }
     if (spec.truth_dvf) {
       std::vector<float> d(grid.voxel_count() * 3);
       parallel_for(grid.size[2], [&](std::int64_t k0, std::int64_t k1) {

@@ -192,6 +192,11 @@ struct AcquisitionSpec {
   double truth_spacing_mm = 4;
   int truth_supersample = 2;
   bool truth_dvf = true;
+  /// truth/ceiling_phase_NN.mha: the FDK (Hann window, the run's default) on the truth
+  /// grid of every view of the scan with the phantom frozen at that bin's mean state, the
+  /// same noise and scatter: what no method starting from these data beats by much.
+  /// Off in the small and clinical presets (ten more scans to project).
+  bool truth_ceiling = true;
 
   /// Throws ConfigError naming the first bad field.
   void validate() const;
@@ -236,7 +241,8 @@ struct AcquisitionReport {
 ///   planning_ct/CT_NNNN.dcm
 ///   cine_4dct/CINE_NNNNN.dcm (optional)
 ///   truth/views.csv, truth/geometry.xml (RTK), truth/phase_NN.mha (mu, 1/mm),
-///   truth/dvf_phase_NN.mha (mm), truth/planning_state.mha, truth/mean_all_views.mha,
+///   truth/dvf_phase_NN.mha (mm), truth/ceiling_phase_NN.mha (1/mm, optional),
+///   truth/planning_state.mha, truth/mean_all_views.mha,
 ///   truth/defects.csv, truth/truth.json
 ///   phantom.json (the spec).
 /// Everything is first written under out_dir + ".partial" and renamed at the end.
