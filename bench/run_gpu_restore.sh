@@ -45,14 +45,16 @@ step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
 [ -n "$DP" ] && step "device projector tests" 60 "$OUT/tests.log" "$DP"
 BR=$(find $B -name bench_restore -type f | head -1)
 step "bench_restore 256^3" 200 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5 sweep
-step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
+[ -n "$RC" ] && step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED|SKIPPED) |^\[       OK|tests ran|Failure|Expected|Which is" "$OUT/tests.log" | tee -a "$S" | head -80
 BR=$(find $B -name bench_restore -type f | head -1)
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
 step "bench_restore 512x512x200" 150 "$OUT/bench_restore.log" "$BR" cuda 512 512 200 680 512 384 3
 cat "$OUT/bench_restore.log"
-step "bench_recon_gpu" 90 "$OUT/bench_recon.log" "$BG" 3
-tail -30 "$OUT/bench_recon.log"
+if [ -n "$BG" ]; then
+  step "bench_recon_gpu" 90 "$OUT/bench_recon.log" "$BG" 3
+  tail -30 "$OUT/bench_recon.log"
+fi
 if command -v compute-sanitizer > /dev/null; then
   step "memcheck restore CUDA" 150 "$OUT/memcheck.log" compute-sanitizer --tool memcheck --error-exitcode 9 "$RT" \
     --gtest_filter='*RestoreBackend.GradientMatchesFiniteDifferences/*uda*:*RestoreBackend.NonFinitePixelsAreLeftOut/*uda*'

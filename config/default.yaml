@@ -132,8 +132,11 @@ fdk:
   gpu_memory_limit_mb: 0
 
 restore:
-  # Prior of every phase's restore: the full-scan FDK, or the planning CT rigidly aligned
-  # onto it (ct4d align). One of fdk|planning-ct.
+  # Prior of every phase's restore: the full-scan FDK, the planning CT rigidly aligned
+  # onto it (ct4d align), or mc-fdk: every phase restored from the full-scan FDK, then
+  # again from the motion-compensated FDK of all views through those fields (a phase keeps
+  # its first restore where the second fits its views no better). One of
+  # fdk|planning-ct|mc-fdk.
   prior: fdk
   # Coarse-to-fine levels, coarsest first, comma separated: control spacing [mm], optionally
   # :image downsample (1|2|4):detector binning (1..8); a spacing alone takes the coarsest

@@ -132,6 +132,9 @@ int run_cli(int argc, char** argv) {
     c->add_option("--out", fdk_args->out, "output volume (.mha or .nrrd)")->required();
     c->add_option("--phases", fdk_args->phases, "phase table CSV (index and bin columns), for --phase");
     auto* phase = c->add_option("--phase", fdk_args->phase, "phase bin to reconstruct (needs --phases); default: every view");
+    c->add_option("--field", fdk_args->fields,
+                  "K=DVF (repeatable, with --phases and no --phase): motion-compensated FDK of the views of the bins "
+                  "given, each backprojected through the inverse of its bin's restore field, on the fields' grid");
     c->add_flag("--force", fdk_args->force, "replace the output file if it exists");
     runners[c] = [fdk_args, phase](const Context& ctx) {
       fdk_args->phase_set = phase->count() > 0;

@@ -138,6 +138,7 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
     const std::string prior_kind = summary ? j.value("prior_kind", std::string()) : std::string();
     const std::string prior = prior_kind == "planning-ct" ? "planning CT (rigidly aligned onto the full-scan FDK)"
                               : prior_kind == "prior"     ? "full-scan prior"
+                              : prior_kind == "prior-mc"  ? "motion-compensated full-scan prior"
                                                           : "prior";
     d = prior + " deformed onto the " + views + "views of " + sorting + " by a cubic B-spline field (nonlinear conjugate gradient)" +
         unreadable;

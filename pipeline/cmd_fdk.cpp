@@ -1,6 +1,7 @@
 // `ct4d fdk DIR --out FILE [--phases CSV --phase K]`: FDK of an ingested folder
 // (projections.mha + geometry.xml written by `ct4d ingest`), the full scan or one bin.
 #include <algorithm>
+#include <chrono>
 #include <array>
 #include <cmath>
 #include <cstdio>
@@ -15,6 +16,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/recon.hpp"
+#include "ct4d/restore.hpp"
 #include "inputs.hpp"
 #include "log.hpp"
 #include "outputs.hpp"
@@ -69,7 +71,11 @@ void check_fdk_args(const FdkArgs& args) {
   require_input("input", args.input, true);
   if (!args.phases.empty()) require_input("--phases", args.phases, false);
   if (args.phase_set && args.phases.empty()) throw ConfigError("--phase", std::to_string(args.phase), "needs the phase table (--phases FILE)");
-  if (!args.phases.empty() && !args.phase_set)
+  if (!args.fields.empty() && args.phase_set)
+    throw ConfigError("--field", args.fields.front(), "a motion-compensated FDK takes every bin given, not --phase");
+  if (!args.fields.empty() && args.phases.empty())
+    throw ConfigError("--field", args.fields.front(), "needs the phase table (--phases FILE)");
+  if (!args.phases.empty() && !args.phase_set && args.fields.empty())
     throw ConfigError("--phases", args.phases, "needs --phase K, the bin to reconstruct (without both: the full scan)");
   if (args.phase_set && args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "a phase bin is >= 0");
   check_output_file("--out", args.out, args.force, {".mha", ".nrrd"},
@@ -128,6 +134,85 @@ std::array<std::int64_t, 3> fdk_grid(const Settings& s, const ProjectionStack& p
 
 }  // namespace
 
+/// The options of every FDK (fdk.* settings and the device).
+recon::FdkOptions fdk_options(const Context& ctx) {
+  const Settings& s = ctx.settings;
+  recon::FdkOptions o;
+  o.window = recon::parse_ramp_window(s.get_string("fdk.window"));
+  o.cutoff = s.get_double("fdk.cutoff");
+  o.pad_factor = static_cast<int>(s.get_int("fdk.pad_factor"));
+  o.short_scan = toggle("fdk.short_scan", s.get_string("fdk.short_scan"));
+  o.displaced_detector = toggle("fdk.displaced_detector", s.get_string("fdk.displaced_detector"));
+  o.device_memory_limit_bytes = static_cast<std::uint64_t>(s.get_double("fdk.gpu_memory_limit_mb") * 1048576.0);
+  o.device = ctx.device;
+  o.device_index = ctx.device_index;
+  o.progress = make_progress("fdk");
+  return o;
+}
+
+/// ct4d fdk --field: the motion-compensated FDK of the views of the bins given, in the
+/// frame of the prior the fields were found against (on their grid).
+int run_fdk_motion(const Context& ctx, const FdkArgs& args, ProjectionStack& p, VolumeLabel& label) {
+  const double t0 = std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+  std::vector<std::int64_t> views;
+  std::vector<int> which;
+  std::vector<std::vector<float>> U;
+  Volume grid;
+  for (const std::string& f : args.fields) {
+    const auto eq = f.find('=');
+    int k = -1;
+    if (eq == std::string::npos || std::sscanf(f.substr(0, eq).c_str(), "%d", &k) != 1 || k < 0)
+      throw ConfigError("--field", f, "expected K=DVF, K a phase bin (>= 0)");
+    const std::string path = f.substr(eq + 1);
+    require_input("--field", path, false);
+    Volume g;
+    const std::vector<float> D = read_vector_field(path, g);
+    if (U.empty()) grid = g;
+    else if (!g.same_grid(grid))
+      throw InputError(path, "grid", std::to_string(g.size[0]) + "x" + std::to_string(g.size[1]) + "x" + std::to_string(g.size[2]),
+                       "differs from the first field's grid (" + args.fields.front() + ")");
+    const auto idx = views_of_bin(args.phases, k, p.count());
+    if (idx.empty()) throw InputError(args.phases, "bin", std::to_string(k), "holds no views");
+    for (auto v : idx) {
+      if (std::find(views.begin(), views.end(), v) != views.end())
+        throw ConfigError("--field", f, "bin " + std::to_string(k) + " is given twice");
+      views.push_back(v);
+      which.push_back(static_cast<int>(U.size()));
+    }
+    U.push_back(restore::invert_field(g, D));
+  }
+  // The views in scan order (their bins' fields alongside).
+  std::vector<std::size_t> order(views.size());
+  for (std::size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::sort(order.begin(), order.end(), [&](std::size_t a, std::size_t b) { return views[a] < views[b]; });
+  std::vector<std::int64_t> sorted_views;
+  std::vector<int> field_of_view;
+  for (auto i : order) sorted_views.push_back(views[i]), field_of_view.push_back(which[i]);
+  const std::int64_t all = p.count();
+  double gap = 0;
+  const bool whole_full = full_turn(p.geometry.views, &gap);
+  p = p.subset(sorted_views);
+  recon::FdkOptions o = fdk_options(ctx);
+  if (o.short_scan == recon::Toggle::Auto) o.short_scan = whole_full ? recon::Toggle::Off : recon::Toggle::On;
+  std::vector<const std::vector<float>*> fp;
+  for (const auto& u : U) fp.push_back(&u);
+  grid.data.clear();
+  const recon::ReconSummary r = recon::fdk_motion_compensated(p, grid, o, field_of_view, fp);
+  label.kind = "prior-mc";
+  label.views = p.count();
+  write_volume(args.out, grid, to_tags(label));
+  const double t1 = std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
+  char buf[320];
+  std::snprintf(buf, sizeof buf,
+                "fdk: motion compensated through %zu fields, %lld of %lld views -> %s on cpu in %.2f s (fields inverted, "
+                "filter %.2f s, backprojection %.2f s)",
+                U.size(), static_cast<long long>(p.count()), static_cast<long long>(all), args.out.c_str(), t1 - t0,
+                r.seconds_weight_filter, r.seconds_backproject);
+  log_info(buf);
+  if (!r.notes.empty()) log_info("fdk: " + r.notes);
+  return 0;
+}
+
 int run_fdk(const Context& ctx, const FdkArgs& args) {
   const Settings& s = ctx.settings;
   const fs::path dir = args.input;
@@ -164,6 +249,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
   }
 
+  if (!args.fields.empty()) return run_fdk_motion(ctx, args, p, label);
   std::string grid_note;
   const auto n = fdk_grid(s, p, &grid_note);
   log_info("fdk: " + grid_note);
@@ -171,20 +257,11 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   Volume vol = Volume::centred(n[0], n[1], n[2], {s.get_double("fdk.spacing_xy_mm"), s.get_double("fdk.spacing_xy_mm"),
                                                   s.get_double("fdk.spacing_z_mm")});
 
-  recon::FdkOptions o;
-  o.window = recon::parse_ramp_window(s.get_string("fdk.window"));
-  o.cutoff = s.get_double("fdk.cutoff");
-  o.pad_factor = static_cast<int>(s.get_int("fdk.pad_factor"));
-  o.short_scan = toggle("fdk.short_scan", s.get_string("fdk.short_scan"));
+  recon::FdkOptions o = fdk_options(ctx);
   if (o.short_scan == recon::Toggle::Auto && whole_scan_full) {
     o.short_scan = *whole_scan_full ? recon::Toggle::Off : recon::Toggle::On;
     log_info("fdk: " + whole_scan_note);
   }
-  o.displaced_detector = toggle("fdk.displaced_detector", s.get_string("fdk.displaced_detector"));
-  o.device_memory_limit_bytes = static_cast<std::uint64_t>(s.get_double("fdk.gpu_memory_limit_mb") * 1048576.0);
-  o.device = ctx.device;
-  o.device_index = ctx.device_index;
-  o.progress = make_progress("fdk");
   recon::ReconSummary r;
   try {
     r = recon::fdk(p, vol, o);

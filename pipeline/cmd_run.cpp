@@ -394,7 +394,7 @@ std::vector<std::string> comma_list(const std::string& list) {
 }
 
 struct PhaseOutcome {
-  StageOutcome fdk, restore, exp, deliver;
+  StageOutcome fdk, first, restore, exp, deliver;  ///< first: the restore from the full-scan FDK under restore.prior mc-fdk
   int send_status = -1;  ///< C-STORE (run.send_to): -1 not asked, 0 every node took every instance, 1 queued in the outbox
   std::string worker;    ///< the worker that ran it ("w1 cuda:0"); empty: not run by this invocation
   std::string failed;    ///< why it failed; empty: it did not
@@ -416,6 +416,13 @@ struct Pipeline {
   fs::path prior() const { return rec() / "prior.mha"; }
   fs::path prior_ct() const { return rec() / "prior_ct.mha"; }
   bool ct_prior() const { return ctx.settings.get_string("restore.prior") == "planning-ct"; }
+  /// restore.prior mc-fdk: every phase restored from the full-scan FDK first, then again
+  /// from the motion-compensated FDK of all views through those fields.
+  bool mc_prior() const { return ctx.settings.get_string("restore.prior") == "mc-fdk"; }
+  fs::path prior_mc() const { return rec() / "prior_mc.mha"; }
+  fs::path first_of(int k) const { return rec() / "first" / ("restored_" + two(k) + ".mha"); }
+  fs::path first_summary_of(int k) const { return rec() / "first" / ("restored_" + two(k) + ".json"); }
+  fs::path first_dvf_of(int k) const { return rec() / "first" / ("dvf_" + two(k) + ".mha"); }
   fs::path fdk_of(int k) const { return rec() / ("phase_" + two(k) + ".mha"); }
   fs::path restored_of(int k) const { return rec() / ("restored_" + two(k) + ".mha"); }
   fs::path summary_of(int k) const { return rec() / ("restored_" + two(k) + ".json"); }
@@ -482,7 +489,73 @@ struct Pipeline {
   }
 
   /// The restore's prior: the full-scan FDK, or the planning CT aligned onto it.
-  fs::path restore_prior() const { return ct_prior() ? prior_ct() : prior(); }
+  fs::path restore_prior() const { return ct_prior() ? prior_ct() : mc_prior() ? prior_mc() : prior(); }
+
+  /// restore.prior mc-fdk: phase k's first restore, from the full-scan FDK.
+  StageOutcome first_restore_stage(int k) {
+    Stage s{"restore_first_" + two(k), sorted_inputs(), settings_of(ctx.settings, kRestoreKeys),
+            {first_of(k), first_summary_of(k), first_dvf_of(k)}};
+    s.inputs["phase"] = k;
+    s.inputs["prior"] = hash_file(prior());
+    return work.run(s, [&] {
+      fs::create_directories(first_of(k).parent_path());
+      RestoreArgs a;
+      a.input = ing().string();
+      a.phases = (srt() / "phases.csv").string();
+      a.phase = k;
+      a.prior = prior().string();
+      a.out = first_of(k).string();
+      a.dvf = first_dvf_of(k).string();
+      a.force = true;
+      run_restore(ctx, a);
+    });
+  }
+
+  /// restore.prior mc-fdk: the motion-compensated FDK of every sorted view through the
+  /// first restores' fields (in the full-scan FDK's frame, on its grid).
+  StageOutcome mc_prior_stage(int bins) {
+    Stage s{"fdk_mc", sorted_inputs(), settings_of(ctx.settings, kFdkKeys), {prior_mc()}};
+    ojson fields = ojson::array();
+    for (int k = 0; k < bins; ++k) fields.push_back(hash_file(first_dvf_of(k)));
+    s.inputs["fields"] = fields;
+    return work.run(s, [&] {
+      FdkArgs a;
+      a.input = ing().string();
+      a.phases = (srt() / "phases.csv").string();
+      for (int k = 0; k < bins; ++k) a.fields.push_back(std::to_string(k) + "=" + first_dvf_of(k).string());
+      a.out = prior_mc().string();
+      a.force = true;
+      run_fdk(ctx, a);
+    });
+  }
+
+  /// restore.prior mc-fdk, after phase k's second restore: the first stays where the
+  /// second fits the views no better (the round did not help that phase); the summary
+  /// records both data terms and which was kept.
+  void keep_the_better_restore(int k) const {
+    if (!fs::exists(first_summary_of(k))) return;  // a rerun of a phase whose first restore is gone
+    const ojson first = read_ojson(first_summary_of(k));
+    ojson second = read_ojson(summary_of(k));
+    const double d1 = first.at("data").at("final").get<double>(), d2 = second.at("data").at("final").get<double>();
+    const bool keep_second = d2 < d1;
+    const ojson refinement = {{"first_final_data", d1}, {"second_final_data", d2}, {"gain", 1.0 - d2 / std::max(d1, 1e-300)},
+                              {"kept", keep_second ? "second (from the motion-compensated prior)" : "first (from the full-scan FDK)"}};
+    if (!keep_second) {
+      log_info("restore: phase " + std::to_string(k) + ": the restore from the motion-compensated prior fits the views no "
+               "better (data " + std::to_string(d2) + " against " + std::to_string(d1) + "): the first restore stays");
+      for (const auto& [from, to] : {std::pair{first_of(k), restored_of(k)}, std::pair{first_dvf_of(k), dvf_of(k)}}) {
+        const fs::path tmp = to.string() + ".tmp";
+        fs::copy_file(from, tmp, fs::copy_options::overwrite_existing);
+        fs::rename(tmp, to);
+      }
+      ojson kept = first;
+      kept["refinement"] = refinement;
+      write_file_atomic(summary_of(k).string(), kept.dump(1) + "\n");
+      return;
+    }
+    second["refinement"] = refinement;
+    write_file_atomic(summary_of(k).string(), second.dump(1) + "\n");
+  }
 
   ojson sorted_inputs() const {
     return {{"ingested", hash_tree(ing())}, {"phases", hash_file(srt() / "phases.csv")}, {"sort", hash_file(srt() / "sort.json")}};
@@ -508,6 +581,9 @@ struct Pipeline {
             {restored_of(k), summary_of(k), dvf_of(k)}};
     s.inputs["phase"] = k;
     const fs::path prior_used = restore_prior();
+    if (mc_prior() && !fs::exists(prior_used))
+      throw ConfigError("restore.prior", "mc-fdk", prior_used.string() + " is missing: the motion-compensated prior needs "
+                        "every phase's first restore (ct4d run, not a phase alone)");
     s.inputs["prior"] = hash_file(prior_used);
     return work.run(
         s,
@@ -521,6 +597,7 @@ struct Pipeline {
           a.dvf = dvf_of(k).string();
           a.force = true;
           run_restore(ctx, a);
+          if (mc_prior()) keep_the_better_restore(k);
         },
         force);
   }
@@ -913,6 +990,9 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   stages.emplace_back("fdk_prior", p.prior_stage());
   if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());
   const int bins = p.bins();
+  if (args.prepare_only && p.mc_prior())
+    throw ConfigError("restore.prior", "mc-fdk", "the motion-compensated prior needs every phase restored once first: "
+                      "not with --prepare-only (one task a phase)");
   if (args.prepare_only) {
     log_info("run: ingest, sorting and prior ready in " + work.string() + "; the " + std::to_string(bins) +
              " phases: `ct4d rerun " + work.string() + " --phase K` for K in 0.." + std::to_string(bins - 1) +
@@ -925,7 +1005,21 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   if (workers.size() > 1)
     log_info("run: " + std::to_string(bins) + " phases on " + std::to_string(workers.size()) + " workers (" +
              std::to_string(std::max(1, workers.front().threads)) + " CPU threads each)");
-  const std::vector<PhaseFailure> failures = run_phases(workers, bins, ctx, [&](const Context& wctx, const Worker& w, int k) {
+  std::vector<PhaseFailure> failures;
+  if (p.mc_prior()) {
+    // First every phase from the full-scan FDK, then the motion-compensated prior from
+    // their fields, then every phase again from it (below).
+    failures = run_phases(workers, bins, ctx, [&](const Context& wctx, const Worker& w, int k) {
+      log_info("run: phase " + std::to_string(k) + " of " + std::to_string(bins) + ", first restore");
+      Pipeline wp{wctx, p.work, p.info};
+      PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
+      o.worker = w.name;
+      o.fdk = wp.fdk_stage(k);
+      o.first = wp.first_restore_stage(k);
+    });
+    if (failures.empty()) stages.emplace_back("fdk_mc", p.mc_prior_stage(bins));
+  }
+  if (failures.empty()) failures = run_phases(workers, bins, ctx, [&](const Context& wctx, const Worker& w, int k) {
     log_info("run: phase " + std::to_string(k) + " of " + std::to_string(bins));
     Pipeline wp{wctx, p.work, p.info};
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
@@ -963,7 +1057,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   if (!p.info.truth.empty()) run_report_script(out);
   int redone = 0;
   for (const auto& [n, o] : stages) redone += o.redone;
-  for (const auto& o : phases) redone += o.fdk.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
+  for (const auto& o : phases) redone += o.fdk.redone + o.first.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
   char b[256];
   std::snprintf(b, sizeof b, "run: %d phases -> %s in %.1f s (%d stages run, the others reused); report: %s", bins,
                 (out / "dicom").c_str(), wall, redone, (out / "report.json").c_str());

@@ -78,6 +78,10 @@ struct FdkArgs {
   int phase = -1;      ///< bin to reconstruct (>= 0) when phase_set; else every view (full scan)
   bool phase_set = false;  ///< --phase was given (a negative value is then refused)
   bool force = false;      ///< replace an existing output file
+  /// "K=DVF": motion-compensated FDK of the views of the bins given (needs --phases, not
+  /// --phase), on the fields' grid: the views of bin K backprojected through the inverse
+  /// of DVF (a restore's field, phase K onto the prior).
+  std::vector<std::string> fields;
 };
 int run_fdk(const Context& ctx, const FdkArgs& args);
 

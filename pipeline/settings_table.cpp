@@ -102,8 +102,10 @@ const std::vector<SettingSpec>& setting_specs() {
        "half-fan weights: auto applies them when the detector is off-centre by more than a pixel"},
       {"fdk.gpu_memory_limit_mb", T::Double, "0", 0, 1e7, "MiB", "",
        "GPU memory FDK may use; 0 = what the card has free (past it the volume is split into slabs)"},
-      {"restore.prior", T::String, "fdk", 1, kNoRange, "", "fdk|planning-ct",
-       "prior of every phase's restore: the full-scan FDK, or the planning CT rigidly aligned onto it (ct4d align)"},
+      {"restore.prior", T::String, "fdk", 1, kNoRange, "", "fdk|planning-ct|mc-fdk",
+       "prior of every phase's restore: the full-scan FDK, the planning CT rigidly aligned onto it (ct4d align), or "
+       "mc-fdk: every phase restored from the full-scan FDK, then again from the motion-compensated FDK of all views "
+       "through those fields (a phase keeps its first restore where the second fits its views no better)"},
       {"align.sampling", T::Double, "0.2", 0.001, 1, "", "", "fraction of the reference's voxels the alignment's metric samples"},
       {"align.max_shift_mm", T::Double, "80", 0.1, 1000, "mm", "",
        "an alignment that shifts the planning CT further is an error (not this scan's patient set-up)"},

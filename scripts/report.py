@@ -258,6 +258,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         if have_restore:
             r, _, _ = load(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
             js = restore_summary(k)
+            fp = os.path.join(recon_dir, "first", f"restored_{k:02d}.mha")
+            if os.path.exists(fp):  # restore.prior mc-fdk: the first restore, from the full-scan FDK
+                row["first"] = metrics(load(fp)[0], t)
+                row["refinement"] = js.get("refinement", {})
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
                         "term": js["termination"]})
@@ -337,6 +341,18 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['fdk_s']:.2f} |")
+    if have_restore and all("first" in r for r in rows):
+        mc = os.path.join(recon_dir, "prior_mc.mha")
+        mc_ncc = metrics(load(mc)[0], mean_truth)[0] if os.path.exists(mc) else float("nan")
+        md.append("\nPrior refinement (restore.prior mc-fdk): every phase restored from the full-scan FDK first, then "
+                  f"again from the motion-compensated FDK of all views through those fields (NCC {mc_ncc:.3f} against the "
+                  "time-averaged truth; it is sharp, the truth's average is not). Per phase, restored NCC first -> kept, "
+                  "the data term's gain of the second restore, and which was kept:\n")
+        md.append("| phase | first NCC | kept NCC | data gain | kept |\n|---|---|---|---|---|")
+        for r in rows:
+            ref = r.get("refinement", {})
+            md.append(f"| {r['k']} | {r['first'][0]:.3f} | {r['rest'][0]:.3f} | {100 * ref.get('gain', float('nan')):+.1f}% | "
+                      f"{ref.get('kept', '?')} |")
     md.append("\nCoronal slices through the tumour, left to right: " +
               (f"truth, FDK and restored at end inhale (phase 0), the same at end exhale (phase {ex}), "
                if have_restore else f"truth and FDK at end inhale (phase 0), the same at end exhale (phase {ex}), ") +
@@ -386,6 +402,9 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
         if "ceil" in r:
             e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1]}
+        if "first" in r:
+            e["first_restore"] = {"ncc": r["first"][0], "rmse_hu": r["first"][1]}
+            e["refinement"] = r.get("refinement", {})
         q["phases"].append(e)
     if have_restore:
         # Every restored phase beats both the prior and its FDK on NCC and RMSE, and the

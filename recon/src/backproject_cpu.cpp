@@ -212,4 +212,55 @@ void fdk_backproject_cpu(const ProjectionStack& q, Volume& vol) {
       1);
 }
 
+void fdk_backproject_warped_cpu(const ProjectionStack& q, Volume& vol, const std::vector<int>& field_of_view,
+                                const std::vector<const float*>& fields) {
+  const auto mats = index_matrices(q.geometry, vol);
+  const std::int64_t nx = vol.size[0], ny = vol.size[1], nz = vol.size[2];
+  const std::int64_t nu = q.nu(), nv = q.nv(), P = q.count();
+  const std::int64_t pu = nu + 2, pv = nv + 2;
+  // Views with a one-pixel zero border, as in the plain path.
+  std::vector<float> pad(static_cast<std::size_t>(P * pu * pv), 0.f);
+  parallel_for(P, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t p = b; p < e; ++p)
+      for (std::int64_t j = 0; j < nv; ++j)
+        std::copy_n(q.view(p) + j * nu, nu, pad.data() + (p * pv + j + 1) * pu + 1);
+  });
+  const float umax = static_cast<float>(nu) + 1.f, vmax = static_cast<float>(nv) + 1.f;
+  parallel_for(
+      ny * nz,
+      [&](std::int64_t b, std::int64_t e) {
+        std::vector<float> acc(static_cast<std::size_t>(nx));
+        for (std::int64_t row = b; row < e; ++row) {
+          const std::int64_t j = row % ny, k = row / ny;
+          std::fill(acc.begin(), acc.end(), 0.f);
+          for (std::int64_t p = 0; p < P; ++p) {
+            const auto& m = mats[static_cast<std::size_t>(p)];
+            const int fi = field_of_view[static_cast<std::size_t>(p)];
+            const float* d = fi >= 0 ? fields[static_cast<std::size_t>(fi)] : nullptr;
+            if (d) d += 3 * static_cast<std::size_t>(nx * row);
+            const float* img = pad.data() + p * pu * pv;
+            for (std::int64_t i = 0; i < nx; ++i) {
+              double x = static_cast<double>(i), y = static_cast<double>(j), z = static_cast<double>(k);
+              if (d) x += d[3 * i], y += d[3 * i + 1], z += d[3 * i + 2];
+              const double w = m[8] * x + m[9] * y + m[10] * z + m[11];
+              if (!(w > 1e-9)) continue;
+              const double iw = 1.0 / w;
+              const float u = static_cast<float>((m[0] * x + m[1] * y + m[2] * z + m[3]) * iw) + 1.0f;
+              const float v = static_cast<float>((m[4] * x + m[5] * y + m[6] * z + m[7]) * iw) + 1.0f;
+              if (!(u >= 0.f && u < umax && v >= 0.f && v < vmax)) continue;  // also rejects NaN
+              const std::int64_t iu = std::min(static_cast<std::int64_t>(u), nu), iv = std::min(static_cast<std::int64_t>(v), nv);
+              const float a = u - static_cast<float>(iu), bb = v - static_cast<float>(iv);
+              const float* r0 = img + iv * pu + iu;
+              const float* r1 = r0 + pu;
+              const float val = (1 - bb) * (r0[0] + a * (r0[1] - r0[0])) + bb * (r1[0] + a * (r1[1] - r1[0]));
+              acc[static_cast<std::size_t>(i)] += static_cast<float>(iw * iw) * val;
+            }
+          }
+          float* out = vol.data.data() + row * nx;
+          for (std::int64_t i = 0; i < nx; ++i) out[i] += acc[static_cast<std::size_t>(i)];
+        }
+      },
+      1);
+}
+
 }  // namespace ct4d::recon::detail

@@ -1,6 +1,7 @@
 #include <sstream>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "cuda_backend.hpp"
 #include "recon_internal.hpp"
 
@@ -80,6 +81,58 @@ ReconSummary fdk(const ProjectionStack& proj, Volume& volume, const FdkOptions& 
   }
   s.seconds_total = detail::now_s() - t0;
   report(opt.progress, 1.0, "fdk: done");
+  return s;
+}
+
+ReconSummary fdk_motion_compensated(const ProjectionStack& proj, Volume& volume, const FdkOptions& opt,
+                                    const std::vector<int>& field_of_view,
+                                    const std::vector<const std::vector<float>*>& fields) {
+  const double t0 = detail::now_s();
+  if (static_cast<std::int64_t>(field_of_view.size()) != proj.count())
+    throw InvalidArgument("fdk_motion_compensated: " + std::to_string(field_of_view.size()) + " field indices for " +
+                          std::to_string(proj.count()) + " views");
+  detail::require_orthonormal(volume, "fdk_motion_compensated volume");
+  // The fields along the index axes in voxel units: d_a = (M^T U)_a / spacing_a.
+  const std::size_t nvox = static_cast<std::size_t>(volume.size[0] * volume.size[1] * volume.size[2]);
+  std::vector<std::vector<float>> idx(fields.size());
+  std::vector<const float*> ptr(fields.size(), nullptr);
+  const Mat3& M = volume.direction;
+  for (std::size_t f = 0; f < fields.size(); ++f) {
+    if (!fields[f]) continue;
+    if (fields[f]->size() != 3 * nvox)
+      throw InvalidArgument("fdk_motion_compensated: field " + std::to_string(f) + " has " + std::to_string(fields[f]->size()) +
+                            " values for " + std::to_string(nvox) + " voxels");
+    const std::vector<float>& U = *fields[f];
+    std::vector<float>& d = idx[f];
+    d.resize(3 * nvox);
+    parallel_for(static_cast<std::int64_t>(nvox), [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t q = b; q < e; ++q)
+        for (int a = 0; a < 3; ++a)
+          d[3 * q + a] = static_cast<float>((M[a] * U[3 * q] + M[3 + a] * U[3 * q + 1] + M[6 + a] * U[3 * q + 2]) /
+                                            volume.spacing_mm[a]);
+    }, 1 << 14);
+    ptr[f] = d.data();
+  }
+  for (int v : field_of_view)
+    if (v >= static_cast<int>(fields.size()))
+      throw InvalidArgument("fdk_motion_compensated: field index " + std::to_string(v) + " of " + std::to_string(fields.size()));
+  detail::FdkPrep prep = detail::prepare_fdk(proj, opt);
+  prepare_volume(volume, "fdk_motion_compensated");
+  ReconSummary s = prep.summary;
+  s.device = Device::Cpu;
+  s.kernel = BackprojectKernel::Cpu;
+  ProjectionStack q;
+  q.geometry = proj.geometry;
+  q.geometry.detector = prep.out_grid;
+  const double t1 = detail::now_s();
+  const std::int64_t bad = detail::weight_filter_cpu(prep, proj.data, q.data);
+  if (bad) s.notes += std::to_string(bad) + " non-finite pixels set to 0; ";
+  const double t2 = detail::now_s();
+  s.seconds_weight_filter = t2 - t1;
+  detail::fdk_backproject_warped_cpu(q, volume, field_of_view, ptr);
+  s.seconds_backproject = detail::now_s() - t2;
+  s.seconds_total = detail::now_s() - t0;
+  s.notes += "motion compensated; ";
   return s;
 }
 

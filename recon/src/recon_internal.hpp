@@ -52,6 +52,10 @@ std::int64_t weight_filter_cpu(const FdkPrep& prep, const FloatBuffer& in, Float
 /// CPU voxel-driven FDK backprojection: vol += sum_p q_p(u, v) / w^2. Axial geometry
 /// runs AVX2 columns where the CPU has AVX2 and FMA, scalar columns elsewhere.
 void fdk_backproject_cpu(const ProjectionStack& filtered, Volume& vol);
+/// The same, view p taken at voxel (i, j, k) + d (index units) with d the three values
+/// at 3 * voxel of fields[field_of_view[p]] (nullptr or a negative index: d = 0).
+void fdk_backproject_warped_cpu(const ProjectionStack& filtered, Volume& vol, const std::vector<int>& field_of_view,
+                                const std::vector<const float*>& fields);
 /// Whether fdk_backproject_cpu can take its AVX2 path on this CPU.
 bool cpu_has_avx2();
 /// Makes fdk_backproject_cpu take its scalar path even where AVX2 runs (so that tests

@@ -81,10 +81,10 @@ class Engine {
   /// The field and the warped prior at coefficients `slot`, without projecting (the final
   /// image at full resolution); warped() and field() then return them.
   virtual void warp(int slot) = 0;
-  /// The warped prior and the field (mm along index axes, interleaved) at the last cost()
-  /// or warp().
+  /// The warped prior and the field (mm along index axes, component-major: the x
+  /// component of every voxel, then y, then z) at the last cost() or warp().
   virtual Volume warped() = 0;
-  virtual std::vector<float> field() = 0;
+  virtual FloatBuffer field() = 0;
   virtual const PartTimes& times() const = 0;
 };
 

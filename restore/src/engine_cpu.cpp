@@ -223,10 +223,10 @@ class CpuEngine final : public Engine {
   }
 
   Volume warped() override { return warped_; }
-  std::vector<float> field() override {
-    std::vector<float> f(3 * prior_.voxel_count());
-    for (std::size_t q = 0; q < prior_.voxel_count(); ++q)
-      for (int c = 0; c < 3; ++c) f[3 * q + c] = D_[c][q];
+  FloatBuffer field() override {
+    const std::size_t n = prior_.voxel_count();
+    FloatBuffer f(3 * n);
+    for (int c = 0; c < 3; ++c) std::copy(D_[c].begin(), D_[c].begin() + static_cast<std::ptrdiff_t>(n), f.begin() + static_cast<std::ptrdiff_t>(c * n));
     return f;
   }
   const PartTimes& times() const override { return times_; }

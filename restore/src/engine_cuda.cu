@@ -285,6 +285,15 @@ DeviceBuffer<T> to_device(const std::vector<T>& h, const char* what, cudaStream_
   return d;
 }
 
+/// Maps the pages of a new host buffer from every thread before a copy fills it (a
+/// pageable download into untouched memory takes its page faults one by one).
+void touch(FloatBuffer& b) {
+  float* d = b.data();
+  parallel_for(static_cast<std::int64_t>(b.size()), [&](std::int64_t lo, std::int64_t hi) {
+    for (std::int64_t q = lo; q < hi; q += 1024) d[q] = 0.f;
+  }, 1 << 20);
+}
+
 class CudaEngine final : public Engine {
  public:
   CudaEngine(const LevelProblem& p, int device) : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
@@ -463,22 +472,19 @@ class CudaEngine final : public Engine {
     set();
     Volume v = grid_;
     v.data.resize(nvox_);
+    touch(v.data);
     check(cudaMemcpyAsync(v.data.data(), f_.get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download restored volume");
     stream_.sync("download restored volume");
     return v;
   }
-  std::vector<float> field() override {
+  FloatBuffer field() override {
     set();
-    FloatBuffer planar(3 * nvox_);  // uninitialised: every value is downloaded
-    std::vector<float> out(3 * nvox_);
+    FloatBuffer planar(3 * nvox_);
+    touch(planar);
     for (int c = 0; c < 3; ++c)
       check(cudaMemcpyAsync(planar.data() + c * nvox_, D_[c].get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download field");
     stream_.sync("download field");
-    parallel_for(static_cast<std::int64_t>(nvox_), [&](std::int64_t lo, std::int64_t hi) {
-      for (std::int64_t q = lo; q < hi; ++q)
-        for (int c = 0; c < 3; ++c) out[3 * q + c] = planar[c * nvox_ + q];
-    }, 1 << 16);
-    return out;
+    return planar;
   }
   const PartTimes& times() const override { return times_; }
 

@@ -157,6 +157,58 @@ ProjectionStack bin_views(const ProjectionStack& p, int b) {
   return o;
 }
 
+std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D, int iterations) {
+  const std::int64_t nx = grid.size[0], ny = grid.size[1], nz = grid.size[2];
+  if (D.size() != static_cast<std::size_t>(3 * nx * ny * nz))
+    throw InvalidArgument("invert_field: " + std::to_string(D.size()) + " values for " + std::to_string(nx * ny * nz) + " voxels");
+  // D along the index axes in voxel units, so the iteration runs in index space.
+  const Mat3& M = grid.direction;
+  const std::size_t n = static_cast<std::size_t>(nx * ny * nz);
+  std::vector<float> di(3 * n);
+  parallel_for(static_cast<std::int64_t>(n), [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t q = b; q < e; ++q)
+      for (int a = 0; a < 3; ++a)
+        di[3 * q + a] = static_cast<float>((M[a] * D[3 * q] + M[3 + a] * D[3 * q + 1] + M[6 + a] * D[3 * q + 2]) / grid.spacing_mm[a]);
+  }, 1 << 14);
+  auto sample = [&](double x, double y, double z, double out[3]) {
+    x = std::clamp(x, 0.0, static_cast<double>(nx - 1));
+    y = std::clamp(y, 0.0, static_cast<double>(ny - 1));
+    z = std::clamp(z, 0.0, static_cast<double>(nz - 1));
+    const std::int64_t i = std::min<std::int64_t>(static_cast<std::int64_t>(x), nx - 2 < 0 ? 0 : nx - 2);
+    const std::int64_t j = std::min<std::int64_t>(static_cast<std::int64_t>(y), ny - 2 < 0 ? 0 : ny - 2);
+    const std::int64_t k = std::min<std::int64_t>(static_cast<std::int64_t>(z), nz - 2 < 0 ? 0 : nz - 2);
+    const double a = x - i, b = y - j, c = z - k;
+    out[0] = out[1] = out[2] = 0;
+    for (int dk = 0; dk < 2; ++dk)
+      for (int dj = 0; dj < 2; ++dj)
+        for (int dd = 0; dd < 2; ++dd) {
+          const std::int64_t ii = std::min(i + dd, nx - 1), jj = std::min(j + dj, ny - 1), kk = std::min(k + dk, nz - 1);
+          const double w = (dd ? a : 1 - a) * (dj ? b : 1 - b) * (dk ? c : 1 - c);
+          const float* v = di.data() + 3 * static_cast<std::size_t>(ii + nx * (jj + ny * kk));
+          out[0] += w * v[0], out[1] += w * v[1], out[2] += w * v[2];
+        }
+  };
+  std::vector<float> U(3 * n);
+  parallel_for(nz, [&](std::int64_t k0, std::int64_t k1) {
+    for (std::int64_t k = k0; k < k1; ++k)
+      for (std::int64_t j = 0; j < ny; ++j)
+        for (std::int64_t i = 0; i < nx; ++i) {
+          const std::size_t q = static_cast<std::size_t>(i + nx * (j + ny * k));
+          double u[3] = {-di[3 * q], -di[3 * q + 1], -di[3 * q + 2]};  // y0 = x - D(x)
+          for (int it = 1; it < iterations; ++it) {
+            double d[3];
+            sample(i + u[0], j + u[1], k + u[2], d);
+            u[0] = -d[0], u[1] = -d[1], u[2] = -d[2];
+          }
+          // Back to patient mm: U = M (u * spacing).
+          for (int r = 0; r < 3; ++r)
+            U[3 * q + r] = static_cast<float>(M[3 * r] * u[0] * grid.spacing_mm[0] + M[3 * r + 1] * u[1] * grid.spacing_mm[1] +
+                                              M[3 * r + 2] * u[2] * grid.spacing_mm[2]);
+        }
+  });
+  return U;
+}
+
 std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& n, double h_mm, const std::vector<float>& coef) {
   const detail::ControlGrid g = detail::make_control_grid(grid, h_mm, {0, 0, 0}, n);
   if (coef.size() != g.coefficients()) throw InvalidArgument("evaluate_field: coefficient count does not match the control grid");
@@ -509,18 +561,20 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   // The field along the index axes -> patient LPS.
-  std::vector<float> fi = out->field();
+  const FloatBuffer fi = out->field();  // component-major
   mark("field downloaded");
+  const std::size_t nv = fi.size() / 3;
   res.displacement.resize(fi.size());
   const Mat3& M = prior.direction;
   std::mutex max_mutex;
   double maxd = 0;
-  parallel_for(static_cast<std::int64_t>(fi.size() / 3), [&](std::int64_t lo, std::int64_t hi) {
+  parallel_for(static_cast<std::int64_t>(nv), [&](std::int64_t lo, std::int64_t hi) {
     double m = 0;
     for (std::int64_t q = lo; q < hi; ++q) {
+      const double d0 = fi[q], d1 = fi[nv + q], d2i = fi[2 * nv + q];
       double d2 = 0;
       for (int r = 0; r < 3; ++r) {
-        const double v = M[3 * r] * fi[3 * q] + M[3 * r + 1] * fi[3 * q + 1] + M[3 * r + 2] * fi[3 * q + 2];
+        const double v = M[3 * r] * d0 + M[3 * r + 1] * d1 + M[3 * r + 2] * d2i;
         res.displacement[3 * q + r] = static_cast<float>(v);
         d2 += v * v;
       }

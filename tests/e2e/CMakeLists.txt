@@ -7,7 +7,7 @@ if(Python3_Interpreter_FOUND)
   set_tests_properties(E2E.TinyPhantomThroughEveryStage PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 600 LABELS e2e)
 endif()
 # `ct4d run`: killed during the restore and resumed, repeated, a setting changed (4 bins,
-# few restore iterations); two CPU workers against one, and a failing phase; and the whole 10-phase run of the tiny phantom, every restored
+# few restore iterations); two CPU workers against one, and a failing phase; restore.prior mc-fdk (3 bins); and the whole 10-phase run of the tiny phantom, every restored
 # phase better than its prior and its FDK, then `ct4d rerun` of one phase.
 if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.RunResumesAfterKill
@@ -19,6 +19,9 @@ if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.RunPhasesOnWorkers
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} workers)
   set_tests_properties(E2E.RunPhasesOnWorkers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 400 LABELS "e2e;run")
+  add_test(NAME E2E.RunWithTheMotionCompensatedPrior
+           COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} mc)
+  set_tests_properties(E2E.RunWithTheMotionCompensatedPrior PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 400 LABELS "e2e;run")
   add_test(NAME E2E.TinyPhantomRunEveryPhase
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} full)
   set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")

@@ -262,6 +262,34 @@ with tempfile.TemporaryDirectory() as tmp:
         check(len({(i["study_instance_uid"], i["frame_of_reference_uid"]) for i in ids}) == 1 and ids[0]["patient_id"] == "CT4D-PHANTOM",
               "--phantom: every phase in one study and frame of reference")
 
+    elif MODE == "mc":
+        # restore.prior mc-fdk: every phase restored from the full-scan FDK, the
+        # motion-compensated prior from their fields, every phase again from it; a phase
+        # keeps the better fit. Refused with --prepare-only; a rerun of one phase uses it.
+        mc = ["--set", "restore.prior=mc-fdk", "--set", "sorting.bins=3", "--set", "restore.max_iterations=6"]
+        log, _ = ct4d(*mc, "run", acq, "--out", out, "--prepare-only", expect=2)
+        check("mc-fdk" in log and "--prepare-only" in log, "mc-fdk with --prepare-only: refused, naming both")
+        log, _ = ct4d(*mc, "run", acq, "--out", out)
+        ran = stages_run(log)
+        check({"restore_first_00", "restore_first_02", "fdk_mc", "restore_00", "export_02"} <= ran,
+              f"first restores, the motion-compensated prior, second restores and export ran: {sorted(ran)}")
+        rec = os.path.join(out, "work", "recon")
+        check(os.path.exists(os.path.join(rec, "prior_mc.mha")), "work/recon/prior_mc.mha written")
+        for k in range(3):
+            js = json.load(open(os.path.join(rec, f"restored_{k:02d}.json")))
+            ref = js.get("refinement", {})
+            print(f"     phase {k}: data first {ref.get('first_final_data')}, second {ref.get('second_final_data')}, kept {ref.get('kept')}")
+            check(ref.get("kept", "").startswith(("first", "second")) and
+                  js["data"]["final"] == min(ref["first_final_data"], ref["second_final_data"]),
+                  f"phase {k}: the better of the two restores kept and recorded")
+            check(("mc" in os.path.basename(js["prior"])) == ref["kept"].startswith("second"),
+                  f"phase {k}: the summary names the prior of the restore kept ({os.path.basename(js['prior'])})")
+        check_series(out, 3, nz)
+        log, _ = ct4d(*mc, "run", acq, "--out", out)
+        check(not stages_run(log), f"the run again redoes nothing: {sorted(stages_run(log))}")
+        log, _ = ct4d("rerun", os.path.join(out, "work"), "--phase", "1", "--set", "restore.lambda=0.5")
+        check(stages_run(log) == {"restore_01", "export_01", "deliver_01"}, f"rerun of phase 1: its stages only: {sorted(stages_run(log))}")
+
     elif MODE == "full":
         log, full_s = ct4d("run", acq, "--out", out)
         check(log.count("iteration") >= 10, "progress lines of the restore")

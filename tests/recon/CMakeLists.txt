@@ -1,5 +1,5 @@
 ct4d_add_test(ct4d_recon_tests
-  SOURCES fft_test.cpp projector_test.cpp fdk_test.cpp fdk_weights_test.cpp fdk_plan_test.cpp
+  SOURCES fft_test.cpp projector_test.cpp fdk_test.cpp fdk_weights_test.cpp fdk_plan_test.cpp fdk_motion_test.cpp
   LIBS ct4d_recon_internal ct4d_phantom_model
   TIMEOUT 300)
 if(CT4D_HAVE_CUDA)

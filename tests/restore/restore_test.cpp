@@ -484,3 +484,41 @@ TEST(RestoreInput, InconsistentInputIsRefused) {
 
 }  // namespace
 }  // namespace ct4d::restore::test
+
+namespace ct4d::restore::test {
+namespace {
+
+// invert_field: for a smooth field of up to 6 mm (its gradient below 0.5), x + U(x) is
+// the point y with y + D(y) = x, to 0.05 mm inside the grid, on a grid that is not
+// axis aligned with the patient.
+TEST(InvertField, ComposesToTheIdentity) {
+  Volume g = Volume::centred(30, 28, 26, {2.0, 2.5, 3.0});
+  g.direction = {0, 1, 0, -1, 0, 0, 0, 0, 1};  // index x along -y, index y along +x
+  g.origin_mm = {20, -30, -35};
+  auto field = [](const Vec3& p) {
+    return Vec3{2.0 * std::sin(p[1] / 15.0), 1.5 * std::cos(p[0] / 18.0), 6.0 * std::exp(-(p[0] * p[0] + p[1] * p[1]) / 800.0)};
+  };
+  std::vector<float> D(3 * g.voxel_count());
+  for (std::int64_t k = 0; k < g.size[2]; ++k)
+    for (std::int64_t j = 0; j < g.size[1]; ++j)
+      for (std::int64_t i = 0; i < g.size[0]; ++i) {
+        const Vec3 d = field(g.world(double(i), double(j), double(k)));
+        for (int a = 0; a < 3; ++a) D[3 * g.index(i, j, k) + a] = static_cast<float>(d[a]);
+      }
+  const std::vector<float> U = invert_field(g, D);
+  double worst = 0;
+  for (std::int64_t k = 4; k < g.size[2] - 4; ++k)
+    for (std::int64_t j = 4; j < g.size[1] - 4; ++j)
+      for (std::int64_t i = 4; i < g.size[0] - 4; ++i) {
+        const Vec3 x = g.world(double(i), double(j), double(k));
+        const std::size_t q = g.index(i, j, k);
+        const Vec3 y{x[0] + U[3 * q], x[1] + U[3 * q + 1], x[2] + U[3 * q + 2]};
+        const Vec3 d = field(y);
+        worst = std::max({worst, std::abs(y[0] + d[0] - x[0]), std::abs(y[1] + d[1] - x[1]), std::abs(y[2] + d[2] - x[2])});
+      }
+  EXPECT_LT(worst, 0.05) << "worst |y + D(y) - x| (mm)";
+  EXPECT_THROW(invert_field(g, std::vector<float>(5)), InvalidArgument);
+}
+
+}  // namespace
+}  // namespace ct4d::restore::test

@@ -108,6 +108,17 @@ ProjectionStack fdk_weight_and_filter(const ProjectionStack& proj, const FdkOpti
 /// (bilinear interpolation, zero outside the detector).
 ReconSummary fdk_backproject(const ProjectionStack& filtered, Volume& volume, const FdkOptions& opt = {});
 
+/// Motion-compensated FDK on the CPU: the FDK of `proj` in the frame of `volume` (the
+/// reference), view p backprojected where each voxel's tissue was at that view's time:
+/// voxel x takes the filtered view p at x + U(x), U = *fields[field_of_view[p]]
+/// (dx, dy, dz interleaved per voxel of `volume`, patient mm); field_of_view[p] < 0 or
+/// a null field: no motion for that view. Weights and filter are those of fdk() (the
+/// scan's own geometry); the distance weight is taken at the displaced point. Throws
+/// InvalidArgument on sizes that do not match. opt.device is not read: CPU only.
+ReconSummary fdk_motion_compensated(const ProjectionStack& proj, Volume& volume, const FdkOptions& opt,
+                                    const std::vector<int>& field_of_view,
+                                    const std::vector<const std::vector<float>*>& fields);
+
 /// The CUDA backend keeps device memory, texture arrays, FFT plans and page-locked host
 /// buffers between calls for reuse at the same sizes (it frees them itself when an
 /// allocation would fail). This frees them now, e.g. when a service goes idle. No-op

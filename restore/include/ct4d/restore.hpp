@@ -173,6 +173,13 @@ struct RestoreResult {
 /// rejected step.
 RestoreResult restore(const Volume& prior, const ProjectionStack& views, const RestoreOptions& opt = {});
 
+/// The inverse of the map y -> y + D(y) (D: what restore() returns, a phase point to its
+/// place in the prior): U with x + U(x) = y where y + D(y) = x, for every voxel x of
+/// `grid`. Found by the fixed point y <- x - D(y) with D trilinear (clamped at the grid's
+/// edge), `iterations` steps; it converges where the map folds nowhere (|grad D| < 1).
+/// D and U: (dx, dy, dz) interleaved per voxel of `grid`, patient mm.
+std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D, int iterations = 20);
+
 /// The displacement field of B-spline coefficients (component-major, mm) with control
 /// spacing h_mm anchored at `grid`'s voxel 0, evaluated on `grid`: (dx, dy, dz) per voxel
 /// along the index axes (mm).
