@@ -13,6 +13,7 @@
 
 #include "bench_common.hpp"
 #include "cuda_backend.hpp"
+#include "fdk_bench_cuda.hpp"
 
 using namespace ct4d;
 using namespace ct4d::recon;
@@ -75,7 +76,7 @@ int main(int argc, char** argv) {
     phantom::project(ph, bin);
     const auto pb = detail::prepare_fdk(bin, o);
     Volume vb = vol;
-    const auto tb = cuda::fdk_bench(bin, pb, vb, reps);
+    const auto tb = bench::fdk_bench(bin, pb, vb, reps);
     const double ub = 512.0 * 512 * 512 * double(bin.count());
     char what[128];
     std::snprintf(what, sizeof what, "CLINICAL PATH: FDK of a sorted phase bin, 512^3 x %lld views (irregular)",
@@ -92,7 +93,7 @@ int main(int argc, char** argv) {
     std::printf("  host to host through fdk(): %.1f ms median of %d, kernel %s; %s\n", tt[tt.size() / 2], reps,
                 to_string(s.kernel).c_str(), s.notes.c_str());
   }
-  const auto t = cuda::fdk_bench(full, prep, vol, reps);
+  const auto t = bench::fdk_bench(full, prep, vol, reps);
   print_resident("FDK 512^3 x 680 views 512x384", t, updates);
   std::printf("  full FDK including weights and filter: %.0f GUPS (%.0f%% of texel rate)\n", updates / (t.fdk_ms * 1e-3) * 1e-9,
               100.0 * updates / (t.fdk_ms * 1e-3) / texel_rate);
@@ -141,7 +142,7 @@ int main(int argc, char** argv) {
   };
   host_to_host(full, "FDK 512^3 x 680");
   {
-    const auto r = cuda::transfer_bench(std::size_t(512) << 20);
+    const auto r = bench::transfer_bench(std::size_t(512) << 20);
     std::printf("copies of 512 MiB (best of 4): host to device %.1f GB/s pageable, %.1f page-locked; device to host %.1f pageable, "
                 "%.1f page-locked; host memcpy on %d threads %.1f GB/s\n",
                 r.h2d_pageable, r.h2d_pinned, r.d2h_pageable, r.d2h_pinned, cpu_threads(), r.host_memcpy);
@@ -153,7 +154,7 @@ int main(int argc, char** argv) {
     ProjectionStack phase = full.subset(idx);
     const auto pp = detail::prepare_fdk(phase, o);
     Volume vph = vol;  // `vol` keeps the full-scan image (reference of the tuning runs)
-    const auto tp = cuda::fdk_bench(phase, pp, vph, reps);
+    const auto tp = bench::fdk_bench(phase, pp, vph, reps);
     print_resident("FDK one phase 512^3 x 68 views", tp, 512.0 * 512 * 512 * 68);
     host_to_host(phase, "FDK one phase 512^3 x 68");
   }
@@ -238,7 +239,7 @@ int main(int argc, char** argv) {
           (quad ? tu.quad_planes : tu.pair_planes) = kz;
           (quad ? tu.quad_block_x : tu.pair_block_x) = sh[0];
           (quad ? tu.quad_block_y : tu.pair_block_y) = sh[1];
-          const auto tp = cuda::fdk_bench(full, prep, vol, reps, false);
+          const auto tp = bench::fdk_bench(full, prep, vol, reps, false);
           const double ms = quad ? tp.quad_backproject_ms : tp.packed_backproject_ms;
           std::printf("  tune %s kernel %d planes, block %dx%d: backprojection %.2f ms = %.0f GUPS (%.0f%% of texel rate), "
                       "difference to plain %.2e\n",

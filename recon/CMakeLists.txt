@@ -1,7 +1,8 @@
 # ct4d_recon: FDK and the projector pair (compute only: C++ and CUDA, no I/O library).
 set(recon_sources src/fft.cpp src/fdk_prep.cpp src/fdk_plan.cpp src/backproject_cpu.cpp src/project_cpu.cpp src/project_split.cpp src/fdk.cpp)
 if(CT4D_HAVE_CUDA)
-  list(APPEND recon_sources src/fdk_cuda.cu src/project_cuda.cu)
+  # FDK: orchestration (fdk_cuda.cu), filter kernels, backprojection kernels.
+  list(APPEND recon_sources src/fdk_cuda.cu src/fdk_filter_cuda.cu src/fdk_backproject_cuda.cu src/project_cuda.cu)
 else()
   list(APPEND recon_sources src/cuda_stub.cpp)
 endif()

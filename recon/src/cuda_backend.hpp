@@ -20,9 +20,10 @@ void forward(int device, const Volume& x, ProjectionStack& y, double step_mm, bo
              ReconSummary& s);
 void back(int device, const ProjectionStack& y, Volume& x, double step_mm, std::uint64_t mem_limit, ReconSummary& s);
 
-/// Timings of the device-resident parts of FDK for the benchmarks (no host transfers):
-/// projections and volume stay on the GPU. Returns milliseconds per stage, medians over
-/// `repeats` runs, measured with CUDA events.
+/// Timings of the device-resident parts of FDK and the projector for the benchmarks (no
+/// host transfers): projections and volume stay on the GPU. Milliseconds per stage,
+/// medians over `repeats` runs, measured with CUDA events. The FDK's are filled in by
+/// bench/fdk_bench_cuda.cu (bench_recon_gpu), the projector's by forward_bench.
 struct DeviceTimings {
   double weight_filter_ms = 0;   ///< weights + cuFFT ramp filter + copy into the texture array, all views
   double backproject_ms = 0;     ///< backprojection kernel, all views
@@ -38,14 +39,6 @@ struct DeviceTimings {
   double quad_rel_diff = 0;      ///< ||quad - plain|| / ||plain||
   int views_per_batch = 0;
 };
-/// `plain` false: only the packed path, compared with the plain image already in `vol`.
-DeviceTimings fdk_bench(const ProjectionStack& p, const detail::FdkPrep& prep, Volume& vol, int repeats, bool plain = true);
-/// Copy rates of this machine in GB/s (benchmarks): host<->device from pageable and
-/// from page-locked memory, and a host memcpy on cpu_threads() threads.
-struct TransferRates {
-  double h2d_pageable = 0, d2h_pageable = 0, h2d_pinned = 0, d2h_pinned = 0, host_memcpy = 0;
-};
-TransferRates transfer_bench(std::size_t bytes);
 DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step_mm, bool texture, int repeats);
 /// Median milliseconds of the back projection kernels of all views (volume resident).
 double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repeats);

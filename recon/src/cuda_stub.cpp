@@ -12,8 +12,6 @@ void release_cache() {}
 void fdk(const ProjectionStack&, const detail::FdkPrep*, Volume&, const FdkOptions&, ReconSummary&) { none(); }
 void forward(int, const Volume&, ProjectionStack&, double, bool, std::uint64_t, ReconSummary&) { none(); }
 void back(int, const ProjectionStack&, Volume&, double, std::uint64_t, ReconSummary&) { none(); }
-DeviceTimings fdk_bench(const ProjectionStack&, const detail::FdkPrep&, Volume&, int, bool) { none(); }
-TransferRates transfer_bench(std::size_t) { none(); }
 DeviceTimings forward_bench(const Volume&, ProjectionStack&, double, bool, int) { none(); }
 double back_bench(const ProjectionStack&, Volume&, double, int) { none(); }
 Tuning& tuning() {
