@@ -26,15 +26,18 @@ using recon::test::rmse;
 
 /// A body with a lung-like cavity and a dense nodule inside it; `dz` moves the cavity's
 /// base and the nodule along z (mm), like breathing.
+/// Adds an ellipsoid (centre, semi-axes in mm, mu in 1/mm) to p.
+void add_ellipsoid(phantom::AnalyticPhantom& p, Vec3 c, Vec3 a, double mu) {
+  phantom::Shape s;
+  s.centre_mm = c;
+  s.semi_axes_mm = a;
+  s.mu_per_mm = mu;
+  p.add(s);
+}
+
 phantom::AnalyticPhantom chest(double dz) {
   phantom::AnalyticPhantom p;
-  auto add = [&](Vec3 c, Vec3 a, double mu) {
-    phantom::Shape s;
-    s.centre_mm = c;
-    s.semi_axes_mm = a;
-    s.mu_per_mm = mu;
-    p.add(s);
-  };
+  auto add = [&](Vec3 c, Vec3 a, double mu) { add_ellipsoid(p, c, a, mu); };
   add({0, 0, 0}, {26, 22, 40}, 0.0195);                   // body, static
   add({-8, 0, 2 - 0.5 * dz}, {11, 12, 16 + 0.5 * dz}, -0.0156);  // cavity, base moves with dz
   add({-8, 1, 4 - dz}, {5, 5, 5}, 0.0195);                // nodule inside the cavity
@@ -219,13 +222,7 @@ TEST_P(RestoreBackend, HardCasesStopCleanly) {
 /// discontinuous at the lung's boundary, which a smooth B-spline field cannot follow.
 phantom::AnalyticPhantom sliding(double dz) {
   phantom::AnalyticPhantom p;
-  auto add = [&](Vec3 c, Vec3 a, double mu) {
-    phantom::Shape s;
-    s.centre_mm = c;
-    s.semi_axes_mm = a;
-    s.mu_per_mm = mu;
-    p.add(s);
-  };
+  auto add = [&](Vec3 c, Vec3 a, double mu) { add_ellipsoid(p, c, a, mu); };
   add({0, 0, 0}, {26, 22, 40}, 0.0195);           // body, static
   add({-6, 0, 0}, {13, 14, 24}, -0.0156);         // lung, static
   add({-6, 1, 4 - dz}, {5, 5, 5}, 0.0195);        // nodule, slides with dz
