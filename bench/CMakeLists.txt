@@ -31,6 +31,13 @@ if(TARGET ct4d_restore AND TARGET ct4d_phantom_model)
   ct4d_warnings(bench_restore)
 endif()
 
+# The compute of a whole 10-phase run (prior FDK, each phase's FDK and restore) on one device.
+if(TARGET ct4d_restore AND TARGET ct4d_phantom_model)
+  add_executable(bench_phases bench_phases.cpp)
+  target_link_libraries(bench_phases PRIVATE ct4d_restore ct4d_recon ct4d_phantom_model)
+  ct4d_warnings(bench_phases)
+endif()
+
 # Ingest speed (ingest/): decode MB/s and the whole ingest of 680 HND views.
 if(TARGET ct4d_ingest)
   add_executable(ingest_bench ingest_bench.cpp)

@@ -32,7 +32,7 @@ cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY
   { tail -30 "$OUT/build.log"; exit 1; }
 # QUICK=1 (little device time): the restore's and the device projector's tests and the
 # restore benchmark only.
-TARGETS="ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu"
+TARGETS="ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu bench_phases"
 [ "${QUICK:-0}" = 1 ] && TARGETS="ct4d_restore_tests ct4d_device_projector_tests bench_restore"
 timeout $((BUDGET - 40)) cmake --build $B -j16 --target $TARGETS -- -k >> "$OUT/build.log" 2>&1 ||
   { echo "BUILD FAILED:"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
@@ -54,6 +54,11 @@ cat "$OUT/bench_restore.log"
 if [ -n "$BG" ]; then
   step "bench_recon_gpu" 90 "$OUT/bench_recon.log" "$BG" 3
   tail -30 "$OUT/bench_recon.log"
+fi
+BP=$(find $B -name bench_phases -type f | head -1)
+if [ -n "$BP" ]; then
+  step "bench_phases 512x512x200" 150 "$OUT/bench_phases.log" "$BP" cuda 512 512 200 680 512 384
+  cat "$OUT/bench_phases.log"
 fi
 if command -v compute-sanitizer > /dev/null; then
   step "memcheck restore CUDA" 150 "$OUT/memcheck.log" compute-sanitizer --tool memcheck --error-exitcode 9 "$RT" \

@@ -1,0 +1,122 @@
+// The compute of a whole 10-phase run on one device: a 680-view acquisition of the
+// breathing thorax phantom (4 s cycles over 60 s, every view at its own breathing
+// state), the full-scan FDK (the motion-blurred prior), then for each of the ten phase
+// bins (clustered, irregular angles) its FDK and its restore from the prior, each phase
+// against its truth. What `ct4d run` computes between ingest and export; those two and
+// the sorting run on the host (their CPU figures are in bench/RESULTS.md).
+//   bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv]
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <string>
+#include <vector>
+
+#include "ct4d/core/parallel.hpp"
+#include "ct4d/phantom/model.hpp"
+#include "ct4d/recon.hpp"
+#include "ct4d/restore.hpp"
+
+using namespace ct4d;
+
+namespace {
+
+double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
+
+double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
+  double ma = 0, mb = 0;
+  for (auto i : idx) ma += a[i], mb += b[i];
+  ma /= double(idx.size()), mb /= double(idx.size());
+  double sab = 0, saa = 0, sbb = 0;
+  for (auto i : idx) sab += (a[i] - ma) * (b[i] - mb), saa += (a[i] - ma) * (a[i] - ma), sbb += (b[i] - mb) * (b[i] - mb);
+  return sab / std::sqrt(saa * sbb);
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const std::string dev = argc > 1 ? argv[1] : "cuda";
+  const int nx = argc > 4 ? std::atoi(argv[2]) : 512, ny = argc > 4 ? std::atoi(argv[3]) : 512, nz = argc > 4 ? std::atoi(argv[4]) : 200;
+  const int nviews = argc > 5 ? std::atoi(argv[5]) : 680;
+  const int nu = argc > 7 ? std::atoi(argv[6]) : 512, nv = argc > 7 ? std::atoi(argv[7]) : 384;
+  if (nx < 8 || ny < 8 || nz < 8 || nviews < 40 || nu < 8 || nv < 8) {
+    std::fprintf(stderr, "usage: bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv]\n");
+    return 2;
+  }
+  const Device device = dev == "cpu" ? Device::Cpu : Device::Cuda;
+  constexpr double kPi = 3.14159265358979323846;
+  constexpr int kBins = 10;
+  const double fov_mm = 500.0, pixel = 0.776 * 512.0 / nu;
+  const double sxy = fov_mm / 2.0 / nx, sz = std::min(sxy, 200.0 / nz);
+  const Volume grid = Volume::centred(nx, ny, nz, {sxy, sxy, sz});
+  std::printf("10-phase run on %s: grid %dx%dx%d at %.2fx%.2fx%.2f mm, %d views of %dx%d at %.3f mm\n", dev.c_str(), nx, ny, nz,
+              sxy, sxy, sz, nviews, nu, nv, pixel);
+
+  // The acquisition: view k at t = 60 k / views s, breathing phase frac(t / 4 s),
+  // amplitude s = (1 - cos(2 pi phase)) / 2 (0 at end exhale, 1 at end inhale).
+  phantom::Thorax thorax;
+  ProjectionStack all;
+  all.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
+  std::vector<phantom::BreathingState> states(static_cast<std::size_t>(nviews));
+  std::vector<int> bin(static_cast<std::size_t>(nviews));
+  for (int k = 0; k < nviews; ++k) {
+    const double t = 60.0 * k / nviews, ph = std::fmod(t / 4.0, 1.0);
+    ViewGeometry g;
+    g.gantry_angle_rad = 2 * kPi * k / nviews;
+    all.geometry.views.push_back(g);
+    states[static_cast<std::size_t>(k)].s = 0.5 * (1 - std::cos(2 * kPi * ph));
+    states[static_cast<std::size_t>(k)].phase = ph;
+    bin[static_cast<std::size_t>(k)] = std::min(kBins - 1, static_cast<int>(ph * kBins));
+  }
+  all.allocate();
+  double t = now();
+  phantom::project_4d(thorax, states, all);
+  std::printf("phantom: %d views projected in %.1f s (host)\n", nviews, now() - t);
+
+  recon::FdkOptions fo;
+  fo.device = device;
+  Volume prior = grid;
+  t = now();
+  recon::fdk(all, prior, fo);
+  const double t_prior = now() - t;
+  std::printf("full-scan FDK (the prior): %.2f s\n", t_prior);
+
+  std::printf("| phase | views | FDK s | restore s | iterations | stop | NCC FDK | NCC prior | NCC restored |\n|---|---|---|---|---|---|---|---|---|\n");
+  double t_fdk = 0, t_rest = 0;
+  for (int b = 0; b < kBins; ++b) {
+    std::vector<std::int64_t> idx;
+    double mean_s = 0;
+    for (int k = 0; k < nviews; ++k)
+      if (bin[static_cast<std::size_t>(k)] == b) idx.push_back(k), mean_s += states[static_cast<std::size_t>(k)].s;
+    if (idx.size() < 2) {
+      std::printf("| %d | %zu | | | | too few views | | | |\n", b, idx.size());
+      continue;
+    }
+    mean_s /= double(idx.size());
+    const ProjectionStack y = all.subset(idx);
+    Volume f = grid;
+    t = now();
+    recon::fdk(y, f, fo);
+    const double tf = now() - t;
+    restore::RestoreOptions ro;
+    ro.device = device;
+    t = now();
+    const restore::RestoreResult r = restore::restore(prior, y, ro);
+    const double tr = now() - t;
+    t_fdk += tf, t_rest += tr;
+    phantom::BreathingState st;
+    st.s = mean_s;
+    Volume truth = grid;
+    phantom::voxelise(thorax.at(st), truth, 1);
+    std::vector<std::size_t> body;
+    for (std::size_t q = 0; q < truth.voxel_count(); ++q)
+      if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
+    std::printf("| %d | %zu | %.2f | %.2f | %d | %s | %.4f | %.4f | %.4f |\n", b, idx.size(), tf, tr, r.summary.iterations,
+                restore::to_string(r.summary.termination).c_str(), ncc(f.data, truth.data, body), ncc(prior.data, truth.data, body),
+                ncc(r.volume.data, truth.data, body));
+    std::fflush(stdout);
+  }
+  std::printf("compute of the run: prior FDK %.2f s + phase FDKs %.2f s + restores %.2f s = %.2f s\n", t_prior, t_fdk, t_rest,
+              t_prior + t_fdk + t_rest);
+  return 0;
+}
