@@ -1,8 +1,8 @@
 #!/bin/bash
 # One call on the GPU machine for the restore: core-only build of the restore and recon
 # tests and benchmarks, the CUDA tests (restore engine, device-resident projector pair,
-# CPU against CUDA), the restore benchmark at the goal sizes, the recon benchmark, then
-# compute-sanitizer on the restore's CUDA tests while time is left. Every step has its own
+# CPU against CUDA), the restore benchmark at the goal sizes, the recon benchmark, the
+# compute of a whole 10-phase run (bench_phases), then compute-sanitizer on the restore's CUDA tests while time is left. Every step has its own
 # time limit so that what ran comes back even when the call runs out. Logs go to $OUT.
 # Exit status: 1 when the build fails, 2 when a test or a benchmark fails, 0 otherwise.
 set -o pipefail
