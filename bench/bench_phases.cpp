@@ -4,7 +4,9 @@
 // bins (clustered, irregular angles) its FDK and its restore from the prior, each phase
 // against its truth. What `ct4d run` computes between ingest and export; those two and
 // the sorting run on the host (their CPU figures are in bench/RESULTS.md).
-//   bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv]
+//   bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv] [mc]
+// `mc` adds restore.prior mc-fdk's second round: the motion-compensated FDK of all views
+// through the first restores' fields, every phase restored again from it.
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -83,6 +85,8 @@ int main(int argc, char** argv) {
 
   std::printf("| phase | views | FDK s | restore s | iterations | stop | NCC FDK | NCC prior | NCC restored |\n|---|---|---|---|---|---|---|---|---|\n");
   double t_fdk = 0, t_rest = 0;
+  std::vector<std::vector<float>> fields(kBins);
+  std::vector<double> first_data(kBins, 0), first_ncc(kBins, 0), mean_state(kBins, 0);
   for (int b = 0; b < kBins; ++b) {
     std::vector<std::int64_t> idx;
     double mean_s = 0;
@@ -104,6 +108,9 @@ int main(int argc, char** argv) {
     const restore::RestoreResult r = restore::restore(prior, y, ro);
     const double tr = now() - t;
     t_fdk += tf, t_rest += tr;
+    fields[static_cast<std::size_t>(b)] = r.displacement;
+    first_data[static_cast<std::size_t>(b)] = r.summary.final_data;
+    mean_state[static_cast<std::size_t>(b)] = mean_s;
     phantom::BreathingState st;
     st.s = mean_s;
     Volume truth = grid;
@@ -111,6 +118,7 @@ int main(int argc, char** argv) {
     std::vector<std::size_t> body;
     for (std::size_t q = 0; q < truth.voxel_count(); ++q)
       if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
+    first_ncc[static_cast<std::size_t>(b)] = ncc(r.volume.data, truth.data, body);
     std::printf("| %d | %zu | %.2f | %.2f | %d | %s | %.4f | %.4f | %.4f |\n", b, idx.size(), tf, tr, r.summary.iterations,
                 restore::to_string(r.summary.termination).c_str(), ncc(f.data, truth.data, body), ncc(prior.data, truth.data, body),
                 ncc(r.volume.data, truth.data, body));
@@ -118,5 +126,48 @@ int main(int argc, char** argv) {
   }
   std::printf("compute of the run: prior FDK %.2f s + phase FDKs %.2f s + restores %.2f s = %.2f s\n", t_prior, t_fdk, t_rest,
               t_prior + t_fdk + t_rest);
+  if (argc > 8 && std::string(argv[8]) == "mc") {
+    // restore.prior mc-fdk: the motion-compensated FDK of all views through the inverses
+    // of the ten fields (CPU), then every phase restored again from it; a phase keeps the
+    // restore that fits its views better.
+    t = now();
+    std::vector<std::vector<float>> inv(kBins);
+    std::vector<const std::vector<float>*> fp;
+    for (int b = 0; b < kBins; ++b) {
+      if (!fields[static_cast<std::size_t>(b)].empty()) inv[static_cast<std::size_t>(b)] = restore::invert_field(grid, fields[static_cast<std::size_t>(b)]);
+      fp.push_back(inv[static_cast<std::size_t>(b)].empty() ? nullptr : &inv[static_cast<std::size_t>(b)]);
+    }
+    const double t_inv = now() - t;
+    Volume mc = grid;
+    t = now();
+    recon::fdk_motion_compensated(all, mc, fo, bin, fp);
+    std::printf("\nmotion-compensated prior: fields inverted in %.2f s, MC-FDK of %d views in %.2f s (host, %d threads)\n", t_inv,
+                nviews, now() - t, cpu_threads());
+    std::printf("| phase | restore s | NCC first | NCC second | data first | data second | kept |\n|---|---|---|---|---|---|---|\n");
+    for (int b = 0; b < kBins; ++b) {
+      if (fields[static_cast<std::size_t>(b)].empty()) continue;
+      std::vector<std::int64_t> idx;
+      for (int k = 0; k < nviews; ++k)
+        if (bin[static_cast<std::size_t>(k)] == b) idx.push_back(k);
+      const ProjectionStack y = all.subset(idx);
+      restore::RestoreOptions ro;
+      ro.device = device;
+      t = now();
+      const restore::RestoreResult r = restore::restore(mc, y, ro);
+      const double tr = now() - t;
+      phantom::BreathingState st;
+      st.s = mean_state[static_cast<std::size_t>(b)];
+      Volume truth = grid;
+      phantom::voxelise(thorax.at(st), truth, 1);
+      std::vector<std::size_t> body;
+      for (std::size_t q = 0; q < truth.voxel_count(); ++q)
+        if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
+      const bool second = r.summary.final_data < first_data[static_cast<std::size_t>(b)];
+      std::printf("| %d | %.2f | %.4f | %.4f | %.4g | %.4g | %s |\n", b, tr, first_ncc[static_cast<std::size_t>(b)],
+                  ncc(r.volume.data, truth.data, body), first_data[static_cast<std::size_t>(b)], r.summary.final_data,
+                  second ? "second" : "first");
+      std::fflush(stdout);
+    }
+  }
   return 0;
 }
