@@ -1139,6 +1139,9 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
       continue;
     }
     o.fdk = p.fdk_stage(k);  // reused unless this phase never ran (a cluster task)
+    // restore.prior mc-fdk: the first restore under this rerun's settings too, so that
+    // the second is kept or not against a first made alike.
+    if (p.mc_prior()) o.first = p.first_restore_stage(k);
     o.restore = p.restore_stage(k, args.force);
     o.exp = p.export_stage(k);
     o.deliver = p.deliver_stage(k);

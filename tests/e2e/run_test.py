@@ -288,7 +288,11 @@ with tempfile.TemporaryDirectory() as tmp:
         log, _ = ct4d(*mc, "run", acq, "--out", out)
         check(not stages_run(log), f"the run again redoes nothing: {sorted(stages_run(log))}")
         log, _ = ct4d("rerun", os.path.join(out, "work"), "--phase", "1", "--set", "restore.lambda=0.5")
-        check(stages_run(log) == {"restore_01", "export_01", "deliver_01"}, f"rerun of phase 1: its stages only: {sorted(stages_run(log))}")
+        check(stages_run(log) == {"restore_first_01", "restore_01", "export_01", "deliver_01"},
+              f"rerun of phase 1 with another lambda: its two restores, export and delivery only: {sorted(stages_run(log))}")
+        ref = json.load(open(os.path.join(rec, "restored_01.json")))["refinement"]
+        check(json.load(open(os.path.join(rec, "first", "restored_01.json")))["data"]["final"] == ref["first_final_data"],
+              "the rerun kept or not the second restore against a first made with the same settings")
 
     elif MODE == "full":
         log, full_s = ct4d("run", acq, "--out", out)
