@@ -25,7 +25,7 @@ OUT=$(cd "$OUT" && pwd)
 if [ ! -f "$OUT/acquisition/phantom.json" ] || ! grep -q "\"preset\": \"$PRESET\"" "$OUT/acquisition/phantom.json"; then
   rm -rf "$OUT/acquisition" "$OUT/run"
   echo "demo: phantom ($PRESET) -> $OUT/acquisition"
-  "$CT4D" phantom --preset "$PRESET" --out "$OUT/acquisition"
+  "$CT4D" phantom --preset "$PRESET" --set truth_ceiling=true --out "$OUT/acquisition"  # with each phase's ceiling
 fi
 echo "demo: ct4d run $OUT/acquisition --out $OUT/run"
 "$CT4D" "$@" run "$OUT/acquisition" --out "$OUT/run" 2>&1 | tee "$OUT/demo.log"
