@@ -6,11 +6,22 @@
 
 #include <cmath>
 #include <cstddef>
+#include <vector>
 
 #include "ct4d/phantom/model.hpp"
 #include "ct4d/recon.hpp"
 
 namespace ct4d::bench {
+
+/// Normalised cross-correlation of a and b over the voxels idx.
+inline double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
+  double ma = 0, mb = 0;
+  for (auto i : idx) ma += a[i], mb += b[i];
+  ma /= double(idx.size()), mb /= double(idx.size());
+  double sab = 0, saa = 0, sbb = 0;
+  for (auto i : idx) sab += (a[i] - ma) * (b[i] - mb), saa += (a[i] - ma) * (a[i] - ma), sbb += (b[i] - mb) * (b[i] - mb);
+  return sab / std::sqrt(saa * sbb);
+}
 
 inline ProjectionStack scan(int views, int nu, int nv, double pixel) {
   constexpr double kPi = 3.14159265358979323846;

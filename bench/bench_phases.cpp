@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "ct4d/core/parallel.hpp"
+#include "bench_common.hpp"
 #include "ct4d/phantom/model.hpp"
 #include "ct4d/recon.hpp"
 #include "ct4d/restore.hpp"
@@ -25,14 +26,7 @@ namespace {
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
-double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
-  double ma = 0, mb = 0;
-  for (auto i : idx) ma += a[i], mb += b[i];
-  ma /= double(idx.size()), mb /= double(idx.size());
-  double sab = 0, saa = 0, sbb = 0;
-  for (auto i : idx) sab += (a[i] - ma) * (b[i] - mb), saa += (a[i] - ma) * (a[i] - ma), sbb += (b[i] - mb) * (b[i] - mb);
-  return sab / std::sqrt(saa * sbb);
-}
+using bench::ncc;
 
 }  // namespace
 

@@ -21,6 +21,7 @@
 #include <cuda_runtime.h>
 #endif
 
+#include "bench_common.hpp"
 #include "ct4d/phantom/model.hpp"
 #include "ct4d/restore.hpp"
 #include "engine.hpp"
@@ -32,14 +33,7 @@ namespace {
 
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
-double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
-  double ma = 0, mb = 0;
-  for (auto i : idx) ma += a[i], mb += b[i];
-  ma /= double(idx.size()), mb /= double(idx.size());
-  double sab = 0, saa = 0, sbb = 0;
-  for (auto i : idx) sab += (a[i] - ma) * (b[i] - mb), saa += (a[i] - ma) * (a[i] - ma), sbb += (b[i] - mb) * (b[i] - mb);
-  return sab / std::sqrt(saa * sbb);
-}
+using bench::ncc;
 double rmse_hu(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
   double s = 0;
   for (auto i : idx) s += (double(a[i]) - b[i]) * (double(a[i]) - b[i]);
