@@ -174,9 +174,9 @@ std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D,
     x = std::clamp(x, 0.0, static_cast<double>(nx - 1));
     y = std::clamp(y, 0.0, static_cast<double>(ny - 1));
     z = std::clamp(z, 0.0, static_cast<double>(nz - 1));
-    const std::int64_t i = std::min<std::int64_t>(static_cast<std::int64_t>(x), nx - 2 < 0 ? 0 : nx - 2);
-    const std::int64_t j = std::min<std::int64_t>(static_cast<std::int64_t>(y), ny - 2 < 0 ? 0 : ny - 2);
-    const std::int64_t k = std::min<std::int64_t>(static_cast<std::int64_t>(z), nz - 2 < 0 ? 0 : nz - 2);
+    const std::int64_t i = std::min<std::int64_t>(static_cast<std::int64_t>(x), std::max<std::int64_t>(nx - 2, 0));
+    const std::int64_t j = std::min<std::int64_t>(static_cast<std::int64_t>(y), std::max<std::int64_t>(ny - 2, 0));
+    const std::int64_t k = std::min<std::int64_t>(static_cast<std::int64_t>(z), std::max<std::int64_t>(nz - 2, 0));
     const double a = x - i, b = y - j, c = z - k;
     out[0] = out[1] = out[2] = 0;
     for (int dk = 0; dk < 2; ++dk)
