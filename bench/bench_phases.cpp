@@ -1,17 +1,18 @@
-// The compute of a whole 10-phase run on one device: a 680-view acquisition of the
+// The compute of a whole 10-phase run on one device (or one worker per GPU): a 680-view acquisition of the
 // breathing thorax phantom (4 s cycles over 60 s, every view at its own breathing
 // state), the full-scan FDK (the motion-blurred prior), then for each of the ten phase
 // bins (clustered, irregular angles) its FDK and its restore from the prior, each phase
 // against its truth. What `ct4d run` computes between ingest and export; those two and
 // the sorting run on the host (their CPU figures are in bench/RESULTS.md).
-//   bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv] [mc]
-// `mc` adds restore.prior mc-fdk's second round: the motion-compensated FDK of all views
+//   bench_phases [cpu|cuda] [nx ny nz] [views] [nu nv] [mc] [workers=N]
+// `workers=N` runs the phases on N threads, one CUDA device each; `mc` adds restore.prior mc-fdk's second round: the motion-compensated FDK of all views
 // through the first restores' fields, every phase restored again from it.
 #include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "ct4d/core/parallel.hpp"
@@ -77,50 +78,94 @@ int main(int argc, char** argv) {
   const double t_prior = now() - t;
   std::printf("full-scan FDK (the prior): %.2f s\n", t_prior);
 
+  // The phases, on `workers` threads (workers=N among the arguments): worker w takes the
+  // phases b = w, w + N, ... on CUDA device w (one worker per GPU, as `ct4d run
+  // --devices` does) or its share of the CPU. The truth and the scores come after the
+  // timed part.
+  int workers = 1;
+  bool mc_round = false;
+  for (int a = 8; a < argc; ++a) {
+    const std::string arg = argv[a];
+    if (arg == "mc") mc_round = true;
+    if (arg.rfind("workers=", 0) == 0) workers = std::max(1, std::atoi(arg.c_str() + 8));
+  }
+  struct Phase {
+    std::vector<std::int64_t> idx;
+    double mean_s = 0, tf = 0, tr = 0;
+    Volume fdk;
+    restore::RestoreResult r;
+  };
+  std::vector<Phase> phases(kBins);
+  for (int b = 0; b < kBins; ++b) {
+    Phase& P = phases[static_cast<std::size_t>(b)];
+    for (int k = 0; k < nviews; ++k)
+      if (bin[static_cast<std::size_t>(k)] == b) P.idx.push_back(k), P.mean_s += states[static_cast<std::size_t>(k)].s;
+    if (!P.idx.empty()) P.mean_s /= double(P.idx.size());
+  }
+  auto work = [&](int w) {
+    recon::FdkOptions wo = fo;
+    restore::RestoreOptions ro;
+    ro.device = device;
+    if (device == Device::Cuda) wo.device_index = ro.device_index = w;
+    for (int b = w; b < kBins; b += workers) {
+      Phase& P = phases[static_cast<std::size_t>(b)];
+      if (P.idx.size() < 2) continue;
+      const ProjectionStack y = all.subset(P.idx);
+      P.fdk = grid;
+      double t0 = now();
+      recon::fdk(y, P.fdk, wo);
+      P.tf = now() - t0;
+      t0 = now();
+      P.r = restore::restore(prior, y, ro);
+      P.tr = now() - t0;
+    }
+  };
+  t = now();
+  if (workers == 1) {
+    work(0);
+  } else {
+    std::vector<std::thread> pool;
+    for (int w = 0; w < workers; ++w) pool.emplace_back(work, w);
+    for (auto& th : pool) th.join();
+  }
+  const double t_phases = now() - t;
+
   std::printf("| phase | views | FDK s | restore s | iterations | stop | NCC FDK | NCC prior | NCC restored |\n|---|---|---|---|---|---|---|---|---|\n");
   double t_fdk = 0, t_rest = 0;
   std::vector<std::vector<float>> fields(kBins);
   std::vector<double> first_data(kBins, 0), first_ncc(kBins, 0), mean_state(kBins, 0);
   for (int b = 0; b < kBins; ++b) {
-    std::vector<std::int64_t> idx;
-    double mean_s = 0;
-    for (int k = 0; k < nviews; ++k)
-      if (bin[static_cast<std::size_t>(k)] == b) idx.push_back(k), mean_s += states[static_cast<std::size_t>(k)].s;
-    if (idx.size() < 2) {
-      std::printf("| %d | %zu | | | | too few views | | | |\n", b, idx.size());
+    Phase& P = phases[static_cast<std::size_t>(b)];
+    if (P.idx.size() < 2) {
+      std::printf("| %d | %zu | | | | too few views | | | |\n", b, P.idx.size());
       continue;
     }
-    mean_s /= double(idx.size());
-    const ProjectionStack y = all.subset(idx);
-    Volume f = grid;
-    t = now();
-    recon::fdk(y, f, fo);
-    const double tf = now() - t;
-    restore::RestoreOptions ro;
-    ro.device = device;
-    t = now();
-    const restore::RestoreResult r = restore::restore(prior, y, ro);
-    const double tr = now() - t;
-    t_fdk += tf, t_rest += tr;
+    const restore::RestoreResult& r = P.r;
+    t_fdk += P.tf, t_rest += P.tr;
     fields[static_cast<std::size_t>(b)] = r.displacement;
     first_data[static_cast<std::size_t>(b)] = r.summary.final_data;
-    mean_state[static_cast<std::size_t>(b)] = mean_s;
+    mean_state[static_cast<std::size_t>(b)] = P.mean_s;
     phantom::BreathingState st;
-    st.s = mean_s;
+    st.s = P.mean_s;
     Volume truth = grid;
     phantom::voxelise(thorax.at(st), truth, 1);
     std::vector<std::size_t> body;
     for (std::size_t q = 0; q < truth.voxel_count(); ++q)
       if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
     first_ncc[static_cast<std::size_t>(b)] = ncc(r.volume.data, truth.data, body);
-    std::printf("| %d | %zu | %.2f | %.2f | %d | %s | %.4f | %.4f | %.4f |\n", b, idx.size(), tf, tr, r.summary.iterations,
-                restore::to_string(r.summary.termination).c_str(), ncc(f.data, truth.data, body), ncc(prior.data, truth.data, body),
+    std::printf("| %d | %zu | %.2f | %.2f | %d | %s | %.4f | %.4f | %.4f |\n", b, P.idx.size(), P.tf, P.tr, r.summary.iterations,
+                restore::to_string(r.summary.termination).c_str(), ncc(P.fdk.data, truth.data, body), ncc(prior.data, truth.data, body),
                 ncc(r.volume.data, truth.data, body));
     std::fflush(stdout);
   }
-  std::printf("compute of the run: prior FDK %.2f s + phase FDKs %.2f s + restores %.2f s = %.2f s\n", t_prior, t_fdk, t_rest,
-              t_prior + t_fdk + t_rest);
-  if (argc > 8 && std::string(argv[8]) == "mc") {
+  if (workers == 1)
+    std::printf("compute of the run: prior FDK %.2f s + phase FDKs %.2f s + restores %.2f s = %.2f s\n", t_prior, t_fdk, t_rest,
+                t_prior + t_fdk + t_rest);
+  else
+    std::printf("compute of the run on %d workers (%s): prior FDK %.2f s + the ten phases %.2f s (FDKs %.2f s and restores %.2f s "
+                "summed over the workers) = %.2f s\n",
+                workers, device == Device::Cuda ? "one GPU each" : "CPU", t_prior, t_phases, t_fdk, t_rest, t_prior + t_phases);
+  if (mc_round) {
     // restore.prior mc-fdk: the motion-compensated FDK of all views through the inverses
     // of the ten fields (CPU), then every phase restored again from it; a phase keeps the
     // restore that fits its views better.

@@ -31,7 +31,9 @@ date -u >> "$S"
 cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 ||
   { tail -30 "$OUT/build.log"; exit 1; }
 # QUICK=1 (little device time): the restore's and the device projector's tests and the
-# restore benchmark only.
+# restore benchmark only. SWEEP=0 leaves out bench_restore's sweep of variants, MEMCHECK=0
+# compute-sanitizer. On a host with several GPUs the two-GPU tests run (they skip on one)
+# and bench_phases runs again with one worker per GPU.
 TARGETS="ct4d_restore_tests ct4d_recon_tests ct4d_device_projector_tests bench_restore bench_recon_gpu bench_phases"
 [ "${QUICK:-0}" = 1 ] && TARGETS="ct4d_restore_tests ct4d_device_projector_tests bench_restore"
 timeout $((BUDGET - 40)) cmake --build $B -j16 --target $TARGETS -- -k >> "$OUT/build.log" 2>&1 ||
@@ -44,7 +46,11 @@ F='*cuda*:*Cuda*:*CUDA*'
 step "restore CUDA tests" 150 "$OUT/tests.log" "$RT" --gtest_filter="$F"
 [ -n "$DP" ] && step "device projector tests" 60 "$OUT/tests.log" "$DP"
 BR=$(find $B -name bench_restore -type f | head -1)
-step "bench_restore 256^3" 200 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5 sweep
+if [ "${SWEEP:-1}" = 1 ]; then
+  step "bench_restore 256^3" 200 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 5 sweep
+else
+  step "bench_restore 256^3" 120 "$OUT/bench_restore.log" "$BR" cuda 256 256 256 680 512 384 3
+fi
 [ -n "$RC" ] && step "recon CUDA tests" 150 "$OUT/tests.log" "$RC" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED|SKIPPED) |^\[       OK|tests ran|Failure|Expected|Which is" "$OUT/tests.log" | tee -a "$S" | head -80
 BR=$(find $B -name bench_restore -type f | head -1)
@@ -58,9 +64,14 @@ fi
 BP=$(find $B -name bench_phases -type f | head -1)
 if [ -n "$BP" ]; then
   step "bench_phases 512x512x200" 150 "$OUT/bench_phases.log" "$BP" cuda 512 512 200 680 512 384
+  # One worker per GPU where the host has several (what `ct4d run --devices` does).
+  NGPU=$(nvidia-smi -L 2> /dev/null | grep -c '^GPU')
+  if [ "$NGPU" -ge 2 ]; then
+    step "bench_phases 512x512x200, $NGPU workers" 150 "$OUT/bench_phases.log" "$BP" cuda 512 512 200 680 512 384 workers=$NGPU
+  fi
   cat "$OUT/bench_phases.log"
 fi
-if command -v compute-sanitizer > /dev/null; then
+if [ "${MEMCHECK:-1}" = 1 ] && command -v compute-sanitizer > /dev/null; then
   step "memcheck restore CUDA" 150 "$OUT/memcheck.log" compute-sanitizer --tool memcheck --error-exitcode 9 "$RT" \
     --gtest_filter='*RestoreBackend.GradientMatchesFiniteDifferences/*uda*:*RestoreBackend.NonFinitePixelsAreLeftOut/*uda*'
   grep -E "ERROR SUMMARY|PASSED|FAILED" "$OUT/memcheck.log" | head | tee -a "$S"

@@ -98,6 +98,50 @@ TEST(DeviceProjector, TwoThreadsOnOneGpu) {
   EXPECT_EQ(rel_l2(b2, b1), 0.0);
 }
 
+// Two GPUs in one process: a thread per device, each with its own handle, buffers and
+// stream on its device, projecting at once, gives what device 0 gives alone (the same
+// kernels on the same model of card: the forward bit for bit, the back projection up to
+// the order of its atomic adds). Skips unless two devices answer.
+TEST(DeviceProjector, TwoGpusInOneProcess) {
+  if (cuda_info().device_count < 2) GTEST_SKIP() << "needs two CUDA devices, " << cuda_info().device_count << " answer";
+  ProjectionStack y = clustered_views();
+  Volume x = Volume::centred(24, 24, 18, {1.4, 1.4, 1.4});
+  fill_random(x.data, 8);
+  ProjectionStack yr = y;
+  fill_random(yr.data, 9);
+  auto run = [&](int device, FloatBuffer& fwd, FloatBuffer& bck, int repeats) {
+    ASSERT_EQ(cudaSetDevice(device), cudaSuccess);
+    cudaStream_t st;
+    ASSERT_EQ(cudaStreamCreateWithFlags(&st, cudaStreamNonBlocking), cudaSuccess);
+    {
+      DeviceProjector dp(y.geometry, x, 1.4, device);
+      Dev dx(x.voxel_count()), dy(y.data.size()), dyr(y.data.size()), db(x.voxel_count());
+      ASSERT_EQ(cudaMemcpy(dx.p, x.data.data(), x.voxel_count() * 4, cudaMemcpyHostToDevice), cudaSuccess);
+      ASSERT_EQ(cudaMemcpy(dyr.p, yr.data.data(), yr.data.size() * 4, cudaMemcpyHostToDevice), cudaSuccess);
+      for (int r = 0; r < repeats; ++r) {
+        dp.forward(dx.p, dy.p, st);
+        dp.back(dyr.p, db.p, st);
+      }
+      ASSERT_EQ(cudaStreamSynchronize(st), cudaSuccess);
+      fwd.resize(y.data.size());
+      bck.resize(x.voxel_count());
+      ASSERT_EQ(cudaMemcpy(fwd.data(), dy.p, fwd.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
+      ASSERT_EQ(cudaMemcpy(bck.data(), db.p, bck.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
+    }
+    cudaStreamDestroy(st);
+  };
+  FloatBuffer f0, b0, f1, b1, fa, ba;
+  run(0, f0, b0, 1);
+  std::thread t0([&] { run(0, fa, ba, 30); });
+  std::thread t1([&] { run(1, f1, b1, 30); });
+  t0.join();
+  t1.join();
+  EXPECT_EQ(rel_l2(fa, f0), 0.0);
+  EXPECT_EQ(rel_l2(f1, f0), 0.0) << "device 1";
+  EXPECT_LT(rel_l2(ba, b0), 1e-6);
+  EXPECT_LT(rel_l2(b1, b0), 1e-6) << "device 1";
+}
+
 TEST(DeviceProjector, RefusesABadStep) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device: " << cuda_info().reason;
   ProjectionStack y = clustered_views();

@@ -263,6 +263,36 @@ TEST(FdkCuda, TwoThreadsOnOneGpu) {
   }
 }
 
+// Two GPUs in one process (one worker per GPU): a thread per device, each
+// reconstructing at once with its own device_index, gives bit for bit what device 0
+// gives alone (the same kernels on the same model of card). Skips unless two devices
+// answer.
+TEST(FdkCuda, TwoGpusInOneProcess) {
+  if (cuda_info().device_count < 2) GTEST_SKIP() << "needs two CUDA devices, " << cuda_info().device_count << " answer";
+  std::vector<std::int64_t> bin;
+  for (std::int64_t k = 0; k < 240; ++k)
+    if (k % 17 < 4) bin.push_back(k);
+  ProjectionStack p = make_scan(240, 360, 112, 96, 1.0).subset(bin);
+  phantom::project(make_phantom(), p);
+  auto run = [&](int device, Volume& v) {
+    FdkOptions o;
+    o.device = Device::Cuda;
+    o.device_index = device;
+    return fdk(p, v, o);
+  };
+  Volume alone = make_grid();
+  run(0, alone);
+  for (int round = 0; round < 2; ++round) {
+    Volume a = make_grid(), b = make_grid();
+    std::thread ta([&] { for (int r = 0; r < 3; ++r) run(0, a); });
+    std::thread tb([&] { for (int r = 0; r < 3; ++r) run(1, b); });
+    ta.join();
+    tb.join();
+    EXPECT_EQ(rel_l2(a.data, alone.data), 0.0) << "device 0, round " << round;
+    EXPECT_EQ(rel_l2(b.data, alone.data), 0.0) << "device 1, round " << round;
+  }
+}
+
 // Splitting on the GPU (slabs along z, view batches) gives the unsplit result. Both
 // run the plain kernel (the split path never packs views; packed against plain is
 // FdkCuda.PackedViewsMatchPlain).

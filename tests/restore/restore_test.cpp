@@ -9,6 +9,7 @@
 #include <limits>
 #include <random>
 #include <string>
+#include <thread>
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/recon.hpp"
@@ -231,11 +232,27 @@ phantom::AnalyticPhantom sliding(double dz) {
   return p;
 }
 
+/// A taller chest (grid 26 x 24 x 48 at 2.5 mm, the body longer than it) whose
+/// diaphragm, the lung's base, moves inferior by dz while the apex stays, the liver below
+/// it moving with it; a nodule near the base moves 0.8 dz.
+phantom::AnalyticPhantom diaphragm(double dz) {
+  phantom::AnalyticPhantom p;
+  auto add = [&](Vec3 c, Vec3 a, double mu) { add_ellipsoid(p, c, a, mu); };
+  add({0, 0, 0}, {26, 22, 90}, 0.0195);                                   // body, static, past the grid
+  const double apex = 45, base = -15 - dz;
+  add({-8, 0, 0.5 * (apex + base)}, {11, 12, 0.5 * (apex - base)}, -0.0156);  // lung
+  add({-4, 0, base - 26}, {18, 16, 25}, 0.003);                            // liver, under the lung
+  add({-8, 1, -5 - 0.8 * dz}, {5, 5, 5}, 0.0195);                         // nodule
+  add({12, -4, 0}, {5, 6, 20}, 0.01);                                      // a static dense part
+  return p;
+}
+
 // Hard cases against the truth: low dose (Poisson noise at I0 = 5e3 photons, a twentieth
 // of a clinical 1e5), truncation (a detector narrower than the body), dead detector rows
 // (read as NaN), large motion (12 mm, five voxels), a tiny mu, 5 views, a 20-degree arc,
 // sliding motion at the lung's wall, an irregular breath (a sixth of the bin's views
-// caught in a deep breath, 12 mm instead of 4), a prior 10% too dark. Each stops
+// caught in a deep breath, 12 mm instead of 4), a prior 10% too dark, a 30 mm diaphragm
+// excursion on a taller chest (over the default coarse-to-fine levels). Each stops
 // cleanly, stays finite, lowers the data term and is never worse than the phase's own
 // FDK inside the body (NCC against the truth), and better than the prior it started from.
 TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
@@ -249,8 +266,9 @@ TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
     bool slide = false;   // the sliding phantom instead of the chest
     double outlier_dz = 0;  // > 0: every sixth view from this state instead of dz
     float prior_scale = 1;
+    bool tall = false;    // the diaphragm phantom on its taller grid, restored over the default levels
   };
-  std::vector<Case> cases(10);
+  std::vector<Case> cases(11);
   cases[0].name = "low dose (I0 5e3)", cases[0].i0 = 5e3;
   cases[1].name = "truncated (detector 45 mm at the isocentre, body 52 mm)", cases[1].nu = 28;
   cases[2].name = "dead rows 5, 11, 12", cases[2].dead_rows = true;
@@ -261,13 +279,20 @@ TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
   cases[7].name = "sliding motion (6 mm inside a static lung and ribs)", cases[7].slide = true, cases[7].dz = 6;
   cases[8].name = "irregular breath (every sixth view 12 mm deep)", cases[8].outlier_dz = 12;
   cases[9].name = "prior 10% too dark", cases[9].prior_scale = 0.9f;
+  cases[10].name = "30 mm diaphragm motion, the nodule 24 mm (default levels 60, 30, 15 mm)", cases[10].tall = true, cases[10].dz = 30;
   std::mt19937 gen(11);
   for (const Case& c : cases) {
-    auto model = [&](double dz) { return c.slide ? sliding(dz) : chest(dz); };
-    Volume prior = voxelised(model(0));
+    auto model = [&](double dz) { return c.tall ? diaphragm(dz) : c.slide ? sliding(dz) : chest(dz); };
+    const Volume g = c.tall ? Volume::centred(26, 24, 48, {2.5, 2.5, 2.5}) : grid();
+    auto voxels = [&](double dz) {
+      Volume v = g;
+      phantom::voxelise(model(dz), v, 3);
+      return v;
+    };
+    Volume prior = voxels(0);
     for (auto& v : prior.data) v *= c.prior_scale;
-    const Volume truth = voxelised(model(c.dz));
-    ProjectionStack y = make_scan(c.views, c.arc, c.nu, 24, 2.4, 0.0, 10.0, c.arc >= 360);
+    const Volume truth = voxels(c.dz);
+    ProjectionStack y = make_scan(c.views, c.arc, c.nu, c.tall ? 64 : 24, 2.4, 0.0, 10.0, c.arc >= 360);
     phantom::project(model(c.dz), y);
     if (c.outlier_dz > 0) {
       ProjectionStack deep = y;
@@ -283,25 +308,33 @@ TEST_P(RestoreBackend, HardCasesAreNeverWorseThanTheirFdk) {
       for (std::int64_t p = 0; p < y.count(); ++p)
         for (int row : {5, 11, 12})
           for (std::int64_t i = 0; i < y.nu(); ++i) y.view(p)[row * y.nu() + i] = std::numeric_limits<float>::quiet_NaN();
-    Volume fdk = grid();
+    Volume fdk = g;
     recon::FdkOptions fo;
     fo.device = GetParam();
     recon::fdk(y, fdk, fo);
     RestoreOptions o = options();
     o.mu = c.mu;
     o.max_iterations = 25;
+    if (c.tall) o.levels = RestoreOptions{}.levels, o.max_iterations = 40;
     const RestoreResult r = restore(prior, y, o);
     for (float v : r.volume.data) ASSERT_TRUE(std::isfinite(v)) << c.name;
     for (float v : r.displacement) ASSERT_TRUE(std::isfinite(v)) << c.name;
-    const auto idx = recon::test::roi(truth, 22, 25);
+    const auto idx = recon::test::roi(truth, 22, c.tall ? 53 : 25);
     const double nr = ncc(r.volume.data, truth.data, idx), nf = ncc(fdk.data, truth.data, idx),
                  np = ncc(prior.data, truth.data, idx);
     const double er = rmse(r.volume.data, truth.data, idx), ep = rmse(prior.data, truth.data, idx);
     std::printf("%s: NCC restored %.4f, phase FDK %.4f, prior %.4f; RMSE restored %.5f, prior %.5f /mm; %d iterations, %s\n",
                 c.name.c_str(), nr, nf, np, er, ep, r.summary.iterations, to_string(r.summary.termination).c_str());
+    if (c.tall) {  // the nodule's centre in the phase, (-8, 1, -29), lies 24 mm higher in the prior
+      const Vec3 ci = prior.continuous_index({-8, 1, -5 - 0.8 * c.dz});
+      const std::size_t q = prior.index(std::lround(ci[0]), std::lround(ci[1]), std::lround(ci[2]));
+      EXPECT_NEAR(r.displacement[3 * q + 2], 0.8 * c.dz, 2.0) << c.name;
+    }
     EXPECT_GE(nr, nf) << c.name;
     // Measured (CPU): restored 0.980-0.994, the prior 0.82-0.97, the phase FDK 0.40-0.64;
-    // the sliding case recovers half of what the prior misses (0.986 against 0.969).
+    // the sliding case recovers half of what the prior misses (0.986 against 0.969); the
+    // 30 mm diaphragm 0.965 against its FDK's 0.934 and the prior's 0.790, the nodule's
+    // displacement 24.6 mm for 24.
     EXPECT_GT(nr, np) << c.name;
     EXPECT_LT(er, ep) << c.name;
     EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
@@ -434,6 +467,34 @@ TEST(RestoreCpuCuda, Agree) {
   EXPECT_EQ(rg.summary.device, Device::Cuda);
   EXPECT_LT(recon::test::rel_l2(rg.volume.data, rc.volume.data), 1e-3);
   EXPECT_NEAR(rg.summary.final_data / rc.summary.final_data, 1.0, 1e-2);
+}
+
+// Two GPUs in one process (one worker per GPU): two threads restoring the same phase at
+// once, one on each device, give what device 0 gives alone. The budget is
+// RestoreCpuCuda.Agree's: only the order of the back projection's atomic adds differs.
+// Skips unless two devices answer.
+TEST(RestoreCuda, TwoGpusInOneProcess) {
+  CT4D_SKIP_WITHOUT(Device::Cuda);
+  if (cuda_info().device_count < 2) GTEST_SKIP() << "needs two CUDA devices, " << cuda_info().device_count << " answer";
+  const Volume prior = voxelised(chest(0));
+  const ProjectionStack y = views(chest(4));
+  RestoreOptions o;
+  o.levels = {Level{20, 1, 1}};
+  o.max_iterations = 5;
+  o.device = Device::Cuda;
+  const RestoreResult alone = restore(prior, y, o);
+  RestoreResult r0, r1;
+  std::thread t0([&] { r0 = restore(prior, y, o); });
+  std::thread t1([&] {
+    RestoreOptions o1 = o;
+    o1.device_index = 1;
+    r1 = restore(prior, y, o1);
+  });
+  t0.join();
+  t1.join();
+  EXPECT_LT(recon::test::rel_l2(r0.volume.data, alone.volume.data), 1e-3);
+  EXPECT_LT(recon::test::rel_l2(r1.volume.data, alone.volume.data), 1e-3) << "device 1";
+  EXPECT_NEAR(r1.summary.final_data / alone.summary.final_data, 1.0, 1e-2);
 }
 
 // The data weights leave out rays that cross the volume's top or bottom face.
