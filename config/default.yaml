@@ -184,6 +184,13 @@ restore:
   active_threshold: 0
   # [control points] Frozen points this close to an active one move too. Range 0..8.
   active_margin: 1
+  # [mm] Target window's centre in the prior, x,y,z patient LPS mm (a tumour's centre);
+  # used with target_radius_mm.
+  target_mm: ""
+  # [mm] Target window (region-of-interest mode): every level after the first moves only
+  # the control points whose support reaches this ball about the target, the ball
+  # following the target as the field is found; 0: off. Range 0..1000.
+  target_radius_mm: 0
 
 align:
   # Fraction of the reference's voxels the alignment's metric samples. Range 0.001..1.

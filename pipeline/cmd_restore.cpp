@@ -64,6 +64,28 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.step_fraction = s.get_double("restore.step_fraction");
   o.active_threshold = s.get_double("restore.active_threshold");
   o.active_margin = static_cast<int>(s.get_int("restore.active_margin"));
+  o.target_radius_mm = s.get_double("restore.target_radius_mm");
+  const std::string target = s.get_string("restore.target_mm");
+  if (!target.empty()) {
+    std::stringstream in(target);
+    std::string item;
+    int a = 0;
+    while (std::getline(in, item, ',')) {
+      double v = 0;
+      std::size_t used = 0;
+      try {
+        v = std::stod(item, &used);
+      } catch (const std::exception&) {
+        used = 0;
+      }
+      if (a >= 3 || used == 0 || used != item.size() || !std::isfinite(v))
+        throw ConfigError("restore.target_mm", target, "expected x,y,z in mm (patient LPS)");
+      o.target_mm[a++] = v;
+    }
+    if (a != 3) throw ConfigError("restore.target_mm", target, "expected x,y,z in mm (patient LPS)");
+  }
+  if (o.target_radius_mm > 0 && target.empty())
+    throw ConfigError("restore.target_radius_mm", std::to_string(o.target_radius_mm), "a target window needs restore.target_mm");
   o.device = device;
   o.device_index = device_index;
   o.validate();
@@ -93,6 +115,10 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                       {"iterations", s.level_iterations[l]},
                       {"coefficients", s.level_coefficients[l]},
                       {"active_coefficients", s.level_active[l]},
+                      {"target_window_centre_mm", o.target_radius_mm > 0 && l < s.level_target_mm.size()
+                                                      ? nlohmann::json::array({s.level_target_mm[l][0], s.level_target_mm[l][1],
+                                                                               s.level_target_mm[l][2]})
+                                                      : nlohmann::json()},
                       {"termination", to_string(s.level_terminations[l])}});
   }
   j["levels"] = levels;
@@ -100,7 +126,9 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   j["data"] = {{"initial", s.initial_data}, {"final", s.final_data}, {"floor", s.data_floor}, {"noise_sigma", s.noise_sigma},
                {"rays_used", s.rays_used}, {"rays_excluded", s.rays_excluded}};
   j["max_displacement_mm"] = s.max_displacement_mm;
-  j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)}};
+  j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)},
+                   {"target_radius_mm", o.target_radius_mm}};
+  if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
                   {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},
                   {"levels", s.seconds_levels}, {"result", s.seconds_result}};

@@ -137,6 +137,11 @@ const std::vector<SettingSpec>& setting_specs() {
        "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
        "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},
       {"restore.active_margin", T::Int, "1", 0, 8, "control points", "", "frozen points this close to an active one move too"},
+      {"restore.target_mm", T::String, "", 1, kNoRange, "mm", "",
+       "target window's centre in the prior, x,y,z patient LPS mm (a tumour's centre); with restore.target_radius_mm"},
+      {"restore.target_radius_mm", T::Double, "0", 0, 1000, "mm", "",
+       "target window (region-of-interest mode): every level after the first moves only the control points whose "
+       "support reaches this ball about the target, the ball following the target as the field is found; 0: off"},
       {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed|planning-ct",
        "HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and export.tissue_hu (one map "
        "for every phase; the fixed map where no peak is found, with the reason in the log); fixed uses "

@@ -91,6 +91,8 @@ void RestoreOptions::validate() const {
   require(device_index >= 0, "device_index", device_index, "must be >= 0");
   require(active_threshold >= 0 && active_threshold < 1, "active_threshold", active_threshold, "must be in [0, 1)");
   require(active_margin >= 0 && active_margin <= 8, "active_margin", active_margin, "must be 0..8");
+  require(target_radius_mm >= 0 && std::isfinite(target_radius_mm), "target_radius_mm", target_radius_mm, "must be >= 0");
+  for (int a = 0; a < 3; ++a) require(std::isfinite(target_mm[a]), "target_mm", target_mm[a], "must be finite");
 }
 
 Volume downsample(const Volume& v, int f) {
@@ -389,6 +391,73 @@ std::vector<float> active_mask(const std::vector<float>& g, const std::array<int
   return mask;
 }
 
+/// The field of coefficients `phi` (component-major, mm along the index axes) at the
+/// continuous index `c` of the control grid's voxel grid.
+Vec3 field_at(const detail::ControlGrid& g, const std::vector<float>& phi, const Vec3& c) {
+  int m[3];
+  double w[3][4];
+  for (int a = 0; a < 3; ++a) {
+    const double sa = (c[a] - g.origin[a]) / g.h[a] + 1, fl = std::floor(sa), u = sa - fl;
+    m[a] = static_cast<int>(fl);
+    w[a][0] = (1 - u) * (1 - u) * (1 - u) / 6;
+    w[a][1] = (3 * u * u * u - 6 * u * u + 4) / 6;
+    w[a][2] = (-3 * u * u * u + 3 * u * u + 3 * u + 1) / 6;
+    w[a][3] = u * u * u / 6;
+  }
+  const std::size_t np = g.points();
+  Vec3 d{0, 0, 0};
+  for (int k = 0; k < 4; ++k)
+    for (int j = 0; j < 4; ++j)
+      for (int i = 0; i < 4; ++i) {
+        const int qi = m[0] - 1 + i, qj = m[1] - 1 + j, qk = m[2] - 1 + k;
+        if (qi < 0 || qj < 0 || qk < 0 || qi >= g.n[0] || qj >= g.n[1] || qk >= g.n[2]) continue;
+        const double wt = w[0][i] * w[1][j] * w[2][k];
+        const std::size_t q = static_cast<std::size_t>(qi) + static_cast<std::size_t>(g.n[0]) * (qj + static_cast<std::size_t>(g.n[1]) * qk);
+        for (int a = 0; a < 3; ++a) d[a] += wt * phi[a * np + q];
+      }
+  return d;
+}
+
+/// Where the phase holds the prior's point `target` (patient mm) under the field phi of
+/// the level grid `grid`: the phase point y with y + D(y) = target, by the fixed point
+/// y <- target - D(y) (along the index axes, mm), returned in patient mm.
+Vec3 phase_point(const Volume& grid, const detail::ControlGrid& g, const std::vector<float>& phi, const Vec3& target) {
+  const Vec3 t = grid.continuous_index(target);
+  Vec3 y = t;
+  for (int it = 0; it < 20; ++it) {
+    const Vec3 d = field_at(g, phi, y);
+    for (int a = 0; a < 3; ++a) y[a] = t[a] - d[a] / grid.spacing_mm[a];
+  }
+  return grid.world(y[0], y[1], y[2]);
+}
+
+/// The control points of `g` whose support (two spacings either side) reaches the ball
+/// of radius r_mm about `centre` (patient mm, on the level grid `grid`): the 0/1 mask per
+/// coefficient and the count of active coefficients.
+std::vector<float> window_mask(const Volume& grid, const detail::ControlGrid& g, const Vec3& centre, double r_mm, int* active) {
+  const Vec3 c = grid.continuous_index(centre);
+  const std::size_t np = g.points();
+  std::vector<float> mask(3 * np, 0.f);
+  std::size_t count = 0;
+  for (int k = 0; k < g.n[2]; ++k)
+    for (int j = 0; j < g.n[1]; ++j)
+      for (int i = 0; i < g.n[0]; ++i) {
+        const int q3[3] = {i, j, k};
+        double d2 = 0;
+        for (int a = 0; a < 3; ++a) {
+          const double p = g.origin[a] + (q3[a] - 1) * g.h[a];
+          const double gap = std::max(0.0, std::abs(c[a] - p) - 2 * g.h[a]) * grid.spacing_mm[a];
+          d2 += gap * gap;
+        }
+        if (d2 >= r_mm * r_mm) continue;
+        const std::size_t q = static_cast<std::size_t>(i) + static_cast<std::size_t>(g.n[0]) * (j + static_cast<std::size_t>(g.n[1]) * k);
+        mask[q] = mask[np + q] = mask[2 * np + q] = 1.f;
+        ++count;
+      }
+  *active = static_cast<int>(3 * count);
+  return mask;
+}
+
 /// Sets the non-finite values of v to 0 (in parallel); returns how many there were.
 std::int64_t zero_nonfinite(FloatBuffer& v) {
   std::atomic<std::int64_t> bad{0};
@@ -504,11 +573,37 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     w.bending = opt.lambda;
     e->upload(detail::kX, coef);
     int active = static_cast<int>(coef.size());
+    // The target window on this level: centred where the field so far puts the target.
+    const detail::LevelProblem& lp = l == last ? finest.problem : ld.problem;
+    const bool windowed = opt.target_radius_mm > 0 && (l > 0 || last == 0);
+    const Vec3 centre = windowed ? phase_point(lp.prior, lp.control, coef, opt.target_mm) : opt.target_mm;
+    s.level_target_mm.push_back(centre);
+    std::vector<float> window;
+    if (windowed) {
+      int in_window = 0;
+      window = window_mask(lp.prior, lp.control, centre, opt.target_radius_mm, &in_window);
+      active = in_window;
+    }
     detail::ActiveSelection select;
-    if (opt.active_threshold > 0)
+    if (opt.active_threshold > 0 || windowed)
       select = [&](detail::Engine& eng) {
-        const std::vector<float> mask = active_mask(eng.download(detail::kGrad), n, opt.active_threshold, opt.active_margin, &active);
+        std::vector<float> mask = window;
+        if (opt.active_threshold > 0) {
+          int by_gradient = 0;
+          const std::vector<float> m =
+              active_mask(eng.download(detail::kGrad), n, opt.active_threshold, opt.active_margin, &by_gradient);
+          if (!m.empty()) {
+            if (mask.empty()) mask = m;
+            else
+              for (std::size_t q = 0; q < mask.size(); ++q) mask[q] *= m[q];
+          }
+          if (!windowed) active = by_gradient;
+        }
         if (mask.empty()) return false;
+        if (windowed && opt.active_threshold > 0) {
+          active = 0;
+          for (float v : mask) active += v != 0.f;
+        }
         eng.upload(detail::kMask, mask);
         return true;
       };

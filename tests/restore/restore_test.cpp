@@ -416,6 +416,49 @@ TEST_P(RestoreBackend, ActiveControlPointsFreezeStaticAnatomy) {
               n_all, all.summary.seconds_total, n_act, act.summary.seconds_total);
 }
 
+// The target window (region-of-interest mode): the first level moves the whole field,
+// the finer one only the control points near the nodule, in a window centred where the
+// coarse field puts the nodule in the phase (4 mm below its place in the prior). The
+// nodule's motion is recovered as well as with every point free, with far fewer
+// coefficients.
+TEST_P(RestoreBackend, TargetWindowFollowsTheTarget) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  const ProjectionStack y = views(chest(4));
+  RestoreOptions o = options();
+  o.lambda = 0.1;
+  o.levels = {Level{20, 1, 1}, Level{10, 1, 1}};
+  const RestoreResult all = restore(prior, y, o);
+  o.target_mm = {-8, 1, 4};  // the nodule's centre in the prior
+  o.target_radius_mm = 8;
+  const RestoreResult win = restore(prior, y, o);
+  ASSERT_EQ(win.summary.level_target_mm.size(), 2u);
+  const Vec3 c = win.summary.level_target_mm[1];
+  EXPECT_NEAR(c[0], -8, 1.0);
+  EXPECT_NEAR(c[2], 0, 1.5) << "the window follows the nodule to the phase";
+  const int total = win.summary.level_coefficients[1], active = win.summary.level_active[1];
+  EXPECT_EQ(win.summary.level_active[0], win.summary.level_coefficients[0]) << "the first level is whole";
+  EXPECT_LT(active, total / 2) << active << " of " << total;
+  EXPECT_GT(active, 0);
+  // Around the nodule (a 9 mm ball about its phase centre (-8, 1, 0)).
+  std::vector<std::size_t> near;
+  for (std::int64_t k = 0; k < truth.size[2]; ++k)
+    for (std::int64_t j = 0; j < truth.size[1]; ++j)
+      for (std::int64_t i = 0; i < truth.size[0]; ++i) {
+        const Vec3 w = truth.world(double(i), double(j), double(k));
+        if ((w[0] + 8) * (w[0] + 8) + (w[1] - 1) * (w[1] - 1) + w[2] * w[2] < 81) near.push_back(truth.index(i, j, k));
+      }
+  const double n_prior = ncc(prior.data, truth.data, near), n_all = ncc(all.volume.data, truth.data, near),
+               n_win = ncc(win.volume.data, truth.data, near);
+  std::printf("target window: %d of %d coefficients at the finer level; NCC about the nodule: prior %.4f, all %.4f (%.2f s), "
+              "window %.4f (%.2f s); window centre (%.1f, %.1f, %.1f) mm\n",
+              active, total, n_prior, n_all, all.summary.seconds_total, n_win, win.summary.seconds_total, c[0], c[1], c[2]);
+  EXPECT_GT(n_win, n_prior + 0.5 * (1 - n_prior));
+  EXPECT_GT(n_win, n_all - 0.01);
+  const Vec3 ci = prior.continuous_index({-8, 1, 0});
+  const std::size_t q = prior.index(std::lround(ci[0]), std::lround(ci[1]), std::lround(ci[2]));
+  EXPECT_NEAR(win.displacement[3 * q + 2], 4.0, 1.0);
+}
+
 // Non-finite view pixels are left out of the data term (and counted), not propagated.
 TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
   const Volume prior = voxelised(chest(0));

@@ -105,6 +105,14 @@ struct RestoreOptions {
   /// frozen at their values from the coarser level. 0: every control point moves.
   double active_threshold = 0.0;
   int active_margin = 1;
+  /// Target window (the method's region-of-interest mode): with target_radius_mm > 0,
+  /// every level after the first (the only level, where there is one) moves only the
+  /// control points whose support reaches the ball of that radius about the target; the
+  /// rest of the field stays as the coarser level left it. The ball follows the target:
+  /// its centre is the phase point that the field found so far carries onto target_mm.
+  /// target_mm: patient LPS mm in the prior (a tumour's centre, say).
+  Vec3 target_mm{0, 0, 0};
+  double target_radius_mm = 0;
   Device device = Device::Auto;
   int device_index = 0;            ///< CUDA device
   /// Called after every iteration: level, iteration, cost, data term (raw).
@@ -133,6 +141,9 @@ struct RestoreSummary {
   std::vector<int> level_iterations;
   std::vector<int> level_coefficients;  ///< 3 x control points per level
   std::vector<int> level_active;        ///< coefficients free to move per level (the rest frozen)
+  /// Target window: per level, the window's centre in the phase (patient mm; the target
+  /// itself on levels without a window).
+  std::vector<Vec3> level_target_mm;
   std::vector<Level> levels;            ///< the levels as run (auto resolved)
   int iterations = 0;                    ///< accepted iterations, all levels
   int cost_evaluations = 0;
