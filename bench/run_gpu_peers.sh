@@ -1,0 +1,36 @@
+#!/bin/bash
+# One call on the GPU machine for the GPU peers (issue: ct4d bench beside the peers):
+# ct4d's bench_recon_gpu and ASTRA Toolbox's FDK_CUDA (bench/astra_peer.py) on the same
+# card, the same geometry and sizes. ASTRA comes as its PyPI wheel with a CUDA 12
+# runtime and a cuFFT shim, prepared here by ../shared/tools/astra-gpu/prepare.sh into
+# .astra/ and carried in the call (`carry: [".astra"]`). Logs go to $OUT.
+#   BUDGET=560 bash bench/run_gpu_peers.sh
+set -o pipefail
+OUT=${OUT:-$PWD/gpu-logs}
+BUDGET=${BUDGET:-560}
+mkdir -p "$OUT"
+S="$OUT/summary.txt"
+nvidia-smi --query-gpu=name,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
+if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
+date -u >> "$S"
+status=0
+if [ -f .astra/astra.whl ]; then
+  rm -rf /tmp/astra_site && mkdir -p /tmp/astra_site && (cd /tmp/astra_site && python3 -m zipfile -e "$OLDPWD/.astra/astra.whl" .)
+  export NCCL_NVLS_ENABLE=0
+  PYTHONPATH=/tmp/astra_site LD_LIBRARY_PATH="$PWD/.astra/lib:/usr/local/cuda/lib64:${LD_LIBRARY_PATH:-}" PYTHONUNBUFFERED=1 \
+    timeout $((BUDGET / 2)) python3 bench/astra_peer.py 3 > "$OUT/astra.log" 2>&1
+  echo "astra_peer: exit $? after $SECONDS s" >> "$S"
+else
+  echo "| ASTRA FDK_CUDA | not run: .astra/astra.whl was not carried (prepare.sh) |" > "$OUT/astra.log"
+fi
+cat "$OUT/astra.log"
+B=build-gpu
+cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 &&
+  timeout $((BUDGET - SECONDS - 60)) cmake --build $B -j16 --target bench_recon_gpu >> "$OUT/build.log" 2>&1 ||
+  { echo "BUILD FAILED"; tail -20 "$OUT/build.log"; exit 1; }
+BG=$(find $B -name bench_recon_gpu -type f | head -1)
+timeout $((BUDGET - SECONDS - 5)) "$BG" 3 > "$OUT/bench_recon.log" 2>&1 || status=2
+echo "bench_recon_gpu: exit $status after $SECONDS s" >> "$S"
+cat "$OUT/bench_recon.log"
+cat "$S"
+exit $status
