@@ -5,6 +5,7 @@
 // arithmetic, whatever the split.
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <vector>
 
 #include "cuda_backend.hpp"
@@ -211,7 +212,111 @@ enum BackMode : int {
   kBackCorners = 0,  ///< one atomic per corner
   kBackVector = 1,   ///< the two x-neighbours of each row in one float4 atomic where they can (add_pair)
   kBackMerge = 2,    ///< a ray's consecutive samples that share cells sum them in registers first
+  kBackTiled = 3,    ///< a block's rays sum into a brick of shared memory, flushed once per chunk (back_tiled_kernel)
 };
+
+constexpr int kTileChunk = 16;            ///< planes of the tile's dominant axis per brick
+constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static shared memory, less the box
+
+/// The exact adjoint with the atomics in shared memory: the block's rays (one tile of
+/// pixels of one view) walk the volume in chunks of kTileChunk planes along the axis the
+/// tile's middle ray advances fastest on; a chunk's samples (the same samples, positions
+/// and corner weights as the other modes; a sample belongs to the chunk its dominant
+/// coordinate falls in, found by bisection on the expression the forward evaluates) add
+/// their corner shares into a brick of shared memory spanning the box they touch, and the
+/// brick is then added to the volume once, one global atomic per touched cell instead of
+/// one per sample and corner. A chunk whose box does not fit the brick adds straight to
+/// the volume. Whole volumes only (no slabs); every thread of the block takes part in the
+/// barriers, including those past the detector's edge.
+__global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
+                                  Grid g, int nu, int nv, float step) {
+  __shared__ float brick[kBrickFloats];
+  __shared__ int box[6];
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y * blockDim.y + threadIdx.y;
+  const int p = blockIdx.z;
+  const int tid = threadIdx.x + blockDim.x * threadIdx.y, nth = blockDim.x * blockDim.y;
+  float b[3] = {0.f, 0.f, 0.f}, ds[3] = {0.f, 0.f, 0.f};
+  int ns = 0;
+  float val = 0.f;
+  if (i < nu && j < nv) {
+    val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
+    if (val != 0.f) ns = setup_ray(rays, p, i, j, g, step, b, ds);
+  }
+  // The tile's dominant axis, from its middle pixel (the same for every thread).
+  int D = 0;
+  {
+    const float* r = rays + 12 * p;
+    const float ic = static_cast<float>(blockIdx.x * blockDim.x + blockDim.x / 2);
+    const float jc = static_cast<float>(blockIdx.y * blockDim.y + blockDim.y / 2);
+    float best = -1.f;
+#pragma unroll
+    for (int a = 0; a < 3; ++a) {
+      const float v = fabsf(fmaf(ic, r[6 + a], fmaf(jc, r[9 + a], r[3 + a])) - r[a]);
+      if (v > best) best = v, D = a;
+    }
+  }
+  const int nD = D == 0 ? g.nx : D == 1 ? g.ny : g.nz;
+  const int n3[3] = {g.nx, g.ny, g.nz};
+  const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
+  // Sample positions along D lie in [-1, nD]; chunk q takes [q C - 1, (q + 1) C - 1).
+  const int chunks = (nD + 1 + kTileChunk) / kTileChunk;
+  for (int q = 0; q < chunks; ++q) {
+    if (tid == 0) box[0] = box[1] = box[2] = 0x7fffffff, box[3] = box[4] = box[5] = -0x7fffffff;
+    __syncthreads();
+    int ma = 0, mb = 0;
+    if (ns > 0) {
+      detail::owned_samples(b[D], ds[D], ns, static_cast<float>(q * kTileChunk - 1), static_cast<float>((q + 1) * kTileChunk - 1),
+                            &ma, &mb);
+      if (mb > ma) {
+        const float f0 = static_cast<float>(ma), f1 = static_cast<float>(mb - 1);
+#pragma unroll
+        for (int a = 0; a < 3; ++a) {
+          const float x0 = fmaf(f0, ds[a], b[a]), x1 = fmaf(f1, ds[a], b[a]);
+          atomicMin(&box[a], static_cast<int>(floorf(fminf(x0, x1))));
+          atomicMax(&box[3 + a], static_cast<int>(floorf(fmaxf(x0, x1))) + 1);
+        }
+      }
+    }
+    __syncthreads();
+    const bool empty = box[3] < box[0];  // no sample of the block in this chunk (the same for every thread)
+    const int lo0 = box[0], lo1 = box[1], lo2 = box[2];
+    const int d0 = empty ? 0 : box[3] - lo0 + 1, d1 = empty ? 0 : box[4] - lo1 + 1, d2 = empty ? 0 : box[5] - lo2 + 1;
+    __syncthreads();
+    if (empty) continue;
+    const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
+    const int cells = in_brick ? d0 * d1 * d2 : 0;
+    for (int e = tid; e < cells; e += nth) brick[e] = 0.f;
+    __syncthreads();
+    for (int m = ma; m < mb; ++m) {
+      const float fm = static_cast<float>(m);
+      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+      const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+      const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
+      const float a = x - fx, bb = y - fy, c = z - fz;
+#pragma unroll
+      for (int n = 0; n < 8; ++n) {
+        const float wk = (n >> 2) ? c : 1.f - c;
+        const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
+        const float w = wj * ((n & 1) ? a : 1.f - a) * val;
+        const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
+        if (in_brick) {
+          atomicAdd(&brick[(ii - lo0) + d0 * ((jj - lo1) + d1 * (kk - lo2))], w);
+        } else if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
+          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
+        }
+      }
+    }
+    __syncthreads();
+    for (int e = tid; e < cells; e += nth) {
+      const float v = brick[e];
+      if (v == 0.f) continue;
+      const int ii = lo0 + e % d0, jj = lo1 + (e / d0) % d1, kk = lo2 + e / (d0 * d1);
+      if (ii >= 0 && ii < n3[0] && jj >= 0 && jj < n3[1] && kk >= 0 && kk < n3[2])
+        atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), v);
+    }
+  }
+}
 
 /// Scatters each ray's value into the samples the slab owns (the halo plane's share is
 /// carried to the next slab by the host loop). Every mode adds the same corner weights of
@@ -443,9 +548,14 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
-          back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rays.get() + 12 * static_cast<size_t>(first + c), views,
-                                                                                      dvol.get(), jb.g, sl, jb.nu, jb.nv,
-                                                                                      static_cast<float>(step), fast, mode);
+          const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
+          if (mode == kBackTiled && pl.slabs == 1)
+            back_tiled_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, jb.nu, jb.nv,
+                                                                                       static_cast<float>(step));
+          else
+            back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
+                                                                                 static_cast<float>(step), fast,
+                                                                                 mode == kBackTiled ? kBackMerge : mode);
           check_launch("back projection");
         }
         e1.record(st.get());
@@ -469,7 +579,15 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 }  // namespace
 
 Tuning& tuning() {
-  static Tuning t;
+  // CT4D_BACK_MODE (0..3) picks the back projection's mode for benchmarks; read once.
+  static Tuning t = [] {
+    Tuning u;
+    if (const char* e = std::getenv("CT4D_BACK_MODE")) {
+      const int m = std::atoi(e);
+      if (m >= 0 && m <= 3) u.back_mode = m;
+    }
+    return u;
+  }();
   return t;
 }
 
@@ -582,9 +700,13 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
-    cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
-                                                                             y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
-                                                                             m.nv, m.step, m.tuning.back_fast, mode);
+    if (mode == cuda::kBackTiled)
+      cuda::back_tiled_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(
+          m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
+    else
+      cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
+                                                                               y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
+                                                                               m.nv, m.step, m.tuning.back_fast, mode);
     cuda::check_launch("device back projection");
   }
 }

@@ -196,8 +196,9 @@ TEST(ProjectorCpuCuda, AgreeOnAPhaseBin) {
 // The launch variants the benchmark compares (bench_recon_gpu tune) compute the same
 // samples: the interior fast path of the exact projector (no bounds tests where all
 // eight corners are inside), other block shapes, four samples per loop iteration; in
-// back projection one vector atomic for the two x-neighbour corners, or a ray's shared
-// cells merged in registers before they are written. The
+// back projection one vector atomic for the two x-neighbour corners, a ray's shared
+// cells merged in registers before they are written, or a tile's rays summed into a
+// brick of shared memory (mode 3). The
 // forward views are bit for bit those of the defaults; the back projection differs
 // only in the order of its atomic adds.
 TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
@@ -229,7 +230,7 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
     int back_mode;
   };
   for (const Variant v : {Variant{true, 32, 8, 1, 0}, Variant{false, 16, 16, 1, 2}, Variant{true, 8, 32, 4, 1},
-                          Variant{false, 64, 4, 4, 2}}) {
+                          Variant{false, 64, 4, 4, 2}, Variant{false, 32, 8, 1, 3}, Variant{false, 16, 16, 4, 3}}) {
     tu.exact_fast = tu.back_fast = v.fast;
     tu.back_mode = v.back_mode;
     tu.tex_block_x = tu.exact_block_x = tu.back_block_x = v.bx;
@@ -242,6 +243,48 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
     EXPECT_LT(rel_l2(b1.data, b0.data), 1e-6) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by << " mode " << v.back_mode;
   }
   tu = keep;
+}
+
+// The tiled back projection (a tile's rays summed into a brick of shared memory, chunk
+// by chunk along the tile's dominant axis) on both of its paths: small voxels under
+// large pixels, where a tile's box overflows the brick and its samples add straight to
+// the volume, and the restore's grid, where the brick holds it. Each is an exact adjoint
+// of the forward (signed data) and gives mode 2's image up to the order of the adds, on
+// phase-bin geometry with irregular angles and a half-fan offset.
+TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  cuda::Tuning& tu = cuda::tuning();
+  const cuda::Tuning keep = tu;
+  struct Case {
+    const char* what;
+    double pixel_mm, voxel_mm;
+    int n;
+  };
+  for (const Case c : {Case{"brick holds the tile", 1.3, 1.1, 40}, Case{"brick overflows", 6.0, 0.25, 48}}) {
+    ProjectionStack y = make_scan(11, 360, 40, 30, c.pixel_mm, 9.0, 11.0);
+    for (std::size_t k = 0; k < y.geometry.views.size(); ++k)
+      y.geometry.views[k].gantry_angle_rad = 0.37 * double(k / 3) * 2.1 + 0.05 * double(k % 3);
+    ProjectionStack r = y;
+    fill_random(r.data, 4);
+    for (auto& v : r.data) v -= 0.5f;
+    Volume x = Volume::centred(c.n, c.n - 4, c.n - 8, {c.voxel_mm, c.voxel_mm, c.voxel_mm});
+    fill_random(x.data, 3);
+    for (auto& v : x.data) v -= 0.5f;
+    ProjectorOptions o;
+    o.device = Device::Cuda;
+    o.interpolation = Interpolation::Exact;
+    ProjectionStack f = y;
+    make_projector(o)->forward(x, f);
+    Volume b2 = x, b3 = x;
+    tu.back_mode = 2;
+    make_projector(o)->back(r, b2);
+    tu.back_mode = 3;
+    make_projector(o)->back(r, b3);
+    tu = keep;
+    EXPECT_LT(rel_l2(b3.data, b2.data), 1e-6) << c.what;
+    const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
+    EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
+  }
 }
 
 // A volume too large for the card is projected slab by slab (planes along the third
