@@ -208,19 +208,19 @@ int main(int argc, char** argv) {
             std::printf("  tune projector block %dx%d, interior fast path %s, unroll %d: forward texture %.2f ms, exact %.2f ms\n",
                         sh[0], sh[1], fast ? "on " : "off", unroll, ft, fe);
           }
-        // Back projection: corner atomics with and without the fast path, float4 pairs, merged cells.
-        double bk[4];
-        for (int mode = 0; mode < 4; ++mode) {
+        // Back projection: corner atomics with and without the fast path, float4 pairs, merged cells, the tiled brick.
+        double bk[5];
+        for (int mode = 0; mode < 5; ++mode) {
           tu.back_fast = mode == 3;
-          tu.back_mode = mode == 3 ? 0 : mode;
+          tu.back_mode = mode == 3 ? 0 : mode == 4 ? 3 : mode;
           bk[mode] = cuda::back_bench(y, xb, 1.0, reps);
           diff(xb.data, ref_back);
         }
         tu.back_fast = keep.back_fast;
         tu.back_mode = keep.back_mode;
         std::printf("  tune back projection block %dx%d: corner atomics %.2f ms (fast path %.2f), float4 pairs %.2f ms, merged "
-                    "cells %.2f ms\n",
-                    sh[0], sh[1], bk[0], bk[3], bk[1], bk[2]);
+                    "cells %.2f ms, tiled brick %.2f ms\n",
+                    sh[0], sh[1], bk[0], bk[3], bk[1], bk[2], bk[4]);
       }
       std::printf("  tune: largest difference of a variant to the defaults %.2e relative L2 (back: atomic order)\n", worst);
       tu = keep;

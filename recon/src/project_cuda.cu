@@ -5,6 +5,7 @@
 // arithmetic, whatever the split.
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <vector>
 
@@ -215,11 +216,10 @@ enum BackMode : int {
   kBackTiled = 3,    ///< a block's rays sum into a brick of shared memory, flushed once per chunk (back_tiled_kernel)
 };
 
-constexpr int kTileChunk = 16;            ///< planes of the tile's dominant axis per brick
 constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static shared memory, less the box
 
 /// The exact adjoint with the atomics in shared memory: the block's rays (one tile of
-/// pixels of one view) walk the volume in chunks of kTileChunk planes along the axis the
+/// pixels of one view) walk the volume in chunks of kTileChunk (8, 16 or 32) planes along the axis the
 /// tile's middle ray advances fastest on; a chunk's samples (the same samples, positions
 /// and corner weights as the other modes; a sample belongs to the chunk its dominant
 /// coordinate falls in, found by bisection on the expression the forward evaluates) add
@@ -228,6 +228,7 @@ constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static s
 /// one per sample and corner. A chunk whose box does not fit the brick adds straight to
 /// the volume. Whole volumes only (no slabs); every thread of the block takes part in the
 /// barriers, including those past the detector's edge.
+template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
                                   Grid g, int nu, int nv, float step) {
   __shared__ float brick[kBrickFloats];
@@ -392,6 +393,14 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
   }
 }
 
+/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
+                  int nu, int nv, float step) {
+  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+}
+
 /// The ray geometry of every view in device memory (12 floats a view).
 DeviceBuffer<float> upload_rays(const std::vector<detail::RayView>& rv, cudaStream_t st) {
   const int count = static_cast<int>(rv.size());
@@ -550,8 +559,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
-            back_tiled_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, jb.nu, jb.nv,
-                                                                                       static_cast<float>(step));
+            launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views, dvol.get(), jb.g, jb.nu,
+                         jb.nv, static_cast<float>(step));
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                  static_cast<float>(step), fast,
@@ -579,12 +588,22 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 }  // namespace
 
 Tuning& tuning() {
-  // CT4D_BACK_MODE (0..3) picks the back projection's mode for benchmarks; read once.
+  // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32) and
+  // CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick depth and block.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
       const int m = std::atoi(e);
       if (m >= 0 && m <= 3) u.back_mode = m;
+    }
+    if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
+      const int c = std::atoi(e);
+      if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
+    }
+    if (const char* e = std::getenv("CT4D_BACK_BLOCK")) {
+      int bx = 0, by = 0;
+      if (std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0)
+        u.back_block_x = bx, u.back_block_y = by;
     }
     return u;
   }();
@@ -701,8 +720,8 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
-      cuda::back_tiled_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(
-          m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
+      cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st, m.rays.get() + 12 * static_cast<size_t>(c),
+                         y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
