@@ -282,6 +282,14 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
                 recon::to_string(r.kernel).c_str(), r.seconds_total, r.seconds_weight_filter, r.seconds_backproject);
   log_info(buf);
   if (!r.notes.empty()) log_info("fdk: " + r.notes);
+  // A scan shorter than a half turn and the fan gives no exact FDK: said loudly for the
+  // full scan, whose image is every phase's prior.
+  if (!args.phase_set && r.arc_rad > 0 && r.arc_rad < M_PI + 2 * r.fan_half_angle_rad) {
+    std::snprintf(buf, sizeof buf, "%.1f deg", r.arc_rad * 180 / M_PI);
+    log_warn(std::string("fdk: the scan covers ") + buf + ", less than 180 deg plus the fan: " +
+             (r.arc_rad < M_PI ? "its FDK is a tomosynthesis (directions are missing), " : "edge rays are incomplete, ") +
+             "and every phase restored from this prior inherits it (restore.prior planning-ct gives the restore a complete image)");
+  }
   return 0;
 }
 

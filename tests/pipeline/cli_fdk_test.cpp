@@ -167,6 +167,24 @@ TEST_F(CliFdk, ABinOfAFullScanGetsNoShortScanWeightsAndCarriesItsLabel) {
   EXPECT_EQ(b.code, 2) << b.out;
 }
 
+// A scan shorter than a half turn: its full-scan FDK (every phase's prior) is a
+// tomosynthesis, and the command says so as a warning, naming the arc and the way out.
+TEST_F(CliFdk, AShortArcScanWarnsThatItsPriorIsATomosynthesis) {
+  Result r = run_plain("phantom --preset short-arc --set views=30 --set truth_ceiling=false --out " + (dir_ / "acq_sa").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain("ingest " + (dir_ / "acq_sa").string() + " --out " + (dir_ / "ing_sa").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run("fdk " + (dir_ / "ing_sa").string() + " --out " + (dir_ / "sa.mha").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("warning fdk: the scan covers 38.7 deg"), std::string::npos) << r.out;  // 30 views over 40 deg: 29 steps
+  EXPECT_NE(r.out.find("its FDK is a tomosynthesis"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("restore.prior planning-ct"), std::string::npos) << r.out;
+  // A full turn says nothing of it.
+  r = run("fdk " + (dir_ / "ing").string() + " --out " + (dir_ / "full.mha").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(r.out.find("tomosynthesis"), std::string::npos) << r.out;
+}
+
 TEST_F(CliFdk, TheDefaultGridCoversTheFieldOfViewAndMayBeNonSquare) {
   // Full fan (the tiny phantom) and half fan: x and y from the field of view, z from
   // the detector's axial coverage at the isocentre.
