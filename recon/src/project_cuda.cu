@@ -175,6 +175,18 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
   *o = end ? sum * step : sum;
 }
 
+/// The exact forward with the volume read from shared memory: the block's rays (one tile
+/// of pixels of one view) walk the volume in chunks of kTileChunk planes along the
+/// tile's dominant axis, in the direction its middle ray runs; each chunk's box of cells
+/// is loaded once into a brick of shared memory (zeros outside the volume) and the rays
+/// sample it. A ray's samples are taken in the order of forward_kernel's loop (chunk by
+/// chunk along the ray, m increasing within a chunk) with the same corner order and the
+/// same fused multiply-adds, so the sums are forward_kernel's bit for bit; a chunk whose
+/// box does not fit the brick reads the volume directly. Whole volumes only.
+template <int kTileChunk>
+__global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
+                                     Grid g, int nu, int nv, float step);
+
 /// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). Where both are
 /// inside and share one aligned group of four floats, one vector atomic adds them (with
 /// zeros for the group's other two), halving the atomic operations; the buffer holds at
@@ -393,6 +405,106 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
   }
 }
 
+template <int kTileChunk>
+__global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
+                                     Grid g, int nu, int nv, float step) {
+  __shared__ float brick[kBrickFloats];
+  __shared__ int box[6];
+  const int i = blockIdx.x * blockDim.x + threadIdx.x;
+  const int j = blockIdx.y * blockDim.y + threadIdx.y;
+  const int p = blockIdx.z;
+  const int tid = threadIdx.x + blockDim.x * threadIdx.y, nth = blockDim.x * blockDim.y;
+  const bool mine = i < nu && j < nv;
+  float b[3] = {0.f, 0.f, 0.f}, ds[3] = {0.f, 0.f, 0.f};
+  const int ns = mine ? setup_ray(rays, p, i, j, g, step, b, ds) : 0;
+  int D = 0;
+  float dir = 1.f;
+  {
+    const float* r = rays + 12 * p;
+    const float ic = static_cast<float>(blockIdx.x * blockDim.x + blockDim.x / 2);
+    const float jc = static_cast<float>(blockIdx.y * blockDim.y + blockDim.y / 2);
+    float best = -1.f;
+#pragma unroll
+    for (int a = 0; a < 3; ++a) {
+      const float v = fmaf(ic, r[6 + a], fmaf(jc, r[9 + a], r[3 + a])) - r[a];
+      if (fabsf(v) > best) best = fabsf(v), D = a, dir = v;
+    }
+  }
+  const int nD = D == 0 ? g.nx : D == 1 ? g.ny : g.nz;
+  const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
+  const Slab whole{-INFINITY, INFINITY, 0, g.nz};
+  const int chunks = (nD + 1 + kTileChunk) / kTileChunk;
+  float sum = 0.f;
+  for (int c = 0; c < chunks; ++c) {
+    const int q = dir >= 0.f ? c : chunks - 1 - c;
+    if (tid == 0) box[0] = box[1] = box[2] = 0x7fffffff, box[3] = box[4] = box[5] = -0x7fffffff;
+    __syncthreads();
+    int ma = 0, mb = 0;
+    if (ns > 0) {
+      detail::owned_samples(b[D], ds[D], ns, static_cast<float>(q * kTileChunk - 1), static_cast<float>((q + 1) * kTileChunk - 1),
+                            &ma, &mb);
+      if (mb > ma) {
+        const float f0 = static_cast<float>(ma), f1 = static_cast<float>(mb - 1);
+#pragma unroll
+        for (int a = 0; a < 3; ++a) {
+          const float x0 = fmaf(f0, ds[a], b[a]), x1 = fmaf(f1, ds[a], b[a]);
+          atomicMin(&box[a], static_cast<int>(floorf(fminf(x0, x1))));
+          atomicMax(&box[3 + a], static_cast<int>(floorf(fmaxf(x0, x1))) + 1);
+        }
+      }
+    }
+    __syncthreads();
+    const bool empty = box[3] < box[0];
+    const int lo0 = box[0], lo1 = box[1], lo2 = box[2];
+    const int d0 = empty ? 0 : box[3] - lo0 + 1, d1 = empty ? 0 : box[4] - lo1 + 1, d2 = empty ? 0 : box[5] - lo2 + 1;
+    __syncthreads();
+    if (empty) continue;
+    const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
+    const int cells = in_brick ? d0 * d1 * d2 : 0;
+    for (int e = tid; e < cells; e += nth) {
+      const int ii = lo0 + e % d0, jj = lo1 + (e / d0) % d1, kk = lo2 + e / (d0 * d1);
+      brick[e] = ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz
+                     ? __ldg(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk))
+                     : 0.f;
+    }
+    __syncthreads();
+    for (int m = ma; m < mb; ++m) {
+      const float fm = static_cast<float>(m);
+      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+      float s = 0.f;
+      if (in_brick) {
+        // corners()'s order: rows (k, j), (k, j + 1), (k + 1, j), (k + 1, j + 1); in each i, i + 1.
+        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+        const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
+        const float a = x - fx, bb = y - fy, cc = z - fz;
+#pragma unroll
+        for (int dk = 0; dk < 2; ++dk) {
+          const float wk = dk ? cc : 1.f - cc;
+#pragma unroll
+          for (int dj = 0; dj < 2; ++dj) {
+            const float wj = wk * (dj ? bb : 1.f - bb);
+            const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
+            s = fmaf(wj * (1.f - a), row[0], s);
+            s = fmaf(wj * a, row[1], s);
+          }
+        }
+      } else {
+        corners(x, y, z, g, whole, false, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
+      }
+      sum += s;
+    }
+  }
+  if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
+}
+
+/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
+                          int nu, int nv, float step) {
+  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+}
+
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
                   int nu, int nv, float step) {
@@ -508,6 +620,8 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
             forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (texture)
             forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+          else if (tu.forward_tiled && pl.slabs == 1)
+            launch_forward_tiled(tu.back_chunk, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
           else if (u4)
             forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
@@ -588,14 +702,16 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 }  // namespace
 
 Tuning& tuning() {
-  // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32) and
-  // CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick depth and block.
+  // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
+  // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
+  // depth and block; CT4D_FORWARD_TILED (0, 1) the exact forward's kernel.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
       const int m = std::atoi(e);
       if (m >= 0 && m <= 3) u.back_mode = m;
     }
+    if (const char* e = std::getenv("CT4D_FORWARD_TILED")) u.forward_tiled = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
@@ -697,7 +813,9 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     const float* rc = m.rays.get() + 12 * static_cast<size_t>(c);
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
-    if (m.tuning.exact_unroll == 4)
+    if (m.tuning.forward_tiled)
+      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
+    else if (m.tuning.exact_unroll == 4)
       cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     else
       cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);

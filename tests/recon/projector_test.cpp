@@ -246,7 +246,7 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
 }
 
 // The tiled back projection (a tile's rays summed into a brick of shared memory, chunk
-// by chunk along the tile's dominant axis) on both of its paths: small voxels under
+// by chunk along the tile's dominant axis), and the tiled forward, on both of their paths: small voxels under
 // large pixels, where a tile's box overflows the brick and its samples add straight to
 // the volume, and the restore's grid, where the brick holds it. Each is an exact adjoint
 // of the forward (signed data) and gives mode 2's image up to the order of the adds, on
@@ -284,6 +284,17 @@ TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
     EXPECT_LT(rel_l2(b3.data, b2.data), 1e-6) << c.what;
     const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
     EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
+    // The tiled forward (the volume read from a shared-memory brick) takes the same
+    // samples in the same order with the same arithmetic: forward_kernel's views bit for bit.
+    ProjectionStack ft = y;
+    tu.forward_tiled = true;
+    make_projector(o)->forward(x, ft);
+    tu = keep;
+    tu.forward_tiled = false;
+    ProjectionStack fp = y;
+    make_projector(o)->forward(x, fp);
+    tu = keep;
+    EXPECT_TRUE(ft.data == fp.data) << c.what << ": tiled forward against forward_kernel, relative L2 " << rel_l2(ft.data, fp.data);
   }
 }
 
