@@ -233,6 +233,7 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
                           Variant{false, 64, 4, 4, 2}, Variant{false, 32, 8, 1, 3}, Variant{false, 16, 16, 4, 3}}) {
     tu.exact_fast = tu.back_fast = v.fast;
     tu.back_mode = v.back_mode;
+    tu.forward_tiled = v.back_mode == 3;  // the others run forward_kernel against the tiled default's views
     tu.tex_block_x = tu.exact_block_x = tu.back_block_x = v.bx;
     tu.tex_block_y = tu.exact_block_y = tu.back_block_y = v.by;
     tu.tex_unroll = tu.exact_unroll = v.unroll;
