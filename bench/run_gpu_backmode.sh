@@ -6,18 +6,10 @@
 # (2, merged cells) and the tiled mode (3), alternating. Logs go to $OUT.
 #   BUDGET=560 bash bench/run_gpu_backmode.sh
 set -o pipefail
-OUT=${OUT:-$PWD/gpu-logs}
 BUDGET=${BUDGET:-560}
-mkdir -p "$OUT"
-S="$OUT/summary.txt"
-nvidia-smi --query-gpu=name,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
-if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
-date -u >> "$S"
-B=build-gpu
-cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 &&
-  timeout $((BUDGET - 60)) cmake --build $B -j16 --target ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu >> "$OUT/build.log" 2>&1 ||
-  { echo "BUILD FAILED"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
-echo "build: done after $SECONDS s" >> "$S"
+BUILD_LIMIT=$((BUDGET - 60))
+source bench/gpu_common.sh
+core_build ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu
 status=0
 t() { local name=$1 lim=$2; shift 2; timeout "$lim" "$@" >> "$OUT/tests.log" 2>&1; local rc=$?; echo "$name: exit $rc" >> "$S"; [ $rc = 0 ] || status=2; }
 RC=$(find $B -name ct4d_recon_tests -type f | head -1)

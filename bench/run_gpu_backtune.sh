@@ -5,16 +5,10 @@
 # and 512 x 512 x 200; then the recon's, the device projector's and the restore's CUDA
 # tests with either forward. Logs go to $OUT.
 set -o pipefail
-OUT=${OUT:-$PWD/gpu-logs}
-mkdir -p "$OUT"
-S="$OUT/summary.txt"
-nvidia-smi --query-gpu=name,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
-if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
-date -u >> "$S"
-B=build-gpu
-cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 &&
-  timeout 400 cmake --build $B -j16 --target ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore >> "$OUT/build.log" 2>&1 ||
-  { echo "BUILD FAILED"; grep -E "error" -A3 "$OUT/build.log" | head -40; exit 1; }
+BUDGET=${BUDGET:-560}
+BUILD_LIMIT=$((BUDGET - 60))
+source bench/gpu_common.sh
+core_build ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore
 status=0
 BR=$(find $B -name bench_restore -type f | head -1)
 for size in "256 256 256" "512 512 200"; do

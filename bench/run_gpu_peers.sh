@@ -6,13 +6,8 @@
 # .astra/ and carried in the call (`carry: [".astra"]`). Logs go to $OUT.
 #   BUDGET=560 bash bench/run_gpu_peers.sh
 set -o pipefail
-OUT=${OUT:-$PWD/gpu-logs}
 BUDGET=${BUDGET:-560}
-mkdir -p "$OUT"
-S="$OUT/summary.txt"
-nvidia-smi --query-gpu=name,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
-if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
-date -u >> "$S"
+source bench/gpu_common.sh
 status=0
 if [ -f .astra/astra.whl ]; then
   rm -rf /tmp/astra_site && mkdir -p /tmp/astra_site && (cd /tmp/astra_site && python3 -m zipfile -e "$OLDPWD/.astra/astra.whl" .)
@@ -24,10 +19,7 @@ else
   echo "| ASTRA FDK_CUDA | not run: .astra/astra.whl was not carried (prepare.sh) |" > "$OUT/astra.log"
 fi
 cat "$OUT/astra.log"
-B=build-gpu
-cmake -S . -B $B -G "Unix Makefiles" -DCMAKE_BUILD_TYPE=Release -DCT4D_CORE_ONLY=ON > "$OUT/build.log" 2>&1 &&
-  timeout $((BUDGET - SECONDS - 60)) cmake --build $B -j16 --target bench_recon_gpu >> "$OUT/build.log" 2>&1 ||
-  { echo "BUILD FAILED"; tail -20 "$OUT/build.log"; exit 1; }
+BUILD_LIMIT=$((BUDGET - SECONDS - 60)) core_build bench_recon_gpu
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
 timeout $((BUDGET - SECONDS - 5)) "$BG" 3 > "$OUT/bench_recon.log" 2>&1 || status=2
 echo "bench_recon_gpu: exit $status after $SECONDS s" >> "$S"

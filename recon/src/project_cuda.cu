@@ -240,6 +240,57 @@ constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static s
 /// one per sample and corner. A chunk whose box does not fit the brick adds straight to
 /// the volume. Whole volumes only (no slabs); every thread of the block takes part in the
 /// barriers, including those past the detector's edge.
+/// A tile's dominant axis: the index axis along which the ray through the block's middle
+/// pixel of view p advances fastest, and the sign of its advance (the same for every
+/// thread of the block).
+__device__ inline void tile_axis(const float* __restrict__ rays, int p, int* D, float* dir) {
+  const float* r = rays + 12 * p;
+  const float ic = static_cast<float>(blockIdx.x * blockDim.x + blockDim.x / 2);
+  const float jc = static_cast<float>(blockIdx.y * blockDim.y + blockDim.y / 2);
+  float best = -1.f;
+  *D = 0;
+  *dir = 1.f;
+#pragma unroll
+  for (int a = 0; a < 3; ++a) {
+    const float v = fmaf(ic, r[6 + a], fmaf(jc, r[9 + a], r[3 + a])) - r[a];
+    if (fabsf(v) > best) best = fabsf(v), *D = a, *dir = v;
+  }
+}
+
+/// Chunk q of a tile's walk along axis D (chunk q takes the samples whose D coordinate
+/// lies in [q C - 1, (q + 1) C - 1); sample positions along D lie in [-1, n_D]): this
+/// thread's samples [*ma, *mb) of its ray (b, ds, ns), found by bisection on the
+/// expression the kernels evaluate, and the block's box of the cells they touch, lo and
+/// d (cells per axis; d[0] == 0: no sample of the block, the same for every thread).
+/// Every thread of the block calls it (three barriers); `box` is 6 ints of shared memory.
+template <int C>
+__device__ inline void chunk_box(int q, int D, int ns, const float b[3], const float ds[3], int* box, int* ma, int* mb, int lo[3],
+                                 int d[3]) {
+  if (threadIdx.x == 0 && threadIdx.y == 0) box[0] = box[1] = box[2] = 0x7fffffff, box[3] = box[4] = box[5] = -0x7fffffff;
+  __syncthreads();
+  *ma = *mb = 0;
+  if (ns > 0) {
+    detail::owned_samples(b[D], ds[D], ns, static_cast<float>(q * C - 1), static_cast<float>((q + 1) * C - 1), ma, mb);
+    if (*mb > *ma) {
+      const float f0 = static_cast<float>(*ma), f1 = static_cast<float>(*mb - 1);
+#pragma unroll
+      for (int a = 0; a < 3; ++a) {
+        const float x0 = fmaf(f0, ds[a], b[a]), x1 = fmaf(f1, ds[a], b[a]);
+        atomicMin(&box[a], static_cast<int>(floorf(fminf(x0, x1))));
+        atomicMax(&box[3 + a], static_cast<int>(floorf(fmaxf(x0, x1))) + 1);
+      }
+    }
+  }
+  __syncthreads();
+  const bool empty = box[3] < box[0];
+#pragma unroll
+  for (int a = 0; a < 3; ++a) {
+    lo[a] = box[a];
+    d[a] = empty ? 0 : box[3 + a] - box[a] + 1;
+  }
+  __syncthreads();
+}
+
 template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
                                   Grid g, int nu, int nv, float step) {
@@ -256,47 +307,17 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
     if (val != 0.f) ns = setup_ray(rays, p, i, j, g, step, b, ds);
   }
-  // The tile's dominant axis, from its middle pixel (the same for every thread).
   int D = 0;
-  {
-    const float* r = rays + 12 * p;
-    const float ic = static_cast<float>(blockIdx.x * blockDim.x + blockDim.x / 2);
-    const float jc = static_cast<float>(blockIdx.y * blockDim.y + blockDim.y / 2);
-    float best = -1.f;
-#pragma unroll
-    for (int a = 0; a < 3; ++a) {
-      const float v = fabsf(fmaf(ic, r[6 + a], fmaf(jc, r[9 + a], r[3 + a])) - r[a]);
-      if (v > best) best = v, D = a;
-    }
-  }
+  float dir = 1.f;
+  tile_axis(rays, p, &D, &dir);
   const int nD = D == 0 ? g.nx : D == 1 ? g.ny : g.nz;
-  const int n3[3] = {g.nx, g.ny, g.nz};
   const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
-  // Sample positions along D lie in [-1, nD]; chunk q takes [q C - 1, (q + 1) C - 1).
   const int chunks = (nD + 1 + kTileChunk) / kTileChunk;
   for (int q = 0; q < chunks; ++q) {
-    if (tid == 0) box[0] = box[1] = box[2] = 0x7fffffff, box[3] = box[4] = box[5] = -0x7fffffff;
-    __syncthreads();
-    int ma = 0, mb = 0;
-    if (ns > 0) {
-      detail::owned_samples(b[D], ds[D], ns, static_cast<float>(q * kTileChunk - 1), static_cast<float>((q + 1) * kTileChunk - 1),
-                            &ma, &mb);
-      if (mb > ma) {
-        const float f0 = static_cast<float>(ma), f1 = static_cast<float>(mb - 1);
-#pragma unroll
-        for (int a = 0; a < 3; ++a) {
-          const float x0 = fmaf(f0, ds[a], b[a]), x1 = fmaf(f1, ds[a], b[a]);
-          atomicMin(&box[a], static_cast<int>(floorf(fminf(x0, x1))));
-          atomicMax(&box[3 + a], static_cast<int>(floorf(fmaxf(x0, x1))) + 1);
-        }
-      }
-    }
-    __syncthreads();
-    const bool empty = box[3] < box[0];  // no sample of the block in this chunk (the same for every thread)
-    const int lo0 = box[0], lo1 = box[1], lo2 = box[2];
-    const int d0 = empty ? 0 : box[3] - lo0 + 1, d1 = empty ? 0 : box[4] - lo1 + 1, d2 = empty ? 0 : box[5] - lo2 + 1;
-    __syncthreads();
-    if (empty) continue;
+    int ma, mb, lo[3], d[3];
+    chunk_box<kTileChunk>(q, D, ns, b, ds, box, &ma, &mb, lo, d);
+    if (d[0] == 0) continue;
+    const int lo0 = lo[0], lo1 = lo[1], lo2 = lo[2], d0 = d[0], d1 = d[1], d2 = d[2];
     const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
     const int cells = in_brick ? d0 * d1 * d2 : 0;
     for (int e = tid; e < cells; e += nth) brick[e] = 0.f;
@@ -325,7 +346,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
       const float v = brick[e];
       if (v == 0.f) continue;
       const int ii = lo0 + e % d0, jj = lo1 + (e / d0) % d1, kk = lo2 + e / (d0 * d1);
-      if (ii >= 0 && ii < n3[0] && jj >= 0 && jj < n3[1] && kk >= 0 && kk < n3[2])
+      if (ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
         atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), v);
     }
   }
@@ -419,46 +440,17 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
   const int ns = mine ? setup_ray(rays, p, i, j, g, step, b, ds) : 0;
   int D = 0;
   float dir = 1.f;
-  {
-    const float* r = rays + 12 * p;
-    const float ic = static_cast<float>(blockIdx.x * blockDim.x + blockDim.x / 2);
-    const float jc = static_cast<float>(blockIdx.y * blockDim.y + blockDim.y / 2);
-    float best = -1.f;
-#pragma unroll
-    for (int a = 0; a < 3; ++a) {
-      const float v = fmaf(ic, r[6 + a], fmaf(jc, r[9 + a], r[3 + a])) - r[a];
-      if (fabsf(v) > best) best = fabsf(v), D = a, dir = v;
-    }
-  }
+  tile_axis(rays, p, &D, &dir);
   const int nD = D == 0 ? g.nx : D == 1 ? g.ny : g.nz;
   const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
   const Slab whole{-INFINITY, INFINITY, 0, g.nz};
   const int chunks = (nD + 1 + kTileChunk) / kTileChunk;
   float sum = 0.f;
   for (int c = 0; c < chunks; ++c) {
-    const int q = dir >= 0.f ? c : chunks - 1 - c;
-    if (tid == 0) box[0] = box[1] = box[2] = 0x7fffffff, box[3] = box[4] = box[5] = -0x7fffffff;
-    __syncthreads();
-    int ma = 0, mb = 0;
-    if (ns > 0) {
-      detail::owned_samples(b[D], ds[D], ns, static_cast<float>(q * kTileChunk - 1), static_cast<float>((q + 1) * kTileChunk - 1),
-                            &ma, &mb);
-      if (mb > ma) {
-        const float f0 = static_cast<float>(ma), f1 = static_cast<float>(mb - 1);
-#pragma unroll
-        for (int a = 0; a < 3; ++a) {
-          const float x0 = fmaf(f0, ds[a], b[a]), x1 = fmaf(f1, ds[a], b[a]);
-          atomicMin(&box[a], static_cast<int>(floorf(fminf(x0, x1))));
-          atomicMax(&box[3 + a], static_cast<int>(floorf(fmaxf(x0, x1))) + 1);
-        }
-      }
-    }
-    __syncthreads();
-    const bool empty = box[3] < box[0];
-    const int lo0 = box[0], lo1 = box[1], lo2 = box[2];
-    const int d0 = empty ? 0 : box[3] - lo0 + 1, d1 = empty ? 0 : box[4] - lo1 + 1, d2 = empty ? 0 : box[5] - lo2 + 1;
-    __syncthreads();
-    if (empty) continue;
+    int ma, mb, lo[3], d[3];
+    chunk_box<kTileChunk>(dir >= 0.f ? c : chunks - 1 - c, D, ns, b, ds, box, &ma, &mb, lo, d);
+    if (d[0] == 0) continue;
+    const int lo0 = lo[0], lo1 = lo[1], lo2 = lo[2], d0 = d[0], d1 = d[1], d2 = d[2];
     const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
     const int cells = in_brick ? d0 * d1 * d2 : 0;
     for (int e = tid; e < cells; e += nth) {

@@ -473,6 +473,15 @@ TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
 
 INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);
 
+/// One level of 20 mm, five iterations, on `d`: a short restore for comparing runs.
+RestoreOptions five_iterations(Device d) {
+  RestoreOptions o;
+  o.levels = {Level{20, 1, 1}};
+  o.max_iterations = 5;
+  o.device = d;
+  return o;
+}
+
 // CPU and CUDA: the same cost and gradient at random coefficients, and the same restored
 // volume after a few iterations. Budget: the projectors agree bit for bit in their
 // forward sums' arithmetic but not in the order of the back projection's atomic adds
@@ -500,10 +509,7 @@ TEST(RestoreCpuCuda, Agree) {
 
   const Volume prior = voxelised(chest(0));
   const ProjectionStack y = views(chest(4));
-  RestoreOptions o;
-  o.levels = {Level{20, 1, 1}};
-  o.max_iterations = 5;
-  o.device = Device::Cpu;
+  RestoreOptions o = five_iterations(Device::Cpu);
   const RestoreResult rc = restore(prior, y, o);
   o.device = Device::Cuda;
   const RestoreResult rg = restore(prior, y, o);
@@ -521,10 +527,7 @@ TEST(RestoreCuda, TwoGpusInOneProcess) {
   if (cuda_info().device_count < 2) GTEST_SKIP() << "needs two CUDA devices, " << cuda_info().device_count << " answer";
   const Volume prior = voxelised(chest(0));
   const ProjectionStack y = views(chest(4));
-  RestoreOptions o;
-  o.levels = {Level{20, 1, 1}};
-  o.max_iterations = 5;
-  o.device = Device::Cuda;
+  const RestoreOptions o = five_iterations(Device::Cuda);
   const RestoreResult alone = restore(prior, y, o);
   RestoreResult r0, r1;
   std::thread t0([&] { r0 = restore(prior, y, o); });
