@@ -265,6 +265,12 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
                         "term": js["termination"]})
+            # The model the restore chose: its levels and, at the finest, the coefficients
+            # free to move out of all (active control points, a target window).
+            lv = js.get("levels", [])
+            if lv:
+                row["model"] = ("/".join(f"{l['control_spacing_mm']:g}" for l in lv) + " mm; "
+                                f"{lv[-1].get('active_coefficients', 0)} / {lv[-1].get('coefficients', 0)}")
             # The field relative to the end-exhale phase against the truth's (the prior is the
             # motion-blurred full scan, the truth's reference the end-exhale state: the
             # difference of two phases' fields cancels the reference).
@@ -327,14 +333,14 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                   "are the last two columns.\n")
     if have_restore:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
-                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s |" +
-                  (" ceiling NCC | ceiling HU |" if have_ceil else ""))
-        md.append("|" + "---|" * (18 if have_ceil else 16))
+                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s | model (levels; finest "
+                  "level's moving / all coefficients) |" + (" ceiling NCC | ceiling HU |" if have_ceil else ""))
+        md.append("|" + "---|" * (19 if have_ceil else 17))
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['prior'][0]:.3f} | {r['prior'][1]:.0f} | {r['prior_com']:.1f} | **{r['rest'][0]:.3f}** | "
                       f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
-                      f"{r['it']} | {r['term']} | {r['rest_s']:.1f} |" +
+                      f"{r['it']} | {r['term']} | {r['rest_s']:.1f} | {r.get('model', '')} |" +
                       (f" {r['ceil'][0]:.3f} | {r['ceil'][1]:.0f} |" if have_ceil else ""))
     else:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
@@ -398,7 +404,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         e = {"bin": r["k"], "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"]},
              "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"]}}
         if have_restore:
-            e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"]}
+            e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"],
+                             "model": r.get("model", "")}
             e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
         if "ceil" in r:
             e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1]}
