@@ -5,6 +5,8 @@
 # compute of a whole 10-phase run (bench_phases), then compute-sanitizer on the restore's CUDA tests while time is left. Every step has its own
 # time limit so that what ran comes back even when the call runs out. Logs go to $OUT.
 # Exit status: 1 when the build fails, 2 when a test or a benchmark fails, 0 otherwise.
+# Back here, `python3 bench/gpu_table.py LOGS [--peers LOGS_OF_run_gpu_peers.sh] --results
+# bench/RESULTS.md` turns the call's logs into RESULTS.md's generated GPU table.
 set -o pipefail
 export CT4D_REQUIRE_REFERENCES=0  # the GPU machine has no itk-rtk; only CUDA tests run here
 OUT=${OUT:-$PWD/gpu-logs}
