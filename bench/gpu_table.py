@@ -99,9 +99,15 @@ def main():
     for kind, ms, gups in re.findall(r"^  (packed|quad) views .*?backprojection ([\d.]+) ms = (\d+) GUPS", recon, re.M)[:2]:
         row("footnote: exactly equally spaced full turns only", f"backprojection 512^3 x 680, {kind} views", f"{ms} ms", f"{gups} GUPS")
     peer_card = first(r"GPU: GPU #0: ([^,]+)", astra, default="?")
+    # ct4d's host-to-host figures of the peers' own call (run_gpu_peers.sh runs bench_recon_gpu beside ASTRA).
+    precon = read(a.peers or a.logs, "bench_recon.log")
+    ours = {"clinical: a sorted phase bin (irregular)": first(r"host to host through fdk\(\): ([\d.]+) ms median", precon),
+            "full turn": first(r"^FDK 512\^3 x 680 host to host through fdk\(\), plain kernel: ([\d.]+) ms median", precon)}
     for case, views, ms in re.findall(r"^\| (clinical: a sorted phase bin \(irregular\)|full turn) \| (\d+) \| ([\d.]+) ", astra, re.M):
-        row(f"peer: ASTRA `FDK_CUDA` ({peer_card}" + (")" if a.peers is None else ", its own call: compare with ct4d's rows of that card)"),
-            f"{case}, {views} views into 512^3, host to host", f"{ms} ms")
+        o = ours.get(case)
+        beside = f"ct4d in the same call: {o} ms, {float(ms) / float(o):.0f}x faster" if o else ""
+        row(f"peer: ASTRA `FDK_CUDA` ({peer_card}" + (")" if a.peers is None else ", its own call)"),
+            f"{case}, {views} views into 512^3, host to host", f"{ms} ms", beside)
     if not astra:
         row("peer: ASTRA `FDK_CUDA`", "not in this call's logs", "", "bench/run_gpu_peers.sh runs it")
     row("peer: RTK's CUDA FDK", "not run", "", "its wheel (itk-rtk-cuda124) needs ITK 5.4's wheels, far past the 64 MiB a GPU "
