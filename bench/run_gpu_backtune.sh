@@ -25,7 +25,9 @@ F='*cuda*:*Cuda*:*CUDA*'
 for fwd in 0 1; do
   for T in ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests; do
     X=$(find $B -name $T -type f | head -1)
-    CT4D_FORWARD_TILED=$fwd timeout 150 "$X" --gtest_filter="$F" > "$OUT/$T.$fwd.log" 2>&1; rc=$?
+    filter="$F"
+    [ $T = ct4d_device_projector_tests ] && filter='*'  # every test of that binary is a GPU test
+    CT4D_FORWARD_TILED=$fwd timeout 150 "$X" --gtest_filter="$filter" > "$OUT/$T.$fwd.log" 2>&1; rc=$?
     echo "$T (CT4D_FORWARD_TILED=$fwd): exit $rc; $(grep -E '^\[  (PASSED|FAILED) |Failure|relative L2' "$OUT/$T.$fwd.log" | head -8 | tr '\n' ' ')" >> "$S"
     [ $rc = 0 ] || status=2
   done
