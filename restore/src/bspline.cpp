@@ -23,12 +23,10 @@ AxisBasis axis_basis(std::int64_t n_vox, double origin, double h, int n_ctrl) {
       throw InvalidArgument("restore: voxel " + std::to_string(i) + " lies outside the control grid of " + std::to_string(n_ctrl) +
                             " points");
     b.base[static_cast<std::size_t>(i)] = base;
-    const double u2 = u * u, u3 = u2 * u;
+    double wd[4];
+    cubic_weights(u, wd);
     float* w = &b.w[static_cast<std::size_t>(4 * i)];
-    w[0] = static_cast<float>((1 - u) * (1 - u) * (1 - u) / 6.0);
-    w[1] = static_cast<float>((3 * u3 - 6 * u2 + 4) / 6.0);
-    w[2] = static_cast<float>((-3 * u3 + 3 * u2 + 3 * u + 1) / 6.0);
-    w[3] = static_cast<float>(u3 / 6.0);
+    for (int t = 0; t < 4; ++t) w[t] = static_cast<float>(wd[t]);
   }
   // base is non-decreasing in i: each control's voxels are one run.
   for (int q = 0; q < n_ctrl; ++q) {
@@ -44,6 +42,28 @@ AxisBasis axis_basis(std::int64_t n_vox, double origin, double h, int n_ctrl) {
     b.hi[static_cast<std::size_t>(q)] = static_cast<int>(lo < hi ? hi : 0);
   }
   return b;
+}
+
+Vec3 bspline_eval_at(const ControlGrid& g, const float* phi, const Vec3& c) {
+  int m[3];
+  double w[3][4];
+  for (int a = 0; a < 3; ++a) {
+    const double sa = (c[a] - g.origin[a]) / g.h[a] + 1, fl = std::floor(sa);
+    m[a] = static_cast<int>(fl);
+    cubic_weights(sa - fl, w[a]);
+  }
+  const std::size_t np = g.points();
+  Vec3 d{0, 0, 0};
+  for (int k = 0; k < 4; ++k)
+    for (int j = 0; j < 4; ++j)
+      for (int i = 0; i < 4; ++i) {
+        const int qi = m[0] - 1 + i, qj = m[1] - 1 + j, qk = m[2] - 1 + k;
+        if (qi < 0 || qj < 0 || qk < 0 || qi >= g.n[0] || qj >= g.n[1] || qk >= g.n[2]) continue;
+        const double wt = w[0][i] * w[1][j] * w[2][k];
+        const std::size_t q = static_cast<std::size_t>(qi) + static_cast<std::size_t>(g.n[0]) * (qj + static_cast<std::size_t>(g.n[1]) * qk);
+        for (int a = 0; a < 3; ++a) d[a] += wt * phi[a * np + q];
+      }
+  return d;
 }
 
 int control_count(std::int64_t n_vox, double spacing_mm, double h_mm) {

@@ -46,6 +46,19 @@ int control_count(std::int64_t n_vox, double spacing_mm, double h_mm);
 /// `grid`) with n controls per axis.
 ControlGrid make_control_grid(const Volume& grid, double h_mm, const Vec3& origin, const std::array<int, 3>& n);
 
+/// The uniform cubic B-spline weights B0..B3 at fraction u in [0, 1) (see above).
+inline void cubic_weights(double u, double w[4]) {
+  const double u2 = u * u, u3 = u2 * u;
+  w[0] = (1 - u) * (1 - u) * (1 - u) / 6.0;
+  w[1] = (3 * u3 - 6 * u2 + 4) / 6.0;
+  w[2] = (-3 * u3 + 3 * u2 + 3 * u + 1) / 6.0;
+  w[3] = u3 / 6.0;
+}
+
+/// D at one continuous voxel index c of the grid (mm along the index axes), from the
+/// component-major coefficients phi; controls outside the grid count as zero.
+Vec3 bspline_eval_at(const ControlGrid& g, const float* phi, const Vec3& c);
+
 /// D_c = sum B phi_c on every voxel: out[c] has grid.voxels() floats (planar).
 void bspline_eval_cpu(const ControlGrid& g, const float* phi, float* const out[3]);
 /// The transpose: grad[c * points + q] = sum over voxels B_q(x) G_c(x) (gather, no atomics).

@@ -391,33 +391,6 @@ std::vector<float> active_mask(const std::vector<float>& g, const std::array<int
   return mask;
 }
 
-/// The field of coefficients `phi` (component-major, mm along the index axes) at the
-/// continuous index `c` of the control grid's voxel grid.
-Vec3 field_at(const detail::ControlGrid& g, const std::vector<float>& phi, const Vec3& c) {
-  int m[3];
-  double w[3][4];
-  for (int a = 0; a < 3; ++a) {
-    const double sa = (c[a] - g.origin[a]) / g.h[a] + 1, fl = std::floor(sa), u = sa - fl;
-    m[a] = static_cast<int>(fl);
-    w[a][0] = (1 - u) * (1 - u) * (1 - u) / 6;
-    w[a][1] = (3 * u * u * u - 6 * u * u + 4) / 6;
-    w[a][2] = (-3 * u * u * u + 3 * u * u + 3 * u + 1) / 6;
-    w[a][3] = u * u * u / 6;
-  }
-  const std::size_t np = g.points();
-  Vec3 d{0, 0, 0};
-  for (int k = 0; k < 4; ++k)
-    for (int j = 0; j < 4; ++j)
-      for (int i = 0; i < 4; ++i) {
-        const int qi = m[0] - 1 + i, qj = m[1] - 1 + j, qk = m[2] - 1 + k;
-        if (qi < 0 || qj < 0 || qk < 0 || qi >= g.n[0] || qj >= g.n[1] || qk >= g.n[2]) continue;
-        const double wt = w[0][i] * w[1][j] * w[2][k];
-        const std::size_t q = static_cast<std::size_t>(qi) + static_cast<std::size_t>(g.n[0]) * (qj + static_cast<std::size_t>(g.n[1]) * qk);
-        for (int a = 0; a < 3; ++a) d[a] += wt * phi[a * np + q];
-      }
-  return d;
-}
-
 /// Where the phase holds the prior's point `target` (patient mm) under the field phi of
 /// the level grid `grid`: the phase point y with y + D(y) = target, by the fixed point
 /// y <- target - D(y) (along the index axes, mm), returned in patient mm.
@@ -425,7 +398,7 @@ Vec3 phase_point(const Volume& grid, const detail::ControlGrid& g, const std::ve
   const Vec3 t = grid.continuous_index(target);
   Vec3 y = t;
   for (int it = 0; it < 20; ++it) {
-    const Vec3 d = field_at(g, phi, y);
+    const Vec3 d = detail::bspline_eval_at(g, phi.data(), y);
     for (int a = 0; a < 3; ++a) y[a] = t[a] - d[a] / grid.spacing_mm[a];
   }
   return grid.world(y[0], y[1], y[2]);
@@ -579,31 +552,21 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     const Vec3 centre = windowed ? phase_point(lp.prior, lp.control, coef, opt.target_mm) : opt.target_mm;
     s.level_target_mm.push_back(centre);
     std::vector<float> window;
-    if (windowed) {
-      int in_window = 0;
-      window = window_mask(lp.prior, lp.control, centre, opt.target_radius_mm, &in_window);
-      active = in_window;
-    }
+    if (windowed) window = window_mask(lp.prior, lp.control, centre, opt.target_radius_mm, &active);
     detail::ActiveSelection select;
     if (opt.active_threshold > 0 || windowed)
       select = [&](detail::Engine& eng) {
+        // The window and the points the gradient pulls, both where both apply.
         std::vector<float> mask = window;
         if (opt.active_threshold > 0) {
-          int by_gradient = 0;
-          const std::vector<float> m =
-              active_mask(eng.download(detail::kGrad), n, opt.active_threshold, opt.active_margin, &by_gradient);
-          if (!m.empty()) {
-            if (mask.empty()) mask = m;
-            else
-              for (std::size_t q = 0; q < mask.size(); ++q) mask[q] *= m[q];
-          }
-          if (!windowed) active = by_gradient;
+          int unused = 0;
+          const std::vector<float> m = active_mask(eng.download(detail::kGrad), n, opt.active_threshold, opt.active_margin, &unused);
+          if (mask.empty()) mask = m;
+          else if (!m.empty())
+            for (std::size_t q = 0; q < mask.size(); ++q) mask[q] *= m[q];
         }
         if (mask.empty()) return false;
-        if (windowed && opt.active_threshold > 0) {
-          active = 0;
-          for (float v : mask) active += v != 0.f;
-        }
+        active = static_cast<int>(std::count_if(mask.begin(), mask.end(), [](float v) { return v != 0.f; }));
         eng.upload(detail::kMask, mask);
         return true;
       };
