@@ -94,6 +94,7 @@ int main(int argc, char** argv) {
     double mean_s = 0, tf = 0, tr = 0;
     Volume fdk;
     restore::RestoreResult r;
+    double ncc = 0;  ///< the restore's, inside the body against the phase's truth
   };
   std::vector<Phase> phases(kBins);
   for (int b = 0; b < kBins; ++b) {
@@ -130,10 +131,19 @@ int main(int argc, char** argv) {
   }
   const double t_phases = now() - t;
 
+  // The truth of a phase (the thorax at its views' mean state) and the body inside it.
+  auto truth_of = [&](double mean_s, std::vector<std::size_t>& body) {
+    phantom::BreathingState st;
+    st.s = mean_s;
+    Volume truth = grid;
+    phantom::voxelise(thorax.at(st), truth, 1);
+    body.clear();
+    for (std::size_t q = 0; q < truth.voxel_count(); ++q)
+      if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
+    return truth;
+  };
   std::printf("| phase | views | FDK s | restore s | iterations | stop | NCC FDK | NCC prior | NCC restored |\n|---|---|---|---|---|---|---|---|---|\n");
   double t_fdk = 0, t_rest = 0;
-  std::vector<std::vector<float>> fields(kBins);
-  std::vector<double> first_data(kBins, 0), first_ncc(kBins, 0), mean_state(kBins, 0);
   for (int b = 0; b < kBins; ++b) {
     Phase& P = phases[static_cast<std::size_t>(b)];
     if (P.idx.size() < 2) {
@@ -142,20 +152,12 @@ int main(int argc, char** argv) {
     }
     const restore::RestoreResult& r = P.r;
     t_fdk += P.tf, t_rest += P.tr;
-    fields[static_cast<std::size_t>(b)] = r.displacement;
-    first_data[static_cast<std::size_t>(b)] = r.summary.final_data;
-    mean_state[static_cast<std::size_t>(b)] = P.mean_s;
-    phantom::BreathingState st;
-    st.s = P.mean_s;
-    Volume truth = grid;
-    phantom::voxelise(thorax.at(st), truth, 1);
     std::vector<std::size_t> body;
-    for (std::size_t q = 0; q < truth.voxel_count(); ++q)
-      if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
-    first_ncc[static_cast<std::size_t>(b)] = ncc(r.volume.data, truth.data, body);
+    const Volume truth = truth_of(P.mean_s, body);
+    P.ncc = ncc(r.volume.data, truth.data, body);
     std::printf("| %d | %zu | %.2f | %.2f | %d | %s | %.4f | %.4f | %.4f |\n", b, P.idx.size(), P.tf, P.tr, r.summary.iterations,
                 restore::to_string(r.summary.termination).c_str(), ncc(P.fdk.data, truth.data, body), ncc(prior.data, truth.data, body),
-                ncc(r.volume.data, truth.data, body));
+                P.ncc);
     std::fflush(stdout);
   }
   if (workers == 1)
@@ -173,7 +175,8 @@ int main(int argc, char** argv) {
     std::vector<std::vector<float>> inv(kBins);
     std::vector<const std::vector<float>*> fp;
     for (int b = 0; b < kBins; ++b) {
-      if (!fields[static_cast<std::size_t>(b)].empty()) inv[static_cast<std::size_t>(b)] = restore::invert_field(grid, fields[static_cast<std::size_t>(b)]);
+      const std::vector<float>& field = phases[static_cast<std::size_t>(b)].r.displacement;
+      if (!field.empty()) inv[static_cast<std::size_t>(b)] = restore::invert_field(grid, field);
       fp.push_back(inv[static_cast<std::size_t>(b)].empty() ? nullptr : &inv[static_cast<std::size_t>(b)]);
     }
     const double t_inv = now() - t;
@@ -184,27 +187,19 @@ int main(int argc, char** argv) {
                 nviews, now() - t, cpu_threads());
     std::printf("| phase | restore s | NCC first | NCC second | data first | data second | kept |\n|---|---|---|---|---|---|---|\n");
     for (int b = 0; b < kBins; ++b) {
-      if (fields[static_cast<std::size_t>(b)].empty()) continue;
-      std::vector<std::int64_t> idx;
-      for (int k = 0; k < nviews; ++k)
-        if (bin[static_cast<std::size_t>(k)] == b) idx.push_back(k);
-      const ProjectionStack y = all.subset(idx);
+      const Phase& P = phases[static_cast<std::size_t>(b)];
+      if (P.r.displacement.empty()) continue;
+      const ProjectionStack y = all.subset(P.idx);
       restore::RestoreOptions ro;
       ro.device = device;
       t = now();
       const restore::RestoreResult r = restore::restore(mc, y, ro);
       const double tr = now() - t;
-      phantom::BreathingState st;
-      st.s = mean_state[static_cast<std::size_t>(b)];
-      Volume truth = grid;
-      phantom::voxelise(thorax.at(st), truth, 1);
       std::vector<std::size_t> body;
-      for (std::size_t q = 0; q < truth.voxel_count(); ++q)
-        if (truth.data[q] > 0.5 * phantom::kMuWaterPerMm) body.push_back(q);
-      const bool second = r.summary.final_data < first_data[static_cast<std::size_t>(b)];
-      std::printf("| %d | %.2f | %.4f | %.4f | %.4g | %.4g | %s |\n", b, tr, first_ncc[static_cast<std::size_t>(b)],
-                  ncc(r.volume.data, truth.data, body), first_data[static_cast<std::size_t>(b)], r.summary.final_data,
-                  second ? "second" : "first");
+      const Volume truth = truth_of(P.mean_s, body);
+      const double first_data = P.r.summary.final_data;
+      std::printf("| %d | %.2f | %.4f | %.4f | %.4g | %.4g | %s |\n", b, tr, P.ncc, ncc(r.volume.data, truth.data, body), first_data,
+                  r.summary.final_data, r.summary.final_data < first_data ? "second" : "first");
       std::fflush(stdout);
     }
   }
