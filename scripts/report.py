@@ -43,6 +43,29 @@ def load(p):
     return arr, np.array([float(x) for x in h["Offset"].split()]), np.array([float(x) for x in h["ElementSpacing"].split()])
 
 
+def on_grid(vol, grid):
+    """(array, origin, spacing) on the truth's grid (shape, origin, spacing): itself where
+    the grids agree; where the reconstruction grid is finer by whole factors with aligned
+    voxel corners, each truth voxel's block of voxels averaged (the truth is a partial
+    volume average too); otherwise the nearest voxel to each truth voxel's centre."""
+    arr, org, sp = vol
+    shape, org_t, sp_t = grid
+    if arr.shape[:3] == tuple(shape) and np.allclose(org, org_t) and np.allclose(sp, sp_t):
+        return arr
+    ratio = sp_t / sp  # x, y, z
+    first = (org_t - sp_t / 2 - (org - sp / 2)) / sp  # fine index of each truth voxel's first corner
+    f, s = np.rint(ratio).astype(int), np.rint(first).astype(int)
+    n = np.array(shape[::-1])  # x, y, z
+    if (np.allclose(ratio, f, atol=1e-6) and np.allclose(first, s, atol=1e-3) and (f >= 1).all() and (s >= 0).all()
+            and (s + n * f <= np.array(arr.shape[:3][::-1])).all()):
+        sub = arr[s[2]:s[2] + n[2] * f[2], s[1]:s[1] + n[1] * f[1], s[0]:s[0] + n[0] * f[0]]
+        sub = sub.reshape((n[2], f[2], n[1], f[1], n[0], f[0]) + arr.shape[3:])
+        return sub.mean(axis=(1, 3, 5))
+    idx = [np.clip(np.rint((org_t[a] + np.arange(n[a]) * sp_t[a] - org[a]) / sp[a]).astype(int), 0, arr.shape[2 - a] - 1)
+           for a in range(3)]
+    return arr[np.ix_(idx[2], idx[1], idx[0])]
+
+
 def write_png(gray, path):
     """8-bit greyscale PNG."""
     h, w = gray.shape
@@ -204,6 +227,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     rows = []
     bins = sort["bins"]
     truth0, org, sp = load(os.path.join(truth_dir, "phase_00.mha"))
+    grid = (truth0.shape, org, sp)
+
+    def rload(p):  # a volume of the run, on the truth's grid (a finer reconstruction averaged down)
+        return on_grid(load(p), grid)
     body = truth0 > 0.5 * mu_w
     zz, yy, xx = np.meshgrid(*[np.arange(n) for n in truth0.shape], indexing="ij")
     X, Y, Z = org[0] + xx * sp[0], org[1] + yy * sp[1], org[2] + zz * sp[2]
@@ -232,17 +259,17 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     used = (restore_summary(0) or {}).get("prior", "")
     if used and os.path.basename(used) == "prior_ct.mha" and os.path.exists(os.path.join(recon_dir, "prior_ct.mha")):
         prior_path, prior_name = os.path.join(recon_dir, "prior_ct.mha"), "the planning CT aligned onto the full-scan FDK"
-    prior, _, _ = load(prior_path)
+    prior = rload(prior_path)
     mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
     p_ncc, p_rmse = metrics(prior, mean_truth)
     dvf = {}
     if have_restore:
         for k in range(bins):
-            dvf[k] = (load(os.path.join(recon_dir, f"dvf_{k:02d}.mha"))[0], load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
+            dvf[k] = (rload(os.path.join(recon_dir, f"dvf_{k:02d}.mha")), load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
-        v, _, _ = load(os.path.join(recon_dir, f"phase_{k:02d}.mha"))
+        v = rload(os.path.join(recon_dir, f"phase_{k:02d}.mha"))
         c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
         ct = centroid(t, c)
         rep = sort["bin_reports"][k]
@@ -256,11 +283,11 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             row["ceil"] = metrics(load(cp)[0], t)
         r = None
         if have_restore:
-            r, _, _ = load(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
+            r = rload(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
             js = restore_summary(k)
             fp = os.path.join(recon_dir, "first", f"restored_{k:02d}.mha")
             if os.path.exists(fp):  # restore.prior mc-fdk: the first restore, from the full-scan FDK
-                row["first"] = metrics(load(fp)[0], t)
+                row["first"] = metrics(rload(fp), t)
                 row["refinement"] = js.get("refinement", {})
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
@@ -349,7 +376,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                       f"{r['fdk_s']:.2f} |")
     if have_restore and all("first" in r for r in rows):
         mc = os.path.join(recon_dir, "prior_mc.mha")
-        mc_ncc = metrics(load(mc)[0], mean_truth)[0] if os.path.exists(mc) else float("nan")
+        mc_ncc = metrics(rload(mc), mean_truth)[0] if os.path.exists(mc) else float("nan")
         md.append("\nPrior refinement (restore.prior mc-fdk): every phase restored from the full-scan FDK first, then "
                   f"again from the motion-compensated FDK of all views through those fields (NCC {mc_ncc:.3f} against the "
                   "time-averaged truth; it is sharp, the truth's average is not). Per phase, restored NCC first -> kept, "

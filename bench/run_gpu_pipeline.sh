@@ -1,0 +1,90 @@
+#!/bin/bash
+# One call on the GPU machine: the whole pipeline, files to DICOM on disk, of a 680-view
+# acquisition at 512x512x200 (issue 18's benchmark). The full product (ITK, DCMTK,
+# OpenCV...) does not build there, so it comes built: bench/make_device_bundle.sh packs
+# ct4d with every Debian library it loads and the loader; here it runs through that
+# loader with the host's CUDA driver and the toolkit's runtime and cuFFT.
+#   here:  bash bench/make_device_bundle.sh   (build-cuda/bin/ct4d, CT4D_WITH_CUDA=ON)
+#   there: run with carry ["bench/device-bundle.tar.xz"]:
+#          echo <commit> > COMMIT; bash bench/run_gpu_pipeline.sh; cp -r gpu-logs/* $OUT/
+# The acquisition: `ct4d phantom --preset small` with the 1024 x 768 panel binned 2 x 2
+# (680 HND files of 512 x 384, 0.776 mm), the full-scan and phase FDKs on 512 x 512 x 200
+# at 0.5 x 0.5 x 1 mm (the detector's axial coverage), every phase restored on the card,
+# ten DICOM CT series written. The first run is timed stage by stage (report.json), a
+# second run must redo nothing. The report (scripts/report.py, numpy) compares each
+# phase with the truth on the truth's 2 mm grid (the 0.5 mm volumes averaged down).
+# Exit status: 1 when the bundle does not start or the run fails, 0 otherwise.
+set -o pipefail
+OUT=${OUT:-$PWD/gpu-logs}
+mkdir -p "$OUT"
+S="$OUT/summary.txt"
+nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
+if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
+date -u >> "$S"
+echo "host: $(nproc) CPU threads, $(free -g | awk '/Mem:/{print $2}') GiB" >> "$S"
+ARCHIVE=${ARCHIVE:-bench/device-bundle.tar.xz}
+W=${WORK_DIR:-/tmp/ct4d-pipeline}
+rm -rf "$W" && mkdir -p "$W"
+tar -C "$W" -xJf "$ARCHIVE" || { echo "cannot unpack $ARCHIVE" | tee -a "$S"; exit 1; }
+BD="$W/ct4d-bundle"
+echo "bundle: $(cat "$BD/BUILD")" >> "$S"
+libcuda=$(ldconfig -p 2>/dev/null | awk '/libcuda\.so\.1 /{print $NF; exit}')
+[ -n "$libcuda" ] || libcuda=$(find / -name 'libcuda.so.1' -not -path '*/proc/*' 2>/dev/null | head -1)
+nvcc_dir=$(dirname "$(command -v nvcc)")
+LP="$BD/lib:$(dirname "$libcuda"):$nvcc_dir/../lib64:$nvcc_dir/../lib:$nvcc_dir/../targets/x86_64-linux/lib"
+for so in libcudart.so.13 libcufft.so.12; do  # the toolkit's, wherever this image keeps them
+  if ! ls "$nvcc_dir"/../lib64/$so "$nvcc_dir"/../lib/$so "$nvcc_dir"/../targets/x86_64-linux/lib/$so > /dev/null 2>&1; then
+    f=$(find / -name "$so" -not -path '/proc/*' 2>/dev/null | head -1)
+    [ -n "$f" ] && LP="$LP:$(dirname "$f")"
+  fi
+done
+"$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" --list "$BD/ct4d" > "$OUT/libraries.txt" 2>&1
+ct4d() { "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "$@"; }
+export CT4D_REPORT_SCRIPT="$PWD/scripts/report.py"  # the working tree's (it travels with the call)
+ct4d --version >> "$S" 2>&1 || { echo "the bundle does not start (library path $LP)" | tee -a "$S"; exit 1; }
+ct4d devices > "$OUT/devices.json" 2>&1
+cat "$OUT/devices.json" >> "$S"
+clock() { date +%s.%N; }
+elapsed() { python3 -c "print(f'{$2 - $1:.2f}')"; }
+
+t=$(clock)
+ct4d phantom --preset small --set binning=2 --set cine=false --out "$W/acq" > "$OUT/phantom.log" 2>&1
+rc=$?
+echo "phantom (not timed as the pipeline): exit $rc after $(elapsed "$t" "$(clock)") s; $(ls "$W/acq" | wc -l) entries, $(du -sh "$W/acq" | cut -f1)" | tee -a "$S"
+[ $rc = 0 ] || { tail -20 "$OUT/phantom.log"; exit 1; }
+
+GRID=(--set fdk.size_xy=512 --set fdk.size_z=200 --set fdk.spacing_xy_mm=0.5 --set fdk.spacing_z_mm=1)
+sync
+t=$(clock)
+ct4d --device cuda run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run.log" 2>&1
+rc=$?
+t1=$(clock)
+echo "ct4d run (first): exit $rc after $(elapsed "$t" "$t1") s (wall, the report script included)" | tee -a "$S"
+sync
+echo "sync after the run: $(elapsed "$t1" "$(clock)") s" >> "$S"
+status=0
+[ $rc = 0 ] || status=1
+t=$(clock)
+ct4d --device cuda run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run2.log" 2>&1
+echo "ct4d run (again, nothing changed): exit $? after $(elapsed "$t" "$(clock)") s" | tee -a "$S"
+echo "DICOM files: $(find "$W/run/dicom" -name '*.dcm' | wc -l) in $(ls -d "$W"/run/dicom/*/ 2>/dev/null | wc -l) series, $(du -sh "$W/run/dicom" | cut -f1); work folder $(du -sh "$W/run/work" 2>/dev/null | cut -f1)" | tee -a "$S"
+du -sh "$W"/run/work/* >> "$S" 2>/dev/null
+leftovers=$(find "$W/run" -name '*.tmp*' -o -name '.*tmp*' | wc -l)
+echo "temporary names left: $leftovers" | tee -a "$S"
+cp "$W"/run/report.json "$W"/run/REPORT.md "$W"/run/report_*.png "$OUT"/ 2>/dev/null
+python3 - "$W/run/report.json" >> "$S" 2>&1 <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))
+def walk(o, p=""):
+    if isinstance(o, dict):
+        for k, v in o.items():
+            if any(w in k for w in ("seconds", "time", "wall")) and isinstance(v, (int, float)):
+                print(f"  {p}{k}: {v:.2f}")
+            elif isinstance(v, (dict, list)):
+                walk(v, p + k + ".")
+    elif isinstance(o, list):
+        for i, v in enumerate(o):
+            walk(v, p + str(i) + ".")
+walk(r)
+PY
+exit $status
