@@ -72,7 +72,7 @@ int main(int argc, char** argv) {
     for (int k = 0; k < 680; ++k)
       if (std::fmod(60.0 * k / 680 / 4.0, 1.0) < 0.1) idx.push_back(k);
     ProjectionStack bin = full.subset(idx);
-    for (auto& g : bin.geometry.views) g.gantry_angle_rad += jitter(gen) * 3.14159265358979 / 180.0;
+    for (auto& g : bin.geometry.views) g.gantry_angle_rad += jitter(gen) * ct4d::kPi / 180.0;
     phantom::project(ph, bin);
     const auto pb = detail::prepare_fdk(bin, o);
     Volume vb = vol;

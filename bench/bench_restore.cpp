@@ -86,7 +86,7 @@ int main(int argc, char** argv) {
   phantom::voxelise(thorax.at(inhale), truth, 1);
   // The phase bin: views whose breathing phase (4 s period over 60 s) is in the first
   // tenth of its cycle.
-  constexpr double kPi = 3.14159265358979323846;
+  using ct4d::kPi;
   ProjectionStack views;
   views.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
   for (int k = 0; k < full_views; ++k) {

@@ -40,6 +40,7 @@ for so in libcudart.so.13 libcufft.so.12; do  # the toolkit's, wherever this ima
 done
 "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" --list "$BD/ct4d" > "$OUT/libraries.txt" 2>&1
 ct4d() { "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "$@"; }
+ct4d_t() { timeout "$1" "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "${@:2}"; }  # ct4d_t SECONDS ARGS...
 export CT4D_REPORT_SCRIPT="$PWD/scripts/report.py"  # the working tree's (it travels with the call)
 ct4d --version >> "$S" 2>&1 || { echo "the bundle does not start (library path $LP)" | tee -a "$S"; exit 1; }
 ct4d devices > "$OUT/devices.json" 2>&1
@@ -48,15 +49,18 @@ clock() { date +%s.%N; }
 elapsed() { python3 -c "print(f'{$2 - $1:.2f}')"; }
 
 t=$(clock)
-ct4d phantom --preset small --set binning=2 --set cine=false --out "$W/acq" > "$OUT/phantom.log" 2>&1
+ct4d_t 120 phantom --preset small --set binning=2 --set cine=false --out "$W/acq" > "$OUT/phantom.log" 2>&1
 rc=$?
 echo "phantom (not timed as the pipeline): exit $rc after $(elapsed "$t" "$(clock)") s; $(ls "$W/acq" | wc -l) entries, $(du -sh "$W/acq" | cut -f1)" | tee -a "$S"
 [ $rc = 0 ] || { tail -20 "$OUT/phantom.log"; exit 1; }
 
-GRID=(--set fdk.size_xy=512 --set fdk.size_z=200 --set fdk.spacing_xy_mm=0.5 --set fdk.spacing_z_mm=1)
+# GRID="xy z sxy sz" and DEVICE=cpu try the script's flow on a small grid off the card.
+read -r gxy gz gsxy gsz <<< "${GRID:-512 200 0.5 1}"
+GRID=(--set fdk.size_xy=$gxy --set fdk.size_z=$gz --set fdk.spacing_xy_mm=$gsxy --set fdk.spacing_z_mm=$gsz)
+DEV=${DEVICE:-cuda}
 sync
 t=$(clock)
-ct4d --device cuda run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run.log" 2>&1
+ct4d_t "${RUN_LIMIT:-420}" --device "$DEV" run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run.log" 2>&1
 rc=$?
 t1=$(clock)
 echo "ct4d run (first): exit $rc after $(elapsed "$t" "$t1") s (wall, the report script included)" | tee -a "$S"
@@ -65,7 +69,7 @@ echo "sync after the run: $(elapsed "$t1" "$(clock)") s" >> "$S"
 status=0
 [ $rc = 0 ] || status=1
 t=$(clock)
-ct4d --device cuda run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run2.log" 2>&1
+ct4d_t 90 --device "$DEV" run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run2.log" 2>&1
 echo "ct4d run (again, nothing changed): exit $? after $(elapsed "$t" "$(clock)") s" | tee -a "$S"
 echo "DICOM files: $(find "$W/run/dicom" -name '*.dcm' | wc -l) in $(ls -d "$W"/run/dicom/*/ 2>/dev/null | wc -l) series, $(du -sh "$W/run/dicom" | cut -f1); work folder $(du -sh "$W/run/work" 2>/dev/null | cut -f1)" | tee -a "$S"
 du -sh "$W"/run/work/* >> "$S" 2>/dev/null

@@ -49,7 +49,7 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   j["ct"] = args.ct;
   j["reference"] = args.reference;
   j["start"] = r.start;
-  j["rotation_deg"] = {r.rotation_rad[0] * 180 / M_PI, r.rotation_rad[1] * 180 / M_PI, r.rotation_rad[2] * 180 / M_PI};
+  j["rotation_deg"] = {r.rotation_rad[0] * 180 / kPi, r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi};
   j["translation_mm"] = {r.translation_mm[0], r.translation_mm[1], r.translation_mm[2]};
   j["centre_mm"] = {r.centre_mm[0], r.centre_mm[1], r.centre_mm[2]};
   j["map"] = "reference point x -> R (x - centre) + centre + translation in the CT; R rotates about x, then y, then z";
@@ -62,8 +62,8 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   std::snprintf(buf, sizeof buf,
                 "align: planning CT onto %s: shift (%.2f, %.2f, %.2f) mm, rotation (%.2f, %.2f, %.2f) deg, correlation %.3f -> %.3f; "
                 "wrote %s",
-                args.reference.c_str(), r.translation_mm[0], r.translation_mm[1], r.translation_mm[2], r.rotation_rad[0] * 180 / M_PI,
-                r.rotation_rad[1] * 180 / M_PI, r.rotation_rad[2] * 180 / M_PI, r.ncc_before, r.ncc_after, out.string().c_str());
+                args.reference.c_str(), r.translation_mm[0], r.translation_mm[1], r.translation_mm[2], r.rotation_rad[0] * 180 / kPi,
+                r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi, r.ncc_before, r.ncc_after, out.string().c_str());
   log_info(buf);
   return 0;
 }

@@ -87,15 +87,15 @@ void check_fdk_args(const FdkArgs& args) {
 /// applied here to the whole scan.
 bool full_turn(const std::vector<ViewGeometry>& views, double* largest_gap_rad) {
   std::vector<double> a;
-  for (const auto& v : views) a.push_back(v.gantry_angle_rad - 2 * M_PI * std::floor(v.gantry_angle_rad / (2 * M_PI)));
+  for (const auto& v : views) a.push_back(v.gantry_angle_rad - 2 * kPi * std::floor(v.gantry_angle_rad / (2 * kPi)));
   std::sort(a.begin(), a.end());
   std::vector<double> gaps;
-  for (std::size_t i = 0; i < a.size(); ++i) gaps.push_back(i + 1 < a.size() ? a[i + 1] - a[i] : a.front() + 2 * M_PI - a[i]);
+  for (std::size_t i = 0; i < a.size(); ++i) gaps.push_back(i + 1 < a.size() ? a[i + 1] - a[i] : a.front() + 2 * kPi - a[i]);
   const double big = *std::max_element(gaps.begin(), gaps.end());
   std::nth_element(gaps.begin(), gaps.begin() + gaps.size() / 2, gaps.end());
   const double median = gaps[gaps.size() / 2];
   *largest_gap_rad = big;
-  return big <= std::max(4.0 * median, 5.0 * M_PI / 180.0) || big <= M_PI / 4;
+  return big <= std::max(4.0 * median, 5.0 * kPi / 180.0) || big <= kPi / 4;
 }
 
 /// The FDK grid: sizes from the fdk.* settings, or, where a size is 0, from the
@@ -243,7 +243,7 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     double gap = 0;
     whole_scan_full = full_turn(p.geometry.views, &gap);
     whole_scan_note = std::string("whole scan ") + (*whole_scan_full ? "a full turn" : "a short arc") +
-                      " (largest gap " + std::to_string(gap * 180 / M_PI) + " deg): " +
+                      " (largest gap " + std::to_string(gap * 180 / kPi) + " deg): " +
                       (*whole_scan_full ? "no short-scan weights for the bin" : "short-scan weights");
     p = p.subset(idx);
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
@@ -284,10 +284,10 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   if (!r.notes.empty()) log_info("fdk: " + r.notes);
   // A scan shorter than a half turn and the fan gives no exact FDK: said loudly for the
   // full scan, whose image is every phase's prior.
-  if (!args.phase_set && r.arc_rad > 0 && r.arc_rad < M_PI + 2 * r.fan_half_angle_rad) {
-    std::snprintf(buf, sizeof buf, "%.1f deg", r.arc_rad * 180 / M_PI);
+  if (!args.phase_set && r.arc_rad > 0 && r.arc_rad < kPi + 2 * r.fan_half_angle_rad) {
+    std::snprintf(buf, sizeof buf, "%.1f deg", r.arc_rad * 180 / kPi);
     log_warn(std::string("fdk: the scan covers ") + buf + ", less than 180 deg plus the fan: " +
-             (r.arc_rad < M_PI ? "its FDK is a tomosynthesis (directions are missing), " : "edge rays are incomplete, ") +
+             (r.arc_rad < kPi ? "its FDK is a tomosynthesis (directions are missing), " : "edge rays are incomplete, ") +
              "and every phase restored from this prior inherits it (restore.prior planning-ct gives the restore a complete image)");
   }
   return 0;

@@ -126,7 +126,7 @@ int run_ingest(const Context& ctx, const IngestArgs& args) {
     for (std::int64_t k = 0; k < r.stack.count(); ++k) {
       const auto& c = r.corrections[static_cast<std::size_t>(k)];
       v << k << ',' << csv_field(fs::path(r.view_files[static_cast<std::size_t>(k)]).filename().string()) << ','
-        << r.stack.geometry.views[static_cast<std::size_t>(k)].gantry_angle_rad * 180.0 / M_PI << ','
+        << r.stack.geometry.views[static_cast<std::size_t>(k)].gantry_angle_rad * 180.0 / kPi << ','
         << (r.stack.time_s.empty() ? NAN : r.stack.time_s[static_cast<std::size_t>(k)]) << ','
         << r.gating_time_tag_s[static_cast<std::size_t>(k)] << ','
         << (r.sync ? r.sync->view_trace_time_s[static_cast<std::size_t>(k)] : NAN) << ',' << c.i0 << ','

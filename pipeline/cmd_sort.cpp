@@ -25,7 +25,7 @@ namespace ct4d::pipeline {
 
 namespace {
 
-constexpr double kDeg = 3.14159265358979323846 / 180.0;
+constexpr double kDeg = kPi / 180.0;
 
 double to_num(const std::string& s, const std::string& file, const std::string& field) {
   if (s.empty() || s == "nan" || s == "NaN" || s == "-nan") return NAN;

@@ -14,7 +14,7 @@ namespace ct4d {
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 Mat3 mul(const Mat3& a, const Mat3& b) {
   Mat3 c{};

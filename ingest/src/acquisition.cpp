@@ -28,7 +28,7 @@ using detail::num;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 enum class Kind { HND, HNC, XIM, DICOM, VXP, DAT, XML, Unknown };
 

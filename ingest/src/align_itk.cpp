@@ -242,7 +242,7 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   double shift = 0, rot = 0;
   for (int a = 0; a < 3; ++a) shift += res.translation_mm[a] * res.translation_mm[a], rot = std::max(rot, std::abs(res.rotation_rad[a]));
   shift = std::sqrt(shift);
-  rot *= 180 / M_PI;
+  rot *= 180 / kPi;
   std::ostringstream why;
   if (!std::isfinite(res.ncc_after) || res.ncc_after < opt.min_correlation)
     why << "correlation with the reference " << res.ncc_after << " after alignment is below align.min_correlation "

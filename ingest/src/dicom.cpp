@@ -498,7 +498,7 @@ PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt) {
     }
     if (rep.tilt_rad > 1e-3) {
       if (!opt.allow_tilt)
-        throw InputError(sl.back().file, "Image Position (Patient) (0020,0032)", num(rep.tilt_rad * 180 / 3.14159265358979) + " degrees",
+        throw InputError(sl.back().file, "Image Position (Patient) (0020,0032)", num(rep.tilt_rad * 180 / kPi) + " degrees",
                          "gantry tilt: slices are not stacked along their normal");
       rep.warnings.push_back("gantry tilt " + num(rep.tilt_rad) + " rad: slices kept at their positions");
     }

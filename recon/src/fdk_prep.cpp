@@ -13,7 +13,7 @@
 namespace ct4d::recon {
 
 namespace {
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 std::string num(double v) {
   std::ostringstream os;
   os << v;

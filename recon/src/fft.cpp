@@ -3,6 +3,7 @@
 #include <cmath>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/geometry.hpp"
 
 namespace ct4d::recon::detail {
 
@@ -19,7 +20,7 @@ Fft<T>::Fft(std::size_t n) : n_(n) {
     rev_[i] = r;
   }
   tw_.resize(n / 2 + 1);
-  const double pi = 3.14159265358979323846;
+  const double pi = kPi;
   for (std::size_t k = 0; k < tw_.size(); ++k) {
     const double a = -2.0 * pi * static_cast<double>(k) / static_cast<double>(n);
     tw_[k] = std::complex<T>(static_cast<T>(std::cos(a)), static_cast<T>(std::sin(a)));

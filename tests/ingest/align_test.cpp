@@ -15,7 +15,7 @@ namespace {
 /// by `yaw_deg` about the patient z axis through the origin.
 phantom::AnalyticPhantom body(Vec3 shift, double yaw_deg) {
   phantom::AnalyticPhantom p;
-  const double c = std::cos(yaw_deg * M_PI / 180), s = std::sin(yaw_deg * M_PI / 180);
+  const double c = std::cos(yaw_deg * kPi / 180), s = std::sin(yaw_deg * kPi / 180);
   auto add = [&](Vec3 centre, Vec3 axes, double mu) {
     phantom::Shape sh;
     sh.centre_mm = {c * centre[0] - s * centre[1] + shift[0], s * centre[0] + c * centre[1] + shift[1], centre[2] + shift[2]};
@@ -49,7 +49,7 @@ TEST(Align, RecoversASetUpShiftAndRotation) {
   // x in the cone-beam frame maps to R (x - c) + c + t in the CT; with c at the centre
   // (the origin here) t is the shift and the z angle the turn.
   for (int a = 0; a < 3; ++a) EXPECT_NEAR(r.translation_mm[a], shift[a], 0.75) << "axis " << a;
-  EXPECT_NEAR(r.rotation_rad[2] * 180 / M_PI, 3.0, 0.5);
+  EXPECT_NEAR(r.rotation_rad[2] * 180 / kPi, 3.0, 0.5);
   EXPECT_NEAR(r.rotation_rad[0], 0.0, 0.01);
   EXPECT_NEAR(r.rotation_rad[1], 0.0, 0.01);
   ASSERT_TRUE(r.aligned.same_grid(fixed));

@@ -170,7 +170,7 @@ TEST(Ingest, FolderOfHndWithXmlTraceAndManifest) {
   EXPECT_EQ(r.stack.nv(), 12);
   EXPECT_NEAR(r.stack.geometry.detector.spacing_u_mm, 2.0, 1e-12);
   const auto& g = r.stack.geometry.views[3];
-  EXPECT_NEAR(g.gantry_angle_rad, (10.0 + 90.0 - 90.0) * M_PI / 180.0, 1e-9);
+  EXPECT_NEAR(g.gantry_angle_rad, (10.0 + 90.0 - 90.0) * kPi / 180.0, 1e-9);
   EXPECT_NEAR(g.sid_mm, 1000.5, 1e-12);
   EXPECT_NEAR(g.projection_offset_x_mm, 149.5, 1e-12);
   ASSERT_EQ(r.stack.time_s.size(), static_cast<std::size_t>(P));

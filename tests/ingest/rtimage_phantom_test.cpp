@@ -23,7 +23,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 struct Dir {
   fs::path p;

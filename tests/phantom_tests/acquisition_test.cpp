@@ -27,7 +27,7 @@ using namespace ct4d::phantom;
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 std::vector<std::uint8_t> read_all(const fs::path& p) {
   std::ifstream f(p, std::ios::binary);

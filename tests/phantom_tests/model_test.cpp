@@ -103,7 +103,7 @@ TEST(PhantomShape, EllipsoidLineIntegralMatchesVoxelisation) {
   // Total mass: sum of voxels times voxel volume against 4/3 pi abc mu, 0.5 %.
   double sum = 0;
   for (float f : v.data) sum += f;
-  const double mass = 4.0 / 3.0 * 3.14159265358979 * 25 * 18 * 30 * s.mu_per_mm;
+  const double mass = 4.0 / 3.0 * kPi * 25 * 18 * 30 * s.mu_per_mm;
   EXPECT_NEAR(sum, mass, 0.005 * mass);
   // Ray integrals through the voxelisation (trilinear, 0.05 mm steps) against the exact
   // ones: within 1.5 % of the central chord's value (partial-volume edges).

@@ -15,7 +15,7 @@
 namespace ct4d::sorting {
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 struct Case {
   std::string name;

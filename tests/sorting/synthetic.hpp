@@ -6,6 +6,7 @@
 #include <random>
 #include <vector>
 
+#include "ct4d/core/geometry.hpp"
 #include "ct4d/core/signal.hpp"
 
 namespace ct4d::sorting::testing {
@@ -57,7 +58,7 @@ inline Synth make_synth(const SynthOptions& o) {
   Synth s;
   s.signal.source = "synthetic";
   s.signal.unit = "a.u.";
-  const double pi = 3.14159265358979323846;
+  const double pi = ct4d::kPi;
   for (double q = 0; q <= o.duration_s; q += o.dt_s) {
     std::size_t k = 0;
     while (k + 1 < cyc.size() && cyc[k + 1].t0 <= q) ++k;

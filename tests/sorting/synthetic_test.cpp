@@ -21,7 +21,7 @@ using testing::phase_distance;
 using testing::quantile;
 using testing::SynthOptions;
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 
 struct Err {
   double median, p95;
@@ -697,7 +697,7 @@ BreathingSignal wobbly(std::size_t n, double dt, double period, double drift, un
     x = x * 1664525u + 1013904223u;
     t += dt * (0.5 + static_cast<double>(x >> 8) / (1 << 24));  // irregular sampling
     s.time_s.push_back(t);
-    s.value.push_back(i % 97 == 5 ? NAN : std::sin(2 * M_PI * t / period) + drift * t);
+    s.value.push_back(i % 97 == 5 ? NAN : std::sin(2 * kPi * t / period) + drift * t);
   }
   return s;
 }

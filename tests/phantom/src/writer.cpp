@@ -21,7 +21,7 @@ namespace ct4d::phantom {
 
 namespace {
 
-constexpr double kPi = 3.14159265358979323846;
+using ct4d::kPi;
 double deg(double r) { return r * 180.0 / kPi; }
 double rad(double d) { return d * kPi / 180.0; }
 

@@ -24,6 +24,9 @@
 
 namespace ct4d {
 
+/// pi: the one definition (angles are radians in code, degrees only at file boundaries).
+inline constexpr double kPi = 3.14159265358979323846;
+
 /// One view of a circular cone-beam scan, RTK's nine parameters.
 struct ViewGeometry {
   double sid_mm = 1000.0;              ///< source to isocentre
