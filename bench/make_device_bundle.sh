@@ -21,6 +21,10 @@ mkdir -p "$T/ct4d-bundle/lib" "$T/ct4d-bundle/scripts"
 # the runtime and cuFFT are the GPU machine's toolkit (the same CUDA 13.0 as here).
 ldd "$BIN" | awk '/=>/ {print $3} /ld-linux/ && !/=>/ {print $1}' | grep -v '^$' | grep -Ev 'libcuda\.so|libcudart|libcufft' | sort -u |
   while read -r lib; do cp -L "$lib" "$T/ct4d-bundle/lib/"; done
+# DCMTK's data dictionaries (DCMDICTPATH on the GPU machine): without them DCMTK knows no tag.
+mkdir -p "$T/ct4d-bundle/share"
+for d in /usr/share/libdcmtk*/dicom.dic /usr/share/libdcmtk*/private.dic; do [ -f "$d" ] && cp "$d" "$T/ct4d-bundle/share/"; done
+[ -f "$T/ct4d-bundle/share/dicom.dic" ] || { echo "make_device_bundle: no DCMTK dicom.dic under /usr/share/libdcmtk*" >&2; exit 1; }
 cp "$BIN" "$T/ct4d-bundle/ct4d"
 strip --strip-unneeded "$T/ct4d-bundle/ct4d" 2>/dev/null || true
 cp scripts/report.py "$T/ct4d-bundle/scripts/" 2>/dev/null || true

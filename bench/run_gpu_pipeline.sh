@@ -41,6 +41,7 @@ done
 "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" --list "$BD/ct4d" > "$OUT/libraries.txt" 2>&1
 ct4d() { "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "$@"; }
 ct4d_t() { timeout "$1" "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "${@:2}"; }  # ct4d_t SECONDS ARGS...
+export DCMDICTPATH="$BD/share/dicom.dic:$BD/share/private.dic"  # DCMTK's tags (the bundle carries them)
 export CT4D_REPORT_SCRIPT="$PWD/scripts/report.py"  # the working tree's (it travels with the call)
 ct4d --version >> "$S" 2>&1 || { echo "the bundle does not start (library path $LP)" | tee -a "$S"; exit 1; }
 ct4d devices > "$OUT/devices.json" 2>&1
@@ -75,7 +76,10 @@ echo "DICOM files: $(find "$W/run/dicom" -name '*.dcm' | wc -l) in $(ls -d "$W"/
 du -sh "$W"/run/work/* >> "$S" 2>/dev/null
 leftovers=$(find "$W/run" -name '*.tmp*' -o -name '.*tmp*' | wc -l)
 echo "temporary names left: $leftovers" | tee -a "$S"
-cp "$W"/run/report.json "$W"/run/REPORT.md "$W"/run/report_*.png "$OUT"/ 2>/dev/null
+# A call brings back few files: the report, two pictures, and the logs' tails in summary.txt.
+cp "$W"/run/report.json "$W"/run/REPORT.md "$W"/run/report_coronal.png "$W"/run/report_slices.png "$OUT"/ 2>/dev/null
+for f in phantom run run2; do { echo "--- $f.log (tail)"; tail -40 "$OUT/$f.log"; } >> "$S"; rm -f "$OUT/$f.log"; done
+rm -f "$OUT/devices.json"
 python3 - "$W/run/report.json" >> "$S" 2>&1 <<'PY'
 import json, sys
 r = json.load(open(sys.argv[1]))
