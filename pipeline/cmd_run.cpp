@@ -109,7 +109,7 @@ std::string hash_file(const fs::path& p) {
     const auto it = hash_cache().find(key);
     if (it != hash_cache().end() && it->second.first == stamp) return it->second.second;
   }
-  const std::string h = ingest::sha256_file(p.string());
+  const std::string h = ingest::content_hash_file(p.string());
   const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   hash_cache()[key] = {stamp, h};
   return h;

@@ -1,9 +1,15 @@
-// SHA-256 (FIPS 180-4), for the acquisition manifest.
+// SHA-256 (FIPS 180-4), for the acquisition manifest; the piecewise content hash of the run records.
 
+#include <algorithm>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
+#include <string>
+#include <vector>
 
+#include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "ct4d/ingest.hpp"
 
 namespace ct4d::ingest {
@@ -107,6 +113,34 @@ std::string sha256_file(const std::string& path) {
   }
   if (f.bad()) throw InputError(path, "file", path, "read failed");
   return s.hex();
+}
+
+std::string content_hash_file(const std::string& path, std::size_t chunk) {
+  if (chunk == 0) throw InvalidArgument("content_hash_file: chunk must be > 0");
+  std::error_code ec;
+  const std::uintmax_t size = std::filesystem::file_size(path, ec);
+  if (ec) throw InputError(path, "file", path, "cannot be read: " + ec.message());
+  if (size <= chunk) return sha256_file(path);
+  const std::int64_t pieces = static_cast<std::int64_t>((size + chunk - 1) / chunk);
+  std::vector<std::string> digest(static_cast<std::size_t>(pieces));
+  parallel_for(pieces, [&](std::int64_t b, std::int64_t e) {
+    std::ifstream f(path, std::ios::binary);
+    if (!f) throw InputError(path, "file", path, "cannot be opened for reading");
+    std::vector<char> buf;
+    for (std::int64_t c = b; c < e; ++c) {
+      const std::uintmax_t off = static_cast<std::uintmax_t>(c) * chunk;
+      const std::size_t len = static_cast<std::size_t>(std::min<std::uintmax_t>(chunk, size - off));
+      buf.resize(len);
+      f.seekg(static_cast<std::streamoff>(off));
+      f.read(buf.data(), static_cast<std::streamsize>(len));
+      if (static_cast<std::size_t>(f.gcount()) != len)
+        throw InputError(path, "file", path, "read failed (changed while hashed?)");
+      digest[static_cast<std::size_t>(c)] = sha256_hex(reinterpret_cast<const std::uint8_t*>(buf.data()), len);
+    }
+  });
+  std::string all = std::to_string(size);
+  for (const auto& d : digest) all += " " + d;
+  return "tree:" + sha256_hex(reinterpret_cast<const std::uint8_t*>(all.data()), all.size());
 }
 
 }  // namespace ct4d::ingest

@@ -1,6 +1,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <random>
 
@@ -206,6 +207,33 @@ TEST(Sha256, KnownVectors) {
   const std::string m(1000000, 'a');
   EXPECT_EQ(sha256_hex(reinterpret_cast<const std::uint8_t*>(m.data()), m.size()),
             "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+}
+
+TEST(Sha256, ContentHashOfLargeFilesIsPiecewiseAndSeesEveryByte) {
+  const std::string path = ::testing::TempDir() + "content_hash_test.bin";
+  std::string bytes(1000, '\0');
+  for (std::size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<char>(i * 131 % 251);
+  auto write = [&](const std::string& b) { std::ofstream(path, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size())); };
+  write(bytes);
+  // Up to one piece: the file's SHA-256.
+  EXPECT_EQ(content_hash_file(path, 1000), sha256_file(path));
+  // Pieces of 64 bytes (16 of them, the last short): stable, and not the plain SHA-256.
+  const std::string h = content_hash_file(path, 64);
+  EXPECT_EQ(h.rfind("tree:", 0), 0u);
+  EXPECT_EQ(h, content_hash_file(path, 64));
+  EXPECT_NE(h, content_hash_file(path, 128));
+  // A change in the first piece, in a middle one, in the short last one, or one byte more:
+  // each a different hash.
+  for (std::size_t at : {std::size_t(0), std::size_t(500), std::size_t(999)}) {
+    std::string c = bytes;
+    c[at] = static_cast<char>(c[at] ^ 1);
+    write(c);
+    EXPECT_NE(content_hash_file(path, 64), h) << "byte " << at;
+  }
+  write(bytes + "x");
+  EXPECT_NE(content_hash_file(path, 64), h);
+  std::remove(path.c_str());
+  EXPECT_THROW(content_hash_file(path, 64), InputError);
 }
 
 TEST(Sha256, RealFilesMatchShippedChecksums) {
