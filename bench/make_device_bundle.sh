@@ -16,7 +16,7 @@ ARCHIVE=${2:-bench/device-bundle.tar.xz}
 ldd "$BIN" | grep -q "not found" && { echo "make_device_bundle: $BIN has unresolved libraries:" >&2; ldd "$BIN" | grep "not found" >&2; exit 1; }
 T=$(mktemp -d)
 trap 'rm -rf "$T"' EXIT
-mkdir -p "$T/ct4d-bundle/lib" "$T/ct4d-bundle/scripts"
+mkdir -p "$T/ct4d-bundle/lib"
 # Every library the loader resolves, but not CUDA's: the driver must be the host's, and
 # the runtime and cuFFT are the GPU machine's toolkit (the same CUDA 13.0 as here).
 ldd "$BIN" | awk '/=>/ {print $3} /ld-linux/ && !/=>/ {print $1}' | grep -v '^$' | grep -Ev 'libcuda\.so|libcudart|libcufft' | sort -u |
@@ -27,7 +27,6 @@ for d in /usr/share/libdcmtk*/dicom.dic /usr/share/libdcmtk*/private.dic; do [ -
 [ -f "$T/ct4d-bundle/share/dicom.dic" ] || { echo "make_device_bundle: no DCMTK dicom.dic under /usr/share/libdcmtk*" >&2; exit 1; }
 cp "$BIN" "$T/ct4d-bundle/ct4d"
 strip --strip-unneeded "$T/ct4d-bundle/ct4d" 2>/dev/null || true
-cp scripts/report.py "$T/ct4d-bundle/scripts/" 2>/dev/null || true
 echo "$(git rev-parse --short HEAD 2>/dev/null || echo unknown) $(date -u +%FT%TZ) $(uname -m)" > "$T/ct4d-bundle/BUILD"
 n=$(ls "$T/ct4d-bundle/lib" | wc -l)
 tar -C "$T" -cf - ct4d-bundle | xz -T0 -6 > "$ARCHIVE.tmp"
