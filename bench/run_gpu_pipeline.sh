@@ -11,7 +11,8 @@
 # (680 HND files of 512 x 384, 0.776 mm), the full-scan and phase FDKs on 512 x 512 x 200
 # at 0.5 x 0.5 x 1 mm (the detector's axial coverage), every phase restored on the card,
 # ten DICOM CT series written. The first run is timed stage by stage (report.json), a
-# second run must redo nothing. The report (scripts/report.py, numpy) compares each
+# second run must redo nothing, a third (WORKERS) runs the phases three at a time on the
+# card. The report (scripts/report.py, numpy) compares each
 # phase with the truth on the truth's 2 mm grid (the 0.5 mm volumes averaged down).
 # Exit status: 1 when the bundle does not start or the run fails, 0 otherwise.
 set -o pipefail
@@ -61,7 +62,7 @@ GRID=(--set fdk.size_xy=$gxy --set fdk.size_z=$gz --set fdk.spacing_xy_mm=$gsxy 
 DEV=${DEVICE:-cuda}
 sync
 t=$(clock)
-ct4d_t "${RUN_LIMIT:-420}" --device "$DEV" run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run.log" 2>&1
+ct4d_t "${RUN_LIMIT:-300}" --device "$DEV" run "$W/acq" --out "$W/run" "${GRID[@]}" > "$OUT/run.log" 2>&1
 rc=$?
 t1=$(clock)
 echo "ct4d run (first): exit $rc after $(elapsed "$t" "$t1") s (wall, the report script included)" | tee -a "$S"
@@ -78,11 +79,26 @@ leftovers=$(find "$W/run" -name '*.tmp*' -o -name '.*tmp*' | wc -l)
 echo "temporary names left: $leftovers" | tee -a "$S"
 # A call brings back few files: the report, two pictures, and the logs' tails in summary.txt.
 cp "$W"/run/report.json "$W"/run/REPORT.md "$W"/run/report_coronal.png "$W"/run/report_slices.png "$OUT"/ 2>/dev/null
-for f in phantom run run2; do { echo "--- $f.log (tail)"; tail -40 "$OUT/$f.log"; } >> "$S"; rm -f "$OUT/$f.log"; done
+# WORKERS (default three on the one card): the same run from scratch with that many phase
+# workers sharing the card, so that one phase's reading and writing overlaps another's
+# compute. WORKERS=1 skips it.
+NW=${WORKERS:-3}
+if [ $rc = 0 ] && [ "$NW" -gt 1 ]; then
+  devs=$(python3 -c "print(','.join(['$DEV' if '$DEV' == 'cpu' else 'cuda:0'] * $NW))")
+  rm -rf "$W/run"  # the first run's work folder: the disk holds one
+  sync
+  t=$(clock)
+  ct4d_t "${RUN3_LIMIT:-300}" --device "$DEV" run "$W/acq" --out "$W/run3" --devices "$devs" "${GRID[@]}" > "$OUT/run3.log" 2>&1
+  rc3=$?
+  echo "ct4d run --devices $devs (from scratch): exit $rc3 after $(elapsed "$t" "$(clock)") s (wall, the report script included)" | tee -a "$S"
+  [ $rc3 = 0 ] || status=1
+  cp "$W"/run3/report.json "$OUT"/report_workers.json 2>/dev/null
+  echo "DICOM files (workers): $(find "$W/run3/dicom" -name '*.dcm' | wc -l) in $(ls -d "$W"/run3/dicom/*/ 2>/dev/null | wc -l) series; temporary names left: $(find "$W/run3" -name '*.tmp*' -o -name '.*tmp*' | wc -l)" | tee -a "$S"
+fi
+for f in phantom run run2 run3; do [ -f "$OUT/$f.log" ] || continue; { echo "--- $f.log (tail)"; tail -40 "$OUT/$f.log"; } >> "$S"; rm -f "$OUT/$f.log"; done
 rm -f "$OUT/devices.json"
-python3 - "$W/run/report.json" >> "$S" 2>&1 <<'PY'
-import json, sys
-r = json.load(open(sys.argv[1]))
+python3 - "$OUT/report.json" "$OUT/report_workers.json" >> "$S" 2>&1 <<'PY'
+import json, os, sys
 def walk(o, p=""):
     if isinstance(o, dict):
         for k, v in o.items():
@@ -93,6 +109,9 @@ def walk(o, p=""):
     elif isinstance(o, list):
         for i, v in enumerate(o):
             walk(v, p + str(i) + ".")
-walk(r)
+for f in sys.argv[1:]:
+    if os.path.exists(f):
+        print(f"--- {os.path.basename(f)}: the times")
+        walk(json.load(open(f)))
 PY
 exit $status

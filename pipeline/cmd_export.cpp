@@ -165,6 +165,20 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
   return d;
 }
 
+/// A stored field's grid (restore::field_grid): the volume's origin, direction and far
+/// corner (within 1e-3 mm), its points at most as many as the volume's voxels.
+bool spans_the_same_box(const Volume& field, const Volume& vol) {
+  for (int a = 0; a < 9; ++a)
+    if (std::abs(field.direction[a] - vol.direction[a]) > 1e-6) return false;
+  for (int a = 0; a < 3; ++a) {
+    if (field.size[a] < 1 || field.size[a] > vol.size[a] || std::abs(field.origin_mm[a] - vol.origin_mm[a]) > 1e-3) return false;
+    const double far_f = static_cast<double>(field.size[a] - 1) * field.spacing_mm[a];
+    const double far_v = static_cast<double>(vol.size[a] - 1) * vol.spacing_mm[a];
+    if (std::abs(far_f - far_v) > 1e-3) return false;
+  }
+  return true;
+}
+
 /// --dvf BIN=FILE.
 std::pair<int, std::string> parse_dvf_option(const std::string& v) {
   const auto eq = v.find('=');
@@ -381,8 +395,9 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       const std::string& file = dvfs[f].second;
       Volume g;
       const std::vector<float> xyz = read_vector_field(file, g);
-      if (!g.same_grid(vols[k]))
-        throw InputError(file, "grid", "size/spacing/origin/direction", "differs from its phase " + a.phases[k] + "'s");
+      if (!g.same_grid(vols[k]) && !spans_the_same_box(g, vols[k]))
+        throw InputError(file, "grid", "size/spacing/origin/direction",
+                         "neither its phase " + a.phases[k] + "'s grid nor a grid over the same box (origin, far corner, direction)");
       for (std::size_t n = 0; n < xyz.size(); ++n)
         if (!std::isfinite(xyz[n]))
           throw InputError(file, "vector", std::to_string(n / 3), "not finite (voxel " + std::to_string(n / 3) + ")");
@@ -402,10 +417,10 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       }
       ro.registered_series_instance_uid = phases[k].series_instance_uid;
       ro.registered_sop_instance_uids = phases[k].sop_instance_uids;
-      const auto rr = exporter::write_deformable_registration(vols[k], xyz, (staging / "reg" / name).string(), ro);
+      const auto rr = exporter::write_deformable_registration(g, xyz, (staging / "reg" / name).string(), ro);
       char mha[32];
       std::snprintf(mha, sizeof mha, "dvf_%02d.mha", bin);
-      write_vector_field((staging / "reg" / mha).string(), vols[k], xyz);
+      write_vector_field((staging / "reg" / mha).string(), g, xyz);
       summary["registrations"].push_back({{"bin", bin},
                                           {"file", std::string("reg/") + name},
                                           {"mha", std::string("reg/") + mha},

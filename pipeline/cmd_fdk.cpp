@@ -217,15 +217,15 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
   const Settings& s = ctx.settings;
   const fs::path dir = args.input;
   check_fdk_args(args);
-  ProjectionStack p = read_ingested(args.input, s);
+  const auto whole = ingested_stack(args.input, s);
   VolumeLabel label = label_of_ingest(args.input, s);
   std::optional<bool> whole_scan_full;
   std::string whole_scan_note;
-  p.geometry.orientation = parse_orientation(label.orientation);
+  ProjectionStack p;  // the views this FDK takes: a bin's, or every view (a copy of the stack)
   label.kind = "prior";
   std::string what = "full scan";
   if (args.phase_set) {
-    const auto idx = views_of_bin(args.phases, args.phase, p.count());  // the table's own errors first
+    const auto idx = views_of_bin(args.phases, args.phase, whole->count());  // the table's own errors first
     label.kind = "fdk";
     label_bin(label, args.phases, args.phase);
     if (!label.bin_usable) {
@@ -241,13 +241,16 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     // A bin of a full scan is a sparse full scan whatever gaps its own views leave:
     // the full-turn decision (Parker weights or not) is the whole scan's.
     double gap = 0;
-    whole_scan_full = full_turn(p.geometry.views, &gap);
+    whole_scan_full = full_turn(whole->geometry.views, &gap);
     whole_scan_note = std::string("whole scan ") + (*whole_scan_full ? "a full turn" : "a short arc") +
                       " (largest gap " + std::to_string(gap * 180 / kPi) + " deg): " +
                       (*whole_scan_full ? "no short-scan weights for the bin" : "short-scan weights");
-    p = p.subset(idx);
+    p = whole->subset(idx);
     what = "phase bin " + std::to_string(args.phase) + " (" + std::to_string(idx.size()) + " views)";
+  } else {
+    p = *whole;
   }
+  p.geometry.orientation = parse_orientation(label.orientation);
 
   if (!args.fields.empty()) return run_fdk_motion(ctx, args, p, label);
   std::string grid_note;

@@ -159,12 +159,11 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   const fs::path json_path = fs::path(out).replace_extension(".json");
   check_output_file("--out (its summary)", json_path.string(), args.force, {".json"}, inputs);
   if (!args.dvf.empty()) check_output_file("--dvf", args.dvf, args.force, {".mha", ".nrrd"}, inputs);
-  ProjectionStack p = read_ingested(args.input, s);
+  const auto whole = ingested_stack(args.input, s);
   // What the volume is: the ingest's orientation and patient, the bin and sorting's verdict.
   VolumeLabel label = label_of_ingest(args.input, s);
-  p.geometry.orientation = parse_orientation(label.orientation);
   label.kind = "restored";
-  const auto idx = views_of_bin(args.phases, args.phase, p.count());  // the table's own errors first
+  const auto idx = views_of_bin(args.phases, args.phase, whole->count());  // the table's own errors first
   label_bin(label, args.phases, args.phase);
   if (!label.bin_usable) {
     const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE according to sorting: " + label.bin_problem;
@@ -174,7 +173,8 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
     log_warn("restore: " + msg + "; the volume records it");
   }
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
-  p = p.subset(idx);
+  ProjectionStack p = whole->subset(idx);
+  p.geometry.orientation = parse_orientation(label.orientation);
   const Volume prior = read_volume(args.prior);
   // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
   // (ct4d align), empty for a volume of another origin.
@@ -200,8 +200,30 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   }
   label.views = static_cast<std::int64_t>(idx.size());
   write_volume(out.string(), r.volume, to_tags(label));
-  if (!args.dvf.empty()) write_vector_field(args.dvf, r.volume, r.displacement);
-  write_file_atomic(json_path.string(), summary_json(r, o, args.phase, idx.size(), args.prior, prior_kind, label).dump(1) + "\n");
+  auto summary = summary_json(r, o, args.phase, idx.size(), args.prior, prior_kind, label);
+  if (!args.dvf.empty()) {
+    const double spacing = args.field_spacing_mm >= 0 ? args.field_spacing_mm : s.get_double("restore.field_spacing_mm");
+    const restore::StoredField f = restore::stored_field(r.volume, r, spacing, s.get_double("restore.field_tolerance_mm"));
+    write_vector_field(args.dvf, f.grid, f.xyz);
+    summary["field"] = {{"file", args.dvf},
+                        {"size", {f.grid.size[0], f.grid.size[1], f.grid.size[2]}},
+                        {"spacing_mm", {f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2]}},
+                        {"spacing_asked_mm", f.spacing_asked_mm},
+                        {"max_readback_error_mm", f.max_error_mm},
+                        {"volume_grid", f.full_grid}};
+    char fb[200];
+    std::snprintf(fb, sizeof fb, "restore: field stored on %lldx%lldx%lld points (%.2f x %.2f x %.2f mm), read back within %.3f mm",
+                  static_cast<long long>(f.grid.size[0]), static_cast<long long>(f.grid.size[1]), static_cast<long long>(f.grid.size[2]),
+                  f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2], f.max_error_mm);
+    log_info(fb);
+    if (f.full_grid && f.coarsest_tried_mm > 0) {
+      std::snprintf(fb, sizeof fb, "restore: the field keeps every voxel: on %.2f mm it reads back within %.3f mm only "
+                    "(restore.field_tolerance_mm %.3g)", f.coarsest_tried_mm, f.coarsest_tried_error_mm,
+                    s.get_double("restore.field_tolerance_mm"));
+      log_info(fb);
+    }
+  }
+  write_file_atomic(json_path.string(), summary.dump(1) + "\n");
   const auto& sm = r.summary;
   char buf[320];
   std::snprintf(buf, sizeof buf,

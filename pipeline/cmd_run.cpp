@@ -74,6 +74,17 @@ std::mutex& hash_cache_mutex() {
   return m;
 }
 
+/// What computing content hashes cost this invocation (cache hits cost nothing): for the
+/// report's account of the time outside the stages.
+struct HashCost {
+  double seconds = 0;
+  std::uint64_t bytes = 0, files = 0;
+};
+HashCost& hash_cost() {
+  static HashCost c;
+  return c;
+}
+
 void load_hash_cache(const fs::path& file) {
   const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   std::error_code ec;
@@ -109,9 +120,14 @@ std::string hash_file(const fs::path& p) {
     const auto it = hash_cache().find(key);
     if (it != hash_cache().end() && it->second.first == stamp) return it->second.second;
   }
+  const auto t0 = std::chrono::steady_clock::now();
   const std::string h = ingest::content_hash_file(p.string());
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   hash_cache()[key] = {stamp, h};
+  hash_cost().seconds += secs;
+  hash_cost().bytes += size;
+  ++hash_cost().files;
   return h;
 }
 
@@ -506,6 +522,7 @@ struct Pipeline {
       a.prior = prior().string();
       a.out = first_of(k).string();
       a.dvf = first_dvf_of(k).string();
+      a.field_spacing_mm = 0;  // the motion-compensated FDK is made on its fields' grid
       a.force = true;
       run_restore(ctx, a);
     });
@@ -741,6 +758,20 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   }
   r["phases"] = ph;
   r["totals_seconds"] = {{"fdk_phases", total_fdk}, {"restore_phases", total_restore}, {"export_phases", total_export}};
+  {
+    // The time outside the stages' own timers that this invocation can name.
+    HashCost hc;
+    {
+      const std::lock_guard<std::mutex> lk(hash_cache_mutex());
+      hc = hash_cost();
+    }
+    r["outside_stages"] = {{"content_hashing_seconds", hc.seconds},
+                           {"content_hashed_bytes", hc.bytes},
+                           {"content_hashed_files", hc.files},
+                           {"note", "hashes of stage inputs and outputs for the work records, summed over the threads "
+                                    "that computed them (phases in parallel overlap); the report script's time is "
+                                    "report_script_seconds"}};
+  }
   r["quality"] = {{"kind", "data residuals"},
                   {"note", "the restore's data term ||W(P f - y)||^2 per phase, before and after, and its noise floor"},
                   {"phases", residuals}};
@@ -779,6 +810,21 @@ void run_report_script(const fs::path& out) {
     return;
   }
   throw OutputError((out / "report.json").string(), "scripts/report.py exited " + std::to_string(rc));
+}
+
+/// report.json's report_script_seconds (the script has written its part by then).
+void add_report_script_seconds(const fs::path& out, double seconds) {
+  const fs::path f = out / "report.json";
+  try {
+    ojson r = read_ojson(f);
+    r["report_script_seconds"] = seconds;
+    write_file_atomic(f.string(), r.dump(1) + "\n");
+  } catch (const std::exception& e) {
+    log_warn("run: " + f.string() + ": the report script's time is not recorded (" + e.what() + ")");
+  }
+  char b[120];
+  std::snprintf(b, sizeof b, "run: the report script took %.1f s", seconds);
+  log_info(b);
 }
 
 /// One phase worker of `ct4d run`: a device and its share of the CPU threads.
@@ -901,12 +947,18 @@ std::vector<PhaseFailure> run_phases(const std::vector<Worker>& workers, int bin
   return failures;
 }
 
+/// The ingested stack the phase stages share (inputs.hpp) lives as long as one run.
+struct ReleaseStacks {
+  ~ReleaseStacks() { release_ingested_stacks(); }
+};
+
 std::string now_command(const std::string& what, const std::string& arg) { return "ct4d " + what + " " + arg; }
 
 }  // namespace
 
 int run_run(const Context& ctx_in, const RunArgs& args) {
   const auto t0 = std::chrono::steady_clock::now();
+  const ReleaseStacks release;
   Context ctx = ctx_in;
   const std::vector<Worker> workers = parse_devices(args.devices, ctx.device);
   // The shared stages (the prior) on the first GPU worker, else on the CPU.
@@ -1054,7 +1106,18 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
               " not started; report: " + (out / "report.json").string() + "; `ct4d run` again resumes");
     std::rethrow_exception(failures.front().error);
   }
-  if (!p.info.truth.empty()) run_report_script(out);
+  if (!p.info.truth.empty()) {
+    const auto r0 = std::chrono::steady_clock::now();
+    run_report_script(out);
+    add_report_script_seconds(out, std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count());
+  }
+  {
+    const std::lock_guard<std::mutex> lk(hash_cache_mutex());
+    char hb[200];
+    std::snprintf(hb, sizeof hb, "run: content hashes of %llu files (%.2f GB) took %.1f s", static_cast<unsigned long long>(hash_cost().files),
+                  hash_cost().bytes / 1e9, hash_cost().seconds);
+    log_info(hb);
+  }
   int redone = 0;
   for (const auto& [n, o] : stages) redone += o.redone;
   for (const auto& o : phases) redone += o.fdk.redone + o.first.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
@@ -1067,6 +1130,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
 
 int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   const auto t0 = std::chrono::steady_clock::now();
+  const ReleaseStacks release;
   require_input("work", args.work, true);
   const fs::path work = fs::absolute(args.work).lexically_normal();
   RunInfo info = read_run_info(work);

@@ -96,6 +96,10 @@ struct RestoreArgs {
   std::string prior;   ///< prior volume (1/mm): the full-scan FDK or a planning CT on its grid
   std::string out;     ///< restored volume (.mha, .nrrd)
   std::string dvf;     ///< optional displacement field (3-component .mha, mm, LPS)
+  /// The stored field's spacing (restore::stored_field); < 0: restore.field_spacing_mm.
+  /// The pipeline's first restores under restore.prior mc-fdk keep every voxel (0): the
+  /// motion-compensated FDK is made on their fields' grid.
+  double field_spacing_mm = -1;
   bool force = false;  ///< replace existing outputs
 };
 int run_restore(const Context& ctx, const RestoreArgs& args);

@@ -1,9 +1,13 @@
 // Reading the earlier stages' folders for the recon and restore subcommands.
 #include "inputs.hpp"
 
+#include <sys/stat.h>
+
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <memory>
+#include <mutex>
 #include <sstream>
 
 #include "ct4d/core/errors.hpp"
@@ -14,13 +18,59 @@ namespace fs = std::filesystem;
 
 namespace ct4d::pipeline {
 
-ProjectionStack read_ingested(const std::string& dir_name, const Settings& s) {
+namespace {
+
+/// The stamp of a file: its path, inode, size and modification time (ns). Another
+/// ingest writes through a temporary name and a rename: a new inode and time.
+std::string file_stamp(const fs::path& p) {
+  struct stat st {};
+  if (::stat(p.c_str(), &st) != 0) throw InputError(p.string(), "file", p.string(), "cannot be read");
+  return fs::absolute(p).lexically_normal().string() + ":" + std::to_string(st.st_ino) + ":" + std::to_string(st.st_size) + ":" +
+         std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec);
+}
+
+struct StackCache {
+  std::mutex m;
+  std::string stamp;
+  std::shared_ptr<const ProjectionStack> stack;
+};
+StackCache& stack_cache() {
+  static StackCache c;
+  return c;
+}
+
+}  // namespace
+
+std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir_name, const Settings& s) {
   const fs::path dir = dir_name;
-  ProjectionStack p = read_projections((dir / "projections.mha").string());
-  p.geometry.views = read_rtk_geometry((dir / "geometry.xml").string());
-  if (p.count() * static_cast<std::int64_t>(p.pixels_per_view()) != static_cast<std::int64_t>(p.data.size()))
-    throw InputError((dir / "geometry.xml").string(), "Projection", std::to_string(p.geometry.views.size()),
-                     "count differs from the views in projections.mha");
+  const fs::path proj = dir / "projections.mha", geo = dir / "geometry.xml";
+  StackCache& c = stack_cache();
+  const std::lock_guard<std::mutex> lk(c.m);  // one reader; the other workers wait for its stack
+  const std::string stamp = file_stamp(proj) + "|" + file_stamp(geo);
+  if (c.stack && c.stamp == stamp) return c.stack;
+  c.stack.reset();
+  auto p = std::make_shared<ProjectionStack>(read_projections(proj.string()));
+  p->geometry.views = read_rtk_geometry(geo.string());
+  if (p->count() * static_cast<std::int64_t>(p->pixels_per_view()) != static_cast<std::int64_t>(p->data.size()))
+    throw InputError(geo.string(), "Projection", std::to_string(p->geometry.views.size()), "count differs from the views in projections.mha");
+  p->geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
+  // Kept only if neither file changed while it was read.
+  if (file_stamp(proj) + "|" + file_stamp(geo) == stamp) {
+    c.stamp = stamp;
+    c.stack = p;
+  }
+  return p;
+}
+
+void release_ingested_stacks() {
+  StackCache& c = stack_cache();
+  const std::lock_guard<std::mutex> lk(c.m);
+  c.stack.reset();
+  c.stamp.clear();
+}
+
+ProjectionStack read_ingested(const std::string& dir_name, const Settings& s) {
+  ProjectionStack p = *ingested_stack(dir_name, s);
   p.geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
   return p;
 }

@@ -4,6 +4,7 @@
 /// ingested projection stack with its geometry, and the views of one phase bin.
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -18,6 +19,14 @@ namespace ct4d::pipeline {
 /// projections.mha + geometry.xml of an ingested folder; the orientation from the
 /// settings (ingest.orientation). Throws InputError naming the file when they disagree.
 ProjectionStack read_ingested(const std::string& dir, const Settings& s);
+/// The same stack, read once per process while both files keep their inode, size and
+/// modification time (the phase stages of `ct4d run` and its workers share it; a stage
+/// takes its bin's views from it instead of reading every view again). The orientation
+/// is the one of the call that read it: a caller sets its own on its copy.
+std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir, const Settings& s);
+/// Lets go of the stack ingested_stack() keeps (the end of a run, the service between
+/// acquisitions).
+void release_ingested_stacks();
 
 /// Views whose `bin` column equals `phase` in a per-projection CSV with a header that
 /// names `index` and `bin` columns (the sorting stage's phase table).

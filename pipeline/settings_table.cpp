@@ -142,6 +142,12 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.target_radius_mm", T::Double, "0", 0, 1000, "mm", "",
        "target window (region-of-interest mode): every level after the first moves only the control points whose "
        "support reaches this ball about the target, the ball following the target as the field is found; 0: off"},
+      {"restore.field_spacing_mm", T::Double, "2", 0, 100, "mm", "",
+       "the stored field (--dvf, dvf_NN.mha, the DICOM registration): the model evaluated on a grid over the volume's "
+       "extent at most this far apart (finer where restore.field_tolerance_mm asks); 0: every voxel of the volume"},
+      {"restore.field_tolerance_mm", T::Double, "0.1", 1e-6, 10, "mm", "",
+       "the stored field read back trilinearly stays this close to the full-resolution field at every voxel (its grid "
+       "halves until it does)"},
       {"export.hu_calibration", T::String, "data", 1, kNoRange, "", "data|fixed|planning-ct",
        "HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and export.tissue_hu (one map "
        "for every phase; the fixed map where no peak is found, with the reason in the log); fixed uses "

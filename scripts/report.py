@@ -22,24 +22,28 @@ _MET_TYPES = {"MET_FLOAT": "<f4", "MET_DOUBLE": "<f8", "MET_SHORT": "<i2", "MET_
               "MET_UCHAR": "u1", "MET_CHAR": "i1", "MET_INT": "<i4", "MET_UINT": "<u4"}
 
 
-def load(p):
-    """A single-file, uncompressed MetaImage (.mha) as (array z,y,x; origin; spacing)."""
-    with open(p, "rb") as f:
-        data = f.read()
+def load(p, native=False):
+    """A single-file, uncompressed MetaImage (.mha) as (array z,y,x; origin; spacing): in
+    float64, or (native) in the file's own type, mapped rather than read (a large volume
+    that is only averaged down is never copied whole)."""
     h, pos = {}, 0
-    while True:
-        end = data.index(b"\n", pos)
-        k, _, v = data[pos:end].decode("latin-1").partition("=")
-        h[k.strip()] = v.strip()
-        pos = end + 1
-        if k.strip() == "ElementDataFile":
-            break
+    with open(p, "rb") as f:
+        while True:
+            line = f.readline()
+            if not line:
+                raise SystemExit(f"{p}: no ElementDataFile in the MetaImage header")
+            pos += len(line)
+            k, _, v = line.rstrip(b"\r\n").decode("latin-1").partition("=")
+            h[k.strip()] = v.strip()
+            if k.strip() == "ElementDataFile":
+                break
     if h.get("ElementDataFile") != "LOCAL" or h.get("CompressedData", "False") == "True":
         raise SystemExit(f"{p}: only single-file uncompressed MetaImage is read here")
     dims = [int(x) for x in h["DimSize"].split()]
     ch = int(h.get("ElementNumberOfChannels", "1"))
-    arr = np.frombuffer(data, dtype=_MET_TYPES[h["ElementType"]], count=int(np.prod(dims)) * ch, offset=pos)
-    arr = arr.reshape(dims[::-1] + ([ch] if ch > 1 else [])).astype(np.float64)
+    shape = tuple(dims[::-1] + ([ch] if ch > 1 else []))
+    arr = np.memmap(p, dtype=_MET_TYPES[h["ElementType"]], mode="r", offset=pos, shape=shape)
+    arr = np.asarray(arr) if native else arr.astype(np.float64)
     return arr, np.array([float(x) for x in h["Offset"].split()]), np.array([float(x) for x in h["ElementSpacing"].split()])
 
 
@@ -51,7 +55,7 @@ def on_grid(vol, grid):
     arr, org, sp = vol
     shape, org_t, sp_t = grid
     if arr.shape[:3] == tuple(shape) and np.allclose(org, org_t) and np.allclose(sp, sp_t):
-        return arr
+        return np.asarray(arr, dtype=np.float64)
     ratio = sp_t / sp  # x, y, z
     first = (org_t - sp_t / 2 - (org - sp / 2)) / sp  # fine index of each truth voxel's first corner
     f, s = np.rint(ratio).astype(int), np.rint(first).astype(int)
@@ -60,10 +64,36 @@ def on_grid(vol, grid):
             and (s + n * f <= np.array(arr.shape[:3][::-1])).all()):
         sub = arr[s[2]:s[2] + n[2] * f[2], s[1]:s[1] + n[1] * f[1], s[0]:s[0] + n[0] * f[0]]
         sub = sub.reshape((n[2], f[2], n[1], f[1], n[0], f[0]) + arr.shape[3:])
-        return sub.mean(axis=(1, 3, 5))
+        return sub.mean(axis=(1, 3, 5), dtype=np.float64)
     idx = [np.clip(np.rint((org_t[a] + np.arange(n[a]) * sp_t[a] - org[a]) / sp[a]).astype(int), 0, arr.shape[2 - a] - 1)
            for a in range(3)]
-    return arr[np.ix_(idx[2], idx[1], idx[0])]
+    return arr[np.ix_(idx[2], idx[1], idx[0])].astype(np.float64)
+
+
+def field_on_grid(vol, grid):
+    """A vector field (array z,y,x,3; origin; spacing) read trilinearly at the centres of
+    the truth's voxels, clamped at its edges (a stored field lies on a grid of its own over
+    the volume's box, read as a planning system reads it)."""
+    arr, org, sp = vol
+    shape, org_t, sp_t = grid
+    if arr.shape[:3] == tuple(shape) and np.allclose(org, org_t) and np.allclose(sp, sp_t):
+        return np.asarray(arr, dtype=np.float64)
+    lo, fr = [], []
+    for a in range(3):  # x, y, z
+        m = arr.shape[2 - a]
+        c = np.clip((org_t[a] + np.arange(shape[2 - a]) * sp_t[a] - org[a]) / sp[a], 0, m - 1)
+        i0 = np.minimum(np.floor(c).astype(int), max(m - 2, 0))
+        lo.append(i0)
+        fr.append(c - i0 if m > 1 else np.zeros_like(c))
+    out = np.zeros(tuple(shape) + arr.shape[3:])
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                w = (np.where(dz, fr[2], 1 - fr[2])[:, None, None] * np.where(dy, fr[1], 1 - fr[1])[None, :, None]
+                     * np.where(dx, fr[0], 1 - fr[0])[None, None, :])
+                ix = [np.minimum(lo[a] + d, arr.shape[2 - a] - 1) for a, d in ((0, dx), (1, dy), (2, dz))]
+                out += w[..., None] * arr[np.ix_(ix[2], ix[1], ix[0])]
+    return out
 
 
 def write_png(gray, path):
@@ -230,7 +260,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     grid = (truth0.shape, org, sp)
 
     def rload(p):  # a volume of the run, on the truth's grid (a finer reconstruction averaged down)
-        return on_grid(load(p), grid)
+        return on_grid(load(p, native=True), grid)
     body = truth0 > 0.5 * mu_w
     zz, yy, xx = np.meshgrid(*[np.arange(n) for n in truth0.shape], indexing="ij")
     X, Y, Z = org[0] + xx * sp[0], org[1] + yy * sp[1], org[2] + zz * sp[2]
@@ -265,7 +295,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     dvf = {}
     if have_restore:
         for k in range(bins):
-            dvf[k] = (rload(os.path.join(recon_dir, f"dvf_{k:02d}.mha")), load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
+            dvf[k] = (field_on_grid(load(os.path.join(recon_dir, f"dvf_{k:02d}.mha"), native=True), grid), load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))

@@ -47,7 +47,9 @@ bool valid_cs(const std::string& s) {
 RegistrationResult write_deformable_registration(const Volume& grid, const std::vector<float>& dvf,
                                                  const std::string& path, const RegistrationOptions& opt) {
   const CtSeriesOptions& id = opt.identity;
-  grid.validate("deformation grid");
+  for (int a = 0; a < 3; ++a)  // the grid's geometry only: its voxels are the field's
+    if (grid.size[a] <= 0 || !(grid.spacing_mm[a] > 0))
+      throw InvalidArgument("registration: deformation grid size and spacing must be positive (axis " + std::to_string(a) + ")");
   if (dvf.size() != 3 * grid.voxel_count())
     throw InvalidArgument("registration: " + std::to_string(dvf.size()) + " field values for " +
                           std::to_string(grid.voxel_count()) + " voxels (3 a voxel)");

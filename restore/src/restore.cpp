@@ -224,6 +224,113 @@ std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& 
   return f;
 }
 
+Volume field_grid(const Volume& grid, double spacing_mm) {
+  Volume g;
+  g.origin_mm = grid.origin_mm;
+  g.direction = grid.direction;
+  for (int a = 0; a < 3; ++a) {
+    const std::int64_t n = grid.size[a];
+    const double extent = static_cast<double>(n - 1) * grid.spacing_mm[a];
+    if (n < 2 || !(spacing_mm > grid.spacing_mm[a] * (1 + 1e-9))) {
+      g.size[a] = n;
+      g.spacing_mm[a] = grid.spacing_mm[a];
+      continue;
+    }
+    const std::int64_t m = static_cast<std::int64_t>(std::ceil(extent / spacing_mm - 1e-9)) + 1;
+    g.size[a] = std::max<std::int64_t>(2, m);
+    g.spacing_mm[a] = extent / static_cast<double>(g.size[a] - 1);
+  }
+  return g;
+}
+
+Vec3 field_at(const Volume& field, const std::vector<float>& D, const Vec3& c) {
+  std::int64_t i0[3];
+  double f[3];
+  for (int a = 0; a < 3; ++a) {
+    const std::int64_t n = field.size[a];
+    const double x = std::clamp(c[a], 0.0, static_cast<double>(n - 1));
+    i0[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(x)), std::max<std::int64_t>(n - 2, 0));
+    f[a] = n < 2 ? 0.0 : x - static_cast<double>(i0[a]);
+  }
+  Vec3 v{0, 0, 0};
+  for (int k = 0; k < 2; ++k)
+    for (int j = 0; j < 2; ++j)
+      for (int i = 0; i < 2; ++i) {
+        const double w = (i ? f[0] : 1 - f[0]) * (j ? f[1] : 1 - f[1]) * (k ? f[2] : 1 - f[2]);
+        if (w == 0) continue;
+        const std::size_t q = field.index(std::min(i0[0] + i, field.size[0] - 1), std::min(i0[1] + j, field.size[1] - 1),
+                                          std::min(i0[2] + k, field.size[2] - 1));
+        for (int a = 0; a < 3; ++a) v[a] += w * D[3 * q + a];
+      }
+  return v;
+}
+
+StoredField stored_field(const Volume& grid, const RestoreResult& r, double spacing_mm, double tolerance_mm) {
+  StoredField out;
+  out.spacing_asked_mm = spacing_mm;
+  const std::size_t nv = grid.voxel_count();
+  if (r.displacement.size() != 3 * nv) throw InvalidArgument("stored_field: the displacement does not match the grid");
+  const detail::ControlGrid cg = detail::make_control_grid(grid, r.control_spacing_mm, {0, 0, 0}, r.control_points);
+  const bool model = r.control_spacing_mm > 0 && r.coefficients.size() == cg.coefficients();
+  double s = spacing_mm;
+  const double finest = std::min({grid.spacing_mm[0], grid.spacing_mm[1], grid.spacing_mm[2]});
+  while (model && s > finest * (1 + 1e-9)) {
+    Volume g = field_grid(grid, s);
+    if (g.size == grid.size) break;
+    // The model at each point: its continuous index on the volume's grid (same origin and
+    // direction), D along the index axes there, turned to patient axes.
+    std::vector<float> xyz(3 * g.voxel_count());
+    const Mat3& M = grid.direction;
+    Vec3 ratio;
+    for (int a = 0; a < 3; ++a) ratio[a] = g.spacing_mm[a] / grid.spacing_mm[a];
+    parallel_for(g.size[2], [&](std::int64_t lo, std::int64_t hi) {
+      for (std::int64_t k = lo; k < hi; ++k)
+        for (std::int64_t j = 0; j < g.size[1]; ++j)
+          for (std::int64_t i = 0; i < g.size[0]; ++i) {
+            const Vec3 c{static_cast<double>(i) * ratio[0], static_cast<double>(j) * ratio[1], static_cast<double>(k) * ratio[2]};
+            const Vec3 d = detail::bspline_eval_at(cg, r.coefficients.data(), c);
+            const std::size_t q = g.index(i, j, k);
+            for (int row = 0; row < 3; ++row) xyz[3 * q + row] = static_cast<float>(M[3 * row] * d[0] + M[3 * row + 1] * d[1] + M[3 * row + 2] * d[2]);
+          }
+    });
+    // The read-back against the full-resolution field at every voxel.
+    std::mutex mu;
+    double worst = 0;
+    parallel_for(grid.size[2], [&](std::int64_t lo, std::int64_t hi) {
+      double w = 0;
+      for (std::int64_t k = lo; k < hi; ++k)
+        for (std::int64_t j = 0; j < grid.size[1]; ++j)
+          for (std::int64_t i = 0; i < grid.size[0]; ++i) {
+            const Vec3 v = field_at(g, xyz, {i / ratio[0], j / ratio[1], k / ratio[2]});
+            const std::size_t q = grid.index(i, j, k);
+            double e2 = 0;
+            for (int a = 0; a < 3; ++a) e2 += (v[a] - r.displacement[3 * q + a]) * (v[a] - r.displacement[3 * q + a]);
+            w = std::max(w, e2);
+          }
+      const std::lock_guard<std::mutex> lk(mu);
+      worst = std::max(worst, w);
+    });
+    if (out.coarsest_tried_mm == 0) {
+      out.coarsest_tried_mm = std::max({g.spacing_mm[0], g.spacing_mm[1], g.spacing_mm[2]});
+      out.coarsest_tried_error_mm = std::sqrt(worst);
+    }
+    if (std::sqrt(worst) <= tolerance_mm) {
+      out.grid = std::move(g);
+      out.xyz = std::move(xyz);
+      out.max_error_mm = std::sqrt(worst);
+      return out;
+    }
+    s /= 2;
+  }
+  out.grid.size = grid.size;
+  out.grid.spacing_mm = grid.spacing_mm;
+  out.grid.origin_mm = grid.origin_mm;
+  out.grid.direction = grid.direction;
+  out.xyz = r.displacement;
+  out.full_grid = true;
+  return out;
+}
+
 namespace detail {
 
 std::vector<float> data_weights(const ProjectionStack& views, const Volume& grid, std::int64_t* used) {

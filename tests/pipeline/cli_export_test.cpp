@@ -355,6 +355,46 @@ TEST(CliExport, DeformationFieldsAsRegistrationObjectsBesideTheMha) {
   r = run("export --out " + (d / "y").string() + " --dvf 3=" + (d / "small.mha").string() + " " + p3);
   EXPECT_EQ(r.code, 3) << r.out;
   EXPECT_FALSE(fs::exists(d / "y"));
+  // A stored field on a coarser grid over the same box (restore.field_spacing_mm): its own
+  // grid in the registration object and the MHA. One whose far corner differs is refused.
+  Volume coarse = grid;
+  coarse.size = {3, 3, 2};
+  coarse.spacing_mm = {7, 5, 6};
+  coarse.data = FloatBuffer();
+  std::vector<float> cxyz(3 * coarse.voxel_count());
+  for (std::size_t n = 0; n < cxyz.size(); ++n) cxyz[n] = 0.5f * static_cast<float>(n % 7) - 1.5f;
+  write_vector_field((d / "coarse3.mha").string(), coarse, cxyz);
+  r = run("export --out " + (d / "c").string() + " --dvf 3=" + (d / "coarse3.mha").string() + " " + p3);
+  ASSERT_EQ(r.code, 0) << r.out;
+  Volume cg;
+  EXPECT_EQ(read_vector_field((d / "c" / "reg" / "dvf_03.mha").string(), cg), cxyz);
+  EXPECT_TRUE(cg.same_grid(coarse));
+  DcmFileFormat cf;
+  ASSERT_TRUE(cf.loadFile((d / "c" / "reg" / "REG_03.dcm").string().c_str()).good());
+  DcmItem* creg = nullptr;
+  ASSERT_TRUE(cf.getDataset()->findAndGetSequenceItem(DCM_DeformableRegistrationSequence, creg, 0).good());
+  DcmItem* cgrid = nullptr;
+  ASSERT_TRUE(creg->findAndGetSequenceItem(DCM_DeformableRegistrationGridSequence, cgrid, 0).good());
+  Uint32 dims[3] = {0, 0, 0};
+  for (unsigned long a = 0; a < 3; ++a) cgrid->findAndGetUint32(DCM_GridDimensions, dims[a], a);
+  Float64 res0 = 0, res1 = 0;
+  cgrid->findAndGetFloat64(DCM_GridResolution, res0, 0);
+  cgrid->findAndGetFloat64(DCM_GridResolution, res1, 1);
+  EXPECT_EQ(dims[0], 3u);
+  EXPECT_EQ(dims[1], 3u);
+  EXPECT_EQ(dims[2], 2u);
+  EXPECT_DOUBLE_EQ(res0, 7.0);
+  EXPECT_DOUBLE_EQ(res1, 5.0);
+  if (have_program("dciodvfy")) {
+    std::string warnings;
+    EXPECT_TRUE(dciodvfy_all(d / "c", warnings).empty());
+  }
+  coarse.spacing_mm = {7, 5, 5};  // z ends at 5 mm, the volume at 6
+  write_vector_field((d / "short.mha").string(), coarse, cxyz);
+  r = run("export --out " + (d / "z").string() + " --dvf 3=" + (d / "short.mha").string() + " " + p3);
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("same box"), std::string::npos) << r.out;
+  EXPECT_FALSE(fs::exists(d / "z"));
   fs::remove_all(d);
 }
 

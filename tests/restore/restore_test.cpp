@@ -14,6 +14,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/recon.hpp"
 #include "ct4d/restore.hpp"
+#include "bspline.hpp"
 #include "engine.hpp"
 #include "recon_test_util.hpp"
 #include "solver.hpp"
@@ -622,6 +623,83 @@ TEST(InvertField, ComposesToTheIdentity) {
       }
   EXPECT_LT(worst, 0.05) << "worst |y + D(y) - x| (mm)";
   EXPECT_THROW(invert_field(g, std::vector<float>(5)), InvalidArgument);
+}
+
+
+// stored_field: the field the restore writes lies on a coarser grid over the volume's box
+// (same origin, far corner and direction), holds the model's exact value at each point,
+// reads back trilinearly within the tolerance at every voxel (measured here again), and
+// falls back to every voxel where nothing coarser is within it.
+TEST(StoredField, CoarseGridOverTheSameBoxReadsBackWithinTolerance) {
+  Volume g = Volume::centred(64, 60, 36, {0.5, 0.6, 1.0});
+  g.direction = {0, 1, 0, -1, 0, 0, 0, 0, 1};
+  g.origin_mm = {10, -12, -17};
+  auto result_for = [&](double h_mm, unsigned seed, double amplitude) {
+    RestoreResult r;
+    r.control_spacing_mm = h_mm;
+    for (int a = 0; a < 3; ++a) r.control_points[a] = detail::control_count(g.size[a], g.spacing_mm[a], h_mm);
+    const std::size_t np = static_cast<std::size_t>(r.control_points[0]) * r.control_points[1] * r.control_points[2];
+    std::mt19937 rng(seed);
+    std::uniform_real_distribution<float> u(-amplitude, amplitude);
+    r.coefficients.resize(3 * np);
+    for (auto& c : r.coefficients) c = u(rng);
+    const std::vector<float> fi = evaluate_field(g, r.control_points, h_mm, r.coefficients);  // index axes, interleaved
+    r.displacement.resize(fi.size());
+    const Mat3& M = g.direction;
+    for (std::size_t q = 0; q < g.voxel_count(); ++q)
+      for (int row = 0; row < 3; ++row)
+        r.displacement[3 * q + row] = static_cast<float>(M[3 * row] * fi[3 * q] + M[3 * row + 1] * fi[3 * q + 1] + M[3 * row + 2] * fi[3 * q + 2]);
+    return r;
+  };
+  auto readback_error = [&](const StoredField& f, const RestoreResult& r) {
+    double worst = 0;
+    for (std::int64_t k = 0; k < g.size[2]; ++k)
+      for (std::int64_t j = 0; j < g.size[1]; ++j)
+        for (std::int64_t i = 0; i < g.size[0]; ++i) {
+          const Vec3 c = f.grid.continuous_index(g.world(double(i), double(j), double(k)));
+          const Vec3 v = field_at(f.grid, f.xyz, c);
+          const std::size_t q = g.index(i, j, k);
+          double e2 = 0;
+          for (int a = 0; a < 3; ++a) e2 += (v[a] - r.displacement[3 * q + a]) * (v[a] - r.displacement[3 * q + a]);
+          worst = std::max(worst, std::sqrt(e2));
+        }
+    return worst;
+  };
+  const RestoreResult smooth = result_for(15.0, 7, 4.0f);
+  const StoredField f = stored_field(g, smooth, 2.0, 0.05);
+  ASSERT_FALSE(f.full_grid);
+  ASSERT_EQ(f.xyz.size(), 3 * f.grid.voxel_count());
+  for (int a = 0; a < 3; ++a) {
+    EXPECT_LE(f.grid.spacing_mm[a], 2.0 + 1e-9);
+    EXPECT_GE(f.grid.spacing_mm[a], g.spacing_mm[a]);
+    EXPECT_NEAR(f.grid.origin_mm[a], g.origin_mm[a], 1e-9);
+    EXPECT_NEAR((f.grid.size[a] - 1) * f.grid.spacing_mm[a], (g.size[a] - 1) * g.spacing_mm[a], 1e-6) << "far corner, axis " << a;
+  }
+  for (int a = 0; a < 9; ++a) EXPECT_EQ(f.grid.direction[a], g.direction[a]);
+  EXPECT_LT(f.grid.voxel_count() * 20, g.voxel_count()) << "the stored field is not much smaller";
+  // The corners coincide with voxels: the model's exact value there.
+  const std::size_t last = g.voxel_count() - 1, flast = f.grid.voxel_count() - 1;
+  for (int a = 0; a < 3; ++a) {
+    EXPECT_NEAR(f.xyz[a], smooth.displacement[a], 1e-4);
+    EXPECT_NEAR(f.xyz[3 * flast + a], smooth.displacement[3 * last + a], 1e-4);
+  }
+  const double e = readback_error(f, smooth);
+  EXPECT_LE(e, 0.05);
+  EXPECT_NEAR(e, f.max_error_mm, 1e-4) << "the reported read-back error is the measured one";
+  EXPECT_GT(e, 0.0);
+  // A tolerance nothing coarser meets, or spacing 0: every voxel, the field itself.
+  for (const StoredField& full : {stored_field(g, smooth, 2.0, 1e-7), stored_field(g, smooth, 0.0, 0.05)}) {
+    EXPECT_TRUE(full.full_grid);
+    EXPECT_TRUE(full.grid.same_grid(g));
+    EXPECT_EQ(full.xyz, smooth.displacement);
+  }
+  // A field with fine detail (3 mm control spacing, large coefficients): the grid halves
+  // until the read-back is within tolerance.
+  const RestoreResult sharp = result_for(3.0, 11, 6.0f);
+  const StoredField fs = stored_field(g, sharp, 4.0, 0.05);
+  EXPECT_LE(readback_error(fs, sharp), 0.05 + 1e-6);
+  EXPECT_LT(std::max({fs.grid.spacing_mm[0], fs.grid.spacing_mm[1], fs.grid.spacing_mm[2]}), 4.0 / 2 + 1e-9) << "no halving";
+  EXPECT_THROW(stored_field(g, RestoreResult{}, 2.0, 0.05), InvalidArgument);
 }
 
 }  // namespace

@@ -163,7 +163,8 @@ struct RegistrationResult {
 };
 
 /// Writes one registration object to `path` (temporary name, then renamed). Throws
-/// InvalidArgument when `dvf_xyz` does not hold 3 finite values per voxel of `grid` or
+/// InvalidArgument when `dvf_xyz` does not hold 3 finite values per point of `grid` (the
+/// field's own grid: geometry only, its voxel data unused) or
 /// the grid's direction is not orthonormal, OutputError on a failed write.
 RegistrationResult write_deformable_registration(const Volume& grid, const std::vector<float>& dvf_xyz,
                                                  const std::string& path, const RegistrationOptions& opt);

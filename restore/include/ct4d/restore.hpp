@@ -197,6 +197,34 @@ std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D,
 std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& control_points, double h_mm,
                                   const std::vector<float>& coefficients);
 
+/// A restore's field as it is stored (ct4d restore --dvf, the pipeline's dvf_NN.mha and
+/// the DICOM deformable registration): the points of a grid over the same extent as the
+/// restored volume's (same origin, direction and far corner), spacing at most the one
+/// asked and never finer than the volume's, with the B-spline model evaluated exactly at
+/// each point; read back trilinearly, as a planning system reads a registration grid.
+/// The spacing halves (down to the volume's own grid) until the trilinear read-back is
+/// within `tolerance_mm` of the full-resolution field at every voxel of the volume.
+struct StoredField {
+  Volume grid;               ///< size, spacing, origin, direction (no data)
+  std::vector<float> xyz;    ///< (dx, dy, dz) interleaved per point, patient LPS mm
+  double max_error_mm = 0;   ///< largest |trilinear read-back - D| over the volume's voxels
+  double spacing_asked_mm = 0;
+  bool full_grid = false;    ///< the volume's own grid (nothing coarser was within tolerance, or asked)
+  /// The coarsest grid tried and its read-back error (0 when none was tried).
+  double coarsest_tried_mm = 0, coarsest_tried_error_mm = 0;
+};
+/// `grid`: the restored volume's grid; r: the restore's result (its displacement on
+/// `grid` and its coefficients). spacing_mm <= 0: the volume's own grid.
+StoredField stored_field(const Volume& grid, const RestoreResult& r, double spacing_mm, double tolerance_mm);
+
+/// The grid of a stored field: `grid`'s extent with at most spacing_mm between points on
+/// each axis (an axis already that fine keeps its points).
+Volume field_grid(const Volume& grid, double spacing_mm);
+
+/// D (interleaved, patient mm, on `field`'s grid) read trilinearly at continuous index c
+/// of that grid, clamped at its edges.
+Vec3 field_at(const Volume& field, const std::vector<float>& D, const Vec3& c);
+
 /// Average of 2x2x2 (f = 2) or 4^3 voxels; the grid's voxel 0 moves to the block's centre.
 Volume downsample(const Volume& v, int f);
 /// Average of b x b detector pixels (line integrals); views and geometry kept.
