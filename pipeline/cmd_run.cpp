@@ -16,6 +16,7 @@
 // Output folder: dicom/phase_NN/ (one CT series per phase), report.json.
 #include <fcntl.h>
 #include <sys/file.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -40,6 +41,7 @@
 #include "commands.hpp"
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/file_io.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "ct4d/export.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/ingest.hpp"
@@ -108,6 +110,13 @@ void save_hash_cache(const fs::path& file) {
   write_file_atomic(file.string(), j.dump() + "\n");
 }
 
+/// The same cache by device, inode and stamp, for this invocation: a hard link (a series
+/// delivered from the work folder to the output) is the file already hashed.
+std::map<std::string, std::string>& inode_cache() {
+  static std::map<std::string, std::string> cache;
+  return cache;
+}
+
 std::string hash_file(const fs::path& p) {
   std::error_code ec;
   const auto size = fs::file_size(p, ec);
@@ -115,16 +124,27 @@ std::string hash_file(const fs::path& p) {
   const auto mtime = fs::last_write_time(p, ec).time_since_epoch().count();
   const std::string stamp = std::to_string(size) + ":" + std::to_string(mtime);
   const std::string key = fs::absolute(p).lexically_normal().string();
+  struct stat st {};
+  const std::string inode =
+      ::stat(p.c_str(), &st) == 0 ? std::to_string(st.st_dev) + ":" + std::to_string(st.st_ino) + ":" + stamp : std::string();
   {
     const std::lock_guard<std::mutex> lk(hash_cache_mutex());
     const auto it = hash_cache().find(key);
     if (it != hash_cache().end() && it->second.first == stamp) return it->second.second;
+    if (!inode.empty()) {
+      const auto in = inode_cache().find(inode);
+      if (in != inode_cache().end()) {
+        hash_cache()[key] = {stamp, in->second};
+        return in->second;
+      }
+    }
   }
   const auto t0 = std::chrono::steady_clock::now();
   const std::string h = ingest::content_hash_file(p.string());
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const std::lock_guard<std::mutex> lk(hash_cache_mutex());
   hash_cache()[key] = {stamp, h};
+  if (!inode.empty()) inode_cache()[inode] = h;
   hash_cost().seconds += secs;
   hash_cost().bytes += size;
   ++hash_cost().files;
@@ -155,8 +175,13 @@ std::vector<std::string> tree_files(const fs::path& dir) {
 
 /// One hash over a folder's files: relative path and content hash of each.
 std::string hash_tree(const fs::path& dir) {
+  const std::vector<std::string> files = tree_files(dir);
+  std::vector<std::string> h(files.size());
+  parallel_for(static_cast<std::int64_t>(files.size()), [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) h[static_cast<std::size_t>(i)] = hash_file(dir / files[static_cast<std::size_t>(i)]);
+  }, 8);
   std::string all;
-  for (const auto& rel : tree_files(dir)) all += rel + " " + hash_file(dir / rel) + "\n";
+  for (std::size_t i = 0; i < files.size(); ++i) all += files[i] + " " + h[i] + "\n";
   return hash_text(all);
 }
 

@@ -9,7 +9,7 @@ PKGS=(cmake ninja-build g++ pkg-config
   libopencv-dev
   libboost-dev libboost-program-options-dev libboost-system-dev libboost-filesystem-dev
   libgtest-dev libgmock-dev
-  libyaml-cpp-dev libspdlog-dev libcli11-dev nlohmann-json3-dev
+  libyaml-cpp-dev libspdlog-dev libcli11-dev nlohmann-json3-dev libxxhash-dev
   dicom3tools plastimatch orthanc)
 
 missing=()

@@ -1,6 +1,11 @@
-// SHA-256 (FIPS 180-4), for the acquisition manifest; the piecewise content hash of the run records.
+// SHA-256 (FIPS 180-4), for the acquisition manifest; the piecewise XXH3-128 content hash
+// of the run records.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
@@ -11,6 +16,9 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/parallel.hpp"
 #include "ct4d/ingest.hpp"
+
+#define XXH_INLINE_ALL  // Debian's libxxhash-dev, header only: nothing more to link or ship
+#include <xxhash.h>
 
 namespace ct4d::ingest {
 
@@ -115,32 +123,65 @@ std::string sha256_file(const std::string& path) {
   return s.hex();
 }
 
+namespace {
+
+/// XXH3-128 of bytes in its canonical (big-endian) hex.
+std::string xxh128_hex(const void* data, std::size_t size) {
+  XXH128_canonical_t c;
+  XXH128_canonicalFromHash(&c, XXH3_128bits(data, size));
+  static const char* hex = "0123456789abcdef";
+  std::string out(32, '0');
+  for (int i = 0; i < 16; ++i) {
+    out[2 * i] = hex[c.digest[i] >> 4];
+    out[2 * i + 1] = hex[c.digest[i] & 15];
+  }
+  return out;
+}
+
+/// Reads exactly len bytes at off, or throws naming the file.
+void read_at(int fd, const std::string& path, char* buf, std::size_t len, std::uintmax_t off) {
+  std::size_t got = 0;
+  while (got < len) {
+    const ssize_t r = ::pread(fd, buf + got, len - got, static_cast<off_t>(off + got));
+    if (r < 0 && errno == EINTR) continue;
+    if (r <= 0) throw InputError(path, "file", path, "read failed (changed while hashed?)");
+    got += static_cast<std::size_t>(r);
+  }
+}
+
+}  // namespace
+
 std::string content_hash_file(const std::string& path, std::size_t chunk) {
   if (chunk == 0) throw InvalidArgument("content_hash_file: chunk must be > 0");
-  std::error_code ec;
-  const std::uintmax_t size = std::filesystem::file_size(path, ec);
-  if (ec) throw InputError(path, "file", path, "cannot be read: " + ec.message());
-  if (size <= chunk) return sha256_file(path);
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) throw InputError(path, "file", path, "cannot be opened for reading: " + std::string(std::strerror(errno)));
+  struct Closer {
+    int fd;
+    ~Closer() { ::close(fd); }
+  } closer{fd};
+  struct stat st {};
+  if (::fstat(fd, &st) != 0) throw InputError(path, "file", path, "cannot be read: " + std::string(std::strerror(errno)));
+  const std::uintmax_t size = static_cast<std::uintmax_t>(st.st_size);
+  if (size <= chunk) {
+    std::vector<char> buf(static_cast<std::size_t>(size));
+    read_at(fd, path, buf.data(), buf.size(), 0);
+    return "xxh128:" + xxh128_hex(buf.data(), buf.size());
+  }
   const std::int64_t pieces = static_cast<std::int64_t>((size + chunk - 1) / chunk);
   std::vector<std::string> digest(static_cast<std::size_t>(pieces));
   parallel_for(pieces, [&](std::int64_t b, std::int64_t e) {
-    std::ifstream f(path, std::ios::binary);
-    if (!f) throw InputError(path, "file", path, "cannot be opened for reading");
     std::vector<char> buf;
     for (std::int64_t c = b; c < e; ++c) {
       const std::uintmax_t off = static_cast<std::uintmax_t>(c) * chunk;
       const std::size_t len = static_cast<std::size_t>(std::min<std::uintmax_t>(chunk, size - off));
       buf.resize(len);
-      f.seekg(static_cast<std::streamoff>(off));
-      f.read(buf.data(), static_cast<std::streamsize>(len));
-      if (static_cast<std::size_t>(f.gcount()) != len)
-        throw InputError(path, "file", path, "read failed (changed while hashed?)");
-      digest[static_cast<std::size_t>(c)] = sha256_hex(reinterpret_cast<const std::uint8_t*>(buf.data()), len);
+      read_at(fd, path, buf.data(), len, off);
+      digest[static_cast<std::size_t>(c)] = xxh128_hex(buf.data(), len);
     }
-  });
+  }, 1);
   std::string all = std::to_string(size);
   for (const auto& d : digest) all += " " + d;
-  return "tree:" + sha256_hex(reinterpret_cast<const std::uint8_t*>(all.data()), all.size());
+  return "xxh128-tree:" + xxh128_hex(all.data(), all.size());
 }
 
 }  // namespace ct4d::ingest

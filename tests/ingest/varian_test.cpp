@@ -5,6 +5,9 @@
 #include <fstream>
 #include <random>
 
+#define XXH_INLINE_ALL
+#include <xxhash.h>
+
 #include "ct4d/ingest.hpp"
 #include "test_encode.hpp"
 #include "real_data.hpp"
@@ -209,17 +212,24 @@ TEST(Sha256, KnownVectors) {
             "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
 }
 
-TEST(Sha256, ContentHashOfLargeFilesIsPiecewiseAndSeesEveryByte) {
+TEST(ContentHash, LargeFilesArePiecewiseAndEveryByteCounts) {
   const std::string path = ::testing::TempDir() + "content_hash_test.bin";
   std::string bytes(1000, '\0');
   for (std::size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<char>(i * 131 % 251);
   auto write = [&](const std::string& b) { std::ofstream(path, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size())); };
+  // An empty file: XXH3-128's published value for no input (canonical, high half first).
+  write("");
+  EXPECT_EQ(content_hash_file(path, 64), "xxh128:99aa06d3014798d86001c324468d497f");
   write(bytes);
-  // Up to one piece: the file's SHA-256.
-  EXPECT_EQ(content_hash_file(path, 1000), sha256_file(path));
-  // Pieces of 64 bytes (16 of them, the last short): stable, and not the plain SHA-256.
+  // Up to one piece: the file's XXH3-128, as the library computes it on the bytes.
+  XXH128_canonical_t c;
+  XXH128_canonicalFromHash(&c, XXH3_128bits(bytes.data(), bytes.size()));
+  char hex[33];
+  for (int i = 0; i < 16; ++i) std::snprintf(hex + 2 * i, 3, "%02x", c.digest[i]);
+  EXPECT_EQ(content_hash_file(path, 1000), std::string("xxh128:") + hex);
+  // Pieces of 64 bytes (16 of them, the last short): stable, and not the single hash.
   const std::string h = content_hash_file(path, 64);
-  EXPECT_EQ(h.rfind("tree:", 0), 0u);
+  EXPECT_EQ(h.rfind("xxh128-tree:", 0), 0u);
   EXPECT_EQ(h, content_hash_file(path, 64));
   EXPECT_NE(h, content_hash_file(path, 128));
   // A change in the first piece, in a middle one, in the short last one, or one byte more:

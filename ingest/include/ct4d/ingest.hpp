@@ -279,12 +279,13 @@ Manifest discover_acquisition(const std::string& dir);
 /// SHA-256 of bytes / of a file, lowercase hex.
 std::string sha256_hex(const std::uint8_t* data, std::size_t size);
 std::string sha256_file(const std::string& path);
-/// A content hash for caches and run records, read in parallel: a file of at most
-/// `chunk` bytes gets its SHA-256 (as sha256_file); a larger one "tree:" + the SHA-256 of
-/// its size and the SHA-256 of each `chunk`-byte piece, the pieces hashed on all CPU
-/// threads (one SHA-256 stream reads about 180 MB/s; a 512x512x200 run writes 24 GB of
-/// results). Not a file's SHA-256 past `chunk`: provenance (the manifest) uses sha256_file.
-std::string content_hash_file(const std::string& path, std::size_t chunk = std::size_t(64) << 20);
+/// A content hash for caches and run records (change detection of the work folder's
+/// files, not provenance): XXH3-128 (Debian's xxhash), "xxh128:" + its hex for a file of
+/// at most `chunk` bytes; a larger one "xxh128-tree:" + the XXH3-128 of its size and of
+/// each `chunk`-byte piece, the pieces hashed on all CPU threads. It reads at memory speed
+/// where one SHA-256 stream read about 180 MB/s (a 512x512x200 run writes gigabytes of
+/// results). Provenance (the acquisition manifest) uses sha256_file.
+std::string content_hash_file(const std::string& path, std::size_t chunk = std::size_t(16) << 20);
 
 /// Options of a full ingest.
 struct IngestOptions {
