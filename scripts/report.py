@@ -5,6 +5,7 @@ phase against the truth volumes (time beside error), and pictures. Adds the figu
 OUT/report.json (key "quality"; --check fails unless every restored phase beats its prior
 and its FDK, and comes within 0.003 NCC of its ceiling where the phantom wrote one) and writes OUT/report.html (self-contained), OUT/REPORT.md, OUT/report_*.png. Needs only numpy (installed by
 scripts/setup.sh): it reads ct4d's MetaImage files and writes PNG itself."""
+import concurrent.futures
 import csv
 import json
 import os
@@ -78,22 +79,17 @@ def field_on_grid(vol, grid):
     shape, org_t, sp_t = grid
     if arr.shape[:3] == tuple(shape) and np.allclose(org, org_t) and np.allclose(sp, sp_t):
         return np.asarray(arr, dtype=np.float64)
-    lo, fr = [], []
-    for a in range(3):  # x, y, z
-        m = arr.shape[2 - a]
-        c = np.clip((org_t[a] + np.arange(shape[2 - a]) * sp_t[a] - org[a]) / sp[a], 0, m - 1)
+    out = np.asarray(arr, dtype=np.float32)
+    for a in range(3):  # x, y, z: one axis at a time (numpy axis 2 - a), each pass smaller
+        ax = 2 - a
+        m = out.shape[ax]
+        c = np.clip((org_t[a] + np.arange(shape[ax]) * sp_t[a] - org[a]) / sp[a], 0, m - 1)
         i0 = np.minimum(np.floor(c).astype(int), max(m - 2, 0))
-        lo.append(i0)
-        fr.append(c - i0 if m > 1 else np.zeros_like(c))
-    out = np.zeros(tuple(shape) + arr.shape[3:])
-    for dz in (0, 1):
-        for dy in (0, 1):
-            for dx in (0, 1):
-                w = (np.where(dz, fr[2], 1 - fr[2])[:, None, None] * np.where(dy, fr[1], 1 - fr[1])[None, :, None]
-                     * np.where(dx, fr[0], 1 - fr[0])[None, None, :])
-                ix = [np.minimum(lo[a] + d, arr.shape[2 - a] - 1) for a, d in ((0, dx), (1, dy), (2, dz))]
-                out += w[..., None] * arr[np.ix_(ix[2], ix[1], ix[0])]
-    return out
+        f = c - i0 if m > 1 else np.zeros_like(c)
+        i1 = np.minimum(i0 + 1, m - 1)
+        w = f.reshape([-1 if d == ax else 1 for d in range(out.ndim)])
+        out = np.take(out, i0, axis=ax) * (1 - w) + np.take(out, i1, axis=ax) * w
+    return out.astype(np.float64)
 
 
 def write_png(gray, path):
@@ -259,8 +255,21 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     truth0, org, sp = load(os.path.join(truth_dir, "phase_00.mha"))
     grid = (truth0.shape, org, sp)
 
-    def rload(p):  # a volume of the run, on the truth's grid (a finer reconstruction averaged down)
-        return on_grid(load(p, native=True), grid)
+    # The run's volumes and fields on the truth's grid (a finer reconstruction averaged
+    # down), read on every CPU thread at once (numpy lets go of the GIL as it reduces).
+    wanted = [os.path.join(recon_dir, n) for n in ["prior.mha", "prior_ct.mha", "prior_mc.mha"]
+              + [f"{w}_{k:02d}.mha" for k in range(bins) for w in ("phase", "restored")]
+              + [os.path.join("first", f"restored_{k:02d}.mha") for k in range(bins)]]
+    fields = [os.path.join(recon_dir, f"dvf_{k:02d}.mha") for k in range(bins)]
+    with concurrent.futures.ThreadPoolExecutor(max_workers=os.cpu_count() or 2) as pool:
+        on_truth = dict(zip(wanted, pool.map(lambda p: on_grid(load(p, native=True), grid) if os.path.exists(p) else None,
+                                             wanted)))
+        on_truth.update(zip(fields, pool.map(lambda p: field_on_grid(load(p, native=True), grid) if os.path.exists(p) else None,
+                                             fields)))
+
+    def rload(p):
+        v = on_truth.get(p)
+        return v if v is not None else on_grid(load(p, native=True), grid)
     body = truth0 > 0.5 * mu_w
     zz, yy, xx = np.meshgrid(*[np.arange(n) for n in truth0.shape], indexing="ij")
     X, Y, Z = org[0] + xx * sp[0], org[1] + yy * sp[1], org[2] + zz * sp[2]
@@ -295,7 +304,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     dvf = {}
     if have_restore:
         for k in range(bins):
-            dvf[k] = (field_on_grid(load(os.path.join(recon_dir, f"dvf_{k:02d}.mha"), native=True), grid), load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
+            dvf[k] = (rload(os.path.join(recon_dir, f"dvf_{k:02d}.mha")), load(os.path.join(truth_dir, f"dvf_phase_{k:02d}.mha"))[0])
     vols = {}
     for k in range(bins):
         t, _, _ = load(os.path.join(truth_dir, f"phase_{k:02d}.mha"))
