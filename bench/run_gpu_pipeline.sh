@@ -68,6 +68,8 @@ t1=$(clock)
 echo "ct4d run (first): exit $rc after $(elapsed "$t" "$t1") s (wall, the report script included)" | tee -a "$S"
 sync
 echo "sync after the run: $(elapsed "$t1" "$(clock)") s" >> "$S"
+cp "$W"/run/report.json "$OUT"/report.json 2>/dev/null  # the first run's times (the second rewrites it)
+cp "$W"/run/work/recon/restored_00.json "$OUT"/ 2>/dev/null  # one restore's timeline
 status=0
 [ $rc = 0 ] || status=1
 t=$(clock)
@@ -78,7 +80,7 @@ du -sh "$W"/run/work/* >> "$S" 2>/dev/null
 leftovers=$(find "$W/run" -name '*.tmp*' -o -name '.*tmp*' | wc -l)
 echo "temporary names left: $leftovers" | tee -a "$S"
 # A call brings back few files: the report, two pictures, and the logs' tails in summary.txt.
-cp "$W"/run/report.json "$W"/run/REPORT.md "$W"/run/report_coronal.png "$W"/run/report_slices.png "$OUT"/ 2>/dev/null
+cp "$W"/run/REPORT.md "$W"/run/report_coronal.png "$W"/run/report_slices.png "$OUT"/ 2>/dev/null
 # WORKERS (default three on the one card): the same run from scratch with that many phase
 # workers sharing the card, so that one phase's reading and writing overlaps another's
 # compute. WORKERS=1 skips it.
@@ -99,19 +101,23 @@ for f in phantom run run2 run3; do [ -f "$OUT/$f.log" ] || continue; { echo "---
 rm -f "$OUT/devices.json"
 python3 - "$OUT/report.json" "$OUT/report_workers.json" >> "$S" 2>&1 <<'PY'
 import json, os, sys
-def walk(o, p=""):
-    if isinstance(o, dict):
-        for k, v in o.items():
-            if any(w in k for w in ("seconds", "time", "wall")) and isinstance(v, (int, float)):
-                print(f"  {p}{k}: {v:.2f}")
-            elif isinstance(v, (dict, list)):
-                walk(v, p + k + ".")
-    elif isinstance(o, list):
-        for i, v in enumerate(o):
-            walk(v, p + str(i) + ".")
+def summary(r):
+    print(f"  wall (files to DICOM, the report script not included): {r['wall_seconds']:.2f} s; "
+          f"report script {r.get('report_script_seconds', float('nan')):.2f} s")
+    print("  stages: " + ", ".join(f"{k} {v['seconds']:.2f}" for k, v in r["stages"].items()))
+    print("  totals: " + ", ".join(f"{k} {v:.2f}" for k, v in r["totals_seconds"].items()))
+    o = r.get("outside_stages", {})
+    print(f"  content hashing {o.get('content_hashing_seconds', float('nan')):.2f} s over "
+          f"{o.get('content_hashed_bytes', 0) / 1e9:.2f} GB in {o.get('content_hashed_files', 0)} files")
+    print("  phase worker fdk restore (restore itself: total result) export deliver")
+    for p in r["phases"]:
+        t = p.get("restore_summary", {}).get("seconds", {})
+        print(f"  {p['bin']} {p.get('worker', '-')} {p['fdk']['seconds']:.2f} {p['restore']['seconds']:.2f} "
+              f"({t.get('total', float('nan')):.2f} {t.get('result', float('nan')):.2f}) {p['export']['seconds']:.2f} "
+              f"{p['deliver']['seconds']:.2f}")
 for f in sys.argv[1:]:
     if os.path.exists(f):
         print(f"--- {os.path.basename(f)}: the times")
-        walk(json.load(open(f)))
+        summary(json.load(open(f)))
 PY
 exit $status

@@ -236,7 +236,8 @@ int run_cli(int argc, char** argv) {
                   "a ct4d phantom's truth folder: FDK on its grid, quality against it in the report (default: ACQ/truth "
                   "when it holds truth.json)");
     c->add_option("--devices", run_args->devices,
-                  "phase workers, one per item: cpu, cuda (every visible GPU), cuda:N; e.g. cuda:0,cuda:1 or cpu,cpu "
+                  "phase workers, one per item: cpu, cuda (every visible GPU), cuda:N; e.g. cuda:0,cuda:1, cpu,cpu or "
+                  "cuda:0,cuda:0,cuda:0 (three sharing one card: I/O overlaps compute) "
                   "(default: every GPU with --device cuda, else one CPU worker)");
     c->add_flag("--phantom", run_args->phantom,
                 "no planning CT: export with the phantom's identity (CT4D-PHANTOM), one new study for the run");
