@@ -3,6 +3,8 @@
 #include <cstdio>
 #include <ctime>
 #include <filesystem>
+#include <mutex>
+#include <optional>
 #include <nlohmann/json.hpp>
 #include <fstream>
 
@@ -12,6 +14,7 @@
 #include "ct4d/hu_calibration.hpp"
 #include "ct4d/image_io.hpp"
 #include "ct4d/core/file_io.hpp"
+#include "inputs.hpp"
 #include "log.hpp"
 #include "outputs.hpp"
 #include "volume_label.hpp"
@@ -165,6 +168,17 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
   return d;
 }
 
+/// The last data HU map of an --hu-reference file, by its stamp and the settings.
+struct HuMapCache {
+  std::mutex m;
+  std::string key;
+  exporter::HuMap map;
+};
+HuMapCache& hu_map_cache() {
+  static HuMapCache c;
+  return c;
+}
+
 /// A stored field's grid (restore::field_grid): the volume's origin, direction and far
 /// corner (within 1e-3 mm), its points at most as many as the volume's voxels.
 bool spans_the_same_box(const Volume& field, const Volume& vol) {
@@ -296,11 +310,25 @@ int run_export(const Context& ctx, const ExportArgs& a) {
                         "needs --prior or --hu-reference (the full-scan image the planning CT was aligned onto)");
     require_input("--hu-planning-ct", a.hu_planning_ct, false);
   }
+  // The data map of one --hu-reference serves every phase of a run: kept while the file
+  // is unchanged (the same settings), instead of reading and sorting its voxels again.
+  std::optional<exporter::HuMap> cached_map;
+  std::string cache_key;
+  if (calibration == "data" && a.prior.empty() && !a.hu_reference.empty()) {
+    require_input("--hu-reference", a.hu_reference, false);
+    char k[80];
+    std::snprintf(k, sizeof k, "|%.17g|%.17g", mu_water, ctx.settings.get_double("export.tissue_hu"));
+    cache_key = file_stamp(a.hu_reference) + k;
+    const std::lock_guard<std::mutex> lk(hu_map_cache().m);
+    if (hu_map_cache().key == cache_key) cached_map = hu_map_cache().map;
+  }
   if (calibration != "fixed" && a.prior.empty()) {
     if (!a.hu_reference.empty()) {
       require_input("--hu-reference", a.hu_reference, false);
-      reference = read_volume(a.hu_reference);
-      refuse_non_finite(reference, a.hu_reference);
+      if (!cached_map) {
+        reference = read_volume(a.hu_reference);
+        refuse_non_finite(reference, a.hu_reference);
+      }
       hu_source = a.hu_reference;
     } else {
       hu_source = "first phase";
@@ -310,8 +338,15 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   exporter::HuMap hu_map;
   if (calibration == "fixed") {
     hu_map = exporter::hu_map_fixed(mu_water);
+  } else if (calibration == "data" && cached_map) {
+    hu_map = *cached_map;
   } else if (calibration == "data") {
     hu_map = exporter::hu_map_from_data(calib, mu_water, ctx.settings.get_double("export.tissue_hu"));
+    if (!cache_key.empty()) {
+      const std::lock_guard<std::mutex> lk(hu_map_cache().m);
+      hu_map_cache().key = cache_key;
+      hu_map_cache().map = hu_map;
+    }
   } else {
     const Volume ct = read_volume(a.hu_planning_ct);
     try {

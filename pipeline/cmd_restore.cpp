@@ -148,6 +148,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
 int run_restore(const Context& ctx, const RestoreArgs& args) {
   const Settings& s = ctx.settings;
   restore::RestoreOptions o = options_from(s, ctx.device, ctx.device_index);
+  o.patient_field = false;  // the stored field comes from the planar one (restore::stored_field)
   if (args.phase < 0) throw ConfigError("--phase", std::to_string(args.phase), "must be a phase bin (>= 0)");
   // Inputs and outputs checked before any work.
   const fs::path dir = args.input;

@@ -18,16 +18,14 @@ namespace fs = std::filesystem;
 
 namespace ct4d::pipeline {
 
-namespace {
-
-/// The stamp of a file: its path, inode, size and modification time (ns). Another
-/// ingest writes through a temporary name and a rename: a new inode and time.
 std::string file_stamp(const fs::path& p) {
   struct stat st {};
   if (::stat(p.c_str(), &st) != 0) throw InputError(p.string(), "file", p.string(), "cannot be read");
   return fs::absolute(p).lexically_normal().string() + ":" + std::to_string(st.st_ino) + ":" + std::to_string(st.st_size) + ":" +
          std::to_string(st.st_mtim.tv_sec) + "." + std::to_string(st.st_mtim.tv_nsec);
 }
+
+namespace {
 
 struct StackCache {
   std::mutex m;

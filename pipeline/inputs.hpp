@@ -4,6 +4,7 @@
 /// ingested projection stack with its geometry, and the views of one phase bin.
 
 #include <cstdint>
+#include <filesystem>
 #include <memory>
 #include <string>
 #include <vector>
@@ -24,6 +25,10 @@ ProjectionStack read_ingested(const std::string& dir, const Settings& s);
 /// takes its bin's views from it instead of reading every view again). The orientation
 /// is the one of the call that read it: a caller sets its own on its copy.
 std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir, const Settings& s);
+/// A file's identity for the caches of one process: its absolute path, inode, size and
+/// modification time (ns); a file rewritten through a temporary name and a rename has
+/// another. Throws InputError naming the file when it cannot be read.
+std::string file_stamp(const std::filesystem::path& p);
 /// Lets go of the stack ingested_stack() keeps (the end of a run, the service between
 /// acquisitions).
 void release_ingested_stacks();

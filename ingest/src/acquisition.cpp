@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "ct4d/core/file_io.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "ct4d/core/utf8.hpp"
 #include "ct4d/core/xml_lite.hpp"
 #include "ct4d/ingest.hpp"
@@ -471,15 +472,21 @@ Manifest discover_acquisition(const std::string& dir) {
   }
   if (ec) throw InputError(dir, "folder", dir, "cannot be listed: " + ec.message());
   std::sort(paths.begin(), paths.end());
+  // Every file's SHA-256 (the manifest's provenance), the files on all CPU threads.
+  std::vector<std::string> digests(paths.size());
+  parallel_for(static_cast<std::int64_t>(paths.size()), [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) digests[static_cast<std::size_t>(i)] = sha256_file(paths[static_cast<std::size_t>(i)].string());
+  }, 4);
   std::map<std::string, int> count;
   std::map<fs::path, bool> exports;
-  for (const auto& p : paths) {
+  for (std::size_t pi = 0; pi < paths.size(); ++pi) {
+    const fs::path& p = paths[pi];
     ManifestEntry e;
     e.path = fs::relative(p, dir, ec).generic_string();
     std::uint64_t size = 0;
     const auto head = read_head(p.string(), 1024, size);
     e.size = size;
-    e.sha256 = sha256_file(p.string());
+    e.sha256 = digests[pi];
     const Kind k = sniff(head.data(), head.size(), p.string());
     e.format = kind_name(k);
     const std::string name = detail::lower(p.filename().string());

@@ -269,7 +269,18 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
   StoredField out;
   out.spacing_asked_mm = spacing_mm;
   const std::size_t nv = grid.voxel_count();
-  if (r.displacement.size() != 3 * nv) throw InvalidArgument("stored_field: the displacement does not match the grid");
+  const bool planar = r.displacement.empty();
+  if ((planar ? r.field_index_axes.size() : r.displacement.size()) != 3 * nv)
+    throw InvalidArgument("stored_field: the displacement does not match the grid");
+  const Mat3& M = grid.direction;
+  // D at voxel q in patient axes, from whichever form the result holds.
+  auto full_at = [&](std::size_t q) {
+    if (!planar) return Vec3{r.displacement[3 * q], r.displacement[3 * q + 1], r.displacement[3 * q + 2]};
+    const double d0 = r.field_index_axes[q], d1 = r.field_index_axes[nv + q], d2 = r.field_index_axes[2 * nv + q];
+    Vec3 v;
+    for (int row = 0; row < 3; ++row) v[row] = M[3 * row] * d0 + M[3 * row + 1] * d1 + M[3 * row + 2] * d2;
+    return v;
+  };
   const detail::ControlGrid cg = detail::make_control_grid(grid, r.control_spacing_mm, {0, 0, 0}, r.control_points);
   const bool model = r.control_spacing_mm > 0 && r.coefficients.size() == cg.coefficients();
   double s = spacing_mm;
@@ -280,7 +291,6 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
     // The model at each point: its continuous index on the volume's grid (same origin and
     // direction), D along the index axes there, turned to patient axes.
     std::vector<float> xyz(3 * g.voxel_count());
-    const Mat3& M = grid.direction;
     Vec3 ratio;
     for (int a = 0; a < 3; ++a) ratio[a] = g.spacing_mm[a] / grid.spacing_mm[a];
     parallel_for(g.size[2], [&](std::int64_t lo, std::int64_t hi) {
@@ -302,9 +312,9 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
         for (std::int64_t j = 0; j < grid.size[1]; ++j)
           for (std::int64_t i = 0; i < grid.size[0]; ++i) {
             const Vec3 v = field_at(g, xyz, {i / ratio[0], j / ratio[1], k / ratio[2]});
-            const std::size_t q = grid.index(i, j, k);
+            const Vec3 d = full_at(grid.index(i, j, k));
             double e2 = 0;
-            for (int a = 0; a < 3; ++a) e2 += (v[a] - r.displacement[3 * q + a]) * (v[a] - r.displacement[3 * q + a]);
+            for (int a = 0; a < 3; ++a) e2 += (v[a] - d[a]) * (v[a] - d[a]);
             w = std::max(w, e2);
           }
       const std::lock_guard<std::mutex> lk(mu);
@@ -326,7 +336,17 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
   out.grid.spacing_mm = grid.spacing_mm;
   out.grid.origin_mm = grid.origin_mm;
   out.grid.direction = grid.direction;
-  out.xyz = r.displacement;
+  if (!planar) {
+    out.xyz = r.displacement;
+  } else {
+    out.xyz.resize(3 * nv);
+    parallel_for(static_cast<std::int64_t>(nv), [&](std::int64_t lo, std::int64_t hi) {
+      for (std::int64_t q = lo; q < hi; ++q) {
+        const Vec3 v = full_at(static_cast<std::size_t>(q));
+        for (int a = 0; a < 3; ++a) out.xyz[3 * q + a] = static_cast<float>(v[a]);
+      }
+    }, 1 << 16);
+  }
   out.full_grid = true;
   return out;
 }
@@ -573,7 +593,15 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   s.device = resolve_device(opt.device);
 
   // Non-finite prior voxels would spread through the warp: count them, set them to 0.
-  Volume prior = prior_in;
+  Volume prior;  // the grid, and the voxels copied on every thread
+  prior.size = prior_in.size;
+  prior.spacing_mm = prior_in.spacing_mm;
+  prior.origin_mm = prior_in.origin_mm;
+  prior.direction = prior_in.direction;
+  prior.data.resize(prior_in.data.size());
+  parallel_for(static_cast<std::int64_t>(prior_in.data.size()), [&](std::int64_t lo, std::int64_t hi) {
+    std::copy(prior_in.data.begin() + lo, prior_in.data.begin() + hi, prior.data.begin() + lo);
+  }, 1 << 20);
   const std::int64_t bad = zero_nonfinite(prior.data);
   if (bad) s.notes += std::to_string(bad) + " non-finite prior voxels set to 0; ";
   mark("prior checked");
@@ -708,11 +736,11 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   std::unique_ptr<detail::Engine> engine_full;
   if (fine.image_downsample != 1 || fine.detector_binning != 1) {
     detail::LevelProblem fp;
-    fp.prior = prior;
+    fp.prior = std::move(prior);  // not needed past here
     fp.views = bin_views(views_in, 8);  // a warp only: no projection, the smallest stack that is valid
     fp.weights.assign(fp.views.data.size(), 0.f);
     for (auto& v : fp.views.data) v = 0.f;
-    fp.control = detail::make_control_grid(prior, h_fine, {0, 0, 0}, finest.problem.control.n);
+    fp.control = detail::make_control_grid(fp.prior, h_fine, {0, 0, 0}, finest.problem.control.n);
     fp.step_fraction = opt.step_fraction;
     fp.tv_eta = opt.tv_eta;
     engine_full = make_engine(s.device, fp, opt);
@@ -725,18 +753,22 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   mark("warped prior downloaded");
   const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
-  // The field along the index axes -> patient LPS.
-  const FloatBuffer fi = out->field();  // component-major
+  // The field along the index axes -> patient LPS (or kept as it is, patient_field off).
+  FloatBuffer fi = out->field();  // component-major
   mark("field downloaded");
   const std::size_t nv = fi.size() / 3;
-  res.displacement.resize(fi.size());
-  const Mat3& M = prior.direction;
+  if (opt.patient_field) res.displacement.resize(fi.size());
+  const Mat3& M = prior_in.direction;
   std::mutex max_mutex;
   double maxd = 0;
   parallel_for(static_cast<std::int64_t>(nv), [&](std::int64_t lo, std::int64_t hi) {
     double m = 0;
     for (std::int64_t q = lo; q < hi; ++q) {
       const double d0 = fi[q], d1 = fi[nv + q], d2i = fi[2 * nv + q];
+      if (!opt.patient_field) {  // |M d| = |d|: the direction is orthonormal
+        m = std::max(m, d0 * d0 + d1 * d1 + d2i * d2i);
+        continue;
+      }
       double d2 = 0;
       for (int r = 0; r < 3; ++r) {
         const double v = M[3 * r] * d0 + M[3 * r + 1] * d1 + M[3 * r + 2] * d2i;
@@ -749,6 +781,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     maxd = std::max(maxd, m);
   }, 1 << 16);
   s.max_displacement_mm = std::sqrt(maxd);
+  if (!opt.patient_field) res.field_index_axes = std::move(fi);
   res.coefficients = coef;
   res.control_points = finest.problem.control.n;
   res.control_spacing_mm = h_fine;

@@ -386,6 +386,18 @@ TEST_P(RestoreBackend, CoarseFinestLevelWarpsAtFullResolution) {
   const auto idx = recon::test::roi(truth, 24, 25);
   EXPECT_GT(ncc(r.volume.data, truth.data, idx), ncc(prior.data, truth.data, idx));
   EXPECT_EQ(r.summary.levels.at(0).image_downsample, 2);
+  // patient_field off: the field planar along the index axes (the grid's direction is the
+  // identity here: the same numbers), no interleaved copy.
+  o.patient_field = false;
+  const RestoreResult p = restore(prior, views(chest(4)), o);
+  EXPECT_TRUE(p.displacement.empty());
+  ASSERT_EQ(p.field_index_axes.size(), 3 * prior.voxel_count());
+  EXPECT_NEAR(p.summary.max_displacement_mm, r.summary.max_displacement_mm, 0.05 * r.summary.max_displacement_mm + 0.05);
+  const std::size_t nv = prior.voxel_count();
+  double worst = 0;
+  for (std::size_t q = 0; q < nv; ++q)
+    for (int c = 0; c < 3; ++c) worst = std::max(worst, std::abs(double(p.field_index_axes[c * nv + q]) - r.displacement[3 * q + c]));
+  EXPECT_LT(worst, GetParam() == Device::Cpu ? 1e-4 : 0.5) << "planar against interleaved (mm)";
 }
 
 // Model only where motion is: with active control points, those the data do not pull
@@ -687,6 +699,24 @@ TEST(StoredField, CoarseGridOverTheSameBoxReadsBackWithinTolerance) {
   EXPECT_LE(e, 0.05);
   EXPECT_NEAR(e, f.max_error_mm, 1e-4) << "the reported read-back error is the measured one";
   EXPECT_GT(e, 0.0);
+  // The same field held planar along the index axes (RestoreOptions::patient_field off):
+  // the same stored field.
+  RestoreResult planar = smooth;
+  planar.displacement.clear();
+  planar.field_index_axes = FloatBuffer(3 * g.voxel_count());
+  {
+    const std::vector<float> fi = evaluate_field(g, smooth.control_points, 15.0, smooth.coefficients);
+    for (std::size_t q = 0; q < g.voxel_count(); ++q)
+      for (int c = 0; c < 3; ++c) planar.field_index_axes[c * g.voxel_count() + q] = fi[3 * q + c];
+  }
+  const StoredField fp = stored_field(g, planar, 2.0, 0.05);
+  EXPECT_TRUE(fp.grid.same_grid(f.grid));
+  EXPECT_NEAR(fp.max_error_mm, f.max_error_mm, 1e-5);
+  ASSERT_EQ(fp.xyz.size(), f.xyz.size());
+  for (std::size_t n = 0; n < f.xyz.size(); ++n) ASSERT_NEAR(fp.xyz[n], f.xyz[n], 1e-5) << n;
+  const StoredField fpf = stored_field(g, planar, 0.0, 0.05);
+  ASSERT_EQ(fpf.xyz.size(), smooth.displacement.size());
+  for (std::size_t n = 0; n < fpf.xyz.size(); ++n) ASSERT_NEAR(fpf.xyz[n], smooth.displacement[n], 1e-5) << n;
   // A tolerance nothing coarser meets, or spacing 0: every voxel, the field itself.
   for (const StoredField& full : {stored_field(g, smooth, 2.0, 1e-7), stored_field(g, smooth, 0.0, 0.05)}) {
     EXPECT_TRUE(full.full_grid);

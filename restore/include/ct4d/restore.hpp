@@ -115,6 +115,10 @@ struct RestoreOptions {
   double target_radius_mm = 0;
   Device device = Device::Auto;
   int device_index = 0;            ///< CUDA device
+  /// The field at every voxel in patient axes, interleaved (RestoreResult::displacement).
+  /// Off: only along the index axes, planar (RestoreResult::field_index_axes), as the
+  /// engine holds it: no conversion of three floats a voxel (stored_field takes either).
+  bool patient_field = true;
   /// Called after every iteration: level, iteration, cost, data term (raw).
   std::function<void(int level, int iteration, double cost, double data)> progress;
   void validate() const;
@@ -170,7 +174,10 @@ struct RestoreSummary {
 /// The result: the restored phase, its field and the coefficients of the finest level.
 struct RestoreResult {
   Volume volume;                  ///< a f0(x + D) + b on the prior's grid (1/mm)
-  std::vector<float> displacement;  ///< D per voxel, (dx, dy, dz) interleaved, patient LPS mm
+  std::vector<float> displacement;  ///< D per voxel, (dx, dy, dz) interleaved, patient LPS mm (RestoreOptions::patient_field)
+  /// Without patient_field: D per voxel along the index axes (mm), planar (all dx, then
+  /// dy, then dz); empty otherwise.
+  FloatBuffer field_index_axes;
   std::vector<float> coefficients;  ///< finest level, component-major (all x, then y, then z), mm
   std::array<int, 3> control_points{0, 0, 0};
   double control_spacing_mm = 0;
@@ -214,7 +221,8 @@ struct StoredField {
   double coarsest_tried_mm = 0, coarsest_tried_error_mm = 0;
 };
 /// `grid`: the restored volume's grid; r: the restore's result (its displacement on
-/// `grid` and its coefficients). spacing_mm <= 0: the volume's own grid.
+/// `grid`, interleaved in patient axes or planar along the index axes, and its
+/// coefficients). spacing_mm <= 0: the volume's own grid.
 StoredField stored_field(const Volume& grid, const RestoreResult& r, double spacing_mm, double tolerance_mm);
 
 /// The grid of a stored field: `grid`'s extent with at most spacing_mm between points on
