@@ -191,6 +191,13 @@ restore:
   # the control points whose support reaches this ball about the target, the ball
   # following the target as the field is found; 0: off. Range 0..1000.
   target_radius_mm: 0
+  # [mm] The stored field (--dvf, dvf_NN.mha, the DICOM registration): the model
+  # evaluated on a grid over the volume's extent at most this far apart (finer where
+  # restore.field_tolerance_mm asks); 0: every voxel of the volume. Range 0..100.
+  field_spacing_mm: 2
+  # [mm] The stored field read back trilinearly stays this close to the
+  # full-resolution field at every voxel (its grid halves until it does). Range 1e-06..10.
+  field_tolerance_mm: 0.1
 
 align:
   # Fraction of the reference's voxels the alignment's metric samples. Range 0.001..1.
