@@ -20,6 +20,7 @@
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/file_io.hpp"
+#include "ct4d/core/parallel.hpp"
 #include "dicom_text.hpp"
 #include "dicom_util.hpp"
 
@@ -163,109 +164,129 @@ void CtSeriesWriter::add(const Volume& hu, const std::vector<double>& times_in) 
     ww += (ww.empty() ? "" : "\\") + ds(w.width_hu);
     wx += (wx.empty() ? "" : "\\") + w.name;
   }
-  std::vector<Sint16> pix(static_cast<std::size_t>(nx * ny));
-  for (std::int64_t k = 0; k < hu.size[2]; ++k) {
-    const int inst = next_instance_++;
-    char name[64];
-    std::snprintf(name, sizeof name, "%s_%05d.dcm", opt_.file_prefix.c_str(), inst);
-    const std::string path = (fs::path(staging_) / name).string();
-    const std::string final_path = (fs::path(out_dir_) / name).string();
-    DcmFileFormat ff;
-    DcmDataset* ds_ = ff.getDataset();
-    const std::string sop_uid = new_uid(opt_.uid_root);
-    put(ds_, DCM_SOPClassUID, UID_CTImageStorage, path);
-    put(ds_, DCM_SOPInstanceUID, sop_uid, path);
-    put(ds_, DCM_SpecificCharacterSet, result_.character_set, path);
-    put(ds_, DCM_ImageType, opt_.image_type, path);
-    put(ds_, DCM_StudyDate, opt_.study_date, path);
-    put(ds_, DCM_SeriesDate, opt_.study_date, path);
-    put(ds_, DCM_ContentDate, opt_.study_date, path);
-    put(ds_, DCM_StudyTime, opt_.study_time, path);
-    put(ds_, DCM_SeriesTime, opt_.study_time, path);
-    put(ds_, DCM_ContentTime, opt_.study_time, path);
-    if (!times.empty()) {
-      put(ds_, DCM_AcquisitionDate, opt_.study_date, path);
-      put(ds_, DCM_AcquisitionTime, tm_string(times[static_cast<std::size_t>(k)]), path);
-    }
-    put(ds_, DCM_AccessionNumber, opt_.accession_number, path);
-    if (!opt_.study_description.empty()) put(ds_, DCM_StudyDescription, opt_.study_description, path);
-    put(ds_, DCM_Modality, "CT", path);
-    put(ds_, DCM_Manufacturer, opt_.manufacturer, path);
-    if (!opt_.manufacturer_model.empty()) put(ds_, DCM_ManufacturerModelName, opt_.manufacturer_model, path);
-    if (!opt_.software_versions.empty()) put(ds_, DCM_SoftwareVersions, opt_.software_versions, path);
-    if (!opt_.derivation_description.empty()) put(ds_, DCM_DerivationDescription, opt_.derivation_description, path);
-    put(ds_, DCM_ReferringPhysicianName, "", path);
-    if (!opt_.series_description.empty()) put(ds_, DCM_SeriesDescription, opt_.series_description, path);
-    put(ds_, DCM_PatientName, opt_.patient_name, path);
-    put(ds_, DCM_PatientID, opt_.patient_id, path);
-    put(ds_, DCM_PatientBirthDate, opt_.patient_birth_date, path);
-    put(ds_, DCM_PatientSex, opt_.patient_sex, path);
-    put(ds_, DCM_BodyPartExamined, opt_.body_part_examined, path);
-    put(ds_, DCM_SliceThickness, ds(thickness), path);
-    put(ds_, DCM_KVP, ds(opt_.kvp), path);
-    put(ds_, DCM_PatientPosition, opt_.patient_position, path);
-    put(ds_, DCM_StudyInstanceUID, opt_.study_instance_uid, path);
-    put(ds_, DCM_SeriesInstanceUID, opt_.series_instance_uid, path);
-    put(ds_, DCM_StudyID, opt_.study_id, path);
-    put(ds_, DCM_SeriesNumber, std::to_string(opt_.series_number), path);
-    put(ds_, DCM_AcquisitionNumber, std::to_string(opt_.acquisition_number), path);
-    put(ds_, DCM_InstanceNumber, std::to_string(inst), path);
-    const Vec3 p = hu.world(0, 0, static_cast<double>(k));
-    put(ds_, DCM_ImagePositionPatient, ds(p[0]) + "\\" + ds(p[1]) + "\\" + ds(p[2]), path);
-    put(ds_, DCM_ImageOrientationPatient, iop, path);
-    put(ds_, DCM_FrameOfReferenceUID, opt_.frame_of_reference_uid, path);
-    put(ds_, DCM_PositionReferenceIndicator, "", path);
-    // Slice location: position along the slice normal (row x column).
-    const Vec3 n{d[3] * d[7] - d[6] * d[4], d[6] * d[1] - d[0] * d[7], d[0] * d[4] - d[3] * d[1]};
-    put(ds_, DCM_SliceLocation, ds(p[0] * n[0] + p[1] * n[1] + p[2] * n[2]), path);
-    put(ds_, DCM_SamplesPerPixel, "1", path);
-    put(ds_, DCM_PhotometricInterpretation, "MONOCHROME2", path);
-    ds_->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(ny));
-    ds_->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(nx));
-    put(ds_, DCM_PixelSpacing, ds(hu.spacing_mm[1]) + "\\" + ds(hu.spacing_mm[0]), path);  // row spacing \ column spacing
-    ds_->putAndInsertUint16(DCM_BitsAllocated, 16);
-    ds_->putAndInsertUint16(DCM_BitsStored, 16);
-    ds_->putAndInsertUint16(DCM_HighBit, 15);
-    ds_->putAndInsertUint16(DCM_PixelRepresentation, 1);
-    put(ds_, DCM_RescaleIntercept, ds(opt_.rescale_intercept), path);
-    put(ds_, DCM_RescaleSlope, ds(opt_.rescale_slope), path);
-    put(ds_, DCM_RescaleType, "HU", path);
-    put(ds_, DCM_WindowCenter, wc, path);
-    put(ds_, DCM_WindowWidth, ww, path);
-    put(ds_, DCM_WindowCenterWidthExplanation, wx, path);
-    for (std::int64_t j = 0; j < ny; ++j)
-      for (std::int64_t i = 0; i < nx; ++i) {
-        const double v = hu.at(i, j, k);
-        double s = std::isfinite(v) ? std::round((v - opt_.rescale_intercept) / opt_.rescale_slope) : 0.0;
-        if (s < -32768) {
-          ++result_.clamped_voxels;
-          ++result_.clamped_low;
-          s = -32768;
-        } else if (s > 32767) {
-          ++result_.clamped_voxels;
-          ++result_.clamped_high;
-          s = 32767;
-        }
-        pix[static_cast<std::size_t>(i + nx * j)] = static_cast<Sint16>(s);
+  // The slices on every CPU thread (each its own dataset and file), their results kept
+  // in slice order.
+  const std::int64_t nz = hu.size[2];
+  const int first_instance = next_instance_;
+  next_instance_ += static_cast<int>(nz);
+  std::vector<std::string> paths(static_cast<std::size_t>(nz)), finals(paths.size()), uids(paths.size());
+  std::atomic<std::int64_t> clamped_low{0}, clamped_high{0};
+  parallel_for(nz, [&](std::int64_t k0, std::int64_t k1) {
+    std::vector<Sint16> pix(static_cast<std::size_t>(nx * ny));
+    std::int64_t low = 0, high = 0;
+    for (std::int64_t k = k0; k < k1; ++k) {
+      const int inst = first_instance + static_cast<int>(k);
+      char name[64];
+      std::snprintf(name, sizeof name, "%s_%05d.dcm", opt_.file_prefix.c_str(), inst);
+      const std::string path = (fs::path(staging_) / name).string();
+      const std::string final_path = (fs::path(out_dir_) / name).string();
+      DcmFileFormat ff;
+      DcmDataset* ds_ = ff.getDataset();
+      const std::string sop_uid = new_uid(opt_.uid_root);
+      put(ds_, DCM_SOPClassUID, UID_CTImageStorage, path);
+      put(ds_, DCM_SOPInstanceUID, sop_uid, path);
+      put(ds_, DCM_SpecificCharacterSet, result_.character_set, path);
+      put(ds_, DCM_ImageType, opt_.image_type, path);
+      put(ds_, DCM_StudyDate, opt_.study_date, path);
+      put(ds_, DCM_SeriesDate, opt_.study_date, path);
+      put(ds_, DCM_ContentDate, opt_.study_date, path);
+      put(ds_, DCM_StudyTime, opt_.study_time, path);
+      put(ds_, DCM_SeriesTime, opt_.study_time, path);
+      put(ds_, DCM_ContentTime, opt_.study_time, path);
+      if (!times.empty()) {
+        put(ds_, DCM_AcquisitionDate, opt_.study_date, path);
+        put(ds_, DCM_AcquisitionTime, tm_string(times[static_cast<std::size_t>(k)]), path);
       }
-    // Pixel Data is OW: the signed values go in as their 16-bit patterns.
-    OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, reinterpret_cast<const Uint16*>(pix.data()),
-                                                 static_cast<unsigned long>(pix.size()));
-    if (c.bad()) throw InputError(path, "PixelData", "", c.text());
-    c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
-    if (c.bad()) throw OutputError(path, std::string("cannot write DICOM: ") + c.text());
-    // The size now; the fsync at commit(), when the kernel has written most of it back.
-    check_file_size(path, ff.calcElementLength(EXS_LittleEndianExplicit, EET_ExplicitLength));
-    unsynced_.push_back(path);
-    result_.files.push_back(final_path);
-    result_.sop_instance_uids.push_back(sop_uid);
+      put(ds_, DCM_AccessionNumber, opt_.accession_number, path);
+      if (!opt_.study_description.empty()) put(ds_, DCM_StudyDescription, opt_.study_description, path);
+      put(ds_, DCM_Modality, "CT", path);
+      put(ds_, DCM_Manufacturer, opt_.manufacturer, path);
+      if (!opt_.manufacturer_model.empty()) put(ds_, DCM_ManufacturerModelName, opt_.manufacturer_model, path);
+      if (!opt_.software_versions.empty()) put(ds_, DCM_SoftwareVersions, opt_.software_versions, path);
+      if (!opt_.derivation_description.empty()) put(ds_, DCM_DerivationDescription, opt_.derivation_description, path);
+      put(ds_, DCM_ReferringPhysicianName, "", path);
+      if (!opt_.series_description.empty()) put(ds_, DCM_SeriesDescription, opt_.series_description, path);
+      put(ds_, DCM_PatientName, opt_.patient_name, path);
+      put(ds_, DCM_PatientID, opt_.patient_id, path);
+      put(ds_, DCM_PatientBirthDate, opt_.patient_birth_date, path);
+      put(ds_, DCM_PatientSex, opt_.patient_sex, path);
+      put(ds_, DCM_BodyPartExamined, opt_.body_part_examined, path);
+      put(ds_, DCM_SliceThickness, ds(thickness), path);
+      put(ds_, DCM_KVP, ds(opt_.kvp), path);
+      put(ds_, DCM_PatientPosition, opt_.patient_position, path);
+      put(ds_, DCM_StudyInstanceUID, opt_.study_instance_uid, path);
+      put(ds_, DCM_SeriesInstanceUID, opt_.series_instance_uid, path);
+      put(ds_, DCM_StudyID, opt_.study_id, path);
+      put(ds_, DCM_SeriesNumber, std::to_string(opt_.series_number), path);
+      put(ds_, DCM_AcquisitionNumber, std::to_string(opt_.acquisition_number), path);
+      put(ds_, DCM_InstanceNumber, std::to_string(inst), path);
+      const Vec3 p = hu.world(0, 0, static_cast<double>(k));
+      put(ds_, DCM_ImagePositionPatient, ds(p[0]) + "\\" + ds(p[1]) + "\\" + ds(p[2]), path);
+      put(ds_, DCM_ImageOrientationPatient, iop, path);
+      put(ds_, DCM_FrameOfReferenceUID, opt_.frame_of_reference_uid, path);
+      put(ds_, DCM_PositionReferenceIndicator, "", path);
+      // Slice location: position along the slice normal (row x column).
+      const Vec3 n{d[3] * d[7] - d[6] * d[4], d[6] * d[1] - d[0] * d[7], d[0] * d[4] - d[3] * d[1]};
+      put(ds_, DCM_SliceLocation, ds(p[0] * n[0] + p[1] * n[1] + p[2] * n[2]), path);
+      put(ds_, DCM_SamplesPerPixel, "1", path);
+      put(ds_, DCM_PhotometricInterpretation, "MONOCHROME2", path);
+      ds_->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(ny));
+      ds_->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(nx));
+      put(ds_, DCM_PixelSpacing, ds(hu.spacing_mm[1]) + "\\" + ds(hu.spacing_mm[0]), path);  // row spacing \ column spacing
+      ds_->putAndInsertUint16(DCM_BitsAllocated, 16);
+      ds_->putAndInsertUint16(DCM_BitsStored, 16);
+      ds_->putAndInsertUint16(DCM_HighBit, 15);
+      ds_->putAndInsertUint16(DCM_PixelRepresentation, 1);
+      put(ds_, DCM_RescaleIntercept, ds(opt_.rescale_intercept), path);
+      put(ds_, DCM_RescaleSlope, ds(opt_.rescale_slope), path);
+      put(ds_, DCM_RescaleType, "HU", path);
+      put(ds_, DCM_WindowCenter, wc, path);
+      put(ds_, DCM_WindowWidth, ww, path);
+      put(ds_, DCM_WindowCenterWidthExplanation, wx, path);
+      for (std::int64_t j = 0; j < ny; ++j)
+        for (std::int64_t i = 0; i < nx; ++i) {
+          const double v = hu.at(i, j, k);
+          double s = std::isfinite(v) ? std::round((v - opt_.rescale_intercept) / opt_.rescale_slope) : 0.0;
+          if (s < -32768) {
+            ++low;
+            s = -32768;
+          } else if (s > 32767) {
+            ++high;
+            s = 32767;
+          }
+          pix[static_cast<std::size_t>(i + nx * j)] = static_cast<Sint16>(s);
+        }
+      // Pixel Data is OW: the signed values go in as their 16-bit patterns.
+      OFCondition c = ds_->putAndInsertUint16Array(DCM_PixelData, reinterpret_cast<const Uint16*>(pix.data()),
+                                                   static_cast<unsigned long>(pix.size()));
+      if (c.bad()) throw InputError(path, "PixelData", "", c.text());
+      c = ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
+      if (c.bad()) throw OutputError(path, std::string("cannot write DICOM: ") + c.text());
+      // The size now; the fsync at commit(), when the kernel has written most of it back.
+      check_file_size(path, ff.calcElementLength(EXS_LittleEndianExplicit, EET_ExplicitLength));
+      paths[static_cast<std::size_t>(k)] = path;
+      finals[static_cast<std::size_t>(k)] = final_path;
+      uids[static_cast<std::size_t>(k)] = sop_uid;
+    }
+    clamped_low += low;
+    clamped_high += high;
+  });
+  for (std::size_t k = 0; k < paths.size(); ++k) {
+    unsynced_.push_back(paths[k]);
+    result_.files.push_back(finals[k]);
+    result_.sop_instance_uids.push_back(uids[k]);
   }
+  result_.clamped_low += clamped_low;
+  result_.clamped_high += clamped_high;
+  result_.clamped_voxels += clamped_low + clamped_high;
 }
 
 CtSeriesResult CtSeriesWriter::commit() {
   if (committed_) return result_;
   std::error_code ec;
-  for (const auto& f : unsynced_) sync_path(f);
+  parallel_for(static_cast<std::int64_t>(unsynced_.size()), [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) sync_path(unsynced_[static_cast<std::size_t>(i)]);
+  });
   unsynced_.clear();
   sync_path(staging_);
   if (fs::exists(out_dir_)) fs::remove(out_dir_, ec);  // an empty folder (checked in the constructor)
