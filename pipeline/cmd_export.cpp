@@ -179,7 +179,7 @@ HuMapCache& hu_map_cache() {
   return c;
 }
 
-/// A stored field's grid (restore::field_grid): the volume's origin, direction and far
+/// The volume's own grid or a stored field's (restore::field_grid): the volume's origin, direction and far
 /// corner (within 1e-3 mm), its points at most as many as the volume's voxels.
 bool spans_the_same_box(const Volume& field, const Volume& vol) {
   for (int a = 0; a < 9; ++a)
@@ -314,17 +314,16 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   // is unchanged (the same settings), instead of reading and sorting its voxels again.
   std::optional<exporter::HuMap> cached_map;
   std::string cache_key;
-  if (calibration == "data" && a.prior.empty() && !a.hu_reference.empty()) {
-    require_input("--hu-reference", a.hu_reference, false);
-    char k[80];
-    std::snprintf(k, sizeof k, "|%.17g|%.17g", mu_water, ctx.settings.get_double("export.tissue_hu"));
-    cache_key = file_stamp(a.hu_reference) + k;
-    const std::lock_guard<std::mutex> lk(hu_map_cache().m);
-    if (hu_map_cache().key == cache_key) cached_map = hu_map_cache().map;
-  }
   if (calibration != "fixed" && a.prior.empty()) {
     if (!a.hu_reference.empty()) {
       require_input("--hu-reference", a.hu_reference, false);
+      if (calibration == "data") {
+        char k[80];
+        std::snprintf(k, sizeof k, "|%.17g|%.17g", mu_water, ctx.settings.get_double("export.tissue_hu"));
+        cache_key = file_stamp(a.hu_reference) + k;
+        const std::lock_guard<std::mutex> lk(hu_map_cache().m);
+        if (hu_map_cache().key == cache_key) cached_map = hu_map_cache().map;
+      }
       if (!cached_map) {
         reference = read_volume(a.hu_reference);
         refuse_non_finite(reference, a.hu_reference);
@@ -430,7 +429,7 @@ int run_export(const Context& ctx, const ExportArgs& a) {
       const std::string& file = dvfs[f].second;
       Volume g;
       const std::vector<float> xyz = read_vector_field(file, g);
-      if (!g.same_grid(vols[k]) && !spans_the_same_box(g, vols[k]))
+      if (!spans_the_same_box(g, vols[k]))  // the phase's own grid among them
         throw InputError(file, "grid", "size/spacing/origin/direction",
                          "neither its phase " + a.phases[k] + "'s grid nor a grid over the same box (origin, far corner, direction)");
       for (std::size_t n = 0; n < xyz.size(); ++n)

@@ -67,12 +67,6 @@ void release_ingested_stacks() {
   c.stamp.clear();
 }
 
-ProjectionStack read_ingested(const std::string& dir_name, const Settings& s) {
-  ProjectionStack p = *ingested_stack(dir_name, s);
-  p.geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
-  return p;
-}
-
 /// Views whose `bin` column equals `phase` in a per-projection CSV with a header that
 /// names `index` and `bin` columns (the sorting stage's phase table).
 std::vector<std::int64_t> views_of_bin(const std::string& path, int phase, std::int64_t nviews) {

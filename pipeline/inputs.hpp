@@ -17,10 +17,9 @@
 
 namespace ct4d::pipeline {
 
-/// projections.mha + geometry.xml of an ingested folder; the orientation from the
-/// settings (ingest.orientation). Throws InputError naming the file when they disagree.
-ProjectionStack read_ingested(const std::string& dir, const Settings& s);
-/// The same stack, read once per process while both files keep their inode, size and
+/// projections.mha + geometry.xml of an ingested folder, with the orientation from the
+/// settings (ingest.orientation); InputError naming the file when they disagree. Read
+/// once per process while both files keep their inode, size and
 /// modification time (the phase stages of `ct4d run` and its workers share it; a stage
 /// takes its bin's views from it instead of reading every view again). The orientation
 /// is the one of the call that read it: a caller sets its own on its copy.

@@ -225,17 +225,11 @@ std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& 
 }
 
 Volume field_grid(const Volume& grid, double spacing_mm) {
-  Volume g;
-  g.origin_mm = grid.origin_mm;
-  g.direction = grid.direction;
+  Volume g = detail::grid_of(grid);
   for (int a = 0; a < 3; ++a) {
     const std::int64_t n = grid.size[a];
     const double extent = static_cast<double>(n - 1) * grid.spacing_mm[a];
-    if (n < 2 || !(spacing_mm > grid.spacing_mm[a] * (1 + 1e-9))) {
-      g.size[a] = n;
-      g.spacing_mm[a] = grid.spacing_mm[a];
-      continue;
-    }
+    if (n < 2 || !(spacing_mm > grid.spacing_mm[a] * (1 + 1e-9))) continue;  // this axis keeps its points
     const std::int64_t m = static_cast<std::int64_t>(std::ceil(extent / spacing_mm - 1e-9)) + 1;
     g.size[a] = std::max<std::int64_t>(2, m);
     g.spacing_mm[a] = extent / static_cast<double>(g.size[a] - 1);
@@ -332,10 +326,7 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
     }
     s /= 2;
   }
-  out.grid.size = grid.size;
-  out.grid.spacing_mm = grid.spacing_mm;
-  out.grid.origin_mm = grid.origin_mm;
-  out.grid.direction = grid.direction;
+  out.grid = detail::grid_of(grid);
   if (!planar) {
     out.xyz = r.displacement;
   } else {
@@ -593,11 +584,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   s.device = resolve_device(opt.device);
 
   // Non-finite prior voxels would spread through the warp: count them, set them to 0.
-  Volume prior;  // the grid, and the voxels copied on every thread
-  prior.size = prior_in.size;
-  prior.spacing_mm = prior_in.spacing_mm;
-  prior.origin_mm = prior_in.origin_mm;
-  prior.direction = prior_in.direction;
+  Volume prior = detail::grid_of(prior_in);  // the voxels copied on every thread
   prior.data.resize(prior_in.data.size());
   parallel_for(static_cast<std::int64_t>(prior_in.data.size()), [&](std::int64_t lo, std::int64_t hi) {
     std::copy(prior_in.data.begin() + lo, prior_in.data.begin() + hi, prior.data.begin() + lo);
