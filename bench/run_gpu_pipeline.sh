@@ -49,6 +49,12 @@ ct4d devices > "$OUT/devices.json" 2>&1
 cat "$OUT/devices.json" >> "$S"
 clock() { date +%s.%N; }
 elapsed() { python3 -c "print(f'{$2 - $1:.2f}')"; }
+# The disk under the work folder: 1 GiB written and fsynced, then read back cold-ish (the
+# run writes about 6 GB, so its floor is this rate's share of the wall).
+t=$(clock)
+dd if=/dev/zero of="$W/disk-probe" bs=16M count=64 conv=fsync status=none
+echo "disk ($(df -h "$W" | awk 'NR==2{print $1" "$2}')): 1 GiB written and fsynced in $(elapsed "$t" "$(clock)") s" >> "$S"
+rm -f "$W/disk-probe"
 
 t=$(clock)
 ct4d_t 120 phantom --preset small --set binning=2 --set cine=false --out "$W/acq" > "$OUT/phantom.log" 2>&1
