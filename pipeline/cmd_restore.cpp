@@ -176,7 +176,8 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   if (idx.size() < 2) throw InputError(args.phases, "bin", std::to_string(args.phase), "holds " + std::to_string(idx.size()) + " views");
   ProjectionStack p = whole->subset(idx);
   p.geometry.orientation = parse_orientation(label.orientation);
-  const Volume prior = read_volume(args.prior);
+  const auto prior_read = shared_volume(args.prior);  // one read a run for every phase
+  const Volume& prior = *prior_read;
   // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
   // (ct4d align), empty for a volume of another origin.
   const ImageTags prior_tags = read_image_tags(args.prior);

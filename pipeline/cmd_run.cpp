@@ -929,37 +929,62 @@ struct PhaseFailure {
 
 /// Runs `phase(k)` for k = 0 .. bins-1 on the workers, each phase taken by the next free
 /// worker, each worker in a thread of its own with its device, its share of the CPU
-/// threads and its name in its log lines. A failing phase stops the handing out: the
-/// phases in flight finish, the others are not started. Returns the failures by phase.
+/// threads and its name in its log lines. `tail(k)`, when given, is the host part of
+/// phase k (export, delivery): it runs on a second thread of the worker while the worker
+/// goes on with its next phase's device part, one tail in flight a worker (so the card
+/// is not left waiting for the disk, and no more than two phases a worker are in
+/// memory). A failing phase stops the handing out: the phases in flight finish, the
+/// others are not started. Returns the failures by phase.
 std::vector<PhaseFailure> run_phases(const std::vector<Worker>& workers, int bins, const Context& ctx,
-                                     const std::function<void(const Context&, const Worker&, int)>& phase) {
+                                     const std::function<void(const Context&, const Worker&, int)>& phase,
+                                     const std::function<void(const Context&, const Worker&, int)>& tail = {}) {
   std::mutex m;
   int next = 0;
   bool stop = false;
   std::vector<PhaseFailure> failures;
+  auto failed = [&](int k, const Worker& w, const std::exception_ptr& e) {
+    log_error("run: phase " + std::to_string(k) + " failed: " + what_of(e));
+    const std::lock_guard<std::mutex> lk(m);
+    stop = true;
+    failures.push_back({k, w.name, e});
+  };
   auto loop = [&](const Worker& w) {
     const LogWorker tag(w.name);
     const ScopedCpuThreads share(w.threads);
     Context wctx = ctx;
     wctx.device = w.device;
     wctx.device_index = w.device_index;
+    std::thread pending;  // this worker's tail in flight
+    auto wait_tail = [&] {
+      if (pending.joinable()) pending.join();
+    };
     for (;;) {
       int k = -1;
       {
         const std::lock_guard<std::mutex> lk(m);
-        if (stop || next >= bins) return;
+        if (stop || next >= bins) break;
         k = next++;
       }
+      bool ok = false;
       try {
         phase(wctx, w, k);
+        ok = true;
       } catch (...) {
-        const std::exception_ptr e = std::current_exception();
-        log_error("run: phase " + std::to_string(k) + " failed: " + what_of(e));
-        const std::lock_guard<std::mutex> lk(m);
-        stop = true;
-        failures.push_back({k, w.name, e});
+        failed(k, w, std::current_exception());
       }
+      wait_tail();
+      if (!ok || !tail) continue;
+      pending = std::thread([&, k] {
+        const LogWorker ttag(w.name);
+        const ScopedCpuThreads tshare(w.threads);
+        try {
+          tail(wctx, w, k);
+        } catch (...) {
+          failed(k, w, std::current_exception());
+        }
+      });
     }
+    wait_tail();
   };
   if (workers.size() == 1) {
     loop(workers.front());
@@ -1063,8 +1088,29 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
   } else if (fs::exists(idf, ec)) {
     fs::remove(idf, ec);  // the data carries its identity now
   }
-  stages.emplace_back("sort", p.sort_stage());
-  stages.emplace_back("fdk_prior", p.prior_stage());
+  {
+    // The full-scan FDK (the prior) needs the ingested views, not the sorting: it runs
+    // beside the sort, its card and its reading overlapping the sort's CPU work.
+    StageOutcome sorted, prior;
+    std::exception_ptr prior_error;
+    std::thread beside([&] {
+      try {
+        prior = p.prior_stage();
+      } catch (...) {
+        prior_error = std::current_exception();
+      }
+    });
+    try {
+      sorted = p.sort_stage();
+    } catch (...) {
+      beside.join();
+      throw;
+    }
+    beside.join();
+    if (prior_error) std::rethrow_exception(prior_error);
+    stages.emplace_back("sort", sorted);
+    stages.emplace_back("fdk_prior", prior);
+  }
   if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());
   const int bins = p.bins();
   if (args.prepare_only && p.mc_prior())
@@ -1103,6 +1149,9 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     o.worker = w.name;
     o.fdk = wp.fdk_stage(k);
     o.restore = wp.restore_stage(k, false);
+  }, [&](const Context& wctx, const Worker&, int k) {
+    Pipeline wp{wctx, p.work, p.info};
+    PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
     o.exp = wp.export_stage(k);
     o.deliver = wp.deliver_stage(k);
     o.send_status = wp.send_stage(k);

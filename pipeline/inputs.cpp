@@ -60,10 +60,44 @@ std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir_nam
   return p;
 }
 
+namespace {
+
+struct VolumeCache {
+  std::mutex m;
+  std::string stamp;
+  std::shared_ptr<const Volume> volume;
+};
+VolumeCache& volume_cache() {
+  static VolumeCache c;
+  return c;
+}
+
+}  // namespace
+
+std::shared_ptr<const Volume> shared_volume(const std::string& path) {
+  VolumeCache& c = volume_cache();
+  const std::lock_guard<std::mutex> lk(c.m);  // one reader; the other workers wait for its volume
+  const std::string stamp = file_stamp(path);
+  if (c.volume && c.stamp == stamp) return c.volume;
+  c.volume.reset();
+  auto v = std::make_shared<const Volume>(read_volume(path));
+  if (file_stamp(path) == stamp) {  // kept only if the file did not change while it was read
+    c.stamp = stamp;
+    c.volume = v;
+  }
+  return v;
+}
+
 void release_ingested_stacks() {
-  StackCache& c = stack_cache();
+  {
+    StackCache& c = stack_cache();
+    const std::lock_guard<std::mutex> lk(c.m);
+    c.stack.reset();
+    c.stamp.clear();
+  }
+  VolumeCache& c = volume_cache();
   const std::lock_guard<std::mutex> lk(c.m);
-  c.stack.reset();
+  c.volume.reset();
   c.stamp.clear();
 }
 

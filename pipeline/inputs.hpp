@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "ct4d/core/projections.hpp"
+#include "ct4d/core/volume.hpp"
 #include <nlohmann/json.hpp>
 
 #include "settings.hpp"
@@ -28,8 +29,11 @@ std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir, co
 /// modification time (ns); a file rewritten through a temporary name and a rename has
 /// another. Throws InputError naming the file when it cannot be read.
 std::string file_stamp(const std::filesystem::path& p);
-/// Lets go of the stack ingested_stack() keeps (the end of a run, the service between
-/// acquisitions).
+/// A volume file (the restore's prior), read once per process while it keeps its inode,
+/// size and modification time: the phases of `ct4d run` restore from one read of it.
+std::shared_ptr<const Volume> shared_volume(const std::string& path);
+/// Lets go of what ingested_stack() and shared_volume() keep (the end of a run, the
+/// service between acquisitions).
 void release_ingested_stacks();
 
 /// Views whose `bin` column equals `phase` in a per-projection CSV with a header that

@@ -105,16 +105,21 @@ with tempfile.TemporaryDirectory() as tmp:
                 break
         p.wait()
         check(p.returncode == -signal.SIGKILL, "the first run was killed during the restore of bin 2")
-        done = stages_run("".join(first))
-        check({"restore_00", "deliver_00", "restore_01", "deliver_01"} <= done, "bins 0 and 1 finished before the kill")
+        # The stages that finished before the kill have their records. The host part of a
+        # phase (export, delivery) runs beside the next phase's restore, so bin 1's export
+        # may have been in flight.
+        finished = {f[:-5] for f in os.listdir(os.path.join(out, "work", "records")) if f.endswith(".json")}
+        check({"restore_00", "deliver_00", "restore_01"} <= finished and "restore_02" not in finished,
+              f"bins 0 and 1 restored, bin 0 delivered before the kill: {sorted(finished)}")
 
         # What a writer killed mid-write leaves (core/file_io.hpp temp_sibling names): the
         # kill above may land between writes, so one is put there as a crash would.
         open(os.path.join(out, "work", "recon", ".restored_02.mha.part-999999-0.mha"), "wb").write(b"half")
         log, _ = ct4d(*quick, "run", acq, "--out", out)
         ran = stages_run(log)
-        check(not ran & {"ingest", "sort", "fdk_prior", "fdk_00", "restore_00", "export_00", "deliver_00", "fdk_01",
-                         "restore_01", "export_01", "deliver_01"}, f"the resumed run did not redo finished stages: {sorted(ran)}")
+        every = {"ingest", "sort", "fdk_prior"} | {f"{s}_{k:02d}" for s in ("fdk", "restore", "export", "deliver") for k in range(4)}
+        check(not ran & finished, f"the resumed run did not redo finished stages: {sorted(ran & finished)}")
+        check(ran == every - finished, f"the resumed run did every stage left: {sorted(ran)}")
         check({"restore_02", "deliver_02", "restore_03", "deliver_03"} <= ran, "the resumed run finished bins 2 and 3")
         check_series(out, 4, nz)
         rj = json.load(open(os.path.join(out, "report.json")))
