@@ -32,14 +32,25 @@ using namespace detail;
 
 
 NonFinite find_non_finite(const Volume& v) {
+  // Slices scanned on every thread; the first in index order (x fastest, then y, then z).
+  const std::int64_t nz = v.size[2];
+  std::vector<NonFinite> per(static_cast<std::size_t>(std::max<std::int64_t>(nz, 0)));
+  parallel_for(nz, [&](std::int64_t k0, std::int64_t k1) {
+    for (std::int64_t k = k0; k < k1; ++k) {
+      NonFinite& r = per[static_cast<std::size_t>(k)];
+      for (std::int64_t j = 0; j < v.size[1]; ++j)
+        for (std::int64_t i = 0; i < v.size[0]; ++i)
+          if (!std::isfinite(v.at(i, j, k))) {
+            if (r.count == 0) r.first = {i, j, k};
+            ++r.count;
+          }
+    }
+  });
   NonFinite r;
-  for (std::int64_t k = 0; k < v.size[2]; ++k)
-    for (std::int64_t j = 0; j < v.size[1]; ++j)
-      for (std::int64_t i = 0; i < v.size[0]; ++i)
-        if (!std::isfinite(v.at(i, j, k))) {
-          if (r.count == 0) r.first = {i, j, k};
-          ++r.count;
-        }
+  for (const NonFinite& q : per) {
+    if (r.count == 0 && q.count > 0) r.first = q.first;
+    r.count += q.count;
+  }
   return r;
 }
 

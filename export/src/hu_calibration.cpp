@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
 
 namespace ct4d::exporter {
 
@@ -150,8 +151,17 @@ HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct, double mu_wate
 Volume apply_hu_map(const Volume& mu, const HuMap& map) {
   if (!(map.slope > 0) || !std::isfinite(map.intercept))
     throw InvalidArgument("hu map: slope " + std::to_string(map.slope) + " must be > 0");
-  Volume out = mu;
-  for (float& v : out.data) v = static_cast<float>(map.slope * v + map.intercept);
+  Volume out;  // mu's grid, its voxels written below (not copied first)
+  out.size = mu.size;
+  out.spacing_mm = mu.spacing_mm;
+  out.origin_mm = mu.origin_mm;
+  out.direction = mu.direction;
+  out.data.resize(mu.data.size());
+  const float* in = mu.data.data();
+  float* o = out.data.data();
+  parallel_for(static_cast<std::int64_t>(mu.data.size()), [&](std::int64_t a, std::int64_t b) {
+    for (std::int64_t q = a; q < b; ++q) o[q] = static_cast<float>(map.slope * in[q] + map.intercept);
+  }, 1 << 16);
   return out;
 }
 
