@@ -1,6 +1,7 @@
 // The restore driver: input checks, data weights and noise floor, intensity map, the
 // coarse-to-fine levels over one engine per level, the final warp at full resolution.
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
@@ -297,20 +298,53 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
             for (int row = 0; row < 3; ++row) xyz[3 * q + row] = static_cast<float>(M[3 * row] * d[0] + M[3 * row + 1] * d[1] + M[3 * row + 2] * d[2]);
           }
     });
-    // The read-back against the full-resolution field at every voxel.
+    // The read-back against the full-resolution field at every voxel: field_at()'s
+    // trilinear read, one axis at a time (each voxel row of the volume from one row of
+    // points blended along y and z, then along x).
+    struct Axis {
+      std::vector<std::int64_t> i0;
+      std::vector<double> f;
+    };
+    std::array<Axis, 3> ax;
+    for (int a = 0; a < 3; ++a) {
+      const std::int64_t n = g.size[a];
+      for (std::int64_t i = 0; i < grid.size[a]; ++i) {
+        const double x = std::clamp(static_cast<double>(i) / ratio[a], 0.0, static_cast<double>(n - 1));
+        const std::int64_t i0 = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(x)), std::max<std::int64_t>(n - 2, 0));
+        ax[static_cast<std::size_t>(a)].i0.push_back(i0);
+        ax[static_cast<std::size_t>(a)].f.push_back(n < 2 ? 0.0 : x - static_cast<double>(i0));
+      }
+    }
+    const std::int64_t gx = g.size[0];
     std::mutex mu;
     double worst = 0;
     parallel_for(grid.size[2], [&](std::int64_t lo, std::int64_t hi) {
       double w = 0;
+      std::vector<double> row(static_cast<std::size_t>(3 * gx));
       for (std::int64_t k = lo; k < hi; ++k)
-        for (std::int64_t j = 0; j < grid.size[1]; ++j)
+        for (std::int64_t j = 0; j < grid.size[1]; ++j) {
+          std::fill(row.begin(), row.end(), 0.0);
+          const std::int64_t y0 = ax[1].i0[static_cast<std::size_t>(j)], z0 = ax[2].i0[static_cast<std::size_t>(k)];
+          const double fy = ax[1].f[static_cast<std::size_t>(j)], fz = ax[2].f[static_cast<std::size_t>(k)];
+          for (int kz = 0; kz < 2; ++kz)
+            for (int jy = 0; jy < 2; ++jy) {
+              const double wyz = (jy ? fy : 1 - fy) * (kz ? fz : 1 - fz);
+              if (wyz == 0) continue;
+              const float* src = &xyz[3 * g.index(0, std::min(y0 + jy, g.size[1] - 1), std::min(z0 + kz, g.size[2] - 1))];
+              for (std::int64_t q = 0; q < 3 * gx; ++q) row[static_cast<std::size_t>(q)] += wyz * src[q];
+            }
           for (std::int64_t i = 0; i < grid.size[0]; ++i) {
-            const Vec3 v = field_at(g, xyz, {i / ratio[0], j / ratio[1], k / ratio[2]});
+            const std::int64_t x0 = ax[0].i0[static_cast<std::size_t>(i)], x1 = std::min(x0 + 1, gx - 1);
+            const double fx = ax[0].f[static_cast<std::size_t>(i)];
             const Vec3 d = full_at(grid.index(i, j, k));
             double e2 = 0;
-            for (int a = 0; a < 3; ++a) e2 += (v[a] - d[a]) * (v[a] - d[a]);
+            for (int a = 0; a < 3; ++a) {
+              const double v = (1 - fx) * row[static_cast<std::size_t>(3 * x0 + a)] + fx * row[static_cast<std::size_t>(3 * x1 + a)];
+              e2 += (v - d[a]) * (v - d[a]);
+            }
             w = std::max(w, e2);
           }
+        }
       const std::lock_guard<std::mutex> lk(mu);
       worst = std::max(worst, w);
     });

@@ -15,11 +15,15 @@ constexpr double kTwoPi = 6.283185307179586476925286766559;
 inline double percentile(std::vector<double> v, double q) {
   v.erase(std::remove_if(v.begin(), v.end(), [](double x) { return !std::isfinite(x); }), v.end());
   if (v.empty()) return kNaN;
-  std::sort(v.begin(), v.end());
+  // The order statistics i and i + 1 (selection, not a whole sort: the same values).
   const double pos = q * static_cast<double>(v.size() - 1);
   const std::size_t i = static_cast<std::size_t>(std::floor(pos));
   const std::size_t j = std::min(i + 1, v.size() - 1);
-  return v[i] + (pos - static_cast<double>(i)) * (v[j] - v[i]);
+  const auto at = v.begin() + static_cast<std::ptrdiff_t>(i);
+  std::nth_element(v.begin(), at, v.end());
+  const double vi = *at;
+  const double vj = j == i ? vi : *std::min_element(at + 1, v.end());
+  return vi + (pos - static_cast<double>(i)) * (vj - vi);
 }
 inline double median(const std::vector<double>& v) {
   return percentile(v, 0.5);
