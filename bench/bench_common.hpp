@@ -24,7 +24,6 @@ inline double ncc(const FloatBuffer& a, const FloatBuffer& b, const std::vector<
 }
 
 inline ProjectionStack scan(int views, int nu, int nv, double pixel) {
-  using ct4d::kPi;
   ProjectionStack s;
   s.geometry.detector = DetectorGrid::centred(nu, nv, pixel, pixel);
   for (int k = 0; k < views; ++k) {

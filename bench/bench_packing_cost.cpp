@@ -23,7 +23,6 @@ using namespace ct4d::recon;
 
 namespace {
 
-using ct4d::kPi;
 constexpr double kWater = 0.0195;  // mu of the body's water, per mm
 
 /// Rounds to the nearest IEEE half-precision value (ties to even), subnormals included;

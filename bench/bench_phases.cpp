@@ -41,7 +41,6 @@ int main(int argc, char** argv) {
     return 2;
   }
   const Device device = dev == "cpu" ? Device::Cpu : Device::Cuda;
-  using ct4d::kPi;
   constexpr int kBins = 10;
   const double fov_mm = 500.0, pixel = 0.776 * 512.0 / nu;
   const double sxy = fov_mm / 2.0 / nx, sz = std::min(sxy, 200.0 / nz);

@@ -14,7 +14,6 @@ namespace ct4d {
 
 namespace {
 
-using ct4d::kPi;
 
 Mat3 mul(const Mat3& a, const Mat3& b) {
   Mat3 c{};

@@ -29,7 +29,6 @@ using detail::num;
 
 namespace {
 
-using ct4d::kPi;
 
 enum class Kind { HND, HNC, XIM, DICOM, VXP, DAT, XML, Unknown };
 

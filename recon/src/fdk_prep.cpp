@@ -13,7 +13,6 @@
 namespace ct4d::recon {
 
 namespace {
-using ct4d::kPi;
 std::string num(double v) {
   std::ostringstream os;
   os << v;

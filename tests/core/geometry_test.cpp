@@ -7,7 +7,6 @@
 using namespace ct4d;
 
 namespace {
-using ct4d::kPi;
 double norm(const Vec3& a) { return std::sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2]); }
 Vec3 sub(const Vec3& a, const Vec3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
 }  // namespace

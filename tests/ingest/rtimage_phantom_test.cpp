@@ -23,7 +23,6 @@ namespace fs = std::filesystem;
 
 namespace {
 
-using ct4d::kPi;
 
 struct Dir {
   fs::path p;

@@ -27,7 +27,6 @@ using namespace ct4d::phantom;
 
 namespace {
 
-using ct4d::kPi;
 
 std::vector<std::uint8_t> read_all(const fs::path& p) {
   std::ifstream f(p, std::ios::binary);

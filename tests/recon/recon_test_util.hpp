@@ -14,7 +14,6 @@
 
 namespace ct4d::recon::test {
 
-using ct4d::kPi;
 
 /// A circular scan: n views equally spaced over arc_deg starting at start_deg.
 inline ProjectionStack make_scan(int n_views, double arc_deg, int nu, int nv, double pixel_mm,

@@ -22,7 +22,6 @@
 namespace ct4d::restore::test {
 namespace {
 
-using recon::test::kPi;
 using recon::test::make_scan;
 
 constexpr double kScaleMm = 90;       // the unit square's half width (mm)

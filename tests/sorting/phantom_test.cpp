@@ -15,7 +15,6 @@
 namespace ct4d::sorting {
 namespace {
 
-using ct4d::kPi;
 
 struct Case {
   std::string name;

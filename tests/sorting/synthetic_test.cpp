@@ -21,7 +21,6 @@ using testing::phase_distance;
 using testing::quantile;
 using testing::SynthOptions;
 
-using ct4d::kPi;
 
 struct Err {
   double median, p95;

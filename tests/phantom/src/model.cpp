@@ -14,7 +14,6 @@ namespace ct4d::phantom {
 
 namespace {
 
-using ct4d::kPi;
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
 Vec3 sub(const Vec3& a, const Vec3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }

@@ -21,7 +21,6 @@ namespace ct4d::phantom {
 
 namespace {
 
-using ct4d::kPi;
 double deg(double r) { return r * 180.0 / kPi; }
 double rad(double d) { return d * kPi / 180.0; }
 
