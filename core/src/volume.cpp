@@ -4,6 +4,7 @@
 #include <string>
 
 #include "ct4d/core/errors.hpp"
+#include "ct4d/core/parallel.hpp"
 
 namespace ct4d {
 
@@ -55,6 +56,18 @@ void Volume::validate(const char* what) const {
   if (data.size() != voxel_count())
     throw InvalidArgument(std::string(what) + ": volume holds " + std::to_string(data.size()) +
                           " values for " + std::to_string(voxel_count()) + " voxels");
+}
+
+std::vector<float> field_in_voxels(const Volume& grid, const std::vector<float>& D) {
+  const Mat3& M = grid.direction;
+  const std::int64_t n = static_cast<std::int64_t>(D.size() / 3);
+  std::vector<float> d(3 * static_cast<std::size_t>(n));
+  parallel_for(n, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t q = b; q < e; ++q)
+      for (int a = 0; a < 3; ++a)
+        d[3 * q + a] = static_cast<float>((M[a] * D[3 * q] + M[3 + a] * D[3 * q + 1] + M[6 + a] * D[3 * q + 2]) / grid.spacing_mm[a]);
+  }, 1 << 14);
+  return d;
 }
 
 }  // namespace ct4d

@@ -92,26 +92,17 @@ ReconSummary fdk_motion_compensated(const ProjectionStack& proj, Volume& volume,
     throw InvalidArgument("fdk_motion_compensated: " + std::to_string(field_of_view.size()) + " field indices for " +
                           std::to_string(proj.count()) + " views");
   detail::require_orthonormal(volume, "fdk_motion_compensated volume");
-  // The fields along the index axes in voxel units: d_a = (M^T U)_a / spacing_a.
+  // The fields along the index axes in voxel units (field_in_voxels).
   const std::size_t nvox = static_cast<std::size_t>(volume.size[0] * volume.size[1] * volume.size[2]);
   std::vector<std::vector<float>> idx(fields.size());
   std::vector<const float*> ptr(fields.size(), nullptr);
-  const Mat3& M = volume.direction;
   for (std::size_t f = 0; f < fields.size(); ++f) {
     if (!fields[f]) continue;
     if (fields[f]->size() != 3 * nvox)
       throw InvalidArgument("fdk_motion_compensated: field " + std::to_string(f) + " has " + std::to_string(fields[f]->size()) +
                             " values for " + std::to_string(nvox) + " voxels");
-    const std::vector<float>& U = *fields[f];
-    std::vector<float>& d = idx[f];
-    d.resize(3 * nvox);
-    parallel_for(static_cast<std::int64_t>(nvox), [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t q = b; q < e; ++q)
-        for (int a = 0; a < 3; ++a)
-          d[3 * q + a] = static_cast<float>((M[a] * U[3 * q] + M[3 + a] * U[3 * q + 1] + M[6 + a] * U[3 * q + 2]) /
-                                            volume.spacing_mm[a]);
-    }, 1 << 14);
-    ptr[f] = d.data();
+    idx[f] = field_in_voxels(volume, *fields[f]);
+    ptr[f] = idx[f].data();
   }
   for (int v : field_of_view)
     if (v >= static_cast<int>(fields.size()))

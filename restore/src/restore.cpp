@@ -167,12 +167,7 @@ std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D,
   // D along the index axes in voxel units, so the iteration runs in index space.
   const Mat3& M = grid.direction;
   const std::size_t n = static_cast<std::size_t>(nx * ny * nz);
-  std::vector<float> di(3 * n);
-  parallel_for(static_cast<std::int64_t>(n), [&](std::int64_t b, std::int64_t e) {
-    for (std::int64_t q = b; q < e; ++q)
-      for (int a = 0; a < 3; ++a)
-        di[3 * q + a] = static_cast<float>((M[a] * D[3 * q] + M[3 + a] * D[3 * q + 1] + M[6 + a] * D[3 * q + 2]) / grid.spacing_mm[a]);
-  }, 1 << 14);
+  const std::vector<float> di = field_in_voxels(grid, D);
   auto sample = [&](double x, double y, double z, double out[3]) {
     x = std::clamp(x, 0.0, static_cast<double>(nx - 1));
     y = std::clamp(y, 0.0, static_cast<double>(ny - 1));

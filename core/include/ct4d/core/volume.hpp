@@ -5,6 +5,7 @@
 #include <array>
 #include <cstddef>
 #include <cstdint>
+#include <vector>
 
 #include "ct4d/core/buffer.hpp"
 
@@ -50,5 +51,10 @@ struct Volume {
   /// Throws InvalidArgument when data.size() does not match size or spacing <= 0.
   void validate(const char* what) const;
 };
+
+/// A displacement field on `grid` (three floats a voxel, x y z interleaved, patient mm)
+/// along the grid's index axes in voxel units: d_a = (M^T D)_a / spacing_a, interleaved
+/// the same way. The caller checks D's size (3 x the grid's voxels).
+std::vector<float> field_in_voxels(const Volume& grid, const std::vector<float>& D);
 
 }  // namespace ct4d
