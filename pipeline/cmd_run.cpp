@@ -717,6 +717,49 @@ struct Pipeline {
 
 ojson outcome_json(const StageOutcome& o) { return {{"seconds", o.seconds}, {"redone", o.redone}}; }
 
+/// The report script: CT4D_REPORT_SCRIPT, else the one of the build.
+std::string report_script() {
+  const char* env = std::getenv("CT4D_REPORT_SCRIPT");
+  return env && *env ? env : CT4D_REPORT_SCRIPT;
+}
+
+/// What the report is made from: every stage record of the work folder (each names its
+/// inputs' and outputs' content hashes), the truth and the report script. A run that
+/// redid nothing and finds report.json made from the same leaves the report as it is.
+std::string report_inputs(const Pipeline& p) {
+  std::string all;
+  std::vector<fs::path> recs;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(p.work.root() / "records", ec))
+    if (e.path().extension() == ".json") recs.push_back(e.path());
+  std::sort(recs.begin(), recs.end());
+  for (const auto& f : recs) all += f.filename().string() + "=" + ingest::content_hash_file(f.string()) + "\n";
+  all += "truth=" + p.info.truth + "\n";
+  if (!p.info.truth.empty() && fs::exists(fs::path(p.info.truth) / "truth.json", ec))
+    all += "truth.json=" + ingest::content_hash_file((fs::path(p.info.truth) / "truth.json").string()) + "\n";
+  const std::string script = report_script();
+  if (!script.empty() && fs::exists(script, ec)) all += "script=" + ingest::content_hash_file(script) + "\n";
+  return "sha256:" + ingest::sha256_hex(reinterpret_cast<const std::uint8_t*>(all.data()), all.size());
+}
+
+/// The report in OUT still stands for these inputs: report.json made from them, complete,
+/// and (with a truth) the report script's part written after it, with its pages where it
+/// compared with the truth.
+bool report_stands(const fs::path& out, const std::string& inputs, bool truth) {
+  std::error_code ec;
+  const fs::path f = out / "report.json";
+  if (!fs::exists(f, ec)) return false;
+  try {
+    const ojson r = read_ojson(f);
+    const bool compared = r.contains("quality") && r["quality"].value("kind", std::string()) != "data residuals";
+    return r.value("report_inputs", std::string()) == inputs && r.value("complete", false) &&
+           (!truth || (r.contains("report_script_seconds") &&
+                       (!compared || (fs::exists(out / "report.html", ec) && fs::exists(out / "REPORT.md", ec)))));
+  } catch (const std::exception&) {
+    return false;
+  }
+}
+
 /// report.json from the records and this invocation's outcomes; the quality against the
 /// truth is added by scripts/report.py where it can run. Returns whether every phase is
 /// complete.
@@ -732,6 +775,7 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   r["device"] = to_string(p.ctx.device);
   if (!workers.empty()) r["workers"] = workers;
   r["wall_seconds"] = wall_s;
+  r["report_inputs"] = report_inputs(p);
   const ojson sort = read_ojson(p.srt() / "sort.json");
   r["sorting"] = {{"signal", sort.value("signal", "")}, {"quality", sort.value("quality", 0.0)}, {"bins", sort.value("bins", 0)},
                   {"views", sort.value("views", 0)}, {"excluded_views", sort.value("excluded_views", 0)}};
@@ -809,8 +853,7 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
 /// report.html and pictures. Skipped with a note where python3, numpy or the script is
 /// missing (exit 77); its failure is logged, not hidden, and fails the run.
 void run_report_script(const fs::path& out) {
-  const char* env = std::getenv("CT4D_REPORT_SCRIPT");
-  std::string script = env && *env ? env : CT4D_REPORT_SCRIPT;
+  const std::string script = report_script();
   std::error_code ec;
   if (script.empty() || !fs::exists(script, ec)) {
     log_warn("run: the report script (scripts/report.py; CT4D_REPORT_SCRIPT) is not found: report.json has no quality "
@@ -1167,7 +1210,19 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     }
   }
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  write_report(p, stages, phases, wall, now_command("run", p.info.acquisition), worker_names);
+  int redone = 0;
+  for (const auto& [n, o] : stages) redone += o.redone;
+  for (const auto& o : phases) redone += o.fdk.redone + o.first.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
+  // Nothing redone, nothing sent and the report made from these very records: it stands
+  // (report.json keeps the times of the run that made it).
+  bool sent = false;
+  for (const auto& o : phases) sent = sent || o.send_status >= 0;
+  const bool report_stands_as_is =
+      failures.empty() && redone == 0 && !sent && report_stands(out, report_inputs(p), !p.info.truth.empty());
+  if (report_stands_as_is)
+    log_info("run: nothing redone; the report made from these stage records stands (" + (out / "report.json").string() + ")");
+  else
+    write_report(p, stages, phases, wall, now_command("run", p.info.acquisition), worker_names);
   if (!failures.empty()) {
     // The first failure is the run's: its error and exit code. The phases in flight
     // finished and kept their records; `ct4d run` again resumes with the rest.
@@ -1180,7 +1235,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
               " not started; report: " + (out / "report.json").string() + "; `ct4d run` again resumes");
     std::rethrow_exception(failures.front().error);
   }
-  if (!p.info.truth.empty()) {
+  if (!p.info.truth.empty() && !report_stands_as_is) {
     const auto r0 = std::chrono::steady_clock::now();
     run_report_script(out);
     add_report_script_seconds(out, std::chrono::duration<double>(std::chrono::steady_clock::now() - r0).count());
@@ -1192,9 +1247,6 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
                   hash_cost().bytes / 1e9, hash_cost().seconds);
     log_info(hb);
   }
-  int redone = 0;
-  for (const auto& [n, o] : stages) redone += o.redone;
-  for (const auto& o : phases) redone += o.fdk.redone + o.first.redone + o.restore.redone + o.exp.redone + o.deliver.redone;
   char b[256];
   std::snprintf(b, sizeof b, "run: %d phases -> %s in %.1f s (%d stages run, the others reused); report: %s", bins,
                 (out / "dicom").c_str(), wall, redone, (out / "report.json").c_str());

@@ -137,13 +137,15 @@ with tempfile.TemporaryDirectory() as tmp:
         log, secs = ct4d(*quick, "run", acq, "--out", out)
         check(not stages_run(log), f"a repeated run redoes nothing ({secs:.1f} s): {sorted(stages_run(log))}")
         after = tree(out)
-        check({k: v for k, v in before.items() if k != "report.json"} == {k: v for k, v in after.items() if k != "report.json"},
-              "a repeated run leaves every output as it was")
+        check(before == after, "a repeated run leaves every output as it was, the report included")
+        check("report made from these stage records stands" in log and "report script took" not in log,
+              "a repeated run keeps the report (no report script)")
 
         log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "sorting.bins=4", "run", acq, "--out", out)
         ran = stages_run(log)
         want = {f"{s}_{k:02d}" for s in ("restore", "export", "deliver") for k in range(4)}
         check(ran == want, f"a changed restore setting redoes the restores and exports only: {sorted(ran ^ want)}")
+        check("stands" not in log and tree(out)["report.json"] != after["report.json"], "and makes the report again")
         check_series(out, 4, nz)
 
         # C-STORE from the run (run.send_to) to DCMTK's storescp on loopback: every phase's
