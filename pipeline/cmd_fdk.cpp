@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <optional>
 #include <sstream>
 
@@ -278,12 +279,20 @@ int run_fdk(const Context& ctx, const FdkArgs& args) {
     r = recon::fdk(p, vol, o);
   }
   label.views = p.count();
-  write_volume(args.out, vol, to_tags(label));
   char buf[256];
   std::snprintf(buf, sizeof buf, "fdk: %s, %lld views -> %s on %s (%s kernel) in %.2f s (filter %.2f s, backprojection %.2f s)",
                 what.c_str(), static_cast<long long>(p.count()), args.out.c_str(), to_string(r.device).c_str(),
                 recon::to_string(r.kernel).c_str(), r.seconds_total, r.seconds_weight_filter, r.seconds_backproject);
-  log_info(buf);
+  if (args.defer_write) {
+    auto v = std::make_shared<Volume>(std::move(vol));
+    *args.defer_write = [v, out = args.out, tags = to_tags(label), line = std::string(buf)] {
+      write_volume(out, *v, tags);
+      log_info(line);
+    };
+  } else {
+    write_volume(args.out, vol, to_tags(label));
+    log_info(buf);
+  }
   if (!r.notes.empty()) log_info("fdk: " + r.notes);
   // A scan shorter than a half turn and the fan gives no exact FDK: said loudly for the
   // full scan, whose image is every phase's prior.

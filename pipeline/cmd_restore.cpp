@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <sstream>
 
 #include <nlohmann/json.hpp>
@@ -201,41 +202,52 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
     r = restore::restore(prior, p, o);
   }
   label.views = static_cast<std::int64_t>(idx.size());
-  write_volume(out.string(), r.volume, to_tags(label));
   auto summary = summary_json(r, o, args.phase, idx.size(), args.prior, prior_kind, label);
-  if (!args.dvf.empty()) {
-    const double spacing = args.field_spacing_mm >= 0 ? args.field_spacing_mm : s.get_double("restore.field_spacing_mm");
-    const restore::StoredField f = restore::stored_field(r.volume, r, spacing, s.get_double("restore.field_tolerance_mm"));
-    write_vector_field(args.dvf, f.grid, f.xyz);
-    summary["field"] = {{"file", args.dvf},
-                        {"size", {f.grid.size[0], f.grid.size[1], f.grid.size[2]}},
-                        {"spacing_mm", {f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2]}},
-                        {"spacing_asked_mm", f.spacing_asked_mm},
-                        {"max_readback_error_mm", f.max_error_mm},
-                        {"volume_grid", f.full_grid}};
-    char fb[200];
-    std::snprintf(fb, sizeof fb, "restore: field stored on %lldx%lldx%lld points (%.2f x %.2f x %.2f mm), read back within %.3f mm",
-                  static_cast<long long>(f.grid.size[0]), static_cast<long long>(f.grid.size[1]), static_cast<long long>(f.grid.size[2]),
-                  f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2], f.max_error_mm);
-    log_info(fb);
-    if (f.full_grid && f.coarsest_tried_mm > 0) {
-      std::snprintf(fb, sizeof fb, "restore: the field keeps every voxel: on %.2f mm it reads back within %.3f mm only "
-                    "(restore.field_tolerance_mm %.3g)", f.coarsest_tried_mm, f.coarsest_tried_error_mm,
-                    s.get_double("restore.field_tolerance_mm"));
+  // The outputs: written here, or by the caller's step (args.defer_write) from what the
+  // restore found (moved into it), e.g. while the card restores the next phase.
+  auto res = std::make_shared<restore::RestoreResult>(std::move(r));
+  const double spacing = args.field_spacing_mm >= 0 ? args.field_spacing_mm : s.get_double("restore.field_spacing_mm");
+  const double tolerance = s.get_double("restore.field_tolerance_mm");
+  auto write = [res, summary, out, json_path, dvf = args.dvf, tags = to_tags(label), spacing, tolerance, phase = args.phase,
+                views = idx.size()]() mutable {
+    const restore::RestoreResult& r = *res;
+    write_volume(out.string(), r.volume, tags);
+    if (!dvf.empty()) {
+      const restore::StoredField f = restore::stored_field(r.volume, r, spacing, tolerance);
+      write_vector_field(dvf, f.grid, f.xyz);
+      summary["field"] = {{"file", dvf},
+                          {"size", {f.grid.size[0], f.grid.size[1], f.grid.size[2]}},
+                          {"spacing_mm", {f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2]}},
+                          {"spacing_asked_mm", f.spacing_asked_mm},
+                          {"max_readback_error_mm", f.max_error_mm},
+                          {"volume_grid", f.full_grid}};
+      char fb[200];
+      std::snprintf(fb, sizeof fb, "restore: field stored on %lldx%lldx%lld points (%.2f x %.2f x %.2f mm), read back within %.3f mm",
+                    static_cast<long long>(f.grid.size[0]), static_cast<long long>(f.grid.size[1]), static_cast<long long>(f.grid.size[2]),
+                    f.grid.spacing_mm[0], f.grid.spacing_mm[1], f.grid.spacing_mm[2], f.max_error_mm);
       log_info(fb);
+      if (f.full_grid && f.coarsest_tried_mm > 0) {
+        std::snprintf(fb, sizeof fb, "restore: the field keeps every voxel: on %.2f mm it reads back within %.3f mm only "
+                      "(restore.field_tolerance_mm %.3g)", f.coarsest_tried_mm, f.coarsest_tried_error_mm, tolerance);
+        log_info(fb);
+      }
     }
-  }
-  write_file_atomic(json_path.string(), summary.dump(1) + "\n");
-  const auto& sm = r.summary;
-  char buf[320];
-  std::snprintf(buf, sizeof buf,
-                "restore: phase bin %d, %zu views -> %s on %s in %.1f s: %s after %d iterations, data %.4g -> %.4g (floor %.4g), "
-                "max |D| %.1f mm, intensity %.3f x + %.2g",
-                args.phase, idx.size(), out.string().c_str(), to_string(sm.device).c_str(), sm.seconds_total,
-                restore::to_string(sm.termination).c_str(), sm.iterations, sm.initial_data, sm.final_data, sm.data_floor,
-                sm.max_displacement_mm, sm.intensity_scale, sm.intensity_offset);
-  log_info(buf);
-  if (!sm.notes.empty()) log_info("restore: " + sm.notes);
+    write_file_atomic(json_path.string(), summary.dump(1) + "\n");
+    const auto& sm = r.summary;
+    char buf[320];
+    std::snprintf(buf, sizeof buf,
+                  "restore: phase bin %d, %zu views -> %s on %s in %.1f s: %s after %d iterations, data %.4g -> %.4g (floor %.4g), "
+                  "max |D| %.1f mm, intensity %.3f x + %.2g",
+                  phase, views, out.string().c_str(), to_string(sm.device).c_str(), sm.seconds_total,
+                  restore::to_string(sm.termination).c_str(), sm.iterations, sm.initial_data, sm.final_data, sm.data_floor,
+                  sm.max_displacement_mm, sm.intensity_scale, sm.intensity_offset);
+    log_info(buf);
+    if (!sm.notes.empty()) log_info("restore: " + sm.notes);
+  };
+  if (args.defer_write)
+    *args.defer_write = std::move(write);
+  else
+    write();
   return 0;
 }
 

@@ -278,6 +278,31 @@ class Work {
     save_hash_cache(root_ / "hashes.json");
   }
 
+  /// run() for a stage whose body computes and leaves the writing of its outputs in the
+  /// step it is given (`defer_write` of FdkArgs and RestoreArgs). Returns the step that
+  /// writes them and then the record, for the caller to run later (another thread);
+  /// where the stage is up to date, a step with nothing to write.
+  std::function<StageOutcome()> run_deferred(const Stage& s, const std::function<void(std::function<void()>*)>& body) const {
+    std::string why;
+    if (up_to_date(s, &why)) {
+      log_info("run: " + s.name + ": up to date, reused");
+      const StageOutcome kept{record(s.name)->value("seconds", 0.0), false};
+      return [kept] { return kept; };
+    }
+    log_info("run: " + s.name + ": " + why + ", running");
+    const auto t0 = std::chrono::steady_clock::now();
+    auto write = std::make_shared<std::function<void()>>();
+    body(write.get());
+    const double compute = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return [self = *this, s, write, compute] {  // a copy of the folders: the caller's Work may be gone by then
+      const auto t1 = std::chrono::steady_clock::now();
+      if (*write) (*write)();
+      const double secs = compute + std::chrono::duration<double>(std::chrono::steady_clock::now() - t1).count();
+      self.write_record(s, secs);
+      return StageOutcome{secs, true};
+    };
+  }
+
   /// Runs `body` unless the stage is up to date; records it when it finishes.
   StageOutcome run(const Stage& s, const std::function<void()>& body, bool force = false) const {
     std::string why;
@@ -436,6 +461,9 @@ std::vector<std::string> comma_list(const std::string& list) {
 
 struct PhaseOutcome {
   StageOutcome fdk, first, restore, exp, deliver;  ///< first: the restore from the full-scan FDK under restore.prior mc-fdk
+  /// The FDK's and the restore's writing of their outputs and records, left by the
+  /// worker's compute for its second thread (run_phases' tail).
+  std::function<StageOutcome()> fdk_write, restore_write;
   int send_status = -1;  ///< C-STORE (run.send_to): -1 not asked, 0 every node took every instance, 1 queued in the outbox
   std::string worker;    ///< the worker that ran it ("w1 cuda:0"); empty: not run by this invocation
   std::string failed;    ///< why it failed; empty: it did not
@@ -603,10 +631,12 @@ struct Pipeline {
     return {{"ingested", hash_tree(ing())}, {"phases", hash_file(srt() / "phases.csv")}, {"sort", hash_file(srt() / "sort.json")}};
   }
 
-  StageOutcome fdk_stage(int k) {
+  /// Phase k's FDK; with `deferred`, its volume is written by the step returned (the
+  /// stage's record after it), else before this returns (the step then only reports).
+  std::function<StageOutcome()> fdk_stage(int k, bool deferred) {
     Stage s{"fdk_" + two(k), sorted_inputs(), settings_of(ctx.settings, kFdkKeys), {fdk_of(k)}};
     s.inputs["phase"] = k;
-    return work.run(s, [&] {
+    auto body = [&](std::function<void()>* write) {
       FdkArgs a;
       a.input = ing().string();
       a.phases = (srt() / "phases.csv").string();
@@ -614,11 +644,18 @@ struct Pipeline {
       a.phase_set = true;
       a.out = fdk_of(k).string();
       a.force = true;
+      a.defer_write = write;
       run_fdk(ctx, a);
-    });
+    };
+    if (deferred) return work.run_deferred(s, body);
+    const StageOutcome o = work.run(s, [&] { body(nullptr); });
+    return [o] { return o; };
   }
+  StageOutcome fdk_stage(int k) { return fdk_stage(k, false)(); }
 
-  StageOutcome restore_stage(int k, bool force) {
+  /// Phase k's restore; `deferred` as for fdk_stage (not under restore.prior mc-fdk,
+  /// whose second restore compares itself with the first once written).
+  std::function<StageOutcome()> restore_stage(int k, bool force, bool deferred) {
     Stage s{"restore_" + two(k), sorted_inputs(), settings_of(ctx.settings, kRestoreKeys),
             {restored_of(k), summary_of(k), dvf_of(k)}};
     s.inputs["phase"] = k;
@@ -627,22 +664,29 @@ struct Pipeline {
       throw ConfigError("restore.prior", "mc-fdk", prior_used.string() + " is missing: the motion-compensated prior needs "
                         "every phase's first restore (ct4d run, not a phase alone)");
     s.inputs["prior"] = hash_file(prior_used);
-    return work.run(
+    auto body = [&](std::function<void()>* write) {
+      RestoreArgs a;
+      a.input = ing().string();
+      a.phases = (srt() / "phases.csv").string();
+      a.phase = k;
+      a.prior = prior_used.string();
+      a.out = restored_of(k).string();
+      a.dvf = dvf_of(k).string();
+      a.force = true;
+      a.defer_write = write;
+      run_restore(ctx, a);
+    };
+    if (deferred && !force && !mc_prior()) return work.run_deferred(s, body);
+    const StageOutcome o = work.run(
         s,
         [&] {
-          RestoreArgs a;
-          a.input = ing().string();
-          a.phases = (srt() / "phases.csv").string();
-          a.phase = k;
-          a.prior = prior_used.string();
-          a.out = restored_of(k).string();
-          a.dvf = dvf_of(k).string();
-          a.force = true;
-          run_restore(ctx, a);
+          body(nullptr);
           if (mc_prior()) keep_the_better_restore(k);
         },
         force);
+    return [o] { return o; };
   }
+  StageOutcome restore_stage(int k, bool force) { return restore_stage(k, force, false)(); }
 
   StageOutcome export_stage(int k) {
     Stage s{"export_" + two(k), {{"restored", hash_file(restored_of(k))}, {"prior", hash_file(prior())}},
@@ -1190,11 +1234,23 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     Pipeline wp{wctx, p.work, p.info};
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
     o.worker = w.name;
-    o.fdk = wp.fdk_stage(k);
-    o.restore = wp.restore_stage(k, false);
+    // The card's part: the FDK and the restore computed; their outputs are written on
+    // the worker's second thread (below) while the card goes on with the next phase.
+    o.fdk_write = wp.fdk_stage(k, true);
+    try {
+      o.restore_write = wp.restore_stage(k, false, true);
+    } catch (...) {
+      o.fdk = o.fdk_write();  // the FDK is kept: a run again redoes the restore only
+      o.fdk_write = nullptr;
+      throw;
+    }
   }, [&](const Context& wctx, const Worker&, int k) {
     Pipeline wp{wctx, p.work, p.info};
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
+    o.fdk = o.fdk_write();
+    o.fdk_write = nullptr;
+    o.restore = o.restore_write();
+    o.restore_write = nullptr;
     o.exp = wp.export_stage(k);
     o.deliver = wp.deliver_stage(k);
     o.send_status = wp.send_stage(k);

@@ -3,6 +3,7 @@
 /// The ct4d subcommands as plain functions: the CLI (cli.cpp, the only user of CLI11)
 /// parses options into these structs and calls them. Each returns the process exit code.
 
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -82,6 +83,10 @@ struct FdkArgs {
   /// --phase), on the fields' grid: the views of bin K backprojected through the inverse
   /// of DVF (a restore's field, phase K onto the prior).
   std::vector<std::string> fields;
+  /// Where given, the FDK of a phase bin or the full scan leaves the writing of its
+  /// volume here (a step the caller runs later, e.g. on another thread) instead of
+  /// writing it before it returns. Not for the motion-compensated FDK (it writes).
+  std::function<void()>* defer_write = nullptr;
 };
 int run_fdk(const Context& ctx, const FdkArgs& args);
 
@@ -101,6 +106,10 @@ struct RestoreArgs {
   /// motion-compensated FDK is made on their fields' grid.
   double field_spacing_mm = -1;
   bool force = false;  ///< replace existing outputs
+  /// Where given, the restore leaves the writing of its outputs (volume, field, summary)
+  /// here, a step the caller runs later (e.g. on another thread while the card restores
+  /// the next phase), instead of writing them before it returns.
+  std::function<void()>* defer_write = nullptr;
 };
 int run_restore(const Context& ctx, const RestoreArgs& args);
 

@@ -208,7 +208,8 @@ with tempfile.TemporaryDirectory() as tmp:
                   f"log lines name worker {w} and its device")
         lines = log.splitlines()
         first_done = min(i for i, l in enumerate(lines) if "restore: phase bin" in l)
-        check(sum("run: phase " in l for l in lines[:first_done]) == 2, "two phases in flight at once")
+        started = {w for l in lines[:first_done] if "run: phase " in l for w in ("w1", "w2") if f"[{w} cpu]" in l}
+        check(started == {"w1", "w2"}, f"two phases in flight at once (both workers started before a restore was done): {started}")
 
         # Phase 2 fails (its restored volume's name is taken by a folder).
         three = os.path.join(tmp, "three")
