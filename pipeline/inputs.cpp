@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <memory>
 #include <mutex>
 #include <sstream>
@@ -27,13 +28,43 @@ std::string file_stamp(const fs::path& p) {
 
 namespace {
 
-struct StackCache {
-  std::mutex m;
-  std::string stamp;
-  std::shared_ptr<const ProjectionStack> stack;
+/// One file's content kept for the process while the file keeps its stamp(s): one reader
+/// at a time, the other callers wait for its result.
+template <typename T>
+class StampedCache {
+ public:
+  /// The kept value for `stamp`, else `read()`'s, kept when `stamp_now()` still gives
+  /// `stamp` after the read (the files did not change meanwhile).
+  std::shared_ptr<const T> get(const std::string& stamp, const std::function<std::shared_ptr<const T>()>& read,
+                               const std::function<std::string()>& stamp_now) {
+    const std::lock_guard<std::mutex> lk(m_);
+    if (value_ && stamp_ == stamp) return value_;
+    value_.reset();
+    auto v = read();
+    if (stamp_now() == stamp) {
+      stamp_ = stamp;
+      value_ = v;
+    }
+    return v;
+  }
+  void release() {
+    const std::lock_guard<std::mutex> lk(m_);
+    value_.reset();
+    stamp_.clear();
+  }
+
+ private:
+  std::mutex m_;
+  std::string stamp_;
+  std::shared_ptr<const T> value_;
 };
-StackCache& stack_cache() {
-  static StackCache c;
+
+StampedCache<ProjectionStack>& stack_cache() {
+  static StampedCache<ProjectionStack> c;
+  return c;
+}
+StampedCache<Volume>& volume_cache() {
+  static StampedCache<Volume> c;
   return c;
 }
 
@@ -42,63 +73,25 @@ StackCache& stack_cache() {
 std::shared_ptr<const ProjectionStack> ingested_stack(const std::string& dir_name, const Settings& s) {
   const fs::path dir = dir_name;
   const fs::path proj = dir / "projections.mha", geo = dir / "geometry.xml";
-  StackCache& c = stack_cache();
-  const std::lock_guard<std::mutex> lk(c.m);  // one reader; the other workers wait for its stack
-  const std::string stamp = file_stamp(proj) + "|" + file_stamp(geo);
-  if (c.stack && c.stamp == stamp) return c.stack;
-  c.stack.reset();
-  auto p = std::make_shared<ProjectionStack>(read_projections(proj.string()));
-  p->geometry.views = read_rtk_geometry(geo.string());
-  if (p->count() * static_cast<std::int64_t>(p->pixels_per_view()) != static_cast<std::int64_t>(p->data.size()))
-    throw InputError(geo.string(), "Projection", std::to_string(p->geometry.views.size()), "count differs from the views in projections.mha");
-  p->geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
-  // Kept only if neither file changed while it was read.
-  if (file_stamp(proj) + "|" + file_stamp(geo) == stamp) {
-    c.stamp = stamp;
-    c.stack = p;
-  }
-  return p;
+  auto stamp = [&] { return file_stamp(proj) + "|" + file_stamp(geo); };
+  return stack_cache().get(stamp(), [&]() -> std::shared_ptr<const ProjectionStack> {
+    auto p = std::make_shared<ProjectionStack>(read_projections(proj.string()));
+    p->geometry.views = read_rtk_geometry(geo.string());
+    if (p->count() * static_cast<std::int64_t>(p->pixels_per_view()) != static_cast<std::int64_t>(p->data.size()))
+      throw InputError(geo.string(), "Projection", std::to_string(p->geometry.views.size()), "count differs from the views in projections.mha");
+    p->geometry.orientation = parse_orientation(label_of_ingest(dir_name, s).orientation);
+    return p;
+  }, stamp);
 }
-
-namespace {
-
-struct VolumeCache {
-  std::mutex m;
-  std::string stamp;
-  std::shared_ptr<const Volume> volume;
-};
-VolumeCache& volume_cache() {
-  static VolumeCache c;
-  return c;
-}
-
-}  // namespace
 
 std::shared_ptr<const Volume> shared_volume(const std::string& path) {
-  VolumeCache& c = volume_cache();
-  const std::lock_guard<std::mutex> lk(c.m);  // one reader; the other workers wait for its volume
-  const std::string stamp = file_stamp(path);
-  if (c.volume && c.stamp == stamp) return c.volume;
-  c.volume.reset();
-  auto v = std::make_shared<const Volume>(read_volume(path));
-  if (file_stamp(path) == stamp) {  // kept only if the file did not change while it was read
-    c.stamp = stamp;
-    c.volume = v;
-  }
-  return v;
+  auto stamp = [&] { return file_stamp(path); };
+  return volume_cache().get(stamp(), [&] { return std::make_shared<const Volume>(read_volume(path)); }, stamp);
 }
 
 void release_ingested_stacks() {
-  {
-    StackCache& c = stack_cache();
-    const std::lock_guard<std::mutex> lk(c.m);
-    c.stack.reset();
-    c.stamp.clear();
-  }
-  VolumeCache& c = volume_cache();
-  const std::lock_guard<std::mutex> lk(c.m);
-  c.volume.reset();
-  c.stamp.clear();
+  stack_cache().release();
+  volume_cache().release();
 }
 
 /// Views whose `bin` column equals `phase` in a per-projection CSV with a header that
