@@ -1240,9 +1240,13 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     try {
       o.restore_write = wp.restore_stage(k, false, true);
     } catch (...) {
-      o.fdk = o.fdk_write();  // the FDK is kept: a run again redoes the restore only
+      try {
+        o.fdk = o.fdk_write();  // the FDK is kept: a run again redoes the restore only
+      } catch (const std::exception& e) {
+        log_warn("run: phase " + std::to_string(k) + ": its FDK could not be written either: " + e.what());
+      }
       o.fdk_write = nullptr;
-      throw;
+      throw;  // the restore's error is the phase's
     }
   }, [&](const Context& wctx, const Worker&, int k) {
     Pipeline wp{wctx, p.work, p.info};
