@@ -206,12 +206,13 @@ def write_html(out, rj):
     h.append("</table><h2>Per phase against its truth (inside the body)</h2><p>Prior against the time-averaged truth: "
              f"NCC {q['prior']['ncc']:.3f}, RMSE {q['prior']['rmse_hu']:.0f} HU.</p><table><tr><th>phase</th><th>FDK NCC</th>"
              "<th>FDK HU</th><th>prior NCC</th><th>prior HU</th><th>restored NCC</th><th>restored HU</th>"
-             "<th>tumour COM mm</th><th>field err mm</th><th>iterations</th><th>stop</th><th>FDK s</th><th>restore s</th></tr>")
+             "<th>tumour COM mm</th><th>tumour volume %</th><th>field err mm</th><th>iterations</th><th>stop</th><th>FDK s</th><th>restore s</th></tr>")
     for p, ph in zip(q["phases"], rj["phases"]):
         s = ph["restore_summary"]
         h.append(f"<tr><td>{p['bin']}</td><td>{p['fdk']['ncc']:.3f}</td><td>{p['fdk']['rmse_hu']:.0f}</td>"
                  f"<td>{p['prior']['ncc']:.3f}</td><td>{p['prior']['rmse_hu']:.0f}</td><td><b>{p['restored']['ncc']:.3f}</b></td>"
                  f"<td><b>{p['restored']['rmse_hu']:.0f}</b></td><td>{p['restored']['tumour_com_mm']:.1f}</td>"
+                 f"<td>{p['restored']['tumour_volume_pct']:+.1f}</td>"
                  f"<td>{p['field_error_mm']['mean']:.1f} / {p['field_error_mm']['p95']:.1f}</td><td>{s.get('iterations')}</td>"
                  f"<td>{html.escape(str(s.get('termination')))}</td><td>{ph['fdk']['seconds']:.2f}</td>"
                  f"<td>{ph['restore']['seconds']:.1f}</td></tr>")
@@ -286,6 +287,38 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         w = np.clip(v - 0.6 * mu_w, 0, None) * m
         return np.array([(w * X).sum(), (w * Y).sum(), (w * Z).sum()]) / max(w.sum(), 1e-30)
 
+    # The tumour's volume, sampled finer than the voxels (a quarter of the finest spacing,
+    # trilinear) so that it is not counted in whole voxels: at 4 mm one voxel is 1.5% of
+    # a 20 mm tumour.
+    step = 0.25 * float(np.min(np.abs(sp)))
+    ball = np.arange(-18.0, 18.0 + 1e-9, step)
+    bz, by, bx = np.meshgrid(ball, ball, ball, indexing="ij")
+    inside = bx ** 2 + by ** 2 + bz ** 2 < 18.0 ** 2
+    ball_pts = np.stack([bx[inside], by[inside], bz[inside]], axis=1)
+
+    def tumour_volume(v, c):
+        """Tumour volume (mm^3): the points within 18 mm of c (on a lattice of `step`)
+        whose attenuation, trilinear between voxels, is above the level half way from lung
+        to tissue (the level `centroid` weighs from)."""
+        q = (ball_pts + np.asarray(c, float) - np.asarray(org, float)) / np.asarray(sp, float)  # x, y, z index
+        lim = np.array([v.shape[2], v.shape[1], v.shape[0]]) - 1
+        q = np.clip(q, 0, lim - 1e-6)
+        i0 = np.floor(q).astype(np.int64)
+        f = q - i0
+        acc = np.zeros(len(q))
+        for dz in (0, 1):
+            for dy in (0, 1):
+                for dx in (0, 1):
+                    w = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) *
+                         (f[:, 2] if dz else 1 - f[:, 2]))
+                    acc += w * v[np.minimum(i0[:, 2] + dz, lim[2]), np.minimum(i0[:, 1] + dy, lim[1]),
+                                 np.minimum(i0[:, 0] + dx, lim[0])]
+        return float(np.count_nonzero(acc > 0.6 * mu_w)) * step ** 3
+
+    def volume_pct(v, c, vt):
+        """The tumour's volume against the truth's, the same way measured: percent difference."""
+        return 100.0 * (tumour_volume(v, c) - vt) / max(vt, 1e-30)
+
     def restore_summary(k):
         p = os.path.join(recon_dir, f"restored_{k:02d}.json")
         return json.load(open(p)) if os.path.exists(p) else None
@@ -311,12 +344,14 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         v = rload(os.path.join(recon_dir, f"phase_{k:02d}.mha"))
         c = tj["phases"][k].get("tumour0_centre_mm", [0, 0, 0])
         ct = centroid(t, c)
+        vt = tumour_volume(t, c)
         rep = sort["bin_reports"][k]
         dropped = rep.get("dropped", None)
         views = f"{rep['views']} / {dropped}" if dropped is not None else f"{rep['views']}"
         row = {"k": k, "views": views, "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
                "fdk_com": float(np.linalg.norm(centroid(v, c) - ct)), "prior": metrics(prior, t),
-               "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan"))}
+               "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan")),
+               "tumour_mm3": vt, "fdk_vol": volume_pct(v, c, vt), "prior_vol": volume_pct(prior, c, vt)}
         cp = os.path.join(truth_dir, f"ceiling_phase_{k:02d}.mha")
         if os.path.exists(cp):  # the FDK of every view at this phase's state: the ceiling
             row["ceil"] = metrics(load(cp)[0], t)
@@ -329,6 +364,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                 row["first"] = metrics(rload(fp), t)
                 row["refinement"] = js.get("refinement", {})
             row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
+                        "rest_vol": volume_pct(r, c, vt),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
                         "term": js["termination"]})
             # The model the restore chose: its levels and, at the finest, the coefficients
@@ -387,7 +423,9 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     md.append("## Volumes against the truth of each phase (inside the body)\n")
     md.append(f"The prior ({prior_name}) against the time-averaged truth: NCC {p_ncc:.3f}, RMSE {p_rmse:.0f} HU "
               f"(FDK {timings.get('fdk_prior', float('nan')):.2f} s). Per phase, against that phase's truth: NCC, RMSE (HU) and "
-              "the tumour's centre-of-mass error (mm) of the phase FDK, of the prior itself and of the restored phase; "
+              "the tumour's centre-of-mass error (mm) of the phase FDK, of the prior itself and of the restored phase, and "
+              "its volume's difference from the truth's (percent; both measured as the part within 18 mm of the tumour "
+              "above the level half way from lung to tissue, sampled trilinear at a quarter voxel); "
               "the restored field's error against the true field, relative to the end-exhale phase (mean and 95th "
               "percentile, mm).\n")
     have_ceil = all("ceil" in r for r in rows)
@@ -399,13 +437,14 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                   "are the last two columns.\n")
     if have_restore:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
-                  "restored HU | restored mm | field err mm (mean / p95) | iterations | stop | restore s | model (levels; finest "
+                  "restored HU | restored mm | tumour volume % (FDK / prior / restored) | field err mm (mean / p95) | iterations | stop | restore s | model (levels; finest "
                   "level's moving / all coefficients) |" + (" ceiling NCC | ceiling HU |" if have_ceil else ""))
-        md.append("|" + "---|" * (19 if have_ceil else 17))
+        md.append("|" + "---|" * (20 if have_ceil else 18))
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['prior'][0]:.3f} | {r['prior'][1]:.0f} | {r['prior_com']:.1f} | **{r['rest'][0]:.3f}** | "
-                      f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
+                      f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['fdk_vol']:+.1f} / {r['prior_vol']:+.1f} / **{r['rest_vol']:+.1f}** | "
+                      f"{r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
                       f"{r['it']} | {r['term']} | {r['rest_s']:.1f} | {r.get('model', '')} |" +
                       (f" {r['ceil'][0]:.3f} | {r['ceil'][1]:.0f} |" if have_ceil else ""))
     else:
@@ -457,7 +496,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     if have_restore:
         line += (f"; restored NCC {min(r['rest'][0] for r in rows):.3f}..{max(r['rest'][0] for r in rows):.3f}, "
                  f"RMSE {min(r['rest'][1] for r in rows):.0f}..{max(r['rest'][1] for r in rows):.0f} HU, tumour COM "
-                 f"{max(r['rest_com'] for r in rows):.2f} mm at most")
+                 f"{max(r['rest_com'] for r in rows):.2f} mm at most, tumour volume "
+                 f"{min(r['rest_vol'] for r in rows):+.1f}..{max(r['rest_vol'] for r in rows):+.1f}%")
     if have_ceil:
         gap = [(r["rest"][0] if have_restore else r["fdk"][0]) - r["ceil"][0] for r in rows]
         line += (f"; ceiling NCC {min(r['ceil'][0] for r in rows):.3f}..{max(r['ceil'][0] for r in rows):.3f} "
@@ -467,11 +507,14 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
          "phase_error": {"median_cycle": float(np.median(err)), "p95_cycle": float(np.percentile(err, 95))},
          "prior": {"ncc": p_ncc, "rmse_hu": p_rmse, "name": prior_name}, "phases": []}
     for r in rows:
-        e = {"bin": r["k"], "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"]},
-             "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"]}}
+        e = {"bin": r["k"], "tumour_volume_mm3": r["tumour_mm3"],
+             "fdk": {"ncc": r["fdk"][0], "rmse_hu": r["fdk"][1], "tumour_com_mm": r["fdk_com"],
+                     "tumour_volume_pct": r["fdk_vol"]},
+             "prior": {"ncc": r["prior"][0], "rmse_hu": r["prior"][1], "tumour_com_mm": r["prior_com"],
+                       "tumour_volume_pct": r["prior_vol"]}}
         if have_restore:
             e["restored"] = {"ncc": r["rest"][0], "rmse_hu": r["rest"][1], "tumour_com_mm": r["rest_com"],
-                             "model": r.get("model", "")}
+                             "tumour_volume_pct": r["rest_vol"], "model": r.get("model", "")}
             e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
         if "ceil" in r:
             e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1]}
@@ -492,6 +535,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             # Within 0.003 NCC of the ceiling (or above it), every phase.
             low = [r["k"] for r in rows if r["rest"][0] < r["ceil"][0] - 0.003]
             q["restored_at_ceiling"] = {"tolerance_ncc": 0.003, "passed": not low, "failed_phases": low}
+        # The restore-quality targets for the tumour, reported (not a --check): its centre of
+        # mass within 0.5 mm and its volume within 5% of the truth's, every phase.
+        off = [r["k"] for r in rows if not (r["rest_com"] <= 0.5 and abs(r["rest_vol"]) <= 5.0)]
+        q["restored_tumour_within_targets"] = {"com_mm": 0.5, "volume_pct": 5.0, "passed": not off, "failed_phases": off}
     return q
 
 

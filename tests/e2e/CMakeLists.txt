@@ -43,3 +43,8 @@ if(Python3_Interpreter_FOUND)
   add_test(NAME E2E.BenchQuick COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/bench_test.py $<TARGET_FILE:ct4d>)
   set_tests_properties(E2E.BenchQuick PROPERTIES TIMEOUT 900 LABELS "e2e;slow;bench")
 endif()
+# bench/plot_time_error.py: a sweep table to its SVG, refusals named (a second).
+if(Python3_Interpreter_FOUND)
+  add_test(NAME Bench.PlotTimeError COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/plot_test.py ${PROJECT_SOURCE_DIR})
+  set_tests_properties(Bench.PlotTimeError PROPERTIES TIMEOUT 60 LABELS bench)
+endif()

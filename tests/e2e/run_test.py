@@ -318,10 +318,20 @@ with tempfile.TemporaryDirectory() as tmp:
         check(all("ceiling" in e for e in q["phases"]) and q["restored_at_ceiling"]["passed"],
               f"every restored phase within 0.003 NCC of its ceiling (the FDK of all views frozen at its state): "
               f"failed {q.get('restored_at_ceiling', {}).get('failed_phases')}")
+        # The tumour's volume: the truth's as measured (a 20 x 18 x 22 mm ellipsoid, 4147 mm^3,
+        # on the truth's 4 mm voxels), and the restore recovers it from the motion-blurred
+        # prior (whose tumour, smeared along its path, loses a fifth above the half-way level).
+        vt = [e["tumour_volume_mm3"] for e in q["phases"]]
+        check(all(0.8 * 4147 < v < 1.2 * 4147 for v in vt), f"the truth's tumour volumes {min(vt):.0f}..{max(vt):.0f} mm^3 "
+              "within 20% of the ellipsoid's 4147")
+        err = {w: sum(abs(e[w]["tumour_volume_pct"]) for e in q["phases"]) / len(q["phases"]) for w in ("prior", "restored")}
+        check(err["restored"] < 0.5 * err["prior"] and "restored_tumour_within_targets" in q,
+              f"the restored tumour's volume is off by {err['restored']:.1f}% on average, the prior's by {err['prior']:.1f}%")
         for e in q["phases"]:
             print(f"     phase {e['bin']}: NCC FDK {e['fdk']['ncc']:.3f} prior {e['prior']['ncc']:.3f} restored "
                   f"{e['restored']['ncc']:.3f} ceiling {e['ceiling']['ncc']:.3f}; RMSE HU {e['fdk']['rmse_hu']:.0f} "
-                  f"{e['prior']['rmse_hu']:.0f} {e['restored']['rmse_hu']:.0f} {e['ceiling']['rmse_hu']:.0f}")
+                  f"{e['prior']['rmse_hu']:.0f} {e['restored']['rmse_hu']:.0f} {e['ceiling']['rmse_hu']:.0f}; tumour volume "
+                  f"{e['restored']['tumour_volume_pct']:+.1f}% (prior {e['prior']['tumour_volume_pct']:+.1f}%)")
         r = subprocess.run([sys.executable, os.path.join(SRC, "scripts", "report.py"), "--run", out, "--check"],
                            capture_output=True, text=True)
         print(r.stdout.strip(), r.stderr.strip())
