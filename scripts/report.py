@@ -168,6 +168,7 @@ def main_run(out):
         timings[f"restore_phase_{ph['bin']}"] = ph["restore"]["seconds"]
     timings["export"] = sum(ph["export"]["seconds"] + ph["deliver"]["seconds"] for ph in rj["phases"])
     timings["total"] = sum(timings.values())
+    timings["wall"] = float(rj.get("wall_seconds", float("nan")))
     sort_png = os.path.relpath(os.path.join(work, "sorted", "sort.png"), out)
     q = report(out, rj["truth"], os.path.join(work, "sorted"), os.path.join(work, "recon"), timings, sort_png)
     q["data_residuals"] = rj["quality"].get("phases") if rj.get("quality", {}).get("kind") == "data residuals" else \
@@ -413,7 +414,11 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     md.append(f"| fdk, all {bins} phases | {sum(r['fdk_s'] for r in rows):.2f} |")
     if have_restore:
         md.append(f"| restore, all {bins} phases | {sum(r['rest_s'] for r in rows):.2f} |")
-    md.append(f"| total | {total:.2f} |\n")
+    md.append(f"| sum of the stages | {total:.2f} |")
+    md.append(f"| wall of this invocation | {timings.get('wall', float('nan')):.2f} |\n")
+    md.append("The stages overlap (the full-scan FDK runs beside the sort, and each phase's writing, export and "
+              "delivery beside the next phase's compute; with several workers, phases beside phases), so their sum "
+              "may exceed the wall; the wall is this invocation's own, which reused what an earlier one had done.\n")
     md.append("## Sorting\n")
     md.append(f"Signal `{sort['signal']}` (quality {sort['quality']:.3f}), median period {sort['median_period_s']:.2f} s, "
               f"{sort['irregular_cycles']} irregular cycles, {sort['excluded_views']} views excluded. "
