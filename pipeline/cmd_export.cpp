@@ -258,8 +258,10 @@ int run_export(const Context& ctx, const ExportArgs& a) {
   const bool refuse_unusable = ctx.settings.get_string("sorting.unusable_bin") == "error";
   for (std::size_t k = 0; k < labels.size(); ++k) {
     if (labels[k].bin_usable) continue;
+    const bool restored = labels[k].kind == "restored";
     const std::string msg = a.phases[k] + ": bin " + std::to_string(labels[k].bin) +
-                            " is NOT USABLE according to sorting: " + labels[k].bin_problem;
+                            (restored ? " is NOT USABLE for an FDK according to sorting: " : " is NOT USABLE according to sorting: ") +
+                            labels[k].bin_problem + (restored ? "; where its views leave gaps the restored phase rests on the prior" : "");
     if (refuse_unusable)
       throw InputError(a.phases[k], "ct4d_bin_usable", "false", msg + " (sorting.unusable_bin is error)");
     warnings.push_back(msg);

@@ -168,7 +168,8 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   const auto idx = views_of_bin(args.phases, args.phase, whole->count());  // the table's own errors first
   label_bin(label, args.phases, args.phase);
   if (!label.bin_usable) {
-    const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE according to sorting: " + label.bin_problem;
+    const std::string msg = "bin " + std::to_string(args.phase) + " is NOT USABLE for an FDK according to sorting: " +
+                            label.bin_problem + "; where its views leave gaps the restored phase rests on the prior";
     if (s.get_string("sorting.unusable_bin") == "error")
       throw InputError(fs::path(args.phases).replace_filename("sort.json").string(),
                        "bin_reports[" + std::to_string(args.phase) + "].usable", "false", msg + " (sorting.unusable_bin is error)");

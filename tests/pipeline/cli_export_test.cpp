@@ -196,6 +196,17 @@ TEST(CliExport, ANotUsableBinWarnsOrIsRefused) {
   r = run("--set sorting.unusable_bin=error export --out " + (d / "y").string() + " " + p);
   EXPECT_EQ(r.code, 3) << r.out;
   EXPECT_FALSE(fs::exists(d / "y"));
+  // A restored phase of such a bin: the verdict is the FDK's; the warning says that the
+  // restored image rests on the prior where the views leave gaps.
+  VolumeLabel rl = patient_label("restored", 6);
+  rl.bin_usable = false;
+  rl.bin_problem = "largest gap 63 deg > 40 deg";
+  const std::string rp = write(d, "r.mha", rl);
+  r = run("export --out " + (d / "z").string() + " " + rp);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("NOT USABLE for an FDK"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("rests on the prior"), std::string::npos) << r.out;
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(d / "z" / "export.json"))["series"][0]["bin_usable"], false);
   fs::remove_all(d);
 }
 
