@@ -72,9 +72,10 @@ def on_grid(vol, grid):
 
 
 def field_on_grid(vol, grid):
-    """A vector field (array z,y,x,3; origin; spacing) read trilinearly at the centres of
-    the truth's voxels, clamped at its edges (a stored field lies on a grid of its own over
-    the volume's box, read as a planning system reads it)."""
+    """A vector field (array z,y,x,3; origin; spacing), or a volume (z,y,x), read
+    trilinearly at the points of another grid (shape, origin, spacing), clamped at its
+    edges (a stored field lies on a grid of its own over the volume's box, read as a
+    planning system reads it; the tumour's volume is sampled finer than the voxels)."""
     arr, org, sp = vol
     shape, org_t, sp_t = grid
     if arr.shape[:3] == tuple(shape) and np.allclose(org, org_t) and np.allclose(sp, sp_t):
@@ -295,26 +296,13 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
     ball = np.arange(-18.0, 18.0 + 1e-9, step)
     bz, by, bx = np.meshgrid(ball, ball, ball, indexing="ij")
     inside = bx ** 2 + by ** 2 + bz ** 2 < 18.0 ** 2
-    ball_pts = np.stack([bx[inside], by[inside], bz[inside]], axis=1)
 
     def tumour_volume(v, c):
         """Tumour volume (mm^3): the points within 18 mm of c (on a lattice of `step`)
         whose attenuation, trilinear between voxels, is above the level half way from lung
         to tissue (the level `centroid` weighs from)."""
-        q = (ball_pts + np.asarray(c, float) - np.asarray(org, float)) / np.asarray(sp, float)  # x, y, z index
-        lim = np.array([v.shape[2], v.shape[1], v.shape[0]]) - 1
-        q = np.clip(q, 0, lim - 1e-6)
-        i0 = np.floor(q).astype(np.int64)
-        f = q - i0
-        acc = np.zeros(len(q))
-        for dz in (0, 1):
-            for dy in (0, 1):
-                for dx in (0, 1):
-                    w = ((f[:, 0] if dx else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) *
-                         (f[:, 2] if dz else 1 - f[:, 2]))
-                    acc += w * v[np.minimum(i0[:, 2] + dz, lim[2]), np.minimum(i0[:, 1] + dy, lim[1]),
-                                 np.minimum(i0[:, 0] + dx, lim[0])]
-        return float(np.count_nonzero(acc > 0.6 * mu_w)) * step ** 3
+        box = ((len(ball),) * 3, np.asarray(c, float) + ball[0], np.full(3, step))
+        return float(np.count_nonzero(field_on_grid((v, org, sp), box)[inside] > 0.6 * mu_w)) * step ** 3
 
     def volume_pct(v, c, vt):
         """The tumour's volume against the truth's, the same way measured: percent difference."""

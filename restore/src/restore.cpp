@@ -27,6 +27,18 @@ void require(bool ok, const char* key, double v, const char* what) {
   }
 }
 
+/// Trilinear read along one axis of n points at continuous index x: clamped to the
+/// points, the lower point i0 (at most n - 2) and the weight f of the one above it.
+struct AxisWeight {
+  std::int64_t i0;
+  double f;
+};
+AxisWeight axis_weight(std::int64_t n, double x) {
+  x = std::clamp(x, 0.0, static_cast<double>(n - 1));
+  const std::int64_t i0 = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(x)), std::max<std::int64_t>(n - 2, 0));
+  return {i0, n < 2 ? 0.0 : x - static_cast<double>(i0)};
+}
+
 }  // namespace
 
 Direction parse_direction(const std::string& s) {
@@ -168,24 +180,6 @@ std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D,
   const Mat3& M = grid.direction;
   const std::size_t n = static_cast<std::size_t>(nx * ny * nz);
   const std::vector<float> di = field_in_voxels(grid, D);
-  auto sample = [&](double x, double y, double z, double out[3]) {
-    x = std::clamp(x, 0.0, static_cast<double>(nx - 1));
-    y = std::clamp(y, 0.0, static_cast<double>(ny - 1));
-    z = std::clamp(z, 0.0, static_cast<double>(nz - 1));
-    const std::int64_t i = std::min<std::int64_t>(static_cast<std::int64_t>(x), std::max<std::int64_t>(nx - 2, 0));
-    const std::int64_t j = std::min<std::int64_t>(static_cast<std::int64_t>(y), std::max<std::int64_t>(ny - 2, 0));
-    const std::int64_t k = std::min<std::int64_t>(static_cast<std::int64_t>(z), std::max<std::int64_t>(nz - 2, 0));
-    const double a = x - i, b = y - j, c = z - k;
-    out[0] = out[1] = out[2] = 0;
-    for (int dk = 0; dk < 2; ++dk)
-      for (int dj = 0; dj < 2; ++dj)
-        for (int dd = 0; dd < 2; ++dd) {
-          const std::int64_t ii = std::min(i + dd, nx - 1), jj = std::min(j + dj, ny - 1), kk = std::min(k + dk, nz - 1);
-          const double w = (dd ? a : 1 - a) * (dj ? b : 1 - b) * (dk ? c : 1 - c);
-          const float* v = di.data() + 3 * static_cast<std::size_t>(ii + nx * (jj + ny * kk));
-          out[0] += w * v[0], out[1] += w * v[1], out[2] += w * v[2];
-        }
-  };
   std::vector<float> U(3 * n);
   parallel_for(nz, [&](std::int64_t k0, std::int64_t k1) {
     for (std::int64_t k = k0; k < k1; ++k)
@@ -194,8 +188,7 @@ std::vector<float> invert_field(const Volume& grid, const std::vector<float>& D,
           const std::size_t q = static_cast<std::size_t>(i + nx * (j + ny * k));
           double u[3] = {-di[3 * q], -di[3 * q + 1], -di[3 * q + 2]};  // y0 = x - D(x)
           for (int it = 1; it < iterations; ++it) {
-            double d[3];
-            sample(i + u[0], j + u[1], k + u[2], d);
+            const Vec3 d = field_at(grid, di, {i + u[0], j + u[1], k + u[2]});
             u[0] = -d[0], u[1] = -d[1], u[2] = -d[2];
           }
           // Back to patient mm: U = M (u * spacing).
@@ -237,10 +230,9 @@ Vec3 field_at(const Volume& field, const std::vector<float>& D, const Vec3& c) {
   std::int64_t i0[3];
   double f[3];
   for (int a = 0; a < 3; ++a) {
-    const std::int64_t n = field.size[a];
-    const double x = std::clamp(c[a], 0.0, static_cast<double>(n - 1));
-    i0[a] = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(x)), std::max<std::int64_t>(n - 2, 0));
-    f[a] = n < 2 ? 0.0 : x - static_cast<double>(i0[a]);
+    const AxisWeight w = axis_weight(field.size[a], c[a]);
+    i0[a] = w.i0;
+    f[a] = w.f;
   }
   Vec3 v{0, 0, 0};
   for (int k = 0; k < 2; ++k)
@@ -296,20 +288,10 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
     // The read-back against the full-resolution field at every voxel: field_at()'s
     // trilinear read, one axis at a time (each voxel row of the volume from one row of
     // points blended along y and z, then along x).
-    struct Axis {
-      std::vector<std::int64_t> i0;
-      std::vector<double> f;
-    };
-    std::array<Axis, 3> ax;
-    for (int a = 0; a < 3; ++a) {
-      const std::int64_t n = g.size[a];
-      for (std::int64_t i = 0; i < grid.size[a]; ++i) {
-        const double x = std::clamp(static_cast<double>(i) / ratio[a], 0.0, static_cast<double>(n - 1));
-        const std::int64_t i0 = std::min<std::int64_t>(static_cast<std::int64_t>(std::floor(x)), std::max<std::int64_t>(n - 2, 0));
-        ax[static_cast<std::size_t>(a)].i0.push_back(i0);
-        ax[static_cast<std::size_t>(a)].f.push_back(n < 2 ? 0.0 : x - static_cast<double>(i0));
-      }
-    }
+    std::array<std::vector<AxisWeight>, 3> ax;
+    for (int a = 0; a < 3; ++a)
+      for (std::int64_t i = 0; i < grid.size[a]; ++i)
+        ax[static_cast<std::size_t>(a)].push_back(axis_weight(g.size[a], static_cast<double>(i) / ratio[a]));
     const std::int64_t gx = g.size[0];
     std::mutex mu;
     double worst = 0;
@@ -319,8 +301,8 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
       for (std::int64_t k = lo; k < hi; ++k)
         for (std::int64_t j = 0; j < grid.size[1]; ++j) {
           std::fill(row.begin(), row.end(), 0.0);
-          const std::int64_t y0 = ax[1].i0[static_cast<std::size_t>(j)], z0 = ax[2].i0[static_cast<std::size_t>(k)];
-          const double fy = ax[1].f[static_cast<std::size_t>(j)], fz = ax[2].f[static_cast<std::size_t>(k)];
+          const std::int64_t y0 = ax[1][static_cast<std::size_t>(j)].i0, z0 = ax[2][static_cast<std::size_t>(k)].i0;
+          const double fy = ax[1][static_cast<std::size_t>(j)].f, fz = ax[2][static_cast<std::size_t>(k)].f;
           for (int kz = 0; kz < 2; ++kz)
             for (int jy = 0; jy < 2; ++jy) {
               const double wyz = (jy ? fy : 1 - fy) * (kz ? fz : 1 - fz);
@@ -329,8 +311,8 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
               for (std::int64_t q = 0; q < 3 * gx; ++q) row[static_cast<std::size_t>(q)] += wyz * src[q];
             }
           for (std::int64_t i = 0; i < grid.size[0]; ++i) {
-            const std::int64_t x0 = ax[0].i0[static_cast<std::size_t>(i)], x1 = std::min(x0 + 1, gx - 1);
-            const double fx = ax[0].f[static_cast<std::size_t>(i)];
+            const std::int64_t x0 = ax[0][static_cast<std::size_t>(i)].i0, x1 = std::min(x0 + 1, gx - 1);
+            const double fx = ax[0][static_cast<std::size_t>(i)].f;
             const Vec3 d = full_at(grid.index(i, j, k));
             double e2 = 0;
             for (int a = 0; a < 3; ++a) {
