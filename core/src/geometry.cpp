@@ -14,7 +14,6 @@ namespace ct4d {
 
 namespace {
 
-
 Mat3 mul(const Mat3& a, const Mat3& b) {
   Mat3 c{};
   for (int r = 0; r < 3; ++r)
