@@ -93,6 +93,16 @@ def field_on_grid(vol, grid):
     return out.astype(np.float64)
 
 
+def write_replacing(path, data):
+    """`data` (bytes or text) into `path` through a temporary name beside it and a rename:
+    a reader sees the old file or the whole new one, never half of it."""
+    d, name = os.path.split(path)
+    tmp = os.path.join(d, f".{name}.tmp-{os.getpid()}-0")
+    with open(tmp, "wb" if isinstance(data, bytes) else "w") as f:
+        f.write(data)
+    os.replace(tmp, path)
+
+
 def write_png(gray, path):
     """8-bit greyscale PNG."""
     h, w = gray.shape
@@ -101,8 +111,7 @@ def write_png(gray, path):
         return struct.pack(">I", len(d)) + t + d + struct.pack(">I", zlib.crc32(t + d) & 0xFFFFFFFF)
     png = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", struct.pack(">IIBBBBB", w, h, 8, 0, 0, 0, 0))
     png += chunk(b"IDAT", zlib.compress(raw, 6)) + chunk(b"IEND", b"")
-    with open(path, "wb") as f:
-        f.write(png)
+    write_replacing(path, png)
 
 
 def plot(series, path, xlabel_max=None, points=False, w=560, h=260):
@@ -175,11 +184,7 @@ def main_run(out):
     q["data_residuals"] = rj["quality"].get("phases") if rj.get("quality", {}).get("kind") == "data residuals" else \
         rj["quality"].get("data_residuals")
     rj["quality"] = q
-    tmp = os.path.join(out, f".report.json.tmp-{os.getpid()}-0")
-    with open(tmp, "w") as f:
-        json.dump(rj, f, indent=1)
-        f.write("\n")
-    os.replace(tmp, rp)
+    write_replacing(rp, json.dumps(rj, indent=1) + "\n")
     write_html(out, rj)
     check(q)
 
@@ -230,9 +235,7 @@ def write_html(out, rj):
     h.append("<h2>Time against error</h2><p>Per phase: restore time (x, s, from 0) against the restored phase's RMSE "
              "(y, HU, from 0).</p>" + img(os.path.join(out, "report_time_error.png")))
     h.append("</body></html>")
-    tmp = os.path.join(out, f".report.html.tmp-{os.getpid()}-0")
-    open(tmp, "w").write("\n".join(h) + "\n")
-    os.replace(tmp, os.path.join(out, "report.html"))
+    write_replacing(os.path.join(out, "report.html"), "\n".join(h) + "\n")
 
 
 def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
@@ -481,7 +484,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         else:
             md.append(f"HU map fixed: HU = 1000 (mu - {hm['tissue_mu_per_mm']:.5f}) / {hm['tissue_mu_per_mm']:.5f}"
                       + (f" (the data map was not used: {hm['note']})" if hm.get("note") else "") + ".\n")
-    open(os.path.join(out, "REPORT.md"), "w").write("\n".join(md) + "\n")
+    write_replacing(os.path.join(out, "REPORT.md"), "\n".join(md) + "\n")
     worst = min(rows, key=lambda r: (r["rest"][0] - max(r["fdk"][0], r["prior"][0])) if have_restore else r["fdk"][0])
     line = (f"report: {os.path.join(out, 'REPORT.md')}: phase error median {100 * np.median(err):.2f}% p95 "
             f"{100 * np.percentile(err, 95):.2f}%; FDK NCC {min(r['fdk'][0] for r in rows):.3f}..{max(r['fdk'][0] for r in rows):.3f}; "
