@@ -1,12 +1,19 @@
 #!/bin/bash
 # One call on the GPU machine comparing the exact back projection's modes (the restore's
-# adjoint): the recon CUDA tests (the tiled mode's adjoint test among them), the device
-# projector's and the restore's CUDA tests under CT4D_BACK_MODE=3, then bench_restore at
-# 256^3 and 512 x 512 x 200 and bench_recon_gpu's projector pair under the default mode
-# (2, merged cells) and the tiled mode (3), alternating. Logs go to $OUT.
-#   BUDGET=560 bash bench/run_gpu_backmode.sh
+# adjoint): the recon CUDA tests (the tiled modes' adjoint test among them), the device
+# projector's and the restore's CUDA tests under the last of MODES, then bench_restore at
+# 256^3 and 512 x 512 x 200 and bench_recon_gpu's projector pair under each of MODES,
+# alternating, two rounds. A mode is B or B:F, CT4D_BACK_MODE=B and CT4D_FORWARD_TILED=F
+# (default F 1); default MODES "3:1 4:2": the tiled pair, and the tiled pair with a ray's
+# shared cells merged (adjoint) and its shared corner values reused (forward) in
+# registers. Logs go to $OUT.
+#   BUDGET=560 [MODES="3:1 4:2"] [PROFILE=1] bash bench/run_gpu_backmode.sh
 set -o pipefail
 BUDGET=${BUDGET:-560}
+MODES=${MODES:-3:1 4:2}
+LAST=${MODES##* }
+# env_of B[:F]: the environment of that mode.
+env_of() { local b=${1%%:*} f=1; [[ $1 == *:* ]] && f=${1#*:}; echo "CT4D_BACK_MODE=$b CT4D_FORWARD_TILED=$f"; }
 BUILD_LIMIT=$((BUDGET - 60))
 source bench/gpu_common.sh
 core_build ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu
@@ -19,21 +26,33 @@ BR=$(find $B -name bench_restore -type f | head -1)
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
 F='*cuda*:*Cuda*:*CUDA*'
 t "recon CUDA tests" 120 "$RC" --gtest_filter="$F"
-t "device projector tests, mode 3" 60 env CT4D_BACK_MODE=3 "$DP"
-t "restore CUDA tests, mode 3" 150 env CT4D_BACK_MODE=3 "$RT" --gtest_filter="$F"
+t "device projector tests, mode $LAST" 60 env $(env_of "$LAST") "$DP"
+t "restore CUDA tests, mode $LAST" 150 env $(env_of "$LAST") "$RT" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED) |Failure|Expected|Which is|TiledBack" "$OUT/tests.log" >> "$S"
 for round in 1 2; do
-  for mode in 2 3; do
+  for mode in $MODES; do
     echo "== mode $mode, round $round" >> "$OUT/bench_restore.log"
-    CT4D_BACK_MODE=$mode timeout 60 "$BR" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
-    CT4D_BACK_MODE=$mode timeout 60 "$BR" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    env $(env_of "$mode") timeout 60 "$BR" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    env $(env_of "$mode") timeout 60 "$BR" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
   done
 done
-grep -E "^== |adjoint|one NLCG|^restore:|restored NCC|restore benchmark on" "$OUT/bench_restore.log" >> "$S"
-for mode in 2 3; do
+grep -E "^== |forward projection|adjoint|one NLCG|^restore:|restored NCC|restore benchmark on" "$OUT/bench_restore.log" >> "$S"
+for mode in $MODES; do
   echo "== mode $mode" >> "$OUT/bench_recon.log"
-  CT4D_BACK_MODE=$mode timeout 150 "$BG" 3 >> "$OUT/bench_recon.log" 2>&1 || status=2
+  env $(env_of "$mode") timeout 150 "$BG" 3 >> "$OUT/bench_recon.log" 2>&1 || status=2
 done
 grep -E "^== |exact adjoint|exact trilinear" "$OUT/bench_recon.log" >> "$S"
+# PROFILE=1: Nsight Compute's view of the pair's kernels at 256^3 under the last mode
+# (speed of light, occupancy, warp stalls), where the image has ncu and may read counters.
+if [ "${PROFILE:-0}" = 1 ]; then
+  if command -v ncu > /dev/null; then
+    env $(env_of "$LAST") timeout 150 ncu --kernel-name regex:'tiled_kernel' --launch-skip 2 --launch-count 2 \
+      --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
+      "$BR" cuda 256 256 256 680 512 384 1 > "$OUT/ncu.log" 2>&1
+    echo "ncu: exit $?" >> "$S"
+  else
+    echo "ncu: not in this image" >> "$S"
+  fi
+fi
 cat "$S"
 exit $status
