@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <type_traits>
 #include <vector>
 
 #include "cuda_backend.hpp"
@@ -599,34 +600,36 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
   if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
 }
 
-/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), a
-/// ray's shared corner values reused where `reuse` (Tuning::forward_tiled 2).
-void launch_forward_tiled(int chunk, bool reuse, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out,
-                          const Grid& g, int nu, int nv, float step) {
-  if (reuse) {
-    if (chunk == 8) forward_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-    else if (chunk == 32) forward_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-    else forward_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  } else {
-    if (chunk == 8) forward_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-    else if (chunk == 32) forward_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-    else forward_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  }
+/// Calls l(std::integral_constant<int, C>, std::bool_constant<F>) for the brick depth C
+/// of `chunk` (8, 16 or 32; anything else 16) and the flag F: a tiled kernel's template
+/// arguments from its tuning.
+template <typename L>
+void by_chunk(int chunk, bool flag, L&& l) {
+  auto with = [&](auto c) {
+    if (flag) l(c, std::true_type{});
+    else l(c, std::false_type{});
+  };
+  if (chunk == 8) with(std::integral_constant<int, 8>{});
+  else if (chunk == 32) with(std::integral_constant<int, 32>{});
+  else with(std::integral_constant<int, 16>{});
 }
 
-/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), its
-/// samples' shared cells merged in registers where `merge` (kBackTiledMerge).
+/// forward_tiled_kernel with `chunk` planes a brick, a ray's shared corner values reused
+/// where `reuse` (Tuning::forward_tiled 2).
+void launch_forward_tiled(int chunk, bool reuse, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out,
+                          const Grid& g, int nu, int nv, float step) {
+  by_chunk(chunk, reuse, [&](auto c, auto r) {
+    forward_tiled_kernel<decltype(c)::value, decltype(r)::value><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  });
+}
+
+/// back_tiled_kernel with `chunk` planes a brick, its samples' shared cells merged in
+/// registers where `merge` (kBackTiledMerge).
 void launch_tiled(int chunk, bool merge, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol,
                   const Grid& g, int nu, int nv, float step) {
-  if (merge) {
-    if (chunk == 8) back_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-    else if (chunk == 32) back_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-    else back_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  } else {
-    if (chunk == 8) back_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-    else if (chunk == 32) back_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-    else back_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  }
+  by_chunk(chunk, merge, [&](auto c, auto m) {
+    back_tiled_kernel<decltype(c)::value, decltype(m)::value><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  });
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
