@@ -248,6 +248,24 @@ __device__ inline void carry_shift(float nw[8], const float pw[8], int pi, int p
 
 constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static shared memory, less the box
 
+/// A ray's step from one sample's cell to the next's, (dx, dy, dz) cells: same() where
+/// it stays in its cell, shift(Bit, Up) where it moves one cell along one axis (Bit 1 x,
+/// 2 y, 4 z, as std::integral_constant; Up a std::bool_constant), other() otherwise.
+template <typename Same, typename Shift, typename Other>
+__device__ inline void on_cell_step(int dx, int dy, int dz, Same&& same, Shift&& shift, Other&& other) {
+  using X = std::integral_constant<int, 1>;
+  using Y = std::integral_constant<int, 2>;
+  using Z = std::integral_constant<int, 4>;
+  if ((dx | dy | dz) == 0) same();
+  else if (dy == 0 && dz == 0 && dx == 1) shift(X{}, std::true_type{});
+  else if (dy == 0 && dz == 0 && dx == -1) shift(X{}, std::false_type{});
+  else if (dx == 0 && dz == 0 && dy == 1) shift(Y{}, std::true_type{});
+  else if (dx == 0 && dz == 0 && dy == -1) shift(Y{}, std::false_type{});
+  else if (dx == 0 && dy == 0 && dz == 1) shift(Z{}, std::true_type{});
+  else if (dx == 0 && dy == 0 && dz == -1) shift(Z{}, std::false_type{});
+  else other();
+}
+
 /// The exact adjoint with the atomics in shared memory: the block's rays (one tile of
 /// pixels of one view) walk the volume in chunks of kTileChunk (8, 16 or 32) planes along the axis the
 /// tile's middle ray advances fastest on; a chunk's samples (the same samples, positions
@@ -371,26 +389,17 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
         continue;
       }
       if (m > ma) {
-        const int dx = ci - pi, dy = cj - pj, dz = ck - pk;
-        if ((dx | dy | dz) == 0) {
+        on_cell_step(
+            ci - pi, cj - pj, ck - pk,
+            [&] {
 #pragma unroll
-          for (int n = 0; n < 8; ++n) nw[n] += pw[n];
-        } else if (dy == 0 && dz == 0 && dx == 1) {
-          carry_shift<1, true>(nw, pw, pi, pj, pk, put);
-        } else if (dy == 0 && dz == 0 && dx == -1) {
-          carry_shift<1, false>(nw, pw, pi, pj, pk, put);
-        } else if (dx == 0 && dz == 0 && dy == 1) {
-          carry_shift<2, true>(nw, pw, pi, pj, pk, put);
-        } else if (dx == 0 && dz == 0 && dy == -1) {
-          carry_shift<2, false>(nw, pw, pi, pj, pk, put);
-        } else if (dx == 0 && dy == 0 && dz == 1) {
-          carry_shift<4, true>(nw, pw, pi, pj, pk, put);
-        } else if (dx == 0 && dy == 0 && dz == -1) {
-          carry_shift<4, false>(nw, pw, pi, pj, pk, put);
-        } else {
+              for (int n = 0; n < 8; ++n) nw[n] += pw[n];
+            },
+            [&](auto bit, auto up) { carry_shift<decltype(bit)::value, decltype(up)::value>(nw, pw, pi, pj, pk, put); },
+            [&] {
 #pragma unroll
-          for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
-        }
+              for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
+            });
       }
 #pragma unroll
       for (int n = 0; n < 8; ++n) pw[n] = nw[n];
@@ -547,48 +556,25 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
         const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
         const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
         const float a = x - fx, bb = y - fy, cc = z - fz;
-        if (Reuse) {
-          auto load = [&](int n) { return brick[(ci + (n & 1)) + d0 * ((cj + (n >> 1 & 1)) + d1 * (ck + (n >> 2)))]; };
-          const int dx = ci - pi, dy = cj - pj, dz = ck - pk;
-          if (m > ma && (dx | dy | dz) == 0) {
-          } else if (m > ma && dy == 0 && dz == 0 && dx == 1) {
-            shift_corners<1, true>(v, load);
-          } else if (m > ma && dy == 0 && dz == 0 && dx == -1) {
-            shift_corners<1, false>(v, load);
-          } else if (m > ma && dx == 0 && dz == 0 && dy == 1) {
-            shift_corners<2, true>(v, load);
-          } else if (m > ma && dx == 0 && dz == 0 && dy == -1) {
-            shift_corners<2, false>(v, load);
-          } else if (m > ma && dx == 0 && dy == 0 && dz == 1) {
-            shift_corners<4, true>(v, load);
-          } else if (m > ma && dx == 0 && dy == 0 && dz == -1) {
-            shift_corners<4, false>(v, load);
-          } else {
+        auto load = [&](int n) { return brick[(ci + (n & 1)) + d0 * ((cj + (n >> 1 & 1)) + d1 * (ck + (n >> 2)))]; };
+        auto load_all = [&] {
 #pragma unroll
-            for (int n = 0; n < 8; ++n) v[n] = load(n);
-          }
-          pi = ci, pj = cj, pk = ck;
+          for (int n = 0; n < 8; ++n) v[n] = load(n);
+        };
+        if (Reuse && m > ma)
+          on_cell_step(ci - pi, cj - pj, ck - pk, [] {},
+                       [&](auto bit, auto up) { shift_corners<decltype(bit)::value, decltype(up)::value>(v, load); }, load_all);
+        else
+          load_all();  // without reuse, every sample reads its eight corners
+        pi = ci, pj = cj, pk = ck;
 #pragma unroll
-          for (int dk = 0; dk < 2; ++dk) {
-            const float wk = dk ? cc : 1.f - cc;
+        for (int dk = 0; dk < 2; ++dk) {
+          const float wk = dk ? cc : 1.f - cc;
 #pragma unroll
-            for (int dj = 0; dj < 2; ++dj) {
-              const float wj = wk * (dj ? bb : 1.f - bb);
-              s = fmaf(wj * (1.f - a), v[2 * dj + 4 * dk], s);
-              s = fmaf(wj * a, v[1 + 2 * dj + 4 * dk], s);
-            }
-          }
-        } else {
-#pragma unroll
-          for (int dk = 0; dk < 2; ++dk) {
-            const float wk = dk ? cc : 1.f - cc;
-#pragma unroll
-            for (int dj = 0; dj < 2; ++dj) {
-              const float wj = wk * (dj ? bb : 1.f - bb);
-              const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
-              s = fmaf(wj * (1.f - a), row[0], s);
-              s = fmaf(wj * a, row[1], s);
-            }
+          for (int dj = 0; dj < 2; ++dj) {
+            const float wj = wk * (dj ? bb : 1.f - bb);
+            s = fmaf(wj * (1.f - a), v[2 * dj + 4 * dk], s);
+            s = fmaf(wj * a, v[1 + 2 * dj + 4 * dk], s);
           }
         }
       } else {
