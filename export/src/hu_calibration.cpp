@@ -151,11 +151,7 @@ HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct, double mu_wate
 Volume apply_hu_map(const Volume& mu, const HuMap& map) {
   if (!(map.slope > 0) || !std::isfinite(map.intercept))
     throw InvalidArgument("hu map: slope " + std::to_string(map.slope) + " must be > 0");
-  Volume out;  // mu's grid, its voxels written below (not copied first)
-  out.size = mu.size;
-  out.spacing_mm = mu.spacing_mm;
-  out.origin_mm = mu.origin_mm;
-  out.direction = mu.direction;
+  Volume out = mu.grid();  // its voxels written below (not copied first)
   out.data.resize(mu.data.size());
   const float* in = mu.data.data();
   float* o = out.data.data();

@@ -24,10 +24,8 @@ constexpr int kSlabPlanes = 32;   // planes per slab of the overlapped download
 
 /// The slab [k0, k0 + nk) of `vol` as its own grid.
 Volume slab_grid(const Volume& vol, std::int64_t k0, std::int64_t nk) {
-  Volume s;
-  s.size = {vol.size[0], vol.size[1], nk};
-  s.spacing_mm = vol.spacing_mm;
-  s.direction = vol.direction;
+  Volume s = vol.grid();
+  s.size[2] = nk;
   s.origin_mm = vol.world(0, 0, static_cast<double>(k0));
   return s;
 }

@@ -16,16 +16,6 @@
 
 namespace ct4d::restore::detail {
 
-/// `v`'s grid (size, spacing, origin, direction) without its voxels.
-inline Volume grid_of(const Volume& v) {
-  Volume g;
-  g.size = v.size;
-  g.spacing_mm = v.spacing_mm;
-  g.origin_mm = v.origin_mm;
-  g.direction = v.direction;
-  return g;
-}
-
 /// The raw terms of the cost at one coefficient vector.
 struct Terms {
   double data = 0;     ///< sum W (P f - y)^2

@@ -298,7 +298,7 @@ class CudaEngine final : public Engine {
  public:
   CudaEngine(const LevelProblem& p, int device) : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
     check(cudaSetDevice(device), "set device");
-    grid_ = grid_of(p.prior);  // its voxels are uploaded below
+    grid_ = p.prior.grid();  // its voxels are uploaded below
     d_ = {static_cast<int>(p.prior.size[0]), static_cast<int>(p.prior.size[1]), static_cast<int>(p.prior.size[2]),
           static_cast<float>(p.prior.spacing_mm[0]), static_cast<float>(p.prior.spacing_mm[1]), static_cast<float>(p.prior.spacing_mm[2])};
     geometry_ = p.views.geometry;

@@ -214,7 +214,7 @@ std::vector<float> evaluate_field(const Volume& grid, const std::array<int, 3>& 
 }
 
 Volume field_grid(const Volume& grid, double spacing_mm) {
-  Volume g = detail::grid_of(grid);
+  Volume g = grid.grid();
   for (int a = 0; a < 3; ++a) {
     const std::int64_t n = grid.size[a];
     const double extent = static_cast<double>(n - 1) * grid.spacing_mm[a];
@@ -337,7 +337,7 @@ StoredField stored_field(const Volume& grid, const RestoreResult& r, double spac
     }
     s /= 2;
   }
-  out.grid = detail::grid_of(grid);
+  out.grid = grid.grid();
   if (!planar) {
     out.xyz = r.displacement;
   } else {
@@ -595,7 +595,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   s.device = resolve_device(opt.device);
 
   // Non-finite prior voxels would spread through the warp: count them, set them to 0.
-  Volume prior = detail::grid_of(prior_in);  // the voxels copied on every thread
+  Volume prior = prior_in.grid();  // the voxels copied on every thread
   prior.data.resize(prior_in.data.size());
   parallel_for(static_cast<std::int64_t>(prior_in.data.size()), [&](std::int64_t lo, std::int64_t hi) {
     std::copy(prior_in.data.begin() + lo, prior_in.data.begin() + hi, prior.data.begin() + lo);

@@ -48,6 +48,15 @@ struct Volume {
   Vec3 continuous_index(const Vec3& p_mm) const;
   /// Same grid (size, spacing, origin, direction) within 1e-6 mm.
   bool same_grid(const Volume& other) const;
+  /// This volume's grid (size, spacing, origin, direction) without its voxels.
+  Volume grid() const {
+    Volume g;
+    g.size = size;
+    g.spacing_mm = spacing_mm;
+    g.origin_mm = origin_mm;
+    g.direction = direction;
+    return g;
+  }
   /// Throws InvalidArgument when data.size() does not match size or spacing <= 0.
   void validate(const char* what) const;
 };
