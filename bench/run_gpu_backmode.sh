@@ -7,7 +7,8 @@
 # (default F 1); default MODES "3:1 4:2": the tiled pair, and the tiled pair with a ray's
 # shared cells merged (adjoint) and its shared corner values reused (forward) in
 # registers. Logs go to $OUT.
-#   BUDGET=560 [MODES="3:1 4:2"] [PROFILE=1] bash bench/run_gpu_backmode.sh
+#   BUDGET=560 [MODES="3:1 4:2"] [PROFILE=1] [ARCHIVE=bench/device-bundle.tar.xz] bash bench/run_gpu_backmode.sh
+# (ARCHIVE: the programs come built in the bundle's bin/, EXTRA of make_device_bundle.sh).
 set -o pipefail
 BUDGET=${BUDGET:-560}
 MODES=${MODES:-3:1 4:2}
@@ -16,7 +17,19 @@ LAST=${MODES##* }
 env_of() { local b=${1%%:*} f=1; [[ $1 == *:* ]] && f=${1#*:}; echo "CT4D_BACK_MODE=$b CT4D_FORWARD_TILED=$f"; }
 BUILD_LIMIT=$((BUDGET - 60))
 source bench/gpu_common.sh
-core_build ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu
+PROGS="ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu"
+L=()  # the loader that runs a program: none for a program built here
+if [ -n "${ARCHIVE:-}" ]; then
+  # Programs built elsewhere (EXTRA of bench/make_device_bundle.sh): no build here.
+  W=${WORK_DIR:-/tmp/ct4d-backmode}
+  source bench/gpu_bundle.sh
+  unpack_bundle || exit 1
+  for p in $PROGS; do [ -x "$BD/bin/$p" ] || { echo "no bin/$p in $ARCHIVE" | tee -a "$S"; exit 1; }; done
+  B="$BD/bin"
+  L=("$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP")
+else
+  core_build $PROGS
+fi
 status=0
 t() { local name=$1 lim=$2; shift 2; timeout "$lim" "$@" >> "$OUT/tests.log" 2>&1; local rc=$?; echo "$name: exit $rc" >> "$S"; [ $rc = 0 ] || status=2; }
 RC=$(find $B -name ct4d_recon_tests -type f | head -1)
@@ -25,21 +38,21 @@ RT=$(find $B -name ct4d_restore_tests -type f | head -1)
 BR=$(find $B -name bench_restore -type f | head -1)
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
 F='*cuda*:*Cuda*:*CUDA*'
-t "recon CUDA tests" 120 "$RC" --gtest_filter="$F"
-t "device projector tests, mode $LAST" 60 env $(env_of "$LAST") "$DP"
-t "restore CUDA tests, mode $LAST" 150 env $(env_of "$LAST") "$RT" --gtest_filter="$F"
+t "recon CUDA tests" 120 "${L[@]}" "$RC" --gtest_filter="$F"
+t "device projector tests, mode $LAST" 60 env $(env_of "$LAST") "${L[@]}" "$DP"
+t "restore CUDA tests, mode $LAST" 150 env $(env_of "$LAST") "${L[@]}" "$RT" --gtest_filter="$F"
 grep -E "^\[  (PASSED|FAILED) |Failure|Expected|Which is|TiledBack" "$OUT/tests.log" >> "$S"
 for round in 1 2; do
   for mode in $MODES; do
     echo "== mode $mode, round $round" >> "$OUT/bench_restore.log"
-    env $(env_of "$mode") timeout 60 "$BR" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
-    env $(env_of "$mode") timeout 60 "$BR" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    env $(env_of "$mode") timeout 60 "${L[@]}" "$BR" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    env $(env_of "$mode") timeout 60 "${L[@]}" "$BR" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
   done
 done
 grep -E "^== |forward projection|adjoint|one NLCG|^restore:|restored NCC|restore benchmark on" "$OUT/bench_restore.log" >> "$S"
 for mode in $MODES; do
   echo "== mode $mode" >> "$OUT/bench_recon.log"
-  env $(env_of "$mode") timeout 150 "$BG" 3 >> "$OUT/bench_recon.log" 2>&1 || status=2
+  env $(env_of "$mode") timeout 150 "${L[@]}" "$BG" 3 >> "$OUT/bench_recon.log" 2>&1 || status=2
 done
 grep -E "^== |exact adjoint|exact trilinear" "$OUT/bench_recon.log" >> "$S"
 # PROFILE=1: Nsight Compute's view of the pair's kernels at 256^3 under the last mode
@@ -48,7 +61,7 @@ if [ "${PROFILE:-0}" = 1 ]; then
   if command -v ncu > /dev/null; then
     env $(env_of "$LAST") timeout 150 ncu --kernel-name regex:'tiled_kernel' --launch-skip 2 --launch-count 2 \
       --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
-      "$BR" cuda 256 256 256 680 512 384 1 > "$OUT/ncu.log" 2>&1
+      "${L[@]}" "$BR" cuda 256 256 256 680 512 384 1 > "$OUT/ncu.log" 2>&1
     echo "ncu: exit $?" >> "$S"
   else
     echo "ncu: not in this image" >> "$S"

@@ -25,22 +25,10 @@ date -u >> "$S"
 echo "host: $(nproc) CPU threads, $(free -g | awk '/Mem:/{print $2}') GiB" >> "$S"
 ARCHIVE=${ARCHIVE:-bench/device-bundle.tar.xz}
 W=${WORK_DIR:-/tmp/ct4d-pipeline}
-rm -rf "$W" && mkdir -p "$W"
-tar -C "$W" -xJf "$ARCHIVE" || { echo "cannot unpack $ARCHIVE" | tee -a "$S"; exit 1; }
-BD="$W/ct4d-bundle"
-echo "bundle: $(cat "$BD/BUILD")" >> "$S"
-libcuda=$(ldconfig -p 2>/dev/null | awk '/libcuda\.so\.1 /{print $NF; exit}')
-[ -n "$libcuda" ] || libcuda=$(find / -name 'libcuda.so.1' -not -path '*/proc/*' 2>/dev/null | head -1)
-nvcc_dir=$(dirname "$(command -v nvcc)")
-LP="$BD/lib:$(dirname "$libcuda"):$nvcc_dir/../lib64:$nvcc_dir/../lib:$nvcc_dir/../targets/x86_64-linux/lib"
-for so in libcudart.so.13 libcufft.so.12; do  # the toolkit's, wherever this image keeps them
-  if ! ls "$nvcc_dir"/../lib64/$so "$nvcc_dir"/../lib/$so "$nvcc_dir"/../targets/x86_64-linux/lib/$so > /dev/null 2>&1; then
-    f=$(find / -name "$so" -not -path '/proc/*' 2>/dev/null | head -1)
-    [ -n "$f" ] && LP="$LP:$(dirname "$f")"
-  fi
-done
-"$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" --list "$BD/ct4d" > "$OUT/libraries.txt" 2>&1
-ct4d() { "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "$@"; }
+source bench/gpu_bundle.sh
+unpack_bundle || exit 1
+bundled --list "$BD/ct4d" > "$OUT/libraries.txt" 2>&1
+ct4d() { bundled "$BD/ct4d" "$@"; }
 ct4d_t() { timeout "$1" "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" "${@:2}"; }  # ct4d_t SECONDS ARGS...
 export DCMDICTPATH="$BD/share/dicom.dic:$BD/share/private.dic"  # DCMTK's tags (the bundle carries them)
 export CT4D_REPORT_SCRIPT="$PWD/scripts/report.py"  # the working tree's (it travels with the call)
