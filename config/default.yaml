@@ -169,7 +169,9 @@ restore:
   initial_step_mm: 1
   # Armijo sufficient decrease. Range 1e-10..0.49.
   armijo_alpha: 1e-4
-  # Armijo backtracking factor. Range 0.01..0.99.
+  # Armijo backtracking: a rejected trial step t is followed by the minimiser of the
+  # quadratic through the cost, its slope and the trial's cost, kept within
+  # [min(0.1, beta) t, beta t]. Range 0.01..0.99.
   armijo_beta: 0.5
   # A step accepted at once starts the next line search this much longer. Range 1..100.
   step_growth: 2

@@ -129,7 +129,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "stop when the data term reaches (1 + margin) x the noise floor estimated from the views; negative: never"},
       {"restore.initial_step_mm", T::Double, "1", 1e-4, 100, "mm", "", "first trial step: the largest coefficient moves this far"},
       {"restore.armijo_alpha", T::Double, "1e-4", 1e-10, 0.49, "", "", "Armijo sufficient decrease"},
-      {"restore.armijo_beta", T::Double, "0.5", 0.01, 0.99, "", "", "Armijo backtracking factor"},
+      {"restore.armijo_beta", T::Double, "0.5", 0.01, 0.99, "", "",
+       "Armijo backtracking: after a rejected trial step t, the minimiser of the quadratic through the cost, its slope and "
+       "the trial's cost, within [min(0.1, beta) t, beta t]"},
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},

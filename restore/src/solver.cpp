@@ -1,5 +1,6 @@
 #include "solver.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 
@@ -10,6 +11,16 @@ namespace {
 double total(const Terms& t, const Weights& w) {
   const double e = w.data * t.data + w.tv * t.tv + w.bending * t.bending;
   return std::isfinite(e) ? e : std::numeric_limits<double>::infinity();
+}
+
+/// The next trial after a rejected one at t (cost Et; E and gd the cost and its slope
+/// along the direction at 0): the minimiser of the quadratic through the three, kept
+/// within [0.1 t, beta t]; beta t where the trial's cost is not finite.
+double backtrack(double E, double gd, double t, double Et, double beta) {
+  const double lo = std::min(0.1, beta) * t, hi = beta * t;
+  const double curv = Et - E - gd * t;  // > 0 for a rejected trial of a descent direction
+  if (!std::isfinite(Et) || !(curv > 0)) return hi;
+  return std::clamp(-gd * t * t / (2 * curv), lo, hi);
 }
 
 }  // namespace
@@ -67,7 +78,7 @@ LevelOutcome solve_level(Engine& e, const RestoreOptions& o, const Weights& w, d
         accepted = true;
         break;
       }
-      tstep *= o.armijo_beta;
+      tstep = backtrack(E, gd, tstep, Et, o.armijo_beta);
     }
     if (!accepted) {
       if (restart) {

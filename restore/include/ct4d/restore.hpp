@@ -94,7 +94,7 @@ struct RestoreOptions {
   double data_floor_margin = 0.05;
   double initial_step_mm = 1.0;    ///< first trial moves the largest coefficient this far (mm)
   double armijo_alpha = 1e-4;      ///< sufficient decrease
-  double armijo_beta = 0.5;        ///< backtracking factor
+  double armijo_beta = 0.5;        ///< backtracking: the next trial is the quadratic's minimiser within [min(0.1, beta) t, beta t]
   double step_growth = 2.0;        ///< a step accepted at once starts the next search this much longer
   int max_trials = 12;             ///< backtracking trials per line search
   double step_fraction = 1.0;      ///< projector ray step as a fraction of the smallest voxel spacing
