@@ -734,3 +734,126 @@ TEST(StoredField, CoarseGridOverTheSameBoxReadsBackWithinTolerance) {
 
 }  // namespace
 }  // namespace ct4d::restore::test
+
+namespace ct4d::restore::test {
+namespace {
+
+using detail::Engine;
+
+/// An engine whose data term is the separable quadratic sum_i a_i (x_i - c_i)^2 (no
+/// image, no projection): the solver alone, with every cost it asks for counted. A cost
+/// at a point past `blow_up` from c is NaN (a trial the solver must reject).
+class QuadraticEngine final : public Engine {
+ public:
+  QuadraticEngine(std::vector<double> a, std::vector<double> c) : a_(std::move(a)), c_(std::move(c)) {
+    for (auto& s : slots_) s.assign(a_.size(), 0.f);
+  }
+  double blow_up = std::numeric_limits<double>::infinity();
+  int costs = 0;
+  Device device() const override { return Device::Cpu; }
+  std::size_t size() const override { return a_.size(); }
+  std::array<double, 2> fit_intensity(bool) override { return {1, 0}; }
+  void map_intensity(double, double) override {}
+  void upload(int s, const std::vector<float>& h) override { slots_[s] = h; }
+  std::vector<float> download(int s) override { return slots_[s]; }
+  void zero(int s) override { std::fill(slots_[s].begin(), slots_[s].end(), 0.f); }
+  void copy(int d, int s) override { slots_[d] = slots_[s]; }
+  double dot(int x, int y) override {
+    double r = 0;
+    for (std::size_t i = 0; i < a_.size(); ++i) r += double(slots_[x][i]) * slots_[y][i];
+    return r;
+  }
+  double max_abs(int x) override {
+    double m = 0;
+    for (float v : slots_[x]) m = std::max(m, double(std::abs(v)));
+    return m;
+  }
+  void axpy(double s, int x, int y) override {
+    for (std::size_t i = 0; i < a_.size(); ++i) slots_[y][i] += static_cast<float>(s * slots_[x][i]);
+  }
+  void add_scaled(int d, int x, double s, int y) override {
+    for (std::size_t i = 0; i < a_.size(); ++i) slots_[d][i] = static_cast<float>(slots_[x][i] + s * slots_[y][i]);
+  }
+  void direction_update(int d, int g, double beta) override {
+    for (std::size_t i = 0; i < a_.size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
+  }
+  void multiply(int x, int m) override {
+    for (std::size_t i = 0; i < a_.size(); ++i) slots_[x][i] *= slots_[m][i];
+  }
+  detail::Terms cost(int s, bool, bool) override {
+    ++costs;
+    at_ = slots_[s];
+    detail::Terms t;
+    double far = 0;
+    for (std::size_t i = 0; i < a_.size(); ++i) {
+      t.data += a_[i] * (at_[i] - c_[i]) * (at_[i] - c_[i]);
+      far = std::max(far, std::abs(at_[i] - c_[i]));
+    }
+    if (far > blow_up) t.data = std::numeric_limits<double>::quiet_NaN();
+    return t;
+  }
+  void gradient(const detail::Weights& w, int out) override {
+    for (std::size_t i = 0; i < a_.size(); ++i) slots_[out][i] = static_cast<float>(w.data * 2 * a_[i] * (at_[i] - c_[i]));
+  }
+  void warp(int) override {}
+  Volume warped() override { return {}; }
+  FloatBuffer field() override { return {}; }
+  const detail::PartTimes& times() const override { return times_; }
+
+ private:
+  std::vector<double> a_, c_;
+  std::array<std::vector<float>, kSlots> slots_;
+  std::vector<float> at_;
+  detail::PartTimes times_;
+};
+
+// The line search: a first trial 100 times too long on a quadratic is brought back by the
+// quadratic through the cost, its slope and the trial (a step of 0.1 t, then the
+// minimiser itself) in three trials, where halving would take eight; a NaN trial is
+// rejected and halved. The solve reaches the minimum and stops on its gradient.
+TEST(Solver, BacktrackingInterpolatesAndRejectsNonFiniteTrials) {
+  RestoreOptions o;
+  o.initial_step_mm = 100;  // the minimum is 1 away along the first direction
+  o.max_iterations = 50;
+  o.gradient_tolerance = 1e-5;
+  o.cost_tolerance = 0;
+  o.data_floor_margin = -1;
+  const detail::Weights w{1, 0, 0};
+  {
+    QuadraticEngine e({1.0}, {1.0});
+    RestoreSummary s;
+    const detail::LevelOutcome out = detail::solve_level(e, o, w, -1, 0, s, {});
+    ASSERT_FALSE(s.history.empty());
+    EXPECT_LE(s.history.front().trials, 3) << "first line search";
+    EXPECT_NEAR(e.download(detail::kX)[0], 1.0, 1e-4);
+    EXPECT_EQ(out.termination, Termination::GradientTolerance);
+  }
+  {
+    // A bowl of three unequal curvatures (condition 8): NLCG with this line search reaches
+    // its minimum, every cost finite.
+    QuadraticEngine e({1.0, 4.0, 0.5}, {1.0, -0.5, 2.0});
+    RestoreSummary s;
+    const detail::LevelOutcome out = detail::solve_level(e, o, w, -1, 0, s, {});
+    const auto x = e.download(detail::kX);
+    EXPECT_EQ(out.termination, Termination::GradientTolerance) << out.iterations << " iterations, " << e.costs << " costs";
+    EXPECT_NEAR(x[0], 1.0, 1e-3);
+    EXPECT_NEAR(x[1], -0.5, 1e-3);
+    EXPECT_NEAR(x[2], 2.0, 1e-3);
+    for (const auto& r : s.history) EXPECT_TRUE(std::isfinite(r.cost));
+  }
+  {
+    // Trials past 5 from the minimum cost NaN: rejected (halved, no quadratic through
+    // NaN), and the solve still ends at the minimum with finite costs only.
+    QuadraticEngine e({1.0}, {1.0});
+    e.blow_up = 5;
+    RestoreSummary s;
+    detail::solve_level(e, o, w, -1, 0, s, {});
+    ASSERT_FALSE(s.history.empty());
+    EXPECT_GE(s.history.front().trials, 3);  // 100 -> 50 -> 25 -> 12.5 -> 6.25 rejected as NaN, then a finite trial
+    EXPECT_NEAR(e.download(detail::kX)[0], 1.0, 1e-4);
+    for (const auto& r : s.history) EXPECT_TRUE(std::isfinite(r.cost));
+  }
+}
+
+}  // namespace
+}  // namespace ct4d::restore::test
