@@ -88,6 +88,27 @@ class Engine {
   virtual const PartTimes& times() const = 0;
 };
 
+/// An engine whose coefficient slots live in host memory: the slot arithmetic of the CPU
+/// backend (and of engines written for tests), sums in double.
+class HostSlotEngine : public Engine {
+ public:
+  explicit HostSlotEngine(std::size_t coefficients);
+  std::size_t size() const override { return slots_[0].size(); }
+  void upload(int slot, const std::vector<float>& host) override;
+  std::vector<float> download(int slot) override { return slots_[slot]; }
+  void zero(int slot) override;
+  void copy(int dst, int src) override { slots_[dst] = slots_[src]; }
+  double dot(int a, int b) override;
+  double max_abs(int a) override;
+  void axpy(double s, int x, int y) override;
+  void add_scaled(int dst, int a, double s, int x) override;
+  void direction_update(int d, int g, double beta) override;
+  void multiply(int a, int m) override;
+
+ protected:
+  std::array<std::vector<float>, kSlots> slots_;
+};
+
 /// The intensity map's least squares from the weighted sums of q1 = P f0, q2 = P 1, y:
 /// {a, b}; {1, 0} (or b = 0) where the system is singular or a is not positive.
 std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, double s2y, bool offset);

@@ -32,10 +32,10 @@ double reduce(std::int64_t n, F&& f) {
   return s;
 }
 
-class CpuEngine final : public Engine {
+class CpuEngine final : public HostSlotEngine {
  public:
   explicit CpuEngine(const LevelProblem& p)
-      : prior_(p.prior), views_(p.views), w_(p.weights), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
+      : HostSlotEngine(p.control.coefficients()), prior_(p.prior), views_(p.views), w_(p.weights), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
     recon::ProjectorOptions o;
     o.device = Device::Cpu;
     o.step_fraction = p.step_fraction;
@@ -43,7 +43,6 @@ class CpuEngine final : public Engine {
     d_ = {static_cast<int>(prior_.size[0]), static_cast<int>(prior_.size[1]), static_cast<int>(prior_.size[2]),
           static_cast<float>(prior_.spacing_mm[0]), static_cast<float>(prior_.spacing_mm[1]), static_cast<float>(prior_.spacing_mm[2])};
     const std::size_t nv = prior_.voxel_count();
-    for (auto& s : slots_) s.assign(g_.coefficients(), 0.f);
     for (auto& c : D_) c.assign(nv, 0.f);
     warped_ = prior_;
     model_ = views_;
@@ -54,7 +53,6 @@ class CpuEngine final : public Engine {
   }
 
   Device device() const override { return Device::Cpu; }
-  std::size_t size() const override { return g_.coefficients(); }
 
   std::array<double, 2> fit_intensity(bool offset) override {
     ProjectionStack q1 = views_, q2 = views_;
@@ -79,36 +77,6 @@ class CpuEngine final : public Engine {
     parallel_for(static_cast<std::int64_t>(prior_.voxel_count()), [&](std::int64_t lo, std::int64_t hi) {
       for (std::int64_t q = lo; q < hi; ++q) prior_.data[q] = fa * prior_.data[q] + fb;
     }, 1 << 14);
-  }
-
-  void upload(int s, const std::vector<float>& h) override {
-    if (h.size() != size()) throw InvalidArgument("restore: coefficient vector of the wrong size");
-    slots_[s] = h;
-  }
-  std::vector<float> download(int s) override { return slots_[s]; }
-  void zero(int s) override { std::fill(slots_[s].begin(), slots_[s].end(), 0.f); }
-  void copy(int d, int s) override { slots_[d] = slots_[s]; }
-  double dot(int a, int b) override {
-    double s = 0;
-    for (std::size_t i = 0; i < size(); ++i) s += double(slots_[a][i]) * slots_[b][i];
-    return s;
-  }
-  double max_abs(int a) override {
-    double m = 0;
-    for (float v : slots_[a]) m = std::max(m, double(std::abs(v)));
-    return m;
-  }
-  void axpy(double s, int x, int y) override {
-    for (std::size_t i = 0; i < size(); ++i) slots_[y][i] = static_cast<float>(slots_[y][i] + s * slots_[x][i]);
-  }
-  void add_scaled(int d, int a, double s, int x) override {
-    for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(slots_[a][i] + s * slots_[x][i]);
-  }
-  void direction_update(int d, int g, double beta) override {
-    for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
-  }
-  void multiply(int a, int m) override {
-    for (std::size_t i = 0; i < size(); ++i) slots_[a][i] *= slots_[m][i];
   }
 
   void warp(int slot) override {
@@ -240,7 +208,6 @@ class CpuEngine final : public Engine {
   Dims d_{};
   BendGrid bend_{};
   std::unique_ptr<recon::Projector> proj_;
-  std::array<std::vector<float>, kSlots> slots_;
   std::array<std::vector<float>, 3> D_;
   Volume warped_;
   ProjectionStack model_;  ///< after cost(): the weighted residual W (P f - y)
@@ -261,6 +228,37 @@ std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, 
   const double a = (s22 * s1y - s12 * s2y) / det, b = (s11 * s2y - s12 * s1y) / det;
   if (!std::isfinite(a) || !std::isfinite(b) || !(a > 0)) return {1.0, 0.0};
   return {a, b};
+}
+
+HostSlotEngine::HostSlotEngine(std::size_t coefficients) {
+  for (auto& s : slots_) s.assign(coefficients, 0.f);
+}
+void HostSlotEngine::upload(int s, const std::vector<float>& h) {
+  if (h.size() != size()) throw InvalidArgument("restore: coefficient vector of the wrong size");
+  slots_[s] = h;
+}
+void HostSlotEngine::zero(int s) { std::fill(slots_[s].begin(), slots_[s].end(), 0.f); }
+double HostSlotEngine::dot(int a, int b) {
+  double s = 0;
+  for (std::size_t i = 0; i < size(); ++i) s += double(slots_[a][i]) * slots_[b][i];
+  return s;
+}
+double HostSlotEngine::max_abs(int a) {
+  double m = 0;
+  for (float v : slots_[a]) m = std::max(m, double(std::abs(v)));
+  return m;
+}
+void HostSlotEngine::axpy(double s, int x, int y) {
+  for (std::size_t i = 0; i < size(); ++i) slots_[y][i] = static_cast<float>(slots_[y][i] + s * slots_[x][i]);
+}
+void HostSlotEngine::add_scaled(int d, int a, double s, int x) {
+  for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(slots_[a][i] + s * slots_[x][i]);
+}
+void HostSlotEngine::direction_update(int d, int g, double beta) {
+  for (std::size_t i = 0; i < size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
+}
+void HostSlotEngine::multiply(int a, int m) {
+  for (std::size_t i = 0; i < size(); ++i) slots_[a][i] *= slots_[m][i];
 }
 
 std::unique_ptr<Engine> make_cpu_engine(const LevelProblem& p) { return std::make_unique<CpuEngine>(p); }

@@ -738,48 +738,17 @@ TEST(StoredField, CoarseGridOverTheSameBoxReadsBackWithinTolerance) {
 namespace ct4d::restore::test {
 namespace {
 
-using detail::Engine;
-
 /// An engine whose data term is the separable quadratic sum_i a_i (x_i - c_i)^2 (no
 /// image, no projection): the solver alone, with every cost it asks for counted. A cost
 /// at a point past `blow_up` from c is NaN (a trial the solver must reject).
-class QuadraticEngine final : public Engine {
+class QuadraticEngine final : public detail::HostSlotEngine {
  public:
-  QuadraticEngine(std::vector<double> a, std::vector<double> c) : a_(std::move(a)), c_(std::move(c)) {
-    for (auto& s : slots_) s.assign(a_.size(), 0.f);
-  }
+  QuadraticEngine(std::vector<double> a, std::vector<double> c) : HostSlotEngine(a.size()), a_(std::move(a)), c_(std::move(c)) {}
   double blow_up = std::numeric_limits<double>::infinity();
   int costs = 0;
   Device device() const override { return Device::Cpu; }
-  std::size_t size() const override { return a_.size(); }
   std::array<double, 2> fit_intensity(bool) override { return {1, 0}; }
   void map_intensity(double, double) override {}
-  void upload(int s, const std::vector<float>& h) override { slots_[s] = h; }
-  std::vector<float> download(int s) override { return slots_[s]; }
-  void zero(int s) override { std::fill(slots_[s].begin(), slots_[s].end(), 0.f); }
-  void copy(int d, int s) override { slots_[d] = slots_[s]; }
-  double dot(int x, int y) override {
-    double r = 0;
-    for (std::size_t i = 0; i < a_.size(); ++i) r += double(slots_[x][i]) * slots_[y][i];
-    return r;
-  }
-  double max_abs(int x) override {
-    double m = 0;
-    for (float v : slots_[x]) m = std::max(m, double(std::abs(v)));
-    return m;
-  }
-  void axpy(double s, int x, int y) override {
-    for (std::size_t i = 0; i < a_.size(); ++i) slots_[y][i] += static_cast<float>(s * slots_[x][i]);
-  }
-  void add_scaled(int d, int x, double s, int y) override {
-    for (std::size_t i = 0; i < a_.size(); ++i) slots_[d][i] = static_cast<float>(slots_[x][i] + s * slots_[y][i]);
-  }
-  void direction_update(int d, int g, double beta) override {
-    for (std::size_t i = 0; i < a_.size(); ++i) slots_[d][i] = static_cast<float>(-slots_[g][i] + beta * slots_[d][i]);
-  }
-  void multiply(int x, int m) override {
-    for (std::size_t i = 0; i < a_.size(); ++i) slots_[x][i] *= slots_[m][i];
-  }
   detail::Terms cost(int s, bool, bool) override {
     ++costs;
     at_ = slots_[s];
@@ -802,7 +771,6 @@ class QuadraticEngine final : public Engine {
 
  private:
   std::vector<double> a_, c_;
-  std::array<std::vector<float>, kSlots> slots_;
   std::vector<float> at_;
   detail::PartTimes times_;
 };
