@@ -370,6 +370,10 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     // next sample's shares take those of the cells it shares with them.
     float pw[8];
     int pi = 0, pj = 0, pk = 0;
+    auto flush = [&] {  // every pending share to its cell
+#pragma unroll
+      for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
+    };
     for (int m = ma; m < mb; ++m) {
       const float fm = static_cast<float>(m);
       const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
@@ -395,20 +399,13 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
 #pragma unroll
               for (int n = 0; n < 8; ++n) nw[n] += pw[n];
             },
-            [&](auto bit, auto up) { carry_shift<decltype(bit)::value, decltype(up)::value>(nw, pw, pi, pj, pk, put); },
-            [&] {
-#pragma unroll
-              for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
-            });
+            [&](auto bit, auto up) { carry_shift<decltype(bit)::value, decltype(up)::value>(nw, pw, pi, pj, pk, put); }, flush);
       }
 #pragma unroll
       for (int n = 0; n < 8; ++n) pw[n] = nw[n];
       pi = ci, pj = cj, pk = ck;
     }
-    if (Merge && mb > ma) {
-#pragma unroll
-      for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
-    }
+    if (Merge && mb > ma) flush();
     __syncthreads();
     for (int e = tid; e < cells; e += nth) {
       const float v = brick[e];
