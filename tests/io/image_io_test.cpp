@@ -15,6 +15,16 @@ fs::path tmpdir() {
   fs::create_directories(d);
   return d;
 }
+
+// The test program's scratch folder goes when the program ends.
+class RemoveScratch : public ::testing::Environment {
+ public:
+  void TearDown() override {
+    std::error_code ec;
+    fs::remove_all(fs::temp_directory_path() / ("ct4d_io_" + std::to_string(::getpid())), ec);
+  }
+};
+const auto* const kRemoveScratch = ::testing::AddGlobalTestEnvironment(new RemoveScratch);
 }  // namespace
 
 TEST(ImageIo, VolumeRoundTripMhaAndNrrd) {
