@@ -179,6 +179,10 @@ restore:
   max_trials: 12
   # Projector ray step as a fraction of the smallest voxel spacing. Range 0.05..4.
   step_fraction: 1
+  # Mass-preserving warp: the phase is the warped prior times the field's Jacobian
+  # determinant, so tissue the field compresses becomes denser (lung at exhale, a tumour
+  # smeared by the motion pulled together); false: the warped prior alone.
+  mass_preserving: false
   # Model only where motion is: at each level's start a control point moves only when
   # the norm of its gradient reaches this fraction of the level's 99th percentile (or it
   # lies within active_margin points of one that does); the others stay frozen. 0: every

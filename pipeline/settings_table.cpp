@@ -135,6 +135,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
       {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
+      {"restore.mass_preserving", T::Bool, "false", 1, kNoRange, "", "",
+       "mass-preserving warp: the phase is the warped prior times the field's Jacobian determinant (compressed tissue "
+       "denser), not the warped prior alone"},
       {"restore.active_threshold", T::Double, "0", 0, 0.99, "", "",
        "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
        "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},

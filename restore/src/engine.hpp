@@ -41,6 +41,7 @@ struct LevelProblem {
   ControlGrid control;          ///< anchored in this level's voxel coordinates
   double step_fraction = 1;     ///< projector ray step, fraction of the smallest voxel spacing
   double tv_eta = 1e-8;
+  bool mass_preserving = false;  ///< f = (f0 o phi) det(D phi) instead of f0 o phi
 };
 
 class Engine {

@@ -35,7 +35,8 @@ double reduce(std::int64_t n, F&& f) {
 class CpuEngine final : public HostSlotEngine {
  public:
   explicit CpuEngine(const LevelProblem& p)
-      : HostSlotEngine(p.control.coefficients()), prior_(p.prior), views_(p.views), w_(p.weights), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
+      : HostSlotEngine(p.control.coefficients()), prior_(p.prior), views_(p.views), w_(p.weights), g_(p.control), eta_(static_cast<float>(p.tv_eta)),
+        mass_(p.mass_preserving) {
     recon::ProjectorOptions o;
     o.device = Device::Cpu;
     o.step_fraction = p.step_fraction;
@@ -45,6 +46,7 @@ class CpuEngine final : public HostSlotEngine {
     const std::size_t nv = prior_.voxel_count();
     for (auto& c : D_) c.assign(nv, 0.f);
     warped_ = prior_;
+    if (mass_) sampled_.assign(nv, 0.f), J_.assign(nv, 1.f);
     model_ = views_;
     bend_ = BendGrid{{g_.n[0], g_.n[1], g_.n[2]},
                      {static_cast<float>(1 / g_.h_mm[0]), static_cast<float>(1 / g_.h_mm[1]), static_cast<float>(1 / g_.h_mm[2])},
@@ -94,6 +96,19 @@ class CpuEngine final : public HostSlotEngine {
             warped_.data[c] = sample(prior_.data.data(), d, i + D_[0][c] / d.sx, j + D_[1][c] / d.sy, k + D_[2][c] / d.sz);
           }
     });
+    if (mass_) {
+      // Mass preserving: the sampled prior times the Jacobian determinant.
+      parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t k = b; k < e; ++k)
+          for (int j = 0; j < d.ny; ++j)
+            for (int i = 0; i < d.nx; ++i) {
+              const long c = vindex(d, i, j, static_cast<int>(k));
+              J_[c] = jacobian(D_[0].data(), D_[1].data(), D_[2].data(), d, i, j, static_cast<int>(k));
+              sampled_[c] = warped_.data[c];
+              warped_.data[c] *= J_[c];
+            }
+      });
+    }
     times_.warp += now() - t0;
   }
 
@@ -154,7 +169,7 @@ class CpuEngine final : public HostSlotEngine {
         for (std::int64_t q = b; q < e; ++q) adj.data[q] *= wd2;
       }, 1 << 16);
     }
-    // dE/dD(x) = dE/df(x) * grad f0(x + D(x)), into D_ (no longer needed as the field).
+    // dE/dD(x) = dE/df(x) * grad f0(x + D(x)) (times J(x), mass preserving).
     t0 = now();
     std::vector<float> G[3];
     for (auto& c : G) c.resize(adj.voxel_count());
@@ -166,12 +181,31 @@ class CpuEngine final : public HostSlotEngine {
             const float x = i + D_[0][c] / d.sx, y = j + D_[1][c] / d.sy, z = k + D_[2][c] / d.sz;
             float gr[3];
             warp_derivative(prior_.data.data(), d, x, y, z, gr);
-            const float s = adj.data[c];
+            const float s = mass_ ? adj.data[c] * J_[c] : adj.data[c];
             G[0][c] = s * gr[0];
             G[1][c] = s * gr[1];
             G[2][c] = s * gr[2];
           }
     });
+    if (mass_) {
+      // And through J: the transposed differences of dE/df (f0 o phi) times J's cofactors.
+      std::vector<float> s(adj.voxel_count());
+      parallel_for(static_cast<std::int64_t>(s.size()), [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t q = b; q < e; ++q) s[q] = adj.data[q] * sampled_[q];
+      }, 1 << 16);
+      parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t k = b; k < e; ++k)
+          for (int j = 0; j < d.ny; ++j)
+            for (int i = 0; i < d.nx; ++i) {
+              const long c = vindex(d, i, j, static_cast<int>(k));
+              float h[3];
+              jacobian_gradient(s.data(), D_[0].data(), D_[1].data(), D_[2].data(), d, i, j, static_cast<int>(k), h);
+              G[0][c] += h[0];
+              G[1][c] += h[1];
+              G[2][c] += h[2];
+            }
+      });
+    }
     times_.warp += now() - t0;
     t0 = now();
     const float* gp[3] = {G[0].data(), G[1].data(), G[2].data()};
@@ -209,6 +243,8 @@ class CpuEngine final : public HostSlotEngine {
   BendGrid bend_{};
   std::unique_ptr<recon::Projector> proj_;
   std::array<std::vector<float>, 3> D_;
+  bool mass_ = false;
+  std::vector<float> sampled_, J_;  ///< mass preserving: f0 o phi and det(D phi) per voxel
   Volume warped_;
   ProjectionStack model_;  ///< after cost(): the weighted residual W (P f - y)
   int last_ = -1;

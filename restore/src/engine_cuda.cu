@@ -145,19 +145,55 @@ __global__ void combine_kernel(float* __restrict__ adj, const float* __restrict_
   }
 }
 
-/// G_c = dE/df * d prior(x + D) / dD_c
+/// G_c = dE/df * d prior(x + D) / dD_c (times J, mass preserving: J not null)
 __global__ void chain_kernel(const float* __restrict__ adj, const float* __restrict__ prior, Dims d, const float* __restrict__ Dx,
-                             const float* __restrict__ Dy, const float* __restrict__ Dz, float* __restrict__ Gx,
-                             float* __restrict__ Gy, float* __restrict__ Gz) {
+                             const float* __restrict__ Dy, const float* __restrict__ Dz, const float* __restrict__ J,
+                             float* __restrict__ Gx, float* __restrict__ Gy, float* __restrict__ Gz) {
   const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
     const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
     float g[3];
     warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
-    const float s = adj[q];
+    const float s = J ? adj[q] * J[q] : adj[q];
     Gx[q] = s * g[0];
     Gy[q] = s * g[1];
     Gz[q] = s * g[2];
+  }
+}
+
+/// Mass preserving, after the warp: sampled = f (the prior at x + D), J = det(I + grad D),
+/// f = sampled J.
+__global__ void jacobian_kernel(float* __restrict__ f, float* __restrict__ sampled, float* __restrict__ J, Dims d,
+                                const float* __restrict__ Dx, const float* __restrict__ Dy, const float* __restrict__ Dz) {
+  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
+    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
+    const float jq = jacobian(Dx, Dy, Dz, d, i, j, k);
+    const float v = f[q];
+    sampled[q] = v;
+    J[q] = jq;
+    f[q] = v * jq;
+  }
+}
+
+/// s = adj * sampled (the mass-preserving gradient's source through J)
+__global__ void mass_source_kernel(const float* __restrict__ adj, const float* __restrict__ sampled, float* __restrict__ s, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    s[q] = adj[q] * sampled[q];
+}
+
+/// G_c += dE/dD_c through J (jacobian_gradient)
+__global__ void jacobian_gradient_kernel(const float* __restrict__ s, Dims d, const float* __restrict__ Dx, const float* __restrict__ Dy,
+                                         const float* __restrict__ Dz, float* __restrict__ Gx, float* __restrict__ Gy,
+                                         float* __restrict__ Gz) {
+  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
+    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
+    float h[3];
+    jacobian_gradient(s, Dx, Dy, Dz, d, i, j, k, h);
+    Gx[q] += h[0];
+    Gy[q] += h[1];
+    Gz[q] += h[2];
   }
 }
 
@@ -296,7 +332,8 @@ void touch(FloatBuffer& b) {
 
 class CudaEngine final : public Engine {
  public:
-  CudaEngine(const LevelProblem& p, int device) : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)) {
+  CudaEngine(const LevelProblem& p, int device)
+      : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)), mass_(p.mass_preserving) {
     check(cudaSetDevice(device), "set device");
     grid_ = p.prior.grid();  // its voxels are uploaded below
     d_ = {static_cast<int>(p.prior.size[0]), static_cast<int>(p.prior.size[1]), static_cast<int>(p.prior.size[2]),
@@ -313,6 +350,8 @@ class CudaEngine final : public Engine {
     adj_ = DeviceBuffer<float>(nvox_, "restore adjoint");
     for (auto& b : D_) b = DeviceBuffer<float>(nvox_, "restore field");
     for (auto& b : G_) b = DeviceBuffer<float>(nvox_, "restore field gradient");
+    if (mass_)
+      for (auto* b : {&sampled_, &J_, &source_}) *b = DeviceBuffer<float>(nvox_, "restore mass-preserving warp");
     y_ = DeviceBuffer<float>(npix_, "restore views");
     check(cudaMemcpyAsync(y_.get(), p.views.data.data(), npix_ * 4, cudaMemcpyHostToDevice, st), "upload views");
     w_ = to_device(p.weights, "restore data weights", st);
@@ -442,9 +481,16 @@ class CudaEngine final : public Engine {
                                                           eta_);
     check_launch("combine");
     e2.record(st);
-    chain_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(), G_[0].get(),
-                                                        G_[1].get(), G_[2].get());
+    chain_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
+                                                        mass_ ? J_.get() : nullptr, G_[0].get(), G_[1].get(), G_[2].get());
     check_launch("chain rule");
+    if (mass_) {
+      mass_source_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), sampled_.get(), source_.get(), nvox_);
+      check_launch("mass-preserving source");
+      jacobian_gradient_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(source_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
+                                                                      G_[0].get(), G_[1].get(), G_[2].get());
+      check_launch("mass-preserving chain rule");
+    }
     e3.record(st);
     const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
     bs_adj_z<<<dim3((d_.nx + 127) / 128, d_.ny, cz), 128, 0, st>>>(G_[0].get(), G_[1].get(), G_[2].get(), Bq_.get(), view(2), d_.nx, d_.ny, cz);
@@ -501,6 +547,10 @@ class CudaEngine final : public Engine {
     bs_eval_z_warp<<<blocks_for(nvox_), kThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
                                                           D_[2].get());
     check_launch("warp");
+    if (mass_) {
+      jacobian_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(f_.get(), sampled_.get(), J_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get());
+      check_launch("Jacobian");
+    }
     e2.record(st);
   }
   AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
@@ -525,6 +575,7 @@ class CudaEngine final : public Engine {
   int device_;
   ControlGrid g_;
   float eta_;
+  bool mass_ = false;
   Volume grid_;
   Dims d_{};
   ScanGeometry geometry_;
@@ -532,6 +583,7 @@ class CudaEngine final : public Engine {
   Stream stream_;
   std::unique_ptr<recon::DeviceProjector> proj_;
   DeviceBuffer<float> prior_, f_, adj_, y_, w_, model_, A_, Bq_, last_phi_;
+  DeviceBuffer<float> sampled_, J_, source_;  ///< mass preserving: prior o phi, det(D phi), dE/df prior o phi
   std::array<DeviceBuffer<float>, 3> D_, G_;
   std::array<AxisTables, 3> tab_;
   std::array<DeviceBuffer<float>, kSlots> slots_;

@@ -1,8 +1,8 @@
 #pragma once
 /// @file pointwise.hpp
 /// Per-voxel arithmetic shared by the CPU and CUDA engines (host and device code):
-/// trilinear sampling with clamped borders, the prior's central-difference gradient and
-/// the TV_eta terms.
+/// trilinear sampling with clamped borders, the prior's central-difference gradient, the
+/// TV_eta terms and the mass-preserving warp's Jacobian.
 
 #include "bending.hpp"
 
@@ -105,6 +105,76 @@ CT4D_RESTORE_HD inline float central_difference(const float* v, const Dims& d, i
   const long c = vindex(d, i, j, k);
   const int lo = q > 0 ? 1 : 0, hi = q < n - 1 ? 1 : 0;
   return (v[c + hi * st] - v[c - lo * st]) / (static_cast<float>(lo + hi) * s);
+}
+
+/// The deformation's gradient at voxel (i, j, k): A[3m + n] = delta_mn + dD_m/dx_n, D
+/// the displacement (mm along the index axes, planar), its derivatives by
+/// central_difference.
+CT4D_RESTORE_HD inline void deformation_gradient(const float* D0, const float* D1, const float* D2, const Dims& d, int i,
+                                                 int j, int k, float A[9]) {
+  const float* D[3] = {D0, D1, D2};
+  for (int m = 0; m < 3; ++m)
+    for (int n = 0; n < 3; ++n) A[3 * m + n] = (m == n ? 1.f : 0.f) + central_difference(D[m], d, i, j, k, n);
+}
+
+/// Cofactors of a 3 x 3 matrix: C[3m + n] = d det(A) / d A[3m + n]; returns det(A).
+CT4D_RESTORE_HD inline float cofactors3(const float A[9], float C[9]) {
+  C[0] = A[4] * A[8] - A[5] * A[7];
+  C[1] = A[5] * A[6] - A[3] * A[8];
+  C[2] = A[3] * A[7] - A[4] * A[6];
+  C[3] = A[2] * A[7] - A[1] * A[8];
+  C[4] = A[0] * A[8] - A[2] * A[6];
+  C[5] = A[1] * A[6] - A[0] * A[7];
+  C[6] = A[1] * A[5] - A[2] * A[4];
+  C[7] = A[2] * A[3] - A[0] * A[5];
+  C[8] = A[0] * A[4] - A[1] * A[3];
+  return A[0] * C[0] + A[1] * C[1] + A[2] * C[2];
+}
+
+/// The Jacobian determinant of x -> x + D(x) at voxel (i, j, k).
+CT4D_RESTORE_HD inline float jacobian(const float* D0, const float* D1, const float* D2, const Dims& d, int i, int j, int k) {
+  float A[9], C[9];
+  deformation_gradient(D0, D1, D2, d, i, j, k, A);
+  return cofactors3(A, C);
+}
+
+/// The distance (mm) central_difference divides by at index r of an axis of N voxels.
+CT4D_RESTORE_HD inline float difference_span(int r, int N, float h) {
+  return static_cast<float>((r > 0 ? 1 : 0) + (r < N - 1 ? 1 : 0)) * h;
+}
+
+/// The mass-preserving warp's second part of the gradient: with f = (f0 o phi) J and s =
+/// dE/df (f0 o phi) per voxel, dE/dD_m at voxel (i, j, k) through J, i.e. sum over n of
+/// the transpose of central_difference along n applied to s C_mn (C the cofactors of the
+/// deformation gradient at each voxel), into out[m].
+CT4D_RESTORE_HD inline void jacobian_gradient(const float* s, const float* D0, const float* D1, const float* D2, const Dims& d,
+                                              int i, int j, int k, float out[3]) {
+  out[0] = out[1] = out[2] = 0.f;
+  const int q[3] = {i, j, k};
+  const int nn[3] = {d.nx, d.ny, d.nz};
+  const float sp[3] = {d.sx, d.sy, d.sz};
+  for (int n = 0; n < 3; ++n) {
+    const int N = nn[n], t = q[n];
+    if (N < 2) continue;
+    // central_difference along n at index r: (v[r + hi] - v[r - lo]) / ((lo + hi) h),
+    // lo = r > 0, hi = r < N - 1. Voxel t enters it as v[r + hi] (weight +) for r = t - 1
+    // and for r = t = N - 1, and as v[r - lo] (weight -) for r = t + 1 and r = t = 0.
+    int rs[4], nr = 0;
+    float ws[4];
+    if (t >= 1) rs[nr] = t - 1, ws[nr++] = 1.f / difference_span(t - 1, N, sp[n]);
+    if (t == N - 1) rs[nr] = t, ws[nr++] = 1.f / difference_span(t, N, sp[n]);
+    if (t + 1 <= N - 1) rs[nr] = t + 1, ws[nr++] = -1.f / difference_span(t + 1, N, sp[n]);
+    if (t == 0) rs[nr] = t, ws[nr++] = -1.f / difference_span(t, N, sp[n]);
+    for (int r = 0; r < nr; ++r) {
+      int p[3] = {i, j, k};
+      p[n] = rs[r];
+      float A[9], C[9];
+      deformation_gradient(D0, D1, D2, d, p[0], p[1], p[2], A);
+      cofactors3(A, C);
+      const float w = ws[r] * s[vindex(d, p[0], p[1], p[2])];
+      for (int m = 0; m < 3; ++m) out[m] += w * C[3 * m + n];
+    }
+  }
 }
 
 /// The forward differences at (i, j, k), per mm (0 past the last voxel).

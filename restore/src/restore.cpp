@@ -455,6 +455,7 @@ LevelData build_level(const Volume& prior, const ProjectionStack& views, const V
   d.problem.control = detail::make_control_grid(d.problem.prior, h_mm, {o_vox, o_vox, o_vox}, n);
   d.problem.step_fraction = o.step_fraction;
   d.problem.tv_eta = o.tv_eta;
+  d.problem.mass_preserving = o.mass_preserving;
   d.sigma = detail::noise_sigma(d.problem.views, d.problem.weights);
   if (o.data_floor_margin >= 0) d.floor = (1 + o.data_floor_margin) * d.sigma * d.sigma * static_cast<double>(d.used);
   return d;
@@ -741,6 +742,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     fp.control = detail::make_control_grid(fp.prior, h_fine, {0, 0, 0}, finest.problem.control.n);
     fp.step_fraction = opt.step_fraction;
     fp.tv_eta = opt.tv_eta;
+    fp.mass_preserving = opt.mass_preserving;
     engine_full = make_engine(s.device, fp, opt);
     mark("full-resolution engine");
     engine_full->upload(detail::kX, coef);

@@ -144,6 +144,100 @@ TEST_P(RestoreBackend, GradientMatchesFiniteDifferences) {
   }
 }
 
+// The contract for the mass-preserving warp (f = (f0 o phi) det(D phi)). Over a uniform
+// prior f is c det(D phi), a polynomial in the coefficients with no trilinear kinks: the
+// Jacobian's part of the gradient alone (the transposed differences of the field's
+// cofactors) matches central differences to 2e-4 along the gradient and random
+// directions. Over the chest, along the gradient to 1e-3, and coefficient by coefficient
+// (every 7th) within 2e-3 of the largest component. (Along random directions over the
+// chest the trilinear kinks and float rounding leave 2e-3 for the mass-preserving warp
+// and 1e-3 for the plain one: their sums cancel more.)
+TEST_P(RestoreBackend, MassPreservingGradientMatchesFiniteDifferences) {
+  auto flat = problem();
+  flat.mass_preserving = true;
+  std::fill(flat.prior.data.begin(), flat.prior.data.end(), 0.02f);
+  auto p = problem();
+  p.mass_preserving = true;
+  for (auto* q : {&flat, &p}) {
+    const bool uniform = q == &flat;
+    const char* what = uniform ? "uniform prior" : "chest";
+    auto e = engine(GetParam(), *q);
+    e->zero(0);
+    const auto t0 = e->cost(0, true, true);
+    const auto phi = random_coefficients(e->size(), 3, 1.5f);
+    const detail::Weights all{1.0 / t0.data, 0.1 / t0.tv, 1.0};
+    for (auto w : {detail::Weights{1.0 / t0.data, 0, 0}, detail::Weights{0, 0.1 / t0.tv, 0}, all}) {
+      double an = 0;
+      const double err = gradient_error(*e, w, phi, {}, 1e-3, &an);
+      ASSERT_GT(std::abs(an), 1e-9);
+      EXPECT_LT(err, uniform ? 2e-4 : 1e-3) << what << ", weights " << w.data << " " << w.tv;
+    }
+    if (uniform) {
+      for (unsigned s = 0; s < 3; ++s) {
+        double an = 0;
+        const double err = gradient_error(*e, all, phi, random_coefficients(e->size(), 10 + s, 1.f), 3e-3, &an);
+        ASSERT_GT(std::abs(an), 1e-9);
+        EXPECT_LT(err, 2e-4) << what << ", random direction " << s;
+      }
+      continue;
+    }
+    const detail::Weights wd{1.0 / t0.data, 0, 0};
+    e->upload(0, phi);
+    e->cost(0, false, false);
+    e->gradient(wd, 1);
+    const auto g = e->download(1);
+    double gmax = 0, worst = 0;
+    for (float v : g) gmax = std::max(gmax, double(std::abs(v)));
+    for (std::size_t c = 0; c < g.size(); c += 7) {
+      const double eps = 1e-2;
+      auto a = phi, b = phi;
+      a[c] += static_cast<float>(eps);
+      b[c] -= static_cast<float>(eps);
+      e->upload(3, a);
+      const double ea = wd.data * e->cost(3, false, false).data;
+      e->upload(3, b);
+      const double eb = wd.data * e->cost(3, false, false).data;
+      worst = std::max(worst, std::abs((ea - eb) / (2 * eps) - g[c]) / gmax);
+    }
+    std::printf("chest, coefficient by coefficient: worst error %.2e of the largest component\n", worst);
+    EXPECT_LT(worst, 2e-3);
+  }
+}
+
+// The mass-preserving warp keeps a compact body's sum under a field that compresses it
+// by a fifth along z near its centre (each sample weighted by the volume it came from):
+// within 1%, where the plain warp, which stretches it, adds 8.7%.
+TEST_P(RestoreBackend, MassPreservingWarpKeepsTheSum) {
+  double sums[2] = {0, 0}, s0 = 0;
+  for (bool mass : {false, true}) {
+    auto p = problem();
+    p.mass_preserving = mass;
+    phantom::AnalyticPhantom blob;
+    add_ellipsoid(blob, {0, 0, 0}, {7, 7, 7}, 0.02);
+    p.prior = voxelised(blob);
+    auto e = engine(GetParam(), p);
+    std::vector<float> c(e->size(), 0.f);
+    const auto& g = p.control;
+    for (int z = 0; z < g.n[2]; ++z)
+      for (int y = 0; y < g.n[1]; ++y)
+        for (int x = 0; x < g.n[0]; ++x) {
+          const double dx = x - 0.5 * (g.n[0] - 1), dy = y - 0.5 * (g.n[1] - 1), dz = z - 0.5 * (g.n[2] - 1);
+          const double envelope = std::exp(-(dx * dx + dy * dy + dz * dz) / 2.0);
+          c[2 * g.points() + static_cast<std::size_t>(x + g.n[0] * (y + g.n[1] * z))] =
+              static_cast<float>(-0.2 * dz * g.h_mm[2] * envelope);  // D_z about -0.2 z near the centre
+        }
+    e->upload(0, c);
+    e->warp(0);
+    const Volume f = e->warped();
+    s0 = 0;
+    sums[mass] = 0;
+    for (std::size_t q = 0; q < f.voxel_count(); ++q) s0 += p.prior.data[q], sums[mass] += f.data[q];
+  }
+  std::printf("sum: prior %.4f, plain warp %+.3f%%, mass preserving %+.3f%%\n", s0, 100 * (sums[0] / s0 - 1), 100 * (sums[1] / s0 - 1));
+  EXPECT_GT(sums[0] / s0, 1.05);
+  EXPECT_NEAR(sums[1] / s0, 1.0, 0.01);
+}
+
 // A known motion (cavity base and nodule 4 mm along z) is recovered from the static
 // prior: the restored image is closer to the truth than the prior on NCC and RMSE, and
 // the field moves the nodule by about 4 mm.

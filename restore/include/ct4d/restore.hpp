@@ -98,6 +98,11 @@ struct RestoreOptions {
   double step_growth = 2.0;        ///< a step accepted at once starts the next search this much longer
   int max_trials = 12;             ///< backtracking trials per line search
   double step_fraction = 1.0;      ///< projector ray step as a fraction of the smallest voxel spacing
+  /// Mass-preserving warp: the phase is (f0 o phi) det(D phi), the prior's attenuation
+  /// carried with its tissue, so that a region the field compresses becomes denser (lung
+  /// at exhale, a motion-smeared tumour pulled together) instead of keeping the prior's
+  /// values over a wider region. Off: f0 o phi.
+  bool mass_preserving = false;
   /// Active control points (model only where motion is): at each level's start, a control
   /// point moves only when the norm of its gradient reaches this fraction of the 99th
   /// percentile over the level (the data pull from where the prior and the views
