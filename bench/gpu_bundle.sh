@@ -6,6 +6,10 @@
 unpack_bundle() {
   rm -rf "$W" && mkdir -p "$W"
   tar -C "$W" -xJf "$ARCHIVE" || { echo "cannot unpack $ARCHIVE" | tee -a "$S"; return 1; }
+  bundle_paths
+}
+# bundle_paths: BD and LP of a bundle already unpacked into $W.
+bundle_paths() {
   BD="$W/ct4d-bundle"
   echo "bundle: $(cat "$BD/BUILD")" >> "$S"
   local libcuda nvcc_dir so f

@@ -3,15 +3,15 @@
 # adjoint): the recon CUDA tests (the tiled modes' adjoint test among them), the device
 # projector's and the restore's CUDA tests under the last of MODES, then bench_restore at
 # 256^3 and 512 x 512 x 200 and bench_recon_gpu's projector pair under each of MODES,
-# alternating, two rounds. A mode is B or B:F, CT4D_BACK_MODE=B and CT4D_FORWARD_TILED=F
-# (default F 1); default MODES "3:1 4:2": the tiled pair, and the tiled pair with a ray's
-# shared cells merged (adjoint) and its shared corner values reused (forward) in
-# registers. Logs go to $OUT.
-#   BUDGET=560 [MODES="3:1 4:2"] [PROFILE=1] [ARCHIVE=bench/device-bundle.tar.xz] bash bench/run_gpu_backmode.sh
+# alternating, two rounds. A mode is B or B:F, CT4D_BACK_MODE=B (0..3) and
+# CT4D_FORWARD_TILED=F (0 or 1, default 1); default MODES "2:0 3:1": the untiled pair and
+# the tiled pair (the default). Logs go to $OUT. (The register variants B 4 and F 2
+# measured slower on an H200 on 2026-12-24 and were removed: bench/RESULTS.md.)
+#   BUDGET=560 [MODES="2:0 3:1"] [PROFILE=1] [ARCHIVE=bench/device-bundle.tar.xz] bash bench/run_gpu_backmode.sh
 # (ARCHIVE: the programs come built in the bundle's bin/, EXTRA of make_device_bundle.sh).
 set -o pipefail
 BUDGET=${BUDGET:-560}
-MODES=${MODES:-3:1 4:2}
+MODES=${MODES:-2:0 3:1}
 LAST=${MODES##* }
 # env_of B[:F]: the environment of that mode.
 env_of() { local b=${1%%:*} f=1; [[ $1 == *:* ]] && f=${1#*:}; echo "CT4D_BACK_MODE=$b CT4D_FORWARD_TILED=$f"; }

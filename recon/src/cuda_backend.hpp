@@ -55,16 +55,14 @@ struct Tuning {
   int exact_block_x = 16, exact_block_y = 16;  ///< exact forward projector
   bool exact_fast = true;                      ///< exact forward: no bounds tests where all eight corners are inside
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
-  int forward_tiled = 1;                       ///< exact forward: 1 a tile's rays read a shared-memory brick (whole volumes;
-                                               ///< forward_kernel's sums bit for bit, 1.35x it at 256^3 on an H100), 2 the
-                                               ///< same with a ray's shared corner values kept in registers, 0 forward_kernel
+  bool forward_tiled = true;                   ///< exact forward: a tile's rays read a shared-memory brick (whole volumes;
+                                               ///< forward_kernel's sums bit for bit, 1.35x it at 256^3 on an H100)
   int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
   bool back_fast = false;                      ///< back projection, corner mode: the interior fast path (no faster there)
   int back_mode = 3;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for
                                                ///< x-neighbours, 2 a ray's shared cells merged in registers (1.7x mode 0),
                                                ///< 3 a tile's rays summed in a shared-memory brick (whole volumes, else 2;
-                                               ///< 1.5-2x mode 2 on an H200), 4 mode 3 with a ray's shared cells
-                                               ///< merged in registers before they reach the brick
+                                               ///< 1.5-2x mode 2 on an H200)
   int back_chunk = 16;                         ///< mode 3: planes of the tile's dominant axis per brick (8, 16 or 32)
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)

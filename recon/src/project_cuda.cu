@@ -7,7 +7,6 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
-#include <type_traits>
 #include <vector>
 
 #include "cuda_backend.hpp"
@@ -184,10 +183,7 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
 /// chunk along the ray, m increasing within a chunk) with the same corner order and the
 /// same fused multiply-adds, so the sums are forward_kernel's bit for bit; a chunk whose
 /// box does not fit the brick reads the volume directly. Whole volumes only.
-/// Reuse: a ray keeps its last sample's eight corner values in registers and reads only
-/// the corners its next sample does not share (the same values in the same sums: still
-/// bit for bit).
-template <int kTileChunk, bool Reuse>
+template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step);
 
@@ -230,41 +226,9 @@ enum BackMode : int {
   kBackVector = 1,   ///< the two x-neighbours of each row in one float4 atomic where they can (add_pair)
   kBackMerge = 2,    ///< a ray's consecutive samples that share cells sum them in registers first
   kBackTiled = 3,    ///< a block's rays sum into a brick of shared memory, flushed once per chunk (back_tiled_kernel)
-  kBackTiledMerge = 4,  ///< kBackTiled, a ray's consecutive samples that share cells summed in registers first
 };
 
-/// kBackTiledMerge's carry: the ray's pending shares pw of the cells (pi + (o & 1),
-/// pj + (o >> 1 & 1), pk + (o >> 2)) when its next sample's box is the pending one moved
-/// one cell along the axis of bit `Bit` (1 x, 2 y, 4 z), up or down: the four shared
-/// cells add into that sample's shares nw, the four it has left go to put(i, j, k, w).
-template <int Bit, bool Up, typename Put>
-__device__ inline void carry_shift(float nw[8], const float pw[8], int pi, int pj, int pk, Put& put) {
-#pragma unroll
-  for (int o = 0; o < 8; ++o) {
-    if (((o & Bit) != 0) == Up) nw[o ^ Bit] += pw[o];
-    else put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
-  }
-}
-
 constexpr int kBrickFloats = 12 * 1024 - 64;  ///< the brick: 48 KiB of static shared memory, less the box
-
-/// A ray's step from one sample's cell to the next's, (dx, dy, dz) cells: same() where
-/// it stays in its cell, shift(Bit, Up) where it moves one cell along one axis (Bit 1 x,
-/// 2 y, 4 z, as std::integral_constant; Up a std::bool_constant), other() otherwise.
-template <typename Same, typename Shift, typename Other>
-__device__ inline void on_cell_step(int dx, int dy, int dz, Same&& same, Shift&& shift, Other&& other) {
-  using X = std::integral_constant<int, 1>;
-  using Y = std::integral_constant<int, 2>;
-  using Z = std::integral_constant<int, 4>;
-  if ((dx | dy | dz) == 0) same();
-  else if (dy == 0 && dz == 0 && dx == 1) shift(X{}, std::true_type{});
-  else if (dy == 0 && dz == 0 && dx == -1) shift(X{}, std::false_type{});
-  else if (dx == 0 && dz == 0 && dy == 1) shift(Y{}, std::true_type{});
-  else if (dx == 0 && dz == 0 && dy == -1) shift(Y{}, std::false_type{});
-  else if (dx == 0 && dy == 0 && dz == 1) shift(Z{}, std::true_type{});
-  else if (dx == 0 && dy == 0 && dz == -1) shift(Z{}, std::false_type{});
-  else other();
-}
 
 /// The exact adjoint with the atomics in shared memory: the block's rays (one tile of
 /// pixels of one view) walk the volume in chunks of kTileChunk (8, 16 or 32) planes along the axis the
@@ -327,7 +291,7 @@ __device__ inline void chunk_box(int q, int D, int ns, const float b[3], const f
   __syncthreads();
 }
 
-template <int kTileChunk, bool Merge>
+template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
                                   Grid g, int nu, int nv, float step) {
   __shared__ float brick[kBrickFloats];
@@ -358,54 +322,25 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     const int cells = in_brick ? d0 * d1 * d2 : 0;
     for (int e = tid; e < cells; e += nth) brick[e] = 0.f;
     __syncthreads();
-    // A cell's share: into the brick, or (overflow) straight into the volume.
-    auto put = [&](int ii, int jj, int kk, float w) {
-      if (in_brick) {
-        atomicAdd(&brick[(ii - lo0) + d0 * ((jj - lo1) + d1 * (kk - lo2))], w);
-      } else if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
-        atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
-      }
-    };
-    // Merge: the shares of the ray's last sample wait in pw (cells pi.., pj.., pk..); the
-    // next sample's shares take those of the cells it shares with them.
-    float pw[8];
-    int pi = 0, pj = 0, pk = 0;
-    auto flush = [&] {  // every pending share to its cell
-#pragma unroll
-      for (int o = 0; o < 8; ++o) put(pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2), pw[o]);
-    };
     for (int m = ma; m < mb; ++m) {
       const float fm = static_cast<float>(m);
       const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
       const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
       const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
       const float a = x - fx, bb = y - fy, c = z - fz;
-      float nw[8];
 #pragma unroll
       for (int n = 0; n < 8; ++n) {
         const float wk = (n >> 2) ? c : 1.f - c;
         const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
-        nw[n] = wj * ((n & 1) ? a : 1.f - a) * val;
+        const float w = wj * ((n & 1) ? a : 1.f - a) * val;
+        const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
+        if (in_brick) {
+          atomicAdd(&brick[(ii - lo0) + d0 * ((jj - lo1) + d1 * (kk - lo2))], w);
+        } else if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
+          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
+        }
       }
-      if (!Merge) {
-#pragma unroll
-        for (int n = 0; n < 8; ++n) put(ci + (n & 1), cj + (n >> 1 & 1), ck + (n >> 2), nw[n]);
-        continue;
-      }
-      if (m > ma) {
-        on_cell_step(
-            ci - pi, cj - pj, ck - pk,
-            [&] {
-#pragma unroll
-              for (int n = 0; n < 8; ++n) nw[n] += pw[n];
-            },
-            [&](auto bit, auto up) { carry_shift<decltype(bit)::value, decltype(up)::value>(nw, pw, pi, pj, pk, put); }, flush);
-      }
-#pragma unroll
-      for (int n = 0; n < 8; ++n) pw[n] = nw[n];
-      pi = ci, pj = cj, pk = ck;
     }
-    if (Merge && mb > ma) flush();
     __syncthreads();
     for (int e = tid; e < cells; e += nth) {
       const float v = brick[e];
@@ -491,24 +426,7 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
   }
 }
 
-/// forward_tiled_kernel's reuse: the corner values v (corner n at offsets (n & 1, n >> 1
-/// & 1, n >> 2)) of the last sample's cell, for a sample whose cell is that one moved one
-/// cell along the axis of bit `Bit` (1 x, 2 y, 4 z), up or down: the four shared corners
-/// move, the other four come from load(n).
-template <int Bit, bool Up, typename Load>
-__device__ inline void shift_corners(float v[8], Load& load) {
-  float w[8];
-#pragma unroll
-  for (int n = 0; n < 8; ++n) {
-    const bool set = (n & Bit) != 0;
-    if (Up) w[n] = set ? load(n) : v[n | Bit];
-    else w[n] = set ? v[n & ~Bit] : load(n);
-  }
-#pragma unroll
-  for (int n = 0; n < 8; ++n) v[n] = w[n];
-}
-
-template <int kTileChunk, bool Reuse>
+template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step) {
   __shared__ float brick[kBrickFloats];
@@ -542,8 +460,6 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
                      : 0.f;
     }
     __syncthreads();
-    float v[8];  // Reuse: the corner values of cell (pi, pj, pk) of the brick, from sample m - 1
-    int pi = 0, pj = 0, pk = 0;
     for (int m = ma; m < mb; ++m) {
       const float fm = static_cast<float>(m);
       const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
@@ -553,25 +469,15 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
         const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
         const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
         const float a = x - fx, bb = y - fy, cc = z - fz;
-        auto load = [&](int n) { return brick[(ci + (n & 1)) + d0 * ((cj + (n >> 1 & 1)) + d1 * (ck + (n >> 2)))]; };
-        auto load_all = [&] {
-#pragma unroll
-          for (int n = 0; n < 8; ++n) v[n] = load(n);
-        };
-        if (Reuse && m > ma)
-          on_cell_step(ci - pi, cj - pj, ck - pk, [] {},
-                       [&](auto bit, auto up) { shift_corners<decltype(bit)::value, decltype(up)::value>(v, load); }, load_all);
-        else
-          load_all();  // without reuse, every sample reads its eight corners
-        pi = ci, pj = cj, pk = ck;
 #pragma unroll
         for (int dk = 0; dk < 2; ++dk) {
           const float wk = dk ? cc : 1.f - cc;
 #pragma unroll
           for (int dj = 0; dj < 2; ++dj) {
             const float wj = wk * (dj ? bb : 1.f - bb);
-            s = fmaf(wj * (1.f - a), v[2 * dj + 4 * dk], s);
-            s = fmaf(wj * a, v[1 + 2 * dj + 4 * dk], s);
+            const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
+            s = fmaf(wj * (1.f - a), row[0], s);
+            s = fmaf(wj * a, row[1], s);
           }
         }
       } else {
@@ -583,36 +489,20 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
   if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
 }
 
-/// Calls l(std::integral_constant<int, C>, std::bool_constant<F>) for the brick depth C
-/// of `chunk` (8, 16 or 32; anything else 16) and the flag F: a tiled kernel's template
-/// arguments from its tuning.
-template <typename L>
-void by_chunk(int chunk, bool flag, L&& l) {
-  auto with = [&](auto c) {
-    if (flag) l(c, std::true_type{});
-    else l(c, std::false_type{});
-  };
-  if (chunk == 8) with(std::integral_constant<int, 8>{});
-  else if (chunk == 32) with(std::integral_constant<int, 32>{});
-  else with(std::integral_constant<int, 16>{});
+/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
+                          int nu, int nv, float step) {
+  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
 }
 
-/// forward_tiled_kernel with `chunk` planes a brick, a ray's shared corner values reused
-/// where `reuse` (Tuning::forward_tiled 2).
-void launch_forward_tiled(int chunk, bool reuse, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out,
-                          const Grid& g, int nu, int nv, float step) {
-  by_chunk(chunk, reuse, [&](auto c, auto r) {
-    forward_tiled_kernel<decltype(c)::value, decltype(r)::value><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  });
-}
-
-/// back_tiled_kernel with `chunk` planes a brick, its samples' shared cells merged in
-/// registers where `merge` (kBackTiledMerge).
-void launch_tiled(int chunk, bool merge, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol,
-                  const Grid& g, int nu, int nv, float step) {
-  by_chunk(chunk, merge, [&](auto c, auto m) {
-    back_tiled_kernel<decltype(c)::value, decltype(m)::value><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  });
+/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
+                  int nu, int nv, float step) {
+  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
@@ -723,7 +613,7 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
           else if (texture)
             forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (tu.forward_tiled && pl.slabs == 1)
-            launch_forward_tiled(tu.back_chunk, tu.forward_tiled == 2, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
+            launch_forward_tiled(tu.back_chunk, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
           else if (u4)
             forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
@@ -755,7 +645,6 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
   const DeviceBuffer<float> rays = upload_rays(jb.rv, st.get());
   const bool fast = tuning().back_fast;
   const int mode = tuning().back_mode;
-  const bool tiled = mode == kBackTiled || mode == kBackTiledMerge;  // on slabs, their fallback is kBackMerge
   const dim3 bl(tuning().back_block_x, tuning().back_block_y);
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
   Event e0, e1;
@@ -775,13 +664,13 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           const int nc = std::min(kMaxViews, nb - c);
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
-          if (tiled && pl.slabs == 1)
-            launch_tiled(tuning().back_chunk, mode == kBackTiledMerge, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
-                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step));
+          if (mode == kBackTiled && pl.slabs == 1)
+            launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views, dvol.get(), jb.g, jb.nu,
+                         jb.nv, static_cast<float>(step));
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                  static_cast<float>(step), fast,
-                                                                                 tiled ? kBackMerge : mode);
+                                                                                 mode == kBackTiled ? kBackMerge : mode);
           check_launch("back projection");
         }
         e1.record(st.get());
@@ -805,19 +694,16 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 }  // namespace
 
 Tuning& tuning() {
-  // For benchmarks, read once: CT4D_BACK_MODE (0..4), CT4D_BACK_CHUNK (8, 16, 32; the
+  // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
   // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
-  // depth and block; CT4D_FORWARD_TILED (0, 1, 2: with reuse) the exact forward's kernel.
+  // depth and block; CT4D_FORWARD_TILED (0, 1) the exact forward's kernel.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
       const int m = std::atoi(e);
-      if (m >= 0 && m <= 4) u.back_mode = m;
+      if (m >= 0 && m <= 3) u.back_mode = m;
     }
-    if (const char* e = std::getenv("CT4D_FORWARD_TILED")) {
-      const int f = std::atoi(e);
-      if (f >= 0 && f <= 2) u.forward_tiled = f;
-    }
+    if (const char* e = std::getenv("CT4D_FORWARD_TILED")) u.forward_tiled = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
@@ -920,7 +806,7 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     if (m.tuning.forward_tiled)
-      cuda::launch_forward_tiled(m.tuning.back_chunk, m.tuning.forward_tiled == 2, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
+      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
     else if (m.tuning.exact_unroll == 4)
       cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     else
@@ -943,9 +829,9 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
-    if (mode == cuda::kBackTiled || mode == cuda::kBackTiledMerge)
-      cuda::launch_tiled(m.tuning.back_chunk, mode == cuda::kBackTiledMerge, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
-                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
+    if (mode == cuda::kBackTiled)
+      cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st, m.rays.get() + 12 * static_cast<size_t>(c),
+                         y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,

@@ -230,13 +230,10 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
     int back_mode;
   };
   for (const Variant v : {Variant{true, 32, 8, 1, 0}, Variant{false, 16, 16, 1, 2}, Variant{true, 8, 32, 4, 1},
-                          Variant{false, 64, 4, 4, 2}, Variant{false, 32, 8, 1, 3}, Variant{false, 16, 16, 4, 3},
-                          Variant{false, 32, 8, 1, 4}}) {
+                          Variant{false, 64, 4, 4, 2}, Variant{false, 32, 8, 1, 3}, Variant{false, 16, 16, 4, 3}}) {
     tu.exact_fast = tu.back_fast = v.fast;
     tu.back_mode = v.back_mode;
-    // The others run forward_kernel against the tiled default's views; mode 4's case the
-    // tiled forward with reuse.
-    tu.forward_tiled = v.back_mode == 4 ? 2 : v.back_mode == 3 ? 1 : 0;
+    tu.forward_tiled = v.back_mode == 3;  // the others run forward_kernel against the tiled default's views
     tu.tex_block_x = tu.exact_block_x = tu.back_block_x = v.bx;
     tu.tex_block_y = tu.exact_block_y = tu.back_block_y = v.by;
     tu.tex_unroll = tu.exact_unroll = v.unroll;
@@ -279,34 +276,26 @@ TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
     o.interpolation = Interpolation::Exact;
     ProjectionStack f = y;
     make_projector(o)->forward(x, f);
-    Volume b2 = x, b3 = x, b4 = x;
+    Volume b2 = x, b3 = x;
     tu.back_mode = 2;
     make_projector(o)->back(r, b2);
     tu.back_mode = 3;
     make_projector(o)->back(r, b3);
-    tu.back_mode = 4;  // the brick with a ray's shared cells merged in registers
-    make_projector(o)->back(r, b4);
     tu = keep;
     EXPECT_LT(rel_l2(b3.data, b2.data), 1e-6) << c.what;
-    EXPECT_LT(rel_l2(b4.data, b2.data), 1e-6) << c.what << ", mode 4";
-    const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data), rhs4 = dot(x.data, b4.data);
+    const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
     EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
-    EXPECT_NEAR(lhs / rhs4, 1.0, 1e-5) << c.what << ", mode 4: " << lhs << " " << rhs4;
     // The tiled forward (the volume read from a shared-memory brick) takes the same
     // samples in the same order with the same arithmetic: forward_kernel's views bit for bit.
-    ProjectionStack ft = y, fr = y;
-    tu.forward_tiled = 1;
+    ProjectionStack ft = y;
+    tu.forward_tiled = true;
     make_projector(o)->forward(x, ft);
-    tu.forward_tiled = 2;  // a ray's shared corner values kept in registers
-    make_projector(o)->forward(x, fr);
     tu = keep;
-    tu.forward_tiled = 0;
+    tu.forward_tiled = false;
     ProjectionStack fp = y;
     make_projector(o)->forward(x, fp);
     tu = keep;
     EXPECT_TRUE(ft.data == fp.data) << c.what << ": tiled forward against forward_kernel, relative L2 " << rel_l2(ft.data, fp.data);
-    EXPECT_TRUE(fr.data == fp.data) << c.what << ": tiled forward with reuse against forward_kernel, relative L2 "
-                                    << rel_l2(fr.data, fp.data);
   }
 }
 
