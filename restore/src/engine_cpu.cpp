@@ -93,22 +93,18 @@ class CpuEngine final : public HostSlotEngine {
         for (int j = 0; j < d.ny; ++j)
           for (int i = 0; i < d.nx; ++i) {
             const long c = vindex(d, i, j, static_cast<int>(k));
-            warped_.data[c] = sample(prior_.data.data(), d, i + D_[0][c] / d.sx, j + D_[1][c] / d.sy, k + D_[2][c] / d.sz);
+            const float v = sample(prior_.data.data(), d, i + D_[0][c] / d.sx, j + D_[1][c] / d.sy, k + D_[2][c] / d.sz);
+            if (!mass_) {
+              warped_.data[c] = v;
+              continue;
+            }
+            // Mass preserving: the sampled prior times the Jacobian determinant (the
+            // whole field is evaluated above, so the neighbours' displacements are there).
+            J_[c] = jacobian(D_[0].data(), D_[1].data(), D_[2].data(), d, i, j, static_cast<int>(k));
+            sampled_[c] = v;
+            warped_.data[c] = v * J_[c];
           }
     });
-    if (mass_) {
-      // Mass preserving: the sampled prior times the Jacobian determinant.
-      parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
-        for (std::int64_t k = b; k < e; ++k)
-          for (int j = 0; j < d.ny; ++j)
-            for (int i = 0; i < d.nx; ++i) {
-              const long c = vindex(d, i, j, static_cast<int>(k));
-              J_[c] = jacobian(D_[0].data(), D_[1].data(), D_[2].data(), d, i, j, static_cast<int>(k));
-              sampled_[c] = warped_.data[c];
-              warped_.data[c] *= J_[c];
-            }
-      });
-    }
     times_.warp += now() - t0;
   }
 

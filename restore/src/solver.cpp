@@ -15,7 +15,7 @@ double total(const Terms& t, const Weights& w) {
 
 /// The next trial after a rejected one at t (cost Et; E and gd the cost and its slope
 /// along the direction at 0): the minimiser of the quadratic through the three, kept
-/// within [0.1 t, beta t]; beta t where the trial's cost is not finite.
+/// within [min(0.1, beta) t, beta t]; beta t where the trial's cost is not finite.
 double backtrack(double E, double gd, double t, double Et, double beta) {
   const double lo = std::min(0.1, beta) * t, hi = beta * t;
   const double curv = Et - E - gd * t;  // > 0 for a rejected trial of a descent direction

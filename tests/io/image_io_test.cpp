@@ -10,8 +10,10 @@ using namespace ct4d;
 namespace fs = std::filesystem;
 
 namespace {
+fs::path scratch() { return fs::temp_directory_path() / ("ct4d_io_" + std::to_string(::getpid())); }
+
 fs::path tmpdir() {
-  fs::path d = fs::temp_directory_path() / ("ct4d_io_" + std::to_string(::getpid()));
+  fs::path d = scratch();
   fs::create_directories(d);
   return d;
 }
@@ -21,7 +23,7 @@ class RemoveScratch : public ::testing::Environment {
  public:
   void TearDown() override {
     std::error_code ec;
-    fs::remove_all(fs::temp_directory_path() / ("ct4d_io_" + std::to_string(::getpid())), ec);
+    fs::remove_all(scratch(), ec);
   }
 };
 const auto* const kRemoveScratch = ::testing::AddGlobalTestEnvironment(new RemoveScratch);
