@@ -10,7 +10,11 @@ import sys
 
 def summary(path):
     f = os.path.join(path, "report.json") if os.path.isdir(path) else path
-    r = json.load(open(f))
+    try:
+        with open(f) as fh:
+            r = json.load(fh)
+    except (OSError, ValueError) as e:
+        sys.exit(f"compare_runs: {f}: not a readable run report ({e})")
     q = r.get("quality", {}).get("phases", [])
     if not q:
         return f"{path}: wall {r['wall_seconds']:.1f} s (no truth: no quality figures)"
@@ -32,4 +36,7 @@ if __name__ == "__main__":
     if len(sys.argv) < 2:
         sys.exit(__doc__)
     for a in sys.argv[1:]:
-        print(summary(a))
+        try:
+            print(summary(a))
+        except KeyError as e:
+            sys.exit(f"compare_runs: {a}: the report has no field {e} (not a `ct4d run` report.json?)")
