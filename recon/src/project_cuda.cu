@@ -291,11 +291,43 @@ __device__ inline void chunk_box(int q, int D, int ns, const float b[3], const f
   __syncthreads();
 }
 
-template <int kTileChunk>
+/// Visits this thread's cells of a d0 x d1 x d2 brick whose first cell is lo (brick
+/// cells tid, tid + nth, ...): f(e, i, j, k), (i, j, k) the cell in the whole volume. The
+/// cell's three indices advance by additions, not by a division and a remainder a cell.
+template <typename F>
+__device__ inline void brick_cells(int tid, int nth, int lo0, int lo1, int lo2, int d0, int d1, int cells, F&& f) {
+  if (tid >= cells) return;
+  int ii = tid % d0, jj = (tid / d0) % d1, kk = tid / (d0 * d1);
+  const int s0 = nth % d0, s1 = (nth / d0) % d1, s2 = nth / (d0 * d1);
+  for (int e = tid; e < cells; e += nth) {
+    f(e, lo0 + ii, lo1 + jj, lo2 + kk);
+    ii += s0;
+    jj += s1;
+    kk += s2;
+    if (ii >= d0) ii -= d0, ++jj;
+    if (jj >= d1) jj -= d1, ++kk;
+  }
+}
+
+/// round(x y) for |x y| < 2^22, by one fused multiply-add: floats near 1.5 x 2^23 are
+/// spaced by 1, so the sum rounds the product to the nearest integer (ties to even).
+__device__ inline int round_product(float x, float y) {
+  return __float_as_int(fmaf(x, y, 12582912.f)) - 0x4B400000;
+}
+
+/// kFixed: the brick sums in 32-bit fixed point, since shared-memory integer atomics are
+/// one instruction and float ones a compare-and-swap loop. The scale is the block's: each
+/// corner share w val scale (w <= 1) stays below 2^22 and a cell's sum below 2^31, because
+/// one ray adds at most |val| (1 / delta + 1) to a cell (its trilinear weights along the
+/// axis it advances fastest on, delta its step there, sum to at most that) and the block
+/// has nth rays. Each share is then rounded to a quantum of about 3e-7 of the block's
+/// largest |val|. Otherwise (kFixed false) the brick sums in float.
+template <int kTileChunk, bool kFixed>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
                                   Grid g, int nu, int nv, float step) {
-  __shared__ float brick[kBrickFloats];
+  __shared__ int brick[kBrickFloats];
   __shared__ int box[6];
+  __shared__ unsigned peak[2];
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
@@ -307,6 +339,22 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
     if (val != 0.f) ns = setup_ray(rays, p, i, j, g, step, b, ds);
   }
+  if (tid == 0) peak[0] = peak[1] = 0u;
+  __syncthreads();
+  if (ns > 0) {
+    const float delta = fmaxf(fabsf(ds[0]), fmaxf(fabsf(ds[1]), fabsf(ds[2])));
+    // Non-negative floats order as their bits; a NaN's bits exceed infinity's.
+    atomicMax(&peak[0], __float_as_uint(fabsf(val)));
+    atomicMax(&peak[1], __float_as_uint(fabsf(val) * (1.f / delta + 1.f)));
+  }
+  __syncthreads();
+  const float vmax = __uint_as_float(peak[0]), bmax = __uint_as_float(peak[1]);
+  // A non-finite value (never from the pipeline's data) takes the float path below,
+  // which carries it into the volume as before.
+  const bool fixed = kFixed ? vmax > 0.f && isfinite(vmax) && isfinite(bmax) : true;
+  const float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
+  const float unscale = fixed ? 1.f / scale : 0.f;
+  const float vs = val * scale;
   int D = 0;
   float dir = 1.f;
   tile_axis(rays, p, &D, &dir);
@@ -318,37 +366,83 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     chunk_box<kTileChunk>(q, D, ns, b, ds, box, &ma, &mb, lo, d);
     if (d[0] == 0) continue;
     const int lo0 = lo[0], lo1 = lo[1], lo2 = lo[2], d0 = d[0], d1 = d[1], d2 = d[2];
-    const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
-    const int cells = in_brick ? d0 * d1 * d2 : 0;
-    for (int e = tid; e < cells; e += nth) brick[e] = 0.f;
-    __syncthreads();
-    for (int m = ma; m < mb; ++m) {
-      const float fm = static_cast<float>(m);
-      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-      const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-      const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
-      const float a = x - fx, bb = y - fy, c = z - fz;
+    const bool in_brick = fixed && static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
+    if (!in_brick) {  // straight to the volume, in float
+      for (int m = ma; m < mb; ++m) {
+        const float fm = static_cast<float>(m);
+        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+        const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
+        const float a = x - fx, bb = y - fy, c = z - fz;
 #pragma unroll
-      for (int n = 0; n < 8; ++n) {
-        const float wk = (n >> 2) ? c : 1.f - c;
-        const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
-        const float w = wj * ((n & 1) ? a : 1.f - a) * val;
-        const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
-        if (in_brick) {
-          atomicAdd(&brick[(ii - lo0) + d0 * ((jj - lo1) + d1 * (kk - lo2))], w);
-        } else if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
-          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
+        for (int n = 0; n < 8; ++n) {
+          const float wk = (n >> 2) ? c : 1.f - c;
+          const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
+          const float w = wj * ((n & 1) ? a : 1.f - a) * val;
+          const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
+          if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
+            atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
         }
       }
+      continue;  // every thread of the block takes this branch alike (in_brick is the block's)
     }
+    const int cells = d0 * d1 * d2, d01 = d0 * d1;
+    for (int e = tid; e < cells; e += nth) brick[e] = 0;
     __syncthreads();
-    for (int e = tid; e < cells; e += nth) {
-      const float v = brick[e];
-      if (v == 0.f) continue;
-      const int ii = lo0 + e % d0, jj = lo1 + (e / d0) % d1, kk = lo2 + e / (d0 * d1);
-      if (ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-        atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), v);
+    if constexpr (!kFixed) {
+      float* fb = reinterpret_cast<float*>(brick);
+      for (int m = ma; m < mb; ++m) {
+        const float fm = static_cast<float>(m);
+        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+        const float a = x - fx, bb = y - fy, c = z - fz;
+        float* r0 = fb + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
+        float* r2 = r0 + d01;
+        const float w0 = (1.f - c) * val, w1 = c * val;
+        const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
+        atomicAdd(r0, w00 * (1.f - a));
+        atomicAdd(r0 + 1, w00 * a);
+        atomicAdd(r0 + d0, w01 * (1.f - a));
+        atomicAdd(r0 + d0 + 1, w01 * a);
+        atomicAdd(r2, w10 * (1.f - a));
+        atomicAdd(r2 + 1, w10 * a);
+        atomicAdd(r2 + d0, w11 * (1.f - a));
+        atomicAdd(r2 + d0 + 1, w11 * a);
+      }
+      __syncthreads();
+      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
+        const float v = fb[e];
+        if (v != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
+          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), v);
+      });
+    } else {
+      for (int m = ma; m < mb; ++m) {
+        const float fm = static_cast<float>(m);
+        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+        const float a = x - fx, bb = y - fy, c = z - fz;
+        int* r0 = brick + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
+        int* r2 = r0 + d01;
+        const float w0 = (1.f - c) * vs, w1 = c * vs;
+        const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
+        atomicAdd(r0, round_product(w00, 1.f - a));
+        atomicAdd(r0 + 1, round_product(w00, a));
+        atomicAdd(r0 + d0, round_product(w01, 1.f - a));
+        atomicAdd(r0 + d0 + 1, round_product(w01, a));
+        atomicAdd(r2, round_product(w10, 1.f - a));
+        atomicAdd(r2 + 1, round_product(w10, a));
+        atomicAdd(r2 + d0, round_product(w11, 1.f - a));
+        atomicAdd(r2 + d0 + 1, round_product(w11, a));
+      }
+      __syncthreads();
+      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
+        const int v = brick[e];
+        if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
+          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
+                    static_cast<float>(v) * unscale);
+      });
     }
+    // The next chunk clears the brick only after chunk_box's barriers.
   }
 }
 
@@ -453,12 +547,11 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
     const int lo0 = lo[0], lo1 = lo[1], lo2 = lo[2], d0 = d[0], d1 = d[1], d2 = d[2];
     const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
     const int cells = in_brick ? d0 * d1 * d2 : 0;
-    for (int e = tid; e < cells; e += nth) {
-      const int ii = lo0 + e % d0, jj = lo1 + (e / d0) % d1, kk = lo2 + e / (d0 * d1);
+    brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
       brick[e] = ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz
                      ? __ldg(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk))
                      : 0.f;
-    }
+    });
     __syncthreads();
     for (int m = ma; m < mb; ++m) {
       const float fm = static_cast<float>(m);
@@ -500,9 +593,13 @@ void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const fl
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
                   int nu, int nv, float step) {
-  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  const bool fx = tuning().back_fixed;
+  if (chunk == 8 && fx) back_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 8) back_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 32 && fx) back_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 32) back_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (fx) back_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else back_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
@@ -695,8 +792,9 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 
 Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
-  // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
-  // depth and block; CT4D_FORWARD_TILED (0, 1) the exact forward's kernel.
+  // forward's too), CT4D_BACK_BLOCK ("32x8") and CT4D_BACK_FIXED (0, 1) choose the back
+  // projection's mode, brick depth, block and brick arithmetic; CT4D_FORWARD_TILED (0, 1)
+  // the exact forward's kernel.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
@@ -704,6 +802,7 @@ Tuning& tuning() {
       if (m >= 0 && m <= 3) u.back_mode = m;
     }
     if (const char* e = std::getenv("CT4D_FORWARD_TILED")) u.forward_tiled = std::atoi(e) != 0;
+    if (const char* e = std::getenv("CT4D_BACK_FIXED")) u.back_fixed = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;

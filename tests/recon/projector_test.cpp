@@ -2,7 +2,10 @@
 // the forward projection against closed-form line integrals.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
+#include <limits>
 
 #include "ct4d/core/errors.hpp"
 #include "cuda_backend.hpp"
@@ -12,6 +15,11 @@
 
 namespace ct4d::recon::test {
 namespace {
+
+/// The CUDA tiled back projection (mode 3, the default) against the float modes: its
+/// brick sums in 32-bit fixed point, each corner share rounded to a quantum of about 3e-7
+/// of its block's largest value (relative L2 about 1e-6 on these random data).
+constexpr double kFixedPointBack = 5e-6;
 
 class ProjectorBackend : public ::testing::TestWithParam<Device> {
  protected:
@@ -200,7 +208,8 @@ TEST(ProjectorCpuCuda, AgreeOnAPhaseBin) {
 // cells merged in registers before they are written, or a tile's rays summed into a
 // brick of shared memory (mode 3). The
 // forward views are bit for bit those of the defaults; the back projection differs
-// only in the order of its atomic adds.
+// in the order of its atomic adds, and mode 3's brick sums in fixed point (each corner
+// share rounded to about 3e-7 of the block's largest value: kFixedPointBack).
 TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
   ProjectionStack y = make_scan(12, 360, 48, 40, 1.3, 7.0, 11.0);
@@ -241,9 +250,59 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
     run(true, t1, unused);
     EXPECT_TRUE(f1.data == f0.data) << "exact forward, fast " << v.fast << " block " << v.bx << "x" << v.by << " unroll " << v.unroll;
     EXPECT_TRUE(t1.data == t0.data) << "texture forward, block " << v.bx << "x" << v.by << " unroll " << v.unroll;
-    EXPECT_LT(rel_l2(b1.data, b0.data), 1e-6) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by << " mode " << v.back_mode;
+    EXPECT_LT(rel_l2(b1.data, b0.data), kFixedPointBack) << "back, fast " << v.fast << " block " << v.bx << "x" << v.by << " mode " << v.back_mode;
   }
   tu = keep;
+}
+
+// The fixed-point brick at its limits: every ray of a tile through the same few cells
+// with one value (the cell sums nearest the scale's bound), values spread over nine
+// decades in one view, and a non-finite value, which must reach the volume (the float
+// path takes such a block) rather than be lost or wrap around.
+TEST(ProjectorCuda, TiledBackProjectionAtTheFixedPointsLimits) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  cuda::Tuning& tu = cuda::tuning();
+  const cuda::Tuning keep = tu;
+  ProjectorOptions o;
+  o.device = Device::Cuda;
+  o.interpolation = Interpolation::Exact;
+  auto both = [&](const ProjectionStack& r, Volume& b2, Volume& b3) {
+    tu.back_mode = 2;
+    make_projector(o)->back(r, b2);
+    tu.back_mode = 3;
+    tu.back_fixed = true;
+    make_projector(o)->back(r, b3);
+    tu = keep;
+  };
+  {  // 0.02 mm pixels under 4 mm voxels: a 32 x 8 tile's rays all cross the same cells
+    ProjectionStack r = make_scan(5, 360, 64, 32, 0.02);
+    for (auto& v : r.data) v = 1.0f;
+    Volume b2 = Volume::centred(12, 12, 10, {4.0, 4.0, 4.0}), b3 = b2;
+    both(r, b2, b3);
+    float lo = 0.f;
+    for (float v : b3.data) lo = std::min(lo, v);
+    EXPECT_EQ(lo, 0.f) << "a cell's sum wrapped around";
+    EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack);
+  }
+  {  // nine decades in one view
+    ProjectionStack r = make_scan(7, 360, 40, 30, 1.3);
+    fill_random(r.data, 12);
+    for (std::size_t k = 0; k < r.data.size(); ++k) r.data[k] *= std::pow(10.0f, static_cast<float>(k % 10) - 3.0f);
+    Volume b2 = Volume::centred(40, 36, 32, {1.1, 1.1, 1.1}), b3 = b2;
+    both(r, b2, b3);
+    EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack);
+  }
+  {  // a NaN pixel
+    ProjectionStack r = make_scan(3, 360, 40, 30, 1.3);
+    for (auto& v : r.data) v = 1.0f;
+    r.data[r.data.size() / 2 + 20] = std::numeric_limits<float>::quiet_NaN();
+    Volume b2 = Volume::centred(40, 36, 32, {1.1, 1.1, 1.1}), b3 = b2;
+    both(r, b2, b3);
+    std::size_t n2 = 0, n3 = 0;
+    for (std::size_t k = 0; k < b2.data.size(); ++k) n2 += std::isnan(b2.data[k]), n3 += std::isnan(b3.data[k]);
+    EXPECT_GT(n2, 0u);
+    EXPECT_GT(n3, 0u) << "the NaN was lost";
+  }
 }
 
 // The tiled back projection (a tile's rays summed into a brick of shared memory, chunk
@@ -282,7 +341,14 @@ TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
     tu.back_mode = 3;
     make_projector(o)->back(r, b3);
     tu = keep;
-    EXPECT_LT(rel_l2(b3.data, b2.data), 1e-6) << c.what;
+    EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack) << c.what;
+    // The brick's float variant (CT4D_BACK_FIXED=0) differs from mode 2 in the order of its adds only.
+    tu.back_mode = 3;
+    tu.back_fixed = false;
+    Volume bf = x;
+    make_projector(o)->back(r, bf);
+    tu = keep;
+    EXPECT_LT(rel_l2(bf.data, b2.data), 1e-6) << c.what << ": float brick";
     const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
     EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
     // The tiled forward (the volume read from a shared-memory brick) takes the same
