@@ -57,6 +57,8 @@ struct Tuning {
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
   bool forward_tiled = true;                   ///< exact forward: a tile's rays read a shared-memory brick (whole volumes;
                                                ///< forward_kernel's sums bit for bit, 1.35x it at 256^3 on an H100)
+  bool forward_lerp = true;                    ///< exact forward kernels: each sample by seven lerps, not a weighted sum of
+                                               ///< eight corners (the same linear map, fewer instructions)
   int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
   bool back_fast = false;                      ///< back projection, corner mode: the interior fast path (no faster there)
   int back_mode = 3;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for

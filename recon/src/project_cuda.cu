@@ -140,11 +140,45 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
   });
 }
 
+/// The trilinear value of corners v (index 4 dk + 2 dj + di) at fractions (a, b, c), by
+/// seven lerps (14 operations against the weighted sum's 23). Every exact forward kernel
+/// of the lerp form uses it, so their sums agree bit for bit; the linear map is the
+/// weighted sum's, so the back projection stays its adjoint.
+__device__ inline float lerp3(const float v[8], float a, float b, float c) {
+  const float x00 = fmaf(a, v[1] - v[0], v[0]), x01 = fmaf(a, v[3] - v[2], v[2]);
+  const float x10 = fmaf(a, v[5] - v[4], v[4]), x11 = fmaf(a, v[7] - v[6], v[6]);
+  const float y0 = fmaf(b, x01 - x00, x00), y1 = fmaf(b, x11 - x10, x10);
+  return fmaf(c, y1 - y0, y0);
+}
+
+/// The exact sample at (x, y, z) of the slab's buffer in the lerp form: corners outside
+/// the volume or the slab read as zero. `fast` as in corners().
+__device__ inline float sample_lerp(const float* __restrict__ vol, float x, float y, float z, const Grid& g, const Slab& sl, bool fast) {
+  const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+  const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
+  const int kl = k - sl.k0;
+  const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
+  float v[8];
+  if (fast && i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes) {
+    const float* r = vol + static_cast<size_t>(i) + sy * static_cast<size_t>(j) + sz * static_cast<size_t>(kl);
+#pragma unroll
+    for (int n = 0; n < 8; ++n) v[n] = __ldg(r + (n & 1) + ((n >> 1) & 1) * sy + (n >> 2) * sz);
+  } else {
+#pragma unroll
+    for (int n = 0; n < 8; ++n) {
+      const int ii = i + (n & 1), jj = j + ((n >> 1) & 1), kk = k + (n >> 2), kq = kl + (n >> 2);
+      const bool in = ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz && kq >= 0 && kq < sl.planes;
+      v[n] = in ? __ldg(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kq)) : 0.f;
+    }
+  }
+  return lerp3(v, x - fx, y - fy, z - fz);
+}
+
 /// Sums the samples of each ray that the slab owns. `out` carries the raw sum of a ray
 /// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the step
 /// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
 /// samples in the order of the unsplit loop where the ray runs towards increasing z.
-template <bool Tex, int Unroll>
+template <bool Tex, int Unroll, bool Lerp>
 __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject_t tex, const float* __restrict__ vol,
                                float* __restrict__ out, Grid g, Slab sl, int nu, int nv, float step, bool begin, bool end,
                                bool fast) {
@@ -166,6 +200,8 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
     if (Tex) {
       sum += tex3D<float>(tex, x + 0.5f, y + 0.5f, z + tz);
+    } else if (Lerp) {
+      sum += sample_lerp(vol, x, y, z, g, sl, fast);
     } else {
       float s = 0.f;
       corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
@@ -183,7 +219,7 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
 /// chunk along the ray, m increasing within a chunk) with the same corner order and the
 /// same fused multiply-adds, so the sums are forward_kernel's bit for bit; a chunk whose
 /// box does not fit the brick reads the volume directly. Whole volumes only.
-template <int kTileChunk>
+template <int kTileChunk, bool kLerp>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step);
 
@@ -520,7 +556,7 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
   }
 }
 
-template <int kTileChunk>
+template <int kTileChunk, bool kLerp>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step) {
   __shared__ float brick[kBrickFloats];
@@ -553,47 +589,68 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
                      : 0.f;
     });
     __syncthreads();
-    for (int m = ma; m < mb; ++m) {
-      const float fm = static_cast<float>(m);
-      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-      float s = 0.f;
+    if constexpr (kLerp) {
       if (in_brick) {
-        // corners()'s order: rows (k, j), (k, j + 1), (k + 1, j), (k + 1, j + 1); in each i, i + 1.
-        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-        const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
-        const float a = x - fx, bb = y - fy, cc = z - fz;
-#pragma unroll
-        for (int dk = 0; dk < 2; ++dk) {
-          const float wk = dk ? cc : 1.f - cc;
-#pragma unroll
-          for (int dj = 0; dj < 2; ++dj) {
-            const float wj = wk * (dj ? bb : 1.f - bb);
-            const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
-            s = fmaf(wj * (1.f - a), row[0], s);
-            s = fmaf(wj * a, row[1], s);
-          }
+        for (int m = ma; m < mb; ++m) {
+          const float fm = static_cast<float>(m);
+          const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+          const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+          const float* r0 = brick + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
+          const float* r2 = r0 + d0 * d1;
+          const float v[8] = {r0[0], r0[1], r0[d0], r0[d0 + 1], r2[0], r2[1], r2[d0], r2[d0 + 1]};
+          sum += lerp3(v, x - fx, y - fy, z - fz);
         }
       } else {
-        corners(x, y, z, g, whole, false, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
+        for (int m = ma; m < mb; ++m) {
+          const float fm = static_cast<float>(m);
+          sum += sample_lerp(vol, fmaf(fm, ds[0], b[0]), fmaf(fm, ds[1], b[1]), fmaf(fm, ds[2], b[2]), g, whole, false);
+        }
       }
-      sum += s;
+    } else {
+      for (int m = ma; m < mb; ++m) {
+        const float fm = static_cast<float>(m);
+        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+        float s = 0.f;
+        if (in_brick) {
+          // corners()'s order: rows (k, j), (k, j + 1), (k + 1, j), (k + 1, j + 1); in each i, i + 1.
+          const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+          const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
+          const float a = x - fx, bb = y - fy, cc = z - fz;
+#pragma unroll
+          for (int dk = 0; dk < 2; ++dk) {
+            const float wk = dk ? cc : 1.f - cc;
+#pragma unroll
+            for (int dj = 0; dj < 2; ++dj) {
+              const float wj = wk * (dj ? bb : 1.f - bb);
+              const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
+              s = fmaf(wj * (1.f - a), row[0], s);
+              s = fmaf(wj * a, row[1], s);
+            }
+          }
+        } else {
+          corners(x, y, z, g, whole, false, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
+        }
+        sum += s;
+      }
     }
   }
   if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
 }
 
-/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
-void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
-                          int nu, int nv, float step) {
-  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), in the lerp form where `l`.
+void launch_forward_tiled(int chunk, bool l, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out,
+                          const Grid& g, int nu, int nv, float step) {
+  if (chunk == 8 && l) forward_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 8) forward_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 32 && l) forward_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 32) forward_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (l) forward_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else forward_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
 }
 
-/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
-void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
+/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), in fixed point where `fx`.
+void launch_tiled(int chunk, bool fx, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
                   int nu, int nv, float step) {
-  const bool fx = tuning().back_fixed;
   if (chunk == 8 && fx) back_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
   else if (chunk == 8) back_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
   else if (chunk == 32 && fx) back_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
@@ -706,15 +763,19 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
           if (texture && u4)
-            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 4, false><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (texture)
-            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 1, false><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (tu.forward_tiled && pl.slabs == 1)
-            launch_forward_tiled(tu.back_chunk, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
+            launch_forward_tiled(tu.back_chunk, tu.forward_lerp, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
+          else if (u4 && tu.forward_lerp)
+            forward_kernel<false, 4, true><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else if (u4)
-            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 4, false><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+          else if (tu.forward_lerp)
+            forward_kernel<false, 1, true><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
-            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 1, false><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           check_launch("forward projection");
           e1.record(st.get());
           if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
@@ -762,8 +823,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
-            launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views, dvol.get(), jb.g, jb.nu,
-                         jb.nv, static_cast<float>(step));
+            launch_tiled(tuning().back_chunk, tuning().back_fixed, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
+                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step));
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                  static_cast<float>(step), fast,
@@ -794,7 +855,7 @@ Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
   // forward's too), CT4D_BACK_BLOCK ("32x8") and CT4D_BACK_FIXED (0, 1) choose the back
   // projection's mode, brick depth, block and brick arithmetic; CT4D_FORWARD_TILED (0, 1)
-  // the exact forward's kernel.
+  // and CT4D_FORWARD_LERP (0, 1) the exact forward's kernel and arithmetic.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
@@ -803,6 +864,7 @@ Tuning& tuning() {
     }
     if (const char* e = std::getenv("CT4D_FORWARD_TILED")) u.forward_tiled = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_FIXED")) u.back_fixed = std::atoi(e) != 0;
+    if (const char* e = std::getenv("CT4D_FORWARD_LERP")) u.forward_lerp = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
@@ -905,11 +967,15 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     if (m.tuning.forward_tiled)
-      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
+      cuda::launch_forward_tiled(m.tuning.back_chunk, m.tuning.forward_lerp, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
+    else if (m.tuning.exact_unroll == 4 && m.tuning.forward_lerp)
+      cuda::forward_kernel<false, 4, true><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     else if (m.tuning.exact_unroll == 4)
-      cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 4, false><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+    else if (m.tuning.forward_lerp)
+      cuda::forward_kernel<false, 1, true><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     else
-      cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 1, false><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     cuda::check_launch("device forward projection");
   }
 }
@@ -929,8 +995,8 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
-      cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st, m.rays.get() + 12 * static_cast<size_t>(c),
-                         y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
+      cuda::launch_tiled(m.tuning.back_chunk, m.tuning.back_fixed, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
+                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
