@@ -345,6 +345,15 @@ __device__ inline void brick_cells(int tid, int nth, int lo0, int lo1, int lo2, 
   }
 }
 
+/// The brick offset of cell (fx, fy, fz) (floats holding integers) of a brick of d0 x d1
+/// cells at lo, computed in float and read off the bits: integers below 2^24 add and
+/// multiply exactly in float, and a float in [2^23, 2^24) holds its integer part in its
+/// low bits. `lo0b` is lo0 - 2^23 (the bias folded into the first subtraction). No
+/// float-to-integer conversion, the scarce unit of a sample's arithmetic.
+__device__ inline int brick_offset(float fx, float fy, float fz, float lo0b, float lo1, float lo2, float d0, float d1) {
+  return __float_as_int(fmaf(d0, fmaf(d1, fz - lo2, fy - lo1), fx - lo0b)) - 0x4B000000;
+}
+
 /// round(x y) for |x y| < 2^22, by one fused multiply-add: floats near 1.5 x 2^23 are
 /// spaced by 1, so the sum rounds the product to the nearest integer (ties to even).
 __device__ inline int round_product(float x, float y) {
@@ -423,6 +432,8 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
       continue;  // every thread of the block takes this branch alike (in_brick is the block's)
     }
     const int cells = d0 * d1 * d2, d01 = d0 * d1;
+    const float lo0b = static_cast<float>(lo0) - 8388608.f, lo1f = static_cast<float>(lo1), lo2f = static_cast<float>(lo2);
+    const float d0f = static_cast<float>(d0), d1f = static_cast<float>(d1);
     for (int e = tid; e < cells; e += nth) brick[e] = 0;
     __syncthreads();
     if constexpr (!kFixed) {
@@ -457,7 +468,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
         const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
         const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
         const float a = x - fx, bb = y - fy, c = z - fz;
-        int* r0 = brick + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
+        int* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
         int* r2 = r0 + d01;
         const float w0 = (1.f - c) * vs, w1 = c * vs;
         const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
@@ -591,12 +602,15 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
     __syncthreads();
     if constexpr (kLerp) {
       if (in_brick) {
+        const float lo0b = static_cast<float>(lo0) - 8388608.f, lo1f = static_cast<float>(lo1), lo2f = static_cast<float>(lo2);
+        const float d0f = static_cast<float>(d0), d1f = static_cast<float>(d1);
+        const int d01 = d0 * d1;
         for (int m = ma; m < mb; ++m) {
           const float fm = static_cast<float>(m);
           const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
           const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-          const float* r0 = brick + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
-          const float* r2 = r0 + d0 * d1;
+          const float* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
+          const float* r2 = r0 + d01;
           const float v[8] = {r0[0], r0[1], r0[d0], r0[d0 + 1], r2[0], r2[1], r2[d0], r2[d0 + 1]};
           sum += lerp3(v, x - fx, y - fy, z - fz);
         }
