@@ -57,8 +57,6 @@ struct Tuning {
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
   bool forward_tiled = true;                   ///< exact forward: a tile's rays read a shared-memory brick (whole volumes;
                                                ///< forward_kernel's sums bit for bit, 1.35x it at 256^3 on an H100)
-  bool forward_lerp = true;                    ///< exact forward kernels: each sample by seven lerps, not a weighted sum of
-                                               ///< eight corners (the same linear map, fewer instructions)
   int back_block_x = 32, back_block_y = 8;     ///< exact back projection (atomic adds)
   bool back_fast = false;                      ///< back projection, corner mode: the interior fast path (no faster there)
   int back_mode = 3;                           ///< back projection: 0 an atomic per corner, 1 float4 atomics for
@@ -66,7 +64,6 @@ struct Tuning {
                                                ///< 3 a tile's rays summed in a shared-memory brick (whole volumes, else 2;
                                                ///< 1.5-2x mode 2 on an H200)
   int back_chunk = 16;                         ///< mode 3: planes of the tile's dominant axis per brick (8, 16 or 32)
-  bool back_fixed = true;                      ///< mode 3: the brick sums in 32-bit fixed point (integer atomics), not float
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
   int quad_planes = 4;                         ///< quad FDK kernel: planes per thread (4, 8 or 16)

@@ -141,9 +141,10 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
 }
 
 /// The trilinear value of corners v (index 4 dk + 2 dj + di) at fractions (a, b, c), by
-/// seven lerps (14 operations against the weighted sum's 23). Every exact forward kernel
-/// of the lerp form uses it, so their sums agree bit for bit; the linear map is the
-/// weighted sum's, so the back projection stays its adjoint.
+/// seven lerps (14 operations against the weighted sum's 23; 7% faster a forward on an
+/// H200). Every exact CUDA forward kernel uses it, so their sums agree bit for bit; the
+/// linear map is the weighted sum's (the CPU path's and the back projection's), so the
+/// back projection stays its adjoint up to rounding.
 __device__ inline float lerp3(const float v[8], float a, float b, float c) {
   const float x00 = fmaf(a, v[1] - v[0], v[0]), x01 = fmaf(a, v[3] - v[2], v[2]);
   const float x10 = fmaf(a, v[5] - v[4], v[4]), x11 = fmaf(a, v[7] - v[6], v[6]);
@@ -151,7 +152,7 @@ __device__ inline float lerp3(const float v[8], float a, float b, float c) {
   return fmaf(c, y1 - y0, y0);
 }
 
-/// The exact sample at (x, y, z) of the slab's buffer in the lerp form: corners outside
+/// The exact sample at (x, y, z) of the slab's buffer by lerp3: corners outside
 /// the volume or the slab read as zero. `fast` as in corners().
 __device__ inline float sample_lerp(const float* __restrict__ vol, float x, float y, float z, const Grid& g, const Slab& sl, bool fast) {
   const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
@@ -178,7 +179,7 @@ __device__ inline float sample_lerp(const float* __restrict__ vol, float x, floa
 /// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the step
 /// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
 /// samples in the order of the unsplit loop where the ray runs towards increasing z.
-template <bool Tex, int Unroll, bool Lerp>
+template <bool Tex, int Unroll>
 __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject_t tex, const float* __restrict__ vol,
                                float* __restrict__ out, Grid g, Slab sl, int nu, int nv, float step, bool begin, bool end,
                                bool fast) {
@@ -200,12 +201,8 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
     const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
     if (Tex) {
       sum += tex3D<float>(tex, x + 0.5f, y + 0.5f, z + tz);
-    } else if (Lerp) {
-      sum += sample_lerp(vol, x, y, z, g, sl, fast);
     } else {
-      float s = 0.f;
-      corners(x, y, z, g, sl, fast, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
-      sum += s;
+      sum += sample_lerp(vol, x, y, z, g, sl, fast);
     }
   }
   *o = end ? sum * step : sum;
@@ -216,10 +213,10 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
 /// tile's dominant axis, in the direction its middle ray runs; each chunk's box of cells
 /// is loaded once into a brick of shared memory (zeros outside the volume) and the rays
 /// sample it. A ray's samples are taken in the order of forward_kernel's loop (chunk by
-/// chunk along the ray, m increasing within a chunk) with the same corner order and the
-/// same fused multiply-adds, so the sums are forward_kernel's bit for bit; a chunk whose
-/// box does not fit the brick reads the volume directly. Whole volumes only.
-template <int kTileChunk, bool kLerp>
+/// chunk along the ray, m increasing within a chunk), each by lerp3 on the same corner
+/// values, so the sums are forward_kernel's bit for bit; a chunk whose box does not fit
+/// the brick reads the volume directly. Whole volumes only.
+template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step);
 
@@ -360,14 +357,14 @@ __device__ inline int round_product(float x, float y) {
   return __float_as_int(fmaf(x, y, 12582912.f)) - 0x4B400000;
 }
 
-/// kFixed: the brick sums in 32-bit fixed point, since shared-memory integer atomics are
-/// one instruction and float ones a compare-and-swap loop. The scale is the block's: each
-/// corner share w val scale (w <= 1) stays below 2^22 and a cell's sum below 2^31, because
-/// one ray adds at most |val| (1 / delta + 1) to a cell (its trilinear weights along the
-/// axis it advances fastest on, delta its step there, sum to at most that) and the block
-/// has nth rays. Each share is then rounded to a quantum of about 3e-7 of the block's
-/// largest |val|. Otherwise (kFixed false) the brick sums in float.
-template <int kTileChunk, bool kFixed>
+/// The brick sums in 32-bit fixed point: shared-memory integer atomics are one
+/// instruction, float ones a compare-and-swap loop (3.4x slower on an H200). The scale is
+/// the block's: each corner share w val scale (w <= 1) stays below 2^22 and a cell's sum
+/// below 2^31, because one ray adds at most |val| (1 / delta + 1) to a cell (its trilinear
+/// weights along the axis it advances fastest on, delta its step there, sum to at most
+/// that) and the block has nth rays. Each share is rounded to a quantum of about 3e-7 of
+/// the block's largest |val|.
+template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
                                   Grid g, int nu, int nv, float step) {
   __shared__ int brick[kBrickFloats];
@@ -396,7 +393,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   const float vmax = __uint_as_float(peak[0]), bmax = __uint_as_float(peak[1]);
   // A non-finite value (never from the pipeline's data) takes the float path below,
   // which carries it into the volume as before.
-  const bool fixed = kFixed ? vmax > 0.f && isfinite(vmax) && isfinite(bmax) : true;
+  const bool fixed = vmax > 0.f && isfinite(vmax) && isfinite(bmax);
   const float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
   const float unscale = fixed ? 1.f / scale : 0.f;
   const float vs = val * scale;
@@ -436,59 +433,31 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     const float d0f = static_cast<float>(d0), d1f = static_cast<float>(d1);
     for (int e = tid; e < cells; e += nth) brick[e] = 0;
     __syncthreads();
-    if constexpr (!kFixed) {
-      float* fb = reinterpret_cast<float*>(brick);
-      for (int m = ma; m < mb; ++m) {
-        const float fm = static_cast<float>(m);
-        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-        const float a = x - fx, bb = y - fy, c = z - fz;
-        float* r0 = fb + (static_cast<int>(fx) - lo0) + d0 * ((static_cast<int>(fy) - lo1) + d1 * (static_cast<int>(fz) - lo2));
-        float* r2 = r0 + d01;
-        const float w0 = (1.f - c) * val, w1 = c * val;
-        const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
-        atomicAdd(r0, w00 * (1.f - a));
-        atomicAdd(r0 + 1, w00 * a);
-        atomicAdd(r0 + d0, w01 * (1.f - a));
-        atomicAdd(r0 + d0 + 1, w01 * a);
-        atomicAdd(r2, w10 * (1.f - a));
-        atomicAdd(r2 + 1, w10 * a);
-        atomicAdd(r2 + d0, w11 * (1.f - a));
-        atomicAdd(r2 + d0 + 1, w11 * a);
-      }
-      __syncthreads();
-      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
-        const float v = fb[e];
-        if (v != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), v);
-      });
-    } else {
-      for (int m = ma; m < mb; ++m) {
-        const float fm = static_cast<float>(m);
-        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-        const float a = x - fx, bb = y - fy, c = z - fz;
-        int* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
-        int* r2 = r0 + d01;
-        const float w0 = (1.f - c) * vs, w1 = c * vs;
-        const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
-        atomicAdd(r0, round_product(w00, 1.f - a));
-        atomicAdd(r0 + 1, round_product(w00, a));
-        atomicAdd(r0 + d0, round_product(w01, 1.f - a));
-        atomicAdd(r0 + d0 + 1, round_product(w01, a));
-        atomicAdd(r2, round_product(w10, 1.f - a));
-        atomicAdd(r2 + 1, round_product(w10, a));
-        atomicAdd(r2 + d0, round_product(w11, 1.f - a));
-        atomicAdd(r2 + d0 + 1, round_product(w11, a));
-      }
-      __syncthreads();
-      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
-        const int v = brick[e];
-        if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
-                    static_cast<float>(v) * unscale);
-      });
+    for (int m = ma; m < mb; ++m) {
+      const float fm = static_cast<float>(m);
+      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+      const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+      const float a = x - fx, bb = y - fy, c = z - fz;
+      int* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
+      int* r2 = r0 + d01;
+      const float w0 = (1.f - c) * vs, w1 = c * vs;
+      const float w00 = w0 * (1.f - bb), w01 = w0 * bb, w10 = w1 * (1.f - bb), w11 = w1 * bb;
+      atomicAdd(r0, round_product(w00, 1.f - a));
+      atomicAdd(r0 + 1, round_product(w00, a));
+      atomicAdd(r0 + d0, round_product(w01, 1.f - a));
+      atomicAdd(r0 + d0 + 1, round_product(w01, a));
+      atomicAdd(r2, round_product(w10, 1.f - a));
+      atomicAdd(r2 + 1, round_product(w10, a));
+      atomicAdd(r2 + d0, round_product(w11, 1.f - a));
+      atomicAdd(r2 + d0 + 1, round_product(w11, a));
     }
+    __syncthreads();
+    brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
+      const int v = brick[e];
+      if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
+        atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
+                  static_cast<float>(v) * unscale);
+    });
     // The next chunk clears the brick only after chunk_box's barriers.
   }
 }
@@ -567,7 +536,7 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
   }
 }
 
-template <int kTileChunk, bool kLerp>
+template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
                                      Grid g, int nu, int nv, float step) {
   __shared__ float brick[kBrickFloats];
@@ -600,77 +569,43 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
                      : 0.f;
     });
     __syncthreads();
-    if constexpr (kLerp) {
-      if (in_brick) {
-        const float lo0b = static_cast<float>(lo0) - 8388608.f, lo1f = static_cast<float>(lo1), lo2f = static_cast<float>(lo2);
-        const float d0f = static_cast<float>(d0), d1f = static_cast<float>(d1);
-        const int d01 = d0 * d1;
-        for (int m = ma; m < mb; ++m) {
-          const float fm = static_cast<float>(m);
-          const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-          const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-          const float* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
-          const float* r2 = r0 + d01;
-          const float v[8] = {r0[0], r0[1], r0[d0], r0[d0 + 1], r2[0], r2[1], r2[d0], r2[d0 + 1]};
-          sum += lerp3(v, x - fx, y - fy, z - fz);
-        }
-      } else {
-        for (int m = ma; m < mb; ++m) {
-          const float fm = static_cast<float>(m);
-          sum += sample_lerp(vol, fmaf(fm, ds[0], b[0]), fmaf(fm, ds[1], b[1]), fmaf(fm, ds[2], b[2]), g, whole, false);
-        }
+    if (in_brick) {
+      const float lo0b = static_cast<float>(lo0) - 8388608.f, lo1f = static_cast<float>(lo1), lo2f = static_cast<float>(lo2);
+      const float d0f = static_cast<float>(d0), d1f = static_cast<float>(d1);
+      const int d01 = d0 * d1;
+      for (int m = ma; m < mb; ++m) {
+        const float fm = static_cast<float>(m);
+        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+        const float* r0 = brick + brick_offset(fx, fy, fz, lo0b, lo1f, lo2f, d0f, d1f);
+        const float* r2 = r0 + d01;
+        const float v[8] = {r0[0], r0[1], r0[d0], r0[d0 + 1], r2[0], r2[1], r2[d0], r2[d0 + 1]};
+        sum += lerp3(v, x - fx, y - fy, z - fz);
       }
     } else {
       for (int m = ma; m < mb; ++m) {
         const float fm = static_cast<float>(m);
-        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-        float s = 0.f;
-        if (in_brick) {
-          // corners()'s order: rows (k, j), (k, j + 1), (k + 1, j), (k + 1, j + 1); in each i, i + 1.
-          const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-          const int ci = static_cast<int>(fx) - lo0, cj = static_cast<int>(fy) - lo1, ck = static_cast<int>(fz) - lo2;
-          const float a = x - fx, bb = y - fy, cc = z - fz;
-#pragma unroll
-          for (int dk = 0; dk < 2; ++dk) {
-            const float wk = dk ? cc : 1.f - cc;
-#pragma unroll
-            for (int dj = 0; dj < 2; ++dj) {
-              const float wj = wk * (dj ? bb : 1.f - bb);
-              const float* row = brick + ci + d0 * ((cj + dj) + d1 * (ck + dk));
-              s = fmaf(wj * (1.f - a), row[0], s);
-              s = fmaf(wj * a, row[1], s);
-            }
-          }
-        } else {
-          corners(x, y, z, g, whole, false, [&](size_t idx, float w) { s = fmaf(w, __ldg(vol + idx), s); });
-        }
-        sum += s;
+        sum += sample_lerp(vol, fmaf(fm, ds[0], b[0]), fmaf(fm, ds[1], b[1]), fmaf(fm, ds[2], b[2]), g, whole, false);
       }
     }
   }
   if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
 }
 
-/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), in the lerp form where `l`.
-void launch_forward_tiled(int chunk, bool l, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out,
-                          const Grid& g, int nu, int nv, float step) {
-  if (chunk == 8 && l) forward_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (chunk == 8) forward_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (chunk == 32 && l) forward_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (chunk == 32) forward_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (l) forward_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else forward_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+/// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
+                          int nu, int nv, float step) {
+  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
 }
 
-/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16), in fixed point where `fx`.
-void launch_tiled(int chunk, bool fx, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
+/// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
                   int nu, int nv, float step) {
-  if (chunk == 8 && fx) back_tiled_kernel<8, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (chunk == 8) back_tiled_kernel<8, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (chunk == 32 && fx) back_tiled_kernel<32, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (chunk == 32) back_tiled_kernel<32, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (fx) back_tiled_kernel<16, true><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else back_tiled_kernel<16, false><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
@@ -777,19 +712,15 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
         for (int r = 0; r < runs; ++r) {
           e0.record(st.get());
           if (texture && u4)
-            forward_kernel<true, 4, false><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 4><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (texture)
-            forward_kernel<true, 1, false><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
+            forward_kernel<true, 1><<<gr, bl, 0, st.get()>>>(rc, tvol->tex(), nullptr, out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, false);
           else if (tu.forward_tiled && pl.slabs == 1)
-            launch_forward_tiled(tu.back_chunk, tu.forward_lerp, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
-          else if (u4 && tu.forward_lerp)
-            forward_kernel<false, 4, true><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            launch_forward_tiled(tu.back_chunk, gr, bl, st.get(), rc, dvol.get(), out, jb.g, jb.nu, jb.nv, fs);
           else if (u4)
-            forward_kernel<false, 4, false><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
-          else if (tu.forward_lerp)
-            forward_kernel<false, 1, true><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 4><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           else
-            forward_kernel<false, 1, false><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
+            forward_kernel<false, 1><<<gr, bl, 0, st.get()>>>(rc, 0, dvol.get(), out, jb.g, sl, jb.nu, jb.nv, fs, begin, end, fast);
           check_launch("forward projection");
           e1.record(st.get());
           if (repeats > 0 && r > 0) times.push_back(Event::ms(e0, e1));
@@ -837,7 +768,7 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
-            launch_tiled(tuning().back_chunk, tuning().back_fixed, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
+            launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
                          dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step));
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
@@ -867,9 +798,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 
 Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
-  // forward's too), CT4D_BACK_BLOCK ("32x8") and CT4D_BACK_FIXED (0, 1) choose the back
-  // projection's mode, brick depth, block and brick arithmetic; CT4D_FORWARD_TILED (0, 1)
-  // and CT4D_FORWARD_LERP (0, 1) the exact forward's kernel and arithmetic.
+  // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
+  // depth and block; CT4D_FORWARD_TILED (0, 1) the exact forward's kernel.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
@@ -877,8 +807,6 @@ Tuning& tuning() {
       if (m >= 0 && m <= 3) u.back_mode = m;
     }
     if (const char* e = std::getenv("CT4D_FORWARD_TILED")) u.forward_tiled = std::atoi(e) != 0;
-    if (const char* e = std::getenv("CT4D_BACK_FIXED")) u.back_fixed = std::atoi(e) != 0;
-    if (const char* e = std::getenv("CT4D_FORWARD_LERP")) u.forward_lerp = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
@@ -981,15 +909,11 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     if (m.tuning.forward_tiled)
-      cuda::launch_forward_tiled(m.tuning.back_chunk, m.tuning.forward_lerp, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
-    else if (m.tuning.exact_unroll == 4 && m.tuning.forward_lerp)
-      cuda::forward_kernel<false, 4, true><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
     else if (m.tuning.exact_unroll == 4)
-      cuda::forward_kernel<false, 4, false><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
-    else if (m.tuning.forward_lerp)
-      cuda::forward_kernel<false, 1, true><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     else
-      cuda::forward_kernel<false, 1, false><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
     cuda::check_launch("device forward projection");
   }
 }
@@ -1009,7 +933,7 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
-      cuda::launch_tiled(m.tuning.back_chunk, m.tuning.back_fixed, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
+      cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
                          m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),

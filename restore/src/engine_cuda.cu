@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <limits>
+#include <string>
 #include <vector>
 
 #include "ct4d/core/buffer.hpp"
@@ -31,6 +32,20 @@ constexpr int kPartials = 1024;  ///< blocks of a reduction's first pass
 
 inline unsigned blocks_for(std::size_t n) {
   return static_cast<unsigned>(std::max<std::size_t>(1, std::min<std::size_t>((n + kThreads - 1) / kThreads, 1u << 20)));
+}
+
+/// The launch over a volume's voxels of the per-voxel kernels: a thread per voxel, i from
+/// the block's x and the thread, j and k from the block's y and z (no division a voxel).
+constexpr int kVoxelThreads = 128;
+inline dim3 voxel_grid(const Dims& d) { return dim3((d.nx + kVoxelThreads - 1) / kVoxelThreads, d.ny, d.nz); }
+
+/// This thread's voxel of a voxel_grid launch: false past the row's end.
+__device__ inline bool this_voxel(const Dims& d, int& i, int& j, int& k, size_t& q) {
+  i = blockIdx.x * blockDim.x + threadIdx.x;
+  j = blockIdx.y;
+  k = blockIdx.z;
+  q = (static_cast<size_t>(k) * d.ny + j) * d.nx + i;
+  return i < d.nx;
 }
 
 /// One axis's B-spline tables on the device.
@@ -104,25 +119,23 @@ __global__ void bs_eval_y(const float* __restrict__ A, float* __restrict__ Bq, A
 /// D = sum_n wz(k, n) Bq[base(k) + n] per voxel, then f = prior(x + D).
 __global__ void bs_eval_z_warp(const float* __restrict__ Bq, AxisView Z, Dims d, int cz, const float* __restrict__ prior,
                                float* __restrict__ f, float* __restrict__ Dx, float* __restrict__ Dy, float* __restrict__ Dz) {
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
   const size_t plane = static_cast<size_t>(d.nx) * d.ny;
-  const size_t n = plane * d.nz;
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
-    const int k = static_cast<int>(q / plane);
-    const size_t ij = q % plane;
-    const float* w = Z.w + 4 * k;
-    const size_t b = static_cast<size_t>(Z.base[k]) * plane + ij;
-    float D[3];
+  const size_t ij = static_cast<size_t>(j) * d.nx + i;
+  const float* w = Z.w + 4 * k;
+  const size_t b = static_cast<size_t>(Z.base[k]) * plane + ij;
+  float D[3];
 #pragma unroll
-    for (int c = 0; c < 3; ++c) {
-      const float* p = Bq + static_cast<size_t>(c) * cz * plane + b;
-      D[c] = w[0] * p[0] + w[1] * p[plane] + w[2] * p[2 * plane] + w[3] * p[3 * plane];
-    }
-    Dx[q] = D[0];
-    Dy[q] = D[1];
-    Dz[q] = D[2];
-    const int i = static_cast<int>(ij % d.nx), j = static_cast<int>(ij / d.nx);
-    f[q] = sample(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz);
+  for (int c = 0; c < 3; ++c) {
+    const float* p = Bq + static_cast<size_t>(c) * cz * plane + b;
+    D[c] = w[0] * p[0] + w[1] * p[plane] + w[2] * p[2 * plane] + w[3] * p[3 * plane];
   }
+  Dx[q] = D[0];
+  Dy[q] = D[1];
+  Dz[q] = D[2];
+  f[q] = sample(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz);
 }
 
 // --- residual, TV, the chain rule ---------------------------------------------------------
@@ -134,46 +147,41 @@ __global__ void residual_kernel(float* __restrict__ model, const float* __restri
 
 /// adj = wd2 * adj + wtv * dTV/df
 __global__ void combine_kernel(float* __restrict__ adj, const float* __restrict__ f, Dims d, float wd2, float wtv, float eta) {
-  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
-    float v = wd2 * adj[q];
-    if (wtv != 0.f) {
-      const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
-      v += wtv * tv_gradient(f, d, i, j, k, eta);
-    }
-    adj[q] = v;
-  }
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float v = wd2 * adj[q];
+  if (wtv != 0.f) v += wtv * tv_gradient(f, d, i, j, k, eta);
+  adj[q] = v;
 }
 
 /// G_c = dE/df * d prior(x + D) / dD_c (times J, mass preserving: J not null)
 __global__ void chain_kernel(const float* __restrict__ adj, const float* __restrict__ prior, Dims d, const float* __restrict__ Dx,
                              const float* __restrict__ Dy, const float* __restrict__ Dz, const float* __restrict__ J,
                              float* __restrict__ Gx, float* __restrict__ Gy, float* __restrict__ Gz) {
-  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
-    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
-    float g[3];
-    warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
-    const float s = J ? adj[q] * J[q] : adj[q];
-    Gx[q] = s * g[0];
-    Gy[q] = s * g[1];
-    Gz[q] = s * g[2];
-  }
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float g[3];
+  warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
+  const float s = J ? adj[q] * J[q] : adj[q];
+  Gx[q] = s * g[0];
+  Gy[q] = s * g[1];
+  Gz[q] = s * g[2];
 }
 
 /// Mass preserving, after the warp: sampled = f (the prior at x + D), J = det(I + grad D),
 /// f = sampled J.
 __global__ void jacobian_kernel(float* __restrict__ f, float* __restrict__ sampled, float* __restrict__ J, Dims d,
                                 const float* __restrict__ Dx, const float* __restrict__ Dy, const float* __restrict__ Dz) {
-  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
-    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
-    const float jq = jacobian(Dx, Dy, Dz, d, i, j, k);
-    const float v = f[q];
-    sampled[q] = v;
-    J[q] = jq;
-    f[q] = v * jq;
-  }
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  const float jq = jacobian(Dx, Dy, Dz, d, i, j, k);
+  const float v = f[q];
+  sampled[q] = v;
+  J[q] = jq;
+  f[q] = v * jq;
 }
 
 /// s = adj * sampled (the mass-preserving gradient's source through J)
@@ -186,15 +194,14 @@ __global__ void mass_source_kernel(const float* __restrict__ adj, const float* _
 __global__ void jacobian_gradient_kernel(const float* __restrict__ s, Dims d, const float* __restrict__ Dx, const float* __restrict__ Dy,
                                          const float* __restrict__ Dz, float* __restrict__ Gx, float* __restrict__ Gy,
                                          float* __restrict__ Gz) {
-  const size_t plane = static_cast<size_t>(d.nx) * d.ny, n = plane * d.nz;
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) {
-    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
-    float h[3];
-    jacobian_gradient(s, Dx, Dy, Dz, d, i, j, k, h);
-    Gx[q] += h[0];
-    Gy[q] += h[1];
-    Gz[q] += h[2];
-  }
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float h[3];
+  jacobian_gradient(s, Dx, Dy, Dz, d, i, j, k, h);
+  Gx[q] += h[0];
+  Gy[q] += h[1];
+  Gz[q] += h[2];
 }
 
 // --- the B-spline transpose: gathers, one output element per thread ------------------------
@@ -297,9 +304,10 @@ struct TvTerm {
   Dims d;
   float eta;
   __device__ double operator()(long q) const {
-    const long plane = static_cast<long>(d.nx) * d.ny;
-    const int k = static_cast<int>(q / plane), j = static_cast<int>((q % plane) / d.nx), i = static_cast<int>(q % d.nx);
-    return double(tv_term(f, d, i, j, k, eta));
+    // 32-bit divisions (a fraction of 64-bit ones' cost): the engine holds fewer than 2^32 voxels.
+    const unsigned u = static_cast<unsigned>(q), plane = static_cast<unsigned>(d.nx) * static_cast<unsigned>(d.ny);
+    const unsigned k = u / plane, r = u - k * plane, j = r / static_cast<unsigned>(d.nx), i = r - j * static_cast<unsigned>(d.nx);
+    return double(tv_term(f, d, static_cast<int>(i), static_cast<int>(j), static_cast<int>(k), eta));
   }
 };
 struct BendTerm {
@@ -341,6 +349,11 @@ class CudaEngine final : public Engine {
     geometry_ = p.views.geometry;
     nvox_ = p.prior.voxel_count();
     npix_ = p.views.data.size();
+    // The per-voxel kernels index rows by the launch grid (at most 65535 rows and planes)
+    // and the reductions by 32-bit voxel numbers.
+    if (d_.ny > 65535 || d_.nz > 65535 || nvox_ >= (std::size_t{1} << 32))
+      throw InvalidArgument("restore on the GPU: a grid of " + std::to_string(d_.nx) + " x " + std::to_string(d_.ny) + " x " +
+                            std::to_string(d_.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
     double smin = std::min({p.prior.spacing_mm[0], p.prior.spacing_mm[1], p.prior.spacing_mm[2]});
     proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.prior, p.step_fraction * smin, device);
     const cudaStream_t st = stream_.get();
@@ -477,17 +490,17 @@ class CudaEngine final : public Engine {
     e0.record(st);
     proj_->back(model_.get(), adj_.get(), st);
     e1.record(st);
-    combine_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
+    combine_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
                                                           eta_);
     check_launch("combine");
     e2.record(st);
-    chain_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
+    chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
                                                         mass_ ? J_.get() : nullptr, G_[0].get(), G_[1].get(), G_[2].get());
     check_launch("chain rule");
     if (mass_) {
       mass_source_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), sampled_.get(), source_.get(), nvox_);
       check_launch("mass-preserving source");
-      jacobian_gradient_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(source_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
+      jacobian_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(source_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
                                                                       G_[0].get(), G_[1].get(), G_[2].get());
       check_launch("mass-preserving chain rule");
     }
@@ -544,11 +557,11 @@ class CudaEngine final : public Engine {
     bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
     check_launch("B-spline y");
     e1.record(st);
-    bs_eval_z_warp<<<blocks_for(nvox_), kThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
+    bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
                                                           D_[2].get());
     check_launch("warp");
     if (mass_) {
-      jacobian_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(f_.get(), sampled_.get(), J_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get());
+      jacobian_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(f_.get(), sampled_.get(), J_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get());
       check_launch("Jacobian");
     }
     e2.record(st);

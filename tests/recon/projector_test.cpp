@@ -270,7 +270,6 @@ TEST(ProjectorCuda, TiledBackProjectionAtTheFixedPointsLimits) {
     tu.back_mode = 2;
     make_projector(o)->back(r, b2);
     tu.back_mode = 3;
-    tu.back_fixed = true;
     make_projector(o)->back(r, b3);
     tu = keep;
   };
@@ -342,13 +341,6 @@ TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
     make_projector(o)->back(r, b3);
     tu = keep;
     EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack) << c.what;
-    // The brick's float variant (CT4D_BACK_FIXED=0) differs from mode 2 in the order of its adds only.
-    tu.back_mode = 3;
-    tu.back_fixed = false;
-    Volume bf = x;
-    make_projector(o)->back(r, bf);
-    tu = keep;
-    EXPECT_LT(rel_l2(bf.data, b2.data), 1e-6) << c.what << ": float brick";
     const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
     EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
     // The tiled forward (the volume read from a shared-memory brick) takes the same
