@@ -62,7 +62,7 @@ grep -E "^== |exact adjoint|exact trilinear" "$OUT/bench_recon.log" >> "$S"
 if [ "${PROFILE:-0}" = 1 ]; then
   if command -v ncu > /dev/null; then
     env $(env_of "$LAST") timeout 150 ncu --kernel-name regex:'tiled_kernel' --launch-skip 2 --launch-count 2 \
-      --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis \
+      --section SpeedOfLight --section Occupancy --section WarpStateStats --section MemoryWorkloadAnalysis --section InstructionStats --section SchedulerStats \
       "${L[@]}" "$BR" cuda 256 256 256 680 512 384 1 > "$OUT/ncu.log" 2>&1
     echo "ncu: exit $?" >> "$S"
   else

@@ -76,7 +76,16 @@ CT4D_HD inline int first_sample_where(float bz, float dz, int ns, float v, bool 
   // Most rays (and every ray of an unsplit volume) lie on one side of v: two samples.
   if (ns <= 0 || holds(0)) return 0;
   if (!holds(ns - 1)) return ns;
-  int a = 1, b = ns - 1;
+  int a = 1, b = ns - 1;  // the answer lies in [a, b]
+  // The real crossing e narrows [a, b] to about three samples, each end confirmed by the
+  // predicate itself, so the answer is the bisection's whatever e's rounding.
+  const float e = (v - bz) / dz;
+  if (e > 0.f && e < static_cast<float>(ns)) {  // false for NaN
+    const int m = static_cast<int>(ceilf(e));
+    const int hi = m + 1 < b ? m + 1 : b, lo = m - 1 > a ? m - 1 : a;
+    if (hi >= a && holds(hi)) b = hi;
+    if (lo <= b && !holds(lo - 1)) a = lo;
+  }
   while (a < b) {
     const int m = a + (b - a) / 2;
     if (holds(m)) b = m;

@@ -492,6 +492,38 @@ TEST(ProjectorSplit, PlanFitsLimitAndCoversVolume) {
   EXPECT_NE(d.find("22 slab(s) of up to 1 planes, views in 23 batch(es)"), std::string::npos) << d;
 }
 
+// first_sample_where (a bisection started from the real crossing, both ends of its
+// bracket confirmed by the predicate) is the first sample a linear scan finds, for rays
+// up, down, nearly flat and long, and for bounds on and off the samples.
+TEST(ProjectorSplit, FirstSampleWhereIsTheLinearScans) {
+  std::mt19937 gen(5);
+  std::uniform_real_distribution<float> ub(-40.f, 600.f), ud(-1.2f, 1.2f), uv(-50.f, 650.f);
+  std::uniform_int_distribution<int> un(0, 900), ukind(0, 4);
+  std::int64_t bad = 0, cases = 0;
+  for (int trial = 0; trial < 20000; ++trial) {
+    float bz = ub(gen), dz = ud(gen), v = uv(gen);
+    const int ns = un(gen), kind = ukind(gen);
+    if (kind == 0) dz = (gen() % 2 ? 1.f : -1.f) * 3e-7f;
+    if (kind == 1) v = fmaf(static_cast<float>(gen() % (ns + 1)), dz, bz);  // v on a sample
+    if (kind == 2) dz = 0.f;
+    for (bool at_least : {true, false}) {
+      if ((dz >= 0.f) != at_least) continue;  // the predicate's monotone sense, as owned_samples uses it
+      int scan = ns;
+      for (int m = 0; m < ns; ++m) {
+        const float z = fmaf(static_cast<float>(m), dz, bz);
+        if (at_least ? z >= v : z < v) {
+          scan = m;
+          break;
+        }
+      }
+      ++cases;
+      if (detail::first_sample_where(bz, dz, ns, v, at_least) != scan) ++bad;
+    }
+  }
+  EXPECT_GT(cases, 15000);
+  EXPECT_EQ(bad, 0);
+}
+
 // Every ray sample, at the float position the kernels compute, is owned by exactly one
 // slab: the one holding floor(z) (the first below the volume, the last above it), and
 // that slab holds every plane the sample's trilinear read touches. Rays run up, down and
