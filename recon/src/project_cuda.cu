@@ -342,6 +342,40 @@ __device__ inline void brick_cells(int tid, int nth, int lo0, int lo1, int lo2, 
   }
 }
 
+/// brick_cells for a brick wholly inside a volume of fewer than 2^31 voxels, four cells
+/// a call: f(e, o, n), the brick cells e[u] at volume offsets o[u] for u < n (the offsets
+/// advanced by 32-bit additions along with the cells' indices: no bounds test, no index
+/// arithmetic a cell), so that a caller's four loads are in flight together.
+template <typename F>
+__device__ inline void brick_cells_inside(int tid, int nth, int base, int d0, int d1, int cells, int sy, int sz, F&& f) {
+  if (tid >= cells) return;
+  int ii = tid % d0, jj = (tid / d0) % d1;
+  int off = base + ii + sy * jj + sz * (tid / (d0 * d1));
+  const int s0 = nth % d0, s1 = (nth / d0) % d1, s2 = nth / (d0 * d1);
+  const int step = s0 + sy * s1 + sz * s2, wrap0 = sy - d0, wrap1 = sz - sy * d1;
+  for (int e = tid; e < cells; e += 4 * nth) {
+    int o[4], es[4];
+#pragma unroll
+    for (int u = 0; u < 4; ++u) {
+      es[u] = e + u * nth;
+      o[u] = off;
+      ii += s0;
+      jj += s1;
+      off += step;
+      if (ii >= d0) ii -= d0, ++jj, off += wrap0;
+      if (jj >= d1) jj -= d1, off += wrap1;
+    }
+    f(es, o, 1 + (es[1] < cells) + (es[2] < cells) + (es[3] < cells));
+  }
+}
+
+/// Whether the box of d0 x d1 x d2 cells at lo lies inside the volume, and the volume's
+/// offsets fit brick_cells_inside's 32 bits.
+__device__ inline bool box_inside(int lo0, int lo1, int lo2, int d0, int d1, int d2, const Grid& g) {
+  return lo0 >= 0 && lo1 >= 0 && lo2 >= 0 && lo0 + d0 <= g.nx && lo1 + d1 <= g.ny && lo2 + d2 <= g.nz &&
+         static_cast<long long>(g.nx) * g.ny * g.nz < (1LL << 31);
+}
+
 /// The brick offset of cell (fx, fy, fz) (floats holding integers) of a brick of d0 x d1
 /// cells at lo, computed in float and read off the bits: integers below 2^24 add and
 /// multiply exactly in float, and a float in [2^23, 2^24) holds its integer part in its
@@ -452,12 +486,23 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
       atomicAdd(r2 + d0 + 1, round_product(w11, a));
     }
     __syncthreads();
-    brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
-      const int v = brick[e];
-      if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-        atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
-                  static_cast<float>(v) * unscale);
-    });
+    if (box_inside(lo0, lo1, lo2, d0, d1, d2, g)) {
+      brick_cells_inside(tid, nth, lo0 + g.nx * (lo1 + g.ny * lo2), d0, d1, cells, g.nx, g.nx * g.ny, [&](const int* e, const int* o, int n) {
+                           int v[4];
+#pragma unroll
+                           for (int u = 0; u < 4; ++u) v[u] = u < n ? brick[e[u]] : 0;
+#pragma unroll
+                           for (int u = 0; u < 4; ++u)
+                             if (v[u] != 0) atomicAdd(vol + o[u], static_cast<float>(v[u]) * unscale);
+                         });
+    } else {
+      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
+        const int v = brick[e];
+        if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
+          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
+                    static_cast<float>(v) * unscale);
+      });
+    }
     // The next chunk clears the brick only after chunk_box's barriers.
   }
 }
@@ -563,11 +608,23 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
     const int lo0 = lo[0], lo1 = lo[1], lo2 = lo[2], d0 = d[0], d1 = d[1], d2 = d[2];
     const bool in_brick = static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
     const int cells = in_brick ? d0 * d1 * d2 : 0;
-    brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
-      brick[e] = ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz
-                     ? __ldg(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk))
-                     : 0.f;
-    });
+    if (box_inside(lo0, lo1, lo2, d0, d1, d2, g)) {
+      brick_cells_inside(tid, nth, lo0 + g.nx * (lo1 + g.ny * lo2), d0, d1, cells, g.nx, g.nx * g.ny,
+                         [&](const int* e, const int* o, int n) {
+                           float v[4];
+#pragma unroll
+                           for (int u = 0; u < 4; ++u) v[u] = u < n ? __ldg(vol + o[u]) : 0.f;
+#pragma unroll
+                           for (int u = 0; u < 4; ++u)
+                             if (u < n) brick[e[u]] = v[u];
+                         });
+    } else {
+      brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
+        brick[e] = ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz
+                       ? __ldg(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk))
+                       : 0.f;
+      });
+    }
     __syncthreads();
     if (in_brick) {
       const float lo0b = static_cast<float>(lo0) - 8388608.f, lo1f = static_cast<float>(lo1), lo2f = static_cast<float>(lo2);
