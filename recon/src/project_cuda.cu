@@ -856,7 +856,8 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
   // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
-  // depth and block; CT4D_FORWARD_TILED (0, 1) the exact forward's kernel.
+  // depth and block; CT4D_FORWARD_TILED (0, 1) and CT4D_FORWARD_BLOCK ("16x16") the exact
+  // forward's kernel and block.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
@@ -867,6 +868,11 @@ Tuning& tuning() {
     if (const char* e = std::getenv("CT4D_BACK_CHUNK")) {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
+    }
+    if (const char* e = std::getenv("CT4D_FORWARD_BLOCK")) {
+      int bx = 0, by = 0;
+      if (std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0)
+        u.exact_block_x = bx, u.exact_block_y = by;
     }
     if (const char* e = std::getenv("CT4D_BACK_BLOCK")) {
       int bx = 0, by = 0;
