@@ -52,7 +52,8 @@ double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repea
 struct Tuning {
   int tex_block_x = 8, tex_block_y = 32;       ///< texture forward projector: threads per block over (u, v)
   int tex_unroll = 1;                          ///< texture forward projector: samples per loop iteration (1 or 4)
-  int exact_block_x = 16, exact_block_y = 16;  ///< exact forward projector
+  int exact_block_x = 32, exact_block_y = 8;   ///< exact forward projector (32 x 8: 8% faster than 16 x 16 at 512 x 512 x 200,
+                                               ///< 1% slower at 256^3, H200)
   bool exact_fast = true;                      ///< exact forward: no bounds tests where all eight corners are inside
   int exact_unroll = 4;                        ///< exact forward: samples per loop iteration (1 or 4)
   bool forward_tiled = true;                   ///< exact forward: a tile's rays read a shared-memory brick (whole volumes;
