@@ -391,6 +391,49 @@ __device__ inline int round_product(float x, float y) {
   return __float_as_int(fmaf(x, y, 12582912.f)) - 0x4B400000;
 }
 
+/// Where a deterministic back projection sums: 64-bit integers in units of 2^-e over the
+/// whole volume, e fixed for the call by the largest |view value| (peak, its bits) and
+/// `bound` (the call's rays times a ray's most to one cell, (1 / delta + 1) at most), so
+/// that no cell's sum can reach 2^62. Integer sums do not depend on the order of the
+/// adds: the same views give the same volume, bit for bit. acc null: float atomics.
+struct Sums64 {
+  unsigned long long* acc;
+  const unsigned* peak;
+  float bound;
+};
+
+/// e of Sums64 for a step: false where the peak is zero or not finite (then the float path).
+__device__ inline bool sums64_exponent(const Sums64& s, float step, int* e) {
+  if (!s.acc) return false;
+  const float pg = __uint_as_float(*s.peak) * step;
+  if (!(pg > 0.f) || !isfinite(pg)) return false;
+  *e = 61 - ilogb(static_cast<double>(pg) * static_cast<double>(s.bound));
+  return true;
+}
+
+/// A brick's integer sum in units of 2^-eb as units of 2^-eg (k = eg - eb): exact where
+/// k >= 0, else rounded (half up); either way a function of v alone.
+__device__ inline long long rescale(int v, int k) {
+  return k >= 0 ? static_cast<long long>(v) * (1LL << k) : (static_cast<long long>(v) + (1LL << (-k - 1))) >> (-k);
+}
+
+/// peak = the bits of max |y| (a NaN's bits exceed infinity's); *peak starts at 0.
+__global__ void abs_peak_kernel(const float* __restrict__ y, size_t n, unsigned* peak) {
+  unsigned m = 0;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    m = max(m, __float_as_uint(fabsf(y[q])));
+  m = __reduce_max_sync(0xffffffffu, m);
+  if ((threadIdx.x & 31) == 0) atomicMax(peak, m);
+}
+
+/// x = acc 2^-e where Sums64 summed (else x keeps the float path's sums).
+__global__ void sums64_to_float(Sums64 s, float step, float* __restrict__ x, size_t n) {
+  int e = 0;
+  if (!sums64_exponent(s, step, &e)) return;
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    x[q] = static_cast<float>(ldexp(static_cast<double>(static_cast<long long>(s.acc[q])), -e));
+}
+
 /// The brick sums in 32-bit fixed point: shared-memory integer atomics are one
 /// instruction, float ones a compare-and-swap loop (3.4x slower on an H200). The scale is
 /// the block's: each corner share w val scale (w <= 1) stays below 2^22 and a cell's sum
@@ -398,9 +441,12 @@ __device__ inline int round_product(float x, float y) {
 /// weights along the axis it advances fastest on, delta its step there, sum to at most
 /// that) and the block has nth rays. Each share is rounded to a quantum of about 3e-7 of
 /// the block's largest |val|.
+/// With Sums64 (s.acc set), the bricks' sums go to s.acc at scales that are powers of two,
+/// and so do the shares of a box too large for the brick: the result does not depend on
+/// the order of the blocks.
 template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
-                                  Grid g, int nu, int nv, float step) {
+                                  Grid g, int nu, int nv, float step, Sums64 s64) {
   __shared__ int brick[kBrickFloats];
   __shared__ int box[6];
   __shared__ unsigned peak[2];
@@ -428,9 +474,19 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   // A non-finite value (never from the pipeline's data) takes the float path below,
   // which carries it into the volume as before.
   const bool fixed = vmax > 0.f && isfinite(vmax) && isfinite(bmax);
-  const float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
+  int eg = 0;
+  const bool det = sums64_exponent(s64, step, &eg);
+  // The block's scale; a power of two where the sums go on to s64.acc.
+  float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
+  int k64 = 0;
+  if (fixed && det) {
+    const int eb = ilogbf(scale);
+    scale = ldexpf(1.f, eb);
+    k64 = eg - eb;
+  }
   const float unscale = fixed ? 1.f / scale : 0.f;
   const float vs = val * scale;
+  unsigned long long* const acc = s64.acc;
   int D = 0;
   float dir = 1.f;
   tile_axis(rays, p, &D, &dir);
@@ -456,8 +512,11 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
           const float wj = wk * ((n >> 1 & 1) ? bb : 1.f - bb);
           const float w = wj * ((n & 1) ? a : 1.f - a) * val;
           const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
-          if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-            atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk), w);
+          if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
+            const size_t o = static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk);
+            if (det) atomicAdd(acc + o, static_cast<unsigned long long>(__double2ll_rn(ldexp(static_cast<double>(w), eg))));
+            else atomicAdd(vol + o, w);
+          }
         }
       }
       continue;  // every thread of the block takes this branch alike (in_brick is the block's)
@@ -492,15 +551,19 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
 #pragma unroll
                            for (int u = 0; u < 4; ++u) v[u] = u < n ? brick[e[u]] : 0;
 #pragma unroll
-                           for (int u = 0; u < 4; ++u)
-                             if (v[u] != 0) atomicAdd(vol + o[u], static_cast<float>(v[u]) * unscale);
+                           for (int u = 0; u < 4; ++u) {
+                             if (v[u] == 0) continue;
+                             if (det) atomicAdd(acc + o[u], static_cast<unsigned long long>(rescale(v[u], k64)));
+                             else atomicAdd(vol + o[u], static_cast<float>(v[u]) * unscale);
+                           }
                          });
     } else {
       brick_cells(tid, nth, lo0, lo1, lo2, d0, d1, cells, [&](int e, int ii, int jj, int kk) {
         const int v = brick[e];
-        if (v != 0 && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz)
-          atomicAdd(vol + static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk),
-                    static_cast<float>(v) * unscale);
+        if (v == 0 || ii < 0 || ii >= g.nx || jj < 0 || jj >= g.ny || kk < 0 || kk >= g.nz) return;
+        const size_t o = static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk);
+        if (det) atomicAdd(acc + o, static_cast<unsigned long long>(rescale(v, k64)));
+        else atomicAdd(vol + o, static_cast<float>(v) * unscale);
       });
     }
     // The next chunk clears the brick only after chunk_box's barriers.
@@ -659,10 +722,37 @@ void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const fl
 
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
-                  int nu, int nv, float step) {
-  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
-  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step);
+                  int nu, int nv, float step, const Sums64& s64) {
+  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
+  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
+  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
+}
+
+/// Sums64's bound for a call of `rays` rays through grid g at `step` mm: a ray adds at
+/// most (1 / delta + 1) of its value to a cell, and delta >= step / (sqrt 3 max spacing)
+/// in index units; 1% margin.
+float sums64_bound(double rays, const Grid& g, double step) {
+  const double smax = std::max({static_cast<double>(g.sx), static_cast<double>(g.sy), static_cast<double>(g.sz)});
+  return static_cast<float>(1.01 * rays * (std::sqrt(3.0) * smax / step + 1.0));
+}
+
+/// The deterministic sums of one back projection of the n views at y (device) into x
+/// (n voxels, device): clears acc and peak, finds the peak; the caller then launches the
+/// tiled kernels with the returned Sums64 and calls sums64_to_float.
+Sums64 start_sums64(unsigned long long* acc, unsigned* peak, size_t voxels, const float* y, size_t pixels, double rays, const Grid& g,
+                    double step, cudaStream_t st) {
+  check(cudaMemsetAsync(acc, 0, voxels * sizeof(unsigned long long), st), "back projection sums");
+  check(cudaMemsetAsync(peak, 0, sizeof(unsigned), st), "back projection peak");
+  const unsigned blocks = static_cast<unsigned>(std::min<size_t>((pixels + 255) / 256, 4096));
+  abs_peak_kernel<<<std::max(1u, blocks), 256, 0, st>>>(y, pixels, peak);
+  check_launch("back projection peak");
+  return {acc, peak, sums64_bound(rays, g, step)};
+}
+
+void finish_sums64(const Sums64& s, float step, float* x, size_t voxels, cudaStream_t st) {
+  const unsigned blocks = static_cast<unsigned>(std::min<size_t>((voxels + 255) / 256, 1u << 16));
+  sums64_to_float<<<std::max(1u, blocks), 256, 0, st>>>(s, step, x, voxels);
+  check_launch("back projection sums to float");
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
@@ -807,6 +897,11 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
   const int mode = tuning().back_mode;
   const dim3 bl(tuning().back_block_x, tuning().back_block_y);
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
+  // The tiled kernels of a whole volume with every view on the card sum in 64-bit fixed
+  // point (Sums64): the same views give the same volume, bit for bit.
+  const bool det = mode == kBackTiled && pl.slabs == 1 && pl.batches == 1;
+  DeviceBuffer<unsigned long long> acc(det ? jb.plane * jb.g.nz : 0, "back projection sums");
+  DeviceBuffer<unsigned> peak(det ? 1 : 0, "back projection peak");
   Event e0, e1;
   std::vector<double> times;
   for (int r = 0; r < runs; ++r) {
@@ -820,19 +915,24 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * jb.view * 4, cudaMemcpyHostToDevice, st.get()),
                 "upload views");
         e0.record(st.get());
+        Sums64 s64{nullptr, nullptr, 0.f};
+        if (det)
+          s64 = start_sums64(acc.get(), peak.get(), jb.plane * jb.g.nz, dproj.get(), static_cast<size_t>(nb) * jb.view,
+                             static_cast<double>(nb) * jb.view, jb.g, step, st.get());
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
             launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
-                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step));
+                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step), s64);
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                  static_cast<float>(step), fast,
                                                                                  mode == kBackTiled ? kBackMerge : mode);
           check_launch("back projection");
         }
+        if (det) finish_sums64(s64, static_cast<float>(step), dvol.get(), jb.plane * jb.g.nz, st.get());
         e1.record(st.get());
         if (r > 0) times.push_back(Event::ms(e0, e1));
       }
@@ -932,6 +1032,8 @@ struct DeviceProjector::Impl {
   float step = 1;
   cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
   cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
+  mutable cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (first back())
+  mutable cuda::DeviceBuffer<unsigned> peak;            ///< its views' largest |value|
 };
 
 DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device)
@@ -993,17 +1095,28 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   // The merged-cell mode adds cell by cell (no vector atomics: the caller's buffer has no
   // slack past its last voxel).
   const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
+  // The tiled mode sums in 64-bit fixed point: the same views give the same volume, bit
+  // for bit (the restore is then reproducible run to run).
+  cuda::Sums64 s64{nullptr, nullptr, 0.f};
+  if (mode == cuda::kBackTiled) {
+    if (!m.sums.get()) {
+      m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
+      m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
+    }
+    s64 = cuda::start_sums64(m.sums.get(), m.peak.get(), voxels(), y, pixels(), static_cast<double>(pixels()), m.g, m.step, st);
+  }
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
       cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
-                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step);
+                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step, s64);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
                                                                                m.nv, m.step, m.tuning.back_fast, mode);
     cuda::check_launch("device back projection");
   }
+  if (mode == cuda::kBackTiled) cuda::finish_sums64(s64, m.step, x, voxels(), st);
 }
 
 }  // namespace ct4d::recon

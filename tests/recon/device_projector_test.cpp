@@ -60,10 +60,10 @@ TEST(DeviceProjector, MatchesHostProjectorAndIsAdjoint) {
   FloatBuffer fy(y.data.size()), fb(x.voxel_count());
   ASSERT_EQ(cudaMemcpy(fy.data(), dy.p, fy.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
   ASSERT_EQ(cudaMemcpy(fb.data(), db.p, fb.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
-  // Same kernels, same arithmetic: the forward is bit for bit the host path's; the back
-  // projection differs only in the order of its atomic adds (float rounding, 1e-6).
+  // Same kernels, same arithmetic: the forward is bit for bit the host path's, and so is
+  // the back projection (both sum in 64-bit fixed point at the same scales).
   EXPECT_EQ(rel_l2(fy, ph.data), 0.0);
-  EXPECT_LT(rel_l2(fb, bh.data), 1e-6);
+  EXPECT_EQ(rel_l2(fb, bh.data), 0.0);
   const double lhs = dot(fy, yr.data), rhs = dot(x.data, fb);
   EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << lhs << " " << rhs;
 }
@@ -138,8 +138,8 @@ TEST(DeviceProjector, TwoGpusInOneProcess) {
   t1.join();
   EXPECT_EQ(rel_l2(fa, f0), 0.0);
   EXPECT_EQ(rel_l2(f1, f0), 0.0) << "device 1";
-  EXPECT_LT(rel_l2(ba, b0), 1e-6);
-  EXPECT_LT(rel_l2(b1, b0), 1e-6) << "device 1";
+  EXPECT_EQ(rel_l2(ba, b0), 0.0);  // fixed-point sums: the order of the adds does not matter
+  EXPECT_EQ(rel_l2(b1, b0), 0.0) << "device 1";
 }
 
 TEST(DeviceProjector, RefusesABadStep) {

@@ -255,6 +255,31 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
   tu = keep;
 }
 
+// The tiled back projection sums in 64-bit fixed point: twice the same views give the
+// same volume bit for bit (float atomics would add in the order the blocks run), on the
+// brick's path and on the path of boxes too large for it.
+TEST(ProjectorCuda, TiledBackProjectionIsReproducible) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device";
+  cuda::Tuning& tu = cuda::tuning();
+  const cuda::Tuning keep = tu;
+  tu.back_mode = 3;
+  for (const double pixel : {1.3, 6.0}) {
+    ProjectionStack r = make_scan(23, 360, 40, 30, pixel, 9.0, 11.0);
+    fill_random(r.data, 21);
+    for (auto& v : r.data) v -= 0.4f;
+    ProjectorOptions o;
+    o.device = Device::Cuda;
+    Volume a = Volume::centred(44, 40, 36, {pixel > 2 ? 0.25 : 1.1, pixel > 2 ? 0.25 : 1.1, pixel > 2 ? 0.25 : 1.1}), b = a;
+    make_projector(o)->back(r, a);
+    make_projector(o)->back(r, b);
+    EXPECT_TRUE(a.data == b.data) << "pixel " << pixel << ": relative L2 " << rel_l2(a.data, b.data);
+    double norm = 0;
+    for (float v : a.data) norm += double(v) * v;
+    EXPECT_GT(norm, 0.0);
+  }
+  tu = keep;
+}
+
 // The fixed-point brick at its limits: every ray of a tile through the same few cells
 // with one value (the cell sums nearest the scale's bound), values spread over nine
 // decades in one view, and a non-finite value, which must reach the volume (the float

@@ -590,9 +590,9 @@ RestoreOptions five_iterations(Device d) {
 }
 
 // CPU and CUDA: the same cost and gradient at random coefficients, and the same restored
-// volume after a few iterations. Budget: the projectors agree bit for bit in their
-// forward sums' arithmetic but not in the order of the back projection's atomic adds
-// (1e-6 relative), the reductions sum in another order (1e-7): 1e-5 on the terms and
+// volume after a few iterations. Budget: the projectors' forward sums round differently
+// (the CUDA kernels sample by lerps, 1e-7 relative) and the CUDA back projection sums in
+// fixed point (1e-6 relative), the reductions sum in another order (1e-7): 1e-5 on the terms and
 // the gradient; the solver's trajectory then amplifies differences only through its
 // line-search decisions, so the volumes are held to 1e-3 after 5 iterations.
 TEST(RestoreCpuCuda, Agree) {
@@ -625,9 +625,23 @@ TEST(RestoreCpuCuda, Agree) {
   EXPECT_NEAR(rg.summary.final_data / rc.summary.final_data, 1.0, 1e-2);
 }
 
+// The CUDA restore is reproducible: its adjoint sums in 64-bit fixed point and its
+// reductions in a fixed order, so the same phase restored twice gives the same volume,
+// the same iterations and the same cost, bit for bit.
+TEST(RestoreCuda, IsReproducible) {
+  CT4D_SKIP_WITHOUT(Device::Cuda);
+  const Volume prior = voxelised(chest(0));
+  const ProjectionStack y = views(chest(4));
+  const RestoreOptions o = five_iterations(Device::Cuda);
+  const RestoreResult a = restore(prior, y, o), b = restore(prior, y, o);
+  EXPECT_EQ(a.summary.iterations, b.summary.iterations);
+  EXPECT_EQ(a.summary.final_data, b.summary.final_data);
+  EXPECT_TRUE(a.volume.data == b.volume.data) << "relative L2 " << recon::test::rel_l2(a.volume.data, b.volume.data);
+}
+
 // Two GPUs in one process (one worker per GPU): two threads restoring the same phase at
-// once, one on each device, give what device 0 gives alone. The budget is
-// RestoreCpuCuda.Agree's: only the order of the back projection's atomic adds differs.
+// once, one on each device, give what device 0 gives alone (bit for bit since the back
+// projection sums in fixed point; held to RestoreCpuCuda.Agree's budget).
 // Skips unless two devices answer.
 TEST(RestoreCuda, TwoGpusInOneProcess) {
   CT4D_SKIP_WITHOUT(Device::Cuda);
