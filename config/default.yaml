@@ -183,6 +183,10 @@ restore:
   # determinant, so tissue the field compresses becomes denser (lung at exhale, a tumour
   # smeared by the motion pulled together); false: the warped prior alone.
   mass_preserving: false
+  # GPU: the adjoint sums in 64-bit fixed point, so a phase restores to the same volume bit
+  # for bit run to run; false: float atomics (faster at fine grids, about 45 against 64 ms
+  # an iteration at 512 x 512 x 200 on an H100; the last digits then vary run to run).
+  reproducible: true
   # Model only where motion is: at each level's start a control point moves only when
   # the norm of its gradient reaches this fraction of the level's 99th percentile (or it
   # lies within active_margin points of one that does); the others stay frozen. 0: every

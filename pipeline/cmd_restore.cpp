@@ -64,6 +64,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.max_trials = static_cast<int>(s.get_int("restore.max_trials"));
   o.step_fraction = s.get_double("restore.step_fraction");
   o.mass_preserving = s.get_bool("restore.mass_preserving");
+  o.reproducible = s.get_bool("restore.reproducible");
   o.active_threshold = s.get_double("restore.active_threshold");
   o.active_margin = static_cast<int>(s.get_int("restore.active_margin"));
   o.target_radius_mm = s.get_double("restore.target_radius_mm");
@@ -129,7 +130,8 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                {"rays_used", s.rays_used}, {"rays_excluded", s.rays_excluded}};
   j["max_displacement_mm"] = s.max_displacement_mm;
   j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)},
-                   {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving}};
+                   {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving},
+                   {"reproducible", o.reproducible}};
   if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
                   {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},

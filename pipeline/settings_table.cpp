@@ -138,6 +138,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.mass_preserving", T::Bool, "false", 1, kNoRange, "", "",
        "mass-preserving warp: the phase is the warped prior times the field's Jacobian determinant (compressed tissue "
        "denser), not the warped prior alone"},
+      {"restore.reproducible", T::Bool, "true", 1, kNoRange, "", "",
+       "GPU: the adjoint sums in 64-bit fixed point, so a phase restores to the same volume bit for bit run to run; false: "
+       "float atomics, faster at fine grids, the last digits varying with the card's order of adds"},
       {"restore.active_threshold", T::Double, "0", 0, 0.99, "", "",
        "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
        "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},

@@ -26,7 +26,7 @@ Tuning& tuning() {
 namespace ct4d::recon {
 
 struct DeviceProjector::Impl {};
-DeviceProjector::DeviceProjector(const ScanGeometry&, const Volume&, double, int) {
+DeviceProjector::DeviceProjector(const ScanGeometry&, const Volume&, double, int, bool) {
   throw DeviceError("recon: this build has no CUDA backend (DeviceProjector)");
 }
 DeviceProjector::~DeviceProjector() = default;

@@ -899,7 +899,7 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
   // The tiled kernels of a whole volume with every view on the card sum in 64-bit fixed
   // point (Sums64): the same views give the same volume, bit for bit.
-  const bool det = mode == kBackTiled && pl.slabs == 1 && pl.batches == 1;
+  const bool det = mode == kBackTiled && pl.slabs == 1 && pl.batches == 1 && tuning().back_sums64;
   DeviceBuffer<unsigned long long> acc(det ? jb.plane * jb.g.nz : 0, "back projection sums");
   DeviceBuffer<unsigned> peak(det ? 1 : 0, "back projection peak");
   Event e0, e1;
@@ -956,8 +956,9 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
 Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
   // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
-  // depth and block; CT4D_FORWARD_TILED (0, 1) and CT4D_FORWARD_BLOCK ("16x16") the exact
-  // forward's kernel and block.
+  // depth and block, CT4D_BACK_SUMS64 (0, 1) whether mode 3 sums in 64-bit fixed point
+  // (where the caller allows); CT4D_FORWARD_TILED (0, 1) and CT4D_FORWARD_BLOCK ("16x16")
+  // the exact forward's kernel and block.
   static Tuning t = [] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
@@ -969,6 +970,7 @@ Tuning& tuning() {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
     }
+    if (const char* e = std::getenv("CT4D_BACK_SUMS64")) u.back_sums64 = std::atoi(e) != 0;
     if (const char* e = std::getenv("CT4D_FORWARD_BLOCK")) {
       int bx = 0, by = 0;
       if (std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0)
@@ -1032,11 +1034,12 @@ struct DeviceProjector::Impl {
   float step = 1;
   cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
   cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
+  bool reproducible = true;                             ///< back() sums in 64-bit fixed point
   mutable cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (first back())
   mutable cuda::DeviceBuffer<unsigned> peak;            ///< its views' largest |value|
 };
 
-DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device)
+DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device, bool reproducible)
     : impl_(std::make_unique<Impl>()) {
   if (!(step_mm > 0)) throw InvalidArgument("DeviceProjector: the ray step must be positive");
   cuda::check(cudaSetDevice(device), "set device");
@@ -1048,6 +1051,7 @@ DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, d
   m.P = static_cast<std::int64_t>(scan.views.size());
   m.step = static_cast<float>(step_mm);
   m.tuning = cuda::tuning();
+  m.reproducible = reproducible && m.tuning.back_sums64;
   cuda::Stream st;
   m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
 }
@@ -1098,7 +1102,8 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   // The tiled mode sums in 64-bit fixed point: the same views give the same volume, bit
   // for bit (the restore is then reproducible run to run).
   cuda::Sums64 s64{nullptr, nullptr, 0.f};
-  if (mode == cuda::kBackTiled) {
+  const bool det = mode == cuda::kBackTiled && m.reproducible;
+  if (det) {
     if (!m.sums.get()) {
       m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
       m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
@@ -1116,7 +1121,7 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
                                                                                m.nv, m.step, m.tuning.back_fast, mode);
     cuda::check_launch("device back projection");
   }
-  if (mode == cuda::kBackTiled) cuda::finish_sums64(s64, m.step, x, voxels(), st);
+  if (det) cuda::finish_sums64(s64, m.step, x, voxels(), st);
 }
 
 }  // namespace ct4d::recon

@@ -456,6 +456,7 @@ LevelData build_level(const Volume& prior, const ProjectionStack& views, const V
   d.problem.step_fraction = o.step_fraction;
   d.problem.tv_eta = o.tv_eta;
   d.problem.mass_preserving = o.mass_preserving;
+  d.problem.reproducible = o.reproducible;
   d.sigma = detail::noise_sigma(d.problem.views, d.problem.weights);
   if (o.data_floor_margin >= 0) d.floor = (1 + o.data_floor_margin) * d.sigma * d.sigma * static_cast<double>(d.used);
   return d;
@@ -743,6 +744,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     fp.step_fraction = opt.step_fraction;
     fp.tv_eta = opt.tv_eta;
     fp.mass_preserving = opt.mass_preserving;
+    fp.reproducible = opt.reproducible;
     engine_full = make_engine(s.device, fp, opt);
     mark("full-resolution engine");
     engine_full->upload(detail::kX, coef);
