@@ -184,8 +184,8 @@ restore:
   # smeared by the motion pulled together); false: the warped prior alone.
   mass_preserving: false
   # GPU: the adjoint sums in 64-bit fixed point, so a phase restores to the same volume bit
-  # for bit run to run; false: float atomics (faster at fine grids, about 45 against 64 ms
-  # an iteration at 512 x 512 x 200 on an H100; the last digits then vary run to run).
+  # for bit run to run; false: float atomics (faster where a level runs at full resolution
+  # on a fine grid; the last digits then vary run to run).
   reproducible: true
   # Model only where motion is: at each level's start a control point moves only when
   # the norm of its gradient reaches this fraction of the level's 99th percentile (or it

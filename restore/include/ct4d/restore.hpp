@@ -104,11 +104,11 @@ struct RestoreOptions {
   /// values over a wider region. Off: f0 o phi.
   bool mass_preserving = false;
   /// Reproducible on the GPU: the adjoint sums in 64-bit fixed point, so the same phase
-  /// restores to the same volume bit for bit, run to run (CPU: always). Off: float
-  /// atomics, faster where the volume's voxels are smaller than the rays' spacing (about
-  /// 45 against 64 ms an iteration at 512 x 512 x 200 on an H100), and the result varies
-  /// in its last digits with the order the card adds in, which the solver's line search
-  /// can carry into different iteration counts.
+  /// restores to the same volume bit for bit, run to run (the CPU engine ignores it). Off: float
+  /// atomics, faster where a level runs at full resolution on a fine grid (the adjoint at
+  /// 512 x 512 x 200: 38 ms on an H100 against 19 ms in float on an H200), and the result
+  /// varies in its last digits with the order the card adds in, which the solver's line
+  /// search can carry into different iteration counts.
   bool reproducible = true;
   /// Active control points (model only where motion is): at each level's start, a control
   /// point moves only when the norm of its gradient reaches this fraction of the 99th
