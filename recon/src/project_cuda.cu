@@ -77,6 +77,19 @@ __device__ inline int setup_ray(const float* __restrict__ rays, int p, int i, in
   return m1 >= m0 ? m1 - m0 + 1 : 0;
 }
 
+/// Sample m of the ray (b, ds): its trilinear cell (ci, cj, ck), the cell's lowest
+/// corner, and its fractions (a, bb, c) along the three index axes.
+struct SampleCell {
+  int ci, cj, ck;
+  float a, bb, c;
+};
+__device__ inline SampleCell sample_cell(int m, const float b[3], const float ds[3]) {
+  const float fm = static_cast<float>(m);
+  const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
+  const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
+  return {static_cast<int>(fx), static_cast<int>(fy), static_cast<int>(fz), x - fx, y - fy, z - fz};
+}
+
 /// Visits the rows (dk, dj) of the trilinear box of (x, y, z) that lie inside the volume
 /// and the slab: f(offset of the row's voxel 0 in the slab's buffer, i, a, wj), the
 /// box's corners of that row being i and i + 1 with weights wj (1 - a) and wj a.
@@ -501,11 +514,9 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
     const bool in_brick = fixed && static_cast<long long>(d0) * d1 * d2 <= kBrickFloats;
     if (!in_brick) {  // straight to the volume, in float
       for (int m = ma; m < mb; ++m) {
-        const float fm = static_cast<float>(m);
-        const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-        const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-        const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
-        const float a = x - fx, bb = y - fy, c = z - fz;
+        const SampleCell sc = sample_cell(m, b, ds);
+        const int ci = sc.ci, cj = sc.cj, ck = sc.ck;
+        const float a = sc.a, bb = sc.bb, c = sc.c;
 #pragma unroll
         for (int n = 0; n < 8; ++n) {
           const float wk = (n >> 2) ? c : 1.f - c;
@@ -595,11 +606,9 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
     float pw[8];  // pending shares of cells (pi + (o & 1), pj + (o >> 1 & 1), pk + (o >> 2)), from sample m - 1
     int pi = 0, pj = 0, pk = 0;
     for (int m = ma; m < mb; ++m) {
-      const float fm = static_cast<float>(m);
-      const float x = fmaf(fm, ds[0], b[0]), y = fmaf(fm, ds[1], b[1]), z = fmaf(fm, ds[2], b[2]);
-      const float fx = floorf(x), fy = floorf(y), fz = floorf(z);
-      const int ci = static_cast<int>(fx), cj = static_cast<int>(fy), ck = static_cast<int>(fz);
-      const float a = x - fx, bb = y - fy, c = z - fz;
+      const SampleCell sc = sample_cell(m, b, ds);
+      const int ci = sc.ci, cj = sc.cj, ck = sc.ck;
+      const float a = sc.a, bb = sc.bb, c = sc.c;
       float nw[8];
 #pragma unroll
       for (int n = 0; n < 8; ++n) {
