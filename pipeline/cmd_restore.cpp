@@ -195,7 +195,15 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   };
   restore::RestoreResult r;
   try {
-    r = restore::restore(prior, p, o);
+    try {
+      r = restore::restore(prior, p, o);
+    } catch (const DeviceOutOfMemory& e) {
+      // The reproducible sums take 8 bytes a voxel more: without them the card may suffice.
+      if (o.device != Device::Cuda || !o.reproducible) throw;
+      log_warn(std::string("restore: ") + e.what() + "; again on the GPU without reproducible sums (restore.reproducible)");
+      o.reproducible = false;
+      r = restore::restore(prior, p, o);
+    }
   } catch (const DeviceError& e) {
     // Out of memory always falls back; any other GPU failure only when the backend was
     // chosen automatically (an explicit --device cuda reports it).

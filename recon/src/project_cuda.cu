@@ -1063,6 +1063,12 @@ DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, d
   m.reproducible = reproducible && m.tuning.back_sums64;
   cuda::Stream st;
   m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
+  // The 64-bit sums are taken now, so that a card too small says so with the caller's
+  // other buffers (DeviceOutOfMemory), not at the first back().
+  if (m.reproducible && m.tuning.back_mode == cuda::kBackTiled) {
+    m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
+    m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
+  }
 }
 
 DeviceProjector::~DeviceProjector() = default;
