@@ -114,6 +114,12 @@ __device__ inline void box_rows(float x, float y, float z, const Grid& g, const 
   }
 }
 
+/// Whether the eight corners of the cell (i, j, k) (k - sl.k0 = kl in the slab's buffer)
+/// all lie inside the volume and the slab.
+__device__ inline bool corners_inside(int i, int j, int k, int kl, const Grid& g, const Slab& sl) {
+  return i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes;
+}
+
 /// Visits the trilinear corners of (x, y, z) inside the volume: f(index into the slab's
 /// buffer, weight). Positions and weights are those of the whole volume; only the plane
 /// index is shifted to the slab (the second test never fails for a sample the slab owns;
@@ -127,7 +133,7 @@ __device__ inline void corners(float x, float y, float z, const Grid& g, const S
     const int i = static_cast<int>(fx), j = static_cast<int>(fy), k = static_cast<int>(fz);
     const float a = x - fx, b = y - fy, c = z - fz;
     const int kl = k - sl.k0;
-    if (i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes) {
+    if (corners_inside(i, j, k, kl, g, sl)) {
       const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
       const size_t base = static_cast<size_t>(i) + sy * static_cast<size_t>(j) + sz * static_cast<size_t>(kl);
 #pragma unroll
@@ -173,7 +179,7 @@ __device__ inline float sample_lerp(const float* __restrict__ vol, float x, floa
   const int kl = k - sl.k0;
   const size_t sy = static_cast<size_t>(g.nx), sz = sy * static_cast<size_t>(g.ny);
   float v[8];
-  if (fast && i >= 0 && j >= 0 && k >= 0 && kl >= 0 && i + 1 < g.nx && j + 1 < g.ny && k + 1 < g.nz && kl + 1 < sl.planes) {
+  if (fast && corners_inside(i, j, k, kl, g, sl)) {
     const float* r = vol + static_cast<size_t>(i) + sy * static_cast<size_t>(j) + sz * static_cast<size_t>(kl);
 #pragma unroll
     for (int n = 0; n < 8; ++n) v[n] = __ldg(r + (n & 1) + ((n >> 1) & 1) * sy + (n >> 2) * sz);
@@ -968,7 +974,13 @@ Tuning& tuning() {
   // depth and block, CT4D_BACK_SUMS64 (0, 1) whether mode 3 sums in 64-bit fixed point
   // (where the caller allows); CT4D_FORWARD_TILED (0, 1) and CT4D_FORWARD_BLOCK ("16x16")
   // the exact forward's kernel and block.
-  static Tuning t = [] {
+  // A block "BXxBY" from the environment variable `name` (at most 1024 threads, whole warps).
+  auto read_block = [](const char* name, int& x, int& y) {
+    const char* e = std::getenv(name);
+    int bx = 0, by = 0;
+    if (e && std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0) x = bx, y = by;
+  };
+  static Tuning t = [&] {
     Tuning u;
     if (const char* e = std::getenv("CT4D_BACK_MODE")) {
       const int m = std::atoi(e);
@@ -980,16 +992,8 @@ Tuning& tuning() {
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
     }
     if (const char* e = std::getenv("CT4D_BACK_SUMS64")) u.back_sums64 = std::atoi(e) != 0;
-    if (const char* e = std::getenv("CT4D_FORWARD_BLOCK")) {
-      int bx = 0, by = 0;
-      if (std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0)
-        u.exact_block_x = bx, u.exact_block_y = by;
-    }
-    if (const char* e = std::getenv("CT4D_BACK_BLOCK")) {
-      int bx = 0, by = 0;
-      if (std::sscanf(e, "%dx%d", &bx, &by) == 2 && bx > 0 && by > 0 && bx * by <= 1024 && bx * by % 32 == 0)
-        u.back_block_x = bx, u.back_block_y = by;
-    }
+    read_block("CT4D_FORWARD_BLOCK", u.exact_block_x, u.exact_block_y);
+    read_block("CT4D_BACK_BLOCK", u.back_block_x, u.back_block_y);
     return u;
   }();
   return t;
@@ -1043,9 +1047,8 @@ struct DeviceProjector::Impl {
   float step = 1;
   cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
   cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
-  bool reproducible = true;                             ///< back() sums in 64-bit fixed point
-  mutable cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (first back())
-  mutable cuda::DeviceBuffer<unsigned> peak;            ///< its views' largest |value|
+  cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (reproducible only)
+  cuda::DeviceBuffer<unsigned> peak;            ///< their views' largest |value|
 };
 
 DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device, bool reproducible)
@@ -1060,12 +1063,11 @@ DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, d
   m.P = static_cast<std::int64_t>(scan.views.size());
   m.step = static_cast<float>(step_mm);
   m.tuning = cuda::tuning();
-  m.reproducible = reproducible && m.tuning.back_sums64;
   cuda::Stream st;
   m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
   // The 64-bit sums are taken now, so that a card too small says so with the caller's
   // other buffers (DeviceOutOfMemory), not at the first back().
-  if (m.reproducible && m.tuning.back_mode == cuda::kBackTiled) {
+  if (reproducible && m.tuning.back_sums64 && m.tuning.back_mode == cuda::kBackTiled) {
     m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
     m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
   }
@@ -1117,12 +1119,8 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   // The tiled mode sums in 64-bit fixed point: the same views give the same volume, bit
   // for bit (the restore is then reproducible run to run).
   cuda::Sums64 s64{nullptr, nullptr, 0.f};
-  const bool det = mode == cuda::kBackTiled && m.reproducible;
+  const bool det = m.sums.get() != nullptr;  // taken by the constructor where back() sums so
   if (det) {
-    if (!m.sums.get()) {
-      m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
-      m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
-    }
     s64 = cuda::start_sums64(m.sums.get(), m.peak.get(), voxels(), y, pixels(), static_cast<double>(pixels()), m.g, m.step, st);
   }
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {

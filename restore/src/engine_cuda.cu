@@ -44,7 +44,7 @@ __device__ inline bool this_voxel(const Dims& d, int& i, int& j, int& k, size_t&
   i = blockIdx.x * blockDim.x + threadIdx.x;
   j = blockIdx.y;
   k = blockIdx.z;
-  q = (static_cast<size_t>(k) * d.ny + j) * d.nx + i;
+  q = static_cast<size_t>(vindex(d, i, j, k));
   return i < d.nx;
 }
 
