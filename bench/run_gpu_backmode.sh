@@ -10,7 +10,9 @@
 # mode 3 and the forward's weighted-sum samples, measured against their replacements
 # that day: bench/RESULTS.md.)
 #   BUDGET=560 [MODES="2:0 3:1"] [PROFILE=1] [ARCHIVE=bench/device-bundle.tar.xz] bash bench/run_gpu_backmode.sh
-# (ARCHIVE: the programs come built in the bundle's bin/, EXTRA of make_device_bundle.sh).
+# (ARCHIVE: the programs come built in the bundle's bin/, EXTRA of make_device_bundle.sh;
+# a bin/bench_restore_base there, bench_restore of the commit to compare against, runs
+# beside bench_restore under each mode, alternating, as "base").
 set -o pipefail
 BUDGET=${BUDGET:-560}
 MODES=${MODES:-2:0 3:1}
@@ -39,6 +41,7 @@ DP=$(find $B -name ct4d_device_projector_tests -type f | head -1)
 RT=$(find $B -name ct4d_restore_tests -type f | head -1)
 BR=$(find $B -name bench_restore -type f | head -1)
 BG=$(find $B -name bench_recon_gpu -type f | head -1)
+BB=$(find $B -name bench_restore_base -type f | head -1)
 F='*cuda*:*Cuda*:*CUDA*'
 t "recon CUDA tests" 120 "${L[@]}" "$RC" --gtest_filter="$F"
 t "device projector tests, mode $LAST" 60 env $(env_of "$LAST") "${L[@]}" "$DP"
@@ -49,6 +52,11 @@ for round in 1 2; do
     echo "== mode $mode, round $round" >> "$OUT/bench_restore.log"
     env $(env_of "$mode") timeout 60 "${L[@]}" "$BR" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
     env $(env_of "$mode") timeout 60 "${L[@]}" "$BR" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    if [ -n "$BB" ]; then
+      echo "== base, mode $mode, round $round" >> "$OUT/bench_restore.log"
+      env $(env_of "$mode") timeout 60 "${L[@]}" "$BB" cuda 256 256 256 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+      env $(env_of "$mode") timeout 60 "${L[@]}" "$BB" cuda 512 512 200 680 512 384 3 >> "$OUT/bench_restore.log" 2>&1 || status=2
+    fi
   done
 done
 grep -E "^== |forward projection|adjoint|one NLCG|^restore:|restored NCC|restore benchmark on" "$OUT/bench_restore.log" >> "$S"

@@ -177,7 +177,8 @@ restore:
   step_growth: 2
   # Cost evaluations per line search. Range 1..100.
   max_trials: 12
-  # Projector ray step as a fraction of the smallest voxel spacing. Range 0.05..4.
+  # Projector ray step as a fraction of a voxel along the axis each ray crosses fastest
+  # (1: a sample a voxel plane). Range 0.05..4.
   step_fraction: 1
   # Mass-preserving warp: the phase is the warped prior times the field's Jacobian
   # determinant, so tissue the field compresses becomes denser (lung at exhale, a tumour

@@ -134,7 +134,7 @@ const std::vector<SettingSpec>& setting_specs() {
        "the trial's cost, within [min(0.1, beta) t, beta t]"},
       {"restore.step_growth", T::Double, "2", 1, 100, "", "", "a step accepted at once starts the next line search this much longer"},
       {"restore.max_trials", T::Int, "12", 1, 100, "", "", "cost evaluations per line search"},
-      {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of the smallest voxel spacing"},
+      {"restore.step_fraction", T::Double, "1", 0.05, 4, "", "", "projector ray step as a fraction of a voxel along the axis each ray crosses fastest"},
       {"restore.mass_preserving", T::Bool, "false", 1, kNoRange, "", "",
        "mass-preserving warp: the phase is the warped prior times the field's Jacobian determinant (compressed tissue "
        "denser), not the warped prior alone"},

@@ -16,9 +16,11 @@ void fdk(const ProjectionStack& p, const detail::FdkPrep* prep, Volume& vol, con
 void release_cache();
 
 /// Ray-driven projector pair (see Projector). `texture`: hardware trilinear fetches.
-void forward(int device, const Volume& x, ProjectionStack& y, double step_mm, bool texture, std::uint64_t mem_limit,
+/// `frac`: ProjectorOptions::step_fraction (each ray's samples that fraction of a voxel
+/// apart along the axis it crosses fastest).
+void forward(int device, const Volume& x, ProjectionStack& y, double frac, bool texture, std::uint64_t mem_limit,
              ReconSummary& s);
-void back(int device, const ProjectionStack& y, Volume& x, double step_mm, std::uint64_t mem_limit, ReconSummary& s);
+void back(int device, const ProjectionStack& y, Volume& x, double frac, std::uint64_t mem_limit, ReconSummary& s);
 
 /// Timings of the device-resident parts of FDK and the projector for the benchmarks (no
 /// host transfers): projections and volume stay on the GPU. Milliseconds per stage,
@@ -39,9 +41,9 @@ struct DeviceTimings {
   double quad_rel_diff = 0;      ///< ||quad - plain|| / ||plain||
   int views_per_batch = 0;
 };
-DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step_mm, bool texture, int repeats);
+DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double frac, bool texture, int repeats);
 /// Median milliseconds of the back projection kernels of all views (volume resident).
-double back_bench(const ProjectionStack& y, Volume& x, double step_mm, int repeats);
+double back_bench(const ProjectionStack& y, Volume& x, double frac, int repeats);
 
 /// Launch shapes and kernel variants that the benchmark compares within one run
 /// (`bench_recon_gpu 5 tune`; test ProjectorCuda.LaunchVariantsMatchDefaults checks that

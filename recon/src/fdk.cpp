@@ -135,7 +135,7 @@ class CpuProjector final : public Projector {
   ReconSummary forward(const Volume& x, ProjectionStack& y) const override {
     x.validate("projector forward volume");
     const double t0 = detail::now_s();
-    detail::forward_cpu(x, y, detail::step_mm(opt_, x));
+    detail::forward_cpu(x, y, opt_.step_fraction);
     ReconSummary s;
     s.seconds_total = detail::now_s() - t0;
     return s;
@@ -144,7 +144,7 @@ class CpuProjector final : public Projector {
     y.validate("projector back projections");
     prepare_volume(x, "projector back");
     const double t0 = detail::now_s();
-    detail::back_cpu(y, x, detail::step_mm(opt_, x));
+    detail::back_cpu(y, x, opt_.step_fraction);
     ReconSummary s;
     s.seconds_total = detail::now_s() - t0;
     return s;
@@ -163,7 +163,7 @@ class CudaProjector final : public Projector {
     ReconSummary s;
     s.device = Device::Cuda;
     const double t0 = detail::now_s();
-    cuda::forward(opt_.device_index, x, y, detail::step_mm(opt_, x), opt_.interpolation == Interpolation::Texture,
+    cuda::forward(opt_.device_index, x, y, opt_.step_fraction, opt_.interpolation == Interpolation::Texture,
                   opt_.device_memory_limit_bytes, s);
     s.seconds_total = detail::now_s() - t0;
     return s;
@@ -174,7 +174,7 @@ class CudaProjector final : public Projector {
     ReconSummary s;
     s.device = Device::Cuda;
     const double t0 = detail::now_s();
-    cuda::back(opt_.device_index, y, x, detail::step_mm(opt_, x), opt_.device_memory_limit_bytes, s);
+    cuda::back(opt_.device_index, y, x, opt_.step_fraction, opt_.device_memory_limit_bytes, s);
     s.seconds_total = detail::now_s() - t0;
     return s;
   }

@@ -119,11 +119,6 @@ std::vector<RayView> ray_views(const ScanGeometry& g, const Volume& grid) {
   return out;
 }
 
-double step_mm(const ProjectorOptions& opt, const Volume& grid) {
-  const double smin = std::min({grid.spacing_mm[0], grid.spacing_mm[1], grid.spacing_mm[2]});
-  return opt.step_fraction * smin;
-}
-
 FdkPrep prepare_fdk(const ProjectionStack& p, const FdkOptions& opt) {
   opt.validate();
   p.validate("fdk projections");

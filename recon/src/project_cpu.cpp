@@ -13,11 +13,12 @@ namespace {
 /// One ray in voxel-index space: x(t) = o + t * d, t in mm from the source.
 struct Ray {
   double o[3], d[3];
+  double step = 0;               ///< mm between samples: `frac` of a voxel along the axis the ray crosses fastest
   std::int64_t m0 = 0, m1 = -1;  ///< sample indices: t_m = (m + 1/2) * step, m0 <= m <= m1
 };
 
 Ray make_ray(const RayView& rv, std::int64_t i, std::int64_t j, const std::int64_t n[3], const double sp[3],
-             double step) {
+             double frac) {
   Ray r;
   double v[3], len2 = 0;
   for (int a = 0; a < 3; ++a) {
@@ -40,6 +41,9 @@ Ray make_ray(const RayView& rv, std::int64_t i, std::int64_t j, const std::int64
     t1 = std::min(t1, tb);
   }
   if (t1 <= t0) return r;
+  const double dmax = std::max({std::abs(r.d[0]), std::abs(r.d[1]), std::abs(r.d[2])});
+  const double step = frac / dmax;
+  r.step = step;
   r.m0 = static_cast<std::int64_t>(std::ceil(t0 / step - 0.5));
   r.m1 = static_cast<std::int64_t>(std::floor(t1 / step - 0.5));
   return r;
@@ -105,7 +109,7 @@ inline void atomic_add(float* p, float v) {
 
 }  // namespace
 
-void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
+void forward_cpu(const Volume& x, ProjectionStack& y, double frac) {
   const auto rvs = ray_views(y.geometry, x);
   const std::int64_t n[3] = {x.size[0], x.size[1], x.size[2]};
   const double sp[3] = {x.spacing_mm[0], x.spacing_mm[1], x.spacing_mm[2]};
@@ -118,10 +122,10 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
       const std::int64_t p = t / nv, j = t % nv;
       float* out = y.data.data() + t * nu;
       for (std::int64_t i = 0; i < nu; ++i) {
-        const Ray r = make_ray(rvs[p], i, j, n, sp, step);
+        const Ray r = make_ray(rvs[p], i, j, n, sp, frac);
         double sum = 0;
         for (std::int64_t m = r.m0; m <= r.m1; ++m) {
-          const double tt = (static_cast<double>(m) + 0.5) * step;
+          const double tt = (static_cast<double>(m) + 0.5) * r.step;
           const double pos[3] = {r.o[0] + tt * r.d[0], r.o[1] + tt * r.d[1], r.o[2] + tt * r.d[2]};
           std::int64_t o;
           float w[8];
@@ -139,7 +143,7 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
             sum += s;
           }
         }
-        out[i] = static_cast<float>(sum * step);
+        out[i] = static_cast<float>(sum * r.step);
       }
     }
   });
@@ -147,7 +151,7 @@ void forward_cpu(const Volume& x, ProjectionStack& y, double step) {
 
 std::uint64_t set_back_copy_budget(std::uint64_t bytes) { return g_back_copy_budget.exchange(bytes); }
 
-void back_cpu(const ProjectionStack& y, Volume& x, double step) {
+void back_cpu(const ProjectionStack& y, Volume& x, double frac) {
   const auto rvs = ray_views(y.geometry, x);
   const std::int64_t n[3] = {x.size[0], x.size[1], x.size[2]};
   const double sp[3] = {x.spacing_mm[0], x.spacing_mm[1], x.spacing_mm[2]};
@@ -167,11 +171,12 @@ void back_cpu(const ProjectionStack& y, Volume& x, double step) {
       const std::int64_t p = t / nv, j = t % nv;
       const float* in = y.data.data() + t * nu;
       for (std::int64_t i = 0; i < nu; ++i) {
-        const float val = static_cast<float>(in[i] * step);
+        if (in[i] == 0.f) continue;
+        const Ray r = make_ray(rvs[p], i, j, n, sp, frac);
+        const float val = static_cast<float>(in[i] * r.step);
         if (val == 0.f) continue;
-        const Ray r = make_ray(rvs[p], i, j, n, sp, step);
         for (std::int64_t m = r.m0; m <= r.m1; ++m) {
-          const double tt = (static_cast<double>(m) + 0.5) * step;
+          const double tt = (static_cast<double>(m) + 0.5) * r.step;
           const double pos[3] = {r.o[0] + tt * r.d[0], r.o[1] + tt * r.d[1], r.o[2] + tt * r.d[2]};
           if (atomic) {
             corners(pos, n, [&](std::int64_t idx, float w) { atomic_add(vol + idx, w * val); });

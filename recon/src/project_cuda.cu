@@ -35,12 +35,15 @@ struct Slab {
 Slab slab_of(const detail::SlabBounds& b) { return {b.lo, b.hi, b.k0, b.planes_held}; }
 
 /// Sets up the ray of pixel (i, j) of view p: base position of its first sample, the
-/// step between samples (voxel index units) and the sample count. Same arithmetic in
-/// forward and back, so the pair is an exact adjoint. `rays`: 12 floats per view (source,
-/// pixel (0,0), u step, v step in voxel indices) in device memory, passed with each
-/// launch (every thread of a block reads the same view: one broadcast).
-__device__ inline int setup_ray(const float* __restrict__ rays, int p, int i, int j, const Grid& g, float step, float b[3],
-                                float ds[3]) {
+/// step between samples (voxel index units), its length in mm (*st) and the sample
+/// count. The samples lie `frac` of a voxel apart along the index axis the ray crosses
+/// fastest: *st = frac / max_a |d_a|, d the direction in voxels per mm (so no axis
+/// advances by more than `frac` of a voxel a sample). Same arithmetic in forward and
+/// back, so the pair is an exact adjoint. `rays`: 12 floats per view (source, pixel
+/// (0,0), u step, v step in voxel indices) in device memory, passed with each launch
+/// (every thread of a block reads the same view: one broadcast).
+__device__ inline int setup_ray(const float* __restrict__ rays, int p, int i, int j, const Grid& g, float frac, float b[3],
+                                float ds[3], float* st) {
   const float* r = rays + 12 * p;
   float v[3], o[3], d[3];
   float len2 = 0.f;
@@ -53,10 +56,16 @@ __device__ inline int setup_ray(const float* __restrict__ rays, int p, int i, in
     len2 += sp[a] * sp[a] * v[a] * v[a];
   }
   const float len = sqrtf(len2);
+#pragma unroll
+  for (int a = 0; a < 3; ++a) d[a] = v[a] / len;
+  const float dmax = fmaxf(fabsf(d[0]), fmaxf(fabsf(d[1]), fabsf(d[2])));
+  *st = 0.f;
+  if (!(dmax > 0.f) || !isfinite(dmax)) return 0;
+  const float step = frac / dmax;
+  *st = step;
   float t0 = 0.f, t1 = len;
 #pragma unroll
   for (int a = 0; a < 3; ++a) {
-    d[a] = v[a] / len;
     if (fabsf(d[a]) < 1e-12f) {
       if (o[a] <= -1.f || o[a] >= n[a]) return 0;
       continue;
@@ -195,19 +204,19 @@ __device__ inline float sample_lerp(const float* __restrict__ vol, float x, floa
 }
 
 /// Sums the samples of each ray that the slab owns. `out` carries the raw sum of a ray
-/// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the step
+/// from slab to slab: `begin` starts it at 0 (first slab), `end` scales it by the ray's step
 /// (last slab); unsplit, one launch does both. Slabs in increasing z then add a ray's
 /// samples in the order of the unsplit loop where the ray runs towards increasing z.
 template <bool Tex, int Unroll>
 __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject_t tex, const float* __restrict__ vol,
-                               float* __restrict__ out, Grid g, Slab sl, int nu, int nv, float step, bool begin, bool end,
+                               float* __restrict__ out, Grid g, Slab sl, int nu, int nv, float frac, bool begin, bool end,
                                bool fast) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
   if (i >= nu || j >= nv) return;
-  float b[3], ds[3];
-  const int ns = setup_ray(rays, p, i, j, g, step, b, ds);
+  float b[3], ds[3], step;
+  const int ns = setup_ray(rays, p, i, j, g, frac, b, ds, &step);
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
   float* o = out + (static_cast<size_t>(p) * nv + j) * nu + i;
@@ -237,7 +246,7 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
 /// the brick reads the volume directly. Whole volumes only.
 template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
-                                     Grid g, int nu, int nv, float step);
+                                     Grid g, int nu, int nv, float frac);
 
 /// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). Where both are
 /// inside and share one aligned group of four floats, one vector atomic adds them (with
@@ -415,16 +424,18 @@ __device__ inline int round_product(float x, float y) {
 /// `bound` (the call's rays times a ray's most to one cell, (1 / delta + 1) at most), so
 /// that no cell's sum can reach 2^62. Integer sums do not depend on the order of the
 /// adds: the same views give the same volume, bit for bit. acc null: float atomics.
+/// `step_max` bounds every ray's step (mm), so that peak step_max bounds every ray's value.
 struct Sums64 {
   unsigned long long* acc;
   const unsigned* peak;
   float bound;
+  float step_max;
 };
 
-/// e of Sums64 for a step: false where the peak is zero or not finite (then the float path).
-__device__ inline bool sums64_exponent(const Sums64& s, float step, int* e) {
+/// e of Sums64: false where the peak is zero or not finite (then the float path).
+__device__ inline bool sums64_exponent(const Sums64& s, int* e) {
   if (!s.acc) return false;
-  const float pg = __uint_as_float(*s.peak) * step;
+  const float pg = __uint_as_float(*s.peak) * s.step_max;
   if (!(pg > 0.f) || !isfinite(pg)) return false;
   *e = 61 - ilogb(static_cast<double>(pg) * static_cast<double>(s.bound));
   return true;
@@ -446,9 +457,9 @@ __global__ void abs_peak_kernel(const float* __restrict__ y, size_t n, unsigned*
 }
 
 /// x = acc 2^-e where Sums64 summed (else x keeps the float path's sums).
-__global__ void sums64_to_float(Sums64 s, float step, float* __restrict__ x, size_t n) {
+__global__ void sums64_to_float(Sums64 s, float* __restrict__ x, size_t n) {
   int e = 0;
-  if (!sums64_exponent(s, step, &e)) return;
+  if (!sums64_exponent(s, &e)) return;
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
     x[q] = static_cast<float>(ldexp(static_cast<double>(static_cast<long long>(s.acc[q])), -e));
 }
@@ -465,7 +476,7 @@ __global__ void sums64_to_float(Sums64 s, float step, float* __restrict__ x, siz
 /// the order of the blocks.
 template <int kTileChunk>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
-                                  Grid g, int nu, int nv, float step, Sums64 s64) {
+                                  Grid g, int nu, int nv, float frac, Sums64 s64) {
   __shared__ int brick[kBrickFloats];
   __shared__ int box[6];
   __shared__ unsigned peak[2];
@@ -477,8 +488,12 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   int ns = 0;
   float val = 0.f;
   if (i < nu && j < nv) {
-    val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
-    if (val != 0.f) ns = setup_ray(rays, p, i, j, g, step, b, ds);
+    const float pv = proj[(static_cast<size_t>(p) * nv + j) * nu + i];
+    if (pv != 0.f) {
+      float step;
+      ns = setup_ray(rays, p, i, j, g, frac, b, ds, &step);
+      val = pv * step;
+    }
   }
   if (tid == 0) peak[0] = peak[1] = 0u;
   __syncthreads();
@@ -494,7 +509,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   // which carries it into the volume as before.
   const bool fixed = vmax > 0.f && isfinite(vmax) && isfinite(bmax);
   int eg = 0;
-  const bool det = sums64_exponent(s64, step, &eg);
+  const bool det = sums64_exponent(s64, &eg);
   // The block's scale; a power of two where the sums go on to s64.acc.
   float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
   int k64 = 0;
@@ -597,15 +612,16 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
 /// leaves are written. Along a ray that mostly moves one cell in x per step, that halves
 /// the atomics; where it stays in one cell, it writes nothing.
 __global__ void back_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol, Grid g,
-                            Slab sl, int nu, int nv, float step, bool fast, int mode) {
+                            Slab sl, int nu, int nv, float frac, bool fast, int mode) {
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
   const int j = blockIdx.y * blockDim.y + threadIdx.y;
   const int p = blockIdx.z;
   if (i >= nu || j >= nv) return;
-  const float val = proj[(static_cast<size_t>(p) * nv + j) * nu + i] * step;
-  if (val == 0.f) return;
-  float b[3], ds[3];
-  const int ns = setup_ray(rays, p, i, j, g, step, b, ds);
+  const float pv = proj[(static_cast<size_t>(p) * nv + j) * nu + i];
+  if (pv == 0.f) return;
+  float b[3], ds[3], step;
+  const int ns = setup_ray(rays, p, i, j, g, frac, b, ds, &step);
+  const float val = pv * step;
   int ma, mb;
   detail::owned_samples(b[2], ds[2], ns, sl.lo, sl.hi, &ma, &mb);
   if (mode == kBackMerge) {
@@ -661,7 +677,7 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
 
 template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
-                                     Grid g, int nu, int nv, float step) {
+                                     Grid g, int nu, int nv, float frac) {
   __shared__ float brick[kBrickFloats];
   __shared__ int box[6];
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
@@ -669,8 +685,8 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
   const int p = blockIdx.z;
   const int tid = threadIdx.x + blockDim.x * threadIdx.y, nth = blockDim.x * blockDim.y;
   const bool mine = i < nu && j < nv;
-  float b[3] = {0.f, 0.f, 0.f}, ds[3] = {0.f, 0.f, 0.f};
-  const int ns = mine ? setup_ray(rays, p, i, j, g, step, b, ds) : 0;
+  float b[3] = {0.f, 0.f, 0.f}, ds[3] = {0.f, 0.f, 0.f}, step = 0.f;
+  const int ns = mine ? setup_ray(rays, p, i, j, g, frac, b, ds, &step) : 0;
   int D = 0;
   float dir = 1.f;
   tile_axis(rays, p, &D, &dir);
@@ -729,44 +745,48 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
 
 /// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
-                          int nu, int nv, float step) {
-  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
-  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, step);
+                          int nu, int nv, float frac) {
+  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
+  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
+  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
 }
 
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
-                  int nu, int nv, float step, const Sums64& s64) {
-  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
-  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
-  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, step, s64);
+                  int nu, int nv, float frac, const Sums64& s64) {
+  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
+  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
+  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
 }
 
-/// Sums64's bound for a call of `rays` rays through grid g at `step` mm: a ray adds at
-/// most (1 / delta + 1) of its value to a cell, and delta >= step / (sqrt 3 max spacing)
-/// in index units; 1% margin.
-float sums64_bound(double rays, const Grid& g, double step) {
-  const double smax = std::max({static_cast<double>(g.sx), static_cast<double>(g.sy), static_cast<double>(g.sz)});
-  return static_cast<float>(1.01 * rays * (std::sqrt(3.0) * smax / step + 1.0));
+/// Sums64's bound for a call of `rays` rays at `frac`: a ray adds at most (1 / delta + 1)
+/// of its value to a cell, delta = frac its step along the axis it crosses fastest (index
+/// units); 1% margin for rounding.
+float sums64_bound(double rays, double frac) { return static_cast<float>(1.01 * rays * (1.0 / frac + 1.0)); }
+
+/// The longest step (mm) of a ray through grid g at `frac`: frac / max_a |d_a| with
+/// sum_a (s_a d_a)^2 = 1 is at most frac |s|; 1% margin for rounding.
+float step_bound(const Grid& g, double frac) {
+  const double sx = g.sx, sy = g.sy, sz = g.sz;
+  return static_cast<float>(1.01 * frac * std::sqrt(sx * sx + sy * sy + sz * sz));
 }
 
 /// The deterministic sums of one back projection of the n views at y (device) into x
 /// (n voxels, device): clears acc and peak, finds the peak; the caller then launches the
 /// tiled kernels with the returned Sums64 and calls sums64_to_float.
 Sums64 start_sums64(unsigned long long* acc, unsigned* peak, size_t voxels, const float* y, size_t pixels, double rays, const Grid& g,
-                    double step, cudaStream_t st) {
+                    double frac, cudaStream_t st) {
   check(cudaMemsetAsync(acc, 0, voxels * sizeof(unsigned long long), st), "back projection sums");
   check(cudaMemsetAsync(peak, 0, sizeof(unsigned), st), "back projection peak");
   const unsigned blocks = static_cast<unsigned>(std::min<size_t>((pixels + 255) / 256, 4096));
   abs_peak_kernel<<<std::max(1u, blocks), 256, 0, st>>>(y, pixels, peak);
   check_launch("back projection peak");
-  return {acc, peak, sums64_bound(rays, g, step)};
+  return {acc, peak, sums64_bound(rays, frac), step_bound(g, frac)};
 }
 
-void finish_sums64(const Sums64& s, float step, float* x, size_t voxels, cudaStream_t st) {
+void finish_sums64(const Sums64& s, float* x, size_t voxels, cudaStream_t st) {
   const unsigned blocks = static_cast<unsigned>(std::min<size_t>((voxels + 255) / 256, 1u << 16));
-  sums64_to_float<<<std::max(1u, blocks), 256, 0, st>>>(s, step, x, voxels);
+  sums64_to_float<<<std::max(1u, blocks), 256, 0, st>>>(s, x, voxels);
   check_launch("back projection sums to float");
 }
 
@@ -826,7 +846,7 @@ struct Job {
 /// Forward projection under plan `pl`: for each batch of views, the slabs in turn (the
 /// rays' raw sums stay on the GPU between them). `repeats` > 0 times each launch
 /// (benchmarks); only unsplit, where a launch can be repeated without changing y.
-void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture, const detail::ProjectorPlan& pl,
+void run_forward(const Volume& x, ProjectionStack& y, double frac, bool texture, const detail::ProjectorPlan& pl,
                  double* kernel_ms, int repeats) {
   const Job jb(x, y, pl);
   y.data.assign(jb.view * jb.P, 0.f);
@@ -855,7 +875,7 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
   const int runs = pl.slabs == 1 && repeats > 0 ? repeats + 1 : 1;
   const Tuning& tu = tuning();
   const dim3 bl = texture ? dim3(tu.tex_block_x, tu.tex_block_y) : dim3(tu.exact_block_x, tu.exact_block_y);
-  const float fs = static_cast<float>(step);
+  const float fs = static_cast<float>(frac);
   const bool fast = tu.exact_fast, u4 = (texture ? tu.tex_unroll : tu.exact_unroll) == 4;
   Event e0, e1;
   std::vector<double> times;
@@ -901,7 +921,7 @@ void run_forward(const Volume& x, ProjectionStack& y, double step, bool texture,
 /// the buffer's plane 0 and the next slab adds to it, so each plane receives every
 /// sample's share once. `repeats` > 0 times the kernels (benchmarks; unsplit only: the
 /// volume is cleared before each run).
-void run_back(const ProjectionStack& y, Volume& x, double step, const detail::ProjectorPlan& pl, double* kernel_ms, int repeats) {
+void run_back(const ProjectionStack& y, Volume& x, double frac, const detail::ProjectorPlan& pl, double* kernel_ms, int repeats) {
   const Job jb(x, y, pl);
   Stream st;
   // Three floats of slack past the last plane for the vector atomics (add_pair).
@@ -930,24 +950,24 @@ void run_back(const ProjectionStack& y, Volume& x, double step, const detail::Pr
           check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * jb.view * 4, cudaMemcpyHostToDevice, st.get()),
                 "upload views");
         e0.record(st.get());
-        Sums64 s64{nullptr, nullptr, 0.f};
+        Sums64 s64{nullptr, nullptr, 0.f, 0.f};
         if (det)
           s64 = start_sums64(acc.get(), peak.get(), jb.plane * jb.g.nz, dproj.get(), static_cast<size_t>(nb) * jb.view,
-                             static_cast<double>(nb) * jb.view, jb.g, step, st.get());
+                             static_cast<double>(nb) * jb.view, jb.g, frac, st.get());
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
             launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
-                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(step), s64);
+                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(frac), s64);
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
-                                                                                 static_cast<float>(step), fast,
+                                                                                 static_cast<float>(frac), fast,
                                                                                  mode == kBackTiled ? kBackMerge : mode);
           check_launch("back projection");
         }
-        if (det) finish_sums64(s64, static_cast<float>(step), dvol.get(), jb.plane * jb.g.nz, st.get());
+        if (det) finish_sums64(s64, dvol.get(), jb.plane * jb.g.nz, st.get());
         e1.record(st.get());
         if (r > 0) times.push_back(Event::ms(e0, e1));
       }
@@ -999,34 +1019,34 @@ Tuning& tuning() {
   return t;
 }
 
-void forward(int device, const Volume& x, ProjectionStack& y, double step, bool texture, std::uint64_t mem_limit,
+void forward(int device, const Volume& x, ProjectionStack& y, double frac, bool texture, std::uint64_t mem_limit,
              ReconSummary& s) {
   check(cudaSetDevice(device), "set device");
   const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "forward projection");
   record(pl, s);
-  run_forward(x, y, step, texture, pl, nullptr, 0);
+  run_forward(x, y, frac, texture, pl, nullptr, 0);
 }
 
-void back(int device, const ProjectionStack& y, Volume& x, double step, std::uint64_t mem_limit, ReconSummary& s) {
+void back(int device, const ProjectionStack& y, Volume& x, double frac, std::uint64_t mem_limit, ReconSummary& s) {
   check(cudaSetDevice(device), "set device");
   const detail::ProjectorPlan pl = plan_for(x, y, mem_limit, "back projection");
   record(pl, s);
-  run_back(y, x, step, pl, nullptr, 0);
+  run_back(y, x, frac, pl, nullptr, 0);
 }
 
-double back_bench(const ProjectionStack& y, Volume& x, double step, int repeats) {
+double back_bench(const ProjectionStack& y, Volume& x, double frac, int repeats) {
   check(cudaSetDevice(0), "set device");
   const detail::ProjectorPlan pl = plan_for(x, y, 0, "back bench");
   double ms = 0;
-  run_back(y, x, step, pl, &ms, std::max(1, repeats));
+  run_back(y, x, frac, pl, &ms, std::max(1, repeats));
   return ms;
 }
 
-DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double step, bool texture, int repeats) {
+DeviceTimings forward_bench(const Volume& x, ProjectionStack& y, double frac, bool texture, int repeats) {
   check(cudaSetDevice(0), "set device");
   DeviceTimings t;
   const detail::ProjectorPlan pl = plan_for(x, y, 0, "forward bench");
-  run_forward(x, y, step, texture, pl, &t.forward_ms, std::max(1, repeats));
+  run_forward(x, y, frac, texture, pl, &t.forward_ms, std::max(1, repeats));
   t.views_per_batch = static_cast<int>(pl.batch);
   return t;
 }
@@ -1044,16 +1064,17 @@ struct DeviceProjector::Impl {
   cuda::Grid g{};
   int nu = 0, nv = 0;
   std::int64_t P = 0;
-  float step = 1;
+  float frac = 1;  ///< the rays' step: this fraction of a voxel along the axis each crosses fastest
   cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
   cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
   cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (reproducible only)
   cuda::DeviceBuffer<unsigned> peak;            ///< their views' largest |value|
 };
 
-DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device, bool reproducible)
+DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_fraction, int device, bool reproducible)
     : impl_(std::make_unique<Impl>()) {
-  if (!(step_mm > 0)) throw InvalidArgument("DeviceProjector: the ray step must be positive");
+  if (!(step_fraction > 0) || !(step_fraction <= 4))
+    throw InvalidArgument("DeviceProjector: the ray step must lie in (0, 4] voxels, got " + std::to_string(step_fraction));
   cuda::check(cudaSetDevice(device), "set device");
   Impl& m = *impl_;
   m.device = device;
@@ -1061,7 +1082,7 @@ DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, d
   m.nu = static_cast<int>(scan.detector.nu);
   m.nv = static_cast<int>(scan.detector.nv);
   m.P = static_cast<std::int64_t>(scan.views.size());
-  m.step = static_cast<float>(step_mm);
+  m.frac = static_cast<float>(step_fraction);
   m.tuning = cuda::tuning();
   cuda::Stream st;
   m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
@@ -1095,11 +1116,11 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     if (m.tuning.forward_tiled)
-      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.step);
+      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.frac);
     else if (m.tuning.exact_unroll == 4)
-      cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.frac, true, true, m.tuning.exact_fast);
     else
-      cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.step, true, true, m.tuning.exact_fast);
+      cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.frac, true, true, m.tuning.exact_fast);
     cuda::check_launch("device forward projection");
   }
 }
@@ -1118,23 +1139,23 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
   // The tiled mode sums in 64-bit fixed point: the same views give the same volume, bit
   // for bit (the restore is then reproducible run to run).
-  cuda::Sums64 s64{nullptr, nullptr, 0.f};
+  cuda::Sums64 s64{nullptr, nullptr, 0.f, 0.f};
   const bool det = m.sums.get() != nullptr;  // taken by the constructor where back() sums so
   if (det) {
-    s64 = cuda::start_sums64(m.sums.get(), m.peak.get(), voxels(), y, pixels(), static_cast<double>(pixels()), m.g, m.step, st);
+    s64 = cuda::start_sums64(m.sums.get(), m.peak.get(), voxels(), y, pixels(), static_cast<double>(pixels()), m.g, m.frac, st);
   }
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
       cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
-                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.step, s64);
+                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.frac, s64);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
-                                                                               m.nv, m.step, m.tuning.back_fast, mode);
+                                                                               m.nv, m.frac, m.tuning.back_fast, mode);
     cuda::check_launch("device back projection");
   }
-  if (det) cuda::finish_sums64(s64, m.step, x, voxels(), st);
+  if (det) cuda::finish_sums64(s64, x, voxels(), st);
 }
 
 }  // namespace ct4d::recon

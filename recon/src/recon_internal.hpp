@@ -65,15 +65,14 @@ bool force_scalar_backprojection(bool on);
 
 /// CPU ray-driven projector pair (exact trilinear). back_cpu gives each thread a volume
 /// of its own (plain adds, summed in a fixed order) while those copies fit the copy
-/// budget, else one shared volume with atomic adds.
-void forward_cpu(const Volume& x, ProjectionStack& y, double step_mm);
-void back_cpu(const ProjectionStack& y, Volume& x, double step_mm);
+/// budget, else one shared volume with atomic adds. `frac`: each ray's samples lie
+/// `frac` of a voxel apart along the index axis it crosses fastest (its step in mm is
+/// frac / max_a |d_a|, d its direction in voxels per mm).
+void forward_cpu(const Volume& x, ProjectionStack& y, double frac);
+void back_cpu(const ProjectionStack& y, Volume& x, double frac);
 /// Tests: sets back_cpu's copy budget in bytes (default 2 GiB; 0 forces the atomic
 /// path); returns the previous one.
 std::uint64_t set_back_copy_budget(std::uint64_t bytes);
-
-/// Step (mm) from the options and the grid.
-double step_mm(const ProjectorOptions& opt, const Volume& grid);
 
 /// Seconds since an arbitrary epoch (steady clock).
 double now_s();

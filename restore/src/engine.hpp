@@ -39,7 +39,7 @@ struct LevelProblem {
   ProjectionStack views;        ///< y with geometry (this level's binning)
   std::vector<float> weights;   ///< W per pixel (0 or 1), views x nv x nu
   ControlGrid control;          ///< anchored in this level's voxel coordinates
-  double step_fraction = 1;     ///< projector ray step, fraction of the smallest voxel spacing
+  double step_fraction = 1;     ///< projector ray step, fraction of a voxel along each ray's fastest axis
   double tv_eta = 1e-8;
   bool mass_preserving = false;  ///< f = (f0 o phi) det(D phi) instead of f0 o phi
   bool reproducible = true;      ///< CUDA: the adjoint in 64-bit fixed point (RestoreOptions::reproducible)

@@ -354,8 +354,7 @@ class CudaEngine final : public Engine {
     if (d_.ny > 65535 || d_.nz > 65535 || nvox_ >= (std::size_t{1} << 32))
       throw InvalidArgument("restore on the GPU: a grid of " + std::to_string(d_.nx) + " x " + std::to_string(d_.ny) + " x " +
                             std::to_string(d_.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
-    double smin = std::min({p.prior.spacing_mm[0], p.prior.spacing_mm[1], p.prior.spacing_mm[2]});
-    proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.prior, p.step_fraction * smin, device, p.reproducible);
+    proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.prior, p.step_fraction, device, p.reproducible);
     const cudaStream_t st = stream_.get();
     prior_ = DeviceBuffer<float>(nvox_, "restore prior");
     check(cudaMemcpyAsync(prior_.get(), p.prior.data.data(), nvox_ * 4, cudaMemcpyHostToDevice, st), "upload prior");

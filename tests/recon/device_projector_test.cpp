@@ -40,8 +40,8 @@ TEST(DeviceProjector, MatchesHostProjectorAndIsAdjoint) {
   for (auto& v : yr.data) v -= 0.5f;
   ProjectorOptions o;
   o.device = Device::Cuda;
-  const double step = 0.8 * 1.2;
-  o.step_fraction = 0.8;
+  const double step = 0.8;
+  o.step_fraction = step;
   const auto host = make_projector(o);
   ProjectionStack ph = y;
   host->forward(x, ph);
@@ -78,7 +78,7 @@ TEST(DeviceProjector, TwoThreadsOnOneGpu) {
   auto run = [&](const ProjectionStack& y, FloatBuffer& out, int repeats) {
     cudaStream_t st;
     ASSERT_EQ(cudaStreamCreateWithFlags(&st, cudaStreamNonBlocking), cudaSuccess);
-    DeviceProjector dp(y.geometry, x, 1.4, 0);
+    DeviceProjector dp(y.geometry, x, 1.0, 0);
     Dev dx(x.voxel_count()), dy(y.data.size());
     ASSERT_EQ(cudaMemcpy(dx.p, x.data.data(), x.voxel_count() * 4, cudaMemcpyHostToDevice), cudaSuccess);
     for (int r = 0; r < repeats; ++r) dp.forward(dx.p, dy.p, st);
@@ -114,7 +114,7 @@ TEST(DeviceProjector, TwoGpusInOneProcess) {
     cudaStream_t st;
     ASSERT_EQ(cudaStreamCreateWithFlags(&st, cudaStreamNonBlocking), cudaSuccess);
     {
-      DeviceProjector dp(y.geometry, x, 1.4, device);
+      DeviceProjector dp(y.geometry, x, 1.0, device);
       Dev dx(x.voxel_count()), dy(y.data.size()), dyr(y.data.size()), db(x.voxel_count());
       ASSERT_EQ(cudaMemcpy(dx.p, x.data.data(), x.voxel_count() * 4, cudaMemcpyHostToDevice), cudaSuccess);
       ASSERT_EQ(cudaMemcpy(dyr.p, yr.data.data(), yr.data.size() * 4, cudaMemcpyHostToDevice), cudaSuccess);
@@ -146,6 +146,7 @@ TEST(DeviceProjector, RefusesABadStep) {
   if (!cuda_info().available) GTEST_SKIP() << "no CUDA device: " << cuda_info().reason;
   ProjectionStack y = clustered_views();
   EXPECT_THROW(DeviceProjector(y.geometry, Volume::centred(8, 8, 8, {1, 1, 1}), 0.0, 0), InvalidArgument);
+  EXPECT_THROW(DeviceProjector(y.geometry, Volume::centred(8, 8, 8, {1, 1, 1}), 4.5, 0), InvalidArgument);
 }
 
 }  // namespace

@@ -120,7 +120,8 @@ TEST(ProjectorCpu, BackPathsAgree) {
 }
 
 // Forward projection of the voxelised phantom matches the exact line integrals: 2%
-// relative L2 (discretisation of the voxelisation and the 0.5-voxel sampling).
+// relative L2 (the voxelisation's discretisation), whether a ray samples every half
+// voxel or every voxel along the axis it crosses fastest (1.90% and 1.86% on the CPU).
 TEST_P(ProjectorBackend, ForwardMatchesAnalyticLineIntegrals) {
   const auto ph = make_phantom();
   ProjectionStack exact = make_scan(12, 360, 96, 80, 1.0);
@@ -128,11 +129,13 @@ TEST_P(ProjectorBackend, ForwardMatchesAnalyticLineIntegrals) {
   Volume vol = truth(ph, make_grid(64, 1.0));
   ProjectorOptions o;
   o.device = GetParam();
-  o.step_fraction = 0.5;
-  ProjectionStack y = exact;
-  make_projector(o)->forward(vol, y);
-  const double e = rel_l2(y.data, exact.data);
-  EXPECT_LT(e, 0.02) << "relative L2 " << e;
+  for (double f : {0.5, 1.0}) {
+    o.step_fraction = f;
+    ProjectionStack y = exact;
+    make_projector(o)->forward(vol, y);
+    const double e = rel_l2(y.data, exact.data);
+    EXPECT_LT(e, 0.02) << "step fraction " << f << ": relative L2 " << e;
+  }
 }
 
 INSTANTIATE_TEST_SUITE_P(Both, ProjectorBackend, ::testing::Values(Device::Cpu, Device::Cuda), device_name);

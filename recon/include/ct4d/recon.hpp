@@ -135,7 +135,9 @@ enum class Interpolation {
 struct ProjectorOptions {
   Device device = Device::Auto;
   int device_index = 0;  ///< CUDA: the device that runs it
-  /// Sampling step along each ray, as a fraction of the smallest voxel spacing (0, 4].
+  /// Sampling step of each ray as a fraction of a voxel along the index axis the ray
+  /// crosses fastest, (0, 4]: at 1 a sample a voxel plane, as in Joseph's method, and no
+  /// axis advances more than that fraction of a voxel between samples.
   double step_fraction = 1.0;
   Interpolation interpolation = Interpolation::Exact;
   std::uint64_t device_memory_limit_bytes = 0;  ///< as in FdkOptions
@@ -144,7 +146,8 @@ struct ProjectorOptions {
 
 /// The ray-driven forward projector P and its adjoint P^T. Rays go from the source to
 /// each detector pixel centre, are clipped to the volume's support and sampled at
-/// t = (m + 1/2) * step (mm from the source, m integer) with trilinear interpolation
+/// t = (m + 1/2) * step (mm from the source, m integer; step = step_fraction / max_a |d_a|,
+/// d the ray's direction in voxels per mm, so each ray has its own) with trilinear interpolation
 /// (zero outside the volume); P x = sum of samples * step (mm), so x in 1/mm gives line
 /// integrals. back() applies the exact transpose of that sum.
 class Projector {

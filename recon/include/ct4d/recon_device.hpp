@@ -20,12 +20,14 @@ namespace ct4d::recon {
 class DeviceProjector {
  public:
   /// Uploads the rays of `scan` for `grid` (size, spacing, origin, orthonormal direction)
-  /// to device `device`; `step_mm` the sampling step along each ray. `reproducible`: back()
+  /// to device `device`; `step_fraction` the sampling step of each ray as a fraction of a
+  /// voxel along the index axis the ray crosses fastest, (0, 4] (as
+  /// ProjectorOptions::step_fraction). `reproducible`: back()
   /// sums in 64-bit fixed point (the same views give the same volume, bit for bit; one
   /// more buffer of 8 bytes a voxel); false: float atomics (faster where the flush of the
   /// shared-memory bricks dominates, e.g. voxels smaller than the rays' spacing). Throws
   /// DeviceError, DeviceOutOfMemory, InvalidArgument (no CUDA in this build: DeviceError).
-  DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_mm, int device = 0, bool reproducible = true);
+  DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_fraction, int device = 0, bool reproducible = true);
   ~DeviceProjector();
   DeviceProjector(const DeviceProjector&) = delete;
   DeviceProjector& operator=(const DeviceProjector&) = delete;

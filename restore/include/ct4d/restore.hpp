@@ -97,7 +97,7 @@ struct RestoreOptions {
   double armijo_beta = 0.5;        ///< backtracking: the next trial is the quadratic's minimiser within [min(0.1, beta) t, beta t]
   double step_growth = 2.0;        ///< a step accepted at once starts the next search this much longer
   int max_trials = 12;             ///< backtracking trials per line search
-  double step_fraction = 1.0;      ///< projector ray step as a fraction of the smallest voxel spacing
+  double step_fraction = 1.0;      ///< projector ray step as a fraction of a voxel along each ray's fastest axis
   /// Mass-preserving warp: the phase is (f0 o phi) det(D phi), the prior's attenuation
   /// carried with its tissue, so that a region the field compresses becomes denser (lung
   /// at exhale, a motion-smeared tumour pulled together) instead of keeping the prior's
