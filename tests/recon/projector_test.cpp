@@ -138,6 +138,55 @@ TEST_P(ProjectorBackend, ForwardMatchesAnalyticLineIntegrals) {
   }
 }
 
+// Each ray samples step_fraction of a voxel along the index axis it crosses fastest: at
+// a fraction 1/n its samples land n to a voxel along that axis, so the hat functions of
+// one voxel plane across it sum to n at any phase, and the forward projection of a plane
+// of ones is exactly the ray's length per voxel along that axis, 1 / |d_A| mm. On a grid
+// of 1.5 x 1 x 0.75 mm, a step of the smallest spacing instead (0.75 mm: about half a
+// voxel along x for rays along x, not exactly) is off by up to 1% a ray.
+TEST_P(ProjectorBackend, RaysSampleAFractionOfAVoxelAlongTheirFastestAxis) {
+  ProjectionStack y = make_scan(4, 360, 40, 32, 1.0);
+  Volume x = Volume::centred(40, 48, 64, {1.5, 1.0, 0.75});
+  const std::int64_t i0 = 20;
+  for (std::int64_t k = 0; k < x.size[2]; ++k)
+    for (std::int64_t j = 0; j < x.size[1]; ++j) x.at(i0, j, k) = 1.f;
+  const auto vv = y.geometry.vectors();
+  for (double f : {1.0, 0.5}) {
+    ProjectorOptions o;
+    o.device = GetParam();
+    o.step_fraction = f;
+    ProjectionStack p = y;
+    make_projector(o)->forward(x, p);
+    int checked = 0;
+    double worst = 0;
+    for (std::size_t v = 0; v < vv.size(); ++v) {
+      for (std::int64_t j = 0; j < y.nv(); ++j) {
+        for (std::int64_t i = 0; i < y.nu(); ++i) {
+          Vec3 u;
+          double len = 0;
+          for (int a = 0; a < 3; ++a) {
+            u[a] = vv[v].det_origin_mm[a] + double(i) * vv[v].det_u_mm[a] + double(j) * vv[v].det_v_mm[a] - vv[v].source_mm[a];
+            len += u[a] * u[a];
+          }
+          double d[3];
+          for (int a = 0; a < 3; ++a) d[a] = u[a] / std::sqrt(len) / x.spacing_mm[a];
+          // Rays that cross axis 0 fastest and meet the plane well inside it.
+          if (!(std::abs(d[0]) > std::abs(d[1]) && std::abs(d[0]) > std::abs(d[2]))) continue;
+          const Vec3 s0 = x.continuous_index(vv[v].source_mm);
+          const double t = (double(i0) - s0[0]) / d[0];
+          const double cj = s0[1] + t * d[1], ck = s0[2] + t * d[2];
+          if (cj < 2 || cj > double(x.size[1]) - 3 || ck < 2 || ck > double(x.size[2]) - 3) continue;
+          const double got = p.data[(v * y.nv() + j) * y.nu() + i], want = 1.0 / std::abs(d[0]);
+          worst = std::max(worst, std::abs(got - want) / want);
+          ++checked;
+        }
+      }
+    }
+    EXPECT_GT(checked, 1000) << "fraction " << f;
+    EXPECT_LT(worst, 2e-6) << "fraction " << f << ": the plane's hat functions do not sum to one a voxel (" << checked << " rays)";
+  }
+}
+
 INSTANTIATE_TEST_SUITE_P(Both, ProjectorBackend, ::testing::Values(Device::Cpu, Device::Cuda), device_name);
 
 // CPU and CUDA agree: exact interpolation within 1e-4 relative L2 (float positions on
