@@ -418,8 +418,16 @@ TEST(ProjectorCuda, TiledBackProjectionIsTheExactAdjoint) {
     make_projector(o)->back(r, b3);
     tu = keep;
     EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack) << c.what;
+    // Signed data: the dot products cancel (about 3 from terms whose magnitudes sum to
+    // about 6000), so the mismatch is held against that sum, the scale at which the
+    // operators round: 1e-6 of it. A corner dropped from every sample costs about 3e-3 of
+    // it, one ray of the 13 200 about 1e-4.
     const double lhs = dot(f.data, r.data), rhs = dot(x.data, b3.data);
-    EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << c.what << ": " << lhs << " " << rhs;
+    double terms = 0;
+    for (std::size_t k = 0; k < f.data.size(); ++k) terms += std::abs(double(f.data[k]) * double(r.data[k]));
+    std::printf("%s: <P x, r> %.6g, <x, P^T r> %.6g, mismatch %.2e of the terms' %.4g\n", c.what, lhs, rhs,
+                std::abs(lhs - rhs) / terms, terms);
+    EXPECT_LT(std::abs(lhs - rhs), 1e-6 * terms) << c.what << ": " << lhs << " " << rhs << " (terms " << terms << ")";
     // The tiled forward (the volume read from a shared-memory brick) takes the same
     // samples in the same order with the same arithmetic: forward_kernel's views bit for bit.
     ProjectionStack ft = y;
