@@ -177,43 +177,43 @@ CT4D_RESTORE_HD inline void jacobian_gradient(const float* s, const float* D0, c
   }
 }
 
-/// The forward differences at (i, j, k), per mm (0 past the last voxel).
-CT4D_RESTORE_HD inline void forward_differences(const float* f, const Dims& d, int i, int j, int k, float g[3]) {
+/// The forward differences at (i, j, k), per mm (0 past the last voxel); inv: the
+/// reciprocal spacings.
+CT4D_RESTORE_HD inline void forward_differences(const float* f, const Dims& d, int i, int j, int k, const float inv[3], float g[3]) {
   const long c = vindex(d, i, j, k);
   const float v = f[c];
-  g[0] = i + 1 < d.nx ? (f[c + 1] - v) / d.sx : 0.f;
-  g[1] = j + 1 < d.ny ? (f[c + d.nx] - v) / d.sy : 0.f;
-  g[2] = k + 1 < d.nz ? (f[c + static_cast<long>(d.nx) * d.ny] - v) / d.sz : 0.f;
+  g[0] = i + 1 < d.nx ? (f[c + 1] - v) * inv[0] : 0.f;
+  g[1] = j + 1 < d.ny ? (f[c + d.nx] - v) * inv[1] : 0.f;
+  g[2] = k + 1 < d.nz ? (f[c + static_cast<long>(d.nx) * d.ny] - v) * inv[2] : 0.f;
 }
 
 /// TV_eta term at a voxel: sqrt(|forward differences|^2 + eta).
 CT4D_RESTORE_HD inline float tv_term(const float* f, const Dims& d, int i, int j, int k, float eta) {
+  const float inv[3] = {1.f / d.sx, 1.f / d.sy, 1.f / d.sz};
   float g[3];
-  forward_differences(f, d, i, j, k, g);
+  forward_differences(f, d, i, j, k, inv, g);
   return sqrtf(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + eta);
 }
 
 /// d(sum TV_eta) / d f at voxel (i, j, k): its own term and the terms of its three
-/// lower neighbours.
+/// lower neighbours. Seven divisions a voxel (three reciprocal spacings, one reciprocal
+/// a term), not eighteen: the TV gradient's cost on the card is its divisions.
 CT4D_RESTORE_HD inline float tv_gradient(const float* f, const Dims& d, int i, int j, int k, float eta) {
+  const float inv[3] = {1.f / d.sx, 1.f / d.sy, 1.f / d.sz};
   float g[3];
-  forward_differences(f, d, i, j, k, g);
+  forward_differences(f, d, i, j, k, inv, g);
   float out = 0.f;
-  {
-    const float t = sqrtf(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + eta);
-    if (i + 1 < d.nx) out -= g[0] / (d.sx * t);
-    if (j + 1 < d.ny) out -= g[1] / (d.sy * t);
-    if (k + 1 < d.nz) out -= g[2] / (d.sz * t);
+  {  // g[a] is 0 where the voxel is the last along a
+    const float r = 1.f / sqrtf(g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + eta);
+    out -= (g[0] * inv[0] + g[1] * inv[1] + g[2] * inv[2]) * r;
   }
   const int lo[3][3] = {{i - 1, j, k}, {i, j - 1, k}, {i, j, k - 1}};
-  const float sp[3] = {d.sx, d.sy, d.sz};
   for (int a = 0; a < 3; ++a) {
     const int ii = lo[a][0], jj = lo[a][1], kk = lo[a][2];
     if (ii < 0 || jj < 0 || kk < 0) continue;
     float h[3];
-    forward_differences(f, d, ii, jj, kk, h);
-    const float t = sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2] + eta);
-    out += h[a] / (sp[a] * t);
+    forward_differences(f, d, ii, jj, kk, inv, h);
+    out += h[a] * inv[a] / sqrtf(h[0] * h[0] + h[1] * h[1] + h[2] * h[2] + eta);
   }
   return out;
 }
