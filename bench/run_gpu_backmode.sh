@@ -22,18 +22,7 @@ env_of() { local b=${1%%:*} f=1; [[ $1 == *:* ]] && f=${1#*:}; echo "CT4D_BACK_M
 BUILD_LIMIT=$((BUDGET - 60))
 source bench/gpu_common.sh
 PROGS="ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu"
-L=()  # the loader that runs a program: none for a program built here
-if [ -n "${ARCHIVE:-}" ]; then
-  # Programs built elsewhere (EXTRA of bench/make_device_bundle.sh): no build here.
-  W=${WORK_DIR:-/tmp/ct4d-backmode}
-  source bench/gpu_bundle.sh
-  unpack_bundle || exit 1
-  for p in $PROGS; do [ -x "$BD/bin/$p" ] || { echo "no bin/$p in $ARCHIVE" | tee -a "$S"; exit 1; }; done
-  B="$BD/bin"
-  L=("$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP")
-else
-  core_build $PROGS
-fi
+core_programs /tmp/ct4d-backmode $PROGS
 status=0
 t() { local name=$1 lim=$2; shift 2; timeout "$lim" "$@" >> "$OUT/tests.log" 2>&1; local rc=$?; echo "$name: exit $rc" >> "$S"; [ $rc = 0 ] || status=2; }
 RC=$(find $B -name ct4d_recon_tests -type f | head -1)

@@ -16,17 +16,7 @@ FBLOCKS=${FBLOCKS:-32x8}
 TESTS_FWD=${TESTS_FWD:-0 1}
 source bench/gpu_common.sh
 PROGS="ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore"
-L=()  # the loader that runs a program: none for a program built here
-if [ -n "${ARCHIVE:-}" ]; then
-  W=${WORK_DIR:-/tmp/ct4d-backtune}
-  source bench/gpu_bundle.sh
-  unpack_bundle || exit 1
-  for p in $PROGS; do [ -x "$BD/bin/$p" ] || { echo "no bin/$p in $ARCHIVE" | tee -a "$S"; exit 1; }; done
-  B="$BD/bin"
-  L=("$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP")
-else
-  core_build $PROGS
-fi
+core_programs /tmp/ct4d-backtune $PROGS
 status=0
 BR=$(find $B -name bench_restore -type f | head -1)
 for size in "256 256 256" "512 512 200"; do
