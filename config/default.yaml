@@ -133,11 +133,20 @@ fdk:
 
 restore:
   # Prior of every phase's restore: the full-scan FDK, the planning CT rigidly aligned
-  # onto it (ct4d align), or mc-fdk: every phase restored from the full-scan FDK, then
-  # again from the motion-compensated FDK of all views through those fields (a phase keeps
-  # its first restore where the second fits its views no better). One of
-  # fdk|planning-ct|mc-fdk.
+  # onto it (ct4d align), planning-4dct: one phase of the acquisition's cine 4D-CT
+  # (restore.prior_4dct_phase, sorted as ct4d sort --cine sorts it) rigidly aligned onto
+  # it, or mc-fdk: every phase restored from the full-scan FDK, then again from the
+  # motion-compensated FDK of all views through those fields (a phase keeps its first
+  # restore where the second fits its views no better). One of
+  # fdk|planning-ct|planning-4dct|mc-fdk.
   prior: fdk
+  # Under prior planning-4dct: the phase bin of the planning 4D-CT that serves every
+  # phase's restore: the 4D-CT is sorted by phase into sorting.bins bins numbered as the
+  # CBCT's in phase mode (phase 0 at end inhale: bin k is the k x 100 / sorting.bins %
+  # phase). -1: end exhale, bin
+  # sorting.bins / 2 (the bin at the 50% phase), the most reproducible state and the one
+  # the full-scan FDK it is aligned onto is nearest. Range -1..99.
+  prior_4dct_phase: -1
   # Coarse-to-fine levels, coarsest first, comma separated: control spacing [mm], optionally
   # :image downsample (1|2|4):detector binning (1..8); a spacing alone takes the coarsest
   # image (voxels <= spacing / 7.5) and binning (pixels <= those voxels) it allows. Each

@@ -120,6 +120,10 @@ int run_cli(int argc, char** argv) {
         ->check(CLI::IsMember({"auto", "rpm", "row-pca", "body-area", "shroud"}));
     c->add_flag("--force", sort_args->force, "replace a sorting already in the output folder");
     c->add_option("--cine", sort_args->cine, "cine 4D-CT folder (DICOM CT images): also sort it into phase volumes");
+    c->add_flag(
+        "--cine-only", sort_args->cine_only,
+        "with --cine: only the cine 4D-CT's phase volumes, in the bins and phases of the sorting already in the "
+        "output folder (its sort.json)");
     runners[c] = [sort_args](const Context& ctx) { return run_sort(ctx, *sort_args); };
   }
 
@@ -145,10 +149,15 @@ int run_cli(int argc, char** argv) {
   // --- align ---------------------------------------------------------------------
   auto align_args = std::make_shared<AlignArgs>();
   {
-    auto* c = app.add_subcommand("align", "rigidly align the planning CT onto the full-scan FDK and resample it on its grid "
-                                          "(the prior of restore.prior planning-ct; align.* settings); writes the volume and "
-                                          "its transform JSON beside it");
-    c->add_option("--ct", align_args->ct, "planning CT volume (.mha/.nrrd, 1/mm: ingested/planning_ct.mha)")->required();
+    auto* c =
+        app.add_subcommand("align",
+                           "rigidly align the planning CT, or one phase of a planning 4D-CT, onto the full-scan "
+                           "FDK and resample it on its grid (the prior of restore.prior planning-ct or "
+                           "planning-4dct; align.* settings); writes the volume and its transform JSON beside it");
+    c->add_option("--ct", align_args->ct,
+                  "planning CT volume (.mha/.nrrd, 1/mm: ingested/planning_ct.mha), or a phase "
+                  "volume of a planning 4D-CT (HU: cine_phase_NN.mha of ct4d sort --cine)")
+        ->required();
     c->add_option("--reference", align_args->reference, "the full-scan FDK (.mha/.nrrd, 1/mm)")->required();
     c->add_option("--out", align_args->out, "aligned CT on the reference's grid (.mha or .nrrd)")->required();
     c->add_flag("--force", align_args->force, "replace existing outputs");

@@ -1,5 +1,6 @@
-// `ct4d align`: the planning CT rigidly aligned onto the full-scan cone-beam image and
-// resampled on its grid, the prior of a planning-CT restore (restore.prior planning-ct).
+// `ct4d align`: the planning CT, or one phase of a planning 4D-CT, rigidly aligned onto the
+// full-scan cone-beam image and resampled on its grid, the prior of a planning-CT restore
+// (restore.prior planning-ct, planning-4dct).
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -13,6 +14,7 @@
 #include "ct4d/ingest.hpp"
 #include "log.hpp"
 #include "outputs.hpp"
+#include "volume_label.hpp"
 
 namespace fs = std::filesystem;
 
@@ -36,17 +38,42 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   const fs::path json_path = fs::path(out).replace_extension(".json");
   check_output_file("--out (its summary)", json_path.string(), args.force, {".json"}, inputs);
   const ingest::AlignOptions o = align_options(ctx.settings);
-  const Volume ct = read_volume(args.ct), ref = read_volume(args.reference);
+  Volume ct = read_volume(args.ct);
+  const Volume ref = read_volume(args.reference);
+  // A phase of a planning 4D-CT (ct4d sort --cine) is in HU: to 1/mm as ingest takes the
+  // planning CT, and its bin carried onto the aligned volume.
+  const ImageTags ct_tags = read_image_tags(args.ct);
+  const auto kind = ct_tags.find("ct4d_kind");
+  const bool four_d = kind != ct_tags.end() && kind->second == "cine-phase";
+  CtPhase phase;
+  ImageTags out_tags{{"ct4d_kind", "planning-ct"}, {"ct4d_aligned_onto", fs::path(args.reference).filename().string()}};
+  if (four_d) {
+    phase = ct_phase_from_tags(ct_tags, args.ct);
+    const auto unit = ct_tags.find("ct4d_unit");
+    const std::string u = unit == ct_tags.end() ? "" : unit->second;
+    if (u != "HU") throw InputError(args.ct, "ct4d_unit", u, "a 4D-CT phase volume is expected in HU");
+    ingest::mu_from_hu(ct, ctx.settings.get_double("physics.mu_water_per_mm"));
+    out_tags["ct4d_kind"] = "planning-4dct";
+    out_tags["ct4d_bin"] = std::to_string(phase.bin);
+    out_tags["ct4d_bins"] = std::to_string(phase.bins);
+  }
+  const std::string what =
+      four_d ? "phase bin " + std::to_string(phase.bin) + " of " + std::to_string(phase.bins) + " of the planning 4D-CT"
+             : "planning CT";
   ingest::AlignResult r;
   try {
     r = ingest::align_rigid(ct, ref, o);
   } catch (const InvalidArgument& e) {
     throw InputError(args.ct, "alignment onto", args.reference, e.what());
   }
-  write_volume(out.string(), r.aligned, {{"ct4d_kind", "planning-ct"}, {"ct4d_aligned_onto", fs::path(args.reference).filename().string()}});
+  write_volume(out.string(), r.aligned, out_tags);
   nlohmann::ordered_json j;
-  j["kind"] = "planning CT aligned";
+  j["kind"] = four_d ? "planning 4D-CT phase aligned" : "planning CT aligned";
   j["ct"] = args.ct;
+  if (four_d) {
+    j["phase_bin"] = phase.bin;
+    j["phase_bins"] = phase.bins;
+  }
   j["reference"] = args.reference;
   j["start"] = r.start;
   j["rotation_deg"] = {r.rotation_rad[0] * 180 / kPi, r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi};
@@ -58,12 +85,14 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   j["iterations"] = r.iterations;
   j["stop"] = r.stop;
   write_file_atomic(json_path.string(), j.dump(1) + "\n");
-  char buf[320];
-  std::snprintf(buf, sizeof buf,
-                "align: planning CT onto %s: shift (%.2f, %.2f, %.2f) mm, rotation (%.2f, %.2f, %.2f) deg, correlation %.3f -> %.3f; "
-                "wrote %s",
-                args.reference.c_str(), r.translation_mm[0], r.translation_mm[1], r.translation_mm[2], r.rotation_rad[0] * 180 / kPi,
-                r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi, r.ncc_before, r.ncc_after, out.string().c_str());
+  char buf[400];
+  std::snprintf(
+      buf, sizeof buf,
+      "align: %s onto %s: shift (%.2f, %.2f, %.2f) mm, rotation (%.2f, %.2f, %.2f) deg, correlation %.3f -> %.3f; "
+      "wrote %s",
+      what.c_str(), args.reference.c_str(), r.translation_mm[0], r.translation_mm[1], r.translation_mm[2],
+      r.rotation_rad[0] * 180 / kPi, r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi, r.ncc_before,
+      r.ncc_after, out.string().c_str());
   log_info(buf);
   return 0;
 }

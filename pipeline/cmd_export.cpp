@@ -139,10 +139,13 @@ std::string derivation(const VolumeLabel& l, const std::string& file) {
     const bool summary = j.is_object() && j.value("kind", "") == "restored" && j.value("phase_bin", -1) == l.bin;
     // The prior the restore started from, as its summary records it.
     const std::string prior_kind = summary ? j.value("prior_kind", std::string()) : std::string();
-    const std::string prior = prior_kind == "planning-ct" ? "planning CT (rigidly aligned onto the full-scan FDK)"
-                              : prior_kind == "prior"     ? "full-scan prior"
-                              : prior_kind == "prior-mc"  ? "motion-compensated full-scan prior"
-                                                          : "prior";
+    CtPhase ct_phase;
+    if (summary && j.value("prior_4dct_bin", nlohmann::json()).is_number_integer() &&
+        j.value("prior_4dct_bins", nlohmann::json()).is_number_integer()) {
+      ct_phase.bin = j["prior_4dct_bin"].get<int>();
+      ct_phase.bins = j["prior_4dct_bins"].get<int>();
+    }
+    const std::string prior = prior_description(prior_kind, ct_phase);
     d = prior + " deformed onto the " + views + "views of " + sorting + " by a cubic B-spline field (nonlinear conjugate gradient)" +
         unreadable;
     try {

@@ -4,8 +4,10 @@
 //
 // Work folder:
 //   run.json                    the run: acquisition, output, truth, every setting
-//   ingested/ sorted/           ct4d ingest and ct4d sort
+//   ingested/ sorted/           ct4d ingest and ct4d sort (sorted/cine_phase_NN.mha: the
+//                               cine 4D-CT's phases, restore.prior planning-4dct)
 //   recon/prior.mha             the full-scan FDK
+//   recon/prior_ct.mha, prior_4dct.mha   the planning CT or a 4D-CT phase aligned onto it
 //   recon/phase_NN.mha          FDK of bin NN
 //   recon/restored_NN.{mha,json} dvf_NN.mha   the restore of bin NN
 //   export/phase_NN/            ct4d export of restored_NN.mha
@@ -445,6 +447,8 @@ const std::vector<std::string> kSortKeys{"sorting.", "ingest.trace_sync", "inges
 const std::vector<std::string> kFdkKeys{"fdk.", "ingest.orientation", "sorting.unusable_bin"};
 const std::vector<std::string> kRestoreKeys{"restore.", "ingest.orientation", "sorting.unusable_bin"};
 const std::vector<std::string> kAlignKeys{"align."};
+/// A 4D-CT phase is taken from HU to 1/mm before its alignment.
+const std::vector<std::string> kAlign4dctKeys{"align.", "physics.mu_water_per_mm"};
 const std::vector<std::string> kExportKeys{"physics.mu_water_per_mm", "ingest.orientation", "sorting.unusable_bin",
                                            "export.hu_calibration", "export.tissue_hu", "export.uid_root"};
 
@@ -485,6 +489,11 @@ struct Pipeline {
   fs::path prior() const { return rec() / "prior.mha"; }
   fs::path prior_ct() const { return rec() / "prior_ct.mha"; }
   bool ct_prior() const { return ctx.settings.get_string("restore.prior") == "planning-ct"; }
+  /// restore.prior planning-4dct: one phase of the acquisition's cine 4D-CT, sorted into
+  /// phase volumes (sorted/cine_phase_NN.mha) and aligned onto the full-scan FDK.
+  bool planning_4dct_prior() const { return ctx.settings.get_string("restore.prior") == "planning-4dct"; }
+  fs::path prior_4dct() const { return rec() / "prior_4dct.mha"; }
+  fs::path cine_phase_of(int b) const { return srt() / ("cine_phase_" + two(b) + ".mha"); }
   /// restore.prior mc-fdk: every phase restored from the full-scan FDK first, then again
   /// from the motion-compensated FDK of all views through those fields.
   bool mc_prior() const { return ctx.settings.get_string("restore.prior") == "mc-fdk"; }
@@ -534,21 +543,95 @@ struct Pipeline {
     });
   }
 
+  /// Stage `s`: ct4d align of `ct` onto the full-scan FDK into `out` and its JSON beside it.
+  StageOutcome align_onto_prior(Stage s, const fs::path& ct, const fs::path& out) {
+    s.inputs["ct"] = hash_file(ct);
+    s.inputs["prior"] = hash_file(prior());
+    s.outputs = {out, fs::path(out).replace_extension(".json")};
+    return work.run(s, [&] {
+      AlignArgs a;
+      a.ct = ct.string();
+      a.reference = prior().string();
+      a.out = out.string();
+      a.force = true;
+      run_align(ctx, a);
+    });
+  }
+
   /// The planning CT aligned onto the full-scan FDK (restore.prior planning-ct).
   StageOutcome align_stage() {
     const fs::path ct = ing() / "planning_ct.mha";
     if (!fs::exists(ct))
       throw ConfigError("restore.prior", "planning-ct", "the acquisition has no planning CT (" + ct.string() + " is missing)");
-    Stage s{"align_prior", {{"ct", hash_file(ct)}, {"prior", hash_file(prior())}}, settings_of(ctx.settings, kAlignKeys),
-            {prior_ct(), rec() / "prior_ct.json"}};
+    return align_onto_prior({"align_prior", ojson::object(), settings_of(ctx.settings, kAlignKeys), {}}, ct,
+                            prior_ct());
+  }
+
+  /// The folder of the acquisition's cine 4D-CT: where the ingest manifest found its CT
+  /// images (role cine-ct). Throws ConfigError naming restore.prior when there is none.
+  fs::path cine_folder() const {
+    const fs::path manifest = ing() / "manifest.json";
+    const ojson m = read_ojson(manifest);
+    if (!m.contains("files") || !m["files"].is_array())
+      throw InputError(manifest.string(), "files", "", "missing: not an ingest manifest");
+    std::string dir;
+    bool several = false;
+    for (const auto& f : m["files"]) {
+      if (!f.is_object() || f.value("role", std::string()) != "cine-ct" || !f.contains("path") ||
+          !f["path"].is_string())
+        continue;
+      const std::string d = fs::path(f["path"].get<std::string>()).parent_path().generic_string();
+      if (dir.empty()) dir = d;
+      several = several || d != dir;
+    }
+    if (several) log_warn("run: cine 4D-CT images in several folders; the 4D-CT is taken from '" + dir + "'");
+    if (dir.empty())
+      throw ConfigError("restore.prior", "planning-4dct",
+                        "the acquisition has no cine 4D-CT (" + manifest.string() +
+                            " lists no cine-ct images: DICOM CT "
+                            "images in a folder whose path holds 'cine')");
+    return fs::path(info.acquisition) / dir;
+  }
+
+  /// restore.prior planning-4dct: the 4D-CT phase bin that serves, restore.prior_4dct_phase
+  /// (-1: end exhale, bin bins / 2) checked against the sorting's bins.
+  int prior_4dct_phase(int bins) const {
+    const std::int64_t k = ctx.settings.get_int("restore.prior_4dct_phase");
+    if (k >= bins)
+      throw ConfigError("restore.prior_4dct_phase", std::to_string(k),
+                        "the planning 4D-CT is sorted into the sorting's " + std::to_string(bins) + " bins: 0.." +
+                            std::to_string(bins - 1) + ", or -1 for end exhale");
+    return k < 0 ? bins / 2 : static_cast<int>(k);
+  }
+
+  /// restore.prior planning-4dct: the cine 4D-CT sorted into phase volumes (ct4d sort
+  /// --cine --cine-only into sorted/), phased as the CBCT's views so that its bins are
+  /// numbered as theirs.
+  StageOutcome cine_sort_stage() {
+    const fs::path cine = cine_folder();
+    const int n = bins();
+    Stage s{"sort_cine",
+            {{"cine", hash_tree(cine)}, {"sort", hash_file(srt() / "sort.json")}},
+            settings_of(ctx.settings, kSortKeys),
+            {srt() / "cine_phases.csv", srt() / "cine_sort.png"}};
+    for (int b = 0; b < n; ++b) s.outputs.push_back(cine_phase_of(b));
     return work.run(s, [&] {
-      AlignArgs a;
-      a.ct = ct.string();
-      a.reference = prior().string();
-      a.out = prior_ct().string();
+      SortArgs a;
+      a.input = ing().string();
+      a.out = srt().string();
+      a.cine = cine.string();
+      a.cine_only = true;
       a.force = true;
-      run_align(ctx, a);
+      run_sort(ctx, a);
     });
+  }
+
+  /// restore.prior planning-4dct: the chosen phase of the planning 4D-CT aligned onto the
+  /// full-scan FDK (taken to 1/mm first, as the planning CT is at ingest).
+  StageOutcome align_4dct_stage() {
+    const int k = prior_4dct_phase(bins());
+    return align_onto_prior({"align_prior_4dct", {{"phase", k}}, settings_of(ctx.settings, kAlign4dctKeys), {}},
+                            cine_phase_of(k), prior_4dct());
   }
 
   /// The planning CT aligned onto the prior serves the restore (restore.prior) or the HU
@@ -557,8 +640,11 @@ struct Pipeline {
     return ct_prior() || ctx.settings.get_string("export.hu_calibration") == "planning-ct";
   }
 
-  /// The restore's prior: the full-scan FDK, or the planning CT aligned onto it.
-  fs::path restore_prior() const { return ct_prior() ? prior_ct() : mc_prior() ? prior_mc() : prior(); }
+  /// The restore's prior: the full-scan FDK, the planning CT or a 4D-CT phase aligned
+  /// onto it, or the motion-compensated FDK.
+  fs::path restore_prior() const {
+    return ct_prior() ? prior_ct() : planning_4dct_prior() ? prior_4dct() : mc_prior() ? prior_mc() : prior();
+  }
 
   /// restore.prior mc-fdk: phase k's first restore, from the full-scan FDK.
   StageOutcome first_restore_stage(int k) {
@@ -826,6 +912,21 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
   ojson st = ojson::object();
   for (const auto& [name, o] : stages) st[name] = outcome_json(o);
   r["stages"] = st;
+  {
+    // The prior every phase is restored from, as its label names it.
+    const fs::path pf = p.restore_prior();
+    ojson pr{{"setting", p.ctx.settings.get_string("restore.prior")}, {"file", pf.string()}};
+    std::error_code ec;
+    if (fs::exists(pf, ec)) {
+      const ImageTags t = read_image_tags(pf.string());
+      const std::string kind = t.count("ct4d_kind") ? t.at("ct4d_kind") : std::string();
+      const CtPhase ph = kind == "planning-4dct" ? ct_phase_from_tags(t, pf.string()) : CtPhase{};
+      pr["kind"] = kind;
+      pr["description"] = prior_description(kind, ph);
+      if (ph.bins > 0) pr["planning_4dct_phase"] = {{"bin", ph.bin}, {"bins", ph.bins}};
+    }
+    r["prior"] = pr;
+  }
   ojson ph = ojson::array();
   ojson residuals = ojson::array();
   double total_fdk = 0, total_restore = 0, total_export = 0;
@@ -857,8 +958,9 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
     e["images"] = tree_files(p.series_of(b)).size();
     const ojson js = read_ojson(p.summary_of(b));
     ojson sm;
-    for (const char* key : {"views", "bin_usable", "device", "termination", "iterations", "cost_evaluations", "levels",
-                            "intensity_map", "data", "max_displacement_mm", "settings", "seconds", "notes"})
+    for (const char* key : {"views", "bin_usable", "prior_kind", "prior_description", "prior_4dct_bin", "device",
+                            "termination", "iterations", "cost_evaluations", "levels", "intensity_map", "data",
+                            "max_displacement_mm", "settings", "seconds", "notes"})
       if (js.contains(key)) sm[key] = js[key];
     e["restore_summary"] = sm;
     if (js.contains("data")) {
@@ -1199,6 +1301,10 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     stages.emplace_back("fdk_prior", prior);
   }
   if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());
+  if (p.planning_4dct_prior()) {
+    stages.emplace_back("sort_cine", p.cine_sort_stage());
+    stages.emplace_back("align_prior_4dct", p.align_4dct_stage());
+  }
   const int bins = p.bins();
   if (args.prepare_only && p.mc_prior())
     throw ConfigError("restore.prior", "mc-fdk", "the motion-compensated prior needs every phase restored once first: "
@@ -1378,6 +1484,10 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   std::vector<std::pair<std::string, StageOutcome>> stages;
   for (const char* st : {"ingest", "sort", "fdk_prior"}) stages.emplace_back(st, recorded(st));
   if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());  // a rerun may ask for it first
+  if (p.planning_4dct_prior()) {
+    stages.emplace_back("sort_cine", p.cine_sort_stage());
+    stages.emplace_back("align_prior_4dct", p.align_4dct_stage());
+  }
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
   for (int k = 0; k < bins; ++k) {
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];

@@ -8,6 +8,8 @@
 #include <optional>
 #include <sstream>
 
+#include <nlohmann/json.hpp>
+
 #include "commands.hpp"
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/geometry.hpp"
@@ -143,6 +145,55 @@ sorting::SortOptions sort_options(const Settings& st, const std::string& signal_
   return o;
 }
 
+/// The cine 4D-CT of `cine_dir` sorted into so.bins.bins phase volumes in `out`: its own
+/// body-area curve, phased by `method` (the CBCT sorting's; the device's own phase is not
+/// the cine's: linear instead) so that its bins are numbered as the CBCT's; one HU volume
+/// per bin (cine_phase_NN.mha, labelled kind cine-phase with its bin), cine_phases.csv
+/// (the image chosen per bin and slice) and cine_sort.png.
+void sort_cine(const std::string& cine_dir, const fs::path& out, const sorting::SortOptions& so,
+               sorting::PhaseMethod method) {
+  const auto& eo = so.extrema;
+  const auto& co = so.cycles;
+  const auto& bo = so.bins;
+  ingest::CineCt cine = ingest::read_cine_ct_dir(cine_dir);
+  for (const auto& k : cine.skipped) log_warn("sort: cine 4D-CT: skipped " + k);
+  auto& images = cine.images;
+  const auto cine_sig = sorting::cine_body_area_signal(images);
+  const auto cine_model = sorting::find_extrema(cine_sig, eo, co);
+  std::vector<std::vector<std::int64_t>> chosen_images;
+  const sorting::PhaseMethod cine_method =
+      method == sorting::PhaseMethod::kDevice ? sorting::PhaseMethod::kLinear : method;
+  const auto vols = sorting::cine_phase_volumes(images, cine_model, bo.bins, cine_method, &chosen_images);
+  std::ostringstream cs;
+  cs << "bin,slice,z_mm,file,acquisition_time_s,phase\n";
+  for (std::size_t b = 0; b < vols.size(); ++b) {
+    char name[64];
+    std::snprintf(name, sizeof name, "cine_phase_%02zu.mha", b);
+    write_volume((out / name).string(), vols[b],
+                 {{"ct4d_kind", "cine-phase"},
+                  {"ct4d_unit", "HU"},
+                  {"ct4d_bin", std::to_string(b)},
+                  {"ct4d_bins", std::to_string(vols.size())}});
+    for (std::size_t k = 0; k < chosen_images[b].size(); ++k) {
+      const auto& im = images[static_cast<std::size_t>(chosen_images[b][k])];
+      cs << b << ',' << k << ',' << im.slice_location_mm << ',' << fs::path(im.file).filename().string() << ','
+         << im.acquisition_time_s << ',' << sorting::phase_at(cine_model, im.acquisition_time_s, cine_method) << '\n';
+    }
+  }
+  write_text_atomic(out / "cine_phases.csv", cs.str());
+  // The curve's samples as rows, so the plot shows their bins.
+  sorting::BinOptions cbo = bo;
+  cbo.phase_method = cine_method;
+  cbo.bin_policy = sorting::Policy::kIgnore;
+  cbo.exclude_irregular = false;
+  const auto cine_r = sorting::sort_views(cine_model, cine_sig.time_s, std::vector<double>(cine_sig.size(), 0.0),
+                                          cine_sig.value, {}, cbo);
+  sorting::write_sort_png((out / "cine_sort.png").string(), cine_sig, cine_model, cine_r);
+  log_info("sort: cine 4D-CT: " + std::to_string(images.size()) + " images, body-area quality " +
+           std::to_string(cine_model.quality) + ", " + std::to_string(vols.size()) +
+           " phase volumes written (cine_phase_NN.mha, cine_phases.csv, cine_sort.png)");
+}
+
 }  // namespace
 
 int run_sort(const Context& ctx, const SortArgs& args) {
@@ -152,6 +203,35 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   require_input("input", args.input, true);
   if (!args.cine.empty()) require_input("--cine", args.cine, true);
   std::error_code ec;
+  if (args.cine_only) {
+    // The cine 4D-CT alone, phased as the sorting already in the output folder.
+    if (args.cine.empty()) throw ConfigError("--cine-only", "", "needs --cine (the cine 4D-CT folder)");
+    const fs::path sj = out / "sort.json";
+    if (fs::exists(out / "cine_phases.csv", ec) && !args.force)
+      throw InputError((out / "cine_phases.csv").string(), "--out", out.string(),
+                       "holds a cine sorting already: give --force to replace it");
+    if (!fs::exists(sj, ec))
+      throw InputError(sj.string(), "file", sj.string(),
+                       "missing: --cine-only phases the cine 4D-CT as the sorting of "
+                       "this folder did (ct4d sort first)");
+    std::string method;
+    int bins = 0;
+    try {
+      std::ifstream f(sj);
+      const auto j = nlohmann::json::parse(f);
+      method = j.at("phase_method").get<std::string>();
+      bins = j.at("bins").get<int>();
+    } catch (const std::exception& e) {
+      throw InputError(sj.string(), "phase_method, bins", "", std::string("not readable: ") + e.what());
+    }
+    if (method != "device" && method != "linear" && method != "local")
+      throw InputError(sj.string(), "phase_method", method, "expected device, linear or local");
+    if (bins < 1) throw InputError(sj.string(), "bins", std::to_string(bins), "expected at least 1");
+    sorting::SortOptions so = sort_options(st, args.signal);
+    so.bins.bins = bins;
+    sort_cine(args.cine, out, so, sorting::resolve_phase_method(method, true, sj.string()));
+    return 0;
+  }
   for (const char* f : {"phases.csv", "sort.json", "sort.png"})
     if (fs::exists(out / f, ec) && !args.force)
       throw InputError((out / f).string(), "--out", out.string(), "holds a sorting already: give --force to replace it");
@@ -227,46 +307,8 @@ int run_sort(const Context& ctx, const SortArgs& args) {
   write_text_atomic(out / "sort.json", sorting::summary_json(run));
   for (const auto& w : run.result.warnings) log_warn("sort: " + w);
   for (const auto& [k, v] : run.correlations) log_info("sort: correlation " + k + " = " + std::to_string(v));
-  const auto& eo = so.extrema;
-  const auto& co = so.cycles;
-  const auto& bo = so.bins;
-  const sorting::PhaseMethod method = sorting::resolve_phase_method(run.phase_method, true, "sorting.phase_method");
-  if (!args.cine.empty()) {
-    // Cine 4D-CT: its own body-area curve, one HU volume per phase bin (per-phase priors).
-    ingest::CineCt cine = ingest::read_cine_ct_dir(args.cine);
-    for (const auto& k : cine.skipped) log_warn("sort: cine 4D-CT: skipped " + k);
-    auto& images = cine.images;
-    const auto cine_sig = sorting::cine_body_area_signal(images);
-    const auto cine_model = sorting::find_extrema(cine_sig, eo, co);
-    std::vector<std::vector<std::int64_t>> chosen_images;
-    const sorting::PhaseMethod cine_method = method == sorting::PhaseMethod::kDevice ? sorting::PhaseMethod::kLinear : method;
-    const auto vols = sorting::cine_phase_volumes(images, cine_model, bo.bins, cine_method, &chosen_images);
-    std::ostringstream cs;
-    cs << "bin,slice,z_mm,file,acquisition_time_s,phase\n";
-    for (std::size_t b = 0; b < vols.size(); ++b) {
-      char name[64];
-      std::snprintf(name, sizeof name, "cine_phase_%02zu.mha", b);
-      write_volume((out / name).string(), vols[b]);
-      for (std::size_t k = 0; k < chosen_images[b].size(); ++k) {
-        const auto& im = images[static_cast<std::size_t>(chosen_images[b][k])];
-        cs << b << ',' << k << ',' << im.slice_location_mm << ',' << fs::path(im.file).filename().string() << ','
-           << im.acquisition_time_s << ',' << sorting::phase_at(cine_model, im.acquisition_time_s, cine_method)
-           << '\n';
-      }
-    }
-    write_text_atomic(out / "cine_phases.csv", cs.str());
-    // The curve's samples as rows, so the plot shows their bins.
-    sorting::BinOptions cbo = bo;
-    cbo.phase_method = cine_method;
-    cbo.bin_policy = sorting::Policy::kIgnore;
-    cbo.exclude_irregular = false;
-    const auto cine_r = sorting::sort_views(cine_model, cine_sig.time_s, std::vector<double>(cine_sig.size(), 0.0),
-                                            cine_sig.value, {}, cbo);
-    sorting::write_sort_png((out / "cine_sort.png").string(), cine_sig, cine_model, cine_r);
-    log_info("sort: cine 4D-CT: " + std::to_string(images.size()) + " images, body-area quality " +
-             std::to_string(cine_model.quality) + ", " + std::to_string(vols.size()) +
-             " phase volumes written (cine_phase_NN.mha, cine_phases.csv, cine_sort.png)");
-  }
+  if (!args.cine.empty())
+    sort_cine(args.cine, out, so, sorting::resolve_phase_method(run.phase_method, true, "sorting.phase_method"));
   log_info("sort: " + std::to_string(P) + " views, signal " + run.model.source + " (quality " +
            std::to_string(run.model.quality) + ", median period " + std::to_string(run.model.median_period_s) +
            " s), " + std::to_string(run.result.excluded_views) + " excluded; wrote phases.csv, sort.png, sort.json to " +

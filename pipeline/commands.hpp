@@ -64,6 +64,10 @@ struct SortArgs {
   std::string out;     ///< output folder; empty: the input folder
   std::string signal;  ///< overrides sorting.signal when not empty
   std::string cine;    ///< cine 4D-CT folder (DICOM CT images): also write its phase volumes
+  /// With cine: only the cine 4D-CT's phase volumes (cine_phase_NN.mha, cine_phases.csv,
+  /// cine_sort.png), in the bins and by the phase method of the sorting already in the
+  /// output folder (sort.json), so that its bins are numbered as that sorting's.
+  bool cine_only = false;
   bool force = false;  ///< replace phases.csv, sort.json and sort.png already in the output folder
 };
 int run_sort(const Context& ctx, const SortArgs& args);
@@ -117,8 +121,11 @@ int run_restore(const Context& ctx, const RestoreArgs& args);
 /// `ct4d align --ct CT.mha --reference PRIOR.mha --out FILE`: the planning CT (1/mm, as
 /// ct4d ingest writes it) rigidly aligned onto the full-scan FDK and resampled on its grid
 /// (align.* settings); the transform and the correlation before and after as JSON beside it.
+/// A phase volume of a planning 4D-CT (HU, labelled cine-phase by ct4d sort --cine) is
+/// taken to 1/mm first (physics.mu_water_per_mm, as ingest takes the planning CT) and the
+/// result labelled planning-4dct with its bin.
 struct AlignArgs {
-  std::string ct;         ///< planning CT volume (ingested/planning_ct.mha)
+  std::string ct;         ///< planning CT volume (ingested/planning_ct.mha) or a 4D-CT phase (sorted/cine_phase_NN.mha)
   std::string reference;  ///< the full-scan FDK (recon/prior.mha)
   std::string out;        ///< aligned CT on the reference's grid (.mha, .nrrd)
   bool force = false;

@@ -102,10 +102,17 @@ const std::vector<SettingSpec>& setting_specs() {
        "half-fan weights: auto applies them when the detector is off-centre by more than a pixel"},
       {"fdk.gpu_memory_limit_mb", T::Double, "0", 0, 1e7, "MiB", "",
        "GPU memory FDK may use; 0 = what the card has free (past it the volume is split into slabs)"},
-      {"restore.prior", T::String, "fdk", 1, kNoRange, "", "fdk|planning-ct|mc-fdk",
-       "prior of every phase's restore: the full-scan FDK, the planning CT rigidly aligned onto it (ct4d align), or "
-       "mc-fdk: every phase restored from the full-scan FDK, then again from the motion-compensated FDK of all views "
-       "through those fields (a phase keeps its first restore where the second fits its views no better)"},
+      {"restore.prior", T::String, "fdk", 1, kNoRange, "", "fdk|planning-ct|planning-4dct|mc-fdk",
+       "prior of every phase's restore: the full-scan FDK, the planning CT rigidly aligned onto it (ct4d align), "
+       "planning-4dct: one phase of the acquisition's cine 4D-CT (restore.prior_4dct_phase, sorted by ct4d sort "
+       "--cine) rigidly aligned onto it, or mc-fdk: every phase restored from the full-scan FDK, then again from the "
+       "motion-compensated FDK of all views through those fields (a phase keeps its first restore where the second "
+       "fits its views no better)"},
+      {"restore.prior_4dct_phase", T::Int, "-1", -1, 99, "", "",
+       "under restore.prior planning-4dct, the phase bin of the planning 4D-CT that serves every phase's restore: the "
+       "4D-CT is sorted by phase into sorting.bins bins numbered as the CBCT's in phase mode (phase 0 at end inhale: "
+       "bin k is the k x 100 / sorting.bins % phase); -1: end exhale, bin sorting.bins / 2 (the bin at the 50% phase), "
+       "the most reproducible state and the one the full-scan FDK it is aligned onto is nearest"},
       {"align.sampling", T::Double, "0.2", 0.001, 1, "", "", "fraction of the reference's voxels the alignment's metric samples"},
       {"align.max_shift_mm", T::Double, "80", 0.1, 1000, "mm", "",
        "an alignment that shifts the planning CT further is an error (not this scan's patient set-up)"},

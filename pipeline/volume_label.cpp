@@ -102,6 +102,33 @@ PatientIdentity identity_from_manifest_json(const std::string& text) {
   return id;
 }
 
+CtPhase ct_phase_from_tags(const std::map<std::string, std::string>& t, const std::string& file) {
+  CtPhase p;
+  p.bin = static_cast<int>(parse_int(t, "ct4d_bin", file));
+  p.bins = static_cast<int>(parse_int(t, "ct4d_bins", file));
+  if (p.bins < 1 || p.bin < 0 || p.bin >= p.bins)
+    throw InputError(file, "ct4d_bin", std::to_string(p.bin), "not a bin of " + std::to_string(p.bins));
+  return p;
+}
+
+std::string prior_description(const std::string& kind, const CtPhase& phase) {
+  if (kind == "planning-ct") return "planning CT (rigidly aligned onto the full-scan FDK)";
+  if (kind == "planning-4dct") {
+    VolumeLabel l;
+    l.bin = phase.bin;
+    l.bins = phase.bins;
+    l.mode = "phase";
+    const std::string which = phase.bins > 0
+                                  ? "phase bin " + std::to_string(phase.bin) + " of " + std::to_string(phase.bins) +
+                                        " (" + phase_series_description(l) + ") of the "
+                                  : "a phase of the ";
+    return which + "planning 4D-CT (rigidly aligned onto the full-scan FDK)";
+  }
+  if (kind == "prior") return "full-scan prior";
+  if (kind == "prior-mc") return "motion-compensated full-scan prior";
+  return "prior";
+}
+
 std::string phase_series_description(const VolumeLabel& l) {
   std::string d;
   if (l.mode == "amplitude") {

@@ -48,6 +48,22 @@ VolumeLabel label_from_tags(const std::map<std::string, std::string>& tags, cons
 /// "ingest"), given as JSON text; empty when absent.
 PatientIdentity identity_from_manifest_json(const std::string& ingest_object_json);
 
+/// The phase bin of a planning 4D-CT that a volume carries: ct4d sort --cine labels its
+/// phase volumes kind "cine-phase" with ct4d_bin and ct4d_bins, ct4d align keeps them on
+/// the aligned volume (kind "planning-4dct"). Throws InputError naming `file` and the tag
+/// when either is missing or the bin is not one of the bins.
+struct CtPhase {
+  int bin = -1;  ///< 0..bins-1, numbered as the CBCT's bins (phase 0 at end inhale)
+  int bins = 0;
+};
+CtPhase ct_phase_from_tags(const std::map<std::string, std::string>& tags, const std::string& file);
+
+/// A restore's prior in words (a series' Derivation Description, the run's report), from
+/// the prior's kind (its ct4d_kind: prior, prior-mc, planning-ct, planning-4dct; anything
+/// else is "prior") and, for planning-4dct, the 4D-CT's bin: "phase bin 5 of 10 (CT 50%)
+/// of the planning 4D-CT (rigidly aligned onto the full-scan FDK)".
+std::string prior_description(const std::string& kind, const CtPhase& phase = {});
+
 /// The Series Description of a phase volume: phase mode "CT 30%" for bin 3 of 10
 /// (100 bin / bins, rounded down); amplitude mode the bin's amplitude range, "CT EX
 /// 80-100%" for bin 0 of 10 (exhale bins 0..N/2-1 from high to low amplitude, then

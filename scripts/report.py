@@ -263,7 +263,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
 
     # The run's volumes and fields on the truth's grid (a finer reconstruction averaged
     # down), read on every CPU thread at once (numpy lets go of the GIL as it reduces).
-    wanted = [os.path.join(recon_dir, n) for n in ["prior.mha", "prior_ct.mha", "prior_mc.mha"]
+    wanted = [os.path.join(recon_dir, n) for n in ["prior.mha", "prior_ct.mha", "prior_4dct.mha", "prior_mc.mha"]
               + [f"{w}_{k:02d}.mha" for k in range(bins) for w in ("phase", "restored")]
               + [os.path.join("first", f"restored_{k:02d}.mha") for k in range(bins)]]
     fields = [os.path.join(recon_dir, f"dvf_{k:02d}.mha") for k in range(bins)]
@@ -317,12 +317,17 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
 
     have_restore = restore_summary(0) is not None
     ex = min(range(bins), key=lambda k: tj["phases"][k]["mean_s"])
-    # The prior the restores used (a summary names it: the full-scan FDK, or the planning
-    # CT aligned onto it under restore.prior planning-ct).
+    # The prior the restores used (a summary names it: the full-scan FDK, the planning CT
+    # aligned onto it under restore.prior planning-ct, or a phase of the planning 4D-CT
+    # aligned onto it under planning-4dct).
     prior_path, prior_name = os.path.join(recon_dir, "prior.mha"), "the full-scan FDK prior"
-    used = (restore_summary(0) or {}).get("prior", "")
-    if used and os.path.basename(used) == "prior_ct.mha" and os.path.exists(os.path.join(recon_dir, "prior_ct.mha")):
-        prior_path, prior_name = os.path.join(recon_dir, "prior_ct.mha"), "the planning CT aligned onto the full-scan FDK"
+    first = restore_summary(0) or {}
+    used = os.path.basename(first.get("prior", ""))
+    if used == "prior_ct.mha" and os.path.exists(os.path.join(recon_dir, used)):
+        prior_path, prior_name = os.path.join(recon_dir, used), "the planning CT aligned onto the full-scan FDK"
+    if used == "prior_4dct.mha" and os.path.exists(os.path.join(recon_dir, used)):
+        prior_path = os.path.join(recon_dir, used)
+        prior_name = first.get("prior_description", "a phase of the planning 4D-CT aligned onto the full-scan FDK")
     prior = rload(prior_path)
     mean_truth, _, _ = load(os.path.join(truth_dir, "mean_all_views.mha"))
     p_ncc, p_rmse = metrics(prior, mean_truth)

@@ -403,6 +403,11 @@ namespace {
 PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt);
 }
 
+void mu_from_hu(Volume& v, double mu_water_per_mm) {
+  if (!(mu_water_per_mm > 0)) throw ConfigError("physics.mu_water_per_mm", num(mu_water_per_mm), "must be positive");
+  for (auto& x : v.data) x = static_cast<float>(std::max(0.0, mu_water_per_mm * (1.0 + x / 1000.0)));
+}
+
 PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptions& opt) {
   if (files.empty()) throw InputError("(planning CT)", "files", "0", "no CT files given");
   if (!(opt.mu_water_per_mm > 0)) throw ConfigError("physics.mu_water_per_mm", num(opt.mu_water_per_mm), "must be positive");
@@ -548,7 +553,7 @@ PlanningCt assemble(std::vector<Slice> sl, const CtOptions& opt) {
     ct.unit = "HU";
   } else {
     ct.unit = "1/mm";
-    for (auto& x : v.data) x = static_cast<float>(std::max(0.0, opt.mu_water_per_mm * (1.0 + x / 1000.0)));
+    mu_from_hu(v, opt.mu_water_per_mm);
   }
   v.validate("planning CT");
   return ct;

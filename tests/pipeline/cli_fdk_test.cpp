@@ -297,3 +297,99 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   EXPECT_NE(r.out.find("restore.prior"), std::string::npos) << r.out;
   fs::remove_all(d);
 }
+
+// `ct4d run` with restore.prior planning-4dct on the tiny phantom with a cine 4D-CT that
+// covers the scan's axial extent (a planning 4D-CT is longer than the CBCT's field, as
+// the planning CT is): the cine sorting and the alignment of the chosen phase run as
+// stages before the phases, every phase is restored from that phase and beats its FDK
+// against the truth, the summaries, the report and the series name the prior and its
+// phase; the 4D-CT's bins are the CBCT's (the chosen phase matches the truth of the same
+// bin best); a run again redoes nothing, another phase redoes the alignment only; a phase
+// the sorting has not, and an acquisition without a cine 4D-CT, are refused naming the
+// setting.
+TEST(CliAlign, RunRestoresFromAPhaseOfThePlanning4dCt) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_run_4dct_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  const std::string fast =
+      "--set restore.prior=planning-4dct --set sorting.bins=3 --set restore.levels=30 "
+      "--set restore.max_iterations=6 ";
+  Result r = run_plain(
+      "phantom --preset tiny --set phase_bins=3 --set cine=true --set cine_z_from_mm=-120 "
+      "--set cine_z_to_mm=120 --out " +
+      (d / "acq").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  const std::string run_cmd = "run " + (d / "acq").string() + " --out " + (d / "out").string() + " --phantom";
+  r = run_plain(fast + run_cmd);
+  ASSERT_EQ(r.code, 0) << r.out;
+  const fs::path w = d / "out" / "work";
+  for (const char* rec : {"sort_cine", "align_prior_4dct"})
+    EXPECT_TRUE(fs::exists(w / "records" / (std::string(rec) + ".json"))) << rec;
+  // The default phase: end exhale, bin 3 / 2 = 1.
+  const auto a = nlohmann::json::parse(std::ifstream(w / "recon" / "prior_4dct.json"));
+  EXPECT_EQ(a["phase_bin"], 1);
+  EXPECT_EQ(a["phase_bins"], 3);
+  EXPECT_NE(a["ct"].get<std::string>().find("cine_phase_01.mha"), std::string::npos) << a["ct"];
+  EXPECT_GT(a["ncc_after"].get<double>(), 0.5);
+  const std::string words = "phase bin 1 of 3 (CT 33%) of the planning 4D-CT (rigidly aligned onto the full-scan FDK)";
+  for (int k = 0; k < 3; ++k) {
+    const auto s = nlohmann::json::parse(std::ifstream(w / "recon" / ("restored_0" + std::to_string(k) + ".json")));
+    EXPECT_NE(s["prior"].get<std::string>().find("prior_4dct.mha"), std::string::npos) << s["prior"];
+    EXPECT_EQ(s["prior_kind"], "planning-4dct");
+    EXPECT_EQ(s["prior_4dct_bin"], 1);
+    EXPECT_EQ(s["prior_description"], words);
+  }
+  const auto rep = nlohmann::json::parse(std::ifstream(d / "out" / "report.json"));
+  EXPECT_EQ(rep["prior"]["setting"], "planning-4dct");
+  EXPECT_EQ(rep["prior"]["description"], words);
+  EXPECT_EQ(rep["prior"]["planning_4dct_phase"]["bin"], 1);
+  // Against the truth (scripts/report.py; skipped where python3 with numpy is not there).
+  const auto& q = rep["quality"];
+  if (q.value("kind", std::string()) != "data residuals") {
+    ASSERT_EQ(q["phases"].size(), 3u) << q.dump();
+    EXPECT_EQ(q["prior"]["name"], words);
+    int best = -1;
+    double best_ncc = -1;
+    for (const auto& e : q["phases"]) {
+      const int k = e["bin"].get<int>();
+      const double fdk = e["fdk"]["ncc"].get<double>(), prior = e["prior"]["ncc"].get<double>(),
+                   restored = e["restored"]["ncc"].get<double>();
+      std::printf("phase %d: NCC FDK %.3f, 4D-CT prior %.3f, restored %.3f\n", k, fdk, prior, restored);
+      EXPECT_GT(restored, fdk + 0.05) << "phase " << k;
+      // The deformation, not the prior alone: every phase nearer its truth than the prior,
+      // the phases other than the prior's own by a margin.
+      EXPECT_GT(restored, prior + (k == 1 ? 0.0 : 0.02)) << "phase " << k;
+      if (prior > best_ncc) best = k, best_ncc = prior;
+    }
+    EXPECT_EQ(best, 1) << "the 4D-CT's bin 1 matches the truth of the CBCT's bin 1 best";
+  }
+  // The series say what they were made from (Derivation Description, 0008,2111).
+  const fs::path series = d / "out" / "dicom" / "phase_02";
+  ASSERT_TRUE(fs::is_directory(series));
+  if (test::have_program("dcmdump")) {
+    const std::string one = fs::directory_iterator(series)->path().string();
+    const std::string dump = test::shell("dcmdump +L +P 0008,2111 " + one + " 2>&1");
+    EXPECT_NE(dump.find(words + " deformed"), std::string::npos) << dump;
+  }
+  // Again: nothing redone. Another 4D-CT phase: the alignment again, the cine sorting reused.
+  r = run_plain(fast + run_cmd);
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_EQ(r.out.find(", running"), std::string::npos) << r.out;
+  r = run_plain(fast + "--set restore.prior_4dct_phase=0 " + run_cmd + " --prepare-only");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("sort_cine: up to date"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("align_prior_4dct: inputs or settings changed, running"), std::string::npos) << r.out;
+  EXPECT_EQ(nlohmann::json::parse(std::ifstream(w / "recon" / "prior_4dct.json"))["phase_bin"], 0);
+  r = run_plain(fast + "--set restore.prior_4dct_phase=3 " + run_cmd + " --prepare-only");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("restore.prior_4dct_phase"), std::string::npos) << r.out;
+  // No cine 4D-CT in the acquisition: refused before any phase, naming the setting and the input.
+  r = run_plain("phantom --preset tiny --set views=40 --out " + (d / "acq2").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain(fast + "run " + (d / "acq2").string() + " --out " + (d / "out2").string() +
+                " --phantom --prepare-only");
+  EXPECT_EQ(r.code, 2) << r.out;
+  EXPECT_NE(r.out.find("restore.prior = planning-4dct"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("no cine 4D-CT"), std::string::npos) << r.out;
+  fs::remove_all(d);
+}

@@ -375,6 +375,11 @@ struct PlanningCt {
   CtSeriesReport report;
 };
 
+/// HU to linear attenuation (1/mm) in place, as the planning CT is read: mu_water (1 +
+/// HU / 1000), clamped at 0. Throws ConfigError (physics.mu_water_per_mm) unless mu_water
+/// is positive.
+void mu_from_hu(Volume& v, double mu_water_per_mm);
+
 /// Reads a CT series from files (any order). Mixed series (several Series Instance
 /// UIDs or sizes) are an error naming both.
 PlanningCt read_planning_ct(const std::vector<std::string>& files, const CtOptions& opt = {});
