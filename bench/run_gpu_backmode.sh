@@ -3,8 +3,9 @@
 # adjoint): the recon CUDA tests (the tiled modes' adjoint test among them), the device
 # projector's and the restore's CUDA tests under the last of MODES, then bench_restore at
 # 256^3 and 512 x 512 x 200 and bench_recon_gpu's projector pair under each of MODES,
-# alternating, two rounds. A mode is B or B:F, CT4D_BACK_MODE=B (0..3) and
-# CT4D_FORWARD_TILED=F (0 or 1, default 1); default MODES "2:0 3:1": the untiled pair and
+# alternating, two rounds. A mode is B, B:F or B:F:S, CT4D_BACK_MODE=B (0..3),
+# CT4D_FORWARD_TILED=F (0 or 1, default 1) and CT4D_BACK_FIXED=S (mode 3's fixed-point
+# sums, 0 or 1, default 1); default MODES "2:0 3:1": the untiled pair and
 # the tiled pair (the default). Logs go to $OUT. (The register variants B 4 and F 2
 # measured slower on an H200 on 2026-12-24 and were removed, as were the float brick of
 # mode 3 and the forward's weighted-sum samples, measured against their replacements
@@ -18,7 +19,11 @@ BUDGET=${BUDGET:-560}
 MODES=${MODES:-2:0 3:1}
 LAST=${MODES##* }
 # env_of B[:F]: the environment of that mode.
-env_of() { local b=${1%%:*} f=1; [[ $1 == *:* ]] && f=${1#*:}; echo "CT4D_BACK_MODE=$b CT4D_FORWARD_TILED=$f"; }
+env_of() {
+  local b f=1 s=1
+  IFS=: read -r b f s <<< "$1"
+  echo "CT4D_BACK_MODE=$b CT4D_FORWARD_TILED=${f:-1} CT4D_BACK_FIXED=${s:-1}"
+}
 BUILD_LIMIT=$((BUDGET - 60))
 source bench/gpu_common.sh
 PROGS="ct4d_recon_tests ct4d_device_projector_tests ct4d_restore_tests bench_restore bench_recon_gpu"

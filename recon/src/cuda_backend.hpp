@@ -67,7 +67,7 @@ struct Tuning {
                                                ///< 3 a tile's rays summed in a shared-memory brick (whole volumes, else 2;
                                                ///< 1.5-2x mode 2 on an H200)
   int back_chunk = 16;                         ///< mode 3: planes of the tile's dominant axis per brick (8, 16 or 32)
-  bool back_sums64 = true;                     ///< mode 3, whole volumes: 64-bit fixed-point sums over the volume (reproducible)
+  bool back_fixed = true;                     ///< mode 3, whole volumes: 32-bit fixed-point sums over the volume (reproducible)
   int pair_planes = 16;                        ///< packed FDK kernel: planes per thread (8, 16 or 32)
   int pair_block_x = 32, pair_block_y = 8;     ///< packed FDK kernel: threads per block over (i, j)
   int quad_planes = 4;                         ///< quad FDK kernel: planes per thread (4, 8 or 16)

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <cstring>
 #include <vector>
 
 #include "cuda_backend.hpp"
@@ -419,25 +420,31 @@ __device__ inline int round_product(float x, float y) {
   return __float_as_int(fmaf(x, y, 12582912.f)) - 0x4B400000;
 }
 
-/// Where a deterministic back projection sums: 64-bit integers in units of 2^-e over the
-/// whole volume, e fixed for the call by the largest |view value| (peak, its bits) and
-/// `bound` (the call's rays times a ray's most to one cell, (1 / delta + 1) at most), so
-/// that no cell's sum can reach 2^62. Integer sums do not depend on the order of the
-/// adds: the same views give the same volume, bit for bit. acc null: float atomics.
-/// `step_max` bounds every ray's step (mm), so that peak step_max bounds every ray's value.
-struct Sums64 {
-  unsigned long long* acc;
+/// Where a deterministic back projection sums: integers (Acc: 32 or 64 bits) in units of
+/// 2^-e over the whole volume, e fixed for the call by the largest |view value| (peak,
+/// its bits) and `bound`, a bound on any cell's sum of |share| per unit of peak, so that
+/// no cell's sum can reach 2^(bits - 2) (bits - 3 for the sum itself, one bit of headroom
+/// for the rounding of its shares). Integer sums do not depend on the order of the adds:
+/// the same views give the same volume, bit for bit. acc null: float atomics.
+/// The 32-bit sums take the geometry's own bound, max (P^T 1) (fixed_bound); the 64-bit
+/// ones a bound from the call's size alone (loose_bound), and serve to find the former.
+template <typename Acc>
+struct FixedSums {
+  Acc* acc;
   const unsigned* peak;
   float bound;
-  float step_max;
 };
+using Sums32 = FixedSums<unsigned>;
+using Sums64 = FixedSums<unsigned long long>;
 
-/// e of Sums64: false where the peak is zero or not finite (then the float path).
-__device__ inline bool sums64_exponent(const Sums64& s, int* e) {
+/// e of s: false where the peak or the bound is zero or either is not finite (then the
+/// float path).
+template <typename Acc>
+__device__ inline bool sums_exponent(const FixedSums<Acc>& s, int* e) {
   if (!s.acc) return false;
-  const float pg = __uint_as_float(*s.peak) * s.step_max;
-  if (!(pg > 0.f) || !isfinite(pg)) return false;
-  *e = 61 - ilogb(static_cast<double>(pg) * static_cast<double>(s.bound));
+  const double pg = static_cast<double>(__uint_as_float(*s.peak)) * static_cast<double>(s.bound);
+  if (!(pg > 0.0) || !isfinite(pg)) return false;
+  *e = (8 * static_cast<int>(sizeof(Acc)) - 3) - ilogb(pg);
   return true;
 }
 
@@ -446,6 +453,10 @@ __device__ inline bool sums64_exponent(const Sums64& s, int* e) {
 __device__ inline long long rescale(int v, int k) {
   return k >= 0 ? static_cast<long long>(v) * (1LL << k) : (static_cast<long long>(v) + (1LL << (-k - 1))) >> (-k);
 }
+
+/// The signed value of an accumulator's bits.
+__device__ inline long long signed_sum(unsigned a) { return static_cast<int>(a); }
+__device__ inline long long signed_sum(unsigned long long a) { return static_cast<long long>(a); }
 
 /// peak = the bits of max |y| (a NaN's bits exceed infinity's); *peak starts at 0.
 __global__ void abs_peak_kernel(const float* __restrict__ y, size_t n, unsigned* peak) {
@@ -456,12 +467,13 @@ __global__ void abs_peak_kernel(const float* __restrict__ y, size_t n, unsigned*
   if ((threadIdx.x & 31) == 0) atomicMax(peak, m);
 }
 
-/// x = acc 2^-e where Sums64 summed (else x keeps the float path's sums).
-__global__ void sums64_to_float(Sums64 s, float* __restrict__ x, size_t n) {
+/// x = acc 2^-e where the fixed-point sums summed (else x keeps the float path's sums).
+template <typename Acc>
+__global__ void sums_to_float(FixedSums<Acc> s, float* __restrict__ x, size_t n) {
   int e = 0;
-  if (!sums64_exponent(s, &e)) return;
+  if (!sums_exponent(s, &e)) return;
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
-    x[q] = static_cast<float>(ldexp(static_cast<double>(static_cast<long long>(s.acc[q])), -e));
+    x[q] = static_cast<float>(ldexp(static_cast<double>(signed_sum(s.acc[q])), -e));
 }
 
 /// The brick sums in 32-bit fixed point: shared-memory integer atomics are one
@@ -471,12 +483,12 @@ __global__ void sums64_to_float(Sums64 s, float* __restrict__ x, size_t n) {
 /// weights along the axis it advances fastest on, delta its step there, sum to at most
 /// that) and the block has nth rays. Each share is rounded to a quantum of about 3e-7 of
 /// the block's largest |val|.
-/// With Sums64 (s.acc set), the bricks' sums go to s.acc at scales that are powers of two,
-/// and so do the shares of a box too large for the brick: the result does not depend on
-/// the order of the blocks.
-template <int kTileChunk>
+/// With fixed-point sums (s.acc set), the bricks' sums go to s.acc at scales that are
+/// powers of two, and so do the shares of a box too large for the brick: the result does
+/// not depend on the order of the blocks. proj null: every view value is 1 (P^T 1).
+template <int kTileChunk, typename Acc>
 __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ proj, float* __restrict__ vol,
-                                  Grid g, int nu, int nv, float frac, Sums64 s64) {
+                                  Grid g, int nu, int nv, float frac, FixedSums<Acc> fs) {
   __shared__ int brick[kBrickFloats];
   __shared__ int box[6];
   __shared__ unsigned peak[2];
@@ -488,7 +500,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   int ns = 0;
   float val = 0.f;
   if (i < nu && j < nv) {
-    const float pv = proj[(static_cast<size_t>(p) * nv + j) * nu + i];
+    const float pv = proj ? proj[(static_cast<size_t>(p) * nv + j) * nu + i] : 1.f;
     if (pv != 0.f) {
       float step;
       ns = setup_ray(rays, p, i, j, g, frac, b, ds, &step);
@@ -509,8 +521,8 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   // which carries it into the volume as before.
   const bool fixed = vmax > 0.f && isfinite(vmax) && isfinite(bmax);
   int eg = 0;
-  const bool det = sums64_exponent(s64, &eg);
-  // The block's scale; a power of two where the sums go on to s64.acc.
+  const bool det = sums_exponent(fs, &eg);
+  // The block's scale; a power of two where the sums go on to fs.acc.
   float scale = fixed ? fminf(4.0e6f / vmax, 2.0e9f / (bmax * static_cast<float>(nth))) : 0.f;
   int k64 = 0;
   if (fixed && det) {
@@ -520,7 +532,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
   }
   const float unscale = fixed ? 1.f / scale : 0.f;
   const float vs = val * scale;
-  unsigned long long* const acc = s64.acc;
+  Acc* const acc = fs.acc;
   int D = 0;
   float dir = 1.f;
   tile_axis(rays, p, &D, &dir);
@@ -546,7 +558,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
           const int ii = ci + (n & 1), jj = cj + (n >> 1 & 1), kk = ck + (n >> 2);
           if (w != 0.f && ii >= 0 && ii < g.nx && jj >= 0 && jj < g.ny && kk >= 0 && kk < g.nz) {
             const size_t o = static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk);
-            if (det) atomicAdd(acc + o, static_cast<unsigned long long>(__double2ll_rn(ldexp(static_cast<double>(w), eg))));
+            if (det) atomicAdd(acc + o, static_cast<Acc>(__double2ll_rn(ldexp(static_cast<double>(w), eg))));
             else atomicAdd(vol + o, w);
           }
         }
@@ -585,7 +597,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
 #pragma unroll
                            for (int u = 0; u < 4; ++u) {
                              if (v[u] == 0) continue;
-                             if (det) atomicAdd(acc + o[u], static_cast<unsigned long long>(rescale(v[u], k64)));
+                             if (det) atomicAdd(acc + o[u], static_cast<Acc>(rescale(v[u], k64)));
                              else atomicAdd(vol + o[u], static_cast<float>(v[u]) * unscale);
                            }
                          });
@@ -594,7 +606,7 @@ __global__ void back_tiled_kernel(const float* __restrict__ rays, const float* _
         const int v = brick[e];
         if (v == 0 || ii < 0 || ii >= g.nx || jj < 0 || jj >= g.ny || kk < 0 || kk >= g.nz) return;
         const size_t o = static_cast<size_t>(ii) + sy * static_cast<size_t>(jj) + sz * static_cast<size_t>(kk);
-        if (det) atomicAdd(acc + o, static_cast<unsigned long long>(rescale(v, k64)));
+        if (det) atomicAdd(acc + o, static_cast<Acc>(rescale(v, k64)));
         else atomicAdd(vol + o, static_cast<float>(v) * unscale);
       });
     }
@@ -752,42 +764,76 @@ void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const fl
 }
 
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
+template <typename Acc>
 void launch_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* proj, float* vol, const Grid& g,
-                  int nu, int nv, float frac, const Sums64& s64) {
-  if (chunk == 8) back_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
-  else if (chunk == 32) back_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
-  else back_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s64);
+                  int nu, int nv, float frac, const FixedSums<Acc>& s) {
+  if (chunk == 8) back_tiled_kernel<8, Acc><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s);
+  else if (chunk == 32) back_tiled_kernel<32, Acc><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s);
+  else back_tiled_kernel<16, Acc><<<gr, bl, 0, st>>>(rays, proj, vol, g, nu, nv, frac, s);
 }
 
-/// Sums64's bound for a call of `rays` rays at `frac`: a ray adds at most (1 / delta + 1)
-/// of its value to a cell, delta = frac its step along the axis it crosses fastest (index
-/// units); 1% margin for rounding.
-float sums64_bound(double rays, double frac) { return static_cast<float>(1.01 * rays * (1.0 / frac + 1.0)); }
-
-/// The longest step (mm) of a ray through grid g at `frac`: frac / max_a |d_a| with
-/// sum_a (s_a d_a)^2 = 1 is at most frac |s|; 1% margin for rounding.
-float step_bound(const Grid& g, double frac) {
+/// The 64-bit sums' bound for a call of `rays` rays through grid g at `frac`: a ray adds
+/// at most (1 / delta + 1) of its value to a cell, delta = frac its step along the axis it
+/// crosses fastest (index units), and its value is the view's times its step, at most
+/// frac |s| mm (frac / max_a |d_a| with sum_a (s_a d_a)^2 = 1); 1% margin each for rounding.
+float loose_bound(double rays, const Grid& g, double frac) {
   const double sx = g.sx, sy = g.sy, sz = g.sz;
-  return static_cast<float>(1.01 * frac * std::sqrt(sx * sx + sy * sy + sz * sz));
+  const double step = 1.01 * frac * std::sqrt(sx * sx + sy * sy + sz * sz);
+  return static_cast<float>(1.01 * rays * (1.0 / frac + 1.0) * step);
 }
 
-/// The deterministic sums of one back projection of the n views at y (device) into x
-/// (n voxels, device): clears acc and peak, finds the peak; the caller then launches the
-/// tiled kernels with the returned Sums64 and calls sums64_to_float.
-Sums64 start_sums64(unsigned long long* acc, unsigned* peak, size_t voxels, const float* y, size_t pixels, double rays, const Grid& g,
-                    double frac, cudaStream_t st) {
-  check(cudaMemsetAsync(acc, 0, voxels * sizeof(unsigned long long), st), "back projection sums");
+/// Clears acc and peak and finds the peak of the views at y (device); the caller then
+/// launches the tiled kernels with the returned sums and calls finish_sums.
+template <typename Acc>
+FixedSums<Acc> start_sums(Acc* acc, unsigned* peak, size_t voxels, const float* y, size_t pixels, float bound, cudaStream_t st) {
+  check(cudaMemsetAsync(acc, 0, voxels * sizeof(Acc), st), "back projection sums");
   check(cudaMemsetAsync(peak, 0, sizeof(unsigned), st), "back projection peak");
   const unsigned blocks = static_cast<unsigned>(std::min<size_t>((pixels + 255) / 256, 4096));
   abs_peak_kernel<<<std::max(1u, blocks), 256, 0, st>>>(y, pixels, peak);
   check_launch("back projection peak");
-  return {acc, peak, sums64_bound(rays, frac), step_bound(g, frac)};
+  return {acc, peak, bound};
 }
 
-void finish_sums64(const Sums64& s, float* x, size_t voxels, cudaStream_t st) {
+template <typename Acc>
+void finish_sums(const FixedSums<Acc>& s, float* x, size_t voxels, cudaStream_t st) {
   const unsigned blocks = static_cast<unsigned>(std::min<size_t>((voxels + 255) / 256, 1u << 16));
-  sums64_to_float<<<std::max(1u, blocks), 256, 0, st>>>(s, x, voxels);
+  sums_to_float<<<std::max(1u, blocks), 256, 0, st>>>(s, x, voxels);
   check_launch("back projection sums to float");
+}
+
+dim3 launch_grid(dim3 b, int nu, int nv, int views) { return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views); }
+
+/// The 32-bit sums' bound of a geometry (views rays at `rays`, device): max over the
+/// cells of P^T 1, the sum of every ray's step times its weights there, found by the
+/// tiled back projection of ones in 64-bit sums (so the same geometry gives the same
+/// bound, bit for bit), plus 1% for the rounding of the shares. A cell's sum of the
+/// shares of views y is then at most max |y| times the bound. Synchronises the stream.
+float fixed_bound(const float* rays, std::int64_t views, const Grid& g, int nu, int nv, float frac, int chunk, dim3 bl,
+                  cudaStream_t st) {
+  const size_t n = static_cast<size_t>(g.nx) * g.ny * g.nz;
+  DeviceBuffer<unsigned long long> acc(n, "back projection bound sums");
+  DeviceBuffer<float> ones(n, "back projection bound volume");
+  DeviceBuffer<unsigned> peak(2, "back projection bound peak");
+  check(cudaMemsetAsync(acc.get(), 0, n * sizeof(unsigned long long), st), "back projection bound sums");
+  check(cudaMemsetAsync(ones.get(), 0, n * sizeof(float), st), "back projection bound volume");
+  const unsigned bits[2] = {0x3f800000u, 0u};  // the views' peak, 1; the volume's, found below
+  check(cudaMemcpyAsync(peak.get(), bits, sizeof(bits), cudaMemcpyHostToDevice, st), "back projection bound peak");
+  const Sums64 s{acc.get(), peak.get(), loose_bound(static_cast<double>(views) * nu * nv, g, frac)};
+  for (std::int64_t c = 0; c < views; c += kMaxViews) {
+    const int nc = static_cast<int>(std::min<std::int64_t>(kMaxViews, views - c));
+    launch_tiled(chunk, launch_grid(bl, nu, nv, nc), bl, st, rays + 12 * static_cast<size_t>(c), nullptr, ones.get(), g, nu, nv, frac, s);
+    check_launch("back projection bound");
+  }
+  finish_sums(s, ones.get(), n, st);
+  const unsigned blocks = static_cast<unsigned>(std::min<size_t>((n + 255) / 256, 4096));
+  abs_peak_kernel<<<std::max(1u, blocks), 256, 0, st>>>(ones.get(), n, peak.get() + 1);
+  check_launch("back projection bound peak");
+  unsigned m = 0;
+  check(cudaMemcpyAsync(&m, peak.get() + 1, sizeof(m), cudaMemcpyDeviceToHost, st), "back projection bound peak");
+  check(cudaStreamSynchronize(st), "back projection bound");
+  float v;
+  std::memcpy(&v, &m, sizeof(v));
+  return 1.01f * v;
 }
 
 /// The ray geometry of every view in device memory (12 floats a view).
@@ -828,7 +874,6 @@ void record(const detail::ProjectorPlan& pl, ReconSummary& s) {
   s.notes += detail::describe(pl);
 }
 
-dim3 launch_grid(dim3 b, int nu, int nv, int views) { return dim3((nu + b.x - 1) / b.x, (nv + b.y - 1) / b.y, views); }
 
 /// What forward and back projection derive from the volume, the views and the plan.
 struct Job {
@@ -932,11 +977,13 @@ void run_back(const ProjectionStack& y, Volume& x, double frac, const detail::Pr
   const int mode = tuning().back_mode;
   const dim3 bl(tuning().back_block_x, tuning().back_block_y);
   const int runs = pl.slabs == 1 && pl.batches == 1 && repeats > 0 ? repeats + 1 : 1;
-  // The tiled kernels of a whole volume with every view on the card sum in 64-bit fixed
-  // point (Sums64): the same views give the same volume, bit for bit.
-  const bool det = mode == kBackTiled && pl.slabs == 1 && pl.batches == 1 && tuning().back_sums64;
-  DeviceBuffer<unsigned long long> acc(det ? jb.plane * jb.g.nz : 0, "back projection sums");
+  // The tiled kernels of a whole volume with every view on the card sum in 32-bit fixed
+  // point (Sums32) at the geometry's bound: the same views give the same volume, bit for
+  // bit, and the volume DeviceProjector::back gives.
+  const bool det = mode == kBackTiled && pl.slabs == 1 && pl.batches == 1 && tuning().back_fixed;
+  DeviceBuffer<unsigned> acc(det ? jb.plane * jb.g.nz : 0, "back projection sums");
   DeviceBuffer<unsigned> peak(det ? 1 : 0, "back projection peak");
+  const float bound = det ? fixed_bound(rays.get(), jb.P, jb.g, jb.nu, jb.nv, static_cast<float>(frac), tuning().back_chunk, bl, st.get()) : 0.f;
   Event e0, e1;
   std::vector<double> times;
   for (int r = 0; r < runs; ++r) {
@@ -950,24 +997,22 @@ void run_back(const ProjectionStack& y, Volume& x, double frac, const detail::Pr
           check(cudaMemcpyAsync(dproj.get(), y.view(first), static_cast<size_t>(nb) * jb.view * 4, cudaMemcpyHostToDevice, st.get()),
                 "upload views");
         e0.record(st.get());
-        Sums64 s64{nullptr, nullptr, 0.f, 0.f};
-        if (det)
-          s64 = start_sums64(acc.get(), peak.get(), jb.plane * jb.g.nz, dproj.get(), static_cast<size_t>(nb) * jb.view,
-                             static_cast<double>(nb) * jb.view, jb.g, frac, st.get());
+        Sums32 s32{nullptr, nullptr, 0.f};
+        if (det) s32 = start_sums(acc.get(), peak.get(), jb.plane * jb.g.nz, dproj.get(), static_cast<size_t>(nb) * jb.view, bound, st.get());
         for (int c = 0; c < nb; c += kMaxViews) {
           const int nc = std::min(kMaxViews, nb - c);
           const float* views = dproj.get() + static_cast<size_t>(c) * jb.view;
           const float* rc = rays.get() + 12 * static_cast<size_t>(first + c);
           if (mode == kBackTiled && pl.slabs == 1)
             launch_tiled(tuning().back_chunk, launch_grid(bl, jb.nu, jb.nv, nc), bl, st.get(), rc, views,
-                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(frac), s64);
+                         dvol.get(), jb.g, jb.nu, jb.nv, static_cast<float>(frac), s32);
           else
             back_kernel<<<launch_grid(bl, jb.nu, jb.nv, nc), bl, 0, st.get()>>>(rc, views, dvol.get(), jb.g, sl, jb.nu, jb.nv,
                                                                                  static_cast<float>(frac), fast,
                                                                                  mode == kBackTiled ? kBackMerge : mode);
           check_launch("back projection");
         }
-        if (det) finish_sums64(s64, dvol.get(), jb.plane * jb.g.nz, st.get());
+        if (det) finish_sums(s32, dvol.get(), jb.plane * jb.g.nz, st.get());
         e1.record(st.get());
         if (r > 0) times.push_back(Event::ms(e0, e1));
       }
@@ -991,7 +1036,7 @@ void run_back(const ProjectionStack& y, Volume& x, double frac, const detail::Pr
 Tuning& tuning() {
   // For benchmarks, read once: CT4D_BACK_MODE (0..3), CT4D_BACK_CHUNK (8, 16, 32; the
   // forward's too) and CT4D_BACK_BLOCK ("32x8") choose the back projection's mode, brick
-  // depth and block, CT4D_BACK_SUMS64 (0, 1) whether mode 3 sums in 64-bit fixed point
+  // depth and block, CT4D_BACK_FIXED (0, 1) whether mode 3 sums in fixed point
   // (where the caller allows); CT4D_FORWARD_TILED (0, 1) and CT4D_FORWARD_BLOCK ("16x16")
   // the exact forward's kernel and block.
   // A block "BXxBY" from the environment variable `name` (at most 1024 threads, whole warps).
@@ -1011,7 +1056,7 @@ Tuning& tuning() {
       const int c = std::atoi(e);
       if (c == 8 || c == 16 || c == 32) u.back_chunk = c;
     }
-    if (const char* e = std::getenv("CT4D_BACK_SUMS64")) u.back_sums64 = std::atoi(e) != 0;
+    if (const char* e = std::getenv("CT4D_BACK_FIXED")) u.back_fixed = std::atoi(e) != 0;
     read_block("CT4D_FORWARD_BLOCK", u.exact_block_x, u.exact_block_y);
     read_block("CT4D_BACK_BLOCK", u.back_block_x, u.back_block_y);
     return u;
@@ -1067,8 +1112,9 @@ struct DeviceProjector::Impl {
   float frac = 1;  ///< the rays' step: this fraction of a voxel along the axis each crosses fastest
   cuda::Tuning tuning;               ///< the launch shapes, fixed when the handle is made
   cuda::DeviceBuffer<float> rays;    ///< 12 floats per view
-  cuda::DeviceBuffer<unsigned long long> sums;  ///< the tiled back projection's 64-bit sums (reproducible only)
-  cuda::DeviceBuffer<unsigned> peak;            ///< their views' largest |value|
+  cuda::DeviceBuffer<unsigned> sums;  ///< the tiled back projection's 32-bit sums (reproducible only)
+  cuda::DeviceBuffer<unsigned> peak;  ///< their views' largest |value|
+  float bound = 0;                    ///< their bound, max P^T 1 (cuda::fixed_bound)
 };
 
 DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_fraction, int device, bool reproducible)
@@ -1086,10 +1132,12 @@ DeviceProjector::DeviceProjector(const ScanGeometry& scan, const Volume& grid, d
   m.tuning = cuda::tuning();
   cuda::Stream st;
   m.rays = cuda::upload_rays(detail::ray_views(scan, grid), st.get());
-  // The 64-bit sums are taken now, so that a card too small says so with the caller's
-  // other buffers (DeviceOutOfMemory), not at the first back().
-  if (reproducible && m.tuning.back_sums64 && m.tuning.back_mode == cuda::kBackTiled) {
-    m.sums = cuda::DeviceBuffer<unsigned long long>(voxels(), "device back projection sums");
+  // The fixed-point sums and their bound are taken now, so that a card too small says so
+  // with the caller's other buffers (DeviceOutOfMemory), not at the first back().
+  if (reproducible && m.tuning.back_fixed && m.tuning.back_mode == cuda::kBackTiled) {
+    const dim3 bl(m.tuning.back_block_x, m.tuning.back_block_y);
+    m.bound = cuda::fixed_bound(m.rays.get(), m.P, m.g, m.nu, m.nv, m.frac, m.tuning.back_chunk, bl, st.get());
+    m.sums = cuda::DeviceBuffer<unsigned>(voxels(), "device back projection sums");
     m.peak = cuda::DeviceBuffer<unsigned>(1, "device back projection peak");
   }
 }
@@ -1137,25 +1185,23 @@ void DeviceProjector::back(const float* y, float* x, void* stream) const {
   // The merged-cell mode adds cell by cell (no vector atomics: the caller's buffer has no
   // slack past its last voxel).
   const int mode = m.tuning.back_mode == cuda::kBackVector ? cuda::kBackCorners : m.tuning.back_mode;
-  // The tiled mode sums in 64-bit fixed point: the same views give the same volume, bit
+  // The tiled mode sums in 32-bit fixed point: the same views give the same volume, bit
   // for bit (the restore is then reproducible run to run).
-  cuda::Sums64 s64{nullptr, nullptr, 0.f, 0.f};
+  cuda::Sums32 s32{nullptr, nullptr, 0.f};
   const bool det = m.sums.get() != nullptr;  // taken by the constructor where back() sums so
-  if (det) {
-    s64 = cuda::start_sums64(m.sums.get(), m.peak.get(), voxels(), y, pixels(), static_cast<double>(pixels()), m.g, m.frac, st);
-  }
+  if (det) s32 = cuda::start_sums(m.sums.get(), m.peak.get(), voxels(), y, pixels(), m.bound, st);
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     if (mode == cuda::kBackTiled)
       cuda::launch_tiled(m.tuning.back_chunk, cuda::launch_grid(bl, m.nu, m.nv, nc), bl, st,
-                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.frac, s64);
+                         m.rays.get() + 12 * static_cast<size_t>(c), y + static_cast<size_t>(c) * view, x, m.g, m.nu, m.nv, m.frac, s32);
     else
       cuda::back_kernel<<<cuda::launch_grid(bl, m.nu, m.nv, nc), bl, 0, st>>>(m.rays.get() + 12 * static_cast<size_t>(c),
                                                                                y + static_cast<size_t>(c) * view, x, m.g, whole, m.nu,
                                                                                m.nv, m.frac, m.tuning.back_fast, mode);
     cuda::check_launch("device back projection");
   }
-  if (det) cuda::finish_sums64(s64, x, voxels(), st);
+  if (det) cuda::finish_sums(s32, x, voxels(), st);
 }
 
 }  // namespace ct4d::recon

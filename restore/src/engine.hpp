@@ -42,7 +42,7 @@ struct LevelProblem {
   double step_fraction = 1;     ///< projector ray step, fraction of a voxel along each ray's fastest axis
   double tv_eta = 1e-8;
   bool mass_preserving = false;  ///< f = (f0 o phi) det(D phi) instead of f0 o phi
-  bool reproducible = true;      ///< CUDA: the adjoint in 64-bit fixed point (RestoreOptions::reproducible)
+  bool reproducible = true;      ///< CUDA: the adjoint in 32-bit fixed point (RestoreOptions::reproducible)
 };
 
 class Engine {

@@ -637,7 +637,14 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   const detail::Terms t0 = engine_fine->cost(detail::kX, false, false);
   ++s.cost_evaluations;
   s.initial_data = t0.data;
-  s.seconds_setup = now() - t_start;
+  // The host parts exclude the kernels they run (counted in the kernels' parts), so that
+  // the parts and the rest add up to the total.
+  auto kernel_seconds = [](const detail::Engine& e) {
+    const auto& pt = e.times();
+    return pt.warp + pt.forward + pt.adjoint + pt.bspline + pt.tv;
+  };
+  const double setup_wall = now() - t_start;
+  s.seconds_setup = setup_wall - kernel_seconds(*engine_fine);
   mark("intensity map and the initial cost");
 
   std::vector<float> coef;
@@ -717,7 +724,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   }
 
   // The check on the finest level's data: never worse than the prior itself.
-  const double t_result = now();
+  const double t_result = now(), result_kernels0 = kernel_seconds(*engine_fine);
   if (coef.empty()) coef.assign(finest.problem.control.coefficients(), 0.f);
   engine_fine->upload(detail::kX, coef);
   detail::Terms fin = engine_fine->cost(detail::kX, false, false);
@@ -791,8 +798,9 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   if (engine_full) add_times(*engine_full);
   mark("field in patient axes");
   s.seconds_total = now() - t_start;
-  s.seconds_result = s.seconds_total - (t_result - t_start);
-  s.seconds_solver = s.seconds_total - s.seconds_setup;
+  const double result_kernels = kernel_seconds(*engine_fine) - result_kernels0 + (engine_full ? kernel_seconds(*engine_full) : 0.0);
+  s.seconds_result = s.seconds_total - (t_result - t_start) - result_kernels;
+  s.seconds_solver = s.seconds_total - setup_wall;
   return res;
 }
 

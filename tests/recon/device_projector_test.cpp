@@ -61,7 +61,8 @@ TEST(DeviceProjector, MatchesHostProjectorAndIsAdjoint) {
   ASSERT_EQ(cudaMemcpy(fy.data(), dy.p, fy.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
   ASSERT_EQ(cudaMemcpy(fb.data(), db.p, fb.size() * 4, cudaMemcpyDeviceToHost), cudaSuccess);
   // Same kernels, same arithmetic: the forward is bit for bit the host path's, and so is
-  // the back projection (both sum in 64-bit fixed point at the same scales).
+  // the back projection (both sum in 32-bit fixed point at the same scales: the
+  // geometry's bound, max P^T 1, found the same way).
   EXPECT_EQ(rel_l2(fy, ph.data), 0.0);
   EXPECT_EQ(rel_l2(fb, bh.data), 0.0);
   const double lhs = dot(fy, yr.data), rhs = dot(x.data, fb);

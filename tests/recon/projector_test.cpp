@@ -307,7 +307,7 @@ TEST(ProjectorCuda, LaunchVariantsMatchDefaults) {
   tu = keep;
 }
 
-// The tiled back projection sums in 64-bit fixed point: twice the same views give the
+// The tiled back projection sums in 32-bit fixed point: twice the same views give the
 // same volume bit for bit (float atomics would add in the order the blocks run), on the
 // brick's path and on the path of boxes too large for it.
 TEST(ProjectorCuda, TiledBackProjectionIsReproducible) {
@@ -358,6 +358,19 @@ TEST(ProjectorCuda, TiledBackProjectionAtTheFixedPointsLimits) {
     float lo = 0.f;
     for (float v : b3.data) lo = std::min(lo, v);
     EXPECT_EQ(lo, 0.f) << "a cell's sum wrapped around";
+    EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack);
+  }
+  {  // a phase bin's 40 views over 12 degrees, every pixel at one bright value: each
+     // cell's sum is its share of max |y| max P^T 1, the bound the 32-bit sums are scaled
+     // to (the peak cell within rounding of it)
+    ProjectionStack r = make_scan(40, 12, 48, 40, 1.3, 9.0, 30.0, false);
+    for (auto& v : r.data) v = 3.0e4f;
+    Volume b2 = Volume::centred(36, 32, 28, {1.1, 1.1, 1.1}), b3 = b2;
+    both(r, b2, b3);
+    float lo = 0.f, hi2 = 0.f, hi3 = 0.f;
+    for (std::size_t k = 0; k < b3.data.size(); ++k) lo = std::min(lo, b3.data[k]), hi2 = std::max(hi2, b2.data[k]), hi3 = std::max(hi3, b3.data[k]);
+    EXPECT_EQ(lo, 0.f) << "a cell's sum wrapped around";
+    EXPECT_NEAR(hi3 / hi2, 1.0, 1e-5);
     EXPECT_LT(rel_l2(b3.data, b2.data), kFixedPointBack);
   }
   {  // nine decades in one view

@@ -494,6 +494,31 @@ TEST_P(RestoreBackend, CoarseFinestLevelWarpsAtFullResolution) {
   EXPECT_LT(worst, GetParam() == Device::Cpu ? 1e-4 : 0.5) << "planar against interleaved (mm)";
 }
 
+// The summary's parts: the host's set-up and result leave out the kernels they run
+// (counted in the kernels' parts), so that none is negative and all of them add up to at
+// most the total. With no iteration to run the solver's own host work is next to
+// nothing: a part counted twice (the initial cost's kernels in the set-up, the full
+// resolution warp's in the result) takes the sum past the total.
+TEST_P(RestoreBackend, SummaryPartsAddUpToTheTotal) {
+  const Volume prior = voxelised(chest(0));
+  RestoreOptions o = options();
+  o.levels = {Level{20, 2, 2}};
+  for (const int iterations : {0, 3}) {
+    o.max_iterations = iterations;
+    const RestoreResult r = restore(prior, views(chest(4)), o);
+    const RestoreSummary& m = r.summary;
+    const double parts[] = {m.seconds_setup,   m.seconds_levels,  m.seconds_result,  m.seconds_warp,
+                            m.seconds_forward, m.seconds_adjoint, m.seconds_bspline, m.seconds_tv};
+    double sum = 0;
+    for (const double v : parts) {
+      EXPECT_GE(v, 0.0) << iterations << " iterations";
+      sum += v;
+    }
+    EXPECT_LE(sum, m.seconds_total) << iterations << " iterations: set-up " << m.seconds_setup << ", result " << m.seconds_result
+                                    << ", kernels " << sum - m.seconds_setup - m.seconds_levels - m.seconds_result;
+  }
+}
+
 // Model only where motion is: with active control points, those the data do not pull
 // stay frozen (exactly zero from a zero start), fewer coefficients move, and the motion
 // is recovered about as well as with every control point free.
@@ -625,7 +650,7 @@ TEST(RestoreCpuCuda, Agree) {
   EXPECT_NEAR(rg.summary.final_data / rc.summary.final_data, 1.0, 1e-2);
 }
 
-// The CUDA restore is reproducible: its adjoint sums in 64-bit fixed point and its
+// The CUDA restore is reproducible: its adjoint sums in 32-bit fixed point and its
 // reductions in a fixed order, so the same phase restored twice gives the same volume,
 // the same iterations and the same cost, bit for bit.
 TEST(RestoreCuda, IsReproducible) {

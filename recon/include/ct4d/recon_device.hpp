@@ -23,9 +23,11 @@ class DeviceProjector {
   /// to device `device`; `step_fraction` the sampling step of each ray as a fraction of a
   /// voxel along the index axis the ray crosses fastest, (0, 4] (as
   /// ProjectorOptions::step_fraction). `reproducible`: back()
-  /// sums in 64-bit fixed point (the same views give the same volume, bit for bit; one
-  /// more buffer of 8 bytes a voxel); false: float atomics (faster where the flush of the
-  /// shared-memory bricks dominates, e.g. voxels smaller than the rays' spacing). Throws
+  /// sums in 32-bit fixed point scaled to the geometry's bound max P^T 1, found here by
+  /// one back projection of ones (the same views give the same volume, bit for bit; one
+  /// more buffer of 4 bytes a voxel, and 12 more while the bound is found; a cell's sum
+  /// exact to 2^-29 of max |y| max P^T 1, where float sums keep 2^-24 of each cell's
+  /// own); false: float atomics. Throws
   /// DeviceError, DeviceOutOfMemory, InvalidArgument (no CUDA in this build: DeviceError).
   DeviceProjector(const ScanGeometry& scan, const Volume& grid, double step_fraction, int device = 0, bool reproducible = true);
   ~DeviceProjector();

@@ -103,12 +103,11 @@ struct RestoreOptions {
   /// at exhale, a motion-smeared tumour pulled together) instead of keeping the prior's
   /// values over a wider region. Off: f0 o phi.
   bool mass_preserving = false;
-  /// Reproducible on the GPU: the adjoint sums in 64-bit fixed point, so the same phase
-  /// restores to the same volume bit for bit, run to run (the CPU engine ignores it). Off: float
-  /// atomics, faster where a level runs at full resolution on a fine grid (the adjoint at
-  /// 512 x 512 x 200: 38 ms on an H100 against 19 ms in float on an H200), and the result
-  /// varies in its last digits with the order the card adds in, which the solver's line
-  /// search can carry into different iteration counts.
+  /// Reproducible on the GPU: the adjoint sums in 32-bit fixed point scaled to each
+  /// level's geometry (recon::DeviceProjector), so the same phase restores to the same
+  /// volume bit for bit, run to run (the CPU engine ignores it). Off: float atomics, and
+  /// the result varies in its last digits with the order the card adds in, which the
+  /// solver's line search can carry into different iteration counts.
   bool reproducible = true;
   /// Active control points (model only where motion is): at each level's start, a control
   /// point moves only when the norm of its gradient reaches this fraction of the 99th
@@ -176,7 +175,9 @@ struct RestoreSummary {
          seconds_tv = 0, seconds_solver = 0, seconds_total = 0;
   /// Host-side parts: the coarser levels' problems (downsampled prior, binned views, ray
   /// weights) and their engines; the result (final check, the field and the warp at full
-  /// resolution, their download and conversion to patient axes).
+  /// resolution, their download and conversion to patient axes). seconds_setup and
+  /// seconds_result leave out the kernels they run (counted in warp .. tv), so that the
+  /// parts add up to at most the total.
   double seconds_levels = 0, seconds_result = 0;
   /// When each step of the restore ended (seconds from its start): a label and a time.
   std::vector<std::pair<std::string, double>> timeline;
