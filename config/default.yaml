@@ -193,9 +193,9 @@ restore:
   # determinant, so tissue the field compresses becomes denser (lung at exhale, a tumour
   # smeared by the motion pulled together); false: the warped prior alone.
   mass_preserving: false
-  # GPU: the adjoint sums in 64-bit fixed point, so a phase restores to the same volume bit
-  # for bit run to run; false: float atomics (faster where a level runs at full resolution
-  # on a fine grid; the last digits then vary run to run).
+  # GPU: the adjoint sums in 32-bit fixed point scaled to the geometry, so a phase
+  # restores to the same volume bit for bit run to run; false: float atomics (about as
+  # fast; the last digits then vary run to run).
   reproducible: true
   # Model only where motion is: at each level's start a control point moves only when
   # the norm of its gradient reaches this fraction of the level's 99th percentile (or it
@@ -230,6 +230,10 @@ align:
   # A lower correlation with the full-scan FDK after alignment is an error (another
   # anatomy). Range -1..0.999.
   min_correlation: 0.5
+  # A smaller fraction of the full-scan FDK's body voxels inside the CT's extent, at the
+  # start or after alignment, is an error (too little overlap to align reliably); outside
+  # the extent the aligned CT is the FDK's. Range 0.01..1.
+  min_overlap: 0.2
 
 export:
   # HU map: data pins the full-scan image's air and soft-tissue peaks to -1000 HU and

@@ -26,8 +26,14 @@ ingest::AlignOptions align_options(const Settings& s) {
   o.max_shift_mm = s.get_double("align.max_shift_mm");
   o.max_rotation_deg = s.get_double("align.max_rotation_deg");
   o.min_correlation = s.get_double("align.min_correlation");
+  o.min_overlap = s.get_double("align.min_overlap");
   o.validate();
   return o;
+}
+
+std::string aligned_ct_weight_path(const std::string& aligned) {
+  const fs::path p(aligned);
+  return (p.parent_path() / (p.stem().string() + "_ct_weight" + p.extension().string())).string();
 }
 
 int run_align(const Context& ctx, const AlignArgs& args) {
@@ -37,6 +43,8 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   const fs::path out = check_output_file("--out", args.out, args.force, {".mha", ".nrrd"}, inputs);
   const fs::path json_path = fs::path(out).replace_extension(".json");
   check_output_file("--out (its summary)", json_path.string(), args.force, {".json"}, inputs);
+  const std::string weight_path = aligned_ct_weight_path(out.string());
+  check_output_file("--out (the CT's weight)", weight_path, args.force, {".mha", ".nrrd"}, inputs);
   const ingest::AlignOptions o = align_options(ctx.settings);
   Volume ct = read_volume(args.ct);
   const Volume ref = read_volume(args.reference);
@@ -62,10 +70,16 @@ int run_align(const Context& ctx, const AlignArgs& args) {
              : "planning CT";
   ingest::AlignResult r;
   try {
-    r = ingest::align_rigid(ct, ref, o);
+    r = ingest::align_rigid(ct, ref, o, four_d ? what : "the " + what);
   } catch (const InvalidArgument& e) {
     throw InputError(args.ct, "alignment onto", args.reference, e.what());
   }
+  // The CT's weight where voxels were filled from the reference; none otherwise (a stale
+  // one from an earlier alignment goes first, so that no weight of another CT is read).
+  std::error_code ec;
+  fs::remove(weight_path, ec);
+  if (!r.ct_weight.data.empty())
+    write_volume(weight_path, r.ct_weight, {{"ct4d_kind", "ct-weight"}, {"ct4d_weight_of", out.filename().string()}});
   write_volume(out.string(), r.aligned, out_tags);
   nlohmann::ordered_json j;
   j["kind"] = four_d ? "planning 4D-CT phase aligned" : "planning CT aligned";
@@ -82,17 +96,33 @@ int run_align(const Context& ctx, const AlignArgs& args) {
   j["map"] = "reference point x -> R (x - centre) + centre + translation in the CT; R rotates about x, then y, then z";
   j["ncc_before"] = r.ncc_before;
   j["ncc_after"] = r.ncc_after;
+  j["correlation_over"] = "the reference's voxels inside the CT's extent where either is above 0.3 x the reference's maximum";
+  j["overlap_before"] = r.overlap_before;
+  j["overlap_after"] = r.overlap_after;
+  j["overlap_of"] = "the reference's body voxels (above 0.3 x its maximum) inside the CT's extent";
+  const double voxels = static_cast<double>(ref.voxel_count());
+  j["filled_from_reference"] = {{"voxels", r.filled_voxels},
+                                {"fraction", r.filled_voxels / voxels},
+                                {"seam_voxels", r.seam_voxels},
+                                {"scale", r.fill_scale},
+                                {"offset_per_mm", r.fill_offset_per_mm},
+                                {"how", "outside the CT's extent: scale x reference + offset (the reference's values mapped "
+                                        "onto the CT's by least squares over the overlap), blended linearly into the CT over "
+                                        "the seam voxels inside the extent's edge"}};
+  if (!r.ct_weight.data.empty()) j["filled_from_reference"]["ct_weight"] = fs::path(weight_path).filename().string();
   j["iterations"] = r.iterations;
   j["stop"] = r.stop;
   write_file_atomic(json_path.string(), j.dump(1) + "\n");
-  char buf[400];
+  char buf[800];
   std::snprintf(
       buf, sizeof buf,
-      "align: %s onto %s: shift (%.2f, %.2f, %.2f) mm, rotation (%.2f, %.2f, %.2f) deg, correlation %.3f -> %.3f; "
-      "wrote %s",
+      "align: %s onto %s: shift (%.2f, %.2f, %.2f) mm, rotation (%.2f, %.2f, %.2f) deg, correlation %.3f -> %.3f "
+      "over the overlap (%.1f%% of the reference's body); %lld voxels (%.1f%%) outside the CT's extent filled from "
+      "the reference; wrote %s",
       what.c_str(), args.reference.c_str(), r.translation_mm[0], r.translation_mm[1], r.translation_mm[2],
       r.rotation_rad[0] * 180 / kPi, r.rotation_rad[1] * 180 / kPi, r.rotation_rad[2] * 180 / kPi, r.ncc_before,
-      r.ncc_after, out.string().c_str());
+      r.ncc_after, 100 * r.overlap_after, static_cast<long long>(r.filled_voxels), 100 * r.filled_voxels / voxels,
+      out.string().c_str());
   log_info(buf);
   return 0;
 }

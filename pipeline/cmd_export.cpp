@@ -353,8 +353,14 @@ int run_export(const Context& ctx, const ExportArgs& a) {
     }
   } else {
     const Volume ct = read_volume(a.hu_planning_ct);
+    // Where ct4d align filled part of the grid from the cone-beam image, the CT's weight
+    // beside it keeps those voxels out of the fit.
+    const std::string weight_path = aligned_ct_weight_path(a.hu_planning_ct);
+    std::error_code ec;
+    std::optional<Volume> weight;
+    if (fs::exists(weight_path, ec)) weight = read_volume(weight_path);
     try {
-      hu_map = exporter::hu_map_from_planning_ct(calib, ct, mu_water);
+      hu_map = exporter::hu_map_from_planning_ct(calib, ct, mu_water, weight ? &*weight : nullptr);
     } catch (const InvalidArgument& e) {
       throw InputError(a.hu_planning_ct, "HU map", hu_source, e.what());
     }

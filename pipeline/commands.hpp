@@ -131,6 +131,11 @@ struct AlignArgs {
   bool force = false;
 };
 int run_align(const Context& ctx, const AlignArgs& args);
+/// Beside an aligned CT (`ct4d align --out`) where part of it was filled from the
+/// reference: the CT's weight per voxel (1: the CT alone; ingest::AlignResult::ct_weight),
+/// STEM_ct_weight.EXT. What calibrates against the CT (export.hu_calibration planning-ct)
+/// takes only the voxels of weight 1.
+std::string aligned_ct_weight_path(const std::string& aligned);
 
 // --- export (export/) -------------------------------------------------------------------
 /// `ct4d export --out DIR PHASE.mha ...`: one DICOM CT series per phase volume (1/mm,

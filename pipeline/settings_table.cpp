@@ -119,6 +119,10 @@ const std::vector<SettingSpec>& setting_specs() {
       {"align.max_rotation_deg", T::Double, "15", 0.1, 180, "degrees", "", "likewise for any rotation angle of the alignment"},
       {"align.min_correlation", T::Double, "0.5", -1, 0.999, "", "",
        "a lower correlation with the full-scan FDK after alignment is an error (another anatomy)"},
+      {"align.min_overlap", T::Double, "0.2", 0.01, 1, "", "",
+       "a smaller fraction of the full-scan FDK's body voxels inside the CT's extent, at the start or after "
+       "alignment, is an error (too little overlap to align reliably); outside the extent the aligned CT is the "
+       "FDK's"},
       {"restore.levels", T::String, "60,30,15", 1, kNoRange, "", "",
        "coarse-to-fine levels, coarsest first: control spacing mm[:image downsample (1|2|4):detector binning (1..8)] "
        "(a spacing alone: the coarsest image and binning the spacing allows), each spacing equal to or half the previous"},
@@ -146,8 +150,8 @@ const std::vector<SettingSpec>& setting_specs() {
        "mass-preserving warp: the phase is the warped prior times the field's Jacobian determinant (compressed tissue "
        "denser), not the warped prior alone"},
       {"restore.reproducible", T::Bool, "true", 1, kNoRange, "", "",
-       "GPU: the adjoint sums in 64-bit fixed point, so a phase restores to the same volume bit for bit run to run; false: "
-       "float atomics, faster at fine grids, the last digits varying with the card's order of adds"},
+       "GPU: the adjoint sums in 32-bit fixed point scaled to the geometry, so a phase restores to the same volume bit for bit run to run; false: "
+       "float atomics, about as fast, the last digits varying with the card's order of adds"},
       {"restore.active_threshold", T::Double, "0", 0, 0.99, "", "",
        "model only where motion is: at each level's start a control point moves only when its gradient reaches this "
        "fraction of the level's 99th percentile (or lies within restore.active_margin points of one); 0: all move"},

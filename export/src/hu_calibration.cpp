@@ -95,13 +95,16 @@ HuMap hu_map_from_data(const Volume& mu, double mu_water, double tissue_hu, doub
   return m;
 }
 
-HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct, double mu_water) {
+HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct, double mu_water, const Volume* ct_weight) {
   if (!(mu_water > 0)) throw InvalidArgument("hu map: mu_water = " + std::to_string(mu_water) + " must be > 0");
   if (!mu.same_grid(ct)) throw InvalidArgument("hu map: the aligned planning CT is not on the image's grid (run ct4d align)");
+  if (ct_weight && !ct_weight->same_grid(ct))
+    throw InvalidArgument("hu map: the aligned planning CT's weight is not on its grid (run ct4d align again)");
   std::vector<std::size_t> in;
   for (std::size_t q = 0; q < mu.data.size(); ++q) {
     const float c = ct.data[q], m = mu.data[q];
     if (!std::isfinite(c) || !std::isfinite(m) || c == 0.f) continue;  // 0: outside the CT's extent
+    if (ct_weight && !(ct_weight->data[q] >= 1.f)) continue;          // filled from the cone-beam image
     // Inside the body by both images (the cone-beam one under the nominal water value):
     // what one of them misplaces (breathing, a set-up residue) stays out.
     if (1000.0 * (c - mu_water) / mu_water > -500 && 1000.0 * (m - mu_water) / mu_water > -500) in.push_back(q);

@@ -12,6 +12,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <limits>
 #include <sstream>
 
 #include "ct4d/core/errors.hpp"
@@ -55,18 +57,86 @@ Image::Pointer to_itk(const Volume& v) {
   return im;
 }
 
-/// Pearson correlation of a and b over the voxels where either is above `floor` (the body).
-double correlation(const FloatBuffer& a, const FloatBuffer& b, float floor) {
+/// The value the CT takes, resampled, outside its extent.
+constexpr float kOutside = std::numeric_limits<float>::quiet_NaN();
+
+/// How the resampled CT `ct` (kOutside outside its extent) meets the reference `ref`.
+struct Overlap {
+  double ncc = 0;       ///< Pearson correlation over the overlap's voxels where either is above the floor
+  double fraction = 0;  ///< of the reference's voxels above the floor, those inside the CT's extent
+};
+Overlap overlap(const FloatBuffer& ref, const FloatBuffer& ct, float floor) {
   double sa = 0, sb = 0, saa = 0, sbb = 0, sab = 0;
-  std::size_t n = 0;
-  for (std::size_t i = 0; i < a.size(); ++i) {
-    if (!(a[i] > floor || b[i] > floor)) continue;
-    sa += a[i], sb += b[i], saa += double(a[i]) * a[i], sbb += double(b[i]) * b[i], sab += double(a[i]) * b[i];
+  std::size_t n = 0, body = 0, covered = 0;
+  for (std::size_t i = 0; i < ref.size(); ++i) {
+    const bool inside = !std::isnan(ct[i]);
+    if (ref[i] > floor) ++body, covered += inside;
+    if (!inside || !(ref[i] > floor || ct[i] > floor)) continue;
+    sa += ref[i], sb += ct[i], saa += double(ref[i]) * ref[i], sbb += double(ct[i]) * ct[i], sab += double(ref[i]) * ct[i];
     ++n;
   }
-  if (n < 2) return 0;
+  Overlap o;
+  o.fraction = body > 0 ? double(covered) / body : 0;
+  if (n < 2) return o;
   const double ca = saa - sa * sa / n, cb = sbb - sb * sb / n, cab = sab - sa * sb / n;
-  return ca > 0 && cb > 0 ? cab / std::sqrt(ca * cb) : 0;
+  o.ncc = ca > 0 && cb > 0 ? cab / std::sqrt(ca * cb) : 0;
+  return o;
+}
+
+/// Fills `res.aligned` (the resampled CT, kOutside outside its extent) there from the
+/// reference under the least-squares linear map of its values onto the CT's over the
+/// overlap, and blends the CT into that over `seam` voxels inside the extent's edge (a
+/// hard seam is an edge the restore would try to match).
+void fill_outside(AlignResult& res, const Volume& fixed, int seam) {
+  FloatBuffer& ct = res.aligned.data;
+  double n = 0, sr = 0, sc = 0, srr = 0, src = 0;
+  for (std::size_t i = 0; i < ct.size(); ++i) {
+    if (std::isnan(ct[i])) continue;
+    const double r = fixed.data[i], c = ct[i];
+    n += 1, sr += r, sc += c, srr += r * r, src += r * c;
+  }
+  const double var = n > 1 ? srr - sr * sr / n : 0, cov = n > 1 ? src - sr * sc / n : 0;
+  res.fill_scale = var > 0 ? cov / var : 0;
+  if (!(res.fill_scale > 0 && std::isfinite(res.fill_scale))) res.fill_scale = 1, res.fill_offset_per_mm = 0;
+  else res.fill_offset_per_mm = (sc - res.fill_scale * sr) / n;
+  // dist: 0 outside the extent, k at k face steps from it (up to `seam`), kFar beyond.
+  const std::uint8_t kFar = 255;
+  std::vector<std::uint8_t> dist(ct.size(), kFar);
+  for (std::size_t i = 0; i < ct.size(); ++i)
+    if (std::isnan(ct[i])) dist[i] = 0, ++res.filled_voxels;
+  if (res.filled_voxels == 0) return;
+  const std::int64_t nx = fixed.size[0], ny = fixed.size[1], nz = fixed.size[2];
+  for (int k = 1; k <= seam; ++k)
+    for (std::int64_t z = 0; z < nz; ++z)
+      for (std::int64_t y = 0; y < ny; ++y)
+        for (std::int64_t x = 0; x < nx; ++x) {
+          const std::size_t i = static_cast<std::size_t>((z * ny + y) * nx + x);
+          if (dist[i] != kFar) continue;
+          auto near = [&](std::int64_t dx, std::int64_t dy, std::int64_t dz) {
+            const std::int64_t a = x + dx, b = y + dy, c = z + dz;
+            return a >= 0 && a < nx && b >= 0 && b < ny && c >= 0 && c < nz &&
+                   dist[static_cast<std::size_t>((c * ny + b) * nx + a)] == k - 1;
+          };
+          if (near(-1, 0, 0) || near(1, 0, 0) || near(0, -1, 0) || near(0, 1, 0) || near(0, 0, -1) || near(0, 0, 1))
+            dist[i] = static_cast<std::uint8_t>(k);
+        }
+  res.ct_weight = fixed;
+  std::fill(res.ct_weight.data.begin(), res.ct_weight.data.end(), 1.f);
+  for (std::size_t i = 0; i < ct.size(); ++i) {
+    if (dist[i] == kFar) continue;
+    const double mapped = res.fill_scale * fixed.data[i] + res.fill_offset_per_mm, w = dist[i] / (seam + 1.0);
+    ct[i] = static_cast<float>(dist[i] == 0 ? mapped : w * ct[i] + (1 - w) * mapped);
+    res.ct_weight.data[i] = static_cast<float>(w);
+    res.seam_voxels += dist[i] > 0;
+  }
+}
+
+/// Whether the point p lies inside v's extent (between its first and last voxel centres).
+bool contains(const Volume& v, const Vec3& p) {
+  const Vec3 ci = v.continuous_index(p);
+  bool inside = true;
+  for (int a = 0; a < 3; ++a) inside = inside && ci[a] >= 0 && ci[a] <= v.size[a] - 1;
+  return inside;
 }
 
 FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t, const Volume& fixed, float outside) {
@@ -126,9 +196,11 @@ void AlignOptions::validate() const {
   if (!(max_shift_mm > 0 && std::isfinite(max_shift_mm))) bad("max_shift_mm", max_shift_mm, "must be positive");
   if (!(max_rotation_deg > 0 && std::isfinite(max_rotation_deg))) bad("max_rotation_deg", max_rotation_deg, "must be positive");
   if (!(min_correlation >= -1 && min_correlation < 1)) bad("min_correlation", min_correlation, "must be in [-1, 1)");
+  if (!(min_overlap > 0 && min_overlap <= 1)) bad("min_overlap", min_overlap, "must be in (0, 1]");
+  if (seam_voxels < 0 || seam_voxels > 16) bad("seam_voxels", seam_voxels, "must be 0..16");
 }
 
-AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt) {
+AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt, const std::string& what) {
   opt.validate();
   moving.validate("align: planning CT");
   fixed.validate("align: reference");
@@ -152,13 +224,12 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   using Transform = itk::Euler3DTransform<double>;
   auto t = Transform::New();
   // The fixed image's centre is the centre of rotation. The start: the two frames as they
-  // are when the reference's centre lies inside the planning CT, else the centres of mass.
+  // are when the reference's centre lies inside the planning CT or the CT's centre inside
+  // the reference (a CT shorter than the scan), else the centres of mass.
   AlignResult res;
   const Vec3 c = fixed.world(0.5 * (fixed.size[0] - 1), 0.5 * (fixed.size[1] - 1), 0.5 * (fixed.size[2] - 1));
-  const Vec3 ci = moving.continuous_index(c);
-  bool inside = true;
-  for (int a = 0; a < 3; ++a) inside = inside && ci[a] >= 0 && ci[a] <= moving.size[a] - 1;
-  if (inside) {
+  const Vec3 cm = moving.world(0.5 * (moving.size[0] - 1), 0.5 * (moving.size[1] - 1), 0.5 * (moving.size[2] - 1));
+  if (contains(moving, c) || contains(fixed, cm)) {
     Transform::InputPointType centre;
     for (int a = 0; a < 3; ++a) centre[a] = c[a];
     t->SetCenter(centre);
@@ -174,8 +245,17 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
     res.start = "centres of mass";
   }
   const float floor = 0.3f * static_cast<float>(*std::max_element(fixed.data.begin(), fixed.data.end()));
-  FloatBuffer start = resample(mi, t, fixed, 0.f);
-  res.ncc_before = correlation(fixed.data, start, floor);
+  auto too_little = [&](double fraction, const char* when) {
+    std::ostringstream s;
+    s << "align: " << what << " covers a fraction " << fraction << " of the reference's body voxels " << when
+      << ", below align.min_overlap " << opt.min_overlap << ": too little overlap to align reliably";
+    throw InvalidArgument(s.str());
+  };
+  FloatBuffer start = resample(mi, t, fixed, kOutside);
+  const Overlap before = overlap(fixed.data, start, floor);
+  res.ncc_before = before.ncc;
+  res.overlap_before = before.fraction;
+  if (!(before.fraction >= opt.min_overlap)) too_little(before.fraction, "at the start");
   const auto start_parameters = t->GetParameters();
 
   using Metric = itk::CorrelationImageToImageMetricv4<Image, Image>;
@@ -223,8 +303,10 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   res.iterations = static_cast<int>(optimizer->GetCurrentIteration());
   res.stop = optimizer->GetStopConditionDescription();
   res.aligned = fixed;
-  res.aligned.data = resample(mi, t, fixed, 0.f);
-  res.ncc_after = correlation(fixed.data, res.aligned.data, floor);
+  res.aligned.data = resample(mi, t, fixed, kOutside);
+  const Overlap after = overlap(fixed.data, res.aligned.data, floor);
+  res.ncc_after = after.ncc;
+  res.overlap_after = after.fraction;
   if (!(res.ncc_after >= res.ncc_before)) {
     // Already aligned to within the metric's sampling noise: the start is kept.
     res.stop += "; the start correlated better (" + std::to_string(res.ncc_before) + " against " + std::to_string(res.ncc_after) +
@@ -232,6 +314,7 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
     t->SetParameters(start_parameters);
     res.aligned.data = std::move(start);
     res.ncc_after = res.ncc_before;
+    res.overlap_after = res.overlap_before;
   }
   const auto p = t->GetParameters();  // angle x, y, z (rad), translation x, y, z (mm)
   for (int a = 0; a < 3; ++a) {
@@ -243,6 +326,7 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   for (int a = 0; a < 3; ++a) shift += res.translation_mm[a] * res.translation_mm[a], rot = std::max(rot, std::abs(res.rotation_rad[a]));
   shift = std::sqrt(shift);
   rot *= 180 / kPi;
+  if (!(res.overlap_after >= opt.min_overlap)) too_little(res.overlap_after, "after alignment");
   std::ostringstream why;
   if (!std::isfinite(res.ncc_after) || res.ncc_after < opt.min_correlation)
     why << "correlation with the reference " << res.ncc_after << " after alignment is below align.min_correlation "
@@ -251,7 +335,8 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
     why << "shift " << shift << " mm exceeds align.max_shift_mm " << opt.max_shift_mm;
   else if (rot > opt.max_rotation_deg)
     why << "rotation " << rot << " degrees exceeds align.max_rotation_deg " << opt.max_rotation_deg;
-  if (!why.str().empty()) throw InvalidArgument("align: " + why.str() + ": the planning CT does not match this scan");
+  if (!why.str().empty()) throw InvalidArgument("align: " + why.str() + ": " + what + " does not match this scan");
+  fill_outside(res, fixed, opt.seam_voxels);
   return res;
 }
 

@@ -112,5 +112,32 @@ TEST(HuCalibration, PlanningCtFitsTheMapInsideTheBody) {
   EXPECT_THROW(hu_map_from_planning_ct(mu, air, kMuW), InvalidArgument);
 }
 
+// A CT shorter than the cone-beam image, its grid filled from that image beyond its
+// extent (ct4d align): the fill is a map of the cone-beam image of its own (here 20% off
+// in scale), and with the CT's weight only the voxels of the CT alone are fitted, which
+// gives the map of the full CT; without the weight the fill pulls the slope towards its
+// own.
+TEST(HuCalibration, PlanningCtFitLeavesOutTheFill) {
+  const Volume ct = image(1.0, 0.0, 5.0);
+  const Volume mu = image(1.03, 0.0003, 15.0);
+  const HuMap full = hu_map_from_planning_ct(mu, ct, kMuW);
+  Volume filled = ct, weight = ct;
+  const std::size_t plane = static_cast<std::size_t>(ct.size[0] * ct.size[1]);
+  const std::size_t half = plane * static_cast<std::size_t>(ct.size[2] / 2);
+  for (std::size_t q = 0; q < ct.data.size(); ++q) {
+    const bool fill = q >= half;
+    if (fill) filled.data[q] = static_cast<float>(1.2 * mu.data[q]);
+    weight.data[q] = fill ? 0.f : (q + 2 * plane >= half ? 0.5f : 1.f);  // a seam of two planes
+  }
+  const HuMap w = hu_map_from_planning_ct(mu, filled, kMuW, &weight);
+  const HuMap nw = hu_map_from_planning_ct(mu, filled, kMuW);
+  std::printf("full CT: %s\nweighted: %s\nunweighted: %s\n", describe(full).c_str(), describe(w).c_str(), describe(nw).c_str());
+  EXPECT_NEAR(w.slope / full.slope, 1.0, 0.01);
+  EXPECT_NEAR(w.intercept, full.intercept, 8.0);
+  EXPECT_GT(std::abs(nw.slope / full.slope - 1.0), 0.05) << "the fill did not pull the unweighted fit: the test proves nothing";
+  Volume other = Volume::centred(10, 10, 10, {1, 1, 1});
+  EXPECT_THROW(hu_map_from_planning_ct(mu, filled, kMuW, &other), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace ct4d::exporter

@@ -1,5 +1,6 @@
 // Rigid alignment of a planning CT onto the cone-beam image: a known set-up shift and
-// rotation recovered, a CT of another anatomy refused.
+// rotation recovered, from a CT covering the whole scan or half of it (the rest filled from
+// the reference), a CT of another anatomy or of too little overlap refused.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -32,27 +33,130 @@ phantom::AnalyticPhantom body(Vec3 shift, double yaw_deg) {
   return p;
 }
 
-TEST(Align, RecoversASetUpShiftAndRotation) {
+/// The cone-beam reference of the set-up cases: the body on a 2.5 mm grid, z from -58.75
+/// to 58.75 mm.
+Volume reference() {
   Volume fixed = Volume::centred(64, 56, 48, {2.5, 2.5, 2.5});
   phantom::voxelise(body({0, 0, 0}, 0), fixed, 2);
-  // The planning CT: a larger, coarser grid, the patient 7 mm left, 4 mm anterior, 6 mm
-  // superior of where the cone-beam CT has it, and turned 3 degrees; 1.1 x the scale.
+  return fixed;
+}
+
+/// The planning CT of the set-up cases: a larger, coarser grid, the patient 7 mm left,
+/// 4 mm anterior, 6 mm superior of where the cone-beam CT has it, and turned 3 degrees;
+/// 1.1 x the scale.
+const Vec3 kSetUpShift{7, -4, 6};
+Volume set_up_ct() {
   Volume moving = Volume::centred(72, 64, 60, {3, 3, 3});
-  const Vec3 shift{7, -4, 6};
-  phantom::voxelise(body(shift, 3), moving, 2, 1.1);
-  const AlignResult r = align_rigid(moving, fixed);
+  phantom::voxelise(body(kSetUpShift, 3), moving, 2, 1.1);
+  return moving;
+}
+
+/// The set-up found: x in the cone-beam frame maps to R (x - c) + c + t in the CT; with c
+/// at the centre (the origin here) t is the shift and the z angle the turn. The
+/// correlation's ceiling is below 1: the CT's 3 mm voxels, linearly resampled, blur every
+/// edge.
+void expect_set_up(const AlignResult& r, const Volume& fixed) {
   EXPECT_EQ(r.start, "identity");
-  // The ceiling is below 1: the CT's 3 mm voxels, linearly resampled, blur every edge.
   EXPECT_GT(r.ncc_after, 0.9) << r.stop;
-  std::printf("align: NCC %.4f -> %.4f, %s\n", r.ncc_before, r.ncc_after, r.stop.c_str());
   EXPECT_GT(r.ncc_after, r.ncc_before + 0.1);
-  // x in the cone-beam frame maps to R (x - c) + c + t in the CT; with c at the centre
-  // (the origin here) t is the shift and the z angle the turn.
-  for (int a = 0; a < 3; ++a) EXPECT_NEAR(r.translation_mm[a], shift[a], 0.75) << "axis " << a;
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR(r.translation_mm[a], kSetUpShift[a], 0.75) << "axis " << a;
   EXPECT_NEAR(r.rotation_rad[2] * 180 / kPi, 3.0, 0.5);
   EXPECT_NEAR(r.rotation_rad[0], 0.0, 0.01);
   EXPECT_NEAR(r.rotation_rad[1], 0.0, 0.01);
   ASSERT_TRUE(r.aligned.same_grid(fixed));
+}
+
+TEST(Align, RecoversASetUpShiftAndRotation) {
+  const Volume fixed = reference();
+  const AlignResult r = align_rigid(set_up_ct(), fixed);
+  std::printf("align: NCC %.4f -> %.4f, %s\n", r.ncc_before, r.ncc_after, r.stop.c_str());
+  expect_set_up(r, fixed);
+  EXPECT_EQ(r.overlap_after, 1.0);
+  EXPECT_EQ(r.filled_voxels, 0);
+  EXPECT_TRUE(r.ct_weight.data.empty());
+  EXPECT_EQ(r.seam_voxels, 0);
+}
+
+/// `full`'s slices whose centres lie between z0 and z1 (mm): a CT of a shorter axial extent.
+Volume axial_part(const Volume& full, double z0, double z1) {
+  const std::int64_t k0 = static_cast<std::int64_t>(std::ceil(full.continuous_index({0, 0, z0})[2])),
+                     k1 = static_cast<std::int64_t>(std::floor(full.continuous_index({0, 0, z1})[2]));
+  Volume v = full;
+  v.size[2] = k1 - k0 + 1;
+  v.origin_mm = full.world(0, 0, static_cast<double>(k0));
+  v.data.assign(full.data.begin() + static_cast<std::ptrdiff_t>(full.index(0, 0, k0)),
+                full.data.begin() + static_cast<std::ptrdiff_t>(full.index(0, 0, k1 + 1)));
+  return v;
+}
+
+// A CT covering about the upper half of the scan's axial extent (a 4D-CT of the tumour
+// region), set up as in the full case, and the reference's centre outside it: the same
+// shift and rotation found, to the same tolerance; the correlation counts only the overlap;
+// outside the CT's extent the aligned volume is the reference under the map of its values
+// onto the CT's (1.1 x here, less the blur of the CT's voxels), finite and not zero in the
+// body.
+TEST(Align, AlignsACtCoveringHalfTheScan) {
+  const Volume fixed = reference(), whole = set_up_ct();
+  // The reference's z maps to z + 6 in the CT: the CT from 3 to 66 mm covers the
+  // reference above about -3 mm.
+  const Volume moving = axial_part(whole, 3, 66);
+  ASSERT_LT(moving.size[2], whole.size[2] / 2);
+  const AlignResult r = align_rigid(moving, fixed);
+  std::printf("align (half): NCC %.4f -> %.4f, overlap %.3f, %lld voxels filled, %lld on the seam, map %.4f x + %.5f; %s\n",
+              r.ncc_before, r.ncc_after, r.overlap_after, static_cast<long long>(r.filled_voxels),
+              static_cast<long long>(r.seam_voxels), r.fill_scale, r.fill_offset_per_mm, r.stop.c_str());
+  expect_set_up(r, fixed);
+  EXPECT_GT(r.overlap_after, 0.4);
+  EXPECT_LT(r.overlap_after, 0.6);
+  EXPECT_NEAR(r.fill_scale, 1.1, 0.05);
+  EXPECT_GT(r.filled_voxels, fixed.voxel_count() * 4 / 10);
+  EXPECT_LT(r.filled_voxels, fixed.voxel_count() * 6 / 10);
+  EXPECT_GT(r.seam_voxels, 0);
+  for (float v : r.aligned.data) ASSERT_TRUE(std::isfinite(v));
+  // Below z = -10 mm (past the seam): the reference, mapped; the body there not zero.
+  std::int64_t body = 0;
+  for (std::int64_t k = 0; k < fixed.size[2]; ++k) {
+    if (fixed.world(0, 0, static_cast<double>(k))[2] > -10) continue;
+    for (std::int64_t j = 0; j < fixed.size[1]; ++j)
+      for (std::int64_t i = 0; i < fixed.size[0]; ++i) {
+        const float want = static_cast<float>(r.fill_scale * fixed.at(i, j, k) + r.fill_offset_per_mm);
+        ASSERT_NEAR(r.aligned.at(i, j, k), want, 1e-6f) << i << " " << j << " " << k;
+        body += r.aligned.at(i, j, k) > 0.01f;
+      }
+  }
+  EXPECT_GT(body, fixed.voxel_count() / 10);
+  // The CT's weight: 0 where filled, between 0 and 1 on the seam, 1 where the CT alone is.
+  ASSERT_TRUE(r.ct_weight.same_grid(fixed));
+  std::int64_t zero = 0, part = 0, one = 0;
+  for (float w : r.ct_weight.data) zero += w == 0.f, part += w > 0.f && w < 1.f, one += w == 1.f;
+  EXPECT_EQ(zero, r.filled_voxels);
+  EXPECT_EQ(part, r.seam_voxels);
+  EXPECT_EQ(zero + part + one, static_cast<std::int64_t>(fixed.voxel_count()));
+}
+
+// A CT covering a sixth of the scan's body: refused before it is aligned, naming the
+// setting and what was aligned.
+TEST(Align, RefusesACtOfTooLittleOverlap) {
+  Volume fixed = Volume::centred(64, 56, 48, {2.5, 2.5, 2.5});
+  phantom::voxelise(body({0, 0, 0}, 0), fixed, 1);
+  Volume whole = Volume::centred(72, 64, 60, {3, 3, 3});
+  phantom::voxelise(body({0, 0, 0}, 0), whole, 1);
+  const Volume moving = axial_part(whole, 36, 60);
+  const std::string what = "phase bin 1 of 3 of the planning 4D-CT";
+  try {
+    align_rigid(moving, fixed, AlignOptions{}, what);
+    ADD_FAILURE() << "no error";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("align.min_overlap 0.2"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(what), std::string::npos) << e.what();
+  }
+  AlignOptions o;
+  o.min_overlap = 0.1;  // the same CT, let through: it covers about a sixth
+  const AlignResult r = align_rigid(moving, fixed, o, what);
+  EXPECT_GT(r.overlap_after, 0.1);
+  EXPECT_LT(r.overlap_after, 0.2);
+  o.min_overlap = 0;
+  EXPECT_THROW(align_rigid(moving, fixed, o), ConfigError);
 }
 
 TEST(Align, RefusesWhatCannotBeThisPatientAndBadOptions) {

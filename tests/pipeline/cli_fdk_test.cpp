@@ -3,6 +3,7 @@
 // from the whole scan; run as a user runs it, on the tiny phantom.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <cstdio>
@@ -115,6 +116,7 @@ class CliFdk : public ::testing::Test {
 };
 fs::path CliFdk::dir_;
 std::vector<double> CliFdk::angles_;
+
 
 }  // namespace
 
@@ -391,5 +393,69 @@ TEST(CliAlign, RunRestoresFromAPhaseOfThePlanning4dCt) {
   EXPECT_EQ(r.code, 2) << r.out;
   EXPECT_NE(r.out.find("restore.prior = planning-4dct"), std::string::npos) << r.out;
   EXPECT_NE(r.out.find("no cine 4D-CT"), std::string::npos) << r.out;
+  fs::remove_all(d);
+}
+
+// restore.prior planning-4dct with the tiny phantom's own cine 4D-CT, which covers only
+// -40..40 mm of the scan's axial extent: the alignment counts only the overlap (its
+// correlation passes align.min_overlap and align.min_correlation), the aligned prior is
+// the full-scan FDK, mapped onto the CT's values, outside the 4D-CT's extent (finite, not
+// zero in the body), and the JSON says how much; asked for more overlap than the 4D-CT
+// has, ct4d align refuses naming the file, the setting and the phase.
+TEST(CliAlign, AlignsAPlanning4dCtShorterThanTheScan) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_align_short_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  const std::string fast = "--set restore.prior=planning-4dct --set sorting.bins=3 ";
+  Result r = run_plain("phantom --preset tiny --set phase_bins=3 --set cine=true --out " + (d / "acq").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain(fast + "run " + (d / "acq").string() + " --out " + (d / "out").string() + " --phantom --prepare-only");
+  ASSERT_EQ(r.code, 0) << r.out;
+  EXPECT_NE(r.out.find("phase bin 1 of 3 of the planning 4D-CT onto"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("filled from the reference"), std::string::npos) << r.out;
+  const fs::path w = d / "out" / "work";
+  const auto a = nlohmann::json::parse(std::ifstream(w / "recon" / "prior_4dct.json"));
+  std::printf("4D-CT of -40..40 mm: correlation %.3f -> %.3f, overlap %.3f, %.3f of the voxels from the FDK\n",
+              a["ncc_before"].get<double>(), a["ncc_after"].get<double>(), a["overlap_after"].get<double>(),
+              a["filled_from_reference"]["fraction"].get<double>());
+  EXPECT_GT(a["ncc_after"].get<double>(), 0.5);
+  const double overlap = a["overlap_after"].get<double>();
+  EXPECT_GT(overlap, 0.2);
+  EXPECT_LT(overlap, 0.8);
+  const auto& fill = a["filled_from_reference"];
+  EXPECT_GT(fill["fraction"].get<double>(), 0.2);
+  EXPECT_GT(fill["seam_voxels"].get<std::int64_t>(), 0);
+  const double scale = fill["scale"].get<double>(), offset = fill["offset_per_mm"].get<double>();
+  const Volume fdk = read_volume(a["reference"].get<std::string>()), prior = read_volume((w / "recon" / "prior_4dct.mha").string());
+  ASSERT_TRUE(prior.same_grid(fdk));
+  const float body = 0.3f * *std::max_element(fdk.data.begin(), fdk.data.end());
+  std::int64_t outside = 0, outside_body = 0;
+  for (std::int64_t k = 0; k < fdk.size[2]; ++k) {
+    if (std::abs(fdk.world(0, 0, static_cast<double>(k))[2]) < 60) continue;  // the 4D-CT, its seam, a set-up shift
+    for (std::int64_t j = 0; j < fdk.size[1]; ++j)
+      for (std::int64_t i = 0; i < fdk.size[0]; ++i) {
+        const float v = prior.at(i, j, k);
+        ASSERT_TRUE(std::isfinite(v));
+        ASSERT_NEAR(v, scale * fdk.at(i, j, k) + offset, 1e-6) << i << " " << j << " " << k;
+        ++outside;
+        outside_body += fdk.at(i, j, k) > body && v > 0.5f * body;
+      }
+  }
+  EXPECT_GT(outside, 0);
+  EXPECT_GT(outside_body, outside / 20);
+  for (float v : prior.data) ASSERT_TRUE(std::isfinite(v));
+  // The CT's weight beside the prior (what a HU fit against it leaves out): 0 where filled.
+  ASSERT_EQ(fill.value("ct_weight", std::string()), "prior_4dct_ct_weight.mha");
+  const Volume weight = read_volume((w / "recon" / "prior_4dct_ct_weight.mha").string());
+  ASSERT_TRUE(weight.same_grid(fdk));
+  std::int64_t zero = 0;
+  for (float v : weight.data) zero += v == 0.f;
+  EXPECT_NEAR(static_cast<double>(zero) / weight.voxel_count(), fill["fraction"].get<double>(), 1e-9);
+  r = run_plain("--set align.min_overlap=0.9 align --ct " + a["ct"].get<std::string>() + " --reference " +
+                a["reference"].get<std::string>() + " --out " + (d / "again.mha").string());
+  EXPECT_EQ(r.code, 3) << r.out;
+  EXPECT_NE(r.out.find("align.min_overlap 0.9"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("phase bin 1 of 3 of the planning 4D-CT"), std::string::npos) << r.out;
+  EXPECT_NE(r.out.find("cine_phase_01.mha"), std::string::npos) << r.out;
   fs::remove_all(d);
 }

@@ -45,7 +45,12 @@ HuMap hu_map_from_data(const Volume& mu, double mu_water_nominal_per_mm, double 
 /// planning CT in 1/mm on `mu`'s grid (ct4d align), converted back to its HU with the same
 /// `mu_water_per_mm` ingest used. Throws InvalidArgument on other grids or when fewer
 /// than 1000 voxels or no positive slope remain.
-HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct_aligned, double mu_water_per_mm);
+/// `ct_weight` (optional, on the same grid): the aligned CT's own weight per voxel
+/// (ct4d align where it filled part of the grid from the cone-beam image); only voxels of
+/// weight 1 are fitted, so that the fill, itself a map of the cone-beam image, does not
+/// calibrate it.
+HuMap hu_map_from_planning_ct(const Volume& mu, const Volume& ct_aligned, double mu_water_per_mm,
+                              const Volume* ct_weight = nullptr);
 
 /// The volume in HU under the map.
 Volume apply_hu_map(const Volume& mu, const HuMap& map);

@@ -401,30 +401,54 @@ struct AlignOptions {
   double max_shift_mm = 80;       ///< a larger result is an error (the CT is not this scan's patient set-up)
   double max_rotation_deg = 15;   ///< likewise for any rotation angle
   double min_correlation = 0.5;   ///< a lower correlation after alignment is an error (another anatomy)
+  /// A smaller fraction of the reference's body voxels inside the CT's extent, at the start
+  /// or after alignment, is an error (too little overlap to align reliably).
+  double min_overlap = 0.2;
+  int seam_voxels = 3;            ///< the CT fades into the reference over this many voxels at its extent's edge
   unsigned seed = 1;
   void validate() const;
 };
 
 struct AlignResult {
-  Volume aligned;                      ///< the planning CT resampled on the reference's grid (linear; 0 outside it)
+  /// The planning CT resampled on the reference's grid (linear). Outside the CT's extent
+  /// it is the reference under the linear map fill_scale x + fill_offset_per_mm (the CT's
+  /// intensities against the reference's over the overlap), blended into the CT over
+  /// AlignOptions::seam_voxels voxels inside the extent's edge.
+  Volume aligned;
   /// The rigid map from a reference point x to the planning CT: R (x - c) + c + t, R the
   /// Euler rotation about x, then y, then z.
   std::array<double, 3> rotation_rad{0, 0, 0}, translation_mm{0, 0, 0};
   Vec3 centre_mm{0, 0, 0};
   std::string start;                   ///< "identity" or "centres of mass"
-  double ncc_before = 0, ncc_after = 0;  ///< correlation with the reference inside the body
+  /// Correlation with the reference inside the body, over the overlap (the reference's
+  /// voxels whose mapped point lies inside the CT's extent) at the start and after.
+  double ncc_before = 0, ncc_after = 0;
+  /// Fraction of the reference's body voxels (above 0.3 x its maximum, the voxels the
+  /// correlation counts) inside the CT's extent, at the start and after.
+  double overlap_before = 0, overlap_after = 0;
+  /// The CT's weight in each voxel of `aligned` (1: the CT alone, 0: the mapped reference,
+  /// between: the seam), on the reference's grid; empty where no voxel was filled. What
+  /// calibrates against the CT (the HU map) takes only the voxels of weight 1.
+  Volume ct_weight;
+  std::int64_t filled_voxels = 0;      ///< voxels of `aligned` outside the CT's extent: the mapped reference
+  std::int64_t seam_voxels = 0;        ///< voxels of `aligned` that blend the CT with the mapped reference
+  double fill_scale = 1, fill_offset_per_mm = 0;  ///< the map of the reference's values onto the CT's
   int iterations = 0;                  ///< of the last level
   std::string stop;                    ///< the optimizer's stop condition
 };
 
 /// Rigid alignment (ITK: Euler 3D transform, correlation metric, regular-step gradient
 /// descent over a pyramid) of `moving` (the planning CT, 1/mm) onto `fixed` (the full-scan
-/// cone-beam FDK, 1/mm, the same linear attenuation up to scale and offset). The start is
-/// the frames as they are when the reference's centre lies inside the CT, else the
-/// centres of mass; where the optimizer ends with a lower correlation than the start, the
-/// start is kept. Throws InvalidArgument when the correlation stays below
-/// min_correlation or the result moves further than the options allow, naming the figures.
-AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt = {});
+/// cone-beam FDK, 1/mm, the same linear attenuation up to scale and offset). The metric
+/// and the correlations count only the overlap, so a CT shorter than the cone-beam volume
+/// (a 4D-CT of the tumour region) aligns on what it covers. The start is the frames as
+/// they are when either volume's centre lies inside the other, else the centres of mass;
+/// where the optimizer ends with a lower correlation than the start, the start is kept.
+/// Throws InvalidArgument when the overlap is below min_overlap, the correlation stays
+/// below min_correlation or the result moves further than the options allow, naming the
+/// figures, the setting and `what` (the moving volume in words, "the planning CT").
+AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt = {},
+                        const std::string& what = "the planning CT");
 
 // ---------------------------------------------------------------------------------
 // Cine 4D-CT
