@@ -185,10 +185,7 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   const Volume& prior = *prior_read;
   // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
   // or "planning-4dct" with the 4D-CT's bin (ct4d align), empty for a volume of another origin.
-  const ImageTags prior_tags = read_image_tags(args.prior);
-  const auto pk = prior_tags.find("ct4d_kind");
-  const std::string prior_kind = pk == prior_tags.end() ? "" : pk->second;
-  const CtPhase prior_phase = prior_kind == "planning-4dct" ? ct_phase_from_tags(prior_tags, args.prior) : CtPhase{};
+  const PriorKind prior_label = prior_kind_from_tags(read_image_tags(args.prior), args.prior);
   o.progress = [&](int level, int it, double cost, double data) {
     char buf[160];
     std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);
@@ -215,11 +212,11 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
     r = restore::restore(prior, p, o);
   }
   label.views = static_cast<std::int64_t>(idx.size());
-  auto summary = summary_json(r, o, args.phase, idx.size(), args.prior, prior_kind, label);
-  summary["prior_description"] = prior_description(prior_kind, prior_phase);
-  if (prior_kind == "planning-4dct") {
-    summary["prior_4dct_bin"] = prior_phase.bin;
-    summary["prior_4dct_bins"] = prior_phase.bins;
+  auto summary = summary_json(r, o, args.phase, idx.size(), args.prior, prior_label.kind, label);
+  summary["prior_description"] = prior_description(prior_label.kind, prior_label.phase);
+  if (prior_label.kind == "planning-4dct") {
+    summary["prior_4dct_bin"] = prior_label.phase.bin;
+    summary["prior_4dct_bins"] = prior_label.phase.bins;
   }
   // The outputs: written here, or by the caller's step (args.defer_write) from what the
   // restore found (moved into it), e.g. while the card restores the next phase.

@@ -640,6 +640,17 @@ struct Pipeline {
     return ct_prior() || ctx.settings.get_string("export.hu_calibration") == "planning-ct";
   }
 
+  /// The stages that make the aligned CTs before the phases (a run's, and a rerun's, which
+  /// may ask for them first): the planning CT's (restore.prior planning-ct or the HU map),
+  /// the cine 4D-CT's sorting and its phase's (restore.prior planning-4dct).
+  void aligned_ct_stages(std::vector<std::pair<std::string, StageOutcome>>& stages) {
+    if (needs_aligned_ct()) stages.emplace_back("align_prior", align_stage());
+    if (planning_4dct_prior()) {
+      stages.emplace_back("sort_cine", cine_sort_stage());
+      stages.emplace_back("align_prior_4dct", align_4dct_stage());
+    }
+  }
+
   /// The restore's prior: the full-scan FDK, the planning CT or a 4D-CT phase aligned
   /// onto it, or the motion-compensated FDK.
   fs::path restore_prior() const {
@@ -918,12 +929,10 @@ bool write_report(const Pipeline& p, const std::vector<std::pair<std::string, St
     ojson pr{{"setting", p.ctx.settings.get_string("restore.prior")}, {"file", pf.string()}};
     std::error_code ec;
     if (fs::exists(pf, ec)) {
-      const ImageTags t = read_image_tags(pf.string());
-      const std::string kind = t.count("ct4d_kind") ? t.at("ct4d_kind") : std::string();
-      const CtPhase ph = kind == "planning-4dct" ? ct_phase_from_tags(t, pf.string()) : CtPhase{};
-      pr["kind"] = kind;
-      pr["description"] = prior_description(kind, ph);
-      if (ph.bins > 0) pr["planning_4dct_phase"] = {{"bin", ph.bin}, {"bins", ph.bins}};
+      const PriorKind k = prior_kind_from_tags(read_image_tags(pf.string()), pf.string());
+      pr["kind"] = k.kind;
+      pr["description"] = prior_description(k.kind, k.phase);
+      if (k.phase.bins > 0) pr["planning_4dct_phase"] = {{"bin", k.phase.bin}, {"bins", k.phase.bins}};
     }
     r["prior"] = pr;
   }
@@ -1300,11 +1309,7 @@ int run_run(const Context& ctx_in, const RunArgs& args) {
     stages.emplace_back("sort", sorted);
     stages.emplace_back("fdk_prior", prior);
   }
-  if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());
-  if (p.planning_4dct_prior()) {
-    stages.emplace_back("sort_cine", p.cine_sort_stage());
-    stages.emplace_back("align_prior_4dct", p.align_4dct_stage());
-  }
+  p.aligned_ct_stages(stages);
   const int bins = p.bins();
   if (args.prepare_only && p.mc_prior())
     throw ConfigError("restore.prior", "mc-fdk", "the motion-compensated prior needs every phase restored once first: "
@@ -1483,11 +1488,7 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   };
   std::vector<std::pair<std::string, StageOutcome>> stages;
   for (const char* st : {"ingest", "sort", "fdk_prior"}) stages.emplace_back(st, recorded(st));
-  if (p.needs_aligned_ct()) stages.emplace_back("align_prior", p.align_stage());  // a rerun may ask for it first
-  if (p.planning_4dct_prior()) {
-    stages.emplace_back("sort_cine", p.cine_sort_stage());
-    stages.emplace_back("align_prior_4dct", p.align_4dct_stage());
-  }
+  p.aligned_ct_stages(stages);  // a rerun may ask for them first
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
   for (int k = 0; k < bins; ++k) {
     PhaseOutcome& o = phases[static_cast<std::size_t>(k)];

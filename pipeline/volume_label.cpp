@@ -111,6 +111,14 @@ CtPhase ct_phase_from_tags(const std::map<std::string, std::string>& t, const st
   return p;
 }
 
+PriorKind prior_kind_from_tags(const std::map<std::string, std::string>& t, const std::string& file) {
+  PriorKind k;
+  const auto it = t.find("ct4d_kind");
+  if (it != t.end()) k.kind = it->second;
+  if (k.kind == "planning-4dct") k.phase = ct_phase_from_tags(t, file);
+  return k;
+}
+
 std::string prior_description(const std::string& kind, const CtPhase& phase) {
   if (kind == "planning-ct") return "planning CT (rigidly aligned onto the full-scan FDK)";
   if (kind == "planning-4dct") {

@@ -58,6 +58,14 @@ struct CtPhase {
 };
 CtPhase ct_phase_from_tags(const std::map<std::string, std::string>& tags, const std::string& file);
 
+/// What a restore's prior is, from its tags: its ct4d_kind (empty for a volume of another
+/// origin) and, for planning-4dct, the 4D-CT's bin (ct_phase_from_tags; else bins 0).
+struct PriorKind {
+  std::string kind;
+  CtPhase phase;
+};
+PriorKind prior_kind_from_tags(const std::map<std::string, std::string>& tags, const std::string& file);
+
 /// A restore's prior in words (a series' Derivation Description, the run's report), from
 /// the prior's kind (its ct4d_kind: prior, prior-mc, planning-ct, planning-4dct; anything
 /// else is "prior") and, for planning-4dct, the 4D-CT's bin: "phase bin 5 of 10 (CT 50%)

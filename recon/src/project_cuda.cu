@@ -874,7 +874,6 @@ void record(const detail::ProjectorPlan& pl, ReconSummary& s) {
   s.notes += detail::describe(pl);
 }
 
-
 /// What forward and back projection derive from the volume, the views and the plan.
 struct Job {
   Job(const Volume& x, const ProjectionStack& y, const detail::ProjectorPlan& pl)

@@ -31,6 +31,7 @@ struct Weights {
 /// Seconds per part, accumulated by the engine.
 struct PartTimes {
   double warp = 0, forward = 0, adjoint = 0, bspline = 0, tv = 0;
+  double total() const { return warp + forward + adjoint + bspline + tv; }
 };
 
 /// The problem of one level as the engine receives it (host arrays).

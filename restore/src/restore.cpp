@@ -639,12 +639,8 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   s.initial_data = t0.data;
   // The host parts exclude the kernels they run (counted in the kernels' parts), so that
   // the parts and the rest add up to the total.
-  auto kernel_seconds = [](const detail::Engine& e) {
-    const auto& pt = e.times();
-    return pt.warp + pt.forward + pt.adjoint + pt.bspline + pt.tv;
-  };
   const double setup_wall = now() - t_start;
-  s.seconds_setup = setup_wall - kernel_seconds(*engine_fine);
+  s.seconds_setup = setup_wall - engine_fine->times().total();
   mark("intensity map and the initial cost");
 
   std::vector<float> coef;
@@ -724,7 +720,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   }
 
   // The check on the finest level's data: never worse than the prior itself.
-  const double t_result = now(), result_kernels0 = kernel_seconds(*engine_fine);
+  const double t_result = now(), result_kernels0 = engine_fine->times().total();
   if (coef.empty()) coef.assign(finest.problem.control.coefficients(), 0.f);
   engine_fine->upload(detail::kX, coef);
   detail::Terms fin = engine_fine->cost(detail::kX, false, false);
@@ -798,7 +794,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   if (engine_full) add_times(*engine_full);
   mark("field in patient axes");
   s.seconds_total = now() - t_start;
-  const double result_kernels = kernel_seconds(*engine_fine) - result_kernels0 + (engine_full ? kernel_seconds(*engine_full) : 0.0);
+  const double result_kernels = engine_fine->times().total() - result_kernels0 + (engine_full ? engine_full->times().total() : 0.0);
   s.seconds_result = s.seconds_total - (t_result - t_start) - result_kernels;
   s.seconds_solver = s.seconds_total - setup_wall;
   return res;
