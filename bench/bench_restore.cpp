@@ -158,6 +158,30 @@ int main(int argc, char** argv) {
               (wall_grad + 2 * wall_cost) / reps * 1e3);
   e.reset();
 
+  // The image refinement's iteration at full resolution: its engine over the voxels.
+  {
+    detail::ImageProblem ip;
+    ip.start = prior;
+    ip.views = p.views;
+    ip.weights = p.weights;
+    auto ie = device == Device::Cuda ? detail::make_cuda_image_engine(ip, 0) : detail::make_cpu_image_engine(ip);
+    const std::vector<float> x0(prior.data.begin(), prior.data.end());
+    ie->upload(0, x0);
+    ie->cost(0, true, true);
+    ie->gradient(detail::Weights{1, 1e-3, 1}, 1);  // warm up
+    double wc = 0, wg = 0;
+    for (int r = 0; r < reps; ++r) {
+      double a = now();
+      ie->cost(0, true, true);
+      wc += now() - a;
+      a = now();
+      ie->gradient(detail::Weights{1, 1e-3, 1}, 1);
+      wg += now() - a;
+    }
+    std::printf("image refinement: cost evaluation %.2f ms, gradient evaluation %.2f ms; one iteration (gradient + 1 / 2 trials): "
+                "%.2f / %.2f ms\n", wc / reps * 1e3, wg / reps * 1e3, (wc + wg) / reps * 1e3, (2 * wc + wg) / reps * 1e3);
+  }
+
   // The whole restore of the phase (default options), time beside error.
   RestoreOptions o;
   o.device = device;
@@ -172,6 +196,9 @@ int main(int argc, char** argv) {
   for (std::size_t l = 0; l < r.summary.level_iterations.size(); ++l)
     std::printf(" %g mm (image /%d, views /%d)/%d it", r.summary.levels[l].control_spacing_mm, r.summary.levels[l].image_downsample,
                 r.summary.levels[l].detector_binning, r.summary.level_iterations[l]);
+  if (o.refine_iterations > 0)
+    std::printf(", image refinement %d it (%s, %.2f s)", r.summary.refine_iterations, to_string(r.summary.refine_termination).c_str(),
+                r.summary.seconds_refine);
   std::printf("\n  inside the body: prior NCC %.4f RMSE %.1f HU; restored NCC %.4f RMSE %.1f HU; data %.4g -> %.4g\n",
               ncc(prior.data, truth.data, body), rmse_hu(prior.data, truth.data, body), ncc(r.volume.data, truth.data, body),
               rmse_hu(r.volume.data, truth.data, body), r.summary.initial_data, r.summary.final_data);
@@ -184,6 +211,19 @@ int main(int argc, char** argv) {
   std::printf("  timeline (s from the start):");
   for (const auto& [what, t] : m.timeline) std::printf(" %s %.3f;", what.c_str(), t);
   std::printf("\n");
+  // The same with the image refinement after the warp (on or off against the default).
+  {
+    RestoreOptions o2 = o;
+    o2.refine_iterations = o.refine_iterations > 0 ? 0 : 20;
+    o2.refine_mu = 1;
+    t = now();
+    const RestoreResult r2 = restore::restore(prior, views, o2);
+    const double s2 = now() - t;
+    std::printf("restore with refine_iterations %d: %.2f s (refinement %.2f s: %d iterations, %s; data %.4g -> %.4g); restored NCC %.4f "
+                "RMSE %.1f HU\n", o2.refine_iterations, s2, r2.summary.seconds_refine, r2.summary.refine_iterations,
+                to_string(r2.summary.refine_termination).c_str(), r2.summary.refine_initial_data, r2.summary.refine_final_data,
+                ncc(r2.volume.data, truth.data, body), rmse_hu(r2.volume.data, truth.data, body));
+  }
   if (!sweep) return 0;
 
   // Time against error: the default restore with one thing changed at a time.

@@ -8,13 +8,30 @@ import os
 import sys
 
 
-def summary(path):
+def load(path):
     f = os.path.join(path, "report.json") if os.path.isdir(path) else path
     try:
         with open(f) as fh:
             r = json.load(fh)
     except (OSError, ValueError) as e:
         sys.exit(f"compare_runs: {f}: not a readable run report ({e})")
+    return r
+
+
+def phases(path):
+    """A line per phase: restored NCC / RMSE, ceiling NCC and restored - ceiling, COM, volume."""
+    out = []
+    for p in load(path).get("quality", {}).get("phases", []):
+        x, c = p["restored"], p.get("ceiling", {})
+        d = f"{x['ncc'] - c['ncc']:+.4f}" if "ncc" in c else "n/a"
+        out.append(f"  phase {p['bin']}: NCC {x['ncc']:.4f} RMSE {x['rmse_hu']:.1f} HU; ceiling {c.get('ncc', float('nan')):.4f} "
+                   f"(restored - ceiling {d}); tumour COM {x.get('tumour_com_mm', float('nan')):.2f} mm, volume "
+                   f"{x.get('tumour_volume_pct', float('nan')):+.1f}%")
+    return "\n".join(out)
+
+
+def summary(path):
+    r = load(path)
     q = r.get("quality", {}).get("phases", [])
     if not q:
         return f"{path}: wall {r['wall_seconds']:.1f} s (no truth: no quality figures)"
@@ -33,10 +50,13 @@ def summary(path):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
+    args = [a for a in sys.argv[1:] if a != "--phases"]
+    if not args:
         sys.exit(__doc__)
-    for a in sys.argv[1:]:
+    for a in args:
         try:
             print(summary(a))
+            if "--phases" in sys.argv[1:]:
+                print(phases(a))
         except KeyError as e:
             sys.exit(f"compare_runs: {a}: the report has no field {e} (not a `ct4d run` report.json?)")

@@ -211,6 +211,17 @@ restore:
   # the control points whose support reaches this ball about the target, the ball
   # following the target as the field is found; 0: off. Range 0..1000.
   target_radius_mm: 0
+  # Image refinement after the deformation: at most this many iterations over the
+  # voxels themselves (data term on the full-resolution views, TV, a pull towards the
+  # warped prior), stopped at the data floor; 0: off. Range 0..1000.
+  refine_iterations: 20
+  # Image refinement: weight of TV(f) / TV(warped prior). Range 0..100.
+  refine_mu: 1
+  # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
+  refine_anchor: 0
+  # [degrees] Image refinement only where the phase's views cover at least this arc (360
+  # less their largest gap); on a shorter arc the warp alone. Range 0..360.
+  refine_min_arc_deg: 120
   # [mm] The stored field (--dvf, dvf_NN.mha, the DICOM registration): the model
   # evaluated on a grid over the volume's extent at most this far apart (finer where
   # restore.field_tolerance_mm asks); 0: every voxel of the volume. Range 0..100.

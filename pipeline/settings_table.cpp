@@ -161,6 +161,15 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.target_radius_mm", T::Double, "0", 0, 1000, "mm", "",
        "target window (region-of-interest mode): every level after the first moves only the control points whose "
        "support reaches this ball about the target, the ball following the target as the field is found; 0: off"},
+      {"restore.refine_iterations", T::Int, "20", 0, 1000, "", "",
+       "image refinement after the deformation: at most this many iterations over the voxels themselves (data term on "
+       "the full-resolution views, TV, a pull towards the warped prior), stopped at the data floor; 0: off"},
+      {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
+      {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
+       "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
+      {"restore.refine_min_arc_deg", T::Double, "120", 0, 360, "degrees", "",
+       "image refinement only where the phase's views cover at least this arc (360 less their largest gap); on a "
+       "shorter arc the warp alone"},
       {"restore.field_spacing_mm", T::Double, "2", 0, 100, "mm", "",
        "the stored field (--dvf, dvf_NN.mha, the DICOM registration): the model evaluated on a grid over the volume's "
        "extent at most this far apart (finer where restore.field_tolerance_mm asks); 0: every voxel of the volume"},

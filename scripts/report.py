@@ -364,6 +364,11 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                         "rest_vol": volume_pct(r, c, vt),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
                         "term": js["termination"]})
+            if "refine" in js:  # the image refinement after the warp (restore.refine_iterations)
+                row["it"] = f"{js['iterations']} + {js['refine']['iterations']}"
+                rf = js["refine"]
+                row["term"] = (f"{js['termination']}; image: skipped, a {rf.get('arc_deg', 0):.0f}-degree arc"
+                               if rf.get("skipped_short_arc") else f"{js['termination']}; image: {rf['termination']}")
             # The model the restore chose: its levels and, at the finest, the coefficients
             # free to move out of all (active control points, a target window).
             lv = js.get("levels", [])

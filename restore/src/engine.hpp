@@ -20,7 +20,9 @@ namespace ct4d::restore::detail {
 struct Terms {
   double data = 0;     ///< sum W (P f - y)^2
   double tv = 0;       ///< sum sqrt(|grad f|^2 + eta)  (0 when not asked)
-  double bending = 0;  ///< R(phi)  (0 when not asked)
+  /// The engine's own penalty (0 when not asked): R(phi) for a warp engine, the squared
+  /// distance sum (f - f_start)^2 to the starting image for an image engine.
+  double bending = 0;
 };
 
 /// Weights of the terms in the cost E = wd data + wtv tv + wr bending.
@@ -117,6 +119,24 @@ class HostSlotEngine : public Engine {
 std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, double s2y, bool offset);
 
 std::unique_ptr<Engine> make_cpu_engine(const LevelProblem& p);
+
+/// The image refinement's problem: the unknowns are the voxels of f themselves, started
+/// at (and held near, by the penalty) the warped prior f_start.
+struct ImageProblem {
+  Volume start;                 ///< f_start (1/mm)
+  ProjectionStack views;        ///< y with geometry (full resolution)
+  std::vector<float> weights;   ///< W per pixel (0 or 1)
+  double step_fraction = 1;
+  double tv_eta = 1e-8;
+  bool reproducible = true;
+};
+/// An engine over voxels: size() is the voxel count, cost() the terms of f = the slot's
+/// voxels (penalty: sum (f - f_start)^2), gradient() dE/df; warp(slot) makes the slot the
+/// image warped() returns; field() is empty; fit_intensity / map_intensity are not
+/// offered (they throw).
+std::unique_ptr<Engine> make_cpu_image_engine(const ImageProblem& p);
+/// Throws DeviceError where CUDA is not compiled in or no device answers.
+std::unique_ptr<Engine> make_cuda_image_engine(const ImageProblem& p, int device_index);
 /// Throws DeviceError where CUDA is not compiled in or no device answers.
 std::unique_ptr<Engine> make_cuda_engine(const LevelProblem& p, int device_index);
 

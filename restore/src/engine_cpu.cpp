@@ -248,6 +248,95 @@ class CpuEngine final : public HostSlotEngine {
   PartTimes times_;
 };
 
+/// The image refinement's CPU engine: the slots are images; the recon CPU projector pair.
+class CpuImageEngine final : public HostSlotEngine {
+ public:
+  explicit CpuImageEngine(const ImageProblem& p)
+      : HostSlotEngine(p.start.voxel_count()), start_(p.start), views_(p.views), w_(p.weights), eta_(static_cast<float>(p.tv_eta)) {
+    recon::ProjectorOptions o;
+    o.device = Device::Cpu;
+    o.step_fraction = p.step_fraction;
+    proj_ = recon::make_projector(o);
+    d_ = {static_cast<int>(start_.size[0]), static_cast<int>(start_.size[1]), static_cast<int>(start_.size[2]),
+          static_cast<float>(start_.spacing_mm[0]), static_cast<float>(start_.spacing_mm[1]), static_cast<float>(start_.spacing_mm[2])};
+    f_ = start_;
+    model_ = views_;
+  }
+  Device device() const override { return Device::Cpu; }
+  std::array<double, 2> fit_intensity(bool) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
+  void map_intensity(double, double) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
+
+  void warp(int slot) override { f_.data.assign(slots_[slot].begin(), slots_[slot].end()); }
+
+  Terms cost(int slot, bool tv, bool penalty) override {
+    Terms t;
+    warp(slot);
+    double t0 = now();
+    proj_->forward(f_, model_);
+    times_.forward += now() - t0;
+    const std::int64_t n = static_cast<std::int64_t>(model_.data.size());
+    parallel_for(n, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t i = b; i < e; ++i) model_.data[i] = w_[i] * (model_.data[i] - views_.data[i]);
+    }, 1 << 16);
+    t.data = reduce(n, [&](std::int64_t i) { return double(model_.data[i]) * model_.data[i]; });
+    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
+    const Dims d = d_;
+    const std::int64_t nv = static_cast<std::int64_t>(f_.voxel_count());
+    if (tv) {
+      t0 = now();
+      t.tv = reduce(nv, [&](std::int64_t q) {
+        const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
+        return double(tv_term(f_.data.data(), d, i, j, k, eta_));
+      });
+      times_.tv += now() - t0;
+    }
+    if (penalty)
+      t.bending = reduce(nv, [&](std::int64_t q) {
+        const double r = double(f_.data[q]) - start_.data[q];
+        return r * r;
+      });
+    return t;
+  }
+
+  void gradient(const Weights& w, int out) override {
+    double t0 = now();
+    Volume adj = f_;
+    proj_->back(model_, adj);  // P^T W r
+    times_.adjoint += now() - t0;
+    t0 = now();
+    const Dims d = d_;
+    const float wd2 = static_cast<float>(2 * w.data), wtv = static_cast<float>(w.tv), wp2 = static_cast<float>(2 * w.bending);
+    float* g = slots_[out].data();
+    parallel_for(d.nz, [&](std::int64_t b, std::int64_t e) {
+      for (std::int64_t k = b; k < e; ++k)
+        for (int j = 0; j < d.ny; ++j)
+          for (int i = 0; i < d.nx; ++i) {
+            const long c = vindex(d, i, j, static_cast<int>(k));
+            float v = wd2 * adj.data[c];
+            if (wtv != 0.f) v += wtv * tv_gradient(f_.data.data(), d, i, j, static_cast<int>(k), eta_);
+            if (wp2 != 0.f) v += wp2 * (f_.data[c] - start_.data[c]);
+            g[c] = v;
+          }
+    });
+    times_.tv += now() - t0;
+  }
+
+  Volume warped() override { return f_; }
+  FloatBuffer field() override { return FloatBuffer(); }
+  const PartTimes& times() const override { return times_; }
+
+ private:
+  Volume start_;
+  ProjectionStack views_;
+  std::vector<float> w_;
+  float eta_;
+  Dims d_{};
+  std::unique_ptr<recon::Projector> proj_;
+  Volume f_;
+  ProjectionStack model_;  ///< after cost(): the weighted residual W (P f - y)
+  PartTimes times_;
+};
+
 }  // namespace
 
 std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, double s2y, bool offset) {
@@ -294,5 +383,6 @@ void HostSlotEngine::multiply(int a, int m) {
 }
 
 std::unique_ptr<Engine> make_cpu_engine(const LevelProblem& p) { return std::make_unique<CpuEngine>(p); }
+std::unique_ptr<Engine> make_cpu_image_engine(const ImageProblem& p) { return std::make_unique<CpuImageEngine>(p); }
 
 }  // namespace ct4d::restore::detail

@@ -91,6 +91,22 @@ __global__ void final_kernel(const double* part, int n, double* out) {
   block_reduce<Max>(acc, out);
 }
 
+/// The sum (or max) of f(q) over [0, n) on `stream`: per-block partials into `part`
+/// (kPartials doubles), one block's final pass into `scalar`, read back (deterministic).
+template <bool Max, typename F>
+double device_reduce(F f, std::size_t n, double* part, double* scalar, const Stream& stream) {
+  const cudaStream_t st = stream.get();
+  const unsigned nb = std::min<unsigned>(kPartials, blocks_for(n));
+  partial_kernel<Max><<<nb, kThreads, 0, st>>>(static_cast<long>(n), f, part);
+  check_launch("reduction");
+  final_kernel<Max><<<1, kThreads, 0, st>>>(part, static_cast<int>(nb), scalar);
+  check_launch("reduction");
+  double h = 0;
+  check(cudaMemcpyAsync(&h, scalar, sizeof(double), cudaMemcpyDeviceToHost, st), "reduction result");
+  stream.sync("reduction");
+  return h;
+}
+
 // --- B-spline evaluation (x, y stages) and the fused z stage + warp ------------------------
 
 /// A[c][(qz * cy + qy) * nx + i] = sum_l wx(i, l) phi_c[base(i) + l, qy, qz]
@@ -286,6 +302,18 @@ __global__ void fill_kernel(float* __restrict__ v, float x, size_t n) {
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) v[q] = x;
 }
 
+/// The image engine's gradient: g = wd2 adj + wtv dTV/df + wp2 (f - start).
+__global__ void image_gradient_kernel(const float* __restrict__ adj, const float* __restrict__ f, const float* __restrict__ start,
+                                      Dims d, float wd2, float wtv, float wp2, float eta, float* __restrict__ g) {
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float v = wd2 * adj[q];
+  if (wtv != 0.f) v += wtv * tv_gradient(f, d, i, j, k, eta);
+  if (wp2 != 0.f) v += wp2 * (f[q] - start[q]);
+  g[q] = v;
+}
+
 // Per-element terms of the reductions (functors: no extended lambdas needed).
 struct WeightedProduct {
   const float *w, *a, *b;
@@ -294,6 +322,13 @@ struct WeightedProduct {
 struct Product {
   const float *a, *b;
   __device__ double operator()(long i) const { return double(a[i]) * b[i]; }
+};
+struct SquaredDistance {
+  const float *a, *b;
+  __device__ double operator()(long i) const {
+    const double r = double(a[i]) - b[i];
+    return r * r;
+  }
 };
 struct Magnitude {
   const float* a;
@@ -568,16 +603,7 @@ class CudaEngine final : public Engine {
   AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
   template <bool Max, typename F>
   double reduce(F f, std::size_t n) {
-    const cudaStream_t st = stream_.get();
-    const unsigned nb = std::min<unsigned>(kPartials, blocks_for(n));
-    partial_kernel<Max><<<nb, kThreads, 0, st>>>(static_cast<long>(n), f, part_.get());
-    check_launch("reduction");
-    final_kernel<Max><<<1, kThreads, 0, st>>>(part_.get(), static_cast<int>(nb), scalar_.get());
-    check_launch("reduction");
-    double h = 0;
-    check(cudaMemcpyAsync(&h, scalar_.get(), sizeof(double), cudaMemcpyDeviceToHost, st), "reduction result");
-    stream_.sync("reduction");
-    return h;
+    return device_reduce<Max>(f, n, part_.get(), scalar_.get(), stream_);
   }
   template <typename F>
   double sum(F f, std::size_t n) {
@@ -604,14 +630,169 @@ class CudaEngine final : public Engine {
   PartTimes times_;
 };
 
-}  // namespace
+/// The image refinement's CUDA engine: the slots are images on the card, the projector
+/// pair on device buffers; per solver call only scalars cross the bus.
+class CudaImageEngine final : public Engine {
+ public:
+  CudaImageEngine(const ImageProblem& p, int device) : device_(device), eta_(static_cast<float>(p.tv_eta)) {
+    check(cudaSetDevice(device), "set device");
+    grid_ = p.start.grid();
+    d_ = {static_cast<int>(p.start.size[0]), static_cast<int>(p.start.size[1]), static_cast<int>(p.start.size[2]),
+          static_cast<float>(p.start.spacing_mm[0]), static_cast<float>(p.start.spacing_mm[1]), static_cast<float>(p.start.spacing_mm[2])};
+    nvox_ = p.start.voxel_count();
+    npix_ = p.views.data.size();
+    if (d_.ny > 65535 || d_.nz > 65535 || nvox_ >= (std::size_t{1} << 32))
+      throw InvalidArgument("image refinement on the GPU: a grid of " + std::to_string(d_.nx) + " x " + std::to_string(d_.ny) + " x " +
+                            std::to_string(d_.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
+    proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.start, p.step_fraction, device, p.reproducible);
+    const cudaStream_t st = stream_.get();
+    start_ = DeviceBuffer<float>(nvox_, "refine start image");
+    check(cudaMemcpyAsync(start_.get(), p.start.data.data(), nvox_ * 4, cudaMemcpyHostToDevice, st), "upload start image");
+    f_ = DeviceBuffer<float>(nvox_, "refine image");
+    check(cudaMemcpyAsync(f_.get(), start_.get(), nvox_ * 4, cudaMemcpyDeviceToDevice, st), "copy start image");
+    adj_ = DeviceBuffer<float>(nvox_, "refine adjoint");
+    y_ = DeviceBuffer<float>(npix_, "refine views");
+    check(cudaMemcpyAsync(y_.get(), p.views.data.data(), npix_ * 4, cudaMemcpyHostToDevice, st), "upload views");
+    w_ = to_device(p.weights, "refine data weights", st);
+    model_ = DeviceBuffer<float>(npix_, "refine residual");
+    for (auto& b : slots_) {
+      b = DeviceBuffer<float>(nvox_, "refine solver vectors");
+      check(cudaMemsetAsync(b.get(), 0, nvox_ * 4, st), "zero refine vectors");
+    }
+    part_ = DeviceBuffer<double>(kPartials, "refine reduction");
+    scalar_ = DeviceBuffer<double>(1, "refine reduction");
+    stream_.sync("refine setup");
+  }
 
-std::unique_ptr<Engine> make_cuda_engine(const LevelProblem& p, int device_index) {
+  Device device() const override { return Device::Cuda; }
+  std::size_t size() const override { return nvox_; }
+  std::array<double, 2> fit_intensity(bool) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
+  void map_intensity(double, double) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
+
+  void upload(int s, const std::vector<float>& h) override {
+    if (h.size() != size()) throw InvalidArgument("restore: image of the wrong size");
+    set();
+    check(cudaMemcpyAsync(slots_[s].get(), h.data(), h.size() * 4, cudaMemcpyHostToDevice, stream_.get()), "upload image");
+    stream_.sync("upload image");
+  }
+  std::vector<float> download(int s) override {
+    set();
+    std::vector<float> h(size());
+    check(cudaMemcpyAsync(h.data(), slots_[s].get(), h.size() * 4, cudaMemcpyDeviceToHost, stream_.get()), "download image");
+    stream_.sync("download image");
+    return h;
+  }
+  void zero(int s) override { check(cudaMemsetAsync(slots_[s].get(), 0, size() * 4, stream_.get()), "zero image"); }
+  void copy(int d, int s) override {
+    check(cudaMemcpyAsync(slots_[d].get(), slots_[s].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "copy image");
+  }
+  double dot(int a, int b) override { return reduce<false>(Product{slots_[a].get(), slots_[b].get()}, size()); }
+  double max_abs(int a) override { return reduce<true>(Magnitude{slots_[a].get()}, size()); }
+  void axpy(double s, int x, int y) override { add_scaled(y, y, s, x); }
+  void add_scaled(int d, int a, double s, int x) override {
+    add_scaled_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[a].get(), s, slots_[x].get(), size());
+    check_launch("add scaled");
+  }
+  void direction_update(int d, int g, double beta) override {
+    direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
+    check_launch("direction");
+  }
+  void multiply(int a, int m) override {
+    multiply_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[a].get(), slots_[m].get(), size());
+    check_launch("multiply");
+  }
+
+  void warp(int slot) override {
+    set();
+    check(cudaMemcpyAsync(f_.get(), slots_[slot].get(), nvox_ * 4, cudaMemcpyDeviceToDevice, stream_.get()), "refine image");
+  }
+
+  Terms cost(int slot, bool tv, bool penalty) override {
+    set();
+    const cudaStream_t st = stream_.get();
+    Terms t;
+    warp(slot);
+    Event e0, e1, e2;
+    e0.record(st);
+    proj_->forward(f_.get(), model_.get(), st);
+    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
+    check_launch("residual");
+    t.data = reduce<false>(Product{model_.get(), model_.get()}, npix_);
+    e1.record(st);
+    if (tv) t.tv = reduce<false>(TvTerm{f_.get(), d_, eta_}, nvox_);
+    if (penalty) t.bending = reduce<false>(SquaredDistance{f_.get(), start_.get()}, nvox_);
+    e2.record(st);
+    times_.forward += Event::ms(e0, e1) * 1e-3;
+    times_.tv += Event::ms(e1, e2) * 1e-3;
+    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
+    return t;
+  }
+
+  void gradient(const Weights& w, int out) override {
+    set();
+    const cudaStream_t st = stream_.get();
+    Event e0, e1, e2;
+    e0.record(st);
+    proj_->back(model_.get(), adj_.get(), st);
+    e1.record(st);
+    image_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), start_.get(), d_, static_cast<float>(2 * w.data),
+                                                                   static_cast<float>(w.tv), static_cast<float>(2 * w.bending), eta_,
+                                                                   slots_[out].get());
+    check_launch("image gradient");
+    e2.record(st);
+    times_.adjoint += Event::ms(e0, e1) * 1e-3;
+    times_.tv += Event::ms(e1, e2) * 1e-3;
+  }
+
+  Volume warped() override {
+    set();
+    Volume v = grid_;
+    v.data.resize(nvox_);
+    touch(v.data);
+    check(cudaMemcpyAsync(v.data.data(), f_.get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download refined volume");
+    stream_.sync("download refined volume");
+    return v;
+  }
+  FloatBuffer field() override { return FloatBuffer(); }
+  const PartTimes& times() const override { return times_; }
+
+ private:
+  void set() const { check(cudaSetDevice(device_), "set device"); }
+  template <bool Max, typename F>
+  double reduce(F f, std::size_t n) {
+    return device_reduce<Max>(f, n, part_.get(), scalar_.get(), stream_);
+  }
+
+  int device_;
+  float eta_;
+  Volume grid_;
+  Dims d_{};
+  std::size_t nvox_ = 0, npix_ = 0;
+  Stream stream_;
+  std::unique_ptr<recon::DeviceProjector> proj_;
+  DeviceBuffer<float> start_, f_, adj_, y_, w_, model_;
+  std::array<DeviceBuffer<float>, kSlots> slots_;
+  DeviceBuffer<double> part_, scalar_;
+  PartTimes times_;
+};
+
+void require_device(int device_index) {
   const CudaInfo ci = cuda_info();
   if (!ci.available) throw DeviceError("restore: no CUDA device answers: " + ci.reason);
   if (device_index >= ci.device_count)
     throw DeviceError("restore: CUDA device " + std::to_string(device_index) + " does not exist (" + std::to_string(ci.device_count) +
                       " found)");
+}
+
+}  // namespace
+
+std::unique_ptr<Engine> make_cuda_image_engine(const ImageProblem& p, int device_index) {
+  require_device(device_index);
+  return std::make_unique<CudaImageEngine>(p, device_index);
+}
+
+std::unique_ptr<Engine> make_cuda_engine(const LevelProblem& p, int device_index) {
+  require_device(device_index);
   return std::make_unique<CudaEngine>(p, device_index);
 }
 

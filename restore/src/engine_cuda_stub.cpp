@@ -8,4 +8,8 @@ std::unique_ptr<Engine> make_cuda_engine(const LevelProblem&, int) {
   throw DeviceError("restore: this build has no CUDA backend (built without nvcc or with CT4D_WITH_CUDA=OFF)");
 }
 
+std::unique_ptr<Engine> make_cuda_image_engine(const ImageProblem&, int) {
+  throw DeviceError("restore: this build has no CUDA backend (built without nvcc or with CT4D_WITH_CUDA=OFF)");
+}
+
 }  // namespace ct4d::restore::detail

@@ -105,6 +105,10 @@ void RestoreOptions::validate() const {
   require(active_threshold >= 0 && active_threshold < 1, "active_threshold", active_threshold, "must be in [0, 1)");
   require(active_margin >= 0 && active_margin <= 8, "active_margin", active_margin, "must be 0..8");
   require(target_radius_mm >= 0 && std::isfinite(target_radius_mm), "target_radius_mm", target_radius_mm, "must be >= 0");
+  require(refine_iterations >= 0, "refine_iterations", refine_iterations, "must be >= 0");
+  require(refine_mu >= 0 && std::isfinite(refine_mu), "refine_mu", refine_mu, "must be >= 0");
+  require(refine_anchor >= 0 && std::isfinite(refine_anchor), "refine_anchor", refine_anchor, "must be >= 0");
+  require(refine_min_arc_deg >= 0 && refine_min_arc_deg <= 360, "refine_min_arc_deg", refine_min_arc_deg, "must be in [0, 360]");
   for (int a = 0; a < 3; ++a) require(std::isfinite(target_mm[a]), "target_mm", target_mm[a], "must be finite");
 }
 
@@ -579,6 +583,84 @@ std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProbl
   return dev == Device::Cuda ? detail::make_cuda_engine(p, o.device_index) : detail::make_cpu_engine(p);
 }
 
+/// The arc (degrees) that views at these gantry angles cover: 360 less the largest gap
+/// between neighbours around the circle (0 for one view).
+double covered_arc_deg(const ScanGeometry& g) {
+  std::vector<double> a;
+  for (const auto& v : g.views) {
+    double d = std::fmod(v.gantry_angle_rad * 180.0 / 3.14159265358979323846, 360.0);
+    a.push_back(d < 0 ? d + 360.0 : d);
+  }
+  if (a.size() < 2) return 0;
+  std::sort(a.begin(), a.end());
+  double gap = a.front() + 360.0 - a.back();
+  for (std::size_t i = 1; i < a.size(); ++i) gap = std::max(gap, a[i] - a[i - 1]);
+  return 360.0 - gap;
+}
+
+/// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
+/// the full-resolution views, in place; its figures into the summary.
+void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptions& opt, RestoreSummary& s) {
+  const double t0 = now();
+  s.refine_arc_deg = covered_arc_deg(views_in.geometry);
+  if (s.refine_arc_deg < opt.refine_min_arc_deg) {
+    s.refine_skipped_arc = true;
+    s.notes += "no image refinement: the views cover " + std::to_string(static_cast<int>(std::lround(s.refine_arc_deg))) +
+               " degrees, less than restore.refine_min_arc_deg; ";
+    return;
+  }
+  detail::ImageProblem p;
+  p.views = views_in;
+  std::int64_t used = 0;
+  p.weights = detail::data_weights(p.views, f, &used);
+  for (std::size_t i = 0; i < p.weights.size(); ++i)
+    if (p.weights[i] == 0.f) p.views.data[i] = 0.f;
+  const double sigma = detail::noise_sigma(p.views, p.weights);
+  const double floor = opt.data_floor_margin >= 0 ? (1 + opt.data_floor_margin) * sigma * sigma * static_cast<double>(used) : -1.0;
+  s.refine_data_floor = floor;
+  p.step_fraction = opt.step_fraction;
+  p.tv_eta = opt.tv_eta;
+  p.reproducible = opt.reproducible;
+  p.start = f;
+  auto e = s.device == Device::Cuda ? detail::make_cuda_image_engine(p, opt.device_index) : detail::make_cpu_image_engine(p);
+  const std::vector<float> x0(f.data.begin(), f.data.end());
+  e->upload(detail::kX, x0);
+  const detail::Terms z = e->cost(detail::kX, opt.refine_mu > 0, false);
+  ++s.cost_evaluations;
+  s.refine_initial_data = s.refine_final_data = z.data;
+  double norm2 = 0, peak = 0;
+  for (float v : x0) norm2 += double(v) * v, peak = std::max(peak, double(std::abs(v)));
+  detail::Weights w;
+  w.data = 1.0 / std::max(z.data, 1e-30);
+  w.tv = z.tv > 0 ? opt.refine_mu / z.tv : 0.0;
+  w.bending = norm2 > 0 ? opt.refine_anchor / norm2 : 0.0;
+  // The solver's options for voxels: its first trial changes the largest voxel by a
+  // twentieth of the image's peak (its step is in 1/mm, not mm).
+  RestoreOptions o = opt;
+  o.max_iterations = opt.refine_iterations;
+  o.initial_step_mm = peak > 0 ? 0.05 * peak : 1e-3;
+  const detail::LevelOutcome oc =
+      detail::solve_level(*e, o, w, floor, static_cast<int>(opt.levels.size()), s);
+  s.refine_iterations = oc.iterations;
+  s.refine_termination = oc.termination;
+  if (oc.iterations > 0) {
+    e->warp(detail::kX);
+    const detail::Terms fin = e->cost(detail::kX, false, false);
+    ++s.cost_evaluations;
+    if (fin.data <= z.data) {
+      s.refine_final_data = fin.data;
+      Volume r = e->warped();
+      f.data = std::move(r.data);
+    } else {
+      s.notes += "the refined image fit the views worse: the warped prior is kept; ";
+    }
+  }
+  const auto& pt = e->times();
+  s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
+      s.seconds_tv += pt.tv;
+  s.seconds_refine = now() - t0;
+}
+
 }  // namespace
 
 RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, const RestoreOptions& opt_in) {
@@ -758,6 +840,13 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   mark("warped prior downloaded");
   const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
+  double refine_kernels = 0;
+  if (opt.refine_iterations > 0) {
+    const double k0 = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv;
+    refine_image(res.volume, views_in, opt, s);
+    refine_kernels = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv - k0;
+    mark("image refined");
+  }
   // The field along the index axes -> patient LPS (or kept as it is, patient_field off).
   FloatBuffer fi = out->field();  // component-major
   mark("field downloaded");
@@ -795,7 +884,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   mark("field in patient axes");
   s.seconds_total = now() - t_start;
   const double result_kernels = engine_fine->times().total() - result_kernels0 + (engine_full ? engine_full->times().total() : 0.0);
-  s.seconds_result = s.seconds_total - (t_result - t_start) - result_kernels;
+  s.seconds_result = s.seconds_total - (t_result - t_start) - result_kernels - refine_kernels;
   s.seconds_solver = s.seconds_total - setup_wall;
   return res;
 }

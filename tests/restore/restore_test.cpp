@@ -272,10 +272,15 @@ TEST_P(RestoreBackend, PhaseEqualToPriorStopsOnTheDataFloor) {
   std::mt19937 g(5);
   std::normal_distribution<float> n(0.f, 1e-2f);
   for (auto& v : y.data) v += n(g);
-  const RestoreResult r = restore(prior, y, options());
+  RestoreOptions o = options();
+  o.refine_iterations = 20;
+  const RestoreResult r = restore(prior, y, o);
   EXPECT_EQ(r.summary.termination, Termination::DataFloor) << to_string(r.summary.termination);
   EXPECT_LT(r.summary.max_displacement_mm, 1.0);
   EXPECT_NEAR(r.summary.noise_sigma, 1e-2, 2e-3);  // the estimator itself, within 20%
+  // Nor does the image refinement fit the noise: it stops on the floor before a step.
+  EXPECT_EQ(r.summary.refine_termination, Termination::DataFloor) << to_string(r.summary.refine_termination);
+  EXPECT_EQ(r.summary.refine_iterations, 0);
 }
 
 // Hard cases: each stops cleanly with a reason, never NaN, never worse on the data than
@@ -305,11 +310,16 @@ TEST_P(RestoreBackend, HardCasesStopCleanly) {
     o.mu = c.mu;
     o.lambda = c.lambda;
     o.max_iterations = 15;
+    o.refine_iterations = 5;
+    o.refine_mu = c.mu;
     const RestoreResult r = restore(c.prior, c.y, o);
     for (float v : r.volume.data) ASSERT_TRUE(std::isfinite(v)) << c.name;
     for (float v : r.displacement) ASSERT_TRUE(std::isfinite(v)) << c.name;
     EXPECT_LE(r.summary.final_data, r.summary.initial_data * (1 + 1e-6)) << c.name;
     EXPECT_FALSE(to_string(r.summary.termination).empty());
+    // The image refinement after it: never a worse fit than the warped prior it starts from.
+    EXPECT_LE(r.summary.refine_final_data, r.summary.refine_initial_data * (1 + 1e-6)) << c.name;
+    EXPECT_FALSE(to_string(r.summary.refine_termination).empty());
   }
 }
 
@@ -603,6 +613,120 @@ TEST_P(RestoreBackend, NonFinitePixelsAreLeftOut) {
   EXPECT_GT(r.summary.rays_excluded, c.summary.rays_excluded);
 }
 
+std::unique_ptr<detail::Engine> image_engine(Device d, const detail::ImageProblem& p) {
+  return d == Device::Cuda ? detail::make_cuda_image_engine(p, 0) : detail::make_cpu_image_engine(p);
+}
+
+/// The chest at `dz` averaged over its positions from dz - 4 to dz + 4 mm (nine of them):
+/// a prior blurred by the motion as a full-scan FDK is.
+Volume motion_blurred(double dz, int half = 4) {
+  Volume v = grid();
+  v.data.assign(v.voxel_count(), 0.f);
+  const float n = static_cast<float>(2 * half + 1);
+  for (int s = -half; s <= half; ++s) {
+    const Volume one = voxelised(chest(dz + s));
+    for (std::size_t q = 0; q < v.data.size(); ++q) v.data[q] += one.data[q] / n;
+  }
+  return v;
+}
+
+/// The image refinement's problem: the motion-blurred chest as the start, the views of
+/// the chest at rest.
+detail::ImageProblem image_problem() {
+  detail::ImageProblem p;
+  p.start = motion_blurred(0);
+  p.views = views(chest(0));
+  p.weights = detail::data_weights(p.views, p.start, nullptr);
+  p.tv_eta = 1e-6;
+  return p;
+}
+
+// The contract of the image refinement's engine (the unknowns are the voxels): its
+// gradient matches central finite differences to 1e-3 relative, each term alone (data,
+// TV, the pull to the start image) and all together, along the gradient and along random
+// directions, at a random image near the start.
+TEST_P(RestoreBackend, ImageGradientMatchesFiniteDifferences) {
+  const auto p = image_problem();
+  auto e = image_engine(GetParam(), p);
+  ASSERT_EQ(e->size(), p.start.voxel_count());
+  std::vector<float> f(p.start.data.begin(), p.start.data.end());
+  const auto noise = random_coefficients(f.size(), 7, 2e-3f);
+  for (std::size_t q = 0; q < f.size(); ++q) f[q] += noise[q];
+  e->upload(0, f);
+  const auto t0 = e->cost(0, true, true);
+  ASSERT_GT(t0.data, 0);
+  ASSERT_GT(t0.bending, 0);
+  const detail::Weights all{1.0 / t0.data, 0.1 / t0.tv, 1.0 / t0.bending};
+  for (auto w : {detail::Weights{1.0 / t0.data, 0, 0}, detail::Weights{0, 0.1 / t0.tv, 0}, detail::Weights{0, 0, 1.0 / t0.bending}, all}) {
+    double an = 0;
+    const double err = gradient_error(*e, w, f, {}, 1e-4, &an);  // the largest voxel moves 1e-4 / mm
+    ASSERT_GT(std::abs(an), 1e-12);
+    EXPECT_LT(err, 1e-3) << "weights " << w.data << " " << w.tv << " " << w.bending;
+  }
+  for (unsigned s = 0; s < 3; ++s) {
+    double an = 0;
+    const double err = gradient_error(*e, all, f, random_coefficients(e->size(), 20 + s, 1.f), 1e-4, &an);
+    ASSERT_GT(std::abs(an), 1e-12);
+    EXPECT_LT(err, 1e-3) << "random direction " << s;
+  }
+  EXPECT_TRUE(e->field().empty());
+}
+
+// The image refinement against the limit of a warp: a prior blurred by the motion (the
+// chest averaged over 16 mm of its travel) restored onto 48 views of the chest at rest.
+// The warp can move the blurred edges but not sharpen them; the refinement, started at
+// the warped prior, takes the views' sharper edges and gets nearer the truth (NCC: a
+// third of the way to 1 at least; RMSE down by a fifth), fits the views better, stops
+// with a reason and stays finite. (The analytic views hold what no voxel model does: the
+// voxelised truth itself fits them at half the warped prior's data term, so the
+// refinement stops on its iterations, not on the noise floor.)
+TEST_P(RestoreBackend, ImageRefinementSharpensAMotionBlurredPrior) {
+  const Volume prior = motion_blurred(0, 8), truth = voxelised(chest(0));
+  const ProjectionStack y = views(chest(0), 48);
+  RestoreOptions o = options();
+  o.max_iterations = 10;
+  o.refine_iterations = 0;
+  const RestoreResult warped = restore(prior, y, o);
+  o.refine_iterations = 10;
+  o.refine_mu = 1;
+  const RestoreResult refined = restore(prior, y, o);
+  const auto idx = recon::test::roi(truth, 24, 25);
+  const double n_prior = ncc(prior.data, truth.data, idx), n_warp = ncc(warped.volume.data, truth.data, idx),
+               n_ref = ncc(refined.volume.data, truth.data, idx);
+  const double r_warp = rmse(warped.volume.data, truth.data, idx), r_ref = rmse(refined.volume.data, truth.data, idx);
+  EXPECT_GT(n_ref, n_warp + 0.3 * (1 - n_warp)) << "prior " << n_prior << " warped " << n_warp << " refined " << n_ref;
+  EXPECT_LT(r_ref, 0.8 * r_warp) << "warped " << r_warp << " refined " << r_ref;
+  EXPECT_EQ(refined.summary.refine_iterations, 10);
+  EXPECT_EQ(refined.summary.refine_termination, Termination::IterationLimit);
+  EXPECT_LT(refined.summary.refine_final_data, 0.5 * refined.summary.refine_initial_data);
+  EXPECT_EQ(warped.summary.refine_iterations, 0);
+  for (float v : refined.volume.data) ASSERT_TRUE(std::isfinite(v));
+  EXPECT_GT(refined.summary.seconds_refine, 0);
+}
+
+// On a short arc the views do not determine the image: the refinement does not run (the
+// summary says why), and the result is the warped prior, as with the step off. On the
+// full circle of the same views' count it runs.
+TEST_P(RestoreBackend, ImageRefinementSkipsAShortArc) {
+  const Volume prior = motion_blurred(0, 8);
+  RestoreOptions o = options();
+  o.max_iterations = 5;
+  o.refine_iterations = 5;
+  const RestoreResult arc = restore(prior, views(chest(0), 24, 60, false), o);
+  EXPECT_TRUE(arc.summary.refine_skipped_arc);
+  EXPECT_NEAR(arc.summary.refine_arc_deg, 60.0, 1e-6);
+  EXPECT_EQ(arc.summary.refine_iterations, 0);
+  EXPECT_NE(arc.summary.notes.find("refine_min_arc_deg"), std::string::npos) << arc.summary.notes;
+  o.refine_iterations = 0;
+  const RestoreResult off = restore(prior, views(chest(0), 24, 60, false), o);
+  EXPECT_EQ(arc.volume.data, off.volume.data);
+  o.refine_iterations = 5;
+  const RestoreResult full = restore(prior, views(chest(0), 24), o);
+  EXPECT_FALSE(full.summary.refine_skipped_arc);
+  EXPECT_NEAR(full.summary.refine_arc_deg, 360.0 * 23 / 24, 1.0);
+  EXPECT_GT(full.summary.refine_iterations, 0);
+}
+
 INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);
 
 /// One level of 20 mm, five iterations, on `d`: a short restore for comparing runs.
@@ -638,6 +762,25 @@ TEST(RestoreCpuCuda, Agree) {
   EXPECT_LT(recon::test::rel_l2(gg, gc), 1e-5);
   const Volume wc = c->warped(), wg = g->warped();
   EXPECT_LT(recon::test::rel_l2(wg.data, wc.data), 1e-6);
+
+  // The image refinement's engines: cost and gradient at a random image.
+  {
+    const auto ip = image_problem();
+    auto ic = image_engine(Device::Cpu, ip), ig = image_engine(Device::Cuda, ip);
+    std::vector<float> f(ip.start.data.begin(), ip.start.data.end());
+    const auto noise = random_coefficients(f.size(), 7, 2e-3f);
+    for (std::size_t q = 0; q < f.size(); ++q) f[q] += noise[q];
+    ic->upload(0, f);
+    ig->upload(0, f);
+    const auto ac = ic->cost(0, true, true), ag = ig->cost(0, true, true);
+    EXPECT_NEAR(ag.data / ac.data, 1.0, 1e-5);
+    EXPECT_NEAR(ag.tv / ac.tv, 1.0, 1e-5);
+    EXPECT_NEAR(ag.bending / ac.bending, 1.0, 1e-5);
+    const detail::Weights iw{1.0 / ac.data, 0.1 / ac.tv, 1.0 / ac.bending};
+    ic->gradient(iw, 1);
+    ig->gradient(iw, 1);
+    EXPECT_LT(recon::test::rel_l2(ig->download(1), ic->download(1)), 1e-5);
+  }
 
   const Volume prior = voxelised(chest(0));
   const ProjectionStack y = views(chest(4));

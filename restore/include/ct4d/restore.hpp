@@ -19,6 +19,12 @@
 /// at phi = 0, t0 the TV of the mapped prior, R the mean squared second difference of
 /// the coefficients divided by the control spacing (dimensionless).
 ///
+/// After the deformation, optionally (RestoreOptions::refine_iterations), an image step:
+/// the warped prior is the start of a solve over the voxels themselves (data term, TV and
+/// a pull towards the warped prior, the same solver), which a warp alone cannot do: give
+/// back the sharpness and the densities that the motion-blurred prior lost. The field
+/// returned is the warp's.
+///
 /// Rays that leave the volume through its top or bottom face (the body goes on past the
 /// slab) or that miss it are left out of the data term (W = 0): the forward model holds
 /// only what the volume contains.
@@ -124,6 +130,22 @@ struct RestoreOptions {
   /// target_mm: patient LPS mm in the prior (a tumour's centre, say).
   Vec3 target_mm{0, 0, 0};
   double target_radius_mm = 0;
+  /// Image refinement after the deformation (prior-image compressed sensing's image
+  /// step): the warped prior f_w is the start of a second solve over the voxels
+  /// themselves, minimise ||W (P f - y)||^2 / d_w + refine_mu TV_eta(f) / TV_eta(f_w) +
+  /// refine_anchor ||f - f_w||^2 / ||f_w||^2 on the full-resolution views, by the same
+  /// nonlinear conjugate gradient, stopped at the data floor, on cost change or after
+  /// refine_iterations. A warp moves the prior's tissue but keeps its values: this step
+  /// lets the views change what the motion-blurred prior got wrong (a tumour's smeared
+  /// edge, the density of lung at exhale). 0: off (the restored phase is the warped prior).
+  int refine_iterations = 20;
+  double refine_mu = 1.0;
+  double refine_anchor = 0.0;
+  /// The image step needs views from enough directions: it runs only where the phase's
+  /// views cover at least this arc (degrees: 360 less the largest gap between their
+  /// gantry angles). On a short arc the views do not determine the image, and the step
+  /// would add the arc's streaks; the warp alone is the model there (the summary says so).
+  double refine_min_arc_deg = 120;
   Device device = Device::Auto;
   int device_index = 0;            ///< CUDA device
   /// The field at every voxel in patient axes, interleaved (RestoreResult::displacement).
@@ -170,6 +192,15 @@ struct RestoreSummary {
   double noise_sigma = 0;                             ///< estimated per-pixel noise of the views
   std::int64_t rays_used = 0, rays_excluded = 0;      ///< data weights W (finest level)
   double max_displacement_mm = 0;
+  /// Image refinement (RestoreOptions::refine_iterations): accepted iterations, why it
+  /// stopped, its data term (full-resolution views) at its start (the warped prior) and
+  /// end, and its seconds (counted in the parts too).
+  int refine_iterations = 0;
+  double refine_arc_deg = 0;  ///< the arc the phase's views cover (360 less their largest gap), degrees
+  bool refine_skipped_arc = false;  ///< the image step did not run: the views cover less than refine_min_arc_deg
+  Termination refine_termination = Termination::IterationLimit;
+  double refine_initial_data = 0, refine_final_data = 0, refine_data_floor = 0;
+  double seconds_refine = 0;
   // Seconds per part, all levels.
   double seconds_setup = 0, seconds_warp = 0, seconds_forward = 0, seconds_adjoint = 0, seconds_bspline = 0,
          seconds_tv = 0, seconds_solver = 0, seconds_total = 0;
