@@ -132,8 +132,9 @@ struct ImageProblem {
 };
 /// An engine over voxels: size() is the voxel count, cost() the terms of f = the slot's
 /// voxels (penalty: sum (f - f_start)^2), gradient() dE/df; warp(slot) makes the slot the
-/// image warped() returns; field() is empty; fit_intensity / map_intensity are not
-/// offered (they throw).
+/// image warped() returns (as cost(slot) does); field() is empty; fit_intensity /
+/// map_intensity are not offered (they throw). Slot kX (0) starts at f_start, the others
+/// at 0.
 std::unique_ptr<Engine> make_cpu_image_engine(const ImageProblem& p);
 /// Throws DeviceError where CUDA is not compiled in or no device answers.
 std::unique_ptr<Engine> make_cuda_image_engine(const ImageProblem& p, int device_index);

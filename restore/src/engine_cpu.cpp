@@ -261,6 +261,7 @@ class CpuImageEngine final : public HostSlotEngine {
           static_cast<float>(start_.spacing_mm[0]), static_cast<float>(start_.spacing_mm[1]), static_cast<float>(start_.spacing_mm[2])};
     f_ = start_;
     model_ = views_;
+    slots_[0].assign(start_.data.begin(), start_.data.end());
   }
   Device device() const override { return Device::Cpu; }
   std::array<double, 2> fit_intensity(bool) override { throw InvalidArgument("restore: the image engine maps no intensity"); }

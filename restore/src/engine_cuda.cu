@@ -659,6 +659,7 @@ class CudaImageEngine final : public Engine {
       b = DeviceBuffer<float>(nvox_, "refine solver vectors");
       check(cudaMemsetAsync(b.get(), 0, nvox_ * 4, st), "zero refine vectors");
     }
+    check(cudaMemcpyAsync(slots_[0].get(), start_.get(), nvox_ * 4, cudaMemcpyDeviceToDevice, st), "start image");
     part_ = DeviceBuffer<double>(kPartials, "refine reduction");
     scalar_ = DeviceBuffer<double>(1, "refine reduction");
     stream_.sync("refine setup");

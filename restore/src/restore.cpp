@@ -600,7 +600,7 @@ double covered_arc_deg(const ScanGeometry& g) {
 
 /// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
 /// the full-resolution views, in place; its figures into the summary.
-void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptions& opt, RestoreSummary& s) {
+void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptions& opt, RestoreSummary& s, double t_run) {
   const double t0 = now();
   s.refine_arc_deg = covered_arc_deg(views_in.geometry);
   if (s.refine_arc_deg < opt.refine_min_arc_deg) {
@@ -621,15 +621,14 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
   p.step_fraction = opt.step_fraction;
   p.tv_eta = opt.tv_eta;
   p.reproducible = opt.reproducible;
-  p.start = f;
+  p.start = std::move(f);
   auto e = s.device == Device::Cuda ? detail::make_cuda_image_engine(p, opt.device_index) : detail::make_cpu_image_engine(p);
-  const std::vector<float> x0(f.data.begin(), f.data.end());
-  e->upload(detail::kX, x0);
+  f = std::move(p.start);  // the engine holds its own copy; slot kX starts at it
+  s.timeline.emplace_back("image refinement: problem and engine", now() - t_run);
   const detail::Terms z = e->cost(detail::kX, opt.refine_mu > 0, false);
   ++s.cost_evaluations;
   s.refine_initial_data = s.refine_final_data = z.data;
-  double norm2 = 0, peak = 0;
-  for (float v : x0) norm2 += double(v) * v, peak = std::max(peak, double(std::abs(v)));
+  const double norm2 = e->dot(detail::kX, detail::kX), peak = e->max_abs(detail::kX);
   detail::Weights w;
   w.data = 1.0 / std::max(z.data, 1e-30);
   w.tv = z.tv > 0 ? opt.refine_mu / z.tv : 0.0;
@@ -643,12 +642,17 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
       detail::solve_level(*e, o, w, floor, static_cast<int>(opt.levels.size()), s);
   s.refine_iterations = oc.iterations;
   s.refine_termination = oc.termination;
+  s.timeline.emplace_back("image refinement: solved", now() - t_run);
   if (oc.iterations > 0) {
-    e->warp(detail::kX);
-    const detail::Terms fin = e->cost(detail::kX, false, false);
-    ++s.cost_evaluations;
-    if (fin.data <= z.data) {
-      s.refine_final_data = fin.data;
+    // The engine's image is the last cost evaluation's: the accepted point kX, except
+    // after a failed line search (its last trial).
+    double final_data = oc.final_data;
+    if (oc.termination == Termination::LineSearchFailed) {
+      final_data = e->cost(detail::kX, false, false).data;
+      ++s.cost_evaluations;
+    }
+    if (final_data <= z.data) {
+      s.refine_final_data = final_data;
       Volume r = e->warped();
       f.data = std::move(r.data);
     } else {
@@ -843,7 +847,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   double refine_kernels = 0;
   if (opt.refine_iterations > 0) {
     const double k0 = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv;
-    refine_image(res.volume, views_in, opt, s);
+    refine_image(res.volume, views_in, opt, s, t_start);
     refine_kernels = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv - k0;
     mark("image refined");
   }
