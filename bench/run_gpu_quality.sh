@@ -17,12 +17,7 @@
 # Exit status: 1 when the bundle does not start or the phantom fails, 2 when a test or a
 # run fails, 0 otherwise.
 set -o pipefail
-OUT=${OUT:-$PWD/gpu-logs}
-mkdir -p "$OUT"
-S="$OUT/summary.txt"
-nvidia-smi --query-gpu=name,clocks.sm,clocks.max.sm,memory.total,driver_version --format=csv > "$S" 2>&1
-if [ -f COMMIT ]; then echo "commit $(cat COMMIT) (snapshot)" >> "$S"; fi
-date -u >> "$S"
+source bench/gpu_common.sh  # OUT, S (the card, the commit, the date)
 ARCHIVE=${ARCHIVE:-bench/device-bundle.tar.xz}
 W=${WORK_DIR:-/tmp/ct4d-quality}
 source bench/gpu_bundle.sh

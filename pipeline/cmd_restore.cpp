@@ -137,7 +137,8 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
     j["refine"] = {{"iterations", s.refine_iterations}, {"termination", to_string(s.refine_termination)},
                    {"initial_data", s.refine_initial_data}, {"final_data", s.refine_final_data},
                    {"floor", s.refine_data_floor}, {"seconds", s.seconds_refine}, {"arc_deg", s.refine_arc_deg},
-                   {"skipped_short_arc", s.refine_skipped_arc}};
+                   {"skipped_short_arc", s.refine_skipped_arc}, {"kept", s.refine_kept},
+                   {"held_out_data_start", s.refine_check_start}, {"held_out_data_end", s.refine_check_end}};
   j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)},
                    {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving},
                    {"reproducible", o.reproducible}, {"refine_iterations", o.refine_iterations},

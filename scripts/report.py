@@ -367,8 +367,13 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             if "refine" in js:  # the image refinement after the warp (restore.refine_iterations)
                 row["it"] = f"{js['iterations']} + {js['refine']['iterations']}"
                 rf = js["refine"]
-                row["term"] = (f"{js['termination']}; image: skipped, a {rf.get('arc_deg', 0):.0f}-degree arc"
-                               if rf.get("skipped_short_arc") else f"{js['termination']}; image: {rf['termination']}")
+                if rf.get("skipped_short_arc"):
+                    img = f"skipped, a {rf.get('arc_deg', 0):.0f}-degree arc"
+                elif rf.get("kept", True):
+                    img = rf["termination"]
+                else:
+                    img = f"{rf['termination']}, not kept (held-out views)"
+                row["term"] = f"{js['termination']}; image: {img}"
             # The model the restore chose: its levels and, at the finest, the coefficients
             # free to move out of all (active control points, a target window).
             lv = js.get("levels", [])

@@ -12,9 +12,16 @@
 #include <vector>
 
 #include "bspline.hpp"
+#include "pointwise.hpp"
 #include "ct4d/restore.hpp"
 
 namespace ct4d::restore::detail {
+
+/// A volume's grid as the per-voxel code takes it.
+inline Dims dims_of(const Volume& v) {
+  return {static_cast<int>(v.size[0]), static_cast<int>(v.size[1]), static_cast<int>(v.size[2]), static_cast<float>(v.spacing_mm[0]),
+          static_cast<float>(v.spacing_mm[1]), static_cast<float>(v.spacing_mm[2])};
+}
 
 /// The raw terms of the cost at one coefficient vector.
 struct Terms {
@@ -91,6 +98,10 @@ class Engine {
   virtual Volume warped() = 0;
   virtual FloatBuffer field() = 0;
   virtual const PartTimes& times() const = 0;
+  /// Image engines: sum C (P f - y)^2 at the slot's image over the check pixels C
+  /// (ImageProblem::check_weights), views the solve leaves out; it replaces the state of
+  /// the last cost() (call cost() again before gradient()). Other engines throw.
+  virtual double check_data(int slot);
 };
 
 /// An engine whose coefficient slots live in host memory: the slot arithmetic of the CPU
@@ -126,6 +137,7 @@ struct ImageProblem {
   Volume start;                 ///< f_start (1/mm)
   ProjectionStack views;        ///< y with geometry (full resolution)
   std::vector<float> weights;   ///< W per pixel (0 or 1)
+  std::vector<float> check_weights;  ///< C per pixel (0 or 1): the held-out views' rays (empty: none)
   double step_fraction = 1;
   double tv_eta = 1e-8;
   bool reproducible = true;

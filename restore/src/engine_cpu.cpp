@@ -32,6 +32,29 @@ double reduce(std::int64_t n, F&& f) {
   return s;
 }
 
+/// model <- W (P f - y); returns sum model^2 (+inf where not finite). Adds the forward
+/// projection's seconds to `forward_s`.
+double weighted_residual(const recon::Projector& proj, const Volume& f, ProjectionStack& model, const ProjectionStack& y,
+                         const std::vector<float>& w, double& forward_s) {
+  const double t0 = now();
+  proj.forward(f, model);
+  forward_s += now() - t0;
+  const std::int64_t n = static_cast<std::int64_t>(model.data.size());
+  parallel_for(n, [&](std::int64_t b, std::int64_t e) {
+    for (std::int64_t i = b; i < e; ++i) model.data[i] = w[i] * (model.data[i] - y.data[i]);
+  }, 1 << 16);
+  const double d = reduce(n, [&](std::int64_t i) { return double(model.data[i]) * model.data[i]; });
+  return std::isfinite(d) ? d : std::numeric_limits<double>::infinity();
+}
+
+/// sum of TV_eta over the voxels of f (grid d).
+double tv_sum(const float* f, const Dims& d, float eta) {
+  return reduce(std::int64_t(d.nx) * d.ny * d.nz, [&](std::int64_t q) {
+    const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
+    return double(tv_term(f, d, i, j, k, eta));
+  });
+}
+
 class CpuEngine final : public HostSlotEngine {
  public:
   explicit CpuEngine(const LevelProblem& p)
@@ -41,8 +64,7 @@ class CpuEngine final : public HostSlotEngine {
     o.device = Device::Cpu;
     o.step_fraction = p.step_fraction;
     proj_ = recon::make_projector(o);
-    d_ = {static_cast<int>(prior_.size[0]), static_cast<int>(prior_.size[1]), static_cast<int>(prior_.size[2]),
-          static_cast<float>(prior_.spacing_mm[0]), static_cast<float>(prior_.spacing_mm[1]), static_cast<float>(prior_.spacing_mm[2])};
+    d_ = dims_of(prior_);
     const std::size_t nv = prior_.voxel_count();
     for (auto& c : D_) c.assign(nv, 0.f);
     warped_ = prior_;
@@ -111,22 +133,10 @@ class CpuEngine final : public HostSlotEngine {
   Terms cost(int slot, bool tv, bool bending) override {
     Terms t;
     warp(slot);
-    const Dims d = d_;
-    double t0 = now();
-    proj_->forward(warped_, model_);
-    times_.forward += now() - t0;
-    const std::int64_t n = static_cast<std::int64_t>(model_.data.size());
-    parallel_for(n, [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t i = b; i < e; ++i) model_.data[i] = w_[i] * (model_.data[i] - views_.data[i]);
-    }, 1 << 16);
-    t.data = reduce(n, [&](std::int64_t i) { return double(model_.data[i]) * model_.data[i]; });
-    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
+    t.data = weighted_residual(*proj_, warped_, model_, views_, w_, times_.forward);
     if (tv) {
-      t0 = now();
-      t.tv = reduce(static_cast<std::int64_t>(warped_.voxel_count()), [&](std::int64_t q) {
-        const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
-        return double(tv_term(warped_.data.data(), d, i, j, k, eta_));
-      });
+      const double t0 = now();
+      t.tv = tv_sum(warped_.data.data(), d_, eta_);
       times_.tv += now() - t0;
     }
     if (bending) {
@@ -252,13 +262,13 @@ class CpuEngine final : public HostSlotEngine {
 class CpuImageEngine final : public HostSlotEngine {
  public:
   explicit CpuImageEngine(const ImageProblem& p)
-      : HostSlotEngine(p.start.voxel_count()), start_(p.start), views_(p.views), w_(p.weights), eta_(static_cast<float>(p.tv_eta)) {
+      : HostSlotEngine(p.start.voxel_count()), start_(p.start), views_(p.views), w_(p.weights), c_(p.check_weights),
+        eta_(static_cast<float>(p.tv_eta)) {
     recon::ProjectorOptions o;
     o.device = Device::Cpu;
     o.step_fraction = p.step_fraction;
     proj_ = recon::make_projector(o);
-    d_ = {static_cast<int>(start_.size[0]), static_cast<int>(start_.size[1]), static_cast<int>(start_.size[2]),
-          static_cast<float>(start_.spacing_mm[0]), static_cast<float>(start_.spacing_mm[1]), static_cast<float>(start_.spacing_mm[2])};
+    d_ = dims_of(start_);
     f_ = start_;
     model_ = views_;
     slots_[0].assign(start_.data.begin(), start_.data.end());
@@ -272,23 +282,11 @@ class CpuImageEngine final : public HostSlotEngine {
   Terms cost(int slot, bool tv, bool penalty) override {
     Terms t;
     warp(slot);
-    double t0 = now();
-    proj_->forward(f_, model_);
-    times_.forward += now() - t0;
-    const std::int64_t n = static_cast<std::int64_t>(model_.data.size());
-    parallel_for(n, [&](std::int64_t b, std::int64_t e) {
-      for (std::int64_t i = b; i < e; ++i) model_.data[i] = w_[i] * (model_.data[i] - views_.data[i]);
-    }, 1 << 16);
-    t.data = reduce(n, [&](std::int64_t i) { return double(model_.data[i]) * model_.data[i]; });
-    if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
-    const Dims d = d_;
+    t.data = weighted_residual(*proj_, f_, model_, views_, w_, times_.forward);
     const std::int64_t nv = static_cast<std::int64_t>(f_.voxel_count());
     if (tv) {
-      t0 = now();
-      t.tv = reduce(nv, [&](std::int64_t q) {
-        const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
-        return double(tv_term(f_.data.data(), d, i, j, k, eta_));
-      });
+      const double t0 = now();
+      t.tv = tv_sum(f_.data.data(), d_, eta_);
       times_.tv += now() - t0;
     }
     if (penalty)
@@ -324,12 +322,17 @@ class CpuImageEngine final : public HostSlotEngine {
 
   Volume warped() override { return f_; }
   FloatBuffer field() override { return FloatBuffer(); }
+  double check_data(int slot) override {
+    if (c_.size() != views_.data.size()) throw InvalidArgument("restore: the image engine has no check views");
+    warp(slot);
+    return weighted_residual(*proj_, f_, model_, views_, c_, times_.forward);
+  }
   const PartTimes& times() const override { return times_; }
 
  private:
   Volume start_;
   ProjectionStack views_;
-  std::vector<float> w_;
+  std::vector<float> w_, c_;
   float eta_;
   Dims d_{};
   std::unique_ptr<recon::Projector> proj_;
@@ -351,6 +354,8 @@ std::array<double, 2> solve_map(double s11, double s12, double s22, double s1y, 
   if (!std::isfinite(a) || !std::isfinite(b) || !(a > 0)) return {1.0, 0.0};
   return {a, b};
 }
+
+double Engine::check_data(int) { throw InvalidArgument("restore: this engine has no check views"); }
 
 HostSlotEngine::HostSlotEngine(std::size_t coefficients) {
   for (auto& s : slots_) s.assign(coefficients, 0.f);

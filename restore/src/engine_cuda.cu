@@ -373,22 +373,106 @@ void touch(FloatBuffer& b) {
   }, 1 << 20);
 }
 
-class CudaEngine final : public Engine {
+/// The per-voxel kernels index rows by the launch grid (at most 65535 rows and planes)
+/// and the reductions by 32-bit voxel numbers: a larger grid is refused, naming `who`.
+void check_grid(const Dims& d, std::size_t nvox, const char* who) {
+  if (d.ny > 65535 || d.nz > 65535 || nvox >= (std::size_t{1} << 32))
+    throw InvalidArgument(std::string(who) + ": a grid of " + std::to_string(d.nx) + " x " + std::to_string(d.ny) + " x " +
+                          std::to_string(d.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
+}
+
+/// A volume of `grid`'s size from device memory (n voxels), on `stream`.
+Volume download_volume(const Volume& grid, const float* dev, std::size_t n, const Stream& stream, const char* what) {
+  Volume v = grid;
+  v.data.resize(n);
+  touch(v.data);
+  check(cudaMemcpyAsync(v.data.data(), dev, n * 4, cudaMemcpyDeviceToHost, stream.get()), what);
+  stream.sync(what);
+  return v;
+}
+
+/// The slots of a CUDA engine: kSlots device vectors of n floats and their arithmetic on
+/// one stream, the sums deterministic (per-block partials, one final block); only scalars
+/// come back. The engines above it hold the problem.
+class CudaSlotEngine : public Engine {
+ public:
+  std::size_t size() const override { return n_; }
+  Device device() const override { return Device::Cuda; }
+  void upload(int s, const std::vector<float>& h) override {
+    if (h.size() != size()) throw InvalidArgument("restore: a vector of the wrong size for the engine's slots");
+    set();
+    check(cudaMemcpyAsync(slots_[s].get(), h.data(), h.size() * 4, cudaMemcpyHostToDevice, stream_.get()), "upload slot");
+    stream_.sync("upload slot");
+  }
+  std::vector<float> download(int s) override {
+    set();
+    std::vector<float> h(size());
+    check(cudaMemcpyAsync(h.data(), slots_[s].get(), h.size() * 4, cudaMemcpyDeviceToHost, stream_.get()), "download slot");
+    stream_.sync("download slot");
+    return h;
+  }
+  void zero(int s) override { check(cudaMemsetAsync(slots_[s].get(), 0, size() * 4, stream_.get()), "zero slot"); }
+  void copy(int d, int s) override {
+    check(cudaMemcpyAsync(slots_[d].get(), slots_[s].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "copy slot");
+  }
+  double dot(int a, int b) override { return sum(Product{slots_[a].get(), slots_[b].get()}, size()); }
+  double max_abs(int a) override { return reduce<true>(Magnitude{slots_[a].get()}, size()); }
+  void axpy(double s, int x, int y) override { add_scaled(y, y, s, x); }
+  void add_scaled(int d, int a, double s, int x) override {
+    add_scaled_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[a].get(), s, slots_[x].get(), size());
+    check_launch("add scaled");
+  }
+  void direction_update(int d, int g, double beta) override {
+    direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
+    check_launch("direction");
+  }
+  void multiply(int a, int m) override {
+    multiply_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[a].get(), slots_[m].get(), size());
+    check_launch("multiply");
+  }
+
+ protected:
+  explicit CudaSlotEngine(int device) : device_(device) { check(cudaSetDevice(device), "set device"); }
+  /// The slots (n floats each, zeroed) and the reductions' buffers; `what` names them in
+  /// an out-of-memory error.
+  void allocate_slots(std::size_t n, const char* what) {
+    n_ = n;
+    for (auto& b : slots_) {
+      b = DeviceBuffer<float>(std::max<std::size_t>(1, n), what);
+      check(cudaMemsetAsync(b.get(), 0, n * 4, stream_.get()), what);
+    }
+    part_ = DeviceBuffer<double>(kPartials, "restore reduction");
+    scalar_ = DeviceBuffer<double>(1, "restore reduction");
+  }
+  void set() const { check(cudaSetDevice(device_), "set device"); }
+  template <bool Max, typename F>
+  double reduce(F f, std::size_t n) {
+    return device_reduce<Max>(f, n, part_.get(), scalar_.get(), stream_);
+  }
+  template <typename F>
+  double sum(F f, std::size_t n) {
+    return reduce<false>(f, n);
+  }
+
+  int device_;
+  Stream stream_;
+  std::array<DeviceBuffer<float>, kSlots> slots_;
+
+ private:
+  std::size_t n_ = 0;
+  DeviceBuffer<double> part_, scalar_;
+};
+
+class CudaEngine final : public CudaSlotEngine {
  public:
   CudaEngine(const LevelProblem& p, int device)
-      : device_(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)), mass_(p.mass_preserving) {
-    check(cudaSetDevice(device), "set device");
+      : CudaSlotEngine(device), g_(p.control), eta_(static_cast<float>(p.tv_eta)), mass_(p.mass_preserving) {
     grid_ = p.prior.grid();  // its voxels are uploaded below
-    d_ = {static_cast<int>(p.prior.size[0]), static_cast<int>(p.prior.size[1]), static_cast<int>(p.prior.size[2]),
-          static_cast<float>(p.prior.spacing_mm[0]), static_cast<float>(p.prior.spacing_mm[1]), static_cast<float>(p.prior.spacing_mm[2])};
+    d_ = dims_of(p.prior);
     geometry_ = p.views.geometry;
     nvox_ = p.prior.voxel_count();
     npix_ = p.views.data.size();
-    // The per-voxel kernels index rows by the launch grid (at most 65535 rows and planes)
-    // and the reductions by 32-bit voxel numbers.
-    if (d_.ny > 65535 || d_.nz > 65535 || nvox_ >= (std::size_t{1} << 32))
-      throw InvalidArgument("restore on the GPU: a grid of " + std::to_string(d_.nx) + " x " + std::to_string(d_.ny) + " x " +
-                            std::to_string(d_.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
+    check_grid(d_, nvox_, "restore on the GPU");
     proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.prior, p.step_fraction, device, p.reproducible);
     const cudaStream_t st = stream_.get();
     prior_ = DeviceBuffer<float>(nvox_, "restore prior");
@@ -412,20 +496,14 @@ class CudaEngine final : public Engine {
     const size_t nx = static_cast<size_t>(d_.nx), ny = static_cast<size_t>(d_.ny);
     A_ = DeviceBuffer<float>(3 * nx * g_.n[1] * g_.n[2], "restore B-spline intermediate");
     Bq_ = DeviceBuffer<float>(3 * nx * ny * g_.n[2], "restore B-spline intermediate");
-    for (auto& s : slots_) s = DeviceBuffer<float>(g_.coefficients(), "restore coefficients");
+    allocate_slots(g_.coefficients(), "restore coefficients");
     last_phi_ = DeviceBuffer<float>(g_.coefficients(), "restore coefficients");
-    part_ = DeviceBuffer<double>(kPartials, "restore reduction");
-    scalar_ = DeviceBuffer<double>(1, "restore reduction");
     bend_ = BendGrid{{g_.n[0], g_.n[1], g_.n[2]},
                      {static_cast<float>(1 / g_.h_mm[0]), static_cast<float>(1 / g_.h_mm[1]), static_cast<float>(1 / g_.h_mm[2])},
                      {static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[1])), static_cast<float>(1 / std::sqrt(g_.h_mm[0] * g_.h_mm[2])),
                       static_cast<float>(1 / std::sqrt(g_.h_mm[1] * g_.h_mm[2]))}};
-    for (int s = 0; s < kSlots; ++s) zero(s);
     stream_.sync("restore setup");
   }
-
-  Device device() const override { return Device::Cuda; }
-  std::size_t size() const override { return g_.coefficients(); }
 
   std::array<double, 2> fit_intensity(bool offset) override {
     set();
@@ -446,43 +524,6 @@ class CudaEngine final : public Engine {
     set();
     affine_kernel<<<blocks_for(nvox_), kThreads, 0, stream_.get()>>>(prior_.get(), static_cast<float>(a), static_cast<float>(b), nvox_);
     check_launch("intensity map");
-  }
-
-  void upload(int s, const std::vector<float>& h) override {
-    if (h.size() != size()) throw InvalidArgument("restore: coefficient vector of the wrong size");
-    set();
-    check(cudaMemcpyAsync(slots_[s].get(), h.data(), h.size() * 4, cudaMemcpyHostToDevice, stream_.get()), "upload coefficients");
-    stream_.sync("upload coefficients");
-  }
-  std::vector<float> download(int s) override {
-    set();
-    std::vector<float> h(size());
-    check(cudaMemcpyAsync(h.data(), slots_[s].get(), h.size() * 4, cudaMemcpyDeviceToHost, stream_.get()), "download coefficients");
-    stream_.sync("download coefficients");
-    return h;
-  }
-  void zero(int s) override { check(cudaMemsetAsync(slots_[s].get(), 0, size() * 4, stream_.get()), "zero coefficients"); }
-  void copy(int d, int s) override {
-    check(cudaMemcpyAsync(slots_[d].get(), slots_[s].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "copy coefficients");
-  }
-  double dot(int a, int b) override {
-    return sum(Product{slots_[a].get(), slots_[b].get()}, size());
-  }
-  double max_abs(int a) override {
-    return reduce<true>(Magnitude{slots_[a].get()}, size());
-  }
-  void axpy(double s, int x, int y) override { add_scaled(y, y, s, x); }
-  void add_scaled(int d, int a, double s, int x) override {
-    add_scaled_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[a].get(), s, slots_[x].get(), size());
-    check_launch("add scaled");
-  }
-  void direction_update(int d, int g, double beta) override {
-    direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
-    check_launch("direction");
-  }
-  void multiply(int a, int m) override {
-    multiply_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[a].get(), slots_[m].get(), size());
-    check_launch("multiply");
   }
 
   void warp(int slot) override {
@@ -561,12 +602,7 @@ class CudaEngine final : public Engine {
 
   Volume warped() override {
     set();
-    Volume v = grid_;
-    v.data.resize(nvox_);
-    touch(v.data);
-    check(cudaMemcpyAsync(v.data.data(), f_.get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download restored volume");
-    stream_.sync("download restored volume");
-    return v;
+    return download_volume(grid_, f_.get(), nvox_, stream_, "download restored volume");
   }
   FloatBuffer field() override {
     set();
@@ -580,7 +616,6 @@ class CudaEngine final : public Engine {
   const PartTimes& times() const override { return times_; }
 
  private:
-  void set() const { check(cudaSetDevice(device_), "set device"); }
   /// The field (x, y stages between e0 and e1) and the z stage with the warp (to e2).
   void eval_warp(int slot, Event& e0, Event& e1, Event& e2) {
     const cudaStream_t st = stream_.get();
@@ -601,16 +636,7 @@ class CudaEngine final : public Engine {
     e2.record(st);
   }
   AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
-  template <bool Max, typename F>
-  double reduce(F f, std::size_t n) {
-    return device_reduce<Max>(f, n, part_.get(), scalar_.get(), stream_);
-  }
-  template <typename F>
-  double sum(F f, std::size_t n) {
-    return reduce<false>(f, n);
-  }
 
-  int device_;
   ControlGrid g_;
   float eta_;
   bool mass_ = false;
@@ -618,32 +644,25 @@ class CudaEngine final : public Engine {
   Dims d_{};
   ScanGeometry geometry_;
   std::size_t nvox_ = 0, npix_ = 0;
-  Stream stream_;
   std::unique_ptr<recon::DeviceProjector> proj_;
   DeviceBuffer<float> prior_, f_, adj_, y_, w_, model_, A_, Bq_, last_phi_;
   DeviceBuffer<float> sampled_, J_, source_;  ///< mass preserving: prior o phi, det(D phi), dE/df prior o phi
   std::array<DeviceBuffer<float>, 3> D_, G_;
   std::array<AxisTables, 3> tab_;
-  std::array<DeviceBuffer<float>, kSlots> slots_;
-  DeviceBuffer<double> part_, scalar_;
   BendGrid bend_{};
   PartTimes times_;
 };
 
 /// The image refinement's CUDA engine: the slots are images on the card, the projector
 /// pair on device buffers; per solver call only scalars cross the bus.
-class CudaImageEngine final : public Engine {
+class CudaImageEngine final : public CudaSlotEngine {
  public:
-  CudaImageEngine(const ImageProblem& p, int device) : device_(device), eta_(static_cast<float>(p.tv_eta)) {
-    check(cudaSetDevice(device), "set device");
+  CudaImageEngine(const ImageProblem& p, int device) : CudaSlotEngine(device), eta_(static_cast<float>(p.tv_eta)) {
     grid_ = p.start.grid();
-    d_ = {static_cast<int>(p.start.size[0]), static_cast<int>(p.start.size[1]), static_cast<int>(p.start.size[2]),
-          static_cast<float>(p.start.spacing_mm[0]), static_cast<float>(p.start.spacing_mm[1]), static_cast<float>(p.start.spacing_mm[2])};
+    d_ = dims_of(p.start);
     nvox_ = p.start.voxel_count();
     npix_ = p.views.data.size();
-    if (d_.ny > 65535 || d_.nz > 65535 || nvox_ >= (std::size_t{1} << 32))
-      throw InvalidArgument("image refinement on the GPU: a grid of " + std::to_string(d_.nx) + " x " + std::to_string(d_.ny) + " x " +
-                            std::to_string(d_.nz) + " voxels is larger than the engine takes (65535 rows and planes, 2^32 voxels)");
+    check_grid(d_, nvox_, "image refinement on the GPU");
     proj_ = std::make_unique<recon::DeviceProjector>(p.views.geometry, p.start, p.step_fraction, device, p.reproducible);
     const cudaStream_t st = stream_.get();
     start_ = DeviceBuffer<float>(nvox_, "refine start image");
@@ -654,54 +673,16 @@ class CudaImageEngine final : public Engine {
     y_ = DeviceBuffer<float>(npix_, "refine views");
     check(cudaMemcpyAsync(y_.get(), p.views.data.data(), npix_ * 4, cudaMemcpyHostToDevice, st), "upload views");
     w_ = to_device(p.weights, "refine data weights", st);
+    has_check_ = p.check_weights.size() == npix_;
+    if (has_check_) c_ = to_device(p.check_weights, "refine check weights", st);
     model_ = DeviceBuffer<float>(npix_, "refine residual");
-    for (auto& b : slots_) {
-      b = DeviceBuffer<float>(nvox_, "refine solver vectors");
-      check(cudaMemsetAsync(b.get(), 0, nvox_ * 4, st), "zero refine vectors");
-    }
+    allocate_slots(nvox_, "refine solver vectors");
     check(cudaMemcpyAsync(slots_[0].get(), start_.get(), nvox_ * 4, cudaMemcpyDeviceToDevice, st), "start image");
-    part_ = DeviceBuffer<double>(kPartials, "refine reduction");
-    scalar_ = DeviceBuffer<double>(1, "refine reduction");
     stream_.sync("refine setup");
   }
 
-  Device device() const override { return Device::Cuda; }
-  std::size_t size() const override { return nvox_; }
   std::array<double, 2> fit_intensity(bool) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
   void map_intensity(double, double) override { throw InvalidArgument("restore: the image engine maps no intensity"); }
-
-  void upload(int s, const std::vector<float>& h) override {
-    if (h.size() != size()) throw InvalidArgument("restore: image of the wrong size");
-    set();
-    check(cudaMemcpyAsync(slots_[s].get(), h.data(), h.size() * 4, cudaMemcpyHostToDevice, stream_.get()), "upload image");
-    stream_.sync("upload image");
-  }
-  std::vector<float> download(int s) override {
-    set();
-    std::vector<float> h(size());
-    check(cudaMemcpyAsync(h.data(), slots_[s].get(), h.size() * 4, cudaMemcpyDeviceToHost, stream_.get()), "download image");
-    stream_.sync("download image");
-    return h;
-  }
-  void zero(int s) override { check(cudaMemsetAsync(slots_[s].get(), 0, size() * 4, stream_.get()), "zero image"); }
-  void copy(int d, int s) override {
-    check(cudaMemcpyAsync(slots_[d].get(), slots_[s].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "copy image");
-  }
-  double dot(int a, int b) override { return reduce<false>(Product{slots_[a].get(), slots_[b].get()}, size()); }
-  double max_abs(int a) override { return reduce<true>(Magnitude{slots_[a].get()}, size()); }
-  void axpy(double s, int x, int y) override { add_scaled(y, y, s, x); }
-  void add_scaled(int d, int a, double s, int x) override {
-    add_scaled_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[a].get(), s, slots_[x].get(), size());
-    check_launch("add scaled");
-  }
-  void direction_update(int d, int g, double beta) override {
-    direction_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[d].get(), slots_[g].get(), beta, size());
-    check_launch("direction");
-  }
-  void multiply(int a, int m) override {
-    multiply_kernel<<<blocks_for(size()), kThreads, 0, stream_.get()>>>(slots_[a].get(), slots_[m].get(), size());
-    check_launch("multiply");
-  }
 
   void warp(int slot) override {
     set();
@@ -718,10 +699,10 @@ class CudaImageEngine final : public Engine {
     proj_->forward(f_.get(), model_.get(), st);
     residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
     check_launch("residual");
-    t.data = reduce<false>(Product{model_.get(), model_.get()}, npix_);
+    t.data = sum(Product{model_.get(), model_.get()}, npix_);
     e1.record(st);
-    if (tv) t.tv = reduce<false>(TvTerm{f_.get(), d_, eta_}, nvox_);
-    if (penalty) t.bending = reduce<false>(SquaredDistance{f_.get(), start_.get()}, nvox_);
+    if (tv) t.tv = sum(TvTerm{f_.get(), d_, eta_}, nvox_);
+    if (penalty) t.bending = sum(SquaredDistance{f_.get(), start_.get()}, nvox_);
     e2.record(st);
     times_.forward += Event::ms(e0, e1) * 1e-3;
     times_.tv += Event::ms(e1, e2) * 1e-3;
@@ -747,33 +728,34 @@ class CudaImageEngine final : public Engine {
 
   Volume warped() override {
     set();
-    Volume v = grid_;
-    v.data.resize(nvox_);
-    touch(v.data);
-    check(cudaMemcpyAsync(v.data.data(), f_.get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download refined volume");
-    stream_.sync("download refined volume");
-    return v;
+    return download_volume(grid_, f_.get(), nvox_, stream_, "download refined volume");
+  }
+  double check_data(int slot) override {
+    if (!has_check_) throw InvalidArgument("restore: the image engine has no check views");
+    set();
+    const cudaStream_t st = stream_.get();
+    warp(slot);
+    Event e0, e1;
+    e0.record(st);
+    proj_->forward(f_.get(), model_.get(), st);
+    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), c_.get(), npix_);
+    check_launch("check residual");
+    const double d = sum(Product{model_.get(), model_.get()}, npix_);
+    e1.record(st);
+    times_.forward += Event::ms(e0, e1) * 1e-3;
+    return std::isfinite(d) ? d : std::numeric_limits<double>::infinity();
   }
   FloatBuffer field() override { return FloatBuffer(); }
   const PartTimes& times() const override { return times_; }
 
  private:
-  void set() const { check(cudaSetDevice(device_), "set device"); }
-  template <bool Max, typename F>
-  double reduce(F f, std::size_t n) {
-    return device_reduce<Max>(f, n, part_.get(), scalar_.get(), stream_);
-  }
-
-  int device_;
   float eta_;
   Volume grid_;
   Dims d_{};
   std::size_t nvox_ = 0, npix_ = 0;
-  Stream stream_;
   std::unique_ptr<recon::DeviceProjector> proj_;
-  DeviceBuffer<float> start_, f_, adj_, y_, w_, model_;
-  std::array<DeviceBuffer<float>, kSlots> slots_;
-  DeviceBuffer<double> part_, scalar_;
+  DeviceBuffer<float> start_, f_, adj_, y_, w_, c_, model_;
+  bool has_check_ = false;
   PartTimes times_;
 };
 

@@ -615,6 +615,21 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
   p.weights = detail::data_weights(p.views, f, &used);
   for (std::size_t i = 0; i < p.weights.size(); ++i)
     if (p.weights[i] == 0.f) p.views.data[i] = 0.f;
+  // Every 8th view (from the fifth) is held out of the solve: the refined image must
+  // predict those views better than the warped prior did, or it is not kept.
+  const std::int64_t nviews = views_in.count(), pix = views_in.nu() * views_in.nv();
+  const bool check = nviews >= 5;
+  if (check) {
+    p.check_weights.assign(p.weights.size(), 0.f);
+    std::int64_t held = 0;
+    for (std::int64_t v = 4; v < nviews; v += 8)
+      for (std::int64_t q = v * pix; q < (v + 1) * pix; ++q) {
+        p.check_weights[static_cast<std::size_t>(q)] = p.weights[static_cast<std::size_t>(q)];
+        held += p.weights[static_cast<std::size_t>(q)] != 0.f;
+        p.weights[static_cast<std::size_t>(q)] = 0.f;
+      }
+    used -= held;
+  }
   const double sigma = detail::noise_sigma(p.views, p.weights);
   const double floor = opt.data_floor_margin >= 0 ? (1 + opt.data_floor_margin) * sigma * sigma * static_cast<double>(used) : -1.0;
   s.refine_data_floor = floor;
@@ -625,6 +640,7 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
   auto e = s.device == Device::Cuda ? detail::make_cuda_image_engine(p, opt.device_index) : detail::make_cpu_image_engine(p);
   f = std::move(p.start);  // the engine holds its own copy; slot kX starts at it
   s.timeline.emplace_back("image refinement: problem and engine", now() - t_run);
+  if (check) s.refine_check_start = e->check_data(detail::kX);
   const detail::Terms z = e->cost(detail::kX, opt.refine_mu > 0, false);
   ++s.cost_evaluations;
   s.refine_initial_data = s.refine_final_data = z.data;
@@ -651,12 +667,18 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
       final_data = e->cost(detail::kX, false, false).data;
       ++s.cost_evaluations;
     }
-    if (final_data <= z.data) {
+    if (check) s.refine_check_end = e->check_data(detail::kX);  // the image is kX's again
+    if (!(final_data <= z.data)) {
+      s.notes += "the refined image fit the views worse: the warped prior is kept; ";
+    } else if (check && !(s.refine_check_end < s.refine_check_start)) {
+      s.notes += "the refined image predicted the held-out views no better than the warped prior (" +
+                 std::to_string(s.refine_check_end) + " against " + std::to_string(s.refine_check_start) +
+                 "): the warped prior is kept; ";
+    } else {
       s.refine_final_data = final_data;
+      s.refine_kept = true;
       Volume r = e->warped();
       f.data = std::move(r.data);
-    } else {
-      s.notes += "the refined image fit the views worse: the warped prior is kept; ";
     }
   }
   const auto& pt = e->times();

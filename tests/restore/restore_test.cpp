@@ -698,6 +698,10 @@ TEST_P(RestoreBackend, ImageRefinementSharpensAMotionBlurredPrior) {
   EXPECT_LT(r_ref, 0.8 * r_warp) << "warped " << r_warp << " refined " << r_ref;
   EXPECT_EQ(refined.summary.refine_iterations, 10);
   EXPECT_EQ(refined.summary.refine_termination, Termination::IterationLimit);
+  // The views held out of the step (every 8th) are predicted better than by the warp.
+  EXPECT_TRUE(refined.summary.refine_kept);
+  EXPECT_GT(refined.summary.refine_check_start, 0);
+  EXPECT_LT(refined.summary.refine_check_end, 0.8 * refined.summary.refine_check_start);
   EXPECT_LT(refined.summary.refine_final_data, 0.5 * refined.summary.refine_initial_data);
   EXPECT_EQ(warped.summary.refine_iterations, 0);
   for (float v : refined.volume.data) ASSERT_TRUE(std::isfinite(v));
