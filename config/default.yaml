@@ -219,6 +219,10 @@ restore:
   refine_mu: 1
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
   refine_anchor: 0
+  # Image refinement: hold every 8th view out and keep the refined image only where it
+  # predicts them better than the warped prior (with 10-14 views a phase it rejects the
+  # step everywhere).
+  refine_holdout: false
   # [degrees] Image refinement only where the phase's views cover at least this arc (360
   # less their largest gap); on a shorter arc the warp alone. Range 0..360.
   refine_min_arc_deg: 120

@@ -167,6 +167,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
+      {"restore.refine_holdout", T::Bool, "false", 1, kNoRange, "", "",
+       "image refinement: hold every 8th view out and keep the refined image only where it predicts them better than "
+       "the warped prior (with 10-14 views a phase it rejects the step everywhere)"},
       {"restore.refine_min_arc_deg", T::Double, "120", 0, 360, "degrees", "",
        "image refinement only where the phase's views cover at least this arc (360 less their largest gap); on a "
        "shorter arc the warp alone"},

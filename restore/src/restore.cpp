@@ -615,10 +615,11 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
   p.weights = detail::data_weights(p.views, f, &used);
   for (std::size_t i = 0; i < p.weights.size(); ++i)
     if (p.weights[i] == 0.f) p.views.data[i] = 0.f;
-  // Every 8th view (from the fifth) is held out of the solve: the refined image must
-  // predict those views better than the warped prior did, or it is not kept.
+  // restore.refine_holdout: every 8th view (from the fifth) is held out of the solve; the
+  // refined image must predict those views better than the warped prior did, or it is
+  // not kept.
   const std::int64_t nviews = views_in.count(), pix = views_in.nu() * views_in.nv();
-  const bool check = nviews >= 5;
+  const bool check = opt.refine_holdout && nviews >= 5;
   if (check) {
     p.check_weights.assign(p.weights.size(), 0.f);
     std::int64_t held = 0;

@@ -690,6 +690,8 @@ TEST_P(RestoreBackend, ImageRefinementSharpensAMotionBlurredPrior) {
   o.refine_iterations = 10;
   o.refine_mu = 1;
   const RestoreResult refined = restore(prior, y, o);
+  o.refine_holdout = true;
+  const RestoreResult held = restore(prior, y, o);
   const auto idx = recon::test::roi(truth, 24, 25);
   const double n_prior = ncc(prior.data, truth.data, idx), n_warp = ncc(warped.volume.data, truth.data, idx),
                n_ref = ncc(refined.volume.data, truth.data, idx);
@@ -698,10 +700,14 @@ TEST_P(RestoreBackend, ImageRefinementSharpensAMotionBlurredPrior) {
   EXPECT_LT(r_ref, 0.8 * r_warp) << "warped " << r_warp << " refined " << r_ref;
   EXPECT_EQ(refined.summary.refine_iterations, 10);
   EXPECT_EQ(refined.summary.refine_termination, Termination::IterationLimit);
-  // The views held out of the step (every 8th) are predicted better than by the warp.
   EXPECT_TRUE(refined.summary.refine_kept);
-  EXPECT_GT(refined.summary.refine_check_start, 0);
-  EXPECT_LT(refined.summary.refine_check_end, 0.8 * refined.summary.refine_check_start);
+  EXPECT_EQ(refined.summary.refine_check_start, 0);  // no hold-out by default
+  // With the hold-out: the views held out of the step (every 8th) are predicted better
+  // than by the warp, and the image is kept, near the one solved on every view.
+  EXPECT_TRUE(held.summary.refine_kept);
+  EXPECT_GT(held.summary.refine_check_start, 0);
+  EXPECT_LT(held.summary.refine_check_end, 0.8 * held.summary.refine_check_start);
+  EXPECT_GT(ncc(held.volume.data, truth.data, idx), n_warp + 0.3 * (1 - n_warp));
   EXPECT_LT(refined.summary.refine_final_data, 0.5 * refined.summary.refine_initial_data);
   EXPECT_EQ(warped.summary.refine_iterations, 0);
   for (float v : refined.volume.data) ASSERT_TRUE(std::isfinite(v));

@@ -135,9 +135,9 @@ struct RestoreOptions {
   /// themselves, minimise ||W (P f - y)||^2 / d_w + refine_mu TV_eta(f) / TV_eta(f_w) +
   /// refine_anchor ||f - f_w||^2 / ||f_w||^2 on the full-resolution views, by the same
   /// nonlinear conjugate gradient, stopped at the data floor, on cost change or after
-  /// refine_iterations, every 8th view held out to check it: the refined image is kept
-  /// only where it predicts those views better than the warped prior (and fits the
-  /// others better). A warp moves the prior's tissue but keeps its values: this step
+  /// refine_iterations (with refine_holdout, every 8th view held out to check it: the
+  /// refined image is kept only where it predicts those views better than the warped
+  /// prior). A warp moves the prior's tissue but keeps its values: this step
   /// lets the views change what the motion-blurred prior got wrong (a tumour's smeared
   /// edge, the density of lung at exhale). 0: off (the restored phase is the warped prior).
   int refine_iterations = 20;
@@ -148,6 +148,11 @@ struct RestoreOptions {
   /// gantry angles). On a short arc the views do not determine the image, and the step
   /// would add the arc's streaks; the warp alone is the model there (the summary says so).
   double refine_min_arc_deg = 120;
+  /// Hold every 8th view (from the fifth) out of the image step and keep the refined image
+  /// only where it predicts them better than the warped prior. Off by default: with
+  /// 10-14 views a phase the held-out views reject every phase's step, also where it puts
+  /// the tumour nearer its truth (bench/RESULTS.md); with about 70 it costs nothing.
+  bool refine_holdout = false;
   Device device = Device::Auto;
   int device_index = 0;            ///< CUDA device
   /// The field at every voxel in patient axes, interleaved (RestoreResult::displacement).
@@ -202,9 +207,11 @@ struct RestoreSummary {
   bool refine_skipped_arc = false;  ///< the image step did not run: the views cover less than refine_min_arc_deg
   Termination refine_termination = Termination::IterationLimit;
   double refine_initial_data = 0, refine_final_data = 0, refine_data_floor = 0;
-  /// Every 8th view of the phase is held out of the image step; their data term at the
-  /// warped prior and at the refined image (0 where the phase has fewer than 5 views). The
-  /// refined image is kept (refine_kept) only where it lowers both data terms.
+  /// With refine_holdout, every 8th view of the phase is held out of the image step; their
+  /// data term at the warped prior and at the refined image (0 without the hold-out or
+  /// where the phase has fewer than 5 views). The refined image is kept (refine_kept) only
+  /// where it fits the views it was solved on better and, with the hold-out, predicts the
+  /// held-out ones better.
   double refine_check_start = 0, refine_check_end = 0;
   bool refine_kept = false;
   double seconds_refine = 0;
