@@ -443,15 +443,33 @@ struct LevelData {
   double sigma = 0;
 };
 
+/// The data weights W of `views` on `grid` (detail::data_weights) with the pixels left
+/// out zeroed in `views`, so that no NaN reaches an engine; `used`: the rays kept.
+std::vector<float> weigh_views(ProjectionStack& views, const Volume& grid, std::int64_t* used) {
+  std::vector<float> w = detail::data_weights(views, grid, used);
+  for (std::size_t i = 0; i < w.size(); ++i)
+    if (w[i] == 0.f) views.data[i] = 0.f;
+  return w;
+}
+
+/// The data floor (raw) of `used` rays of noise sigma: (1 + margin) sigma^2 used, or -1
+/// where the options never stop on it.
+double data_floor(const RestoreOptions& o, double sigma, std::int64_t used) {
+  return o.data_floor_margin >= 0 ? (1 + o.data_floor_margin) * sigma * sigma * static_cast<double>(used) : -1.0;
+}
+
+/// Adds an engine's seconds per part to the summary's.
+void add_part_times(RestoreSummary& s, const detail::PartTimes& pt) {
+  s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
+      s.seconds_tv += pt.tv;
+}
+
 LevelData build_level(const Volume& prior, const ProjectionStack& views, const Volume& full, const Level& lv, double h_mm,
                       const RestoreOptions& o) {
   LevelData d;
   d.problem.prior = downsample(prior, lv.image_downsample);
   d.problem.views = bin_views(views, lv.detector_binning);
-  d.problem.weights = detail::data_weights(d.problem.views, d.problem.prior, &d.used);
-  // Pixels left out carry no data: zero them so no NaN reaches an engine.
-  for (std::size_t i = 0; i < d.problem.weights.size(); ++i)
-    if (d.problem.weights[i] == 0.f) d.problem.views.data[i] = 0.f;
+  d.problem.weights = weigh_views(d.problem.views, d.problem.prior, &d.used);
   const int f = lv.image_downsample;
   const double o_vox = -(f - 1) / (2.0 * f);
   std::array<int, 3> n{};
@@ -462,7 +480,7 @@ LevelData build_level(const Volume& prior, const ProjectionStack& views, const V
   d.problem.mass_preserving = o.mass_preserving;
   d.problem.reproducible = o.reproducible;
   d.sigma = detail::noise_sigma(d.problem.views, d.problem.weights);
-  if (o.data_floor_margin >= 0) d.floor = (1 + o.data_floor_margin) * d.sigma * d.sigma * static_cast<double>(d.used);
+  d.floor = data_floor(o, d.sigma, d.used);
   return d;
 }
 
@@ -588,7 +606,7 @@ std::unique_ptr<detail::Engine> make_engine(Device dev, const detail::LevelProbl
 double covered_arc_deg(const ScanGeometry& g) {
   std::vector<double> a;
   for (const auto& v : g.views) {
-    double d = std::fmod(v.gantry_angle_rad * 180.0 / 3.14159265358979323846, 360.0);
+    double d = std::fmod(v.gantry_angle_rad * 180.0 / kPi, 360.0);
     a.push_back(d < 0 ? d + 360.0 : d);
   }
   if (a.size() < 2) return 0;
@@ -599,22 +617,21 @@ double covered_arc_deg(const ScanGeometry& g) {
 }
 
 /// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
-/// the full-resolution views, in place; its figures into the summary.
-void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptions& opt, RestoreSummary& s, double t_run) {
+/// the full-resolution views, in place; its figures into the summary (its kernels'
+/// seconds into the parts); returns those kernels' seconds.
+double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptions& opt, RestoreSummary& s, double t_run) {
   const double t0 = now();
   s.refine_arc_deg = covered_arc_deg(views_in.geometry);
   if (s.refine_arc_deg < opt.refine_min_arc_deg) {
     s.refine_skipped_arc = true;
     s.notes += "no image refinement: the views cover " + std::to_string(static_cast<int>(std::lround(s.refine_arc_deg))) +
                " degrees, less than restore.refine_min_arc_deg; ";
-    return;
+    return 0;
   }
   detail::ImageProblem p;
   p.views = views_in;
   std::int64_t used = 0;
-  p.weights = detail::data_weights(p.views, f, &used);
-  for (std::size_t i = 0; i < p.weights.size(); ++i)
-    if (p.weights[i] == 0.f) p.views.data[i] = 0.f;
+  p.weights = weigh_views(p.views, f, &used);
   // restore.refine_holdout: every 8th view (from the fifth) is held out of the solve; the
   // refined image must predict those views better than the warped prior did, or it is
   // not kept.
@@ -632,7 +649,7 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
     used -= held;
   }
   const double sigma = detail::noise_sigma(p.views, p.weights);
-  const double floor = opt.data_floor_margin >= 0 ? (1 + opt.data_floor_margin) * sigma * sigma * static_cast<double>(used) : -1.0;
+  const double floor = data_floor(opt, sigma, used);
   s.refine_data_floor = floor;
   p.step_fraction = opt.step_fraction;
   p.tv_eta = opt.tv_eta;
@@ -682,10 +699,9 @@ void refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOptio
       f.data = std::move(r.data);
     }
   }
-  const auto& pt = e->times();
-  s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
-      s.seconds_tv += pt.tv;
+  add_part_times(s, e->times());
   s.seconds_refine = now() - t0;
+  return e->times().total();
 }
 
 }  // namespace
@@ -759,11 +775,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
     s.termination = Termination::DataFloor;
     s.notes += "the prior already meets the data floor; ";
   }
-  auto add_times = [&](const detail::Engine& e) {
-    const auto& pt = e.times();
-    s.seconds_warp += pt.warp, s.seconds_forward += pt.forward, s.seconds_adjoint += pt.adjoint, s.seconds_bspline += pt.bspline,
-        s.seconds_tv += pt.tv;
-  };
+  auto add_times = [&](const detail::Engine& e) { add_part_times(s, e.times()); };
   for (std::size_t l = 0; l <= last && !done; ++l) {
     const Level& lv = opt.levels[l];
     LevelData ld;
@@ -869,9 +881,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   double refine_kernels = 0;
   if (opt.refine_iterations > 0) {
-    const double k0 = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv;
-    refine_image(res.volume, views_in, opt, s, t_start);
-    refine_kernels = s.seconds_warp + s.seconds_forward + s.seconds_adjoint + s.seconds_bspline + s.seconds_tv - k0;
+    refine_kernels = refine_image(res.volume, views_in, opt, s, t_start);
     mark("image refined");
   }
   // The field along the index axes -> patient LPS (or kept as it is, patient_field off).
