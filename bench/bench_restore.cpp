@@ -144,18 +144,48 @@ int main(int argc, char** argv) {
   // Bytes: what each part must read and write at least once (trilinear neighbours from cache).
   std::printf(" cost:\n");
   line("B-spline field, x and y stages", t1.bspline - t0.bspline, 0);
-  line("z stage + warp (field D and f out)", t1.warp - t0.warp, 4 * N * (1 + 1 + 3));
+  line("z stage + warp (f out)", t1.warp - t0.warp, 4 * N * (1 + 1));
   line("forward projection (exact) + residual", t1.forward - t0.forward, 4 * (N + 3 * M));
   line("TV", t1.tv - t0.tv, 4 * N);
   std::printf(" gradient:\n");
   line("adjoint (exact back projection)", t2.adjoint - t1.adjoint, 4 * (2 * N + M));
-  line("TV gradient + combine", t2.tv - t1.tv, 4 * N * 3);
-  line("chain rule (adj x prior'(x + D))", t2.warp - t1.warp, 4 * N * (1 + 3 + 1 + 3));
+  // On the card the combine (adjoint and TV gradient) runs in the chain rule's pass.
+  line("TV gradient + combine", t2.tv - t1.tv, device == Device::Cuda ? 0 : 4 * N * 3);
+  line(device == Device::Cuda ? "combine + chain rule (one pass)" : "chain rule (adj x prior'(x + D))", t2.warp - t1.warp,
+       device == Device::Cuda ? 4 * N * (1 + 1 + 1 + 3) : 4 * N * (1 + 3 + 1 + 3));
   line("B-spline transpose", t2.bspline - t1.bspline, 4 * N * 3);
   std::printf("cost evaluation %.2f ms, gradient evaluation %.2f ms (wall, scalars back to the host)\n", wall_cost / reps * 1e3,
               wall_grad / reps * 1e3);
   std::printf("one NLCG iteration (gradient + line search of 1 / 2 trials): %.2f / %.2f ms\n", (wall_grad + wall_cost) / reps * 1e3,
               (wall_grad + 2 * wall_cost) / reps * 1e3);
+  // The same at a displaced state, as the solver's iterations past the first see it: the
+  // coefficients drawn in [-2, 2] mm (at 0 every sample sits on a grid plane, where the
+  // chain rule takes the central difference: four cells a voxel instead of one).
+  {
+    std::vector<float> phi(e->size());
+    std::uint32_t seed = 12345u;
+    for (auto& c : phi) {
+      seed = seed * 1664525u + 1013904223u;
+      c = 4.f * (static_cast<float>(seed >> 8) / 16777216.f) - 2.f;
+    }
+    e->upload(0, phi);
+    e->cost(0, true, true);
+    e->gradient(detail::Weights{1, 1e-3, 1}, 1);
+    const detail::PartTimes u0 = e->times();
+    double wc = 0, wg = 0;
+    for (int r = 0; r < reps; ++r) {
+      double a = now();
+      e->cost(0, true, true);
+      wc += now() - a;
+      a = now();
+      e->gradient(detail::Weights{1, 1e-3, 1}, 1);
+      wg += now() - a;
+    }
+    const detail::PartTimes u1 = e->times();
+    std::printf("at displaced coefficients (within 2 mm): cost evaluation %.2f ms, gradient evaluation %.2f ms (warp + chain rule %.2f ms); "
+                "one NLCG iteration (gradient + 1 / 2 trials): %.2f / %.2f ms\n", wc / reps * 1e3, wg / reps * 1e3,
+                (u1.warp - u0.warp) / reps * 1e3, (wc + wg) / reps * 1e3, (2 * wc + wg) / reps * 1e3);
+  }
   e.reset();
 
   // The image refinement's iteration at full resolution: its engine over the voxels.

@@ -31,6 +31,7 @@ DeviceProjector::DeviceProjector(const ScanGeometry&, const Volume&, double, int
 }
 DeviceProjector::~DeviceProjector() = default;
 void DeviceProjector::forward(const float*, float*, void*) const {}
+void DeviceProjector::forward_residual(const float*, const float*, const float*, float*, void*) const {}
 void DeviceProjector::back(const float*, float*, void*) const {}
 std::size_t DeviceProjector::voxels() const { return 0; }
 std::size_t DeviceProjector::pixels() const { return 0; }

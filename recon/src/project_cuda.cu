@@ -245,9 +245,15 @@ __global__ void forward_kernel(const float* __restrict__ rays, cudaTextureObject
 /// chunk along the ray, m increasing within a chunk), each by lerp3 on the same corner
 /// values, so the sums are forward_kernel's bit for bit; a chunk whose box does not fit
 /// the brick reads the volume directly. Whole volumes only.
+/// Residual: ym not null, out = wm (P vol - ym) per pixel (ym, wm: the views' pixels, as
+/// out), and a pixel of weight 0 is left out: 0, its ray not traced; null, out = P vol.
+struct Residual {
+  const float* ym = nullptr;
+  const float* wm = nullptr;
+};
 template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
-                                     Grid g, int nu, int nv, float frac);
+                                     Grid g, int nu, int nv, float frac, Residual res);
 
 /// Adds w0 at row[i] and w1 at row[i + 1], each where inside [0, nx). Where both are
 /// inside and share one aligned group of four floats, one vector atomic adds them (with
@@ -689,7 +695,7 @@ __global__ void back_kernel(const float* __restrict__ rays, const float* __restr
 
 template <int kTileChunk>
 __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float* __restrict__ vol, float* __restrict__ out,
-                                     Grid g, int nu, int nv, float frac) {
+                                     Grid g, int nu, int nv, float frac, Residual res) {
   __shared__ float brick[kBrickFloats];
   __shared__ int box[6];
   const int i = blockIdx.x * blockDim.x + threadIdx.x;
@@ -697,8 +703,10 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
   const int p = blockIdx.z;
   const int tid = threadIdx.x + blockDim.x * threadIdx.y, nth = blockDim.x * blockDim.y;
   const bool mine = i < nu && j < nv;
+  const size_t o = (static_cast<size_t>(p) * nv + j) * nu + i;
+  const bool traced = mine && !(res.ym && res.wm[o] == 0.f);
   float b[3] = {0.f, 0.f, 0.f}, ds[3] = {0.f, 0.f, 0.f}, step = 0.f;
-  const int ns = mine ? setup_ray(rays, p, i, j, g, frac, b, ds, &step) : 0;
+  const int ns = traced ? setup_ray(rays, p, i, j, g, frac, b, ds, &step) : 0;
   int D = 0;
   float dir = 1.f;
   tile_axis(rays, p, &D, &dir);
@@ -752,15 +760,25 @@ __global__ void forward_tiled_kernel(const float* __restrict__ rays, const float
       }
     }
   }
-  if (mine) out[(static_cast<size_t>(p) * nv + j) * nu + i] = sum * step;
+  if (mine) {
+    const float v = __fmul_rn(sum, step);  // rounded as forward() stores it: never fused into the difference
+    out[o] = !res.ym ? v : traced ? res.wm[o] * (v - res.ym[o]) : 0.f;
+  }
+}
+
+/// out = w (out - y), n pixels, 0 where w is 0: the residual where the forward is not the
+/// tiled kernel (as forward_tiled_kernel's with a Residual).
+__global__ void residual_pixels(float* __restrict__ out, const float* __restrict__ y, const float* __restrict__ w, size_t n) {
+  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
+    out[q] = w[q] == 0.f ? 0.f : w[q] * (out[q] - y[q]);
 }
 
 /// forward_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
 void launch_forward_tiled(int chunk, dim3 gr, dim3 bl, cudaStream_t st, const float* rays, const float* vol, float* out, const Grid& g,
-                          int nu, int nv, float frac) {
-  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
-  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
-  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac);
+                          int nu, int nv, float frac, Residual res = {}) {
+  if (chunk == 8) forward_tiled_kernel<8><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac, res);
+  else if (chunk == 32) forward_tiled_kernel<32><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac, res);
+  else forward_tiled_kernel<16><<<gr, bl, 0, st>>>(rays, vol, out, g, nu, nv, frac, res);
 }
 
 /// back_tiled_kernel with `chunk` planes a brick (8, 16 or 32; anything else 16).
@@ -1149,7 +1167,9 @@ std::size_t DeviceProjector::voxels() const {
 std::size_t DeviceProjector::pixels() const { return static_cast<std::size_t>(impl_->nu) * impl_->nv * impl_->P; }
 int DeviceProjector::device() const { return impl_->device; }
 
-void DeviceProjector::forward(const float* x, float* y, void* stream) const {
+void DeviceProjector::forward(const float* x, float* y, void* stream) const { forward_residual(x, nullptr, nullptr, y, stream); }
+
+void DeviceProjector::forward_residual(const float* x, const float* ym, const float* wm, float* y, void* stream) const {
   const Impl& m = *impl_;
   cuda::check(cudaSetDevice(m.device), "set device");
   const cudaStream_t st = static_cast<cudaStream_t>(stream);
@@ -1162,13 +1182,20 @@ void DeviceProjector::forward(const float* x, float* y, void* stream) const {
     const float* rc = m.rays.get() + 12 * static_cast<size_t>(c);
     float* out = y + static_cast<size_t>(c) * view;
     const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
+    const size_t off = static_cast<size_t>(c) * view;
     if (m.tuning.forward_tiled)
-      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.frac);
+      cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.frac,
+                                 ym ? cuda::Residual{ym + off, wm + off} : cuda::Residual{});
     else if (m.tuning.exact_unroll == 4)
       cuda::forward_kernel<false, 4><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.frac, true, true, m.tuning.exact_fast);
     else
       cuda::forward_kernel<false, 1><<<gr, bl, 0, st>>>(rc, 0, x, out, m.g, whole, m.nu, m.nv, m.frac, true, true, m.tuning.exact_fast);
     cuda::check_launch("device forward projection");
+  }
+  if (ym && !m.tuning.forward_tiled) {
+    const unsigned blocks = static_cast<unsigned>(std::max<size_t>(1, std::min<size_t>((pixels() + 255) / 256, 1u << 20)));
+    cuda::residual_pixels<<<blocks, 256, 0, st>>>(y, ym, wm, pixels());
+    cuda::check_launch("device forward projection residual");
   }
 }
 

@@ -91,18 +91,23 @@ __global__ void final_kernel(const double* part, int n, double* out) {
   block_reduce<Max>(acc, out);
 }
 
-/// The sum (or max) of f(q) over [0, n) on `stream`: per-block partials into `part`
-/// (kPartials doubles), one block's final pass into `scalar`, read back (deterministic).
+/// The sum (or max) of f(q) over [0, n) into device `scalar`, enqueued on `st`: per-block
+/// partials into `part` (kPartials doubles), one block's final pass (deterministic).
 template <bool Max, typename F>
-double device_reduce(F f, std::size_t n, double* part, double* scalar, const Stream& stream) {
-  const cudaStream_t st = stream.get();
+void device_reduce_async(F f, std::size_t n, double* part, double* scalar, cudaStream_t st) {
   const unsigned nb = std::min<unsigned>(kPartials, blocks_for(n));
   partial_kernel<Max><<<nb, kThreads, 0, st>>>(static_cast<long>(n), f, part);
   check_launch("reduction");
   final_kernel<Max><<<1, kThreads, 0, st>>>(part, static_cast<int>(nb), scalar);
   check_launch("reduction");
+}
+
+/// The same, read back.
+template <bool Max, typename F>
+double device_reduce(F f, std::size_t n, double* part, double* scalar, const Stream& stream) {
+  device_reduce_async<Max>(f, n, part, scalar, stream.get());
   double h = 0;
-  check(cudaMemcpyAsync(&h, scalar, sizeof(double), cudaMemcpyDeviceToHost, st), "reduction result");
+  check(cudaMemcpyAsync(&h, scalar, sizeof(double), cudaMemcpyDeviceToHost, stream.get()), "reduction result");
   stream.sync("reduction");
   return h;
 }
@@ -132,34 +137,40 @@ __global__ void bs_eval_y(const float* __restrict__ A, float* __restrict__ Bq, A
   Bq[((static_cast<size_t>(c) * cz + qz) * ny + j) * pl + i] = w[0] * a[0] + w[1] * a[pl] + w[2] * a[2 * pl] + w[3] * a[3 * pl];
 }
 
-/// D = sum_n wz(k, n) Bq[base(k) + n] per voxel, then f = prior(x + D).
-__global__ void bs_eval_z_warp(const float* __restrict__ Bq, AxisView Z, Dims d, int cz, const float* __restrict__ prior,
-                               float* __restrict__ f, float* __restrict__ Dx, float* __restrict__ Dy, float* __restrict__ Dz) {
-  int i, j, k;
-  size_t q;
-  if (!this_voxel(d, i, j, k, q)) return;
+/// The field at voxel (i, j, k), the z stage: D_c = sum_n wz(k, n) Bq[c][base(k) + n][j][i]
+/// (Bq holds 3 cz planes of nx ny: a few MB, read from the L2 cache). The warp and the
+/// chain rule both take it from here, bit for bit the same, so the field's three volumes
+/// are neither written nor read per evaluation.
+__device__ inline void field_at(const float* __restrict__ Bq, const AxisView& Z, const Dims& d, int cz, int i, int j, int k, float D[3]) {
   const size_t plane = static_cast<size_t>(d.nx) * d.ny;
   const size_t ij = static_cast<size_t>(j) * d.nx + i;
   const float* w = Z.w + 4 * k;
   const size_t b = static_cast<size_t>(Z.base[k]) * plane + ij;
-  float D[3];
 #pragma unroll
   for (int c = 0; c < 3; ++c) {
     const float* p = Bq + static_cast<size_t>(c) * cz * plane + b;
     D[c] = w[0] * p[0] + w[1] * p[plane] + w[2] * p[2 * plane] + w[3] * p[3 * plane];
   }
-  Dx[q] = D[0];
-  Dy[q] = D[1];
-  Dz[q] = D[2];
-  f[q] = sample(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz);
 }
 
-// --- residual, TV, the chain rule ---------------------------------------------------------
-
-__global__ void residual_kernel(float* __restrict__ model, const float* __restrict__ y, const float* __restrict__ w, size_t n) {
-  for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x)
-    model[q] = w[q] * (model[q] - y[q]);
+/// f = prior(x + D) per voxel, D by field_at; the field itself into Dx, Dy, Dz where they
+/// are not null (the mass-preserving warp's Jacobian, the field's download).
+__global__ void bs_eval_z_warp(const float* __restrict__ Bq, AxisView Z, Dims d, int cz, const float* __restrict__ prior,
+                               float* __restrict__ f, float* __restrict__ Dx, float* __restrict__ Dy, float* __restrict__ Dz) {
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float D[3];
+  field_at(Bq, Z, d, cz, i, j, k, D);
+  if (Dx) {
+    Dx[q] = D[0];
+    Dy[q] = D[1];
+    Dz[q] = D[2];
+  }
+  if (f) f[q] = sample(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz);
 }
+
+// --- TV, the chain rule (the residual is the projector's: forward_residual) ----------------
 
 /// adj = wd2 * adj + wtv * dTV/df
 __global__ void combine_kernel(float* __restrict__ adj, const float* __restrict__ f, Dims d, float wd2, float wtv, float eta) {
@@ -181,6 +192,26 @@ __global__ void chain_kernel(const float* __restrict__ adj, const float* __restr
   float g[3];
   warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
   const float s = J ? adj[q] * J[q] : adj[q];
+  Gx[q] = s * g[0];
+  Gy[q] = s * g[1];
+  Gz[q] = s * g[2];
+}
+
+/// The gradient's per-voxel part in one pass (the warp without mass preservation):
+/// s = wd2 adj + wtv dTV/df (combine_kernel's), then G_c = s d prior(x + D) / dD_c
+/// (chain_kernel's), D by field_at from the last evaluation's Bq. The same arithmetic as
+/// the two kernels, without the adjoint's second write and read or the field's volumes.
+__global__ void combine_chain_kernel(const float* __restrict__ adj, const float* __restrict__ f, const float* __restrict__ prior,
+                                     const float* __restrict__ Bq, AxisView Z, Dims d, int cz, float wd2, float wtv, float eta,
+                                     float* __restrict__ Gx, float* __restrict__ Gy, float* __restrict__ Gz) {
+  int i, j, k;
+  size_t q;
+  if (!this_voxel(d, i, j, k, q)) return;
+  float s = wd2 * adj[q];
+  if (wtv != 0.f) s += wtv * tv_gradient(f, d, i, j, k, eta);
+  float D[3], g[3];
+  field_at(Bq, Z, d, cz, i, j, k, D);
+  warp_derivative(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz, g);
   Gx[q] = s * g[0];
   Gy[q] = s * g[1];
   Gz[q] = s * g[2];
@@ -442,7 +473,7 @@ class CudaSlotEngine : public Engine {
       check(cudaMemsetAsync(b.get(), 0, n * 4, stream_.get()), what);
     }
     part_ = DeviceBuffer<double>(kPartials, "restore reduction");
-    scalar_ = DeviceBuffer<double>(1, "restore reduction");
+    scalar_ = DeviceBuffer<double>(1 + kScalars, "restore reduction");
   }
   void set() const { check(cudaSetDevice(device_), "set device"); }
   template <bool Max, typename F>
@@ -453,6 +484,21 @@ class CudaSlotEngine : public Engine {
   double sum(F f, std::size_t n) {
     return reduce<false>(f, n);
   }
+  /// The sum of f into device scalar `k` (< kScalars), not read back: fetch_sums reads them.
+  template <typename F>
+  void sum_async(F f, std::size_t n, int k) {
+    device_reduce_async<false>(f, n, part_.get(), scalar_.get() + 1 + k, stream_.get());
+  }
+  /// Device scalars 0..N-1 of sum_async, after one copy and one wait.
+  template <int N>
+  std::array<double, N> fetch_sums() {
+    static_assert(N <= kScalars, "restore: too many device scalars");
+    std::array<double, N> h{};
+    check(cudaMemcpyAsync(h.data(), scalar_.get() + 1, N * sizeof(double), cudaMemcpyDeviceToHost, stream_.get()), "reduction result");
+    stream_.sync("reduction");
+    return h;
+  }
+  static constexpr int kScalars = 4;
 
   int device_;
   Stream stream_;
@@ -479,7 +525,8 @@ class CudaEngine final : public CudaSlotEngine {
     check(cudaMemcpyAsync(prior_.get(), p.prior.data.data(), nvox_ * 4, cudaMemcpyHostToDevice, st), "upload prior");
     f_ = DeviceBuffer<float>(nvox_, "restore warped prior");
     adj_ = DeviceBuffer<float>(nvox_, "restore adjoint");
-    for (auto& b : D_) b = DeviceBuffer<float>(nvox_, "restore field");
+    if (mass_)  // the Jacobian's differences read the field's volumes; else field_at gives it
+      for (auto& b : D_) b = DeviceBuffer<float>(nvox_, "restore field");
     for (auto& b : G_) b = DeviceBuffer<float>(nvox_, "restore field gradient");
     if (mass_)
       for (auto* b : {&sampled_, &J_, &source_}) *b = DeviceBuffer<float>(nvox_, "restore mass-preserving warp");
@@ -496,6 +543,7 @@ class CudaEngine final : public CudaSlotEngine {
     const size_t nx = static_cast<size_t>(d_.nx), ny = static_cast<size_t>(d_.ny);
     A_ = DeviceBuffer<float>(3 * nx * g_.n[1] * g_.n[2], "restore B-spline intermediate");
     Bq_ = DeviceBuffer<float>(3 * nx * ny * g_.n[2], "restore B-spline intermediate");
+    BqT_ = DeviceBuffer<float>(3 * nx * ny * g_.n[2], "restore B-spline intermediate");
     allocate_slots(g_.coefficients(), "restore coefficients");
     last_phi_ = DeviceBuffer<float>(g_.coefficients(), "restore coefficients");
     bend_ = BendGrid{{g_.n[0], g_.n[1], g_.n[2]},
@@ -530,6 +578,7 @@ class CudaEngine final : public CudaSlotEngine {
     set();
     Event e0, e1, e2;
     eval_warp(slot, e0, e1, e2);
+    check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "keep coefficients");
     times_.bspline += Event::ms(e0, e1) * 1e-3;
     times_.warp += Event::ms(e1, e2) * 1e-3;
   }
@@ -540,16 +589,18 @@ class CudaEngine final : public CudaSlotEngine {
     Terms t;
     Event e0, e1, e2, e3, e4;
     eval_warp(slot, e0, e1, e2);
-    proj_->forward(f_.get(), model_.get(), st);
-
-    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
-    check_launch("residual");
-    t.data = sum(Product{model_.get(), model_.get()}, npix_);
+    proj_->forward_residual(f_.get(), y_.get(), w_.get(), model_.get(), st);  // model = w (P f - y)
+    // The three sums into three device scalars, then one read back and one wait.
+    sum_async(Product{model_.get(), model_.get()}, npix_, 0);
     e3.record(st);
-    if (tv) t.tv = sum(TvTerm{f_.get(), d_, eta_}, nvox_);
+    if (tv) sum_async(TvTerm{f_.get(), d_, eta_}, nvox_, 1);
     e4.record(st);
-    if (bending) t.bending = sum(BendTerm{slots_[slot].get(), bend_, static_cast<long>(g_.points())}, 3 * g_.points()) / bend_count(bend_);
+    if (bending) sum_async(BendTerm{slots_[slot].get(), bend_, static_cast<long>(g_.points())}, 3 * g_.points(), 2);
     check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, st), "keep coefficients");
+    const std::array<double, 3> r = fetch_sums<3>();
+    t.data = r[0];
+    if (tv) t.tv = r[1];
+    if (bending) t.bending = r[2] / bend_count(bend_);
     times_.bspline += Event::ms(e0, e1) * 1e-3;
     times_.warp += Event::ms(e1, e2) * 1e-3;
     times_.forward += Event::ms(e2, e3) * 1e-3;
@@ -565,14 +616,21 @@ class CudaEngine final : public CudaSlotEngine {
     e0.record(st);
     proj_->back(model_.get(), adj_.get(), st);
     e1.record(st);
-    combine_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
-                                                          eta_);
-    check_launch("combine");
-    e2.record(st);
-    chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
-                                                        mass_ ? J_.get() : nullptr, G_[0].get(), G_[1].get(), G_[2].get());
-    check_launch("chain rule");
-    if (mass_) {
+    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
+    if (!mass_) {  // combine and chain rule in one pass (its time counts as the chain rule's)
+      e2.record(st);
+      combine_chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), prior_.get(), Bq_.get(), view(2), d_, cz,
+                                                                  static_cast<float>(2 * w.data), static_cast<float>(w.tv), eta_,
+                                                                  G_[0].get(), G_[1].get(), G_[2].get());
+      check_launch("chain rule");
+    } else {
+      combine_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
+                                                            eta_);
+      check_launch("combine");
+      e2.record(st);
+      chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
+                                                          J_.get(), G_[0].get(), G_[1].get(), G_[2].get());
+      check_launch("chain rule");
       mass_source_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), sampled_.get(), source_.get(), nvox_);
       check_launch("mass-preserving source");
       jacobian_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(source_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
@@ -580,10 +638,9 @@ class CudaEngine final : public CudaSlotEngine {
       check_launch("mass-preserving chain rule");
     }
     e3.record(st);
-    const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
-    bs_adj_z<<<dim3((d_.nx + 127) / 128, d_.ny, cz), 128, 0, st>>>(G_[0].get(), G_[1].get(), G_[2].get(), Bq_.get(), view(2), d_.nx, d_.ny, cz);
+    bs_adj_z<<<dim3((d_.nx + 127) / 128, d_.ny, cz), 128, 0, st>>>(G_[0].get(), G_[1].get(), G_[2].get(), BqT_.get(), view(2), d_.nx, d_.ny, cz);
     check_launch("B-spline transpose z");
-    bs_adj_y<<<dim3((d_.nx + 127) / 128, cy, 3 * cz), 128, 0, st>>>(Bq_.get(), A_.get(), view(1), d_.nx, d_.ny, cy, cz);
+    bs_adj_y<<<dim3((d_.nx + 127) / 128, cy, 3 * cz), 128, 0, st>>>(BqT_.get(), A_.get(), view(1), d_.nx, d_.ny, cy, cz);
     check_launch("B-spline transpose y");
     const int rows = 3 * cy * cz;
     bs_adj_x<<<dim3((cx + 63) / 64, rows), 64, 0, st>>>(A_.get(), slots_[out].get(), view(0), d_.nx, cx, rows);
@@ -604,12 +661,26 @@ class CudaEngine final : public CudaSlotEngine {
     set();
     return download_volume(grid_, f_.get(), nvox_, stream_, "download restored volume");
   }
+  /// The field of the last cost() or warp(): kept in D_ (mass preserving), else evaluated
+  /// again from those coefficients (the same Bq, bit for bit) into the gradient's G_.
   FloatBuffer field() override {
     set();
+    const cudaStream_t st = stream_.get();
+    const std::array<DeviceBuffer<float>, 3>& D = mass_ ? D_ : G_;
+    if (!mass_) {
+      const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
+      bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(last_phi_.get(), A_.get(), view(0), d_.nx, cx, cy, cz);
+      check_launch("B-spline x");
+      bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
+      check_launch("B-spline y");
+      bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, nullptr, nullptr, G_[0].get(), G_[1].get(),
+                                                            G_[2].get());
+      check_launch("field");
+    }
     FloatBuffer planar(3 * nvox_);
     touch(planar);
     for (int c = 0; c < 3; ++c)
-      check(cudaMemcpyAsync(planar.data() + c * nvox_, D_[c].get(), nvox_ * 4, cudaMemcpyDeviceToHost, stream_.get()), "download field");
+      check(cudaMemcpyAsync(planar.data() + c * nvox_, D[c].get(), nvox_ * 4, cudaMemcpyDeviceToHost, st), "download field");
     stream_.sync("download field");
     return planar;
   }
@@ -626,8 +697,8 @@ class CudaEngine final : public CudaSlotEngine {
     bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
     check_launch("B-spline y");
     e1.record(st);
-    bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(), D_[1].get(),
-                                                          D_[2].get());
+    bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(),
+                                                          D_[1].get(), D_[2].get());  // null unless mass preserving
     check_launch("warp");
     if (mass_) {
       jacobian_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(f_.get(), sampled_.get(), J_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get());
@@ -645,9 +716,11 @@ class CudaEngine final : public CudaSlotEngine {
   ScanGeometry geometry_;
   std::size_t nvox_ = 0, npix_ = 0;
   std::unique_ptr<recon::DeviceProjector> proj_;
-  DeviceBuffer<float> prior_, f_, adj_, y_, w_, model_, A_, Bq_, last_phi_;
+  /// Bq_: the last evaluation's z-stage input (field_at reads it in gradient()); BqT_ the
+  /// transpose's, so that gradient() leaves the evaluation's state as it found it.
+  DeviceBuffer<float> prior_, f_, adj_, y_, w_, model_, A_, Bq_, BqT_, last_phi_;
   DeviceBuffer<float> sampled_, J_, source_;  ///< mass preserving: prior o phi, det(D phi), dE/df prior o phi
-  std::array<DeviceBuffer<float>, 3> D_, G_;
+  std::array<DeviceBuffer<float>, 3> D_, G_;  ///< D_: mass preserving only
   std::array<AxisTables, 3> tab_;
   BendGrid bend_{};
   PartTimes times_;
@@ -696,14 +769,16 @@ class CudaImageEngine final : public CudaSlotEngine {
     warp(slot);
     Event e0, e1, e2;
     e0.record(st);
-    proj_->forward(f_.get(), model_.get(), st);
-    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), w_.get(), npix_);
-    check_launch("residual");
-    t.data = sum(Product{model_.get(), model_.get()}, npix_);
+    proj_->forward_residual(f_.get(), y_.get(), w_.get(), model_.get(), st);  // model = w (P f - y)
+    sum_async(Product{model_.get(), model_.get()}, npix_, 0);
     e1.record(st);
-    if (tv) t.tv = sum(TvTerm{f_.get(), d_, eta_}, nvox_);
-    if (penalty) t.bending = sum(SquaredDistance{f_.get(), start_.get()}, nvox_);
+    if (tv) sum_async(TvTerm{f_.get(), d_, eta_}, nvox_, 1);
+    if (penalty) sum_async(SquaredDistance{f_.get(), start_.get()}, nvox_, 2);
     e2.record(st);
+    const std::array<double, 3> r = fetch_sums<3>();
+    t.data = r[0];
+    if (tv) t.tv = r[1];
+    if (penalty) t.bending = r[2];
     times_.forward += Event::ms(e0, e1) * 1e-3;
     times_.tv += Event::ms(e1, e2) * 1e-3;
     if (!std::isfinite(t.data)) t.data = std::numeric_limits<double>::infinity();
@@ -737,9 +812,7 @@ class CudaImageEngine final : public CudaSlotEngine {
     warp(slot);
     Event e0, e1;
     e0.record(st);
-    proj_->forward(f_.get(), model_.get(), st);
-    residual_kernel<<<blocks_for(npix_), kThreads, 0, st>>>(model_.get(), y_.get(), c_.get(), npix_);
-    check_launch("check residual");
+    proj_->forward_residual(f_.get(), y_.get(), c_.get(), model_.get(), st);
     const double d = sum(Product{model_.get(), model_.get()}, npix_);
     e1.record(st);
     times_.forward += Event::ms(e0, e1) * 1e-3;

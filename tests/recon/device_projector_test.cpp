@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <cuda_runtime.h>
 
+#include <limits>
 #include <thread>
 
 #include "ct4d/core/errors.hpp"
@@ -67,6 +68,42 @@ TEST(DeviceProjector, MatchesHostProjectorAndIsAdjoint) {
   EXPECT_EQ(rel_l2(fb, bh.data), 0.0);
   const double lhs = dot(fy, yr.data), rhs = dot(x.data, fb);
   EXPECT_NEAR(lhs / rhs, 1.0, 1e-5) << lhs << " " << rhs;
+}
+
+// forward_residual is forward() followed by w (P x - y), bit for bit, in one pass: the
+// restore's residual; a pixel of weight 0 (left out) is 0, and so even where the view
+// there is not finite.
+TEST(DeviceProjector, ResidualIsTheWeightedForwardMinusTheViews) {
+  if (!cuda_info().available) GTEST_SKIP() << "no CUDA device: " << cuda_info().reason;
+  ProjectionStack y = clustered_views();
+  Volume x = Volume::centred(28, 26, 20, {1.2, 1.2, 1.5});
+  fill_random(x.data, 5);
+  ProjectionStack ym = y, wm = y;
+  fill_random(ym.data, 6);
+  fill_random(wm.data, 7);
+  for (std::size_t q = 0; q < wm.data.size(); q += 7) wm.data[q] = 0.f;
+  // (every 707th pixel: a left-out one)
+  for (std::size_t q = 0; q < wm.data.size(); q += 707) ym.data[q] = std::numeric_limits<float>::quiet_NaN();
+  DeviceProjector dp(y.geometry, x, 0.8, 0);
+  const std::size_t np = y.data.size();
+  Dev dx(x.voxel_count()), dy(np), dym(np), dwm(np), dr(np);
+  ASSERT_EQ(cudaMemcpy(dx.p, x.data.data(), x.voxel_count() * 4, cudaMemcpyHostToDevice), cudaSuccess);
+  ASSERT_EQ(cudaMemcpy(dym.p, ym.data.data(), np * 4, cudaMemcpyHostToDevice), cudaSuccess);
+  ASSERT_EQ(cudaMemcpy(dwm.p, wm.data.data(), np * 4, cudaMemcpyHostToDevice), cudaSuccess);
+  dp.forward(dx.p, dy.p, nullptr);
+  dp.forward_residual(dx.p, dym.p, dwm.p, dr.p, nullptr);
+  ASSERT_EQ(cudaDeviceSynchronize(), cudaSuccess);
+  FloatBuffer fy(np), fr(np);
+  ASSERT_EQ(cudaMemcpy(fy.data(), dy.p, np * 4, cudaMemcpyDeviceToHost), cudaSuccess);
+  ASSERT_EQ(cudaMemcpy(fr.data(), dr.p, np * 4, cudaMemcpyDeviceToHost), cudaSuccess);
+  std::size_t differ = 0, nonzero = 0;
+  for (std::size_t q = 0; q < np; ++q) {
+    const float want = wm.data[q] == 0.f ? 0.f : wm.data[q] * (fy[q] - ym.data[q]);
+    if (fr[q] != want) ++differ;
+    if (fr[q] != 0.f) ++nonzero;
+  }
+  EXPECT_EQ(differ, 0u);
+  EXPECT_GT(nonzero, np / 2);
 }
 
 // No process-wide state: two threads, each with its own handle, geometry and stream,

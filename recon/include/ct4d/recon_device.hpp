@@ -36,6 +36,11 @@ class DeviceProjector {
 
   /// y = P x. x: nx*ny*nz floats, y: nu*nv*views floats, both on this device.
   void forward(const float* x, float* y, void* stream) const;
+  /// y = wm (P x - ym), the weighted residual of views ym (wm, ym: pixels() floats on this
+  /// device), in the forward's own pass where it can (the tiled kernel): bit for bit
+  /// forward() followed by y = wm (y - ym), except that a pixel of weight 0 is left out
+  /// (0, its ray not traced: the restore's views left out cost no time).
+  void forward_residual(const float* x, const float* ym, const float* wm, float* y, void* stream) const;
   /// x = P^T y (x overwritten).
   void back(const float* y, float* x, void* stream) const;
   std::size_t voxels() const;
