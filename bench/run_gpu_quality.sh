@@ -12,8 +12,9 @@
 #            bash bench/make_device_bundle.sh
 #   there: carry ["bench/device-bundle.tar.xz"]:
 #          CONFIGS="; --set restore.refine_iterations=10" bash bench/run_gpu_quality.sh
-# PRESET (default small) picks the phantom; SKIP_TESTS=1 and SKIP_BENCH=1 leave out the
-# tests and the benchmark (a second preset in the same call).
+# PRESET (default small) picks the phantom and PHANTOM_SET adds its settings (e.g.
+# "--set ct_pixel_mm=2"); SKIP_TESTS=1 and SKIP_BENCH=1 leave out the tests and the
+# benchmark (a second preset in the same call).
 # Exit status: 1 when the bundle does not start or the phantom fails, 2 when a test or a
 # run fails, 0 otherwise.
 set -o pipefail
@@ -43,8 +44,8 @@ if [ -x "$BD/bin/bench_restore" ] && [ -z "${SKIP_BENCH:-}" ]; then  # the clini
 fi
 t=$(date +%s)
 timeout 300 "$BD/lib/ld-linux-x86-64.so.2" --library-path "$LP" "$BD/ct4d" phantom --preset "${PRESET:-small}" \
-  --set truth_ceiling=true --out "$W/acq" > "$OUT/phantom.log" 2>&1 || { tail -20 "$OUT/phantom.log" | tee -a "$S"; exit 1; }
-echo "phantom ${PRESET:-small}: $(( $(date +%s) - t )) s" >> "$S"
+  --set truth_ceiling=true ${PHANTOM_SET:-} --out "$W/acq" > "$OUT/phantom.log" 2>&1 || { tail -20 "$OUT/phantom.log" | tee -a "$S"; exit 1; }
+echo "phantom ${PRESET:-small} ${PHANTOM_SET:-}: $(( $(date +%s) - t )) s" >> "$S"
 i=0
 IFS=';' read -ra items <<< "${CONFIGS:-}"
 [ ${#items[@]} -gt 0 ] || items=("")

@@ -27,6 +27,10 @@ ingest::AlignOptions align_options(const Settings& s) {
   o.max_rotation_deg = s.get_double("align.max_rotation_deg");
   o.min_correlation = s.get_double("align.min_correlation");
   o.min_overlap = s.get_double("align.min_overlap");
+  if (s.get_string("align.region") == "bone")
+    o.region_min_per_mm = s.get_double("physics.mu_water_per_mm") * (1 + s.get_double("align.bone_hu") / 1000);
+  o.region_margin_mm = s.get_double("align.region_margin_mm");
+  o.interpolation = s.get_string("align.interpolation");
   o.validate();
   return o;
 }
@@ -110,6 +114,10 @@ int run_align(const Context& ctx, const AlignArgs& args) {
                                         "onto the CT's by least squares over the overlap), blended linearly into the CT over "
                                         "the seam voxels inside the extent's edge"}};
   if (!r.ct_weight.data.empty()) j["filled_from_reference"]["ct_weight"] = fs::path(weight_path).filename().string();
+  j["interpolation"] = o.interpolation;
+  j["region"] = r.region;
+  j["region_ncc_before"] = r.region_ncc_before;
+  j["region_ncc_after"] = r.region_ncc_after;
   j["iterations"] = r.iterations;
   j["stop"] = r.stop;
   write_file_atomic(json_path.string(), j.dump(1) + "\n");

@@ -1,9 +1,11 @@
 // Rigid alignment of the planning CT onto the cone-beam CT (ITK's v4 registration
 // framework): the one translation unit of ingest that includes ITK.
+#include <itkBSplineInterpolateImageFunction.h>
 #include <itkCenteredTransformInitializer.h>
 #include <itkCorrelationImageToImageMetricv4.h>
 #include <itkEuler3DTransform.h>
 #include <itkImage.h>
+#include <itkImageMaskSpatialObject.h>
 #include <itkImageRegistrationMethodv4.h>
 #include <itkLinearInterpolateImageFunction.h>
 #include <itkRegistrationParameterScalesFromPhysicalShift.h>
@@ -65,12 +67,14 @@ struct Overlap {
   double ncc = 0;       ///< Pearson correlation over the overlap's voxels where either is above the floor
   double fraction = 0;  ///< of the reference's voxels above the floor, those inside the CT's extent
 };
-Overlap overlap(const FloatBuffer& ref, const FloatBuffer& ct, float floor) {
+/// region (not empty): the correlation counts only its voxels (the metric's region).
+Overlap overlap(const FloatBuffer& ref, const FloatBuffer& ct, float floor, const std::vector<std::uint8_t>& region = {}) {
   double sa = 0, sb = 0, saa = 0, sbb = 0, sab = 0;
   std::size_t n = 0, body = 0, covered = 0;
   for (std::size_t i = 0; i < ref.size(); ++i) {
     const bool inside = !std::isnan(ct[i]);
     if (ref[i] > floor) ++body, covered += inside;
+    if (!region.empty() && !region[i]) continue;
     if (!inside || !(ref[i] > floor || ct[i] > floor)) continue;
     sa += ref[i], sb += ct[i], saa += double(ref[i]) * ref[i], sbb += double(ct[i]) * ct[i], sab += double(ref[i]) * ct[i];
     ++n;
@@ -139,12 +143,20 @@ bool contains(const Volume& v, const Vec3& p) {
   return inside;
 }
 
-FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t, const Volume& fixed, float outside) {
+/// cubic: ITK's cubic B-spline interpolation (its coefficients in float), the result
+/// clamped at 0 (its overshoot at an edge into air is no attenuation); else linear.
+FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t, const Volume& fixed, float outside, bool cubic) {
   using Resampler = itk::ResampleImageFilter<Image, Image, double>;
   auto r = Resampler::New();
   r->SetInput(moving);
   r->SetTransform(t);
-  r->SetInterpolator(itk::LinearInterpolateImageFunction<Image, double>::New());
+  if (cubic) {
+    auto b = itk::BSplineInterpolateImageFunction<Image, double, float>::New();
+    b->SetSplineOrder(3);
+    r->SetInterpolator(b);
+  } else {
+    r->SetInterpolator(itk::LinearInterpolateImageFunction<Image, double>::New());
+  }
   const Grid g = grid_of(fixed);
   r->SetSize(g.size);
   r->SetOutputSpacing(g.spacing);
@@ -153,7 +165,11 @@ FloatBuffer resample(const Image* moving, const itk::Transform<double, 3, 3>* t,
   r->SetDefaultPixelValue(outside);
   r->Update();
   const float* p = r->GetOutput()->GetBufferPointer();
-  return FloatBuffer(p, p + fixed.voxel_count());
+  FloatBuffer out(p, p + fixed.voxel_count());
+  if (cubic)
+    for (float& v : out)
+      if (v < 0.f) v = 0.f;  // NaN (outside) stays
+  return out;
 }
 
 /// Block average of v by f along every axis (the registration needs no finer grid than
@@ -181,6 +197,49 @@ Volume block_average(const Volume& v, int f) {
   return o;
 }
 
+/// The voxels of v at or above `lo`, dilated by `margin_mm` (a box of that half-width per
+/// axis, in whole voxels): 1 inside, 0 outside.
+std::vector<std::uint8_t> region_of(const Volume& v, double lo, double margin_mm) {
+  const std::int64_t n[3] = {v.size[0], v.size[1], v.size[2]};
+  std::vector<std::uint8_t> m(v.data.size());
+  for (std::size_t i = 0; i < m.size(); ++i) m[i] = v.data[i] >= lo ? 1 : 0;
+  for (int a = 0; a < 3; ++a) {  // separable: the box maximum along each axis, by prefix counts
+    const std::int64_t r = static_cast<std::int64_t>(std::floor(margin_mm / v.spacing_mm[a] + 1e-9));
+    if (r <= 0 || n[a] < 2) continue;
+    const std::int64_t st = a == 0 ? 1 : a == 1 ? n[0] : n[0] * n[1];
+    std::vector<std::uint8_t> out(m.size(), 0);
+    std::vector<std::int64_t> pre(static_cast<std::size_t>(n[a]) + 1);  // set voxels before t along the line
+    for (std::int64_t z = 0; z < (a == 2 ? 1 : n[2]); ++z)
+      for (std::int64_t y = 0; y < (a == 1 ? 1 : n[1]); ++y)
+        for (std::int64_t x = 0; x < (a == 0 ? 1 : n[0]); ++x) {
+          const std::int64_t base = x + n[0] * (y + n[1] * z);
+          for (std::int64_t t = 0; t < n[a]; ++t)
+            pre[static_cast<std::size_t>(t + 1)] = pre[static_cast<std::size_t>(t)] + m[static_cast<std::size_t>(base + t * st)];
+          for (std::int64_t c = 0; c < n[a]; ++c) {
+            const std::int64_t lo = std::max<std::int64_t>(0, c - r), hi = std::min(n[a], c + r + 1);
+            if (pre[static_cast<std::size_t>(hi)] > pre[static_cast<std::size_t>(lo)]) out[static_cast<std::size_t>(base + c * st)] = 1;
+          }
+        }
+    m.swap(out);
+  }
+  return m;
+}
+
+/// region on `v`'s grid averaged down by f (block_average's blocks): a block is in the
+/// region where any of its voxels is.
+std::vector<std::uint8_t> reduce_region(const std::vector<std::uint8_t>& m, const Volume& v, const Volume& reduced, int f) {
+  std::vector<std::uint8_t> out(reduced.data.size(), 0);
+  for (std::int64_t z = 0; z < v.size[2]; ++z)
+    for (std::int64_t y = 0; y < v.size[1]; ++y)
+      for (std::int64_t x = 0; x < v.size[0]; ++x) {
+        if (!m[static_cast<std::size_t>(x + v.size[0] * (y + v.size[1] * z))]) continue;
+        const std::int64_t a = std::min(x / f, reduced.size[0] - 1), b = std::min(y / f, reduced.size[1] - 1),
+                           c = std::min(z / f, reduced.size[2] - 1);
+        out[static_cast<std::size_t>(a + reduced.size[0] * (b + reduced.size[1] * c))] = 1;
+      }
+  return out;
+}
+
 }  // namespace
 
 void AlignOptions::validate() const {
@@ -198,6 +257,10 @@ void AlignOptions::validate() const {
   if (!(min_correlation >= -1 && min_correlation < 1)) bad("min_correlation", min_correlation, "must be in [-1, 1)");
   if (!(min_overlap > 0 && min_overlap <= 1)) bad("min_overlap", min_overlap, "must be in (0, 1]");
   if (seam_voxels < 0 || seam_voxels > 16) bad("seam_voxels", seam_voxels, "must be 0..16");
+  if (interpolation != "linear" && interpolation != "cubic")
+    throw ConfigError("align.interpolation", interpolation, "must be linear or cubic");
+  if (!(region_min_per_mm >= 0 && std::isfinite(region_min_per_mm))) bad("region_min_per_mm", region_min_per_mm, "must be >= 0 (1/mm)");
+  if (!(region_margin_mm >= 0 && region_margin_mm <= 50)) bad("region_margin_mm", region_margin_mm, "must be in [0, 50] mm");
 }
 
 AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOptions& opt, const std::string& what) {
@@ -221,12 +284,33 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   }
   const Volume reduced = block_average(fixed, f);
   const Image::Pointer fi = to_itk(reduced), mi = to_itk(moving);
+  // The metric's region: the reference's bone (opt.region_min_per_mm), dilated, where asked
+  // and found; else its every voxel.
+  AlignResult res;
+  std::vector<std::uint8_t> region;
+  res.region = "body";
+  if (opt.region_min_per_mm > 0) {
+    region = region_of(fixed, opt.region_min_per_mm, opt.region_margin_mm);
+    const std::size_t core = static_cast<std::size_t>(
+        std::count_if(fixed.data.begin(), fixed.data.end(), [&](float v) { return v >= opt.region_min_per_mm; }));
+    if (core < AlignOptions::kMinRegionVoxels) {
+      std::ostringstream s;
+      s << "body (" << core << " of the reference's voxels at or above " << opt.region_min_per_mm << " /mm, fewer than "
+        << AlignOptions::kMinRegionVoxels << ")";
+      res.region = s.str();
+      region.clear();
+    } else {
+      std::ostringstream s;
+      s << "voxels at or above " << opt.region_min_per_mm << " /mm and " << opt.region_margin_mm << " mm about them ("
+        << core << " and " << std::count(region.begin(), region.end(), std::uint8_t{1}) << " voxels)";
+      res.region = s.str();
+    }
+  }
   using Transform = itk::Euler3DTransform<double>;
   auto t = Transform::New();
   // The fixed image's centre is the centre of rotation. The start: the two frames as they
   // are when the reference's centre lies inside the planning CT or the CT's centre inside
   // the reference (a CT shorter than the scan), else the centres of mass.
-  AlignResult res;
   const Vec3 c = fixed.world(0.5 * (fixed.size[0] - 1), 0.5 * (fixed.size[1] - 1), 0.5 * (fixed.size[2] - 1));
   const Vec3 cm = moving.world(0.5 * (moving.size[0] - 1), 0.5 * (moving.size[1] - 1), 0.5 * (moving.size[2] - 1));
   if (contains(moving, c) || contains(fixed, cm)) {
@@ -251,8 +335,10 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
       << ", below align.min_overlap " << opt.min_overlap << ": too little overlap to align reliably";
     throw InvalidArgument(s.str());
   };
-  FloatBuffer start = resample(mi, t, fixed, kOutside);
+  const bool cubic = opt.interpolation == "cubic";
+  FloatBuffer start = resample(mi, t, fixed, kOutside, cubic);
   const Overlap before = overlap(fixed.data, start, floor);
+  const double region_before = region.empty() ? before.ncc : overlap(fixed.data, start, floor, region).ncc;
   res.ncc_before = before.ncc;
   res.overlap_before = before.fraction;
   if (!(before.fraction >= opt.min_overlap)) too_little(before.fraction, "at the start");
@@ -273,6 +359,23 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   optimizer->SetRelaxationFactor(0.5);
   optimizer->SetNumberOfIterations(static_cast<itk::SizeValueType>(opt.max_iterations));
   optimizer->SetReturnBestParametersAndValue(true);
+  using MaskImage = itk::Image<unsigned char, 3>;
+  using Mask = itk::ImageMaskSpatialObject<3>;
+  Mask::Pointer mask;
+  if (!region.empty()) {
+    const std::vector<std::uint8_t> r = reduce_region(region, fixed, reduced, f);
+    auto mimg = MaskImage::New();
+    mimg->SetRegions(fi->GetLargestPossibleRegion());
+    mimg->SetSpacing(fi->GetSpacing());
+    mimg->SetOrigin(fi->GetOrigin());
+    mimg->SetDirection(fi->GetDirection());
+    mimg->Allocate();
+    std::copy(r.begin(), r.end(), mimg->GetBufferPointer());
+    mask = Mask::New();
+    mask->SetImage(mimg);
+    mask->Update();
+    metric->SetFixedImageMask(mask);
+  }
   reg->SetMetric(metric);
   reg->SetOptimizer(optimizer);
   reg->SetFixedImage(fi);
@@ -303,14 +406,19 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   res.iterations = static_cast<int>(optimizer->GetCurrentIteration());
   res.stop = optimizer->GetStopConditionDescription();
   res.aligned = fixed;
-  res.aligned.data = resample(mi, t, fixed, kOutside);
+  res.aligned.data = resample(mi, t, fixed, kOutside, cubic);
   const Overlap after = overlap(fixed.data, res.aligned.data, floor);
   res.ncc_after = after.ncc;
   res.overlap_after = after.fraction;
-  if (!(res.ncc_after >= res.ncc_before)) {
-    // Already aligned to within the metric's sampling noise: the start is kept.
-    res.stop += "; the start correlated better (" + std::to_string(res.ncc_before) + " against " + std::to_string(res.ncc_after) +
+  const double region_after = region.empty() ? after.ncc : overlap(fixed.data, res.aligned.data, floor, region).ncc;
+  res.region_ncc_before = region_before;
+  res.region_ncc_after = region_after;
+  if (!(region_after >= region_before)) {
+    // Already aligned to within the metric's sampling noise: the start is kept (judged
+    // over the metric's own region).
+    res.stop += "; the start correlated better (" + std::to_string(region_before) + " against " + std::to_string(region_after) +
                 ") and was kept";
+    res.region_ncc_after = region_before;
     t->SetParameters(start_parameters);
     res.aligned.data = std::move(start);
     res.ncc_after = res.ncc_before;

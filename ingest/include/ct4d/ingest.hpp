@@ -405,12 +405,24 @@ struct AlignOptions {
   /// or after alignment, is an error (too little overlap to align reliably).
   double min_overlap = 0.2;
   int seam_voxels = 3;            ///< the CT fades into the reference over this many voxels at its extent's edge
+  /// The metric's region. 0: every voxel of the reference. > 0: only its voxels at or above
+  /// this value (1/mm: bone, which breathing does not move) and region_margin_mm about
+  /// them, so that a reference blurred by breathing (the full-scan FDK: the mean of every
+  /// state) does not pull the CT toward the breathing's mean; fewer than kMinRegionVoxels
+  /// such voxels: every voxel, and AlignResult::region says so.
+  double region_min_per_mm = 0;
+  double region_margin_mm = 6;
+  static constexpr std::size_t kMinRegionVoxels = 200;
+  /// How the CT is resampled onto the reference's grid: "linear", or "cubic" (a cubic
+  /// B-spline, clamped at 0): the restore's warp interpolates it again, and two linear
+  /// interpolations at a third of a voxel cost a sharp CT about 0.035 NCC.
+  std::string interpolation = "linear";
   unsigned seed = 1;
   void validate() const;
 };
 
 struct AlignResult {
-  /// The planning CT resampled on the reference's grid (linear). Outside the CT's extent
+  /// The planning CT resampled on the reference's grid (AlignOptions::interpolation). Outside the CT's extent
   /// it is the reference under the linear map fill_scale x + fill_offset_per_mm (the CT's
   /// intensities against the reference's over the overlap), blended into the CT over
   /// AlignOptions::seam_voxels voxels inside the extent's edge.
@@ -420,6 +432,10 @@ struct AlignResult {
   std::array<double, 3> rotation_rad{0, 0, 0}, translation_mm{0, 0, 0};
   Vec3 centre_mm{0, 0, 0};
   std::string start;                   ///< "identity" or "centres of mass"
+  std::string region;                  ///< the metric's region: "body", or the bone voxels counted
+  /// The correlation over that region at the start and after (ncc_before and ncc_after
+  /// where it is the body); the start is kept where it correlates better there.
+  double region_ncc_before = 0, region_ncc_after = 0;
   /// Correlation with the reference inside the body, over the overlap (the reference's
   /// voxels whose mapped point lies inside the CT's extent) at the start and after.
   double ncc_before = 0, ncc_after = 0;
