@@ -240,16 +240,16 @@ align:
   # Where the alignment's metric looks: body, every voxel of the full-scan FDK; bone, only
   # its voxels at or above align.bone_hu and align.region_margin_mm about them (the anatomy
   # breathing does not move: the full-scan FDK is the mean of every breathing state, and a
-  # CT at one state aligned on the body is pulled toward that mean); too little bone, the
-  # body (the alignment's summary says which). One of body, bone.
-  region: body
+  # CT at one state aligned on the body is pulled toward that mean); less than 5 cm^3 of
+  # bone, the body (the alignment's summary says which). One of body, bone.
+  region: bone
   # [HU] Under align.region bone, the full-scan FDK's bone: its voxels at or above this (HU
   # through physics.mu_water_per_mm). Range 0..3000.
-  bone_hu: 300
+  bone_hu: 650
   # How the aligned planning CT is resampled onto the full-scan FDK's grid: linear, or cubic
   # (a cubic B-spline, clamped at 0: the restore's warp interpolates the prior again, and
   # two linear interpolations blur a sharp CT). One of linear, cubic.
-  interpolation: linear
+  interpolation: cubic
   # [mm] Under align.region bone, the margin about the bone the metric also counts (its
   # edges). Range 0..50.
   region_margin_mm: 6

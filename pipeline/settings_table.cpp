@@ -114,15 +114,15 @@ const std::vector<SettingSpec>& setting_specs() {
        "bin k is the k x 100 / sorting.bins % phase); -1: end exhale, bin sorting.bins / 2 (the bin at the 50% phase), "
        "the most reproducible state and the one the full-scan FDK it is aligned onto is nearest"},
       {"align.sampling", T::Double, "0.2", 0.001, 1, "", "", "fraction of the reference's voxels the alignment's metric samples"},
-      {"align.region", T::String, "body", 1, kNoRange, "", "body|bone",
+      {"align.region", T::String, "bone", 1, kNoRange, "", "body|bone",
        "where the alignment's metric looks: body, every voxel of the full-scan FDK; bone, only its voxels at or above "
        "align.bone_hu and align.region_margin_mm about them (the anatomy breathing does not move: the full-scan FDK is "
-       "the mean of every breathing state, and a CT at one state aligned on the body is pulled toward that mean); too "
-       "little bone, the body (the alignment's summary says which)"},
-      {"align.bone_hu", T::Double, "300", 0, 3000, "HU", "",
+       "the mean of every breathing state, and a CT at one state aligned on the body is pulled toward that mean); less "
+       "than 5 cm^3 of bone, the body (the alignment's summary says which)"},
+      {"align.bone_hu", T::Double, "650", 0, 3000, "HU", "",
        "under align.region bone, the full-scan FDK's bone: its voxels at or above this (HU through "
        "physics.mu_water_per_mm)"},
-      {"align.interpolation", T::String, "linear", 1, kNoRange, "", "linear|cubic",
+      {"align.interpolation", T::String, "cubic", 1, kNoRange, "", "linear|cubic",
        "how the aligned planning CT is resampled onto the full-scan FDK's grid: linear, or cubic (a cubic B-spline, "
        "clamped at 0: the restore's warp interpolates the prior again, and two linear interpolations blur a sharp CT)"},
       {"align.region_margin_mm", T::Double, "6", 0, 50, "mm", "", "under align.region bone, the margin about the bone the metric also counts (its edges)"},

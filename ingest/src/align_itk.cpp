@@ -293,10 +293,11 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
     region = region_of(fixed, opt.region_min_per_mm, opt.region_margin_mm);
     const std::size_t core = static_cast<std::size_t>(
         std::count_if(fixed.data.begin(), fixed.data.end(), [&](float v) { return v >= opt.region_min_per_mm; }));
-    if (core < AlignOptions::kMinRegionVoxels) {
+    const double voxel_mm3 = fixed.spacing_mm[0] * fixed.spacing_mm[1] * fixed.spacing_mm[2];
+    if (static_cast<double>(core) * voxel_mm3 < AlignOptions::kMinRegionMm3) {
       std::ostringstream s;
-      s << "body (" << core << " of the reference's voxels at or above " << opt.region_min_per_mm << " /mm, fewer than "
-        << AlignOptions::kMinRegionVoxels << ")";
+      s << "body (" << core << " of the reference's voxels at or above " << opt.region_min_per_mm << " /mm, less than "
+        << AlignOptions::kMinRegionMm3 / 1000 << " cm^3)";
       res.region = s.str();
       region.clear();
     } else {

@@ -3,6 +3,7 @@
 // the reference), a CT of another anatomy or of too little overlap refused.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 
@@ -157,6 +158,95 @@ TEST(Align, RefusesACtOfTooLittleOverlap) {
   EXPECT_LT(r.overlap_after, 0.2);
   o.min_overlap = 0;
   EXPECT_THROW(align_rigid(moving, fixed, o), ConfigError);
+}
+
+/// A breathing body: body() with the lungs and the nodule `s` x 8 mm inferior (s = 0 at
+/// end exhale, 1 at end inhale); the outline, the spine's vertebrae (12 mm long, 4 mm
+/// apart) and three bony landmarks static.
+phantom::AnalyticPhantom breathing_body(double s) {
+  phantom::AnalyticPhantom p;
+  auto add = [&](Vec3 centre, Vec3 axes, double mu, bool moves) {
+    phantom::Shape sh;
+    sh.centre_mm = {centre[0], centre[1], centre[2] - (moves ? 8.0 * s : 0.0)};
+    sh.semi_axes_mm = axes;
+    sh.mu_per_mm = mu;
+    p.add(sh);
+  };
+  add({0, 0, 0}, {60, 45, 70}, 0.0195, false);
+  add({-25, -5, 5}, {18, 22, 40}, -0.015, true);
+  add({25, -2, -5}, {16, 20, 35}, -0.015, true);
+  for (double z = -56; z <= 56; z += 16) add({0, 30, z}, {8, 8, 6}, 0.02, false);
+  add({30, 25, 40}, {6, 6, 6}, 0.02, false);
+  add({-35, 20, -30}, {6, 6, 6}, 0.02, false);
+  add({10, -35, 10}, {6, 6, 6}, 0.02, false);
+  add({-22, -8, 12}, {6, 6, 6}, 0.016, true);
+  return p;
+}
+
+// A CT at end exhale onto a reference that is the mean of end exhale and end inhale (the
+// full-scan FDK is the mean of every breathing state), no set-up shift: aligned on the
+// body, the CT is pulled toward the breathing's mean; aligned on the bone (the static
+// spine and a margin), it stays where it is. A threshold no voxel reaches falls back to
+// the body and says so.
+TEST(Align, OnTheBoneIsNotPulledTowardTheBreathingsMean) {
+  Volume fixed = Volume::centred(64, 56, 48, {2.5, 2.5, 2.5}), inhale = fixed;
+  phantom::voxelise(breathing_body(0), fixed, 2);
+  phantom::voxelise(breathing_body(1), inhale, 2);
+  for (std::size_t i = 0; i < fixed.data.size(); ++i) fixed.data[i] = 0.5f * (fixed.data[i] + inhale.data[i]);
+  Volume ct = Volume::centred(72, 64, 60, {3, 3, 3});
+  phantom::voxelise(breathing_body(0), ct, 2);
+  auto shift = [](const AlignResult& r) {
+    return std::sqrt(r.translation_mm[0] * r.translation_mm[0] + r.translation_mm[1] * r.translation_mm[1] +
+                     r.translation_mm[2] * r.translation_mm[2]);
+  };
+  const AlignResult body = align_rigid(ct, fixed);
+  AlignOptions o;
+  o.region_min_per_mm = 0.03;  // the spine (0.0395 /mm), not the soft tissue (0.0195)
+  o.region_margin_mm = 5;
+  const AlignResult bone = align_rigid(ct, fixed, o);
+  std::printf("aligned on the body: (%.2f, %.2f, %.2f) mm; on the bone: (%.2f, %.2f, %.2f) mm, region %s\n", body.translation_mm[0],
+              body.translation_mm[1], body.translation_mm[2], bone.translation_mm[0], bone.translation_mm[1], bone.translation_mm[2],
+              bone.region.c_str());
+  EXPECT_EQ(body.region, "body");
+  EXPECT_NE(bone.region.find("voxels at or above 0.03"), std::string::npos) << bone.region;
+  EXPECT_GT(shift(body), 0.3);  // 0.48 mm when written
+  EXPECT_LT(shift(bone), 0.2);  // 0.15 mm
+  EXPECT_LT(shift(bone), 0.5 * shift(body));
+  EXPECT_LT(std::abs(bone.rotation_rad[0]) + std::abs(bone.rotation_rad[1]) + std::abs(bone.rotation_rad[2]), 0.005);
+  o.region_min_per_mm = 1.0;  // no voxel is this dense
+  const AlignResult none = align_rigid(ct, fixed, o);
+  EXPECT_EQ(none.region.rfind("body (0 of the reference's voxels", 0), 0u) << none.region;
+  EXPECT_NEAR(none.translation_mm[2], body.translation_mm[2], 0.2);
+}
+
+// The cubic B-spline resampling of a sub-voxel shift: nearer the CT's truth at the
+// reference's voxels than the linear one (which blurs every edge), never negative.
+TEST(Align, CubicResamplingBlursLess) {
+  const Vec3 t{1.1, -0.9, 1.3};  // a third of a voxel and more along each axis
+  Volume fixed = Volume::centred(64, 56, 48, {2.5, 2.5, 2.5}), truth = fixed;
+  phantom::voxelise(body({0, 0, 0}, 0), fixed, 2);
+  phantom::voxelise(body({0, 0, 0}, 0), truth, 3);  // the anatomy on the reference's grid, sharp
+  Volume ct = fixed;  // the same grid, the patient moved by t: resampled between its voxels
+  phantom::voxelise(body(t, 0), ct, 3);
+  AlignOptions lin, cub;
+  lin.interpolation = "linear";
+  cub.interpolation = "cubic";
+  const AlignResult a = align_rigid(ct, fixed, lin), b = align_rigid(ct, fixed, cub);
+  auto err = [&](const Volume& v) {
+    double e = 0;
+    for (std::size_t i = 0; i < v.data.size(); ++i) e += (double(v.data[i]) - truth.data[i]) * (double(v.data[i]) - truth.data[i]);
+    return std::sqrt(e / double(v.data.size()));
+  };
+  // Both find the set-up: compare their resampling alone.
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(a.translation_mm[k], t[k], 0.3) << k;
+    EXPECT_NEAR(b.translation_mm[k], t[k], 0.3) << k;
+  }
+  std::printf("RMS against the truth: linear %.3g, cubic %.3g /mm\n", err(a.aligned), err(b.aligned));
+  EXPECT_LT(err(b.aligned), 0.85 * err(a.aligned));
+  EXPECT_GE(*std::min_element(b.aligned.data.begin(), b.aligned.data.end()), 0.f);
+  cub.interpolation = "nearest";
+  EXPECT_THROW(align_rigid(ct, fixed, cub), ConfigError);
 }
 
 TEST(Align, RefusesWhatCannotBeThisPatientAndBadOptions) {

@@ -360,10 +360,12 @@ TEST(CliAlign, RunRestoresFromAPhaseOfThePlanning4dCt) {
       EXPECT_GT(restored, fdk + 0.05) << "phase " << k;
       // The deformation, not the prior alone: the phases other than the prior's own nearer
       // their truth than the prior by a margin. The prior's own phase keeps the prior's
-      // quality within 0.005: there the image step takes the CBCT's own look (its noise and
-      // scatter, which the CT has not) for the phase, which costs that phase 0.001-0.002
-      // against the CT (0.008 against the warp alone, at 4 mm; bench/RESULTS.md).
-      EXPECT_GT(restored, prior + (k == 1 ? -0.005 : 0.02)) << "phase " << k;
+      // quality within 0.02: there the image step takes the CBCT's own look (its noise and
+      // scatter, which the CT has not) for the phase. Aligned on the bone (the default
+      // since 2026-12-25) the 4D-CT's own phase is 0.985 against its truth (at most 0.976
+      // aligned on the body, pulled toward the breathing's mean) and the restore gives
+      // 0.971 there, at 4 mm (bench/RESULTS.md).
+      EXPECT_GT(restored, prior + (k == 1 ? -0.02 : 0.02)) << "phase " << k;
       if (prior > best_ncc) best = k, best_ncc = prior;
     }
     EXPECT_EQ(best, 1) << "the 4D-CT's bin 1 matches the truth of the CBCT's bin 1 best";

@@ -408,15 +408,15 @@ struct AlignOptions {
   /// The metric's region. 0: every voxel of the reference. > 0: only its voxels at or above
   /// this value (1/mm: bone, which breathing does not move) and region_margin_mm about
   /// them, so that a reference blurred by breathing (the full-scan FDK: the mean of every
-  /// state) does not pull the CT toward the breathing's mean; fewer than kMinRegionVoxels
+  /// state) does not pull the CT toward the breathing's mean; less than kMinRegionMm3 of
   /// such voxels: every voxel, and AlignResult::region says so.
   double region_min_per_mm = 0;
   double region_margin_mm = 6;
-  static constexpr std::size_t kMinRegionVoxels = 200;
+  static constexpr double kMinRegionMm3 = 5000;  ///< 5 cm^3: a vertebra, not a few noisy voxels
   /// How the CT is resampled onto the reference's grid: "linear", or "cubic" (a cubic
   /// B-spline, clamped at 0): the restore's warp interpolates it again, and two linear
   /// interpolations at a third of a voxel cost a sharp CT about 0.035 NCC.
-  std::string interpolation = "linear";
+  std::string interpolation = "cubic";
   unsigned seed = 1;
   void validate() const;
 };
