@@ -15,6 +15,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <string>
+#include <utility>
 #include <vector>
 
 #if defined(CT4D_BENCH_CUDA)
@@ -34,6 +35,21 @@ namespace {
 double now() { return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count(); }
 
 using bench::ncc;
+
+/// The wall seconds of `reps` cost evaluations and of `reps` gradient evaluations of slot
+/// 0, alternating (each gradient at the state of the cost before it).
+std::pair<double, double> time_evaluations(detail::Engine& e, int reps) {
+  double wc = 0, wg = 0;
+  for (int r = 0; r < reps; ++r) {
+    double a = now();
+    e.cost(0, true, true);
+    wc += now() - a;
+    a = now();
+    e.gradient(detail::Weights{1, 1e-3, 1}, 1);
+    wg += now() - a;
+  }
+  return {wc, wg};
+}
 double rmse_hu(const FloatBuffer& a, const FloatBuffer& b, const std::vector<std::size_t>& idx) {
   double s = 0;
   for (auto i : idx) s += (double(a[i]) - b[i]) * (double(a[i]) - b[i]);
@@ -172,15 +188,7 @@ int main(int argc, char** argv) {
     e->cost(0, true, true);
     e->gradient(detail::Weights{1, 1e-3, 1}, 1);
     const detail::PartTimes u0 = e->times();
-    double wc = 0, wg = 0;
-    for (int r = 0; r < reps; ++r) {
-      double a = now();
-      e->cost(0, true, true);
-      wc += now() - a;
-      a = now();
-      e->gradient(detail::Weights{1, 1e-3, 1}, 1);
-      wg += now() - a;
-    }
+    const auto [wc, wg] = time_evaluations(*e, reps);
     const detail::PartTimes u1 = e->times();
     std::printf("at displaced coefficients (within 2 mm): cost evaluation %.2f ms, gradient evaluation %.2f ms (warp + chain rule %.2f ms); "
                 "one NLCG iteration (gradient + 1 / 2 trials): %.2f / %.2f ms\n", wc / reps * 1e3, wg / reps * 1e3,
@@ -199,15 +207,7 @@ int main(int argc, char** argv) {
     ie->upload(0, x0);
     ie->cost(0, true, true);
     ie->gradient(detail::Weights{1, 1e-3, 1}, 1);  // warm up
-    double wc = 0, wg = 0;
-    for (int r = 0; r < reps; ++r) {
-      double a = now();
-      ie->cost(0, true, true);
-      wc += now() - a;
-      a = now();
-      ie->gradient(detail::Weights{1, 1e-3, 1}, 1);
-      wg += now() - a;
-    }
+    const auto [wc, wg] = time_evaluations(*ie, reps);
     std::printf("image refinement: cost evaluation %.2f ms, gradient evaluation %.2f ms; one iteration (gradient + 1 / 2 trials): "
                 "%.2f / %.2f ms\n", wc / reps * 1e3, wg / reps * 1e3, (wc + wg) / reps * 1e3, (2 * wc + wg) / reps * 1e3);
   }

@@ -4,10 +4,12 @@ the phase's truth (NCC, RMSE in HU):
   ct       the ingested planning CT resampled (trilinear) onto the truth's grid, as it is
   aligned  the CT as the restore takes it (`ct4d align`'s prior_ct.mha: rigidly moved
            onto the motion-averaged full-scan FDK and resampled)
-  ceiling  the truth at the planning state warped by the phase's true field with the
+  exact    the truth at the planning state warped by the phase's true field with the
            restore's own trilinear warp: what an exact field gives from an exact CT
-The ceiling is the planning-CT prior's counterpart of the FDK prior's ceiling (the FDK of
-every view frozen at the phase): no warp of this grid does better.
+"exact" is a reference for the planning-CT prior, as the FDK of every view frozen at the
+phase is for the FDK prior, not a bound: the warp of a voxelised image does not follow the
+partial volumes of compressed and sliding tissue, and a field fitted to the views (with
+the image step after it) can come out above it at the phases far from the CT's state.
   ct_prior_ceiling.py ACQUISITION WORK
 (ACQUISITION: `ct4d phantom`'s folder, with truth/; WORK: the run's work folder, with
 ingested/planning_ct.mha and, after a run with restore.prior planning-ct,
@@ -69,7 +71,7 @@ def main():
     print("planning state s %s; CT %s at %s mm; truth %s at %s mm" % (
         tj.get("prior_state", {}).get("s"), load(os.path.join(work, "ingested", "planning_ct.mha"))[0].shape[::-1],
         load(os.path.join(work, "ingested", "planning_ct.mha"))[2], P.shape[::-1], ps[2]))
-    print("| phase | ct NCC / HU | aligned NCC / HU | ceiling (exact CT, exact field) NCC / HU |")
+    print("| phase | ct NCC / HU | aligned NCC / HU | exact (exact CT, exact field) NCC / HU |")
     print("|---|---|---|---|")
     rows = [("planning state", P, None)] + [("%d" % p["bin"], load(os.path.join(tdir, "phase_%02d.mha" % p["bin"]))[0],
                                               p["bin"]) for p in tj["phases"]]
