@@ -162,12 +162,12 @@ TEST(Align, RefusesACtOfTooLittleOverlap) {
 
 /// A breathing body: body() with the lungs and the nodule `s` x 8 mm inferior (s = 0 at
 /// end exhale, 1 at end inhale); the outline, the spine's vertebrae (12 mm long, 4 mm
-/// apart) and three bony landmarks static.
-phantom::AnalyticPhantom breathing_body(double s) {
+/// apart) and three bony landmarks static; all of it moved by `shift` (mm).
+phantom::AnalyticPhantom breathing_body(double s, Vec3 shift = {0, 0, 0}) {
   phantom::AnalyticPhantom p;
   auto add = [&](Vec3 centre, Vec3 axes, double mu, bool moves) {
     phantom::Shape sh;
-    sh.centre_mm = {centre[0], centre[1], centre[2] - (moves ? 8.0 * s : 0.0)};
+    sh.centre_mm = {centre[0] + shift[0], centre[1] + shift[1], centre[2] - (moves ? 8.0 * s : 0.0) + shift[2]};
     sh.semi_axes_mm = axes;
     sh.mu_per_mm = mu;
     p.add(sh);
@@ -184,39 +184,41 @@ phantom::AnalyticPhantom breathing_body(double s) {
 }
 
 // A CT at end exhale onto a reference that is the mean of end exhale and end inhale (the
-// full-scan FDK is the mean of every breathing state), no set-up shift: aligned on the
-// body, the CT is pulled toward the breathing's mean; aligned on the bone (the static
-// spine and a margin), it stays where it is. A threshold no voxel reaches falls back to
-// the body and says so.
+// full-scan FDK is the mean of every breathing state), with a set-up shift: aligned on
+// the body, the CT is pulled toward the breathing's mean; aligned on the bone (the static
+// spine, landmarks and a margin), the set-up is found. A threshold no voxel reaches falls
+// back to the body and says so.
 TEST(Align, OnTheBoneIsNotPulledTowardTheBreathingsMean) {
   Volume fixed = Volume::centred(64, 56, 48, {2.5, 2.5, 2.5}), inhale = fixed;
   phantom::voxelise(breathing_body(0), fixed, 2);
   phantom::voxelise(breathing_body(1), inhale, 2);
   for (std::size_t i = 0; i < fixed.data.size(); ++i) fixed.data[i] = 0.5f * (fixed.data[i] + inhale.data[i]);
+  const Vec3 set_up{4, -3, 5};
   Volume ct = Volume::centred(72, 64, 60, {3, 3, 3});
-  phantom::voxelise(breathing_body(0), ct, 2);
-  auto shift = [](const AlignResult& r) {
-    return std::sqrt(r.translation_mm[0] * r.translation_mm[0] + r.translation_mm[1] * r.translation_mm[1] +
-                     r.translation_mm[2] * r.translation_mm[2]);
+  phantom::voxelise(breathing_body(0, set_up), ct, 2);
+  auto shift = [&](const AlignResult& r) {  // the error of the set-up found
+    double e = 0;
+    for (int a = 0; a < 3; ++a) e += (r.translation_mm[a] - set_up[a]) * (r.translation_mm[a] - set_up[a]);
+    return std::sqrt(e);
   };
   const AlignResult body = align_rigid(ct, fixed);
   AlignOptions o;
   o.region_min_per_mm = 0.03;  // the spine (0.0395 /mm), not the soft tissue (0.0195)
   o.region_margin_mm = 5;
   const AlignResult bone = align_rigid(ct, fixed, o);
-  std::printf("aligned on the body: (%.2f, %.2f, %.2f) mm; on the bone: (%.2f, %.2f, %.2f) mm, region %s\n", body.translation_mm[0],
+  std::printf("set-up (4, -3, 5) mm found on the body: (%.2f, %.2f, %.2f) mm; on the bone: (%.2f, %.2f, %.2f) mm, region %s\n", body.translation_mm[0],
               body.translation_mm[1], body.translation_mm[2], bone.translation_mm[0], bone.translation_mm[1], bone.translation_mm[2],
               bone.region.c_str());
   EXPECT_EQ(body.region, "body");
   EXPECT_NE(bone.region.find("voxels at or above 0.03"), std::string::npos) << bone.region;
-  EXPECT_GT(shift(body), 0.3);  // 0.48 mm when written
-  EXPECT_LT(shift(bone), 0.2);  // 0.15 mm
+  EXPECT_GT(shift(body), 0.3);  // 0.44 mm when written
+  EXPECT_LT(shift(bone), 0.2);  // 0.10 mm
   EXPECT_LT(shift(bone), 0.5 * shift(body));
   EXPECT_LT(std::abs(bone.rotation_rad[0]) + std::abs(bone.rotation_rad[1]) + std::abs(bone.rotation_rad[2]), 0.005);
   o.region_min_per_mm = 1.0;  // no voxel is this dense
   const AlignResult none = align_rigid(ct, fixed, o);
   EXPECT_EQ(none.region.rfind("body (0 of the reference's voxels", 0), 0u) << none.region;
-  EXPECT_NEAR(none.translation_mm[2], body.translation_mm[2], 0.2);
+  for (int a = 0; a < 3; ++a) EXPECT_NEAR(none.translation_mm[a], body.translation_mm[a], 0.2) << a;
 }
 
 // The cubic B-spline resampling of a sub-voxel shift: nearer the CT's truth at the
