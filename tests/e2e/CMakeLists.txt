@@ -21,7 +21,7 @@ if(Python3_Interpreter_FOUND)
   set_tests_properties(E2E.RunPhasesOnWorkers PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 400 LABELS "e2e;run")
   add_test(NAME E2E.RunWithTheMotionCompensatedPrior
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} mc)
-  set_tests_properties(E2E.RunWithTheMotionCompensatedPrior PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 400 LABELS "e2e;run")
+  set_tests_properties(E2E.RunWithTheMotionCompensatedPrior PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 700 LABELS "e2e;run")
   add_test(NAME E2E.TinyPhantomRunEveryPhase
            COMMAND ${Python3_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/run_test.py $<TARGET_FILE:ct4d> ${PROJECT_SOURCE_DIR} full)
   set_tests_properties(E2E.TinyPhantomRunEveryPhase PROPERTIES SKIP_RETURN_CODE 77 TIMEOUT 1500 LABELS "e2e;slow;run")

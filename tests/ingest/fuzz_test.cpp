@@ -7,6 +7,7 @@
 // Iterations per parser: CT4D_FUZZ_ITERATIONS (environment), else the compiled default;
 // CT4D_FUZZ_SEED picks another random stream.
 
+#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <cstdlib>
@@ -165,7 +166,7 @@ Bytes small_dicom(bool ct) {
   std::vector<Uint16> px(64);
   for (int i = 0; i < 64; ++i) px[i] = static_cast<Uint16>(1000 + 7 * i);
   test::put_mono16_pixels(d, 8, 8, px);
-  const std::string path = ::testing::TempDir() + (ct ? "fuzz_ct.dcm" : "fuzz_rt.dcm");
+  const std::string path = ::testing::TempDir() + (ct ? "fuzz_ct_" : "fuzz_rt_") + std::to_string(::getpid()) + ".dcm";
   ff.saveFile(path.c_str(), EXS_LittleEndianExplicit);
   std::ifstream f(path, std::ios::binary);
   Bytes b((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());

@@ -1,3 +1,4 @@
+#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -213,7 +214,7 @@ TEST(Sha256, KnownVectors) {
 }
 
 TEST(ContentHash, LargeFilesArePiecewiseAndEveryByteCounts) {
-  const std::string path = ::testing::TempDir() + "content_hash_test.bin";
+  const std::string path = ::testing::TempDir() + "content_hash_test_" + std::to_string(::getpid()) + ".bin";
   std::string bytes(1000, '\0');
   for (std::size_t i = 0; i < bytes.size(); ++i) bytes[i] = static_cast<char>(i * 131 % 251);
   auto write = [&](const std::string& b) { std::ofstream(path, std::ios::binary).write(b.data(), static_cast<std::streamsize>(b.size())); };

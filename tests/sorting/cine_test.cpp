@@ -2,6 +2,7 @@
 // several couch positions): body-area curve against the true breathing state, and the
 // phase volumes against an ideal sorting by the true phase.
 
+#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -42,7 +43,7 @@ std::map<std::pair<long long, long long>, TruthRow> read_truth(const std::string
 
 TEST(SortingCine, BodyAreaFollowsBreathingAndPhaseVolumesMatchTruth) {
   namespace fs = std::filesystem;
-  const fs::path dir = fs::path(::testing::TempDir()) / "ct4d_sorting_cine";
+  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sorting_cine_" + std::to_string(::getpid()));
   fs::remove_all(dir);
   auto spec = phantom::preset("tiny");
   spec.cine = true;

@@ -1,6 +1,7 @@
 // `ct4d sort` end to end on the phantom: write the acquisition (HND, VXP with its ttlin
 // window), ingest it, sort it; phases against the truth, outputs present.
 
+#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -57,7 +58,7 @@ class SortingCli : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   const std::string preset = GetParam();
-  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_" + preset);
+  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_" + preset + "_" + std::to_string(::getpid()));
   fs::remove_all(dir);
   auto spec = phantom::preset(preset);
   spec.cine = preset == "tiny";
@@ -172,7 +173,7 @@ INSTANTIATE_TEST_SUITE_P(Presets, SortingCli,
 // 99.6% (276/277), linear between end inhales 82.8% (212/256); the default (auto) takes
 // the device phase where the trace has one.
 TEST(SortingCliPhaseMethod, DevicePhaseBeatsLinearBetweenPeaksOnTheIrregularPhantom) {
-  const fs::path dir = fs::path(::testing::TempDir()) / "ct4d_sort_cli_phase_method";
+  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_phase_method_" + std::to_string(::getpid()));
   fs::remove_all(dir);
   auto spec = phantom::preset("irregular");
   spec.views = 404;

@@ -1,6 +1,7 @@
 // Sorting on the breathing phantom: the RPM-like trace and the body-area surrogate from
 // projections of the thorax at each view's own breathing state, against the truth.
 
+#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -195,7 +196,7 @@ TEST_P(SortingPhantom, RpmAndBodyAreaPhaseAgainstTruth) {
       EXPECT_LE(testing::quantile(eb, 0.95), 0.05) << c.name;
       EXPECT_GE(eb.size(), r.table.rows.size() / 2) << c.name;
     }
-    if (GetParam() == 1 && !is_body) write_sort_png(::testing::TempDir() + "/phantom_irregular.png", up, *m, r);
+    if (GetParam() == 1 && !is_body) write_sort_png(::testing::TempDir() + "/phantom_irregular_" + std::to_string(::getpid()) + ".png", up, *m, r);
   }
   if (c.name == "regular" || c.name == "truncation") {
     // The seed's outline count stays available: over the views it bins it meets the

@@ -1,5 +1,6 @@
 // Sorting on synthetic traces with a known phase: peaks, phase, bins, coverage, outputs.
 
+#include <unistd.h>
 #include "synthetic.hpp"
 
 #include <gtest/gtest.h>
@@ -468,9 +469,9 @@ TEST(SortingOutput, CsvRoundTripAndPng) {
   const auto m = find_extrema(syn.signal);
   const auto scan = make_scan();
   const auto r = sort_views(m, scan.t, scan.a, {}, {}, BinOptions{});
-  const std::string dir = ::testing::TempDir();
-  write_phase_csv(dir + "/phases.csv", r.table);
-  const auto back = read_phase_csv(dir + "/phases.csv");
+  const std::string csv = ::testing::TempDir() + "/phases_" + std::to_string(::getpid()) + ".csv";
+  write_phase_csv(csv, r.table);
+  const auto back = read_phase_csv(csv);
   ASSERT_EQ(back.rows.size(), r.table.rows.size());
   for (std::size_t i = 0; i < back.rows.size(); i += 37) {
     EXPECT_EQ(back.rows[i].bin, r.table.rows[i].bin);
@@ -478,8 +479,9 @@ TEST(SortingOutput, CsvRoundTripAndPng) {
     EXPECT_NEAR(back.rows[i].angle_rad, r.table.rows[i].angle_rad, 1e-6);
     EXPECT_EQ(back.rows[i].flags, r.table.rows[i].flags);
   }
-  write_sort_png(dir + "/sort.png", syn.signal, m, r);
-  std::ifstream f(dir + "/sort.png", std::ios::binary);
+  const std::string png = ::testing::TempDir() + "/sort_" + std::to_string(::getpid()) + ".png";
+  write_sort_png(png, syn.signal, m, r);
+  std::ifstream f(png, std::ios::binary);
   char sig[8] = {};
   f.read(sig, 8);
   EXPECT_EQ(std::string(sig + 1, 3), "PNG");
