@@ -290,7 +290,6 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
   std::vector<std::uint8_t> region;
   res.region = "body";
   if (opt.region_min_per_mm > 0) {
-    region = region_of(fixed, opt.region_min_per_mm, opt.region_margin_mm);
     const std::size_t core = static_cast<std::size_t>(
         std::count_if(fixed.data.begin(), fixed.data.end(), [&](float v) { return v >= opt.region_min_per_mm; }));
     const double voxel_mm3 = fixed.spacing_mm[0] * fixed.spacing_mm[1] * fixed.spacing_mm[2];
@@ -299,8 +298,8 @@ AlignResult align_rigid(const Volume& moving, const Volume& fixed, const AlignOp
       s << "body (" << core << " of the reference's voxels at or above " << opt.region_min_per_mm << " /mm, less than "
         << AlignOptions::kMinRegionMm3 / 1000 << " cm^3)";
       res.region = s.str();
-      region.clear();
-    } else {
+    } else {  // only now the dilation: a region too small to use is never built
+      region = region_of(fixed, opt.region_min_per_mm, opt.region_margin_mm);
       std::ostringstream s;
       s << "voxels at or above " << opt.region_min_per_mm << " /mm and " << opt.region_margin_mm << " mm about them ("
         << core << " and " << std::count(region.begin(), region.end(), std::uint8_t{1}) << " voxels)";

@@ -1180,9 +1180,9 @@ void DeviceProjector::forward_residual(const float* x, const float* ym, const fl
   for (std::int64_t c = 0; c < m.P; c += cuda::kMaxViews) {
     const int nc = static_cast<int>(std::min<std::int64_t>(cuda::kMaxViews, m.P - c));
     const float* rc = m.rays.get() + 12 * static_cast<size_t>(c);
-    float* out = y + static_cast<size_t>(c) * view;
-    const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     const size_t off = static_cast<size_t>(c) * view;
+    float* out = y + off;
+    const dim3 gr = cuda::launch_grid(bl, m.nu, m.nv, nc);
     if (m.tuning.forward_tiled)
       cuda::launch_forward_tiled(m.tuning.back_chunk, gr, bl, st, rc, x, out, m.g, m.nu, m.nv, m.frac,
                                  ym ? cuda::Residual{ym + off, wm + off} : cuda::Residual{});

@@ -2,7 +2,6 @@
 // several couch positions): body-area curve against the true breathing state, and the
 // phase volumes against an ideal sorting by the true phase.
 
-#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -17,6 +16,7 @@
 #include "ct4d/ingest.hpp"
 #include "ct4d/sorting.hpp"
 #include "synthetic.hpp"
+#include "test_util.hpp"
 
 namespace ct4d::sorting {
 namespace {
@@ -43,8 +43,7 @@ std::map<std::pair<long long, long long>, TruthRow> read_truth(const std::string
 
 TEST(SortingCine, BodyAreaFollowsBreathingAndPhaseVolumesMatchTruth) {
   namespace fs = std::filesystem;
-  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sorting_cine_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
+  const fs::path dir = test::fresh_temp("ct4d", "sorting_cine");
   auto spec = phantom::preset("tiny");
   spec.cine = true;
   spec.planning_ct = false;

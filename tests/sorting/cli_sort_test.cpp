@@ -1,7 +1,6 @@
 // `ct4d sort` end to end on the phantom: write the acquisition (HND, VXP with its ttlin
 // window), ingest it, sort it; phases against the truth, outputs present.
 
-#include <unistd.h>
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -16,6 +15,7 @@
 #include "ct4d/core/errors.hpp"
 #include "ct4d/phantom/acquisition.hpp"
 #include "ct4d/sorting.hpp"
+#include "test_util.hpp"
 #include "synthetic.hpp"
 
 namespace ct4d::sorting {
@@ -58,8 +58,7 @@ class SortingCli : public ::testing::TestWithParam<std::string> {};
 
 TEST_P(SortingCli, PhantomThroughIngestAndSort) {
   const std::string preset = GetParam();
-  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_" + preset + "_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
+  const fs::path dir = test::fresh_temp("ct4d_sort_cli", preset);
   auto spec = phantom::preset(preset);
   spec.cine = preset == "tiny";
   spec.planning_ct = false;
@@ -173,8 +172,7 @@ INSTANTIATE_TEST_SUITE_P(Presets, SortingCli,
 // 99.6% (276/277), linear between end inhales 82.8% (212/256); the default (auto) takes
 // the device phase where the trace has one.
 TEST(SortingCliPhaseMethod, DevicePhaseBeatsLinearBetweenPeaksOnTheIrregularPhantom) {
-  const fs::path dir = fs::path(::testing::TempDir()) / ("ct4d_sort_cli_phase_method_" + std::to_string(::getpid()));
-  fs::remove_all(dir);
+  const fs::path dir = test::fresh_temp("ct4d_sort_cli", "phase_method");
   auto spec = phantom::preset("irregular");
   spec.views = 404;
   spec.planning_ct = false;
