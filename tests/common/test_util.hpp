@@ -33,6 +33,20 @@ inline std::filesystem::path fresh_temp(const std::string& prefix, const std::st
   return p;
 }
 
+/// A fresh_temp folder removed again when it goes out of scope: for a fixture a whole test
+/// binary shares (a function-local static), which would otherwise stay behind after every
+/// run (ctest starts one process per test, so one folder each).
+struct TempFolder {
+  std::filesystem::path path;
+  TempFolder(const std::string& prefix, const std::string& name) : path(fresh_temp(prefix, name)) {}
+  TempFolder(const TempFolder&) = delete;
+  TempFolder& operator=(const TempFolder&) = delete;
+  ~TempFolder() {
+    std::error_code ec;
+    std::filesystem::remove_all(path, ec);
+  }
+};
+
 /// True where a missing independent reference (itk-rtk, pydicom) fails a test instead
 /// of skipping it: in CI (CI=true) and where CT4D_REQUIRE_REFERENCES=1 (the GPU script).
 /// tests/common/reference.py says the same to the Python checks.

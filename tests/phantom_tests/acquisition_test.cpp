@@ -35,14 +35,15 @@ std::vector<std::uint8_t> read_all(const fs::path& p) {
 
 /// The tiny acquisition, written once for the tests that only read it.
 const fs::path& tiny_dir() {
-  static const fs::path dir = [] {
-    const fs::path d = test::fresh_temp("ct4d_phantom_test", "tiny");
+  static const test::TempFolder dir("ct4d_phantom_test", "tiny");
+  static const bool written = [] {
     AcquisitionSpec s = preset("tiny");
     s.cine = true;
-    write_acquisition(s, d.string());
-    return d;
+    write_acquisition(s, dir.path.string());
+    return true;
   }();
-  return dir;
+  (void)written;
+  return dir.path;
 }
 
 double ncc(const std::vector<float>& a, const std::vector<float>& b) {
