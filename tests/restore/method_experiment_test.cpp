@@ -21,7 +21,8 @@
 // Experiment knobs (for bench/RESULTS.md; with any of them set only the sanity checks
 // are asserted): CT4D_METHOD_LEVELS (control spacings in mm, coarsest first, comma
 // separated: ct4d's levels), CT4D_METHOD_ITERATIONS (per level), CT4D_METHOD_COST_TOLERANCE,
-// CT4D_METHOD_MU, CT4D_METHOD_IMAGE_STEP=1 (the image step also on these short arcs).
+// CT4D_METHOD_MU, CT4D_METHOD_LAMBDA, CT4D_METHOD_IMAGE_STEP=1 (the image step also on
+// these short arcs), CT4D_METHOD_REFINE_ITERATIONS, CT4D_METHOD_REFINE_MU.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -117,6 +118,9 @@ bool apply_knobs(RestoreOptions& o) {
   if (const char* v = std::getenv("CT4D_METHOD_ITERATIONS")) o.max_iterations = std::atoi(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_COST_TOLERANCE")) o.cost_tolerance = std::atof(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_MU")) o.mu = std::atof(v), any = true;
+  if (const char* v = std::getenv("CT4D_METHOD_LAMBDA")) o.lambda = std::atof(v), any = true;
+  if (const char* v = std::getenv("CT4D_METHOD_REFINE_ITERATIONS")) o.refine_iterations = std::atoi(v), any = true;
+  if (const char* v = std::getenv("CT4D_METHOD_REFINE_MU")) o.refine_mu = std::atof(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_IMAGE_STEP"); v && std::string(v) == "1") o.refine_min_arc_deg = 0, any = true;
   return any;
 }
