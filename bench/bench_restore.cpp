@@ -241,11 +241,12 @@ int main(int argc, char** argv) {
   std::printf("  timeline (s from the start):");
   for (const auto& [what, t] : m.timeline) std::printf(" %s %.3f;", what.c_str(), t);
   std::printf("\n");
-  // The same with the image refinement after the warp (on or off against the default).
-  {
+  // The same with the image refinement after the warp off (or on, against a default
+  // without it), and with twice its iterations.
+  for (const int alt : {o.refine_iterations > 0 ? 0 : 20, 2 * o.refine_iterations}) {
+    if (alt == 0 && o.refine_iterations == 0) continue;
     RestoreOptions o2 = o;
-    o2.refine_iterations = o.refine_iterations > 0 ? 0 : 20;
-    o2.refine_mu = 1;
+    o2.refine_iterations = alt;
     t = now();
     const RestoreResult r2 = restore::restore(prior, views, o2);
     const double s2 = now() - t;

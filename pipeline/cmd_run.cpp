@@ -23,6 +23,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -330,16 +331,25 @@ class Work {
 };
 
 /// An advisory lock on WORK/.lock (exclusive for run, shared for rerun) and, for a rerun,
-/// on WORK/.lock-phase_NN; refuses at once when another ct4d holds it.
+/// on WORK/.lock-phase_NN; refuses at once when another ct4d holds it. With `wait`, it
+/// waits for the other instead (the reruns' turns at what they share: WORK/.lock-prior
+/// around the prior stages, WORK/.lock-report around the report).
 class Lock {
  public:
-  Lock(const fs::path& file, bool exclusive, const std::string& what) {
+  Lock(const fs::path& file, bool exclusive, const std::string& what, bool wait = false) {
     fd_ = ::open(file.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
     if (fd_ < 0) throw OutputError(file.string(), "cannot be opened for locking");
-    if (::flock(fd_, (exclusive ? LOCK_EX : LOCK_SH) | LOCK_NB) != 0) {
-      ::close(fd_);
-      throw ConfigError("work folder", file.parent_path().string(), "another ct4d " + what + " is using it");
+    const int mode = exclusive ? LOCK_EX : LOCK_SH;
+    if (::flock(fd_, mode | LOCK_NB) == 0) return;
+    if (wait) {
+      log_info("waiting for another ct4d's " + what + " (" + file.string() + ")");
+      int rc;
+      while ((rc = ::flock(fd_, mode)) != 0 && errno == EINTR) {
+      }
+      if (rc == 0) return;
     }
+    ::close(fd_);
+    throw ConfigError("work folder", file.parent_path().string(), "another ct4d " + what + " is using it");
   }
   ~Lock() { ::close(fd_); }
   Lock(const Lock&) = delete;
@@ -1488,30 +1498,36 @@ int run_rerun(const Context& ctx_in, const RerunArgs& args) {
   };
   std::vector<std::pair<std::string, StageOutcome>> stages;
   for (const char* st : {"ingest", "sort", "fdk_prior"}) stages.emplace_back(st, recorded(st));
-  p.aligned_ct_stages(stages);  // a rerun may ask for them first
+  {
+    // A rerun may ask for the planning-CT prior first. Reruns of other phases at once
+    // (one cluster task a phase) take turns: the first makes it, the others reuse it.
+    Lock prior_turn(work / ".lock-prior", true, "prior stages", true);
+    p.aligned_ct_stages(stages);
+  }
   std::vector<PhaseOutcome> phases(static_cast<std::size_t>(bins));
+  PhaseOutcome& o = phases[static_cast<std::size_t>(args.phase)];
+  o.fdk = p.fdk_stage(args.phase);  // reused unless this phase never ran (a cluster task)
+  // restore.prior mc-fdk: the first restore under this rerun's settings too, so that
+  // the second is kept or not against a first made alike.
+  if (p.mc_prior()) o.first = p.first_restore_stage(args.phase);
+  o.restore = p.restore_stage(args.phase, args.force);
+  o.exp = p.export_stage(args.phase);
+  o.deliver = p.deliver_stage(args.phase);
+  o.send_status = p.send_stage(args.phase);
+  // The report, one rerun at a time, from the other phases' records as they stand now
+  // (not as they stood when this rerun began): the last rerun to finish reports them all.
+  Lock report_turn(work / ".lock-report", true, "report", true);
   for (int k = 0; k < bins; ++k) {
-    PhaseOutcome& o = phases[static_cast<std::size_t>(k)];
-    o.fdk = recorded("fdk_" + two(k));
-    if (k != args.phase) {
-      o.restore = recorded("restore_" + two(k));
-      o.exp = recorded("export_" + two(k));
-      o.deliver = recorded("deliver_" + two(k));
-      continue;
-    }
-    o.fdk = p.fdk_stage(k);  // reused unless this phase never ran (a cluster task)
-    // restore.prior mc-fdk: the first restore under this rerun's settings too, so that
-    // the second is kept or not against a first made alike.
-    if (p.mc_prior()) o.first = p.first_restore_stage(k);
-    o.restore = p.restore_stage(k, args.force);
-    o.exp = p.export_stage(k);
-    o.deliver = p.deliver_stage(k);
-    o.send_status = p.send_stage(k);
+    if (k == args.phase) continue;
+    PhaseOutcome& other = phases[static_cast<std::size_t>(k)];
+    other.fdk = recorded("fdk_" + two(k));
+    other.restore = recorded("restore_" + two(k));
+    other.exp = recorded("export_" + two(k));
+    other.deliver = recorded("deliver_" + two(k));
   }
   const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const bool all = write_report(p, stages, phases, wall, now_command("rerun", work.string() + " --phase " + std::to_string(args.phase)));
   if (!info.truth.empty() && all) run_report_script(info.out);
-  const PhaseOutcome& o = phases[static_cast<std::size_t>(args.phase)];
   char b[256];
   std::snprintf(b, sizeof b, "rerun: phase %d %s in %.1f s -> %s", args.phase,
                 o.restore.redone ? "restored and exported" : "up to date (nothing redone; --force redoes it)", wall,

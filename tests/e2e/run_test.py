@@ -258,6 +258,24 @@ with tempfile.TemporaryDirectory() as tmp:
         rj = json.load(open(os.path.join(out, "report.json")))
         check(rj["complete"] and all(ph["complete"] for ph in rj["phases"]), "report.json: every phase complete")
 
+        # Four tasks at once again, now from the planning CT: the stage they share (its
+        # alignment) runs in one of them, the others wait for it and reuse it; the last to
+        # finish reports every phase as its record now stands.
+        tasks = [subprocess.Popen([CT4D, "rerun", work, "--phase", str(k), "--set", "restore.prior=planning-ct"],
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True) for k in range(4)]
+        logs = [t.communicate()[0] for t in tasks]
+        check(all(t.returncode == 0 for t in tasks), f"four planning-CT tasks at once: exits {[t.returncode for t in tasks]}")
+        aligned = [k for k, l in enumerate(logs) if "align_prior" in stages_run(l)]
+        check(len(aligned) == 1, f"the planning CT aligned once, not in every task: in tasks {aligned}")
+        for k, l in enumerate(logs):
+            check({f"restore_{k:02d}", f"export_{k:02d}"} <= stages_run(l), f"task {k} restored and exported its phase")
+        rj = json.load(open(os.path.join(out, "report.json")))
+        recs = [json.load(open(os.path.join(work, "records", f"restore_{k:02d}.json"))) for k in range(4)]
+        check(rj["complete"] and rj["prior"]["setting"] == "planning-ct", "report.json: complete, from the planning CT")
+        check(all(abs(rj["phases"][k]["restore"]["seconds"] - recs[k]["seconds"]) < 1e-9 for k in range(4)),
+              "report.json holds every phase's new restore record, not those the last task read when it began: "
+              f"{[rj['phases'][k]['restore']['seconds'] for k in range(4)]} against {[r['seconds'] for r in recs]}")
+
         # No planning CT: refused without --phantom (before any phase), else one study and
         # frame of reference for every phase of the run.
         noct, out2 = os.path.join(tmp, "noct"), os.path.join(tmp, "out2")
