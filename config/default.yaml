@@ -215,6 +215,10 @@ restore:
   # voxels themselves (data term on the full-resolution views, TV, a pull towards the
   # warped prior), stopped at the data floor; 0: off. Range 0..1000.
   refine_iterations: 20
+  # Image refinement where the panel is offset (half fan): at most this many iterations,
+  # in place of restore.refine_iterations (there the step needs more to bring a tumour's
+  # edge in); -1: restore.refine_iterations there too. Range -1..1000.
+  refine_iterations_half_fan: 40
   # Image refinement: weight of TV(f) / TV(warped prior). Range 0..100.
   refine_mu: 1
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.

@@ -69,6 +69,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.active_margin = static_cast<int>(s.get_int("restore.active_margin"));
   o.target_radius_mm = s.get_double("restore.target_radius_mm");
   o.refine_iterations = static_cast<int>(s.get_int("restore.refine_iterations"));
+  o.refine_iterations_half_fan = static_cast<int>(s.get_int("restore.refine_iterations_half_fan"));
   o.refine_mu = s.get_double("restore.refine_mu");
   o.refine_anchor = s.get_double("restore.refine_anchor");
   o.refine_min_arc_deg = s.get_double("restore.refine_min_arc_deg");
@@ -134,8 +135,9 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   j["data"] = {{"initial", s.initial_data}, {"final", s.final_data}, {"floor", s.data_floor}, {"noise_sigma", s.noise_sigma},
                {"rays_used", s.rays_used}, {"rays_excluded", s.rays_excluded}};
   j["max_displacement_mm"] = s.max_displacement_mm;
-  if (o.refine_iterations > 0)
-    j["refine"] = {{"iterations", s.refine_iterations}, {"termination", to_string(s.refine_termination)},
+  if (s.refine_iteration_limit > 0)
+    j["refine"] = {{"iterations", s.refine_iterations}, {"iteration_limit", s.refine_iteration_limit},
+                   {"termination", to_string(s.refine_termination)},
                    {"initial_data", s.refine_initial_data}, {"final_data", s.refine_final_data},
                    {"floor", s.refine_data_floor}, {"seconds", s.seconds_refine}, {"arc_deg", s.refine_arc_deg},
                    {"skipped_short_arc", s.refine_skipped_arc}, {"kept", s.refine_kept},
@@ -143,6 +145,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
   j["settings"] = {{"mu", o.mu}, {"lambda", o.lambda}, {"tv_eta", o.tv_eta}, {"direction", restore::to_string(o.direction)},
                    {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving},
                    {"reproducible", o.reproducible}, {"refine_iterations", o.refine_iterations},
+                   {"refine_iterations_half_fan", o.refine_iterations_half_fan},
                    {"refine_mu", o.refine_mu}, {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
   if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},

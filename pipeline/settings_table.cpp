@@ -176,6 +176,10 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_iterations", T::Int, "20", 0, 1000, "", "",
        "image refinement after the deformation: at most this many iterations over the voxels themselves (data term on "
        "the full-resolution views, TV, a pull towards the warped prior), stopped at the data floor; 0: off"},
+      {"restore.refine_iterations_half_fan", T::Int, "40", -1, 1000, "", "",
+       "image refinement where the panel is offset (half fan): at most this many iterations, in place of "
+       "restore.refine_iterations (there the step needs more to bring a tumour's edge in); -1: "
+       "restore.refine_iterations there too"},
       {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},

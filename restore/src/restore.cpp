@@ -106,6 +106,7 @@ void RestoreOptions::validate() const {
   require(active_margin >= 0 && active_margin <= 8, "active_margin", active_margin, "must be 0..8");
   require(target_radius_mm >= 0 && std::isfinite(target_radius_mm), "target_radius_mm", target_radius_mm, "must be >= 0");
   require(refine_iterations >= 0, "refine_iterations", refine_iterations, "must be >= 0");
+  require(refine_iterations_half_fan <= 100000, "refine_iterations_half_fan", refine_iterations_half_fan, "must be <= 100000");
   require(refine_mu >= 0 && std::isfinite(refine_mu), "refine_mu", refine_mu, "must be >= 0");
   require(refine_anchor >= 0 && std::isfinite(refine_anchor), "refine_anchor", refine_anchor, "must be >= 0");
   require(refine_min_arc_deg >= 0 && refine_min_arc_deg <= 360, "refine_min_arc_deg", refine_min_arc_deg, "must be in [0, 360]");
@@ -616,6 +617,25 @@ double covered_arc_deg(const ScanGeometry& g) {
   return 360.0 - gap;
 }
 
+/// True where every view's panel centre sits more than a pixel off its central ray
+/// along u (a half-fan acquisition): the test of the FDK's displaced-detector weights.
+bool offset_panel(const ProjectionStack& views) {
+  if (views.geometry.views.empty()) return false;
+  const DetectorGrid& d = views.geometry.detector;
+  for (const ViewGeometry& g : views.geometry.views) {
+    const double centre = d.origin_u_mm + g.projection_offset_x_mm - g.source_offset_x_mm +
+                          0.5 * static_cast<double>(d.nu - 1) * d.spacing_u_mm;
+    if (!(std::abs(centre) > d.spacing_u_mm)) return false;
+  }
+  return true;
+}
+
+/// The image step's iteration limit for these views (RestoreOptions::refine_iterations,
+/// or refine_iterations_half_fan on an offset panel).
+int refine_limit(const RestoreOptions& opt, const ProjectionStack& views) {
+  return opt.refine_iterations_half_fan >= 0 && offset_panel(views) ? opt.refine_iterations_half_fan : opt.refine_iterations;
+}
+
 /// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
 /// the full-resolution views, in place; its figures into the summary (its kernels'
 /// seconds into the parts); returns those kernels' seconds.
@@ -670,7 +690,7 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   // The solver's options for voxels: its first trial changes the largest voxel by a
   // twentieth of the image's peak (its step is in 1/mm, not mm).
   RestoreOptions o = opt;
-  o.max_iterations = opt.refine_iterations;
+  o.max_iterations = refine_limit(opt, views_in);
   o.initial_step_mm = peak > 0 ? 0.05 * peak : 1e-3;
   const detail::LevelOutcome oc =
       detail::solve_level(*e, o, w, floor, static_cast<int>(opt.levels.size()), s);
@@ -880,7 +900,8 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   double refine_kernels = 0;
-  if (opt.refine_iterations > 0) {
+  s.refine_iteration_limit = refine_limit(opt, views_in);
+  if (s.refine_iteration_limit > 0) {
     refine_kernels = refine_image(res.volume, views_in, opt, s, t_start);
     mark("image refined");
   }

@@ -737,6 +737,30 @@ TEST_P(RestoreBackend, ImageRefinementSkipsAShortArc) {
   EXPECT_GT(full.summary.refine_iterations, 0);
 }
 
+// On an offset panel (half fan) the image step runs under its own limit,
+// refine_iterations_half_fan, and under refine_iterations where the panel is centred or
+// that setting is -1; the summary names the limit it ran under.
+TEST_P(RestoreBackend, ImageRefinementTakesItsHalfFanLimitOnAnOffsetPanel) {
+  const Volume prior = motion_blurred(0, 8);
+  RestoreOptions o = options();
+  o.max_iterations = 3;
+  o.refine_iterations = 2;
+  o.refine_iterations_half_fan = 6;
+  ProjectionStack offset = make_scan(24, 360, 48, 24, 2.4, 24.0, 10.0, true);
+  phantom::project(chest(0), offset);
+  const RestoreResult half = restore(prior, offset, o);
+  EXPECT_EQ(half.summary.refine_iteration_limit, 6);
+  EXPECT_GT(half.summary.refine_iterations, 2) << to_string(half.summary.refine_termination);
+  EXPECT_LE(half.summary.refine_iterations, 6);
+  const RestoreResult centred = restore(prior, views(chest(0), 24), o);
+  EXPECT_EQ(centred.summary.refine_iteration_limit, 2);
+  EXPECT_LE(centred.summary.refine_iterations, 2);
+  o.refine_iterations_half_fan = -1;
+  const RestoreResult same = restore(prior, offset, o);
+  EXPECT_EQ(same.summary.refine_iteration_limit, 2);
+  EXPECT_LE(same.summary.refine_iterations, 2);
+}
+
 INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);
 
 /// One level of 20 mm, five iterations, on `d`: a short restore for comparing runs.

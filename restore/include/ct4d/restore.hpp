@@ -141,6 +141,13 @@ struct RestoreOptions {
   /// lets the views change what the motion-blurred prior got wrong (a tumour's smeared
   /// edge, the density of lung at exhale). 0: off (the restored phase is the warped prior).
   int refine_iterations = 20;
+  /// The image step's iterations where the panel is offset (half fan: every view's
+  /// detector shifted along u by more than a pixel), in place of refine_iterations: there
+  /// the centre of the field is seen by every view but the rest by half of them, and the
+  /// step needs more iterations to bring the tumour's edge in (bench/RESULTS.md: 20 leave
+  /// its centre 0.5-0.7 mm off on 6 of 10 phases of `small` with the half-fan panel, 40 put
+  /// it within 0.43 mm on all). Negative: refine_iterations there too.
+  int refine_iterations_half_fan = 40;
   double refine_mu = 1.0;
   double refine_anchor = 0.0;
   /// The image step needs views from enough directions: it runs only where the phase's
@@ -203,6 +210,7 @@ struct RestoreSummary {
   /// stopped, its data term (full-resolution views) at its start (the warped prior) and
   /// end, and its seconds (counted in the parts too).
   int refine_iterations = 0;
+  int refine_iteration_limit = 0;  ///< the limit it ran under (refine_iterations, or refine_iterations_half_fan on an offset panel)
   double refine_arc_deg = 0;  ///< the arc the phase's views cover (360 less their largest gap), degrees
   bool refine_skipped_arc = false;  ///< the image step did not run: the views cover less than refine_min_arc_deg
   Termination refine_termination = Termination::IterationLimit;
