@@ -172,46 +172,25 @@ __global__ void bs_eval_z_warp(const float* __restrict__ Bq, AxisView Z, Dims d,
 
 // --- TV, the chain rule (the residual is the projector's: forward_residual) ----------------
 
-/// adj = wd2 * adj + wtv * dTV/df
-__global__ void combine_kernel(float* __restrict__ adj, const float* __restrict__ f, Dims d, float wd2, float wtv, float eta) {
-  int i, j, k;
-  size_t q;
-  if (!this_voxel(d, i, j, k, q)) return;
-  float v = wd2 * adj[q];
-  if (wtv != 0.f) v += wtv * tv_gradient(f, d, i, j, k, eta);
-  adj[q] = v;
-}
-
-/// G_c = dE/df * d prior(x + D) / dD_c (times J, mass preserving: J not null)
-__global__ void chain_kernel(const float* __restrict__ adj, const float* __restrict__ prior, Dims d, const float* __restrict__ Dx,
-                             const float* __restrict__ Dy, const float* __restrict__ Dz, const float* __restrict__ J,
-                             float* __restrict__ Gx, float* __restrict__ Gy, float* __restrict__ Gz) {
-  int i, j, k;
-  size_t q;
-  if (!this_voxel(d, i, j, k, q)) return;
-  float g[3];
-  warp_derivative(prior, d, i + Dx[q] / d.sx, j + Dy[q] / d.sy, k + Dz[q] / d.sz, g);
-  const float s = J ? adj[q] * J[q] : adj[q];
-  Gx[q] = s * g[0];
-  Gy[q] = s * g[1];
-  Gz[q] = s * g[2];
-}
-
-/// The gradient's per-voxel part in one pass (the warp without mass preservation):
-/// s = wd2 adj + wtv dTV/df (combine_kernel's), then G_c = s d prior(x + D) / dD_c
-/// (chain_kernel's), D by field_at from the last evaluation's Bq. The same arithmetic as
-/// the two kernels, without the adjoint's second write and read or the field's volumes.
-__global__ void combine_chain_kernel(const float* __restrict__ adj, const float* __restrict__ f, const float* __restrict__ prior,
+/// The gradient's per-voxel part in one pass: s = wd2 adj + wtv dTV/df (the combined
+/// adjoint; also into adj_out where it is not null, the mass-preserving source's input),
+/// then G_c = s d prior(x + D) / dD_c, times J where it is not null (mass preserving). D by
+/// field_at from the last evaluation's Bq, bit for bit the warp's, so the field's volumes
+/// are neither written nor read here. adj_out may be adj (each voxel reads its own first).
+__global__ void combine_chain_kernel(const float* adj, const float* __restrict__ f, const float* __restrict__ prior,
                                      const float* __restrict__ Bq, AxisView Z, Dims d, int cz, float wd2, float wtv, float eta,
-                                     float* __restrict__ Gx, float* __restrict__ Gy, float* __restrict__ Gz) {
+                                     const float* __restrict__ J, float* adj_out, float* __restrict__ Gx, float* __restrict__ Gy,
+                                     float* __restrict__ Gz) {
   int i, j, k;
   size_t q;
   if (!this_voxel(d, i, j, k, q)) return;
   float s = wd2 * adj[q];
   if (wtv != 0.f) s += wtv * tv_gradient(f, d, i, j, k, eta);
+  if (adj_out) adj_out[q] = s;
   float D[3], g[3];
   field_at(Bq, Z, d, cz, i, j, k, D);
   warp_derivative(prior, d, i + D[0] / d.sx, j + D[1] / d.sy, k + D[2] / d.sz, g);
+  if (J) s *= J[q];
   Gx[q] = s * g[0];
   Gy[q] = s * g[1];
   Gz[q] = s * g[2];
@@ -578,7 +557,6 @@ class CudaEngine final : public CudaSlotEngine {
     set();
     Event e0, e1, e2;
     eval_warp(slot, e0, e1, e2);
-    check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, stream_.get()), "keep coefficients");
     times_.bspline += Event::ms(e0, e1) * 1e-3;
     times_.warp += Event::ms(e1, e2) * 1e-3;
   }
@@ -596,7 +574,6 @@ class CudaEngine final : public CudaSlotEngine {
     if (tv) sum_async(TvTerm{f_.get(), d_, eta_}, nvox_, 1);
     e4.record(st);
     if (bending) sum_async(BendTerm{slots_[slot].get(), bend_, static_cast<long>(g_.points())}, 3 * g_.points(), 2);
-    check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, st), "keep coefficients");
     const std::array<double, 3> r = fetch_sums<3>();
     t.data = r[0];
     if (tv) t.tv = r[1];
@@ -617,20 +594,14 @@ class CudaEngine final : public CudaSlotEngine {
     proj_->back(model_.get(), adj_.get(), st);
     e1.record(st);
     const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
-    if (!mass_) {  // combine and chain rule in one pass (its time counts as the chain rule's)
-      e2.record(st);
-      combine_chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), prior_.get(), Bq_.get(), view(2), d_, cz,
-                                                                  static_cast<float>(2 * w.data), static_cast<float>(w.tv), eta_,
-                                                                  G_[0].get(), G_[1].get(), G_[2].get());
-      check_launch("chain rule");
-    } else {
-      combine_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), d_, static_cast<float>(2 * w.data), static_cast<float>(w.tv),
-                                                            eta_);
-      check_launch("combine");
-      e2.record(st);
-      chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), prior_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
-                                                          J_.get(), G_[0].get(), G_[1].get(), G_[2].get());
-      check_launch("chain rule");
+    // Combine and chain rule in one pass (its time counts as the chain rule's); mass
+    // preserving, the combined adjoint is kept in adj_ for the source through J.
+    e2.record(st);
+    combine_chain_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(
+        adj_.get(), f_.get(), prior_.get(), Bq_.get(), view(2), d_, cz, static_cast<float>(2 * w.data), static_cast<float>(w.tv), eta_,
+        mass_ ? J_.get() : nullptr, mass_ ? adj_.get() : nullptr, G_[0].get(), G_[1].get(), G_[2].get());
+    check_launch("chain rule");
+    if (mass_) {
       mass_source_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(adj_.get(), sampled_.get(), source_.get(), nvox_);
       check_launch("mass-preserving source");
       jacobian_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(source_.get(), d_, D_[0].get(), D_[1].get(), D_[2].get(),
@@ -668,13 +639,9 @@ class CudaEngine final : public CudaSlotEngine {
     const cudaStream_t st = stream_.get();
     const std::array<DeviceBuffer<float>, 3>& D = mass_ ? D_ : G_;
     if (!mass_) {
-      const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
-      bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(last_phi_.get(), A_.get(), view(0), d_.nx, cx, cy, cz);
-      check_launch("B-spline x");
-      bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
-      check_launch("B-spline y");
-      bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, nullptr, nullptr, G_[0].get(), G_[1].get(),
-                                                            G_[2].get());
+      eval_xy(last_phi_.get());
+      bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, g_.n[2], nullptr, nullptr, G_[0].get(),
+                                                            G_[1].get(), G_[2].get());
       check_launch("field");
     }
     FloatBuffer planar(3 * nvox_);
@@ -687,17 +654,23 @@ class CudaEngine final : public CudaSlotEngine {
   const PartTimes& times() const override { return times_; }
 
  private:
-  /// The field (x, y stages between e0 and e1) and the z stage with the warp (to e2).
-  void eval_warp(int slot, Event& e0, Event& e1, Event& e2) {
+  /// The B-spline's x and y stages of coefficients phi into Bq_ (the z stage's input).
+  void eval_xy(const float* phi) {
     const cudaStream_t st = stream_.get();
-    e0.record(st);
     const int cx = g_.n[0], cy = g_.n[1], cz = g_.n[2];
-    bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(slots_[slot].get(), A_.get(), view(0), d_.nx, cx, cy, cz);
+    bs_eval_x<<<dim3((d_.nx + 127) / 128, cy * cz, 3), 128, 0, st>>>(phi, A_.get(), view(0), d_.nx, cx, cy, cz);
     check_launch("B-spline x");
     bs_eval_y<<<dim3((d_.nx + 127) / 128, d_.ny, 3 * cz), 128, 0, st>>>(A_.get(), Bq_.get(), view(1), d_.nx, d_.ny, cy, cz);
     check_launch("B-spline y");
+  }
+  /// The field (x, y stages between e0 and e1) and the z stage with the warp (to e2); the
+  /// coefficients kept in last_phi_ (field() and the bending gradient read them).
+  void eval_warp(int slot, Event& e0, Event& e1, Event& e2) {
+    const cudaStream_t st = stream_.get();
+    e0.record(st);
+    eval_xy(slots_[slot].get());
     e1.record(st);
-    bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, cz, prior_.get(), f_.get(), D_[0].get(),
+    bs_eval_z_warp<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(Bq_.get(), view(2), d_, g_.n[2], prior_.get(), f_.get(), D_[0].get(),
                                                           D_[1].get(), D_[2].get());  // null unless mass preserving
     check_launch("warp");
     if (mass_) {
@@ -705,6 +678,7 @@ class CudaEngine final : public CudaSlotEngine {
       check_launch("Jacobian");
     }
     e2.record(st);
+    check(cudaMemcpyAsync(last_phi_.get(), slots_[slot].get(), size() * 4, cudaMemcpyDeviceToDevice, st), "keep coefficients");
   }
   AxisView view(int a) const { return {tab_[a].base.get(), tab_[a].w.get(), tab_[a].lo.get(), tab_[a].hi.get()}; }
 
