@@ -364,7 +364,8 @@ with tempfile.TemporaryDirectory() as tmp:
         changed = {p for p in set(before) | set(after) if before.get(p) != after.get(p)}
         mine = (f"dicom/phase_{K:02d}/", f"registration/phase_{K:02d}/", f"work/recon/restored_{K:02d}.", f"work/recon/dvf_{K:02d}.",
                 f"work/export/phase_{K:02d}/", f"work/records/restore_{K:02d}.", f"work/records/export_{K:02d}.",
-                f"work/records/deliver_{K:02d}.", "work/hashes.json", f"work/.lock-phase_{K:02d}", "report.", "report_", "REPORT.md")
+                f"work/records/deliver_{K:02d}.", "work/hashes.json", f"work/.lock-phase_{K:02d}", "work/.lock-prior",
+                "work/.lock-report", "report.", "report_", "REPORT.md")
         others = sorted(p for p in changed if not p.startswith(mine))
         check(not others, f"rerun --phase {K} changed phase {K}'s outputs only: others changed {others[:5]}")
         check(any(p.startswith(f"dicom/phase_{K:02d}/") for p in changed), f"rerun --phase {K} replaced its series")
