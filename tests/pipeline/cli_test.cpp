@@ -7,6 +7,10 @@
 #include <fstream>
 #include <string>
 
+#include "test_util.hpp"
+
+namespace test = ct4d::test;
+
 namespace {
 struct Result {
   int code;
@@ -32,8 +36,9 @@ TEST(Cli, HelpListsSubcommands) {
 }
 
 TEST(Cli, BadConfigNamesTheKey) {
-  const auto dir = std::filesystem::temp_directory_path();
-  const std::string bad = (dir / "ct4d_bad.yaml").string();
+  const test::TempFolder dir("ct4d_cli", "bad_config");
+  std::filesystem::create_directories(dir.path);
+  const std::string bad = (dir.path / "bad.yaml").string();
   std::ofstream(bad) << "device: cpu\nrecon:\n  nonsense_key: 3\n";
   const Result r = run("--config " + bad + " config");
   EXPECT_EQ(r.code, 2);
