@@ -217,7 +217,8 @@ restore:
   refine_iterations: 20
   # Image refinement where the panel is offset (half fan): at most this many iterations,
   # in place of restore.refine_iterations (there the step needs more to bring a tumour's
-  # edge in); -1: restore.refine_iterations there too. Range -1..1000.
+  # edge in); -1: restore.refine_iterations there too; restore.refine_iterations 0 turns
+  # the step off on every panel. Range -1..1000.
   refine_iterations_half_fan: 40
   # Image refinement: weight of TV(f) / TV(warped prior). Range 0..100.
   refine_mu: 1

@@ -179,7 +179,7 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_iterations_half_fan", T::Int, "40", -1, 1000, "", "",
        "image refinement where the panel is offset (half fan): at most this many iterations, in place of "
        "restore.refine_iterations (there the step needs more to bring a tumour's edge in); -1: "
-       "restore.refine_iterations there too"},
+       "restore.refine_iterations there too; restore.refine_iterations 0 turns the step off on every panel"},
       {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},

@@ -631,8 +631,9 @@ bool offset_panel(const ProjectionStack& views) {
 }
 
 /// The image step's iteration limit for these views (RestoreOptions::refine_iterations,
-/// or refine_iterations_half_fan on an offset panel).
+/// or refine_iterations_half_fan on an offset panel; refine_iterations 0 is off on both).
 int refine_limit(const RestoreOptions& opt, const ProjectionStack& views) {
+  if (opt.refine_iterations <= 0) return 0;
   return opt.refine_iterations_half_fan >= 0 && offset_panel(views) ? opt.refine_iterations_half_fan : opt.refine_iterations;
 }
 

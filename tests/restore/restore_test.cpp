@@ -739,7 +739,8 @@ TEST_P(RestoreBackend, ImageRefinementSkipsAShortArc) {
 
 // On an offset panel (half fan) the image step runs under its own limit,
 // refine_iterations_half_fan, and under refine_iterations where the panel is centred or
-// that setting is -1; the summary names the limit it ran under.
+// that setting is -1 (refine_iterations 0 is off on every panel); the summary names the
+// limit it ran under.
 TEST_P(RestoreBackend, ImageRefinementTakesItsHalfFanLimitOnAnOffsetPanel) {
   const Volume prior = motion_blurred(0, 8);
   RestoreOptions o = options();
@@ -759,6 +760,12 @@ TEST_P(RestoreBackend, ImageRefinementTakesItsHalfFanLimitOnAnOffsetPanel) {
   const RestoreResult same = restore(prior, offset, o);
   EXPECT_EQ(same.summary.refine_iteration_limit, 2);
   EXPECT_LE(same.summary.refine_iterations, 2);
+  // The step turned off is off on an offset panel too.
+  o.refine_iterations = 0;
+  o.refine_iterations_half_fan = 6;
+  const RestoreResult off = restore(prior, offset, o);
+  EXPECT_EQ(off.summary.refine_iteration_limit, 0);
+  EXPECT_EQ(off.summary.refine_iterations, 0);
 }
 
 INSTANTIATE_TEST_SUITE_P(Devices, RestoreBackend, ::testing::Values(Device::Cpu, Device::Cuda), recon::test::device_name);

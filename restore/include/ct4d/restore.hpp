@@ -146,7 +146,8 @@ struct RestoreOptions {
   /// the centre of the field is seen by every view but the rest by half of them, and the
   /// step needs more iterations to bring the tumour's edge in (bench/RESULTS.md: 20 leave
   /// its centre 0.5-0.7 mm off on 6 of 10 phases of `small` with the half-fan panel, 40 put
-  /// it within 0.43 mm on all). Negative: refine_iterations there too.
+  /// it within 0.43 mm on all). Negative: refine_iterations there too. With
+  /// refine_iterations 0 the step is off on every panel.
   int refine_iterations_half_fan = 40;
   double refine_mu = 1.0;
   double refine_anchor = 0.0;
