@@ -691,7 +691,7 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   // The solver's options for voxels: its first trial changes the largest voxel by a
   // twentieth of the image's peak (its step is in 1/mm, not mm).
   RestoreOptions o = opt;
-  o.max_iterations = refine_limit(opt, views_in);
+  o.max_iterations = s.refine_iteration_limit;  // restore() found it (refine_limit)
   o.initial_step_mm = peak > 0 ? 0.05 * peak : 1e-3;
   const detail::LevelOutcome oc =
       detail::solve_level(*e, o, w, floor, static_cast<int>(opt.levels.size()), s);
