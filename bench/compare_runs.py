@@ -26,7 +26,8 @@ def phases(path):
         d = f"{x['ncc'] - c['ncc']:+.4f}" if "ncc" in c else "n/a"
         out.append(f"  phase {p['bin']}: NCC {x['ncc']:.4f} RMSE {x['rmse_hu']:.1f} HU; ceiling {c.get('ncc', float('nan')):.4f} "
                    f"(restored - ceiling {d}); tumour COM {x.get('tumour_com_mm', float('nan')):.2f} mm, volume "
-                   f"{x.get('tumour_volume_pct', float('nan')):+.1f}%")
+                   f"{x.get('tumour_volume_pct', float('nan')):+.1f}%"
+                   + (f" (ceiling {c['tumour_com_mm']:.2f} mm, {c['tumour_volume_pct']:+.1f}%)" if "tumour_volume_pct" in c else ""))
     return "\n".join(out)
 
 

@@ -351,7 +351,10 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                "tumour_mm3": vt, "fdk_vol": volume_pct(v, c, vt), "prior_vol": volume_pct(prior, c, vt)}
         cp = os.path.join(truth_dir, f"ceiling_phase_{k:02d}.mha")
         if os.path.exists(cp):  # the FDK of every view at this phase's state: the ceiling
-            row["ceil"] = metrics(load(cp)[0], t)
+            ceil = load(cp)[0]
+            row["ceil"] = metrics(ceil, t)
+            row["ceil_com"] = float(np.linalg.norm(centroid(ceil, c) - ct))
+            row["ceil_vol"] = volume_pct(ceil, c, vt)
         r = None
         if have_restore:
             r = rload(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
@@ -445,19 +448,19 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                   "breathing frozen at that phase (same noise and scatter); no method working from these data is "
                   "expected to beat it by much without a prior or a regulariser (the restore has both: it "
                   "may beat an unregularised FDK's noise and streaks, not its resolution). Its NCC and RMSE "
-                  "are the last two columns.\n")
+                  "are the last columns, with the tumour's centre-of-mass error and volume difference in it.\n")
     if have_restore:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | prior NCC | prior HU | prior mm | restored NCC | "
                   "restored HU | restored mm | tumour volume % (FDK / prior / restored) | field err mm (mean / p95) | iterations | stop | restore s | model (levels; finest "
-                  "level's moving / all coefficients) |" + (" ceiling NCC | ceiling HU |" if have_ceil else ""))
-        md.append("|" + "---|" * (20 if have_ceil else 18))
+                  "level's moving / all coefficients) |" + (" ceiling NCC | ceiling HU | ceiling mm | ceiling volume % |" if have_ceil else ""))
+        md.append("|" + "---|" * (22 if have_ceil else 18))
         for r in rows:
             md.append(f"| {r['k']} | {r['views']} | {r['gap']:.0f} | {r['fdk'][0]:.3f} | {r['fdk'][1]:.0f} | {r['fdk_com']:.1f} | "
                       f"{r['prior'][0]:.3f} | {r['prior'][1]:.0f} | {r['prior_com']:.1f} | **{r['rest'][0]:.3f}** | "
                       f"**{r['rest'][1]:.0f}** | **{r['rest_com']:.1f}** | {r['fdk_vol']:+.1f} / {r['prior_vol']:+.1f} / **{r['rest_vol']:+.1f}** | "
                       f"{r['dvf_err'][0]:.1f} / {r['dvf_err'][1]:.1f} | "
                       f"{r['it']} | {r['term']} | {r['rest_s']:.1f} | {r.get('model', '')} |" +
-                      (f" {r['ceil'][0]:.3f} | {r['ceil'][1]:.0f} |" if have_ceil else ""))
+                      (f" {r['ceil'][0]:.3f} | {r['ceil'][1]:.0f} | {r['ceil_com']:.1f} | {r['ceil_vol']:+.1f} |" if have_ceil else ""))
     else:
         md.append("| phase | views kept / dropped | gap (deg) | FDK NCC | FDK HU | FDK mm | FDK time (s) |\n|---|---|---|---|---|---|---|")
         for r in rows:
@@ -528,7 +531,8 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
                              "tumour_volume_pct": r["rest_vol"], "model": r.get("model", "")}
             e["field_error_mm"] = {"mean": r["dvf_err"][0], "p95": r["dvf_err"][1]}
         if "ceil" in r:
-            e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1]}
+            e["ceiling"] = {"ncc": r["ceil"][0], "rmse_hu": r["ceil"][1], "tumour_com_mm": r["ceil_com"],
+                            "tumour_volume_pct": r["ceil_vol"]}
         if "first" in r:
             e["first_restore"] = {"ncc": r["first"][0], "rmse_hu": r["first"][1]}
             e["refinement"] = r.get("refinement", {})
