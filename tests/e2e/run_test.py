@@ -345,6 +345,12 @@ with tempfile.TemporaryDirectory() as tmp:
         err = {w: sum(abs(e[w]["tumour_volume_pct"]) for e in q["phases"]) / len(q["phases"]) for w in ("prior", "restored")}
         check(err["restored"] < 0.5 * err["prior"] and "restored_tumour_within_targets" in q,
               f"the restored tumour's volume is off by {err['restored']:.1f}% on average, the prior's by {err['prior']:.1f}%")
+        # The ceiling's tumour (every view, the breathing frozen): the data's own reach, within
+        # 0.5 mm and 10% of the truth on every phase (measured 0.05-0.29 mm, -6.2..-2.0%; the
+        # phase FDKs' tumours are off by up to 41%, the prior's by a fifth).
+        cc = [(e["ceiling"]["tumour_com_mm"], e["ceiling"]["tumour_volume_pct"]) for e in q["phases"]]
+        check(all(c <= 0.5 and abs(v) <= 10 for c, v in cc), "the ceiling's tumour within 0.5 mm and 10%: centre "
+              f"{max(c for c, _ in cc):.2f} mm at most, volume {min(v for _, v in cc):+.1f}..{max(v for _, v in cc):+.1f}%")
         for e in q["phases"]:
             print(f"     phase {e['bin']}: NCC FDK {e['fdk']['ncc']:.3f} prior {e['prior']['ncc']:.3f} restored "
                   f"{e['restored']['ncc']:.3f} ceiling {e['ceiling']['ncc']:.3f}; RMSE HU {e['fdk']['rmse_hu']:.0f} "
