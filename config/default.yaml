@@ -224,9 +224,6 @@ restore:
   refine_mu: 1
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
   refine_anchor: 0
-  # Image refinement: start from the warped prior plus this times the FDK (Hann) of the
-  # views' residual against it; 0: from the warped prior. Range 0..2.
-  refine_fdk_start: 0
   # Image refinement: hold every 8th view out and keep the refined image only where it
   # predicts them better than the warped prior (with 10-14 views a phase it rejects the
   # step everywhere).

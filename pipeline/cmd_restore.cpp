@@ -72,7 +72,6 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.refine_iterations_half_fan = static_cast<int>(s.get_int("restore.refine_iterations_half_fan"));
   o.refine_mu = s.get_double("restore.refine_mu");
   o.refine_anchor = s.get_double("restore.refine_anchor");
-  o.refine_fdk_start = s.get_double("restore.refine_fdk_start");
   o.refine_min_arc_deg = s.get_double("restore.refine_min_arc_deg");
   o.refine_holdout = s.get_bool("restore.refine_holdout");
   const std::string target = s.get_string("restore.target_mm");
@@ -147,8 +146,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                    {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving},
                    {"reproducible", o.reproducible}, {"refine_iterations", o.refine_iterations},
                    {"refine_iterations_half_fan", o.refine_iterations_half_fan},
-                   {"refine_mu", o.refine_mu}, {"refine_anchor", o.refine_anchor}, {"refine_fdk_start", o.refine_fdk_start},
-                   {"refine_holdout", o.refine_holdout}};
+                   {"refine_mu", o.refine_mu}, {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
   if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
                   {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},

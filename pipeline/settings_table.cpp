@@ -183,9 +183,6 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
-      {"restore.refine_fdk_start", T::Double, "0", 0, 2, "", "",
-       "image refinement: start from the warped prior plus this times the FDK (Hann) of the views' residual against "
-       "it; 0: from the warped prior"},
       {"restore.refine_holdout", T::Bool, "false", 1, kNoRange, "", "",
        "image refinement: hold every 8th view out and keep the refined image only where it predicts them better than "
        "the warped prior (with 10-14 views a phase it rejects the step everywhere)"},

@@ -10,7 +10,6 @@
 
 #include "ct4d/core/errors.hpp"
 #include "ct4d/core/parallel.hpp"
-#include "ct4d/recon.hpp"
 #include "engine.hpp"
 #include "solver.hpp"
 
@@ -110,7 +109,6 @@ void RestoreOptions::validate() const {
   require(refine_iterations_half_fan <= 100000, "refine_iterations_half_fan", refine_iterations_half_fan, "must be <= 100000");
   require(refine_mu >= 0 && std::isfinite(refine_mu), "refine_mu", refine_mu, "must be >= 0");
   require(refine_anchor >= 0 && std::isfinite(refine_anchor), "refine_anchor", refine_anchor, "must be >= 0");
-  require(refine_fdk_start >= 0 && refine_fdk_start <= 2, "refine_fdk_start", refine_fdk_start, "must be in [0, 2]");
   require(refine_min_arc_deg >= 0 && refine_min_arc_deg <= 360, "refine_min_arc_deg", refine_min_arc_deg, "must be in [0, 360]");
   for (int a = 0; a < 3; ++a) require(std::isfinite(target_mm[a]), "target_mm", target_mm[a], "must be finite");
 }
@@ -639,31 +637,6 @@ int refine_limit(const RestoreOptions& opt, const ProjectionStack& views) {
   return opt.refine_iterations_half_fan >= 0 && offset_panel(views) ? opt.refine_iterations_half_fan : opt.refine_iterations;
 }
 
-/// f += refine_fdk_start FDK(y - P f) over the weighted rays of `p` (the others and the
-/// held-out views give a zero residual), on the summary's device.
-void add_residual_fdk(Volume& f, const detail::ImageProblem& p, const RestoreOptions& opt, const RestoreSummary& s) {
-  recon::ProjectorOptions po;
-  po.device = s.device;
-  po.device_index = opt.device_index;
-  po.step_fraction = opt.step_fraction;
-  ProjectionStack r;
-  r.geometry = p.views.geometry;
-  recon::make_projector(po)->forward(f, r);
-  for (std::size_t i = 0; i < r.data.size(); ++i) {
-    const float d = p.views.data[i] - r.data[i];
-    r.data[i] = p.weights[i] != 0.f && std::isfinite(d) ? d : 0.f;
-  }
-  recon::FdkOptions fo;
-  fo.window = recon::RampWindow::Hann;
-  fo.device = s.device;
-  fo.device_index = opt.device_index;
-  Volume c = f;
-  recon::fdk(r, c, fo);
-  const float a = static_cast<float>(opt.refine_fdk_start);
-  for (std::size_t i = 0; i < f.data.size(); ++i)
-    if (std::isfinite(c.data[i])) f.data[i] += a * c.data[i];
-}
-
 /// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
 /// the full-resolution views, in place; its figures into the summary (its kernels'
 /// seconds into the parts); returns those kernels' seconds.
@@ -699,7 +672,6 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   const double sigma = detail::noise_sigma(p.views, p.weights);
   const double floor = data_floor(opt, sigma, used);
   s.refine_data_floor = floor;
-  if (opt.refine_fdk_start > 0) add_residual_fdk(f, p, opt, s);
   p.step_fraction = opt.step_fraction;
   p.tv_eta = opt.tv_eta;
   p.reproducible = opt.reproducible;

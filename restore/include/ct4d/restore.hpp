@@ -151,10 +151,6 @@ struct RestoreOptions {
   int refine_iterations_half_fan = 40;
   double refine_mu = 1.0;
   double refine_anchor = 0.0;
-  /// The image step's start: f_w + refine_fdk_start FDK(y - P f_w) (the FDK, Hann window,
-  /// of what the warped prior leaves unexplained in the views, where they are weighted)
-  /// in place of f_w. 0: f_w. In [0, 2].
-  double refine_fdk_start = 0.0;
   /// The image step needs views from enough directions: it runs only where the phase's
   /// views cover at least this arc (degrees: 360 less the largest gap between their
   /// gantry angles). On a short arc the views do not determine the image, and the step
