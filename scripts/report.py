@@ -311,6 +311,11 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         """The tumour's volume against the truth's, the same way measured: percent difference."""
         return 100.0 * (tumour_volume(v, c) - vt) / max(vt, 1e-30)
 
+    def tumour_fit(name, x, c, ct, vt):
+        """Image x's tumour against the truth's (centre ct, volume vt): {name_com: centre
+        error mm, name_vol: volume % difference}."""
+        return {f"{name}_com": float(np.linalg.norm(centroid(x, c) - ct)), f"{name}_vol": volume_pct(x, c, vt)}
+
     def restore_summary(k):
         p = os.path.join(recon_dir, f"restored_{k:02d}.json")
         return json.load(open(p)) if os.path.exists(p) else None
@@ -345,16 +350,13 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
         rep = sort["bin_reports"][k]
         dropped = rep.get("dropped", None)
         views = f"{rep['views']} / {dropped}" if dropped is not None else f"{rep['views']}"
-        row = {"k": k, "views": views, "gap": rep["largest_gap_deg"], "fdk": metrics(v, t),
-               "fdk_com": float(np.linalg.norm(centroid(v, c) - ct)), "prior": metrics(prior, t),
-               "prior_com": float(np.linalg.norm(centroid(prior, c) - ct)), "fdk_s": timings.get(f"fdk_phase_{k}", float("nan")),
-               "tumour_mm3": vt, "fdk_vol": volume_pct(v, c, vt), "prior_vol": volume_pct(prior, c, vt)}
+        row = {"k": k, "views": views, "gap": rep["largest_gap_deg"], "fdk": metrics(v, t), "prior": metrics(prior, t),
+               "fdk_s": timings.get(f"fdk_phase_{k}", float("nan")), "tumour_mm3": vt,
+               **tumour_fit("fdk", v, c, ct, vt), **tumour_fit("prior", prior, c, ct, vt)}
         cp = os.path.join(truth_dir, f"ceiling_phase_{k:02d}.mha")
         if os.path.exists(cp):  # the FDK of every view at this phase's state: the ceiling
             ceil = load(cp)[0]
-            row["ceil"] = metrics(ceil, t)
-            row["ceil_com"] = float(np.linalg.norm(centroid(ceil, c) - ct))
-            row["ceil_vol"] = volume_pct(ceil, c, vt)
+            row.update({"ceil": metrics(ceil, t), **tumour_fit("ceil", ceil, c, ct, vt)})
         r = None
         if have_restore:
             r = rload(os.path.join(recon_dir, f"restored_{k:02d}.mha"))
@@ -363,8 +365,7 @@ def report(out, truth_dir, sorted_dir, recon_dir, timings, sort_png):
             if os.path.exists(fp):  # restore.prior mc-fdk: the first restore, from the full-scan FDK
                 row["first"] = metrics(rload(fp), t)
                 row["refinement"] = js.get("refinement", {})
-            row.update({"rest": metrics(r, t), "rest_com": float(np.linalg.norm(centroid(r, c) - ct)),
-                        "rest_vol": volume_pct(r, c, vt),
+            row.update({"rest": metrics(r, t), **tumour_fit("rest", r, c, ct, vt),
                         "rest_s": timings.get(f"restore_phase_{k}", float("nan")), "it": js["iterations"],
                         "term": js["termination"]})
             if "refine" in js:  # the image refinement after the warp (restore.refine_iterations)
