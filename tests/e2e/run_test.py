@@ -93,7 +93,7 @@ with tempfile.TemporaryDirectory() as tmp:
     nz = 48  # the tiny truth's grid, which run reconstructs on
 
     if MODE == "resume":
-        quick = ["--set", "restore.max_iterations=3", "--set", "sorting.bins=4"]
+        quick = ["--set", "restore.max_iterations=3", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=4"]
         p = subprocess.Popen([CT4D, *quick, "run", acq, "--out", out], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                              text=True)
         first = []
@@ -141,7 +141,7 @@ with tempfile.TemporaryDirectory() as tmp:
         check("report made from these stage records stands" in log and "report script took" not in log,
               "a repeated run keeps the report (no report script)")
 
-        log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "sorting.bins=4", "run", acq, "--out", out)
+        log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=4", "run", acq, "--out", out)
         ran = stages_run(log)
         want = {f"{s}_{k:02d}" for s in ("restore", "export", "deliver") for k in range(4)}
         check(ran == want, f"a changed restore setting redoes the restores and exports only: {sorted(ran ^ want)}")
@@ -165,7 +165,7 @@ with tempfile.TemporaryDirectory() as tmp:
                         if sk.connect_ex(("127.0.0.1", port)) == 0:
                             break
                     time.sleep(0.1)
-                log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "sorting.bins=4",
+                log, _ = ct4d("--set", "restore.max_iterations=2", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=4",
                               "--set", f"send.nodes=scp=STORESCP@127.0.0.1:{port}", "--set", "run.send_to=scp",
                               "run", acq, "--out", out)
                 check(not stages_run(log), f"sending redoes no stage: {sorted(stages_run(log))}")
@@ -186,7 +186,7 @@ with tempfile.TemporaryDirectory() as tmp:
         check(True, "rerun refuses a bin the sorting does not have (exit 2)")
 
     elif MODE == "workers":
-        quick = ["--set", "restore.max_iterations=1", "--set", "sorting.bins=4"]
+        quick = ["--set", "restore.max_iterations=1", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=4"]
         one, two = os.path.join(tmp, "one"), os.path.join(tmp, "two")
         log, _ = ct4d("run", acq, "--out", one, "--devices", "cpu,gpu", expect=2)
         check("--devices" in log and "'gpu'" in log, "--devices cpu,gpu refused (exit 2), naming the item")
@@ -240,7 +240,7 @@ with tempfile.TemporaryDirectory() as tmp:
     elif MODE == "cluster":
         # What a Slurm job array or a Kubernetes Indexed Job runs (docs/cluster.md): the
         # preparation, then one task per phase on the shared work folder, all at once.
-        quick = ["--set", "restore.max_iterations=2", "--set", "sorting.bins=4"]
+        quick = ["--set", "restore.max_iterations=2", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=4"]
         log, _ = ct4d(*quick, "run", acq, "--out", out, "--prepare-only")
         work = os.path.join(out, "work")
         check(stages_run(log) == {"ingest", "sort", "fdk_prior"}, f"--prepare-only: ingest, sort, prior: {sorted(stages_run(log))}")
@@ -280,7 +280,7 @@ with tempfile.TemporaryDirectory() as tmp:
         # frame of reference for every phase of the run.
         noct, out2 = os.path.join(tmp, "noct"), os.path.join(tmp, "out2")
         ct4d("phantom", "--preset", "tiny", "--set", "planning_ct=false", "--out", noct)
-        fast = ["--set", "restore.max_iterations=1", "--set", "sorting.bins=2"]
+        fast = ["--set", "restore.max_iterations=1", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=2"]
         log, _ = ct4d(*fast, "run", noct, "--out", out2, expect=3)
         check("--phantom" in log and not os.listdir(os.path.join(out2, "dicom")), "no planning CT: refused, naming --phantom")
         ct4d(*fast, "run", noct, "--out", out2, "--phantom")
@@ -292,7 +292,7 @@ with tempfile.TemporaryDirectory() as tmp:
         # restore.prior mc-fdk: every phase restored from the full-scan FDK, the
         # motion-compensated prior from their fields, every phase again from it; a phase
         # keeps the better fit. Refused with --prepare-only; a rerun of one phase uses it.
-        mc = ["--set", "restore.prior=mc-fdk", "--set", "sorting.bins=3", "--set", "restore.max_iterations=6"]
+        mc = ["--set", "restore.prior=mc-fdk", "--set", "sorting.bins=3", "--set", "restore.max_iterations=6", "--set", "restore.refine_iterations=2"]
         log, _ = ct4d(*mc, "run", acq, "--out", out, "--prepare-only", expect=2)
         check("mc-fdk" in log and "--prepare-only" in log, "mc-fdk with --prepare-only: refused, naming both")
         log, _ = ct4d(*mc, "run", acq, "--out", out)

@@ -1,6 +1,7 @@
 """`ct4d watch` end to end: five acquisitions of the tiny phantom dropped into an inbox,
 two of them corrupt (a truncated projection; an RPM trace that ends before the scan
-does). Fast settings (3 bins, 2 restore iterations).
+does). Fast settings (3 bins, 2 iterations of the
+restore and of its image step).
 
 watch_test.py CT4D [files]: two services watch the inbox; the three good ones are each
   processed once (their DICOM series in OUT/ACQ/dicom), the two bad ones quarantined with
@@ -30,7 +31,7 @@ from peers import Orthanc, need  # noqa: E402
 CT4D = sys.argv[1]
 MODE = sys.argv[2] if len(sys.argv) > 2 else "files"
 failures = []
-FAST = ["--set", "restore.max_iterations=2", "--set", "sorting.bins=3"]
+FAST = ["--set", "restore.max_iterations=2", "--set", "restore.refine_iterations=2", "--set", "sorting.bins=3"]
 
 
 def check(cond, what):
