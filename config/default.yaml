@@ -159,8 +159,10 @@ restore:
   # Weight of the bending penalty on the displacement (mean squared second difference of
   # the coefficients over the control spacing). Range 0..1e6.
   lambda: 1
-  # Linear map from the prior to the phase data, estimated first: off | scale | scale-offset.
-  intensity_map: scale-offset
+  # Linear map from the prior to the phase data, estimated first: auto | off | scale |
+  # scale-offset. auto: scale from a planning CT (restore.prior planning-ct,
+  # planning-4dct), scale-offset from the scan's own FDK (fdk, mc-fdk).
+  intensity_map: auto
   # NLCG direction: fr (Fletcher-Reeves) | pr+ (Polak-Ribiere+).
   direction: pr+
   # NLCG iterations per level. Range 0..100000.

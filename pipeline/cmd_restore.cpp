@@ -50,7 +50,12 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.mu = s.get_double("restore.mu");
   o.tv_eta = s.get_double("restore.tv_eta");
   o.lambda = s.get_double("restore.lambda");
-  o.intensity = restore::parse_intensity_map(s.get_string("restore.intensity_map"));
+  // auto: a scale alone from a planning CT (already mapped onto the scan's FDK by its
+  // alignment), scale and offset from the scan's own reconstructions (bench/RESULTS.md).
+  const std::string map = s.get_string("restore.intensity_map"), prior = s.get_string("restore.prior");
+  o.intensity = map != "auto" ? restore::parse_intensity_map(map)
+                : prior == "planning-ct" || prior == "planning-4dct" ? restore::IntensityMap::Scale
+                                                                      : restore::IntensityMap::ScaleOffset;
   o.direction = restore::parse_direction(s.get_string("restore.direction"));
   o.max_iterations = static_cast<int>(s.get_int("restore.max_iterations"));
   o.restart_every = static_cast<int>(s.get_int("restore.restart_every"));

@@ -141,8 +141,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.mu", T::Double, "0.05", 0, 100, "", "", "weight of TV(f) relative to the prior's TV"},
       {"restore.tv_eta", T::Double, "1e-8", 1e-20, 1, "(1/mm^2)^2", "", "eta of TV_eta: keeps flat regions finite"},
       {"restore.lambda", T::Double, "1", 0, 1e6, "", "", "weight of the bending penalty on the displacement"},
-      {"restore.intensity_map", T::String, "scale-offset", 1, kNoRange, "", "off|scale|scale-offset",
-       "linear map from the prior to the phase data, estimated first"},
+      {"restore.intensity_map", T::String, "auto", 1, kNoRange, "", "auto|off|scale|scale-offset",
+       "linear map from the prior to the phase data, estimated first; auto: scale from a planning CT "
+       "(restore.prior planning-ct, planning-4dct), scale-offset from the scan's own FDK (fdk, mc-fdk)"},
       {"restore.direction", T::String, "pr+", 1, kNoRange, "", "fr|pr+", "NLCG direction: Fletcher-Reeves or Polak-Ribiere+"},
       {"restore.max_iterations", T::Int, "40", 0, 100000, "", "", "NLCG iterations per level"},
       {"restore.restart_every", T::Int, "20", 0, 100000, "", "", "steepest-descent restart every n iterations (0: only on loss of descent)"},

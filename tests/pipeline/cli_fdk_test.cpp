@@ -284,6 +284,7 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   const auto s = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
   EXPECT_NE(s["prior"].get<std::string>().find("prior_ct.mha"), std::string::npos) << s["prior"];
   EXPECT_EQ(s["prior_kind"], "planning-ct");
+  EXPECT_EQ(s["intensity_map"]["mode"], "scale") << "restore.intensity_map auto: a scale alone from a planning CT";
   // The series says what it was made from (Derivation Description, 0008,2111).
   const fs::path series = d / "out" / "dicom" / "phase_01";
   ASSERT_TRUE(fs::is_directory(series));
@@ -291,6 +292,13 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   const Result dump = Result{0, test::shell("dcmdump +L +P 0008,2111 " + one + " 2>&1")};
   if (test::have_program("dcmdump"))
     EXPECT_NE(dump.out.find("planning CT (rigidly aligned onto the full-scan FDK) deformed"), std::string::npos) << dump.out;
+  // The same phase from the full-scan FDK: auto takes the scale and the offset there.
+  r = run_plain("--set restore.prior=fdk --set restore.levels=30 --set restore.max_iterations=2 rerun " + w.string() +
+                " --phase 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto f = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
+  EXPECT_EQ(f["prior_kind"], "prior");  // the full-scan FDK
+  EXPECT_EQ(f["intensity_map"]["mode"], "scale-offset") << "restore.intensity_map auto from the scan's own FDK";
   // No planning CT in the acquisition: refused before any phase, naming the setting.
   r = run_plain("phantom --preset tiny --set planning_ct=false --out " + (d / "acq2").string());
   ASSERT_EQ(r.code, 0) << r.out;
