@@ -160,8 +160,9 @@ restore:
   # the coefficients over the control spacing). Range 0..1e6.
   lambda: 1
   # Linear map from the prior to the phase data, estimated first: auto | off | scale |
-  # scale-offset. auto: scale from a planning CT (restore.prior planning-ct,
-  # planning-4dct), scale-offset from the scan's own FDK (fdk, mc-fdk).
+  # scale-offset. auto: scale from a planning CT (planning-ct, planning-4dct); from the
+  # scan's own FDK (fdk, mc-fdk) scale-offset on a centred panel, off on an offset
+  # (half-fan) one; scale-offset from a prior of other origin.
   intensity_map: auto
   # NLCG direction: fr (Fletcher-Reeves) | pr+ (Polak-Ribiere+).
   direction: pr+
@@ -224,6 +225,10 @@ restore:
   refine_iterations_half_fan: 40
   # Image refinement: weight of TV(f) / TV(warped prior). Range 0..100.
   refine_mu: 1
+  # Image refinement where the panel is offset (half fan): the TV weight in place of
+  # restore.refine_mu (there most voxels are seen by half the views); -1:
+  # restore.refine_mu there too. Range -1..100.
+  refine_mu_half_fan: 0.7
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
   refine_anchor: 0
   # Image refinement: hold every 8th view out and keep the refined image only where it

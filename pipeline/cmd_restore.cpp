@@ -44,18 +44,27 @@ std::vector<restore::Level> parse_levels(const std::string& text) {
   return out;
 }
 
+/// restore.intensity_map auto for a prior of `kind` (its ct4d_kind) and the phase's views
+/// (bench/RESULTS.md, issue 16, on `small` with both panels): a scale alone from a planning
+/// CT, which its alignment has already mapped onto the scan's FDK (the offset only takes up
+/// motion there); from the scan's own reconstruction (prior, prior-mc) scale and offset on a
+/// centred panel, none on an offset one (half fan: there the map squeezes the contrast, and
+/// the tumour's volume with it); scale and offset from a volume of any other origin.
+restore::IntensityMap auto_intensity_map(const std::string& kind, const ProjectionStack& views) {
+  if (kind == "planning-ct" || kind == "planning-4dct") return restore::IntensityMap::Scale;
+  if ((kind == "prior" || kind == "prior-mc") && restore::offset_panel(views)) return restore::IntensityMap::Off;
+  return restore::IntensityMap::ScaleOffset;
+}
+
 restore::RestoreOptions options_from(const Settings& s, Device device, int device_index) {
   restore::RestoreOptions o;
   o.levels = parse_levels(s.get_string("restore.levels"));
   o.mu = s.get_double("restore.mu");
   o.tv_eta = s.get_double("restore.tv_eta");
   o.lambda = s.get_double("restore.lambda");
-  // auto: a scale alone from a planning CT (already mapped onto the scan's FDK by its
-  // alignment), scale and offset from the scan's own reconstructions (bench/RESULTS.md).
-  const std::string map = s.get_string("restore.intensity_map"), prior = s.get_string("restore.prior");
-  o.intensity = map != "auto" ? restore::parse_intensity_map(map)
-                : prior == "planning-ct" || prior == "planning-4dct" ? restore::IntensityMap::Scale
-                                                                      : restore::IntensityMap::ScaleOffset;
+  // restore.intensity_map auto: decided by run_restore from the prior and the views.
+  const std::string map = s.get_string("restore.intensity_map");
+  o.intensity = map == "auto" ? restore::IntensityMap::ScaleOffset : restore::parse_intensity_map(map);
   o.direction = restore::parse_direction(s.get_string("restore.direction"));
   o.max_iterations = static_cast<int>(s.get_int("restore.max_iterations"));
   o.restart_every = static_cast<int>(s.get_int("restore.restart_every"));
@@ -76,6 +85,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.refine_iterations = static_cast<int>(s.get_int("restore.refine_iterations"));
   o.refine_iterations_half_fan = static_cast<int>(s.get_int("restore.refine_iterations_half_fan"));
   o.refine_mu = s.get_double("restore.refine_mu");
+  o.refine_mu_half_fan = s.get_double("restore.refine_mu_half_fan");
   o.refine_anchor = s.get_double("restore.refine_anchor");
   o.refine_min_arc_deg = s.get_double("restore.refine_min_arc_deg");
   o.refine_holdout = s.get_bool("restore.refine_holdout");
@@ -141,7 +151,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                {"rays_used", s.rays_used}, {"rays_excluded", s.rays_excluded}};
   j["max_displacement_mm"] = s.max_displacement_mm;
   if (s.refine_iteration_limit > 0)
-    j["refine"] = {{"iterations", s.refine_iterations}, {"iteration_limit", s.refine_iteration_limit},
+    j["refine"] = {{"iterations", s.refine_iterations}, {"iteration_limit", s.refine_iteration_limit}, {"mu", s.refine_mu},
                    {"termination", to_string(s.refine_termination)},
                    {"initial_data", s.refine_initial_data}, {"final_data", s.refine_final_data},
                    {"floor", s.refine_data_floor}, {"seconds", s.seconds_refine}, {"arc_deg", s.refine_arc_deg},
@@ -151,7 +161,8 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                    {"target_radius_mm", o.target_radius_mm}, {"mass_preserving", o.mass_preserving},
                    {"reproducible", o.reproducible}, {"refine_iterations", o.refine_iterations},
                    {"refine_iterations_half_fan", o.refine_iterations_half_fan},
-                   {"refine_mu", o.refine_mu}, {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
+                   {"refine_mu", o.refine_mu}, {"refine_mu_half_fan", o.refine_mu_half_fan},
+                   {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
   if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
                   {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},
@@ -206,6 +217,7 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
   // or "planning-4dct" with the 4D-CT's bin (ct4d align), empty for a volume of another origin.
   const PriorKind prior_label = prior_kind_from_tags(read_image_tags(args.prior), args.prior);
+  if (s.get_string("restore.intensity_map") == "auto") o.intensity = auto_intensity_map(prior_label.kind, p);
   o.progress = [&](int level, int it, double cost, double data) {
     char buf[160];
     std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);

@@ -143,7 +143,8 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.lambda", T::Double, "1", 0, 1e6, "", "", "weight of the bending penalty on the displacement"},
       {"restore.intensity_map", T::String, "auto", 1, kNoRange, "", "auto|off|scale|scale-offset",
        "linear map from the prior to the phase data, estimated first; auto: scale from a planning CT "
-       "(restore.prior planning-ct, planning-4dct), scale-offset from the scan's own FDK (fdk, mc-fdk)"},
+       "(planning-ct, planning-4dct); from the scan's own FDK (fdk, mc-fdk) scale-offset on a centred panel, off on "
+       "an offset (half-fan) one; scale-offset from a prior of other origin"},
       {"restore.direction", T::String, "pr+", 1, kNoRange, "", "fr|pr+", "NLCG direction: Fletcher-Reeves or Polak-Ribiere+"},
       {"restore.max_iterations", T::Int, "40", 0, 100000, "", "", "NLCG iterations per level"},
       {"restore.restart_every", T::Int, "20", 0, 100000, "", "", "steepest-descent restart every n iterations (0: only on loss of descent)"},
@@ -182,6 +183,9 @@ const std::vector<SettingSpec>& setting_specs() {
        "restore.refine_iterations (there the step needs more to bring a tumour's edge in); -1: "
        "restore.refine_iterations there too; restore.refine_iterations 0 turns the step off on every panel"},
       {"restore.refine_mu", T::Double, "1", 0, 100, "", "", "image refinement: weight of TV(f) / TV(warped prior)"},
+      {"restore.refine_mu_half_fan", T::Double, "0.7", -1, 100, "", "",
+       "image refinement where the panel is offset (half fan): the TV weight in place of restore.refine_mu (there "
+       "most voxels are seen by half the views); -1: restore.refine_mu there too"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
       {"restore.refine_holdout", T::Bool, "false", 1, kNoRange, "", "",

@@ -62,6 +62,17 @@ std::string to_string(IntensityMap m) {
   }
 }
 
+bool offset_panel(const ProjectionStack& views) {
+  if (views.geometry.views.empty()) return false;
+  const DetectorGrid& d = views.geometry.detector;
+  for (const ViewGeometry& g : views.geometry.views) {
+    const double centre = d.origin_u_mm + g.projection_offset_x_mm - g.source_offset_x_mm +
+                          0.5 * static_cast<double>(d.nu - 1) * d.spacing_u_mm;
+    if (!(std::abs(centre) > d.spacing_u_mm)) return false;
+  }
+  return true;
+}
+
 std::string to_string(Termination t) {
   switch (t) {
     case Termination::DataFloor: return "data floor";
@@ -108,6 +119,7 @@ void RestoreOptions::validate() const {
   require(refine_iterations >= 0, "refine_iterations", refine_iterations, "must be >= 0");
   require(refine_iterations_half_fan <= 100000, "refine_iterations_half_fan", refine_iterations_half_fan, "must be <= 100000");
   require(refine_mu >= 0 && std::isfinite(refine_mu), "refine_mu", refine_mu, "must be >= 0");
+  require(std::isfinite(refine_mu_half_fan), "refine_mu_half_fan", refine_mu_half_fan, "must be finite");
   require(refine_anchor >= 0 && std::isfinite(refine_anchor), "refine_anchor", refine_anchor, "must be >= 0");
   require(refine_min_arc_deg >= 0 && refine_min_arc_deg <= 360, "refine_min_arc_deg", refine_min_arc_deg, "must be in [0, 360]");
   for (int a = 0; a < 3; ++a) require(std::isfinite(target_mm[a]), "target_mm", target_mm[a], "must be finite");
@@ -617,19 +629,6 @@ double covered_arc_deg(const ScanGeometry& g) {
   return 360.0 - gap;
 }
 
-/// True where every view's panel centre sits more than a pixel off its central ray
-/// along u (a half-fan acquisition): the test of the FDK's displaced-detector weights.
-bool offset_panel(const ProjectionStack& views) {
-  if (views.geometry.views.empty()) return false;
-  const DetectorGrid& d = views.geometry.detector;
-  for (const ViewGeometry& g : views.geometry.views) {
-    const double centre = d.origin_u_mm + g.projection_offset_x_mm - g.source_offset_x_mm +
-                          0.5 * static_cast<double>(d.nu - 1) * d.spacing_u_mm;
-    if (!(std::abs(centre) > d.spacing_u_mm)) return false;
-  }
-  return true;
-}
-
 /// The image step's iteration limit for these views (RestoreOptions::refine_iterations,
 /// or refine_iterations_half_fan on an offset panel; refine_iterations 0 is off on both).
 int refine_limit(const RestoreOptions& opt, const ProjectionStack& views) {
@@ -680,13 +679,13 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   f = std::move(p.start);  // the engine holds its own copy; slot kX starts at it
   s.timeline.emplace_back("image refinement: problem and engine", now() - t_run);
   if (check) s.refine_check_start = e->check_data(detail::kX);
-  const detail::Terms z = e->cost(detail::kX, opt.refine_mu > 0, false);
+  const detail::Terms z = e->cost(detail::kX, s.refine_mu > 0, false);
   ++s.cost_evaluations;
   s.refine_initial_data = s.refine_final_data = z.data;
   const double norm2 = e->dot(detail::kX, detail::kX), peak = e->max_abs(detail::kX);
   detail::Weights w;
   w.data = 1.0 / std::max(z.data, 1e-30);
-  w.tv = z.tv > 0 ? opt.refine_mu / z.tv : 0.0;
+  w.tv = z.tv > 0 ? s.refine_mu / z.tv : 0.0;
   w.bending = norm2 > 0 ? opt.refine_anchor / norm2 : 0.0;
   // The solver's options for voxels: its first trial changes the largest voxel by a
   // twentieth of the image's peak (its step is in 1/mm, not mm).
@@ -902,6 +901,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   double refine_kernels = 0;
   s.refine_iteration_limit = refine_limit(opt, views_in);
+  s.refine_mu = opt.refine_mu_half_fan >= 0 && offset_panel(views_in) ? opt.refine_mu_half_fan : opt.refine_mu;
   if (s.refine_iteration_limit > 0) {
     refine_kernels = refine_image(res.volume, views_in, opt, s, t_start);
     mark("image refined");

@@ -222,6 +222,37 @@ TEST_F(CliFdk, TheDefaultGridCoversTheFieldOfViewAndMayBeNonSquare) {
   EXPECT_EQ(rect.size[2], 6);
 }
 
+// restore.intensity_map auto and the half-fan TV weight on the half-fan phantom (an
+// offset panel) from the full-scan FDK: no intensity map there, the image step under
+// restore.refine_mu_half_fan, both named in the phase's summary; an explicit map and
+// refine_mu_half_fan -1 are taken as given.
+TEST(CliRestore, AutoMapAndHalfFanTvWeightOnAnOffsetPanel) {
+  const fs::path d = fs::temp_directory_path() / ("ct4d_cli_restore_hf_" + std::to_string(::getpid()));
+  fs::remove_all(d);
+  fs::create_directories(d);
+  const std::string fast = "--set restore.levels=30 --set restore.max_iterations=2 --set restore.refine_iterations=2 "
+                           "--set restore.refine_iterations_half_fan=2 ";
+  Result r = run_plain("phantom --preset half-fan --set phase_bins=3 --out " + (d / "acq").string());
+  ASSERT_EQ(r.code, 0) << r.out;
+  r = run_plain(fast + "run " + (d / "acq").string() + " --out " + (d / "out").string() + " --phantom --prepare-only");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const fs::path w = d / "out" / "work";
+  r = run_plain(fast + "rerun " + w.string() + " --phase 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto a = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
+  EXPECT_EQ(a["prior_kind"], "prior");
+  EXPECT_EQ(a["intensity_map"]["mode"], "off") << "auto, from the scan's own FDK on an offset panel";
+  EXPECT_DOUBLE_EQ(a["refine"]["mu"].get<double>(), 0.7) << a["refine"];
+  EXPECT_DOUBLE_EQ(a["settings"]["refine_mu_half_fan"].get<double>(), 0.7);
+  r = run_plain(fast + "--set restore.intensity_map=scale-offset --set restore.refine_mu_half_fan=-1 --set restore.refine_mu=0.4 "
+                "rerun " + w.string() + " --phase 1");
+  ASSERT_EQ(r.code, 0) << r.out;
+  const auto b = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
+  EXPECT_EQ(b["intensity_map"]["mode"], "scale-offset");
+  EXPECT_DOUBLE_EQ(b["refine"]["mu"].get<double>(), 0.4) << b["refine"];
+  fs::remove_all(d);
+}
+
 // `ct4d align` on a phantom whose planning CT has the patient set up 6 mm left, 4 mm
 // anterior and 5 mm superior of where the cone-beam scan has it: the alignment onto the
 // full-scan FDK finds that shift beside the same phantom without it (the CT's breathing

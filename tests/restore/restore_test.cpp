@@ -738,28 +738,45 @@ TEST_P(RestoreBackend, ImageRefinementSkipsAShortArc) {
 }
 
 // On an offset panel (half fan) the image step runs under its own limit,
-// refine_iterations_half_fan, and under refine_iterations where the panel is centred or
-// that setting is -1 (refine_iterations 0 is off on every panel); the summary names the
-// limit it ran under.
+// refine_iterations_half_fan, and TV weight, refine_mu_half_fan, and under
+// refine_iterations and refine_mu where the panel is centred or those settings are -1
+// (refine_iterations 0 is off on every panel); the summary names the limit and the weight
+// it ran under.
 TEST_P(RestoreBackend, ImageRefinementTakesItsHalfFanLimitOnAnOffsetPanel) {
   const Volume prior = motion_blurred(0, 8);
   RestoreOptions o = options();
   o.max_iterations = 3;
   o.refine_iterations = 2;
   o.refine_iterations_half_fan = 6;
+  o.refine_mu_half_fan = 0.3;
   ProjectionStack offset = make_scan(24, 360, 48, 24, 2.4, 24.0, 10.0, true);
   phantom::project(chest(0), offset);
+  EXPECT_TRUE(offset_panel(offset));
   const RestoreResult half = restore(prior, offset, o);
   EXPECT_EQ(half.summary.refine_iteration_limit, 6);
   EXPECT_GT(half.summary.refine_iterations, 2) << to_string(half.summary.refine_termination);
   EXPECT_LE(half.summary.refine_iterations, 6);
-  const RestoreResult centred = restore(prior, views(chest(0), 24), o);
+  EXPECT_DOUBLE_EQ(half.summary.refine_mu, 0.3);  // and its TV weight
+  const ProjectionStack centred_views = views(chest(0), 24);
+  EXPECT_FALSE(offset_panel(centred_views));
+  const RestoreResult centred = restore(prior, centred_views, o);
   EXPECT_EQ(centred.summary.refine_iteration_limit, 2);
   EXPECT_LE(centred.summary.refine_iterations, 2);
+  EXPECT_DOUBLE_EQ(centred.summary.refine_mu, o.refine_mu);
+  // The half-fan TV weight reaches the step: a far larger one gives another image.
+  RestoreOptions heavy = o;
+  heavy.refine_mu_half_fan = 30;
+  const RestoreResult smooth = restore(prior, offset, heavy);
+  EXPECT_DOUBLE_EQ(smooth.summary.refine_mu, 30);
+  double diff = 0;
+  for (std::size_t i = 0; i < half.volume.data.size(); ++i) diff = std::max(diff, std::abs(double(half.volume.data[i]) - smooth.volume.data[i]));
+  EXPECT_GT(diff, 1e-4) << "refine_mu_half_fan 0.3 and 30 gave the same image";
   o.refine_iterations_half_fan = -1;
+  o.refine_mu_half_fan = -1;
   const RestoreResult same = restore(prior, offset, o);
   EXPECT_EQ(same.summary.refine_iteration_limit, 2);
   EXPECT_LE(same.summary.refine_iterations, 2);
+  EXPECT_DOUBLE_EQ(same.summary.refine_mu, o.refine_mu);
   // The step turned off is off on an offset panel too.
   o.refine_iterations = 0;
   o.refine_iterations_half_fan = 6;

@@ -56,6 +56,11 @@ enum class IntensityMap {
   ScaleOffset   ///< a, b from least squares on the projections (b over the whole volume box)
 };
 IntensityMap parse_intensity_map(const std::string& s);  ///< "off" | "scale" | "scale-offset"
+
+/// True where every view's panel centre sits more than a pixel off its central ray along
+/// u (a half-fan acquisition): the FDK's test for its displaced-detector weights, and the
+/// restore's for refine_iterations_half_fan and refine_mu_half_fan.
+bool offset_panel(const ProjectionStack& views);
 std::string to_string(IntensityMap m);
 
 /// Why the solver stopped.
@@ -150,6 +155,12 @@ struct RestoreOptions {
   /// refine_iterations 0 the step is off on every panel.
   int refine_iterations_half_fan = 40;
   double refine_mu = 1.0;
+  /// The image step's TV weight where the panel is offset (half fan, as for
+  /// refine_iterations_half_fan), in place of refine_mu: there most voxels are seen by half
+  /// the views, and the same TV weight takes back more of the tumour's contrast than the
+  /// views give (bench/RESULTS.md: on `small` with the half-fan panel, 0.7 puts the
+  /// tumour's volume within 5% on every phase at -0.0004 NCC). Negative: refine_mu there too.
+  double refine_mu_half_fan = 0.7;
   double refine_anchor = 0.0;
   /// The image step needs views from enough directions: it runs only where the phase's
   /// views cover at least this arc (degrees: 360 less the largest gap between their
@@ -212,6 +223,7 @@ struct RestoreSummary {
   /// end, and its seconds (counted in the parts too).
   int refine_iterations = 0;
   int refine_iteration_limit = 0;  ///< the limit it ran under (refine_iterations, or refine_iterations_half_fan on an offset panel)
+  double refine_mu = 0;  ///< the TV weight it ran with (refine_mu, or refine_mu_half_fan on an offset panel)
   double refine_arc_deg = 0;  ///< the arc the phase's views cover (360 less their largest gap), degrees
   bool refine_skipped_arc = false;  ///< the image step did not run: the views cover less than refine_min_arc_deg
   Termination refine_termination = Termination::IterationLimit;
