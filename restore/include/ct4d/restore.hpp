@@ -56,12 +56,12 @@ enum class IntensityMap {
   ScaleOffset   ///< a, b from least squares on the projections (b over the whole volume box)
 };
 IntensityMap parse_intensity_map(const std::string& s);  ///< "off" | "scale" | "scale-offset"
+std::string to_string(IntensityMap m);
 
 /// True where every view's panel centre sits more than a pixel off its central ray along
 /// u (a half-fan acquisition): the FDK's test for its displaced-detector weights, and the
 /// restore's for refine_iterations_half_fan and refine_mu_half_fan.
 bool offset_panel(const ProjectionStack& views);
-std::string to_string(IntensityMap m);
 
 /// Why the solver stopped.
 enum class Termination {
