@@ -629,11 +629,15 @@ double covered_arc_deg(const ScanGeometry& g) {
   return 360.0 - gap;
 }
 
-/// The image step's iteration limit for these views (RestoreOptions::refine_iterations,
-/// or refine_iterations_half_fan on an offset panel; refine_iterations 0 is off on both).
-int refine_limit(const RestoreOptions& opt, const ProjectionStack& views) {
-  if (opt.refine_iterations <= 0) return 0;
-  return opt.refine_iterations_half_fan >= 0 && offset_panel(views) ? opt.refine_iterations_half_fan : opt.refine_iterations;
+/// The image step's iteration limit and TV weight for these views into the summary:
+/// refine_iterations and refine_mu, or on an offset panel refine_iterations_half_fan and
+/// refine_mu_half_fan where those are not negative (refine_iterations 0 is off on both).
+void pick_refine_settings(const RestoreOptions& opt, const ProjectionStack& views, RestoreSummary& s) {
+  const bool half_fan = offset_panel(views);
+  s.refine_iteration_limit = opt.refine_iterations <= 0 ? 0
+                             : half_fan && opt.refine_iterations_half_fan >= 0 ? opt.refine_iterations_half_fan
+                                                                               : opt.refine_iterations;
+  s.refine_mu = half_fan && opt.refine_mu_half_fan >= 0 ? opt.refine_mu_half_fan : opt.refine_mu;
 }
 
 /// The image refinement (RestoreOptions::refine_iterations) of the warped prior `f` on
@@ -690,7 +694,7 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   // The solver's options for voxels: its first trial changes the largest voxel by a
   // twentieth of the image's peak (its step is in 1/mm, not mm).
   RestoreOptions o = opt;
-  o.max_iterations = s.refine_iteration_limit;  // restore() found it (refine_limit)
+  o.max_iterations = s.refine_iteration_limit;  // restore() found it (pick_refine_settings)
   o.initial_step_mm = peak > 0 ? 0.05 * peak : 1e-3;
   const detail::LevelOutcome oc =
       detail::solve_level(*e, o, w, floor, static_cast<int>(opt.levels.size()), s);
@@ -900,8 +904,7 @@ RestoreResult restore(const Volume& prior_in, const ProjectionStack& views_in, c
   const std::int64_t nonfinite = zero_nonfinite(res.volume.data);
   if (nonfinite) s.notes += std::to_string(nonfinite) + " non-finite restored voxels set to 0; ";
   double refine_kernels = 0;
-  s.refine_iteration_limit = refine_limit(opt, views_in);
-  s.refine_mu = opt.refine_mu_half_fan >= 0 && offset_panel(views_in) ? opt.refine_mu_half_fan : opt.refine_mu;
+  pick_refine_settings(opt, views_in, s);
   if (s.refine_iteration_limit > 0) {
     refine_kernels = refine_image(res.volume, views_in, opt, s, t_start);
     mark("image refined");

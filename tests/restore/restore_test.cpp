@@ -768,9 +768,7 @@ TEST_P(RestoreBackend, ImageRefinementTakesItsHalfFanLimitOnAnOffsetPanel) {
   heavy.refine_mu_half_fan = 30;
   const RestoreResult smooth = restore(prior, offset, heavy);
   EXPECT_DOUBLE_EQ(smooth.summary.refine_mu, 30);
-  double diff = 0;
-  for (std::size_t i = 0; i < half.volume.data.size(); ++i) diff = std::max(diff, std::abs(double(half.volume.data[i]) - smooth.volume.data[i]));
-  EXPECT_GT(diff, 1e-4) << "refine_mu_half_fan 0.3 and 30 gave the same image";
+  EXPECT_GT(recon::test::rel_l2(smooth.volume.data, half.volume.data), 1e-3) << "refine_mu_half_fan 0.3 and 30 gave the same image";
   o.refine_iterations_half_fan = -1;
   o.refine_mu_half_fan = -1;
   const RestoreResult same = restore(prior, offset, o);
