@@ -62,9 +62,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.mu = s.get_double("restore.mu");
   o.tv_eta = s.get_double("restore.tv_eta");
   o.lambda = s.get_double("restore.lambda");
-  // restore.intensity_map auto: decided by run_restore from the prior and the views.
-  const std::string map = s.get_string("restore.intensity_map");
-  o.intensity = map == "auto" ? restore::IntensityMap::ScaleOffset : restore::parse_intensity_map(map);
+  // o.intensity: run_restore, from restore.intensity_map and (auto) the prior and the views.
   o.direction = restore::parse_direction(s.get_string("restore.direction"));
   o.max_iterations = static_cast<int>(s.get_int("restore.max_iterations"));
   o.restart_every = static_cast<int>(s.get_int("restore.restart_every"));
@@ -217,7 +215,8 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   // What the prior is, from its label: "prior" (the full-scan FDK, ct4d fdk), "planning-ct"
   // or "planning-4dct" with the 4D-CT's bin (ct4d align), empty for a volume of another origin.
   const PriorKind prior_label = prior_kind_from_tags(read_image_tags(args.prior), args.prior);
-  if (s.get_string("restore.intensity_map") == "auto") o.intensity = auto_intensity_map(prior_label.kind, p);
+  const std::string map = s.get_string("restore.intensity_map");
+  o.intensity = map == "auto" ? auto_intensity_map(prior_label.kind, p) : restore::parse_intensity_map(map);
   o.progress = [&](int level, int it, double cost, double data) {
     char buf[160];
     std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);
