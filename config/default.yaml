@@ -229,6 +229,10 @@ restore:
   # restore.refine_mu (there most voxels are seen by half the views); -1:
   # restore.refine_mu there too. Range -1..100.
   refine_mu_half_fan: 0.7
+  # Image refinement: the share alpha of its TV taken on the change from the warped prior
+  # (prior-image compressed sensing): (1 - alpha) TV(f) + alpha TV(f - warped prior),
+  # over TV(warped prior). Range 0..1.
+  refine_prior_tv: 0
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
   refine_anchor: 0
   # Image refinement: hold every 8th view out and keep the refined image only where it

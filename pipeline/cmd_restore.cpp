@@ -84,6 +84,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.refine_iterations_half_fan = static_cast<int>(s.get_int("restore.refine_iterations_half_fan"));
   o.refine_mu = s.get_double("restore.refine_mu");
   o.refine_mu_half_fan = s.get_double("restore.refine_mu_half_fan");
+  o.refine_prior_tv = s.get_double("restore.refine_prior_tv");
   o.refine_anchor = s.get_double("restore.refine_anchor");
   o.refine_min_arc_deg = s.get_double("restore.refine_min_arc_deg");
   o.refine_holdout = s.get_bool("restore.refine_holdout");
@@ -160,7 +161,7 @@ nlohmann::json summary_json(const restore::RestoreResult& r, const restore::Rest
                    {"reproducible", o.reproducible}, {"refine_iterations", o.refine_iterations},
                    {"refine_iterations_half_fan", o.refine_iterations_half_fan},
                    {"refine_mu", o.refine_mu}, {"refine_mu_half_fan", o.refine_mu_half_fan},
-                   {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
+                   {"refine_prior_tv", o.refine_prior_tv}, {"refine_anchor", o.refine_anchor}, {"refine_holdout", o.refine_holdout}};
   if (o.target_radius_mm > 0) j["settings"]["target_mm"] = {o.target_mm[0], o.target_mm[1], o.target_mm[2]};
   j["seconds"] = {{"total", s.seconds_total}, {"setup", s.seconds_setup}, {"warp", s.seconds_warp}, {"forward", s.seconds_forward},
                   {"adjoint", s.seconds_adjoint}, {"bspline", s.seconds_bspline}, {"tv", s.seconds_tv},

@@ -186,6 +186,9 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_mu_half_fan", T::Double, "0.7", -1, 100, "", "",
        "image refinement where the panel is offset (half fan): the TV weight in place of restore.refine_mu (there "
        "most voxels are seen by half the views); -1: restore.refine_mu there too"},
+      {"restore.refine_prior_tv", T::Double, "0", 0, 1, "", "",
+       "image refinement: the share alpha of its TV taken on the change from the warped prior (prior-image "
+       "compressed sensing): (1 - alpha) TV(f) + alpha TV(f - warped prior), over TV(warped prior)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
       {"restore.refine_holdout", T::Bool, "false", 1, kNoRange, "", "",

@@ -141,9 +141,11 @@ struct ImageProblem {
   double step_fraction = 1;
   double tv_eta = 1e-8;
   bool reproducible = true;
+  double prior_tv = 0;          ///< alpha: the TV term is (1 - alpha) TV(f) + alpha TV(f - f_start)
 };
 /// An engine over voxels: size() is the voxel count, cost() the terms of f = the slot's
-/// voxels (penalty: sum (f - f_start)^2), gradient() dE/df; warp(slot) makes the slot the
+/// voxels (tv: (1 - alpha) TV_eta(f) + alpha TV_eta(f - f_start), alpha =
+/// ImageProblem::prior_tv; penalty: sum (f - f_start)^2), gradient() dE/df; warp(slot) makes the slot the
 /// image warped() returns (as cost(slot) does); field() is empty; fit_intensity /
 /// map_intensity are not offered (they throw). Slot kX (0) starts at f_start, the others
 /// at 0.
@@ -161,5 +163,7 @@ std::vector<float> data_weights(const ProjectionStack& views, const Volume& grid
 /// Robust per-pixel noise sigma of the views: the median of squared fourth differences
 /// along u of weighted pixels, as a Gaussian's.
 double noise_sigma(const ProjectionStack& views, const std::vector<float>& w);
+/// sum of TV_eta over the voxels of f (grid d), on the host's threads.
+double tv_sum(const float* f, const Dims& d, float eta);
 
 }  // namespace ct4d::restore::detail

@@ -47,13 +47,16 @@ double weighted_residual(const recon::Projector& proj, const Volume& f, Projecti
   return std::isfinite(d) ? d : std::numeric_limits<double>::infinity();
 }
 
-/// sum of TV_eta over the voxels of f (grid d).
+}  // namespace
+
 double tv_sum(const float* f, const Dims& d, float eta) {
   return reduce(std::int64_t(d.nx) * d.ny * d.nz, [&](std::int64_t q) {
     const int i = static_cast<int>(q % d.nx), j = static_cast<int>((q / d.nx) % d.ny), k = static_cast<int>(q / (std::int64_t(d.nx) * d.ny));
     return double(tv_term(f, d, i, j, k, eta));
   });
 }
+
+namespace {
 
 class CpuEngine final : public HostSlotEngine {
  public:
@@ -263,13 +266,14 @@ class CpuImageEngine final : public HostSlotEngine {
  public:
   explicit CpuImageEngine(const ImageProblem& p)
       : HostSlotEngine(p.start.voxel_count()), start_(p.start), views_(p.views), w_(p.weights), c_(p.check_weights),
-        eta_(static_cast<float>(p.tv_eta)) {
+        eta_(static_cast<float>(p.tv_eta)), alpha_(static_cast<float>(p.prior_tv)) {
     recon::ProjectorOptions o;
     o.device = Device::Cpu;
     o.step_fraction = p.step_fraction;
     proj_ = recon::make_projector(o);
     d_ = dims_of(start_);
     f_ = start_;
+    if (alpha_ > 0.f) change_.assign(start_.voxel_count(), 0.f);
     model_ = views_;
     slots_[0].assign(start_.data.begin(), start_.data.end());
   }
@@ -284,9 +288,17 @@ class CpuImageEngine final : public HostSlotEngine {
     warp(slot);
     t.data = weighted_residual(*proj_, f_, model_, views_, w_, times_.forward);
     const std::int64_t nv = static_cast<std::int64_t>(f_.voxel_count());
+    if (alpha_ > 0.f) {  // f - f_start, for the TV term and its gradient
+      const double t0 = now();
+      parallel_for(nv, [&](std::int64_t b, std::int64_t e) {
+        for (std::int64_t q = b; q < e; ++q) change_[q] = f_.data[q] - start_.data[q];
+      }, 1 << 16);
+      times_.tv += now() - t0;
+    }
     if (tv) {
       const double t0 = now();
-      t.tv = tv_sum(f_.data.data(), d_, eta_);
+      t.tv = alpha_ < 1.f ? (1.0 - alpha_) * tv_sum(f_.data.data(), d_, eta_) : 0.0;
+      if (alpha_ > 0.f) t.tv += alpha_ * tv_sum(change_.data(), d_, eta_);
       times_.tv += now() - t0;
     }
     if (penalty)
@@ -312,7 +324,10 @@ class CpuImageEngine final : public HostSlotEngine {
           for (int i = 0; i < d.nx; ++i) {
             const long c = vindex(d, i, j, static_cast<int>(k));
             float v = wd2 * adj.data[c];
-            if (wtv != 0.f) v += wtv * tv_gradient(f_.data.data(), d, i, j, static_cast<int>(k), eta_);
+            if (wtv != 0.f) {
+              if (alpha_ < 1.f) v += wtv * (1.f - alpha_) * tv_gradient(f_.data.data(), d, i, j, static_cast<int>(k), eta_);
+              if (alpha_ > 0.f) v += wtv * alpha_ * tv_gradient(change_.data(), d, i, j, static_cast<int>(k), eta_);
+            }
             if (wp2 != 0.f) v += wp2 * (f_.data[c] - start_.data[c]);
             g[c] = v;
           }
@@ -333,7 +348,8 @@ class CpuImageEngine final : public HostSlotEngine {
   Volume start_;
   ProjectionStack views_;
   std::vector<float> w_, c_;
-  float eta_;
+  float eta_, alpha_;
+  std::vector<float> change_;  ///< after cost(), where alpha > 0: f - f_start
   Dims d_{};
   std::unique_ptr<recon::Projector> proj_;
   Volume f_;

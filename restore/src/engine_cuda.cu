@@ -312,14 +312,19 @@ __global__ void fill_kernel(float* __restrict__ v, float x, size_t n) {
   for (size_t q = blockIdx.x * static_cast<size_t>(blockDim.x) + threadIdx.x; q < n; q += static_cast<size_t>(gridDim.x) * blockDim.x) v[q] = x;
 }
 
-/// The image engine's gradient: g = wd2 adj + wtv dTV/df + wp2 (f - start).
+/// The image engine's gradient: g = wd2 adj + wtv d((1 - alpha) TV(f) + alpha TV(change))/df
+/// + wp2 (f - start), change = f - start (read only where alpha > 0).
 __global__ void image_gradient_kernel(const float* __restrict__ adj, const float* __restrict__ f, const float* __restrict__ start,
-                                      Dims d, float wd2, float wtv, float wp2, float eta, float* __restrict__ g) {
+                                      const float* __restrict__ change, Dims d, float wd2, float wtv, float alpha, float wp2, float eta,
+                                      float* __restrict__ g) {
   int i, j, k;
   size_t q;
   if (!this_voxel(d, i, j, k, q)) return;
   float v = wd2 * adj[q];
-  if (wtv != 0.f) v += wtv * tv_gradient(f, d, i, j, k, eta);
+  if (wtv != 0.f) {
+    if (alpha < 1.f) v += wtv * (1.f - alpha) * tv_gradient(f, d, i, j, k, eta);
+    if (alpha > 0.f) v += wtv * alpha * tv_gradient(change, d, i, j, k, eta);
+  }
   if (wp2 != 0.f) v += wp2 * (f[q] - start[q]);
   g[q] = v;
 }
@@ -704,7 +709,8 @@ class CudaEngine final : public CudaSlotEngine {
 /// pair on device buffers; per solver call only scalars cross the bus.
 class CudaImageEngine final : public CudaSlotEngine {
  public:
-  CudaImageEngine(const ImageProblem& p, int device) : CudaSlotEngine(device), eta_(static_cast<float>(p.tv_eta)) {
+  CudaImageEngine(const ImageProblem& p, int device)
+      : CudaSlotEngine(device), eta_(static_cast<float>(p.tv_eta)), alpha_(static_cast<float>(p.prior_tv)) {
     grid_ = p.start.grid();
     d_ = dims_of(p.start);
     nvox_ = p.start.voxel_count();
@@ -723,6 +729,7 @@ class CudaImageEngine final : public CudaSlotEngine {
     has_check_ = p.check_weights.size() == npix_;
     if (has_check_) c_ = to_device(p.check_weights, "refine check weights", st);
     model_ = DeviceBuffer<float>(npix_, "refine residual");
+    if (alpha_ > 0.f) change_ = DeviceBuffer<float>(nvox_, "refine change from the start image");
     allocate_slots(nvox_, "refine solver vectors");
     check(cudaMemcpyAsync(slots_[0].get(), start_.get(), nvox_ * 4, cudaMemcpyDeviceToDevice, st), "start image");
     stream_.sync("refine setup");
@@ -746,12 +753,17 @@ class CudaImageEngine final : public CudaSlotEngine {
     proj_->forward_residual(f_.get(), y_.get(), w_.get(), model_.get(), st);  // model = w (P f - y)
     sum_async(Product{model_.get(), model_.get()}, npix_, 0);
     e1.record(st);
-    if (tv) sum_async(TvTerm{f_.get(), d_, eta_}, nvox_, 1);
+    if (alpha_ > 0.f) {  // change = f - start, for the TV term and its gradient
+      add_scaled_kernel<<<blocks_for(nvox_), kThreads, 0, st>>>(change_.get(), f_.get(), -1.0, start_.get(), nvox_);
+      check_launch("refine change");
+    }
+    if (tv && alpha_ < 1.f) sum_async(TvTerm{f_.get(), d_, eta_}, nvox_, 1);
+    if (tv && alpha_ > 0.f) sum_async(TvTerm{change_.get(), d_, eta_}, nvox_, 3);
     if (penalty) sum_async(SquaredDistance{f_.get(), start_.get()}, nvox_, 2);
     e2.record(st);
-    const std::array<double, 3> r = fetch_sums<3>();
+    const std::array<double, 4> r = fetch_sums<4>();
     t.data = r[0];
-    if (tv) t.tv = r[1];
+    if (tv) t.tv = (alpha_ < 1.f ? (1.0 - alpha_) * r[1] : 0.0) + (alpha_ > 0.f ? alpha_ * r[3] : 0.0);
     if (penalty) t.bending = r[2];
     times_.forward += Event::ms(e0, e1) * 1e-3;
     times_.tv += Event::ms(e1, e2) * 1e-3;
@@ -766,9 +778,9 @@ class CudaImageEngine final : public CudaSlotEngine {
     e0.record(st);
     proj_->back(model_.get(), adj_.get(), st);
     e1.record(st);
-    image_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(adj_.get(), f_.get(), start_.get(), d_, static_cast<float>(2 * w.data),
-                                                                   static_cast<float>(w.tv), static_cast<float>(2 * w.bending), eta_,
-                                                                   slots_[out].get());
+    image_gradient_kernel<<<voxel_grid(d_), kVoxelThreads, 0, st>>>(
+        adj_.get(), f_.get(), start_.get(), alpha_ > 0.f ? change_.get() : f_.get(), d_, static_cast<float>(2 * w.data),
+        static_cast<float>(w.tv), alpha_, static_cast<float>(2 * w.bending), eta_, slots_[out].get());
     check_launch("image gradient");
     e2.record(st);
     times_.adjoint += Event::ms(e0, e1) * 1e-3;
@@ -796,12 +808,12 @@ class CudaImageEngine final : public CudaSlotEngine {
   const PartTimes& times() const override { return times_; }
 
  private:
-  float eta_;
+  float eta_, alpha_;
   Volume grid_;
   Dims d_{};
   std::size_t nvox_ = 0, npix_ = 0;
   std::unique_ptr<recon::DeviceProjector> proj_;
-  DeviceBuffer<float> start_, f_, adj_, y_, w_, c_, model_;
+  DeviceBuffer<float> start_, f_, adj_, y_, w_, c_, model_, change_;
   bool has_check_ = false;
   PartTimes times_;
 };

@@ -120,6 +120,7 @@ void RestoreOptions::validate() const {
   require(refine_iterations_half_fan <= 100000, "refine_iterations_half_fan", refine_iterations_half_fan, "must be <= 100000");
   require(refine_mu >= 0 && std::isfinite(refine_mu), "refine_mu", refine_mu, "must be >= 0");
   require(std::isfinite(refine_mu_half_fan), "refine_mu_half_fan", refine_mu_half_fan, "must be finite");
+  require(refine_prior_tv >= 0 && refine_prior_tv <= 1, "refine_prior_tv", refine_prior_tv, "must be in [0, 1]");
   require(refine_anchor >= 0 && std::isfinite(refine_anchor), "refine_anchor", refine_anchor, "must be >= 0");
   require(refine_min_arc_deg >= 0 && refine_min_arc_deg <= 360, "refine_min_arc_deg", refine_min_arc_deg, "must be in [0, 360]");
   for (int a = 0; a < 3; ++a) require(std::isfinite(target_mm[a]), "target_mm", target_mm[a], "must be finite");
@@ -678,6 +679,7 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   p.step_fraction = opt.step_fraction;
   p.tv_eta = opt.tv_eta;
   p.reproducible = opt.reproducible;
+  p.prior_tv = opt.refine_prior_tv;
   p.start = std::move(f);
   auto e = s.device == Device::Cuda ? detail::make_cuda_image_engine(p, opt.device_index) : detail::make_cpu_image_engine(p);
   f = std::move(p.start);  // the engine holds its own copy; slot kX starts at it
@@ -689,7 +691,10 @@ double refine_image(Volume& f, const ProjectionStack& views_in, const RestoreOpt
   const double norm2 = e->dot(detail::kX, detail::kX), peak = e->max_abs(detail::kX);
   detail::Weights w;
   w.data = 1.0 / std::max(z.data, 1e-30);
-  w.tv = z.tv > 0 ? s.refine_mu / z.tv : 0.0;
+  // The TV term is scaled by the warped prior's own TV (the cost's at the start, where
+  // part of the term is the change's TV, 0 there).
+  const double tv_start = s.refine_mu > 0 && opt.refine_prior_tv > 0 ? detail::tv_sum(f.data.data(), detail::dims_of(f), static_cast<float>(opt.tv_eta)) : z.tv;
+  w.tv = tv_start > 0 ? s.refine_mu / tv_start : 0.0;
   w.bending = norm2 > 0 ? opt.refine_anchor / norm2 : 0.0;
   // The solver's options for voxels: its first trial changes the largest voxel by a
   // twentieth of the image's peak (its step is in 1/mm, not mm).

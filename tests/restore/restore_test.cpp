@@ -670,6 +670,23 @@ TEST_P(RestoreBackend, ImageGradientMatchesFiniteDifferences) {
     EXPECT_LT(err, 1e-3) << "random direction " << s;
   }
   EXPECT_TRUE(e->field().empty());
+  // With part or all of the TV taken on the change from the start image (prior-image
+  // compressed sensing's alpha): the TV term alone and all terms together.
+  for (double alpha : {0.5, 1.0}) {
+    auto pa = p;
+    pa.prior_tv = alpha;
+    auto ea = image_engine(GetParam(), pa);
+    ea->upload(0, f);
+    const auto ta = ea->cost(0, true, true);
+    ASSERT_GT(ta.tv, 0);
+    EXPECT_GT(std::abs(ta.tv - t0.tv), 1e-3 * t0.tv) << "alpha " << alpha << " left the TV term as it was";
+    for (auto w : {detail::Weights{0, 0.1 / ta.tv, 0}, detail::Weights{1.0 / ta.data, 0.1 / ta.tv, 1.0 / ta.bending}}) {
+      double an = 0;
+      const double err = gradient_error(*ea, w, f, {}, 1e-4, &an);
+      ASSERT_GT(std::abs(an), 1e-12);
+      EXPECT_LT(err, 1e-3) << "alpha " << alpha << " weights " << w.data << " " << w.tv << " " << w.bending;
+    }
+  }
 }
 
 // The image refinement against the limit of a warp: a prior blurred by the motion (the
@@ -836,6 +853,18 @@ TEST(RestoreCpuCuda, Agree) {
     ic->gradient(iw, 1);
     ig->gradient(iw, 1);
     EXPECT_LT(recon::test::rel_l2(ig->download(1), ic->download(1)), 1e-5);
+    // Half of the TV on the change from the start image.
+    auto ipa = ip;
+    ipa.prior_tv = 0.5;
+    auto jc = image_engine(Device::Cpu, ipa), jg = image_engine(Device::Cuda, ipa);
+    jc->upload(0, f);
+    jg->upload(0, f);
+    const auto bc = jc->cost(0, true, false), bg = jg->cost(0, true, false);
+    EXPECT_NEAR(bg.tv / bc.tv, 1.0, 1e-5);
+    EXPECT_GT(std::abs(bc.tv - ac.tv), 1e-3 * ac.tv);
+    jc->gradient(iw, 1);
+    jg->gradient(iw, 1);
+    EXPECT_LT(recon::test::rel_l2(jg->download(1), jc->download(1)), 1e-5);
   }
 
   const Volume prior = voxelised(chest(0));

@@ -161,6 +161,12 @@ struct RestoreOptions {
   /// views give (bench/RESULTS.md: on `small` with the half-fan panel, 0.7 puts the
   /// tumour's volume within 5% on every phase at -0.0004 NCC). Negative: refine_mu there too.
   double refine_mu_half_fan = 0.7;
+  /// The share alpha (0..1) of the image step's TV taken on the change from the warped
+  /// prior, as prior-image compressed sensing does: the TV term is
+  /// ((1 - alpha) TV_eta(f) + alpha TV_eta(f - f_w)) / TV_eta(f_w). 0: the TV of the image
+  /// alone. With alpha > 0 the step keeps the warped prior's edges where the views agree
+  /// with them and pays only for the edges it adds or moves.
+  double refine_prior_tv = 0.0;
   double refine_anchor = 0.0;
   /// The image step needs views from enough directions: it runs only where the phase's
   /// views cover at least this arc (degrees: 360 less the largest gap between their
