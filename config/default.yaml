@@ -231,8 +231,11 @@ restore:
   refine_mu_half_fan: 0.7
   # Image refinement: the share alpha of its TV taken on the change from the warped prior
   # (prior-image compressed sensing): (1 - alpha) TV(f) + alpha TV(f - warped prior),
-  # over TV(warped prior). Range 0..1.
-  refine_prior_tv: 0
+  # over TV(warped prior); -1: by the prior, 1 from a planning CT or a planning 4D-CT's
+  # phase (sharp and noise-free: the step pays only for what it changes), 0 from the
+  # scan's own reconstruction (blurred by the motion: the step must sharpen it). Range
+  # -1..1.
+  refine_prior_tv: -1
   # Image refinement: weight of |f - warped prior|^2 / |warped prior|^2. Range 0..1e6.
   refine_anchor: 0
   # Image refinement: hold every 8th view out and keep the refined image only where it

@@ -56,6 +56,13 @@ restore::IntensityMap auto_intensity_map(const std::string& kind, const Projecti
   return restore::IntensityMap::ScaleOffset;
 }
 
+/// restore.refine_prior_tv -1 (by the prior): the whole of the image step's TV on the change
+/// from the warped prior where that prior is a planning CT or a planning 4D-CT's phase
+/// (sharp and free of the CBCT's noise: bench/RESULTS.md), none from the scan's own
+/// reconstruction or a volume of another origin (a motion-blurred prior the step must
+/// sharpen).
+double auto_prior_tv(const std::string& kind) { return kind == "planning-ct" || kind == "planning-4dct" ? 1.0 : 0.0; }
+
 restore::RestoreOptions options_from(const Settings& s, Device device, int device_index) {
   restore::RestoreOptions o;
   o.levels = parse_levels(s.get_string("restore.levels"));
@@ -84,7 +91,7 @@ restore::RestoreOptions options_from(const Settings& s, Device device, int devic
   o.refine_iterations_half_fan = static_cast<int>(s.get_int("restore.refine_iterations_half_fan"));
   o.refine_mu = s.get_double("restore.refine_mu");
   o.refine_mu_half_fan = s.get_double("restore.refine_mu_half_fan");
-  o.refine_prior_tv = s.get_double("restore.refine_prior_tv");
+  // o.refine_prior_tv: run_restore, from restore.refine_prior_tv and (-1) the prior.
   o.refine_anchor = s.get_double("restore.refine_anchor");
   o.refine_min_arc_deg = s.get_double("restore.refine_min_arc_deg");
   o.refine_holdout = s.get_bool("restore.refine_holdout");
@@ -218,6 +225,8 @@ int run_restore(const Context& ctx, const RestoreArgs& args) {
   const PriorKind prior_label = prior_kind_from_tags(read_image_tags(args.prior), args.prior);
   const std::string map = s.get_string("restore.intensity_map");
   o.intensity = map == "auto" ? auto_intensity_map(prior_label.kind, p) : restore::parse_intensity_map(map);
+  const double prior_tv = s.get_double("restore.refine_prior_tv");
+  o.refine_prior_tv = prior_tv < 0 ? auto_prior_tv(prior_label.kind) : prior_tv;
   o.progress = [&](int level, int it, double cost, double data) {
     char buf[160];
     std::snprintf(buf, sizeof buf, "restore: phase %d level %d iteration %d cost %.6g data %.6g", args.phase, level, it, cost, data);

@@ -186,9 +186,11 @@ const std::vector<SettingSpec>& setting_specs() {
       {"restore.refine_mu_half_fan", T::Double, "0.7", -1, 100, "", "",
        "image refinement where the panel is offset (half fan): the TV weight in place of restore.refine_mu (there "
        "most voxels are seen by half the views); -1: restore.refine_mu there too"},
-      {"restore.refine_prior_tv", T::Double, "0", 0, 1, "", "",
+      {"restore.refine_prior_tv", T::Double, "-1", -1, 1, "", "",
        "image refinement: the share alpha of its TV taken on the change from the warped prior (prior-image "
-       "compressed sensing): (1 - alpha) TV(f) + alpha TV(f - warped prior), over TV(warped prior)"},
+       "compressed sensing): (1 - alpha) TV(f) + alpha TV(f - warped prior), over TV(warped prior); -1: by the "
+       "prior, 1 from a planning CT or a planning 4D-CT's phase (sharp and noise-free: the step pays only for what "
+       "it changes), 0 from the scan's own reconstruction (blurred by the motion: the step must sharpen it)"},
       {"restore.refine_anchor", T::Double, "0", 0, 1e6, "", "",
        "image refinement: weight of |f - warped prior|^2 / |warped prior|^2"},
       {"restore.refine_holdout", T::Bool, "false", 1, kNoRange, "", "",

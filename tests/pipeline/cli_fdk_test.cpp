@@ -316,6 +316,7 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   EXPECT_NE(s["prior"].get<std::string>().find("prior_ct.mha"), std::string::npos) << s["prior"];
   EXPECT_EQ(s["prior_kind"], "planning-ct");
   EXPECT_EQ(s["intensity_map"]["mode"], "scale") << "restore.intensity_map auto: a scale alone from a planning CT";
+  EXPECT_DOUBLE_EQ(s["settings"]["refine_prior_tv"].get<double>(), 1.0) << "restore.refine_prior_tv -1: the change's TV from a planning CT";
   // The series says what it was made from (Derivation Description, 0008,2111).
   const fs::path series = d / "out" / "dicom" / "phase_01";
   ASSERT_TRUE(fs::is_directory(series));
@@ -330,6 +331,7 @@ TEST(CliAlign, RunRestoresFromTheAlignedPlanningCt) {
   const auto f = nlohmann::json::parse(std::ifstream(w / "recon" / "restored_01.json"));
   EXPECT_EQ(f["prior_kind"], "prior");  // the full-scan FDK
   EXPECT_EQ(f["intensity_map"]["mode"], "scale-offset") << "restore.intensity_map auto from the scan's own FDK";
+  EXPECT_DOUBLE_EQ(f["settings"]["refine_prior_tv"].get<double>(), 0.0) << "restore.refine_prior_tv -1: the image's TV from the FDK";
   // No planning CT in the acquisition: refused before any phase, naming the setting.
   r = run_plain("phantom --preset tiny --set planning_ct=false --out " + (d / "acq2").string());
   ASSERT_EQ(r.code, 0) << r.out;
@@ -377,6 +379,7 @@ TEST(CliAlign, RunRestoresFromAPhaseOfThePlanning4dCt) {
     const auto s = nlohmann::json::parse(std::ifstream(w / "recon" / ("restored_0" + std::to_string(k) + ".json")));
     EXPECT_NE(s["prior"].get<std::string>().find("prior_4dct.mha"), std::string::npos) << s["prior"];
     EXPECT_EQ(s["prior_kind"], "planning-4dct");
+    EXPECT_DOUBLE_EQ(s["settings"]["refine_prior_tv"].get<double>(), 1.0);
     EXPECT_EQ(s["prior_4dct_bin"], 1);
     EXPECT_EQ(s["prior_description"], words);
   }
@@ -399,12 +402,12 @@ TEST(CliAlign, RunRestoresFromAPhaseOfThePlanning4dCt) {
       EXPECT_GT(restored, fdk + 0.05) << "phase " << k;
       // The deformation, not the prior alone: the phases other than the prior's own nearer
       // their truth than the prior by a margin. The prior's own phase keeps the prior's
-      // quality within 0.02: there the image step takes the CBCT's own look (its noise and
-      // scatter, which the CT has not) for the phase. Aligned on the bone (the default
-      // since 2026-12-25) the 4D-CT's own phase is 0.985 against its truth (at most 0.976
-      // aligned on the body, pulled toward the breathing's mean) and the restore gives
-      // 0.971 there, at 4 mm (bench/RESULTS.md).
-      EXPECT_GT(restored, prior + (k == 1 ? -0.02 : 0.02)) << "phase " << k;
+      // quality: there the image step's TV on the change from the warped prior
+      // (restore.refine_prior_tv, 1 from a 4D-CT's phase) keeps it from taking the CBCT's
+      // noise and scatter, which the CT has not, for the phase. Aligned on the bone the
+      // 4D-CT's own phase is 0.985 against its truth at 4 mm; the restore gives 0.988 there
+      // (0.971 with the TV on the image alone, bench/RESULTS.md).
+      EXPECT_GT(restored, prior + (k == 1 ? -0.005 : 0.02)) << "phase " << k;
       if (prior > best_ncc) best = k, best_ncc = prior;
     }
     EXPECT_EQ(best, 1) << "the 4D-CT's bin 1 matches the truth of the CBCT's bin 1 best";

@@ -731,6 +731,36 @@ TEST_P(RestoreBackend, ImageRefinementSharpensAMotionBlurredPrior) {
   EXPECT_GT(refined.summary.seconds_refine, 0);
 }
 
+// A sharp prior (the chest voxelised at rest, as a planning CT is) restored onto noisy
+// views of the chest breathed 4 mm on: the image step with its TV on the image alone takes
+// the views' noise into voxels the warp already had right; with the TV on the change from
+// the warped prior (refine_prior_tv 1) it pays for every change it makes and stays nearer
+// the truth (RMSE and NCC inside the body), and still fits the views better than the warp.
+TEST_P(RestoreBackend, ImageStepWithTheChangesTvKeepsASharpPrior) {
+  const Volume prior = voxelised(chest(0)), truth = voxelised(chest(4));
+  ProjectionStack y = views(chest(4), 48);
+  std::mt19937 g(11);
+  std::normal_distribution<float> n(0.f, 2e-2f);
+  for (auto& v : y.data) v += n(g);
+  RestoreOptions o = options();
+  o.max_iterations = 20;
+  o.refine_iterations = 20;
+  o.refine_mu = 1;
+  o.refine_prior_tv = 0;
+  const RestoreResult image = restore(prior, y, o);
+  o.refine_prior_tv = 1;
+  const RestoreResult change = restore(prior, y, o);
+  const auto idx = recon::test::roi(truth, 24, 25);
+  const double r_img = rmse(image.volume.data, truth.data, idx), r_chg = rmse(change.volume.data, truth.data, idx);
+  const double n_img = ncc(image.volume.data, truth.data, idx), n_chg = ncc(change.volume.data, truth.data, idx);
+  EXPECT_LT(r_chg, 0.9 * r_img) << "TV of the image " << r_img << ", of the change " << r_chg;
+  EXPECT_GT(n_chg, n_img) << "TV of the image " << n_img << ", of the change " << n_chg;
+  EXPECT_GT(change.summary.refine_iterations, 0);
+  EXPECT_TRUE(change.summary.refine_kept) << change.summary.notes;
+  EXPECT_LT(change.summary.refine_final_data, change.summary.refine_initial_data);
+  for (float v : change.volume.data) ASSERT_TRUE(std::isfinite(v));
+}
+
 // On a short arc the views do not determine the image: the refinement does not run (the
 // summary says why), and the result is the warped prior, as with the step off. On the
 // full circle of the same views' count it runs.
