@@ -137,7 +137,8 @@ struct RestoreOptions {
   double target_radius_mm = 0;
   /// Image refinement after the deformation (prior-image compressed sensing's image
   /// step): the warped prior f_w is the start of a second solve over the voxels
-  /// themselves, minimise ||W (P f - y)||^2 / d_w + refine_mu TV_eta(f) / TV_eta(f_w) +
+  /// themselves, minimise ||W (P f - y)||^2 / d_w + refine_mu TV_eta(f) / TV_eta(f_w) (the
+  /// TV on the change f - f_w in the share refine_prior_tv) +
   /// refine_anchor ||f - f_w||^2 / ||f_w||^2 on the full-resolution views, by the same
   /// nonlinear conjugate gradient, stopped at the data floor, on cost change or after
   /// refine_iterations (with refine_holdout, every 8th view held out to check it: the
