@@ -22,7 +22,8 @@
 // are asserted): CT4D_METHOD_LEVELS (control spacings in mm, coarsest first, comma
 // separated: ct4d's levels), CT4D_METHOD_ITERATIONS (per level), CT4D_METHOD_COST_TOLERANCE,
 // CT4D_METHOD_MU, CT4D_METHOD_LAMBDA, CT4D_METHOD_IMAGE_STEP=1 (the image step also on
-// these short arcs), CT4D_METHOD_REFINE_ITERATIONS, CT4D_METHOD_REFINE_MU.
+// these short arcs), CT4D_METHOD_REFINE_ITERATIONS, CT4D_METHOD_REFINE_MU,
+// CT4D_METHOD_REFINE_PRIOR_TV (the image step's TV share on the change from the warped prior).
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -121,6 +122,7 @@ bool apply_knobs(RestoreOptions& o) {
   if (const char* v = std::getenv("CT4D_METHOD_LAMBDA")) o.lambda = std::atof(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_REFINE_ITERATIONS")) o.refine_iterations = std::atoi(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_REFINE_MU")) o.refine_mu = std::atof(v), any = true;
+  if (const char* v = std::getenv("CT4D_METHOD_REFINE_PRIOR_TV")) o.refine_prior_tv = std::atof(v), any = true;
   if (const char* v = std::getenv("CT4D_METHOD_IMAGE_STEP"); v && std::string(v) == "1") o.refine_min_arc_deg = 0, any = true;
   return any;
 }
